@@ -1,0 +1,1 @@
+"""Slave side: quadrotor plant, adaptive backstepping controllers, virtual point and obstacle potentials."""

@@ -20,7 +20,7 @@ chromium:
 run: $(STAMP)
 	$(BIN)/quadteleop sim trajectory --out out/trajectory
 
-test: $(STAMP) chromium
+test: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
 lint: $(STAMP)

@@ -1,1 +1,1 @@
-"""quadteleop: composes master, slave, channel and web UI (co-simulation, launcher, command line)."""
+"""quadteleop: composes master, slave, channel and web UI (co-simulation, launcher, CLI)."""

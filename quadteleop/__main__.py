@@ -1,0 +1,5 @@
+import sys
+
+from quadteleop.cli import main
+
+sys.exit(main())

@@ -1,0 +1,248 @@
+"""The paper's flight experiments in simulation: velocity field (Sec. 5.1) and trajectory (5.2).
+
+Both fly the 0.8 kg vehicle from rest with an initial mass estimate of 0.55 kg and push it by
+hand (a horizontal force pulse) near 5 s and 11 s. The controller runs at `control_rate_hz`
+with its command held over each period (zero-order hold); the plant integrates exactly over
+that period (mixed) or in sub-steps (dynamic).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slave.backstepping import ControllerLimits, initial_state
+from slave.field import LimitCycleField
+from slave.field_follower import FieldGains, field_step
+from slave.plant import QuadState, make_plant
+from slave.so3 import IDENTITY, Vec3
+from slave.tracker import TrackerGains, tracker_step
+from slave.trajectory import CircleTrajectory
+
+EXPERIMENTS = ("trajectory", "velocity-field")
+
+
+@dataclass(frozen=True, slots=True)
+class Push:
+    """A hand push: a constant horizontal force over an interval."""
+
+    start_s: float  # onset, s
+    duration_s: float  # length, s
+    force_N: Vec3  # force in NED, N
+
+    def at(self, t: float) -> Vec3:
+        if self.start_s <= t < self.start_s + self.duration_s:
+            return self.force_N
+        return (0.0, 0.0, 0.0)
+
+
+def paper_pushes(seed: int, magnitude_N: float = 3.0) -> tuple[Push, ...]:
+    """Two 0.5 s pushes near 5 s and 11 s; the seed draws their directions and exact onsets."""
+    rng = random.Random(seed)
+    pushes = []
+    for nominal in (5.0, 11.0):
+        heading = rng.uniform(0.0, 2.0 * math.pi)
+        onset = nominal + rng.uniform(-0.25, 0.25)
+        force = (magnitude_N * math.cos(heading), magnitude_N * math.sin(heading), 0.0)
+        pushes.append(Push(start_s=onset, duration_s=0.5, force_N=force))
+    return tuple(pushes)
+
+
+@dataclass(frozen=True, slots=True)
+class FlightConfig:
+    """One run of Sec. 5.1 or 5.2."""
+
+    experiment: str = "trajectory"  # "trajectory" (5.2) or "velocity-field" (5.1)
+    duration_s: float = 30.0  # simulated time, s
+    mass_kg: float = 0.8  # true mass, kg
+    mass_init_kg: float = 0.55  # initial estimate mhat(0), kg
+    adapt: bool = True  # adaptation law (11) on
+    plant: str = "mixed"  # "mixed" or "dynamic"
+    drag_Nspm: float = 0.0  # linear drag of the dynamic plant, N s/m
+    seed: int = 0  # draws the pushes' directions and onsets
+    pushes: bool = True  # the two hand pushes
+    control_rate_hz: float = 1000.0  # controller (and plant step) rate, Hz
+    settle_s: float = 10.0  # metrics are taken after this time, s
+    log_rate_hz: float = 100.0  # rate of the recorded time series, Hz
+    start: Vec3 = (0.9, 0.0, -0.6)  # initial position, at rest, level, NED m
+    tracker: TrackerGains = field(default_factory=TrackerGains)
+    follower: FieldGains = field(default_factory=FieldGains)
+
+    def __post_init__(self) -> None:
+        if self.experiment not in EXPERIMENTS:
+            raise ValueError(f"experiment must be one of {EXPERIMENTS}, got {self.experiment!r}")
+        positive = ("duration_s", "mass_kg", "mass_init_kg", "control_rate_hz", "log_rate_hz")
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+        lo, hi = ControllerLimits().mass_bounds_kg
+        if not lo <= self.mass_init_kg <= hi:
+            raise ValueError(
+                f"mass-init {self.mass_init_kg} kg outside the projection bounds [{lo}, {hi}] kg"
+            )
+        if not 0.0 <= self.settle_s < self.duration_s:
+            raise ValueError(
+                f"settle time {self.settle_s} s must lie in [0, duration {self.duration_s} s)"
+            )
+
+
+@dataclass
+class FlightResult:
+    """Metrics and the recorded time series (at `log_rate_hz`)."""
+
+    config: FlightConfig
+    metrics: dict[str, float]
+    t: np.ndarray  # (N,) s
+    x: np.ndarray  # (N, 3) position, NED m
+    x_ref: np.ndarray  # (N, 3) reference position (trajectory) or NaN (field), m
+    error: np.ndarray  # (N,) position error norm (trajectory) or velocity error norm (field)
+    mass: np.ndarray  # (N,) mhat, kg
+    accel_est: np.ndarray  # (N, 3) xhat'' of (15), m/s^2
+    accel_true: np.ndarray  # (N, 3) true x'', m/s^2
+    thrust: np.ndarray  # (N,) lambda, N
+    pushes: tuple[Push, ...]
+
+
+def run_flight(cfg: FlightConfig) -> FlightResult:
+    """Fly one experiment and measure it."""
+    wall0 = time.perf_counter()
+    dt = 1.0 / cfg.control_rate_hz
+    n_steps = int(round(cfg.duration_s * cfg.control_rate_hz))
+    log_every = max(1, int(round(cfg.control_rate_hz / cfg.log_rate_hz)))
+    plant = make_plant(cfg.plant, cfg.mass_kg, cfg.drag_Nspm)
+    limits = ControllerLimits()
+    ctrl = initial_state(cfg.mass_init_kg, limits)
+    state = QuadState(x=cfg.start, v=(0.0, 0.0, 0.0), R=IDENTITY, thrust_N=ctrl.thrust_N)
+    pushes = paper_pushes(cfg.seed) if cfg.pushes else ()
+    is_traj = cfg.experiment == "trajectory"
+    tracker_gains = TrackerGains(**{**_fields(cfg.tracker), "adapt": cfg.adapt})
+    follower_gains = FieldGains(**{**_fields(cfg.follower), "adapt": cfg.adapt})
+    circle = CircleTrajectory()
+    vfield = LimitCycleField()
+    target_altitude = circle.height_m if is_traj else vfield.height_m
+
+    logs: dict[str, list] = {k: [] for k in ("t", "x", "xr", "err", "m", "ae", "at", "lam")}
+    sum_e2 = sum_ev2 = 0.0
+    max_e = 0.0
+    n_settled = 0
+    alt_sum = 0.0
+    n_alt = 0
+    alt_from = cfg.duration_s - min(5.0, cfg.duration_s - cfg.settle_s)
+    nan3 = (math.nan, math.nan, math.nan)
+    for i in range(n_steps):
+        t = i * dt
+        if is_traj:
+            xd, xd1, xd2, xd3 = circle.evaluate(t)
+            ctrl, cmd = tracker_step(
+                tracker_gains, limits, ctrl, dt, state.x, state.v, state.R, xd, xd1, xd2, xd3
+            )
+            x = state.x
+            ex, ey, ez = x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]
+            err2 = ex * ex + ey * ey + ez * ez
+            ev2 = 0.0
+        else:
+            ctrl, cmd, ev = field_step(
+                follower_gains, limits, ctrl, vfield, dt, state.x, state.v, state.R
+            )
+            xd = nan3
+            err2 = 0.0
+            ev2 = ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]
+        dist = (0.0, 0.0, 0.0)
+        for p in pushes:
+            f = p.at(t)
+            if f[0] or f[1] or f[2]:
+                dist = f
+        if t >= cfg.settle_s:
+            n_settled += 1
+            sum_e2 += err2
+            sum_ev2 += ev2
+            e = math.sqrt(err2)
+            if e > max_e:
+                max_e = e
+        if t >= alt_from:
+            alt_sum += target_altitude + state.x[2]
+            n_alt += 1
+        if i % log_every == 0:
+            logs["t"].append(t)
+            logs["x"].append(state.x)
+            logs["xr"].append(xd)
+            logs["err"].append(math.sqrt(err2 if is_traj else ev2))
+            logs["m"].append(ctrl.mass_kg)
+            logs["ae"].append(cmd.accel_estimate)
+            logs["at"].append(plant.acceleration(state, cmd.thrust_N, dist))
+            logs["lam"].append(cmd.thrust_N)
+        state = plant.step(state, cmd.thrust_N, cmd.rates, dt, dist)
+
+    result = FlightResult(
+        config=cfg,
+        metrics={},
+        t=np.array(logs["t"]),
+        x=np.array(logs["x"]),
+        x_ref=np.array(logs["xr"]),
+        error=np.array(logs["err"]),
+        mass=np.array(logs["m"]),
+        accel_est=np.array(logs["ae"]),
+        accel_true=np.array(logs["at"]),
+        thrust=np.array(logs["lam"]),
+        pushes=pushes,
+    )
+    wall = time.perf_counter() - wall0
+    m: dict[str, float] = {
+        "experiment": cfg.experiment,  # type: ignore[dict-item]
+        "plant": cfg.plant,  # type: ignore[dict-item]
+        "adapt": cfg.adapt,  # type: ignore[dict-item]
+        "true_mass_kg": cfg.mass_kg,
+        "initial_mass_estimate_kg": cfg.mass_init_kg,
+        "settle_s": cfg.settle_s,
+        "final_mass_estimate_kg": ctrl.mass_kg,
+        "mass_estimate_error_pct": 100.0 * abs(ctrl.mass_kg - cfg.mass_kg) / cfg.mass_kg,
+        "steady_state_altitude_error_m": abs(alt_sum / max(n_alt, 1)),
+        "sim_time_s": n_steps * dt,
+        "wall_time_s": wall,
+        "real_time_factor": n_steps * dt / wall,
+    }
+    if is_traj:
+        m["rms_position_error_m"] = math.sqrt(sum_e2 / max(n_settled, 1))
+        m["max_position_error_m"] = max_e
+    else:
+        m["rms_velocity_error_mps"] = math.sqrt(sum_ev2 / max(n_settled, 1))
+        # The field fixes no position along the circle: the position error is the distance
+        # to the limit cycle (radial and vertical).
+        settled = result.t >= cfg.settle_s
+        xs = result.x[settled]
+        radial = np.hypot(xs[:, 0], xs[:, 1]) - vfield.radius_m
+        vertical = xs[:, 2] + vfield.height_m
+        dist_cycle = np.hypot(radial, vertical)
+        m["rms_position_error_m"] = float(np.sqrt(np.mean(dist_cycle**2)))
+        m["max_position_error_m"] = float(np.max(dist_cycle))
+    m.update(_push_metrics(result, pushes, threshold=0.01))
+    result.metrics = m
+    return result
+
+
+def _fields(obj) -> dict:
+    return {name: getattr(obj, name) for name in obj.__dataclass_fields__}
+
+
+def _push_metrics(res: FlightResult, pushes: tuple[Push, ...], threshold: float) -> dict:
+    """Peak error after each push and the time from its onset until back under threshold."""
+    out: dict[str, float] = {}
+    peaks, recoveries = [], []
+    for i, p in enumerate(pushes):
+        end = pushes[i + 1].start_s if i + 1 < len(pushes) else p.start_s + 6.0
+        window = (res.t >= p.start_s) & (res.t < min(end, p.start_s + 6.0))
+        if not window.any():
+            continue
+        err = res.error[window]
+        ts = res.t[window]
+        peaks.append(float(err.max()))
+        above = np.nonzero(err > threshold)[0]
+        recoveries.append(float(ts[above[-1]] - p.start_s) if above.size else 0.0)
+    if peaks:
+        out["push_peak_error"] = max(peaks)
+        out["push_recovery_s"] = max(recoveries)
+    return out

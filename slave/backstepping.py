@@ -1,0 +1,104 @@
+"""The parts of the passivity-based adaptive backstepping design shared by every controller.
+
+Given the decoding target `nubar` of eq. (12), eq. (13) turns it into the real inputs:
+
+    R^T nubar = (lambda w2, -lambda w1, lambda' + alpha lambda)
+
+so `w1 = -(R^T nubar)_2 / lambda`, `w2 = (R^T nubar)_1 / lambda` and `lambda` is integrated from
+the third row. The mass estimate follows (11) projected onto `[m_min, m_max]`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from slave.so3 import Mat3, Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerLimits:
+    """Bounds every backstepping controller enforces."""
+
+    mass_bounds_kg: tuple[float, float] = (0.2, 2.0)  # projection interval of mhat, kg
+    thrust_bounds_N: tuple[float, float] = (0.5, 40.0)  # lambda stays inside, N (never 0)
+    g_mps2: float = 9.81  # gravity, m/s^2
+
+    def __post_init__(self) -> None:
+        lo, hi = self.mass_bounds_kg
+        if not 0.0 < lo < hi:
+            raise ValueError(f"mass_bounds must satisfy 0 < lo < hi, got ({lo}, {hi})")
+        tlo, thi = self.thrust_bounds_N
+        if not 0.0 < tlo < thi:
+            raise ValueError(f"thrust_bounds must satisfy 0 < lo < hi, got ({tlo}, {thi})")
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerState:
+    """The integrated states of a backstepping controller."""
+
+    thrust_N: float  # lambda, integrated from the third row of (13), N
+    mass_kg: float  # mhat, the adaptive mass estimate (11), kg
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What a controller sends to the vehicle for the next step, plus what it estimated."""
+
+    thrust_N: float  # lambda to hold over the step, N
+    rates: Vec3  # body angular velocity (w1, w2, w3), rad/s
+    accel_estimate: Vec3  # xhat'' of (15), NED, m/s^2
+    mass_rate: float  # mhat', kg/s
+
+
+def initial_state(mass_init_kg: float, limits: ControllerLimits) -> ControllerState:
+    """Hover: `lambda = mhat g` (SPEC 2.2)."""
+    lo, hi = limits.mass_bounds_kg
+    if not lo <= mass_init_kg <= hi:
+        raise ValueError(f"mass_init {mass_init_kg} kg outside mass_bounds ({lo}, {hi})")
+    return ControllerState(thrust_N=mass_init_kg * limits.g_mps2, mass_kg=mass_init_kg)
+
+
+def project_mass_rate(mhat: float, mhat_dot: float, bounds: tuple[float, float]) -> float:
+    """Projection of (11): no motion out of `[m_min, m_max]` once on its boundary."""
+    if (mhat <= bounds[0] and mhat_dot < 0.0) or (mhat >= bounds[1] and mhat_dot > 0.0):
+        return 0.0
+    return mhat_dot
+
+
+def yaw_hold_rate(R: Mat3, w1: float, w2: float) -> float:
+    """w3 that makes the yaw psi decay as psi' = -psi (roll phi, pitch theta, ZYX angles)."""
+    roll = math.atan2(R[7], R[8])
+    pitch = -math.asin(max(-1.0, min(1.0, R[6])))
+    yaw = math.atan2(R[3], R[0])
+    return (-yaw * math.cos(pitch) - math.sin(roll) * w2) / math.cos(roll)
+
+
+def decode(
+    R: Mat3,
+    nubar: Vec3,
+    state: ControllerState,
+    mhat_dot: float,
+    alpha: float,
+    dt: float,
+    limits: ControllerLimits,
+    yaw_hold: bool,
+    accel_estimate: Vec3,
+) -> tuple[ControllerState, Command]:
+    """Eq. (13): rates for this step from `nubar`, then advance `lambda` and `mhat` by dt."""
+    lam = state.thrust_N
+    # R^T nubar
+    r1 = R[0] * nubar[0] + R[3] * nubar[1] + R[6] * nubar[2]
+    r2 = R[1] * nubar[0] + R[4] * nubar[1] + R[7] * nubar[2]
+    r3 = R[2] * nubar[0] + R[5] * nubar[1] + R[8] * nubar[2]
+    w1 = -r2 / lam
+    w2 = r1 / lam
+    w3 = yaw_hold_rate(R, w1, w2) if yaw_hold else 0.0
+    tlo, thi = limits.thrust_bounds_N
+    lam_next = min(max(lam + dt * (r3 - alpha * lam), tlo), thi)
+    mlo, mhi = limits.mass_bounds_kg
+    mhat_next = min(max(state.mass_kg + dt * mhat_dot, mlo), mhi)
+    command = Command(
+        thrust_N=lam, rates=(w1, w2, w3), accel_estimate=accel_estimate, mass_rate=mhat_dot
+    )
+    return ControllerState(thrust_N=lam_next, mass_kg=mhat_next), command

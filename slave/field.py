@@ -1,0 +1,86 @@
+"""Velocity fields V(x) for velocity-field following (paper Sec. 3.1, SPEC 2.3).
+
+The paper's experiment uses a field whose limit cycle is a horizontal circle (radius 0.9 m at
+1 m height, NED so z = -1). With `s = 1 - (x^2 + y^2) / r^2`:
+
+    V(x) = (-w y + kap x s,  w x + kap y s,  -(z + h))
+
+Inside the circle `s > 0` pushes outward, outside inward, and the rotation `w` circulates; the
+height converges as z' = -(z + h). The Jacobian `J = dV/dx` and its time derivative
+`J' = sum_l dJ/dx_l x'_l` are analytic (the follower's decoding term needs `J' x'`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from slave.so3 import Mat3, Vec3
+
+
+class VelocityField(Protocol):
+    """A smooth desired-velocity field with analytic first derivatives."""
+
+    def velocity(self, x: Vec3) -> Vec3: ...
+
+    def jacobian(self, x: Vec3) -> Mat3: ...
+
+    def jacobian_rate(self, x: Vec3, xdot: Vec3) -> Mat3: ...
+
+
+@dataclass(frozen=True, slots=True)
+class LimitCycleField:
+    """The paper's circular limit-cycle field."""
+
+    radius_m: float = 0.9  # limit-cycle radius r, m
+    height_m: float = 1.0  # limit-cycle altitude h (z = -h in NED), m
+    omega: float = 1.0  # circulation rate w, 1/s
+    kappa: float = 1.0  # radial convergence gain kap, 1/s
+
+    def __post_init__(self) -> None:
+        if not self.radius_m > 0.0:
+            raise ValueError(f"field radius_m must be > 0, got {self.radius_m}")
+
+    def velocity(self, x: Vec3) -> Vec3:
+        """V(x), m/s."""
+        px, py, pz = x
+        kap, w = self.kappa, self.omega
+        s = 1.0 - (px * px + py * py) / (self.radius_m * self.radius_m)
+        return (-w * py + kap * px * s, w * px + kap * py * s, -(pz + self.height_m))
+
+    def jacobian(self, x: Vec3) -> Mat3:
+        """J_ij = dV_i / dx_j, row-major, 1/s."""
+        px, py, _ = x
+        kap, w = self.kappa, self.omega
+        r2 = self.radius_m * self.radius_m
+        s = 1.0 - (px * px + py * py) / r2
+        cxy = 2.0 * kap * px * py / r2
+        return (
+            kap * s - 2.0 * kap * px * px / r2,
+            -w - cxy,
+            0.0,
+            w - cxy,
+            kap * s - 2.0 * kap * py * py / r2,
+            0.0,
+            0.0,
+            0.0,
+            -1.0,
+        )
+
+    def jacobian_rate(self, x: Vec3, xdot: Vec3) -> Mat3:
+        """dJ/dt along x' (row-major, 1/s^2)."""
+        px, py, _ = x
+        u, v, _ = xdot
+        c = -2.0 * self.kappa / (self.radius_m * self.radius_m)
+        off = c * (u * py + px * v)
+        return (
+            c * (3.0 * px * u + py * v),
+            off,
+            0.0,
+            off,
+            c * (px * u + 3.0 * py * v),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )

@@ -1,0 +1,262 @@
+"""Simulated quadrotors (SPEC 2.1): the paper's "mixed" model and a dynamic variant.
+
+Mixed quadrotor (eqs. 1-2), NED, `e3 = (0, 0, 1)` down:
+
+    m x'' = -lambda R e3 + m g e3 + delta,     R' = R S(w)
+
+with the thrust `lambda` (N) and the body rates `w` (rad/s) as inputs. `MixedPlant.step` is the
+exact zero-order-hold solution over one step: `R` advances by the exponential map and the
+translation integrates the rotating thrust direction in closed form, so the plant adds no
+integration error of its own and `R` stays on SO(3) to rounding.
+
+The dynamic plant replaces the ideal inputs by what a real airframe does with them: a
+body-rate inner loop acting through rigid-body rotational dynamics, first-order motor lag on
+thrust and torque, and optional linear drag. It shows that the tracker still holds when its
+inputs are not tracked instantly (the paper's Sec. 2 claim).
+
+Both plants rest on the ground plane z = 0 (below ground is z > 0): a vehicle that reaches it
+stops there, loses its downward and horizontal velocity (it does not slide) and takes off again
+as soon as the thrust lifts it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+from slave.so3 import IDENTITY, Mat3, Vec3, expm_so3, matmul, rotate
+
+G_MPS2 = 9.81  # standard gravity used throughout, m/s^2
+
+
+@dataclass(frozen=True, slots=True)
+class QuadState:
+    """State of a simulated quadrotor, NED world frame, FRD body frame."""
+
+    x: Vec3  # position, m
+    v: Vec3  # velocity, m/s
+    R: Mat3  # R_world_body, row-major
+    w: Vec3 = (0.0, 0.0, 0.0)  # body angular velocity (dynamic plant), rad/s
+    thrust_N: float = 0.0  # thrust the motors produce now (dynamic plant), N
+    torque_Nm: Vec3 = (0.0, 0.0, 0.0)  # body torque the motors produce now (dynamic plant), N m
+
+    @property
+    def on_ground(self) -> bool:
+        """True when resting on the ground plane."""
+        return self.x[2] >= 0.0
+
+
+def hover_state(x: Vec3 = (0.0, 0.0, -1.0), mass_kg: float = 0.8) -> QuadState:
+    """At rest, level, at x, with the motors producing the hover thrust."""
+    return QuadState(x=x, v=(0.0, 0.0, 0.0), R=IDENTITY, thrust_N=mass_kg * G_MPS2)
+
+
+class Plant(Protocol):
+    """A quadrotor simulation: one step with inputs held over dt."""
+
+    mass_kg: float
+
+    def step(
+        self,
+        state: QuadState,
+        thrust_N: float,
+        rates: Vec3,
+        dt: float,
+        disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+    ) -> QuadState: ...
+
+    def acceleration(
+        self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
+    ) -> Vec3: ...
+
+
+def _ground(x: Vec3, v: Vec3) -> tuple[Vec3, Vec3]:
+    if x[2] < 0.0:
+        return x, v
+    # On or below the ground: rest on it. Only an upward (negative z) velocity survives.
+    return (x[0], x[1], 0.0), (0.0, 0.0, min(v[2], 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class MixedPlant:
+    """The mixed quadrotor (eqs. 1-2), integrated exactly under zero-order hold."""
+
+    mass_kg: float = 0.8  # true mass, kg
+    g_mps2: float = G_MPS2  # gravity, m/s^2
+    ground: bool = True  # the plane z = 0 is solid
+
+    def __post_init__(self) -> None:
+        if not self.mass_kg > 0.0:
+            raise ValueError(f"plant mass_kg must be > 0, got {self.mass_kg}")
+
+    def acceleration(
+        self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
+    ) -> Vec3:
+        """x'' of eq. (1) for the thrust held now (free flight)."""
+        R, m = state.R, self.mass_kg
+        return (
+            (-thrust_N * R[2] + disturbance_N[0]) / m,
+            (-thrust_N * R[5] + disturbance_N[1]) / m,
+            (-thrust_N * R[8] + disturbance_N[2]) / m + self.g_mps2,
+        )
+
+    def step(
+        self,
+        state: QuadState,
+        thrust_N: float,
+        rates: Vec3,
+        dt: float,
+        disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+    ) -> QuadState:
+        """Exact solution of (1)-(2) over dt with thrust, rates and disturbance held."""
+        w1, w2, w3 = rates
+        h = dt
+        n2 = w1 * w1 + w2 * w2 + w3 * w3
+        th2 = n2 * h * h
+        # Single and double integrals of exp(S(w) t) e3 over the step, as coefficients of
+        # e3, S(w) e3 = (w2, -w1, 0) and S(w)^2 e3 = (w1 w3, w2 w3, -(w1^2 + w2^2)).
+        if th2 < 1e-4:
+            a1 = h * h * (0.5 - th2 / 24.0)
+            b1 = h * h * h * (1.0 / 6.0 - th2 / 120.0)
+            a2 = b1
+            b2 = h**4 * (1.0 / 24.0 - th2 / 720.0)
+        else:
+            n = math.sqrt(n2)
+            s, c = math.sin(n * h), math.cos(n * h)
+            a1 = (1.0 - c) / n2
+            b1 = (h - s / n) / n2
+            a2 = b1
+            b2 = (0.5 * h * h - a1) / n2
+        s1 = (w2, -w1, 0.0)
+        s2 = (w1 * w3, w2 * w3, -(w1 * w1 + w2 * w2))
+        i1 = (a1 * s1[0] + b1 * s2[0], a1 * s1[1] + b1 * s2[1], h + a1 * s1[2] + b1 * s2[2])
+        i2 = (
+            a2 * s1[0] + b2 * s2[0],
+            a2 * s1[1] + b2 * s2[1],
+            0.5 * h * h + a2 * s1[2] + b2 * s2[2],
+        )
+        R = state.R
+        d1 = rotate(R, i1)
+        d2 = rotate(R, i2)
+        m = self.mass_kg
+        c = thrust_N / m
+        ax = disturbance_N[0] / m
+        ay = disturbance_N[1] / m
+        az = disturbance_N[2] / m + self.g_mps2
+        x0, v0 = state.x, state.v
+        v = (v0[0] - c * d1[0] + ax * h, v0[1] - c * d1[1] + ay * h, v0[2] - c * d1[2] + az * h)
+        hh = 0.5 * h * h
+        x = (
+            x0[0] + v0[0] * h - c * d2[0] + ax * hh,
+            x0[1] + v0[1] * h - c * d2[1] + ay * hh,
+            x0[2] + v0[2] * h - c * d2[2] + az * hh,
+        )
+        if self.ground:
+            x, v = _ground(x, v)
+        R_next = matmul(R, expm_so3(w1 * h, w2 * h, w3 * h))
+        return QuadState(x=x, v=v, R=R_next, w=rates, thrust_N=thrust_N)
+
+
+@dataclass(frozen=True, slots=True)
+class DynamicPlant:
+    """Rigid body with a body-rate inner loop, first-order motor lag and linear drag.
+
+        J w' = tau - w x J w,   tau_cmd = J k_rate (w_cmd - w) + w x J w
+        T_motor' = (T_cmd - T_motor) / tau_motor   (thrust and torque alike)
+        m x'' = -T R e3 + m g e3 - c_drag x' + delta,   R' = R S(w)
+
+    integrated with `substeps` semi-implicit sub-steps per call (R by the exponential map).
+    """
+
+    mass_kg: float = 0.8  # true mass, kg
+    inertia_kgm2: Vec3 = (0.008, 0.008, 0.015)  # principal moments of inertia, kg m^2
+    rate_gain: float = 40.0  # body-rate loop bandwidth k_rate, 1/s
+    motor_tau_s: float = 0.015  # motor (thrust and torque) time constant, s
+    drag_Nspm: float = 0.0  # linear drag coefficient c_drag, N s/m
+    max_thrust_N: float = 40.0  # motor saturation, N
+    substeps: int = 4  # integration sub-steps per step
+    g_mps2: float = G_MPS2  # gravity, m/s^2
+    ground: bool = True  # the plane z = 0 is solid
+
+    def __post_init__(self) -> None:
+        checks = {
+            "mass_kg": self.mass_kg > 0.0,
+            "inertia_kgm2": all(j > 0.0 for j in self.inertia_kgm2),
+            "rate_gain": self.rate_gain > 0.0,
+            "motor_tau_s": self.motor_tau_s > 0.0,
+            "drag_Nspm": self.drag_Nspm >= 0.0,
+            "max_thrust_N": self.max_thrust_N > 0.0,
+            "substeps": self.substeps >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"dynamic plant {name} out of range: {getattr(self, name)}")
+
+    def acceleration(
+        self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
+    ) -> Vec3:
+        """x'' for the thrust the motors produce now (the command only acts through the lag)."""
+        R, m, T, c = state.R, self.mass_kg, state.thrust_N, self.drag_Nspm
+        v = state.v
+        return (
+            (-T * R[2] - c * v[0] + disturbance_N[0]) / m,
+            (-T * R[5] - c * v[1] + disturbance_N[1]) / m,
+            (-T * R[8] - c * v[2] + disturbance_N[2]) / m + self.g_mps2,
+        )
+
+    def step(
+        self,
+        state: QuadState,
+        thrust_N: float,
+        rates: Vec3,
+        dt: float,
+        disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+    ) -> QuadState:
+        n = self.substeps
+        h = dt / n
+        lag = 1.0 - math.exp(-h / self.motor_tau_s)
+        T_cmd = min(max(thrust_N, 0.0), self.max_thrust_N)
+        Jx, Jy, Jz = self.inertia_kgm2
+        k = self.rate_gain
+        m, c, g = self.mass_kg, self.drag_Nspm, self.g_mps2
+        x, v, R, w = state.x, state.v, state.R, state.w
+        T, tq = state.thrust_N, state.torque_Nm
+        for _ in range(n):
+            wx, wy, wz = w
+            # Gyroscopic term w x J w, cancelled by the inner loop's feed-forward.
+            gx = wy * Jz * wz - wz * Jy * wy
+            gy = wz * Jx * wx - wx * Jz * wz
+            gz = wx * Jy * wy - wy * Jx * wx
+            tq_cmd = (
+                Jx * k * (rates[0] - wx) + gx,
+                Jy * k * (rates[1] - wy) + gy,
+                Jz * k * (rates[2] - wz) + gz,
+            )
+            T += (T_cmd - T) * lag
+            tq = (
+                tq[0] + (tq_cmd[0] - tq[0]) * lag,
+                tq[1] + (tq_cmd[1] - tq[1]) * lag,
+                tq[2] + (tq_cmd[2] - tq[2]) * lag,
+            )
+            w = (wx + h * (tq[0] - gx) / Jx, wy + h * (tq[1] - gy) / Jy, wz + h * (tq[2] - gz) / Jz)
+            a = (
+                (-T * R[2] - c * v[0] + disturbance_N[0]) / m,
+                (-T * R[5] - c * v[1] + disturbance_N[1]) / m,
+                (-T * R[8] - c * v[2] + disturbance_N[2]) / m + g,
+            )
+            v = (v[0] + h * a[0], v[1] + h * a[1], v[2] + h * a[2])
+            x = (x[0] + h * v[0], x[1] + h * v[1], x[2] + h * v[2])
+            if self.ground:
+                x, v = _ground(x, v)
+            R = matmul(R, expm_so3(w[0] * h, w[1] * h, w[2] * h))
+        return replace(state, x=x, v=v, R=R, w=w, thrust_N=T, torque_Nm=tq)
+
+
+def make_plant(kind: str, mass_kg: float, drag_Nspm: float = 0.0) -> MixedPlant | DynamicPlant:
+    """The plant named on the command line: `mixed` or `dynamic`."""
+    if kind == "mixed":
+        return MixedPlant(mass_kg=mass_kg)
+    if kind == "dynamic":
+        return DynamicPlant(mass_kg=mass_kg, drag_Nspm=drag_Nspm)
+    raise ValueError(f"unknown plant {kind!r}: expected 'mixed' or 'dynamic'")

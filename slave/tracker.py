@@ -1,0 +1,168 @@
+"""Adaptive backstepping trajectory tracking (paper Sec. 3.2, SPEC 2.2).
+
+With `e = x - x_d`, `y1 = e' + eps e`:
+
+    nu     = mhat x_d'' - b e' - k e                                            (18)
+    -lambda R e3 = -mhat g e3 + nu + nu_e                                       (18, (6))
+    mhat'  = gamma2 y1^T (g e3 - x_d'')   projected onto [m_min, m_max]         (11)
+    xhat'' = -(lambda / mhat) R e3 + g e3                                       (15)
+    nubar  = -mhat x_d''' + b (xhat'' - x_d'') + k e' + mhat' (g e3 - x_d'')
+             - alpha (mhat x_d'' - b e' - k e - mhat g e3) + gamma1 y1          (19-20)
+
+decoded into `(lambda, w)` by (13) (`slave.backstepping.decode`). `nu_e` is never integrated: it
+is `-lambda R e3 + mhat g e3 - nu` at every instant, and (10) holds through (13).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slave.backstepping import (
+    Command,
+    ControllerLimits,
+    ControllerState,
+    decode,
+    initial_state,
+    project_mass_rate,
+)
+from slave.so3 import Mat3, Vec3, as_mat3, as_vec3
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerGains:
+    """Gains of (18)-(20); defaults are SPEC section 5's, verified in simulation."""
+
+    b: float = 3.2  # damping on e', N s/m
+    k: float = 6.0  # stiffness on e, N/m
+    alpha: float = 6.0  # backstepping gain of (10), 1/s
+    gamma1: float = 10.0  # backstepping coupling gain of (10)
+    gamma2: float = 0.05  # adaptation gain of (11)
+    eps: float = 1.0  # cross term of y1 = e' + eps e, 1/s; needs 0 < eps < b / m_max
+    adapt: bool = True  # integrate mhat by (11); off: mhat stays at its initial value
+    yaw_hold: bool = True  # w3 holds the heading at 0; off: w3 = 0
+
+    def __post_init__(self) -> None:
+        for name in ("b", "k", "alpha", "gamma1", "gamma2", "eps"):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise ValueError(f"tracker gain {name} must be > 0, got {value}")
+
+
+def tracker_step(
+    gains: TrackerGains,
+    limits: ControllerLimits,
+    state: ControllerState,
+    dt: float,
+    x: Vec3,
+    v: Vec3,
+    R: Mat3,
+    xd: Vec3,
+    xd1: Vec3,
+    xd2: Vec3,
+    xd3: Vec3,
+) -> tuple[ControllerState, Command]:
+    """One control period: the command for [t, t + dt) and the controller state at t + dt."""
+    b, k, alpha, g1, eps = gains.b, gains.k, gains.alpha, gains.gamma1, gains.eps
+    g = limits.g_mps2
+    lam, mhat = state.thrust_N, state.mass_kg
+
+    ex, ey, ez = x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]
+    dx, dy, dz = v[0] - xd1[0], v[1] - xd1[1], v[2] - xd1[2]
+    y1x, y1y, y1z = dx + eps * ex, dy + eps * ey, dz + eps * ez
+    # g e3 - x_d''
+    gx, gy, gz = -xd2[0], -xd2[1], g - xd2[2]
+
+    if gains.adapt:
+        mdot = gains.gamma2 * (y1x * gx + y1y * gy + y1z * gz)
+        mdot = project_mass_rate(mhat, mdot, limits.mass_bounds_kg)
+    else:
+        mdot = 0.0
+
+    c = lam / mhat
+    ax, ay, az = -c * R[2], -c * R[5], -c * R[8] + g  # xhat'' (15)
+
+    nux = mhat * xd2[0] - b * dx - k * ex
+    nuy = mhat * xd2[1] - b * dy - k * ey
+    nuz = mhat * xd2[2] - b * dz - k * ez
+    nubar = (
+        -mhat * xd3[0] + b * (ax - xd2[0]) + k * dx + mdot * gx - alpha * nux + g1 * y1x,
+        -mhat * xd3[1] + b * (ay - xd2[1]) + k * dy + mdot * gy - alpha * nuy + g1 * y1y,
+        -mhat * xd3[2]
+        + b * (az - xd2[2])
+        + k * dz
+        + mdot * gz
+        - alpha * (nuz - mhat * g)
+        + g1 * y1z,
+    )
+    return decode(
+        R, nubar, state, mdot, alpha, dt, limits, gains.yaw_hold, accel_estimate=(ax, ay, az)
+    )
+
+
+@dataclass
+class BacksteppingTracker:
+    """Stateful front of `tracker_step` for numpy users (NED, FRD, SI).
+
+    trk = BacksteppingTracker(mass_init=0.55)
+    thrust_N, body_rates = trk.update(dt, x, v, R, xd, xd1, xd2, xd3)
+    trk.mass_estimate
+    """
+
+    mass_init: float = 0.55  # initial mass estimate, kg
+    mass_bounds: tuple[float, float] = (0.2, 2.0)  # projection interval of mhat, kg
+    gains: TrackerGains = field(default_factory=TrackerGains)  # gains of (18)-(20)
+    thrust_bounds: tuple[float, float] = (0.5, 40.0)  # lambda's clamp, N
+    limits: ControllerLimits = field(init=False)
+    state: ControllerState = field(init=False)
+    last: Command | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        self.limits = ControllerLimits(
+            mass_bounds_kg=tuple(self.mass_bounds), thrust_bounds_N=tuple(self.thrust_bounds)
+        )
+        if not self.gains.eps < self.gains.b / self.limits.mass_bounds_kg[1]:
+            raise ValueError(
+                f"tracker gain eps={self.gains.eps} must be < b / m_max = "
+                f"{self.gains.b / self.limits.mass_bounds_kg[1]:.3g} (Sec. 3.2)"
+            )
+        self.state = initial_state(self.mass_init, self.limits)
+
+    @property
+    def mass_estimate(self) -> float:
+        """mhat, kg."""
+        return self.state.mass_kg
+
+    @property
+    def thrust(self) -> float:
+        """lambda the tracker will command next, N."""
+        return self.state.thrust_N
+
+    def update(
+        self,
+        dt: float,
+        x: Sequence[float] | np.ndarray,
+        v: Sequence[float] | np.ndarray,
+        R: Sequence[float] | np.ndarray,
+        xd: Sequence[float] | np.ndarray,
+        xd1: Sequence[float] | np.ndarray,
+        xd2: Sequence[float] | np.ndarray,
+        xd3: Sequence[float] | np.ndarray,
+    ) -> tuple[float, np.ndarray]:
+        """Thrust (N) and body rates (3,) rad/s to hold over the next dt seconds."""
+        self.state, self.last = tracker_step(
+            self.gains,
+            self.limits,
+            self.state,
+            dt,
+            as_vec3(x),
+            as_vec3(v),
+            as_mat3(R),
+            as_vec3(xd),
+            as_vec3(xd1),
+            as_vec3(xd2),
+            as_vec3(xd3),
+        )
+        return self.last.thrust_N, np.array(self.last.rates)

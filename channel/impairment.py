@@ -1,0 +1,466 @@
+"""Seeded, composable network impairment: delay, loss, duplication, reordering (SPEC 3-4).
+
+An `Impairment` composes one `DelayModel` and one `LossModel` with a single seeded
+`random.Random`, and turns a send time into the times at which copies of the sample arrive:
+
+    deliveries(t) = ()                       lost
+                  = (t + d1,)                delivered once, d1 ~ delay model
+                  = (t + d1, t + d2) sorted  duplicated (probability p_dup), own delay d2
+
+Independent delays reorder samples naturally, as UDP does; `in_order=True` turns the path into
+a FIFO pipe instead (no copy is delivered before one sent earlier, at the cost of delays
+inflated by queueing behind slow predecessors). `ImpairedLink` is the virtual-time queue built
+on it, for the co-simulation; the real-time relay calls `deliveries` with its clock.
+
+Everything is pure: no clock is read, times are arguments. The random draws are per sample
+with `random.Random` (a few hundred ns each, much cheaper than a numpy call per sample), and
+the same seed gives identical results to the last bit. Models that carry state (the trace
+position, the Gilbert-Elliott channel state) belong to the one `Impairment` they were given to.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+import re
+from collections.abc import Sequence
+from functools import lru_cache
+from pathlib import Path
+from statistics import NormalDist
+from typing import Generic, Protocol, TypeVar
+
+T = TypeVar("T")
+
+_STANDARD_NORMAL = NormalDist()
+
+
+class DelayModel(Protocol):
+    """One-way delay of one copy of a sample."""
+
+    def sample_s(self, rng: random.Random) -> float:
+        """Draw one delay (s, >= 0) using `rng` (the only source of randomness allowed)."""
+        ...
+
+
+class LossModel(Protocol):
+    """Whether one sample is lost."""
+
+    def lost(self, rng: random.Random) -> bool:
+        """Decide for the next sample, in send order, using `rng`."""
+        ...
+
+
+def _check_delay(name: str, value_s: float) -> None:
+    if not (math.isfinite(value_s) and value_s >= 0.0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value_s!r}")
+
+
+def _check_probability(name: str, p: float) -> None:
+    if not (0.0 <= p <= 1.0):
+        raise ValueError(f"{name} must be in [0, 1], got {p!r}")
+
+
+class ConstantDelay:
+    """d = delay_s, always."""
+
+    __slots__ = ("delay_s",)
+
+    def __init__(self, delay_s: float) -> None:
+        _check_delay("delay_s", delay_s)
+        self.delay_s = delay_s
+
+    def sample_s(self, rng: random.Random) -> float:
+        """Return the constant delay; draws nothing from `rng`."""
+        return self.delay_s
+
+
+class UniformDelay:
+    """d ~ U[lo_s, hi_s]."""
+
+    __slots__ = ("lo_s", "hi_s", "_width_s")
+
+    def __init__(self, lo_s: float, hi_s: float) -> None:
+        _check_delay("lo_s", lo_s)
+        _check_delay("hi_s", hi_s)
+        if hi_s < lo_s:
+            raise ValueError(f"hi_s ({hi_s}) must be >= lo_s ({lo_s})")
+        self.lo_s = lo_s
+        self.hi_s = hi_s
+        self._width_s = hi_s - lo_s
+
+    def sample_s(self, rng: random.Random) -> float:
+        """One draw: lo + (hi - lo) u, u ~ U[0, 1)."""
+        return self.lo_s + self._width_s * rng.random()
+
+
+@lru_cache(maxsize=256)
+def solve_truncated_normal(
+    mean_s: float, std_s: float, lo_s: float, hi_s: float
+) -> tuple[float, float]:
+    """(mu, sigma) of the normal whose truncation to [lo, hi] has the given mean and std.
+
+    Truncation pulls the mean towards the middle and shrinks the spread, so asking a normal
+    for the measured mean and std directly would under-shoot the std (by 0.3 ms for the
+    paper's 35 ms profile, 2.1 ms for the 500 ms one). Solves E[X] = mean, Std[X] = std for
+    X ~ N(mu, sigma^2) | [lo, hi] with scipy's truncnorm moments, in units where
+    [lo, hi] = [0, 1]. Raises ValueError when no truncated normal has these moments (std
+    too large for the range: a truncated normal is at most as spread as the uniform; or
+    mean too close to a bound for that std).
+    """
+    # Imported here, not at module top: only construction needs scipy, and importing
+    # scipy.stats and scipy.optimize takes about 0.7 s, which every importer would pay.
+    from scipy.optimize import root
+    from scipy.stats import truncnorm
+
+    width = hi_s - lo_s
+    m = (mean_s - lo_s) / width
+    s = std_s / width
+
+    def residual(z: Sequence[float]) -> list[float]:
+        mu, log_sigma = z[0], z[1]
+        sigma = math.exp(log_sigma)
+        mean, var = truncnorm.stats(-mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv")
+        return [float(mean) - m, math.sqrt(float(var)) - s]
+
+    # The second start helps when std is close to the uniform's (sigma much larger than s).
+    for start in ([m, math.log(s)], [m, math.log(s) + 2.0]):
+        sol = root(residual, start, method="hybr", options={"xtol": 1e-13})
+        if max(abs(r) for r in residual(sol.x)) < 1e-9:
+            mu, sigma = float(sol.x[0]), math.exp(float(sol.x[1]))
+            return lo_s + width * mu, width * sigma
+    raise ValueError(
+        f"no truncated normal on [{lo_s}, {hi_s}] has mean {mean_s} and std {std_s} "
+        f"(std must be below about {width / math.sqrt(12.0):.6g} and mean farther from the bounds)"
+    )
+
+
+class TruncatedNormalDelay:
+    """d ~ N(mu, sigma^2) restricted to [lo_s, hi_s], with the REALISED mean and std requested.
+
+    (mu, sigma) are solved at construction (`solve_truncated_normal`). Sampling is by inverse
+    CDF, one uniform draw per sample: d = mu + sigma Phi^-1(Phi(a) + u (Phi(b) - Phi(a))).
+    std_s == 0 or lo_s == hi_s degenerate to the constant mean.
+    """
+
+    __slots__ = ("mean_s", "std_s", "lo_s", "hi_s", "mu_s", "sigma_s", "_sign", "_pa", "_dp")
+
+    def __init__(self, mean_s: float, std_s: float, lo_s: float, hi_s: float) -> None:
+        for name, value in (("mean_s", mean_s), ("lo_s", lo_s), ("hi_s", hi_s)):
+            _check_delay(name, value)
+        if not (math.isfinite(std_s) and std_s >= 0.0):
+            raise ValueError(f"std_s must be finite and >= 0, got {std_s!r}")
+        if not (lo_s <= mean_s <= hi_s):
+            raise ValueError(f"mean_s ({mean_s}) must lie in [lo_s, hi_s] = [{lo_s}, {hi_s}]")
+        self.mean_s = mean_s
+        self.std_s = std_s
+        self.lo_s = lo_s
+        self.hi_s = hi_s
+        if std_s == 0.0 or hi_s == lo_s:
+            if std_s != 0.0:
+                raise ValueError(f"std_s must be 0 when lo_s == hi_s, got {std_s}")
+            self.mu_s, self.sigma_s = mean_s, 0.0
+            self._sign, self._pa, self._dp = 1.0, 0.0, 0.0
+            return
+        if not (lo_s < mean_s < hi_s):
+            raise ValueError(f"mean_s ({mean_s}) must lie strictly inside ({lo_s}, {hi_s})")
+        self.mu_s, self.sigma_s = solve_truncated_normal(mean_s, std_s, lo_s, hi_s)
+        a = (lo_s - self.mu_s) / self.sigma_s
+        b = (hi_s - self.mu_s) / self.sigma_s
+        # Work in the tail where Phi is small (accurate): reflect when the interval lies
+        # right of mu, so that Phi(a) is never a number close to 1.
+        self._sign = 1.0
+        if a > 0.0:
+            self._sign, a, b = -1.0, -b, -a
+        self._pa = _STANDARD_NORMAL.cdf(a)
+        self._dp = _STANDARD_NORMAL.cdf(b) - self._pa
+        if not self._dp > 0.0:
+            raise ValueError(f"truncation of N({self.mu_s}, {self.sigma_s}^2) has no mass")
+
+    def sample_s(self, rng: random.Random) -> float:
+        """One draw by inverse CDF, clamped to [lo, hi] against rounding."""
+        if self.sigma_s == 0.0:
+            return self.mu_s
+        u = self._pa + self._dp * rng.random()
+        if u <= 0.0:
+            return self.lo_s if self._sign > 0.0 else self.hi_s
+        d = self.mu_s + self._sign * self.sigma_s * _STANDARD_NORMAL.inv_cdf(u)
+        return min(max(d, self.lo_s), self.hi_s)
+
+
+class TraceDelay:
+    """Replay recorded delays cyclically, in order, from the first; draws nothing from `rng`."""
+
+    __slots__ = ("delays_s", "_next")
+
+    def __init__(self, delays_s: Sequence[float]) -> None:
+        if len(delays_s) == 0:
+            raise ValueError("a delay trace needs at least one delay")
+        for i, d in enumerate(delays_s):
+            _check_delay(f"delays_s[{i}]", d)
+        self.delays_s = tuple(float(d) for d in delays_s)
+        self._next = 0
+
+    @classmethod
+    def from_file(cls, path: str | Path, column: int = 0) -> TraceDelay:
+        """Load delays in milliseconds from a text or CSV file (see `read_trace_ms`)."""
+        return cls([d * 1e-3 for d in read_trace_ms(path, column)])
+
+    def sample_s(self, rng: random.Random) -> float:
+        """Next delay of the trace, wrapping around at its end."""
+        d = self.delays_s[self._next]
+        self._next = (self._next + 1) % len(self.delays_s)
+        return d
+
+
+_FIELD_SPLIT = re.compile(r"[,;\s]+")
+
+
+def read_trace_ms(path: str | Path, column: int = 0) -> tuple[float, ...]:
+    """Delays in milliseconds from a text/CSV file: one record per line, fields split by
+    commas, semicolons or whitespace, `column` (0-based) taken; blank lines and `#` comments
+    are ignored, and so is a first record that is not numeric (a CSV header). Errors name
+    the file and the line.
+    """
+    path = Path(path)
+    values: list[float] = []
+    header_allowed = True
+    for lineno, raw in enumerate(path.read_text().splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        fields = [f for f in _FIELD_SPLIT.split(line) if f]
+        if column >= len(fields):
+            raise ValueError(f"{path.name}:{lineno}: no column {column} in {raw.strip()!r}")
+        try:
+            value = float(fields[column])
+        except ValueError:
+            if header_allowed:
+                header_allowed = False
+                continue
+            raise ValueError(
+                f"{path.name}:{lineno}: not a delay in ms: {fields[column]!r}"
+            ) from None
+        header_allowed = False
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{path.name}:{lineno}: delay must be finite and >= 0 ms, got {value}")
+        values.append(value)
+    if not values:
+        raise ValueError(f"{path.name}: no delays found")
+    return tuple(values)
+
+
+class NoLoss:
+    """Nothing is lost; draws nothing from `rng`."""
+
+    __slots__ = ()
+
+    def lost(self, rng: random.Random) -> bool:
+        """Always False."""
+        return False
+
+
+class BernoulliLoss:
+    """Each sample lost independently with probability `p`."""
+
+    __slots__ = ("p",)
+
+    def __init__(self, p: float) -> None:
+        _check_probability("p", p)
+        self.p = p
+
+    def lost(self, rng: random.Random) -> bool:
+        """One draw: lost iff u < p."""
+        return rng.random() < self.p
+
+
+class GilbertElliottLoss:
+    """Two-state Markov (Gilbert-Elliott) bursty loss.
+
+    Per sample, in send order: lost with probability `loss_in_good` or `loss_in_bad`
+    according to the current state, then the state moves good -> bad with `p_good_to_bad`,
+    bad -> good with `p_bad_to_good`. The first state is drawn from the stationary law
+    pi_bad = p_gb / (p_gb + p_bg), so the loss process is stationary from the first sample:
+    mean loss = (1 - pi_bad) loss_in_good + pi_bad loss_in_bad.
+    """
+
+    __slots__ = ("p_good_to_bad", "p_bad_to_good", "loss_in_good", "loss_in_bad", "_bad")
+
+    def __init__(
+        self,
+        p_good_to_bad: float,
+        p_bad_to_good: float,
+        loss_in_good: float = 0.0,
+        loss_in_bad: float = 1.0,
+    ) -> None:
+        _check_probability("p_good_to_bad", p_good_to_bad)
+        _check_probability("p_bad_to_good", p_bad_to_good)
+        _check_probability("loss_in_good", loss_in_good)
+        _check_probability("loss_in_bad", loss_in_bad)
+        if p_good_to_bad + p_bad_to_good == 0.0:
+            raise ValueError("p_good_to_bad + p_bad_to_good must be > 0 (a state must be left)")
+        self.p_good_to_bad = p_good_to_bad
+        self.p_bad_to_good = p_bad_to_good
+        self.loss_in_good = loss_in_good
+        self.loss_in_bad = loss_in_bad
+        self._bad: bool | None = None  # None until the first sample draws the initial state
+
+    @classmethod
+    def from_rate_and_burst(
+        cls, mean_loss_rate: float, mean_burst_length: float
+    ) -> GilbertElliottLoss:
+        """Simple Gilbert model (no loss in good, all lost in bad) with the given stationary
+        loss rate r and mean run length L of consecutive losses (in samples):
+        p_bg = 1 / L, p_gb = r p_bg / (1 - r). Needs 0 <= r < 1 and L >= max(1, r / (1 - r)),
+        because a good spell lasts at least one sample.
+        """
+        if not (0.0 <= mean_loss_rate < 1.0):
+            raise ValueError(f"mean_loss_rate must be in [0, 1), got {mean_loss_rate!r}")
+        if not (math.isfinite(mean_burst_length) and mean_burst_length >= 1.0):
+            raise ValueError(f"mean_burst_length must be >= 1 sample, got {mean_burst_length!r}")
+        p_bg = 1.0 / mean_burst_length
+        p_gb = mean_loss_rate * p_bg / (1.0 - mean_loss_rate)
+        if p_gb > 1.0:
+            minimum = mean_loss_rate / (1.0 - mean_loss_rate)
+            raise ValueError(
+                f"mean_burst_length must be >= {minimum:.6g} samples for a loss rate of "
+                f"{mean_loss_rate} (got {mean_burst_length})"
+            )
+        return cls(p_gb, p_bg, 0.0, 1.0)
+
+    @property
+    def pi_bad(self) -> float:
+        """Stationary probability of the bad state."""
+        return self.p_good_to_bad / (self.p_good_to_bad + self.p_bad_to_good)
+
+    @property
+    def mean_loss_rate(self) -> float:
+        """Stationary loss probability."""
+        pi_bad = self.pi_bad
+        return (1.0 - pi_bad) * self.loss_in_good + pi_bad * self.loss_in_bad
+
+    def lost(self, rng: random.Random) -> bool:
+        """Loss draw in the current state, then one state transition (two draws)."""
+        bad = self._bad
+        if bad is None:
+            bad = rng.random() < self.pi_bad
+        lost = rng.random() < (self.loss_in_bad if bad else self.loss_in_good)
+        if bad:
+            self._bad = not rng.random() < self.p_bad_to_good
+        else:
+            self._bad = rng.random() < self.p_good_to_bad
+        return lost
+
+
+class Impairment:
+    """Delay, loss, duplication and (optionally forbidden) reordering, from one seeded RNG.
+
+    `deliveries(t)` must be called once per sample, in send order; the draw sequence (loss,
+    delay, duplicate?, second delay) is fixed so that a seed reproduces a run exactly.
+    """
+
+    __slots__ = (
+        "delay",
+        "loss",
+        "seed",
+        "duplicate_probability",
+        "in_order",
+        "_rng",
+        "_floor_s",
+    )
+
+    def __init__(
+        self,
+        delay: DelayModel,
+        loss: LossModel,
+        seed: int,
+        duplicate_probability: float = 0.0,
+        in_order: bool = False,
+    ) -> None:
+        _check_probability("duplicate_probability", duplicate_probability)
+        self.delay = delay
+        self.loss = loss
+        self.seed = seed
+        self.duplicate_probability = duplicate_probability
+        self.in_order = in_order
+        self._rng = random.Random(seed)
+        self._floor_s = -math.inf  # latest delivery scheduled so far (FIFO mode only)
+
+    def deliveries(self, send_time_s: float) -> tuple[float, ...]:
+        """Delivery times of the copies of a sample sent at `send_time_s` (s), ascending.
+
+        () when lost, one time normally, two when duplicated. With `in_order`, each time is
+        at least every delivery time returned before (FIFO: queueing, never overtaking).
+        """
+        rng = self._rng
+        if self.loss.lost(rng):
+            return ()
+        t1 = send_time_s + self.delay.sample_s(rng)
+        if self.duplicate_probability > 0.0 and rng.random() < self.duplicate_probability:
+            t2 = send_time_s + self.delay.sample_s(rng)
+            if t2 < t1:
+                t1, t2 = t2, t1
+            if self.in_order:
+                t1 = max(t1, self._floor_s)
+                t2 = max(t2, t1)
+                self._floor_s = t2
+            return (t1, t2)
+        if self.in_order:
+            t1 = max(t1, self._floor_s)
+            self._floor_s = t1
+        return (t1,)
+
+
+class ImpairedLink(Generic[T]):
+    """A one-way virtual-time channel: samples go in at send time and come out when due.
+
+    A heap of (delivery time, arrival order, item): items due at the same instant come out in
+    the order they were scheduled, so runs are deterministic and FIFO mode stays FIFO.
+    """
+
+    __slots__ = ("impairment", "sent", "dropped", "duplicated", "delivered", "_heap", "_order")
+
+    def __init__(self, impairment: Impairment) -> None:
+        self.impairment = impairment
+        self.sent = 0  # samples handed to send()
+        self.dropped = 0  # samples lost (no copy scheduled)
+        self.duplicated = 0  # samples scheduled twice
+        self.delivered = 0  # copies popped so far
+        self._heap: list[tuple[float, int, T]] = []
+        self._order = 0
+
+    def send(self, t_s: float, item: T) -> tuple[float, ...]:
+        """Schedule `item`, sent at `t_s` (s); returns its delivery times (() if lost)."""
+        times = self.impairment.deliveries(t_s)
+        self.sent += 1
+        if not times:
+            self.dropped += 1
+        elif len(times) > 1:
+            self.duplicated += 1
+        for t in times:
+            heapq.heappush(self._heap, (t, self._order, item))
+            self._order += 1
+        return times
+
+    def pop_due_timed(self, t_s: float) -> list[tuple[float, T]]:
+        """(delivery time, item) of every copy due by `t_s` (s), in delivery order."""
+        heap = self._heap
+        out: list[tuple[float, T]] = []
+        while heap and heap[0][0] <= t_s:
+            t, _, item = heapq.heappop(heap)
+            out.append((t, item))
+        self.delivered += len(out)
+        return out
+
+    def pop_due(self, t_s: float) -> list[T]:
+        """Every copy due by `t_s` (s), in delivery order."""
+        return [item for _, item in self.pop_due_timed(t_s)]
+
+    def next_delivery_s(self) -> float | None:
+        """Delivery time of the next copy in flight (s), None when empty: lets an
+        event-driven co-simulation jump straight to it."""
+        return self._heap[0][0] if self._heap else None
+
+    def __len__(self) -> int:
+        """Copies in flight."""
+        return len(self._heap)

@@ -1,0 +1,559 @@
+"""Named channel profiles and their TOML files (SPEC section 3).
+
+A profile describes ONE direction of the channel (q(k) master -> slave, or y(k) back); both
+directions usually get the same profile with different seeds. Three are shipped, as TOML files
+in `channel/profiles/`, and held in `NAMED_PROFILES` with the values of SPEC section 3:
+
+    none          no delay, no loss
+    paper-35ms    delay 20-50 ms, realised mean 35 ms, std 6.1 ms; Bernoulli loss 59.62 %
+    paper-500ms   delay 400-600 ms, realised mean 500.1 ms, std 40.8 ms; Bernoulli loss 81.24 %
+
+`load_profile("paper-35ms")` reads a shipped file; `load_profile("my.toml")` any other;
+`profile.build(seed)` gives the `Impairment`. `profile.to_dict()` returns the same layout as
+the file (so that a profile can be sent over the network and rebuilt by `profile_from_dict`),
+`profile.to_toml()` the file's text.
+
+TOML format (milliseconds in the fields named *_ms; seconds everywhere inside)::
+
+    name = "paper-35ms"          # optional in a file (default: the file's stem)
+    description = "free text"    # optional
+    duplicate_probability = 0.0  # optional, in [0, 1]: chance of a second copy, own delay
+    in_order = false             # optional; true = FIFO pipe: no copy overtakes an earlier one
+
+    [delay]                      # optional (default: model = "constant", value_ms = 0)
+    model = "truncnormal"        # "constant" | "uniform" | "truncnormal" | "trace"
+    mean_ms = 35.0               # truncnormal: REALISED mean, min_ms < mean_ms < max_ms
+    std_ms = 6.1                 # truncnormal: REALISED std, >= 0
+    min_ms = 20.0                # uniform, truncnormal: lower bound, >= 0
+    max_ms = 50.0                # uniform, truncnormal: upper bound, >= min_ms
+    # constant: value_ms (>= 0).
+    # trace: file = "trace.csv" (relative to this file; ms, one record per line, fields split
+    #        by commas/semicolons/spaces, a header line allowed) and column = 0 (0-based),
+    #        or values_ms = [31.0, 42.5, ...]; replayed cyclically from the first value.
+
+    [loss]                       # optional (default: model = "none")
+    model = "bernoulli"          # "none" | "bernoulli" | "gilbert-elliott"
+    rate = 0.5962                # bernoulli: probability in [0, 1]
+    # gilbert-elliott: p_good_to_bad, p_bad_to_good, loss_in_good = 0.0, loss_in_bad = 1.0
+    #                  (probabilities per sample), or instead rate (mean loss, in [0, 1)) and
+    #                  mean_burst_length (mean run of consecutive losses, in samples, >= 1).
+
+Unknown keys, wrong types and out-of-range values raise a one-line ValueError that names the
+file and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from decimal import Decimal
+from os import PathLike
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from channel.impairment import (
+    BernoulliLoss,
+    ConstantDelay,
+    DelayModel,
+    GilbertElliottLoss,
+    Impairment,
+    LossModel,
+    NoLoss,
+    TraceDelay,
+    TruncatedNormalDelay,
+    UniformDelay,
+    read_trace_ms,
+    solve_truncated_normal,
+)
+
+PROFILE_DIR = Path(__file__).with_name("profiles")  # the shipped <name>.toml files
+
+
+# ms <-> s by shifting the shortest decimal form, not by float arithmetic: 6.1 / 1e3 is not
+# the float 0.0061, and 0.0061 * 1e3 is 6.1000000000000005. This way the TOML's "6.1" equals
+# the literal 0.0061 s, and dict -> profile -> dict is exact for values of up to 15
+# significant digits, so a profile sent over the network rebuilds bit-identically.
+def _ms(value_s: float) -> float:
+    return float(Decimal(repr(float(value_s))).scaleb(3))
+
+
+def _s(value_ms: float) -> float:
+    return float(Decimal(repr(float(value_ms))).scaleb(-3))
+
+
+@dataclass(frozen=True, slots=True)
+class ConstantDelaySpec:
+    """d = delay_s."""
+
+    delay_s: float = 0.0  # one-way delay (s)
+
+    def build(self) -> DelayModel:
+        """The delay model."""
+        return ConstantDelay(self.delay_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [delay] table."""
+        return {"model": "constant", "value_ms": _ms(self.delay_s)}
+
+
+@dataclass(frozen=True, slots=True)
+class UniformDelaySpec:
+    """d ~ U[lo_s, hi_s]."""
+
+    lo_s: float  # smallest delay (s)
+    hi_s: float  # largest delay (s)
+
+    def build(self) -> DelayModel:
+        """The delay model."""
+        return UniformDelay(self.lo_s, self.hi_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [delay] table."""
+        return {"model": "uniform", "min_ms": _ms(self.lo_s), "max_ms": _ms(self.hi_s)}
+
+
+@dataclass(frozen=True, slots=True)
+class TruncatedNormalDelaySpec:
+    """d ~ normal truncated to [lo_s, hi_s] whose realised mean and std are mean_s, std_s."""
+
+    mean_s: float  # realised mean delay (s)
+    std_s: float  # realised standard deviation of the delay (s)
+    lo_s: float  # smallest delay (s)
+    hi_s: float  # largest delay (s)
+
+    def build(self) -> DelayModel:
+        """The delay model (solves for the underlying normal; cached)."""
+        return TruncatedNormalDelay(self.mean_s, self.std_s, self.lo_s, self.hi_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [delay] table."""
+        return {
+            "model": "truncnormal",
+            "mean_ms": _ms(self.mean_s),
+            "std_ms": _ms(self.std_s),
+            "min_ms": _ms(self.lo_s),
+            "max_ms": _ms(self.hi_s),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class TraceDelaySpec:
+    """Recorded delays, replayed cyclically."""
+
+    delays_s: tuple[float, ...]  # the trace (s), in replay order
+
+    def build(self) -> DelayModel:
+        """The delay model, starting at the first value of the trace."""
+        return TraceDelay(self.delays_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [delay] table, with the values inline (a file path would not travel)."""
+        return {"model": "trace", "values_ms": [_ms(d) for d in self.delays_s]}
+
+
+DelaySpec = ConstantDelaySpec | UniformDelaySpec | TruncatedNormalDelaySpec | TraceDelaySpec
+
+
+@dataclass(frozen=True, slots=True)
+class NoLossSpec:
+    """Nothing is lost."""
+
+    def build(self) -> LossModel:
+        """The loss model."""
+        return NoLoss()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [loss] table."""
+        return {"model": "none"}
+
+
+@dataclass(frozen=True, slots=True)
+class BernoulliLossSpec:
+    """Independent losses."""
+
+    rate: float  # probability that a sample is lost, in [0, 1]
+
+    def build(self) -> LossModel:
+        """The loss model."""
+        return BernoulliLoss(self.rate)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [loss] table."""
+        return {"model": "bernoulli", "rate": self.rate}
+
+
+@dataclass(frozen=True, slots=True)
+class GilbertElliottLossSpec:
+    """Bursty losses from a two-state Markov chain (see `GilbertElliottLoss`)."""
+
+    p_good_to_bad: float  # per-sample probability of leaving the good state
+    p_bad_to_good: float  # per-sample probability of leaving the bad state
+    loss_in_good: float = 0.0  # loss probability in the good state
+    loss_in_bad: float = 1.0  # loss probability in the bad state
+
+    @classmethod
+    def from_rate_and_burst(
+        cls, mean_loss_rate: float, mean_burst_length: float
+    ) -> GilbertElliottLossSpec:
+        """Simple Gilbert model with this mean loss and mean loss-run length (samples)."""
+        m = GilbertElliottLoss.from_rate_and_burst(mean_loss_rate, mean_burst_length)
+        return cls(m.p_good_to_bad, m.p_bad_to_good, m.loss_in_good, m.loss_in_bad)
+
+    def build(self) -> LossModel:
+        """The loss model (fresh state: first state drawn from the stationary law)."""
+        return GilbertElliottLoss(
+            self.p_good_to_bad, self.p_bad_to_good, self.loss_in_good, self.loss_in_bad
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [loss] table, in the four-probability form."""
+        return {
+            "model": "gilbert-elliott",
+            "p_good_to_bad": self.p_good_to_bad,
+            "p_bad_to_good": self.p_bad_to_good,
+            "loss_in_good": self.loss_in_good,
+            "loss_in_bad": self.loss_in_bad,
+        }
+
+
+LossSpec = NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelProfile:
+    """One direction of an impaired channel: delay, loss, duplication, ordering."""
+
+    name: str  # profile name, e.g. "paper-35ms"
+    delay: DelaySpec = ConstantDelaySpec()  # one-way delay model
+    loss: LossSpec = NoLossSpec()  # loss model
+    duplicate_probability: float = 0.0  # chance that a delivered sample arrives twice
+    in_order: bool = False  # True: FIFO pipe, no overtaking; False: UDP-like reordering
+    description: str = ""  # free text for humans
+
+    def build(self, seed: int) -> Impairment:
+        """A fresh `Impairment` with its own RNG seeded by `seed` and fresh model state."""
+        return Impairment(
+            self.delay.build(),
+            self.loss.build(),
+            seed,
+            duplicate_probability=self.duplicate_probability,
+            in_order=self.in_order,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested dict in the TOML layout (ms fields); `profile_from_dict` inverts it."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "duplicate_probability": self.duplicate_probability,
+            "in_order": self.in_order,
+            "delay": self.delay.to_dict(),
+            "loss": self.loss.to_dict(),
+        }
+
+    def to_toml(self) -> str:
+        """The profile as TOML text, readable by `load_profile` / `profile_from_toml`."""
+        data = self.to_dict()
+        lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+        for k, v in data.items():
+            if isinstance(v, dict):
+                lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        escaped = v.replace("\\", "\\\\").replace('"', '\\"')
+        escaped = "".join(c if c >= " " and c != "\x7f" else f"\\u{ord(c):04x}" for c in escaped)
+        return f'"{escaped}"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+class _Table:
+    """Typed, range-checked reads from one TOML table; every error names source and key."""
+
+    def __init__(self, data: Any, source: str, prefix: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{source}: {prefix.rstrip('.') or 'profile'} must be a table")
+        self.data = data
+        self.source = source
+        self.prefix = prefix
+        self.used: set[str] = set()
+
+    def fail(self, key: str, what: str) -> ValueError:
+        return ValueError(f"{self.source}: {self.prefix}{key} {what}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str) -> Any:
+        self.used.add(key)
+        return self.data[key]
+
+    def number(
+        self,
+        key: str,
+        default: float | None = None,
+        *,
+        ge: float | None = None,
+        le: float | None = None,
+        lt: float | None = None,
+    ) -> float:
+        if key not in self.data:
+            if default is None:
+                raise self.fail(key, "is required")
+            return default
+        v = self.raw(key)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.fail(key, f"must be a number (got {v!r})")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(key, f"must be finite (got {v!r})")
+        if ge is not None and v < ge:
+            raise self.fail(key, f"must be >= {ge:g} (got {v!r})")
+        if le is not None and v > le:
+            raise self.fail(key, f"must be <= {le:g} (got {v!r})")
+        if lt is not None and v >= lt:
+            raise self.fail(key, f"must be < {lt:g} (got {v!r})")
+        return v
+
+    def string(self, key: str, default: str | None = None) -> str:
+        if key not in self.data:
+            if default is None:
+                raise self.fail(key, "is required")
+            return default
+        v = self.raw(key)
+        if not isinstance(v, str):
+            raise self.fail(key, f"must be a string (got {v!r})")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        if key not in self.data:
+            return default
+        v = self.raw(key)
+        if not isinstance(v, bool):
+            raise self.fail(key, f"must be true or false (got {v!r})")
+        return v
+
+    def choice(self, key: str, choices: tuple[str, ...], default: str) -> str:
+        v = self.string(key, default)
+        if v not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)} (got {v!r})")
+        return v
+
+    def finish(self, allowed: tuple[str, ...]) -> None:
+        """Reject keys that were not read (unknown, or meaningless for the chosen model)."""
+        for key in self.data:
+            if key not in self.used:
+                expected = ", ".join(allowed)
+                raise self.fail(key, f"is not a known key here (expected one of: {expected})")
+
+
+_DELAY_MODELS = ("constant", "uniform", "truncnormal", "trace")
+_LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott")
+
+
+def _bounds(t: _Table) -> tuple[float, float]:
+    lo = t.number("min_ms", ge=0.0)
+    hi = t.number("max_ms", ge=0.0)
+    if hi < lo:
+        raise t.fail("max_ms", f"must be >= min_ms = {lo:g} (got {hi:g})")
+    return lo, hi
+
+
+def _parse_delay(t: _Table, base_dir: Path) -> DelaySpec:
+    model = t.choice("model", _DELAY_MODELS, "constant")
+    if model == "constant":
+        value = t.number("value_ms", 0.0, ge=0.0)
+        t.finish(("model", "value_ms"))
+        return ConstantDelaySpec(_s(value))
+    if model == "uniform":
+        lo, hi = _bounds(t)
+        t.finish(("model", "min_ms", "max_ms"))
+        return UniformDelaySpec(_s(lo), _s(hi))
+    if model == "truncnormal":
+        lo, hi = _bounds(t)
+        mean = t.number("mean_ms")
+        if not lo <= mean <= hi:
+            raise t.fail(
+                "mean_ms", f"must lie in [min_ms, max_ms] = [{lo:g}, {hi:g}] (got {mean:g})"
+            )
+        std = t.number("std_ms", ge=0.0)
+        t.finish(("model", "mean_ms", "std_ms", "min_ms", "max_ms"))
+        if std > 0.0:
+            if hi == lo:
+                raise t.fail("std_ms", "must be 0 when min_ms == max_ms")
+            if not lo < mean < hi:
+                raise t.fail(
+                    "mean_ms", "must lie strictly between min_ms and max_ms when std_ms > 0"
+                )
+            try:
+                solve_truncated_normal(_s(mean), _s(std), _s(lo), _s(hi))
+            except ValueError:
+                raise t.fail(
+                    "std_ms",
+                    f"= {std:g} is not reachable by a normal truncated to [{lo:g}, {hi:g}] "
+                    f"with mean {mean:g} (at most {(hi - lo) / math.sqrt(12.0):.4g}, less "
+                    "near the bounds)",
+                ) from None
+        return TruncatedNormalDelaySpec(_s(mean), _s(std), _s(lo), _s(hi))
+    # trace
+    if t.has("values_ms") == t.has("file"):
+        raise t.fail("values_ms", "or file is required for model 'trace' (exactly one of them)")
+    if t.has("values_ms"):
+        values = t.raw("values_ms")
+        if not isinstance(values, list) or not values:
+            raise t.fail("values_ms", "must be a non-empty list of numbers")
+        for i, v in enumerate(values):
+            ok = not isinstance(v, bool) and isinstance(v, int | float)
+            if not (ok and math.isfinite(v) and v >= 0.0):
+                raise t.fail(f"values_ms[{i}]", f"must be a number >= 0 (got {v!r})")
+        t.finish(("model", "values_ms"))
+        return TraceDelaySpec(tuple(_s(float(v)) for v in values))
+    path = base_dir / t.string("file")
+    column = t.raw("column") if t.has("column") else 0
+    if isinstance(column, bool) or not isinstance(column, int) or column < 0:
+        raise t.fail("column", f"must be an integer >= 0 (got {column!r})")
+    t.finish(("model", "file", "column"))
+    if not path.is_file():
+        raise t.fail("file", f"names no readable file ({path})")
+    return TraceDelaySpec(tuple(_s(v) for v in read_trace_ms(path, column)))
+
+
+def _parse_loss(t: _Table) -> LossSpec:
+    model = t.choice("model", _LOSS_MODELS, "none")
+    if model == "none":
+        t.finish(("model",))
+        return NoLossSpec()
+    if model == "bernoulli":
+        rate = t.number("rate", ge=0.0, le=1.0)
+        t.finish(("model", "rate"))
+        return BernoulliLossSpec(rate)
+    four = ("p_good_to_bad", "p_bad_to_good", "loss_in_good", "loss_in_bad")
+    allowed = ("model", *four, "rate", "mean_burst_length")
+    if t.has("rate") or t.has("mean_burst_length"):
+        rate = t.number("rate", lt=1.0, ge=0.0)
+        burst = t.number("mean_burst_length", ge=1.0)
+        t.finish(("model", "rate", "mean_burst_length"))
+        minimum = rate / (1.0 - rate)
+        if burst < minimum:
+            raise t.fail(
+                "mean_burst_length",
+                f"must be >= {minimum:.6g} samples for rate {rate:g} (got {burst:g})",
+            )
+        return GilbertElliottLossSpec.from_rate_and_burst(rate, burst)
+    p_gb = t.number("p_good_to_bad", ge=0.0, le=1.0)
+    p_bg = t.number("p_bad_to_good", ge=0.0, le=1.0)
+    in_good = t.number("loss_in_good", 0.0, ge=0.0, le=1.0)
+    in_bad = t.number("loss_in_bad", 1.0, ge=0.0, le=1.0)
+    t.finish(allowed)
+    if p_gb + p_bg == 0.0:
+        raise t.fail("p_bad_to_good", "and p_good_to_bad must not both be 0")
+    return GilbertElliottLossSpec(p_gb, p_bg, in_good, in_bad)
+
+
+def profile_from_dict(
+    data: Mapping[str, Any],
+    source: str = "<dict>",
+    base_dir: str | PathLike[str] = ".",
+    default_name: str | None = None,
+) -> ChannelProfile:
+    """Validate a TOML-layout dict (see the module docstring) into a `ChannelProfile`.
+
+    `source` prefixes every error message; trace files are looked up relative to `base_dir`;
+    `default_name` is used when the dict has no `name` (a file's stem).
+    """
+    top = _Table(data, source, "")
+    name = top.string("name", default_name)
+    if not name:
+        raise top.fail("name", "must not be empty")
+    description = top.string("description", "")
+    duplicate_probability = top.number("duplicate_probability", 0.0, ge=0.0, le=1.0)
+    in_order = top.boolean("in_order", False)
+    delay: DelaySpec = ConstantDelaySpec()
+    loss: LossSpec = NoLossSpec()
+    if top.has("delay"):
+        delay = _parse_delay(_Table(top.raw("delay"), source, "delay."), Path(base_dir))
+    if top.has("loss"):
+        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."))
+    top.finish(("name", "description", "duplicate_probability", "in_order", "delay", "loss"))
+    return ChannelProfile(name, delay, loss, duplicate_probability, in_order, description)
+
+
+def profile_from_toml(
+    text: str, source: str = "<toml>", base_dir: str | PathLike[str] = "."
+) -> ChannelProfile:
+    """Parse TOML text into a `ChannelProfile` (errors prefixed by `source`)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{source}: {e}") from None
+    return profile_from_dict(data, source, base_dir)
+
+
+def load_profile_file(path: str | PathLike[str]) -> ChannelProfile:
+    """Load a profile from a TOML file; its name defaults to the file's stem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ValueError(f"{path.name}: cannot read channel profile ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path.name}: {e}") from None
+    return profile_from_dict(data, path.name, path.parent, default_name=path.stem)
+
+
+def profile_names() -> tuple[str, ...]:
+    """Names of the shipped profiles (the stems of channel/profiles/*.toml)."""
+    return tuple(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
+
+
+def load_profile(name_or_path: str | PathLike[str]) -> ChannelProfile:
+    """A shipped profile by name ("none", "paper-35ms", "paper-500ms"), or a TOML file.
+
+    Anything that is a PathLike, ends in ".toml" or contains a path separator is a file.
+    """
+    text = str(name_or_path)
+    if isinstance(name_or_path, PathLike) or text.endswith(".toml") or "/" in text:
+        return load_profile_file(name_or_path)
+    path = PROFILE_DIR / f"{text}.toml"
+    if not path.is_file():
+        known = ", ".join(profile_names())
+        raise ValueError(f"unknown channel profile {text!r} (known: {known}; or a .toml path)")
+    return load_profile_file(path)
+
+
+NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
+    {
+        "none": ChannelProfile(
+            name="none",
+            description="Ideal channel: no delay, no loss",
+        ),
+        "paper-35ms": ChannelProfile(
+            name="paper-35ms",
+            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
+            loss=BernoulliLossSpec(rate=0.5962),
+            description="Ha et al. 2014, Sec. 5.3: delay 20-50 ms (mean 35, std 6.1), loss 59.62 %",
+        ),
+        "paper-500ms": ChannelProfile(
+            name="paper-500ms",
+            delay=TruncatedNormalDelaySpec(mean_s=0.5001, std_s=0.0408, lo_s=0.400, hi_s=0.600),
+            loss=BernoulliLossSpec(rate=0.8124),
+            description=(
+                "Ha et al. 2014, Sec. 5.3: delay 400-600 ms (mean 500.1, std 40.8), loss 81.24 %"
+            ),
+        ),
+    }
+)
+"""The SPEC section 3 profiles, in code; the shipped TOML files must load equal to these."""

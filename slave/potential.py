@@ -1,0 +1,379 @@
+"""Obstacle avoidance potentials phi(p) for the kinematic virtual point (paper Sec. 4, (21)-(26)).
+
+Each obstacle's potential is a function of one distance `d`: from a sphere's centre, or
+horizontally from a vertical column's axis,
+
+    phi(d) = (c/4) (d0 - d)^4   for d < d0,   0 otherwise,
+
+with `d0` the influence distance measured from the centre or axis. It is C^3 at `d0`, as (24)
+needs: p''' contains the third derivative of phi. Obstacles in a `PotentialSum` add.
+
+The profile is bounded, so Proposition 1's condition (25), `||grad phi|| > eta q_max`, holds
+only closer than a standoff distance that depends on `eta q_max`: `check_proposition1` verifies
+that this standoff lies outside every obstacle, so the VP cannot reach a surface.
+
+Vectors are 3-tuples of floats in the NED world frame (any 3-sequence, numpy arrays included,
+is accepted as input); matrices are row-major 9-tuples `(h11, h12, h13, h21, ..., h33)`.
+Plain floats, not numpy: these run in a 1 kHz loop, where numpy is slower on 3-vectors.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol, cast, runtime_checkable
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[float, float, float, float, float, float, float, float, float]
+
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+ZERO33: Mat3 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+DEFAULT_RADIUS_M = 0.3
+DEFAULT_INFLUENCE_M = 0.65
+DEFAULT_GAIN = 100.0
+
+
+class Potential(Protocol):
+    """An avoidance potential phi(p) and its analytic derivatives, NED world frame."""
+
+    def value(self, p_m: Sequence[float]) -> float:
+        """phi(p), m^2/s (its gradient is a velocity in (21))."""
+        ...
+
+    def gradient(self, p_m: Sequence[float]) -> Vec3:
+        """grad phi(p), m/s."""
+        ...
+
+    def hessian(self, p_m: Sequence[float]) -> Mat3:
+        """H(p) = [d2 phi / dp_i dp_j], row-major, 1/s."""
+        ...
+
+    def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
+        """dH/dt along p' : (dH/dt)_ij = sum_l d3 phi / dp_i dp_j dp_l p'_l, row-major, 1/s^2."""
+        ...
+
+    def clearance(self, p_m: Sequence[float]) -> float:
+        """Distance from p to the nearest obstacle surface, m (negative inside)."""
+        ...
+
+
+@runtime_checkable
+class Obstacle(Potential, Protocol):
+    """One obstacle with the radial profile (c/4)(d0 - d)^4; Proposition 1 sizing reads these."""
+
+    @property
+    def radius_m(self) -> float:
+        """Surface distance from the centre/axis (m)."""
+        ...
+
+    @property
+    def influence_m(self) -> float:
+        """d0: phi = 0 beyond this distance from the centre/axis (m)."""
+        ...
+
+    @property
+    def gain(self) -> float:
+        """c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))."""
+        ...
+
+
+def _check_positive(name: str, value: float) -> None:
+    is_number = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (is_number and math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be > 0 and finite, got {value!r}")
+
+
+def _check_profile(radius_m: float, influence_m: float, gain: float) -> None:
+    _check_positive("radius_m", radius_m)
+    _check_positive("influence_m", influence_m)
+    _check_positive("gain", gain)
+    if not influence_m > radius_m:
+        raise ValueError(
+            f"influence_m must be > radius_m (it is measured from the centre/axis), "
+            f"got influence_m={influence_m!r} <= radius_m={radius_m!r}"
+        )
+
+
+def _finite_tuple(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be {n} finite numbers, got {values!r}") from exc
+    if len(out) != n or not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
+    return out
+
+
+# The helpers below take the offset r from the centre (sphere) or from the axis (column, with
+# rz = 0 and the vertical components dropped: iz = 0), its squared norm d2 and the profile. With
+# f(d) = (c/4) e^4, e = d0 - d, u = r/d, g = f'/d and h = f'' - g:
+#     grad phi = f' u,     H = g I' + h u u^T     (I' = I for a sphere, diag(1, 1, 0) for a column)
+#     dH/dt    = (h/d) s I' + (f''' - h/d) s u u^T + h (w u^T + u w^T),   s = u.v,  w = (v - s u)/d
+# using g' = h/d, h' = f''' - h/d, d' = s and u' = w. At d = 0 (deep inside the obstacle) the
+# gradient's direction is undefined; zero is returned there.
+
+
+def _gradient(rx: float, ry: float, rz: float, d2: float, d0: float, c: float) -> Vec3:
+    if d2 >= d0 * d0 or d2 == 0.0:
+        return ZERO3
+    d = math.sqrt(d2)
+    e = d0 - d
+    k = -c * e * e * e / d
+    return (k * rx, k * ry, k * rz)
+
+
+def _hessian(rx: float, ry: float, rz: float, d2: float, d0: float, c: float, iz: float) -> Mat3:
+    if d2 >= d0 * d0 or d2 == 0.0:
+        return ZERO33
+    d = math.sqrt(d2)
+    e = d0 - d
+    g = -c * e * e * e / d
+    m = (3.0 * c * e * e - g) / d2
+    hxy, hxz, hyz = m * rx * ry, m * rx * rz, m * ry * rz
+    return (
+        g + m * rx * rx, hxy, hxz,
+        hxy, g + m * ry * ry, hyz,
+        hxz, hyz, g * iz + m * rz * rz,
+    )  # fmt: skip
+
+
+def _hessian_rate(
+    rx: float,
+    ry: float,
+    rz: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    d2: float,
+    d0: float,
+    c: float,
+    iz: float,
+) -> Mat3:
+    if d2 >= d0 * d0 or d2 == 0.0:
+        return ZERO33
+    d = math.sqrt(d2)
+    e = d0 - d
+    g = -c * e * e * e / d
+    h = 3.0 * c * e * e - g
+    f3 = -6.0 * c * e
+    sv = rx * vx + ry * vy + rz * vz  # s d
+    a = h / d2
+    b = (f3 - h / d) * sv / (d2 * d)
+    # w d = v - s u, in terms of r: v - (sv / d2) r
+    k = sv / d2
+    wx, wy, wz = vx - k * rx, vy - k * ry, vz - k * rz
+    diag = a * sv
+    xy = b * rx * ry + a * (wx * ry + rx * wy)
+    xz = b * rx * rz + a * (wx * rz + rx * wz)
+    yz = b * ry * rz + a * (wy * rz + ry * wz)
+    return (
+        diag + b * rx * rx + 2.0 * a * wx * rx, xy, xz,
+        xy, diag + b * ry * ry + 2.0 * a * wy * ry, yz,
+        xz, yz, diag * iz + b * rz * rz + 2.0 * a * wz * rz,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class SphereObstacle:
+    """A sphere; phi depends on the distance from its centre."""
+
+    centre_m: Vec3  # centre, NED world (m)
+    radius_m: float = DEFAULT_RADIUS_M  # surface radius (m)
+    influence_m: float = DEFAULT_INFLUENCE_M  # d0: phi = 0 beyond this distance from the centre (m)
+    gain: float = DEFAULT_GAIN  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "centre_m", _finite_tuple("centre_m", self.centre_m, 3))
+        _check_profile(self.radius_m, self.influence_m, self.gain)
+
+    def value(self, p_m: Sequence[float]) -> float:
+        """phi(p) = (c/4)(d0 - ||p - centre||)^4 inside d0, else 0 (m^2/s)."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        d2 = rx * rx + ry * ry + rz * rz
+        d0 = self.influence_m
+        if d2 >= d0 * d0:
+            return 0.0
+        e = d0 - math.sqrt(d2)
+        return 0.25 * self.gain * e * e * e * e
+
+    def gradient(self, p_m: Sequence[float]) -> Vec3:
+        """grad phi(p), the repulsion subtracted from the VP velocity in (21) (m/s)."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        return _gradient(rx, ry, rz, rx * rx + ry * ry + rz * rz, self.influence_m, self.gain)
+
+    def hessian(self, p_m: Sequence[float]) -> Mat3:
+        """H(p) of (23), row-major (1/s)."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        d2 = rx * rx + ry * ry + rz * rz
+        return _hessian(rx, ry, rz, d2, self.influence_m, self.gain, 1.0)
+
+    def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
+        """dH/dt of (24) along p', row-major (1/s^2)."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        vx, vy, vz = float(p_dot_m_s[0]), float(p_dot_m_s[1]), float(p_dot_m_s[2])
+        d2 = rx * rx + ry * ry + rz * rz
+        return _hessian_rate(rx, ry, rz, vx, vy, vz, d2, self.influence_m, self.gain, 1.0)
+
+    def clearance(self, p_m: Sequence[float]) -> float:
+        """||p - centre|| - radius (m), negative inside."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        return math.sqrt(rx * rx + ry * ry + rz * rz) - self.radius_m
+
+
+@dataclass(frozen=True, slots=True)
+class ColumnObstacle:
+    """An infinite vertical column; phi depends on the horizontal distance from its axis."""
+
+    axis_xy_m: tuple[float, float]  # (north, east) of the vertical axis, NED world (m)
+    radius_m: float = DEFAULT_RADIUS_M  # surface radius (m)
+    influence_m: float = DEFAULT_INFLUENCE_M  # d0: phi = 0 beyond this distance from the axis (m)
+    gain: float = DEFAULT_GAIN  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "axis_xy_m", _finite_tuple("axis_xy_m", self.axis_xy_m, 2))
+        _check_profile(self.radius_m, self.influence_m, self.gain)
+
+    def value(self, p_m: Sequence[float]) -> float:
+        """phi(p) = (c/4)(d0 - d)^4 inside d0, d the horizontal distance to the axis (m^2/s)."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        d2 = rx * rx + ry * ry
+        d0 = self.influence_m
+        if d2 >= d0 * d0:
+            return 0.0
+        e = d0 - math.sqrt(d2)
+        return 0.25 * self.gain * e * e * e * e
+
+    def gradient(self, p_m: Sequence[float]) -> Vec3:
+        """grad phi(p), horizontal, the repulsion subtracted in (21) (m/s)."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        return _gradient(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain)
+
+    def hessian(self, p_m: Sequence[float]) -> Mat3:
+        """H(p) of (23), row-major, zero third row and column (1/s)."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        return _hessian(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain, 0.0)
+
+    def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
+        """dH/dt of (24) along p', row-major (1/s^2); the vertical speed does not enter."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        vx, vy = float(p_dot_m_s[0]), float(p_dot_m_s[1])
+        d2 = rx * rx + ry * ry
+        return _hessian_rate(rx, ry, 0.0, vx, vy, 0.0, d2, self.influence_m, self.gain, 0.0)
+
+    def clearance(self, p_m: Sequence[float]) -> float:
+        """Horizontal distance to the axis minus the radius (m), negative inside."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        return math.sqrt(rx * rx + ry * ry) - self.radius_m
+
+
+@dataclass(frozen=True, slots=True)
+class PotentialSum:
+    """phi = sum of the obstacles' potentials; empty means free space (phi = 0)."""
+
+    obstacles: tuple[Obstacle, ...] = ()  # obstacles whose potentials add
+
+    def __post_init__(self) -> None:
+        obstacles = tuple(self.obstacles)
+        for i, ob in enumerate(obstacles):
+            if not isinstance(ob, Obstacle):
+                raise ValueError(f"obstacles[{i}] must be an obstacle, got {type(ob).__name__}")
+        object.__setattr__(self, "obstacles", obstacles)
+
+    def value(self, p_m: Sequence[float]) -> float:
+        """Sum of the obstacles' phi(p) (m^2/s)."""
+        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+        return sum(ob.value(p) for ob in self.obstacles)
+
+    def gradient(self, p_m: Sequence[float]) -> Vec3:
+        """Sum of the obstacles' gradients (m/s)."""
+        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+        gx = gy = gz = 0.0
+        for ob in self.obstacles:
+            x, y, z = ob.gradient(p)
+            gx += x
+            gy += y
+            gz += z
+        return (gx, gy, gz)
+
+    def hessian(self, p_m: Sequence[float]) -> Mat3:
+        """Sum of the obstacles' Hessians, row-major (1/s)."""
+        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+        return _sum33([ob.hessian(p) for ob in self.obstacles])
+
+    def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
+        """Sum of the obstacles' dH/dt along p', row-major (1/s^2)."""
+        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+        v = (float(p_dot_m_s[0]), float(p_dot_m_s[1]), float(p_dot_m_s[2]))
+        return _sum33([ob.hessian_rate(p, v) for ob in self.obstacles])
+
+    def clearance(self, p_m: Sequence[float]) -> float:
+        """Distance to the nearest obstacle surface (m), negative inside; inf without obstacles."""
+        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+        return min((ob.clearance(p) for ob in self.obstacles), default=math.inf)
+
+
+def _sum33(terms: list[Mat3]) -> Mat3:
+    # Out of its influence an obstacle returns the shared ZERO33: skipping it keeps the usual
+    # case (one obstacle active, or none) free of 9-element additions.
+    active = [t for t in terms if t is not ZERO33]
+    if not active:
+        return ZERO33
+    total = active[0]
+    for term in active[1:]:
+        total = cast(Mat3, tuple(map(operator.add, total, term)))
+    return total
+
+
+def standoff_distance_m(obstacle: Obstacle, eta_per_s: float, q_max_m: float) -> float:
+    """Distance from the centre/axis at which ||grad phi|| = eta q_max (Proposition 1, (25)).
+
+    With ||grad phi|| = c (d0 - d)^3 this is `d0 - (eta q_max / c)^(1/3)`; condition (25) holds
+    closer than that, so a VP driven by ||qbar|| <= q_max stays at least this far from the
+    centre/axis. A result `<= radius_m` (even negative) means (25) fails before the surface.
+    """
+    _check_positive("eta_per_s", eta_per_s)
+    if not (math.isfinite(q_max_m) and q_max_m >= 0.0):
+        raise ValueError(f"q_max_m must be >= 0 and finite, got {q_max_m!r}")
+    return obstacle.influence_m - math.cbrt(eta_per_s * q_max_m / obstacle.gain)
+
+
+def check_proposition1(
+    potential: PotentialSum | Obstacle, eta_per_s: float, q_max_m: float
+) -> float:
+    """Check that (25), ||grad phi|| > eta q_max, holds before each obstacle's surface.
+
+    Returns the smallest standoff clearance (m from the surface; inf without obstacles): the VP
+    stays at least this far from every surface (Proposition 1), and the vehicle too if its
+    tracking error stays below it. Raises ValueError if an obstacle's gradient at its surface,
+    c (d0 - radius)^3, does not exceed eta q_max: the VP could then be pushed into it.
+
+    Each obstacle is checked on its own; where influence regions overlap, gradients of
+    neighbouring obstacles can partly cancel and the bound is not guaranteed there.
+    """
+    obstacles = potential.obstacles if isinstance(potential, PotentialSum) else (potential,)
+    worst = math.inf
+    for ob in obstacles:
+        standoff = standoff_distance_m(ob, eta_per_s, q_max_m)
+        if not standoff > ob.radius_m:
+            surface = ob.gain * (ob.influence_m - ob.radius_m) ** 3
+            raise ValueError(
+                f"Proposition 1 fails for {ob!r}: ||grad phi|| at the surface is "
+                f"{surface:.4g} m/s <= eta*q_max = {eta_per_s:g}*{q_max_m:g} = "
+                f"{eta_per_s * q_max_m:.4g} m/s, so the VP can reach it "
+                f"(raise gain or influence_m, or lower eta or q_max)"
+            )
+        worst = min(worst, standoff - ob.radius_m)
+    return worst

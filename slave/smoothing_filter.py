@@ -1,0 +1,112 @@
+"""Critically damped smoothing filter of the received master position (paper Sec. 4, (22)).
+
+    qbar'' + 2 b' qbar' + k' qbar = k' q(k),    k' = b'^2 (critical damping)
+
+`q(k)` is the latest master position received, held between receptions. The filter turns that
+staircase into a C^1 signal whose qbar, qbar', qbar'' feed the VP (21), (23), (24). Critical
+damping makes its impulse response non-negative with unit integral, so `||qbar|| <= q_max`
+whenever `||q(k)|| <= q_max` (the step used in the proof of Proposition 1).
+
+The step is the exact solution for an input held over dt, so it is exact at any dt for the
+zero-order-hold input that the receiver produces. Plain floats, 3-tuples, NED world frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class FilterParams:
+    """Gains of (22); k' is derived from b' so the filter is critically damped by construction."""
+
+    b_prime_per_s: float = 10.0  # b': damping rate; the double pole sits at -b' (1/s)
+
+    def __post_init__(self) -> None:
+        b = self.b_prime_per_s
+        is_number = isinstance(b, int | float) and not isinstance(b, bool)
+        if not (is_number and math.isfinite(b) and b > 0.0):
+            raise ValueError(f"b_prime_per_s must be > 0 and finite, got {b!r}")
+
+    @property
+    def k_prime_per_s2(self) -> float:
+        """k' = b'^2 (1/s^2)."""
+        return self.b_prime_per_s * self.b_prime_per_s
+
+
+DEFAULT_FILTER_PARAMS = FilterParams()
+
+
+@dataclass(frozen=True, slots=True)
+class FilterState:
+    """State of (22)."""
+
+    qbar_m: Vec3 = _ZERO3  # filtered master position (m)
+    qbar_dot_m_s: Vec3 = _ZERO3  # its rate (m/s)
+
+
+@dataclass(frozen=True, slots=True)
+class FilterOutput:
+    """qbar and its first two derivatives at one instant, as the VP (21), (23), (24) needs."""
+
+    qbar_m: Vec3  # filtered master position (m)
+    qbar_dot_m_s: Vec3  # qbar' (m/s)
+    qbar_ddot_m_s2: Vec3  # qbar'' = k' (q - qbar) - 2 b' qbar' (m/s^2)
+
+
+def output(
+    state: FilterState, q_m: Sequence[float], params: FilterParams = DEFAULT_FILTER_PARAMS
+) -> FilterOutput:
+    """qbar, qbar', qbar'' = k'(q - qbar) - 2 b' qbar' of (22) at the current instant."""
+    b = params.b_prime_per_s
+    k = b * b
+    qbar, qbar_dot = state.qbar_m, state.qbar_dot_m_s
+    qx, qy, qz = float(qbar[0]), float(qbar[1]), float(qbar[2])
+    vx, vy, vz = float(qbar_dot[0]), float(qbar_dot[1]), float(qbar_dot[2])
+    return FilterOutput(
+        (qx, qy, qz),
+        (vx, vy, vz),
+        (
+            k * (float(q_m[0]) - qx) - 2.0 * b * vx,
+            k * (float(q_m[1]) - qy) - 2.0 * b * vy,
+            k * (float(q_m[2]) - qz) - 2.0 * b * vz,
+        ),
+    )
+
+
+def step(
+    state: FilterState,
+    q_m: Sequence[float],
+    dt_s: float,
+    params: FilterParams = DEFAULT_FILTER_PARAMS,
+) -> tuple[FilterState, FilterOutput]:
+    """Advance (22) by dt with q held: returns (state at t + dt, output at t).
+
+    With x = qbar - q and a = b', the exact solution over the step is
+    x(dt) = (x0 + (x0' + a x0) dt) e^{-a dt},  x'(dt) = (x0' - a (x0' + a x0) dt) e^{-a dt}.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+    out = output(state, q_m, params)
+    a = params.b_prime_per_s
+    decay = math.exp(-a * dt_s)
+    qx, qy, qz = float(q_m[0]), float(q_m[1]), float(q_m[2])
+    (px, py, pz), (vx, vy, vz) = out.qbar_m, out.qbar_dot_m_s
+    xx, xy, xz = px - qx, py - qy, pz - qz
+    cx, cy, cz = vx + a * xx, vy + a * xy, vz + a * xz
+    adt = a * dt_s
+    new_state = FilterState(
+        (
+            qx + (xx + cx * dt_s) * decay,
+            qy + (xy + cy * dt_s) * decay,
+            qz + (xz + cz * dt_s) * decay,
+        ),
+        ((vx - cx * adt) * decay, (vy - cy * adt) * decay, (vz - cz * adt) * decay),
+    )
+    return new_state, out

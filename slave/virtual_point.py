@@ -1,0 +1,129 @@
+"""Kinematic virtual point (VP) and haptic feedback (paper Sec. 4, (21), (23), (24), (27)).
+
+    p'   = eta qbar - grad phi(p)                                  (21)
+    p''  = eta qbar' - H(p) p'                                     (23)
+    p''' = eta qbar'' - H(p) p'' - (dH/dt) p'                      (24)
+    y    = (x' + grad phi(p)) / eta                                (27)
+
+The operator's (filtered) deflection qbar commands the VP's velocity; the potential phi pushes
+it away from obstacles, and the tracker follows x_d = p with x_d', x_d'', x_d''' = p', p'', p'''.
+Plain floats, 3-tuples, NED world frame; time enters only as dt.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from slave.potential import Potential, Vec3
+from slave.smoothing_filter import FilterOutput
+
+
+@dataclass(frozen=True, slots=True)
+class VirtualPointParams:
+    """Scale of (21)."""
+
+    eta_per_s: float = 10.0  # eta: VP speed per metre of master deflection (1/s)
+
+    def __post_init__(self) -> None:
+        eta = self.eta_per_s
+        is_number = isinstance(eta, int | float) and not isinstance(eta, bool)
+        if not (is_number and math.isfinite(eta) and eta > 0.0):
+            raise ValueError(f"eta_per_s must be > 0 and finite, got {eta!r}")
+
+
+DEFAULT_VP_PARAMS = VirtualPointParams()
+
+
+@dataclass(frozen=True, slots=True)
+class VirtualPointState:
+    """State of (21)."""
+
+    p_m: Vec3  # VP position, NED world (m)
+
+
+@dataclass(frozen=True, slots=True)
+class VpReference:
+    """The VP and its derivatives at one instant: x_d, x_d', x_d'', x_d''' for the tracker."""
+
+    p_m: Vec3  # VP position, NED world (m)
+    p_dot_m_s: Vec3  # p' of (21) (m/s)
+    p_ddot_m_s2: Vec3  # p'' of (23) (m/s^2)
+    p_dddot_m_s3: Vec3  # p''' of (24) (m/s^3)
+
+
+def derivatives(
+    p_m: Sequence[float],
+    filt: FilterOutput,
+    potential: Potential,
+    params: VirtualPointParams = DEFAULT_VP_PARAMS,
+) -> VpReference:
+    """p', p'', p''' of (21), (23), (24) at position p for the filter output qbar, qbar', qbar''."""
+    eta = params.eta_per_s
+    p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+    q0, q1, q2 = filt.qbar_m
+    qd0, qd1, qd2 = filt.qbar_dot_m_s
+    qa0, qa1, qa2 = filt.qbar_ddot_m_s2
+
+    g0, g1, g2 = potential.gradient(p)
+    v0, v1, v2 = eta * q0 - g0, eta * q1 - g1, eta * q2 - g2
+
+    h00, h01, h02, h10, h11, h12, h20, h21, h22 = potential.hessian(p)
+    a0 = eta * qd0 - (h00 * v0 + h01 * v1 + h02 * v2)
+    a1 = eta * qd1 - (h10 * v0 + h11 * v1 + h12 * v2)
+    a2 = eta * qd2 - (h20 * v0 + h21 * v1 + h22 * v2)
+
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = potential.hessian_rate(p, (v0, v1, v2))
+    j0 = eta * qa0 - (h00 * a0 + h01 * a1 + h02 * a2) - (r00 * v0 + r01 * v1 + r02 * v2)
+    j1 = eta * qa1 - (h10 * a0 + h11 * a1 + h12 * a2) - (r10 * v0 + r11 * v1 + r12 * v2)
+    j2 = eta * qa2 - (h20 * a0 + h21 * a1 + h22 * a2) - (r20 * v0 + r21 * v1 + r22 * v2)
+    return VpReference(p, (v0, v1, v2), (a0, a1, a2), (j0, j1, j2))
+
+
+def step(
+    state: VirtualPointState,
+    filt: FilterOutput,
+    potential: Potential,
+    dt_s: float,
+    params: VirtualPointParams = DEFAULT_VP_PARAMS,
+) -> tuple[VirtualPointState, VpReference]:
+    """Advance (21) by dt: returns (state at t + dt, reference at t).
+
+    `filt` is the filter's output at t. Third-order Taylor step
+    p(t + dt) = p + dt p' + dt^2/2 p'' + dt^3/6 p''', whose local error is O(dt^4); it is stable
+    while dt times the largest Hessian eigenvalue (3 c (d0 - radius)^2 = 37 1/s at the defaults)
+    stays well below 2.5.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+    ref = derivatives(state.p_m, filt, potential, params)
+    h2 = 0.5 * dt_s * dt_s
+    h3 = h2 * dt_s / 3.0
+    (p0, p1, p2), (v0, v1, v2) = ref.p_m, ref.p_dot_m_s
+    (a0, a1, a2), (j0, j1, j2) = ref.p_ddot_m_s2, ref.p_dddot_m_s3
+    new_p = (
+        p0 + dt_s * v0 + h2 * a0 + h3 * j0,
+        p1 + dt_s * v1 + h2 * a1 + h3 * j1,
+        p2 + dt_s * v2 + h2 * a2 + h3 * j2,
+    )
+    return VirtualPointState(new_p), ref
+
+
+def haptic_feedback(
+    x_dot_m_s: Sequence[float],
+    p_m: Sequence[float],
+    potential: Potential,
+    params: VirtualPointParams = DEFAULT_VP_PARAMS,
+) -> Vec3:
+    """y = (x' + grad phi(p)) / eta of (27), in metres of master position (m).
+
+    x' is the vehicle's velocity, p the VP position at the same instant.
+    """
+    inv_eta = 1.0 / params.eta_per_s
+    g0, g1, g2 = potential.gradient(p_m)
+    return (
+        (float(x_dot_m_s[0]) + g0) * inv_eta,
+        (float(x_dot_m_s[1]) + g1) * inv_eta,
+        (float(x_dot_m_s[2]) + g2) * inv_eta,
+    )

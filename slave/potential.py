@@ -55,6 +55,11 @@ class Potential(Protocol):
         """dH/dt along p' : (dH/dt)_ij = sum_l d3 phi / dp_i dp_j dp_l p'_l, row-major, 1/s^2."""
         ...
 
+    def active(self, p_m: Sequence[float]) -> bool:
+        """True where phi may be nonzero (inside an influence distance): outside, the gradient,
+        Hessian and its rate are all zero and callers may skip them."""
+        ...
+
     def clearance(self, p_m: Sequence[float]) -> float:
         """Distance from p to the nearest obstacle surface, m (negative inside)."""
         ...
@@ -227,6 +232,12 @@ class SphereObstacle:
         rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
         return math.sqrt(rx * rx + ry * ry + rz * rz) - self.radius_m
 
+    def active(self, p_m: Sequence[float]) -> bool:
+        """Inside the influence distance of the centre."""
+        cx, cy, cz = self.centre_m
+        rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
+        return rx * rx + ry * ry + rz * rz < self.influence_m * self.influence_m
+
 
 @dataclass(frozen=True, slots=True)
 class ColumnObstacle:
@@ -278,6 +289,12 @@ class ColumnObstacle:
         rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
         return math.sqrt(rx * rx + ry * ry) - self.radius_m
 
+    def active(self, p_m: Sequence[float]) -> bool:
+        """Inside the influence distance of the axis."""
+        ax, ay = self.axis_xy_m
+        rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
+        return rx * rx + ry * ry < self.influence_m * self.influence_m
+
 
 @dataclass(frozen=True, slots=True)
 class PotentialSum:
@@ -323,6 +340,10 @@ class PotentialSum:
         """Distance to the nearest obstacle surface (m), negative inside; inf without obstacles."""
         p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
         return min((ob.clearance(p) for ob in self.obstacles), default=math.inf)
+
+    def active(self, p_m: Sequence[float]) -> bool:
+        """Inside some obstacle's influence distance."""
+        return any(ob.active(p_m) for ob in self.obstacles)
 
 
 def _sum33(terms: list[Mat3]) -> Mat3:

@@ -66,6 +66,14 @@ def derivatives(
     qd0, qd1, qd2 = filt.qbar_dot_m_s
     qa0, qa1, qa2 = filt.qbar_ddot_m_s2
 
+    if not potential.active(p):
+        # Free space: grad phi, H and dH/dt vanish and (21), (23), (24) reduce to eta qbar^(n).
+        return VpReference(
+            p,
+            (eta * q0, eta * q1, eta * q2),
+            (eta * qd0, eta * qd1, eta * qd2),
+            (eta * qa0, eta * qa1, eta * qa2),
+        )
     g0, g1, g2 = potential.gradient(p)
     v0, v1, v2 = eta * q0 - g0, eta * q1 - g1, eta * q2 - g2
 

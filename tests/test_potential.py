@@ -292,3 +292,20 @@ def test_check_validates_its_arguments():
         check_proposition1(COLUMN, 0.0, 0.08)
     with pytest.raises(ValueError, match="q_max_m"):
         check_proposition1(COLUMN, 10.0, -0.1)
+
+
+def test_active_marks_exactly_where_the_derivatives_can_be_nonzero():
+    import random
+
+    from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
+
+    pot = PotentialSum((ColumnObstacle((0.0, 0.0)), SphereObstacle((1.0, 1.0, -1.0))))
+    rng = random.Random(4)
+    for _ in range(2000):
+        p = (rng.uniform(-1.5, 2.5), rng.uniform(-1.5, 2.5), rng.uniform(-2.5, 0.5))
+        if not pot.active(p):
+            assert pot.gradient(p) == (0.0, 0.0, 0.0)
+            assert all(h == 0.0 for h in pot.hessian(p))
+            assert all(h == 0.0 for h in pot.hessian_rate(p, (0.3, -0.2, 0.1)))
+        else:
+            assert pot.value(p) > 0.0

@@ -1,1 +1,1 @@
-"""Channel: messages, network impairment models and the zenoh transport. Knows nothing of master, slave or UI."""
+"""Channel: messages, impairment models and the zenoh transport; knows no master, slave or UI."""

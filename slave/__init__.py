@@ -1,1 +1,1 @@
-"""Slave side: quadrotor plant, adaptive backstepping controllers, virtual point and obstacle potentials."""
+"""Slave side: quadrotor plant, adaptive backstepping, virtual point and obstacle potentials."""

@@ -1,1 +1,1 @@
-"""Web UI: a viser 3D scene, the browser virtual stylus, controls and plots. Holds no control law."""
+"""Web UI: a viser 3D scene, the browser virtual stylus, controls and plots; no control law."""

@@ -1,0 +1,64 @@
+"""PD coupling of the master device to the modulated set position (eq. 28).
+
+    tau = -B q' - K1 q - K (q - ybar(k)),   B, K1, K diagonal and positive (semi)definite
+
+K1 renders y to the operator even when K drives q to ybar; B damps, and its dissipation is what
+PSPM reharvests (so PSPMParams.B must not exceed this B). Its storage is
+1/2 q^T K1 q + 1/2 ||q - ybar||_K^2 (`coupling_potential`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class CouplingParams:
+    """Diagonal gains of (28); defaults from SPEC section 5."""
+
+    B: Vec3 = (4.0, 4.0, 4.0)  # damping on q', N s/m (>= 0)
+    K1: Vec3 = (40.0, 40.0, 40.0)  # spring to the workspace centre, N/m (>= 0)
+    K: Vec3 = (150.0, 150.0, 150.0)  # spring to the set position ybar, N/m (>= 0)
+
+    def __post_init__(self) -> None:
+        for name in ("B", "K1", "K"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"{name} must be 3 finite values >= 0, got {v!r}")
+            object.__setattr__(self, name, (float(v[0]), float(v[1]), float(v[2])))
+
+
+def coupling_force(
+    params: CouplingParams,
+    q: Sequence[float],
+    q_dot: Sequence[float],
+    ybar: Sequence[float],
+) -> Vec3:
+    """Master control force (28): tau = -B q' - K1 q - K (q - ybar), N."""
+    b0, b1, b2 = params.B
+    c0, c1, c2 = params.K1
+    k0, k1, k2 = params.K
+    q0, q1, q2 = q
+    v0, v1, v2 = q_dot
+    y0, y1, y2 = ybar
+    return (
+        float(-b0 * v0 - c0 * q0 - k0 * (q0 - y0)),
+        float(-b1 * v1 - c1 * q1 - k1 * (q1 - y1)),
+        float(-b2 * v2 - c2 * q2 - k2 * (q2 - y2)),
+    )
+
+
+def coupling_potential(params: CouplingParams, q: Sequence[float], ybar: Sequence[float]) -> float:
+    """Energy stored in the springs of (28): 1/2 q^T K1 q + 1/2 ||q - ybar||_K^2, J."""
+    c0, c1, c2 = params.K1
+    k0, k1, k2 = params.K
+    q0, q1, q2 = q
+    e0, e1, e2 = q0 - ybar[0], q1 - ybar[1], q2 - ybar[2]
+    return float(
+        0.5 * (c0 * q0 * q0 + c1 * q1 * q1 + c2 * q2 * q2)
+        + 0.5 * (k0 * e0 * e0 + k1 * e1 * e1 + k2 * e2 * e2)
+    )

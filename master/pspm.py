@@ -1,0 +1,359 @@
+"""Passive set-position modulation (PSPM) of the master's set position (Sec. 4, after eq. 28).
+
+At each reception time t_k of a feedback sample y(k) the set position ybar(k) of the coupling
+(28) is chosen as
+
+    ybar(k) = argmin ||y(k) - ybar||  s.t.  1/2 ||q(t_k) - ybar||_K^2 <= P_old + E(k-1) + D
+    E(k)    = min(E(k-1) + D - (1/2 ||q(t_k) - ybar(k)||_K^2 - P_old), Ebar)
+
+with P_old = 1/2 ||q(t_k) - ybar(k-1)||_K^2 and the reharvested damping dissipation
+D = (1 / (t_k - t_{k-1})) sum_i B_i (max q_i - min q_i)^2 over [t_{k-1}, t_k). By Cauchy-Schwarz
+D never exceeds what B dissipated over that interval, so E(k) >= 0 makes the master passive for
+any delay, loss, reordering or value of y (Theorem 2: int f^T q' dt >= -c^2).
+
+Sampled data: with (28) held over master ticks the loop dissipates a little less than
+q'^T B q'. Harvesting with B, as written, lets a persistent adversary extract up to
+(dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the SPEC gains and 2 kHz) beyond
+E(0) plus the stored energy; passing B = `sampled_harvest_damping(...)` keeps the sampled loop
+exactly passive. Saturation: the guarantee assumes the device applies tau as commanded; while an
+actuator limit scales tau down, B dissipates less than D assumes and the springs hold less than
+P counts, so PSPM may then pay out energy it never received.
+
+The laws are pure functions of an explicit frozen state (`pspm_observe`, `pspm_receive`);
+`PSPM` is a thin stateful wrapper for the 2 kHz loop. Everything is computed with plain floats
+on 3-tuples because that is several times faster than numpy for 3-vectors in CPython.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+# Shrink factor for the projected point when rounding leaves it just outside the ellipsoid.
+_SHRINK = 1.0 - 8.0 * 2.0**-52
+_NEWTON_MAX_ITER = 60
+
+
+@dataclass(frozen=True, slots=True)
+class PSPMParams:
+    """Gains and reservoir cap of PSPM; K and B must be the coupling's (28) K and B."""
+
+    K: Vec3  # diagonal of the coupling stiffness K that ybar modulates, N/m (> 0)
+    B: Vec3  # diagonal of the coupling damping B whose dissipation is reharvested, N s/m (>= 0)
+    Ebar: float  # cap of the virtual energy reservoir E, J (> 0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "K", _vec3("K", self.K, positive=True))
+        object.__setattr__(self, "B", _vec3("B", self.B, positive=False))
+        object.__setattr__(self, "Ebar", float(self.Ebar))
+        if not (math.isfinite(self.Ebar) and self.Ebar > 0.0):
+            raise ValueError(f"Ebar must be finite and > 0, got {self.Ebar!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PSPMState:
+    """Reservoir, held set position and the running range of q since the last reception."""
+
+    t_start: float | None  # start of the current interval t_{k-1}, s (None: not started yet)
+    q_max: Vec3 | None  # per-axis max of q over the current interval, m (None: no sample yet)
+    q_min: Vec3 | None  # per-axis min of q over the current interval, m (None: no sample yet)
+    ybar: Vec3  # held modulated set position ybar(k), m
+    energy: float  # virtual energy reservoir E(k), J (0 <= E <= Ebar)
+    receptions: int  # number of receptions processed
+    modulated: int  # number of receptions where ybar(k) != y(k)
+
+
+def pspm_init(
+    params: PSPMParams,
+    E0: float,
+    ybar0: Sequence[float] = (0.0, 0.0, 0.0),
+    t0: float | None = None,
+) -> PSPMState:
+    """Initial state: E(0) = E0, ybar(0) = ybar0; the first interval starts at t0 if given,
+    else at the first observation."""
+    if not (math.isfinite(E0) and 0.0 <= E0 <= params.Ebar):
+        raise ValueError(f"E0 must be finite and in [0, Ebar={params.Ebar}], got {E0!r}")
+    _check_vec3("ybar0", ybar0, positive=None)
+    if t0 is not None and not math.isfinite(t0):
+        raise ValueError(f"t0 must be finite, got {t0!r}")
+    y0 = (float(ybar0[0]), float(ybar0[1]), float(ybar0[2]))
+    return PSPMState(None if t0 is None else float(t0), None, None, y0, float(E0), 0, 0)
+
+
+def pspm_observe(params: PSPMParams, state: PSPMState, t: float, q: Sequence[float]) -> PSPMState:
+    """Fold one master sample q(t) into the running max/min that define D (Sec. 4)."""
+    q0, q1, q2 = q
+    hi = state.q_max
+    if hi is None:
+        qq = (float(q0), float(q1), float(q2))
+        t_start = float(t) if state.t_start is None else state.t_start
+        return PSPMState(
+            t_start, qq, qq, state.ybar, state.energy, state.receptions, state.modulated
+        )
+    lo = state.q_min
+    h0, h1, h2 = hi
+    l0, l1, l2 = lo  # type: ignore[misc]
+    if l0 <= q0 <= h0 and l1 <= q1 <= h1 and l2 <= q2 <= h2:
+        return state
+    return PSPMState(
+        state.t_start,
+        (
+            float(q0) if q0 > h0 else h0,
+            float(q1) if q1 > h1 else h1,
+            float(q2) if q2 > h2 else h2,
+        ),
+        (
+            float(q0) if q0 < l0 else l0,
+            float(q1) if q1 < l1 else l1,
+            float(q2) if q2 < l2 else l2,
+        ),
+        state.ybar,
+        state.energy,
+        state.receptions,
+        state.modulated,
+    )
+
+
+def pspm_receive(
+    params: PSPMParams, state: PSPMState, t: float, q: Sequence[float], y: Sequence[float]
+) -> tuple[PSPMState, Vec3]:
+    """Process the reception of y(k) at t_k = t with q(t_k) = q; return (state, ybar(k)).
+
+    ybar(k) = argmin ||y - ybar|| s.t. 1/2 ||q - ybar||_K^2 <= P_old + E(k-1) + D, and
+    E(k) = min(E(k-1) + D - (P_new - P_old), Ebar), E(k) >= 0 exactly (Sec. 4, after eq. 28).
+    """
+    q0, q1, q2 = float(q[0]), float(q[1]), float(q[2])
+    y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
+    if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
+        raise ValueError(f"y must be finite, got {tuple(y)!r}")
+    k0, k1, k2 = params.K
+
+    D = 0.0
+    hi = state.q_max
+    if hi is not None and state.t_start is not None:
+        dt = t - state.t_start
+        if dt > 0.0:
+            h0, h1, h2 = hi
+            l0, l1, l2 = state.q_min  # type: ignore[misc]
+            # q(t_k) closes the interval: q is continuous, so it belongs to [t_{k-1}, t_k).
+            r0 = (q0 if q0 > h0 else h0) - (q0 if q0 < l0 else l0)
+            r1 = (q1 if q1 > h1 else h1) - (q1 if q1 < l1 else l1)
+            r2 = (q2 if q2 > h2 else h2) - (q2 if q2 < l2 else l2)
+            b0, b1, b2 = params.B
+            D = (b0 * r0 * r0 + b1 * r1 * r1 + b2 * r2 * r2) / dt
+
+    yb0, yb1, yb2 = state.ybar
+    e0, e1, e2 = q0 - yb0, q1 - yb1, q2 - yb2
+    P_old = 0.5 * (k0 * e0 * e0 + k1 * e1 * e1 + k2 * e2 * e2)
+    level = P_old + state.energy + D
+
+    z0, z1, z2 = y0 - q0, y1 - q1, y2 - q2
+    P_y = 0.5 * (k0 * z0 * z0 + k1 * z1 * z1 + k2 * z2 * z2)
+    if P_y <= level:
+        ybar: Vec3 = (y0, y1, y2)
+        P_new = P_y
+        modulated = state.modulated
+    else:
+        ybar, P_new = _project(k0, k1, k2, q0, q1, q2, z0, z1, z2, P_y, level)
+        modulated = state.modulated + 1
+
+    energy = level - P_new
+    if energy < 0.0:
+        energy = 0.0
+    elif energy > params.Ebar:
+        energy = params.Ebar
+    qq = (q0, q1, q2)
+    return (
+        PSPMState(float(t), qq, qq, ybar, energy, state.receptions + 1, modulated),
+        ybar,
+    )
+
+
+def project_onto_ellipsoid(
+    K: Sequence[float], q: Sequence[float], y: Sequence[float], level: float
+) -> Vec3:
+    """Closest point to y in the ellipsoid {x : 1/2 ||x - q||_K^2 <= level}, K diagonal > 0.
+
+    Inside: y itself. Outside: x - q = (I + mu K)^-1 (y - q) with mu > 0 the root of the
+    secular equation 1/2 ||x(mu) - q||_K^2 = level (Lagrange condition of the PSPM program).
+    The returned point satisfies the constraint in floating point.
+    """
+    k0, k1, k2 = (float(k) for k in K)
+    q0, q1, q2 = (float(v) for v in q)
+    y0, y1, y2 = (float(v) for v in y)
+    z0, z1, z2 = y0 - q0, y1 - q1, y2 - q2
+    h0 = 0.5 * (k0 * z0 * z0 + k1 * z1 * z1 + k2 * z2 * z2)
+    if h0 <= level:
+        return (y0, y1, y2)
+    return _project(k0, k1, k2, q0, q1, q2, z0, z1, z2, h0, level)[0]
+
+
+def _project(
+    k0: float,
+    k1: float,
+    k2: float,
+    q0: float,
+    q1: float,
+    q2: float,
+    z0: float,
+    z1: float,
+    z2: float,
+    h0: float,
+    level: float,
+) -> tuple[Vec3, float]:
+    """Boundary point of the ellipsoid nearest q + z, given h0 = 1/2 ||z||_K^2 > level.
+
+    Returns (point, its 1/2 ||point - q||_K^2 <= level).
+    """
+    if not level > 0.0:
+        return (q0, q1, q2), 0.0
+    ratio = math.sqrt(h0 / level)
+    if k0 == k1 == k2:
+        s = 1.0 / ratio
+        x0, x1, x2 = s * z0, s * z1, s * z2
+    else:
+        # Newton on sigma(mu) = h(mu)^-1/2 - level^-1/2, h(mu) = 1/2 sum k z^2 / (1 + mu k)^2:
+        # sigma is concave, increasing and nearly linear, so Newton started left of the root
+        # climbs monotonically to it in a few steps; mu is bracketed by the extreme gains.
+        kmin = min(k0, k1, k2)
+        kmax = max(k0, k1, k2)
+        mu = (ratio - 1.0) / kmax
+        mu_hi = (ratio - 1.0) / kmin
+        if not math.isfinite(mu_hi):
+            return (q0, q1, q2), 0.0
+        a0, a1, a2 = k0 * z0 * z0, k1 * z1 * z1, k2 * z2 * z2
+        for _ in range(_NEWTON_MAX_ITER):
+            d0, d1, d2 = 1.0 / (1.0 + mu * k0), 1.0 / (1.0 + mu * k1), 1.0 / (1.0 + mu * k2)
+            s0, s1, s2 = a0 * d0 * d0, a1 * d1 * d1, a2 * d2 * d2
+            h = 0.5 * (s0 + s1 + s2)
+            if h <= level:
+                break
+            slope = k0 * s0 * d0 + k1 * s1 * d1 + k2 * s2 * d2
+            step = 2.0 * h * (math.sqrt(h / level) - 1.0) / slope
+            mu_next = mu + step
+            if mu_next > mu_hi:
+                mu_next = 0.5 * (mu + mu_hi)
+            if mu_next <= mu * (1.0 + 1e-15):
+                mu = mu_next
+                break
+            mu = mu_next
+        x0, x1, x2 = z0 / (1.0 + mu * k0), z1 / (1.0 + mu * k1), z2 / (1.0 + mu * k2)
+    # The constraint must hold as evaluated for the point actually returned (so that E >= 0),
+    # but (q + x) - q != x in floating point when |x| << |q|: shrink by ever larger factors.
+    shrink = _SHRINK
+    for _ in range(12):
+        p0, p1, p2 = q0 + x0, q1 + x1, q2 + x2
+        w0, w1, w2 = p0 - q0, p1 - q1, p2 - q2
+        P = 0.5 * (k0 * w0 * w0 + k1 * w1 * w1 + k2 * w2 * w2)
+        if P <= level:
+            return (p0, p1, p2), P
+        s = math.sqrt(level / P) * shrink
+        x0, x1, x2 = s * x0, s * x1, s * x2
+        shrink = 1.0 - 8.0 * (1.0 - shrink)
+    return (q0, q1, q2), 0.0
+
+
+def sampled_harvest_damping(
+    B: Sequence[float],
+    K1: Sequence[float],
+    K: Sequence[float],
+    mass_kg: float,
+    dt_s: float,
+) -> Vec3:
+    """Damping that PSPM may reharvest when (28) is held over ticks of dt_s on a device of mass
+    mass_kg integrated by semi-implicit Euler: B_i - (dt/2) (K1_i + K_i + B_i^2 / M).
+
+    Held springs leak 1/2 dq^T (K1 + K) dq per tick and the damper acts with q'(n), not
+    q'(n+1); per tick the loop dissipates at least dt q'^T B_s q' with B_s this value, so
+    harvesting with B_s keeps sum f^T dq >= -(E(0) + stored energy) exactly for the sampled
+    loop (tau unsaturated), where harvesting with B lets a persistent adversary extract up to
+    (dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the SPEC gains, 2 kHz).
+    """
+    if not (math.isfinite(mass_kg) and mass_kg > 0.0):
+        raise ValueError(f"mass_kg must be finite and > 0, got {mass_kg!r}")
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
+    b = _vec3("B", B, positive=False)
+    k1 = _vec3("K1", K1, positive=False)
+    k = _vec3("K", K, positive=False)
+    out = tuple(b[i] - 0.5 * dt_s * (k1[i] + k[i] + b[i] * b[i] / mass_kg) for i in range(3))
+    if min(out) < 0.0:
+        raise ValueError(
+            f"B = {b} is too small for K1 + K at dt_s = {dt_s}: the sampled coupling is active"
+        )
+    return out  # type: ignore[return-value]
+
+
+def _check_vec3(name: str, v: Sequence[float], positive: bool | None) -> None:
+    if len(v) != 3:
+        raise ValueError(f"{name} must have 3 components, got {len(v)}")
+    for x in v:
+        if not math.isfinite(x):
+            raise ValueError(f"{name} must be finite, got {tuple(v)!r}")
+        if positive is True and not x > 0.0:
+            raise ValueError(f"{name} must be > 0, got {tuple(v)!r}")
+        if positive is False and not x >= 0.0:
+            raise ValueError(f"{name} must be >= 0, got {tuple(v)!r}")
+
+
+def _vec3(name: str, v: Sequence[float], positive: bool | None) -> Vec3:
+    _check_vec3(name, v, positive)
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+class PSPM:
+    """Stateful PSPM for one master loop: `observe` every tick, `receive` at each y(k)."""
+
+    __slots__ = ("_params", "_state")
+
+    def __init__(
+        self,
+        K: Sequence[float],
+        B: Sequence[float],
+        E0: float,
+        Ebar: float,
+        *,
+        ybar0: Sequence[float] = (0.0, 0.0, 0.0),
+        t0: float | None = None,
+    ) -> None:
+        self._params = PSPMParams(K=_vec3("K", K, True), B=_vec3("B", B, False), Ebar=Ebar)
+        self._state = pspm_init(self._params, float(E0), ybar0, t0)
+
+    def observe(self, t: float, q: Sequence[float]) -> None:
+        """Track max/min of q since the last reception (call every master tick)."""
+        self._state = pspm_observe(self._params, self._state, t, q)
+
+    def receive(self, t: float, q: Sequence[float], y: Sequence[float]) -> Vec3:
+        """Process y(k) received at t with q(t) = q; return and hold ybar(k)."""
+        self._state, ybar = pspm_receive(self._params, self._state, t, q, y)
+        return ybar
+
+    @property
+    def params(self) -> PSPMParams:
+        return self._params
+
+    @property
+    def state(self) -> PSPMState:
+        return self._state
+
+    @property
+    def energy(self) -> float:
+        """Virtual energy reservoir E(k), J."""
+        return self._state.energy
+
+    @property
+    def ybar(self) -> Vec3:
+        """Held modulated set position ybar(k), m."""
+        return self._state.ybar
+
+    @property
+    def receptions(self) -> int:
+        return self._state.receptions
+
+    @property
+    def modulated(self) -> int:
+        """Receptions where ybar(k) != y(k)."""
+        return self._state.modulated

@@ -1,0 +1,121 @@
+"""Virtual stylus: a point mass in an Omega.3-like spherical workspace (SPEC 2.5).
+
+    M q'' = sat(tau) + f + f_wall
+
+q is the handle position about the workspace centre (device frame aligned with NED), m.
+sat(tau) = tau min(1, F_max / ||tau||) is the actuator's force limit. f_wall is a unilateral
+radial spring-damper on penetration d = ||q|| - R > 0 of the workspace sphere,
+
+    f_wall = -max(0, k_w d + b_w r.q') r,   r = q / ||q||,
+
+which pushes the handle inwards but never pulls it outwards (no sticky wall), so it stores
+energy only while penetrated and otherwise only dissipates.
+
+The step holds sat(tau) and f over dt, as a sampled device controller holds them, and is
+semi-implicit Euler, q(n+1) = q(n) + dt q'(n+1), with the wall taken fully implicitly: its force
+is evaluated at q(n+1), q'(n+1) (backward Euler). A central force at the end point keeps q(n+1)
+on the ray through the free end point q* = q(n) + dt (q'(n) + dt (sat(tau) + f) / M), so the
+implicit step has a closed form along r* = q* / ||q*||. Because the wall energy
+1/2 k_w max(0, ||q|| - R)^2 is convex, the wall then absorbs at least its energy change every
+step, for any k_w and dt (an explicit wall leaks up to 1/2 k_w ||dq||^2 per step).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class StylusParams:
+    """Mass, workspace wall and force limit of the virtual device (Omega.3: 12 N)."""
+
+    mass_kg: float = 0.25  # moving mass M, kg (> 0)
+    radius_m: float = 0.08  # workspace sphere radius R about the centre, m (> 0)
+    wall_stiffness_N_per_m: float = 2000.0  # radial wall spring on penetration, N/m (>= 0)
+    wall_damping_Ns_per_m: float = 20.0  # radial wall damper on penetration, N s/m (>= 0)
+    force_limit_N: float = 12.0  # actuator force norm limit F_max, N (> 0; inf: none)
+
+    def __post_init__(self) -> None:
+        for name, positive in (
+            ("mass_kg", True),
+            ("radius_m", True),
+            ("wall_stiffness_N_per_m", False),
+            ("wall_damping_Ns_per_m", False),
+        ):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and (v > 0.0 if positive else v >= 0.0)):
+                raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}")
+            object.__setattr__(self, name, v)
+        limit = float(self.force_limit_N)
+        if not limit > 0.0:
+            raise ValueError("force_limit_N must be > 0 (inf for no limit)")
+        object.__setattr__(self, "force_limit_N", limit)
+
+
+@dataclass(frozen=True, slots=True)
+class StylusState:
+    """Handle position and velocity."""
+
+    q: Vec3  # handle position about the workspace centre, m
+    q_dot: Vec3  # handle velocity, m/s
+
+
+def saturate_force(tau: Sequence[float], limit_N: float) -> Vec3:
+    """Actuator force limit: tau min(1, limit / ||tau||), N (keeps the direction)."""
+    t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
+    n2 = t0 * t0 + t1 * t1 + t2 * t2
+    if n2 <= limit_N * limit_N:
+        return (t0, t1, t2)
+    s = limit_N / math.sqrt(n2)
+    return (s * t0, s * t1, s * t2)
+
+
+def wall_potential(params: StylusParams, q: Sequence[float]) -> float:
+    """Energy stored in the wall spring: 1/2 k_w max(0, ||q|| - R)^2, J."""
+    d = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) - params.radius_m
+    return 0.5 * params.wall_stiffness_N_per_m * d * d if d > 0.0 else 0.0
+
+
+def stylus_step(
+    params: StylusParams,
+    state: StylusState,
+    tau: Sequence[float],
+    f: Sequence[float],
+    dt_s: float,
+) -> StylusState:
+    """Advance M q'' = sat(tau) + f + f_wall by dt_s (forces held, wall implicit, see module)."""
+    M = params.mass_kg
+    h = dt_s
+    t0, t1, t2 = saturate_force(tau, params.force_limit_N)
+    a = h / M
+    v0 = float(state.q_dot[0] + a * (t0 + f[0]))
+    v1 = float(state.q_dot[1] + a * (t1 + f[1]))
+    v2 = float(state.q_dot[2] + a * (t2 + f[2]))
+    p0, p1, p2 = state.q[0] + h * v0, state.q[1] + h * v1, state.q[2] + h * v2
+    r = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    d = r - params.radius_m
+    if d > 0.0:
+        u0, u1, u2 = p0 / r, p1 / r, p2 / r
+        k = params.wall_stiffness_N_per_m
+        b = params.wall_damping_Ns_per_m
+        v_r = u0 * v0 + u1 * v1 + u2 * v2
+        # lambda = k d(n+1) + b r.q'(n+1), with d(n+1) = d - h^2 lambda / M, solved for lambda.
+        lam = (k * d + b * v_r) / (1.0 + (k * h * h + b * h) / M)
+        if lam > 0.0:  # a wall may push, never pull (no sticky wall)
+            # The damper alone would throw the handle back inside the sphere within the step:
+            # stop it at the surface instead (no wall force acts without penetration).
+            lam = min(lam, M * d / (h * h))
+            dv = -a * lam
+            v0, v1, v2 = v0 + dv * u0, v1 + dv * u1, v2 + dv * u2
+            p0, p1, p2 = p0 + h * dv * u0, p1 + h * dv * u1, p2 + h * dv * u2
+    return StylusState((float(p0), float(p1), float(p2)), (v0, v1, v2))
+
+
+def kinetic_energy(params: StylusParams, state: StylusState) -> float:
+    """1/2 M ||q'||^2, J."""
+    v0, v1, v2 = state.q_dot
+    return 0.5 * params.mass_kg * (v0 * v0 + v1 * v1 + v2 * v2)

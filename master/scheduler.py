@@ -1,0 +1,284 @@
+"""A periodic scheduler that holds 2 kHz in CPython, with O(1)-memory tick statistics.
+
+Deadlines are absolute, d_k = start + k P, so errors never accumulate into drift. The wait
+sleeps until `spin_s` (about 0.3 ms) before d_k, because sleep wakes late by tens of us, and
+spins on the clock for the rest. A tick that starts more than one period late skips the missed
+deadlines, counts them and serves the latest one that has passed: never a burst of catch-up
+ticks, which would hit the device with back-to-back force updates.
+
+The period error of a tick is how late it starts, t_start - d_k, with d_k the deadline that
+was due (the first missed one when deadlines were skipped, so that a stall shows in full).
+
+Real-time settings (`apply_realtime`: CPU affinity and SCHED_FIFO) act on the calling thread
+and are inherited by threads it starts later: apply them from the loop's thread after the
+transport (zenoh) has started its own threads. Under SCHED_FIFO the loop must never spin a
+whole period, or the kernel's real-time throttling stops it; it spins `spin_s` of each period.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerParams:
+    """Rate and wait strategy of the loop."""
+
+    rate_hz: float = 2000.0  # tick rate, Hz (> 0)
+    spin_s: float = 0.0003  # spin this long before each deadline after sleeping, s (>= 0)
+    late_threshold_s: float = 0.001  # ticks later than this are counted as late, s (> 0)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
+            raise ValueError("rate_hz must be finite and > 0")
+        if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s < 1.0 / self.rate_hz):
+            raise ValueError("spin_s must be >= 0 and shorter than a period")
+        if not (math.isfinite(self.late_threshold_s) and self.late_threshold_s > 0.0):
+            raise ValueError("late_threshold_s must be finite and > 0")
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """One served deadline."""
+
+    k: int  # index of the deadline served, d_k = start + k P
+    start_ns: int  # clock reading when the tick began, ns
+    deadline_ns: int  # d_k, ns
+    late_ns: int  # period error: start_ns minus the deadline that was due, ns (>= 0)
+    skipped: int  # deadlines skipped just before this one
+
+
+def plan_tick(start_ns: int, period_ns: int, k_due: int, now_ns: int) -> Tick:
+    """Which deadline to serve at now_ns when d_{k_due} = start + k_due P is the one due.
+
+    Late by at most a period (or early): serve k_due. Later: skip to the latest passed
+    deadline j = floor((now - start) / P) and count the j - k_due skipped ones.
+    """
+    due_ns = start_ns + k_due * period_ns
+    late_ns = now_ns - due_ns
+    if late_ns <= period_ns:
+        return Tick(k_due, now_ns, due_ns, late_ns, 0)
+    j = (now_ns - start_ns) // period_ns
+    return Tick(j, now_ns, start_ns + j * period_ns, late_ns, j - k_due)
+
+
+_SUB_BITS = 6  # 64 sub-buckets per power of two: values kept to within 1/64 (1.6 %)
+_EXACT = 2 << _SUB_BITS  # below 128 ns each value has its own bucket
+_MAX_BITS = 40  # values up to 2^40 ns (18 min); larger ones share the last bucket
+
+
+def _bucket(v: int) -> int:
+    if v < _EXACT:
+        return v
+    e = v.bit_length() - _SUB_BITS - 1
+    return (e << _SUB_BITS) + (v >> e)
+
+
+def _bucket_bounds(i: int) -> tuple[int, int]:
+    if i < _EXACT:
+        return i, i
+    e = (i >> _SUB_BITS) - 1
+    lo = (i - (e << _SUB_BITS)) << e
+    return lo, lo + (1 << e) - 1
+
+
+_N_BUCKETS = _bucket((1 << _MAX_BITS) - 1) + 1
+
+
+@dataclass(frozen=True, slots=True)
+class TickSummary:
+    """Period error statistics, us (percentiles within 1.6 %; max and mean exact)."""
+
+    ticks: int  # ticks served
+    skipped: int  # deadlines skipped after overruns
+    late: int  # ticks whose period error exceeded the late threshold
+    p50_us: float
+    p99_us: float
+    p999_us: float
+    max_us: float
+    mean_us: float
+
+    def line(self) -> str:
+        return (
+            f"ticks {self.ticks}  period error p50 {self.p50_us:.2f} us  p99 {self.p99_us:.2f} us"
+            f"  p99.9 {self.p999_us:.1f} us  max {self.max_us:.0f} us  late {self.late}"
+            f"  skipped {self.skipped}"
+        )
+
+
+class TickStats:
+    """Counters and a log-linear histogram of period errors: O(1) memory and time per tick."""
+
+    def __init__(self, late_threshold_ns: int = 1_000_000):
+        self.late_threshold_ns = late_threshold_ns
+        self.ticks = 0
+        self.skipped = 0
+        self.late = 0
+        self.max_ns = 0
+        self.sum_ns = 0
+        self._counts = [0] * _N_BUCKETS
+
+    def record(self, late_ns: int, skipped: int = 0) -> None:
+        v = late_ns if late_ns > 0 else 0
+        self.ticks += 1
+        self.skipped += skipped
+        self.sum_ns += v
+        if v > self.max_ns:
+            self.max_ns = v
+        if v > self.late_threshold_ns:
+            self.late += 1
+        self._counts[min(_bucket(v), _N_BUCKETS - 1)] += 1
+
+    def percentile_ns(self, p: float) -> float:
+        """Nearest-rank percentile p in [0, 100], the midpoint of its bucket (0 if empty)."""
+        if self.ticks == 0:
+            return 0.0
+        rank = max(1, math.ceil(p / 100.0 * self.ticks))
+        seen = 0
+        for i, c in enumerate(self._counts):
+            seen += c
+            if seen >= rank:
+                lo, hi = _bucket_bounds(i)
+                return min(0.5 * (lo + hi), float(self.max_ns))
+        return float(self.max_ns)
+
+    def summary(self) -> TickSummary:
+        return TickSummary(
+            ticks=self.ticks,
+            skipped=self.skipped,
+            late=self.late,
+            p50_us=self.percentile_ns(50.0) / 1e3,
+            p99_us=self.percentile_ns(99.0) / 1e3,
+            p999_us=self.percentile_ns(99.9) / 1e3,
+            max_us=self.max_ns / 1e3,
+            mean_us=self.sum_ns / self.ticks / 1e3 if self.ticks else 0.0,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeReport:
+    """What apply_realtime did to the calling thread."""
+
+    cpus: frozenset[int] | None  # the affinity now in force, None if not applied
+    fifo_priority: int | None  # SCHED_FIFO priority now in force, None if not applied
+    notes: tuple[str, ...]  # why a requested setting was not applied
+
+    def line(self) -> str:
+        cpus = "-" if self.cpus is None else ",".join(map(str, sorted(self.cpus)))
+        fifo = "-" if self.fifo_priority is None else str(self.fifo_priority)
+        notes = "".join(f"; {n}" for n in self.notes)
+        return f"affinity {cpus}, SCHED_FIFO {fifo}{notes}"
+
+
+def apply_realtime(
+    cpus: Iterable[int] | None = None, fifo_priority: int | None = None
+) -> RealtimeReport:
+    """Pin the calling thread to `cpus` and/or give it SCHED_FIFO `fifo_priority`.
+
+    Each is applied on request only, and where it is not permitted (no root or CAP_SYS_NICE,
+    not Linux) the thread runs on as it was and the report says why.
+    """
+    notes: list[str] = []
+    applied_cpus: frozenset[int] | None = None
+    applied_prio: int | None = None
+    if cpus is not None:
+        wanted = frozenset(cpus)
+        try:
+            os.sched_setaffinity(0, wanted)
+            applied_cpus = frozenset(os.sched_getaffinity(0))
+        except AttributeError:
+            notes.append("CPU affinity not available on this platform")
+        except (OSError, ValueError) as e:
+            notes.append(f"CPU affinity {sorted(wanted)} not applied: {e}")
+    if fifo_priority is not None:
+        try:
+            lo = os.sched_get_priority_min(os.SCHED_FIFO)
+            hi = os.sched_get_priority_max(os.SCHED_FIFO)
+            if not lo <= fifo_priority <= hi:
+                notes.append(f"SCHED_FIFO priority {fifo_priority} outside [{lo}, {hi}]")
+            else:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+                applied_prio = fifo_priority
+        except AttributeError:
+            notes.append("SCHED_FIFO not available on this platform")
+        except PermissionError:
+            notes.append("SCHED_FIFO not permitted (needs root, CAP_SYS_NICE or an rtprio limit)")
+        except OSError as e:
+            notes.append(f"SCHED_FIFO not applied: {e}")
+    return RealtimeReport(applied_cpus, applied_prio, tuple(notes))
+
+
+class PeriodicScheduler:
+    """Absolute-deadline periodic waits: `start()`, then `wait()` at the top of every tick."""
+
+    def __init__(
+        self,
+        params: SchedulerParams | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        sleep_s: Callable[[float], None] = time.sleep,
+    ):
+        self.params = params if params is not None else SchedulerParams()
+        self.period_ns = self.params.period_ns
+        self.period_s = self.period_ns / 1e9
+        self.stats = TickStats(round(self.params.late_threshold_s * 1e9))
+        self._clock_ns = clock_ns
+        self._sleep_s = sleep_s
+        self._spin_ns = round(self.params.spin_s * 1e9)
+        self._start_ns: int | None = None
+        self._k_due = 0
+
+    @property
+    def start_ns(self) -> int | None:
+        """d_0, ns (None before start)."""
+        return self._start_ns
+
+    def apply_realtime(
+        self, cpus: Iterable[int] | None = None, fifo_priority: int | None = None
+    ) -> RealtimeReport:
+        """apply_realtime for the calling thread: call it from the loop's thread, when ready."""
+        return apply_realtime(cpus, fifo_priority)
+
+    def start(self, start_ns: int | None = None) -> None:
+        """Set d_0 (default: now) and reset the statistics; the first wait serves d_0."""
+        self._start_ns = self._clock_ns() if start_ns is None else start_ns
+        self._k_due = 0
+        self.stats = TickStats(self.stats.late_threshold_ns)
+
+    def wait(self) -> Tick:
+        """Block until the next deadline is due (or skip past missed ones); record the tick."""
+        if self._start_ns is None:
+            self.start()
+        start_ns = self._start_ns
+        assert start_ns is not None
+        due_ns = start_ns + self._k_due * self.period_ns
+        now = self._clock_ns()
+        if now < due_ns:
+            remaining_ns = due_ns - now
+            if remaining_ns > self._spin_ns:
+                self._sleep_s((remaining_ns - self._spin_ns) / 1e9)
+            now = self._clock_ns()
+            while now < due_ns:
+                now = self._clock_ns()
+        tick = plan_tick(start_ns, self.period_ns, self._k_due, now)
+        self.stats.record(tick.late_ns, tick.skipped)
+        self._k_due = tick.k + 1
+        return tick
+
+    def run(self, step: Callable[[Tick], object], duration_s: float) -> TickSummary:
+        """Call step(tick) on every tick whose deadline falls in [0, duration_s) from now."""
+        self.start()
+        n_deadlines = math.ceil(duration_s / self.period_s)
+        while self._k_due < n_deadlines:
+            tick = self.wait()
+            if tick.k >= n_deadlines:
+                break
+            step(tick)
+        return self.stats.summary()

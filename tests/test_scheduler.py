@@ -1,0 +1,216 @@
+"""Scheduler: absolute deadlines, skipping after overruns, statistics, one short real run."""
+
+from __future__ import annotations
+
+import ast
+import math
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from master.scheduler import (
+    PeriodicScheduler,
+    SchedulerParams,
+    TickStats,
+    _bucket,
+    _bucket_bounds,
+    apply_realtime,
+    plan_tick,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+P = 500_000  # 2 kHz period, ns
+T0 = 1_000_000_000_000
+
+
+class FakeTime:
+    """A clock that advances a little per reading and sleeps that overshoot, in ns."""
+
+    def __init__(self, seed: int = 0, read_ns: int = 2_000, overshoot_ns: int = 80_000):
+        self.now = T0
+        self.read_ns = read_ns
+        self.overshoot_ns = overshoot_ns
+        self.rng = random.Random(seed)
+        self.stall_ns = 0  # added to the next sleep, once
+
+    def clock_ns(self) -> int:
+        self.now += self.read_ns
+        return self.now
+
+    def sleep_s(self, s: float) -> None:
+        assert s >= 0.0
+        self.now += round(s * 1e9) + self.rng.randrange(self.overshoot_ns) + self.stall_ns
+        self.stall_ns = 0
+
+
+def fake_scheduler(ft: FakeTime, rate_hz: float = 2000.0) -> PeriodicScheduler:
+    return PeriodicScheduler(SchedulerParams(rate_hz=rate_hz), ft.clock_ns, ft.sleep_s)
+
+
+def test_on_time_or_early_serves_the_due_deadline() -> None:
+    for now in (T0 + 7 * P - 123_456, T0 + 7 * P, T0 + 7 * P + 1):
+        t = plan_tick(T0, P, 7, now)
+        assert (t.k, t.deadline_ns, t.skipped, t.late_ns) == (7, T0 + 7 * P, 0, now - T0 - 7 * P)
+
+
+def test_late_by_up_to_a_period_serves_it_late_without_skipping() -> None:
+    for late in (P // 2, P):
+        t = plan_tick(T0, P, 7, T0 + 7 * P + late)
+        assert (t.k, t.skipped, t.late_ns) == (7, 0, late)
+
+
+def test_late_by_more_than_a_period_skips_to_the_latest_passed_deadline() -> None:
+    t = plan_tick(T0, P, 7, T0 + 7 * P + 3 * P + P // 2)
+    assert (t.k, t.skipped) == (10, 3)
+    assert t.deadline_ns == T0 + 10 * P
+    assert t.late_ns == 3 * P + P // 2  # the period error counts from the deadline that was due
+    t = plan_tick(T0, P, 7, T0 + 9 * P)  # exactly two periods late: d_9 has just passed
+    assert (t.k, t.skipped) == (9, 2)
+
+
+@given(
+    st.integers(0, 10**6),
+    st.integers(1, 10**7),
+    st.integers(0, 10**9),
+    st.integers(0, 10**9),
+)
+def test_plan_never_serves_the_future_nor_more_than_a_period_behind(k, period, start, dt) -> None:
+    now = start + k * period + dt
+    t = plan_tick(start, period, k, now)
+    assert t.k >= k and t.skipped == t.k - k
+    assert t.deadline_ns == start + t.k * period <= now
+    assert now - t.deadline_ns <= period
+
+
+@pytest.mark.parametrize("rate_hz", [2000.0, 3000.0, 1234.5])
+def test_deadlines_do_not_drift_over_many_periods(rate_hz: float) -> None:
+    ft = FakeTime(seed=1)
+    sched = fake_scheduler(ft, rate_hz)
+    period = sched.period_ns
+    sched.start(T0)
+    for n in range(50_000):
+        tick = sched.wait()
+        assert tick.k == n and tick.skipped == 0
+        assert tick.deadline_ns == T0 + n * period
+        assert 0 <= tick.start_ns - tick.deadline_ns <= ft.read_ns  # spun onto it
+        ft.now += ft.rng.randrange(period // 4)  # the tick's work
+    assert sched.stats.ticks == 50_000 and sched.stats.late == 0
+    assert plan_tick(T0, period, 10**9, T0 + 10**9 * period).deadline_ns == T0 + 10**9 * period
+
+
+def test_a_stall_is_skipped_and_counted_never_caught_up_in_a_burst() -> None:
+    ft = FakeTime(seed=2)
+    sched = fake_scheduler(ft)
+    sched.start(T0)
+    starts, ks = [], []
+    for n in range(1000):
+        if n == 500:
+            # A 5.45 ms stall of the machine in a sleep that was to end 0.3 ms before the
+            # deadline: it wakes 10.3-10.5 periods late.
+            ft.stall_ns = 10 * P + 9 * P // 10
+        tick = sched.wait()
+        starts.append(tick.start_ns)
+        ks.append(tick.k)
+        ft.now += 20_000
+    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    assert sched.stats.skipped == 10
+    assert ks[-1] == 999 + 10  # the schedule kept its phase: tick indices jumped over the stall
+    assert sum(g < P // 2 for g in gaps) == 0  # no back-to-back catch-up ticks
+    assert sched.stats.late == 1  # the one tick that started after the stall
+    assert sched.stats.max_ns >= 10 * P
+
+
+def test_work_overrunning_a_period_runs_the_next_tick_late_then_skips_when_longer() -> None:
+    ft = FakeTime(seed=3)
+    sched = fake_scheduler(ft)
+    sched.start(T0)
+    sched.wait()
+    ft.now += 3 * P // 2  # work of 1.5 periods: the next tick is due and served late
+    t = sched.wait()
+    assert (t.k, t.skipped) == (1, 0) and P // 2 <= t.late_ns < P
+    t = sched.wait()
+    assert (t.k, t.skipped) == (2, 0) and t.late_ns <= ft.read_ns  # back on schedule
+    ft.now += 5 * P // 2  # 2.5 periods: deadline 3 is skipped
+    t = sched.wait()
+    assert (t.k, t.skipped) == (4, 1)
+
+
+@given(st.integers(0, 2**40 - 1))
+def test_histogram_buckets_hold_their_values_within_1_6_percent(v: int) -> None:
+    lo, hi = _bucket_bounds(_bucket(v))
+    assert lo <= v <= hi
+    assert hi - lo <= max(lo, 1) / 64
+
+
+def test_buckets_tile_the_line() -> None:
+    prev_hi = -1
+    for i in range(_bucket(2**20) + 1):
+        lo, hi = _bucket_bounds(i)
+        assert lo == prev_hi + 1 and _bucket(lo) == i == _bucket(hi)
+        prev_hi = hi
+
+
+def test_percentiles_match_exact_ones_in_bounded_memory() -> None:
+    rng = random.Random(4)
+    stats = TickStats(late_threshold_ns=1_000_000)
+    values = [int(rng.lognormvariate(7.0, 1.5)) for _ in range(50_000)] + [90_000_000]
+    size = len(stats._counts)
+    for v in values:
+        stats.record(v)
+    assert len(stats._counts) == size
+    values.sort()
+    for p in (50.0, 99.0, 99.9):
+        exact = values[math.ceil(p / 100.0 * len(values)) - 1]  # nearest rank
+        assert stats.percentile_ns(p) == pytest.approx(exact, rel=0.016, abs=1.0)
+    s = stats.summary()
+    assert s.max_us == 90_000.0 and s.ticks == len(values)
+    assert s.late == sum(v > 1_000_000 for v in values)
+    assert s.mean_us == pytest.approx(sum(values) / len(values) / 1e3)
+
+
+def test_real_time_half_second_at_2khz() -> None:
+    sched = PeriodicScheduler(SchedulerParams(rate_hz=2000.0))
+    work = []
+    summary = sched.run(lambda tick: work.append(tick.k), 0.5)
+    assert abs(summary.ticks - 1000) <= 100
+    assert len(work) == pytest.approx(1000, rel=0.1)
+    assert summary.p50_us < 200.0  # loose: this is a shared machine; never assert the max
+
+
+def test_apply_realtime_does_only_what_is_asked() -> None:
+    assert apply_realtime() == apply_realtime(None, None)
+    r = apply_realtime()
+    assert (r.cpus, r.fifo_priority, r.notes) == (None, None, ())
+    current = os.sched_getaffinity(0)
+    r = apply_realtime(cpus=current)  # a no-op affinity: applied and reported
+    assert r.cpus == frozenset(current) and r.notes == ()
+    r = apply_realtime(fifo_priority=10_000)
+    assert r.fifo_priority is None and "outside" in r.notes[0]
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO
+
+
+def test_fifo_is_applied_or_reported_in_a_fresh_process() -> None:
+    script = (
+        "from master.scheduler import apply_realtime\n"
+        "r = apply_realtime(fifo_priority=1)\n"
+        "print(repr((r.fifo_priority, r.notes)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    prio, notes = ast.literal_eval(out.stdout.strip())
+    assert prio == 1 or (prio is None and "SCHED_FIFO" in notes[0])
+
+
+def test_params_are_validated() -> None:
+    with pytest.raises(ValueError, match="rate_hz"):
+        SchedulerParams(rate_hz=0.0)
+    with pytest.raises(ValueError, match="spin_s"):
+        SchedulerParams(rate_hz=2000.0, spin_s=0.001)

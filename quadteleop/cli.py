@@ -92,6 +92,117 @@ def _cmd_flight(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_channel(name_or_path: str):
+    from channel.profiles import load_profile
+
+    try:
+        return load_profile(name_or_path)
+    except ValueError as exc:
+        raise UsageError(f"--channel: {exc}") from None
+
+
+def _load_scenario(name_or_path: str):
+    from quadteleop.scenario import load_scenario
+
+    try:
+        return load_scenario(name_or_path)
+    except ValueError as exc:
+        raise UsageError(f"--scenario: {exc}") from None
+
+
+def _teleop_scenario(args: argparse.Namespace):
+    from dataclasses import replace
+
+    scn = _load_scenario(args.scenario)
+    if getattr(args, "no_pspm", False):
+        scn = replace(scn, master=replace(scn.master, pspm=False))
+    return scn
+
+
+def _finish_teleop(args, scn, profile, seed, res) -> int:
+    written: list[Path] = []
+    if args.out is not None:
+        from quadteleop.figures import teleop_figures
+
+        written = teleop_figures(res, scn, args.out)
+    if getattr(args, "record", None) is not None:
+        from quadteleop.recording import write_recording
+
+        write_recording(args.record, scn, profile, seed, res.hand_record)
+        written.append(args.record)
+    _report(res.metrics, written, args.json)
+    return 0
+
+
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from quadteleop.cosim import run_teleop
+
+    scn = _teleop_scenario(args)
+    profile = _load_channel(args.channel if args.channel is not None else scn.channel)
+    try:
+        res = run_teleop(scn, profile, seed=args.seed, duration_s=args.duration)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return _finish_teleop(args, scn, profile, args.seed, res)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from quadteleop.cosim import run_teleop
+    from quadteleop.recording import ReplayOperator, read_recording
+
+    try:
+        rec = read_recording(args.file)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    profile = rec.channel if args.channel is None else _load_channel(args.channel)
+    seed = rec.seed if args.seed is None else args.seed
+    op = ReplayOperator(rec.samples)
+    duration = min(rec.scenario.duration_max_s, op.duration_s + 1.0 / rec.operator_hz)
+    res = run_teleop(rec.scenario, profile, seed=seed, operator=op, duration_s=duration)
+    return _finish_teleop(args, rec.scenario, profile, seed, res)
+
+
+def _number_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+    if not values or any(not math.isfinite(v) or v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected numbers >= 0, got {text!r}")
+    return values
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from quadteleop.sweep import default_jobs, run_sweep
+
+    scn = _teleop_scenario(args)
+    if any(l > 1.0 for l in args.losses):
+        raise UsageError("--losses must lie in [0, 1]")
+    if args.seeds < 1:
+        raise UsageError("--seeds must be >= 1")
+    rows = run_sweep(
+        scn,
+        args.delays,
+        args.losses,
+        list(range(args.seeds)),
+        args.jitter,
+        args.jobs or default_jobs(),
+        args.out,
+    )
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(f"wrote {args.out / 'sweep.csv'} and {args.out / 'sweep.png'} ({len(rows)} runs)")
+    return 0
+
+
+def _add_teleop_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, metavar="DIR", help="write the figures (PNG) here")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
 def _report(metrics: dict, written: Sequence[Path], as_json: bool) -> None:
     if as_json:
         print(json.dumps(metrics))
@@ -124,6 +235,85 @@ def build_parser() -> argparse.ArgumentParser:
     _add_flight_parser(
         sim_sub, "trajectory", "Sec. 5.2: adaptive backstepping tracking of a timed circle"
     )
+    tp = sim_sub.add_parser(
+        "teleop",
+        help="Sec. 5.3: the teleoperation task in virtual time",
+        description="Sec. 5.3: master (2 kHz), impaired channel and slave (1 kHz) in one "
+        "deterministic virtual-time loop, flown by a scripted operator.",
+    )
+    tp.add_argument(
+        "--scenario",
+        default="paper-task",
+        help="a packaged scenario name or a TOML file (default: paper-task)",
+    )
+    tp.add_argument(
+        "--channel",
+        metavar="PROFILE",
+        help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
+    )
+    tp.add_argument("--seed", type=int, default=0, help="channel seed")
+    tp.add_argument(
+        "--duration",
+        type=_positive(),
+        metavar="S",
+        help="stop after S simulated seconds (default: when the task is done)",
+    )
+    tp.add_argument(
+        "--no-pspm",
+        action="store_true",
+        help="use the feedback y directly (no passivity; for comparison)",
+    )
+    tp.add_argument(
+        "--record", type=Path, metavar="FILE", help="record the operator's hand targets to FILE"
+    )
+    _add_teleop_common(tp)
+    tp.set_defaults(handler=_cmd_teleop)
+
+    rp = sub.add_parser(
+        "replay",
+        help="replay a recorded operator in virtual time",
+        description="Replay a recorded operator (see quadteleop/recording.py "
+        "for the file format) in virtual time.",
+    )
+    rp.add_argument("file", type=Path, metavar="FILE")
+    rp.add_argument("--channel", metavar="PROFILE", help="override the recorded channel")
+    rp.add_argument("--seed", type=int, help="override the recorded seed")
+    _add_teleop_common(rp)
+    rp.set_defaults(handler=_cmd_replay)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="the task over a grid of delay and loss, in parallel",
+        description="Run the teleoperation task over a grid of delay and loss "
+        "(and seeds) on all cores; write sweep.csv and sweep.png.",
+    )
+    sw.add_argument("--scenario", default="paper-task")
+    sw.add_argument(
+        "--delays",
+        type=_number_list,
+        default=[0.0, 35.0, 100.0, 250.0, 500.0],
+        metavar="MS,MS,...",
+        help="mean one-way delays, ms",
+    )
+    sw.add_argument(
+        "--losses",
+        type=_number_list,
+        default=[0.0, 0.3, 0.6, 0.8],
+        metavar="P,P,...",
+        help="Bernoulli loss probabilities",
+    )
+    sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
+    sw.add_argument(
+        "--jitter",
+        type=float,
+        default=0.1,
+        help="delay standard deviation as a fraction of the mean",
+    )
+    sw.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    sw.add_argument("--no-pspm", action="store_true", help="use y directly")
+    sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
+    sw.add_argument("--json", action="store_true", help="print the rows as JSON")
+    sw.set_defaults(handler=_cmd_sweep)
     return parser
 
 

@@ -91,3 +91,114 @@ def flight_figures(res: FlightResult, out_dir: Path) -> list[Path]:
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
     return written
+
+
+def teleop_figures(res, scn, out_dir: Path) -> list[Path]:
+    """Like the paper's Figs. 10-12: 3D path with obstacle and pads, felt force with the
+    obstacle touches, reservoir E(k), and the measured delay and loss."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    S = res.series
+    tag = f"teleop_{res.metrics['channel']}".replace("/", "_")
+    written: list[Path] = []
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(S["x"][:, 0], S["x"][:, 1], -S["x"][:, 2], lw=1.0, label="quadrotor")
+    ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
+    th = np.linspace(0, 2 * np.pi, 40)
+    for ob in scn.obstacles:
+        if ob.kind == "column":
+            for z in np.linspace(0.0, 1.5, 7):
+                ax.plot(
+                    ob.centre[0] + ob.radius_m * np.cos(th),
+                    ob.centre[1] + ob.radius_m * np.sin(th),
+                    np.full_like(th, z),
+                    color="tab:red",
+                    lw=0.6,
+                )
+        else:
+            ax.plot(
+                ob.centre[0] + ob.radius_m * np.cos(th),
+                ob.centre[1] + ob.radius_m * np.sin(th),
+                np.full_like(th, -ob.centre[2]),
+                color="tab:red",
+                lw=0.8,
+            )
+    for pad in scn.pads:
+        ax.plot(
+            pad.centre[0] + pad.radius_m * np.cos(th),
+            pad.centre[1] + pad.radius_m * np.sin(th),
+            np.zeros_like(th),
+            color="tab:green",
+            lw=1.5,
+        )
+        ax.text(pad.centre[0], pad.centre[1], 0.05, pad.name, color="tab:green")
+    ax.scatter(
+        [scn.start[0]], [scn.start[1]], [-scn.start[2]], color="k", marker="^", label="start"
+    )
+    ax.set_xlabel("north [m]")
+    ax.set_ylabel("east [m]")
+    ax.set_zlabel("altitude [m]")
+    ax.set_title(f"paper task, channel {res.metrics['channel']}: 3D path")
+    ax.legend(loc="upper left")
+    written.append(out_dir / f"{tag}_path3d.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fn = np.linalg.norm(S["f"], axis=1)
+    axes[0].plot(S["t"], fn, lw=0.8, label="|f| felt")
+    for t_ev, label in res.events:
+        if label.startswith("touch"):
+            axes[0].axvline(t_ev, color="tab:red", ls="--", lw=0.8)
+            axes[0].text(t_ev, fn.max() * 0.9, " touch", color="tab:red", fontsize=8)
+        else:
+            axes[0].axvline(t_ev, color="tab:green", ls=":", lw=0.8)
+    axes[0].set_ylabel("force [N]")
+    axes[0].legend(loc="upper right")
+    for i, name in enumerate("NED"):
+        axes[1].plot(S["t"], S["f"][:, i], lw=0.8, label=f"f_{name}")
+    axes[1].set_ylabel("force [N]")
+    axes[1].legend(loc="upper right", ncol=3)
+    axes[2].plot(S["t"], S["clear"], lw=0.8, color="tab:red")
+    axes[2].set_ylabel("clearance [m]")
+    axes[2].set_ylim(0, 1.5)
+    axes[2].set_xlabel("time [s]")
+    fig.suptitle("felt force (obstacle touches dashed) and clearance to the obstacle")
+    fig.tight_layout()
+    written.append(out_dir / f"{tag}_force.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    axes[0].plot(S["t"], S["E"], lw=0.9)
+    axes[0].set_ylabel("reservoir E [J]")
+    axes[0].set_ylim(bottom=0)
+    for key, name, color in (
+        ("q", "master→slave", "tab:blue"),
+        ("y", "slave→master", "tab:orange"),
+    ):
+        d = res.delays[key]
+        if d.size:
+            axes[1].plot(d[:, 0], 1e3 * d[:, 1], ".", ms=1.5, color=color, label=name)
+    axes[1].set_ylabel("delay [ms]")
+    axes[1].legend(loc="upper right", markerscale=6)
+    # Realised loss per second: arrivals (first copies) against the send rate.
+    t_end = S["t"][-1] if S["t"].size else 0.0
+    bins = np.arange(0.0, t_end + 1.0, 1.0)
+    for key, color in (("q", "tab:blue"), ("y", "tab:orange")):
+        d = res.delays[key]
+        if d.size and bins.size > 1:
+            sent_t = d[:, 0] - d[:, 1]
+            counts, _ = np.histogram(sent_t, bins)
+            rate = scn.rates.q_send_hz if key == "q" else scn.rates.y_send_hz
+            axes[2].step(bins[:-1], 1.0 - counts / rate, where="post", color=color, lw=0.9)
+    axes[2].set_ylabel("loss per second")
+    axes[2].set_ylim(0, 1)
+    axes[2].set_xlabel("time [s]")
+    fig.suptitle("PSPM reservoir and the channel's realised delay and loss")
+    fig.tight_layout()
+    written.append(out_dir / f"{tag}_reservoir_channel.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+    return written

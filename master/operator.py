@@ -1,0 +1,270 @@
+"""Operator models: what a human does with the stylus, as scripts that react to what they see.
+
+An operator sees the vehicle (its position and velocity, as on the screen or in the room) and
+feels the stylus; it moves its hand, and the hand (a spring-damper, `master.hand`) moves the
+stylus. Commanding the vehicle is rate control: a stylus deflection q asks for a VP velocity
+`eta q` (eq. 21), so to fly toward a goal at speed v the operator holds q = v / eta, with the
+hand ahead of the handle by what the coupling spring K1 pushes back (`compliance`).
+
+`TaskOperator` performs the paper's task (Sec. 5.3) from a list of goals: it is a feedback
+script, not a path, so delay, loss and the obstacle change what it does and how long it takes.
+Operators update their hand target at `operator_hz` and hold it in between, so a recording at
+that rate replays exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+Vec3 = tuple[float, float, float]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorView:
+    """What the operator perceives at one instant."""
+
+    t_s: float  # time, s
+    vehicle_x: Vec3  # vehicle position, NED m
+    vehicle_v: Vec3  # vehicle velocity, NED m/s
+    q: Vec3  # stylus position, m
+    force_N: Vec3  # force the hand exerts on the stylus (minus what it feels), N
+
+
+class Operator(Protocol):
+    """Produces the hand target from what the operator sees, at the operator rate."""
+
+    def hand_target(self, view: OperatorView) -> Vec3: ...
+
+    @property
+    def done(self) -> bool: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Touch:
+    """Fly to an obstacle and push into it until it stops the vehicle."""
+
+    centre: Vec3  # column axis (x, y) or sphere centre, NED m
+    vertical_axis: bool  # True for a column: only the horizontal direction counts
+    influence_m: float  # the potential's reach from the centre/axis, m
+    label: str = "touch obstacle"
+
+
+@dataclass(frozen=True, slots=True)
+class Land:
+    """Fly above a pad, descend and land on it."""
+
+    centre: tuple[float, float]  # (north, east), m
+    radius_m: float  # pad radius, m
+    label: str = "land"
+
+
+@dataclass(frozen=True, slots=True)
+class Goto:
+    """Fly to a point and hold there."""
+
+    point: Vec3  # NED m
+    tolerance_m: float = 0.1  # how close counts as there, m
+    label: str = "go to"
+
+
+Goal = Touch | Land | Goto
+
+
+@dataclass(frozen=True, slots=True)
+class TaskParams:
+    """How the scripted operator flies."""
+
+    eta: float = 10.0  # VP velocity per stylus deflection, 1/s (the slave's eta)
+    compliance: float = 1.2  # hand-target / stylus deflection in cruise: 1 + K1 / K_hand
+    speed_mps: float = 0.5  # cruise speed aimed for, m/s
+    gain: float = 1.0  # position error to commanded velocity, 1/s
+    cruise_altitude_m: float = 1.0  # altitude between goals, m
+    push_deflection_m: float = 0.07  # stylus deflection pushed into an obstacle, m
+    descent_mps: float = 0.3  # landing descent speed, m/s
+    hold_s: float = 0.5  # how long a condition must hold to count, s
+    touch_hold_s: float = 1.0  # how long the operator keeps pushing into an obstacle, s
+    slide_damping: float = 0.5  # sideways velocity the operator cancels while pushing, 1
+    smoothing_s: float = 0.25  # hand motion time constant (a hand is not a step), s
+    max_deflection_m: float = 0.075  # the operator stays inside the workspace, m
+
+
+@dataclass(frozen=True, slots=True)
+class TaskEvent:
+    """A goal reached."""
+
+    t_s: float  # time it was reached, s
+    label: str  # the goal's label
+
+
+@dataclass(frozen=True, slots=True)
+class TaskState:
+    index: int = 0  # current goal
+    since_s: float | None = None  # when the goal's completion condition began to hold, s
+    hand: Vec3 = ZERO  # current (smoothed) hand target, m
+    last_t_s: float | None = None  # time of the previous update, s
+    events: tuple[TaskEvent, ...] = ()  # goals reached so far
+
+
+def _sat(v: Vec3, limit: float) -> Vec3:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if n <= limit or n == 0.0:
+        return v
+    s = limit / n
+    return (v[0] * s, v[1] * s, v[2] * s)
+
+
+def _norm(v: Vec3) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _cruise_velocity(p: TaskParams, x: Vec3, target: Vec3) -> Vec3:
+    """Velocity toward target: climb to altitude first, then move horizontally."""
+    ez = target[2] - x[2]
+    vz = max(-p.speed_mps, min(p.speed_mps, p.gain * ez))
+    if abs(ez) > 0.3 and x[2] > -0.5:
+        return (0.0, 0.0, vz)
+    vxy = _sat((p.gain * (target[0] - x[0]), p.gain * (target[1] - x[1]), 0.0), p.speed_mps)
+    return (vxy[0], vxy[1], vz)
+
+
+def task_step(
+    p: TaskParams, goals: tuple[Goal, ...], s: TaskState, view: OperatorView
+) -> TaskState:
+    """One operator update: decide the desired deflection, move the hand toward it."""
+    if s.index >= len(goals):
+        q_des = ZERO
+        s_next = s
+    else:
+        q_des, s_next = _pursue(p, goals[s.index], s, view)
+    target = (q_des[0] * p.compliance, q_des[1] * p.compliance, q_des[2] * p.compliance)
+    dt = 0.0 if s.last_t_s is None else view.t_s - s.last_t_s
+    a = 1.0 - math.exp(-dt / p.smoothing_s) if dt > 0.0 else 0.0
+    h = s.hand
+    hand = (
+        h[0] + a * (target[0] - h[0]),
+        h[1] + a * (target[1] - h[1]),
+        h[2] + a * (target[2] - h[2]),
+    )
+    return replace(s_next, hand=hand, last_t_s=view.t_s)
+
+
+def _held(
+    p: TaskParams,
+    s: TaskState,
+    view: OperatorView,
+    condition: bool,
+    label: str,
+    hold_s: float | None = None,
+) -> TaskState:
+    if not condition:
+        return replace(s, since_s=None)
+    if s.since_s is None:
+        return replace(s, since_s=view.t_s)
+    if view.t_s - s.since_s >= (p.hold_s if hold_s is None else hold_s):
+        return replace(
+            s,
+            index=s.index + 1,
+            since_s=None,
+            events=s.events + (TaskEvent(view.t_s, label),),
+        )
+    return s
+
+
+def _pursue(p: TaskParams, goal: Goal, s: TaskState, view: OperatorView) -> tuple[Vec3, TaskState]:
+    x, v = view.vehicle_x, view.vehicle_v
+    speed = _norm(v)
+    alt = -p.cruise_altitude_m
+    if isinstance(goal, Goto):
+        vel = _cruise_velocity(p, x, goal.point)
+        there = _norm((goal.point[0] - x[0], goal.point[1] - x[1], goal.point[2] - x[2]))
+        s = _held(p, s, view, there < goal.tolerance_m and speed < 0.1, goal.label)
+        return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s
+    if isinstance(goal, Land):
+        cx, cy = goal.centre
+        dxy = math.hypot(cx - x[0], cy - x[1])
+        if dxy > 0.5 * goal.radius_m and x[2] < -0.05:
+            vel = _cruise_velocity(p, x, (cx, cy, min(alt, x[2]) if dxy > 0.3 else x[2]))
+        else:
+            vxy = _sat((p.gain * (cx - x[0]), p.gain * (cy - x[1]), 0.0), p.speed_mps)
+            vel = (vxy[0], vxy[1], p.descent_mps)
+        landed = x[2] > -0.03 and speed < 0.05 and dxy < goal.radius_m
+        s = _held(p, s, view, landed, goal.label)
+        if landed:
+            vel = (0.0, 0.0, 0.0)
+        return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s
+    # Touch: reach cruise altitude, then head for the obstacle; inside its reach, push.
+    d = (
+        goal.centre[0] - x[0],
+        goal.centre[1] - x[1],
+        0.0 if goal.vertical_axis else goal.centre[2] - x[2],
+    )
+    dist = _norm(d)
+    if x[2] > alt + 0.3:
+        vel = _cruise_velocity(p, x, (x[0], x[1], alt))
+        return (vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), replace(s, since_s=None)
+    u = (d[0] / dist, d[1] / dist, d[2] / dist) if dist > 0.0 else (1.0, 0.0, 0.0)
+    vz = max(-p.speed_mps, min(p.speed_mps, p.gain * (alt - x[2]))) if goal.vertical_axis else 0.0
+    if dist < goal.influence_m + 0.1:
+        # Push toward the centre and damp the sideways slide: pushing into a convex obstacle
+        # is an unstable equilibrium, and with delay an undamped push sustains an orbit.
+        k = p.push_deflection_m
+        vr = v[0] * u[0] + v[1] * u[1] + v[2] * u[2]
+        vt = (v[0] - vr * u[0], v[1] - vr * u[1], 0.0 if goal.vertical_axis else v[2] - vr * u[2])
+        c = p.slide_damping / p.eta
+        q = (k * u[0] - c * vt[0], k * u[1] - c * vt[1], k * u[2] - c * vt[2] + vz / p.eta)
+        blocked = dist < goal.influence_m and abs(vr) < 0.05 and speed < 0.15
+    else:
+        q = (
+            p.speed_mps * u[0] / p.eta,
+            p.speed_mps * u[1] / p.eta,
+            p.speed_mps * u[2] / p.eta + vz / p.eta,
+        )
+        blocked = False
+    s = _held(p, s, view, blocked, goal.label, p.touch_hold_s)
+    return _sat(q, p.max_deflection_m), s
+
+
+class TaskOperator:
+    """The paper's task as a feedback script over `goals`."""
+
+    def __init__(self, params: TaskParams, goals: tuple[Goal, ...]) -> None:
+        self.params = params
+        self.goals = goals
+        self.state = TaskState()
+
+    def hand_target(self, view: OperatorView) -> Vec3:
+        self.state = task_step(self.params, self.goals, self.state, view)
+        return self.state.hand
+
+    @property
+    def done(self) -> bool:
+        return self.state.index >= len(self.goals)
+
+    @property
+    def events(self) -> tuple[TaskEvent, ...]:
+        return self.state.events
+
+
+@dataclass
+class WiggleOperator:
+    """A small sinusoidal hand motion along north: a loop that generates energy shows here."""
+
+    amplitude_m: float = 0.01  # m
+    frequency_hz: float = 0.7  # Hz
+    done: bool = False
+
+    def hand_target(self, view: OperatorView) -> Vec3:
+        return (self.amplitude_m * math.sin(2.0 * math.pi * self.frequency_hz * view.t_s), 0.0, 0.0)
+
+
+@dataclass
+class IdleOperator:
+    """Holds the hand at the workspace centre."""
+
+    done: bool = False
+
+    def hand_target(self, view: OperatorView) -> Vec3:
+        return ZERO

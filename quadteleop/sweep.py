@@ -1,0 +1,166 @@
+"""Network-impairment sweeps: the paper task over a grid of delay and loss (and seeds).
+
+Each grid point is a channel profile with a truncated-normal delay (mean `d`, standard
+deviation `jitter * d`, cut at `d (1 -+ 3 jitter)`) and Bernoulli loss `l`; the runs are
+independent virtual-time co-simulations, spread over the machine's cores.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from channel.profiles import (
+    BernoulliLossSpec,
+    ChannelProfile,
+    ConstantDelaySpec,
+    NoLossSpec,
+    TruncatedNormalDelaySpec,
+)
+from quadteleop.scenario import Scenario
+
+COLUMNS = (
+    "delay_ms",
+    "loss",
+    "seed",
+    "task_completed",
+    "task_time_s",
+    "min_clearance_m",
+    "max_force_N",
+    "reservoir_min_J",
+    "operator_energy_min_J",
+    "rms_tracking_error_m",
+    "delay_mean_ms",
+    "delay_std_ms",
+    "loss_rate",
+    "pspm_modulated_fraction",
+    "wall_time_s",
+)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    delay_ms: float  # mean one-way delay, ms
+    loss: float  # Bernoulli loss probability
+    seed: int  # channel seed
+
+
+def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
+    """The channel of one grid point."""
+    d = delay_ms / 1000.0
+    std = jitter * d
+    if d > 0.0 and std > 0.0:
+        delay = TruncatedNormalDelaySpec(d, std, max(0.0, d - 3.0 * std), d + 3.0 * std)
+    else:
+        delay = ConstantDelaySpec(d)
+    loss_spec = BernoulliLossSpec(loss) if loss > 0.0 else NoLossSpec()
+    return ChannelProfile(name=f"d{delay_ms:g}ms-l{loss:g}", delay=delay, loss=loss_spec)
+
+
+def _run_point(args: tuple[Scenario, SweepPoint, float]) -> dict:
+    from quadteleop.cosim import run_teleop
+
+    scn, pt, jitter = args
+    res = run_teleop(scn, grid_profile(pt.delay_ms, pt.loss, jitter), seed=pt.seed)
+    m = res.metrics
+    row = {"delay_ms": pt.delay_ms, "loss": pt.loss, "seed": pt.seed}
+    row.update({k: m[k] for k in COLUMNS if k in m})
+    return row
+
+
+def run_sweep(
+    scn: Scenario,
+    delays_ms: list[float],
+    losses: list[float],
+    seeds: list[int],
+    jitter: float,
+    jobs: int,
+    out_dir: Path,
+    progress: bool = True,
+) -> list[dict]:
+    """Run the grid in parallel, write `sweep.csv` and `sweep.png` into out_dir."""
+    points = [SweepPoint(d, l, s) for d in delays_ms for l in losses for s in seeds]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    jobs = max(1, min(jobs, len(points)))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(_run_point, (scn, p, jitter)) for p in points]
+        for n, fut in enumerate(as_completed(futures), start=1):
+            rows.append(fut.result())
+            if progress:
+                _progress(n, len(points), time.perf_counter() - t0)
+    if progress:
+        print(file=sys.stderr)
+    rows.sort(key=lambda r: (r["delay_ms"], r["loss"], r["seed"]))
+    with open(out_dir / "sweep.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    sweep_figure(rows, out_dir / "sweep.png")
+    return rows
+
+
+def _progress(done: int, total: int, elapsed: float) -> None:
+    width = 30
+    filled = int(width * done / total)
+    eta = elapsed / done * (total - done)
+    bar = "#" * filled + "-" * (width - filled)
+    print(
+        f"\r[{bar}] {done}/{total} runs, {elapsed:.0f} s elapsed, ~{eta:.0f} s left",
+        end="",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def sweep_figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    delays = sorted({r["delay_ms"] for r in rows})
+    losses = sorted({r["loss"] for r in rows})
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    for ax, key, label in zip(
+        axes,
+        ("task_time_s", "min_clearance_m", "max_force_N"),
+        ("task time [s]", "min clearance [m]", "peak force [N]"),
+        strict=True,
+    ):
+        for loss in losses:
+            ys = []
+            for d in delays:
+                vals = [
+                    r[key]
+                    for r in rows
+                    if r["delay_ms"] == d
+                    and r["loss"] == loss
+                    and not (isinstance(r[key], float) and math.isnan(r[key]))
+                ]
+                ys.append(np.mean(vals) if vals else np.nan)
+            ax.plot(delays, ys, "o-", label=f"loss {loss:.0%}")
+        ax.set_xlabel("mean delay [ms]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle("paper task under network impairment (mean over seeds)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def default_jobs() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def with_scenario_duration(scn: Scenario, duration_s: float | None) -> Scenario:
+    return scn if duration_s is None else replace(scn, duration_max_s=duration_s)

@@ -1,0 +1,129 @@
+"""Every zenoh key expression of the application, in one place (SPEC section 4).
+
+All keys live under one prefix, ``quadteleop/<session>`` by default ``quadteleop/default``,
+so that several setups can share a router or a network without hearing each other::
+
+    <prefix>/master/q         MASTER_Q        master -> relay (or slave), 1-2 kHz
+    <prefix>/slave/y          SLAVE_Y         slave -> relay (or master)
+    <prefix>/relay/q          MASTER_Q        relay -> slave, after impairment
+    <prefix>/relay/y          SLAVE_Y         relay -> master, after impairment
+    <prefix>/slave/state      VEHICLE_STATE   slave -> web UI, ~60 Hz
+    <prefix>/master/hand      HAND_TARGET     web UI -> master
+    <prefix>/master/status    JSON            master's low-rate status
+    <prefix>/slave/status     JSON            slave's low-rate status
+    <prefix>/channel/profile  JSON            reconfigure the relay (a ChannelProfile dict)
+    <prefix>/channel/stats    JSON            the relay's statistics
+
+The endpoints always publish on their own keys (master/q, slave/y); whether they read the
+other side directly or through the relay is the composer's choice, `Keys.slave_q_in` and
+`Keys.master_y_in`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+DEFAULT_PREFIX = "quadteleop/default"
+
+# One chunk of a key expression without wildcards or zenoh's reserved characters.
+_CHUNK = re.compile(r"[A-Za-z0-9_.\-]+")
+
+
+def check_prefix(prefix: str) -> str:
+    """`prefix` if it is a plain key expression (chunks of [A-Za-z0-9_.-] joined by '/').
+
+    Wildcards ('*', '**'), '$', '?', '#', empty chunks and leading or trailing '/' are
+    refused with a one-line ValueError: a prefix that matched other setups' keys would mix
+    their streams.
+    """
+    if not isinstance(prefix, str) or not prefix:
+        raise ValueError(f"key prefix must be a non-empty string, got {prefix!r}")
+    for chunk in prefix.split("/"):
+        if not _CHUNK.fullmatch(chunk):
+            raise ValueError(
+                f"bad key prefix {prefix!r}: chunks separated by '/' must be non-empty and "
+                "use only letters, digits, '_', '-', '.' (no wildcards)"
+            )
+    return prefix
+
+
+def session_prefix(session: str) -> str:
+    """The prefix of a named session: ``quadteleop/<session>``."""
+    return check_prefix(f"quadteleop/{session}")
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """The key expressions of one setup, all under `prefix`."""
+
+    prefix: str = DEFAULT_PREFIX  # e.g. "quadteleop/lab2"
+
+    def __post_init__(self) -> None:
+        check_prefix(self.prefix)
+
+    def _key(self, suffix: str) -> str:
+        return f"{self.prefix}/{suffix}"
+
+    @property
+    def master_q(self) -> str:
+        """q(k) as the master publishes it."""
+        return self._key("master/q")
+
+    @property
+    def slave_y(self) -> str:
+        """y(k) as the slave publishes it."""
+        return self._key("slave/y")
+
+    @property
+    def relay_q(self) -> str:
+        """q(k) as the channel relay forwards it to the slave."""
+        return self._key("relay/q")
+
+    @property
+    def relay_y(self) -> str:
+        """y(k) as the channel relay forwards it to the master."""
+        return self._key("relay/y")
+
+    @property
+    def slave_state(self) -> str:
+        """Vehicle state for the web UI."""
+        return self._key("slave/state")
+
+    @property
+    def master_hand(self) -> str:
+        """Hand target from the web UI to the master."""
+        return self._key("master/hand")
+
+    @property
+    def master_status(self) -> str:
+        """Master's status (JSON)."""
+        return self._key("master/status")
+
+    @property
+    def slave_status(self) -> str:
+        """Slave's status (JSON)."""
+        return self._key("slave/status")
+
+    @property
+    def channel_profile(self) -> str:
+        """Reconfiguration of the relay's impairment (JSON, a ChannelProfile.to_dict())."""
+        return self._key("channel/profile")
+
+    @property
+    def channel_stats(self) -> str:
+        """The relay's statistics (JSON)."""
+        return self._key("channel/stats")
+
+    @property
+    def everything(self) -> str:
+        """A key expression matching every key of this setup (for recorders and tools)."""
+        return self._key("**")
+
+    def slave_q_in(self, via_relay: bool) -> str:
+        """Where the slave reads q(k): the relay's output, or the master's key directly."""
+        return self.relay_q if via_relay else self.master_q
+
+    def master_y_in(self, via_relay: bool) -> str:
+        """Where the master reads y(k): the relay's output, or the slave's key directly."""
+        return self.relay_y if via_relay else self.slave_y

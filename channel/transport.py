@@ -1,0 +1,517 @@
+"""Zenoh session set-up, QoS and latest-wins subscriptions shared by every process (SPEC 4).
+
+Topology: peers with explicit endpoints and no discovery. One process of a setup listens
+(``--listen tcp/127.0.0.1:7448``), the others connect to it (``--connect ...``); multicast
+and gossip scouting are off, so nothing joins a setup by accident and nothing depends on the
+network's multicast. A connecting peer whose listener is not up yet still opens (after
+OPEN_WAIT_MS) and connects when the listener appears (within 1-2 s, zenoh's retry back-off);
+a sender that must not talk to nobody waits with `wait_for_subscribers`.
+
+QoS of the teleoperation streams, chosen by measurement (`bench/bench_zenoh_qos.py`: two
+processes on loopback, 3 runs of 5000 MASTER_Q samples per congestion control, alternating,
+express=True, Priority.REAL_TIME; latency = receiver's monotonic_ns - sender's; each column
+the worst of the 3 runs; a shared 2-core machine at load 1.5, hence the long tails)::
+
+    rate     congestion  lost/sent  bursts  p50 ms  p99 ms  p99.9 ms  put() p99 us
+    2 kHz    DROP        34/15000   5       0.12    2.4     6.0       541
+    2 kHz    BLOCK       0/15000    0       0.41    2.4     7.4       893
+    1 kHz    DROP        4/15000    2       0.19    1.1     4.9       179
+    1 kHz    BLOCK       0/15000    0       0.22    1.2     4.1       179
+
+DROP loses samples spontaneously, in bursts, even on loopback with a nearly idle link
+(presumably when the small REAL_TIME transmission queue is still busy); BLOCK never lost
+one, at no measurable cost in latency. (An earlier 2 kHz run: DROP lost 31/15000 in 4
+bursts, BLOCK 0.)
+
+`declare_teleop_publisher` therefore uses express=True (no batching: a 44-byte sample leaves
+at once), Priority.REAL_TIME and CongestionControl.BLOCK; the only losses on the teleoperation
+path are then the ones the channel relay injects, and it measures them. BLOCK makes put()
+wait while the link's queue is full; a peer that stops reading does not stall the sender:
+with the subscriber process SIGSTOPped, put() at 1.6 kHz never took over 5 ms in 16 s, the
+socket buffers absorbing the stream until zenoh closed the silent link (10 s lease).
+
+Subscriptions keep only the newest message (`Latest`, one slot behind a lock, fed by a
+callback that decodes); nothing is ever queued. Optionally a `LatestReceiver` sits in the
+slot, so that a message older than the one held (reordered by the relay) never replaces it.
+
+Sessions must be closed: zenoh-python runs subscriber callbacks on non-daemon Python threads,
+and a process that ends without ``session.close()`` hangs forever. Use the session as a
+context manager (``with open_session(cfg) as session:``); as a safety net, `open_session`
+also closes every session still open when the interpreter shuts down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+import re
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
+from channel.messages import LatestReceiver, ReceiverStats, Sample
+from channel.wire import (
+    Kind,
+    Rejects,
+    VehicleState,
+    decode_sample,
+    encode_json,
+    encode_vec3,
+    encode_vehicle_state,
+)
+
+T = TypeVar("T")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # next to zenohd's 7447, so a local router can coexist
+PROTOCOLS = ("tcp", "udp", "tls", "quic")  # endpoint protocols accepted here
+
+TELEOP_PRIORITY = zenoh.Priority.REAL_TIME
+TELEOP_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK  # measured: see the module docstring
+CONTROL_PRIORITY = zenoh.Priority.DATA
+CONTROL_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK
+# zenoh.open in peer mode waits up to scouting/delay (default 500 ms) for the connect
+# endpoints, and on loopback it often waits the whole delay although connected in 3 ms.
+OPEN_WAIT_MS = 100
+
+_ENDPOINT_HELP = f"expected <{'|'.join(PROTOCOLS)}>/<host>:<port>, e.g. {DEFAULT_ENDPOINT}"
+_ENDPOINT = re.compile(r"(?P<proto>[^/]*)/(?P<addr>[^?#]*)(?P<meta>[?#].*)?")
+_LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+_HOSTNAME = re.compile(rf"{_LABEL}(?:\.{_LABEL})*")
+_RUST_LOCATION = re.compile(r" at /\S+?\.rs:\d+\.?")
+
+
+class TransportError(RuntimeError):
+    """Zenoh refused to open a session (port in use, unreachable TLS material, ...)."""
+
+
+def check_endpoint(endpoint: str, role: str = "connect") -> str:
+    """`endpoint` if it is ``<proto>/<host>:<port>[?metadata][#config]``, else a ValueError.
+
+    `role` is "listen" or "connect": port 0 (any free port) makes sense only for listening.
+    The error is one line and names the endpoint.
+    """
+
+    def bad(why: str) -> ValueError:
+        return ValueError(f"bad zenoh {role} endpoint {endpoint!r}: {why}; {_ENDPOINT_HELP}")
+
+    if not isinstance(endpoint, str):
+        raise bad("not a string")
+    m = _ENDPOINT.fullmatch(endpoint)
+    if m is None:
+        raise bad("no '/' between protocol and address")
+    proto, addr = m["proto"], m["addr"]
+    if proto not in PROTOCOLS:
+        raise bad(f"unknown protocol {proto!r}")
+    host, sep, port_text = addr.rpartition(":")
+    if not sep or not host:
+        raise bad("address must be <host>:<port>")
+    if not (port_text.isascii() and port_text.isdigit()) or not 0 <= int(port_text) <= 65535:
+        raise bad(f"port {port_text!r} is not in 0..65535")
+    if int(port_text) == 0 and role != "listen":
+        raise bad("port 0 is only meaningful for listen")
+    if host.startswith("["):
+        if not host.endswith("]"):
+            raise bad(f"unclosed '[' in host {host!r}")
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            raise bad(f"{host!r} is not an IPv6 address") from None
+    elif not _HOSTNAME.fullmatch(host):
+        raise bad(f"{host!r} is not a host name or IPv4 address")
+    elif host.replace(".", "").isdigit():
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise bad(f"{host!r} is not an IPv4 address") from None
+    return endpoint
+
+
+@dataclass(frozen=True, slots=True)
+class TransportConfig:
+    """How one process joins the zenoh network of its setup.
+
+    TLS: a process that listens on a ``tls/`` endpoint needs `tls_cert` and `tls_key` (its
+    identity); one that connects to a ``tls/`` endpoint needs `tls_root_ca` (to verify the
+    listener). Given all three, the process uses mutual TLS: it presents its certificate when
+    connecting and demands one, signed by `tls_root_ca`, from whoever connects to it.
+    """
+
+    listen: tuple[str, ...] = ()  # endpoints this process listens on
+    connect: tuple[str, ...] = ()  # endpoints this process connects to
+    multicast_scouting: bool = False  # zenoh multicast discovery (off: explicit endpoints)
+    gossip_scouting: bool = False  # zenoh gossip discovery (off: explicit endpoints)
+    tls_root_ca: str | None = None  # PEM file of the CA that signed the peers' certificates
+    tls_cert: str | None = None  # PEM file of this process's certificate
+    tls_key: str | None = None  # PEM file of this process's private key
+    prefix: str = DEFAULT_PREFIX  # key prefix of the setup (channel.keys)
+
+    def __post_init__(self) -> None:
+        for role in ("listen", "connect"):
+            endpoints = getattr(self, role)
+            if isinstance(endpoints, str) or not isinstance(endpoints, tuple):
+                raise ValueError(f"{role} must be a tuple of endpoints, got {endpoints!r}")
+            for e in endpoints:
+                check_endpoint(e, role)
+        check_prefix(self.prefix)
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert and tls_key go together (--tls-cert, --tls-key)")
+        for e in self.listen:
+            if e.startswith("tls/") and self.tls_cert is None:
+                raise ValueError(
+                    f"listen endpoint {e!r} needs tls_cert and tls_key (--tls-cert, --tls-key)"
+                )
+        for e in self.connect:
+            if e.startswith("tls/") and self.tls_root_ca is None:
+                raise ValueError(f"connect endpoint {e!r} needs tls_root_ca (--tls-root-ca)")
+
+    @property
+    def keys(self) -> Keys:
+        """The key expressions of this setup."""
+        return Keys(self.prefix)
+
+    @property
+    def mutual_tls(self) -> bool:
+        """True when all three TLS files are given."""
+        return None not in (self.tls_root_ca, self.tls_cert, self.tls_key)
+
+    @classmethod
+    def loopback_listener(cls, port: int, prefix: str = DEFAULT_PREFIX) -> TransportConfig:
+        """The process every other one connects to, on tcp/127.0.0.1:`port`."""
+        return cls(listen=(f"tcp/127.0.0.1:{port}",), prefix=prefix)
+
+    @classmethod
+    def loopback_connector(cls, port: int, prefix: str = DEFAULT_PREFIX) -> TransportConfig:
+        """A process connecting to tcp/127.0.0.1:`port`."""
+        return cls(connect=(f"tcp/127.0.0.1:{port}",), prefix=prefix)
+
+
+def _tls_file(path: str, field: str, what: str) -> str:
+    p = Path(path)
+    if not p.is_file():
+        flag = "--" + field.replace("_", "-")
+        raise ValueError(f"{what} file not found: {path} ({field}, {flag})")
+    return str(p.resolve())
+
+
+def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
+    """The zenoh.Config of `cfg`: peer mode, exactly the given endpoints, TLS files checked.
+
+    The listen list replaces zenoh's peer default (every interface, a random port), so that
+    a process opens no listener it was not asked for.
+    """
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps("peer"))
+    c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
+    c.insert_json5("scouting/delay", json.dumps(OPEN_WAIT_MS))
+    tls = "transport/link/tls/"
+    if cfg.tls_root_ca is not None:
+        ca = _tls_file(cfg.tls_root_ca, "tls_root_ca", "TLS root CA certificate")
+        c.insert_json5(tls + "root_ca_certificate", json.dumps(ca))
+    if cfg.tls_cert is not None and cfg.tls_key is not None:
+        cert = _tls_file(cfg.tls_cert, "tls_cert", "TLS certificate")
+        key = _tls_file(cfg.tls_key, "tls_key", "TLS private key")
+        for side in ("listen", "connect"):
+            c.insert_json5(f"{tls}{side}_certificate", json.dumps(cert))
+            c.insert_json5(f"{tls}{side}_private_key", json.dumps(key))
+    if cfg.mutual_tls:
+        c.insert_json5(tls + "enable_mtls", "true")
+    return c
+
+
+_open_sessions: dict[int, zenoh.Session] = {}
+_open_sessions_lock = threading.Lock()
+_exit_hook_installed = False
+
+
+def _close_open_sessions() -> None:
+    with _open_sessions_lock:
+        sessions = list(_open_sessions.values())
+        _open_sessions.clear()
+    for s in sessions:
+        s.close()
+
+
+def _track(session: zenoh.Session) -> None:
+    global _exit_hook_installed
+    with _open_sessions_lock:
+        for key in [k for k, s in _open_sessions.items() if s.is_closed()]:
+            del _open_sessions[key]
+        _open_sessions[id(session)] = session
+        if not _exit_hook_installed:
+            # atexit is too late: the interpreter joins non-daemon threads, zenoh's callback
+            # threads among them, before atexit handlers run. This hook runs before the join.
+            threading._register_atexit(_close_open_sessions)  # type: ignore[attr-defined]
+            _exit_hook_installed = True
+
+
+def _one_line(e: BaseException) -> str:
+    text = _RUST_LOCATION.sub("", str(e))
+    return " ".join(text.split())
+
+
+def open_session(cfg: TransportConfig) -> zenoh.Session:
+    """Open a zenoh session for `cfg`; use it as ``with open_session(cfg) as session:``.
+
+    Raises ValueError for a missing TLS file and TransportError (one line, zenoh's reason)
+    when zenoh refuses, e.g. a listen port already in use.
+    """
+    config = zenoh_config(cfg)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as e:
+        roles = [("listen", x) for x in cfg.listen] + [("connect", x) for x in cfg.connect]
+        where = ", ".join(f"{role} {x}" for role, x in roles) or "no endpoints"
+        raise TransportError(f"cannot open zenoh session ({where}): {_one_line(e)}") from None
+    _track(session)
+    return session
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close `session` (idempotent; undeclares its publishers and subscribers)."""
+    session.close()
+    with _open_sessions_lock:
+        _open_sessions.pop(id(session), None)
+
+
+def declare_teleop_publisher(
+    session: zenoh.Session,
+    key: str,
+    *,
+    priority: zenoh.Priority = TELEOP_PRIORITY,
+    congestion_control: zenoh.CongestionControl = TELEOP_CONGESTION_CONTROL,
+) -> zenoh.Publisher:
+    """A publisher for a 1-2 kHz stream: express (unbatched), real-time priority, BLOCK."""
+    return session.declare_publisher(
+        key, express=True, priority=priority, congestion_control=congestion_control
+    )
+
+
+def declare_control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for low-rate JSON control and status: default priority, never dropped."""
+    return session.declare_publisher(
+        key, priority=CONTROL_PRIORITY, congestion_control=CONTROL_CONGESTION_CONTROL
+    )
+
+
+def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float) -> bool:
+    """Wait until some subscriber matches `publisher`; False on timeout.
+
+    Messages put before a match reach nobody: a sender that must not lose its first messages
+    (tests, one-shot commands) waits here first.
+    """
+    matched = threading.Event()
+    listener = publisher.declare_matching_listener(
+        lambda status: matched.set() if status.matching else None
+    )
+    try:
+        # The listener first, then the current status: a match in between is not missed.
+        if publisher.matching_status.matching:
+            return True
+        return matched.wait(timeout_s)
+    finally:
+        listener.undeclare()
+
+
+class StreamPublisher:
+    """One stream's publisher and sequence counter: stamps, encodes and puts each message."""
+
+    __slots__ = ("publisher", "next_seq")
+
+    def __init__(self, publisher: zenoh.Publisher, first_seq: int = 0) -> None:
+        self.publisher = publisher
+        self.next_seq = first_seq  # sequence number of the next message
+
+    def _put(self, data: bytes) -> int:
+        self.publisher.put(data)
+        seq = self.next_seq
+        self.next_seq = seq + 1
+        return seq
+
+    def put_vec3(self, kind: Kind, v: tuple[float, ...], send_time_ns: int | None = None) -> int:
+        """Send a MASTER_Q, SLAVE_Y or HAND_TARGET sample; returns its sequence number."""
+        t = time.monotonic_ns() if send_time_ns is None else send_time_ns
+        return self._put(encode_vec3(kind, self.next_seq, t, v))
+
+    def put_vehicle_state(self, state: VehicleState, send_time_ns: int | None = None) -> int:
+        """Send a VEHICLE_STATE message; returns its sequence number."""
+        t = time.monotonic_ns() if send_time_ns is None else send_time_ns
+        return self._put(encode_vehicle_state(self.next_seq, t, state))
+
+    def put_json(self, obj: Mapping[str, Any], send_time_ns: int | None = None) -> int:
+        """Send a JSON message; returns its sequence number."""
+        t = time.monotonic_ns() if send_time_ns is None else send_time_ns
+        return self._put(encode_json(self.next_seq, t, obj))
+
+
+class Latest(Generic[T]):
+    """Latest-wins slot filled by a zenoh subscriber callback: one value, never a queue.
+
+    Each payload is decoded (`decode(data, rejects)`, which returns None for a rejected
+    one) and, if valid, replaces the value held. With a `receiver`, values must be `Sample`s
+    and only those the receiver accepts (newer than every earlier one) replace the value, so
+    a stale sample reordered by the channel cannot hide a newer one; the receiver's delay
+    and loss statistics then describe the stream. Thread-safe: the callback writes under a
+    lock, readers copy under it.
+    """
+
+    def __init__(
+        self,
+        decode: Callable[[bytes, Rejects], T | None],
+        receiver: LatestReceiver | None = None,
+    ) -> None:
+        self._decode = decode
+        self._receiver = receiver
+        self._cond = threading.Condition(threading.Lock())
+        self._value: T | None = None
+        self._recv_time_ns = 0
+        self._version = 0  # number of values stored so far
+        self.rejects = Rejects()  # payloads the decoder refused, by reason
+        self.received = 0  # payloads that arrived, valid or not
+        self.subscriber: zenoh.Subscriber[None] | None = None  # set by subscribe_latest
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """The zenoh callback."""
+        self.offer(sample.payload.to_bytes(), time.monotonic_ns())
+
+    def offer(self, data: bytes, recv_time_ns: int) -> bool:
+        """Decode `data`, arrived at `recv_time_ns`; True if it is now the value held."""
+        with self._cond:
+            self.received += 1
+            self._cond.notify_all()
+            value = self._decode(data, self.rejects)
+            if value is None:
+                return False
+            rx = self._receiver
+            if rx is not None and not rx.accept(value, recv_time_ns * 1e-9):  # type: ignore[arg-type]
+                return False
+            self._value = value
+            self._recv_time_ns = recv_time_ns
+            self._version += 1
+            return True
+
+    @property
+    def version(self) -> int:
+        """How many values have been stored; a reader compares it with its last read."""
+        return self._version
+
+    def get(self) -> T | None:
+        """The newest value (None before the first)."""
+        with self._cond:
+            return self._value
+
+    def get_stamped(self) -> tuple[T | None, int, int]:
+        """(newest value, its receive time in monotonic ns, version), read together."""
+        with self._cond:
+            return self._value, self._recv_time_ns, self._version
+
+    def wait(self, timeout_s: float, newer_than: int = 0) -> bool:
+        """Wait until `version` exceeds `newer_than`; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._version > newer_than, timeout_s)
+
+    def wait_for(self, predicate: Callable[[T], bool], timeout_s: float) -> bool:
+        """Wait until the value held satisfies `predicate`; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._value is not None and predicate(self._value), timeout_s
+            )
+
+    def wait_received(self, count: int, timeout_s: float) -> bool:
+        """Wait until `count` payloads have arrived (valid or not); False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.received >= count, timeout_s)
+
+    def stats(self) -> ReceiverStats | None:
+        """The receiver's statistics (None without a receiver)."""
+        with self._cond:
+            return None if self._receiver is None else self._receiver.stats()
+
+    def undeclare(self) -> None:
+        """Stop receiving (closing the session does it too)."""
+        if self.subscriber is not None:
+            self.subscriber.undeclare()
+            self.subscriber = None
+
+
+def subscribe_latest(
+    session: zenoh.Session,
+    key: str,
+    decode: Callable[[bytes, Rejects], T | None],
+    receiver: LatestReceiver | None = None,
+) -> Latest[T]:
+    """Subscribe `key` into a new `Latest` slot (see there); it lives until undeclared.
+
+    zenoh keeps a callback subscriber alive even when its Python object is dropped, so the
+    slot holds it for `Latest.undeclare`.
+    """
+    slot = Latest(decode, receiver)
+    slot.subscriber = session.declare_subscriber(key, slot.on_sample)
+    return slot
+
+
+def subscribe_samples(
+    session: zenoh.Session,
+    key: str,
+    kind: Kind,
+    receiver: LatestReceiver | None = None,
+) -> Latest[Sample]:
+    """Subscribe a MASTER_Q, SLAVE_Y or HAND_TARGET stream into a latest-wins slot."""
+
+    def decode(data: bytes, rejects: Rejects) -> Sample | None:
+        return decode_sample(data, kind, rejects)
+
+    return subscribe_latest(session, key, decode, receiver)
+
+
+def add_transport_args(parser: argparse.ArgumentParser) -> None:
+    """Add --listen, --connect (repeatable), --prefix and the --tls-* options to `parser`."""
+    g = parser.add_argument_group("zenoh transport")
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT} "
+        "when neither --listen nor --connect is given)",
+    )
+    g.add_argument(
+        "--prefix",
+        default=DEFAULT_PREFIX,
+        help=f"key prefix of this setup, e.g. quadteleop/lab2 (default {DEFAULT_PREFIX})",
+    )
+    g.add_argument("--tls-root-ca", metavar="PEM", help="CA certificate that signed the peers'")
+    g.add_argument("--tls-cert", metavar="PEM", help="this process's TLS certificate")
+    g.add_argument("--tls-key", metavar="PEM", help="this process's TLS private key")
+
+
+def transport_config_from_args(ns: argparse.Namespace) -> TransportConfig:
+    """The TransportConfig of options added by `add_transport_args` (ValueError if bad)."""
+    listen = tuple(ns.listen or ())
+    connect = tuple(ns.connect or ())
+    if not listen and not connect:
+        connect = (DEFAULT_ENDPOINT,)
+    return TransportConfig(
+        listen=listen,
+        connect=connect,
+        tls_root_ca=ns.tls_root_ca,
+        tls_cert=ns.tls_cert,
+        tls_key=ns.tls_key,
+        prefix=ns.prefix,
+    )

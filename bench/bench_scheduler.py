@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from master.scheduler import PeriodicScheduler, SchedulerParams, Tick
+from channel.scheduler import PeriodicScheduler, SchedulerParams, Tick
 
 
 class Workload:

@@ -13,6 +13,9 @@ so that several setups can share a router or a network without hearing each othe
     <prefix>/slave/status     JSON            slave's low-rate status
     <prefix>/channel/profile  JSON            reconfigure the relay (a ChannelProfile dict)
     <prefix>/channel/stats    JSON            the relay's statistics
+    <prefix>/master/state     JSON            stylus q, felt force, ybar, E for the UI, ~60 Hz
+    <prefix>/master/control   JSON            commands to the master (gains, record, replay)
+    <prefix>/slave/control    JSON            commands to the slave (reset, gains, adaptation)
 
 The endpoints always publish on their own keys (master/q, slave/y); whether they read the
 other side directly or through the relay is the composer's choice, `Keys.slave_q_in` and
@@ -114,6 +117,21 @@ class Keys:
     def channel_stats(self) -> str:
         """The relay's statistics (JSON)."""
         return self._key("channel/stats")
+
+    @property
+    def master_state(self) -> str:
+        """Master's fast state for the UI: q, felt force, ybar, E (JSON, ~60 Hz)."""
+        return self._key("master/state")
+
+    @property
+    def master_control(self) -> str:
+        """Commands to the master (JSON)."""
+        return self._key("master/control")
+
+    @property
+    def slave_control(self) -> str:
+        """Commands to the slave (JSON)."""
+        return self._key("slave/control")
 
     @property
     def everything(self) -> str:

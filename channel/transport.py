@@ -1,11 +1,12 @@
 """Zenoh session set-up, QoS and latest-wins subscriptions shared by every process (SPEC 4).
 
-Topology: peers with explicit endpoints and no discovery. One process of a setup listens
-(``--listen tcp/127.0.0.1:7448``), the others connect to it (``--connect ...``); multicast
-and gossip scouting are off, so nothing joins a setup by accident and nothing depends on the
-network's multicast. A connecting peer whose listener is not up yet still opens (after
-OPEN_WAIT_MS) and connects when the listener appears (within 1-2 s, zenoh's retry back-off);
-a sender that must not talk to nobody waits with `wait_for_subscribers`.
+Topology: explicit endpoints and no discovery. One process of a setup listens
+(``--listen tcp/127.0.0.1:7448``) as a zenoh peer and is the hub; the others connect to it
+(``--connect ...``) as zenoh clients, so the hub routes between all of them (or they connect to
+a zenoh router, ``zenohd``, instead). Multicast and gossip scouting are off, so nothing joins a
+setup by accident and nothing depends on the network's multicast. A client whose hub is not
+up yet retries for `connect_wait_s` (zenoh refuses to open a client without its hub); a
+sender that must not talk to nobody waits with `wait_for_subscribers`.
 
 QoS of the teleoperation streams, chosen by measurement (`bench/bench_zenoh_qos.py`: two
 processes on loopback, 3 runs of 5000 MASTER_Q samples per congestion control, alternating,
@@ -151,6 +152,7 @@ class TransportConfig:
     tls_cert: str | None = None  # PEM file of this process's certificate
     tls_key: str | None = None  # PEM file of this process's private key
     prefix: str = DEFAULT_PREFIX  # key prefix of the setup (channel.keys)
+    connect_wait_s: float = 10.0  # a client retries this long for its hub to come up, s
 
     def __post_init__(self) -> None:
         for role in ("listen", "connect"):
@@ -201,13 +203,16 @@ def _tls_file(path: str, field: str, what: str) -> str:
 
 
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
-    """The zenoh.Config of `cfg`: peer mode, exactly the given endpoints, TLS files checked.
+    """The zenoh.Config of `cfg`: exactly the given endpoints, TLS files checked.
 
     The listen list replaces zenoh's peer default (every interface, a random port), so that
     a process opens no listener it was not asked for.
     """
     c = zenoh.Config()
-    c.insert_json5("mode", json.dumps("peer"))
+    # A process that only connects is a client: its hub (a listening peer or a zenoh router)
+    # routes for it. Two peers connected to a common peer hear nothing of each other (no
+    # gossip), while clients of one hub reach every other client (measured, zenoh 1.10).
+    c.insert_json5("mode", json.dumps("peer" if cfg.listen else "client"))
     c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
@@ -265,13 +270,20 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
     Raises ValueError for a missing TLS file and TransportError (one line, zenoh's reason)
     when zenoh refuses, e.g. a listen port already in use.
     """
-    config = zenoh_config(cfg)
-    try:
-        session = zenoh.open(config)
-    except zenoh.ZError as e:
-        roles = [("listen", x) for x in cfg.listen] + [("connect", x) for x in cfg.connect]
-        where = ", ".join(f"{role} {x}" for role, x in roles) or "no endpoints"
-        raise TransportError(f"cannot open zenoh session ({where}): {_one_line(e)}") from None
+    # A client cannot open before its hub listens, and the hub may still be starting up:
+    # retry for `connect_wait_s`.
+    deadline = time.monotonic() + (0.0 if cfg.listen else cfg.connect_wait_s)
+    while True:
+        try:
+            session = zenoh.open(zenoh_config(cfg))
+            break
+        except zenoh.ZError as e:
+            if time.monotonic() < deadline:
+                time.sleep(0.1)
+                continue
+            roles = [("listen", x) for x in cfg.listen] + [("connect", x) for x in cfg.connect]
+            where = ", ".join(f"{role} {x}" for role, x in roles) or "no endpoints"
+            raise TransportError(f"cannot open zenoh session ({where}): {_one_line(e)}") from None
     _track(session)
     return session
 
@@ -435,6 +447,11 @@ class Latest(Generic[T]):
         """The receiver's statistics (None without a receiver)."""
         with self._cond:
             return None if self._receiver is None else self._receiver.stats()
+
+    def reset_receiver(self, receiver: LatestReceiver) -> None:
+        """Start judging freshness anew (e.g. a sender restarted and numbers from scratch)."""
+        with self._cond:
+            self._receiver = receiver
 
     def undeclare(self) -> None:
         """Stop receiving (closing the session does it too)."""

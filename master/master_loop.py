@@ -90,3 +90,15 @@ def master_step(
     f = hand_force(params.hand, hand_target, ZERO, dev.q, dev.q_dot)
     dev_next = stylus_step(params.stylus, dev, tau, f, dt)
     return MasterState(dev_next, pspm_state), MasterOutput(tau, f)
+
+
+def master_force(
+    params: MasterParams, state: MasterState, t: float, q: Vec3, q_dot: Vec3
+) -> tuple[MasterState, Vec3]:
+    """One tick with a physical device (its own dynamics): observe q, return the force (28)
+    to apply, after the force limit, and the state holding the measured q, q'."""
+    pspm_state = pspm_observe(params.pspm, state.pspm, t, q)
+    tau = saturate_force(
+        coupling_force(params.coupling, q, q_dot, pspm_state.ybar), params.stylus.force_limit_N
+    )
+    return MasterState(StylusState(q, q_dot), pspm_state), tau

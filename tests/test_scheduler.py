@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from master.scheduler import (
+from channel.scheduler import (
     PeriodicScheduler,
     SchedulerParams,
     TickStats,
@@ -197,7 +197,7 @@ def test_apply_realtime_does_only_what_is_asked() -> None:
 
 def test_fifo_is_applied_or_reported_in_a_fresh_process() -> None:
     script = (
-        "from master.scheduler import apply_realtime\n"
+        "from channel.scheduler import apply_realtime\n"
         "r = apply_realtime(fifo_priority=1)\n"
         "print(repr((r.fifo_priority, r.notes)))\n"
     )

@@ -1,0 +1,103 @@
+"""`python -m channel`: the impairing relay between master and slave (see channel/relay.py)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+from channel.keys import Keys
+from channel.profiles import load_profile
+from channel.relay import Relay
+from channel.transport import (
+    StreamPublisher,
+    TransportError,
+    add_transport_args,
+    declare_control_publisher,
+    declare_teleop_publisher,
+    open_session,
+    transport_config_from_args,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m channel",
+        description="Relay q (master -> slave) and y (slave -> master) through a channel "
+        "profile's delay and loss, in real time.",
+    )
+    p.add_argument(
+        "--profile",
+        default="none",
+        help="none, paper-35ms, paper-500ms or a profile TOML (default: none)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the impairment draws")
+    p.add_argument("--duration", type=float, help="stop after S seconds")
+    add_transport_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        profile = load_profile(args.profile)
+        cfg = transport_config_from_args(args)
+    except ValueError as exc:
+        print(f"channel: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        session = open_session(cfg)
+    except (TransportError, ValueError) as exc:
+        print(f"channel: error: {exc}", file=sys.stderr)
+        return 2
+    keys: Keys = cfg.keys
+    try:
+        out = {
+            keys.relay_q: declare_teleop_publisher(session, keys.relay_q),
+            keys.relay_y: declare_teleop_publisher(session, keys.relay_y),
+        }
+        stats_pub = declare_control_publisher(session, keys.channel_stats)
+        relay = Relay(profile, args.seed, lambda key, data: out[key].put(data))
+        relay.start()
+
+        def on_q(sample) -> None:
+            relay.offer("q", keys.relay_q, sample.payload.to_bytes(), time.monotonic())
+
+        def on_y(sample) -> None:
+            relay.offer("y", keys.relay_y, sample.payload.to_bytes(), time.monotonic())
+
+        def on_profile(sample) -> None:
+            err = relay.handle_profile_message(sample.payload.to_bytes())
+            if err:
+                print(f"channel: rejected reconfiguration: {err}", file=sys.stderr)
+            else:
+                print(f"channel: profile now {relay.profile.name}", file=sys.stderr)
+
+        subs = [
+            session.declare_subscriber(keys.master_q, on_q),
+            session.declare_subscriber(keys.slave_y, on_y),
+            session.declare_subscriber(keys.channel_profile, on_profile),
+        ]
+        print(f"channel: relaying with profile {profile.name}", file=sys.stderr, flush=True)
+        stats = StreamPublisher(stats_pub)
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.wait(0.5):
+            stats.put_json(relay.summary())
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+        stats.put_json(relay.summary())
+        relay.stop()
+        for s in subs:
+            s.undeclare()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

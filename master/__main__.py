@@ -1,0 +1,43 @@
+"""`python -m master`: the 2 kHz master process with the SPEC's gains (or flags).
+
+`quadteleop master --scenario FILE` runs the same process with a scenario's gains and rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from channel.transport import transport_config_from_args
+from master.coupling import CouplingParams
+from master.master_loop import MasterParams
+from master.node import add_node_args, main_entry, node_config_from_args
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m master", description=__doc__.splitlines()[0])
+    p.add_argument("--K", type=float, default=150.0, help="coupling stiffness K, N/m")
+    p.add_argument("--K1", type=float, default=40.0, help="centring stiffness K1, N/m")
+    p.add_argument("--B", type=float, default=4.0, help="coupling damping B, N s/m")
+    p.add_argument("--E0", type=float, default=0.05, help="initial PSPM reservoir, J")
+    p.add_argument("--Ebar", type=float, default=0.1, help="PSPM reservoir cap, J")
+    p.add_argument("--no-pspm", action="store_true", help="use y directly (unsafe)")
+    add_node_args(p)
+    args = p.parse_args(argv)
+    try:
+        params = MasterParams(
+            coupling=CouplingParams(B=(args.B,) * 3, K1=(args.K1,) * 3, K=(args.K,) * 3),
+            E0_J=args.E0,
+            Ebar_J=args.Ebar,
+            use_pspm=not args.no_pspm,
+        )
+        cfg = node_config_from_args(args, params)
+        transport = transport_config_from_args(args)
+    except ValueError as exc:
+        print(f"master: error: {exc}", file=sys.stderr)
+        return 2
+    return main_entry(cfg, transport)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,43 @@
+"""`python -m slave`: the 1 kHz slave process (the paper's column at the origin, SPEC gains).
+
+`quadteleop slave --scenario FILE` runs the same process with a scenario's world and gains.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from channel.transport import transport_config_from_args
+from slave.node import add_node_args, main_entry, node_config_from_args
+from slave.plant import make_plant
+from slave.potential import ColumnObstacle, PotentialSum
+from slave.slave_loop import SlaveParams
+from slave.virtual_point import VirtualPointParams
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m slave", description=__doc__.splitlines()[0])
+    p.add_argument("--eta", type=float, default=10.0, help="VP velocity scale, 1/s")
+    p.add_argument("--mass", type=float, default=0.8, help="true vehicle mass, kg")
+    p.add_argument("--plant", choices=("mixed", "dynamic"), default="mixed")
+    p.add_argument("--no-obstacle", action="store_true", help="free space, no column")
+    add_node_args(p)
+    args = p.parse_args(argv)
+    try:
+        obstacles = () if args.no_obstacle else (ColumnObstacle((0.0, 0.0)),)
+        params = SlaveParams(
+            potential=PotentialSum(obstacles),
+            vp=VirtualPointParams(eta_per_s=args.eta),
+            plant=make_plant(args.plant, args.mass),
+        )
+        cfg = node_config_from_args(args, params, mass_init_kg=args.mass)
+        transport = transport_config_from_args(args)
+    except ValueError as exc:
+        print(f"slave: error: {exc}", file=sys.stderr)
+        return 2
+    return main_entry(cfg, transport)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""The real-time slave process: filter, VP, potential, tracker and simulated vehicle at 1 kHz.
+
+Every tick the newest q(k) (a latest-wins slot filled by zenoh's callback thread) drives
+`slave_step`; y(k) goes back at `y_send_hz`, the vehicle state for the UI at `state_hz`, a JSON
+status at 2 Hz.
+
+Failsafe, when master samples stop arriving (no new q(k) accepted):
+  - after `hover_after_s` (default 1.5 s, well above the worst expected delay, 600 ms, and the
+    longest loss bursts of the paper's 81 % channel) the VP is brought to rest: q := 0, so
+    p' = -grad phi and the vehicle hovers where it is;
+  - after `land_after_s` (default 6 s) the VP descends at `land_speed_mps` (0.3 m/s) until the
+    vehicle rests on the ground;
+  - a fresh stream (any newer sample; after a failsafe also a restarted master whose sequence
+    numbers start again) resumes normal operation at once.
+Commands on `<prefix>/slave/control` (JSON), recorded by the callback and acted on by the loop:
+{"cmd": "reset"} (vehicle back to the start, at rest), {"cmd": "adapt", "on": bool},
+{"cmd": "gains", "eta": ..}.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+from channel.messages import LatestReceiver
+from channel.scheduler import PeriodicScheduler, SchedulerParams
+from channel.transport import (
+    StreamPublisher,
+    TransportConfig,
+    TransportError,
+    declare_control_publisher,
+    declare_teleop_publisher,
+    open_session,
+    subscribe_latest,
+    subscribe_samples,
+)
+from channel.wire import Kind, VehicleState, decode_json
+from slave.slave_loop import SlaveParams, slave_init, slave_step
+from slave.so3 import quat_wxyz
+from slave.virtual_point import VirtualPointParams
+
+Vec3 = tuple[float, float, float]
+NOMINAL, HOVER, LAND = 0, 1, 2
+FAILSAFE_NAMES = {NOMINAL: "nominal", HOVER: "hover", LAND: "land"}
+
+
+@dataclass(frozen=True)
+class SlaveNodeConfig:
+    """How the slave process runs."""
+
+    params: SlaveParams = field(default_factory=SlaveParams)  # the control laws
+    start: Vec3 = (-1.5, 0.0, -1.0)  # initial (and reset) position, NED m
+    mass_init_kg: float = 0.8  # initial mass estimate, kg
+    rate_hz: float = 1000.0  # loop rate, Hz
+    y_send_hz: float = 500.0  # y(k) publication rate, Hz
+    state_hz: float = 60.0  # vehicle state for the UI, Hz
+    via_relay: bool = True  # read q from the channel relay (False: from the master directly)
+    hover_after_s: float = 1.5  # no fresh q for this long: hover
+    land_after_s: float = 6.0  # no fresh q for this long: land
+    land_speed_mps: float = 0.3  # failsafe descent speed, m/s
+    realtime: bool = False  # pin to a CPU and use SCHED_FIFO where permitted
+    duration_s: float | None = None  # stop after this long
+
+
+def failsafe_state(age_s: float, cfg: SlaveNodeConfig) -> int:
+    """The failsafe state for a stream whose newest sample is `age_s` old."""
+    if age_s < cfg.hover_after_s:
+        return NOMINAL
+    if age_s < cfg.land_after_s:
+        return HOVER
+    return LAND
+
+
+def failsafe_command(state: int, q_held: Vec3, eta: float, land_speed: float) -> Vec3:
+    """The q the VP follows in each failsafe state (q = VP velocity / eta)."""
+    if state == NOMINAL:
+        return q_held
+    if state == HOVER:
+        return (0.0, 0.0, 0.0)
+    return (0.0, 0.0, land_speed / eta)
+
+
+def run_slave(
+    cfg: SlaveNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
+) -> dict:
+    """Run until `stop` is set (or the duration ends); returns the final status."""
+    params = cfg.params
+    keys = transport.keys
+    dt = 1.0 / cfg.rate_hz
+    y_every = max(1, round(cfg.rate_hz / cfg.y_send_hz))
+    state_every = max(1, round(cfg.rate_hz / cfg.state_hz))
+    status_every = round(cfg.rate_hz / 2.0)
+    control_every = round(cfg.rate_hz / 10.0)
+    session = open_session(transport)
+    try:
+        y_pub = StreamPublisher(
+            declare_teleop_publisher(session, keys.slave_y), first_seq=time.time_ns() // 1000
+        )
+        state_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
+        status_pub = StreamPublisher(declare_control_publisher(session, keys.slave_status))
+        q_slot = subscribe_samples(
+            session, keys.slave_q_in(cfg.via_relay), Kind.MASTER_Q, LatestReceiver()
+        )
+        ctl_slot = subscribe_latest(session, keys.slave_control, decode_json)
+        sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
+        if cfg.realtime:
+            import os
+
+            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+            rep = sched.apply_realtime(cpus=cpus[:1] or None, fifo_priority=70)
+            log(f"slave: real-time: {rep.line()}")
+        ss = slave_init(params, cfg.start, cfg.mass_init_kg)
+        q_held: Vec3 = (0.0, 0.0, 0.0)
+        q_ver = ctl_ver = 0
+        last_fresh = 0.0
+        mode = NOMINAL
+        potential = params.potential
+        clearance_min = math.inf
+        track_sum = 0.0
+        n = 0
+        k = 0
+        sched.start()
+        while not stop.is_set():
+            tick = sched.wait()
+            k = tick.k
+            t = k * dt
+            if cfg.duration_s is not None and t >= cfg.duration_s:
+                break
+            smp, _, ver = q_slot.get_stamped()
+            if ver != q_ver and smp is not None:
+                q_ver = ver
+                q_held = smp.values  # type: ignore[assignment]
+                last_fresh = t
+            new_mode = failsafe_state(t - last_fresh, cfg)
+            if new_mode != mode:
+                log(
+                    f"slave: failsafe {FAILSAFE_NAMES[mode]} -> {FAILSAFE_NAMES[new_mode]} "
+                    f"at t = {t:.2f} s"
+                )
+                if new_mode != NOMINAL:
+                    # A master that restarts numbers its samples afresh: accept its stream.
+                    q_slot.reset_receiver(LatestReceiver())
+                mode = new_mode
+            q_cmd = failsafe_command(mode, q_held, params.vp.eta_per_s, cfg.land_speed_mps)
+            prev = ss.vehicle
+            ss, out = slave_step(params, ss, q_cmd, dt)
+            x, p = prev.x, out.ref.p_m
+            ex, ey, ez = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+            e2 = ex * ex + ey * ey + ez * ez
+            track_sum += e2
+            n += 1
+            if potential.obstacles:
+                c = potential.clearance(x)
+                if c < clearance_min:
+                    clearance_min = c
+            if k % y_every == 0:
+                y_pub.put_vec3(Kind.SLAVE_Y, out.y)
+            if k % state_every == 0:
+                state_pub.put_vehicle_state(
+                    VehicleState(
+                        p_world_m=x,
+                        v_world_mps=prev.v,
+                        q_world_body_wxyz=quat_wxyz(prev.R),
+                        vp_world_m=p,
+                        mass_estimate_kg=ss.ctrl.mass_kg,
+                        thrust_N=out.command.thrust_N,
+                        failsafe=mode,
+                        tracking_error_m=math.sqrt(e2),
+                    )
+                )
+            if k % control_every == 1:
+                c_msg, _, cv = ctl_slot.get_stamped()
+                if cv != ctl_ver and c_msg is not None:
+                    ctl_ver = cv
+                    params, ss = _control(c_msg.body, params, ss, cfg, log)
+                    potential = params.potential
+            if k % status_every == 2:
+                status_pub.put_json(
+                    _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, t - last_fresh)
+                )
+        status = _status(
+            sched, ss, mode, q_slot, clearance_min, track_sum, n, k * dt, k * dt - last_fresh
+        )
+        status["final"] = True
+        status_pub.put_json(status)
+        return status
+    finally:
+        session.close()
+
+
+def _control(body: dict, params: SlaveParams, ss, cfg: SlaveNodeConfig, log):
+    cmd = body.get("cmd")
+    if cmd == "reset":
+        log("slave: reset to the start point")
+        return params, slave_init(params, cfg.start, ss.ctrl.mass_kg)
+    if cmd == "adapt" and isinstance(body.get("on"), bool):
+        log(f"slave: adaptation {'on' if body['on'] else 'off'}")
+        return replace(params, tracker=replace(params.tracker, adapt=body["on"])), ss
+    if cmd == "gains" and "eta" in body:
+        eta = body["eta"]
+        if (
+            isinstance(eta, int | float)
+            and not isinstance(eta, bool)
+            and math.isfinite(eta)
+            and eta > 0
+        ):
+            log(f"slave: eta now {eta}")
+            return replace(params, vp=VirtualPointParams(eta_per_s=float(eta))), ss
+    log(f"slave: rejected command {body!r:.80}")
+    return params, ss
+
+
+def _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, age) -> dict:
+    s = sched.stats.summary()
+    rx = q_slot.stats()
+    return {
+        "t": t,
+        "failsafe": FAILSAFE_NAMES[mode],
+        "q_age_s": age,
+        "timing": {
+            "ticks": s.ticks,
+            "p50_us": s.p50_us,
+            "p99_us": s.p99_us,
+            "p999_us": s.p999_us,
+            "max_us": s.max_us,
+            "late": s.late,
+        },
+        "vehicle": {"x": ss.vehicle.x, "v": ss.vehicle.v},
+        "mass_estimate_kg": ss.ctrl.mass_kg,
+        "min_clearance_m": clearance_min if math.isfinite(clearance_min) else None,
+        "rms_tracking_error_m": math.sqrt(track_sum / n) if n else None,
+        "q_received": None if rx is None else rx.accepted,
+        "q_rejected": q_slot.rejects.total,
+    }
+
+
+def main_entry(cfg: SlaveNodeConfig, transport: TransportConfig) -> int:
+    """Run as a process: SIGINT/SIGTERM stop it cleanly; errors are one line."""
+    import signal
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        run_slave(cfg, transport, stop, log=lambda m: print(m, file=sys.stderr, flush=True))
+    except (TransportError, ValueError) as exc:
+        print(f"slave: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_node_args(p) -> None:
+    """Runtime options of the slave process (laws and world come from the caller)."""
+    from channel.transport import add_transport_args
+
+    p.add_argument(
+        "--direct",
+        action="store_true",
+        help="read q from the master directly, not through the channel relay",
+    )
+    p.add_argument(
+        "--hover-after",
+        type=float,
+        default=1.5,
+        metavar="S",
+        help="no fresh q for S seconds: hover (default 1.5)",
+    )
+    p.add_argument(
+        "--land-after",
+        type=float,
+        default=6.0,
+        metavar="S",
+        help="no fresh q for S seconds: land (default 6)",
+    )
+    p.add_argument(
+        "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_transport_args(p)
+
+
+def node_config_from_args(args, params: SlaveParams, **extra) -> SlaveNodeConfig:
+    if not 0.0 < args.hover_after < args.land_after:
+        raise ValueError("--hover-after must be > 0 and less than --land-after")
+    return SlaveNodeConfig(
+        params=params,
+        via_relay=not args.direct,
+        hover_after_s=args.hover_after,
+        land_after_s=args.land_after,
+        realtime=args.rt,
+        duration_s=args.duration,
+        **extra,
+    )

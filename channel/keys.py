@@ -16,6 +16,7 @@ so that several setups can share a router or a network without hearing each othe
     <prefix>/master/state     JSON            stylus q, felt force, ybar, E for the UI, ~60 Hz
     <prefix>/master/control   JSON            commands to the master (gains, record, replay)
     <prefix>/slave/control    JSON            commands to the slave (reset, gains, adaptation)
+    <prefix>/slave/echo       ECHO            slave -> master: each q(k) taken, for the round trip
 
 The endpoints always publish on their own keys (master/q, slave/y); whether they read the
 other side directly or through the relay is the composer's choice, `Keys.slave_q_in` and
@@ -132,6 +133,11 @@ class Keys:
     def slave_control(self) -> str:
         """Commands to the slave (JSON)."""
         return self._key("slave/control")
+
+    @property
+    def slave_echo(self) -> str:
+        """The slave's echo of each q(k) it takes (round-trip measurement)."""
+        return self._key("slave/echo")
 
     @property
     def everything(self) -> str:

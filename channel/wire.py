@@ -69,6 +69,7 @@ class Kind(IntEnum):
     VEHICLE_STATE = 3  # vehicle state for the UI, ~60 Hz
     HAND_TARGET = 4  # operator's hand target, web UI -> master
     JSON = 5  # low-rate control and status: profile reconfiguration, statistics
+    ECHO = 6  # the slave returns a q(k)'s seq and send time: round-trip measurement
 
 
 VEC3_KINDS = frozenset({Kind.MASTER_Q, Kind.SLAVE_Y, Kind.HAND_TARGET})
@@ -158,6 +159,8 @@ VEHICLE_STATE_MESSAGE = struct.Struct("<2sBBQq3d3d4d3dddBd")
 HEADER_SIZE = HEADER.size  # 20
 VEC3_MESSAGE_SIZE = VEC3_MESSAGE.size  # 44
 VEHICLE_STATE_MESSAGE_SIZE = VEHICLE_STATE_MESSAGE.size  # 149
+ECHO_MESSAGE = struct.Struct("<2sBBQqQq")
+ECHO_MESSAGE_SIZE = ECHO_MESSAGE.size  # 36
 
 
 def _check_header_ints(seq: int, send_time_ns: int) -> None:
@@ -378,6 +381,41 @@ def decode_json(data: bytes, rejects: Rejects) -> Message[dict[str, Any]] | None
     return _decode_json_body(data, h[1], h[2], rejects)
 
 
+def encode_echo(seq: int, send_time_ns: int, echo_seq: int, echo_send_time_ns: int) -> bytes:
+    """ECHO: the sequence number and send time of the q(k) it answers."""
+    _check_header_ints(seq, send_time_ns)
+    _check_header_ints(echo_seq, echo_send_time_ns)
+    return ECHO_MESSAGE.pack(
+        MAGIC, VERSION, Kind.ECHO, seq, send_time_ns, echo_seq, echo_send_time_ns
+    )
+
+
+def decode_echo(data: bytes, rejects: Rejects) -> Message[tuple[int, int]] | None:
+    """An ECHO as Message(body=(echoed seq, echoed send time ns)), or None (counted)."""
+    h = _header(data, rejects)
+    if h is None:
+        return None
+    kind, seq, t_ns = h
+    if kind != Kind.ECHO:
+        rejects.add(Reason.WRONG_KIND)
+        return None
+    return _decode_echo_body(data, seq, t_ns, rejects)
+
+
+def _decode_echo_body(data, seq: int, t_ns: int, rejects: Rejects):
+    if len(data) != ECHO_MESSAGE_SIZE:
+        rejects.add(Reason.LENGTH)
+        return None
+    echo_seq, echo_t = ECHO_MESSAGE.unpack_from(data)[5:]
+    if echo_seq >= _SEQ_END:
+        rejects.add(Reason.SEQ)
+        return None
+    if echo_t < 0:
+        rejects.add(Reason.TIME)
+        return None
+    return Message(Kind.ECHO, seq, t_ns, (echo_seq, echo_t))
+
+
 def decode(data: bytes, rejects: Rejects) -> Message[Any] | None:
     """Any message, its kind read from the header (for relays, recorders, tools)."""
     h = _header(data, rejects)
@@ -388,6 +426,8 @@ def decode(data: bytes, rejects: Rejects) -> Message[Any] | None:
         return _decode_vehicle_state_body(data, seq, t_ns, rejects)
     if kind == Kind.JSON:
         return _decode_json_body(data, seq, t_ns, rejects)
+    if kind == Kind.ECHO:
+        return _decode_echo_body(data, seq, t_ns, rejects)
     sample = decode_sample(data, Kind(kind), rejects)
     if sample is None:
         return None

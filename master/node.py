@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from channel.messages import LatestReceiver
+from channel.relay import Percentiles
 from channel.scheduler import PeriodicScheduler, SchedulerParams
 from channel.transport import (
     StreamPublisher,
@@ -36,7 +37,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import Kind, decode_json
+from channel.wire import Kind, Rejects, decode_echo, decode_json
 from master.coupling import CouplingParams
 from master.devices import DeviceError, HapticDevice, VirtualStylusDevice
 from master.hand import hand_force
@@ -64,6 +65,34 @@ class MasterNodeConfig:
     record_meta: dict = field(default_factory=dict)  # added to recordings' meta line
     realtime: bool = False  # pin to the last CPU and use SCHED_FIFO where permitted
     duration_s: float | None = None  # stop after this long (replay: at its end + 1 s)
+
+
+class RoundTrip:
+    """Round trip q(k) -> slave -> echo, on the master's own clock (valid across hosts)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.hist = Percentiles()
+        self.rejects = Rejects()
+
+    def on_sample(self, sample) -> None:
+        now = time.monotonic_ns()
+        msg = decode_echo(sample.payload.to_bytes(), self.rejects)
+        if msg is not None:
+            with self.lock:
+                self.hist.add((now - msg.body[1]) * 1e-9)
+
+    def summary(self) -> dict:
+        with self.lock:
+            h = self.hist
+            pct = {p: h.percentile_s(p) for p in (50, 99, 99.9)}
+            return {
+                "count": h.count,
+                "p50_ms": 1e3 * pct[50] if h.count else None,
+                "p99_ms": 1e3 * pct[99] if h.count else None,
+                "p999_ms": 1e3 * pct[99.9] if h.count else None,
+                "max_ms": 1e3 * h.max_s if h.count else None,
+            }
 
 
 def make_device(cfg: MasterNodeConfig) -> HapticDevice:
@@ -130,6 +159,8 @@ def run_master(
         y_slot = subscribe_samples(session, keys.master_y_in(cfg.via_relay), Kind.SLAVE_Y, y_rx)
         hand_slot = subscribe_samples(session, keys.master_hand, Kind.HAND_TARGET)
         ctl_slot = subscribe_latest(session, keys.master_control, decode_json)
+        rtt = RoundTrip()
+        session.declare_subscriber(keys.slave_echo, rtt.on_sample)
         sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
         if cfg.realtime:
             import os
@@ -239,6 +270,7 @@ def run_master(
                         replay = None
             if k % status_every == 3:
                 status = _status(
+                    rtt,
                     cfg,
                     device,
                     sched,
@@ -257,6 +289,7 @@ def run_master(
         if recording is not None and record_path is not None:
             _save(record_path, recording, cfg, log)
         status = _status(
+            rtt,
             cfg,
             device,
             sched,
@@ -289,7 +322,20 @@ def _save(path: Path, samples, cfg: MasterNodeConfig, log) -> None:
 
 
 def _status(
-    cfg, device, sched, ms, y_slot, energy_min, energy, e_min, f_max, n_sent, t, replay, recording
+    rtt,
+    cfg,
+    device,
+    sched,
+    ms,
+    y_slot,
+    energy_min,
+    energy,
+    e_min,
+    f_max,
+    n_sent,
+    t,
+    replay,
+    recording,
 ) -> dict:
     s = sched.stats.summary()
     rx = y_slot.stats()
@@ -317,6 +363,7 @@ def _status(
         "y_rejected": y_slot.rejects.total,
         "replay_done": None if replay is None else replay.done,
         "recording": recording,
+        "round_trip": rtt.summary(),
     }
 
 

@@ -198,6 +198,92 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_webui(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    from dataclasses import asdict
+
+    from webui.app import run_webui
+
+    from channel.transport import TransportError, transport_config_from_args
+
+    world = asdict(_load_scenario(args.scenario))
+    transport = transport_config_from_args(args)
+    if args.host != "127.0.0.1":
+        print(
+            f"quadteleop: warning: the web UI listens on {args.host}: anyone who can reach "
+            "it can fly the vehicle",
+            file=sys.stderr,
+        )
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        run_webui(
+            world,
+            transport,
+            args.host,
+            args.port,
+            stop,
+            log=lambda m: print(m, file=sys.stderr, flush=True),
+        )
+    except TransportError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import tempfile
+    from dataclasses import asdict
+
+    from quadteleop.launcher import RunOptions, run
+
+    scenario_arg, channel = args.scenario, args.channel
+    scn = _load_scenario(scenario_arg)
+    seed = args.seed
+    with tempfile.TemporaryDirectory(prefix="quadteleop-run-") as tmp:
+        if args.replay is not None:
+            from quadteleop.recording import read_recording
+
+            try:
+                rec = read_recording(args.replay)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+            # The recording carries its run: the children get it through files.
+            if args.scenario_given is None:
+                scn = rec.scenario
+                scenario_arg = str(Path(tmp) / "scenario.json")
+                Path(scenario_arg).write_text(json.dumps(asdict(scn)))
+            if channel is None:
+                channel = str(Path(tmp) / "channel.toml")
+                Path(channel).write_text(rec.channel.to_toml())
+            if args.seed_given is None:
+                seed = rec.seed
+        elif args.headless:
+            raise UsageError("--headless needs --replay FILE (no browser to fly with)")
+        if args.host != "127.0.0.1":
+            print(
+                f"quadteleop: warning: the web UI listens on {args.host}: anyone who can "
+                "reach it can fly the vehicle",
+                file=sys.stderr,
+            )
+        opt = RunOptions(
+            scenario_arg=scenario_arg,
+            scenario=scn,
+            channel=channel or scn.channel,
+            seed=seed,
+            zenoh_port=args.zenoh_port,
+            ui_host=args.host,
+            ui_port=args.port,
+            headless=args.headless,
+            replay=args.replay,
+            device=args.device,
+            realtime=args.rt,
+            prefix=args.prefix,
+        )
+        return run(opt)
+
+
 def _add_teleop_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, metavar="DIR", help="write the figures (PNG) here")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -314,15 +400,90 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.set_defaults(handler=_cmd_sweep)
+
+    run = sub.add_parser(
+        "run",
+        help="start relay, slave, master and web UI; print the URL",
+        description="Start the channel relay, the slave, the master and the web UI as child "
+        "processes on this machine, supervise them, and stop all on Ctrl-C.",
+    )
+    run.add_argument(
+        "--scenario",
+        default=None,
+        dest="scenario_given",
+        help="a packaged scenario or a TOML file (default: paper-task, or the replay's own)",
+    )
+    run.add_argument(
+        "--channel",
+        metavar="PROFILE",
+        help="channel profile (default: the scenario's, or the replay's own)",
+    )
+    run.add_argument("--seed", type=int, default=None, dest="seed_given")
+    run.add_argument(
+        "--device",
+        choices=("stylus", "omega3"),
+        default="stylus",
+        help="stylus: the browser's virtual stylus; omega3: a Force Dimension Omega.3",
+    )
+    run.add_argument("--replay", type=Path, metavar="FILE", help="replay a recorded operator")
+    run.add_argument(
+        "--headless",
+        action="store_true",
+        help="no web UI; with --replay, print the run's JSON metrics at the end",
+    )
+    run.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="web UI address (default 127.0.0.1; anything else exposes it)",
+    )
+    run.add_argument("--port", type=int, default=8080, help="web UI port (default 8080)")
+    run.add_argument(
+        "--zenoh-port",
+        type=int,
+        default=7448,
+        help="loopback port of the relay, the setup's zenoh hub (default 7448)",
+    )
+    run.add_argument("--prefix", default="quadteleop/default", help="zenoh key prefix")
+    run.add_argument("--rt", action="store_true", help="real-time scheduling where permitted")
+    run.set_defaults(handler=_cmd_run)
+
+    from quadteleop.processes import add_process_parsers
+
+    add_process_parsers(sub)
+    ui = sub.add_parser(
+        "webui",
+        help="the viser web UI process",
+        description="The web UI (viser) of a running setup.",
+    )
+    ui.add_argument("--scenario", default="paper-task")
+    ui.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1; anything else exposes it)",
+    )
+    ui.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    from channel.transport import add_transport_args
+
+    add_transport_args(ui)
+    ui.set_defaults(handler=_cmd_webui)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "scenario_given", "unset") != "unset":
+        args.scenario = args.scenario_given or "paper-task"
+        args.seed = args.seed_given if args.seed_given is not None else 0
     try:
+        if hasattr(args, "process"):
+            return args.process(args, _load_scenario(args.scenario))
         return args.handler(args)
     except UsageError as exc:
+        print(f"quadteleop: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        # Configuration assembled from several sources (scenario, profile, endpoints).
         print(f"quadteleop: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

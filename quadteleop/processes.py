@@ -14,8 +14,11 @@ from quadteleop.scenario import Scenario
 
 
 def add_scenario_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="paper-task",
-                   help="a packaged scenario name or a TOML file (default: paper-task)")
+    p.add_argument(
+        "--scenario",
+        default="paper-task",
+        help="a packaged scenario name or a TOML file (default: paper-task)",
+    )
 
 
 def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
@@ -29,11 +32,18 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
     params = build_master_params(scn)
     if args.no_pspm:
         params = replace(params, use_pspm=False)
-    meta = {"seed": args.seed, "scenario": asdict(scn),
-            "channel": load_profile(args.channel or scn.channel).to_dict()}
+    meta = {
+        "seed": args.seed,
+        "scenario": asdict(scn),
+        "channel": load_profile(args.channel or scn.channel).to_dict(),
+    }
     cfg = node_config_from_args(
-        args, params, rate_hz=scn.rates.master_hz, q_send_hz=scn.rates.q_send_hz,
-        operator_hz=scn.rates.operator_hz, record_meta=meta,
+        args,
+        params,
+        rate_hz=scn.rates.master_hz,
+        q_send_hz=scn.rates.q_send_hz,
+        operator_hz=scn.rates.operator_hz,
+        record_meta=meta,
     )
     return main_entry(cfg, transport_config_from_args(args))
 
@@ -44,8 +54,12 @@ def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
     from slave.node import main_entry, node_config_from_args
 
     cfg = node_config_from_args(
-        args, build_slave_params(scn), start=scn.start, mass_init_kg=scn.slave.mass_init_kg,
-        rate_hz=scn.rates.slave_hz, y_send_hz=scn.rates.y_send_hz,
+        args,
+        build_slave_params(scn),
+        start=scn.start,
+        mass_init_kg=scn.slave.mass_init_kg,
+        rate_hz=scn.rates.slave_hz,
+        y_send_hz=scn.rates.y_send_hz,
     )
     return main_entry(cfg, transport_config_from_args(args))
 
@@ -61,8 +75,11 @@ def cmd_channel(args: argparse.Namespace, scn: Scenario) -> int:
     argv += ["--prefix", args.prefix]
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
-    for flag, value in (("--tls-root-ca", args.tls_root_ca), ("--tls-cert", args.tls_cert),
-                        ("--tls-key", args.tls_key)):
+    for flag, value in (
+        ("--tls-root-ca", args.tls_root_ca),
+        ("--tls-cert", args.tls_cert),
+        ("--tls-key", args.tls_key),
+    ):
         if value:
             argv += [flag, value]
     return channel_main(argv)
@@ -74,8 +91,11 @@ def add_process_parsers(sub) -> None:
     from master.node import add_node_args as add_master_args
     from slave.node import add_node_args as add_slave_args
 
-    m = sub.add_parser("master", help="the 2 kHz master process (device, coupling, PSPM)",
-                       description="The real-time master process with a scenario's gains.")
+    m = sub.add_parser(
+        "master",
+        help="the 2 kHz master process (device, coupling, PSPM)",
+        description="The real-time master process with a scenario's gains.",
+    )
     add_scenario_arg(m)
     m.add_argument("--channel", help="channel profile named in recordings' meta line")
     m.add_argument("--seed", type=int, default=0, help="seed named in recordings' meta line")
@@ -83,17 +103,28 @@ def add_process_parsers(sub) -> None:
     add_master_args(m)
     m.set_defaults(process=cmd_master)
 
-    s = sub.add_parser("slave", help="the 1 kHz slave process (VP, tracker, vehicle)",
-                       description="The real-time slave process with a scenario's world.")
+    s = sub.add_parser(
+        "slave",
+        help="the 1 kHz slave process (VP, tracker, vehicle)",
+        description="The real-time slave process with a scenario's world.",
+    )
     add_scenario_arg(s)
     add_slave_args(s)
     s.set_defaults(process=cmd_slave)
 
-    c = sub.add_parser("channel", help="the impairing relay between master and slave",
-                       description="The channel relay with a scenario's (or a given) profile.")
+    c = sub.add_parser(
+        "channel",
+        help="the impairing relay between master and slave",
+        description="The channel relay with a scenario's (or a given) profile.",
+    )
     add_scenario_arg(c)
-    c.add_argument("--channel", "--profile", dest="channel", metavar="PROFILE",
-                   help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)")
+    c.add_argument(
+        "--channel",
+        "--profile",
+        dest="channel",
+        metavar="PROFILE",
+        help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
+    )
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--duration", type=float, metavar="S")
     add_transport_args(c)

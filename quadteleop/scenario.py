@@ -63,6 +63,7 @@ altitude of 1 m is z = -1):
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -290,7 +291,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """A packaged scenario by name (e.g. `paper-task`) or a TOML file by path."""
     text_name = str(name_or_path)
     packaged = resources.files("quadteleop") / "scenarios" / f"{text_name}.toml"
-    if not text_name.endswith(".toml") and packaged.is_file():
+    if not text_name.endswith((".toml", ".json")) and packaged.is_file():
         source, text = f"{text_name}.toml", packaged.read_text()
     else:
         path = Path(name_or_path)
@@ -300,6 +301,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"(packaged: {', '.join(packaged_scenarios())})"
             )
         source, text = path.name, path.read_text()
+    if source.endswith(".json"):
+        # The same document as JSON: how a recording's embedded scenario travels.
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{source}: invalid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a scenario must be a JSON object")
+        return scenario_from_dict(data, source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

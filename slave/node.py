@@ -37,7 +37,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import Kind, VehicleState, decode_json
+from channel.wire import Kind, VehicleState, decode_json, encode_echo
 from slave.slave_loop import SlaveParams, slave_init, slave_step
 from slave.so3 import quat_wxyz
 from slave.virtual_point import VirtualPointParams
@@ -100,6 +100,8 @@ def run_slave(
             declare_teleop_publisher(session, keys.slave_y), first_seq=time.time_ns() // 1000
         )
         state_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
+        echo_pub = declare_teleop_publisher(session, keys.slave_echo)
+        echo_seq = 0
         status_pub = StreamPublisher(declare_control_publisher(session, keys.slave_status))
         q_slot = subscribe_samples(
             session, keys.slave_q_in(cfg.via_relay), Kind.MASTER_Q, LatestReceiver()
@@ -134,6 +136,12 @@ def run_slave(
                 q_ver = ver
                 q_held = smp.values  # type: ignore[assignment]
                 last_fresh = t
+                echo_pub.put(
+                    encode_echo(
+                        echo_seq, time.monotonic_ns(), smp.seq, round(smp.send_time_s * 1e9)
+                    )
+                )
+                echo_seq += 1
             new_mode = failsafe_state(t - last_fresh, cfg)
             if new_mode != mode:
                 log(

@@ -1,0 +1,287 @@
+"""`quadteleop run`: start channel relay, slave, master and web UI, supervise, stop cleanly.
+
+The relay listens on `tcp/127.0.0.1:<zenoh port>` and is the hub of the setup; the other
+processes connect to it as zenoh clients. A child that exits is reported with its exit code
+and the others are stopped; Ctrl-C (SIGINT) stops every child with SIGINT, and any still
+alive after `GRACE_S` with SIGKILL, so the whole setup is down within 2 s.
+
+`--headless --replay FILE` runs a recorded operator in real time without a browser, judges
+the task from the vehicle's published state with the same conditions as the virtual-time run,
+and prints the same JSON metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from channel.transport import TransportConfig, open_session, subscribe_latest
+from channel.wire import decode_json, decode_vehicle_state
+from master.operator import OperatorView
+from quadteleop.cosim import build_task_monitor
+from quadteleop.scenario import Scenario
+
+GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
+ZERO = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+
+
+@dataclass
+class RunOptions:
+    scenario_arg: str  # name or path, passed on to the children
+    scenario: Scenario
+    channel: str  # profile name or path
+    seed: int = 0
+    zenoh_port: int = 7448
+    ui_host: str = "127.0.0.1"
+    ui_port: int = 8080
+    headless: bool = False
+    replay: Path | None = None
+    device: str = "stylus"
+    realtime: bool = False
+    prefix: str = "quadteleop/default"
+    extra: dict = field(default_factory=dict)
+
+
+def _python() -> list[str]:
+    return [sys.executable, "-m", "quadteleop"]
+
+
+def children(opt: RunOptions) -> list[Child]:
+    endpoint = f"tcp/127.0.0.1:{opt.zenoh_port}"
+    common = ["--scenario", opt.scenario_arg, "--prefix", opt.prefix]
+    rt = ["--rt"] if opt.realtime else []
+    kids = [
+        Child(
+            "channel",
+            [
+                *_python(),
+                "channel",
+                *common,
+                "--channel",
+                opt.channel,
+                "--seed",
+                str(opt.seed),
+                "--listen",
+                endpoint,
+            ],
+        ),
+        Child("slave", [*_python(), "slave", *common, "--connect", endpoint, *rt]),
+    ]
+    master = [
+        *_python(),
+        "master",
+        *common,
+        "--connect",
+        endpoint,
+        "--channel",
+        opt.channel,
+        "--seed",
+        str(opt.seed),
+        *rt,
+    ]
+    if opt.replay is not None:
+        master += ["--replay", str(opt.replay)]
+    else:
+        master += ["--device", opt.device]
+    kids.append(Child("master", master))
+    if not opt.headless:
+        kids.append(
+            Child(
+                "webui",
+                [
+                    *_python(),
+                    "webui",
+                    *common,
+                    "--connect",
+                    endpoint,
+                    "--host",
+                    opt.ui_host,
+                    "--port",
+                    str(opt.ui_port),
+                ],
+            )
+        )
+    return kids
+
+
+class Supervisor:
+    """Starts the children in order, watches them, and stops them all."""
+
+    def __init__(self, kids: list[Child], log=print) -> None:
+        self.kids = kids
+        self.log = log
+        self.failed: str | None = None
+
+    def start(self) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for kid in self.kids:
+            # Children ignore the terminal's Ctrl-C: the supervisor forwards it, in order.
+            kid.proc = subprocess.Popen(kid.argv, env=env, start_new_session=True)
+
+    def poll(self) -> str | None:
+        """The first child that has exited, as a message; None while all run."""
+        for kid in self.kids:
+            if kid.proc is not None and kid.proc.poll() is not None:
+                return f"{kid.name} exited with code {kid.proc.returncode}"
+        return None
+
+    def stop(self) -> None:
+        alive = [k for k in self.kids if k.proc is not None and k.proc.poll() is None]
+        for kid in reversed(alive):
+            kid.proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + GRACE_S
+        for kid in alive:
+            try:
+                kid.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.log(f"quadteleop: {kid.name} did not stop in {GRACE_S} s: killed")
+                kid.proc.kill()
+                kid.proc.wait()
+
+
+class Observer:
+    """Listens to the setup's statuses and vehicle state; judges the task from the vehicle."""
+
+    def __init__(self, scn: Scenario, transport: TransportConfig) -> None:
+        self.session = open_session(transport)
+        k = transport.keys
+        self.monitor = build_task_monitor(scn)
+        self.lock = threading.Lock()
+        self.master_start_ns: int | None = None
+        self.done_at_s: float | None = None
+        self.master = subscribe_latest(self.session, k.master_status, decode_json)
+        self.slave = subscribe_latest(self.session, k.slave_status, decode_json)
+        self.channel = subscribe_latest(self.session, k.channel_stats, decode_json)
+        self.master_state = subscribe_latest(self.session, k.master_state, decode_json)
+        self.state_sub = self.session.declare_subscriber(k.slave_state, self._on_state)
+
+    def _on_state(self, sample) -> None:
+        from channel.wire import Rejects
+
+        msg = decode_vehicle_state(sample.payload.to_bytes(), Rejects())
+        ms = self.master_state.get()
+        if msg is None or ms is None:
+            return
+        with self.lock:
+            if self.master_start_ns is None:
+                t_master = ms.body.get("t")
+                if not isinstance(t_master, int | float):
+                    return
+                self.master_start_ns = ms.send_time_ns - int(t_master * 1e9)
+            t = (msg.send_time_ns - self.master_start_ns) * 1e-9
+            st = msg.body
+            self.monitor.hand_target(OperatorView(t, st.p_world_m, st.v_world_mps, ZERO, ZERO))
+            if self.done_at_s is None and self.monitor.done:
+                self.done_at_s = t
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
+    m = obs.master.get()
+    s = obs.slave.get()
+    c = obs.channel.get()
+    mb = m.body if m else {}
+    sb = s.body if s else {}
+    cb = c.body if c else {}
+    q, y = cb.get("q", {}), cb.get("y", {})
+    recv = (q.get("received") or 0) + (y.get("received") or 0)
+    dropped = (q.get("dropped") or 0) + (y.get("dropped") or 0)
+
+    def both(key: str, how) -> float:
+        vals = [d.get(key) for d in (q, y) if d.get(key) is not None]
+        return how(vals) if vals else math.nan
+
+    with obs.lock:
+        done = obs.done_at_s
+        events = [(e.t_s, e.label) for e in obs.monitor.events]
+    return {
+        "scenario": opt.scenario.name,
+        "channel": cb.get("profile", {}).get("name", opt.channel),
+        "seed": opt.seed,
+        "mode": "real-time",
+        "task_completed": done is not None,
+        "task_time_s": done if done is not None else math.nan,
+        "goals_reached": len(events),
+        "min_clearance_m": sb.get("min_clearance_m", math.nan),
+        "reservoir_min_J": mb.get("reservoir_min_J", math.nan),
+        "operator_energy_min_J": mb.get("operator_energy_min_J", math.nan),
+        "max_force_N": mb.get("max_force_N", math.nan),
+        "rms_tracking_error_m": sb.get("rms_tracking_error_m", math.nan),
+        "delay_mean_ms": both("delay_mean_ms", lambda v: sum(v) / len(v)),
+        "delay_std_ms": both("delay_std_ms", max),
+        "delay_min_ms": both("delay_min_ms", min),
+        "delay_max_ms": both("delay_max_ms", max),
+        "loss_rate": dropped / recv if recv else math.nan,
+        "pspm_receptions": mb.get("receptions"),
+        "pspm_modulated_fraction": (mb.get("modulated", 0) / mb["receptions"])
+        if mb.get("receptions")
+        else math.nan,
+        "final_mass_estimate_kg": sb.get("mass_estimate_kg", math.nan),
+        "master_timing": mb.get("timing"),
+        "slave_timing": sb.get("timing"),
+        "sim_time_s": mb.get("t", math.nan),
+        "wall_time_s": wall_s,
+        "events": events,
+    }
+
+
+def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) -> int:
+    """Run the setup until Ctrl-C (interactive) or the replay's end (headless)."""
+    kids = children(opt)
+    sup = Supervisor(kids, log)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    obs: Observer | None = None
+    status = 0
+    t0 = time.monotonic()
+    try:
+        sup.start()
+        if opt.headless:
+            obs = Observer(
+                opt.scenario,
+                TransportConfig(connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",), prefix=opt.prefix),
+            )
+        else:
+            log(
+                f"quadteleop: open http://{opt.ui_host}:{opt.ui_port} in a browser "
+                f"(Ctrl-C stops everything)"
+            )
+        while not stop.wait(0.1):
+            exited = sup.poll()
+            if exited is not None:
+                master = next(k for k in kids if k.name == "master")
+                if opt.headless and master.proc.poll() == 0 and exited.startswith("master"):
+                    break  # the replay is over
+                log(f"quadteleop: {exited}; stopping the others")
+                status = 1
+                break
+        if obs is not None:
+            # The master's last status ("final") is published just before it exits.
+            obs.master.wait_for(lambda m: bool(m.body.get("final")), timeout_s=2.0)
+            obs.slave.wait(timeout_s=1.0, newer_than=obs.slave.version)
+            metrics = headless_metrics(obs, opt, time.monotonic() - t0)
+            print(json.dumps(metrics))
+    finally:
+        sup.stop()
+        if obs is not None:
+            obs.close()
+        signal.signal(signal.SIGINT, previous)
+    return status

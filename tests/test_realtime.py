@@ -1,0 +1,227 @@
+"""The real-time processes over real zenoh sessions on loopback (no mocks).
+
+Each test starts the relay (the setup's hub), slave and master as child processes on a free
+port, drives or observes them through its own zenoh client session, and stops them with
+SIGINT; it waits on events (statuses, samples) with timeouts, never on fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from channel.messages import LatestReceiver
+from channel.transport import (
+    StreamPublisher,
+    TransportConfig,
+    declare_teleop_publisher,
+    open_session,
+    subscribe_latest,
+    subscribe_samples,
+    wait_for_subscribers,
+)
+from channel.wire import Kind, decode_json, decode_vehicle_state
+
+QT = [sys.executable, "-m", "quadteleop"]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Stack:
+    """Child processes of one setup; stopped with SIGINT, killed only if they hang."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.tmp = tmp
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        err = open(self.tmp / f"{name}.err", "w")
+        p = subprocess.Popen([*QT, *args], env=ENV, stdout=subprocess.PIPE, stderr=err,
+                             text=True)
+        self.procs[name] = p
+        return p
+
+    def relay(self, profile: str = "none", *extra: str) -> None:
+        self.start("channel", "channel", "--channel", profile, "--listen", self.endpoint, *extra)
+
+    def slave(self, *extra: str) -> None:
+        self.start("slave", "slave", "--connect", self.endpoint, *extra)
+
+    def master(self, *extra: str) -> None:
+        self.start("master", "master", "--connect", self.endpoint, *extra)
+
+    def stderr(self, name: str) -> str:
+        return (self.tmp / f"{name}.err").read_text()
+
+    def stop(self, timeout: float = 5.0) -> dict[str, float]:
+        """SIGINT to all; the time each took to exit."""
+        t0 = time.monotonic()
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        took = {}
+        for name, p in self.procs.items():
+            try:
+                p.wait(timeout=max(0.1, timeout - (time.monotonic() - t0)))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                took[name] = math.inf
+                continue
+            took[name] = time.monotonic() - t0
+        return took
+
+    def client(self) -> TransportConfig:
+        return TransportConfig(connect=(self.endpoint,))
+
+
+@pytest.fixture
+def stack(tmp_path):
+    s = Stack(tmp_path)
+    yield s
+    s.stop()
+
+
+def test_processes_start_exchange_and_stop_without_hanging(stack):
+    stack.relay("none")
+    stack.slave()
+    stack.master("--device", "stylus")
+    cfg = stack.client()
+    with open_session(cfg) as session:
+        k = cfg.keys
+        state = subscribe_latest(session, k.slave_state, decode_vehicle_state)
+        mstat = subscribe_latest(session, k.master_status, decode_json)
+        hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
+        assert mstat.wait_for(lambda m: m.body["receptions"] > 50, timeout_s=20.0), (
+            stack.stderr("master") + stack.stderr("slave"))
+        assert state.wait(timeout_s=10.0)
+        x0 = state.get().body.p_world_m
+        # Push the stylus north for 1.5 s of hand targets at 100 Hz: the vehicle must follow.
+        for _ in range(150):
+            hand.put_vec3(Kind.HAND_TARGET, (0.05, 0.0, 0.0))
+            time.sleep(0.01)
+        assert state.wait_for(lambda m: m.body.p_world_m[0] > x0[0] + 0.2, timeout_s=5.0)
+        status = mstat.get().body
+        assert status["y_received"] > 100 and status["q_sent"] > 100
+        assert status["round_trip"]["count"] > 100
+    took = stack.stop()
+    assert all(t < 2.0 for t in took.values()), took
+    assert all(p.returncode == 0 for p in stack.procs.values())
+
+
+def test_relay_realises_the_profile_delay_and_loss(stack):
+    stack.relay("paper-35ms")
+    cfg = stack.client()
+    with open_session(cfg) as session:
+        k = cfg.keys
+        rx = LatestReceiver()
+        out = subscribe_samples(session, k.relay_q, Kind.MASTER_Q, rx)
+        pub = declare_teleop_publisher(session, k.master_q)
+        assert wait_for_subscribers(pub, 20.0), stack.stderr("channel")
+        sp = StreamPublisher(pub)
+        n = 2500
+        t_next = time.monotonic()
+        for _ in range(n):  # 500 Hz for 5 s
+            sp.put_vec3(Kind.MASTER_Q, (0.01, 0.0, 0.0))
+            t_next += 0.002
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        out.wait_received(int(0.35 * n), timeout_s=5.0)
+        time.sleep(0.1)  # the last deliveries are at most 50 ms behind
+        d = rx.delay_stats()
+        # Loopback adds ~0.1-2 ms; the timer a few hundred microseconds.
+        assert 33.0 < 1e3 * d.mean_s < 39.0
+        assert 19.5 < 1e3 * d.min_s and 1e3 * d.max_s < 60.0
+        assert 5.0 < 1e3 * d.std_s < 8.5
+        loss = 1.0 - out.received / n
+        assert loss == pytest.approx(0.5962, abs=0.04)
+
+
+def _hop_scenario(tmp: Path) -> Path:
+    path = tmp / "hop.toml"
+    path.write_text(
+        'name = "hop"\nduration_max_s = 40.0\nstart = [0.0, 0.0, -1.0]\n'
+        'channel = "paper-35ms"\n[[pads]]\nname = "pad"\ncentre = [0.8, 0.0]\n'
+    )
+    return path
+
+
+def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
+    scn = _hop_scenario(tmp_path)
+    rec = tmp_path / "hop.csv"
+    vt = subprocess.run([*QT, "sim", "teleop", "--scenario", str(scn), "--record", str(rec),
+                         "--json"], capture_output=True, text=True, timeout=120, env=ENV)
+    assert vt.returncode == 0, vt.stderr
+    virtual = json.loads(vt.stdout)
+    assert virtual["task_completed"]
+    rt = subprocess.run([*QT, "run", "--headless", "--replay", str(rec), "--zenoh-port",
+                         str(free_port())], capture_output=True, text=True, timeout=120, env=ENV)
+    assert rt.returncode == 0, rt.stderr
+    real = json.loads(rt.stdout)
+    assert real["task_completed"], real
+    assert real["goals_reached"] == virtual["goals_reached"]
+    assert real["task_time_s"] == pytest.approx(virtual["task_time_s"], abs=1.5)
+    assert real["channel"] == "paper-35ms"
+    assert real["loss_rate"] == pytest.approx(0.5962, abs=0.06)
+    assert real["reservoir_min_J"] >= 0.0
+    assert real["rms_tracking_error_m"] < 0.02
+
+
+def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):
+    stack.relay("none")
+    stack.slave("--hover-after", "0.5", "--land-after", "2.5")
+    stack.master("--device", "stylus")
+    cfg = stack.client()
+    with open_session(cfg) as session:
+        k = cfg.keys
+        state = subscribe_latest(session, k.slave_state, decode_vehicle_state)
+        sstat = subscribe_latest(session, k.slave_status, decode_json)
+        hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
+        assert sstat.wait_for(lambda m: (m.body["q_received"] or 0) > 50, timeout_s=20.0)
+        for _ in range(100):  # fly east at about 0.4 m/s
+            hand.put_vec3(Kind.HAND_TARGET, (0.0, 0.05, 0.0))
+            time.sleep(0.01)
+        assert state.wait_for(lambda m: m.body.v_world_mps[1] > 0.2, timeout_s=5.0)
+        stack.procs["master"].send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        # It must not fly away on the last sample held: hover ...
+        assert state.wait_for(lambda m: m.body.failsafe == 1, timeout_s=3.0)
+        assert time.monotonic() - t_kill > 0.4
+        assert state.wait_for(
+            lambda m: m.body.failsafe == 1 and math.hypot(*m.body.v_world_mps[:2]) < 0.05,
+            timeout_s=3.0)
+        # ... then land.
+        assert state.wait_for(lambda m: m.body.failsafe == 2, timeout_s=5.0)
+        assert state.wait_for(lambda m: m.body.p_world_m[2] > -0.02, timeout_s=10.0)
+        # A fresh master: the slave resumes.
+        stack.master("--device", "stylus")
+        assert state.wait_for(lambda m: m.body.failsafe == 0, timeout_s=20.0)
+
+
+def test_bad_endpoint_and_missing_device_are_one_line_errors(tmp_path):
+    for args, needle in (
+        (["master", "--connect", "tcp/127.0.0.1:notaport"], "notaport"),
+        (["slave", "--connect", "carrier-pigeon/x"], "carrier-pigeon"),
+        (["channel", "--channel", "nope", "--listen", "tcp/127.0.0.1:1"], "nope"),
+        (["master", "--device", "omega3", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+         "omega3"),
+    ):
+        r = subprocess.run([*QT, *args], capture_output=True, text=True, timeout=60, env=ENV)
+        assert r.returncode == 2, (args, r.stderr)
+        assert "Traceback" not in r.stderr
+        assert needle in r.stderr.strip().splitlines()[-1]

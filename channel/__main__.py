@@ -11,6 +11,7 @@ import time
 from channel.keys import Keys
 from channel.profiles import load_profile
 from channel.relay import Relay
+from channel.scheduler import SWITCH_INTERVAL_S
 from channel.transport import (
     StreamPublisher,
     TransportError,
@@ -47,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"channel: error: {exc}", file=sys.stderr)
         return 2
+    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
+    # never holds the loop for the default 5 ms.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

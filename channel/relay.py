@@ -26,7 +26,7 @@ from channel.messages import RunningStats
 from channel.profiles import ChannelProfile, profile_from_dict
 from channel.wire import Kind, Rejects, decode_json, decode_sample
 
-SPIN_S = 0.0003  # the timer sleeps until this long before a delivery, then spins
+SPIN_S = 0.0002  # the timer sleeps until this long before a delivery, then spins, s
 
 
 class Percentiles:
@@ -150,13 +150,26 @@ class Relay:
             if not times:
                 st.dropped += 1
                 return
-            for t_due in times:
+            if len(times) == 1 and times[0] <= now_s:
+                # No delay drawn: forward at once, without a hand-off to the timer thread.
+                st.injected_delay.add(0.0)
+                immediate = True
+            else:
+                immediate = False
+            for t_due in () if immediate else times:
                 st.injected_delay.add(t_due - now_s)
                 heapq.heappush(
                     self._heap,
                     (t_due, next(self._tie), direction, key_out, payload, sample.send_time_s),
                 )
             self._lock.notify_all()
+        if immediate:
+            self._publish(key_out, payload)
+            done = time.monotonic()
+            with self._lock:
+                st.forwarded += 1
+                st.timer_error.add(done - now_s)
+                st.end_to_end.add(done - sample.send_time_s)
 
     def _run(self) -> None:
         while True:

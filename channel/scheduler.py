@@ -23,6 +23,8 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+SWITCH_INTERVAL_S = 2e-4  # GIL switch interval for processes with a real-time loop, s
+
 
 @dataclass(frozen=True, slots=True)
 class SchedulerParams:

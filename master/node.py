@@ -26,7 +26,7 @@ from pathlib import Path
 
 from channel.messages import LatestReceiver
 from channel.relay import Percentiles
-from channel.scheduler import PeriodicScheduler, SchedulerParams
+from channel.scheduler import SWITCH_INTERVAL_S, PeriodicScheduler, SchedulerParams
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -371,6 +371,9 @@ def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
     """Run as a process: SIGINT/SIGTERM stop it cleanly; errors are one line."""
     import signal
 
+    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
+    # never holds the loop for the default 5 ms.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

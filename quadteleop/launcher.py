@@ -80,7 +80,9 @@ def children(opt: RunOptions) -> list[Child]:
                 endpoint,
             ],
         ),
-        Child("slave", [*_python(), "slave", *common, "--connect", endpoint, *rt]),
+        # Only the master gets real-time scheduling: on two cores a second real-time
+        # spinner would starve the relay.
+        Child("slave", [*_python(), "slave", *common, "--connect", endpoint]),
     ]
     master = [
         *_python(),

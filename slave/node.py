@@ -25,9 +25,10 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 
-from channel.messages import LatestReceiver
-from channel.scheduler import PeriodicScheduler, SchedulerParams
+from channel.messages import LatestReceiver, Sample
+from channel.scheduler import SWITCH_INTERVAL_S, PeriodicScheduler, SchedulerParams
 from channel.transport import (
+    Latest,
     StreamPublisher,
     TransportConfig,
     TransportError,
@@ -35,15 +36,15 @@ from channel.transport import (
     declare_teleop_publisher,
     open_session,
     subscribe_latest,
-    subscribe_samples,
 )
-from channel.wire import Kind, VehicleState, decode_json, encode_echo
+from channel.wire import Kind, VehicleState, decode_json, decode_sample, encode_echo
 from slave.slave_loop import SlaveParams, slave_init, slave_step
 from slave.so3 import quat_wxyz
 from slave.virtual_point import VirtualPointParams
 
 Vec3 = tuple[float, float, float]
 NOMINAL, HOVER, LAND = 0, 1, 2
+SPIN_S = 1e-4  # the loop sleeps until this long before each deadline, then spins, s
 FAILSAFE_NAMES = {NOMINAL: "nominal", HOVER: "hover", LAND: "land"}
 
 
@@ -63,6 +64,23 @@ class SlaveNodeConfig:
     land_speed_mps: float = 0.3  # failsafe descent speed, m/s
     realtime: bool = False  # pin to a CPU and use SCHED_FIFO where permitted
     duration_s: float | None = None  # stop after this long
+
+
+class Echo:
+    """Answers each q(k) taken with its seq and send time, from the receive callback: the
+    master's round trip then measures the network path, not this loop's 1 ms sampling."""
+
+    def __init__(self, publisher) -> None:
+        self.publisher = publisher
+        self.seq = 0
+
+    def answer(self, sample: Sample | None) -> None:
+        if sample is None:
+            return
+        self.publisher.put(
+            encode_echo(self.seq, time.monotonic_ns(), sample.seq, round(sample.send_time_s * 1e9))
+        )
+        self.seq += 1
 
 
 def failsafe_state(age_s: float, cfg: SlaveNodeConfig) -> int:
@@ -100,14 +118,21 @@ def run_slave(
             declare_teleop_publisher(session, keys.slave_y), first_seq=time.time_ns() // 1000
         )
         state_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
-        echo_pub = declare_teleop_publisher(session, keys.slave_echo)
-        echo_seq = 0
         status_pub = StreamPublisher(declare_control_publisher(session, keys.slave_status))
-        q_slot = subscribe_samples(
-            session, keys.slave_q_in(cfg.via_relay), Kind.MASTER_Q, LatestReceiver()
+        q_slot: Latest[Sample] = Latest(
+            lambda data, rejects: decode_sample(data, Kind.MASTER_Q, rejects), LatestReceiver()
         )
+        echo = Echo(declare_teleop_publisher(session, keys.slave_echo))
+
+        def on_q(sample) -> None:
+            data = sample.payload.to_bytes()
+            if q_slot.offer(data, time.monotonic_ns()):
+                echo.answer(q_slot.get())
+
+        q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
         ctl_slot = subscribe_latest(session, keys.slave_control, decode_json)
-        sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
+        # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
+        sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz, spin_s=SPIN_S))
         if cfg.realtime:
             import os
 
@@ -136,12 +161,6 @@ def run_slave(
                 q_ver = ver
                 q_held = smp.values  # type: ignore[assignment]
                 last_fresh = t
-                echo_pub.put(
-                    encode_echo(
-                        echo_seq, time.monotonic_ns(), smp.seq, round(smp.send_time_s * 1e9)
-                    )
-                )
-                echo_seq += 1
             new_mode = failsafe_state(t - last_fresh, cfg)
             if new_mode != mode:
                 log(
@@ -249,6 +268,9 @@ def main_entry(cfg: SlaveNodeConfig, transport: TransportConfig) -> int:
     """Run as a process: SIGINT/SIGTERM stop it cleanly; errors are one line."""
     import signal
 
+    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
+    # never holds the loop for the default 5 ms.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

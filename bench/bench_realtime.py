@@ -1,0 +1,129 @@
+"""The whole real-time stack on this machine: master period, relay timer, round trip.
+
+Starts `quadteleop run --headless`-style children (relay, slave, master with the virtual
+stylus; and the web UI with --ui), drives the stylus with a slow circular hand motion from a
+client session, and after `--seconds` reads the processes' own statistics:
+  - master: period error p50 / p99 / p99.9 / max and ticks late by more than 1 ms;
+  - relay: delay error (realised publish time minus the delivery time the profile drew),
+    p50 / p99, under the `--profile` (default paper-35ms);
+  - round trip q(k) -> relay -> slave -> echo -> master on the master's clock, in a second
+    run with the impairment off (profile none).
+
+    .venv/bin/python bench/bench_realtime.py [--seconds 60] [--rt] [--ui]
+
+`--rt` pins the master's loop to the last CPU with SCHED_FIFO (the slave and relay share the
+other: on two cores, two real-time spinners starve the relay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from channel.transport import (
+    StreamPublisher,
+    TransportConfig,
+    declare_teleop_publisher,
+    open_session,
+    subscribe_latest,
+)
+from channel.wire import Kind, decode_json
+
+QT = [sys.executable, "-m", "quadteleop"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
+    port = free_port()
+    e = f"tcp/127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    rtf = ["--rt"] if rt else []
+    cmds = [
+        [*QT, "channel", "--channel", profile, "--listen", e],
+        [*QT, "slave", "--connect", e],
+        [*QT, "master", "--connect", e, "--device", "stylus", *rtf],
+    ]
+    if ui:
+        cmds.append([*QT, "webui", "--connect", e, "--port", str(free_port())])
+    procs = [subprocess.Popen(c, env=env, stderr=subprocess.DEVNULL) for c in cmds]
+    try:
+        cfg = TransportConfig(connect=(e,))
+        with open_session(cfg) as session:
+            k = cfg.keys
+            mstat = subscribe_latest(session, k.master_status, decode_json)
+            cstat = subscribe_latest(session, k.channel_stats, decode_json)
+            hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
+            if not mstat.wait(timeout_s=30.0):
+                raise SystemExit("the master did not come up")
+            stop = threading.Event()
+
+            def operator() -> None:
+                t0 = time.monotonic()
+                while not stop.wait(1 / 60):
+                    t = time.monotonic() - t0
+                    hand.put_vec3(Kind.HAND_TARGET, (0.03 * math.cos(0.5 * t),
+                                                     0.03 * math.sin(0.5 * t), 0.0))
+
+            th = threading.Thread(target=operator, daemon=True)
+            th.start()
+            # Statistics are cumulative since each process started: discard the start-up.
+            time.sleep(seconds)
+            stop.set()
+            th.join()
+            m = mstat.get().body
+            c = cstat.get().body if cstat.get() else {}
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return {"master": m, "channel": c}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--profile", default="paper-35ms")
+    ap.add_argument("--rt", action="store_true", help="CPU affinity and SCHED_FIFO")
+    ap.add_argument("--ui", action="store_true", help="also run the web UI process")
+    args = ap.parse_args()
+    tag = f"{'RT' if args.rt else 'no RT'}{', web UI' if args.ui else ''}"
+    a = run_once(args.profile, args.seconds, args.rt, args.ui)
+    t = a["master"]["timing"]
+    per_10k = 1e4 * t["late"] / max(t["ticks"], 1)
+    print(f"whole stack, {args.seconds:.0f} s, {tag}, profile {args.profile}")
+    print(f"  master 2 kHz period error: p50 {t['p50_us']:.1f} us, p99 {t['p99_us']:.1f} us, "
+          f"p99.9 {t['p999_us']:.0f} us, max {t['max_us'] / 1e3:.1f} ms; late > 1 ms: "
+          f"{t['late']} of {t['ticks']} ticks ({per_10k:.1f} per 10,000), skipped "
+          f"{t['skipped']}")
+    for d in ("q", "y"):
+        s = a["channel"].get(d, {})
+        print(f"  relay {d}: delay error p50 {s.get('timer_error_p50_us', float('nan')):.0f} us,"
+              f" p99 {s.get('timer_error_p99_us', float('nan')):.0f} us, max "
+              f"{s.get('timer_error_max_us', float('nan')):.0f} us; realised delay mean "
+              f"{s.get('delay_mean_ms', float('nan')):.2f} ms, std "
+              f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('loss_rate', 0):.4f}")
+    b = run_once("none", args.seconds, args.rt, args.ui)
+    r = b["master"]["round_trip"]
+    print(f"  round trip master -> relay -> slave -> master, impairment off: p50 "
+          f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, p99.9 {r['p999_ms']:.2f} ms, "
+          f"max {r['max_ms']:.1f} ms ({r['count']} echoes)")
+
+
+if __name__ == "__main__":
+    main()

@@ -48,6 +48,7 @@ from master.recording import ReplayOperator, read_recording_file, write_recordin
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
+MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,10 @@ def run_master(
                     energy_min = energy
             else:
                 f = (-tau[0], -tau[1], -tau[2])  # what the hand holds against, at rest
-            device.advance(dt)
+            # After a stall the virtual device catches up with the clock (a real one would
+            # have moved meanwhile); capped so that a long stall is not replayed in a burst.
+            for _ in range(1 + min(tick.skipped, MAX_CATCH_UP)):
+                device.advance(dt)
             fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
             if fn > f_max:
                 f_max = fn

@@ -44,6 +44,7 @@ from slave.virtual_point import VirtualPointParams
 
 Vec3 = tuple[float, float, float]
 NOMINAL, HOVER, LAND = 0, 1, 2
+MAX_CATCH_UP = 20  # periods the simulated vehicle catches up after a stall
 SPIN_S = 1e-4  # the loop sleeps until this long before each deadline, then spins, s
 FAILSAFE_NAMES = {NOMINAL: "nominal", HOVER: "hover", LAND: "land"}
 
@@ -173,6 +174,10 @@ def run_slave(
                 mode = new_mode
             q_cmd = failsafe_command(mode, q_held, params.vp.eta_per_s, cfg.land_speed_mps)
             prev = ss.vehicle
+            # After a stall the simulated vehicle catches up with the clock (a real one would
+            # have flown on); capped so that a long stall is not replayed in a burst.
+            for _ in range(min(tick.skipped, MAX_CATCH_UP)):
+                ss, _ = slave_step(params, ss, q_cmd, dt)
             ss, out = slave_step(params, ss, q_cmd, dt)
             x, p = prev.x, out.ref.p_m
             ex, ey, ez = x[0] - p[0], x[1] - p[1], x[2] - p[2]

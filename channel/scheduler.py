@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -284,3 +285,27 @@ class PeriodicScheduler:
                 break
             step(tick)
         return self.stats.summary()
+
+
+def run_process(
+    name: str,
+    body: Callable[[threading.Event, Callable[[str], None]], object],
+    errors: tuple[type[BaseException], ...],
+) -> int:
+    """Run a real-time process's `body(stop, log)`: SIGINT/SIGTERM set `stop`, `errors` are
+    reported as one line (exit status 2), never as a traceback."""
+    import signal
+    import sys
+
+    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
+    # never holds the loop for the default 5 ms.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        body(stop, lambda m: print(m, file=sys.stderr, flush=True))
+    except errors as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -18,7 +18,6 @@ now on), {"cmd": "stop_replay"}.
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -26,7 +25,7 @@ from pathlib import Path
 
 from channel.messages import LatestReceiver
 from channel.relay import Percentiles
-from channel.scheduler import SWITCH_INTERVAL_S, PeriodicScheduler, SchedulerParams
+from channel.scheduler import PeriodicScheduler, SchedulerParams, run_process
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -180,6 +179,25 @@ def run_master(
         record_path: Path | None = None
         hand_params = params.hand
         n_sent = 0
+
+        def status_now(t_s: float, recording_on: bool) -> dict:
+            return _status(
+                rtt,
+                cfg,
+                device,
+                sched,
+                ms,
+                y_slot,
+                energy_min,
+                energy,
+                e_min,
+                f_max,
+                n_sent,
+                t_s,
+                replay,
+                recording_on,
+            )
+
         sched.start()
         status: dict = {}
         k = 0
@@ -273,41 +291,11 @@ def run_master(
                     elif cmd == "stop_replay":
                         replay = None
             if k % status_every == 3:
-                status = _status(
-                    rtt,
-                    cfg,
-                    device,
-                    sched,
-                    ms,
-                    y_slot,
-                    energy_min,
-                    energy,
-                    e_min,
-                    f_max,
-                    n_sent,
-                    t,
-                    replay,
-                    recording is not None,
-                )
+                status = status_now(t, recording is not None)
                 status_pub.put_json(status)
         if recording is not None and record_path is not None:
             _save(record_path, recording, cfg, log)
-        status = _status(
-            rtt,
-            cfg,
-            device,
-            sched,
-            ms,
-            y_slot,
-            energy_min,
-            energy,
-            e_min,
-            f_max,
-            n_sent,
-            k * dt,
-            replay,
-            False,
-        )
+        status = status_now(k * dt, False)
         status["final"] = True
         status_pub.put_json(status)
         return status
@@ -373,20 +361,11 @@ def _status(
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
     """Run as a process: SIGINT/SIGTERM stop it cleanly; errors are one line."""
-    import signal
-
-    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
-    # never holds the loop for the default 5 ms.
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        run_master(cfg, transport, stop, log=lambda m: print(m, file=sys.stderr, flush=True))
-    except (DeviceError, TransportError, ValueError) as exc:
-        print(f"master: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_process(
+        "master",
+        lambda stop, log: run_master(cfg, transport, stop, log),
+        (DeviceError, TransportError, ValueError),
+    )
 
 
 def add_node_args(p) -> None:

@@ -20,13 +20,12 @@ Commands on `<prefix>/slave/control` (JSON), recorded by the callback and acted 
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
 
 from channel.messages import LatestReceiver, Sample
-from channel.scheduler import SWITCH_INTERVAL_S, PeriodicScheduler, SchedulerParams
+from channel.scheduler import PeriodicScheduler, SchedulerParams, run_process
 from channel.transport import (
     Latest,
     StreamPublisher,
@@ -271,20 +270,11 @@ def _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, age) -> dic
 
 def main_entry(cfg: SlaveNodeConfig, transport: TransportConfig) -> int:
     """Run as a process: SIGINT/SIGTERM stop it cleanly; errors are one line."""
-    import signal
-
-    # zenoh's callback threads and the loop share the GIL: switch often so that a callback
-    # never holds the loop for the default 5 ms.
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        run_slave(cfg, transport, stop, log=lambda m: print(m, file=sys.stderr, flush=True))
-    except (TransportError, ValueError) as exc:
-        print(f"slave: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_process(
+        "slave",
+        lambda stop, log: run_slave(cfg, transport, stop, log),
+        (TransportError, ValueError),
+    )
 
 
 def add_node_args(p) -> None:

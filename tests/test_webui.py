@@ -1,0 +1,589 @@
+"""The web UI: its pure parts (world, stylus, channel form, windows, status), its safe
+listening, and the whole stack in a real browser (Debian's chromium, headless, Playwright).
+
+The browser tests start channel relay, slave, master (`--device stylus`) and web UI as
+subprocesses on free loopback ports, watch the stack with their own zenoh client session,
+and drive the page as an operator would: the canvas renders, a drag of the stylus handle
+moves the vehicle (and drag updates keep coming during a drag and after one), keys move the
+hand, and typing a loss rate into the panel changes the relay's realised loss. A screenshot
+of the running UI goes to docs/screenshot.png.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from channel.keys import session_prefix
+from channel.transport import TransportConfig, open_session, subscribe_latest
+from channel.wire import decode_json, decode_vehicle_state
+from webui.app import run_webui
+from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
+from webui.gui import SETTLE_S, Settled
+from webui.history import ChannelWindow, History
+from webui.scene import HANDLE_SIZE_M, ConsoleLayout, console_layout, segments
+from webui.serve import WebUIError, check_port_free, is_loopback
+from webui.status import Link, status_markdown
+from webui.stylus import BrowserStylus, clip_to_sphere
+from webui.world import DEFAULT_WORLD, world_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]
+VIEWPORT = {"width": 1200, "height": 720}  # small: swiftshader renders slowly
+SCREENSHOT_VIEWPORT = {"width": 1600, "height": 900}
+CAMERA_FOV_RAD = math.radians(75.0)  # viser's default vertical field of view
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def scenario_world() -> dict:
+    """The world of the paper-task scenario, as the composer hands it over."""
+    from quadteleop.scenario import load_scenario
+
+    return dataclasses.asdict(load_scenario("paper-task"))
+
+
+# ---------------------------------------------------------------- pure parts
+
+
+def test_the_scenario_world_reads_as_the_default_world() -> None:
+    w = world_from_dict(scenario_world())
+    d = world_from_dict(DEFAULT_WORLD)
+    assert w.start_m == d.start_m == (-1.5, 0.0, -1.0)
+    assert w.obstacles == d.obstacles and w.obstacles[0].kind == "column"
+    assert [p.centre_m for p in w.pads] == [(1.3, 1.1), (1.3, -1.1)]
+    assert (w.workspace_radius_m, w.K, w.K1, w.B, w.eta) == (0.08, 150.0, 40.0, 4.0, 10.0)
+
+
+@pytest.mark.parametrize(
+    ("patch", "message"),
+    [
+        ({"start": [0.0, 1.0]}, "world: start must be a list of 3 finite numbers"),
+        ({"obstacles": [{"kind": "cube"}]}, "world: obstacles[0].kind must be one of"),
+        ({"obstacles": [{"radius_m": -1}]}, "world: obstacles[0].radius_m must be a number > 0"),
+        ({"pads": [{"centre": [1.0, "a"]}]}, "world: pads[0].centre must be a list of 2"),
+        ({"master": {"K": math.inf}}, "world: master.K must be a finite number"),
+    ],
+)
+def test_a_bad_world_is_a_one_line_error_naming_the_key(patch: dict, message: str) -> None:
+    with pytest.raises(ValueError, match="^" + message.replace("[", r"\[").replace("]", r"\]")):
+        world_from_dict({**DEFAULT_WORLD, **patch})
+
+
+def test_the_hand_target_stays_inside_the_workspace() -> None:
+    st = BrowserStylus(radius_m=0.08, scale=5.0, step_m=0.03)
+    st.drag_to((1.0, 0.0, 0.0))  # 0.2 m of stylus: clipped to the sphere
+    assert st.hand_m == pytest.approx((0.08, 0.0, 0.0))
+    st.drag_to((0.1, -0.05, 0.0))
+    assert st.hand_m == pytest.approx((0.02, -0.01, 0.0))
+    st.release()  # centre on release (the default)
+    assert st.hand_m == (0.0, 0.0, 0.0) and not st.dragging
+    for _ in range(5):
+        st.nudge("east", +1)
+    assert st.hand_m == pytest.approx((0.0, 0.08, 0.0))
+    st.nudge("down", -1)
+    assert math.dist(st.hand_m, (0, 0, 0)) == pytest.approx(0.08)
+    assert st.handle_position() == pytest.approx(tuple(5.0 * h for h in st.hand_m))
+    st.spring_back = False
+    st.drag_to((0.1, 0.0, 0.0))
+    st.release()
+    assert st.hand_m == pytest.approx((0.02, 0.0, 0.0))
+    assert clip_to_sphere((0.0, 0.0, 0.0), 0.08) == (0.0, 0.0, 0.0)
+
+
+def test_the_channel_form_builds_the_profiles_the_relay_takes() -> None:
+    p = form_profile(ChannelForm(35.0, 6.1, 59.62, 1.0))
+    assert p["delay"] == {
+        "model": "truncnormal",
+        "mean_ms": 35.0,
+        "std_ms": 6.1,
+        "min_ms": pytest.approx(16.7),
+        "max_ms": pytest.approx(53.3),
+    }
+    assert p["loss"] == {"model": "bernoulli", "rate": 0.5962}
+    assert form_profile(ChannelForm())["delay"] == {"model": "constant", "value_ms": 0.0}
+    assert form_profile(ChannelForm())["loss"] == {"model": "none"}
+    burst = form_profile(ChannelForm(0.0, 0.0, 20.0, 4.0))["loss"]
+    assert burst["model"] == "gilbert-elliott" and burst["p_bad_to_good"] == 0.25
+    for form in (ChannelForm(100.0, 10.0, 20.0, 4.0), ChannelForm(35.0, 6.1, 59.62, 1.0)):
+        back = profile_form(form_profile(form))
+        assert dataclasses.astuple(back) == pytest.approx(dataclasses.astuple(form))
+    assert profile_form(preset_profile("paper-500ms")).loss_pct == pytest.approx(81.24)
+    with pytest.raises(ValueError, match="std_ms = 10 is not reachable"):
+        form_profile(ChannelForm(5.0, 10.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="burst must be >= 1"):
+        form_profile(ChannelForm(0.0, 0.0, 10.0, 0.5))
+
+
+def test_a_value_is_acted_on_once_it_has_settled() -> None:
+    s = Settled(0.0)
+    assert not s.poll(5.0, 10.0)  # typed "5"
+    assert not s.poll(50.0, 10.1)  # then "50"
+    assert not s.poll(50.0, 10.1 + 0.5 * SETTLE_S)
+    assert s.poll(50.0, 10.1 + SETTLE_S) and s.sent == 50.0
+    assert not s.poll(50.0, 20.0)  # once only
+    s.assume(7.0)  # set by the UI itself
+    assert not s.poll(7.0, 30.0)
+
+
+def test_the_channel_window_gives_per_interval_loss_and_delay() -> None:
+    w = ChannelWindow()
+    first = w.update({"q": {"received": 100, "dropped": 10, "delay_mean_ms": 30.0}})
+    assert first["q"].loss_rate == pytest.approx(0.1) and first["q"].delay_ms == 30.0
+    # 100 more samples, 50 of them lost, the 50 delivered delayed 60 ms each.
+    mean = (90 * 30.0 + 50 * 60.0) / 140
+    nxt = w.update({"q": {"received": 200, "dropped": 60, "delay_mean_ms": mean}})
+    assert nxt["q"].loss_rate == pytest.approx(0.5) and nxt["q"].delay_ms == pytest.approx(60.0)
+    assert w.update({"q": {"received": 200, "dropped": 60, "delay_mean_ms": mean}}) == {}
+    reset = w.update({"q": {"received": 20, "dropped": 0, "delay_mean_ms": 0.0}})
+    assert reset["q"].loss_rate == 0.0 and reset["q"].received == 20
+
+
+def test_the_history_keeps_the_newest_rows_oldest_first() -> None:
+    h = History(2, 4)
+    t, a, b = h.series(0.0)
+    assert len(t) == 1  # a placeholder row for an empty plot
+    for i in range(6):
+        h.push(float(i), (i, 10 * i))
+    t, a, b = h.series(5.0)
+    assert list(t) == [-3.0, -2.0, -1.0, 0.0] and list(b) == [20, 30, 40, 50]
+
+
+def test_segments_join_a_polyline() -> None:
+    s = segments(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], dtype=float))
+    assert s.shape == (2, 2, 3) and s[1, 0].tolist() == [1, 0, 0]
+    assert segments(np.array([[1.0, 2.0, 3.0]])).shape == (1, 2, 3)
+
+
+def test_the_status_names_each_link_and_the_failsafe() -> None:
+    up = Link(
+        {
+            "timing": {
+                "p50_us": 3,
+                "p99_us": 40,
+                "p999_us": 90,
+                "max_us": 700,
+                "late": 2,
+                "ticks": 1000,
+            },
+            "device": "stylus",
+        },
+        0.2,
+    )
+    text = status_markdown(up, Link({"final": True}, 0.1), Link(None, math.inf), 5.0, 1, 1, 59.6)
+    assert "| master | up | stylus" in text
+    assert "| slave | stopped |" in text and "**HOVER**" in text
+    assert "| channel | **not seen** |" in text
+    assert "p50 3 / p99 40 / p99.9 90 / max 700 us, late 2 of 1000" in text
+    assert "**lost** (5 s)" in text
+    assert Link({}, 3.0).state == "lost"
+
+
+# ---------------------------------------------------------------- listening
+
+
+def test_loopback_hosts_are_told_apart() -> None:
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10")
+
+
+def test_a_taken_port_is_one_error_line_and_no_other_port() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(WebUIError, match=f"cannot listen on 127.0.0.1:{port}"):
+            check_port_free("127.0.0.1", port)
+        r = subprocess.run(
+            [PYTHON, "-m", "webui", "--port", str(port), "--connect", "tcp/127.0.0.1:9"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"webui: error: cannot listen on 127.0.0.1:{port}: ")
+    assert "viser" not in r.stdout  # viser never started, so it never moved to another port
+
+
+def test_a_network_host_is_served_with_a_warning() -> None:
+    port, zport = free_port(), free_port()
+    stop = threading.Event()
+    lines: list[str] = []
+
+    def log(line: str) -> None:
+        lines.append(line)
+        if "open http" in line:
+            stop.set()
+
+    transport = TransportConfig(
+        listen=(f"tcp/127.0.0.1:{zport}",), prefix=session_prefix(f"w{zport}")
+    )
+    run_webui(scenario_world(), transport, "0.0.0.0", port, stop, log)
+    assert lines[0].startswith(f"webui: warning: listening on 0.0.0.0:{port}, not loopback")
+    assert any(f"http://0.0.0.0:{port}/" in line for line in lines)
+
+
+# ---------------------------------------------------------------- the stack in a browser
+
+
+class Stack:
+    """Channel relay, slave, master and web UI as subprocesses, on free loopback ports."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.zport, self.ui_port = free_port(), free_port()
+        self.prefix = session_prefix(f"webui{self.zport}")
+        self.url = f"http://127.0.0.1:{self.ui_port}/"
+        self.world = scenario_world()
+        world_file = tmp / "world.json"
+        world_file.write_text(json.dumps(self.world))
+        hub = f"tcp/127.0.0.1:{self.zport}"
+        self.commands = {
+            "channel": ["-m", "quadteleop", "channel", "--listen", hub, "--channel", "none"],
+            "slave": ["-m", "quadteleop", "slave", "--connect", hub],
+            "master": ["-m", "quadteleop", "master", "--connect", hub, "--device", "stylus"],
+            "webui": ["-m", "webui", "--world", str(world_file), "--connect", hub,
+                      "--port", str(self.ui_port)],
+        }  # fmt: skip
+        for args in self.commands.values():
+            args += ["--prefix", self.prefix]
+        self.tmp = tmp
+        self.children: dict[str, subprocess.Popen] = {}
+
+    def start(self) -> None:
+        for name, args in self.commands.items():
+            log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115 (closed with the child)
+            self.children[name] = subprocess.Popen(
+                [PYTHON, *args], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
+            )
+            log.close()
+            if name == "channel":
+                wait_for_port(self.zport, 20.0, self)
+        wait_for_port(self.ui_port, 30.0, self)
+
+    def logs(self) -> str:
+        return "\n".join(
+            f"--- {n}:\n{(self.tmp / f'{n}.log').read_text(errors='replace')[-3000:]}"
+            for n in self.commands
+        )
+
+    def check_alive(self) -> None:
+        for name, child in self.children.items():
+            if child.poll() is not None:
+                raise AssertionError(f"{name} exited with {child.returncode}\n{self.logs()}")
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGINT to each child (web UI first), then wait; KILL stragglers."""
+        codes: dict[str, int | None] = {}
+        for name in ("webui", "master", "slave", "channel"):
+            child = self.children.get(name)
+            if child is None:
+                continue
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+            try:
+                codes[name] = child.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+                codes[name] = None
+        return codes
+
+
+def wait_for_port(port: int, timeout_s: float, stack: Stack) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        stack.check_alive()
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing listens on port {port} after {timeout_s} s\n{stack.logs()}")
+
+
+class Watcher:
+    """The test's own zenoh client: the vehicle state, the master's state, the relay's stats."""
+
+    def __init__(self, stack: Stack) -> None:
+        cfg = TransportConfig(connect=(f"tcp/127.0.0.1:{stack.zport}",), prefix=stack.prefix)
+        self.session = open_session(cfg)
+        keys = cfg.keys
+        self.vehicle = subscribe_latest(self.session, keys.slave_state, decode_vehicle_state)
+        self.master = subscribe_latest(self.session, keys.master_state, decode_json)
+        self.stats = subscribe_latest(self.session, keys.channel_stats, decode_json)
+        self.hands: list[tuple[float, tuple[float, float, float]]] = []  # distinct hand targets
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch_hand, daemon=True)
+        self._thread.start()
+
+    def _watch_hand(self) -> None:
+        last, version = None, 0
+        while not self._stop.is_set():
+            if self.master.wait(0.1, version):
+                msg, _, version = self.master.get_stamped()
+                h = tuple(msg.body["hand"])  # type: ignore[union-attr]
+                if h != last:
+                    self.hands.append((time.monotonic(), h))  # type: ignore[arg-type]
+                    last = h
+
+    def position(self) -> tuple[float, float, float]:
+        msg = self.vehicle.get()
+        assert msg is not None
+        return msg.body.p_world_m
+
+    def hands_between(self, t0: float, t1: float) -> list[tuple[float, float, float]]:
+        return [h for t, h in list(self.hands) if t0 <= t <= t1]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.session.close()
+
+
+def launch_browser(playwright, user_data_dir: str):
+    if not os.path.exists(CHROMIUM):
+        raise AssertionError(
+            f"{CHROMIUM} is missing: apt-get install -y chromium (make test installs it)"
+        )
+    return playwright.chromium.launch_persistent_context(
+        user_data_dir,
+        executable_path=CHROMIUM,
+        args=CHROMIUM_ARGS,
+        headless=True,
+        viewport=VIEWPORT,
+    )
+
+
+def canvas_colours(page) -> int:
+    """How many distinct colours the 3D canvas shows (a blank canvas has one or two)."""
+    from PIL import Image
+
+    png = page.locator("canvas").first.screenshot()
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))[::4, ::4]
+    return len(np.unique(img.reshape(-1, 3), axis=0))
+
+
+def wait_rendered(page, timeout_s: float = 30.0) -> int:
+    """Wait until the canvas shows a scene (many colours); the last colour count."""
+    deadline = time.monotonic() + timeout_s
+    n = canvas_colours(page)
+    while n <= 200 and time.monotonic() < deadline:
+        time.sleep(0.5)
+        n = canvas_colours(page)
+    return n
+
+
+def project(layout: ConsoleLayout, box: dict, point) -> tuple[float, float]:
+    """Pixel of a scene point (NED) for the UI's initial camera, up -z, viser's default fov."""
+    cam, look = np.array(layout.camera_m), np.array(layout.look_at_m)
+    f = (look - cam) / np.linalg.norm(look - cam)
+    r = np.cross(f, (0.0, 0.0, -1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(point, dtype=float) - cam
+    px = 0.5 * box["height"] / math.tan(0.5 * CAMERA_FOV_RAD)
+    return (
+        box["x"] + 0.5 * box["width"] + px * (d @ r) / (d @ f),
+        box["y"] + 0.5 * box["height"] - px * (d @ u) / (d @ f),
+    )
+
+
+def drag_handle(
+    page, stack: Stack, watcher: Watcher, axis: int, distance_m: float, hold_s: float, during=None
+) -> tuple[float, float]:
+    """Drag the stylus gizmo's arrow along `axis` by `distance_m` (scene metres), hold it
+    there `hold_s` (calling `during()` once while held), let go; returns (t_start, t_end).
+
+    The arrow's pick cylinder is thin on screen: if a press catches nothing (no hand target
+    reaches the master), the press is retried a pixel or two to the side."""
+    layout = console_layout(world_from_dict(stack.world))
+    box = page.locator("canvas").first.bounding_box()
+    unit = np.eye(3)[axis]
+    grab = np.array(layout.centre_m) + 0.6 * HANDLE_SIZE_M * unit
+    a = np.array(project(layout, box, grab))
+    b = np.array(project(layout, box, grab + distance_m * unit))
+    side = np.array([-(b - a)[1], (b - a)[0]]) / np.linalg.norm(b - a)
+    for offset in (0.0, 1.5, -1.5, 3.0, -3.0):
+        p0 = a + offset * side
+        t0 = time.monotonic()
+        page.mouse.move(*p0)
+        page.mouse.down()
+        page.mouse.move(*(p0 + 0.25 * (b - a)))
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not any(
+            any(abs(x) > 1e-4 for x in h) for h in watcher.hands_between(t0, math.inf)
+        ):
+            time.sleep(0.05)
+        if any(any(abs(x) > 1e-4 for x in h) for h in watcher.hands_between(t0, math.inf)):
+            break
+        page.mouse.up()
+    else:
+        raise AssertionError("no press caught the stylus handle")
+    for k in (0.5, 0.75, 1.0):
+        page.mouse.move(*(p0 + k * (b - a)))
+    t_hold = time.monotonic()
+    while time.monotonic() - t_hold < hold_s:
+        time.sleep(0.05)
+    page.mouse.up()
+    return t0, time.monotonic()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory) -> Iterator[Stack]:
+    s = Stack(tmp_path_factory.mktemp("webui_stack"))
+    try:
+        s.start()
+        yield s
+        s.check_alive()
+    finally:
+        codes = s.stop()
+    assert codes["webui"] == 0, s.logs()
+
+
+@pytest.fixture(scope="module")
+def watcher(stack: Stack) -> Iterator[Watcher]:
+    w = Watcher(stack)
+    try:
+        assert w.vehicle.wait(20.0), stack.logs()
+        assert w.master.wait(20.0), stack.logs()
+        yield w
+    finally:
+        w.close()
+
+
+@pytest.fixture(scope="module")
+def page(stack: Stack, watcher: Watcher):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
+        ctx = launch_browser(pw, profile)
+        try:
+            pg = ctx.new_page()
+            pg.goto(stack.url)
+            pg.wait_for_selector("canvas", timeout=30_000)
+            RENDERED["colours"] = wait_rendered(pg)
+            yield pg
+        finally:
+            ctx.close()
+
+
+RENDERED: dict[str, int] = {}  # distinct colours of the canvas once the page had loaded
+
+
+def test_the_page_loads_and_its_canvas_renders(page) -> None:
+    colours = RENDERED["colours"]
+    assert colours > 200, f"canvas shows {colours} colours"
+    assert page.get_by_text("Browser stylus").is_visible()
+
+
+def test_a_drag_of_the_stylus_handle_moves_the_vehicle(page, stack, watcher) -> None:
+    x0 = watcher.position()
+    t0, t1 = drag_handle(page, stack, watcher, 0, 0.3, 1.5)  # north
+    hands = watcher.hands_between(t0, t1)
+    x1 = watcher.position()
+    north = [h[0] for h in hands]
+    assert len(set(north)) >= 3, f"hand targets during the drag: {hands}"
+    assert max(north) > 0.03  # 0.3 scene metres of handle = 0.04 m of stylus
+    assert x1[0] - x0[0] > 0.1, f"vehicle from {x0} to {x1}"
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))  # let go: the hand centres
+
+    # A second drag after the first: updates keep arriving (a viser bug once stopped them).
+    t0, t1 = drag_handle(page, stack, watcher, 1, 0.2, 0.5)  # east
+    east = [h[1] for h in watcher.hands_between(t0, t1)]
+    assert len(set(east)) >= 3 and max(east) > 0.015, east
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+
+
+def release_focus(page) -> None:
+    """Out of any input field, so that keys go to the page's hotkeys."""
+    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+
+
+def wait_hand(watcher: Watcher, predicate, timeout_s: float = 5.0) -> bool:
+    return watcher.master.wait_for(lambda m: predicate(tuple(m.body["hand"])), timeout_s)
+
+
+def test_keys_move_the_hand_target(page, watcher) -> None:
+    release_focus(page)
+    for _ in range(3):
+        page.keyboard.press("i")  # north, 10 mm a press
+    page.keyboard.press("j")  # west
+    assert wait_hand(watcher, lambda h: h == pytest.approx((0.03, -0.01, 0.0))), watcher.hands[-3:]
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+
+
+def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) -> None:
+    def q_loss(m) -> bool:
+        b = m.body
+        return b["profile"]["loss"] == {"model": "bernoulli", "rate": 0.5} and (
+            b["q"]["received"] >= 500 and b["y"]["received"] >= 500
+        )
+
+    field = page.get_by_label("loss (%)", exact=True)
+    field.fill("50")
+    field.press("Tab")
+    release_focus(page)
+    assert watcher.stats.wait_for(q_loss, 15.0), watcher.stats.get()
+    body = watcher.stats.get().body  # type: ignore[union-attr]
+    for d in ("q", "y"):
+        assert 0.42 < body[d]["loss_rate"] < 0.58, body[d]
+    assert body["profile"]["name"] == "custom"
+
+
+def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher) -> None:
+    """docs/screenshot.png: a wider window, the stylus pushed north-east by keys."""
+    page.set_viewport_size(SCREENSHOT_VIEWPORT)
+    release_focus(page)
+    for key in ("h", "i", "i", "i", "l", "l"):
+        page.keyboard.press(key)
+    assert wait_hand(watcher, lambda h: h == pytest.approx((0.03, 0.02, 0.0)))
+    # Through the DOM: Playwright's click waits for stable frames, seconds each here.
+    page.evaluate(
+        """() => {
+            document.querySelectorAll('.mantine-Notification-closeButton')
+                .forEach((b) => b.click());  // viser's "software WebGL rendering" notice
+            const status = document.evaluate(
+                "//*[normalize-space(text())='Status']", document, null,
+                XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
+            if (status) status.scrollIntoView();  // the panel back to its top
+        }"""
+    )
+    page.wait_for_timeout(1500)  # the vehicle on its way, the stylus lagging the hand
+    (ROOT / "docs").mkdir(exist_ok=True)
+    page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))

@@ -1,0 +1,440 @@
+"""The web UI process: a viser 3D scene, the browser virtual stylus, controls and live plots.
+
+    slave/state (VEHICLE_STATE ~60 Hz) --> scene: vehicle, VP, trail, failsafe; plots
+    master/state (JSON ~60 Hz)         --> console: stylus q, felt force; plots
+    */status, channel/stats (2 Hz)     --> status panel, channel plots, channel fields
+    browser: drag handle, keys, panel  --> master/hand (HAND_TARGET, 60 Hz while a browser
+                                           is connected), master/control, slave/control,
+                                           channel/profile
+
+The scene is drawn in NED (`set_up_direction("-z")`, see `webui.scene`): poses from the wire
+go to viser unchanged. One thread, the UI loop at `UiOptions.loop_hz`, owns the scene and all
+publishing; viser's callbacks only record intent (`webui.gui`). The UI holds no control law:
+the stylus dynamics, coupling and PSPM run in the master, which this process only feeds with
+hand targets.
+
+Commands to the master and the slave are spaced by `CONTROL_GAP_S`: each node polls its
+control key at 10 Hz into a latest-wins slot, so two commands closer than 0.1 s would lose
+the first.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+import zenoh
+
+from channel.keys import Keys
+from channel.transport import (
+    StreamPublisher,
+    TransportConfig,
+    declare_control_publisher,
+    declare_teleop_publisher,
+    open_session,
+    subscribe_latest,
+)
+from channel.wire import Kind, Message, VehicleState, decode_json, decode_vehicle_state
+from webui.channel_form import CUSTOM, PRESETS, form_profile, preset_profile, profile_form
+from webui.gui import Panel, Settled
+from webui.history import ChannelWindow, History
+from webui.scene import ConsoleLayout, Scene, console_layout
+from webui.serve import WebUIError, is_loopback, start_viser
+from webui.status import FAILSAFE_NAMES, Link, status_markdown
+from webui.stylus import BrowserStylus
+from webui.world import World, world_from_dict
+
+CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
+HISTORY_S = 30.0  # plots show this much of the past, s
+HISTORY_HZ = 20.0  # plotted samples per second (a 300 px plot needs no more)
+
+
+@dataclass(frozen=True, slots=True)
+class UiOptions:
+    """Rates of the UI loop."""
+
+    loop_hz: float = 60.0  # UI loop rate: intents in, hand targets out, Hz
+    scene_hz: float = 60.0  # most scene updates per second (vehicle and console)
+    plot_hz: float = 4.0  # plot refreshes per second
+    trail_hz: float = 10.0  # trail samples (and redraws) per second
+    status_hz: float = 2.0  # status panel refreshes per second
+    trail_points: int = 600  # longest trail kept (at trail_hz: a minute)
+
+
+class _Outbox:
+    """Commands to one node, sent no closer together than CONTROL_GAP_S."""
+
+    def __init__(self, publisher: StreamPublisher) -> None:
+        self.publisher = publisher
+        self.queue: deque[dict[str, Any]] = deque(maxlen=16)
+        self.last_s = -math.inf
+
+    def send(self, now_s: float) -> None:
+        if self.queue and now_s - self.last_s >= CONTROL_GAP_S:
+            self.publisher.put_json(self.queue.popleft())
+            self.last_s = now_s
+
+
+class WebUI:
+    """The UI loop's state: subscriptions, publishers, the scene and the panel."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        session: zenoh.Session,
+        keys: Keys,
+        world: World,
+        options: UiOptions,
+        log: Callable[[str], None],
+    ) -> None:
+        self.server = server
+        self.world = world
+        self.options = options
+        self.log = log
+        self.layout: ConsoleLayout = console_layout(world)
+        server.initial_camera.position = self.layout.camera_m
+        server.initial_camera.look_at = self.layout.look_at_m
+        self.scene = Scene(server, world, self.layout)
+        self.panel = Panel(server, world)
+        self.panel.watch_handle(self.scene.handle)
+        self.stylus = BrowserStylus(world.workspace_radius_m, self.layout.scale)
+
+        self.vehicle = subscribe_latest(session, keys.slave_state, decode_vehicle_state)
+        self.master_state = subscribe_latest(session, keys.master_state, decode_json)
+        self.master_status = subscribe_latest(session, keys.master_status, decode_json)
+        self.slave_status = subscribe_latest(session, keys.slave_status, decode_json)
+        self.channel_stats = subscribe_latest(session, keys.channel_stats, decode_json)
+        self.hand_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_hand))
+        self.profile_pub = StreamPublisher(declare_control_publisher(session, keys.channel_profile))
+        self.to_master = _Outbox(
+            StreamPublisher(declare_control_publisher(session, keys.master_control))
+        )
+        self.to_slave = _Outbox(
+            StreamPublisher(declare_control_publisher(session, keys.slave_control))
+        )
+
+        p = self.panel
+        self.preset = Settled(p.preset.value)
+        self.form = Settled(p.channel_form())
+        self.gains = Settled((p.K.value, p.K1.value, p.B.value))
+        self.eta = Settled(p.eta.value)
+        self.adapt = Settled(p.adapt.value)
+        self.sent_profile: dict[str, Any] | None = None  # last profile sent to the relay
+        self.synced_profile: dict[str, Any] | None = None  # last relay profile shown
+
+        fast = int(HISTORY_S * HISTORY_HZ)
+        self.master_hist = History(4, fast)  # felt force N, E, D (N), reservoir E (J)
+        self.vehicle_hist = History(2, fast)  # mass estimate (kg), tracking error (mm)
+        self.channel_hist = History(4, int(HISTORY_S * 2.0) + 4)  # delay q, y (ms); loss q, y
+        self.channel_window = ChannelWindow()
+        self.trail: deque[tuple[float, float, float]] = deque(
+            [world.start_m], maxlen=options.trail_points
+        )
+        self.versions = {"vehicle": 0, "master": 0, "stats": 0}
+        self.last_vehicle: VehicleState | None = None
+        self.vehicle_recv_s = -math.inf
+        self.failsafe = -1
+        self.spring_shown: tuple | None = None  # (q, h) last drawn as the hand's spring
+        self.drag_ends = 0
+        self.due = {"scene": 0.0, "plot": 0.0, "trail": 0.0, "status": 0.0, "hist": 0.0}
+        self.scene_updates = 0  # vehicle redraws so far
+        self.ticks = 0
+        self.loop_hz = 0.0
+        self._rate_t0 = time.monotonic()
+        self._rate_ticks = 0
+
+    def run(self, stop: threading.Event) -> None:
+        """The UI loop, until `stop` is set."""
+        period = 1.0 / self.options.loop_hz
+        deadline = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            with self.server.atomic():
+                self.tick(now)
+            deadline += period
+            wait = deadline - time.monotonic()
+            if wait < -period:
+                deadline = time.monotonic()  # far behind (a stall): do not try to catch up
+            elif wait > 0.0:
+                stop.wait(wait)
+
+    def tick(self, now: float) -> None:
+        """One pass: intents in, hand out, state drawn, commands paced."""
+        self.ticks += 1
+        self._rate_ticks += 1
+        if now - self._rate_t0 >= 1.0:
+            self.loop_hz = self._rate_ticks / (now - self._rate_t0)
+            self._rate_t0, self._rate_ticks = now, 0
+        self._take_intents()
+        if self.server.get_clients():
+            self.hand_pub.put_vec3(Kind.HAND_TARGET, self.stylus.hand_m)
+        self._controls(now)
+        self.to_master.send(now)
+        self.to_slave.send(now)
+        self._draw(now)
+
+    def _take_intents(self) -> None:
+        p, st = self.panel, self.stylus
+        st.spring_back = bool(p.spring_back.value)
+        st.step_m = float(p.step_mm.value) * 1e-3
+        pos, active, ends = p.handle_intent.take()
+        if pos is not None:
+            st.drag_to(pos)
+        if ends != self.drag_ends:
+            self.drag_ends = ends
+            if not active:
+                st.release()
+        while p.nudges:
+            action = p.nudges.popleft()
+            if action == "centre":
+                st.centre()
+            else:
+                st.nudge(*action)  # type: ignore[misc]
+        while p.clicks:
+            self._click(p.clicks.popleft())
+        if not st.dragging:
+            want = st.handle_position()
+            have = self.scene.handle.position
+            if max(abs(want[i] - have[i]) for i in range(3)) > 1e-6:
+                self.scene.handle.position = want
+
+    def _click(self, name: str) -> None:
+        path = self.panel.record_path.value.strip()
+        if name == "centre":
+            self.stylus.centre()
+        elif name == "reset":
+            self.to_slave.queue.append({"cmd": "reset"})
+            self.trail.clear()
+        elif name == "record_start" and path:
+            self.to_master.queue.append({"cmd": "record", "path": path})
+        elif name == "record_stop":
+            self.to_master.queue.append({"cmd": "stop_record"})
+        elif name == "replay_start" and path:
+            self.to_master.queue.append({"cmd": "replay", "path": path})
+        elif name == "replay_stop":
+            self.to_master.queue.append({"cmd": "stop_replay"})
+
+    def _controls(self, now: float) -> None:
+        p = self.panel
+        if self.gains.poll((p.K.value, p.K1.value, p.B.value), now):
+            K, K1, B = self.gains.sent  # type: ignore[misc]
+            self.to_master.queue.append({"cmd": "gains", "K": K, "K1": K1, "B": B})
+        if self.eta.poll(p.eta.value, now):
+            self.to_slave.queue.append({"cmd": "gains", "eta": self.eta.sent})
+        if self.adapt.poll(p.adapt.value, now):
+            self.to_slave.queue.append({"cmd": "adapt", "on": bool(self.adapt.sent)})
+        if self.preset.poll(p.preset.value, now):
+            name = self.preset.sent
+            if name in PRESETS:
+                profile = preset_profile(name)  # type: ignore[arg-type]
+                p.show_channel_form(profile_form(profile))
+                self.form.assume(p.channel_form())
+                self._send_profile(profile)
+            else:
+                self._send_form()
+        elif self.form.poll(p.channel_form(), now):
+            p.preset.value = CUSTOM
+            self.preset.assume(CUSTOM)
+            self._send_form()
+
+    def _send_form(self) -> None:
+        try:
+            profile = form_profile(self.panel.channel_form())
+        except ValueError as exc:
+            self.panel.channel_note.content = f"**not applied**: {exc}"
+            return
+        self._send_profile(profile)
+
+    def _send_profile(self, profile: dict[str, Any]) -> None:
+        self.profile_pub.put_json(profile)
+        self.sent_profile = profile
+        self.panel.channel_note.content = f"sent **{profile['name']}** to the relay"
+
+    def _sync_channel_fields(self, profile: Mapping[str, Any]) -> None:
+        """Show the relay's running profile, unless it is the one this UI just sent."""
+        if profile == self.synced_profile:
+            return
+        self.synced_profile = dict(profile)
+        p = self.panel
+        if profile == self.sent_profile:
+            p.channel_note.content = f"relay runs **{profile.get('name')}** (as sent)"
+            return
+        name = profile.get("name")
+        shown = name if name in PRESETS and profile == preset_profile(name) else CUSTOM
+        p.preset.value = shown
+        self.preset.assume(shown)
+        p.show_channel_form(profile_form(dict(profile)))
+        self.form.assume(p.channel_form())
+        p.channel_note.content = f"relay runs **{name}**"
+
+    def _draw(self, now: float) -> None:
+        o, due = self.options, self.due
+        vmsg, v_recv_ns, vv = self.vehicle.get_stamped()
+        new_vehicle = vv != self.versions["vehicle"] and vmsg is not None
+        mmsg, _, mv = self.master_state.get_stamped()
+        new_master = mv != self.versions["master"] and mmsg is not None
+        if now >= due["scene"] and (new_vehicle or new_master):
+            due["scene"] = max(due["scene"] + 1.0 / o.scene_hz, now - 0.5 / o.scene_hz)
+            sample = now >= due["hist"]
+            if sample:
+                due["hist"] = max(due["hist"] + 1.0 / HISTORY_HZ, now - 0.5 / HISTORY_HZ)
+            if new_vehicle:
+                self.versions["vehicle"] = vv
+                self._show_vehicle(vmsg, v_recv_ns, now, sample)  # type: ignore[arg-type]
+            if new_master:
+                self.versions["master"] = mv
+                self._show_master(mmsg.body, now, sample)  # type: ignore[union-attr]
+        q = mmsg.body.get("q") if mmsg is not None else None
+        spring = (tuple(q) if _vec3(q) else (0.0, 0.0, 0.0), self.stylus.hand_m)  # type: ignore[arg-type]
+        if spring != self.spring_shown:
+            self.spring_shown = spring
+            self.scene.show_spring(*spring)
+        smsg, _, sv = self.channel_stats.get_stamped()
+        if sv != self.versions["stats"] and smsg is not None:
+            self.versions["stats"] = sv
+            self._channel(smsg.body, now)
+        if now >= due["trail"]:
+            due["trail"] = now + 1.0 / o.trail_hz
+            if self.last_vehicle is not None:
+                p = self.last_vehicle.p_world_m
+                last = self.trail[-1] if self.trail else None
+                if last is None or max(abs(p[i] - last[i]) for i in range(3)) > 0.005:
+                    self.trail.append(p)
+                    self.scene.show_trail(np.array(self.trail))
+        if now >= due["plot"]:
+            due["plot"] = now + 1.0 / o.plot_hz
+            self._plots(now)
+        if now >= due["status"]:
+            due["status"] = now + 1.0 / o.status_hz
+            self._status(now)
+
+    def _show_vehicle(self, msg: Message[VehicleState], recv_ns: int, now: float, sample: bool):
+        s = msg.body
+        self.last_vehicle = s
+        self.vehicle_recv_s = recv_ns * 1e-9
+        self.scene.show_vehicle(s)
+        self.scene_updates += 1
+        if s.failsafe != self.failsafe:
+            self.failsafe = s.failsafe
+            self.scene.show_failsafe(s.failsafe, FAILSAFE_NAMES.get(s.failsafe, str(s.failsafe)))
+        if sample:
+            self.vehicle_hist.push(now, (s.mass_estimate_kg, 1e3 * s.tracking_error_m))
+
+    def _show_master(self, body: Mapping[str, Any], now: float, sample: bool) -> None:
+        q, f, e = body.get("q"), body.get("force_N"), body.get("energy_J")
+        if not (_vec3(q) and _vec3(f)):
+            return
+        self.scene.show_master(q, f)  # type: ignore[arg-type]
+        if sample and isinstance(e, int | float):
+            self.master_hist.push(now, (f[0], f[1], f[2], e))  # type: ignore[index]
+
+    def _channel(self, stats: Mapping[str, Any], now: float) -> None:
+        if isinstance(stats.get("profile"), Mapping):
+            self._sync_channel_fields(stats["profile"])
+        w = self.channel_window.update(stats)
+        if w:
+            nan = math.nan
+            q, y = w.get("q"), w.get("y")
+            self.channel_hist.push(
+                now,
+                (
+                    q.delay_ms if q else nan,
+                    y.delay_ms if y else nan,
+                    100.0 * q.loss_rate if q else nan,
+                    100.0 * y.loss_rate if y else nan,
+                ),
+            )
+
+    def _plots(self, now: float) -> None:
+        plots = self.panel.plots
+        t, fn, fe, fd, e = self.master_hist.series(now)
+        plots["force"].data = (t, fn, fe, fd)
+        plots["energy"].data = (t, e)
+        t, m, err = self.vehicle_hist.series(now)
+        plots["mass"].data = (t, m)
+        plots["error"].data = (t, err)
+        t, dq, dy, lq, ly = self.channel_hist.series(now)
+        plots["delay"].data = (t, dq, dy)
+        plots["loss"].data = (t, lq, ly)
+
+    def _status(self, now: float) -> None:
+        now_ns = time.monotonic_ns()
+
+        def link(slot) -> Link:
+            msg, recv_ns, version = slot.get_stamped()
+            if msg is None:
+                return Link(None, math.inf)
+            return Link(msg.body, (now_ns - recv_ns) * 1e-9)
+
+        v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf
+        self.panel.status.content = status_markdown(
+            link(self.master_status),
+            link(self.slave_status),
+            link(self.channel_stats),
+            v_age,
+            self.last_vehicle.failsafe if self.last_vehicle is not None else None,
+            len(self.server.get_clients()),
+            self.loop_hz,
+        )
+
+
+def _vec3(v: Any) -> bool:
+    return (
+        isinstance(v, list | tuple)
+        and len(v) == 3
+        and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
+    )
+
+
+def run_webui(
+    world: dict,
+    transport: TransportConfig,
+    host: str,
+    port: int,
+    stop: threading.Event,
+    log: Callable[[str], None] = print,
+    *,
+    options: UiOptions | None = None,
+) -> None:
+    """Serve the web UI on http://`host`:`port` until `stop` is set.
+
+    `world` is `dataclasses.asdict(Scenario)` (see `webui.world`). Raises WebUIError (one
+    line) when the port is taken, ValueError for a bad world, TransportError when zenoh
+    refuses. A host other than loopback opens the UI, without authentication, to whoever
+    reaches it: the function logs a warning.
+    """
+    w = world_from_dict(world)
+    if not is_loopback(host):
+        log(
+            f"webui: warning: listening on {host}:{port}, not loopback: anyone who reaches "
+            "this address can fly the vehicle (no authentication)"
+        )
+    server = start_viser(host, port, label=f"quadteleop: {w.name}")
+    try:
+        session = open_session(transport)
+        try:
+            ui = WebUI(server, session, transport.keys, w, options or UiOptions(), log)
+            shown = f"[{host}]" if ":" in host else host
+            log(f"webui: open http://{shown}:{port}/ (scene in NED, up = -z)")
+            t0 = time.monotonic()
+            ui.run(stop)
+            dt = time.monotonic() - t0
+            log(
+                f"webui: {ui.scene_updates} scene updates in {dt:.1f} s "
+                f"({ui.scene_updates / dt if dt > 0 else 0.0:.1f} Hz), "
+                f"{ui.panel.handle_intent.updates} drag updates"
+            )
+        finally:
+            session.close()
+    finally:
+        server.stop()
+
+
+__all__ = ["UiOptions", "WebUIError", "run_webui"]

@@ -1,0 +1,290 @@
+"""The 3D scene: world, vehicle, virtual point, trail, and the master's console.
+
+The scene is drawn in NED directly: `set_up_direction("-z")` makes viser show -z as up, so
+every position and quaternion from the wire (NED world, FRD body) goes to viser unchanged,
+and the ground is the plane z = 0. The vehicle node's pose is (x, R_world_body); its model,
+built from primitives in the body frame, is an X quadrotor: two crossed arms, four rotor
+discs (front pair red), a body and a heading arrow along body x (forward).
+
+The master's side is drawn as a console beside the arena: the stylus workspace sphere,
+`ConsoleLayout.scale` times larger than the real one (0.08 m would be invisible next to a
+3 m arena), with axes aligned with the world's (north, east, down), so that pushing the
+handle north flies the vehicle north. In it: the stylus q (a ball), the hand target h (the
+drag handle, a viser transform gizmo), the hand's spring between them, and the felt force
+(the device force of the master, what the operator's hand holds against) as a red arrow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from channel.wire import VehicleState
+from webui.world import World
+
+Vec3 = tuple[float, float, float]
+
+COLUMN_HEIGHT_M = 2.2  # columns are infinite; drawn this tall
+ARM_M = 0.2  # vehicle centre to rotor axis, m
+ROTOR_RADIUS_M = 0.08
+FORCE_SCALE_M_PER_N = 0.12  # felt-force arrow length per newton, scene metres
+CONSOLE_RADIUS_M = 0.6  # drawn radius of the stylus workspace, scene metres
+HANDLE_SIZE_M = 0.3  # size of the drag gizmo, scene metres
+
+GREY = (150, 150, 160)
+INFLUENCE = (255, 160, 60)
+PAD = (60, 170, 90)
+START = (40, 110, 230)
+BODY = (45, 45, 55)
+ARM = (80, 80, 92)
+FRONT = (220, 60, 50)
+REAR = (70, 70, 82)
+VP = (255, 140, 0)
+TRAIL = (40, 120, 220)
+STYLUS = (30, 60, 160)
+SPRING = (120, 120, 120)
+FORCE = (230, 30, 30)
+
+
+@dataclass(frozen=True, slots=True)
+class ConsoleLayout:
+    """Where the master's console is drawn, and the camera that shows it with the arena."""
+
+    centre_m: Vec3  # console centre in the scene (NED), m
+    scale: float  # scene metres per stylus metre
+    camera_m: Vec3  # initial camera position (NED), m
+    look_at_m: Vec3  # initial camera target (NED), m
+
+
+def arena_bounds(world: World) -> tuple[float, float, float, float]:
+    """(north min, north max, east min, east max) of everything drawn on the ground."""
+    ns, es = [world.start_m[0]], [world.start_m[1]]
+    for o in world.obstacles:
+        ns += [o.centre_m[0] - o.influence_m, o.centre_m[0] + o.influence_m]
+        es += [o.centre_m[1] - o.influence_m, o.centre_m[1] + o.influence_m]
+    for p in world.pads:
+        ns += [p.centre_m[0] - p.radius_m, p.centre_m[0] + p.radius_m]
+        es += [p.centre_m[1] - p.radius_m, p.centre_m[1] + p.radius_m]
+    return min(ns), max(ns), min(es), max(es)
+
+
+def console_layout(world: World) -> ConsoleLayout:
+    """The console west of the start (left, seen from behind the start looking north)."""
+    n0, n1, e0, e1 = arena_bounds(world)
+    ec = 0.5 * (e0 + e1)
+    # Seen from behind the start, a little west and above; the look-at point sits east of
+    # the arena's middle so that the arena stays clear of the control panel on the right.
+    return ConsoleLayout(
+        centre_m=(n0 + 0.5, e0 - 0.7, -1.0),
+        scale=CONSOLE_RADIUS_M / world.workspace_radius_m,
+        camera_m=(n0 - 1.6, ec - 1.6, -3.3),
+        look_at_m=(n0 + 1.4, ec + 0.2, -0.2),
+    )
+
+
+def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw_rad / 2.0), 0.0, 0.0, math.sin(yaw_rad / 2.0))
+
+
+def segments(points: np.ndarray) -> np.ndarray:
+    """(N, 3) polyline points -> (N - 1, 2, 3) line segments (one degenerate if N < 2)."""
+    if len(points) < 2:
+        p = points[0] if len(points) else np.zeros(3)
+        return np.stack([p, p])[None].astype(np.float32)
+    return np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
+
+
+class Scene:
+    """Builds the scene once; the UI loop moves its dynamic nodes."""
+
+    def __init__(self, server: viser.ViserServer, world: World, layout: ConsoleLayout) -> None:
+        self.layout = layout
+        sc = server.scene
+        sc.set_up_direction("-z")
+        n0, n1, e0, e1 = arena_bounds(world)
+        size = 2.0 * math.ceil(max(n1 - n0, e1 - e0, 4.0) / 2.0 + 1.0)
+        sc.add_grid(
+            "/ground",
+            width=size,
+            height=size,
+            plane="xy",
+            position=(0.5 * (n0 + n1), 0.5 * (e0 + e1), 0.0),
+            cell_size=0.25,
+            section_size=1.0,
+            plane_color=(235, 238, 240),
+            plane_opacity=0.6,
+        )
+        for i, o in enumerate(world.obstacles):
+            self._obstacle(sc, i, o)
+        for i, p in enumerate(world.pads):
+            sc.add_cylinder(
+                f"/pads/{i}",
+                radius=p.radius_m,
+                height=0.01,
+                color=PAD,
+                position=(p.centre_m[0], p.centre_m[1], -0.005),
+                cast_shadow=False,
+            )
+            sc.add_label(f"/pads/{i}/label", p.name, position=(0.0, 0.0, -0.05))
+        s = world.start_m
+        sc.add_icosphere("/start", radius=0.03, color=START, position=s, cast_shadow=False)
+        sc.add_line_segments(
+            "/start/drop",
+            np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, -s[2]]]], dtype=np.float32),
+            START,
+            thickness=0.006,
+        )
+        sc.add_label("/start/label", "start", position=(0.0, 0.0, -0.08))
+        self.vehicle = self._vehicle(sc, s)
+        self.vp = sc.add_icosphere(
+            "/vp", radius=0.035, color=VP, opacity=0.85, position=s, cast_shadow=False
+        )
+        self.error_line = sc.add_line_segments(
+            "/tracking_error", segments(np.array([s, s])), VP, thickness=0.008
+        )
+        self.drop = sc.add_line_segments(  # altitude cue: the vehicle above its ground point
+            "/vehicle_drop", segments(np.array([s, (s[0], s[1], 0.0)])), BODY, thickness=0.004
+        )
+        self.trail = sc.add_line_segments("/trail", segments(np.array([s])), TRAIL, thickness=0.012)
+        self.failsafe_label = sc.add_label(
+            "/vehicle/failsafe", "", position=(0.0, 0.0, -0.25), visible=False
+        )
+        self._console(sc, world, layout)
+
+    @staticmethod
+    def _obstacle(sc, i: int, o) -> None:
+        if o.kind == "column":
+            pos = (o.centre_m[0], o.centre_m[1], -COLUMN_HEIGHT_M / 2.0)
+            sc.add_cylinder(
+                f"/obstacles/{i}",
+                radius=o.radius_m,
+                height=COLUMN_HEIGHT_M,
+                color=GREY,
+                position=pos,
+            )
+            sc.add_cylinder(
+                f"/obstacles/{i}_influence",
+                radius=o.influence_m,
+                height=COLUMN_HEIGHT_M,
+                color=INFLUENCE,
+                opacity=0.12,
+                position=pos,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        else:
+            sc.add_icosphere(f"/obstacles/{i}", radius=o.radius_m, color=GREY, position=o.centre_m)
+            sc.add_icosphere(
+                f"/obstacles/{i}_influence",
+                radius=o.influence_m,
+                color=INFLUENCE,
+                opacity=0.12,
+                position=o.centre_m,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+
+    @staticmethod
+    def _vehicle(sc, start: Vec3) -> viser.FrameHandle:
+        v = sc.add_frame("/vehicle", show_axes=False, position=start)
+        for k, yaw in enumerate((math.pi / 4.0, -math.pi / 4.0)):
+            sc.add_box(
+                f"/vehicle/arm{k}",
+                color=ARM,
+                dimensions=(2.0 * ARM_M, 0.022, 0.016),
+                wxyz=_yaw_wxyz(yaw),
+            )
+        sc.add_box("/vehicle/body", color=BODY, dimensions=(0.09, 0.07, 0.04))
+        c = ARM_M / math.sqrt(2.0)
+        for k, (n, e) in enumerate(((c, c), (c, -c), (-c, c), (-c, -c))):
+            sc.add_cylinder(
+                f"/vehicle/rotor{k}",
+                radius=ROTOR_RADIUS_M,
+                height=0.008,
+                color=FRONT if n > 0 else REAR,
+                opacity=0.75,
+                position=(n, e, -0.02),
+            )
+        sc.add_arrows(
+            "/vehicle/heading",
+            np.array([[[0.0, 0.0, -0.03], [0.2, 0.0, -0.03]]], dtype=np.float32),
+            FRONT,
+            shaft_radius=0.008,
+            head_radius=0.02,
+            head_length=0.04,
+        )
+        return v
+
+    def _console(self, sc, world: World, layout: ConsoleLayout) -> None:
+        r = world.workspace_radius_m * layout.scale
+        sc.add_frame("/console", show_axes=False, position=layout.centre_m)
+        sc.add_icosphere("/console/centre", radius=0.012, color=SPRING, cast_shadow=False)
+        sc.add_icosphere(
+            "/console/workspace",
+            radius=r,
+            color=(150, 170, 200),
+            opacity=0.1,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        sc.add_label(
+            "/console/label",
+            f"master stylus (x{layout.scale:g})",
+            position=(0.0, 0.0, -1.25 * r),
+        )
+        self.stylus = sc.add_icosphere(
+            "/console/stylus", radius=0.035, color=STYLUS, cast_shadow=False
+        )
+        self.spring = sc.add_line_segments(
+            "/console/spring", segments(np.zeros((2, 3))), SPRING, thickness=0.006
+        )
+        self.force = sc.add_arrows(
+            "/console/force",
+            np.zeros((1, 2, 3), dtype=np.float32),
+            FORCE,
+            shaft_radius=0.015,
+            head_radius=0.04,
+            head_length=0.06,
+        )
+        self.handle = sc.add_transform_controls(
+            "/console/hand",
+            scale=HANDLE_SIZE_M,
+            disable_rotations=True,
+            depth_test=False,
+        )
+
+    def show_vehicle(self, s: VehicleState) -> None:
+        """Pose of the vehicle, the VP, the tracking error between them, the drop line."""
+        self.vehicle.position = s.p_world_m
+        self.vehicle.wxyz = s.q_world_body_wxyz
+        self.vp.position = s.vp_world_m
+        self.error_line.points = segments(np.array([s.p_world_m, s.vp_world_m]))
+        x, y, _ = s.p_world_m
+        self.drop.points = segments(np.array([s.p_world_m, (x, y, 0.0)]))
+
+    def show_failsafe(self, code: int, name: str) -> None:
+        """A label over the vehicle while the slave is in a failsafe state."""
+        self.failsafe_label.visible = code != 0
+        if code:
+            self.failsafe_label.text = f"failsafe: {name}"
+
+    def show_trail(self, points: np.ndarray) -> None:
+        """The vehicle's recent path, (N, 3)."""
+        self.trail.points = segments(points)
+
+    def show_master(self, q_m: Sequence[float], force_N: Sequence[float]) -> None:
+        """The stylus q and the felt force, in the console (stylus metres, newtons)."""
+        s = self.layout.scale
+        q = np.array(q_m, dtype=np.float64) * s
+        f = np.array(force_N, dtype=np.float64) * FORCE_SCALE_M_PER_N
+        self.stylus.position = tuple(q)
+        self.force.points = np.array([[q, q + f]], dtype=np.float32)
+
+    def show_spring(self, q_m: Sequence[float], hand_m: Sequence[float]) -> None:
+        """The hand's spring, from the stylus q to the hand target h."""
+        s = self.layout.scale
+        self.spring.points = segments(np.array([q_m, hand_m], dtype=np.float64) * s)

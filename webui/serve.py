@@ -1,0 +1,76 @@
+"""Start viser on exactly the host and port asked for, or fail with one line.
+
+viser listens on 0.0.0.0 by default and, when its port is taken, silently tries the next
+ones: an operator could then drive a vehicle from a page nobody meant to open, or open the
+wrong one. Here the host is always explicit (127.0.0.1 unless the operator says otherwise),
+the port is checked before viser starts and again after (`get_port`), and a taken port is a
+`WebUIError`. viser's "share" button, which would open a public tunnel to the UI, is hidden
+and its requests refused.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+
+import viser
+
+LOOPBACK_NAMES = ("localhost",)
+
+
+class WebUIError(RuntimeError):
+    """The web UI cannot start (port taken, bad host); its message is one line."""
+
+
+def is_loopback(host: str) -> bool:
+    """True if `host` only accepts connections from this machine."""
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raise WebUIError unless `port` can be bound on `host` (as viser will bind it)."""
+    if not 1 <= port <= 65535:
+        raise WebUIError(f"port must be in 1..65535, got {port}")
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise WebUIError(f"cannot listen on {host}: {exc.strerror}") from None
+    family, _, _, _, address = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        # As asyncio's server does on Unix, so that a port in TIME_WAIT counts as free.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(address)
+        except OSError as exc:
+            raise WebUIError(
+                f"cannot listen on {host}:{port}: {exc.strerror} "
+                "(another web UI running? choose another --port)"
+            ) from None
+
+
+def start_viser(host: str, port: int, label: str) -> viser.ViserServer:
+    """A running ViserServer bound to exactly `host`:`port`, or WebUIError."""
+    check_port_free(host, port)
+    server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    if server.get_port() != port:
+        # Taken between the check and viser's bind: viser moved on to another port.
+        taken = server.get_port()
+        server.stop()
+        raise WebUIError(
+            f"cannot listen on {host}:{port}: address already in use "
+            f"(viser fell back to {taken}; choose another --port)"
+        )
+    server.gui.configure_theme(show_share_button=False)
+    # viser's handler of a client's share request looks the method up on the instance at
+    # each request: a page (or a crafted client) cannot open a tunnel to the internet.
+    server.request_share_url = _refuse_share  # type: ignore[method-assign]
+    return server
+
+
+def _refuse_share(verbose: bool = True) -> None:
+    return None

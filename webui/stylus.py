@@ -1,0 +1,81 @@
+"""The browser virtual stylus: where the operator's hand aims the master's handle.
+
+The hand target h (master frame, NED-aligned, metres about the workspace centre) is what the
+master's `stylus` device pulls its handle towards through the hand model
+f = K_h (h - q) + B_h (h' - q'); the handle q lags h as the coupling force pushes back, and
+the UI draws both. Three inputs set h:
+
+- the drag handle (viser transform controls) in the scene's console, drawn `scale` times
+  larger than the real workspace: h = p_console / scale while dragging;
+- keys and the panel's buttons, each a step of `step_m` along north, east or down;
+- "centre" (and, by default, letting go of the handle): h = 0, the hand releases the stylus
+  to its centring spring K1, and the vehicle comes to rest.
+
+h is kept inside the workspace sphere |h| <= radius_m, as a real hand cannot push the handle
+farther than the device's wall. No dynamics here: the master integrates the handle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+AXES = {"north": 0, "east": 1, "down": 2}
+
+
+def clip_to_sphere(v: Sequence[float], radius_m: float) -> Vec3:
+    """v, scaled back onto the sphere |v| = radius_m if it lies outside."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    n = math.sqrt(x * x + y * y + z * z)
+    if n <= radius_m or n == 0.0:
+        return (x, y, z)
+    k = radius_m / n
+    return (x * k, y * k, z * k)
+
+
+@dataclass
+class BrowserStylus:
+    """The hand target of the browser operator, and how the drag handle shows it."""
+
+    radius_m: float  # workspace sphere radius of the master's stylus, m
+    scale: float  # console drawing scale: scene metres per stylus metre
+    step_m: float = 0.01  # one key press or button click, m
+    spring_back: bool = True  # letting go of the drag handle centres the hand
+    hand_m: Vec3 = ZERO  # current hand target, master frame, m
+    dragging: bool = False  # the handle is held in a browser
+    drags: int = 0  # drag updates received so far (all gestures)
+
+    def drag_to(self, p_console_m: Sequence[float]) -> None:
+        """The handle is at `p_console_m` (console frame, scene metres)."""
+        self.dragging = True
+        self.drags += 1
+        s = self.scale
+        self.hand_m = clip_to_sphere(
+            (p_console_m[0] / s, p_console_m[1] / s, p_console_m[2] / s), self.radius_m
+        )
+
+    def release(self) -> None:
+        """The handle was let go of."""
+        self.dragging = False
+        if self.spring_back:
+            self.hand_m = ZERO
+
+    def nudge(self, axis: str, sign: int) -> None:
+        """One step along `axis` ("north", "east" or "down"), `sign` +1 or -1."""
+        h = list(self.hand_m)
+        h[AXES[axis]] += sign * self.step_m
+        self.hand_m = clip_to_sphere(h, self.radius_m)
+
+    def centre(self) -> None:
+        """Hand back to the workspace centre."""
+        self.hand_m = ZERO
+
+    def handle_position(self) -> Vec3:
+        """Where the drag handle should be drawn (console frame, scene metres)."""
+        s = self.scale
+        h = self.hand_m
+        return (h[0] * s, h[1] * s, h[2] * s)

@@ -1,0 +1,169 @@
+"""What the web UI draws of the world, read from a plain dict (a scenario's `asdict`).
+
+The UI never imports the scenario module (`quadteleop` composes, nothing imports it): the
+composer hands over `dataclasses.asdict(Scenario)`, and `world_from_dict` reads the few keys
+drawn here. Keys it does not draw (rates, operator, ...) are ignored; a key it draws that has
+the wrong type or an out-of-range value raises a one-line ValueError naming the key, e.g.
+``world: obstacles[0].radius_m must be a number > 0 (got -1)``.
+
+All positions NED (north, east, down) in metres; an altitude of 1 m is z = -1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+Vec3 = tuple[float, float, float]
+
+OBSTACLE_KINDS = ("column", "sphere")
+
+
+@dataclass(frozen=True, slots=True)
+class Obstacle:
+    """A column (vertical, infinite) or a sphere, and its potential's reach."""
+
+    kind: str  # "column" or "sphere"
+    centre_m: Vec3  # column axis (north, east; down ignored) or sphere centre, NED m
+    radius_m: float  # physical radius, m
+    influence_m: float  # d0: the potential acts closer than this to the axis/centre, m
+
+
+@dataclass(frozen=True, slots=True)
+class Pad:
+    """A landing pad on the ground."""
+
+    name: str  # shown next to the pad
+    centre_m: tuple[float, float]  # (north, east) on the ground, m
+    radius_m: float  # m
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    """The scene and the initial values of the UI's controls."""
+
+    start_m: Vec3  # start (and reset) point of the vehicle, NED m
+    obstacles: tuple[Obstacle, ...]  # drawn with their influence zones
+    pads: tuple[Pad, ...]  # landing pads
+    workspace_radius_m: float  # the master stylus' workspace sphere, m
+    K: float  # master coupling stiffness K, N/m (initial value of the control)
+    K1: float  # master centring stiffness K1, N/m
+    B: float  # master coupling damping B, N s/m
+    eta: float  # slave VP velocity scale eta, 1/s
+    adapt: bool  # slave mass adaptation on at start
+    name: str = "world"  # scenario name, shown in the panel
+
+
+DEFAULT_WORLD: dict[str, Any] = {
+    "name": "paper column",
+    "start": (-1.5, 0.0, -1.0),
+    "obstacles": [
+        {
+            "kind": "column",
+            "centre": (0.0, 0.0, 0.0),
+            "radius_m": 0.3,
+            "influence_m": 0.65,
+            "strength": 100.0,
+        }
+    ],
+    "pads": [
+        {"name": "pad 1", "centre": (1.3, 1.1), "radius_m": 0.25},
+        {"name": "pad 2", "centre": (1.3, -1.1), "radius_m": 0.25},
+    ],
+    "master": {"workspace_radius_m": 0.08, "K": 150.0, "K1": 40.0, "B": 4.0},
+    "slave": {"eta": 10.0, "adapt": True},
+}
+"""The paper's column at the origin, start (-1.5, 0, -1), pads at (1.3, +-1.1)."""
+
+
+def _fail(where: str, what: str) -> ValueError:
+    return ValueError(f"world: {where} {what}")
+
+
+def _table(data: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(data, Mapping):
+        raise _fail(where, f"must be a table (got {type(data).__name__})")
+    return data
+
+
+def _number(data: Mapping[str, Any], key: str, where: str, default: float, positive: bool):
+    v = data.get(key, default)
+    name = f"{where}{key}"
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise _fail(name, f"must be a finite number (got {v!r})")
+    if positive and not v > 0:
+        raise _fail(name, f"must be a number > 0 (got {v!r})")
+    return float(v)
+
+
+def _vector(v: Any, n: int, where: str) -> tuple[float, ...]:
+    if (
+        not isinstance(v, Sequence)
+        or isinstance(v, str)
+        or len(v) != n
+        or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v
+        )
+    ):
+        raise _fail(where, f"must be a list of {n} finite numbers (got {v!r})")
+    return tuple(float(x) for x in v)
+
+
+def _obstacle(data: Any, where: str) -> Obstacle:
+    t = _table(data, where)
+    kind = t.get("kind", "column")
+    if kind not in OBSTACLE_KINDS:
+        raise _fail(f"{where}.kind", f"must be one of {', '.join(OBSTACLE_KINDS)} (got {kind!r})")
+    centre = _vector(t.get("centre", (0.0, 0.0, 0.0)), 3, f"{where}.centre")
+    radius = _number(t, "radius_m", f"{where}.", 0.3, True)
+    influence = _number(t, "influence_m", f"{where}.", 0.65, True)
+    if not influence > radius:
+        raise _fail(
+            f"{where}.influence_m", f"must exceed radius_m = {radius:g} (got {influence:g})"
+        )
+    return Obstacle(kind, centre, radius, influence)  # type: ignore[arg-type]
+
+
+def _pad(data: Any, where: str, index: int) -> Pad:
+    t = _table(data, where)
+    name = t.get("name", f"pad {index + 1}")
+    if not isinstance(name, str):
+        raise _fail(f"{where}.name", f"must be a string (got {name!r})")
+    centre = _vector(t.get("centre", (0.0, 0.0)), 2, f"{where}.centre")
+    return Pad(name, centre, _number(t, "radius_m", f"{where}.", 0.25, True))  # type: ignore[arg-type]
+
+
+def _list(data: Mapping[str, Any], key: str) -> Sequence[Any]:
+    v = data.get(key, ())
+    if not isinstance(v, Sequence) or isinstance(v, str):
+        raise _fail(key, f"must be a list (got {type(v).__name__})")
+    return v
+
+
+def world_from_dict(data: Mapping[str, Any]) -> World:
+    """The `World` of a scenario dict (`dataclasses.asdict(Scenario)` or `DEFAULT_WORLD`)."""
+    data = _table(data, "world")
+    master = _table(data.get("master", {}), "master")
+    slave = _table(data.get("slave", {}), "slave")
+    adapt = slave.get("adapt", True)
+    if not isinstance(adapt, bool):
+        raise _fail("slave.adapt", f"must be true or false (got {adapt!r})")
+    name = data.get("name", "world")
+    if not isinstance(name, str):
+        raise _fail("name", f"must be a string (got {name!r})")
+    return World(
+        start_m=_vector(data.get("start", (-1.5, 0.0, -1.0)), 3, "start"),  # type: ignore[arg-type]
+        obstacles=tuple(
+            _obstacle(o, f"obstacles[{i}]") for i, o in enumerate(_list(data, "obstacles"))
+        ),
+        pads=tuple(_pad(p, f"pads[{i}]", i) for i, p in enumerate(_list(data, "pads"))),
+        workspace_radius_m=_number(master, "workspace_radius_m", "master.", 0.08, True),
+        K=_number(master, "K", "master.", 150.0, True),
+        K1=_number(master, "K1", "master.", 40.0, True),
+        B=_number(master, "B", "master.", 4.0, True),
+        eta=_number(slave, "eta", "slave.", 10.0, True),
+        adapt=adapt,
+        name=name,
+    )

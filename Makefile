@@ -21,7 +21,7 @@ chromium:
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
 run: $(STAMP)
-	$(BIN)/quadteleop sim trajectory --out out/trajectory
+	$(BIN)/quadteleop run
 
 test: $(STAMP) chromium
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q

@@ -203,18 +203,12 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     import threading
     from dataclasses import asdict
 
-    from webui.app import run_webui
-
     from channel.transport import TransportError, transport_config_from_args
+    from webui.app import run_webui
+    from webui.serve import WebUIError
 
     world = asdict(_load_scenario(args.scenario))
     transport = transport_config_from_args(args)
-    if args.host != "127.0.0.1":
-        print(
-            f"quadteleop: warning: the web UI listens on {args.host}: anyone who can reach "
-            "it can fly the vehicle",
-            file=sys.stderr,
-        )
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -227,7 +221,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
             stop,
             log=lambda m: print(m, file=sys.stderr, flush=True),
         )
-    except TransportError as exc:
+    except (TransportError, WebUIError) as exc:
         raise UsageError(str(exc)) from None
     return 0
 
@@ -261,12 +255,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 seed = rec.seed
         elif args.headless:
             raise UsageError("--headless needs --replay FILE (no browser to fly with)")
-        if args.host != "127.0.0.1":
-            print(
-                f"quadteleop: warning: the web UI listens on {args.host}: anyone who can "
-                "reach it can fly the vehicle",
-                file=sys.stderr,
-            )
         opt = RunOptions(
             scenario_arg=scenario_arg,
             scenario=scn,

@@ -226,3 +226,65 @@ def test_bad_endpoint_and_missing_device_are_one_line_errors(tmp_path):
         assert r.returncode == 2, (args, r.stderr)
         assert "Traceback" not in r.stderr
         assert needle in r.stderr.strip().splitlines()[-1]
+
+
+def _wait_http(url: str, timeout_s: float) -> bool:
+    import urllib.request
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(url, timeout=1.0) as r:
+                if r.status == 200:
+                    return True
+        except OSError:
+            time.sleep(0.2)
+    return False
+
+
+def _children_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True,
+                         text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
+    zport, uport = free_port(), free_port()
+    launcher = subprocess.Popen([*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
+                                env=ENV, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
+        kids = _children_of(launcher.pid)
+        assert len(kids) == 4
+        cfg = TransportConfig(connect=(f"tcp/127.0.0.1:{zport}",))
+        with open_session(cfg) as session:
+            st = subscribe_latest(session, cfg.keys.master_status, decode_json)
+            assert st.wait_for(lambda m: m.body["receptions"] > 10, timeout_s=20.0)
+        t0 = time.monotonic()
+        launcher.send_signal(signal.SIGINT)
+        launcher.wait(timeout=10.0)
+        took = time.monotonic() - t0
+        assert took < 2.5, took
+        for pid in kids:
+            assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
+                f"/proc/{pid}/status").read_text().lower()
+        assert f"http://127.0.0.1:{uport}" in launcher.stderr.read()
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+
+
+def test_quadteleop_run_reports_a_child_that_dies(tmp_path):
+    zport, uport = free_port(), free_port()
+    launcher = subprocess.Popen([*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
+                                env=ENV, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
+        kids = _children_of(launcher.pid)
+        slave = next(p for p in kids if "slave" in Path(f"/proc/{p}/cmdline").read_text())
+        os.kill(slave, signal.SIGKILL)
+        assert launcher.wait(timeout=10.0) != 0
+        assert "slave exited with code -9" in launcher.stderr.read()
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()

@@ -232,9 +232,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from quadteleop.launcher import RunOptions, run
 
-    scenario_arg, channel = args.scenario, args.channel
+    scenario_arg, channel = args.scenario or "paper-task", args.channel
     scn = _load_scenario(scenario_arg)
-    seed = args.seed
+    seed = args.seed if args.seed is not None else 0
     with tempfile.TemporaryDirectory(prefix="quadteleop-run-") as tmp:
         if args.replay is not None:
             from quadteleop.recording import read_recording
@@ -244,14 +244,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
             # The recording carries its run: the children get it through files.
-            if args.scenario_given is None:
+            if args.scenario is None:
                 scn = rec.scenario
                 scenario_arg = str(Path(tmp) / "scenario.json")
                 Path(scenario_arg).write_text(json.dumps(asdict(scn)))
             if channel is None:
                 channel = str(Path(tmp) / "channel.toml")
                 Path(channel).write_text(rec.channel.to_toml())
-            if args.seed_given is None:
+            if args.seed is None:
                 seed = rec.seed
         elif args.headless:
             raise UsageError("--headless needs --replay FILE (no browser to fly with)")
@@ -398,7 +398,6 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--scenario",
         default=None,
-        dest="scenario_given",
         help="a packaged scenario or a TOML file (default: paper-task, or the replay's own)",
     )
     run.add_argument(
@@ -406,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PROFILE",
         help="channel profile (default: the scenario's, or the replay's own)",
     )
-    run.add_argument("--seed", type=int, default=None, dest="seed_given")
+    run.add_argument("--seed", type=int, default=None, help="channel seed (default 0)")
     run.add_argument(
         "--device",
         choices=("stylus", "omega3"),
@@ -460,9 +459,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "scenario_given", "unset") != "unset":
-        args.scenario = args.scenario_given or "paper-task"
-        args.seed = args.seed_given if args.seed_given is not None else 0
     try:
         if hasattr(args, "process"):
             return args.process(args, _load_scenario(args.scenario))

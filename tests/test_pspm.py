@@ -68,7 +68,23 @@ def scipy_projection(K, q, y, level) -> np.ndarray:
         options={"gtol": 1e-13, "xtol": 1e-15, "maxiter": 3000},
     )
     assert res.status in (1, 2), res.message
-    return q + r * res.x
+    x = q + r * res.x
+    # trust-constr stops at xtol, about 1e-6 from the optimum in degenerate cases (equal
+    # gains): polish with the KKT condition x - q = z / (1 + mu K), mu >= 0 found by brentq
+    # near trust-constr's own multiplier, an algorithm independent of the code under test.
+    if 0.5 * float(np.dot(K * z, z)) > level:
+
+        def gap(mu: float) -> float:
+            return 0.5 * float(np.sum(K * (z / (1.0 + mu * K)) ** 2)) - level
+
+        hi = 1.0
+        while gap(hi) > 0.0:
+            hi *= 2.0
+        mu = brentq(gap, 0.0, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps)
+        polished = q + z / (1.0 + mu * K)
+        assert np.linalg.norm(polished - x) <= 1e-4 * r  # the two references agree
+        x = polished
+    return x
 
 
 # Optimisers stall on inputs such as 4e-130 next to 0.1: coordinates on a micrometre grid.

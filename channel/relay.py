@@ -24,37 +24,10 @@ from dataclasses import dataclass, field
 from channel.impairment import Impairment
 from channel.messages import RunningStats
 from channel.profiles import ChannelProfile, profile_from_dict
+from channel.scheduler import TickStats
 from channel.wire import Kind, Rejects, decode_json, decode_sample
 
 SPIN_S = 0.0002  # the timer sleeps until this long before a delivery, then spins, s
-
-
-class Percentiles:
-    """Fixed-size log histogram of non-negative durations (1 us to 10 s) for percentiles."""
-
-    def __init__(self) -> None:
-        self.bins = [0] * 800
-        self.count = 0
-        self.max_s = 0.0
-
-    def add(self, x_s: float) -> None:
-        x = max(x_s, 1e-6)
-        i = min(len(self.bins) - 1, int(100.0 * math.log10(x * 1e6)))
-        self.bins[i] += 1
-        self.count += 1
-        if x_s > self.max_s:
-            self.max_s = x_s
-
-    def percentile_s(self, p: float) -> float:
-        if self.count == 0:
-            return math.nan
-        target = p / 100.0 * self.count
-        acc = 0
-        for i, n in enumerate(self.bins):
-            acc += n
-            if acc >= target:
-                return 10.0 ** ((i + 0.5) / 100.0) * 1e-6
-        return self.max_s
 
 
 @dataclass
@@ -67,10 +40,11 @@ class DirectionStats:
     forwarded: int = 0  # copies published
     injected_delay: RunningStats = field(default_factory=RunningStats)  # drawn delay, s
     end_to_end: RunningStats = field(default_factory=RunningStats)  # publish - sender stamp, s
-    timer_error: Percentiles = field(default_factory=Percentiles)  # publish - due, s
+    timer_error: TickStats = field(default_factory=TickStats)  # publish - due, ns
 
     def summary(self) -> dict:
         inj = self.injected_delay.summary()
+        te = self.timer_error
         e2e = self.end_to_end.summary()
         return {
             "received": self.received,
@@ -83,9 +57,9 @@ class DirectionStats:
             "delay_min_ms": _ms(inj.min_s),
             "delay_max_ms": _ms(inj.max_s),
             "end_to_end_mean_ms": _ms(e2e.mean_s),
-            "timer_error_p50_us": _us(self.timer_error.percentile_s(50)),
-            "timer_error_p99_us": _us(self.timer_error.percentile_s(99)),
-            "timer_error_max_us": _us(self.timer_error.max_s) if self.timer_error.count else None,
+            "timer_error_p50_us": _us_of_ns(te, te.percentile_ns(50.0)),
+            "timer_error_p99_us": _us_of_ns(te, te.percentile_ns(99.0)),
+            "timer_error_max_us": _us_of_ns(te, te.max_ns),
         }
 
 
@@ -93,8 +67,8 @@ def _ms(x: float) -> float | None:
     return None if math.isnan(x) else 1e3 * x
 
 
-def _us(x: float) -> float | None:
-    return None if math.isnan(x) else 1e6 * x
+def _us_of_ns(stats: TickStats, x_ns: float) -> float | None:
+    return 1e-3 * x_ns if stats.ticks else None
 
 
 class Relay:
@@ -168,7 +142,7 @@ class Relay:
             done = time.monotonic()
             with self._lock:
                 st.forwarded += 1
-                st.timer_error.add(done - now_s)
+                st.timer_error.record(round((done - now_s) * 1e9))
                 st.end_to_end.add(done - sample.send_time_s)
 
     def _run(self) -> None:
@@ -193,7 +167,7 @@ class Relay:
             with self._lock:
                 st = self.stats[direction]
                 st.forwarded += 1
-                st.timer_error.add(now - t_due)
+                st.timer_error.record(round((now - t_due) * 1e9))
                 st.end_to_end.add(now - send_s)
 
     def summary(self) -> dict:

@@ -309,3 +309,18 @@ def run_process(
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def apply_realtime_on(which_cpu: int, fifo_priority: int) -> RealtimeReport:
+    """Pin the calling thread to one of the CPUs it may use (index, e.g. -1: the last) and
+    give it SCHED_FIFO `fifo_priority`, each where permitted."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return apply_realtime(cpus=[cpus[which_cpu]] if cpus else None, fifo_priority=fifo_priority)
+
+
+def add_loop_args(parser) -> None:
+    """--rt and --duration, the options every real-time process shares."""
+    parser.add_argument(
+        "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"
+    )
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")

@@ -80,25 +80,20 @@ def master_receive(params: MasterParams, state: MasterState, t: float, y: Vec3) 
 def master_step(
     params: MasterParams, state: MasterState, t: float, hand_target: Vec3, dt: float
 ) -> tuple[MasterState, MasterOutput]:
-    """One tick: observe q for D, apply coupling and hand force, advance the device by dt."""
+    """One tick with the virtual stylus: `master_force`, the hand's force, the device by dt."""
     dev = state.device
-    pspm_state = pspm_observe(params.pspm, state.pspm, t, dev.q)
-    tau = saturate_force(
-        coupling_force(params.coupling, dev.q, dev.q_dot, pspm_state.ybar),
-        params.stylus.force_limit_N,
-    )
+    pspm_state, tau = master_force(params, state.pspm, t, dev.q, dev.q_dot)
     f = hand_force(params.hand, hand_target, ZERO, dev.q, dev.q_dot)
     dev_next = stylus_step(params.stylus, dev, tau, f, dt)
     return MasterState(dev_next, pspm_state), MasterOutput(tau, f)
 
 
 def master_force(
-    params: MasterParams, state: MasterState, t: float, q: Vec3, q_dot: Vec3
-) -> tuple[MasterState, Vec3]:
-    """One tick with a physical device (its own dynamics): observe q, return the force (28)
-    to apply, after the force limit, and the state holding the measured q, q'."""
-    pspm_state = pspm_observe(params.pspm, state.pspm, t, q)
+    params: MasterParams, pspm_state: PSPMState, t: float, q: Vec3, q_dot: Vec3
+) -> tuple[PSPMState, Vec3]:
+    """Observe q for D and return the force (28) to apply, after the force limit."""
+    pspm_state = pspm_observe(params.pspm, pspm_state, t, q)
     tau = saturate_force(
         coupling_force(params.coupling, q, q_dot, pspm_state.ybar), params.stylus.force_limit_N
     )
-    return MasterState(StylusState(q, q_dot), pspm_state), tau
+    return pspm_state, tau

@@ -24,8 +24,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from channel.messages import LatestReceiver
-from channel.relay import Percentiles
-from channel.scheduler import PeriodicScheduler, SchedulerParams, run_process
+from channel.scheduler import (
+    PeriodicScheduler,
+    SchedulerParams,
+    TickStats,
+    add_loop_args,
+    apply_realtime_on,
+    run_process,
+)
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -40,9 +46,16 @@ from channel.wire import Kind, Rejects, decode_echo, decode_json
 from master.coupling import CouplingParams
 from master.devices import DeviceError, HapticDevice, VirtualStylusDevice
 from master.hand import hand_force
-from master.master_loop import MasterParams, master_force, master_init, master_receive
+from master.master_loop import (
+    MasterParams,
+    MasterState,
+    master_force,
+    master_init,
+    master_receive,
+)
 from master.operator import OperatorView
 from master.recording import ReplayOperator, read_recording_file, write_recording_file
+from master.stylus import StylusState
 
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -72,7 +85,7 @@ class RoundTrip:
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.hist = Percentiles()
+        self.hist = TickStats()  # round trips, ns
         self.rejects = Rejects()
 
     def on_sample(self, sample) -> None:
@@ -80,18 +93,19 @@ class RoundTrip:
         msg = decode_echo(sample.payload.to_bytes(), self.rejects)
         if msg is not None:
             with self.lock:
-                self.hist.add((now - msg.body[1]) * 1e-9)
+                self.hist.record(now - msg.body[1])
 
     def summary(self) -> dict:
         with self.lock:
             h = self.hist
-            pct = {p: h.percentile_s(p) for p in (50, 99, 99.9)}
+            if not h.ticks:
+                return {"count": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
             return {
-                "count": h.count,
-                "p50_ms": 1e3 * pct[50] if h.count else None,
-                "p99_ms": 1e3 * pct[99] if h.count else None,
-                "p999_ms": 1e3 * pct[99.9] if h.count else None,
-                "max_ms": 1e3 * h.max_s if h.count else None,
+                "count": h.ticks,
+                "p50_ms": 1e-6 * h.percentile_ns(50.0),
+                "p99_ms": 1e-6 * h.percentile_ns(99.0),
+                "p999_ms": 1e-6 * h.percentile_ns(99.9),
+                "max_ms": 1e-6 * h.max_ns,
             }
 
 
@@ -163,11 +177,7 @@ def run_master(
         session.declare_subscriber(keys.slave_echo, rtt.on_sample)
         sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
         if cfg.realtime:
-            import os
-
-            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-            rep = sched.apply_realtime(cpus=cpus[-1:] or None, fifo_priority=80)
-            log(f"master: real-time: {rep.line()}")
+            log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
         ms = master_init(params, 0.0)
         y_ver = hand_ver = ctl_ver = 0
         hand: Vec3 = ZERO
@@ -229,7 +239,8 @@ def run_master(
                 if recording is not None:
                     recording.append((t, hand))
             q, qd = device.read()
-            ms, tau = master_force(params, ms, t, q, qd)
+            pspm_state, tau = master_force(params, ms.pspm, t, q, qd)
+            ms = MasterState(StylusState(q, qd), pspm_state)
             device.apply_force(tau)
             if isinstance(device, VirtualStylusDevice):
                 f = hand_force(hand_params, hand, ZERO, q, qd)
@@ -390,10 +401,7 @@ def add_node_args(p) -> None:
         action="store_true",
         help="read y from the slave directly, not through the channel relay",
     )
-    p.add_argument(
-        "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"
-    )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_loop_args(p)
     add_transport_args(p)
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from channel.transport import TransportConfig, open_session, subscribe_latest
-from channel.wire import decode_json, decode_vehicle_state
+from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
 from quadteleop.cosim import build_task_monitor
 from quadteleop.scenario import Scenario
@@ -163,6 +163,7 @@ class Observer:
         self.session = open_session(transport)
         k = transport.keys
         self.monitor = build_task_monitor(scn)
+        self.rejects = Rejects()
         self.lock = threading.Lock()
         self.master_start_ns: int | None = None
         self.done_at_s: float | None = None
@@ -173,9 +174,7 @@ class Observer:
         self.state_sub = self.session.declare_subscriber(k.slave_state, self._on_state)
 
     def _on_state(self, sample) -> None:
-        from channel.wire import Rejects
-
-        msg = decode_vehicle_state(sample.payload.to_bytes(), Rejects())
+        msg = decode_vehicle_state(sample.payload.to_bytes(), self.rejects)
         ms = self.master_state.get()
         if msg is None or ms is None:
             return

@@ -25,7 +25,13 @@ import time
 from dataclasses import dataclass, field, replace
 
 from channel.messages import LatestReceiver, Sample
-from channel.scheduler import PeriodicScheduler, SchedulerParams, run_process
+from channel.scheduler import (
+    PeriodicScheduler,
+    SchedulerParams,
+    add_loop_args,
+    apply_realtime_on,
+    run_process,
+)
 from channel.transport import (
     Latest,
     StreamPublisher,
@@ -134,11 +140,7 @@ def run_slave(
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
         sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz, spin_s=SPIN_S))
         if cfg.realtime:
-            import os
-
-            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-            rep = sched.apply_realtime(cpus=cpus[:1] or None, fifo_priority=70)
-            log(f"slave: real-time: {rep.line()}")
+            log(f"slave: real-time: {apply_realtime_on(0, 70).line()}")
         ss = slave_init(params, cfg.start, cfg.mass_init_kg)
         q_held: Vec3 = (0.0, 0.0, 0.0)
         q_ver = ctl_ver = 0
@@ -300,10 +302,7 @@ def add_node_args(p) -> None:
         metavar="S",
         help="no fresh q for S seconds: land (default 6)",
     )
-    p.add_argument(
-        "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"
-    )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_loop_args(p)
     add_transport_args(p)
 
 

@@ -9,6 +9,7 @@ import threading
 import time
 
 from channel.keys import Keys
+from channel.logs import RateLimitedLog
 from channel.profiles import load_profile
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S
@@ -21,6 +22,7 @@ from channel.transport import (
     open_session,
     transport_config_from_args,
 )
+from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,18 +71,33 @@ def main(argv: list[str] | None = None) -> int:
         relay = Relay(profile, args.seed, lambda key, data: out[key].put(data))
         relay.start()
 
+        def log(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+        log_rejected = RateLimitedLog(log)
+
         def on_q(sample) -> None:
+            if len(sample.payload) > VEC3_MESSAGE_SIZE:
+                relay.reject_oversized("q")
+                return
             relay.offer("q", keys.relay_q, sample.payload.to_bytes(), time.monotonic())
 
         def on_y(sample) -> None:
+            if len(sample.payload) > VEC3_MESSAGE_SIZE:
+                relay.reject_oversized("y")
+                return
             relay.offer("y", keys.relay_y, sample.payload.to_bytes(), time.monotonic())
 
         def on_profile(sample) -> None:
+            if len(sample.payload) > MAX_MESSAGE_BYTES:
+                relay.rejects.add(Reason.SIZE)
+                log_rejected("channel: rejected reconfiguration: payload too large")
+                return
             err = relay.handle_profile_message(sample.payload.to_bytes())
             if err:
-                print(f"channel: rejected reconfiguration: {err}", file=sys.stderr)
+                log_rejected(f"channel: rejected reconfiguration: {err}")
             else:
-                print(f"channel: profile now {relay.profile.name}", file=sys.stderr)
+                log(f"channel: profile now {relay.profile.name}")
 
         subs = [
             session.declare_subscriber(keys.master_q, on_q),
@@ -91,10 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         stats = StreamPublisher(stats_pub)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.5):
-            stats.put_json(relay.summary())
+            stats.put_json(relay.compact_summary())
             if t_end is not None and time.monotonic() >= t_end:
                 break
-        stats.put_json(relay.summary())
+        stats.put_json(relay.compact_summary())
         relay.stop()
         for s in subs:
             s.undeclare()

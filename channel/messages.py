@@ -16,6 +16,25 @@ import math
 from dataclasses import dataclass
 
 
+def clamp_norm(
+    v: tuple[float, float, float], limit: float
+) -> tuple[tuple[float, float, float], bool]:
+    """(`v` scaled back onto the ball of radius `limit` if it lies outside, whether it did).
+
+    What a receiver does with a vector that is valid on the wire but outside what it can
+    safely act on (a q(k) beyond the stylus workspace, a hand target beyond reach). A
+    non-finite vector, which the wire decoders never pass, becomes zero.
+    """
+    x, y, z = v
+    n2 = x * x + y * y + z * z
+    if n2 <= limit * limit:
+        return v, False
+    if not math.isfinite(n2):
+        return (0.0, 0.0, 0.0), True
+    s = limit / math.sqrt(n2)
+    return (x * s, y * s, z * s), True
+
+
 @dataclass(frozen=True, slots=True)
 class Sample:
     """One message of a stream: sequence number, sender's clock at send time, payload."""
@@ -23,6 +42,7 @@ class Sample:
     seq: int  # sender's sequence number, strictly increasing along a stream
     send_time_s: float  # sender's clock when the sample was sent (s)
     values: tuple[float, ...]  # payload, in the units the stream defines (e.g. q in m)
+    epoch: int = 0  # the sender's stream identity, drawn when it starts (channel.wire)
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,12 +104,15 @@ class ReceiverStats:
     accepted: int  # samples newer than every earlier one: delivered to the application
     stale: int  # older than the newest, arrived late (reordered), first copy: dropped
     duplicate: int  # copies of a sequence number already received: dropped
-    unique: int  # distinct sequence numbers received (accepted + stale)
+    unique: int  # distinct sequence numbers of the followed stream (accepted + stale)
     first_seq: int | None  # smallest sequence number received; None before any sample
     newest_seq: int | None  # largest sequence number received; None before any sample
     loss_rate: float  # 1 - unique / (newest_seq - first_seq + 1); nan before any sample
     delay: DelayStats  # one-way delay of every copy that arrived (the channel's delay)
     accepted_delay: DelayStats  # one-way delay of accepted samples only (age when used)
+    jumped: int = 0  # sequence numbers further ahead than the sender can have counted: dropped
+    foreign: int = 0  # samples of another stream (epoch) while the followed one is live
+    switches: int = 0  # times the receiver took up another stream (restart, or a forgery shed)
 
 
 class LatestReceiver:
@@ -102,8 +125,24 @@ class LatestReceiver:
     classified and is counted as stale but not as unique, which biases the loss estimate up;
     with the default window of 1024 and 500 Hz streams that takes a reordering of over 2 s.
 
-    Every copy that arrives, dropped or not, enters the delay statistics, because each is a
-    realisation of the channel's delay; `accepted_delay` holds the accepted ones only.
+    One stream at a time, so that no single packet can take the stream over for good:
+    - the receiver follows one sender's stream, named by its epoch (`Sample.epoch`); samples
+      of another epoch are dropped (`foreign`) while the followed stream is live;
+    - with `max_rate_hz`, a sequence number further ahead than the sender can have counted
+      since the newest one (`max_rate_hz` x (time since it arrived + `max_spread_s`) +
+      `JUMP_SLACK`) is dropped (`jumped`): a forged number near 2**63 never becomes newest;
+    - when nothing has been accepted for `switch_after_s` while samples keep arriving that
+      these rules drop (a restarted sender's new epoch, or the real stream behind a forged,
+      too-new number), the receiver takes up the arriving stream afresh (`switches`).
+    A forgery can therefore hold the stream for at most about `switch_after_s`; keeping it
+    longer takes a continuous stream of forgeries, which is what authentication (the zenoh
+    access control of `channel.security`) prevents. Taking up a stream may accept a sample
+    older than one accepted before: for the receivers here (q held by the slave, y modulated
+    by PSPM) that is one more reordering, which the laws tolerate.
+
+    Every copy of the followed stream that arrives, dropped or not, enters the delay
+    statistics, because each is a realisation of the channel's delay; `accepted_delay` holds
+    the accepted ones only. Foreign and jumped samples do not: their stamps are not trusted.
     """
 
     __slots__ = (
@@ -114,6 +153,12 @@ class LatestReceiver:
         "duplicate",
         "unique",
         "first_seq",
+        "jumped",
+        "foreign",
+        "switches",
+        "max_rate_hz",
+        "max_spread_s",
+        "switch_after_s",
         "_window",
         "_mask",
         "_seen",
@@ -121,9 +166,24 @@ class LatestReceiver:
         "_accepted_delay",
     )
 
-    def __init__(self, window: int = 1024) -> None:
+    JUMP_SLACK = 64  # sequence numbers allowed ahead of the rate bound
+
+    def __init__(
+        self,
+        window: int = 1024,
+        *,
+        max_rate_hz: float | None = None,
+        max_spread_s: float = 1.0,
+        switch_after_s: float = 0.5,
+    ) -> None:
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
+        if max_rate_hz is not None and not (math.isfinite(max_rate_hz) and max_rate_hz > 0):
+            raise ValueError(f"max_rate_hz must be a finite number > 0, got {max_rate_hz!r}")
+        if not (math.isfinite(max_spread_s) and max_spread_s >= 0):
+            raise ValueError(f"max_spread_s must be a finite number >= 0, got {max_spread_s!r}")
+        if not (math.isfinite(switch_after_s) and switch_after_s > 0):
+            raise ValueError(f"switch_after_s must be a finite number > 0, got {switch_after_s!r}")
         self.latest: Sample | None = None  # newest sample accepted
         self.latest_recv_time_s: float = math.nan  # when `latest` arrived (s)
         self.accepted = 0
@@ -131,6 +191,12 @@ class LatestReceiver:
         self.duplicate = 0
         self.unique = 0
         self.first_seq: int | None = None
+        self.jumped = 0
+        self.foreign = 0
+        self.switches = 0
+        self.max_rate_hz = max_rate_hz  # the sender's highest plausible rate, Hz (None: no bound)
+        self.max_spread_s = max_spread_s  # delay spread the jump bound allows for, s
+        self.switch_after_s = switch_after_s  # silence of the followed stream before another, s
         self._window = window
         self._mask = (1 << window) - 1
         # Bit i set <=> sequence number (newest - i) has been received.
@@ -149,10 +215,35 @@ class LatestReceiver:
         `recv_time_s` must be on the sender's clock (one clock per host, SPEC section 1) for
         the delay statistics to mean anything.
         """
-        delay_s = recv_time_s - sample.send_time_s
-        self._delay.add(delay_s)
         seq = sample.seq
         latest = self.latest
+        if latest is not None:
+            silent = recv_time_s - self.latest_recv_time_s >= self.switch_after_s
+            if sample.epoch != latest.epoch:
+                if not silent:
+                    self.foreign += 1
+                    return False
+                self._take_up()
+                latest = None
+            else:
+                shift = seq - latest.seq
+                rate = self.max_rate_hz
+                if (
+                    shift > self.JUMP_SLACK
+                    and rate is not None
+                    and shift
+                    > self.JUMP_SLACK
+                    + rate * (recv_time_s - self.latest_recv_time_s + self.max_spread_s)
+                ):
+                    self.jumped += 1
+                    return False
+                if shift <= 0 and silent and not (self._seen >> -shift) & 1:
+                    # The stream this receiver follows has gone quiet, yet an older number
+                    # arrives: the newest was a forgery (or the sender restarted in place).
+                    self._take_up()
+                    latest = None
+        delay_s = recv_time_s - sample.send_time_s
+        self._delay.add(delay_s)
         if latest is None:
             self.first_seq = seq
             self._seen = 1
@@ -183,6 +274,14 @@ class LatestReceiver:
         self.unique += 1
         self._accepted_delay.add(delay_s)
         return True
+
+    def _take_up(self) -> None:
+        """Forget the followed stream's numbering: the next sample starts a stream afresh."""
+        self.switches += 1
+        self.latest = None
+        self.unique = 0
+        self.first_seq = None
+        self._seen = 0
 
     def loss_rate(self, sent_count: int | None = None) -> float:
         """Estimated loss: 1 - unique / expected.
@@ -219,4 +318,7 @@ class LatestReceiver:
             loss_rate=self.loss_rate(),
             delay=self.delay_stats(),
             accepted_delay=self.accepted_delay_stats(),
+            jumped=self.jumped,
+            foreign=self.foreign,
+            switches=self.switches,
         )

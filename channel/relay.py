@@ -10,12 +10,20 @@ realised by a timer, never by sleeping in the receive callback. The relay publis
 realised statistics on `<prefix>/channel/stats` every 0.5 s and takes a new profile (a
 `ChannelProfile.to_dict()` as JSON, optionally `{"profile": ..., "seed": N}`) on
 `<prefix>/channel/profile` while running; samples already in flight keep their times.
+
+Bounded against floods and hostile profiles: each direction takes at most `MAX_INPUT_HZ`
+samples per second (the rest are counted as `rate` and never decoded), at most
+`MAX_IN_FLIGHT` copies wait in the heap and none longer than `MAX_HOLD_S` (more are dropped
+and counted as `overflow`), reconfigurations are taken at most `MAX_PROFILES_PER_S` a second,
+and a profile received over the network may not name a file (trace profiles are loaded from
+the command line or a scenario file only).
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
+import json
 import math
 import threading
 import time
@@ -23,11 +31,16 @@ from dataclasses import dataclass, field
 
 from channel.impairment import Impairment
 from channel.messages import RunningStats
-from channel.profiles import ChannelProfile, profile_from_dict
+from channel.profiles import MAX_DELAY_MS, ChannelProfile, profile_from_dict
 from channel.scheduler import TickStats
-from channel.wire import Kind, Rejects, decode_json, decode_sample
+from channel.transport import RateLimit
+from channel.wire import Kind, Reason, Rejects, decode_json, decode_sample
 
 SPIN_S = 0.0002  # the timer sleeps until this long before a delivery, then spins, s
+MAX_INPUT_HZ = 2000.0  # samples per second and direction taken in (q and y are sent at 500)
+MAX_IN_FLIGHT = 20_000  # copies held at most (500 Hz x 2 directions x 10 s x duplicates)
+MAX_HOLD_S = MAX_DELAY_MS * 1e-3  # no copy is held longer than the longest valid delay, s
+MAX_PROFILES_PER_S = 5.0  # reconfigurations taken per second
 
 
 @dataclass
@@ -35,8 +48,9 @@ class DirectionStats:
     """What one direction of the relay saw and did."""
 
     received: int = 0  # valid samples in
-    rejected: int = 0  # payloads the decoder refused
+    rejected: int = 0  # payloads the decoder refused, or over the input rate
     dropped: int = 0  # lost by the impairment
+    overflow: int = 0  # copies dropped because MAX_IN_FLIGHT or MAX_HOLD_S was reached
     forwarded: int = 0  # copies published
     injected_delay: RunningStats = field(default_factory=RunningStats)  # drawn delay, s
     end_to_end: RunningStats = field(default_factory=RunningStats)  # publish - sender stamp, s
@@ -50,6 +64,7 @@ class DirectionStats:
             "received": self.received,
             "rejected": self.rejected,
             "dropped": self.dropped,
+            "overflow": self.overflow,
             "forwarded": self.forwarded,
             "loss_rate": self.dropped / self.received if self.received else None,
             "delay_mean_ms": _ms(inj.mean_s),
@@ -83,6 +98,8 @@ class Relay:
         self._stop = False
         self.rejects = Rejects()
         self.stats = {"q": DirectionStats(), "y": DirectionStats()}
+        self._input_limit = {"q": RateLimit(MAX_INPUT_HZ), "y": RateLimit(MAX_INPUT_HZ)}
+        self._profile_limit = RateLimit(MAX_PROFILES_PER_S, burst=2.0)
         self.seed = seed
         self._configure(profile, seed)
         self._thread = threading.Thread(target=self._run, name="relay-timer", daemon=True)
@@ -113,9 +130,13 @@ class Relay:
     def offer(self, direction: str, key_out: str, payload: bytes, now_s: float) -> None:
         """A payload arrived for `direction` ("q" or "y"): validate, impair, schedule."""
         kind = Kind.MASTER_Q if direction == "q" else Kind.SLAVE_Y
-        sample = decode_sample(payload, kind, self.rejects)
         with self._lock:
             st = self.stats[direction]
+            if not self._input_limit[direction].allow(now_s):
+                self.rejects.add(Reason.RATE)
+                st.rejected += 1
+                return
+            sample = decode_sample(payload, kind, self.rejects)
             if sample is None:
                 st.rejected += 1
                 return
@@ -124,6 +145,13 @@ class Relay:
             if not times:
                 st.dropped += 1
                 return
+            room = MAX_IN_FLIGHT - len(self._heap)
+            kept = [t for t in times if t - now_s <= MAX_HOLD_S][: max(0, room)]
+            if len(kept) < len(times):
+                st.overflow += len(times) - len(kept)
+                if not kept:
+                    return
+                times = kept
             if len(times) == 1 and times[0] <= now_s:
                 # No delay drawn: forward at once, without a hand-off to the timer thread.
                 st.injected_delay.add(0.0)
@@ -181,19 +209,45 @@ class Relay:
                 "rejects": self.rejects.as_dict(),
             }
 
-    def handle_profile_message(self, payload: bytes) -> str | None:
+    def reject_oversized(self, direction: str) -> None:
+        """A payload too long to be a sample, dropped before it was copied or decoded."""
+        with self._lock:
+            self.rejects.add(Reason.SIZE)
+            self.stats[direction].rejected += 1
+
+    def compact_summary(self, max_bytes: int = 32 * 1024) -> dict:
+        """`summary()`, with a long trace profile's values left out so that it fits a message."""
+        s = self.summary()
+        if len(json.dumps(s["profile"])) > max_bytes:
+            profile = dict(s["profile"])
+            delay = dict(profile.get("delay", {}))
+            n = len(delay.pop("values_ms", ()))
+            delay["values_count"] = n
+            profile["delay"] = delay
+            s["profile"] = profile
+        return s
+
+    def handle_profile_message(self, payload: bytes, now_s: float | None = None) -> str | None:
         """A reconfiguration message; returns an error line (and changes nothing) if bad."""
+        if not self._profile_limit.allow(time.monotonic() if now_s is None else now_s):
+            self.rejects.add(Reason.RATE)
+            return "channel/profile: more than 5 reconfigurations a second; ignored"
         msg = decode_json(payload, self.rejects)
         if msg is None:
             return "channel/profile: not a valid JSON message"
         body = msg.body
         data = body.get("profile", body)
         seed = body.get("seed") if "profile" in body else None
-        if seed is not None and not isinstance(seed, int):
-            return "channel/profile: seed must be an integer"
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32
+        ):
+            return "channel/profile: seed must be an integer in [0, 2**32)"
+        if not isinstance(data, dict):
+            return "channel/profile: profile must be an object"
         try:
-            profile = profile_from_dict(data, "channel/profile")
-        except (ValueError, TypeError) as exc:
-            return str(exc)
+            # Never a file: a profile from the network names no path on this host.
+            profile = profile_from_dict(data, "channel/profile", allow_files=False)
+        except (ValueError, TypeError, RecursionError) as exc:
+            return str(exc) if not isinstance(exc, RecursionError) else "channel/profile: too deep"
         self.reconfigure(profile, seed)
         return None

@@ -24,7 +24,7 @@ DROP loses samples spontaneously, in bursts, even on loopback with a nearly idle
 one, at no measurable cost in latency. (An earlier 2 kHz run: DROP lost 31/15000 in 4
 bursts, BLOCK 0.)
 
-`declare_teleop_publisher` therefore uses express=True (no batching: a 44-byte sample leaves
+`declare_teleop_publisher` therefore uses express=True (no batching: a 48-byte sample leaves
 at once), Priority.REAL_TIME and CongestionControl.BLOCK; the only losses on the teleoperation
 path are then the ones the channel relay injects, and it measures them. BLOCK makes put()
 wait while the link's queue is full; a peer that stops reading does not stall the sender:
@@ -46,7 +46,9 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import math
 import re
+import secrets
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -59,7 +61,10 @@ import zenoh
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
 from channel.messages import LatestReceiver, ReceiverStats, Sample
 from channel.wire import (
+    MAX_MESSAGE_BYTES,
+    VEC3_MESSAGE_SIZE,
     Kind,
+    Reason,
     Rejects,
     VehicleState,
     decode_sample,
@@ -334,14 +339,26 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float) -> bool:
         listener.undeclare()
 
 
+def new_epoch() -> int:
+    """A stream identity for a sender that starts: 32 random bits, never 0."""
+    return secrets.randbelow((1 << 32) - 1) + 1
+
+
 class StreamPublisher:
-    """One stream's publisher and sequence counter: stamps, encodes and puts each message."""
+    """One stream's publisher and sequence counter: stamps, encodes and puts each message.
 
-    __slots__ = ("publisher", "next_seq")
+    Each publisher draws its own epoch (`new_epoch`) and numbers from 0, so a restarted sender
+    is a new stream to its receivers (`channel.messages.LatestReceiver`).
+    """
 
-    def __init__(self, publisher: zenoh.Publisher, first_seq: int = 0) -> None:
+    __slots__ = ("publisher", "next_seq", "epoch")
+
+    def __init__(
+        self, publisher: zenoh.Publisher, first_seq: int = 0, epoch: int | None = None
+    ) -> None:
         self.publisher = publisher
         self.next_seq = first_seq  # sequence number of the next message
+        self.epoch = new_epoch() if epoch is None else epoch  # this stream's identity
 
     def _put(self, data: bytes) -> int:
         self.publisher.put(data)
@@ -352,17 +369,17 @@ class StreamPublisher:
     def put_vec3(self, kind: Kind, v: tuple[float, ...], send_time_ns: int | None = None) -> int:
         """Send a MASTER_Q, SLAVE_Y or HAND_TARGET sample; returns its sequence number."""
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
-        return self._put(encode_vec3(kind, self.next_seq, t, v))
+        return self._put(encode_vec3(kind, self.next_seq, t, v, self.epoch))
 
     def put_vehicle_state(self, state: VehicleState, send_time_ns: int | None = None) -> int:
         """Send a VEHICLE_STATE message; returns its sequence number."""
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
-        return self._put(encode_vehicle_state(self.next_seq, t, state))
+        return self._put(encode_vehicle_state(self.next_seq, t, state, self.epoch))
 
     def put_json(self, obj: Mapping[str, Any], send_time_ns: int | None = None) -> int:
         """Send a JSON message; returns its sequence number."""
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
-        return self._put(encode_json(self.next_seq, t, obj))
+        return self._put(encode_json(self.next_seq, t, obj, self.epoch))
 
 
 class Latest(Generic[T]):
@@ -380,9 +397,14 @@ class Latest(Generic[T]):
         self,
         decode: Callable[[bytes, Rejects], T | None],
         receiver: LatestReceiver | None = None,
+        *,
+        max_rate_hz: float | None = None,
+        max_bytes: int = MAX_MESSAGE_BYTES,
     ) -> None:
         self._decode = decode
         self._receiver = receiver
+        self._limit = None if max_rate_hz is None else RateLimit(max_rate_hz)
+        self._max_bytes = max_bytes
         self._cond = threading.Condition(threading.Lock())
         self._value: T | None = None
         self._recv_time_ns = 0
@@ -392,14 +414,24 @@ class Latest(Generic[T]):
         self.subscriber: zenoh.Subscriber[None] | None = None  # set by subscribe_latest
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """The zenoh callback."""
-        self.offer(sample.payload.to_bytes(), time.monotonic_ns())
+        """The zenoh callback: over-long or over-rate payloads are dropped before decoding."""
+        payload = sample.payload
+        if len(payload) > self._max_bytes:
+            with self._cond:
+                self.received += 1
+                self.rejects.add(Reason.SIZE)
+            return
+        self.offer(payload.to_bytes(), time.monotonic_ns())
 
     def offer(self, data: bytes, recv_time_ns: int) -> bool:
         """Decode `data`, arrived at `recv_time_ns`; True if it is now the value held."""
         with self._cond:
             self.received += 1
             self._cond.notify_all()
+            limit = self._limit
+            if limit is not None and not limit.allow(recv_time_ns * 1e-9):
+                self.rejects.add(Reason.RATE)
+                return False
             value = self._decode(data, self.rejects)
             if value is None:
                 return False
@@ -448,6 +480,20 @@ class Latest(Generic[T]):
         with self._cond:
             return None if self._receiver is None else self._receiver.stats()
 
+    def reject_counts(self) -> dict[str, int]:
+        """Everything this stream dropped, by reason: the wire's and the receiver's."""
+        with self._cond:
+            out = self.rejects.as_dict()
+            rx = self._receiver
+            if rx is not None:
+                for name in ("stale", "duplicate", "jumped", "foreign"):
+                    n = getattr(rx, name)
+                    if n:
+                        out[name] = n
+                if rx.switches:
+                    out["stream_switches"] = rx.switches
+            return out
+
     def reset_receiver(self, receiver: LatestReceiver) -> None:
         """Start judging freshness anew (e.g. a sender restarted and numbers from scratch)."""
         with self._cond:
@@ -465,13 +511,16 @@ def subscribe_latest(
     key: str,
     decode: Callable[[bytes, Rejects], T | None],
     receiver: LatestReceiver | None = None,
+    *,
+    max_rate_hz: float | None = None,
+    max_bytes: int = MAX_MESSAGE_BYTES,
 ) -> Latest[T]:
     """Subscribe `key` into a new `Latest` slot (see there); it lives until undeclared.
 
     zenoh keeps a callback subscriber alive even when its Python object is dropped, so the
     slot holds it for `Latest.undeclare`.
     """
-    slot = Latest(decode, receiver)
+    slot = Latest(decode, receiver, max_rate_hz=max_rate_hz, max_bytes=max_bytes)
     slot.subscriber = session.declare_subscriber(key, slot.on_sample)
     return slot
 
@@ -481,13 +530,45 @@ def subscribe_samples(
     key: str,
     kind: Kind,
     receiver: LatestReceiver | None = None,
+    *,
+    max_rate_hz: float | None = None,
 ) -> Latest[Sample]:
     """Subscribe a MASTER_Q, SLAVE_Y or HAND_TARGET stream into a latest-wins slot."""
 
     def decode(data: bytes, rejects: Rejects) -> Sample | None:
         return decode_sample(data, kind, rejects)
 
-    return subscribe_latest(session, key, decode, receiver)
+    return subscribe_latest(
+        session, key, decode, receiver, max_rate_hz=max_rate_hz, max_bytes=VEC3_MESSAGE_SIZE
+    )
+
+
+class RateLimit:
+    """Token bucket: at most `rate_hz` events per second on average, bursts of `burst`.
+
+    The callbacks that feed the real-time loops check it before decoding, so that a flood
+    costs a comparison per message, not a decode (and, further on, nothing in the loop).
+    """
+
+    __slots__ = ("rate_hz", "burst", "_tokens", "_t_s")
+
+    def __init__(self, rate_hz: float, burst: float | None = None) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+        self.rate_hz = rate_hz
+        self.burst = max(1.0, rate_hz * 0.1) if burst is None else burst
+        self._tokens = self.burst
+        self._t_s = -math.inf
+
+    def allow(self, now_s: float) -> bool:
+        """Take one token at `now_s` (monotonic s); False when the bucket is empty."""
+        tokens = min(self.burst, self._tokens + (now_s - self._t_s) * self.rate_hz)
+        self._t_s = now_s
+        if tokens >= 1.0:
+            self._tokens = tokens - 1.0
+            return True
+        self._tokens = tokens
+        return False
 
 
 def add_transport_args(parser: argparse.ArgumentParser) -> None:

@@ -1,28 +1,37 @@
 """Compact, versioned binary wire format of the zenoh streams (SPEC section 4).
 
-Every message is one zenoh payload: a 20-byte header and a payload whose layout the kind fixes.
+Every message is one zenoh payload: a 24-byte header and a payload whose layout the kind fixes.
 All fields little-endian, no padding::
 
     offset size  field
     0      2     magic b"QT"
-    2      1     format version (VERSION = 1)
+    2      1     format version (VERSION = 2)
     3      1     kind (`Kind`)
-    4      8     seq, uint64; receivers reject seq >= 2**63 so that it fits any int64
-    12     8     send_time_ns, int64, the sender's time.monotonic_ns(); receivers reject < 0
-    20     ...   payload:
+    4      4     epoch, uint32: the sender's stream identity, drawn at random when it starts
+    8      8     seq, uint64; receivers reject seq >= 2**63 so that it fits any int64
+    16     8     send_time_ns, int64, the sender's time.monotonic_ns(); receivers reject < 0
+    24     ...   payload:
 
     kind               payload                                              total bytes
-    1 MASTER_Q         q: 3 float64, stylus position (m), |q| <= 10 m       44
-    2 SLAVE_Y          y: 3 float64, haptic feedback (m), |y| <= 10 m       44
-    3 VEHICLE_STATE    p 3, v 3, quaternion wxyz 4, VP 3, mass, thrust      149
+    1 MASTER_Q         q: 3 float64, stylus position (m), |q| <= 10 m       48
+    2 SLAVE_Y          y: 3 float64, haptic feedback (m), |y| <= 10 m       48
+    3 VEHICLE_STATE    p 3, v 3, quaternion wxyz 4, VP 3, mass, thrust      153
                        (float64), failsafe uint8, tracking error float64
-    4 HAND_TARGET      3 float64, hand target from the web UI (m), <= 10 m  44
-    5 JSON             UTF-8 JSON object, at most 64 KiB (low-rate control)  20 + n
+    4 HAND_TARGET      3 float64, hand target from the web UI (m), <= 10 m  48
+    5 JSON             UTF-8 JSON object, at most 64 KiB (low-rate control)  24 + n
+    6 ECHO             echoed seq uint64, echoed send time int64            40
+
+The epoch tells a restarted sender (new epoch, numbering from 0) from a forged or replayed
+sequence number within the running stream: `channel.messages.LatestReceiver` follows one
+stream at a time and adopts another only once the one it follows has fallen silent.
+The wire bounds (10 m) only say what can be represented: what is safe to act on is the
+receiver's to judge (the slave clamps q to its stylus workspace, the master its hand target).
 
 Receivers validate before use: a decoder never raises; on bad input it returns None and
 counts the reason in a `Rejects`, so a fuzzed, truncated or hostile packet costs one counter
 increment in the receiving loop and nothing else. Decoded teleoperation streams become
-`channel.messages.Sample(seq, send_time_ns * 1e-9, values)`, ready for `LatestReceiver`.
+`channel.messages.Sample(seq, send_time_ns * 1e-9, values, epoch)`, ready for
+`LatestReceiver`.
 Encoders check only what the receiver could not represent (the integer fields' ranges): the
 values themselves are the receiver's to judge.
 
@@ -46,7 +55,7 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z)
 
 MAGIC = b"QT"
-VERSION = 1
+VERSION = 2
 
 TELEOP_MAX_NORM_M = 10.0  # bound on |q|, |y| and the hand target (m)
 POSITION_MAX_M = 1.0e4  # bound on |component| of vehicle and VP positions (m)
@@ -57,6 +66,7 @@ THRUST_MAX_N = 1.0e4  # thrust in [0, THRUST_MAX_N] (N)
 JSON_MAX_BYTES = 64 * 1024  # JSON payload size limit (bytes, after the header)
 
 _SEQ_END = 1 << 63  # first sequence number a receiver rejects
+_EPOCH_END = 1 << 32
 _U64_END = 1 << 64
 _TELEOP_MAX_NORM2 = TELEOP_MAX_NORM_M * TELEOP_MAX_NORM_M
 
@@ -95,6 +105,8 @@ class Reason(StrEnum):
     JSON_SIZE = "json_size"  # JSON payload over JSON_MAX_BYTES
     JSON = "json"  # not UTF-8 JSON (NaN/Infinity included), or nested too deep
     JSON_TYPE = "json_type"  # valid JSON whose top level is not an object
+    RATE = "rate"  # over the stream's rate limit: dropped before decoding
+    SIZE = "size"  # longer than any valid message: dropped before decoding
 
 
 class Rejects:
@@ -151,32 +163,38 @@ class Message(Generic[T]):
     seq: int  # sender's sequence number, 0 <= seq < 2**63
     send_time_ns: int  # sender's time.monotonic_ns() at send time (ns)
     body: T  # Vec3 kinds: tuple of 3 floats; VEHICLE_STATE: VehicleState; JSON: dict
+    epoch: int = 0  # sender's stream identity, 0 <= epoch < 2**32
 
 
-HEADER = struct.Struct("<2sBBQq")
-VEC3_MESSAGE = struct.Struct("<2sBBQq3d")
-VEHICLE_STATE_MESSAGE = struct.Struct("<2sBBQq3d3d4d3dddBd")
-HEADER_SIZE = HEADER.size  # 20
-VEC3_MESSAGE_SIZE = VEC3_MESSAGE.size  # 44
-VEHICLE_STATE_MESSAGE_SIZE = VEHICLE_STATE_MESSAGE.size  # 149
-ECHO_MESSAGE = struct.Struct("<2sBBQqQq")
-ECHO_MESSAGE_SIZE = ECHO_MESSAGE.size  # 36
+HEADER = struct.Struct("<2sBBIQq")
+VEC3_MESSAGE = struct.Struct("<2sBBIQq3d")
+VEHICLE_STATE_MESSAGE = struct.Struct("<2sBBIQq3d3d4d3dddBd")
+HEADER_SIZE = HEADER.size  # 24
+VEC3_MESSAGE_SIZE = VEC3_MESSAGE.size  # 48
+VEHICLE_STATE_MESSAGE_SIZE = VEHICLE_STATE_MESSAGE.size  # 153
+ECHO_MESSAGE = struct.Struct("<2sBBIQqQq")
+ECHO_MESSAGE_SIZE = ECHO_MESSAGE.size  # 40
+MAX_MESSAGE_BYTES = HEADER_SIZE + JSON_MAX_BYTES  # no valid message is longer
 
 
-def _check_header_ints(seq: int, send_time_ns: int) -> None:
+def _check_header_ints(seq: int, send_time_ns: int, epoch: int = 0) -> None:
+    if not 0 <= epoch < _EPOCH_END:
+        raise ValueError(f"epoch must be in [0, 2**32), got {epoch}")
     if not 0 <= seq < _SEQ_END:
         raise ValueError(f"seq must be in [0, 2**63), got {seq}")
     if not 0 <= send_time_ns < _SEQ_END:
         raise ValueError(f"send_time_ns must be in [0, 2**63), got {send_time_ns}")
 
 
-def encode_vec3(kind: Kind, seq: int, send_time_ns: int, v: Vec3 | tuple[float, ...]) -> bytes:
-    """One MASTER_Q, SLAVE_Y or HAND_TARGET message (44 bytes)."""
+def encode_vec3(
+    kind: Kind, seq: int, send_time_ns: int, v: Vec3 | tuple[float, ...], epoch: int = 0
+) -> bytes:
+    """One MASTER_Q, SLAVE_Y or HAND_TARGET message (48 bytes)."""
     if kind not in VEC3_KINDS:
         raise ValueError(f"{kind!r} does not carry a 3-vector")
-    _check_header_ints(seq, send_time_ns)
+    _check_header_ints(seq, send_time_ns, epoch)
     x, y, z = v
-    return VEC3_MESSAGE.pack(MAGIC, VERSION, kind, seq, send_time_ns, x, y, z)
+    return VEC3_MESSAGE.pack(MAGIC, VERSION, kind, epoch, seq, send_time_ns, x, y, z)
 
 
 def encode_master_q(seq: int, send_time_ns: int, q_m: Vec3 | tuple[float, ...]) -> bytes:
@@ -194,15 +212,16 @@ def encode_hand_target(seq: int, send_time_ns: int, p_m: Vec3 | tuple[float, ...
     return encode_vec3(Kind.HAND_TARGET, seq, send_time_ns, p_m)
 
 
-def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState) -> bytes:
-    """VEHICLE_STATE (149 bytes)."""
-    _check_header_ints(seq, send_time_ns)
+def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState, epoch: int = 0) -> bytes:
+    """VEHICLE_STATE (153 bytes)."""
+    _check_header_ints(seq, send_time_ns, epoch)
     if not 0 <= s.failsafe <= 255:
         raise ValueError(f"failsafe must be in [0, 255], got {s.failsafe}")
     return VEHICLE_STATE_MESSAGE.pack(
         MAGIC,
         VERSION,
         Kind.VEHICLE_STATE,
+        epoch,
         seq,
         send_time_ns,
         *s.p_world_m,
@@ -216,27 +235,27 @@ def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState) -> bytes:
     )
 
 
-def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, Any]) -> bytes:
+def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, Any], epoch: int = 0) -> bytes:
     """JSON: a JSON object (no NaN or infinities), at most JSON_MAX_BYTES once encoded."""
     if not isinstance(obj, Mapping):
         raise TypeError(f"a JSON message carries an object, got {type(obj).__name__}")
-    _check_header_ints(seq, send_time_ns)
+    _check_header_ints(seq, send_time_ns, epoch)
     text = json.dumps(dict(obj), allow_nan=False, separators=(",", ":"), ensure_ascii=False)
     payload = text.encode("utf-8")
     if len(payload) > JSON_MAX_BYTES:
         raise ValueError(f"JSON payload of {len(payload)} bytes exceeds {JSON_MAX_BYTES}")
-    return HEADER.pack(MAGIC, VERSION, Kind.JSON, seq, send_time_ns) + payload
+    return HEADER.pack(MAGIC, VERSION, Kind.JSON, epoch, seq, send_time_ns) + payload
 
 
-def _header(data: object, rejects: Rejects) -> tuple[int, int, int] | None:
-    """(kind, seq, send_time_ns) of a well-formed header, else None (reason counted)."""
+def _header(data: object, rejects: Rejects) -> tuple[int, int, int, int] | None:
+    """(kind, seq, send_time_ns, epoch) of a well-formed header, else None (reason counted)."""
     if not isinstance(data, _BYTES_LIKE):
         rejects.add(Reason.TYPE)
         return None
     if len(data) < HEADER_SIZE:
         rejects.add(Reason.SHORT)
         return None
-    magic, version, kind, seq, t_ns = HEADER.unpack_from(data)
+    magic, version, kind, epoch, seq, t_ns = HEADER.unpack_from(data)
     if magic != MAGIC:
         rejects.add(Reason.MAGIC)
     elif version != VERSION:
@@ -248,7 +267,7 @@ def _header(data: object, rejects: Rejects) -> tuple[int, int, int] | None:
     elif t_ns < 0:
         rejects.add(Reason.TIME)
     else:
-        return kind, seq, t_ns
+        return kind, seq, t_ns, epoch
     return None
 
 
@@ -259,7 +278,7 @@ def decode_sample(data: bytes, kind: Kind, rejects: Rejects) -> Sample | None:
     comparison chain; only a bad one pays for finding out why.
     """
     if type(data) is bytes and len(data) == VEC3_MESSAGE_SIZE:
-        magic, version, k, seq, t_ns, x, y, z = VEC3_MESSAGE.unpack(data)
+        magic, version, k, epoch, seq, t_ns, x, y, z = VEC3_MESSAGE.unpack(data)
         # NaN fails every comparison and inf squares to inf: one test passes every good vector.
         if (
             k == kind
@@ -269,7 +288,7 @@ def decode_sample(data: bytes, kind: Kind, rejects: Rejects) -> Sample | None:
             and t_ns >= 0
             and x * x + y * y + z * z <= _TELEOP_MAX_NORM2
         ):
-            return Sample(seq, t_ns * 1e-9, (x, y, z))
+            return Sample(seq, t_ns * 1e-9, (x, y, z), epoch)
     return _reject_vec3(data, kind, rejects)
 
 
@@ -278,19 +297,19 @@ def _reject_vec3(data: object, kind: Kind, rejects: Rejects) -> Sample | None:
     h = _header(data, rejects)
     if h is None:
         return None
-    k, seq, t_ns = h
+    k, seq, t_ns, epoch = h
     if k != kind:
         rejects.add(Reason.WRONG_KIND)
         return None
     if len(data) != VEC3_MESSAGE_SIZE:  # type: ignore[arg-type]
         rejects.add(Reason.LENGTH)
         return None
-    x, y, z = VEC3_MESSAGE.unpack_from(data)[5:]  # type: ignore[arg-type]
+    x, y, z = VEC3_MESSAGE.unpack_from(data)[6:]  # type: ignore[arg-type]
     if not x * x + y * y + z * z <= _TELEOP_MAX_NORM2:
         finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
         rejects.add(Reason.RANGE if finite else Reason.NONFINITE)
         return None
-    return Sample(seq, t_ns * 1e-9, (x, y, z))  # a bytearray or memoryview that was valid
+    return Sample(seq, t_ns * 1e-9, (x, y, z), epoch)  # a bytearray or memoryview that was valid
 
 
 def _vehicle_state(values: tuple[Any, ...], rejects: Rejects) -> VehicleState | None:
@@ -326,19 +345,19 @@ def decode_vehicle_state(data: bytes, rejects: Rejects) -> Message[VehicleState]
     if h[0] != Kind.VEHICLE_STATE:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_vehicle_state_body(data, h[1], h[2], rejects)
+    return _decode_vehicle_state_body(data, h[1], h[2], rejects, h[3])
 
 
 def _decode_vehicle_state_body(
-    data: bytes, seq: int, t_ns: int, rejects: Rejects
+    data: bytes, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
 ) -> Message[VehicleState] | None:
     if len(data) != VEHICLE_STATE_MESSAGE_SIZE:
         rejects.add(Reason.LENGTH)
         return None
-    state = _vehicle_state(VEHICLE_STATE_MESSAGE.unpack_from(data)[5:], rejects)
+    state = _vehicle_state(VEHICLE_STATE_MESSAGE.unpack_from(data)[6:], rejects)
     if state is None:
         return None
-    return Message(Kind.VEHICLE_STATE, seq, t_ns, state)
+    return Message(Kind.VEHICLE_STATE, seq, t_ns, state, epoch)
 
 
 def _reject_constant(name: str) -> None:
@@ -353,7 +372,7 @@ def _finite_float(text: str) -> float:
 
 
 def _decode_json_body(
-    data: bytes, seq: int, t_ns: int, rejects: Rejects
+    data: bytes, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
 ) -> Message[dict[str, Any]] | None:
     if len(data) - HEADER_SIZE > JSON_MAX_BYTES:
         rejects.add(Reason.JSON_SIZE)
@@ -367,7 +386,7 @@ def _decode_json_body(
     if not isinstance(obj, dict):
         rejects.add(Reason.JSON_TYPE)
         return None
-    return Message(Kind.JSON, seq, t_ns, obj)
+    return Message(Kind.JSON, seq, t_ns, obj, epoch)
 
 
 def decode_json(data: bytes, rejects: Rejects) -> Message[dict[str, Any]] | None:
@@ -378,15 +397,17 @@ def decode_json(data: bytes, rejects: Rejects) -> Message[dict[str, Any]] | None
     if h[0] != Kind.JSON:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_json_body(data, h[1], h[2], rejects)
+    return _decode_json_body(data, h[1], h[2], rejects, h[3])
 
 
-def encode_echo(seq: int, send_time_ns: int, echo_seq: int, echo_send_time_ns: int) -> bytes:
+def encode_echo(
+    seq: int, send_time_ns: int, echo_seq: int, echo_send_time_ns: int, epoch: int = 0
+) -> bytes:
     """ECHO: the sequence number and send time of the q(k) it answers."""
-    _check_header_ints(seq, send_time_ns)
+    _check_header_ints(seq, send_time_ns, epoch)
     _check_header_ints(echo_seq, echo_send_time_ns)
     return ECHO_MESSAGE.pack(
-        MAGIC, VERSION, Kind.ECHO, seq, send_time_ns, echo_seq, echo_send_time_ns
+        MAGIC, VERSION, Kind.ECHO, epoch, seq, send_time_ns, echo_seq, echo_send_time_ns
     )
 
 
@@ -395,25 +416,25 @@ def decode_echo(data: bytes, rejects: Rejects) -> Message[tuple[int, int]] | Non
     h = _header(data, rejects)
     if h is None:
         return None
-    kind, seq, t_ns = h
+    kind, seq, t_ns, epoch = h
     if kind != Kind.ECHO:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_echo_body(data, seq, t_ns, rejects)
+    return _decode_echo_body(data, seq, t_ns, rejects, epoch)
 
 
-def _decode_echo_body(data, seq: int, t_ns: int, rejects: Rejects):
+def _decode_echo_body(data, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0):
     if len(data) != ECHO_MESSAGE_SIZE:
         rejects.add(Reason.LENGTH)
         return None
-    echo_seq, echo_t = ECHO_MESSAGE.unpack_from(data)[5:]
+    echo_seq, echo_t = ECHO_MESSAGE.unpack_from(data)[6:]
     if echo_seq >= _SEQ_END:
         rejects.add(Reason.SEQ)
         return None
     if echo_t < 0:
         rejects.add(Reason.TIME)
         return None
-    return Message(Kind.ECHO, seq, t_ns, (echo_seq, echo_t))
+    return Message(Kind.ECHO, seq, t_ns, (echo_seq, echo_t), epoch)
 
 
 def decode(data: bytes, rejects: Rejects) -> Message[Any] | None:
@@ -421,14 +442,14 @@ def decode(data: bytes, rejects: Rejects) -> Message[Any] | None:
     h = _header(data, rejects)
     if h is None:
         return None
-    kind, seq, t_ns = h
+    kind, seq, t_ns, epoch = h
     if kind == Kind.VEHICLE_STATE:
-        return _decode_vehicle_state_body(data, seq, t_ns, rejects)
+        return _decode_vehicle_state_body(data, seq, t_ns, rejects, epoch)
     if kind == Kind.JSON:
-        return _decode_json_body(data, seq, t_ns, rejects)
+        return _decode_json_body(data, seq, t_ns, rejects, epoch)
     if kind == Kind.ECHO:
-        return _decode_echo_body(data, seq, t_ns, rejects)
+        return _decode_echo_body(data, seq, t_ns, rejects, epoch)
     sample = decode_sample(data, Kind(kind), rejects)
     if sample is None:
         return None
-    return Message(Kind(kind), seq, t_ns, sample.values)
+    return Message(Kind(kind), seq, t_ns, sample.values, epoch)

@@ -10,9 +10,21 @@ Every tick (`PeriodicScheduler`, absolute deadlines, sleep then spin):
 The feedback arrives in a latest-wins slot filled by zenoh's callback thread; the loop only
 reads it. Status (timing, metrics) goes out at 2 Hz, the fast state for the UI at `state_hz`.
 Commands on `<prefix>/master/control` (JSON) are only recorded by the callback and acted on
-by the loop: {"cmd": "gains", "K": .., "K1": .., "B": ..}, {"cmd": "record", "path": ..},
-{"cmd": "stop_record"}, {"cmd": "replay", "path": ..} (hand targets from a recording, from
-now on), {"cmd": "stop_replay"}.
+by the loop: {"cmd": "gains", "K": .., "K1": .., "B": ..}, {"cmd": "record"} (a new file under
+a generated name in the recordings directory), {"cmd": "stop_record"},
+{"cmd": "replay", "name": ..} (hand targets from a recording of that directory, by the name
+the status lists, from now on), {"cmd": "stop_replay"}. Nothing from the network names a
+path: a command carrying one is refused.
+
+What the master accepts from the network is its own to judge (SPEC 4; the security section
+of the README): hand targets are clamped to the stylus workspace; gains are taken only
+within `GAIN_BOUNDS` and while the sampled coupling stays passive with a margin
+(`MAX_DERATING`); every stream is rate-limited before decoding and follows one sender's
+stream (`LatestReceiver`), so no forged sequence number locks the real slave out; every
+rejection is counted by reason in the status, and refusals are logged at a bounded rate.
+Feedback watchdog: with no fresh y(k) for `feedback_stale_after_s`, ybar is held (as PSPM
+holds it between receptions) and the status says "stale" so that the UI tells the
+operator; the first fresh sample, also from a restarted slave, ends it.
 """
 
 from __future__ import annotations
@@ -23,7 +35,8 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from channel.messages import LatestReceiver
+from channel.logs import RateLimitedLog, Refusals
+from channel.messages import LatestReceiver, clamp_norm
 from channel.scheduler import (
     PeriodicScheduler,
     SchedulerParams,
@@ -42,7 +55,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import Kind, Rejects, decode_echo, decode_json
+from channel.wire import ECHO_MESSAGE_SIZE, Kind, Reason, Rejects, decode_echo, decode_json
 from master.coupling import CouplingParams
 from master.devices import DeviceError, HapticDevice, VirtualStylusDevice
 from master.hand import hand_force
@@ -54,13 +67,31 @@ from master.master_loop import (
     master_receive,
 )
 from master.operator import OperatorView
-from master.recording import ReplayOperator, read_recording_file, write_recording_file
+from master.recording import (
+    ReplayOperator,
+    list_recordings,
+    read_recording_file,
+    resolve_recording,
+    write_new_recording,
+)
 from master.stylus import StylusState
 
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
 MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
+# Live gain changes: the web UI's own bounds, N/m and N s/m ...
+GAIN_BOUNDS: dict[str, tuple[float, float]] = {
+    "K": (1.0, 2000.0),
+    "K1": (1.0, 2000.0),
+    "B": (0.1, 100.0),
+}
+# ... and the sampled coupling's harvest damping B - (dt/2)(K1 + K + B^2/M) kept above
+# (1 - MAX_DERATING) B, so that PSPM's passivity margin (master/pspm.py) stays wide.
+MAX_DERATING = 0.5
+HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
+CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
+RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
 
 
 @dataclass(frozen=True)
@@ -78,6 +109,9 @@ class MasterNodeConfig:
     record_meta: dict = field(default_factory=dict)  # added to recordings' meta line
     realtime: bool = False  # pin to the last CPU and use SCHED_FIFO where permitted
     duration_s: float | None = None  # stop after this long (replay: at its end + 1 s)
+    y_send_hz: float = 500.0  # the slave's y(k) rate, Hz (bounds how fast its seq can grow)
+    feedback_stale_after_s: float = 1.5  # no fresh y(k) for this long: "stale", s
+    recordings_dir: Path = Path("recordings")  # the only place recordings are written or read
 
 
 class RoundTrip:
@@ -90,6 +124,9 @@ class RoundTrip:
 
     def on_sample(self, sample) -> None:
         now = time.monotonic_ns()
+        if len(sample.payload) != ECHO_MESSAGE_SIZE:
+            self.rejects.add(Reason.LENGTH)
+            return
         msg = decode_echo(sample.payload.to_bytes(), self.rejects)
         if msg is not None:
             with self.lock:
@@ -120,26 +157,32 @@ def make_device(cfg: MasterNodeConfig) -> HapticDevice:
 
 
 def _gains_update(params: MasterParams, body: dict) -> MasterParams | str:
-    """New params from a {"cmd": "gains"} message, or an error line."""
+    """New params from a {"cmd": "gains"} message, or the reason it is refused."""
     c = params.coupling
-    new = {}
-    for name in ("B", "K1", "K"):
+    new: dict[str, Vec3] = {}
+    for name, (lo, hi) in GAIN_BOUNDS.items():
         if name in body:
             v = body[name]
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float)
-                or not (math.isfinite(v) and v > 0)
-            ):
-                return f"gains: {name} must be a number > 0"
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                return f"gains: {name} must be a finite number"
+            if not lo <= v <= hi:
+                return f"gains: {name} = {v:g} is outside [{lo:g}, {hi:g}]"
             new[name] = (float(v),) * 3
+    unknown = sorted(set(body) - {"cmd", *GAIN_BOUNDS})
+    if unknown:
+        return f"gains: unknown field {unknown[0]!r:.40}"
+    B, K1, K = new.get("B", c.B), new.get("K1", c.K1), new.get("K", c.K)
+    M, dt = params.stylus.mass_kg, params.dt_s
+    for i in range(3):
+        derating = 0.5 * dt * (K1[i] + K[i] + B[i] * B[i] / M) / B[i]
+        if derating > MAX_DERATING:
+            return (
+                f"gains: B = {B[i]:g} is too small for K1 + K = {K1[i] + K[i]:g} at "
+                f"{1.0 / dt:g} Hz (the sampled coupling would lose {100 * derating:.0f} % "
+                f"of its damping; at most {100 * MAX_DERATING:.0f} %)"
+            )
     try:
-        return replace(
-            params,
-            coupling=CouplingParams(
-                **{"B": new.get("B", c.B), "K1": new.get("K1", c.K1), "K": new.get("K", c.K)}
-            ),
-        )
+        return replace(params, coupling=CouplingParams(B=B, K1=K1, K=K))
     except ValueError as exc:
         return f"gains: {exc}"
 
@@ -164,49 +207,70 @@ def run_master(
         duration = replay.duration_s + 1.0
     session = open_session(transport)
     try:
-        q_pub = StreamPublisher(
-            declare_teleop_publisher(session, keys.master_q), first_seq=time.time_ns() // 1000
-        )
+        q_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_q))
         state_pub = StreamPublisher(declare_control_publisher(session, keys.master_state))
         status_pub = StreamPublisher(declare_control_publisher(session, keys.master_status))
-        y_rx = LatestReceiver()
-        y_slot = subscribe_samples(session, keys.master_y_in(cfg.via_relay), Kind.SLAVE_Y, y_rx)
-        hand_slot = subscribe_samples(session, keys.master_hand, Kind.HAND_TARGET)
-        ctl_slot = subscribe_latest(session, keys.master_control, decode_json)
+        # The slave's numbers grow at y_send_hz; the relay may deliver copies in bunches.
+        y_rx = LatestReceiver(max_rate_hz=2.0 * cfg.y_send_hz)
+        y_slot = subscribe_samples(
+            session,
+            keys.master_y_in(cfg.via_relay),
+            Kind.SLAVE_Y,
+            y_rx,
+            max_rate_hz=4.0 * cfg.y_send_hz,
+        )
+        hand_rx = LatestReceiver(max_rate_hz=2.0 * HAND_MAX_HZ)
+        hand_slot = subscribe_samples(
+            session, keys.master_hand, Kind.HAND_TARGET, hand_rx, max_rate_hz=HAND_MAX_HZ
+        )
+        ctl_slot = subscribe_latest(
+            session, keys.master_control, decode_json, max_rate_hz=CONTROL_MAX_HZ
+        )
         rtt = RoundTrip()
-        session.declare_subscriber(keys.slave_echo, rtt.on_sample)
+        echo_sub = session.declare_subscriber(keys.slave_echo, rtt.on_sample)
         sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
         if cfg.realtime:
             log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
         ms = master_init(params, 0.0)
+        mon = _Monitors(ms.pspm.energy)
         y_ver = hand_ver = ctl_ver = 0
         hand: Vec3 = ZERO
         hand_t = -math.inf
-        energy = energy_min = 0.0
-        e_min = ms.pspm.energy
-        f_max = 0.0
+        y_t = -math.inf  # when the newest fresh y(k) was taken
+        feedback = "none"
         recording: list[tuple[float, Vec3]] | None = None
-        record_path: Path | None = None
+        record_name: str | None = None
+        recordings = _list_recordings(cfg.recordings_dir)
+        recordings_t = 0.0
+        refused = Refusals("master", log)
+        watchdog_log = RateLimitedLog(log)
         hand_params = params.hand
-        n_sent = 0
+        workspace_m = params.stylus.radius_m
 
-        def status_now(t_s: float, recording_on: bool) -> dict:
-            return _status(
-                rtt,
-                cfg,
-                device,
-                sched,
-                ms,
-                y_slot,
-                energy_min,
-                energy,
-                e_min,
-                f_max,
-                n_sent,
-                t_s,
-                replay,
-                recording_on,
+        def status_now(t_s: float) -> dict:
+            st = _status(rtt, cfg, device, sched, ms, y_slot, mon, t_s, replay)
+            st.update(
+                feedback=feedback,
+                y_age_s=None if y_t == -math.inf else t_s - y_t,
+                rejects={
+                    "y": y_slot.reject_counts(),
+                    "hand": hand_slot.reject_counts(),
+                    "control": ctl_slot.rejects.as_dict(),
+                    "echo": rtt.rejects.as_dict(),
+                },
+                hand_clamped=mon.hand_clamped,
+                refused=refused.latest,
+                refusals=refused.count,
+                gain_limits={k: list(v) for k, v in GAIN_BOUNDS.items()},
+                gains={
+                    "K": params.coupling.K[0],
+                    "K1": params.coupling.K1[0],
+                    "B": params.coupling.B[0],
+                },
+                recording=record_name if recording is not None else None,
+                recordings=recordings,
             )
+            return st
 
         sched.start()
         status: dict = {}
@@ -220,22 +284,33 @@ def run_master(
             y_s, _, ver = y_slot.get_stamped()
             if ver != y_ver and y_s is not None:
                 y_ver = ver
+                y_t = t
                 ms = master_receive(params, ms, t, y_s.values)  # type: ignore[arg-type]
-                if ms.pspm.energy < e_min:
-                    e_min = ms.pspm.energy
+                if ms.pspm.energy < mon.reservoir_min:
+                    mon.reservoir_min = ms.pspm.energy
+            new_feedback = _feedback_state(t - y_t, cfg.feedback_stale_after_s, y_t)
+            if new_feedback != feedback:
+                if new_feedback == "stale" or feedback == "stale":
+                    watchdog_log(f"master: feedback {feedback} -> {new_feedback} at t = {t:.2f} s")
+                feedback = new_feedback
             if k % op_every == 0:
                 if replay is not None and replay.done and cfg.device != "replay":
                     replay = None  # a replay started from the UI ended: back to the browser
                 if replay is not None:
-                    hand = replay.hand_target(OperatorView(t, ZERO, ZERO, ms.device.q, ZERO))
+                    target = replay.hand_target(OperatorView(t, ZERO, ZERO, ms.device.q, ZERO))
                 else:
-                    h_s, h_recv_ns, hv = hand_slot.get_stamped()
+                    target = hand
+                    h_s, _, hv = hand_slot.get_stamped()
                     if hv != hand_ver and h_s is not None:
                         hand_ver = hv
-                        hand = h_s.values  # type: ignore[assignment]
+                        target = h_s.values  # type: ignore[assignment]
                         hand_t = t
                     elif t - hand_t > HAND_TIMEOUT_S:
-                        hand = ZERO
+                        target = ZERO
+                # The hand reaches no further than the workspace, whoever says otherwise.
+                hand, clamped = clamp_norm(target, workspace_m)  # type: ignore[arg-type]
+                if clamped:
+                    mon.hand_clamped += 1
                 if recording is not None:
                     recording.append((t, hand))
             q, qd = device.read()
@@ -245,9 +320,9 @@ def run_master(
             if isinstance(device, VirtualStylusDevice):
                 f = hand_force(hand_params, hand, ZERO, q, qd)
                 device.set_hand_force(f)
-                energy += (f[0] * qd[0] + f[1] * qd[1] + f[2] * qd[2]) * dt
-                if energy < energy_min:
-                    energy_min = energy
+                mon.energy += (f[0] * qd[0] + f[1] * qd[1] + f[2] * qd[2]) * dt
+                if mon.energy < mon.energy_min:
+                    mon.energy_min = mon.energy
             else:
                 f = (-tau[0], -tau[1], -tau[2])  # what the hand holds against, at rest
             # After a stall the virtual device catches up with the clock (a real one would
@@ -255,11 +330,11 @@ def run_master(
             for _ in range(1 + min(tick.skipped, MAX_CATCH_UP)):
                 device.advance(dt)
             fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-            if fn > f_max:
-                f_max = fn
+            if fn > mon.f_max:
+                mon.f_max = fn
             if k % q_every == 0:
                 q_pub.put_vec3(Kind.MASTER_Q, q)
-                n_sent += 1
+                mon.n_sent += 1
             if k % state_every == 1:
                 state_pub.put_json(
                     {
@@ -270,6 +345,7 @@ def run_master(
                         "hand_force_N": f,
                         "ybar": ms.pspm.ybar,
                         "energy_J": ms.pspm.energy,
+                        "feedback": feedback,
                     }
                 )
             if k % control_every == 2:
@@ -278,68 +354,96 @@ def run_master(
                     ctl_ver = c[2]
                     body = c[0].body
                     cmd = body.get("cmd")
-                    if cmd == "gains":
+                    if "path" in body:
+                        refused(cmd, "paths are not accepted over the network")
+                    elif cmd == "gains":
                         upd = _gains_update(params, body)
                         if isinstance(upd, str):
-                            log(f"master: rejected: {upd}")
+                            refused(cmd, upd)
                         else:
                             params = upd
                             log(f"master: gains now {params.coupling}")
-                    elif cmd == "record" and isinstance(body.get("path"), str):
-                        recording, record_path = [], Path(body["path"])
-                    elif cmd == "stop_record" and recording is not None and record_path:
-                        _save(record_path, recording, cfg, log)
-                        recording = None
-                    elif cmd == "replay" and isinstance(body.get("path"), str):
+                    elif cmd == "record":
+                        if recording is None:
+                            recording, record_name = [], None
+                            log("master: recording the operator")
+                    elif cmd == "stop_record":
+                        if recording is not None:
+                            saved = _save(cfg, recording, log)
+                            record_name = None if saved is None else saved.name
+                            recording = None
+                            recordings = _list_recordings(cfg.recordings_dir)
+                    elif cmd == "replay":
                         try:
-                            rows = read_recording_file(Path(body["path"]))[1]
+                            path = resolve_recording(cfg.recordings_dir, body.get("name"))
+                            rows = read_recording_file(path)[1]
                         except ValueError as exc:
-                            log(f"master: rejected replay: {exc}")
+                            refused(cmd, f"replay: {exc}")
                         else:
                             # Replay from now: shift the recording's clock to this tick.
                             replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
-                            log(f"master: replaying {body['path']} ({len(rows)} rows)")
+                            log(f"master: replaying {path.name} ({len(rows)} rows)")
                     elif cmd == "stop_replay":
                         replay = None
+                    else:
+                        refused(cmd, "unknown command")
             if k % status_every == 3:
-                status = status_now(t, recording is not None)
+                if t - recordings_t >= RECORDINGS_REFRESH_S:
+                    recordings, recordings_t = _list_recordings(cfg.recordings_dir), t
+                status = status_now(t)
                 status_pub.put_json(status)
-        if recording is not None and record_path is not None:
-            _save(record_path, recording, cfg, log)
-        status = status_now(k * dt, False)
+        if recording is not None:
+            _save(cfg, recording, log)
+        status = status_now(k * dt)
         status["final"] = True
         status_pub.put_json(status)
+        echo_sub.undeclare()
         return status
     finally:
         device.close()
         session.close()
 
 
-def _save(path: Path, samples, cfg: MasterNodeConfig, log) -> None:
-    meta = {"operator_hz": cfg.operator_hz, **cfg.record_meta}
+@dataclass
+class _Monitors:
+    """What the loop measures for the status (J, N, counts)."""
+
+    reservoir_min: float  # min E(k), J
+    energy: float = 0.0  # integral of f^T q' dt so far, J
+    energy_min: float = 0.0  # its minimum, J
+    f_max: float = 0.0  # largest hand force, N
+    n_sent: int = 0  # q(k) published
+    hand_clamped: int = 0  # hand targets beyond the workspace, clamped
+
+
+def _feedback_state(age_s: float, stale_after_s: float, y_t: float) -> str:
+    if y_t == -math.inf:
+        return "none"
+    return "stale" if age_s >= stale_after_s else "fresh"
+
+
+def _list_recordings(directory: Path) -> list[str]:
     try:
-        write_recording_file(path, meta, samples)
-        log(f"master: recorded {len(samples)} hand targets to {path}")
+        return list_recordings(directory, limit=50)
+    except OSError:
+        return []
+
+
+def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
+    meta = {"operator_hz": cfg.operator_hz, **cfg.record_meta}
+    # Recordings start at 0 s, whenever they were started, so that they replay as written.
+    t0 = samples[0][0] if samples else 0.0
+    rows = [(t - t0, h) for t, h in samples]
+    try:
+        path = write_new_recording(cfg.recordings_dir, meta, rows)
     except OSError as exc:
-        log(f"master: cannot write recording {path}: {exc.strerror}")
+        log(f"master: cannot write a recording in {cfg.recordings_dir}: {exc.strerror}")
+        return None
+    log(f"master: recorded {len(rows)} hand targets to {path}")
+    return path
 
 
-def _status(
-    rtt,
-    cfg,
-    device,
-    sched,
-    ms,
-    y_slot,
-    energy_min,
-    energy,
-    e_min,
-    f_max,
-    n_sent,
-    t,
-    replay,
-    recording,
-) -> dict:
+def _status(rtt, cfg, device, sched, ms, y_slot, mon: _Monitors, t, replay) -> dict:
     s = sched.stats.summary()
     rx = y_slot.stats()
     return {
@@ -355,17 +459,16 @@ def _status(
             "skipped": s.skipped,
         },
         "energy_J": ms.pspm.energy,
-        "reservoir_min_J": e_min,
-        "operator_energy_J": energy,
-        "operator_energy_min_J": energy_min,
-        "max_force_N": f_max,
+        "reservoir_min_J": mon.reservoir_min,
+        "operator_energy_J": mon.energy,
+        "operator_energy_min_J": mon.energy_min,
+        "max_force_N": mon.f_max,
         "receptions": ms.pspm.receptions,
         "modulated": ms.pspm.modulated,
-        "q_sent": n_sent,
+        "q_sent": mon.n_sent,
         "y_received": None if rx is None else rx.accepted,
         "y_rejected": y_slot.rejects.total,
         "replay_done": None if replay is None else replay.done,
-        "recording": recording,
         "round_trip": rtt.summary(),
     }
 
@@ -401,6 +504,21 @@ def add_node_args(p) -> None:
         action="store_true",
         help="read y from the slave directly, not through the channel relay",
     )
+    p.add_argument(
+        "--recordings",
+        type=Path,
+        default=Path("recordings"),
+        metavar="DIR",
+        help="the only directory recordings are written to and replayed from (default "
+        "./recordings)",
+    )
+    p.add_argument(
+        "--feedback-stale-after",
+        type=float,
+        default=1.5,
+        metavar="S",
+        help="no fresh y for S seconds: tell the operator the feedback is stale (default 1.5)",
+    )
     add_loop_args(p)
     add_transport_args(p)
 
@@ -415,6 +533,9 @@ def node_config_from_args(args, params: MasterParams, **extra) -> MasterNodeConf
         if args.replay is None:
             raise ValueError("--device replay needs --replay FILE")
         replay = read_recording_file(args.replay)[1]
+    stale = args.feedback_stale_after
+    if not (math.isfinite(stale) and 0.0 < stale <= 60.0):
+        raise ValueError(f"--feedback-stale-after must be in (0, 60] s, got {stale:g}")
     return MasterNodeConfig(
         params=params,
         device=device,
@@ -422,5 +543,7 @@ def node_config_from_args(args, params: MasterParams, **extra) -> MasterNodeConf
         via_relay=not args.direct,
         realtime=args.rt,
         duration_s=args.duration,
+        feedback_stale_after_s=stale,
+        recordings_dir=args.recordings,
         **extra,
     )

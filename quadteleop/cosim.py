@@ -79,6 +79,7 @@ def build_slave_params(scn: Scenario, potential: PotentialSum | None = None) -> 
         filt=FilterParams(b_prime_per_s=scn.slave.filter_b),
         tracker=TrackerGains(adapt=scn.slave.adapt),
         plant=make_plant(scn.slave.plant, scn.slave.mass_kg),
+        q_max_m=q_max,
     )
 
 

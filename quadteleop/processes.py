@@ -42,6 +42,7 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
         params,
         rate_hz=scn.rates.master_hz,
         q_send_hz=scn.rates.q_send_hz,
+        y_send_hz=scn.rates.y_send_hz,
         operator_hz=scn.rates.operator_hz,
         record_meta=meta,
     )
@@ -60,6 +61,7 @@ def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
         mass_init_kg=scn.slave.mass_init_kg,
         rate_hz=scn.rates.slave_hz,
         y_send_hz=scn.rates.y_send_hz,
+        q_send_hz=scn.rates.q_send_hz,
     )
     return main_entry(cfg, transport_config_from_args(args))
 

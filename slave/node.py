@@ -10,11 +10,19 @@ Failsafe, when master samples stop arriving (no new q(k) accepted):
     p' = -grad phi and the vehicle hovers where it is;
   - after `land_after_s` (default 6 s) the VP descends at `land_speed_mps` (0.3 m/s) until the
     vehicle rests on the ground;
-  - a fresh stream (any newer sample; after a failsafe also a restarted master whose sequence
-    numbers start again) resumes normal operation at once.
+  - a fresh stream (any newer sample, or a restarted master's new stream, which the
+    receiver takes up once the old one has been silent for 0.5 s) resumes normal operation
+    at once.
 Commands on `<prefix>/slave/control` (JSON), recorded by the callback and acted on by the loop:
 {"cmd": "reset"} (vehicle back to the start, at rest), {"cmd": "adapt", "on": bool},
 {"cmd": "gains", "eta": ..}.
+
+What the slave accepts from the network is its own to judge: q(k) is clamped to Proposition
+1's q_max inside `slave_step`, so that no q from any peer brings the VP closer to an obstacle
+than the potential allows; eta is taken only within [`ETA_MIN`, `eta_limit`] (condition (25)
+with a margin, `slave.potential.eta_limit`) and refused otherwise, with the reason in the
+status; q(k) is rate-limited before decoding and follows one sender's stream
+(`LatestReceiver`), so that no forged or replayed sequence number locks the real master out.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 
+from channel.logs import Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
     PeriodicScheduler,
@@ -42,13 +51,24 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Kind, VehicleState, decode_json, decode_sample, encode_echo
+from channel.wire import (
+    VEC3_MESSAGE_SIZE,
+    Kind,
+    VehicleState,
+    decode_json,
+    decode_sample,
+    encode_echo,
+)
+from slave.potential import eta_limit
 from slave.slave_loop import SlaveParams, slave_init, slave_step
 from slave.so3 import quat_wxyz
 from slave.virtual_point import VirtualPointParams
 
 Vec3 = tuple[float, float, float]
 NOMINAL, HOVER, LAND = 0, 1, 2
+ETA_MIN = 0.5  # least eta a live change may set, 1/s
+ETA_CAP = 50.0  # most eta a live change may set without obstacles (VP at eta q_max m/s), 1/s
+CONTROL_MAX_HZ = 20.0  # commands taken per second
 MAX_CATCH_UP = 20  # periods the simulated vehicle catches up after a stall
 SPIN_S = 1e-4  # the loop sleeps until this long before each deadline, then spins, s
 FAILSAFE_NAMES = {NOMINAL: "nominal", HOVER: "hover", LAND: "land"}
@@ -63,6 +83,7 @@ class SlaveNodeConfig:
     mass_init_kg: float = 0.8  # initial mass estimate, kg
     rate_hz: float = 1000.0  # loop rate, Hz
     y_send_hz: float = 500.0  # y(k) publication rate, Hz
+    q_send_hz: float = 500.0  # the master's q(k) rate, Hz (bounds how fast its seq can grow)
     state_hz: float = 60.0  # vehicle state for the UI, Hz
     via_relay: bool = True  # read q from the channel relay (False: from the master directly)
     hover_after_s: float = 1.5  # no fresh q for this long: hover
@@ -120,23 +141,33 @@ def run_slave(
     control_every = round(cfg.rate_hz / 10.0)
     session = open_session(transport)
     try:
-        y_pub = StreamPublisher(
-            declare_teleop_publisher(session, keys.slave_y), first_seq=time.time_ns() // 1000
-        )
+        y_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_y))
         state_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
         status_pub = StreamPublisher(declare_control_publisher(session, keys.slave_status))
+        # The master numbers q(k) at q_send_hz; arrivals (with the relay's duplicates and
+        # bunching) are capped at twice that again before decoding.
         q_slot: Latest[Sample] = Latest(
-            lambda data, rejects: decode_sample(data, Kind.MASTER_Q, rejects), LatestReceiver()
+            lambda data, rejects: decode_sample(data, Kind.MASTER_Q, rejects),
+            LatestReceiver(max_rate_hz=2.0 * cfg.q_send_hz),
+            max_rate_hz=4.0 * cfg.q_send_hz,
+            max_bytes=VEC3_MESSAGE_SIZE,
         )
         echo = Echo(declare_teleop_publisher(session, keys.slave_echo))
 
         def on_q(sample) -> None:
-            data = sample.payload.to_bytes()
-            if q_slot.offer(data, time.monotonic_ns()):
+            if len(sample.payload) > VEC3_MESSAGE_SIZE:
+                q_slot.on_sample(sample)  # counted as oversized, never copied
+                return
+            if q_slot.offer(sample.payload.to_bytes(), time.monotonic_ns()):
                 echo.answer(q_slot.get())
 
         q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
-        ctl_slot = subscribe_latest(session, keys.slave_control, decode_json)
+        ctl_slot = subscribe_latest(
+            session, keys.slave_control, decode_json, max_rate_hz=CONTROL_MAX_HZ
+        )
+        eta_max = min(ETA_CAP, eta_limit(params.potential, params.q_max_m))
+        refusals = Refusals("slave", log)
+        q_clamped = 0
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
         sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz, spin_s=SPIN_S))
         if cfg.realtime:
@@ -169,9 +200,6 @@ def run_slave(
                     f"slave: failsafe {FAILSAFE_NAMES[mode]} -> {FAILSAFE_NAMES[new_mode]} "
                     f"at t = {t:.2f} s"
                 )
-                if new_mode != NOMINAL:
-                    # A master that restarts numbers its samples afresh: accept its stream.
-                    q_slot.reset_receiver(LatestReceiver())
                 mode = new_mode
             q_cmd = failsafe_command(mode, q_held, params.vp.eta_per_s, cfg.land_speed_mps)
             prev = ss.vehicle
@@ -180,6 +208,8 @@ def run_slave(
             for _ in range(min(tick.skipped, MAX_CATCH_UP)):
                 ss, _ = slave_step(params, ss, q_cmd, dt)
             ss, out = slave_step(params, ss, q_cmd, dt)
+            if out.q_clamped:
+                q_clamped += 1
             x, p = prev.x, out.ref.p_m
             ex, ey, ez = x[0] - p[0], x[1] - p[1], x[2] - p[2]
             e2 = ex * ex + ey * ey + ez * ez
@@ -208,15 +238,17 @@ def run_slave(
                 c_msg, _, cv = ctl_slot.get_stamped()
                 if cv != ctl_ver and c_msg is not None:
                     ctl_ver = cv
-                    params, ss = _control(c_msg.body, params, ss, cfg, log)
+                    params, ss = _control(c_msg.body, params, ss, cfg, log, eta_max, refusals)
                     potential = params.potential
             if k % status_every == 2:
-                status_pub.put_json(
-                    _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, t - last_fresh)
-                )
+                age = t - last_fresh
+                st = _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, age)
+                st.update(_guard_status(q_slot, ctl_slot, q_clamped, refusals, eta_max, params))
+                status_pub.put_json(st)
         status = _status(
             sched, ss, mode, q_slot, clearance_min, track_sum, n, k * dt, k * dt - last_fresh
         )
+        status.update(_guard_status(q_slot, ctl_slot, q_clamped, refusals, eta_max, params))
         status["final"] = True
         status_pub.put_json(status)
         return status
@@ -224,26 +256,46 @@ def run_slave(
         session.close()
 
 
-def _control(body: dict, params: SlaveParams, ss, cfg: SlaveNodeConfig, log):
+def _control(body: dict, params: SlaveParams, ss, cfg: SlaveNodeConfig, log, eta_max, refused):
     cmd = body.get("cmd")
     if cmd == "reset":
         log("slave: reset to the start point")
         return params, slave_init(params, cfg.start, ss.ctrl.mass_kg)
-    if cmd == "adapt" and isinstance(body.get("on"), bool):
+    if cmd == "adapt":
+        if not isinstance(body.get("on"), bool):
+            refused(cmd, "adapt: on must be true or false")
+            return params, ss
         log(f"slave: adaptation {'on' if body['on'] else 'off'}")
         return replace(params, tracker=replace(params.tracker, adapt=body["on"])), ss
-    if cmd == "gains" and "eta" in body:
-        eta = body["eta"]
-        if (
-            isinstance(eta, int | float)
-            and not isinstance(eta, bool)
-            and math.isfinite(eta)
-            and eta > 0
-        ):
+    if cmd == "gains":
+        eta = body.get("eta")
+        if isinstance(eta, bool) or not isinstance(eta, int | float) or not math.isfinite(eta):
+            refused(cmd, "gains: eta must be a finite number")
+        elif not ETA_MIN <= eta <= eta_max:
+            refused(
+                cmd,
+                f"gains: eta = {eta:g} is outside [{ETA_MIN:g}, {eta_max:.4g}] 1/s "
+                "(Proposition 1's condition (25) for this scenario's obstacles)",
+            )
+        else:
             log(f"slave: eta now {eta}")
             return replace(params, vp=VirtualPointParams(eta_per_s=float(eta))), ss
-    log(f"slave: rejected command {body!r:.80}")
+        return params, ss
+    refused(cmd, "unknown command")
     return params, ss
+
+
+def _guard_status(q_slot, ctl_slot, q_clamped, refusals, eta_max, params) -> dict:
+    """What the slave refused, dropped and clamped, for the status."""
+    return {
+        "rejects": {"q": q_slot.reject_counts(), "control": ctl_slot.rejects.as_dict()},
+        "q_clamped": q_clamped,
+        "q_max_m": params.q_max_m,
+        "refused": refusals.latest,
+        "refusals": refusals.count,
+        "eta": params.vp.eta_per_s,
+        "eta_limits": [ETA_MIN, eta_max],
+    }
 
 
 def _status(sched, ss, mode, q_slot, clearance_min, track_sum, n, t, age) -> dict:

@@ -4,7 +4,10 @@
     --(1), (2)--> x, and back  y = (x' + grad phi(p)) / eta   (27)
 
 `slave_step` is pure: the same code runs in the 1 kHz real-time slave process and in the
-virtual-time co-simulation. The ground bounds the virtual point from below (z <= 0 in NED):
+virtual-time co-simulation. It enforces Proposition 1's premise itself: q(k) is clamped to the
+ball of radius `SlaveParams.q_max_m` (the stylus workspace for which condition (25) was
+checked) before it enters the filter, so no q(k) from any peer can push the VP, and with it
+the vehicle, into an obstacle; `SlaveOutput.q_clamped` tells the node to count it. The ground bounds the virtual point from below (z <= 0 in NED):
 an operator who keeps pushing down after touchdown does not bury the reference in the floor,
 so the vehicle can take off as soon as the operator asks.
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from channel.messages import clamp_norm
 from slave import smoothing_filter, virtual_point
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.plant import DynamicPlant, MixedPlant, QuadState
@@ -33,6 +37,7 @@ class SlaveParams:
     tracker: TrackerGains = field(default_factory=TrackerGains)  # (18)-(20)
     limits: ControllerLimits = field(default_factory=ControllerLimits)  # mass, thrust bounds
     plant: MixedPlant | DynamicPlant = field(default_factory=MixedPlant)  # simulated vehicle
+    q_max_m: float = 0.1  # Prop. 1's q_max: |q| beyond this is clamped to it, m
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +57,7 @@ class SlaveOutput:
     ref: VpReference  # x_d = p and its derivatives
     command: Command  # thrust and rates sent to the vehicle
     y: Vec3  # haptic feedback (27), m
+    q_clamped: bool = False  # q(k) lay outside the ball of radius q_max_m and was clamped
 
 
 def slave_init(params: SlaveParams, start: Vec3, mass_init_kg: float) -> SlaveState:
@@ -77,6 +83,7 @@ def slave_step(
     disturbance_N: Vec3 = (0.0, 0.0, 0.0),
 ) -> tuple[SlaveState, SlaveOutput]:
     """One period: reference, command and feedback at t; the state at t + dt."""
+    q_held, clamped = clamp_norm(q_held, params.q_max_m)
     filt_next, fout = smoothing_filter.step(state.filt, q_held, dt, params.filt)
     vp_next, ref = virtual_point.step(state.vp, fout, params.potential, dt, params.vp)
     ref = _floor(ref)
@@ -106,4 +113,4 @@ def slave_step(
         (v[2] - pd[2]) * inv_eta + qb[2],
     )
     veh_next = params.plant.step(veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
-    return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y)
+    return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)

@@ -106,18 +106,21 @@ def every_decoder(data: object, rejects: Rejects) -> list[object]:
 
 
 def test_layout_is_pinned() -> None:
-    data = encode_master_q(0x0102030405060708, 0x1112131415161718, (1.0, -2.0, 0.5))
+    data = encode_vec3(
+        Kind.MASTER_Q, 0x0102030405060708, 0x1112131415161718, (1.0, -2.0, 0.5), 0x21222324
+    )
     expected = (
-        b"QT\x01\x01"
+        b"QT\x02\x01"
+        + bytes.fromhex("24232221")
         + bytes.fromhex("0807060504030201")
         + bytes.fromhex("1817161514131211")
         + struct.pack("<3d", 1.0, -2.0, 0.5)
     )
     assert data == expected
-    assert (HEADER_SIZE, VEC3_MESSAGE_SIZE, VEHICLE_STATE_MESSAGE_SIZE) == (20, 44, 149)
+    assert (HEADER_SIZE, VEC3_MESSAGE_SIZE, VEHICLE_STATE_MESSAGE_SIZE) == (24, 48, 153)
     state = encode_vehicle_state(1, 2, STATE)
     assert state[3] == Kind.VEHICLE_STATE and state[-9] == STATE.failsafe
-    assert struct.unpack_from("<d", state, 20 + 13 * 8)[0] == STATE.mass_estimate_kg
+    assert struct.unpack_from("<d", state, 24 + 13 * 8)[0] == STATE.mass_estimate_kg
     assert encode_json(1, 2, {"a": 1})[HEADER_SIZE:] == b'{"a":1}'
 
 
@@ -194,9 +197,9 @@ def test_bit_flips_never_raise_and_header_flips_name_their_field(index: int, bit
         assert rejects[Reason.MAGIC] == 1
     elif byte == 2:
         assert rejects[Reason.VERSION] == 1
-    elif byte == 11 and b == 7:
+    elif byte == 15 and b == 7:
         assert rejects[Reason.SEQ] == 1
-    elif byte == 19 and b == 7:
+    elif byte == 23 and b == 7:
         assert rejects[Reason.TIME] == 1
     if got is not None:
         assert got.kind in Kind and 0 <= got.seq < 2**63 and got.send_time_ns >= 0
@@ -293,12 +296,12 @@ def test_header_rejections_by_reason() -> None:
     good = encode_master_q(1, 1, (0.0, 0.0, 0.0))
     cases = {
         Reason.TYPE: [None, "QT", 42],
-        Reason.SHORT: [b"", good[:19]],
+        Reason.SHORT: [b"", good[:23]],
         Reason.MAGIC: [b"XT" + good[2:]],
-        Reason.VERSION: [good[:2] + b"\x02" + good[3:]],
+        Reason.VERSION: [good[:2] + b"\x01" + good[3:], good[:2] + b"\x03" + good[3:]],
         Reason.KIND: [good[:3] + b"\x00" + good[4:], good[:3] + b"\x63" + good[4:]],
-        Reason.SEQ: [good[:4] + struct.pack("<q", -1) + good[12:]],
-        Reason.TIME: [good[:12] + struct.pack("<q", -5) + good[20:]],
+        Reason.SEQ: [good[:8] + struct.pack("<q", -1) + good[16:]],
+        Reason.TIME: [good[:16] + struct.pack("<q", -5) + good[24:]],
         Reason.LENGTH: [good + b"\x00", good[:-1]],
     }
     for reason, payloads in cases.items():

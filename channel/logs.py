@@ -1,0 +1,64 @@
+"""Rate-limited logging: a flood of bad input costs a few lines, never the disk or the loop."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+
+class RateLimitedLog:
+    """Passes at most `lines` lines per `per_s` seconds to `log`; counts and reports the rest.
+
+    The first line after a quiet spell says how many were suppressed, so nothing is lost
+    from the record but the repetitions.
+    """
+
+    def __init__(
+        self,
+        log: Callable[[str], None],
+        lines: int = 5,
+        per_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if lines < 1 or not per_s > 0:
+            raise ValueError("lines must be >= 1 and per_s > 0")
+        self._log = log
+        self._lines = lines
+        self._per_s = per_s
+        self._clock = clock
+        self._window_start = -float("inf")
+        self._in_window = 0
+        self.suppressed = 0  # lines not passed on since the last one that was
+        self.total_suppressed = 0  # lines not passed on, ever
+
+    def __call__(self, line: str) -> None:
+        now = self._clock()
+        if now - self._window_start >= self._per_s:
+            self._window_start = now
+            self._in_window = 0
+        if self._in_window >= self._lines:
+            self.suppressed += 1
+            self.total_suppressed += 1
+            return
+        self._in_window += 1
+        if self.suppressed:
+            line = f"{line} ({self.suppressed} similar lines suppressed)"
+            self.suppressed = 0
+        self._log(line)
+
+
+class Refusals:
+    """Commands a node refused: a count, the latest reason (for its status), a bounded log."""
+
+    def __init__(self, who: str, log: Callable[[str], None]) -> None:
+        self.who = who  # the node's name, first word of each line
+        self.count = 0  # commands refused so far
+        self.latest: dict[str, str | None] | None = None  # {"cmd", "reason"} of the latest
+        self._log = RateLimitedLog(log)
+
+    def __call__(self, cmd: object, reason: str) -> None:
+        """Refuse `cmd` (a command name from the network: shown only if it is a str)."""
+        self.count += 1
+        shown = cmd[:40] if isinstance(cmd, str) else None
+        self.latest = {"cmd": shown, "reason": reason}
+        self._log(f"{self.who}: refused {shown!r}: {reason}")

@@ -13,6 +13,7 @@ from channel.logs import RateLimitedLog
 from channel.profiles import load_profile
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S
+from channel.security import Role
 from channel.transport import (
     StreamPublisher,
     TransportError,
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         profile = load_profile(args.profile)
-        cfg = transport_config_from_args(args)
+        cfg = transport_config_from_args(args, Role.RELAY)
     except ValueError as exc:
         print(f"channel: error: {exc}", file=sys.stderr)
         return 2

@@ -49,10 +49,13 @@ import json
 import math
 import re
 import secrets
+import socket
+import ssl
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
@@ -60,6 +63,7 @@ import zenoh
 
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
 from channel.messages import LatestReceiver, ReceiverStats, Sample
+from channel.security import Role, Security, apply_security
 from channel.wire import (
     MAX_MESSAGE_BYTES,
     VEC3_MESSAGE_SIZE,
@@ -158,6 +162,7 @@ class TransportConfig:
     tls_key: str | None = None  # PEM file of this process's private key
     prefix: str = DEFAULT_PREFIX  # key prefix of the setup (channel.keys)
     connect_wait_s: float = 10.0  # a client retries this long for its hub to come up, s
+    security: Security | None = None  # role, credentials; None: an open setup (no auth)
 
     def __post_init__(self) -> None:
         for role in ("listen", "connect"):
@@ -235,7 +240,53 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
             c.insert_json5(f"{tls}{side}_private_key", json.dumps(key))
     if cfg.mutual_tls:
         c.insert_json5(tls + "enable_mtls", "true")
+    if cfg.security is not None:
+        sec = replace(cfg.security, hub=bool(cfg.listen), mutual_tls=cfg.mutual_tls)
+        apply_security(c, sec, cfg.prefix)
     return c
+
+
+def security_warnings(cfg: TransportConfig) -> list[str]:
+    """What an operator must be told about how open this process's setup is."""
+    out = []
+    sec = cfg.security
+    if cfg.listen and (sec is None or not sec.authenticated):
+        where = ", ".join(cfg.listen)
+        out.append(
+            f"listening on {where} without authentication: any process that reaches it can "
+            "join the setup and publish (give --auth FILE, or mutual TLS with --tls-cert, "
+            "--tls-key and --tls-root-ca)"
+        )
+        if any(e.startswith("tls/") for e in cfg.listen) and not cfg.mutual_tls:
+            out.append(
+                "TLS without client certificates encrypts, but it is no access control: "
+                "anyone holding the CA certificate, which is no secret, can join"
+            )
+    return out
+
+
+def _diagnose_tls(cfg: TransportConfig) -> str | None:
+    """Why a TLS connection to the hub fails, if a handshake of our own can tell."""
+    for endpoint in cfg.connect:
+        if not endpoint.startswith("tls/") or cfg.tls_root_ca is None:
+            continue
+        host, _, port = endpoint[4:].split("?")[0].split("#")[0].rpartition(":")
+        host = host.strip("[]")
+        ctx = ssl.create_default_context(cafile=cfg.tls_root_ca)
+        if cfg.tls_cert and cfg.tls_key:
+            ctx.load_cert_chain(cfg.tls_cert, cfg.tls_key)
+        try:
+            with socket.create_connection((host, int(port)), timeout=2.0) as raw:
+                with ctx.wrap_socket(raw, server_hostname=host):
+                    return None
+        except ssl.SSLCertVerificationError as exc:
+            return (
+                f"TLS: the certificate of {endpoint} does not verify against --tls-root-ca "
+                f"{cfg.tls_root_ca} ({exc.verify_message})"
+            )
+        except (ssl.SSLError, OSError, ValueError):
+            return None
+    return None
 
 
 _open_sessions: dict[int, zenoh.Session] = {}
@@ -278,11 +329,16 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
     # A client cannot open before its hub listens, and the hub may still be starting up:
     # retry for `connect_wait_s`.
     deadline = time.monotonic() + (0.0 if cfg.listen else cfg.connect_wait_s)
+    tls_checked = False
     while True:
         try:
             session = zenoh.open(zenoh_config(cfg))
             break
         except zenoh.ZError as e:
+            diagnosis = None if tls_checked else _diagnose_tls(cfg)
+            tls_checked = True
+            if diagnosis is not None:
+                raise TransportError(f"cannot open zenoh session: {diagnosis}") from None
             if time.monotonic() < deadline:
                 time.sleep(0.1)
                 continue
@@ -290,6 +346,8 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
             where = ", ".join(f"{role} {x}" for role, x in roles) or "no endpoints"
             raise TransportError(f"cannot open zenoh session ({where}): {_one_line(e)}") from None
     _track(session)
+    for line in security_warnings(cfg):
+        print(f"warning: {line}", file=sys.stderr, flush=True)
     return session
 
 
@@ -594,17 +652,31 @@ def add_transport_args(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_PREFIX,
         help=f"key prefix of this setup, e.g. quadteleop/lab2 (default {DEFAULT_PREFIX})",
     )
+    g.add_argument(
+        "--auth",
+        type=Path,
+        metavar="FILE",
+        help="credentials file of the setup (quadteleop run makes one per run): "
+        "user/password authentication, and on the hub access control per role",
+    )
     g.add_argument("--tls-root-ca", metavar="PEM", help="CA certificate that signed the peers'")
     g.add_argument("--tls-cert", metavar="PEM", help="this process's TLS certificate")
     g.add_argument("--tls-key", metavar="PEM", help="this process's TLS private key")
 
 
-def transport_config_from_args(ns: argparse.Namespace) -> TransportConfig:
-    """The TransportConfig of options added by `add_transport_args` (ValueError if bad)."""
+def transport_config_from_args(ns: argparse.Namespace, role: Role) -> TransportConfig:
+    """The TransportConfig of `role` from `add_transport_args` options (ValueError if bad).
+
+    With --auth, or with mutual TLS, the process joins as `role` (and a hub enforces each
+    role's access); the size limits of `channel.security` apply in every case.
+    """
     listen = tuple(ns.listen or ())
     connect = tuple(ns.connect or ())
     if not listen and not connect:
         connect = (DEFAULT_ENDPOINT,)
+    auth = getattr(ns, "auth", None)
+    if auth is not None and not Path(auth).is_file():
+        raise ValueError(f"--auth {auth}: no such credentials file")
     return TransportConfig(
         listen=listen,
         connect=connect,
@@ -612,4 +684,5 @@ def transport_config_from_args(ns: argparse.Namespace) -> TransportConfig:
         tls_cert=ns.tls_cert,
         tls_key=ns.tls_key,
         prefix=ns.prefix,
+        security=Security(role, credentials=auth),
     )

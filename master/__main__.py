@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from channel.security import Role
 from channel.transport import transport_config_from_args
 from master.coupling import CouplingParams
 from master.master_loop import MasterParams
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
             use_pspm=not args.no_pspm,
         )
         cfg = node_config_from_args(args, params)
-        transport = transport_config_from_args(args)
+        transport = transport_config_from_args(args, Role.MASTER)
     except ValueError as exc:
         print(f"master: error: {exc}", file=sys.stderr)
         return 2

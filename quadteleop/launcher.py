@@ -8,25 +8,41 @@ alive after `GRACE_S` with SIGKILL, so the whole setup is down within 2 s.
 `--headless --replay FILE` runs a recorded operator in real time without a browser, judges
 the task from the vehicle's published state with the same conditions as the virtual-time run,
 and prints the same JSON metrics.
+
+Security (README, "Security"): before any child starts, every option is checked and both
+ports are bound once to prove them free, so a taken zenoh port is one error line and never a
+silent join of whatever listens there. The launcher then writes a per-setup credentials file
+(`channel.security.create_credentials`: a random user and password per role, in a private
+directory only this user can read) that every child presents to the hub: another local user
+cannot join, publish or listen. Children die with the launcher, also on `kill -9`: each asks
+the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG) before it runs anything.
 """
 
 from __future__ import annotations
 
-import json
+import ctypes
+import ctypes.util
+import errno
 import math
 import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from channel.keys import check_prefix
+from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
 from quadteleop.cosim import build_task_monitor
+from quadteleop.jsonsafe import dumps as json_dumps
 from quadteleop.scenario import Scenario
 
 GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
@@ -54,16 +70,75 @@ class RunOptions:
     device: str = "stylus"
     realtime: bool = False
     prefix: str = "quadteleop/default"
+    recordings: Path = Path("recordings")  # the master's recordings directory
+    credentials: Path | None = None  # an existing credentials file (default: a new one)
+    allow_origins: tuple[str, ...] = ()  # extra web origins the UI accepts
     extra: dict = field(default_factory=dict)
+
+
+class LaunchError(ValueError):
+    """An option or the machine refuses the setup; one line, before any child starts."""
+
+
+def check_options(opt: RunOptions) -> None:
+    """Refuse bad ports, host or prefix, and ports already taken, before anything starts."""
+    for name, port in (("--port", opt.ui_port), ("--zenoh-port", opt.zenoh_port)):
+        if not 1 <= port <= 65535:
+            raise LaunchError(f"{name} must be in 1..65535, got {port}")
+    if opt.ui_port == opt.zenoh_port:
+        raise LaunchError(f"--port and --zenoh-port are both {opt.ui_port}")
+    try:
+        check_prefix(opt.prefix)
+    except ValueError as exc:
+        raise LaunchError(f"--prefix: {exc}") from None
+    _check_free("127.0.0.1", opt.zenoh_port, "--zenoh-port", "another setup or zenoh router?")
+    if not opt.headless:
+        _check_free(opt.ui_host, opt.ui_port, "--port", "another web UI running?")
+
+
+def _check_free(host: str, port: int, option: str, hint: str) -> None:
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        why = exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
+        raise LaunchError(f"--host {host!r}: cannot listen there ({why})") from None
+    family, _, _, _, address = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(address)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                why = f"is already in use ({hint})"
+            else:
+                why = f"cannot be listened on ({exc.strerror})"
+            raise LaunchError(f"{option} {port}: {host}:{port} {why}") from None
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int):
+    """A preexec_fn: SIGTERM this child when the launcher dies, however it dies."""
+    libc_name = ctypes.util.find_library("c")
+    libc = ctypes.CDLL(libc_name, use_errno=True) if libc_name else None
+
+    def preexec() -> None:
+        if libc is not None:
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:  # the parent died before prctl: nobody will ask
+            os._exit(1)
+
+    return preexec
 
 
 def _python() -> list[str]:
     return [sys.executable, "-m", "quadteleop"]
 
 
-def children(opt: RunOptions) -> list[Child]:
+def children(opt: RunOptions, credentials: Path) -> list[Child]:
     endpoint = f"tcp/127.0.0.1:{opt.zenoh_port}"
-    common = ["--scenario", opt.scenario_arg, "--prefix", opt.prefix]
+    common = ["--scenario", opt.scenario_arg, "--prefix", opt.prefix, "--auth", str(credentials)]
     rt = ["--rt"] if opt.realtime else []
     kids = [
         Child(
@@ -95,6 +170,8 @@ def children(opt: RunOptions) -> list[Child]:
         "--seed",
         str(opt.seed),
         *rt,
+        "--recordings",
+        str(opt.recordings),
     ]
     if opt.replay is not None:
         master += ["--replay", str(opt.replay)]
@@ -115,6 +192,7 @@ def children(opt: RunOptions) -> list[Child]:
                     opt.ui_host,
                     "--port",
                     str(opt.ui_port),
+                    *[a for o in opt.allow_origins for a in ("--allow-origin", o)],
                 ],
             )
         )
@@ -129,11 +207,14 @@ class Supervisor:
         self.log = log
         self.failed: str | None = None
 
-    def start(self) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    def start(self, env_extra: dict[str, str] | None = None) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env_extra or {})}
+        preexec = _die_with_parent(os.getpid())
         for kid in self.kids:
             # Children ignore the terminal's Ctrl-C: the supervisor forwards it, in order.
-            kid.proc = subprocess.Popen(kid.argv, env=env, start_new_session=True)
+            kid.proc = subprocess.Popen(
+                kid.argv, env=env, start_new_session=True, preexec_fn=preexec
+            )
 
     def poll(self) -> str | None:
         """The first child that has exited, as a message; None while all run."""
@@ -160,6 +241,7 @@ class Observer:
     """Listens to the setup's statuses and vehicle state; judges the task from the vehicle."""
 
     def __init__(self, scn: Scenario, transport: TransportConfig) -> None:
+        """`transport` joins as the read-only monitor role."""
         self.session = open_session(transport)
         k = transport.keys
         self.monitor = build_task_monitor(scn)
@@ -218,7 +300,7 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
         "seed": opt.seed,
         "mode": "real-time",
         "task_completed": done is not None,
-        "task_time_s": done if done is not None else math.nan,
+        "task_time_s": done,
         "goals_reached": len(events),
         "min_clearance_m": sb.get("min_clearance_m", math.nan),
         "reservoir_min_J": mb.get("reservoir_min_J", math.nan),
@@ -244,8 +326,21 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
 
 
 def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) -> int:
-    """Run the setup until Ctrl-C (interactive) or the replay's end (headless)."""
-    kids = children(opt)
+    """Run the setup until Ctrl-C (interactive) or the replay's end (headless).
+
+    Raises LaunchError (one line) for a bad option or a taken port, before any child starts.
+    """
+    check_options(opt)
+    private = Path(tempfile.mkdtemp(prefix="quadteleop-auth-"))  # mode 0700
+    try:
+        credentials = opt.credentials or create_credentials(private)
+        return _run(opt, credentials, log)
+    finally:
+        shutil.rmtree(private, ignore_errors=True)
+
+
+def _run(opt: RunOptions, credentials: Path, log) -> int:
+    kids = children(opt, credentials)
     sup = Supervisor(kids, log)
     stop = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -258,12 +353,11 @@ def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) ->
         if opt.headless:
             obs = Observer(
                 opt.scenario,
-                TransportConfig(connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",), prefix=opt.prefix),
-            )
-        else:
-            log(
-                f"quadteleop: open http://{opt.ui_host}:{opt.ui_port} in a browser "
-                f"(Ctrl-C stops everything)"
+                TransportConfig(
+                    connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
+                    prefix=opt.prefix,
+                    security=Security(Role.MONITOR, credentials=credentials),
+                ),
             )
         while not stop.wait(0.1):
             exited = sup.poll()
@@ -279,7 +373,7 @@ def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) ->
             obs.master.wait_for(lambda m: bool(m.body.get("final")), timeout_s=2.0)
             obs.slave.wait(timeout_s=1.0, newer_than=obs.slave.version)
             metrics = headless_metrics(obs, opt, time.monotonic() - t0)
-            print(json.dumps(metrics))
+            print(json_dumps(metrics))
     finally:
         sup.stop()
         if obs is not None:

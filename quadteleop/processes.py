@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import asdict
 
+from channel.security import Role
 from quadteleop.scenario import Scenario
 
 
@@ -46,7 +47,7 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
         operator_hz=scn.rates.operator_hz,
         record_meta=meta,
     )
-    return main_entry(cfg, transport_config_from_args(args))
+    return main_entry(cfg, transport_config_from_args(args, Role.MASTER))
 
 
 def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
@@ -63,7 +64,7 @@ def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
         y_send_hz=scn.rates.y_send_hz,
         q_send_hz=scn.rates.q_send_hz,
     )
-    return main_entry(cfg, transport_config_from_args(args))
+    return main_entry(cfg, transport_config_from_args(args, Role.SLAVE))
 
 
 def cmd_channel(args: argparse.Namespace, scn: Scenario) -> int:
@@ -78,12 +79,13 @@ def cmd_channel(args: argparse.Namespace, scn: Scenario) -> int:
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
     for flag, value in (
+        ("--auth", args.auth),
         ("--tls-root-ca", args.tls_root_ca),
         ("--tls-cert", args.tls_cert),
         ("--tls-key", args.tls_key),
     ):
         if value:
-            argv += [flag, value]
+            argv += [flag, str(value)]
     return channel_main(argv)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from channel.security import Role
 from channel.transport import transport_config_from_args
 from slave.node import add_node_args, main_entry, node_config_from_args
 from slave.plant import make_plant
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
             plant=make_plant(args.plant, args.mass),
         )
         cfg = node_config_from_args(args, params, mass_init_kg=args.mass)
-        transport = transport_config_from_args(args)
+        transport = transport_config_from_args(args, Role.SLAVE)
     except ValueError as exc:
         print(f"slave: error: {exc}", file=sys.stderr)
         return 2

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from channel.messages import LatestReceiver
+from channel.security import Role, Security, create_credentials
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -250,13 +251,19 @@ def _children_of(pid: int) -> list[int]:
 
 def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
     zport, uport = free_port(), free_port()
-    launcher = subprocess.Popen([*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
-                                env=ENV, stderr=subprocess.PIPE, text=True)
+    auth = create_credentials(tmp_path / "auth")
+    launcher = subprocess.Popen(
+        [*QT, "run", "--zenoh-port", str(zport), "--port", str(uport), "--auth", str(auth),
+         "--recordings", str(tmp_path / "rec")],
+        env=ENV, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
         kids = _children_of(launcher.pid)
         assert len(kids) == 4
-        cfg = TransportConfig(connect=(f"tcp/127.0.0.1:{zport}",))
+        cfg = TransportConfig(
+            connect=(f"tcp/127.0.0.1:{zport}",),
+            security=Security(Role.MONITOR, credentials=auth),
+        )
         with open_session(cfg) as session:
             st = subscribe_latest(session, cfg.keys.master_status, decode_json)
             assert st.wait_for(lambda m: m.body["receptions"] > 10, timeout_s=20.0)

@@ -17,6 +17,7 @@ import zenoh
 
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix, session_prefix
 from channel.messages import LatestReceiver, Sample
+from channel.security import Role
 from channel.transport import (
     DEFAULT_ENDPOINT,
     TELEOP_CONGESTION_CONTROL,
@@ -341,22 +342,22 @@ def test_transport_arguments_round_trip() -> None:
         ["--listen", "tcp/127.0.0.1:7500", "--connect", "tcp/127.0.0.1:7501"]
         + ["--connect", "tcp/10.0.0.2:7448", "--prefix", "quadteleop/lab2"]
     )
-    cfg = transport_config_from_args(ns)
+    cfg = transport_config_from_args(ns, Role.MASTER)
     assert cfg == TransportConfig(
         listen=("tcp/127.0.0.1:7500",),
         connect=("tcp/127.0.0.1:7501", "tcp/10.0.0.2:7448"),
         prefix="quadteleop/lab2",
     )
     assert cfg.keys.master_q == "quadteleop/lab2/master/q"
-    default = transport_config_from_args(parser.parse_args([]))
+    default = transport_config_from_args(parser.parse_args([]), Role.MASTER)
     assert default == TransportConfig(connect=(DEFAULT_ENDPOINT,), prefix=DEFAULT_PREFIX)
     tls = parser.parse_args(
         ["--tls-root-ca", "ca.pem", "--tls-cert", "c.pem", "--tls-key", "k.pem"]
     )
-    cfg = transport_config_from_args(tls)
+    cfg = transport_config_from_args(tls, Role.MASTER)
     assert (cfg.tls_root_ca, cfg.tls_cert, cfg.tls_key) == ("ca.pem", "c.pem", "k.pem")
     with pytest.raises(ValueError, match="bad zenoh listen endpoint 'tcp/x'"):
-        transport_config_from_args(parser.parse_args(["--listen", "tcp/x"]))
+        transport_config_from_args(parser.parse_args(["--listen", "tcp/x"]), Role.MASTER)
 
 
 def test_keys_live_under_one_prefix() -> None:

@@ -97,14 +97,13 @@ assert max(VEC3_MESSAGE.size, VEHICLE_STATE_MESSAGE.size) <= TELEOP_MAX_BYTES
 # allowance, and of a bunch the first passes, the newer ones are dropped. Measured (hub and
 # sender in separate processes, loopback, 2 cores): a 500 Hz stream under 2 kHz lost 0 to
 # 3.6 % (bunched arrivals; similar under 4 or 8 kHz), a 2 kHz stream under 2 kHz 38 %;
-# without downsampling none. relay/q and relay/y are not limited: the relay delivers
-# samples bunched by the impairment it emulates.
+# without downsampling none. So the teleoperation streams (master/q, slave/y, relay/q,
+# relay/y, slave/echo) are not limited here: an experiment's losses must be the ones the
+# channel injects, and measured. Their receivers bound them instead, with a token bucket
+# that allows bursts, checked before decoding (channel.transport.RateLimit).
 RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
     {
-        "master/q": 2000.0,  # 500 Hz nominal
-        "slave/y": 2000.0,  # 500 Hz
-        "master/hand": 2000.0,  # 60 Hz from the web UI
-        "slave/echo": 2000.0,  # one per q(k) taken
+        "master/hand": 2000.0,  # 60 Hz from the web UI; latest wins, a lost one is harmless
         "slave/state": 240.0,  # 60 Hz
         "master/state": 240.0,  # 60 Hz
         "master/status": 20.0,  # 2 Hz
@@ -266,9 +265,16 @@ class Security:
 
 
 def access_control(
-    prefix: str, credentials: Credentials | None, mutual_tls: bool
+    prefix: str,
+    credentials: Credentials | None,
+    mutual_tls: bool,
+    hub_role: Role | None = None,
 ) -> dict[str, Any]:
     """The hub's ``access_control`` section (deny by default).
+
+    `hub_role`, the hub's own role, publishes from inside the hub: no client may publish as
+    it (a client presenting that role's credentials may still subscribe), so that, with the
+    relay as the hub, nobody can inject into relay/q or relay/y at all.
 
     Each role's subject is its user name (with `credentials`) and/or its certificate's
     common name (with `mutual_tls`), both required when both are given. A role may put
@@ -322,7 +328,7 @@ def access_control(
             if mutual_tls:
                 subject["cert_common_names"] = [str(role)]
             subjects.append(subject)
-            if PUBLISHES[role]:
+            if PUBLISHES[role] and role != hub_role:
                 rules.append(
                     {
                         "id": f"publish-{role}",
@@ -427,7 +433,7 @@ def apply_security(config: zenoh.Config, security: Security, prefix: str) -> Non
         config.insert_json5(
             "transport/auth/usrpwd/dictionary_file", json.dumps(str(security.credentials))
         )
-    acl = access_control(prefix, credentials, security.mutual_tls)
+    acl = access_control(prefix, credentials, security.mutual_tls, security.role)
     config.insert_json5("access_control", json.dumps(acl))
     if security.limit_rates:
         config.insert_json5("downsampling", json.dumps(downsampling(prefix)))

@@ -92,6 +92,10 @@ MAX_DERATING = 0.5
 HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
 CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
 RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
+# A hand target reaches at most this many workspace radii from the centre: the hand spring
+# then holds the stylus against its wall (about 1.02 R at the SPEC's gains), well inside
+# the slave's q_max (1.25 R); recorded operators press to 1.05 R.
+HAND_REACH = 1.25
 
 
 @dataclass(frozen=True)
@@ -245,7 +249,7 @@ def run_master(
         refused = Refusals("master", log)
         watchdog_log = RateLimitedLog(log)
         hand_params = params.hand
-        workspace_m = params.stylus.radius_m
+        reach_m = HAND_REACH * params.stylus.radius_m
 
         def status_now(t_s: float) -> dict:
             st = _status(rtt, cfg, device, sched, ms, y_slot, mon, t_s, replay)
@@ -307,8 +311,8 @@ def run_master(
                         hand_t = t
                     elif t - hand_t > HAND_TIMEOUT_S:
                         target = ZERO
-                # The hand reaches no further than the workspace, whoever says otherwise.
-                hand, clamped = clamp_norm(target, workspace_m)  # type: ignore[arg-type]
+                # The hand reaches no further than HAND_REACH, whoever says otherwise.
+                hand, clamped = clamp_norm(target, reach_m)  # type: ignore[arg-type]
                 if clamped:
                     mon.hand_clamped += 1
                 if recording is not None:

@@ -227,8 +227,9 @@ def test_security_and_config_sections() -> None:
     assert Security(Role.MASTER, mutual_tls=True).authenticated
     published = [k for keys in PUBLISHES.values() for k in keys]
     assert len(published) == len(set(published)) == 14 and PUBLISHES[Role.MONITOR] == ()
-    assert "relay/q" not in RATE_LIMITS_HZ and "relay/y" not in RATE_LIMITS_HZ
-    assert set(RATE_LIMITS_HZ) == set(published) - {"relay/q", "relay/y"}
+    assert not {"relay/q", "relay/y", "master/q", "slave/y"} & set(RATE_LIMITS_HZ)
+    unlimited = {"relay/q", "relay/y", "master/q", "slave/y", "slave/echo"}
+    assert set(RATE_LIMITS_HZ) == set(published) - unlimited
     acl = access_control(PREFIX, None, mutual_tls=True)
     assert acl["default_permission"] == "deny"
     subjects = {s["id"]: s for s in acl["subjects"]}
@@ -454,7 +455,7 @@ def test_size_limits(net: Net, creds: Path, enforcer: str) -> None:
 
 def test_rate_limit_flood(net: Net, creds: Path, capsys: pytest.CaptureFixture[str]) -> None:
     hz = RATE_LIMITS_HZ["master/hand"]
-    net.hub(credentials=creds)
+    net.hub(Role.SLAVE, credentials=creds)  # the relay is a client, as across machines
     inbox = subscribe_all(net.client(Role.MASTER, credentials=creds))
     webui = net.client(Role.WEBUI, credentials=creds)
     hand = publisher(webui, "master/hand")
@@ -488,6 +489,20 @@ def test_rate_limit_flood(net: Net, creds: Path, capsys: pytest.CaptureFixture[s
         rq.put(i.to_bytes(4, "little"))
     assert inbox.wait_for((1999).to_bytes(4, "little"))
     assert len(inbox.payloads("relay/q")) == 2000
+
+
+def test_nobody_publishes_as_the_hub_role(net: Net, creds: Path) -> None:
+    """With the relay as the hub (quadteleop run), its credentials let no client inject."""
+    net.hub(Role.RELAY, credentials=creds)
+    inbox = subscribe_all(net.client(Role.SLAVE, credentials=creds))
+    thief = net.client(Role.RELAY, credentials=creds)
+    rq = publisher(thief, "relay/q")
+    master = publisher(net.client(Role.MASTER, credentials=creds), "master/q")
+    rq.put(b"forged")
+    master.put(b"sentinel")
+    assert inbox.wait_for(b"sentinel")
+    assert not inbox.wait_for(b"forged", 0.5)  # another client: no ordering, so a margin
+    assert inbox.payloads("relay/q") == []
 
 
 def test_no_authentication_still_confines_to_the_prefix(net: Net) -> None:

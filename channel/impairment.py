@@ -24,6 +24,7 @@ import heapq
 import math
 import random
 import re
+import warnings
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -106,33 +107,53 @@ def solve_truncated_normal(
     X ~ N(mu, sigma^2) | [lo, hi] with scipy's truncnorm moments, in units where
     [lo, hi] = [0, 1]. Raises ValueError when no truncated normal has these moments (std
     too large for the range: a truncated normal is at most as spread as the uniform; or
-    mean too close to a bound for that std).
+    mean too close to a bound for that std); the clearly impossible cases are refused before
+    solving, and scipy's RuntimeWarnings while solving are silenced (the ValueError is the
+    one message).
     """
+    width = hi_s - lo_s
+    unreachable = ValueError(
+        f"no truncated normal on [{lo_s:.6g}, {hi_s:.6g}] s has mean {mean_s:.6g} s and std "
+        f"{std_s:.6g} s (std must be below about {width / math.sqrt(12.0):.6g} s and mean "
+        "farther from the bounds)"
+    )
+    values = (mean_s, std_s, lo_s, hi_s)
+    if not (all(math.isfinite(v) for v in values) and lo_s < mean_s < hi_s and std_s > 0.0):
+        raise unreachable
+    m = (mean_s - lo_s) / width
+    s = std_s / width
+    # Necessary conditions, checked before solving (outside them the solver only wanders
+    # through overflows): a truncated normal is log-concave, so it is at most as spread as the
+    # uniform on [lo, hi] (s^2 < 1/12), and no law on [0, 1] with mean m has s^2 > m (1 - m).
+    if not (s * s < 1.0 / 12.0 and s * s < m * (1.0 - m)):
+        raise unreachable
     # Imported here, not at module top: only construction needs scipy, and importing
     # scipy.stats and scipy.optimize takes about 0.7 s, which every importer would pay.
+    import numpy as np
     from scipy.optimize import root
     from scipy.stats import truncnorm
 
-    width = hi_s - lo_s
-    m = (mean_s - lo_s) / width
-    s = std_s / width
-
     def residual(z: Sequence[float]) -> list[float]:
         mu, log_sigma = z[0], z[1]
-        sigma = math.exp(log_sigma)
-        mean, var = truncnorm.stats(-mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv")
-        return [float(mean) - m, math.sqrt(float(var)) - s]
+        try:
+            sigma = math.exp(log_sigma)
+            mean, var = truncnorm.stats(-mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv")
+            return [float(mean) - m, math.sqrt(float(var)) - s]
+        except (ArithmeticError, ValueError):  # sigma overflowed, or a negative variance
+            return [math.nan, math.nan]
 
-    # The second start helps when std is close to the uniform's (sigma much larger than s).
-    for start in ([m, math.log(s)], [m, math.log(s) + 2.0]):
-        sol = root(residual, start, method="hybr", options={"xtol": 1e-13})
-        if max(abs(r) for r in residual(sol.x)) < 1e-9:
-            mu, sigma = float(sol.x[0]), math.exp(float(sol.x[1]))
-            return lo_s + width * mu, width * sigma
-    raise ValueError(
-        f"no truncated normal on [{lo_s}, {hi_s}] has mean {mean_s} and std {std_s} "
-        f"(std must be below about {width / math.sqrt(12.0):.6g} and mean farther from the bounds)"
-    )
+    # Probing near the edge of the reachable moments overflows inside scipy (exp, power of
+    # huge or tiny sigma); the residual is then NaN and the start is rejected. Silence those
+    # RuntimeWarnings: the ValueError below says it better, in one line.
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        # The second start helps when std is close to the uniform's (sigma much larger than s).
+        for start in ([m, math.log(s)], [m, math.log(s) + 2.0]):
+            sol = root(residual, start, method="hybr", options={"xtol": 1e-13})
+            if max(abs(r) for r in residual(sol.x)) < 1e-9:
+                mu, sigma = float(sol.x[0]), math.exp(float(sol.x[1]))
+                return lo_s + width * mu, width * sigma
+    raise unreachable
 
 
 class TruncatedNormalDelay:
@@ -215,23 +236,49 @@ class TraceDelay:
 
 _FIELD_SPLIT = re.compile(r"[,;\s]+")
 
+MAX_TEXT_FILE_BYTES = 64 * 2**20  # default cap of `read_text_file`: 64 MiB
+MAX_TRACE_VALUES = 1_000_000  # longest delay trace accepted (33 min of samples at 500 Hz)
 
-def read_trace_ms(path: str | Path, column: int = 0) -> tuple[float, ...]:
+
+def read_text_file(path: str | Path, what: str, max_bytes: int = MAX_TEXT_FILE_BYTES) -> str:
+    """The UTF-8 text of the regular file `path`, newlines normalised to LF (as
+    `Path.read_text` does). Every failure is a one-line ValueError naming the file: missing,
+    not a regular file (a FIFO would block, a directory cannot be read), unreadable, larger
+    than `max_bytes`, or not UTF-8. `what` names the kind of file in the messages.
+    """
+    path = Path(path)
+    try:
+        if not path.is_file():
+            raise ValueError(f"{path.name}: no such {what} (or not a regular file)")
+        with open(path, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ValueError(f"{path.name}: cannot read {what} ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise ValueError(f"{path.name}: {what} larger than {max_bytes / 2**20:g} MiB")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path.name}: {what} is not UTF-8 text (byte {exc.start})") from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def read_trace_ms(path: str | Path, column: int = 0, max_ms: float = math.inf) -> tuple[float, ...]:
     """Delays in milliseconds from a text/CSV file: one record per line, fields split by
     commas, semicolons or whitespace, `column` (0-based) taken; blank lines and `#` comments
-    are ignored, and so is a first record that is not numeric (a CSV header). Errors name
-    the file and the line.
+    are ignored, and so is a first record that is not numeric (a CSV header). Each delay must
+    lie in [0, max_ms]; at most MAX_TRACE_VALUES of them. Errors name the file and the line.
     """
     path = Path(path)
     values: list[float] = []
     header_allowed = True
-    for lineno, raw in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, raw in enumerate(read_text_file(path, "delay trace").splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
         fields = [f for f in _FIELD_SPLIT.split(line) if f]
         if column >= len(fields):
-            raise ValueError(f"{path.name}:{lineno}: no column {column} in {raw.strip()!r}")
+            raise ValueError(f"{path.name}:{lineno}: no column {column} in {raw.strip()[:80]!r}")
         try:
             value = float(fields[column])
         except ValueError:
@@ -239,11 +286,15 @@ def read_trace_ms(path: str | Path, column: int = 0) -> tuple[float, ...]:
                 header_allowed = False
                 continue
             raise ValueError(
-                f"{path.name}:{lineno}: not a delay in ms: {fields[column]!r}"
+                f"{path.name}:{lineno}: not a delay in ms: {fields[column][:80]!r}"
             ) from None
         header_allowed = False
         if not (math.isfinite(value) and value >= 0.0):
             raise ValueError(f"{path.name}:{lineno}: delay must be finite and >= 0 ms, got {value}")
+        if value > max_ms:
+            raise ValueError(f"{path.name}:{lineno}: delay must be <= {max_ms:g} ms, got {value}")
+        if len(values) == MAX_TRACE_VALUES:
+            raise ValueError(f"{path.name}:{lineno}: more than {MAX_TRACE_VALUES} delays")
         values.append(value)
     if not values:
         raise ValueError(f"{path.name}: no delays found")

@@ -39,12 +39,24 @@ TOML format (milliseconds in the fields named *_ms; seconds everywhere inside)::
     #                  mean_burst_length (mean run of consecutive losses, in samples, >= 1).
 
 Unknown keys, wrong types and out-of-range values raise a one-line ValueError that names the
-file and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``.
+file and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``; so does a file
+that is not UTF-8 or not TOML at all (nested too deeply, for instance).
+
+Bounds: every delay (and std_ms) is at most `MAX_DELAY_MS`, since the relay holds each copy
+in flight until it is due; a trace holds at most `MAX_TRACE_VALUES` delays; a Gilbert-Elliott
+mean_burst_length is at most `MAX_BURST_SAMPLES`; a name is at most `MAX_NAME_CHARS`
+printable characters, a description at most `MAX_DESCRIPTION_CHARS`.
+
+A profile from the network (the relay's `channel/profile` key, the web UI) must never make
+the receiver open a file: `profile_from_dict` refuses `delay.file` unless it is called with
+`allow_files=True`, which only `load_profile_file` (a file named on the command line or in a
+scenario file) does.
 """
 
 from __future__ import annotations
 
 import math
+import reprlib
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -55,6 +67,7 @@ from types import MappingProxyType
 from typing import Any
 
 from channel.impairment import (
+    MAX_TRACE_VALUES,
     BernoulliLoss,
     ConstantDelay,
     DelayModel,
@@ -65,11 +78,37 @@ from channel.impairment import (
     TraceDelay,
     TruncatedNormalDelay,
     UniformDelay,
+    read_text_file,
     read_trace_ms,
     solve_truncated_normal,
 )
 
 PROFILE_DIR = Path(__file__).with_name("profiles")  # the shipped <name>.toml files
+
+MAX_DELAY_MS = 10_000.0
+"""Largest one-way delay a profile may ask for (ms), in every model: the relay holds each copy
+of a sample until its delivery time, so this bounds how long (and so how many) samples it
+holds; 10 s is twenty times the paper's worst channel."""
+MAX_DELAY_S = MAX_DELAY_MS / 1000.0  # the same bound in seconds, for the specs
+MAX_BURST_SAMPLES = 1_000_000.0  # largest Gilbert-Elliott mean_burst_length, samples
+MAX_NAME_CHARS = 120  # longest profile name
+MAX_DESCRIPTION_CHARS = 4000  # longest description
+FILES_REFUSED = "trace files may only be given on the command line or in a scenario file"
+
+_repr = reprlib.Repr()
+_repr.maxstring = _repr.maxother = 60
+_repr.maxlist = _repr.maxdict = 6
+
+
+def _show(value: Any) -> str:
+    """A short one-line repr of a value from the input, for error messages."""
+    return _repr.repr(value)
+
+
+def _check_delays_s(name: str, *values_s: float) -> None:
+    for v in values_s:
+        if not (isinstance(v, int | float) and 0.0 <= v <= MAX_DELAY_S):
+            raise ValueError(f"{name} must lie in [0, {MAX_DELAY_S:g}] s (got {_show(v)})")
 
 
 # ms <-> s by shifting the shortest decimal form, not by float arithmetic: 6.1 / 1e3 is not
@@ -88,7 +127,10 @@ def _s(value_ms: float) -> float:
 class ConstantDelaySpec:
     """d = delay_s."""
 
-    delay_s: float = 0.0  # one-way delay (s)
+    delay_s: float = 0.0  # one-way delay (s), in [0, MAX_DELAY_S]
+
+    def __post_init__(self) -> None:
+        _check_delays_s("delay_s", self.delay_s)
 
     def build(self) -> DelayModel:
         """The delay model."""
@@ -104,7 +146,10 @@ class UniformDelaySpec:
     """d ~ U[lo_s, hi_s]."""
 
     lo_s: float  # smallest delay (s)
-    hi_s: float  # largest delay (s)
+    hi_s: float  # largest delay (s), at most MAX_DELAY_S
+
+    def __post_init__(self) -> None:
+        _check_delays_s("lo_s, hi_s", self.lo_s, self.hi_s)
 
     def build(self) -> DelayModel:
         """The delay model."""
@@ -122,7 +167,10 @@ class TruncatedNormalDelaySpec:
     mean_s: float  # realised mean delay (s)
     std_s: float  # realised standard deviation of the delay (s)
     lo_s: float  # smallest delay (s)
-    hi_s: float  # largest delay (s)
+    hi_s: float  # largest delay (s), at most MAX_DELAY_S
+
+    def __post_init__(self) -> None:
+        _check_delays_s("mean_s, std_s, lo_s, hi_s", self.mean_s, self.std_s, self.lo_s, self.hi_s)
 
     def build(self) -> DelayModel:
         """The delay model (solves for the underlying normal; cached)."""
@@ -143,7 +191,12 @@ class TruncatedNormalDelaySpec:
 class TraceDelaySpec:
     """Recorded delays, replayed cyclically."""
 
-    delays_s: tuple[float, ...]  # the trace (s), in replay order
+    delays_s: tuple[float, ...]  # the trace (s), in replay order, each at most MAX_DELAY_S
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.delays_s) <= MAX_TRACE_VALUES:
+            raise ValueError(f"a delay trace holds 1 to {MAX_TRACE_VALUES} delays")
+        _check_delays_s("delays_s", *self.delays_s)
 
     def build(self) -> DelayModel:
         """The delay model, starting at the first value of the trace."""
@@ -290,7 +343,8 @@ class _Table:
         self.used: set[str] = set()
 
     def fail(self, key: str, what: str) -> ValueError:
-        return ValueError(f"{self.source}: {self.prefix}{key} {what}")
+        shown = key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
+        return ValueError(f"{self.source}: {self.prefix}{shown} {what}")
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -312,12 +366,15 @@ class _Table:
             if default is None:
                 raise self.fail(key, "is required")
             return default
-        v = self.raw(key)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.fail(key, f"must be a number (got {v!r})")
-        v = float(v)
+        raw = self.raw(key)
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise self.fail(key, f"must be a number (got {_show(raw)})")
+        try:
+            v = float(raw)
+        except OverflowError:
+            v = math.inf
         if not math.isfinite(v):
-            raise self.fail(key, f"must be finite (got {v!r})")
+            raise self.fail(key, f"must be finite (got {_show(raw)})")
         if ge is not None and v < ge:
             raise self.fail(key, f"must be >= {ge:g} (got {v!r})")
         if le is not None and v > le:
@@ -326,14 +383,18 @@ class _Table:
             raise self.fail(key, f"must be < {lt:g} (got {v!r})")
         return v
 
-    def string(self, key: str, default: str | None = None) -> str:
+    def string(
+        self, key: str, default: str | None = None, max_chars: int = MAX_DESCRIPTION_CHARS
+    ) -> str:
         if key not in self.data:
             if default is None:
                 raise self.fail(key, "is required")
             return default
         v = self.raw(key)
         if not isinstance(v, str):
-            raise self.fail(key, f"must be a string (got {v!r})")
+            raise self.fail(key, f"must be a string (got {_show(v)})")
+        if len(v) > max_chars:
+            raise self.fail(key, f"must be at most {max_chars} characters (got {len(v)})")
         return v
 
     def boolean(self, key: str, default: bool) -> bool:
@@ -341,13 +402,13 @@ class _Table:
             return default
         v = self.raw(key)
         if not isinstance(v, bool):
-            raise self.fail(key, f"must be true or false (got {v!r})")
+            raise self.fail(key, f"must be true or false (got {_show(v)})")
         return v
 
     def choice(self, key: str, choices: tuple[str, ...], default: str) -> str:
         v = self.string(key, default)
         if v not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)} (got {v!r})")
+            raise self.fail(key, f"must be one of {', '.join(choices)} (got {_show(v)})")
         return v
 
     def finish(self, allowed: tuple[str, ...]) -> None:
@@ -363,17 +424,17 @@ _LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott")
 
 
 def _bounds(t: _Table) -> tuple[float, float]:
-    lo = t.number("min_ms", ge=0.0)
-    hi = t.number("max_ms", ge=0.0)
+    lo = t.number("min_ms", ge=0.0, le=MAX_DELAY_MS)
+    hi = t.number("max_ms", ge=0.0, le=MAX_DELAY_MS)
     if hi < lo:
         raise t.fail("max_ms", f"must be >= min_ms = {lo:g} (got {hi:g})")
     return lo, hi
 
 
-def _parse_delay(t: _Table, base_dir: Path) -> DelaySpec:
+def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
     model = t.choice("model", _DELAY_MODELS, "constant")
     if model == "constant":
-        value = t.number("value_ms", 0.0, ge=0.0)
+        value = t.number("value_ms", 0.0, ge=0.0, le=MAX_DELAY_MS)
         t.finish(("model", "value_ms"))
         return ConstantDelaySpec(_s(value))
     if model == "uniform":
@@ -387,7 +448,7 @@ def _parse_delay(t: _Table, base_dir: Path) -> DelaySpec:
             raise t.fail(
                 "mean_ms", f"must lie in [min_ms, max_ms] = [{lo:g}, {hi:g}] (got {mean:g})"
             )
-        std = t.number("std_ms", ge=0.0)
+        std = t.number("std_ms", ge=0.0, le=MAX_DELAY_MS)
         t.finish(("model", "mean_ms", "std_ms", "min_ms", "max_ms"))
         if std > 0.0:
             if hi == lo:
@@ -407,26 +468,36 @@ def _parse_delay(t: _Table, base_dir: Path) -> DelaySpec:
                 ) from None
         return TruncatedNormalDelaySpec(_s(mean), _s(std), _s(lo), _s(hi))
     # trace
+    if t.has("file") and not allow_files:
+        raise t.fail("file:", FILES_REFUSED)
     if t.has("values_ms") == t.has("file"):
         raise t.fail("values_ms", "or file is required for model 'trace' (exactly one of them)")
     if t.has("values_ms"):
         values = t.raw("values_ms")
         if not isinstance(values, list) or not values:
             raise t.fail("values_ms", "must be a non-empty list of numbers")
+        if len(values) > MAX_TRACE_VALUES:
+            raise t.fail("values_ms", f"must hold at most {MAX_TRACE_VALUES} delays")
         for i, v in enumerate(values):
             ok = not isinstance(v, bool) and isinstance(v, int | float)
-            if not (ok and math.isfinite(v) and v >= 0.0):
-                raise t.fail(f"values_ms[{i}]", f"must be a number >= 0 (got {v!r})")
+            if not (ok and 0.0 <= v <= MAX_DELAY_MS):
+                raise t.fail(
+                    f"values_ms[{i}]", f"must be a number in [0, {MAX_DELAY_MS:g}] (got {_show(v)})"
+                )
         t.finish(("model", "values_ms"))
         return TraceDelaySpec(tuple(_s(float(v)) for v in values))
     path = base_dir / t.string("file")
     column = t.raw("column") if t.has("column") else 0
-    if isinstance(column, bool) or not isinstance(column, int) or column < 0:
-        raise t.fail("column", f"must be an integer >= 0 (got {column!r})")
+    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= 1000:
+        raise t.fail("column", f"must be an integer in [0, 1000] (got {_show(column)})")
     t.finish(("model", "file", "column"))
     if not path.is_file():
         raise t.fail("file", f"names no readable file ({path})")
-    return TraceDelaySpec(tuple(_s(v) for v in read_trace_ms(path, column)))
+    try:
+        values_ms = read_trace_ms(path, column, MAX_DELAY_MS)
+    except ValueError as exc:
+        raise t.fail("file:", str(exc)) from None
+    return TraceDelaySpec(tuple(_s(v) for v in values_ms))
 
 
 def _parse_loss(t: _Table) -> LossSpec:
@@ -442,7 +513,7 @@ def _parse_loss(t: _Table) -> LossSpec:
     allowed = ("model", *four, "rate", "mean_burst_length")
     if t.has("rate") or t.has("mean_burst_length"):
         rate = t.number("rate", lt=1.0, ge=0.0)
-        burst = t.number("mean_burst_length", ge=1.0)
+        burst = t.number("mean_burst_length", ge=1.0, le=MAX_BURST_SAMPLES)
         t.finish(("model", "rate", "mean_burst_length"))
         minimum = rate / (1.0 - rate)
         if burst < minimum:
@@ -466,52 +537,73 @@ def profile_from_dict(
     source: str = "<dict>",
     base_dir: str | PathLike[str] = ".",
     default_name: str | None = None,
+    *,
+    allow_files: bool = False,
 ) -> ChannelProfile:
     """Validate a TOML-layout dict (see the module docstring) into a `ChannelProfile`.
 
-    `source` prefixes every error message; trace files are looked up relative to `base_dir`;
-    `default_name` is used when the dict has no `name` (a file's stem).
+    `source` prefixes every error message; `default_name` is used when the dict has no `name`
+    (a file's stem). A trace `delay.file` is refused unless `allow_files` (only for a profile
+    read from a local file, never one received over the network); it is looked up relative to
+    `base_dir`.
     """
     top = _Table(data, source, "")
-    name = top.string("name", default_name)
+    name = top.string("name", default_name, MAX_NAME_CHARS)
     if not name:
         raise top.fail("name", "must not be empty")
+    if not name.isprintable():
+        raise top.fail("name", f"must be printable characters only (got {_show(name)})")
     description = top.string("description", "")
     duplicate_probability = top.number("duplicate_probability", 0.0, ge=0.0, le=1.0)
     in_order = top.boolean("in_order", False)
     delay: DelaySpec = ConstantDelaySpec()
     loss: LossSpec = NoLossSpec()
     if top.has("delay"):
-        delay = _parse_delay(_Table(top.raw("delay"), source, "delay."), Path(base_dir))
+        delay = _parse_delay(
+            _Table(top.raw("delay"), source, "delay."), Path(base_dir), allow_files
+        )
     if top.has("loss"):
         loss = _parse_loss(_Table(top.raw("loss"), source, "loss."))
     top.finish(("name", "description", "duplicate_probability", "in_order", "delay", "loss"))
     return ChannelProfile(name, delay, loss, duplicate_probability, in_order, description)
 
 
-def profile_from_toml(
-    text: str, source: str = "<toml>", base_dir: str | PathLike[str] = "."
-) -> ChannelProfile:
-    """Parse TOML text into a `ChannelProfile` (errors prefixed by `source`)."""
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """tomllib.loads(text); any parser failure is a one-line ValueError prefixed by `source`
+    (a TOMLDecodeError, but also the RecursionError of a document nested thousands deep)."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{source}: {e}") from None
-    return profile_from_dict(data, source, base_dir)
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ValueError(f"{source}: document nested too deeply") from None
+    except Exception as e:  # whatever the parser raises, the file is bad
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ValueError(f"{source}: {first[:200]}") from None
+
+
+def profile_from_toml(
+    text: str,
+    source: str = "<toml>",
+    base_dir: str | PathLike[str] = ".",
+    *,
+    allow_files: bool = False,
+) -> ChannelProfile:
+    """Parse TOML text into a `ChannelProfile` (errors prefixed by `source`); a trace
+    `delay.file` needs `allow_files` (text from a local file, see `profile_from_dict`)."""
+    return profile_from_dict(parse_toml(text, source), source, base_dir, allow_files=allow_files)
 
 
 def load_profile_file(path: str | PathLike[str]) -> ChannelProfile:
-    """Load a profile from a TOML file; its name defaults to the file's stem."""
+    """Load a profile from a local TOML file (its trace `delay.file`, if any, is read
+    relative to it); its name defaults to the file's stem."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ValueError(f"{path.name}: cannot read channel profile ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path.name}: {e}") from None
-    return profile_from_dict(data, path.name, path.parent, default_name=path.stem)
+    text = read_text_file(path, "channel profile")
+    return profile_from_dict(
+        parse_toml(text, path.name),
+        path.name,
+        path.parent,
+        default_name=path.stem,
+        allow_files=True,
+    )
 
 
 def profile_names() -> tuple[str, ...]:

@@ -14,12 +14,27 @@ row); the hand target is where the operator's hand aims the stylus, in the maste
 round-trip exactly. The meta line is a JSON object: `operator_hz` (required) and whatever the
 composer adds (`quadteleop` stores the scenario, the channel profile and the seed so that a
 replay rebuilds the same run).
+
+Reading checks everything and reports any defect as one line naming the file (and the line
+or the meta key): at most MAX_RECORDING_BYTES of UTF-8 text and MAX_RECORDING_ROWS rows;
+`format`, if given, the integer 1; `operator_hz` a finite number in [MIN_OPERATOR_HZ,
+MAX_OPERATOR_HZ]; `seed`, if given, an integer of at most 63 bits; every row four finite
+numbers, times >= 0 and strictly increasing, hand targets within MAX_HAND_M.
+
+The recordings directory (the only place the real-time master writes recordings and replays
+them from, by name): `write_new_recording` writes under a fresh generated name and never
+overwrites, `list_recordings` lists the names, `resolve_recording` turns a name received
+from the network into a path inside the directory, or refuses it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import stat
+import time
 from pathlib import Path
 
 from master.operator import OperatorView
@@ -29,6 +44,16 @@ MAGIC = "# quadteleop operator recording"
 COLUMNS = "t_s,hand_north_m,hand_east_m,hand_down_m"
 FORMAT = 1
 MAX_HAND_M = 1.0  # a hand target farther than this from the workspace centre is a bad file
+MAX_RECORDING_BYTES = 128 * 2**20  # largest file read: 1 h at 250 Hz is about 70 MB
+MAX_RECORDING_ROWS = 1_000_000  # most rows read: 66 min at 250 Hz
+MIN_OPERATOR_HZ = 1.0  # slowest operator rate in the meta line, Hz
+MAX_OPERATOR_HZ = 100_000.0  # fastest, Hz (the scenario's bound on any rate)
+MAX_SEED = 2**63 - 1  # largest |seed| in the meta line
+
+RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.csv")
+"""A recording's file name in the recordings directory (matched in full): no path separator,
+no leading dot, nothing but letters, digits, '_', '.', '-'; ends in '.csv'."""
+MAX_NAME_ATTEMPTS = 1000  # session-...-1 ... -999: then the directory is refused
 
 
 def format_recording(meta: dict, samples: list[tuple[float, Vec3]]) -> str:
@@ -40,16 +65,148 @@ def format_recording(meta: dict, samples: list[tuple[float, Vec3]]) -> str:
 
 
 def write_recording_file(path: Path, meta: dict, samples: list[tuple[float, Vec3]]) -> None:
+    """Write (or overwrite) the recording at `path`, creating its directory."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(format_recording(meta, samples))
 
 
+def write_new_recording(directory: Path, meta: dict, samples) -> Path:
+    """Write a recording under a new name in `directory`; returns its path.
+
+    The directory is created (mode 0o700) if it does not exist. The name is
+    `session-YYYYmmdd-HHMMSS.csv` (local time), with `-1`, `-2`, ... added before `.csv` when
+    taken. The file is created with O_CREAT | O_EXCL (and O_NOFOLLOW), mode 0o600: an existing
+    file, or a symlink, at the name is never written through, the next name is tried instead.
+    A write that fails removes the partial file. Raises OSError.
+    """
+    directory = Path(directory)
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    text = format_recording(meta, list(samples)).encode("utf-8")
+    stem = time.strftime("session-%Y%m%d-%H%M%S", time.localtime())
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    flags |= getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    for n in range(MAX_NAME_ATTEMPTS):
+        path = directory / (f"{stem}.csv" if n == 0 else f"{stem}-{n}.csv")
+        try:
+            fd = os.open(path, flags, 0o600)
+        except FileExistsError:
+            continue
+        try:
+            try:
+                _write_all(fd, text)
+            finally:
+                os.close(fd)
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
+        return path
+    raise FileExistsError(
+        f"{directory}: {MAX_NAME_ATTEMPTS} recordings named {stem}*.csv already exist"
+    )
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def list_recordings(directory: Path, limit: int = 50) -> list[str]:
+    """Names (not paths) of the recordings in `directory`, newest first (by modification
+    time), at most `limit`: regular files (not symlinks) whose name matches RECORDING_NAME.
+    [] if the directory does not exist; OSError if it cannot be read."""
+    found: list[tuple[int, str]] = []
+    try:
+        with os.scandir(directory) as entries:
+            for entry in entries:
+                if not RECORDING_NAME.fullmatch(entry.name):
+                    continue
+                try:
+                    st = entry.stat(follow_symlinks=False)
+                except FileNotFoundError:  # removed while listing
+                    continue
+                if stat.S_ISREG(st.st_mode):
+                    found.append((st.st_mtime_ns, entry.name))
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    found.sort(reverse=True)
+    return [name for _, name in found[: max(0, limit)]]
+
+
+def resolve_recording(directory: Path, name: str) -> Path:
+    """The path of the recording `name` in `directory`; ValueError (one line) unless `name`
+    is a string matching RECORDING_NAME in full (so no '/', no '..', no NUL), names an existing
+    regular file that is not a symlink, and resolves inside `directory`."""
+    if not isinstance(name, str):
+        raise ValueError(f"recording name must be a string, got {type(name).__name__}")
+    shown = repr(name[:130]) + ("..." if len(name) > 130 else "")
+    if not RECORDING_NAME.fullmatch(name) or ".." in name:
+        raise ValueError(
+            f"recording {shown}: not a recording name (letters, digits, '_', '.', '-', "
+            "ending in .csv; no path)"
+        )
+    directory = Path(directory)
+    path = directory / name
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        raise ValueError(f"recording {shown}: no such recording in {directory}") from None
+    except OSError as exc:
+        raise ValueError(f"recording {shown}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise ValueError(f"recording {shown}: is a symbolic link, refused")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"recording {shown}: not a regular file")
+    if path.resolve().parent != directory.resolve():
+        raise ValueError(f"recording {shown}: resolves outside {directory}")
+    return path
+
+
+def _read_text(path: Path) -> str:
+    """The file's UTF-8 text, at most MAX_RECORDING_BYTES; ValueError naming the file."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_RECORDING_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f"{path.name}: cannot read recording ({exc.strerror or exc})") from None
+    if len(data) > MAX_RECORDING_BYTES:
+        raise ValueError(f"{path.name}: recording larger than {MAX_RECORDING_BYTES // 2**20} MiB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path.name}: recording is not UTF-8 text (byte {exc.start})") from None
+
+
+def _check_meta(name: str, meta: dict) -> None:
+    """Types and ranges of the meta keys this module knows (the composer checks its own)."""
+    fmt = meta.get("format", FORMAT)
+    if isinstance(fmt, bool) or not isinstance(fmt, int):
+        raise ValueError(f"{name}: meta.format must be the integer {FORMAT}")
+    if fmt != FORMAT:
+        raise ValueError(f"{name}: unsupported recording format {fmt!r}")
+    rate = meta.get("operator_hz")
+    if (
+        isinstance(rate, bool)
+        or not isinstance(rate, int | float)
+        or not math.isfinite(rate)
+        or not MIN_OPERATOR_HZ <= rate <= MAX_OPERATOR_HZ
+    ):
+        raise ValueError(
+            f"{name}: meta.operator_hz must be a number in "
+            f"[{MIN_OPERATOR_HZ:g}, {MAX_OPERATOR_HZ:g}] Hz, got {str(rate)[:40]}"
+        )
+    seed = meta.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or abs(seed) > MAX_SEED:
+        raise ValueError(f"{name}: meta.seed must be an integer of at most 63 bits")
+
+
 def read_recording_file(path: Path) -> tuple[dict, tuple[tuple[float, Vec3], ...]]:
     """(meta, samples); any defect is a ValueError naming the file and the line."""
+    path = Path(path)
     name = path.name
     if not path.is_file():
         raise ValueError(f"{path}: no such recording")
-    lines = path.read_text().splitlines()
+    lines = _read_text(path).splitlines()
     if not lines or lines[0].strip() != MAGIC:
         raise ValueError(
             f"{name}: not a quadteleop operator recording (first line must be {MAGIC!r})"
@@ -61,19 +218,19 @@ def read_recording_file(path: Path) -> tuple[dict, tuple[tuple[float, Vec3], ...
         if line.startswith("# meta:"):
             try:
                 meta = json.loads(line[len("# meta:") :])
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{name}:{row0 + 1}: meta is not valid JSON: {exc}") from None
+            except RecursionError:
+                raise ValueError(f"{name}:{row0 + 1}: meta is nested too deeply") from None
+            except ValueError as exc:  # JSONDecodeError, or an integer of too many digits
+                raise ValueError(
+                    f"{name}:{row0 + 1}: meta is not valid JSON: {str(exc)[:200]}"
+                ) from None
         elif not line.startswith("#"):
             break
     if not isinstance(meta, dict):
         raise ValueError(f"{name}: meta must be a JSON object")
-    if meta.get("format", FORMAT) != FORMAT:
-        raise ValueError(f"{name}: unsupported recording format {meta.get('format')!r}")
+    _check_meta(name, meta)
     if row0 >= len(lines) or lines[row0].strip() != COLUMNS:
         raise ValueError(f"{name}:{row0 + 1}: expected the header {COLUMNS!r}")
-    rate = meta.get("operator_hz")
-    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
-        raise ValueError(f"{name}: meta.operator_hz must be a number > 0")
     samples: list[tuple[float, Vec3]] = []
     last_t = -math.inf
     for n, line in enumerate(lines[row0 + 1 :], start=row0 + 2):
@@ -82,11 +239,16 @@ def read_recording_file(path: Path) -> tuple[dict, tuple[tuple[float, Vec3], ...
         try:
             t, hx, hy, hz = (float(p) for p in line.split(","))
         except ValueError:
-            raise ValueError(f"{name}:{n}: expected 4 numbers, got {line!r}") from None
+            shown = repr(line[:80]) + ("..." if len(line) > 80 else "")
+            raise ValueError(f"{name}:{n}: expected 4 numbers, got {shown}") from None
         if not all(math.isfinite(v) for v in (t, hx, hy, hz)):
             raise ValueError(f"{name}:{n}: values must be finite")
+        if t < 0.0:
+            raise ValueError(f"{name}:{n}: times must be >= 0 s")
         if t <= last_t:
             raise ValueError(f"{name}:{n}: times must increase")
+        if len(samples) == MAX_RECORDING_ROWS:
+            raise ValueError(f"{name}:{n}: more than {MAX_RECORDING_ROWS} rows")
         if max(abs(hx), abs(hy), abs(hz)) > MAX_HAND_M:
             raise ValueError(f"{name}:{n}: hand target beyond {MAX_HAND_M} m of the centre")
         samples.append((t, (hx, hy, hz)))

@@ -1,4 +1,9 @@
-"""The `quadteleop` command line."""
+"""The `quadteleop` command line.
+
+Bad input (an option, a file, a key in a file) is reported as ONE line on stderr naming it,
+with exit status 2, never a traceback; every JSON printed is strict JSON (`jsonsafe`: a
+metric that does not exist is null, never NaN).
+"""
 
 from __future__ import annotations
 
@@ -9,22 +14,73 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from quadteleop.jsonsafe import dumps
+
+MAX_SIM_DURATION_S = 3600.0  # longest simulated run of any `sim` experiment, s (= flight.py's)
+MIN_FLIGHT_RATE_HZ = 50.0  # slowest controller rate of the flights, Hz (= flight.py's)
+MAX_FLIGHT_RATE_HZ = 20_000.0  # fastest, Hz
+MAX_SEED = 2**63 - 1  # largest |--seed| (what a recording's meta line holds)
+MAX_SWEEP_RUNS = 10_000  # largest sweep grid (delays x losses x seeds)
+MAX_SWEEP_SEEDS = 10_000  # largest --seeds
+MAX_JOBS = 1024  # largest --jobs
+
 
 class UsageError(Exception):
     """Bad input from the user: reported as one line, never a traceback."""
 
 
-def _positive(kind: type = float) -> Callable[[str], float]:
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (naming the option), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        message = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(text: str, kind: type = float) -> float:
+    try:
+        value = kind(text)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"not a number: {text[:40]!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text[:40]!r}")
+    return value
+
+
+def _positive(kind: type = float, maximum: float = math.inf) -> Callable[[str], float]:
+    """Type of an option that takes a finite number > 0 (and <= `maximum`)."""
+
     def parse(text: str) -> float:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (value > 0 and math.isfinite(value)):
+        value = _number(text, kind)
+        if not value > 0:
             raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+        if value > maximum:
+            raise argparse.ArgumentTypeError(f"must be <= {maximum:g}, got {text!r}")
         return value
 
     return parse
+
+
+def _within(lo: float, hi: float, kind: type = float) -> Callable[[str], float]:
+    """Type of an option that takes a number in [lo, hi]."""
+
+    def parse(text: str) -> float:
+        value = _number(text, kind)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must lie in [{lo:g}, {hi:g}], got {text[:40]!r}")
+        return value
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}") from None
+    if abs(value) > MAX_SEED:
+        raise argparse.ArgumentTypeError("must be an integer of at most 63 bits")
+    return value
 
 
 def _add_flight_parser(sub: argparse._SubParsersAction, name: str, help_text: str) -> None:
@@ -34,9 +90,19 @@ def _add_flight_parser(sub: argparse._SubParsersAction, name: str, help_text: st
     p.add_argument(
         "--mass-init", type=_positive(), default=0.55, metavar="KG", help="initial mass estimate"
     )
-    p.add_argument("--duration", type=_positive(), default=30.0, metavar="S", help="simulated time")
     p.add_argument(
-        "--settle", type=float, default=10.0, metavar="S", help="metrics are taken after this time"
+        "--duration",
+        type=_positive(maximum=MAX_SIM_DURATION_S),
+        default=30.0,
+        metavar="S",
+        help=f"simulated time (at most {MAX_SIM_DURATION_S:g} s)",
+    )
+    p.add_argument(
+        "--settle",
+        type=_number,
+        default=10.0,
+        metavar="S",
+        help="metrics are taken after this time, in [0, --duration)",
     )
     p.add_argument(
         "--plant",
@@ -46,14 +112,20 @@ def _add_flight_parser(sub: argparse._SubParsersAction, name: str, help_text: st
     )
     p.add_argument(
         "--drag",
-        type=float,
+        type=_number,
         default=0.0,
         metavar="NS_PER_M",
         help="linear drag of the dynamic plant",
     )
-    p.add_argument("--rate", type=_positive(), default=1000.0, metavar="HZ", help="controller rate")
+    p.add_argument(
+        "--rate",
+        type=_within(MIN_FLIGHT_RATE_HZ, MAX_FLIGHT_RATE_HZ),
+        default=1000.0,
+        metavar="HZ",
+        help=f"controller rate, in [{MIN_FLIGHT_RATE_HZ:g}, {MAX_FLIGHT_RATE_HZ:g}] Hz",
+    )
     p.add_argument("--no-push", action="store_true", help="no hand pushes near 5 s and 11 s")
-    p.add_argument("--seed", type=int, default=0, help="draws the pushes' directions and onsets")
+    p.add_argument("--seed", type=_seed, default=0, help="draws the pushes' directions and onsets")
     p.add_argument("--out", type=Path, metavar="DIR", help="write the figures (PNG) here")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(handler=_cmd_flight, experiment=name)
@@ -66,6 +138,10 @@ def _cmd_flight(args: argparse.Namespace) -> int:
         raise UsageError(f"--drag must be >= 0, got {args.drag}")
     if args.drag and args.plant != "dynamic":
         raise UsageError("--drag applies to --plant dynamic only")
+    if not 0.0 <= args.settle < args.duration:
+        raise UsageError(
+            f"--settle {args.settle:g} s must lie in [0, --duration {args.duration:g} s)"
+        )
     try:
         cfg = FlightConfig(
             experiment=args.experiment,
@@ -138,6 +214,9 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     from quadteleop.cosim import run_teleop
 
     scn = _teleop_scenario(args)
+    limit = max(MAX_SIM_DURATION_S, scn.duration_max_s)
+    if args.duration is not None and args.duration > limit:
+        raise UsageError(f"--duration must be <= {limit:g} s, got {args.duration:g}")
     profile = _load_channel(args.channel if args.channel is not None else scn.channel)
     try:
         res = run_teleop(scn, profile, seed=args.seed, duration_s=args.duration)
@@ -174,14 +253,40 @@ def _number_list(text: str) -> list[float]:
     return values
 
 
+def _check_sweep(args: argparse.Namespace) -> None:
+    """The sweep's options, each error naming its option."""
+    from channel.profiles import MAX_DELAY_MS
+    from quadteleop.sweep import grid_profile
+
+    if any(l > 1.0 for l in args.losses):
+        raise UsageError("--losses must lie in [0, 1]")
+    if any(d > MAX_DELAY_MS for d in args.delays):
+        raise UsageError(f"--delays must be <= {MAX_DELAY_MS:g} ms each")
+    if not 1 <= args.seeds <= MAX_SWEEP_SEEDS:
+        raise UsageError(f"--seeds must lie in [1, {MAX_SWEEP_SEEDS}], got {args.seeds}")
+    runs = len(args.delays) * len(args.losses) * args.seeds
+    if runs > MAX_SWEEP_RUNS:
+        raise UsageError(
+            f"--delays x --losses x --seeds is {runs} runs, more than {MAX_SWEEP_RUNS}"
+        )
+    if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
+        raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
+    if not 0 <= args.jobs <= MAX_JOBS:
+        raise UsageError(f"--jobs must lie in [0, {MAX_JOBS}] (0: all cores), got {args.jobs}")
+    for delay in args.delays:
+        try:
+            grid_profile(delay, 0.0, args.jitter).build(0)
+        except ValueError as exc:
+            raise UsageError(
+                f"--jitter {args.jitter:g} is too large for --delays {delay:g}: {exc}"
+            ) from None
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from quadteleop.sweep import default_jobs, run_sweep
 
+    _check_sweep(args)
     scn = _teleop_scenario(args)
-    if any(l > 1.0 for l in args.losses):
-        raise UsageError("--losses must lie in [0, 1]")
-    if args.seeds < 1:
-        raise UsageError("--seeds must be >= 1")
     rows = run_sweep(
         scn,
         args.delays,
@@ -192,7 +297,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         args.out,
     )
     if args.json:
-        print(json.dumps(rows))
+        print(dumps(rows))
     else:
         print(f"wrote {args.out / 'sweep.csv'} and {args.out / 'sweep.png'} ({len(rows)} runs)")
     return 0
@@ -203,12 +308,13 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     import threading
     from dataclasses import asdict
 
+    from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
     from webui.app import run_webui
     from webui.serve import WebUIError
 
     world = asdict(_load_scenario(args.scenario))
-    transport = transport_config_from_args(args)
+    transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -268,6 +374,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             device=args.device,
             realtime=args.rt,
             prefix=args.prefix,
+            recordings=args.recordings,
+            credentials=args.auth,
+            allow_origins=tuple(args.allow_origin),
         )
         return run(opt)
 
@@ -279,7 +388,7 @@ def _add_teleop_common(p: argparse.ArgumentParser) -> None:
 
 def _report(metrics: dict, written: Sequence[Path], as_json: bool) -> None:
     if as_json:
-        print(json.dumps(metrics))
+        print(dumps(metrics))
         for path in written:
             print(f"wrote {path}", file=sys.stderr)
         return
@@ -292,7 +401,7 @@ def _report(metrics: dict, written: Sequence[Path], as_json: bool) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="quadteleop",
         description="Haptic teleoperation of a quadrotor (Ha, Zuo, Choi, Lee 2014).",
     )
@@ -325,12 +434,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PROFILE",
         help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
     )
-    tp.add_argument("--seed", type=int, default=0, help="channel seed")
+    tp.add_argument("--seed", type=_seed, default=0, help="channel seed")
     tp.add_argument(
         "--duration",
         type=_positive(),
         metavar="S",
-        help="stop after S simulated seconds (default: when the task is done)",
+        help="stop after S simulated seconds (default: when the task is done; at most "
+        f"{MAX_SIM_DURATION_S:g} s or the scenario's duration_max_s)",
     )
     tp.add_argument(
         "--no-pspm",
@@ -351,7 +461,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("file", type=Path, metavar="FILE")
     rp.add_argument("--channel", metavar="PROFILE", help="override the recorded channel")
-    rp.add_argument("--seed", type=int, help="override the recorded seed")
+    rp.add_argument("--seed", type=_seed, help="override the recorded seed")
     _add_teleop_common(rp)
     rp.set_defaults(handler=_cmd_replay)
 
@@ -379,11 +489,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
     sw.add_argument(
         "--jitter",
-        type=float,
+        type=_number,
         default=0.1,
-        help="delay standard deviation as a fraction of the mean",
+        help="delay standard deviation as a fraction of the mean (finite, >= 0)",
     )
-    sw.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")
     sw.add_argument("--no-pspm", action="store_true", help="use y directly")
     sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
@@ -432,6 +542,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--prefix", default="quadteleop/default", help="zenoh key prefix")
     run.add_argument("--rt", action="store_true", help="real-time scheduling where permitted")
+    run.add_argument(
+        "--recordings",
+        type=Path,
+        default=Path("recordings"),
+        metavar="DIR",
+        help="where the master writes recordings made from the web UI (default ./recordings)",
+    )
+    run.add_argument(
+        "--auth",
+        type=Path,
+        metavar="FILE",
+        help="use this credentials file (quadteleop certs / channel.security) instead of a "
+        "fresh one per run, e.g. to attach another process to the setup",
+    )
+    run.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="a further web origin the UI accepts websocket connections from (repeatable)",
+    )
     run.set_defaults(handler=_cmd_run)
 
     from quadteleop.processes import add_process_parsers

@@ -24,6 +24,9 @@ from slave.tracker import TrackerGains, tracker_step
 from slave.trajectory import CircleTrajectory
 
 EXPERIMENTS = ("trajectory", "velocity-field")
+MAX_DURATION_S = 3600.0  # longest flight, s (memory and time grow with duration x rate)
+MIN_CONTROL_RATE_HZ = 50.0  # slowest controller rate, Hz (the plant steps at this rate)
+MAX_CONTROL_RATE_HZ = 20_000.0  # fastest controller rate, Hz
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,8 +80,20 @@ class FlightConfig:
             raise ValueError(f"experiment must be one of {EXPERIMENTS}, got {self.experiment!r}")
         positive = ("duration_s", "mass_kg", "mass_init_kg", "control_rate_hz", "log_rate_hz")
         for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(
+                    f"{name.replace('_', '-')} must be a finite number > 0, got {value}"
+                )
+        if self.duration_s > MAX_DURATION_S:
+            raise ValueError(f"duration {self.duration_s} s must be <= {MAX_DURATION_S:g} s")
+        if not MIN_CONTROL_RATE_HZ <= self.control_rate_hz <= MAX_CONTROL_RATE_HZ:
+            raise ValueError(
+                f"control rate {self.control_rate_hz} Hz must lie in "
+                f"[{MIN_CONTROL_RATE_HZ:g}, {MAX_CONTROL_RATE_HZ:g}] Hz"
+            )
+        if not (math.isfinite(self.drag_Nspm) and self.drag_Nspm >= 0.0):
+            raise ValueError(f"drag {self.drag_Nspm} N s/m must be a finite number >= 0")
         lo, hi = ControllerLimits().mass_bounds_kg
         if not lo <= self.mass_init_kg <= hi:
             raise ValueError(

@@ -4,6 +4,10 @@
 (`ChannelProfile.to_dict()`) and the seed in the meta line, so that `quadteleop replay FILE`
 rebuilds the same run. A file written by hand needs only `operator_hz` in the meta line and the
 rows; a missing scenario means `paper-task`, a missing channel `none`, a missing seed 0.
+`scenario` may also be the name of a packaged scenario (`"paper-task"`) and `channel` the name
+of a shipped profile (`"paper-35ms"`), but never a file: a recording can come from anywhere,
+so it names no file to open (and its channel may not hold a trace `delay.file` either).
+Any other type, or a bad value, is one line naming the file and the meta key.
 """
 
 from __future__ import annotations
@@ -11,9 +15,15 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from channel.profiles import ChannelProfile, load_profile, profile_from_dict
+from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
 from master.recording import ReplayOperator, read_recording_file, write_recording_file
-from quadteleop.scenario import Scenario, load_scenario, scenario_from_dict
+from quadteleop.scenario import (
+    Scenario,
+    is_packaged_name,
+    load_scenario,
+    packaged_scenarios,
+    scenario_from_dict,
+)
 
 __all__ = ["Recording", "ReplayOperator", "read_recording", "write_recording", "recording_meta"]
 
@@ -50,17 +60,39 @@ def write_recording(
 
 def read_recording(path: Path) -> Recording:
     """Parse a recording; any defect is a ValueError naming the file and the line."""
-    meta, samples = read_recording_file(path)
+    path = Path(path)
+    meta, samples = read_recording_file(path)  # checks format, operator_hz, seed, the rows
     name = path.name
     scn_data = meta.get("scenario")
-    scenario = (
-        load_scenario("paper-task")
-        if scn_data is None
-        else scenario_from_dict(scn_data, f"{name}: meta.scenario")
-    )
+    if scn_data is None:  # missing (or null): the packaged task
+        scn_data = "paper-task"
+    if isinstance(scn_data, dict):
+        scenario = scenario_from_dict(scn_data, f"{name}: meta.scenario")
+    elif isinstance(scn_data, str) and is_packaged_name(scn_data):
+        scenario = load_scenario(scn_data)
+    else:
+        raise ValueError(
+            f"{name}: meta.scenario must be a scenario object or a packaged scenario name "
+            f"({', '.join(packaged_scenarios())}), got {_kind(scn_data)}"
+        )
     ch = meta.get("channel")
-    channel = load_profile("none") if ch is None else profile_from_dict(ch, f"{name}: meta.channel")
+    if ch is None:
+        ch = "none"
+    if isinstance(ch, dict):
+        channel = profile_from_dict(ch, f"{name}: meta.channel")
+    elif isinstance(ch, str) and ch in profile_names():
+        channel = load_profile(ch)
+    else:
+        raise ValueError(
+            f"{name}: meta.channel must be a channel profile object or a shipped profile name "
+            f"({', '.join(profile_names())}), got {_kind(ch)}"
+        )
     seed = meta.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"{name}: meta.seed must be an integer")
     return Recording(scenario, channel, seed, float(meta["operator_hz"]), samples)
+
+
+def _kind(value: object) -> str:
+    """What a bad meta value is, in a few words (never the whole value)."""
+    if isinstance(value, str):
+        return repr(value[:60]) + ("..." if len(value) > 60 else "")
+    return type(value).__name__

@@ -59,19 +59,40 @@ altitude of 1 m is z = -1):
     push_deflection_m = 0.07        # how far the stylus is pushed into an obstacle
     wiggle_amplitude_m = 0.01       # "wiggle": a sinusoidal hand motion along north
     wiggle_frequency_hz = 0.7
+
+Bounds beyond each field's own: every number finite; each rate in [MIN_RATE_HZ, MAX_RATE_HZ]
+and dividing the rate it is derived from; duration_max_s at most MAX_DURATION_S; coordinates,
+radii and influence within WORLD_LIMIT_M; at most MAX_OBSTACLES obstacles and MAX_PADS pads;
+names at most MAX_NAME_CHARS printable characters. The start must lie above (or on) the
+ground and outside every obstacle (not on its surface either); no pad's centre may lie
+inside an obstacle. A file that is not UTF-8, not TOML (or JSON) or larger than
+MAX_SCENARIO_BYTES is refused in one line naming it.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import tomllib
+import reprlib
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from channel.impairment import read_text_file
+from channel.profiles import parse_toml
+
 Vec3 = tuple[float, float, float]
+
+MIN_RATE_HZ = 1.0  # slowest loop or stream rate, Hz
+MAX_RATE_HZ = 100_000.0  # fastest loop or stream rate, Hz
+MAX_DURATION_S = 3600.0  # longest run a scenario may ask for, s (virtual time)
+WORLD_LIMIT_M = 1000.0  # largest |coordinate|, radius or influence distance, m
+MAX_OBSTACLES = 100
+MAX_PADS = 100
+MAX_NAME_CHARS = 120  # longest scenario or pad name
+MAX_CHANNEL_CHARS = 4096  # longest channel entry (a profile name or a file path)
+MAX_SCENARIO_BYTES = 16 * 2**20  # largest scenario file, bytes
 
 OBSTACLE_KINDS = ("column", "sphere")
 OPERATOR_KINDS = ("task", "wiggle", "idle")
@@ -88,10 +109,28 @@ class ObstacleSpec:
 
     def __post_init__(self) -> None:
         _choice("kind", self.kind, OBSTACLE_KINDS)
-        _positive("radius_m", self.radius_m)
+        _point("centre", self.centre, 3)
+        _positive("radius_m", self.radius_m, WORLD_LIMIT_M)
         _positive("strength", self.strength)
+        _positive("influence_m", self.influence_m, WORLD_LIMIT_M)
         if not self.influence_m > self.radius_m:
             raise ValueError(f"influence_m ({self.influence_m}) must exceed radius_m")
+
+    def contains(self, point: tuple[float, ...]) -> bool:
+        """Whether `point` (NED m; (north, east) or 3D) lies inside the obstacle or on its
+        surface: within radius_m of a column's axis, horizontally, or of a sphere's centre."""
+        dx, dy = point[0] - self.centre[0], point[1] - self.centre[1]
+        dz = (
+            0.0 if self.kind == "column" else (point[2] if len(point) > 2 else 0.0) - self.centre[2]
+        )
+        return math.sqrt(dx * dx + dy * dy + dz * dz) <= self.radius_m
+
+    def describe(self) -> str:
+        """A few words for error messages."""
+        c = self.centre
+        if self.kind == "column":
+            return f"a column of radius {self.radius_m:g} m about ({c[0]:g}, {c[1]:g})"
+        return f"a sphere of radius {self.radius_m:g} m about ({c[0]:g}, {c[1]:g}, {c[2]:g})"
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,7 +140,9 @@ class PadSpec:
     radius_m: float = 0.25  # m
 
     def __post_init__(self) -> None:
-        _positive("radius_m", self.radius_m)
+        _name("name", self.name)
+        _point("centre", self.centre, 2)
+        _positive("radius_m", self.radius_m, WORLD_LIMIT_M)
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,7 +155,11 @@ class RatesSpec:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _positive(f.name, getattr(self, f.name))
+            rate = getattr(self, f.name)
+            if not (_is_number(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
+                raise ValueError(
+                    f"{f.name} must lie in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {_show(rate)}"
+                )
         for name, rate, base in (
             ("q_send_hz", self.q_send_hz, self.master_hz),
             ("y_send_hz", self.y_send_hz, self.slave_hz),
@@ -198,44 +243,113 @@ class Scenario:
     operator: OperatorSpec = field(default_factory=OperatorSpec)
 
     def __post_init__(self) -> None:
-        _positive("duration_max_s", self.duration_max_s)
+        _name("name", self.name)
+        _positive("duration_max_s", self.duration_max_s, MAX_DURATION_S)
+        if not (isinstance(self.channel, str) and 0 < len(self.channel) <= MAX_CHANNEL_CHARS):
+            raise ValueError(f"channel must be a profile name or file, got {_show(self.channel)}")
+        _point("start", self.start, 3)
         if self.start[2] > 0.0:
-            raise ValueError("start must not be below the ground (z <= 0 in NED)")
+            raise ValueError(
+                f"start {_xyz(self.start)} is below the ground (z must be <= 0 in NED)"
+            )
+        if len(self.obstacles) > MAX_OBSTACLES:
+            raise ValueError(f"obstacles: at most {MAX_OBSTACLES}, got {len(self.obstacles)}")
+        if len(self.pads) > MAX_PADS:
+            raise ValueError(f"pads: at most {MAX_PADS}, got {len(self.pads)}")
+        for i, ob in enumerate(self.obstacles):
+            if ob.contains(self.start):
+                raise ValueError(
+                    f"start {_xyz(self.start)} lies inside (or on) obstacles[{i}], {ob.describe()}"
+                )
+            for j, pad in enumerate(self.pads):
+                if ob.contains(pad.centre):
+                    raise ValueError(
+                        f"pads[{j}] ({pad.name}): centre {_xyz(pad.centre)} lies inside "
+                        f"(or on) obstacles[{i}], {ob.describe()}"
+                    )
 
 
-def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+_repr = reprlib.Repr()
+_repr.maxstring = _repr.maxother = 60
+_repr.maxlist = _repr.maxdict = 6
+
+
+def _show(value: Any) -> str:
+    """A short one-line repr of a value from the input, for error messages."""
+    return _repr.repr(value)
+
+
+def _xyz(point: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{c:g}" for c in point) + ")"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _positive(name: str, value: float, limit: float = math.inf) -> None:
+    if not (_is_number(value) and 0 < value <= limit):
+        bound = "> 0" if limit == math.inf else f"in (0, {limit:g}]"
+        raise ValueError(f"{name} must be a finite number {bound}, got {_show(value)}")
+
+
+def _point(name: str, value: Any, n: int) -> None:
+    if not (
+        isinstance(value, tuple)
+        and len(value) == n
+        and all(_is_number(c) and abs(c) <= WORLD_LIMIT_M for c in value)
+    ):
+        raise ValueError(
+            f"{name} must be {n} finite numbers within +-{WORLD_LIMIT_M:g} m, got {_show(value)}"
+        )
+
+
+def _name(name: str, value: Any) -> None:
+    if not (isinstance(value, str) and len(value) <= MAX_NAME_CHARS and value.isprintable()):
+        raise ValueError(
+            f"{name} must be at most {MAX_NAME_CHARS} printable characters, got {_show(value)}"
+        )
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {_show(value)}")
 
 
 def _coerce(where: str, default: Any, value: Any) -> Any:
     """Check `value` against the type of the field's default and convert lists to tuples."""
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ValueError(f"{where} must be true or false, got {value!r}")
+            raise ValueError(f"{where} must be true or false, got {_show(value)}")
         return value
     if isinstance(default, float | int):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{where} must be a number, got {value!r}")
-        return float(value)
+        number = _float(value)
+        if number is None:
+            raise ValueError(f"{where} must be a finite number, got {_show(value)}")
+        return number
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ValueError(f"{where} must be a string, got {value!r}")
+            raise ValueError(f"{where} must be a string, got {_show(value)}")
         return value
     if isinstance(default, tuple):
-        if (
-            not isinstance(value, list)
-            or len(value) != len(default)
-            or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in value)
-        ):
-            raise ValueError(f"{where} must be a list of {len(default)} numbers, got {value!r}")
-        return tuple(float(c) for c in value)
-    raise ValueError(f"{where}: unsupported value {value!r}")
+        coords = [_float(c) for c in value] if isinstance(value, list) else []
+        if len(coords) != len(default) or None in coords:
+            raise ValueError(
+                f"{where} must be a list of {len(default)} finite numbers, got {_show(value)}"
+            )
+        return tuple(coords)
+    raise ValueError(f"{where}: unsupported value {_show(value)}")
+
+
+def _float(value: Any) -> float | None:
+    """float(value) for a finite int or float (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond the float range
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _build(cls: type, table: Any, where: str) -> Any:
@@ -246,12 +360,19 @@ def _build(cls: type, table: Any, where: str) -> Any:
     kwargs = {}
     for key, value in table.items():
         if key not in known:
-            raise ValueError(f"{where}.{key}: unknown key (known: {', '.join(sorted(known))})")
+            raise ValueError(
+                f"{where}.{_key(key)}: unknown key (known: {', '.join(sorted(known))})"
+            )
         kwargs[key] = _coerce(f"{where}.{key}", getattr(defaults, key), value)
     try:
         return cls(**kwargs)
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
+
+
+def _key(key: Any) -> str:
+    """A key from the input, as shown in an error message (short, one line)."""
+    return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
 
 
 _TABLES = {"rates": RatesSpec, "master": MasterSpec, "slave": SlaveSpec, "operator": OperatorSpec}
@@ -260,6 +381,8 @@ _LISTS = {"obstacles": ObstacleSpec, "pads": PadSpec}
 
 def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenario:
     """Map a parsed TOML document onto a Scenario (errors name `where` and the key)."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a table (an object), got {_show(data)}")
     defaults = Scenario()
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
@@ -268,13 +391,16 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
         elif key in _LISTS:
             if not isinstance(value, list):
                 raise ValueError(f"{where}: {key} must be an array of tables ([[{key}]])")
+            limit = MAX_OBSTACLES if key == "obstacles" else MAX_PADS
+            if len(value) > limit:
+                raise ValueError(f"{where}: {key}: at most {limit}, got {len(value)}")
             kwargs[key] = tuple(
                 _build(_LISTS[key], item, f"{where}: {key}[{i}]") for i, item in enumerate(value)
             )
         elif key in ("name", "duration_max_s", "start", "channel"):
             kwargs[key] = _coerce(f"{where}: {key}", getattr(defaults, key), value)
         else:
-            raise ValueError(f"{where}: {key}: unknown key")
+            raise ValueError(f"{where}: {_key(key)}: unknown key")
     try:
         return Scenario(**kwargs)
     except ValueError as exc:
@@ -291,27 +417,38 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """A packaged scenario by name (e.g. `paper-task`) or a TOML file by path."""
     text_name = str(name_or_path)
     packaged = resources.files("quadteleop") / "scenarios" / f"{text_name}.toml"
-    if not text_name.endswith((".toml", ".json")) and packaged.is_file():
-        source, text = f"{text_name}.toml", packaged.read_text()
+    if is_packaged_name(text_name):
+        source, text = f"{text_name}.toml", packaged.read_text(encoding="utf-8")
     else:
         path = Path(name_or_path)
         if not path.is_file():
             raise ValueError(
-                f"{text_name}: no such scenario file or packaged scenario "
+                f"{_key(text_name)}: no such scenario file or packaged scenario "
                 f"(packaged: {', '.join(packaged_scenarios())})"
             )
-        source, text = path.name, path.read_text()
+        source = path.name
+        text = read_text_file(path, "scenario file", MAX_SCENARIO_BYTES)
     if source.endswith(".json"):
         # The same document as JSON: how a recording's embedded scenario travels.
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{source}: invalid JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"{source}: invalid JSON: nested too deeply") from None
+        except ValueError as exc:
+            raise ValueError(f"{source}: invalid JSON: {str(exc)[:200]}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{source}: a scenario must be a JSON object")
         return scenario_from_dict(data, source)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{source}: invalid TOML: {exc}") from None
+    data = parse_toml(text, f"{source}: invalid TOML")
     return scenario_from_dict(data, source)
+
+
+def is_packaged_name(name: Any) -> bool:
+    """Whether `name` is the name of a packaged scenario (e.g. `paper-task`), not a file."""
+    if not (isinstance(name, str) and name and name.isprintable()) or name.endswith(
+        (".toml", ".json")
+    ):
+        return False
+    if "/" in name or "\\" in name or name.startswith("."):
+        return False
+    return (resources.files("quadteleop") / "scenarios" / f"{name}.toml").is_file()

@@ -2,7 +2,10 @@
 
 Each grid point is a channel profile with a truncated-normal delay (mean `d`, standard
 deviation `jitter * d`, cut at `d (1 -+ 3 jitter)`) and Bernoulli loss `l`; the runs are
-independent virtual-time co-simulations, spread over the machine's cores.
+independent virtual-time co-simulations, spread over the machine's cores. A grid point
+outside the profiles' bounds (a delay beyond `channel.profiles.MAX_DELAY_MS`, a loss outside
+[0, 1], a negative or non-finite jitter, a jitter no truncated normal can realise) is a
+one-line ValueError before anything runs.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from channel.profiles import (
+    MAX_DELAY_MS,
     BernoulliLossSpec,
     ChannelProfile,
     ConstantDelaySpec,
@@ -52,7 +56,14 @@ class SweepPoint:
 
 
 def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
-    """The channel of one grid point."""
+    """The channel of one grid point: mean delay `delay_ms` (ms, in [0, MAX_DELAY_MS]),
+    Bernoulli loss `loss` (in [0, 1]), delay std `jitter` x mean (finite, >= 0)."""
+    if not (math.isfinite(delay_ms) and 0.0 <= delay_ms <= MAX_DELAY_MS):
+        raise ValueError(f"delay_ms must lie in [0, {MAX_DELAY_MS:g}] ms, got {delay_ms!r}")
+    if not 0.0 <= loss <= 1.0:
+        raise ValueError(f"loss must lie in [0, 1], got {loss!r}")
+    if not (math.isfinite(jitter) and jitter >= 0.0):
+        raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}")
     d = delay_ms / 1000.0
     std = jitter * d
     if d > 0.0 and std > 0.0:
@@ -86,6 +97,11 @@ def run_sweep(
 ) -> list[dict]:
     """Run the grid in parallel, write `sweep.csv` and `sweep.png` into out_dir."""
     points = [SweepPoint(d, l, s) for d in delays_ms for l in losses for s in seeds]
+    if not points:
+        raise ValueError("the sweep grid is empty (no delays, losses or seeds)")
+    for d in delays_ms:
+        for l in losses:
+            grid_profile(d, l, jitter).build(0)  # every grid point valid before any run
     out_dir.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     t0 = time.perf_counter()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
@@ -12,7 +11,7 @@ from channel.keys import Keys
 from channel.logs import RateLimitedLog
 from channel.profiles import load_profile
 from channel.relay import Relay
-from channel.scheduler import SWITCH_INTERVAL_S
+from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
 from channel.security import Role
 from channel.transport import (
     StreamPublisher,
@@ -55,8 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     # never holds the loop for the default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop_on_signals(stop)
     try:
         session = open_session(cfg)
     except (TransportError, ValueError) as exc:

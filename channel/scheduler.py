@@ -287,6 +287,29 @@ class PeriodicScheduler:
         return self.stats.summary()
 
 
+EXIT_GRACE_S = 5.0  # a process asked to stop that has not exited after this long is ended
+
+
+def stop_on_signals(stop: threading.Event, grace_s: float = EXIT_GRACE_S) -> None:
+    """SIGINT and SIGTERM set `stop`; a process that then hangs in shutdown ends anyway.
+
+    The launcher's children get SIGTERM when it dies (PR_SET_PDEATHSIG): a child whose clean
+    shutdown blocks (a zenoh session closing towards a hub that is gone) must still exit and
+    free its ports, so the first signal also arms a timer that ends the process.
+    """
+    import signal
+
+    def handler(*_: object) -> None:
+        if not stop.is_set():
+            timer = threading.Timer(grace_s, os._exit, (3,))
+            timer.daemon = True
+            timer.start()
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
 def run_process(
     name: str,
     body: Callable[[threading.Event, Callable[[str], None]], object],
@@ -294,15 +317,13 @@ def run_process(
 ) -> int:
     """Run a real-time process's `body(stop, log)`: SIGINT/SIGTERM set `stop`, `errors` are
     reported as one line (exit status 2), never as a traceback."""
-    import signal
     import sys
 
     # zenoh's callback threads and the loop share the GIL: switch often so that a callback
     # never holds the loop for the default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop_on_signals(stop)
     try:
         body(stop, lambda m: print(m, file=sys.stderr, flush=True))
     except errors as exc:

@@ -1,0 +1,111 @@
+"""`quadteleop run` checks before it starts anything, and leaves nothing behind when killed.
+
+Real processes: the launcher and its four children on loopback ports, `kill -9` as a user's
+`kill` or a crashed terminal would send it, and a port held by another program.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.test_realtime import _children_of, _wait_http, free_port
+
+QT = [sys.executable, "-m", "quadteleop"]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "zombie" not in status.lower()
+
+
+def test_children_die_with_the_launcher_on_kill_9(tmp_path: Path) -> None:
+    zport, uport = free_port(), free_port()
+    launcher = subprocess.Popen(
+        [
+            *QT,
+            "run",
+            "--zenoh-port",
+            str(zport),
+            "--port",
+            str(uport),
+            "--recordings",
+            str(tmp_path / "rec"),
+        ],
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
+        kids = _children_of(launcher.pid)
+        assert len(kids) == 4
+        launcher.kill()  # SIGKILL: no handler runs in the launcher
+        launcher.wait()
+        deadline = time.monotonic() + 10.0  # each stops cleanly on SIGTERM (~1.6 s idle)
+        while any(_alive(p) for p in kids) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_alive(p) for p in kids), [p for p in kids if _alive(p)]
+        # And their ports are free again.
+        for port in (zport, uport):
+            with socket.socket() as s:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                s.bind(("127.0.0.1", port))
+    finally:
+        for p in _children_of(launcher.pid) if launcher.poll() is None else []:
+            os.kill(p, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("which", ["--zenoh-port", "--port"])
+def test_a_taken_port_is_one_line_and_starts_nothing(which: str) -> None:
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        taken = held.getsockname()[1]
+        other = free_port()
+        ports = {"--zenoh-port": taken, "--port": other}
+        if which == "--port":
+            ports = {"--zenoh-port": other, "--port": taken}
+        t0 = time.monotonic()
+        r = subprocess.run(
+            [*QT, "run", *[a for k, v in ports.items() for a in (k, str(v))]],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env=ENV,
+        )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert which in lines[0] and str(taken) in lines[0] and "in use" in lines[0]
+    assert "http://" not in r.stderr and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 10.0  # no child was started and waited for
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (["--port", "70000"], "--port"),
+        (["--zenoh-port", "0"], "--zenoh-port"),
+        (["--port", "9000", "--zenoh-port", "9000"], "--port and --zenoh-port"),
+        (["--prefix", "quadteleop/*"], "--prefix"),
+        (["--host", "no.such.host.invalid"], "--host"),
+    ],
+)
+def test_bad_options_are_refused_before_anything_starts(args: list[str], names: str) -> None:
+    r = subprocess.run([*QT, "run", *args], capture_output=True, text=True, timeout=30, env=ENV)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], r.stderr
+    assert "http://" not in r.stderr and "Traceback" not in r.stderr

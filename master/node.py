@@ -262,6 +262,7 @@ def run_master(
                     "control": ctl_slot.rejects.as_dict(),
                     "echo": rtt.rejects.as_dict(),
                 },
+                hand_received=hand_rx.accepted,
                 hand_clamped=mon.hand_clamped,
                 refused=refused.latest,
                 refusals=refused.count,

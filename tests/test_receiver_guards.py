@@ -164,5 +164,9 @@ def test_gain_changes_outside_the_bounds_are_refused_with_a_reason(body, reason)
 def test_gain_changes_inside_the_bounds_are_taken() -> None:
     out = _gains_update(MasterParams(), {"cmd": "gains", "K": 300.0, "K1": 20.0, "B": 6.0})
     assert isinstance(out, MasterParams)
-    assert (out.coupling.K, out.coupling.K1, out.coupling.B) == ((300.0,) * 3, (20.0,) * 3, (6.0,) * 3)
+    assert (out.coupling.K, out.coupling.K1, out.coupling.B) == (
+        (300.0,) * 3,
+        (20.0,) * 3,
+        (6.0,) * 3,
+    )
     assert set(GAIN_BOUNDS) == {"K", "K1", "B"}

@@ -5,8 +5,10 @@ The browser tests start channel relay, slave, master (`--device stylus`) and web
 subprocesses on free loopback ports, watch the stack with their own zenoh client session,
 and drive the page as an operator would: the canvas renders, a drag of the stylus handle
 moves the vehicle (and drag updates keep coming during a drag and after one), keys move the
-hand, and typing a loss rate into the panel changes the relay's realised loss. A screenshot
-of the running UI goes to docs/screenshot.png.
+hand, typing a loss rate into the panel changes the relay's realised loss, and the operator
+is recorded and replayed by name (the master's recordings directory, listed in its status:
+the panel never sends a path). A screenshot of the running UI goes to docs/screenshot.png.
+(Attacks on the UI, and its token, are tested in test_webui_security.py.)
 """
 
 from __future__ import annotations
@@ -270,11 +272,13 @@ class Stack:
         self.world = scenario_world()
         world_file = tmp / "world.json"
         world_file.write_text(json.dumps(self.world))
+        self.recordings = tmp / "recordings"
         hub = f"tcp/127.0.0.1:{self.zport}"
         self.commands = {
             "channel": ["-m", "quadteleop", "channel", "--listen", hub, "--channel", "none"],
             "slave": ["-m", "quadteleop", "slave", "--connect", hub],
-            "master": ["-m", "quadteleop", "master", "--connect", hub, "--device", "stylus"],
+            "master": ["-m", "quadteleop", "master", "--connect", hub, "--device", "stylus",
+                       "--recordings", str(self.recordings)],
             "webui": ["-m", "webui", "--world", str(world_file), "--connect", hub,
                       "--port", str(self.ui_port)],
         }  # fmt: skip
@@ -562,6 +566,53 @@ def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) ->
     for d in ("q", "y"):
         assert 0.42 < body[d]["loss_rate"] < 0.58, body[d]
     assert body["profile"]["name"] == "custom"
+
+
+def click_button(page, name: str) -> None:
+    """Click the panel's button `name` through the DOM (Playwright's click waits for stable
+    frames, seconds each under swiftshader)."""
+    page.evaluate(
+        """(name) => [...document.querySelectorAll('button')]
+            .find((b) => b.textContent.trim() === name).click()""",
+        name,
+    )
+
+
+def test_the_operator_is_recorded_and_replayed_by_name(page, stack, watcher) -> None:
+    """Record, stop: the master writes a file of its own naming in its directory, lists it in
+    its status, the dropdown shows it; Replay replays it by name, Stop replay ends it."""
+    release_focus(page)
+    click_button(page, "record")
+    time.sleep(0.5)
+    for key in ("i", "i", "l"):
+        page.keyboard.press(key)
+        time.sleep(0.2)
+    page.keyboard.press("h")
+    time.sleep(0.3)
+    click_button(page, "stop recording")
+    deadline = time.monotonic() + 10.0
+    while not list(stack.recordings.glob("*.csv")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    files = list(stack.recordings.glob("*.csv"))
+    assert len(files) == 1, stack.logs()
+    name = files[0].name
+    dropdown = page.get_by_label("recordings", exact=True)
+    deadline = time.monotonic() + 10.0
+    while dropdown.input_value() != name and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert dropdown.input_value() == name  # the newest, chosen
+    click_button(page, "replay")
+    master_log = stack.tmp / "master.log"
+    deadline = time.monotonic() + 10.0
+    while f"replaying {name}" not in master_log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert f"master: replaying {name}" in master_log.read_text(), stack.logs()
+    # The replay moves the hand as recorded: north 20 mm, east 10 mm at its peak.
+    assert wait_hand(watcher, lambda h: h[0] > 0.015, 10.0), watcher.hands[-5:]
+    click_button(page, "stop replay")
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 10.0)
+    assert "paths are not accepted" not in master_log.read_text()
 
 
 def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher) -> None:

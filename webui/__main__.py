@@ -7,6 +7,10 @@ The world defaults to the paper's column at the origin, start (-1.5, 0, -1) and 
 layout of `dataclasses.asdict(quadteleop.scenario.Scenario)`. The UI listens on 127.0.0.1
 unless `--host` says otherwise (with a warning), on exactly `--port`: a taken port is an
 error, never another port.
+
+Only the UI's own origin may use it, plus each `--allow-origin URL`. Beyond loopback, or with
+`--require-token`, the URL needs the token (`?token=...`, printed): $QUADTELEOP_WEBUI_TOKEN
+if set (so a launcher can pass it without showing it in `ps`), else a random one.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from channel.security import Role
 from channel.transport import TransportError, add_transport_args, transport_config_from_args
 from webui.app import UiOptions, run_webui
 from webui.serve import WebUIError
@@ -29,18 +34,32 @@ DEFAULT_PORT = 8080
 
 
 def add_ui_args(parser: argparse.ArgumentParser) -> None:
-    """Add --host and --port to `parser`."""
+    """Add --host, --port, --allow-origin and --require-token to `parser`."""
     parser.add_argument(
         "--host",
         default=DEFAULT_HOST,
         help=f"address to listen on (default {DEFAULT_HOST}: this machine only; "
-        "0.0.0.0 opens the UI, unauthenticated, to the network)",
+        "0.0.0.0 opens the UI, behind its token, to the network)",
     )
     parser.add_argument(
         "--port",
         type=int,
         default=DEFAULT_PORT,
         help=f"port to listen on (default {DEFAULT_PORT}); a taken port is an error",
+    )
+    parser.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also accept pages of this origin, e.g. https://ui.lab.example (a reverse "
+        "proxy), and its host as the HTTP Host; repeatable",
+    )
+    parser.add_argument(
+        "--require-token",
+        action="store_true",
+        help="require the token (?token=..., printed; $QUADTELEOP_WEBUI_TOKEN if set) on "
+        "loopback too; beyond loopback it is always required",
     )
 
 
@@ -92,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.scene_hz > 0:
             raise ValueError("--scene-hz must be > 0")
         world = load_world(args.world)
-        transport = transport_config_from_args(args)
+        transport = transport_config_from_args(args, Role.WEBUI)
         run_webui(
             world,
             transport,
@@ -101,6 +120,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             stop,
             log,
             options=UiOptions(scene_hz=args.scene_hz),
+            allow_origins=tuple(args.allow_origin),
+            require_token=args.require_token,
         )
     except (WebUIError, TransportError, ValueError) as exc:
         print(f"webui: error: {exc}", file=sys.stderr)

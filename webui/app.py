@@ -7,6 +7,10 @@
                                            is connected), master/control, slave/control,
                                            channel/profile
 
+Only this origin (and `--allow-origin` ones) may load the page and open the websocket, with
+the token where one is required (`webui.guard`); every GUI value is checked before use and
+no GUI input can end the process (`webui.inputs`, `WebUI._guarded`).
+
 The scene is drawn in NED (`set_up_direction("-z")`, see `webui.scene`): poses from the wire
 go to viser unchanged. One thread, the UI loop at `UiOptions.loop_hz`, owns the scene and all
 publishing; viser's callbacks only record intent (`webui.gui`). The UI holds no control law:
@@ -24,7 +28,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,11 +47,13 @@ from channel.transport import (
 )
 from channel.wire import Kind, Message, VehicleState, decode_json, decode_vehicle_state
 from webui.channel_form import CUSTOM, PRESETS, form_profile, preset_profile, profile_form
-from webui.gui import Panel, Settled
+from webui.guard import Admission, GuardError, RateLimitedLog, resolve_token
+from webui.gui import Panel, Settled, finite_vec3, recordings_list
 from webui.history import ChannelWindow, History
+from webui.inputs import Refusals, filter_gui_updates
 from webui.scene import ConsoleLayout, Scene, console_layout
 from webui.serve import WebUIError, is_loopback, start_viser
-from webui.status import FAILSAFE_NAMES, Link, status_markdown
+from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
 from webui.stylus import BrowserStylus
 from webui.world import World, world_from_dict
 
@@ -78,8 +84,8 @@ class _Outbox:
 
     def send(self, now_s: float) -> None:
         if self.queue and now_s - self.last_s >= CONTROL_GAP_S:
-            self.publisher.put_json(self.queue.popleft())
             self.last_s = now_s
+            self.publisher.put_json(self.queue.popleft())  # popped first: a bad one goes
 
 
 class WebUI:
@@ -93,16 +99,22 @@ class WebUI:
         world: World,
         options: UiOptions,
         log: Callable[[str], None],
+        admission: Admission | None = None,
+        refusals: Refusals | None = None,
     ) -> None:
         self.server = server
         self.world = world
         self.options = options
         self.log = log
+        self.admission = admission
+        self.refusals = refusals if refusals is not None else Refusals(log)
+        self.errors = 0  # intents that raised (caught: no GUI input ends the process)
+        self._error_log = RateLimitedLog(log)
         self.layout: ConsoleLayout = console_layout(world)
         server.initial_camera.position = self.layout.camera_m
         server.initial_camera.look_at = self.layout.look_at_m
         self.scene = Scene(server, world, self.layout)
-        self.panel = Panel(server, world)
+        self.panel = Panel(server, world, self.refusals)
         self.panel.watch_handle(self.scene.handle)
         self.stylus = BrowserStylus(world.workspace_radius_m, self.layout.scale)
 
@@ -121,11 +133,12 @@ class WebUI:
         )
 
         p = self.panel
-        self.preset = Settled(p.preset.value)
+        self.preset = Settled(p.value("preset"))
         self.form = Settled(p.channel_form())
-        self.gains = Settled((p.K.value, p.K1.value, p.B.value))
-        self.eta = Settled(p.eta.value)
-        self.adapt = Settled(p.adapt.value)
+        self.gains = Settled((p.value("K"), p.value("K1"), p.value("B")))
+        self.eta = Settled(p.value("eta"))
+        self.adapt = Settled(p.value("adapt"))
+        self.recordings: tuple[str, ...] = ()  # the master's, newest first, as last listed
         self.sent_profile: dict[str, Any] | None = None  # last profile sent to the relay
         self.synced_profile: dict[str, Any] | None = None  # last relay profile shown
 
@@ -137,7 +150,7 @@ class WebUI:
         self.trail: deque[tuple[float, float, float]] = deque(
             [world.start_m], maxlen=options.trail_points
         )
-        self.versions = {"vehicle": 0, "master": 0, "stats": 0}
+        self.versions = {"vehicle": 0, "master": 0, "stats": 0, "master_status": 0}
         self.last_vehicle: VehicleState | None = None
         self.vehicle_recv_s = -math.inf
         self.failsafe = -1
@@ -172,18 +185,30 @@ class WebUI:
         if now - self._rate_t0 >= 1.0:
             self.loop_hz = self._rate_ticks / (now - self._rate_t0)
             self._rate_t0, self._rate_ticks = now, 0
-        self._take_intents()
+        self._guarded("the stylus inputs", self._take_intents)
         if self.server.get_clients():
             self.hand_pub.put_vec3(Kind.HAND_TARGET, self.stylus.hand_m)
-        self._controls(now)
-        self.to_master.send(now)
-        self.to_slave.send(now)
-        self._draw(now)
+        self._guarded("the panel's values", self._controls, now)
+        self._guarded("a command to the master", self.to_master.send, now)
+        self._guarded("a command to the slave", self.to_slave.send, now)
+        self._guarded("drawing", self._draw, now)  # its input comes from the network too
+        self.refusals.show_notes()
+
+    def _guarded(self, what: str, step: Callable[..., None], *args: Any) -> None:
+        """Run one intent; an exception is counted and logged, never raised into the loop."""
+        try:
+            step(*args)
+        except Exception as exc:
+            self.errors += 1
+            self._error_log(
+                f"webui: error in {what}, ignored: {type(exc).__name__}: {exc} "
+                f"({self.errors} so far)"
+            )
 
     def _take_intents(self) -> None:
         p, st = self.panel, self.stylus
-        st.spring_back = bool(p.spring_back.value)
-        st.step_m = float(p.step_mm.value) * 1e-3
+        st.spring_back = bool(p.value("spring_back"))
+        st.step_m = float(p.value("step_mm")) * 1e-3
         pos, active, ends = p.handle_intent.take()
         if pos is not None:
             st.drag_to(pos)
@@ -198,39 +223,47 @@ class WebUI:
             else:
                 st.nudge(*action)  # type: ignore[misc]
         while p.clicks:
-            self._click(p.clicks.popleft())
+            self._guarded("a click", self._click, p.clicks.popleft())
         if not st.dragging:
             want = st.handle_position()
-            have = self.scene.handle.position
-            if max(abs(want[i] - have[i]) for i in range(3)) > 1e-6:
+            have = finite_vec3(self.scene.handle.position)
+            if have is None or max(abs(want[i] - have[i]) for i in range(3)) > 1e-6:
                 self.scene.handle.position = want
 
     def _click(self, name: str) -> None:
-        path = self.panel.record_path.value.strip()
+        p = self.panel
         if name == "centre":
             self.stylus.centre()
         elif name == "reset":
             self.to_slave.queue.append({"cmd": "reset"})
             self.trail.clear()
-        elif name == "record_start" and path:
-            self.to_master.queue.append({"cmd": "record", "path": path})
+        elif name == "record_start":
+            self.to_master.queue.append({"cmd": "record"})
+            p.recording_note.content = "asked the master to record"
         elif name == "record_stop":
             self.to_master.queue.append({"cmd": "stop_record"})
-        elif name == "replay_start" and path:
-            self.to_master.queue.append({"cmd": "replay", "path": path})
+            p.recording_note.content = "asked the master to stop recording"
+        elif name == "replay_start":
+            chosen = p.value("recording")
+            if chosen in self.recordings:
+                self.to_master.queue.append({"cmd": "replay", "name": chosen})
+                p.recording_note.content = f"asked the master to replay **{plain(chosen, 130)}**"
+            else:
+                p.recording_note.content = "no recording chosen (the master lists none yet)"
         elif name == "replay_stop":
             self.to_master.queue.append({"cmd": "stop_replay"})
+            p.recording_note.content = "asked the master to stop replaying"
 
     def _controls(self, now: float) -> None:
         p = self.panel
-        if self.gains.poll((p.K.value, p.K1.value, p.B.value), now):
+        if self.gains.poll((p.value("K"), p.value("K1"), p.value("B")), now):
             K, K1, B = self.gains.sent  # type: ignore[misc]
             self.to_master.queue.append({"cmd": "gains", "K": K, "K1": K1, "B": B})
-        if self.eta.poll(p.eta.value, now):
+        if self.eta.poll(p.value("eta"), now):
             self.to_slave.queue.append({"cmd": "gains", "eta": self.eta.sent})
-        if self.adapt.poll(p.adapt.value, now):
+        if self.adapt.poll(p.value("adapt"), now):
             self.to_slave.queue.append({"cmd": "adapt", "on": bool(self.adapt.sent)})
-        if self.preset.poll(p.preset.value, now):
+        if self.preset.poll(p.value("preset"), now):
             name = self.preset.sent
             if name in PRESETS:
                 profile = preset_profile(name)  # type: ignore[arg-type]
@@ -241,6 +274,7 @@ class WebUI:
                 self._send_form()
         elif self.form.poll(p.channel_form(), now):
             p.preset.value = CUSTOM
+            p.inputs["preset"].assume(CUSTOM)
             self.preset.assume(CUSTOM)
             self._send_form()
 
@@ -255,7 +289,7 @@ class WebUI:
     def _send_profile(self, profile: dict[str, Any]) -> None:
         self.profile_pub.put_json(profile)
         self.sent_profile = profile
-        self.panel.channel_note.content = f"sent **{profile['name']}** to the relay"
+        self.panel.channel_note.content = f"sent **{plain(profile['name'])}** to the relay"
 
     def _sync_channel_fields(self, profile: Mapping[str, Any]) -> None:
         """Show the relay's running profile, unless it is the one this UI just sent."""
@@ -263,16 +297,18 @@ class WebUI:
             return
         self.synced_profile = dict(profile)
         p = self.panel
-        if profile == self.sent_profile:
-            p.channel_note.content = f"relay runs **{profile.get('name')}** (as sent)"
-            return
         name = profile.get("name")
+        if profile == self.sent_profile:
+            p.channel_note.content = f"relay runs **{plain(name)}** (as sent)"
+            return
+        form = profile_form(dict(profile))  # raises on a malformed profile: nothing changes
         shown = name if name in PRESETS and profile == preset_profile(name) else CUSTOM
         p.preset.value = shown
+        p.inputs["preset"].assume(shown)
         self.preset.assume(shown)
-        p.show_channel_form(profile_form(dict(profile)))
+        p.show_channel_form(form)
         self.form.assume(p.channel_form())
-        p.channel_note.content = f"relay runs **{name}**"
+        p.channel_note.content = f"relay runs **{plain(name)}**"
 
     def _draw(self, now: float) -> None:
         o, due = self.options, self.due
@@ -299,7 +335,11 @@ class WebUI:
         smsg, _, sv = self.channel_stats.get_stamped()
         if sv != self.versions["stats"] and smsg is not None:
             self.versions["stats"] = sv
-            self._channel(smsg.body, now)
+            self._guarded("the relay's stats", self._channel, smsg.body, now)
+        msmsg, _, msv = self.master_status.get_stamped()
+        if msv != self.versions["master_status"] and msmsg is not None:
+            self.versions["master_status"] = msv
+            self._guarded("the master's recordings", self._recordings, msmsg.body)
         if now >= due["trail"]:
             due["trail"] = now + 1.0 / o.trail_hz
             if self.last_vehicle is not None:
@@ -313,7 +353,14 @@ class WebUI:
             self._plots(now)
         if now >= due["status"]:
             due["status"] = now + 1.0 / o.status_hz
-            self._status(now)
+            self._guarded("the status panel", self._status, now)
+
+    def _recordings(self, body: Mapping[str, Any]) -> None:
+        """The dropdown follows the master's list of recordings (a malformed list is ignored)."""
+        names = recordings_list(body.get("recordings"))
+        if names is not None and names != self.recordings:
+            self.recordings = names
+            self.panel.show_recordings(names)
 
     def _show_vehicle(self, msg: Message[VehicleState], recv_ns: int, now: float, sample: bool):
         s = msg.body
@@ -382,6 +429,8 @@ class WebUI:
             self.last_vehicle.failsafe if self.last_vehicle is not None else None,
             len(self.server.get_clients()),
             self.loop_hz,
+            ui_refused=self.admission.counts() if self.admission is not None else None,
+            gui_refused=self.refusals.counts(),
         )
 
 
@@ -402,34 +451,63 @@ def run_webui(
     log: Callable[[str], None] = print,
     *,
     options: UiOptions | None = None,
+    allow_origins: Sequence[str] = (),
+    require_token: bool = False,
 ) -> None:
     """Serve the web UI on http://`host`:`port` until `stop` is set.
 
     `world` is `dataclasses.asdict(Scenario)` (see `webui.world`). Raises WebUIError (one
-    line) when the port is taken, ValueError for a bad world, TransportError when zenoh
-    refuses. A host other than loopback opens the UI, without authentication, to whoever
-    reaches it: the function logs a warning.
+    line) when the port is taken, an origin in `allow_origins` is malformed or the token in
+    $QUADTELEOP_WEBUI_TOKEN is unusable; ValueError for a bad world, TransportError when
+    zenoh refuses.
+
+    Only pages of this server's own origin, and of the `allow_origins` (e.g. a reverse
+    proxy's https://ui.example), may load the page and open the websocket (`webui.guard`).
+    A host other than loopback, or `require_token`, requires the token
+    ($QUADTELEOP_WEBUI_TOKEN, else a random one) in the URL, which the log line shows;
+    listening beyond loopback also logs a warning.
     """
     w = world_from_dict(world)
-    if not is_loopback(host):
+    loopback = is_loopback(host)
+    try:
+        admission = Admission(
+            host,
+            port,
+            loopback,
+            resolve_token(),
+            require_token=require_token or not loopback,
+            allow_origins=tuple(allow_origins),
+            log=log,
+        )
+    except GuardError as exc:
+        raise WebUIError(str(exc)) from None
+    if not loopback:
         log(
             f"webui: warning: listening on {host}:{port}, not loopback: anyone who reaches "
-            "this address can fly the vehicle (no authentication)"
+            "this address with the token can fly the vehicle; a browser must reach it by "
+            "this address, or by a name given with --allow-origin"
         )
-    server = start_viser(host, port, label=f"quadteleop: {w.name}")
+    refusals = Refusals(log)
+    server = start_viser(host, port, label=f"quadteleop: {w.name}", admission=admission)
     try:
+        try:
+            filter_gui_updates(server, refusals)
+        except GuardError as exc:
+            raise WebUIError(str(exc)) from None
         session = open_session(transport)
         try:
-            ui = WebUI(server, session, transport.keys, w, options or UiOptions(), log)
-            shown = f"[{host}]" if ":" in host else host
-            log(f"webui: open http://{shown}:{port}/ (scene in NED, up = -z)")
+            ui = WebUI(
+                server, session, transport.keys, w, options or UiOptions(), log, admission, refusals
+            )
+            log(f"webui: open {admission.url()} (scene in NED, up = -z)")
             t0 = time.monotonic()
             ui.run(stop)
             dt = time.monotonic() - t0
             log(
                 f"webui: {ui.scene_updates} scene updates in {dt:.1f} s "
                 f"({ui.scene_updates / dt if dt > 0 else 0.0:.1f} Hz), "
-                f"{ui.panel.handle_intent.updates} drag updates"
+                f"{ui.panel.handle_intent.updates} drag updates; refused "
+                f"{admission.refused_total()} connections, {refusals.total} GUI values"
             )
         finally:
             session.close()

@@ -5,19 +5,31 @@ intent: a drag pose in `HandleIntent`, a key press or a button click appended to
 queue. Value inputs (numbers, checkboxes, dropdowns) need no callback at all: the UI loop
 reads their values and acts once a value has settled (`Settled`), so that typing "50" sends
 one profile, not "5" and then "50".
+
+Nothing a browser sends is trusted (`webui.inputs`): value inputs are read through
+`Checked` (their bounds kept here), a button group's value must be one of its options, and
+the drag handle's pose must be three finite numbers; anything else is refused and counted.
+
+Recordings are the master's: the panel never names a path. Record asks the master to record
+under a name of its own choosing; the master's status lists its recordings, which fill the
+dropdown, and Replay asks it to replay the chosen one by name.
 """
 
 from __future__ import annotations
 
+import math
+import re
 import threading
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
+from webui.inputs import Checked, Refusals
 from webui.world import World
 
 Vec3 = tuple[float, float, float]
@@ -25,6 +37,24 @@ SETTLE_S = 0.3  # a value input unchanged for this long is acted on
 INTENT_QUEUE = 64  # pending key presses and clicks kept; older ones are dropped
 PLOT_HEIGHT_PX = 112
 PLOT_PANEL_WIDTH_PX = 330
+RECORD_BUTTONS = {"record": "record_start", "stop recording": "record_stop"}  # -> click
+REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
+NO_RECORDINGS = "(no recordings yet)"  # the recordings dropdown before the master lists any
+RECORDINGS_MAX = 50  # most recordings taken from the master's status
+RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.csv")
+
+# Widget bounds, kept here: a client can overwrite the widgets' own min and max.
+BOUNDS: dict[str, tuple[float, float]] = {
+    "step_mm": (1.0, 40.0),
+    "delay_ms": (0.0, 2000.0),
+    "jitter_ms": (0.0, 1000.0),
+    "loss_pct": (0.0, 100.0),
+    "burst": (1.0, 1000.0),
+    "eta": (0.1, 100.0),
+    "K": (1.0, 2000.0),
+    "K1": (1.0, 2000.0),
+    "B": (0.1, 100.0),
+}
 
 # Hotkeys of the browser stylus (viser's camera already uses W A S D Q E and the arrows).
 KEYS: dict[str, tuple[str, int] | str] = {
@@ -57,6 +87,7 @@ class HandleIntent:
         self.updates = 0  # pose updates received so far
 
     def record(self, phase: str, position: Vec3) -> None:
+        """A pose from viser's callback; the caller has checked it is finite."""
         with self._lock:
             self._position = position
             self.updates += 1
@@ -116,11 +147,34 @@ PLOTS = {
 }
 
 
+def recordings_list(value: Any) -> tuple[str, ...] | None:
+    """The master's "recordings" (names, newest first) if well formed, else None."""
+    if not isinstance(value, list) or len(value) > RECORDINGS_MAX:
+        return None
+    if not all(isinstance(v, str) and RECORDING_NAME.fullmatch(v) for v in value):
+        return None
+    return tuple(dict.fromkeys(value))  # no duplicates: a dropdown needs distinct options
+
+
+def finite_vec3(v: Any) -> Vec3 | None:
+    """Three finite floats from `v` (a viser pose), or None."""
+    try:
+        if len(v) != 3:
+            return None
+        x = (float(v[0]), float(v[1]), float(v[2]))
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return x if all(math.isfinite(c) for c in x) else None
+
+
 class Panel:
     """The GUI handles, and the queues their callbacks fill."""
 
-    def __init__(self, server: viser.ViserServer, world: World) -> None:
-        gui = server.gui
+    def __init__(
+        self, server: viser.ViserServer, world: World, refusals: Refusals | None = None
+    ) -> None:
+        gui = self._gui = server.gui
+        self.refusals = refusals if refusals is not None else Refusals()
         self.handle_intent = HandleIntent()
         self.nudges: deque[tuple[str, int] | str] = deque(maxlen=INTENT_QUEUE)
         self.clicks: deque[str] = deque(maxlen=INTENT_QUEUE)
@@ -135,26 +189,46 @@ class Panel:
             self.nudge = gui.add_button_group("nudge", tuple(NUDGES))
             self.centre = gui.add_button("centre the hand")
             self.spring_back = gui.add_checkbox("centre on release", True)
-            self.step_mm = gui.add_number("key step (mm)", 10.0, min=1.0, max=40.0, step=1.0)
+            self.step_mm = self._number("key step (mm)", "step_mm", 10.0, 1.0)
+            self.stylus_note = gui.add_markdown("")
         with gui.add_folder("Channel"):
             self.preset = gui.add_dropdown("profile", (*PRESETS, CUSTOM), initial_value=CUSTOM)
-            self.delay_ms = gui.add_number("delay (ms)", 0.0, min=0.0, max=2000.0, step=0.1)
-            self.jitter_ms = gui.add_number("jitter (ms)", 0.0, min=0.0, max=1000.0, step=0.1)
-            self.loss_pct = gui.add_number("loss (%)", 0.0, min=0.0, max=100.0, step=0.01)
-            self.burst = gui.add_number("burst (samples)", 1.0, min=1.0, max=1000.0, step=0.1)
+            self.delay_ms = self._number("delay (ms)", "delay_ms", 0.0, 0.1)
+            self.jitter_ms = self._number("jitter (ms)", "jitter_ms", 0.0, 0.1)
+            self.loss_pct = self._number("loss (%)", "loss_pct", 0.0, 0.01)
+            self.burst = self._number("burst (samples)", "burst", 1.0, 0.1)
             self.channel_note = gui.add_markdown("the relay's profile shows here once it reports")
         with gui.add_folder("Gains"):
-            self.eta = gui.add_number("eta (1/s)", world.eta, min=0.1, max=100.0, step=0.1)
-            self.K = gui.add_number("K (N/m)", world.K, min=1.0, max=2000.0, step=1.0)
-            self.K1 = gui.add_number("K1 (N/m)", world.K1, min=1.0, max=2000.0, step=1.0)
-            self.B = gui.add_number("B (N s/m)", world.B, min=0.1, max=100.0, step=0.1)
+            self.eta = self._number("eta (1/s)", "eta", world.eta, 0.1)
+            self.K = self._number("K (N/m)", "K", world.K, 1.0)
+            self.K1 = self._number("K1 (N/m)", "K1", world.K1, 1.0)
+            self.B = self._number("B (N s/m)", "B", world.B, 0.1)
             self.adapt = gui.add_checkbox("mass adaptation", world.adapt)
             self.reset = gui.add_button("reset the vehicle")
+            self.gains_note = gui.add_markdown("")
         with gui.add_folder("Operator recording"):
-            self.record_path = gui.add_text("file", "out/webui-recording.csv")
-            self.record = gui.add_button_group("record", ("start", "stop"))
-            self.replay = gui.add_button_group("replay", ("start", "stop"))
-            gui.add_markdown("The path is the master process' (relative to its directory).")
+            self.record = gui.add_button_group("operator", tuple(RECORD_BUTTONS))
+            self.recording = gui.add_dropdown("recordings", (NO_RECORDINGS,))
+            self.replay = gui.add_button_group("replay", tuple(REPLAY_BUTTONS))
+            self.recording_note = gui.add_markdown(
+                "The master records under a name of its own, in its recordings directory."
+            )
+        r = self.refusals
+        self.inputs: dict[str, Checked] = {
+            "spring_back": Checked(self.spring_back, r, self.stylus_note, boolean=True),
+            "step_mm": Checked(self.step_mm, r, self.stylus_note, bounds=BOUNDS["step_mm"]),
+            "preset": Checked(self.preset, r, self.channel_note, options=(*PRESETS, CUSTOM)),
+            **{
+                key: Checked(getattr(self, key), r, self.channel_note, bounds=BOUNDS[key])
+                for key in ("delay_ms", "jitter_ms", "loss_pct", "burst")
+            },
+            **{
+                key: Checked(getattr(self, key), r, self.gains_note, bounds=BOUNDS[key])
+                for key in ("eta", "K", "K1", "B")
+            },
+            "adapt": Checked(self.adapt, r, self.gains_note, boolean=True),
+            "recording": Checked(self.recording, r, self.recording_note, options=(NO_RECORDINGS,)),
+        }
         self.plots: dict[str, viser.GuiUplotHandle] = {}
         self.plot_panel = gui.add_panel()
         with self.plot_panel.add_tab("Live plots, last 30 s"):
@@ -180,7 +254,7 @@ class Panel:
             cmd.on_trigger(self._queue_nudge(action))
 
         async def on_nudge(event) -> None:
-            if event.client_id is not None:
+            if event.client_id is not None and self._option(event, NUDGES, self.stylus_note):
                 self.nudges.append(NUDGES[event.target.value])
 
         self.nudge.on_click(on_nudge)
@@ -188,13 +262,31 @@ class Panel:
         self._click(self.reset, "reset")
 
         async def on_record(event) -> None:
-            self.clicks.append(f"record_{event.target.value}")
+            if self._option(event, RECORD_BUTTONS, self.recording_note):
+                self.clicks.append(RECORD_BUTTONS[event.target.value])
 
         async def on_replay(event) -> None:
-            self.clicks.append(f"replay_{event.target.value}")
+            if self._option(event, REPLAY_BUTTONS, self.recording_note):
+                self.clicks.append(REPLAY_BUTTONS[event.target.value])
 
         self.record.on_click(on_record)
         self.replay.on_click(on_replay)
+
+    def _number(self, label: str, key: str, value: float, step: float):
+        lo, hi = BOUNDS[key]
+        return self._gui.add_number(label, value, min=lo, max=hi, step=step)
+
+    def _option(self, event, options, note) -> bool:
+        """True if a button group's clicked value is one of its options; else refused."""
+        value = event.target.value
+        if isinstance(value, str) and value in options:
+            return True
+        self.refusals.add(str(event.target.label), value, "not one of the buttons", note)
+        return False
+
+    def value(self, key: str) -> Any:
+        """The checked value of input `key` (see `inputs`)."""
+        return self.inputs[key].read()
 
     def _queue_nudge(self, action: tuple[str, int] | str):
         async def on_trigger(_event) -> None:
@@ -212,23 +304,40 @@ class Panel:
         """Record the drag handle's gestures into `handle_intent`."""
 
         async def on_update(event) -> None:
-            p = event.target.position
-            self.handle_intent.record(event.phase, (float(p[0]), float(p[1]), float(p[2])))
+            p = finite_vec3(event.target.position)
+            if p is None:
+                self.refusals.add("stylus handle", event.target.position, "not 3 finite numbers")
+                return
+            self.handle_intent.record(str(event.phase), p)
 
         handle.on_update(on_update)
 
     def channel_form(self) -> ChannelForm:
-        """The channel fields as they are now."""
+        """The channel fields as they are now (checked)."""
         return ChannelForm(
-            float(self.delay_ms.value),
-            float(self.jitter_ms.value),
-            float(self.loss_pct.value),
-            float(self.burst.value),
+            float(self.value("delay_ms")),
+            float(self.value("jitter_ms")),
+            float(self.value("loss_pct")),
+            float(self.value("burst")),
         )
 
     def show_channel_form(self, form: ChannelForm) -> None:
-        """Set the channel fields (rounded to what the fields show)."""
-        self.delay_ms.value = round(form.delay_mean_ms, 1)
-        self.jitter_ms.value = round(form.jitter_ms, 1)
-        self.loss_pct.value = round(form.loss_pct, 2)
-        self.burst.value = round(min(form.burst, 1000.0), 1)
+        """Set the channel fields (rounded to what the fields show, within their bounds)."""
+        for key, v, digits in (
+            ("delay_ms", form.delay_mean_ms, 1),
+            ("jitter_ms", form.jitter_ms, 1),
+            ("loss_pct", form.loss_pct, 2),
+            ("burst", form.burst, 1),
+        ):
+            lo, hi = BOUNDS[key]
+            if not math.isfinite(v):
+                v = hi if v > 0 else lo
+            shown = round(min(max(v, lo), hi), digits)
+            getattr(self, key).value = shown
+            self.inputs[key].assume(shown)
+
+    def show_recordings(self, names: tuple[str, ...]) -> None:
+        """The master's recordings as the dropdown's options (newest first)."""
+        options = names or (NO_RECORDINGS,)
+        if options != self.inputs["recording"].options:
+            self.inputs["recording"].set_options(options)

@@ -5,7 +5,8 @@ ones: an operator could then drive a vehicle from a page nobody meant to open, o
 wrong one. Here the host is always explicit (127.0.0.1 unless the operator says otherwise),
 the port is checked before viser starts and again after (`get_port`), and a taken port is a
 `WebUIError`. viser's "share" button, which would open a public tunnel to the UI, is hidden
-and its requests refused.
+and its requests refused. Before `start_viser` returns, the admission guard (`webui.guard`:
+Host, Origin, token) stands in front of viser's page and websocket.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import ipaddress
 import socket
 
 import viser
+
+from webui.guard import Admission, GuardError, install_guard
 
 LOOPBACK_NAMES = ("localhost",)
 
@@ -53,8 +56,9 @@ def check_port_free(host: str, port: int) -> None:
             ) from None
 
 
-def start_viser(host: str, port: int, label: str) -> viser.ViserServer:
-    """A running ViserServer bound to exactly `host`:`port`, or WebUIError."""
+def start_viser(host: str, port: int, label: str, admission: Admission) -> viser.ViserServer:
+    """A running ViserServer bound to exactly `host`:`port`, guarded by `admission`, or
+    WebUIError."""
     check_port_free(host, port)
     server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     if server.get_port() != port:
@@ -65,6 +69,11 @@ def start_viser(host: str, port: int, label: str) -> viser.ViserServer:
             f"cannot listen on {host}:{port}: address already in use "
             f"(viser fell back to {taken}; choose another --port)"
         )
+    try:
+        install_guard(server, admission)
+    except GuardError as exc:
+        server.stop()
+        raise WebUIError(str(exc)) from None
     server.gui.configure_theme(show_share_button=False)
     # viser's handler of a client's share request looks the method up on the instance at
     # each request: a page (or a crafted client) cannot open a tunnel to the internet.

@@ -1,19 +1,122 @@
-"""The status panel: links to master, slave and channel, the failsafe, the loops' timing.
+"""The status panel: links to master, slave and channel, the failsafe, the loops' timing,
+and what each node rejected or refused.
 
 Each process publishes a JSON status at 2 Hz; a link is "up" while its newest status is less
 than `STALE_S` old, "stopped" after a status marked final, "lost" after silence, "not seen"
 before the first. Pure formatting: the UI loop passes what it holds and shows the text.
+
+Every field comes from the network and is untrusted: a field of the wrong type is ignored,
+nothing here raises, and text from a message goes through `plain` (viser renders raw HTML
+in markdown, so a status could otherwise put a script in the operator's page).
 """
 
 from __future__ import annotations
 
 import math
+import string
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 STALE_S = 1.5  # a 2 Hz status older than this: the link is lost
 FAILSAFE_NAMES = {0: "nominal", 1: "hover", 2: "land"}  # the slave's VehicleState codes
+REASONS_SHOWN = 6  # most reasons listed per stream
+_SAFE = frozenset(string.ascii_letters + string.digits + " .,:;=+/%'()-")
+
+
+def plain(value: Any, limit: int = 60) -> str:
+    """`value` as text safe in markdown: letters, digits, a little punctuation; bounded."""
+    text = value if isinstance(value, str) else str(value)
+    cut = len(text) > limit
+    out = "".join(c if c in _SAFE else ("\\_" if c == "_" else "?") for c in text[:limit])
+    return out + ("..." if cut else "")
+
+
+def _count(v: Any) -> int | None:
+    """A count: an int >= 0 (not a bool), else None."""
+    return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+def reason_counts(m: Any) -> tuple[int, list[tuple[str, int]]]:
+    """(total, [(reason, n)] largest first) of a {reason: n} mapping; bad entries ignored."""
+    if not isinstance(m, Mapping):
+        return 0, []
+    items = [(str(k), n) for k, v in m.items() if (n := _count(v)) and isinstance(k, str)]
+    items.sort(key=lambda kv: (-kv[1], kv[0]))
+    return sum(n for _, n in items), items
+
+
+def counts_phrase(m: Any, verb: str = "rejected") -> str | None:
+    """ "3 rejected (seq_jump 2, range 1)", or None if there is nothing to count."""
+    total, items = reason_counts(m)
+    if not total:
+        return None
+    shown = ", ".join(f"{plain(k, 30)} {n}" for k, n in items[:REASONS_SHOWN])
+    more = ", ..." if len(items) > REASONS_SHOWN else ""
+    return f"{total} {verb} ({shown}{more})"
+
+
+def rejects_text(rejects: Any) -> str | None:
+    """Per stream ({"q": {reason: n}, ...}) or flat ({reason: n}) reject counts."""
+    if not isinstance(rejects, Mapping):
+        return None
+    parts = []
+    flat = {k: v for k, v in rejects.items() if not isinstance(v, Mapping)}
+    if (phrase := counts_phrase(flat)) is not None:
+        parts.append(phrase)
+    for stream, m in rejects.items():
+        if isinstance(m, Mapping) and (phrase := counts_phrase(m)) is not None:
+            parts.append(f"{plain(stream, 20)}: {phrase}")
+    return "; ".join(parts) or None
+
+
+def feedback_line(m: Mapping[str, Any]) -> str | None:
+    """The master's word on the feedback stream y, prominent when it is not fresh."""
+    fb = m.get("feedback")
+    if fb == "stale":
+        age = _number(m.get("y_age_s"))
+        return f"**FEEDBACK STALE for {age:.1f} s**" if age is not None else "**FEEDBACK STALE**"
+    if fb == "none":
+        return "**NO FEEDBACK yet** (the master has no y from the slave)"
+    return None
+
+
+def refused_text(node: str, body: Mapping[str, Any]) -> str | None:
+    """A node's latest refused command and how many it refused."""
+    n = _count(body.get("refusals"))
+    last = body.get("refused")
+    if not n and not isinstance(last, Mapping):
+        return None
+    text = f"**{node} refused** {n if n is not None else '-'} commands"
+    if isinstance(last, Mapping):
+        cmd, reason = last.get("cmd"), last.get("reason")
+        cmd_text = plain(cmd, 30) if isinstance(cmd, str) else "?"
+        reason_text = plain(reason, 80) if isinstance(reason, str) else "no reason given"
+        text += f", latest {cmd_text}: {reason_text}"
+    return text
+
+
+def node_rejects(
+    node: str, body: Mapping[str, Any], clamped: tuple[str, str] | None = None
+) -> str | None:
+    """ "**master** y: 3 rejected (...); hand targets clamped 4" """
+    parts = []
+    if (r := rejects_text(body.get("rejects"))) is not None:
+        parts.append(r)
+    if clamped is not None and (n := _count(body.get(clamped[0]))):
+        parts.append(f"{clamped[1]} {n}")
+    overflow = body.get("overflow")  # the relay's: a count, or counts by stream
+    if n := _count(overflow):
+        parts.append(f"overflow {n}")
+    elif (phrase := counts_phrase(overflow, "overflowed")) is not None:
+        parts.append(phrase)
+    return f"**{node}** " + "; ".join(parts) if parts else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,6 +136,21 @@ class Link:
         return "up" if self.age_s < STALE_S else "lost"
 
 
+def ui_refusals(
+    connections: Mapping[str, int] | None, values: Mapping[str, int] | None
+) -> str | None:
+    """ "**this UI refused** 3 connections (origin 2, host 1); 4 GUI values (eta (1/s) 4)" """
+    parts = [
+        p
+        for p in (
+            counts_phrase(connections or {}, "connections"),
+            counts_phrase(values or {}, "GUI values"),
+        )
+        if p
+    ]
+    return "**this UI refused** " + "; ".join(parts) if parts else None
+
+
 def link_cell(link: Link) -> str:
     """The link's state for the table, with the silence when it is lost."""
     s = link.state
@@ -44,7 +162,8 @@ def link_cell(link: Link) -> str:
 
 
 def _us(v: Any) -> str:
-    return "-" if not isinstance(v, int | float) or not math.isfinite(v) else f"{v:.0f}"
+    x = _number(v)
+    return "-" if x is None else f"{x:.0f}"
 
 
 def timing_cell(status: Mapping[str, Any] | None) -> str:
@@ -55,16 +174,32 @@ def timing_cell(status: Mapping[str, Any] | None) -> str:
     return (
         f"p50 {_us(t.get('p50_us'))} / p99 {_us(t.get('p99_us'))} / "
         f"p99.9 {_us(t.get('p999_us'))} / max {_us(t.get('max_us'))} us, "
-        f"late {t.get('late', '-')} of {t.get('ticks', '-')}"
+        f"late {_int_text(t.get('late'))} of {_int_text(t.get('ticks'))}"
     )
 
 
+def _int_text(v: Any) -> str:
+    n = _count(v)
+    return "-" if n is None else str(n)
+
+
 def _pct(v: Any) -> str:
-    return "-" if not isinstance(v, int | float) else f"{100.0 * v:.1f} %"
+    x = _number(v)
+    return "-" if x is None else f"{100.0 * x:.1f} %"
 
 
 def _ms(v: Any) -> str:
-    return "-" if not isinstance(v, int | float) else f"{v:.1f} ms"
+    x = _number(v)
+    return "-" if x is None else f"{x:.1f} ms"
+
+
+def _body(link: Link) -> Mapping[str, Any]:
+    return link.body if isinstance(link.body, Mapping) else {}
+
+
+def _sub(m: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    v = m.get(key)
+    return v if isinstance(v, Mapping) else {}
 
 
 def status_markdown(
@@ -75,37 +210,59 @@ def status_markdown(
     failsafe: int | None,
     browsers: int,
     loop_hz: float,
+    *,
+    ui_refused: Mapping[str, int] | None = None,
+    gui_refused: Mapping[str, int] | None = None,
 ) -> str:
-    """The status panel's text (GitHub-flavoured markdown)."""
-    fs = "-" if failsafe is None else FAILSAFE_NAMES.get(failsafe, str(failsafe))
+    """The status panel's text (GitHub-flavoured markdown).
+
+    `ui_refused` counts the connections this UI refused (by reason), `gui_refused` the GUI
+    values it refused (by widget)."""
+    fs = "-" if failsafe is None else FAILSAFE_NAMES.get(failsafe, plain(failsafe, 10))
     if failsafe:
         fs = f"**{fs.upper()}**"
-    m = master.body or {}
-    c = channel.body or {}
-    profile = c.get("profile") if isinstance(c.get("profile"), Mapping) else {}
-    q = c.get("q") if isinstance(c.get("q"), Mapping) else {}
-    y = c.get("y") if isinstance(c.get("y"), Mapping) else {}
+    m, s, c = _body(master), _body(slave), _body(channel)
+    profile, q, y = _sub(c, "profile"), _sub(c, "q"), _sub(c, "y")
     mode = []
-    if m.get("recording"):
+    rec = m.get("recording")
+    if isinstance(rec, str) and rec:
+        mode.append(f"recording {plain(rec, 80)}")
+    elif rec is True:
         mode.append("recording")
     if m.get("replay_done") is False:
         mode.append("replaying")
+    if m.get("feedback") == "fresh":
+        mode.append("feedback fresh")
     vehicle = (
         "not seen"
         if not math.isfinite(vehicle_age_s)
         else ("up" if vehicle_age_s < STALE_S else f"**lost** ({vehicle_age_s:.0f} s)")
     )
+    device = m.get("device")
+    in_flight = _count(c.get("in_flight"))
     rows = [
         "| | link | |",
         "|---|---|---|",
-        f"| master | {link_cell(master)} | {m.get('device', '-')} {' '.join(mode)} |",
+        f"| master | {link_cell(master)} | "
+        f"{plain(device, 30) if isinstance(device, str) else '-'} {', '.join(mode)} |",
         f"| slave | {link_cell(slave)} | failsafe {fs}, state {vehicle} |",
-        f"| channel | {link_cell(channel)} | {profile.get('name', '-')}, "
-        f"{c.get('in_flight', '-')} in flight |",
+        f"| channel | {link_cell(channel)} | {plain(profile.get('name', '-'), 40)}, "
+        f"{in_flight if in_flight is not None else '-'} in flight |",
+    ]
+    feedback = feedback_line(m)
+    counts = [
+        node_rejects("master", m, ("hand_clamped", "hand targets clamped")),
+        refused_text("master", m),
+        node_rejects("slave", s, ("q_clamped", "q clamped")),
+        refused_text("slave", s),
+        node_rejects("channel", c),
+        ui_refusals(ui_refused, gui_refused),
     ]
     lines = [
+        *([feedback, ""] if feedback else []),
         *rows,
         "",
+        *[x for line in counts if line for x in (line, "")],
         f"**master loop** {timing_cell(master.body)}",
         "",
         f"**slave loop** {timing_cell(slave.body)}",

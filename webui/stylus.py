@@ -28,13 +28,13 @@ AXES = {"north": 0, "east": 1, "down": 2}
 
 
 def clip_to_sphere(v: Sequence[float], radius_m: float) -> Vec3:
-    """v, scaled back onto the sphere |v| = radius_m if it lies outside."""
+    """v, scaled back onto the sphere |v| = radius_m if it lies outside (v finite; hypot and
+    x / n keep a huge v from overflowing)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
-    n = math.sqrt(x * x + y * y + z * z)
+    n = math.hypot(x, y, z)
     if n <= radius_m or n == 0.0:
         return (x, y, z)
-    k = radius_m / n
-    return (x * k, y * k, z * k)
+    return (x / n * radius_m, y / n * radius_m, z / n * radius_m)
 
 
 @dataclass
@@ -49,14 +49,18 @@ class BrowserStylus:
     dragging: bool = False  # the handle is held in a browser
     drags: int = 0  # drag updates received so far (all gestures)
 
-    def drag_to(self, p_console_m: Sequence[float]) -> None:
-        """The handle is at `p_console_m` (console frame, scene metres)."""
+    def drag_to(self, p_console_m: Sequence[float]) -> bool:
+        """The handle is at `p_console_m` (console frame, scene metres); False (and nothing
+        changes) unless it is three finite numbers. Far poses are clamped to the workspace,
+        as a hand is by the device's wall."""
+        s = self.scale
+        p = tuple(float(c) / s for c in p_console_m)
+        if len(p) != 3 or not all(math.isfinite(c) for c in p):
+            return False
         self.dragging = True
         self.drags += 1
-        s = self.scale
-        self.hand_m = clip_to_sphere(
-            (p_console_m[0] / s, p_console_m[1] / s, p_console_m[2] / s), self.radius_m
-        )
+        self.hand_m = clip_to_sphere(p, self.radius_m)
+        return True
 
     def release(self) -> None:
         """The handle was let go of."""

@@ -1,0 +1,375 @@
+"""Who may load the page and open the websocket: Host, Origin and token checks.
+
+A browser lets any page open a websocket to any address, sending the page's own Origin, and
+viser's server accepts every one: a page on another site could fly the vehicle. DNS
+rebinding gets past a check of the Origin alone (evil.example resolves to 127.0.0.1, so the
+page's origin is http://evil.example:PORT and its requests name Host evil.example:PORT).
+Each HTTP request and websocket upgrade is therefore admitted only when
+
+- its Host header is one of the names the server is reached by: 127.0.0.1:PORT,
+  localhost:PORT and [::1]:PORT on loopback, the listen host:PORT otherwise, plus the hosts
+  of the `--allow-origin` URLs;
+- its Origin, when present, is http://<Host> or an allowed origin; a websocket without an
+  Origin (not a browser) must present the token;
+- the token, when one is required (listening beyond loopback, or `--require-token`), is
+  in the query (`?token=...`, compared with hmac.compare_digest) or in the cookie that the
+  response to a tokened request sets. viser's client opens its websocket at the page's URL
+  with the query string cut off, so the cookie is how a browser carries the token there.
+
+Refusals get HTTP 403, are counted by reason and logged, at most a few lines per 10 s. The
+pages served carry headers that forbid framing them on another site (a framed UI would be
+same-origin inside the frame and could be clicked through by a page on top) and keep the
+token out of Referer headers.
+
+The hook: viser (1.1.1) builds its server with `websockets.asyncio.server.serve(...,
+process_request=viser_http_server)` inside a closure and offers no hook of its own. websockets'
+`Server` reads its `process_request` attribute at every connection (`Server.conn_handler`),
+so `install_guard` finds viser's `Server` object once it listens and wraps that attribute:
+the check runs before viser's HTTP handler (the page) and before every websocket upgrade.
+Connections accepted in the moment between viser's bind and the wrap are closed (clients
+reconnect through the guard). It fails closed (WebUIError, and viser stopped) when it cannot
+find exactly one such server, and tests/test_webui_security.py fails if a viser upgrade
+serves a foreign origin anyway.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import hmac
+import http
+import os
+import re
+import secrets
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from urllib.parse import parse_qs, urlsplit
+
+import viser
+import websockets.asyncio.server
+from websockets.http11 import Request, Response
+
+from channel.logs import RateLimitedLog as _RateLimitedLog
+
+TOKEN_ENV = "QUADTELEOP_WEBUI_TOKEN"
+TOKEN_RE = re.compile(r"[A-Za-z0-9_.~-]{16,256}")  # URL- and cookie-safe, not guessable
+LOG_WINDOW_S = 10.0  # rate limit of refusal logs: at most LOG_LINES lines per window
+LOG_LINES = 3
+DEFAULT_PORTS = {"http": 80, "https": 443}
+PAGE_HEADERS = {
+    "X-Frame-Options": "DENY",
+    "Content-Security-Policy": "frame-ancestors 'none'",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
+FORBIDDEN_TEXT = (
+    "Forbidden: this web UI serves only its own origin (and --allow-origin ones), with its "
+    "token where one is required: open the URL it printed.\n"
+)
+
+
+class GuardError(RuntimeError):
+    """The admission guard cannot be set up (bad origin, bad token, viser changed)."""
+
+
+class RateLimitedLog:
+    """`channel.logs.RateLimitedLog` (at most `lines` lines per `per_s`; the next line shown
+    says how many were suppressed), made safe to call from viser's event loop and the UI
+    loop at once, and never raising."""
+
+    def __init__(
+        self, log: Callable[[str], None], lines: int = LOG_LINES, per_s: float = LOG_WINDOW_S
+    ) -> None:
+        self._inner = _RateLimitedLog(log, lines=lines, per_s=per_s)
+        self._lock = threading.Lock()
+
+    def __call__(self, line: str) -> None:
+        with self._lock:
+            try:
+                self._inner(line)
+            except Exception:  # a broken log must not break the caller
+                pass
+
+
+def shown(value: object, limit: int = 60) -> str:
+    """`value` for a log line or a note: repr, without control characters, bounded."""
+    text = repr(value)
+    text = "".join(c if c.isprintable() else "?" for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# ---------------------------------------------------------------- names
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
+def parse_host_header(value: str) -> tuple[str, int | None] | None:
+    """(host, port or None) of a Host header, lowercased; None if malformed."""
+    v = value.strip().lower()
+    if not v or any(c.isspace() or c in "/?#@\\" for c in v):
+        return None
+    if v.startswith("["):
+        end = v.find("]")
+        if end < 0:
+            return None
+        host, rest = v[1:end], v[end + 1 :]
+        if rest and not rest.startswith(":"):
+            return None
+        port_text = rest[1:] if rest else None
+    else:
+        host, sep, port_text = v.rpartition(":")
+        if not sep:
+            host, port_text = v, None
+        elif ":" in host:
+            return None  # an IPv6 address without brackets
+    if not host:
+        return None
+    if port_text is None:
+        return host, None
+    if not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        return None
+    return host, int(port_text)
+
+
+def parse_origin(value: str) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of an origin (http or https, no path); None if malformed."""
+    v = value.strip()
+    try:
+        parts = urlsplit(v)
+        port = parts.port
+    except ValueError:
+        return None
+    scheme = parts.scheme.lower()
+    if scheme not in DEFAULT_PORTS or not parts.hostname:
+        return None
+    if parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+        return None
+    return scheme, parts.hostname.lower(), port if port is not None else DEFAULT_PORTS[scheme]
+
+
+def origin_text(origin: tuple[str, str, int]) -> str:
+    scheme, host, port = origin
+    return f"{scheme}://{_url_host(host)}:{port}"
+
+
+def listen_names(host: str, port: int, loopback: bool) -> set[tuple[str, int | None]]:
+    """The (host, port) pairs a Host header may name for a server on `host`:`port`."""
+    hosts = ("127.0.0.1", "localhost", "::1") if loopback else (host.lower().strip("[]"),)
+    names: set[tuple[str, int | None]] = {(h, port) for h in hosts}
+    if port == DEFAULT_PORTS["http"]:
+        names |= {(h, None) for h in hosts}
+    return names
+
+
+def resolve_token(environ: Mapping[str, str] | None = None) -> str:
+    """The token: $QUADTELEOP_WEBUI_TOKEN if set, else a fresh random one."""
+    env = os.environ if environ is None else environ
+    token = env.get(TOKEN_ENV, "")
+    if not token:
+        return secrets.token_urlsafe(24)
+    if not TOKEN_RE.fullmatch(token):
+        raise GuardError(
+            f"{TOKEN_ENV} must be 16 to 256 characters of A-Z a-z 0-9 _ . ~ - "
+            "(e.g. python -c 'import secrets; print(secrets.token_urlsafe(24))')"
+        )
+    return token
+
+
+# ---------------------------------------------------------------- admission
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What the guard decided about one request."""
+
+    reason: str | None  # None: admitted; else the refusal's reason (a counter key)
+    detail: str = ""  # for the log line
+    set_cookie: bool = False  # admitted by a query token: set the cookie on the response
+
+
+@dataclass
+class Admission:
+    """The admission rules of one server, and the counts of what they refused."""
+
+    host: str
+    port: int
+    loopback: bool
+    token: str
+    require_token: bool
+    allow_origins: tuple[str, ...] = ()
+    log: Callable[[str], None] = print
+    refused: dict[str, int] = field(default_factory=dict)  # refusals by reason
+    admitted: dict[str, int] = field(default_factory=dict)  # admissions, by how
+    _origins: set[tuple[str, str, int]] = field(default_factory=set, init=False)
+    _names: set[tuple[str, int | None]] = field(default_factory=set, init=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False)
+    _rate_log: RateLimitedLog | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        if not TOKEN_RE.fullmatch(self.token):
+            raise GuardError("the web UI token must be 16 to 256 URL-safe characters")
+        self._names = listen_names(self.host, self.port, self.loopback)
+        for url in self.allow_origins:
+            o = parse_origin(url)
+            if o is None:
+                raise GuardError(f"--allow-origin {url!r}: expected http(s)://HOST[:PORT], no path")
+            self._origins.add(o)
+            self._names.add((o[1], o[2]))
+            if o[2] == DEFAULT_PORTS[o[0]]:
+                self._names.add((o[1], None))
+        self._rate_log = RateLimitedLog(self.log)
+
+    @property
+    def cookie_name(self) -> str:
+        # Cookies are scoped by host, not port: one name per port keeps two UIs apart.
+        return f"quadteleop-token-{self.port}"
+
+    def url(self, shown_host: str | None = None) -> str:
+        """The URL to open, with the token when one is required."""
+        base = f"http://{_url_host(shown_host or self.host)}:{self.port}/"
+        return f"{base}?token={self.token}" if self.require_token else base
+
+    def refused_total(self) -> int:
+        with self._lock:
+            return sum(self.refused.values())
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.refused)
+
+    def _token_ok(self, candidate: str | None) -> bool:
+        if not candidate:
+            return False
+        return hmac.compare_digest(candidate.encode("utf-8"), self.token.encode("utf-8"))
+
+    def _cookie_token(self, request: Request) -> str | None:
+        for header in request.headers.get_all("Cookie"):
+            for part in header.split(";"):
+                name, sep, value = part.strip().partition("=")
+                if sep and name == self.cookie_name:
+                    return value.strip().strip('"')
+        return None
+
+    def check(self, request: Request) -> Verdict:
+        """Admit or refuse one request (an HTTP GET or a websocket upgrade)."""
+        upgrade = request.headers.get("Upgrade", "").lower() == "websocket"
+        hosts = request.headers.get_all("Host")
+        if len(hosts) != 1:
+            return Verdict("host", f"{len(hosts)} Host headers")
+        host = parse_host_header(hosts[0])
+        if host is None or host not in self._names:
+            return Verdict("host", f"Host {shown(hosts[0])} is not a name of this server")
+        origins = request.headers.get_all("Origin")
+        if len(origins) > 1:
+            return Verdict("origin", "several Origin headers")
+        origin = parse_origin(origins[0]) if origins else None
+        if origins:
+            same = origin == ("http", host[0], host[1] if host[1] is not None else 80)
+            if origin is None or not (same or origin in self._origins):
+                return Verdict("origin", f"Origin {shown(origins[0])} is not allowed")
+        query_tokens = parse_qs(urlsplit(request.path).query).get("token", [])
+        by_query = bool(query_tokens) and self._token_ok(query_tokens[0])
+        by_cookie = not by_query and self._token_ok(self._cookie_token(request))
+        has_token = by_query or by_cookie
+        if query_tokens and not by_query:
+            return Verdict("token", "wrong token")
+        if self.require_token and not has_token:
+            return Verdict("token", "no token (open the URL the web UI printed)")
+        if upgrade and not origins and not has_token:
+            return Verdict("no-origin", "a websocket without Origin and without the token")
+        how = "query" if by_query else "cookie" if by_cookie else "open"
+        return Verdict(None, how, by_query)
+
+    def note(self, verdict: Verdict, peer: object, upgrade: bool) -> None:
+        """Count a verdict; log a refusal (rate-limited)."""
+        with self._lock:
+            if verdict.reason is None:
+                self.admitted[verdict.detail] = self.admitted.get(verdict.detail, 0) + 1
+                return
+            self.refused[verdict.reason] = n = self.refused.get(verdict.reason, 0) + 1
+        what = "websocket" if upgrade else "HTTP request"
+        peer_text = peer[0] if isinstance(peer, tuple) and peer else shown(peer)
+        assert self._rate_log is not None
+        self._rate_log(
+            f"webui: refused {what} from {peer_text}: {verdict.detail} "
+            f"({verdict.reason} refusals: {n})"
+        )
+
+    def cookie_header(self) -> str:
+        return f"{self.cookie_name}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+
+    def process_request(self, inner: Callable | None) -> Callable:
+        """A websockets `process_request` that checks first, then calls `inner`."""
+
+        async def guarded(connection, request: Request) -> Response | None:
+            upgrade = request.headers.get("Upgrade", "").lower() == "websocket"
+            try:
+                verdict = self.check(request)
+            except Exception as exc:  # a malformed request: refuse, never serve it
+                verdict = Verdict("malformed", f"{type(exc).__name__}")
+            self.note(verdict, getattr(connection, "remote_address", None), upgrade)
+            if verdict.reason is not None:
+                return connection.respond(http.HTTPStatus.FORBIDDEN, FORBIDDEN_TEXT)
+            response = inner(connection, request) if inner is not None else None
+            if asyncio.iscoroutine(response) or isinstance(response, asyncio.Future):
+                response = await response
+            if isinstance(response, Response):
+                for name, value in PAGE_HEADERS.items():
+                    response.headers[name] = value
+                if verdict.set_cookie:
+                    response.headers["Set-Cookie"] = self.cookie_header()
+            return response
+
+        guarded.quadteleop_guard = self  # type: ignore[attr-defined]
+        return guarded
+
+
+def _servers_of(loop: asyncio.AbstractEventLoop) -> list[websockets.asyncio.server.Server]:
+    return [
+        o
+        for o in gc.get_objects()
+        if isinstance(o, websockets.asyncio.server.Server) and o.loop is loop
+    ]
+
+
+def install_guard(server: viser.ViserServer, admission: Admission) -> None:
+    """Put `admission` in front of viser's HTTP handler and websocket upgrades."""
+    ws = server._websock_server  # viser.infra.WebsockServer
+    loop = ws._background_event_loop
+    found = _servers_of(loop) if loop is not None else []
+    if len(found) != 1:
+        raise GuardError(
+            f"cannot guard viser's web server (found {len(found)} websockets servers on its "
+            f"loop; viser {viser.__version__} may have changed how it serves)"
+        )
+    target = found[0]
+
+    async def swap() -> None:
+        # On viser's loop, so that no connection starts its handshake half-way through:
+        # the ones already accepted (before the guard) are closed; clients reconnect.
+        if not hasattr(target.process_request, "quadteleop_guard"):
+            target.process_request = admission.process_request(target.process_request)
+        for connection in list(target.handlers):
+            connection.transport.abort()
+
+    asyncio.run_coroutine_threadsafe(swap(), loop).result(timeout=10.0)
+
+
+def guard_of(server: viser.ViserServer) -> Admission | None:
+    """The admission guard in front of `server` (None if there is none): for tests."""
+    loop = server._websock_server._background_event_loop
+    for s in _servers_of(loop) if loop is not None else []:
+        guard = getattr(s.process_request, "quadteleop_guard", None)
+        if isinstance(guard, Admission):
+            return guard
+    return None
+
+
+def counts_text(counts: Mapping[str, int]) -> str:
+    """ "3 (origin 2, host 1)" """
+    total = sum(counts.values())
+    parts = ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return f"{total} ({parts})" if parts else "0"

@@ -1,0 +1,188 @@
+"""Every GUI value is checked on the server before the UI loop uses it.
+
+A browser (or a crafted websocket client) can send any value for any GUI element: viser
+casts it to the widget's type (`float("inf")`, `str(...)`, `bool(...)`) and stores it, and
+its own props (min, max, options) can be overwritten by the same message. So the bounds
+are kept here, not read back from the widget, and each read is checked: a number finite and
+within [min, max], a dropdown's value one of its options, a checkbox a bool, a text of
+bounded length. A refused value is not clamped: the widget is reset to the last good
+value, a note says why, the refusal is counted and logged (rate-limited), and the UI loop
+goes on with the good value.
+
+`filter_gui_updates` puts a filter in front of viser's handler of GUI updates: the browser
+only ever sends `{"value": ...}`, so an update of any other property (min, max, options,
+and viser's internal callback lists) is refused and counted there, and an update that
+viser cannot cast (a string for a number) is counted instead of raising in viser's task.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import viser
+from viser import _messages as viser_messages
+
+from webui.guard import GuardError, RateLimitedLog, shown
+from webui.status import plain
+
+TEXT_MAX = 200  # longest text value accepted
+
+
+class Refusals:
+    """Counts of refused GUI values by widget, the notes to show, the rate-limited log."""
+
+    def __init__(self, log: Callable[[str], None] = print) -> None:
+        self._lock = threading.Lock()
+        self.by_widget: dict[str, int] = {}
+        self.notes: deque[tuple[Any, str]] = deque(maxlen=64)  # (markdown handle, text)
+        self._log = RateLimitedLog(log)
+
+    def add(self, label: str, value: object, reason: str, note: Any = None) -> None:
+        with self._lock:
+            self.by_widget[label] = n = self.by_widget.get(label, 0) + 1
+        text = f"{label} = {shown(value)}: {reason}"
+        if note is not None:
+            self.notes.append((note, text))
+        self._log(f"webui: refused GUI value {text} ({n} refused for {label})")
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.by_widget.values())
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.by_widget)
+
+    def show_notes(self) -> None:
+        """Write the pending notes to their markdown handles (called by the UI loop)."""
+        while self.notes:
+            note, text = self.notes.popleft()
+            note.content = f"**refused** {plain(text, 120)}; the last good value is kept"
+
+
+def number_reason(value: object, lo: float, hi: float) -> str | None:
+    """Why `value` is no number in [lo, hi], or None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return "not a number"
+    if not math.isfinite(value):
+        return "not finite"
+    if not lo <= value <= hi:
+        return f"outside [{lo:g}, {hi:g}]"
+    return None
+
+
+class Checked:
+    """One value widget, read through its own bounds; keeps its last good value."""
+
+    def __init__(
+        self,
+        handle: Any,
+        refusals: Refusals,
+        note: Any,
+        *,
+        bounds: tuple[float, float] | None = None,
+        options: Sequence[str] | None = None,
+        boolean: bool = False,
+        max_len: int | None = None,
+    ) -> None:
+        self.handle = handle
+        self.label = str(handle.label)
+        self.refusals = refusals
+        self.note = note
+        self.bounds = bounds
+        self.options: tuple[str, ...] | None = tuple(options) if options is not None else None
+        self.boolean = boolean
+        self.max_len = max_len
+        self.good = handle.value
+        if self.reason(self.good) is not None:
+            raise ValueError(f"{self.label}: initial value {self.good!r} is out of its bounds")
+
+    def reason(self, value: object) -> str | None:
+        """Why `value` is refused, or None if it is good."""
+        if self.bounds is not None:
+            return number_reason(value, *self.bounds)
+        if self.options is not None:
+            if not isinstance(value, str) or value not in self.options:
+                return "not one of the options"
+            return None
+        if self.boolean:
+            return None if isinstance(value, bool) else "not true or false"
+        if self.max_len is not None:
+            if not isinstance(value, str):
+                return "not a text"
+            if len(value) > self.max_len:
+                return f"longer than {self.max_len} characters"
+            if not value.isprintable():
+                return "control characters"
+        return None
+
+    def read(self) -> Any:
+        """The widget's value if good; else the last good value (the widget reset to it)."""
+        value = self.handle.value
+        if value is self.good or (type(value) is type(self.good) and value == self.good):
+            return self.good
+        why = self.reason(value)
+        if why is None:
+            self.good = value
+            return value
+        self.refusals.add(self.label, value, why, self.note)
+        try:
+            self.handle.value = self.good
+        except Exception:  # the widget cannot be reset (viser refused): keep reading good
+            pass
+        return self.good
+
+    def assume(self, value: Any) -> None:
+        """The UI itself set the widget to `value` (which must be good)."""
+        if self.reason(value) is None:
+            self.good = value
+
+    def set_options(self, options: Sequence[str]) -> None:
+        """New options for a dropdown (the UI's own, e.g. from the master's status)."""
+        self.options = tuple(options)
+        self.handle.options = self.options
+        self.assume(self.handle.value)
+        if self.good not in self.options:
+            self.good = self.options[0]
+
+
+def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
+    """Refuse, before viser applies it, any GUI update other than a plain value."""
+    ws = server._websock_server
+    handlers = ws._incoming_handlers.get(viser_messages.GuiUpdateMessage, [])
+    original = server.gui._handle_gui_updates
+    try:
+        i = handlers.index(original)
+    except ValueError:
+        raise GuardError(
+            f"cannot filter viser's GUI updates (viser {viser.__version__} may have changed "
+            "how it registers them)"
+        ) from None
+    labels: dict[str, str] = {}
+
+    def label_of(uuid: object) -> str:
+        if not isinstance(uuid, str):
+            return "?"
+        if uuid not in labels:
+            handle = server.gui._gui_input_handle_from_uuid.get(uuid)
+            labels[uuid] = str(getattr(handle, "label", "?")) if handle is not None else "?"
+        return labels[uuid]
+
+    async def filtered(client_id, message) -> None:
+        updates = message.updates
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
+            refusals.add(label_of(message.uuid), keys, "only a value may be set")
+            return
+        try:
+            await original(client_id, message)
+        except Exception as exc:  # viser could not cast it: the widget keeps its value
+            refusals.add(label_of(message.uuid), updates["value"], f"{type(exc).__name__}")
+
+    filtered.quadteleop_filter = True  # type: ignore[attr-defined]
+    handlers[i] = filtered

@@ -8,7 +8,7 @@ import threading
 import time
 
 from channel.keys import Keys
-from channel.logs import RateLimitedLog
+from channel.logs import Refusals
 from channel.profiles import load_profile
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         def log(line: str) -> None:
             print(line, file=sys.stderr, flush=True)
 
-        log_rejected = RateLimitedLog(log)
+        refused = Refusals("channel", log)
 
         def on_q(sample) -> None:
             if len(sample.payload) > VEC3_MESSAGE_SIZE:
@@ -90,11 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         def on_profile(sample) -> None:
             if len(sample.payload) > MAX_MESSAGE_BYTES:
                 relay.rejects.add(Reason.SIZE)
-                log_rejected("channel: rejected reconfiguration: payload too large")
+                refused("profile", "payload too large")
                 return
             err = relay.handle_profile_message(sample.payload.to_bytes())
             if err:
-                log_rejected(f"channel: rejected reconfiguration: {err}")
+                refused("profile", err)
             else:
                 log(f"channel: profile now {relay.profile.name}")
 
@@ -107,16 +107,20 @@ def main(argv: list[str] | None = None) -> int:
         stats = StreamPublisher(stats_pub)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.5):
-            stats.put_json(relay.compact_summary())
+            stats.put_json(_with_refusals(relay.compact_summary(), refused))
             if t_end is not None and time.monotonic() >= t_end:
                 break
-        stats.put_json(relay.compact_summary())
+        stats.put_json(_with_refusals(relay.compact_summary(), refused))
         relay.stop()
         for s in subs:
             s.undeclare()
     finally:
         session.close()
     return 0
+
+
+def _with_refusals(summary: dict, refused: Refusals) -> dict:
+    return {**summary, "refused": refused.latest, "refusals": refused.count}
 
 
 if __name__ == "__main__":

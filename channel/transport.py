@@ -344,7 +344,14 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
                 continue
             roles = [("listen", x) for x in cfg.listen] + [("connect", x) for x in cfg.connect]
             where = ", ".join(f"{role} {x}" for role, x in roles) or "no endpoints"
-            raise TransportError(f"cannot open zenoh session ({where}): {_one_line(e)}") from None
+            hint = ""
+            if cfg.connect and cfg.security is not None and cfg.security.authenticated:
+                hint = " (is the hub up, and does it accept this process's credentials?)"
+            elif cfg.connect and cfg.mutual_tls:
+                hint = " (is the hub up, and does it accept this process's certificate?)"
+            raise TransportError(
+                f"cannot open zenoh session ({where}): {_one_line(e)}{hint}"
+            ) from None
     _track(session)
     for line in security_warnings(cfg):
         print(f"warning: {line}", file=sys.stderr, flush=True)

@@ -304,10 +304,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_webui(args: argparse.Namespace) -> int:
-    import signal
     import threading
     from dataclasses import asdict
 
+    from channel.scheduler import stop_on_signals
     from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
     from webui.app import run_webui
@@ -316,8 +316,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     world = asdict(_load_scenario(args.scenario))
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop_on_signals(stop)
     try:
         run_webui(
             world,
@@ -326,6 +325,8 @@ def _cmd_webui(args: argparse.Namespace) -> int:
             args.port,
             stop,
             log=lambda m: print(m, file=sys.stderr, flush=True),
+            allow_origins=tuple(args.allow_origin),
+            require_token=args.require_token,
         )
     except (TransportError, WebUIError) as exc:
         raise UsageError(str(exc)) from None
@@ -568,19 +569,19 @@ def build_parser() -> argparse.ArgumentParser:
     from quadteleop.processes import add_process_parsers
 
     add_process_parsers(sub)
+    from quadteleop.certs import add_certs_parser
+
+    add_certs_parser(sub)
     ui = sub.add_parser(
         "webui",
         help="the viser web UI process",
         description="The web UI (viser) of a running setup.",
     )
     ui.add_argument("--scenario", default="paper-task")
-    ui.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="address to listen on (default 127.0.0.1; anything else exposes it)",
-    )
-    ui.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     from channel.transport import add_transport_args
+    from webui.options import add_ui_args
+
+    add_ui_args(ui)
 
     add_transport_args(ui)
     ui.set_defaults(handler=_cmd_webui)

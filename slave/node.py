@@ -69,7 +69,10 @@ NOMINAL, HOVER, LAND = 0, 1, 2
 ETA_MIN = 0.5  # least eta a live change may set, 1/s
 ETA_CAP = 50.0  # most eta a live change may set without obstacles (VP at eta q_max m/s), 1/s
 CONTROL_MAX_HZ = 20.0  # commands taken per second
-MAX_CATCH_UP = 20  # periods the simulated vehicle catches up after a stall
+# Periods the simulated vehicle catches up after a stall: a real vehicle flies on while the
+# process stalls, and a velocity-commanded one that lost time would stay behind the operator
+# for good. 500 steps (0.5 s) cost about 10 ms to compute; longer stalls are not replayed.
+MAX_CATCH_UP = 500
 SPIN_S = 1e-4  # the loop sleeps until this long before each deadline, then spins, s
 FAILSAFE_NAMES = {NOMINAL: "nominal", HOVER: "hover", LAND: "land"}
 

@@ -196,11 +196,12 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
     assert not {"jumped", "foreign", "rate"} & set(y_rejects), y_rejects
     assert s["q_clamped"] == 0
     assert c["profile"]["name"] == "paper-35ms"  # no hostile profile was taken
-    assert c["rejects"].get("rate", 0) >= 1, c["rejects"]  # the profile flood, rate-limited
+    # The file, the 1e12 ms and what of the flood the hub's 20 Hz limit let by: refused.
+    assert c["refusals"] >= 3 and "loss.rate" in c["refused"]["reason"], c
     # The 2 kHz loop held through the floods.
     assert m["timing"]["p99_us"] < 1000.0, m["timing"]
     # Bounded logs: 5000 invalid profiles cost a few lines.
-    assert err.count("rejected reconfiguration") <= 20, err.count("rejected reconfiguration")
+    assert err.count("channel: refused") <= 20, err.count("channel: refused")
 
 
 def _tls(certs: dict[str, Path], role: str) -> list[str]:
@@ -276,13 +277,14 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
                 tmp_path / "slave.err"
             ).read_text() + (tmp_path / "master.err").read_text()
             # No client certificate, or one of another CA: the TLS handshake fails.
-            for cfg in (
-                _tls_client(ep, None, Role.MASTER, ca=certs["ca"], wait_s=0.5),  # no cert
-                _tls_client(ep, other, Role.MASTER, wait_s=0.5),  # another CA's
-            ):
-                with pytest.raises(TransportError):
-                    with open_session(cfg):
-                        pass
+            with pytest.raises(TransportError):  # no client certificate
+                with open_session(_tls_client(ep, None, Role.MASTER, ca=certs["ca"], wait_s=0.5)):
+                    pass
+            t0 = time.monotonic()
+            with pytest.raises(TransportError, match="does not verify against --tls-root-ca"):
+                with open_session(_tls_client(ep, other, Role.MASTER)):  # another CA's
+                    pass
+            assert time.monotonic() - t0 < 5.0  # named at once, not after the 10 s of retries
             x0 = state.get().body.p_world_m
             far = (10.0, 0.0, 0.0)  # north, at the column (the start lies 1.5 m south of it)
             # The web UI's certificate: q on any key never arrives.

@@ -26,41 +26,9 @@ from pathlib import Path
 from channel.security import Role
 from channel.transport import TransportError, add_transport_args, transport_config_from_args
 from webui.app import UiOptions, run_webui
+from webui.options import add_ui_args
 from webui.serve import WebUIError
 from webui.world import DEFAULT_WORLD
-
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8080
-
-
-def add_ui_args(parser: argparse.ArgumentParser) -> None:
-    """Add --host, --port, --allow-origin and --require-token to `parser`."""
-    parser.add_argument(
-        "--host",
-        default=DEFAULT_HOST,
-        help=f"address to listen on (default {DEFAULT_HOST}: this machine only; "
-        "0.0.0.0 opens the UI, behind its token, to the network)",
-    )
-    parser.add_argument(
-        "--port",
-        type=int,
-        default=DEFAULT_PORT,
-        help=f"port to listen on (default {DEFAULT_PORT}); a taken port is an error",
-    )
-    parser.add_argument(
-        "--allow-origin",
-        action="append",
-        default=[],
-        metavar="URL",
-        help="also accept pages of this origin, e.g. https://ui.lab.example (a reverse "
-        "proxy), and its host as the HTTP Host; repeatable",
-    )
-    parser.add_argument(
-        "--require-token",
-        action="store_true",
-        help="require the token (?token=..., printed; $QUADTELEOP_WEBUI_TOKEN if set) on "
-        "loopback too; beyond loopback it is always required",
-    )
 
 
 def build_parser() -> argparse.ArgumentParser:

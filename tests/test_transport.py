@@ -17,7 +17,7 @@ import zenoh
 
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix, session_prefix
 from channel.messages import LatestReceiver, Sample
-from channel.security import Role
+from channel.security import Role, Security
 from channel.transport import (
     DEFAULT_ENDPOINT,
     TELEOP_CONGESTION_CONTROL,
@@ -347,10 +347,15 @@ def test_transport_arguments_round_trip() -> None:
         listen=("tcp/127.0.0.1:7500",),
         connect=("tcp/127.0.0.1:7501", "tcp/10.0.0.2:7448"),
         prefix="quadteleop/lab2",
+        security=Security(Role.MASTER),
     )
     assert cfg.keys.master_q == "quadteleop/lab2/master/q"
     default = transport_config_from_args(parser.parse_args([]), Role.MASTER)
-    assert default == TransportConfig(connect=(DEFAULT_ENDPOINT,), prefix=DEFAULT_PREFIX)
+    assert default == TransportConfig(
+        connect=(DEFAULT_ENDPOINT,), prefix=DEFAULT_PREFIX, security=Security(Role.MASTER)
+    )
+    with pytest.raises(ValueError, match="--auth nowhere.json: no such credentials file"):
+        transport_config_from_args(parser.parse_args(["--auth", "nowhere.json"]), Role.SLAVE)
     tls = parser.parse_args(
         ["--tls-root-ca", "ca.pem", "--tls-cert", "c.pem", "--tls-key", "k.pem"]
     )

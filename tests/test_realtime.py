@@ -295,3 +295,28 @@ def test_quadteleop_run_reports_a_child_that_dies(tmp_path):
     finally:
         if launcher.poll() is None:
             launcher.kill()
+
+
+def test_a_killed_slave_makes_the_master_report_stale_feedback_until_a_new_one(stack):
+    """The master's watchdog: hold ybar, say "stale", and take up a restarted slave's stream."""
+    stack.relay("none")
+    stack.slave()
+    stack.master("--device", "stylus", "--feedback-stale-after", "0.5")
+    cfg = stack.client()
+    with open_session(cfg) as session:
+        mstat = subscribe_latest(session, cfg.keys.master_status, decode_json)
+        mstate = subscribe_latest(session, cfg.keys.master_state, decode_json)
+        assert mstat.wait_for(lambda m: m.body["feedback"] == "fresh", timeout_s=20.0)
+        stack.procs["slave"].send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        assert mstat.wait_for(lambda m: m.body["feedback"] == "stale", timeout_s=5.0)
+        assert time.monotonic() - t_kill > 0.4
+        held = mstate.get().body["ybar"]
+        assert mstate.wait(timeout_s=2.0, newer_than=mstate.version)
+        assert mstate.get().body["ybar"] == held  # ybar held while nothing arrives
+        assert "feedback fresh -> stale" in stack.stderr("master")
+        stack.slave()  # a new slave: a new epoch, numbering from 0
+        assert mstat.wait_for(lambda m: m.body["feedback"] == "fresh", timeout_s=20.0)
+        assert mstat.wait_for(
+            lambda m: m.body["rejects"]["y"].get("stream_switches", 0) >= 1, timeout_s=5.0
+        )

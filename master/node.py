@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -96,6 +97,7 @@ RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this of
 # then holds the stylus against its wall (about 1.02 R at the SPEC's gains), well inside
 # the slave's q_max (1.25 R); recorded operators press to 1.05 R.
 HAND_REACH = 1.25
+MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,7 @@ def run_master(
         feedback = "none"
         recording: list[tuple[float, Vec3]] | None = None
         record_name: str | None = None
+        files = _RecordingFiles(cfg, log)
         recordings = _list_recordings(cfg.recordings_dir)
         recordings_t = 0.0
         refused = Refusals("master", log)
@@ -374,31 +377,42 @@ def run_master(
                             log("master: recording the operator")
                     elif cmd == "stop_record":
                         if recording is not None:
-                            saved = _save(cfg, recording, log)
-                            record_name = None if saved is None else saved.name
+                            files.save(recording)
                             recording = None
-                            recordings = _list_recordings(cfg.recordings_dir)
                     elif cmd == "replay":
-                        try:
-                            path = resolve_recording(cfg.recordings_dir, body.get("name"))
-                            rows = read_recording_file(path)[1]
-                        except ValueError as exc:
-                            refused(cmd, f"replay: {exc}")
-                        else:
-                            # Replay from now: shift the recording's clock to this tick.
-                            replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
-                            log(f"master: replaying {path.name} ({len(rows)} rows)")
+                        if not files.load(body.get("name")):
+                            refused(cmd, "replay: a recording is still being saved or loaded")
                     elif cmd == "stop_replay":
                         replay = None
                     else:
                         refused(cmd, "unknown command")
+                # File work runs on its own thread, never in this loop: take its results.
+                for event, value in files.results():
+                    if event == "saved":
+                        record_name = value  # type: ignore[assignment]
+                        files.list()
+                    elif event == "loaded":
+                        name, rows = value
+                        # Replay from now: shift the recording's clock to this tick.
+                        replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
+                        log(f"master: replaying {name} ({len(rows)} rows)")
+                    elif event == "listed":
+                        recordings = value
+                    else:
+                        refused("replay", value)
+                if recording is not None and len(recording) >= MAX_RECORDING_ROWS:
+                    log("master: recording reached its length limit: saved, recording stopped")
+                    files.save(recording)
+                    recording = None
             if k % status_every == 3:
                 if t - recordings_t >= RECORDINGS_REFRESH_S:
-                    recordings, recordings_t = _list_recordings(cfg.recordings_dir), t
+                    files.list()
+                    recordings_t = t
                 status = status_now(t)
                 status_pub.put_json(status)
         if recording is not None:
-            _save(cfg, recording, log)
+            files.save(recording)
+        files.close()
         status = status_now(k * dt)
         status["final"] = True
         status_pub.put_json(status)
@@ -425,6 +439,58 @@ def _feedback_state(age_s: float, stale_after_s: float, y_t: float) -> str:
     if y_t == -math.inf:
         return "none"
     return "stale" if age_s >= stale_after_s else "fresh"
+
+
+class _RecordingFiles:
+    """Saving, loading and listing recordings on a thread of their own.
+
+    A recording of an hour is about a million rows: formatting or parsing it takes seconds,
+    which inside the 2 kHz loop would stall it (and starve the stylus of forces). The loop
+    hands work over here and takes the results at its next control tick.
+    """
+
+    def __init__(self, cfg: MasterNodeConfig, log) -> None:
+        self._cfg = cfg
+        self._log = log
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recordings")
+        self._pending: list[Future] = []
+
+    def save(self, samples: list[tuple[float, Vec3]]) -> None:
+        self._pending.append(self._pool.submit(self._save, samples))
+
+    def load(self, name: object) -> bool:
+        """Queue loading `name`; False while other file work is pending."""
+        if self._pending:
+            return False
+        self._pending.append(self._pool.submit(self._load, name))
+        return True
+
+    def list(self) -> None:
+        if not self._pending:
+            self._pending.append(self._pool.submit(self._list))
+
+    def results(self) -> list[tuple[str, object]]:
+        done = [f for f in self._pending if f.done()]
+        self._pending = [f for f in self._pending if not f.done()]
+        return [f.result() for f in done]
+
+    def close(self) -> None:
+        """Finish what was asked (a recording being saved is not lost)."""
+        self._pool.shutdown(wait=True)
+
+    def _save(self, samples) -> tuple[str, object]:
+        path = _save(self._cfg, samples, self._log)
+        return "saved", None if path is None else path.name
+
+    def _load(self, name: object) -> tuple[str, object]:
+        try:
+            path = resolve_recording(self._cfg.recordings_dir, name)  # type: ignore[arg-type]
+            return "loaded", (path.name, read_recording_file(path)[1])
+        except ValueError as exc:
+            return "refused", f"replay: {exc}"
+
+    def _list(self) -> tuple[str, object]:
+        return "listed", _list_recordings(self._cfg.recordings_dir)
 
 
 def _list_recordings(directory: Path) -> list[str]:

@@ -207,14 +207,18 @@ class Supervisor:
         self.log = log
         self.failed: str | None = None
 
-    def start(self, env_extra: dict[str, str] | None = None) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env_extra or {})}
+    def start(self, hub_port: int | None = None, stop: threading.Event | None = None) -> None:
+        """Start the children in order; with `hub_port`, the first (the hub) must be the one
+        listening there before the others start (LaunchError otherwise)."""
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         preexec = _die_with_parent(os.getpid())
-        for kid in self.kids:
+        for i, kid in enumerate(self.kids):
             # Children ignore the terminal's Ctrl-C: the supervisor forwards it, in order.
             kid.proc = subprocess.Popen(
                 kid.argv, env=env, start_new_session=True, preexec_fn=preexec
             )
+            if i == 0 and hub_port is not None:
+                _wait_for_own_listener(kid, hub_port, stop)
 
     def poll(self) -> str | None:
         """The first child that has exited, as a message; None while all run."""
@@ -235,6 +239,73 @@ class Supervisor:
                 self.log(f"quadteleop: {kid.name} did not stop in {GRACE_S} s: killed")
                 kid.proc.kill()
                 kid.proc.wait()
+
+
+HUB_WAIT_S = 20.0  # the hub has this long to listen
+
+
+def _wait_for_own_listener(kid: Child, port: int, stop: threading.Event | None) -> None:
+    """Wait until `kid` itself listens on 127.0.0.1:`port`.
+
+    Between the launcher's check that the port is free and the hub's bind, another program
+    could take the port and pose as the hub (user/password authenticates the clients to the
+    hub, not the hub to them): the others start only once the listening socket is the hub's.
+    """
+    assert kid.proc is not None
+    deadline = time.monotonic() + HUB_WAIT_S
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+        if kid.proc.poll() is not None:
+            return  # the supervisor reports its exit
+        owner = _listener_pids(port)
+        if kid.proc.pid in owner:
+            return
+        if owner or _listening(port):
+            raise LaunchError(
+                f"--zenoh-port {port}: another program (pid {', '.join(map(str, owner)) or '?'}) "
+                f"took 127.0.0.1:{port} before the {kid.name} could listen on it"
+            )
+        time.sleep(0.02)
+    raise LaunchError(f"the {kid.name} did not listen on 127.0.0.1:{port} in {HUB_WAIT_S:g} s")
+
+
+def _listening_inodes(port: int) -> set[str]:
+    """Inodes of the sockets listening on `port` (any address), from /proc/net/tcp{,6}."""
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if len(f) > 9 and f[3] == "0A" and int(f[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f[9])
+    return inodes
+
+
+def _listening(port: int) -> bool:
+    return bool(_listening_inodes(port))
+
+
+def _listener_pids(port: int) -> list[int]:
+    """The processes (of those this user may inspect) holding a socket listening on `port`."""
+    inodes = {f"socket:[{i}]" for i in _listening_inodes(port)}
+    if not inodes:
+        return []
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(f"/proc/{pid}/fd/{fd}") in inodes:
+                    pids.append(int(pid))
+                    break
+            except OSError:
+                continue
+    return pids
 
 
 class Observer:
@@ -349,7 +420,7 @@ def _run(opt: RunOptions, credentials: Path, log) -> int:
     status = 0
     t0 = time.monotonic()
     try:
-        sup.start()
+        sup.start(hub_port=opt.zenoh_port, stop=stop)
         if opt.headless:
             obs = Observer(
                 opt.scenario,

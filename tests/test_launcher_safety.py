@@ -109,3 +109,35 @@ def test_bad_options_are_refused_before_anything_starts(args: list[str], names: 
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and names in lines[0], r.stderr
     assert "http://" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_others_start_only_once_the_hub_itself_listens() -> None:
+    """A program that takes the port between the check and the hub's bind is refused."""
+    from quadteleop.launcher import Child, LaunchError, _wait_for_own_listener
+
+    port = free_port()
+    listen = (
+        f"import socket, time; s = socket.socket(); s.bind(('127.0.0.1', {port})); s.listen(); "
+        "time.sleep(30)"
+    )
+    hub = Child("hub", [sys.executable, "-c", listen])
+    hub.proc = subprocess.Popen(hub.argv)
+    try:
+        t0 = time.monotonic()
+        _wait_for_own_listener(hub, port, None)  # returns once the child listens
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        hub.proc.kill()
+        hub.proc.wait()
+    port = free_port()
+    with socket.socket() as rogue:
+        rogue.bind(("127.0.0.1", port))
+        rogue.listen()
+        late = Child("relay", [sys.executable, "-c", "import time; time.sleep(30)"])
+        late.proc = subprocess.Popen(late.argv)
+        try:
+            with pytest.raises(LaunchError, match=rf"pid {os.getpid()}\b.*took 127.0.0.1:{port}"):
+                _wait_for_own_listener(late, port, None)
+        finally:
+            late.proc.kill()
+            late.proc.wait()

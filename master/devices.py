@@ -1,18 +1,31 @@
 """Haptic devices behind one interface: the virtual stylus and the Omega.3 (SPEC 2.5, 4).
 
-The real-time master treats every device alike, once per tick:
+The real-time master treats every device alike:
 
-    q, q_dot = device.read()          # master frame (NED-aligned), m and m/s
-    device.apply_force(tau_N)         # held until the next tick, limited to the device's F_max
-    device.advance(dt_s)              # the virtual stylus integrates M q'' = sat(tau) + f + f_wall
+    device.open()                     # connect and configure; forces stay OFF (brakes on)
+    ...                               # the network session, subscriptions, scheduler
+    device.arm()                      # forces on, immediately before the first tick
+    every tick:
+        q, q_dot = device.read()      # master frame (NED-aligned), m and m/s
+        device.apply_force(tau_N)     # held until the next tick; the last gate (below)
+        device.advance(dt_s)          # the virtual stylus integrates M q'' = sat(tau) + f + f_wall
+        every CHECK_EVERY_TICKS ticks: device.check()   # watchdog trip, force-off, device gone
+    finally:
+        err = device.close()          # forces off, brakes on, closed; never raises
 
 A physical device's own mechanics do what `advance` does for the virtual one, so there it is a
 no-op; the hand force f is then the operator's real hand, and for the virtual stylus it is
 whatever `set_hand_force` last received (the browser's drag or an operator script).
+
+`apply_force` is the last gate before the motors (`gate_force`): a non-finite component, or
+one larger than the device's force limit, sends zero force and raises DeviceError, which
+stops the loop; a force whose norm alone exceeds the limit is scaled down, keeping its
+direction. Every DeviceError's text is one line for the operator.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
@@ -22,9 +35,40 @@ from master.stylus import StylusParams, StylusState, saturate_force, stylus_step
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
+# The loop polls device.check() this often: 5 ms at 2 kHz, well inside the Omega.3's 31.9 ms
+# watchdog, so that forces cut by the firmware stop the loop before the operator is misled.
+CHECK_EVERY_TICKS = 10
+
 
 class DeviceError(RuntimeError):
     """A device could not be opened or driven; its text is one line meant for the operator."""
+
+
+def _fmt(force_N: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{float(x):.4g}" for x in force_N) + ")"
+
+
+def gate_force(force_N: Sequence[float], limit_N: float, device: str) -> Vec3:
+    """The last check before a force reaches the motors: the force to send, N.
+
+    DeviceError (one line, naming `device`) if a component is not a finite number or exceeds
+    limit_N in magnitude (the loop limits its forces, so that is a fault upstream: the caller
+    then sends zero force); otherwise the force with its norm limited to limit_N.
+    """
+    try:
+        f = (float(force_N[0]), float(force_N[1]), float(force_N[2]))
+        if len(force_N) != 3:
+            raise ValueError
+    except (TypeError, ValueError, IndexError):
+        raise DeviceError(f"{device}: a force must be three numbers, got {force_N!r:.60}") from None
+    if not all(math.isfinite(x) for x in f):
+        raise DeviceError(f"{device}: non-finite force {_fmt(f)} N commanded: zero force sent")
+    if max(abs(x) for x in f) > limit_N * (1.0 + 1e-9):
+        raise DeviceError(
+            f"{device}: force {_fmt(f)} N exceeds the {limit_N:g} N limit in a component:"
+            " zero force sent"
+        )
+    return saturate_force(f, limit_N)
 
 
 @runtime_checkable
@@ -33,9 +77,26 @@ class HapticDevice(Protocol):
 
     name: str  # short name for logs and the command line ("stylus", "omega3")
     workspace_radius_m: float  # radius of the reachable sphere about q = 0, m
+    force_limit_N: float  # largest force norm the device applies, N: the loop limits to it
 
     def open(self) -> None:
-        """Connect and make the device ready to take forces; raises DeviceError."""
+        """Connect and configure, leaving forces OFF (brakes on); raises DeviceError.
+
+        A failed open leaves nothing open (close() after it is a no-op).
+        """
+        ...
+
+    def arm(self) -> None:
+        """Enable forces; call immediately before the first tick. Raises DeviceError.
+
+        Refused after a fault (check() or the gate raised): forces are never re-enabled
+        without closing and opening the device again.
+        """
+        ...
+
+    def check(self) -> None:
+        """Poll the device's status; DeviceError naming the cause if forces were cut
+        (watchdog trip, force button, ...) or the device is gone. Every CHECK_EVERY_TICKS."""
         ...
 
     def read(self) -> tuple[Vec3, Vec3]:
@@ -43,26 +104,34 @@ class HapticDevice(Protocol):
         ...
 
     def apply_force(self, force_N: Sequence[float]) -> Vec3:
-        """Command a master-frame force, held until the next call; returns it after the limit."""
+        """Command a master-frame force (N), held until the next call; returns it after the
+        limit. A non-finite or over-limit component: zero force sent and DeviceError."""
         ...
 
     def advance(self, dt_s: float) -> None:
         """Let dt_s pass with the held force (virtual devices integrate; physical ones: no-op)."""
         ...
 
-    def close(self) -> None:
-        """Release all forces and disconnect; safe to call twice and after a failed open."""
+    def close(self) -> str | None:
+        """Forces off, brakes on, disconnect. Never raises: returns None, or one line naming
+        what failed (every step is still attempted). Idempotent; a no-op after a failed open."""
         ...
 
 
 class VirtualStylusDevice:
-    """master.stylus behind the HapticDevice interface: M q'' = sat(tau) + f + f_wall."""
+    """master.stylus behind the HapticDevice interface: M q'' = sat(tau) + f + f_wall.
+
+    It has no motors to arm and no status to poll: open/arm/check/close only reset the held
+    force. Its gate is the same as a physical device's (a non-finite or over-limit force
+    holds zero and raises DeviceError).
+    """
 
     name = "stylus"
 
     def __init__(self, params: StylusParams | None = None, state: StylusState | None = None):
         self.params = params if params is not None else StylusParams()
         self.workspace_radius_m = self.params.radius_m
+        self.force_limit_N = self.params.force_limit_N
         self.state = state if state is not None else StylusState(ZERO, ZERO)
         self._tau_N: Vec3 = ZERO  # held actuator force, after the limit
         self._hand_N: Vec3 = ZERO  # held hand force on the handle
@@ -70,11 +139,21 @@ class VirtualStylusDevice:
     def open(self) -> None:
         self._tau_N = ZERO
 
+    def arm(self) -> None:
+        """Nothing to enable: the virtual actuator takes forces from the first tick."""
+
+    def check(self) -> None:
+        """Nothing to poll: the virtual device cannot trip."""
+
     def read(self) -> tuple[Vec3, Vec3]:
         return self.state.q, self.state.q_dot
 
     def apply_force(self, force_N: Sequence[float]) -> Vec3:
-        self._tau_N = saturate_force(force_N, self.params.force_limit_N)
+        try:
+            self._tau_N = gate_force(force_N, self.params.force_limit_N, self.name)
+        except DeviceError:
+            self._tau_N = ZERO
+            raise
         return self._tau_N
 
     def set_hand_force(self, force_N: Sequence[float]) -> None:
@@ -84,12 +163,16 @@ class VirtualStylusDevice:
     def advance(self, dt_s: float) -> None:
         self.state = stylus_step(self.params, self.state, self._tau_N, self._hand_N, dt_s)
 
-    def close(self) -> None:
+    def close(self) -> str | None:
         self._tau_N = ZERO
+        return None
 
 
 def open_device_or_exit(device: HapticDevice) -> HapticDevice:
-    """Open the device for a command line: on DeviceError print one line and exit with 2."""
+    """Open the device for a command line: on DeviceError print one line and exit with 2.
+
+    A failed open leaves nothing open (HapticDevice.open), so there is nothing to close.
+    """
     try:
         device.open()
     except DeviceError as e:

@@ -65,13 +65,31 @@ class StylusState:
 
 
 def saturate_force(tau: Sequence[float], limit_N: float) -> Vec3:
-    """Actuator force limit: tau min(1, limit / ||tau||), N (keeps the direction)."""
+    """Actuator force limit: tau min(1, limit / ||tau||), N (keeps the direction).
+
+    The norm never overflows: when tau . tau is not finite, tau is first divided by its
+    largest component, so (1e200, 1e200, 0) keeps its direction and an infinite component
+    gives limit along its own axis (never 0 x inf = NaN). A NaN component stays NaN: that is
+    no force, and the device's gate (master.devices.gate_force) refuses it.
+    """
     t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
     n2 = t0 * t0 + t1 * t1 + t2 * t2
-    if n2 <= limit_N * limit_N:
+    if math.isfinite(n2):
+        if n2 <= limit_N * limit_N:
+            return (t0, t1, t2)
+        s = limit_N / math.sqrt(n2)
+        return (s * t0, s * t1, s * t2)
+    if math.isnan(n2):  # a NaN component (squares of infinities sum to inf, never NaN)
         return (t0, t1, t2)
-    s = limit_N / math.sqrt(n2)
-    return (s * t0, s * t1, s * t2)
+    m = max(abs(t0), abs(t1), abs(t2))  # overflowed: some component is huge or infinite
+    if math.isinf(m):
+        u0, u1, u2 = (math.copysign(1.0, t) if math.isinf(t) else 0.0 for t in (t0, t1, t2))
+    else:
+        u0, u1, u2 = t0 / m, t1 / m, t2 / m
+    if math.isinf(limit_N):  # no limit
+        return (t0, t1, t2)
+    s = limit_N / math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    return (s * u0, s * u1, s * u2)
 
 
 def wall_potential(params: StylusParams, q: Sequence[float]) -> float:

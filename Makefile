@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench chromium clean
+.PHONY: run test lint bench chromium cc clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,7 +23,14 @@ chromium:
 run: $(STAMP)
 	$(BIN)/quadteleop run
 
-test: $(STAMP) chromium
+# The Omega.3 adapter's tests compile a fake of the SDK's C library with the system compiler.
+cc:
+	@command -v cc >/dev/null || { \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq gcc >/dev/null; }
+
+test: $(STAMP) chromium cc
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
 lint: $(STAMP)

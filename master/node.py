@@ -58,7 +58,7 @@ from channel.transport import (
 )
 from channel.wire import ECHO_MESSAGE_SIZE, Kind, Reason, Rejects, decode_echo, decode_json
 from master.coupling import CouplingParams
-from master.devices import DeviceError, HapticDevice, VirtualStylusDevice
+from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
 from master.hand import hand_force
 from master.master_loop import (
     MasterParams,
@@ -198,7 +198,6 @@ def run_master(
 ) -> dict:
     """Run until `stop` is set (or the duration / replay ends); returns the final status."""
     device = make_device(cfg)
-    device.open()
     params = cfg.params
     keys = transport.keys
     dt = 1.0 / cfg.rate_hz
@@ -211,6 +210,8 @@ def run_master(
     duration = cfg.duration_s
     if replay is not None and duration is None:
         duration = replay.duration_s + 1.0
+    # The network first, the device last: a device opened (let alone armed) before a session
+    # that may fail to open, or wait seconds for its hub, would sit armed with nobody ticking.
     session = open_session(transport)
     try:
         q_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_q))
@@ -280,7 +281,13 @@ def run_master(
             )
             return st
 
+        device.open()  # forces off until arm(), just before the first tick
+        if device.force_limit_N < params.stylus.force_limit_N:
+            # The loop limits its force to what the device may apply (its rating).
+            stylus = replace(params.stylus, force_limit_N=device.force_limit_N)
+            params = replace(params, stylus=stylus)
         sched.start()
+        device.arm()
         status: dict = {}
         k = 0
         while not stop.is_set():
@@ -289,6 +296,8 @@ def run_master(
             t = k * dt
             if duration is not None and t >= duration:
                 break
+            if k % CHECK_EVERY_TICKS == 0:
+                device.check()  # a watchdog trip or any force-off cause stops the loop
             y_s, _, ver = y_slot.get_stamped()
             if ver != y_ver and y_s is not None:
                 y_ver = ver
@@ -419,7 +428,10 @@ def run_master(
         echo_sub.undeclare()
         return status
     finally:
-        device.close()
+        # Forces off, brakes on, device closed (close never raises); then the session.
+        problem = device.close()
+        if problem:
+            log(f"master: {problem}")
         session.close()
 
 

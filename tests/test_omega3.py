@@ -20,6 +20,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -924,3 +925,89 @@ def test_a_real_omega3_opens_arms_at_zero_force_and_closes(
     out = json.loads(r.stdout)
     assert out["close"] is None, out
     print(f"opened {out['system']} (type {out['type']}), handle at {out['q0']} m")
+
+
+# ---- the real-time master node drives the device: open late, arm at the first tick, check,
+# ---- close in every path (issue 9, item 2). Real zenoh sessions on loopback, the fake SDK.
+
+
+def _node_setup(tmp_path: Path, **kw):
+    import socket
+
+    from channel.transport import TransportConfig
+    from master.node import MasterNodeConfig
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = MasterNodeConfig(device="omega3", recordings_dir=tmp_path / "rec", **kw)
+    hub = TransportConfig(listen=(f"tcp/127.0.0.1:{port}",))
+    client = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), connect_wait_s=0.3)
+    return cfg, hub, client
+
+
+def _c_calls(fake: FakeSDK) -> list[str]:
+    return [name for name, _ in fake.log()]
+
+
+def test_the_node_opens_no_device_when_its_network_fails(fake: FakeSDK, tmp_path: Path) -> None:
+    """Defect: forces were enabled before the session opened; a transport that failed to open
+    left the device open with forces enabled."""
+    import threading
+
+    from channel.transport import TransportError
+    from master.node import run_master
+
+    cfg, _, client = _node_setup(tmp_path)  # nothing listens: the client cannot open
+    with pytest.raises(TransportError):
+        run_master(cfg, client, threading.Event(), log=lambda m: None)
+    assert not fake.is_open and not fake.force_on
+    assert "drdOpen" not in _c_calls(fake) and "dhdEnableForce" not in _c_calls(fake)
+
+
+def test_the_node_arms_only_to_tick_and_closes_in_order(fake: FakeSDK, tmp_path: Path) -> None:
+    import threading
+
+    from channel.transport import open_session
+    from master.node import run_master
+
+    cfg, hub, client = _node_setup(tmp_path, duration_s=0.2)
+    with open_session(hub):
+        status = run_master(cfg, client, threading.Event(), log=lambda m: None)
+    calls = _c_calls(fake)
+    arm = [i for i, (n, a) in enumerate(fake.log()) if n == "dhdEnableForce" and a[0] == 1]
+    assert len(arm) == 1  # armed once, after the device was configured ...
+    first_force = calls.index("dhdSetForce")
+    assert calls.index("drdOpen") < arm[0] < calls.index("dhdGetStatus", arm[0])
+    assert first_force < arm[0]  # ... with zero force set before forces came on
+    assert status["t"] > 0.15  # it ticked
+    # Zero force, forces off, brakes on, closed: the last four calls the SDK sees.
+    assert calls[-4:] == ["dhdSetForce", "dhdEnableForce", "dhdSetBrakes", "drdClose"]
+    assert fake.log()[-4][1][:3] == (0.0, 0.0, 0.0) and fake.log()[-3][1][0] == 0
+    assert not fake.is_open and not fake.force_on
+
+
+def test_a_force_off_cause_stops_the_node_in_one_line_and_closes(
+    fake: FakeSDK, tmp_path: Path
+) -> None:
+    """Defect: a watchdog trip (or any force-off cause) went unnoticed by the loop."""
+    import threading
+
+    from channel.transport import open_session
+    from master.node import run_master
+
+    cfg, hub, client = _node_setup(tmp_path, duration_s=5.0)
+    stop = threading.Event()
+    with open_session(hub):
+        timer = threading.Timer(0.5, fake.force_off, (1,))  # the force button, mid-run
+        timer.start()
+        t0 = time.monotonic()
+        with pytest.raises(DeviceError) as e:
+            run_master(cfg, client, stop, log=lambda m: None)
+        timer.join()
+    assert time.monotonic() - t0 < 3.0
+    assert "\n" not in str(e.value) and "force" in str(e.value)
+    assert not fake.is_open and not fake.force_on
+    assert _c_calls(fake).count("dhdEnableForce") >= 1
+    arms = [a for n, a in fake.log() if n == "dhdEnableForce" and a[0] == 1]
+    assert len(arms) == 1  # never re-enabled after the cause

@@ -250,14 +250,14 @@ def security_warnings(cfg: TransportConfig) -> list[str]:
     """What an operator must be told about how open this process's setup is."""
     out = []
     sec = cfg.security
-    if cfg.listen and (sec is None or not sec.authenticated):
+    if cfg.listen and not cfg.mutual_tls and (sec is None or not sec.authenticated):
         where = ", ".join(cfg.listen)
         out.append(
             f"listening on {where} without authentication: any process that reaches it can "
             "join the setup and publish (give --auth FILE, or mutual TLS with --tls-cert, "
             "--tls-key and --tls-root-ca)"
         )
-        if any(e.startswith("tls/") for e in cfg.listen) and not cfg.mutual_tls:
+        if any(e.startswith("tls/") for e in cfg.listen):
             out.append(
                 "TLS without client certificates encrypts, but it is no access control: "
                 "anyone holding the CA certificate, which is no secret, can join"

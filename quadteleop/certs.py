@@ -33,6 +33,10 @@ from channel.security import Role
 
 CA_NAME = "quadteleop CA"
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")  # always in every certificate
+# Roles that may be a setup's hub (listen): only their certificates may serve TLS, so that a
+# web UI's or monitor's certificate, which sits on the operator's desk, cannot pose as the
+# hub (TLS clients check the server's certificate for serverAuth).
+HUB_ROLES = frozenset({Role.MASTER, Role.SLAVE, Role.RELAY})
 CLOCK_SKEW = dt.timedelta(minutes=5)  # certificates are valid from a little before now
 
 _LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
@@ -175,6 +179,8 @@ def make_certs(directory: Path, hosts: Sequence[str], days: int = 365) -> dict[s
             .add_extension(
                 x509.ExtendedKeyUsage(
                     [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+                    if role in HUB_ROLES
+                    else [ExtendedKeyUsageOID.CLIENT_AUTH]
                 ),
                 critical=False,
             )

@@ -48,7 +48,7 @@ from channel.transport import (
     zenoh_config,
 )
 from channel.wire import encode_json
-from quadteleop.certs import add_certs_parser, make_certs
+from quadteleop.certs import HUB_ROLES, add_certs_parser, make_certs
 
 TIMEOUT_S = 5.0
 PREFIX = "quadteleop/sectest"
@@ -261,7 +261,10 @@ def test_make_certs_files_names_and_usages(certs: dict[str, Path]) -> None:
         assert cert.issuer == ca.subject
         cert.verify_directly_issued_by(ca)
         eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
-        assert set(eku) == {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH}
+        usages = {ExtendedKeyUsageOID.CLIENT_AUTH}
+        if role in HUB_ROLES:
+            usages.add(ExtendedKeyUsageOID.SERVER_AUTH)
+        assert set(eku) == usages
         san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
         assert set(san.get_values_for_type(x509.DNSName)) == {"hub.example.org", "localhost"}
         assert {str(ip) for ip in san.get_values_for_type(x509.IPAddress)} == {
@@ -395,6 +398,27 @@ def test_mtls_certificate_common_name_is_the_role(certs: dict[str, Path]) -> Non
         with pytest.raises(zenoh.ZError, match="Unable to connect to any of"):
             net.client(Role.MASTER, cert=None, mutual_tls=True)  # no client certificate
         assert time.monotonic() - t0 < 2.0
+    finally:
+        net.close()
+
+
+@pytest.mark.parametrize("impostor", [Role.WEBUI, Role.MONITOR])
+def test_an_operator_desk_certificate_cannot_pose_as_the_hub(
+    certs: dict[str, Path], impostor: Role
+) -> None:
+    """The web UI's and monitor's certificates have no serverAuth: a rogue hub holding one
+    (they sit on the operator's desk) is refused by every client; a hub role's is taken."""
+    net = Net("tls", certs)
+    try:
+        net.hub(impostor, mutual_tls=True)
+        with pytest.raises(zenoh.ZError, match="Unable to connect to any of"):
+            net.client(Role.MASTER, mutual_tls=True)
+    finally:
+        net.close()
+    net = Net("tls", certs)
+    try:
+        net.hub(Role.SLAVE, mutual_tls=True)
+        net.client(Role.MASTER, mutual_tls=True)
     finally:
         net.close()
 

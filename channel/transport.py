@@ -206,10 +206,34 @@ class TransportConfig:
 
 def _tls_file(path: str, field: str, what: str) -> str:
     p = Path(path)
-    if not p.is_file():
-        flag = "--" + field.replace("_", "-")
+    flag = "--" + field.replace("_", "-")
+    if not p.exists():
         raise ValueError(f"{what} file not found: {path} ({field}, {flag})")
+    if not p.is_file():
+        raise ValueError(f"{flag} {path}: not a regular file ({what})")
     return str(p.resolve())
+
+
+def _check_tls_material(ca: str | None, cert: str | None, key: str | None) -> None:
+    """One line naming the option for a CA, certificate or key that TLS cannot use."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    if ca is not None:
+        try:
+            ctx.load_verify_locations(cafile=ca)
+        except (ssl.SSLError, OSError) as exc:
+            why = getattr(exc, "reason", None) or exc
+            raise ValueError(
+                f"--tls-root-ca {ca}: not a usable PEM CA certificate ({why})"
+            ) from None
+    if cert is not None and key is not None:
+        try:
+            ctx.load_cert_chain(cert, key)
+        except (ssl.SSLError, OSError) as exc:
+            why = getattr(exc, "reason", None) or exc
+            raise ValueError(
+                f"--tls-cert {cert} / --tls-key {key}: not a usable PEM certificate and "
+                f"matching private key ({why})"
+            ) from None
 
 
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
@@ -229,12 +253,16 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
     c.insert_json5("scouting/delay", json.dumps(OPEN_WAIT_MS))
     tls = "transport/link/tls/"
+    ca = cert = key = None
     if cfg.tls_root_ca is not None:
         ca = _tls_file(cfg.tls_root_ca, "tls_root_ca", "TLS root CA certificate")
-        c.insert_json5(tls + "root_ca_certificate", json.dumps(ca))
     if cfg.tls_cert is not None and cfg.tls_key is not None:
         cert = _tls_file(cfg.tls_cert, "tls_cert", "TLS certificate")
         key = _tls_file(cfg.tls_key, "tls_key", "TLS private key")
+    _check_tls_material(ca, cert, key)
+    if ca is not None:
+        c.insert_json5(tls + "root_ca_certificate", json.dumps(ca))
+    if cert is not None and key is not None:
         for side in ("listen", "connect"):
             c.insert_json5(f"{tls}{side}_certificate", json.dumps(cert))
             c.insert_json5(f"{tls}{side}_private_key", json.dumps(key))

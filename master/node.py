@@ -520,7 +520,8 @@ def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
     try:
         path = write_new_recording(cfg.recordings_dir, meta, rows)
     except OSError as exc:
-        log(f"master: cannot write a recording in {cfg.recordings_dir}: {exc.strerror}")
+        why = exc.strerror or str(exc)
+        log(f"master: cannot write a recording in {cfg.recordings_dir}: {why}")
         return None
     log(f"master: recorded {len(rows)} hand targets to {path}")
     return path

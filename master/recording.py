@@ -81,6 +81,7 @@ def write_new_recording(directory: Path, meta: dict, samples) -> Path:
     """
     directory = Path(directory)
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_private_directory(directory)
     text = format_recording(meta, list(samples)).encode("utf-8")
     stem = time.strftime("session-%Y%m%d-%H%M%S", time.localtime())
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
@@ -105,6 +106,24 @@ def write_new_recording(directory: Path, meta: dict, samples) -> Path:
     )
 
 
+def check_private_directory(directory: Path) -> None:
+    """OSError (one line) unless `directory` is a real directory (not a symbolic link) that
+    this user owns and nobody else may write to.
+
+    Otherwise another user could plant recordings in the list or take the files written
+    there (say `recordings/` in a world-writable working directory such as /tmp)."""
+    st = os.lstat(directory)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise OSError(f"{directory}: not a directory (a symbolic link is refused)")
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        raise OSError(f"{directory}: owned by another user (uid {st.st_uid}), refused")
+    if st.st_mode & 0o022:
+        raise OSError(
+            f"{directory}: writable by others (mode {stat.S_IMODE(st.st_mode):o}), refused: "
+            f"chmod go-w {directory}"
+        )
+
+
 def _write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
@@ -117,6 +136,7 @@ def list_recordings(directory: Path, limit: int = 50) -> list[str]:
     [] if the directory does not exist; OSError if it cannot be read."""
     found: list[tuple[int, str]] = []
     try:
+        check_private_directory(directory)
         with os.scandir(directory) as entries:
             for entry in entries:
                 if not RECORDING_NAME.fullmatch(entry.name):
@@ -146,6 +166,12 @@ def resolve_recording(directory: Path, name: str) -> Path:
             "ending in .csv; no path)"
         )
     directory = Path(directory)
+    try:
+        check_private_directory(directory)
+    except FileNotFoundError:
+        raise ValueError(f"recording {shown}: no such recording in {directory}") from None
+    except OSError as exc:
+        raise ValueError(f"recording {shown}: {exc}") from None
     path = directory / name
     try:
         st = os.lstat(path)

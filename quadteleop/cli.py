@@ -326,7 +326,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
             stop,
             log=lambda m: print(m, file=sys.stderr, flush=True),
             allow_origins=tuple(args.allow_origin),
-            require_token=args.require_token,
+            require_token=not args.no_token,
         )
     except (TransportError, WebUIError) as exc:
         raise UsageError(str(exc)) from None
@@ -554,8 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--auth",
         type=Path,
         metavar="FILE",
-        help="use this credentials file (quadteleop certs / channel.security) instead of a "
-        "fresh one per run, e.g. to attach another process to the setup",
+        help="use this credentials file (made by channel.security.create_credentials, one "
+        "user and password per role, readable by its owner only) instead of a fresh one per "
+        "run, e.g. to attach another process to the setup",
     )
     run.add_argument(
         "--allow-origin",

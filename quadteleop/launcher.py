@@ -37,8 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from channel.keys import check_prefix
-from channel.security import Role, Security, create_credentials
-from channel.transport import TransportConfig, open_session, subscribe_latest
+from channel.profiles import load_profile
+from channel.security import Role, Security, create_credentials, read_credentials
+from channel.transport import TransportConfig, TransportError, open_session, subscribe_latest
 from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
 from quadteleop.cosim import build_task_monitor
@@ -91,6 +92,32 @@ def check_options(opt: RunOptions) -> None:
         check_prefix(opt.prefix)
     except ValueError as exc:
         raise LaunchError(f"--prefix: {exc}") from None
+    if opt.credentials is not None:
+        try:
+            creds = read_credentials(opt.credentials)
+        except ValueError as exc:
+            raise LaunchError(f"--auth: {exc}") from None
+        missing = [str(r) for r in Role if r not in creds]
+        if missing:
+            raise LaunchError(
+                f"--auth {opt.credentials}: no credentials for {', '.join(missing)} "
+                "(every role of the setup needs its own)"
+            )
+    try:
+        load_profile(opt.channel)
+    except ValueError as exc:
+        raise LaunchError(f"--channel: {exc}") from None
+    if opt.allow_origins:
+        from webui.guard import parse_origin
+
+        for origin in opt.allow_origins:
+            if parse_origin(origin) is None:
+                raise LaunchError(
+                    f"--allow-origin {origin!r:.80}: expected http(s)://host[:port], no path"
+                )
+    rec = opt.recordings
+    if rec.exists() and (rec.is_symlink() or not rec.is_dir()):
+        raise LaunchError(f"--recordings {rec}: not a directory")
     _check_free("127.0.0.1", opt.zenoh_port, "--zenoh-port", "another setup or zenoh router?")
     if not opt.headless:
         _check_free(opt.ui_host, opt.ui_port, "--port", "another web UI running?")
@@ -422,14 +449,17 @@ def _run(opt: RunOptions, credentials: Path, log) -> int:
     try:
         sup.start(hub_port=opt.zenoh_port, stop=stop)
         if opt.headless:
-            obs = Observer(
-                opt.scenario,
-                TransportConfig(
-                    connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
-                    prefix=opt.prefix,
-                    security=Security(Role.MONITOR, credentials=credentials),
-                ),
-            )
+            try:
+                obs = Observer(
+                    opt.scenario,
+                    TransportConfig(
+                        connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
+                        prefix=opt.prefix,
+                        security=Security(Role.MONITOR, credentials=credentials),
+                    ),
+                )
+            except TransportError as exc:
+                raise LaunchError(f"the headless monitor cannot join the setup: {exc}") from None
         while not stop.wait(0.1):
             exited = sup.poll()
             if exited is not None:

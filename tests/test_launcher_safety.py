@@ -101,6 +101,11 @@ def test_a_taken_port_is_one_line_and_starts_nothing(which: str) -> None:
         (["--port", "9000", "--zenoh-port", "9000"], "--port and --zenoh-port"),
         (["--prefix", "quadteleop/*"], "--prefix"),
         (["--host", "no.such.host.invalid"], "--host"),
+        (["--auth", "/no/such/credentials"], "--auth"),
+        (["--auth", "/etc/hostname"], "--auth"),
+        (["--channel", "nope"], "--channel"),
+        (["--allow-origin", "javascript:alert(1)"], "--allow-origin"),
+        (["--recordings", "/etc/hostname"], "--recordings"),
     ],
 )
 def test_bad_options_are_refused_before_anything_starts(args: list[str], names: str) -> None:

@@ -230,6 +230,7 @@ def test_bad_endpoint_and_missing_device_are_one_line_errors(tmp_path):
 
 
 def _wait_http(url: str, timeout_s: float) -> bool:
+    import urllib.error
     import urllib.request
 
     deadline = time.monotonic() + timeout_s
@@ -238,6 +239,10 @@ def _wait_http(url: str, timeout_s: float) -> bool:
             with urllib.request.urlopen(url, timeout=1.0) as r:
                 if r.status == 200:
                     return True
+        except urllib.error.HTTPError as e:
+            if e.code == 403:  # serving, and refusing a request without the UI's token
+                return True
+            time.sleep(0.2)
         except OSError:
             time.sleep(0.2)
     return False

@@ -150,3 +150,27 @@ def test_a_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         write_new_recording(tmp_path, META, ROWS)
     assert list(Path(tmp_path).iterdir()) == []
+
+
+def test_a_directory_others_may_write_to_is_refused(tmp_path: Path) -> None:
+    """Another user could plant recordings in the list, or take the ones written there."""
+    import os
+
+    from master.recording import list_recordings, resolve_recording, write_new_recording
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "session-20991231-235959.csv").write_text("planted")
+    os.chmod(shared, 0o777)
+    with pytest.raises(OSError, match="writable by others"):
+        write_new_recording(shared, {"operator_hz": 250.0}, [(0.0, (0.0, 0.0, 0.0))])
+    with pytest.raises(OSError, match="writable by others"):
+        list_recordings(shared)
+    with pytest.raises(ValueError, match="writable by others"):
+        resolve_recording(shared, "session-20991231-235959.csv")
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    (tmp_path / "elsewhere").mkdir(mode=0o700)
+    with pytest.raises(OSError, match="symbolic link"):
+        write_new_recording(link, {"operator_hz": 250.0}, [(0.0, (0.0, 0.0, 0.0))])
+    assert list(Path(tmp_path / "elsewhere").iterdir()) == []

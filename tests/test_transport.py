@@ -393,3 +393,30 @@ def test_bad_prefixes_are_refused(prefix: str) -> None:
     assert "\n" not in str(err.value)
     with pytest.raises(ValueError):
         TransportConfig(prefix=prefix)
+
+
+def test_unusable_tls_material_is_one_line_naming_the_option(tmp_path) -> None:
+    from channel.transport import zenoh_config
+    from quadteleop.certs import make_certs
+
+    certs = make_certs(tmp_path / "tls", [])
+    garbage = tmp_path / "garbage.pem"
+    garbage.write_text("not a certificate\n")
+    ep = "tls/127.0.0.1:7448"
+    cases = [
+        (dict(tls_root_ca=str(garbage)), "--tls-root-ca"),
+        (
+            dict(tls_root_ca=str(certs["ca"]), tls_cert=str(certs["master"]),
+                 tls_key=str(certs["slave-key"])),
+            "--tls-cert",
+        ),
+        (
+            dict(tls_root_ca=str(certs["ca"]), tls_cert=str(tmp_path),
+                 tls_key=str(certs["master-key"])),
+            "not a regular file",
+        ),
+    ]  # fmt: skip
+    for kw, needle in cases:
+        with pytest.raises(ValueError) as err:
+            zenoh_config(TransportConfig(connect=(ep,), **kw))
+        assert needle in str(err.value) and "\n" not in str(err.value), str(err.value)

@@ -268,7 +268,8 @@ class Stack:
     def __init__(self, tmp: Path) -> None:
         self.zport, self.ui_port = free_port(), free_port()
         self.prefix = session_prefix(f"webui{self.zport}")
-        self.url = f"http://127.0.0.1:{self.ui_port}/"
+        self.token = "stack-token-" + str(self.zport) + "-abcdefgh"
+        self.url = f"http://127.0.0.1:{self.ui_port}/?token={self.token}"
         self.world = scenario_world()
         world_file = tmp / "world.json"
         world_file.write_text(json.dumps(self.world))
@@ -291,7 +292,8 @@ class Stack:
         for name, args in self.commands.items():
             log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115 (closed with the child)
             self.children[name] = subprocess.Popen(
-                [PYTHON, *args], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
+                [PYTHON, *args], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                env={**os.environ, "QUADTELEOP_WEBUI_TOKEN": self.token},
             )
             log.close()
             if name == "channel":

@@ -441,6 +441,8 @@ class UiProcess:
         env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}
         if token is not None:
             env[TOKEN_ENV] = token
+        else:
+            extra = ("--no-token", *extra)  # the origin and GUI checks on their own
         cmd = [PYTHON, "-m", "webui", "--listen", f"tcp/127.0.0.1:{self.zport}",
                "--port", str(self.port), "--prefix", self.prefix, *extra]  # fmt: skip
         with open(self.log_path, "wb") as log:
@@ -561,7 +563,8 @@ class RawClient:
         uuid = self.uuid[label]
         n0 = self.updates.get(uuid, 0)
         self.set(label, {"value": value})
-        castable = isinstance(value, float) or value in ("inf", "-inf", "nan", "1e9")
+        # A string never reaches viser's cast now (refused as the wrong type): no reset echo.
+        castable = isinstance(value, float) and label in NUMBER_FIELDS
         if castable:
             assert self.pump(until=lambda: self.updates.get(uuid, 0) > n0, timeout_s=5.0), (
                 f"{label} = {value!r} was not reset"
@@ -660,6 +663,18 @@ def test_a_rebinding_host_is_refused_for_the_page_and_the_websocket(ui: UiProces
     assert rebound_ws_status(port, "proxy.example:9000") == 101  # the allowed origin's host
 
 
+def test_another_local_user_with_a_forged_origin_needs_the_token(tmp_path) -> None:
+    """Red-team finding: a script of another user sent the UI's own Origin and flew; the
+    token is now required on loopback too (only --no-token drops it, on loopback only)."""
+    p = UiProcess(tmp_path, token=TOKEN)
+    try:
+        same = f"http://127.0.0.1:{p.port}"
+        assert ws_status(p.port, origin=same) == 403
+        assert ws_status(p.port, f"/?token={TOKEN}", origin=same) == 101
+    finally:
+        assert p.stop() == 0, p.log()
+
+
 def test_a_client_without_origin_needs_the_token(tmp_path) -> None:
     p = UiProcess(tmp_path, token=TOKEN)
     try:
@@ -670,7 +685,8 @@ def test_a_client_without_origin_needs_the_token(tmp_path) -> None:
             ws_status(p.port, additional_headers={"Cookie": f"quadteleop-token-{p.port}={TOKEN}"})
             == 101
         )
-        assert http_get(p.port, "/")[0] == 200  # loopback: the page needs no token
+        assert http_get(p.port, "/")[0] == 403  # the page needs it too, also on loopback
+        assert http_get(p.port, f"/?token={TOKEN}")[0] == 200
     finally:
         assert p.stop() == 0, p.log()
 
@@ -694,6 +710,8 @@ BAD_NUMBERS: tuple[Any, ...] = (
     -1e9,
     "abc",
     "inf",
+    "12",  # viser would cast it to 12.0, in range: refused as the wrong type (red team)
+    True,  # viser would cast it to 1.0
     [1.0],
     None,
 )
@@ -782,7 +800,7 @@ def test_crafted_gui_values_are_refused_counted_and_never_end_the_process(
 
 @pytest.fixture(scope="module")
 def tokened(tmp_path_factory) -> Iterator[UiProcess]:
-    p = UiProcess(tmp_path_factory.mktemp("webui_token"), "--require-token", token=TOKEN)
+    p = UiProcess(tmp_path_factory.mktemp("webui_token"), token=TOKEN)  # the default
     try:
         yield p
         assert p.alive(), p.log()
@@ -879,3 +897,40 @@ def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
         finally:
             ctx.close()
     assert NO_RECORDINGS not in [m.get("name") for m in tokened.master_control.all()]
+
+
+def test_huge_and_undecodable_messages_cost_a_bounded_log_and_no_memory(tmp_path) -> None:
+    """Red-team findings: 10 MB messages grew the UI by 80 MB each, for good, and each
+    undecodable message wrote a 13-line traceback."""
+    p = UiProcess(tmp_path, token=TOKEN)
+    try:
+        rss0 = _rss_kb(p.proc.pid)
+        url = f"ws://127.0.0.1:{p.port}/?token={TOKEN}"
+        for _ in range(5):
+            with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:  # type: ignore[list-item]
+                try:
+                    ws.send(b"\x91" + b"\xc0" * (10 * 1024 * 1024))  # a 10 MB msgpack array
+                    ws.recv(timeout=5.0)
+                except (ConnectionClosed, TimeoutError):
+                    pass
+        log_before = p.log().count("\n")
+        for _ in range(200):
+            with connect(url, subprotocols=[PROTOCOL], open_timeout=10) as ws:  # type: ignore[list-item]
+                try:
+                    ws.send(b"\xff\xfe not msgpack")
+                    ws.recv(timeout=0.2)
+                except (ConnectionClosed, TimeoutError):
+                    pass
+        assert p.alive(), p.log()
+        assert p.log().count("\n") - log_before <= 20, p.log()[-2000:]
+        assert "Traceback" not in p.log()
+        assert _rss_kb(p.proc.pid) - rss0 < 100_000  # < 100 MB, after 50 MB offered
+    finally:
+        assert p.stop() == 0, p.log()
+
+
+def _rss_kb(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmRSS")

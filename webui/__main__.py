@@ -8,9 +8,9 @@ layout of `dataclasses.asdict(quadteleop.scenario.Scenario)`. The UI listens on 
 unless `--host` says otherwise (with a warning), on exactly `--port`: a taken port is an
 error, never another port.
 
-Only the UI's own origin may use it, plus each `--allow-origin URL`. Beyond loopback, or with
-`--require-token`, the URL needs the token (`?token=...`, printed): $QUADTELEOP_WEBUI_TOKEN
-if set (so a launcher can pass it without showing it in `ps`), else a random one.
+Only the UI's own origin may use it, plus each `--allow-origin URL`. The URL needs the token
+(`?token=...`, printed): $QUADTELEOP_WEBUI_TOKEN if set (so a launcher can pass it without
+showing it in `ps`), else a random one; `--no-token` drops it, on loopback only.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             log,
             options=UiOptions(scene_hz=args.scene_hz),
             allow_origins=tuple(args.allow_origin),
-            require_token=args.require_token,
+            require_token=not args.no_token,
         )
     except (WebUIError, TransportError, ValueError) as exc:
         print(f"webui: error: {exc}", file=sys.stderr)

@@ -452,7 +452,7 @@ def run_webui(
     *,
     options: UiOptions | None = None,
     allow_origins: Sequence[str] = (),
-    require_token: bool = False,
+    require_token: bool = True,
 ) -> None:
     """Serve the web UI on http://`host`:`port` until `stop` is set.
 
@@ -463,19 +463,22 @@ def run_webui(
 
     Only pages of this server's own origin, and of the `allow_origins` (e.g. a reverse
     proxy's https://ui.example), may load the page and open the websocket (`webui.guard`).
-    A host other than loopback, or `require_token`, requires the token
-    ($QUADTELEOP_WEBUI_TOKEN, else a random one) in the URL, which the log line shows;
-    listening beyond loopback also logs a warning.
+    The page and the websocket require the token ($QUADTELEOP_WEBUI_TOKEN, else a random
+    one) in the URL, which the log line shows: other users of this machine are not trusted
+    either. `require_token=False` is allowed on loopback only. Listening beyond loopback
+    also logs a warning.
     """
     w = world_from_dict(world)
     loopback = is_loopback(host)
+    if not (require_token or loopback):
+        raise WebUIError(f"--no-token is for loopback only; {host} is not")
     try:
         admission = Admission(
             host,
             port,
             loopback,
             resolve_token(),
-            require_token=require_token or not loopback,
+            require_token=require_token,
             allow_origins=tuple(allow_origins),
             log=log,
         )

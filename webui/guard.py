@@ -313,6 +313,11 @@ class Admission:
             self.note(verdict, getattr(connection, "remote_address", None), upgrade)
             if verdict.reason is not None:
                 return connection.respond(http.HTTPStatus.FORBIDDEN, FORBIDDEN_TEXT)
+            # viser accepts 50 MiB messages (for its renders); a browser sends this UI a few
+            # kB at a time, and each accepted megabyte costs several in the process for good.
+            protocol = getattr(connection, "protocol", None)
+            if protocol is not None and hasattr(protocol, "max_message_size"):
+                protocol.max_message_size = MAX_CLIENT_MESSAGE_BYTES
             response = inner(connection, request) if inner is not None else None
             if asyncio.iscoroutine(response) or isinstance(response, asyncio.Future):
                 response = await response
@@ -325,6 +330,9 @@ class Admission:
 
         guarded.quadteleop_guard = self  # type: ignore[attr-defined]
         return guarded
+
+
+MAX_CLIENT_MESSAGE_BYTES = 256 * 1024  # largest websocket message taken from a browser
 
 
 def _servers_of(loop: asyncio.AbstractEventLoop) -> list[websockets.asyncio.server.Server]:

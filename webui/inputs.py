@@ -151,6 +151,23 @@ class Checked:
             self.good = self.options[0]
 
 
+def _same_kind(current: object, new: object) -> bool:
+    """`new` has the JSON type of the widget's `current` value (numbers: int or float)."""
+    if isinstance(current, bool):
+        return isinstance(new, bool)
+    if isinstance(current, int | float):
+        return isinstance(new, int | float) and not isinstance(new, bool)
+    if isinstance(current, str):
+        return isinstance(new, str)
+    if isinstance(current, tuple | list):
+        return (
+            isinstance(new, tuple | list)
+            and len(new) == len(current)
+            and all(_same_kind(c, n) for c, n in zip(current, new, strict=True))
+        )
+    return True
+
+
 def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
     """Refuse, before viser applies it, any GUI update other than a plain value."""
     ws = server._websock_server
@@ -178,6 +195,12 @@ def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
         if not isinstance(updates, dict) or set(updates) != {"value"}:
             keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
             refusals.add(label_of(message.uuid), keys, "only a value may be set")
+            return
+        uuid = message.uuid
+        handle = server.gui._gui_input_handle_from_uuid.get(uuid) if isinstance(uuid, str) else None
+        if handle is not None and not _same_kind(handle.value, updates["value"]):
+            # viser would cast "12" to 12.0 and true to 1.0: a mistyped value is refused.
+            refusals.add(label_of(uuid), updates["value"], "wrong type")
             return
         try:
             await original(client_id, message)

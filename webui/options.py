@@ -10,7 +10,7 @@ DEFAULT_PORT = 8080
 
 
 def add_ui_args(parser: argparse.ArgumentParser) -> None:
-    """Add --host, --port, --allow-origin and --require-token to `parser`."""
+    """Add --host, --port, --allow-origin and --no-token to `parser`."""
     parser.add_argument(
         "--host",
         default=DEFAULT_HOST,
@@ -32,8 +32,9 @@ def add_ui_args(parser: argparse.ArgumentParser) -> None:
         "proxy), and its host as the HTTP Host; repeatable",
     )
     parser.add_argument(
-        "--require-token",
+        "--no-token",
         action="store_true",
-        help="require the token (?token=..., printed; $QUADTELEOP_WEBUI_TOKEN if set) on "
-        "loopback too; beyond loopback it is always required",
+        help="on loopback only: serve without the token in the URL (?token=..., printed; "
+        "$QUADTELEOP_WEBUI_TOKEN if set), so that any process of any user of this machine "
+        "can fly; by default the token is always required",
     )

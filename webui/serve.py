@@ -12,10 +12,13 @@ Host, Origin, token) stands in front of viser's page and websocket.
 from __future__ import annotations
 
 import ipaddress
+import logging
 import socket
+import sys
 
 import viser
 
+from channel.logs import RateLimitedLog
 from webui.guard import Admission, GuardError, install_guard
 
 LOOPBACK_NAMES = ("localhost",)
@@ -56,10 +59,35 @@ def check_port_free(host: str, port: int) -> None:
             ) from None
 
 
+class _OneLine(logging.Handler):
+    """websockets' own log (a failed handshake, a handler that raised) as rate-limited lines.
+
+    By default each is a 13-line traceback on stderr: a client sending undecodable or
+    unknown messages could write hundreds of kilobytes a second.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self._log = RateLimitedLog(lambda line: print(line, file=sys.stderr, flush=True))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        why = f": {type(record.exc_info[1]).__name__}" if record.exc_info else ""
+        self._log(f"webui: websocket: {record.getMessage():.120}{why}")
+
+
+def quiet_websockets_log() -> None:
+    """Route the websockets library's log through `_OneLine` (once per process)."""
+    logger = logging.getLogger("websockets")
+    if not any(isinstance(h, _OneLine) for h in logger.handlers):
+        logger.addHandler(_OneLine())
+        logger.propagate = False
+
+
 def start_viser(host: str, port: int, label: str, admission: Admission) -> viser.ViserServer:
     """A running ViserServer bound to exactly `host`:`port`, guarded by `admission`, or
     WebUIError."""
     check_port_free(host, port)
+    quiet_websockets_log()
     server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     if server.get_port() != port:
         # Taken between the check and viser's bind: viser moved on to another port.

@@ -280,12 +280,19 @@ def _wait_for_own_listener(kid: Child, port: int, stop: threading.Event | None) 
     """
     assert kid.proc is not None
     deadline = time.monotonic() + HUB_WAIT_S
+    unknown_since: float | None = None
     while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         if kid.proc.poll() is not None:
             return  # the supervisor reports its exit
         owner = _listener_pids(port)
         if kid.proc.pid in owner:
             return
+        if not owner and _listening(port):
+            # Listed in /proc/net/tcp, but no process shows the socket yet: look again.
+            unknown_since = unknown_since if unknown_since is not None else time.monotonic()
+            if time.monotonic() - unknown_since < 1.0:
+                time.sleep(0.02)
+                continue
         if owner or _listening(port):
             raise LaunchError(
                 f"--zenoh-port {port}: another program (pid {', '.join(map(str, owner)) or '?'}) "

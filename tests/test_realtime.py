@@ -220,10 +220,17 @@ def test_bad_endpoint_and_missing_device_are_one_line_errors(tmp_path):
         (["master", "--connect", "tcp/127.0.0.1:notaport"], "notaport"),
         (["slave", "--connect", "carrier-pigeon/x"], "carrier-pigeon"),
         (["channel", "--channel", "nope", "--listen", "tcp/127.0.0.1:1"], "nope"),
-        (["master", "--device", "omega3", "--connect", f"tcp/127.0.0.1:{free_port()}"],
-         "omega3"),
     ):
         r = subprocess.run([*QT, *args], capture_output=True, text=True, timeout=60, env=ENV)
+        assert r.returncode == 2, (args, r.stderr)
+        assert "Traceback" not in r.stderr
+        assert needle in r.stderr.strip().splitlines()[-1]
+    # The device is opened once the network is up (issue 9): give the master its hub.
+    port = free_port()
+    with open_session(TransportConfig(listen=(f"tcp/127.0.0.1:{port}",))):
+        args = ["master", "--device", "omega3", "--connect", f"tcp/127.0.0.1:{port}"]
+        r = subprocess.run([*QT, *args], capture_output=True, text=True, timeout=60, env=ENV)
+        needle = "omega3"
         assert r.returncode == 2, (args, r.stderr)
         assert "Traceback" not in r.stderr
         assert needle in r.stderr.strip().splitlines()[-1]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_realtime import _children_of, _wait_http, free_port
+from tests.test_realtime import _children_of, _wait_http, free_port, free_ports
 
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
@@ -31,7 +31,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_children_die_with_the_launcher_on_kill_9(tmp_path: Path) -> None:
-    zport, uport = free_port(), free_port()
+    zport, uport = free_ports(2)
     launcher = subprocess.Popen(
         [
             *QT,

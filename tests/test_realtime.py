@@ -42,6 +42,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def free_ports(n: int) -> list[int]:
+    """`n` distinct free ports (each held while the next is drawn: never the same twice)."""
+    held = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            held.append(s)
+        return [s.getsockname()[1] for s in held]
+    finally:
+        for s in held:
+            s.close()
+
+
 class Stack:
     """Child processes of one setup; stopped with SIGINT, killed only if they hang."""
 
@@ -262,7 +276,7 @@ def _children_of(pid: int) -> list[int]:
 
 
 def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
-    zport, uport = free_port(), free_port()
+    zport, uport = free_ports(2)
     auth = create_credentials(tmp_path / "auth")
     launcher = subprocess.Popen(
         [*QT, "run", "--zenoh-port", str(zport), "--port", str(uport), "--auth", str(auth),
@@ -294,7 +308,7 @@ def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
 
 
 def test_quadteleop_run_reports_a_child_that_dies(tmp_path):
-    zport, uport = free_port(), free_port()
+    zport, uport = free_ports(2)
     launcher = subprocess.Popen([*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
                                 env=ENV, stderr=subprocess.PIPE, text=True)
     try:

@@ -63,6 +63,13 @@ SCREENSHOT_VIEWPORT = {"width": 1600, "height": 900}
 CAMERA_FOV_RAD = math.radians(75.0)  # viser's default vertical field of view
 
 
+def free_ports(n: int) -> list[int]:
+    """`n` distinct free ports (each held while the next is drawn)."""
+    from tests.test_realtime import free_ports as distinct
+
+    return distinct(n)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -242,7 +249,7 @@ def test_a_taken_port_is_one_error_line_and_no_other_port() -> None:
 
 
 def test_a_network_host_is_served_with_a_warning() -> None:
-    port, zport = free_port(), free_port()
+    port, zport = free_ports(2)
     stop = threading.Event()
     lines: list[str] = []
 
@@ -266,7 +273,7 @@ class Stack:
     """Channel relay, slave, master and web UI as subprocesses, on free loopback ports."""
 
     def __init__(self, tmp: Path) -> None:
-        self.zport, self.ui_port = free_port(), free_port()
+        self.zport, self.ui_port = free_ports(2)
         self.prefix = session_prefix(f"webui{self.zport}")
         self.token = "stack-token-" + str(self.zport) + "-abcdefgh"
         self.url = f"http://127.0.0.1:{self.ui_port}/?token={self.token}"

@@ -45,7 +45,7 @@ from channel.transport import (
     subscribe_samples,
 )
 from channel.wire import Kind, Rejects, decode_json
-from tests.test_webui import free_port, launch_browser, release_focus, wait_rendered
+from tests.test_webui import free_port, free_ports, launch_browser, release_focus, wait_rendered
 from webui.guard import (
     TOKEN_ENV,
     Admission,
@@ -435,7 +435,7 @@ class UiProcess:
     """`python -m webui` alone, zenoh listening on a free port; the test's session on it."""
 
     def __init__(self, tmp: Path, *extra: str, token: str | None = None) -> None:
-        self.port, self.zport = free_port(), free_port()
+        self.port, self.zport = free_ports(2)
         self.prefix = session_prefix(f"sec{self.zport}")
         self.log_path = tmp / "webui.log"
         env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}

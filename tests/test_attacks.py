@@ -202,6 +202,15 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
     assert m["timing"]["p99_us"] < 2000.0, m["timing"]  # bench_flood.py measures it properly
     # Bounded logs: 5000 invalid profiles cost a few lines.
     assert err.count("channel: refused") <= 20, err.count("channel: refused")
+    print(
+        f"\nrun under attack: task {real['task_time_s']:.2f} s "
+        f"(virtual {virtual['task_time_s']:.2f} s), clearance {real['min_clearance_m']:.3f} m, "
+        f"hand flood offered "
+        f"{report['hand flood rate (Hz offered)']} Hz, master hand rejects {m['rejects']['hand']},"
+        f" refusals master {m['refusals']} slave {s['refusals']} channel {c['refusals']}, "
+        f"relay log lines {err.count('channel: refused')}, master p99 {m['timing']['p99_us']:.0f}"
+        f" us, {report['no credentials']}, wrong password {report['wrong password']}"
+    )
 
 
 def _tls(certs: dict[str, Path], role: str) -> list[str]:

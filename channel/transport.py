@@ -1,4 +1,6 @@
-"""Zenoh session set-up, QoS and latest-wins subscriptions shared by every process (SPEC 4).
+"""Zenoh session set-up, QoS and latest-wins subscriptions shared by every process.
+
+Processes, keys and QoS: README.md, "Real time over zenoh" and "Security".
 
 Topology: explicit endpoints and no discovery. One process of a setup listens
 (``--listen tcp/127.0.0.1:7448``) as a zenoh peer and is the hub; the others connect to it
@@ -44,6 +46,7 @@ also closes every session still open when the interpreter shuts down.
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import json
 import math
@@ -95,6 +98,27 @@ _ENDPOINT = re.compile(r"(?P<proto>[^/]*)/(?P<addr>[^?#]*)(?P<meta>[?#].*)?")
 _LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
 _HOSTNAME = re.compile(rf"{_LABEL}(?:\.{_LABEL})*")
 _RUST_LOCATION = re.compile(r" at /\S+?\.rs:\d+\.?")
+
+
+def bind_problem(host: str, port: int) -> tuple[str, str] | None:
+    """Why `port` cannot be listened on at `host`, or None if it can (bound once and freed).
+
+    Returns (kind, text): kind "host" (the name does not resolve), "in use", or "other".
+    SO_REUSEADDR as asyncio's and zenoh's listeners set it, so that TIME_WAIT counts as free.
+    """
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        return "host", exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
+    family, _, _, _, address = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(address)
+        except OSError as exc:
+            kind = "in use" if exc.errno == errno.EADDRINUSE else "other"
+            return kind, exc.strerror or str(exc)
+    return None
 
 
 class TransportError(RuntimeError):

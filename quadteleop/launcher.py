@@ -22,12 +22,10 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import errno
 import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -39,7 +37,13 @@ from pathlib import Path
 from channel.keys import check_prefix
 from channel.profiles import load_profile
 from channel.security import Role, Security, create_credentials, read_credentials
-from channel.transport import TransportConfig, TransportError, open_session, subscribe_latest
+from channel.transport import (
+    TransportConfig,
+    TransportError,
+    bind_problem,
+    open_session,
+    subscribe_latest,
+)
 from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
 from quadteleop.cosim import build_task_monitor
@@ -124,22 +128,14 @@ def check_options(opt: RunOptions) -> None:
 
 
 def _check_free(host: str, port: int, option: str, hint: str) -> None:
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-    except (socket.gaierror, UnicodeError) as exc:
-        why = exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
-        raise LaunchError(f"--host {host!r}: cannot listen there ({why})") from None
-    family, _, _, _, address = infos[0]
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(address)
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                why = f"is already in use ({hint})"
-            else:
-                why = f"cannot be listened on ({exc.strerror})"
-            raise LaunchError(f"{option} {port}: {host}:{port} {why}") from None
+    problem = bind_problem(host, port)
+    if problem is None:
+        return
+    kind, why = problem
+    if kind == "host":
+        raise LaunchError(f"--host {host!r}: cannot listen there ({why})")
+    why = f"is already in use ({hint})" if kind == "in use" else f"cannot be listened on ({why})"
+    raise LaunchError(f"{option} {port}: {host}:{port} {why}")
 
 
 _PR_SET_PDEATHSIG = 1

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import socket
 import sys
 
 import viser
 
 from channel.logs import RateLimitedLog
+from channel.transport import bind_problem
 from webui.guard import Admission, GuardError, install_guard
 
 LOOPBACK_NAMES = ("localhost",)
@@ -42,21 +42,15 @@ def check_port_free(host: str, port: int) -> None:
     """Raise WebUIError unless `port` can be bound on `host` (as viser will bind it)."""
     if not 1 <= port <= 65535:
         raise WebUIError(f"port must be in 1..65535, got {port}")
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-    except socket.gaierror as exc:
-        raise WebUIError(f"cannot listen on {host}: {exc.strerror}") from None
-    family, _, _, _, address = infos[0]
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        # As asyncio's server does on Unix, so that a port in TIME_WAIT counts as free.
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(address)
-        except OSError as exc:
-            raise WebUIError(
-                f"cannot listen on {host}:{port}: {exc.strerror} "
-                "(another web UI running? choose another --port)"
-            ) from None
+    problem = bind_problem(host, port)
+    if problem is None:
+        return
+    kind, why = problem
+    if kind == "host":
+        raise WebUIError(f"cannot listen on {host}: {why}")
+    raise WebUIError(
+        f"cannot listen on {host}:{port}: {why} (another web UI running? choose another --port)"
+    )
 
 
 class _OneLine(logging.Handler):

@@ -1,4 +1,6 @@
-"""Seeded, composable network impairment: delay, loss, duplication, reordering (SPEC 3-4).
+"""Seeded, composable network impairment: delay, loss, duplication, reordering.
+
+The models as implemented: docs/equations.md, section 11.
 
 An `Impairment` composes one `DelayModel` and one `LossModel` with a single seeded
 `random.Random`, and turns a send time into the times at which copies of the sample arrive:

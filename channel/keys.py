@@ -1,4 +1,4 @@
-"""Every zenoh key expression of the application, in one place (SPEC section 4).
+"""Every zenoh key expression of the application, in one place (README.md, "Real time over zenoh").
 
 All keys live under one prefix, ``quadteleop/<session>`` by default ``quadteleop/default``,
 so that several setups can share a router or a network without hearing each other::

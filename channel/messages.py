@@ -1,4 +1,4 @@
-"""Wire messages and the latest-sample-wins receiver (SPEC section 4).
+"""Wire messages and the latest-sample-wins receiver (README.md, "Real time over zenoh").
 
 Every sample carries a sequence number and its sender's send time, so that the receiver can
 drop stale and duplicated samples and measure the channel's delay and loss by itself, without
@@ -212,8 +212,8 @@ class LatestReceiver:
     def accept(self, sample: Sample, recv_time_s: float) -> bool:
         """Take one arriving sample; True if it is newer than all before it (and is now `latest`).
 
-        `recv_time_s` must be on the sender's clock (one clock per host, SPEC section 1) for
-        the delay statistics to mean anything.
+        `recv_time_s` must be on the sender's clock (one clock per host, docs/equations.md,
+        section 1) for the delay statistics to mean anything.
         """
         seq = sample.seq
         latest = self.latest

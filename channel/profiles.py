@@ -1,8 +1,8 @@
-"""Named channel profiles and their TOML files (SPEC section 3).
+"""Named channel profiles and their TOML files (README.md, "Channel profile format (TOML)").
 
 A profile describes ONE direction of the channel (q(k) master -> slave, or y(k) back); both
 directions usually get the same profile with different seeds. Three are shipped, as TOML files
-in `channel/profiles/`, and held in `NAMED_PROFILES` with the values of SPEC section 3:
+in `channel/profiles/`, and held in `NAMED_PROFILES` with the paper's Sec. 5.3 values:
 
     none          no delay, no loss
     paper-35ms    delay 20-50 ms, realised mean 35 ms, std 6.1 ms; Bernoulli loss 59.62 %
@@ -648,4 +648,4 @@ NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
         ),
     }
 )
-"""The SPEC section 3 profiles, in code; the shipped TOML files must load equal to these."""
+"""The named profiles, in code; the shipped TOML files must load equal to these."""

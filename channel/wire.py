@@ -1,4 +1,4 @@
-"""Compact, versioned binary wire format of the zenoh streams (SPEC section 4).
+"""Compact, versioned binary wire format of the zenoh streams (README.md, "Real time over zenoh").
 
 Every message is one zenoh payload: a 24-byte header and a payload whose layout the kind fixes.
 All fields little-endian, no padding::

@@ -1,4 +1,4 @@
-"""`python -m master`: the 2 kHz master process with the SPEC's gains (or flags).
+"""`python -m master`: the 2 kHz master process with the default gains (or flags).
 
 `quadteleop master --scenario FILE` runs the same process with a scenario's gains and rates.
 """

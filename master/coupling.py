@@ -18,7 +18,7 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True, slots=True)
 class CouplingParams:
-    """Diagonal gains of (28); defaults from SPEC section 5."""
+    """Diagonal gains of (28); defaults in docs/equations.md, section 9."""
 
     B: Vec3 = (4.0, 4.0, 4.0)  # damping on q', N s/m (>= 0)
     K1: Vec3 = (40.0, 40.0, 40.0)  # spring to the workspace centre, N/m (>= 0)

@@ -1,4 +1,6 @@
-"""Haptic devices behind one interface: the virtual stylus and the Omega.3 (SPEC 2.5, 4).
+"""Haptic devices behind one interface: the virtual stylus and the Omega.3.
+
+Device dynamics: docs/equations.md, section 9; processes: README.md, "Real time over zenoh".
 
 The real-time master treats every device alike:
 

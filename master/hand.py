@@ -17,7 +17,7 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True, slots=True)
 class HandParams:
-    """Grip impedance of the operator's hand (SPEC section 5)."""
+    """Grip impedance of the operator's hand (docs/equations.md, section 9)."""
 
     K_h: float = 200.0  # grip stiffness, N/m (>= 0)
     B_h: float = 4.0  # grip damping, N s/m (>= 0)

@@ -1,4 +1,6 @@
-"""One tick of the master (SPEC 2.5): PSPM at receptions, the coupling (28), the device.
+"""One tick of the master: PSPM at receptions, the coupling (28), the device.
+
+As implemented: docs/equations.md, sections 9 and 10.
 
     at a reception of y(k):  ybar(k) = PSPM(q(t_k), y(k))      (or ybar = y without PSPM)
     every tick:              tau = -B q' - K1 q - K (q - ybar),  M q'' = sat(tau) + f + f_wall

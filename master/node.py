@@ -16,8 +16,8 @@ a generated name in the recordings directory), {"cmd": "stop_record"},
 the status lists, from now on), {"cmd": "stop_replay"}. Nothing from the network names a
 path: a command carrying one is refused.
 
-What the master accepts from the network is its own to judge (SPEC 4; the security section
-of the README): hand targets are clamped to the stylus workspace; gains are taken only
+What the master accepts from the network is its own to judge (README.md, "Real time over
+zenoh" and "Security"): hand targets are clamped to the stylus workspace; gains are taken only
 within `GAIN_BOUNDS` and while the sampled coupling stays passive with a margin
 (`MAX_DERATING`); every stream is rate-limited before decoding and follows one sender's
 stream (`LatestReceiver`), so no forged sequence number locks the real slave out; every
@@ -94,7 +94,7 @@ HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
 CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
 RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
 # A hand target reaches at most this many workspace radii from the centre: the hand spring
-# then holds the stylus against its wall (about 1.02 R at the SPEC's gains), well inside
+# then holds the stylus against its wall (about 1.02 R at the default gains), well inside
 # the slave's q_max (1.25 R); recorded operators press to 1.05 R.
 HAND_REACH = 1.25
 MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped

@@ -1,4 +1,6 @@
-"""Force Dimension Omega.3 as a HapticDevice, through forcedimension-core (SPEC 2.5, 4).
+"""Force Dimension Omega.3 as a HapticDevice, through forcedimension-core.
+
+Coupling: docs/equations.md, section 9; usage: README.md, "Using a Force Dimension Omega.3".
 
 Axes. The Force Dimension device frame has x toward the user, y to the user's right and z up.
 The master frame is NED-aligned for an operator who faces the device and looks north: pushing

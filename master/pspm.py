@@ -1,5 +1,7 @@
 """Passive set-position modulation (PSPM) of the master's set position (Sec. 4, after eq. 28).
 
+As implemented: docs/equations.md, section 10.
+
 At each reception time t_k of a feedback sample y(k) the set position ybar(k) of the coupling
 (28) is chosen as
 
@@ -13,7 +15,7 @@ any delay, loss, reordering or value of y (Theorem 2: int f^T q' dt >= -c^2).
 
 Sampled data: with (28) held over master ticks the loop dissipates a little less than
 q'^T B q'. Harvesting with B, as written, lets a persistent adversary extract up to
-(dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the SPEC gains and 2 kHz) beyond
+(dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the default gains and 2 kHz) beyond
 E(0) plus the stored energy; passing B = `sampled_harvest_damping(...)` keeps the sampled loop
 exactly passive. Saturation: the guarantee assumes the device applies tau as commanded; while an
 actuator limit scales tau down, B dissipates less than D assumes and the springs hold less than
@@ -270,7 +272,7 @@ def sampled_harvest_damping(
     q'(n+1); per tick the loop dissipates at least dt q'^T B_s q' with B_s this value, so
     harvesting with B_s keeps sum f^T dq >= -(E(0) + stored energy) exactly for the sampled
     loop (tau unsaturated), where harvesting with B lets a persistent adversary extract up to
-    (dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the SPEC gains, 2 kHz).
+    (dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the default gains, 2 kHz).
     """
     if not (math.isfinite(mass_kg) and mass_kg > 0.0):
         raise ValueError(f"mass_kg must be finite and > 0, got {mass_kg!r}")

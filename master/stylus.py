@@ -1,4 +1,4 @@
-"""Virtual stylus: a point mass in an Omega.3-like spherical workspace (SPEC 2.5).
+"""Virtual stylus: a point mass in an Omega.3-like spherical workspace (docs/equations.md sec. 9).
 
     M q'' = sat(tau) + f + f_wall
 

@@ -1,14 +1,17 @@
-"""Deterministic virtual-time co-simulation of master, channel and slave (SPEC section 4).
+"""Deterministic virtual-time co-simulation of master, channel and slave.
+
+The processes it stands in for: README.md, "Real time over zenoh".
 
 One clock drives everything: master ticks at `master_hz` (2 kHz), the slave runs every
 `master_hz / slave_hz` ticks (1 kHz), the master sends q(k) and the slave sends y(k) at their
 send rates through two seeded `ImpairedLink`s, and the receivers keep the newest sample
 (`LatestReceiver`). The operator updates its hand target at `operator_hz` from what it sees.
 
-Send rates: both streams default to 500 Hz (SPEC section 5). That is four master ticks and two
-slave ticks per sample: fast enough that the held q(k) and the PSPM receptions add well under a
-period of the filter's (22) 10 rad/s double pole to the loop, slow enough to be a realistic
-network load (two 40-byte streams), and the rate at which the paper's losses were measured.
+Send rates: both streams default to 500 Hz (README.md, "Scenario format (TOML)"). That is
+four master ticks and two slave ticks per sample: fast enough that the held q(k) and the PSPM
+receptions add well under a period of the filter's (22) 10 rad/s double pole to the loop, slow
+enough to be a realistic network load (two 40-byte streams), and the rate at which the paper's
+losses were measured.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`quadteleop master | slave | channel`: the real-time processes with a scenario's settings.
 
 `python -m master`, `python -m slave` and `python -m channel` run the same processes with the
-SPEC's defaults; these commands take the world, gains and rates from a scenario file, so that
+default parameters; these commands take the world, gains and rates from a scenario file, so that
 `quadteleop run` and a deployment across machines use one description of the setup.
 """
 

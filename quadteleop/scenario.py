@@ -2,9 +2,9 @@
 
 A scenario fixes the world (obstacles, landing pads, start point), the gains and rates of
 master and slave, the channel profile and the operator. Every table and key is optional
-(defaults are SPEC section 5's); unknown keys and out-of-range values are rejected with one
-line naming the file and the key. The format (all lengths in metres, NED: z down, so an
-altitude of 1 m is z = -1):
+(defaults as in README.md, "Scenario format (TOML)"); unknown keys and out-of-range values
+are rejected with one line naming the file and the key. The format (all lengths in metres,
+NED: z down, so an altitude of 1 m is z = -1):
 
     name = "paper-task"
     duration_max_s = 240.0          # the run stops here if the task is not done

@@ -1,4 +1,4 @@
-"""`python -m slave`: the 1 kHz slave process (the paper's column at the origin, SPEC gains).
+"""`python -m slave`: the 1 kHz slave process (the paper's column at the origin, default gains).
 
 `quadteleop slave --scenario FILE` runs the same process with a scenario's world and gains.
 """

@@ -52,7 +52,7 @@ class Command:
 
 
 def initial_state(mass_init_kg: float, limits: ControllerLimits) -> ControllerState:
-    """Hover: `lambda = mhat g` (SPEC 2.2)."""
+    """Hover: `lambda = mhat g` (docs/equations.md, section 3)."""
     lo, hi = limits.mass_bounds_kg
     if not lo <= mass_init_kg <= hi:
         raise ValueError(f"mass_init {mass_init_kg} kg outside mass_bounds ({lo}, {hi})")

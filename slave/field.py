@@ -1,4 +1,4 @@
-"""Velocity fields V(x) for velocity-field following (paper Sec. 3.1, SPEC 2.3).
+"""Velocity fields V(x) for velocity-field following (paper Sec. 3.1, docs/equations.md sec. 4).
 
 The paper's experiment uses a field whose limit cycle is a horizontal circle (radius 0.9 m at
 1 m height, NED so z = -1). With `s = 1 - (x^2 + y^2) / r^2`:

@@ -1,4 +1,4 @@
-"""Adaptive backstepping velocity-field following (paper Sec. 3.1, SPEC 2.3).
+"""Adaptive backstepping velocity-field following (paper Sec. 3.1, docs/equations.md sec. 4).
 
 With `e_v = x' - V(x)` and `V' = J x'`:
 
@@ -22,7 +22,7 @@ from slave.so3 import Mat3, Vec3
 
 @dataclass(frozen=True, slots=True)
 class FieldGains:
-    """Gains of (17); defaults are SPEC section 5's."""
+    """Gains of (17); defaults in docs/equations.md, section 4."""
 
     b: float = 2.4  # velocity-error damping, N s/m
     alpha: float = 6.0  # backstepping gain, 1/s

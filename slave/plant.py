@@ -1,4 +1,6 @@
-"""Simulated quadrotors (SPEC 2.1): the paper's "mixed" model and a dynamic variant.
+"""Simulated quadrotors: the paper's "mixed" model and a dynamic variant.
+
+As implemented: docs/equations.md, section 2.
 
 Mixed quadrotor (eqs. 1-2), NED, `e3 = (0, 0, 1)` down:
 

@@ -1,4 +1,6 @@
-"""One period of the slave (SPEC 2.4, 4): filter, virtual point, tracker and simulated vehicle.
+"""One period of the slave: filter, virtual point, tracker and simulated vehicle.
+
+As implemented: docs/equations.md, sections 2-8.
 
     q(k) --(22)--> qbar --(21), (23), (24)--> p, p', p'', p''' = x_d --(18)-(20), (13)--> lambda, w
     --(1), (2)--> x, and back  y = (x' + grad phi(p)) / eta   (27)
@@ -7,9 +9,10 @@
 virtual-time co-simulation. It enforces Proposition 1's premise itself: q(k) is clamped to the
 ball of radius `SlaveParams.q_max_m` (the stylus workspace for which condition (25) was
 checked) before it enters the filter, so no q(k) from any peer can push the VP, and with it
-the vehicle, into an obstacle; `SlaveOutput.q_clamped` tells the node to count it. The ground bounds the virtual point from below (z <= 0 in NED):
-an operator who keeps pushing down after touchdown does not bury the reference in the floor,
-so the vehicle can take off as soon as the operator asks.
+the vehicle, into an obstacle; `SlaveOutput.q_clamped` tells the node to count it. The ground
+bounds the virtual point from below (z <= 0 in NED): an operator who keeps pushing down after
+touchdown does not bury the reference in the floor, so the vehicle can take off as soon as the
+operator asks.
 """
 
 from __future__ import annotations

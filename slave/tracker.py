@@ -1,4 +1,4 @@
-"""Adaptive backstepping trajectory tracking (paper Sec. 3.2, SPEC 2.2).
+"""Adaptive backstepping trajectory tracking (paper Sec. 3.2, docs/equations.md section 3).
 
 With `e = x - x_d`, `y1 = e' + eps e`:
 
@@ -33,7 +33,7 @@ from slave.so3 import Mat3, Vec3, as_mat3, as_vec3
 
 @dataclass(frozen=True, slots=True)
 class TrackerGains:
-    """Gains of (18)-(20); defaults are SPEC section 5's, verified in simulation."""
+    """Gains of (18)-(20); defaults in docs/equations.md section 3, results in README.md."""
 
     b: float = 3.2  # damping on e', N s/m
     k: float = 6.0  # stiffness on e, N/m

@@ -26,7 +26,7 @@ from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
 
 N = 200_000
-PERIOD_S = 0.002  # q(k) and y(k) are sent at 500 Hz (SPEC section 5)
+PERIOD_S = 0.002  # q(k) and y(k) are sent at 500 Hz (README scenario defaults)
 
 
 def run_stream(impairment: Impairment, n: int = N) -> tuple[LatestReceiver, ImpairedLink[Sample]]:
@@ -43,7 +43,8 @@ def run_stream(impairment: Impairment, n: int = N) -> tuple[LatestReceiver, Impa
     return rx, link
 
 
-# SPEC section 3: (profile, lo_ms, hi_ms, mean_ms, std_ms, loss)
+# the paper's channels (docs/equations.md, section 11):
+# (profile, lo_ms, hi_ms, mean_ms, std_ms, loss)
 PAPER = [
     ("paper-35ms", 20.0, 50.0, 35.0, 6.1, 0.5962),
     ("paper-500ms", 400.0, 600.0, 500.1, 40.8, 0.8124),
@@ -74,7 +75,7 @@ def test_paper_profiles_realise_the_spec_loss_end_to_end(
     assert abs(rx.loss_rate() - loss) < 0.005
     assert rx.duplicate == 0 and link.duplicated == 0
     # Delays measured at the receiver (recv - send) stay within the profile's range, and
-    # their mean within 4 standard errors of the SPEC's.
+    # their mean within 4 standard errors of the profile's.
     d = rx.delay_stats()
     assert d.count == link.sent - link.dropped
     assert lo_ms <= d.min_s * 1e3 and d.max_s * 1e3 <= hi_ms

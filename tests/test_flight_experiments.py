@@ -11,7 +11,8 @@ def _run(**kw):
 
 def test_5_2_adaptive_tracking_of_the_circle_on_the_mixed_plant():
     m = _run(experiment="trajectory", pushes=False, duration_s=25.0)
-    # SPEC 5 reports ~0.2 mm RMS; a centimetre would mean a wrong term (e.g. x_d'' for x_d''').
+    # README.md's results report ~0.2 mm RMS; a centimetre would mean a wrong term (e.g. x_d''
+    # for x_d''', docs/equations.md, section 3).
     assert m["rms_position_error_m"] < 0.005
     assert m["max_position_error_m"] < 0.005
     assert m["final_mass_estimate_kg"] == pytest.approx(0.8, rel=0.02)
@@ -26,8 +27,8 @@ def test_5_2_without_adaptation_the_height_is_not_reached():
 
 def test_5_2_pushes_are_recovered_from():
     m = _run(experiment="trajectory", pushes=True, duration_s=25.0)
-    assert 0.1 < m["push_peak_error"] < 0.6  # the push is felt (SPEC: 0.35 m) ...
-    assert m["push_recovery_s"] < 4.0  # ... and the error is back under 10 mm (SPEC: 2.5 s)
+    assert 0.1 < m["push_peak_error"] < 0.6  # the push is felt (README: 0.35 m) ...
+    assert m["push_recovery_s"] < 4.0  # ... and the error is back under 10 mm (README: 2.5 s)
     assert m["final_mass_estimate_kg"] == pytest.approx(0.8, rel=0.02)
 
 

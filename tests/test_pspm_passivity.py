@@ -8,9 +8,10 @@ In continuous time D never exceeds what B dissipated (Cauchy-Schwarz, which hold
 samples too and is checked at every reception below). The sampled loop dissipates a little
 less than h q'^T B q' per tick: tau is held (its springs leak 1/2 dq^T (K1 + K) dq) and the
 damper acts with q'(n), not q'(n+1). Two statements are therefore tested:
-- harvesting with B (SPEC): W(n) >= -(E(0) + S(0)) - A(n), with the sampled-data allowance
+- harvesting with B (docs/equations.md, section 10): W(n) >= -(E(0) + S(0)) - A(n), with the
+  sampled-data allowance
   A(n) = sum_m 1/2 h^2 q'(m+1)^T (K1 + K + B^2 / M) q'(m+1), at most
-  h/2 max((K1 + K)/B + B/M) = 1.6 % of B's dissipation at the SPEC gains, and a persistent
+  h/2 max((K1 + K)/B + B/M) = 1.6 % of B's dissipation at the default gains, and a persistent
   adversary does get part of it;
 - harvesting with `sampled_harvest_damping` (B less that margin): W(n) >= -(E(0) + S(0))
   exactly, for ever.

@@ -60,7 +60,8 @@ def test_realised_channel_statistics_match_the_profile(runs, channel, lo, hi, me
 
 def test_cruise_force_approaches_K1_over_eta_times_velocity(paper):
     m = run_teleop(paper, load_profile("none"), seed=0).metrics
-    # f -> (K1 / eta) x' in steady cruise (SPEC 2.5); median relative error over cruise samples
+    # f -> (K1 / eta) x' in steady cruise (docs/equations.md, section 9); median relative error
+    # over cruise samples
     assert m["cruise_force_error_rel"] < 0.05
 
 

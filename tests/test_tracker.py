@@ -1,4 +1,7 @@
-"""The adaptive backstepping tracker (SPEC 2.2): API, equilibrium and the decoding law (13)."""
+"""The adaptive backstepping tracker: API, equilibrium and the decoding law (13).
+
+As implemented: docs/equations.md, section 3.
+"""
 
 import numpy as np
 import pytest
@@ -48,7 +51,7 @@ def test_mass_projection_holds_the_bounds():
 
 
 def _nu_e(gains, state, x, v, R, ref, g=G_MPS2):
-    """nu_e = -lambda R e3 + mhat g e3 - nu (SPEC 2.2), numpy."""
+    """nu_e = -lambda R e3 + mhat g e3 - nu (docs/equations.md, section 3), numpy."""
     xd, xd1, xd2, _ = (np.array(r) for r in ref)
     m = state.mass_kg
     nu = m * xd2 - gains.b * (np.array(v) - xd1) - gains.k * (np.array(x) - xd)

@@ -15,7 +15,7 @@ from slave import virtual_point as vp
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle, check_proposition1
 
 ETA, A, Q_MAX = 10.0, 10.0, 0.08
-COLUMN = ColumnObstacle(axis_xy_m=(0.0, 0.0))  # SPEC section 5 defaults
+COLUMN = ColumnObstacle(axis_xy_m=(0.0, 0.0))  # default column (docs/equations.md, sec. 6)
 
 
 def simulate(potential, p0, q_of_k, n, dt, params=vp.DEFAULT_VP_PARAMS):
@@ -98,7 +98,7 @@ def test_reference_is_the_vp_law_at_the_current_position():
 
 
 def test_full_push_straight_at_the_column_stops_at_the_standoff():
-    """Proposition 1 with SPEC's column, eta = 10 and q_max = 0.08 m: the standoff is where
+    """Proposition 1 with the default column, eta = 10 and q_max = 0.08 m: the standoff is where
     c (d0 - d)^3 = eta q_max, 0.45 m from the axis, i.e. 0.15 m from the surface."""
     standoff = check_proposition1(COLUMN, ETA, Q_MAX)
     assert standoff == pytest.approx(0.15)

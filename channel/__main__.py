@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
+from pathlib import Path
 
 from channel.keys import Keys
 from channel.logs import Refusals
@@ -61,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"channel: error: {exc}", file=sys.stderr)
         return 2
     keys: Keys = cfg.keys
+    ready = os.environ.get("QUADTELEOP_READY_FILE")
+    if ready:
+        # zenoh has bound the listen port itself: tell the launcher the others may start.
+        Path(ready).touch(mode=0o600)
     try:
         out = {
             keys.relay_q: declare_teleop_publisher(session, keys.relay_q),

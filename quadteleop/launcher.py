@@ -230,18 +230,19 @@ class Supervisor:
         self.log = log
         self.failed: str | None = None
 
-    def start(self, hub_port: int | None = None, stop: threading.Event | None = None) -> None:
-        """Start the children in order; with `hub_port`, the first (the hub) must be the one
-        listening there before the others start (LaunchError otherwise)."""
+    def start(self, ready_file: Path | None = None, stop: threading.Event | None = None) -> None:
+        """Start the children in order; with `ready_file`, the first (the hub) must say it
+        listens (by creating that file) before the others start."""
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         preexec = _die_with_parent(os.getpid())
         for i, kid in enumerate(self.kids):
             # Children ignore the terminal's Ctrl-C: the supervisor forwards it, in order.
+            kid_env = env if i or ready_file is None else {**env, READY_ENV: str(ready_file)}
             kid.proc = subprocess.Popen(
-                kid.argv, env=env, start_new_session=True, preexec_fn=preexec
+                kid.argv, env=kid_env, start_new_session=True, preexec_fn=preexec
             )
-            if i == 0 and hub_port is not None:
-                _wait_for_own_listener(kid, hub_port, stop)
+            if i == 0 and ready_file is not None and not _wait_for_hub(kid, ready_file, stop):
+                return  # the hub exited (e.g. its port was taken): poll() reports it
 
     def poll(self) -> str | None:
         """The first child that has exited, as a message; None while all run."""
@@ -265,77 +266,29 @@ class Supervisor:
 
 
 HUB_WAIT_S = 20.0  # the hub has this long to listen
+READY_ENV = "QUADTELEOP_READY_FILE"  # the hub creates this file once it listens
 
 
-def _wait_for_own_listener(kid: Child, port: int, stop: threading.Event | None) -> None:
-    """Wait until `kid` itself listens on 127.0.0.1:`port`.
+def _wait_for_hub(kid: Child, ready: Path, stop: threading.Event | None) -> bool:
+    """Wait until the hub `kid` listens (True) or exits (False); LaunchError on timeout.
 
     Between the launcher's check that the port is free and the hub's bind, another program
     could take the port and pose as the hub (user/password authenticates the clients to the
-    hub, not the hub to them): the others start only once the listening socket is the hub's.
+    hub, not the hub to them). The hub says it listens only once zenoh itself has bound the
+    port, which it cannot while another program holds it (it then exits with one line): so
+    the others start only once the listener is the hub's.
     """
     assert kid.proc is not None
     deadline = time.monotonic() + HUB_WAIT_S
-    unknown_since: float | None = None
     while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+        if ready.exists():
+            return True
         if kid.proc.poll() is not None:
-            return  # the supervisor reports its exit
-        owner = _listener_pids(port)
-        if kid.proc.pid in owner:
-            return
-        if not owner and _listening(port):
-            # Listed in /proc/net/tcp, but no process shows the socket yet: look again.
-            unknown_since = unknown_since if unknown_since is not None else time.monotonic()
-            if time.monotonic() - unknown_since < 1.0:
-                time.sleep(0.02)
-                continue
-        if owner or _listening(port):
-            raise LaunchError(
-                f"--zenoh-port {port}: another program (pid {', '.join(map(str, owner)) or '?'}) "
-                f"took 127.0.0.1:{port} before the {kid.name} could listen on it"
-            )
+            return False
         time.sleep(0.02)
-    raise LaunchError(f"the {kid.name} did not listen on 127.0.0.1:{port} in {HUB_WAIT_S:g} s")
-
-
-def _listening_inodes(port: int) -> set[str]:
-    """Inodes of the sockets listening on `port` (any address), from /proc/net/tcp{,6}."""
-    inodes = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            f = line.split()
-            if len(f) > 9 and f[3] == "0A" and int(f[1].rsplit(":", 1)[1], 16) == port:
-                inodes.add(f[9])
-    return inodes
-
-
-def _listening(port: int) -> bool:
-    return bool(_listening_inodes(port))
-
-
-def _listener_pids(port: int) -> list[int]:
-    """The processes (of those this user may inspect) holding a socket listening on `port`."""
-    inodes = {f"socket:[{i}]" for i in _listening_inodes(port)}
-    if not inodes:
-        return []
-    pids = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            fds = os.listdir(f"/proc/{pid}/fd")
-        except OSError:
-            continue
-        for fd in fds:
-            try:
-                if os.readlink(f"/proc/{pid}/fd/{fd}") in inodes:
-                    pids.append(int(pid))
-                    break
-            except OSError:
-                continue
-    return pids
+    if stop is not None and stop.is_set():
+        return False
+    raise LaunchError(f"the {kid.name} did not listen in {HUB_WAIT_S:g} s")
 
 
 class Observer:
@@ -435,12 +388,12 @@ def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) ->
     private = Path(tempfile.mkdtemp(prefix="quadteleop-auth-"))  # mode 0700
     try:
         credentials = opt.credentials or create_credentials(private)
-        return _run(opt, credentials, log)
+        return _run(opt, credentials, private, log)
     finally:
         shutil.rmtree(private, ignore_errors=True)
 
 
-def _run(opt: RunOptions, credentials: Path, log) -> int:
+def _run(opt: RunOptions, credentials: Path, private: Path, log) -> int:
     kids = children(opt, credentials)
     sup = Supervisor(kids, log)
     stop = threading.Event()
@@ -450,7 +403,7 @@ def _run(opt: RunOptions, credentials: Path, log) -> int:
     status = 0
     t0 = time.monotonic()
     try:
-        sup.start(hub_port=opt.zenoh_port, stop=stop)
+        sup.start(ready_file=private / "hub-ready", stop=stop)
         if opt.headless:
             try:
                 obs = Observer(

@@ -116,33 +116,36 @@ def test_bad_options_are_refused_before_anything_starts(args: list[str], names: 
     assert "http://" not in r.stderr and "Traceback" not in r.stderr
 
 
-def test_the_others_start_only_once_the_hub_itself_listens() -> None:
-    """A program that takes the port between the check and the hub's bind is refused."""
-    from quadteleop.launcher import Child, LaunchError, _wait_for_own_listener
+def test_the_others_start_only_once_the_hub_itself_listens(tmp_path: Path) -> None:
+    """A program that takes the port between the check and the hub's bind cannot pose as
+    the hub: zenoh cannot bind it then, so the relay exits and never says it is ready."""
+    from quadteleop.launcher import READY_ENV, Child, _wait_for_hub
 
-    port = free_port()
-    listen = (
-        f"import socket, time; s = socket.socket(); s.bind(('127.0.0.1', {port})); s.listen(); "
-        "time.sleep(30)"
-    )
-    hub = Child("hub", [sys.executable, "-c", listen])
-    hub.proc = subprocess.Popen(hub.argv)
+    def relay(port: int, ready: Path) -> Child:
+        argv = [sys.executable, "-m", "quadteleop", "channel", "--listen",
+                f"tcp/127.0.0.1:{port}"]  # fmt: skip
+        kid = Child("channel", argv)
+        kid.proc = subprocess.Popen(
+            argv, env={**ENV, READY_ENV: str(ready)}, stderr=subprocess.PIPE, text=True
+        )
+        return kid
+
+    ok = relay(free_port(), tmp_path / "ready-1")
     try:
-        t0 = time.monotonic()
-        _wait_for_own_listener(hub, port, None)  # returns once the child listens
-        assert time.monotonic() - t0 < 10.0
+        assert _wait_for_hub(ok, tmp_path / "ready-1", None)
     finally:
-        hub.proc.kill()
-        hub.proc.wait()
+        ok.proc.send_signal(signal.SIGINT)
+        ok.proc.communicate(timeout=10)
     port = free_port()
     with socket.socket() as rogue:
         rogue.bind(("127.0.0.1", port))
         rogue.listen()
-        late = Child("relay", [sys.executable, "-c", "import time; time.sleep(30)"])
-        late.proc = subprocess.Popen(late.argv)
+        late = relay(port, tmp_path / "ready-2")
         try:
-            with pytest.raises(LaunchError, match=rf"pid {os.getpid()}\b.*took 127.0.0.1:{port}"):
-                _wait_for_own_listener(late, port, None)
+            assert not _wait_for_hub(late, tmp_path / "ready-2", None)
+            _, err = late.proc.communicate(timeout=10)
         finally:
-            late.proc.kill()
-            late.proc.wait()
+            if late.proc.poll() is None:
+                late.proc.kill()
+        assert late.proc.returncode == 2 and str(port) in err
+        assert not (tmp_path / "ready-2").exists()

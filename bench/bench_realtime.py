@@ -73,8 +73,9 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
                 t0 = time.monotonic()
                 while not stop.wait(1 / 60):
                     t = time.monotonic() - t0
-                    hand.put_vec3(Kind.HAND_TARGET, (0.03 * math.cos(0.5 * t),
-                                                     0.03 * math.sin(0.5 * t), 0.0))
+                    hand.put_vec3(
+                        Kind.HAND_TARGET, (0.03 * math.cos(0.5 * t), 0.03 * math.sin(0.5 * t), 0.0)
+                    )
 
             th = threading.Thread(target=operator, daemon=True)
             th.start()
@@ -107,22 +108,28 @@ def main() -> None:
     t = a["master"]["timing"]
     per_10k = 1e4 * t["late"] / max(t["ticks"], 1)
     print(f"whole stack, {args.seconds:.0f} s, {tag}, profile {args.profile}")
-    print(f"  master 2 kHz period error: p50 {t['p50_us']:.1f} us, p99 {t['p99_us']:.1f} us, "
-          f"p99.9 {t['p999_us']:.0f} us, max {t['max_us'] / 1e3:.1f} ms; late > 1 ms: "
-          f"{t['late']} of {t['ticks']} ticks ({per_10k:.1f} per 10,000), skipped "
-          f"{t['skipped']}")
+    print(
+        f"  master 2 kHz period error: p50 {t['p50_us']:.1f} us, p99 {t['p99_us']:.1f} us, "
+        f"p99.9 {t['p999_us']:.0f} us, max {t['max_us'] / 1e3:.1f} ms; late > 1 ms: "
+        f"{t['late']} of {t['ticks']} ticks ({per_10k:.1f} per 10,000), skipped "
+        f"{t['skipped']}"
+    )
     for d in ("q", "y"):
         s = a["channel"].get(d, {})
-        print(f"  relay {d}: delay error p50 {s.get('timer_error_p50_us', float('nan')):.0f} us,"
-              f" p99 {s.get('timer_error_p99_us', float('nan')):.0f} us, max "
-              f"{s.get('timer_error_max_us', float('nan')):.0f} us; realised delay mean "
-              f"{s.get('delay_mean_ms', float('nan')):.2f} ms, std "
-              f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('loss_rate', 0):.4f}")
+        print(
+            f"  relay {d}: delay error p50 {s.get('timer_error_p50_us', float('nan')):.0f} us,"
+            f" p99 {s.get('timer_error_p99_us', float('nan')):.0f} us, max "
+            f"{s.get('timer_error_max_us', float('nan')):.0f} us; realised delay mean "
+            f"{s.get('delay_mean_ms', float('nan')):.2f} ms, std "
+            f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('loss_rate', 0):.4f}"
+        )
     b = run_once("none", args.seconds, args.rt, args.ui)
     r = b["master"]["round_trip"]
-    print(f"  round trip master -> relay -> slave -> master, impairment off: p50 "
-          f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, p99.9 {r['p999_ms']:.2f} ms, "
-          f"max {r['max_ms']:.1f} ms ({r['count']} echoes)")
+    print(
+        f"  round trip master -> relay -> slave -> master, impairment off: p50 "
+        f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, p99.9 {r['p999_ms']:.2f} ms, "
+        f"max {r['max_ms']:.1f} ms ({r['count']} echoes)"
+    )
 
 
 if __name__ == "__main__":

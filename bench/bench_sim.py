@@ -34,8 +34,8 @@ def main() -> None:
     q = statistics.quantiles(factors, n=10) if len(factors) >= 2 else factors * 9
     steps = args.duration * cfg.control_rate_hz
     print(
-        f"sim {args.experiment} ({args.plant} plant, 1 kHz control, {args.duration:.0f} s simulated,"
-        f" {args.repeats} runs)\n"
+        f"sim {args.experiment} ({args.plant} plant, 1 kHz control, "
+        f"{args.duration:.0f} s simulated, {args.repeats} runs)\n"
         f"  real-time factor: median {statistics.median(factors):.1f}x, "
         f"p10 {q[0]:.1f}x, p90 {q[-1]:.1f}x, min {factors[0]:.1f}x, max {factors[-1]:.1f}x\n"
         f"  per control step (tracker + plant + logging): "

@@ -67,8 +67,7 @@ class Stack:
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
         err = open(self.tmp / f"{name}.err", "w")
-        p = subprocess.Popen([*QT, *args], env=ENV, stdout=subprocess.PIPE, stderr=err,
-                             text=True)
+        p = subprocess.Popen([*QT, *args], env=ENV, stdout=subprocess.PIPE, stderr=err, text=True)
         self.procs[name] = p
         return p
 
@@ -123,8 +122,9 @@ def test_processes_start_exchange_and_stop_without_hanging(stack):
         state = subscribe_latest(session, k.slave_state, decode_vehicle_state)
         mstat = subscribe_latest(session, k.master_status, decode_json)
         hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
-        assert mstat.wait_for(lambda m: m.body["receptions"] > 50, timeout_s=20.0), (
-            stack.stderr("master") + stack.stderr("slave"))
+        assert mstat.wait_for(lambda m: m.body["receptions"] > 50, timeout_s=20.0), stack.stderr(
+            "master"
+        ) + stack.stderr("slave")
         assert state.wait(timeout_s=10.0)
         x0 = state.get().body.p_world_m
         # Push the stylus north for 1.5 s of hand targets at 100 Hz: the vehicle must follow.
@@ -180,13 +180,23 @@ def _hop_scenario(tmp: Path) -> Path:
 def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
     scn = _hop_scenario(tmp_path)
     rec = tmp_path / "hop.csv"
-    vt = subprocess.run([*QT, "sim", "teleop", "--scenario", str(scn), "--record", str(rec),
-                         "--json"], capture_output=True, text=True, timeout=120, env=ENV)
+    vt = subprocess.run(
+        [*QT, "sim", "teleop", "--scenario", str(scn), "--record", str(rec), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=ENV,
+    )
     assert vt.returncode == 0, vt.stderr
     virtual = json.loads(vt.stdout)
     assert virtual["task_completed"]
-    rt = subprocess.run([*QT, "run", "--headless", "--replay", str(rec), "--zenoh-port",
-                         str(free_port())], capture_output=True, text=True, timeout=120, env=ENV)
+    rt = subprocess.run(
+        [*QT, "run", "--headless", "--replay", str(rec), "--zenoh-port", str(free_port())],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=ENV,
+    )
     assert rt.returncode == 0, rt.stderr
     real = json.loads(rt.stdout)
     assert real["task_completed"], real
@@ -220,7 +230,8 @@ def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):
         assert time.monotonic() - t_kill > 0.4
         assert state.wait_for(
             lambda m: m.body.failsafe == 1 and math.hypot(*m.body.v_world_mps[:2]) < 0.05,
-            timeout_s=3.0)
+            timeout_s=3.0,
+        )
         # ... then land.
         assert state.wait_for(lambda m: m.body.failsafe == 2, timeout_s=5.0)
         assert state.wait_for(lambda m: m.body.p_world_m[2] > -0.02, timeout_s=10.0)
@@ -270,8 +281,9 @@ def _wait_http(url: str, timeout_s: float) -> bool:
 
 
 def _children_of(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True,
-                         text=True).stdout
+    out = subprocess.run(
+        ["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True
+    ).stdout
     return [int(p) for p in out.split()]
 
 
@@ -279,9 +291,22 @@ def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
     zport, uport = free_ports(2)
     auth = create_credentials(tmp_path / "auth")
     launcher = subprocess.Popen(
-        [*QT, "run", "--zenoh-port", str(zport), "--port", str(uport), "--auth", str(auth),
-         "--recordings", str(tmp_path / "rec")],
-        env=ENV, stderr=subprocess.PIPE, text=True)
+        [
+            *QT,
+            "run",
+            "--zenoh-port",
+            str(zport),
+            "--port",
+            str(uport),
+            "--auth",
+            str(auth),
+            "--recordings",
+            str(tmp_path / "rec"),
+        ],
+        env=ENV,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
         kids = _children_of(launcher.pid)
@@ -299,8 +324,10 @@ def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
         took = time.monotonic() - t0
         assert took < 2.5, took
         for pid in kids:
-            assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
-                f"/proc/{pid}/status").read_text().lower()
+            assert (
+                not Path(f"/proc/{pid}").exists()
+                or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+            )
         assert f"http://127.0.0.1:{uport}" in launcher.stderr.read()
     finally:
         if launcher.poll() is None:
@@ -309,8 +336,12 @@ def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
 
 def test_quadteleop_run_reports_a_child_that_dies(tmp_path):
     zport, uport = free_ports(2)
-    launcher = subprocess.Popen([*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
-                                env=ENV, stderr=subprocess.PIPE, text=True)
+    launcher = subprocess.Popen(
+        [*QT, "run", "--zenoh-port", str(zport), "--port", str(uport)],
+        env=ENV,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert _wait_http(f"http://127.0.0.1:{uport}/", 40.0)
         kids = _children_of(launcher.pid)

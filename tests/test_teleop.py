@@ -29,8 +29,13 @@ def test_paper_task_completes_without_collision(runs, channel):
     m = runs[channel].metrics
     assert m["task_completed"] and m["goals_reached"] == 5
     labels = [label for _, label in runs[channel].events]
-    assert labels == ["touch column", "land on pad 1", "touch column", "land on pad 2",
-                      "return to start"]
+    assert labels == [
+        "touch column",
+        "land on pad 1",
+        "touch column",
+        "land on pad 2",
+        "return to start",
+    ]
     # Proposition 1: the VP stops ~0.15 m from the surface however hard the operator pushes.
     assert 0.1 < m["min_clearance_m"] < 0.25
     assert m["reservoir_min_J"] >= 0.0
@@ -46,8 +51,10 @@ def test_the_500ms_channel_makes_the_task_longer(runs):
 
 @pytest.mark.parametrize(
     ("channel", "lo", "hi", "mean", "std", "loss"),
-    [("paper-35ms", 20.0, 50.0, 35.0, 6.1, 0.5962), ("paper-500ms", 400.0, 600.0, 500.1, 40.8,
-                                                      0.8124)],
+    [
+        ("paper-35ms", 20.0, 50.0, 35.0, 6.1, 0.5962),
+        ("paper-500ms", 400.0, 600.0, 500.1, 40.8, 0.8124),
+    ],
 )
 def test_realised_channel_statistics_match_the_profile(runs, channel, lo, hi, mean, std, loss):
     m = runs[channel].metrics
@@ -105,8 +112,13 @@ def test_record_and_replay_give_the_same_metrics(paper, tmp_path):
     write_recording(path, paper, profile, 3, live.hand_record)
     rec = read_recording(path)
     assert rec.seed == 3 and rec.scenario == paper and rec.samples == tuple(live.hand_record)
-    again = run_teleop(rec.scenario, rec.channel, seed=rec.seed,
-                       operator=ReplayOperator(rec.samples), duration_s=15.0)
+    again = run_teleop(
+        rec.scenario,
+        rec.channel,
+        seed=rec.seed,
+        operator=ReplayOperator(rec.samples),
+        duration_s=15.0,
+    )
     strip = {"wall_time_s", "real_time_factor"}
     for key, value in live.metrics.items():
         if key not in strip:
@@ -119,13 +131,22 @@ def test_record_and_replay_give_the_same_metrics(paper, tmp_path):
     ("text", "needle"),
     [
         ("nonsense", "first line"),
-        ("# quadteleop operator recording\n# meta: {\"operator_hz\": 250}\nt_s,x\n", "header"),
-        ("# quadteleop operator recording\n# meta: {\"operator_hz\": 250}\n"
-         "t_s,hand_north_m,hand_east_m,hand_down_m\n0,0,0\n", ":4: expected 4 numbers"),
-        ("# quadteleop operator recording\n# meta: {\"operator_hz\": 250}\n"
-         "t_s,hand_north_m,hand_east_m,hand_down_m\n0,0,0,nan\n", "finite"),
-        ("# quadteleop operator recording\n# meta: {\"operator_hz\": 250}\n"
-         "t_s,hand_north_m,hand_east_m,hand_down_m\n1,0,0,0\n0.5,0,0,0\n", "increase"),
+        ('# quadteleop operator recording\n# meta: {"operator_hz": 250}\nt_s,x\n', "header"),
+        (
+            '# quadteleop operator recording\n# meta: {"operator_hz": 250}\n'
+            "t_s,hand_north_m,hand_east_m,hand_down_m\n0,0,0\n",
+            ":4: expected 4 numbers",
+        ),
+        (
+            '# quadteleop operator recording\n# meta: {"operator_hz": 250}\n'
+            "t_s,hand_north_m,hand_east_m,hand_down_m\n0,0,0,nan\n",
+            "finite",
+        ),
+        (
+            '# quadteleop operator recording\n# meta: {"operator_hz": 250}\n'
+            "t_s,hand_north_m,hand_east_m,hand_down_m\n1,0,0,0\n0.5,0,0,0\n",
+            "increase",
+        ),
     ],
 )
 def test_bad_recordings_are_rejected_with_the_line(tmp_path, text, needle):
@@ -138,25 +159,56 @@ def test_bad_recordings_are_rejected_with_the_line(tmp_path, text, needle):
 def test_cli_teleop_json_replay_and_errors(tmp_path):
     rec = tmp_path / "op.csv"
     qt = [sys.executable, "-m", "quadteleop"]
-    r = subprocess.run([*qt, "sim", "teleop", "--channel", "paper-35ms", "--duration", "8",
-                        "--json", "--record", str(rec), "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            *qt,
+            "sim",
+            "teleop",
+            "--channel",
+            "paper-35ms",
+            "--duration",
+            "8",
+            "--json",
+            "--record",
+            str(rec),
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)
-    need = {"task_completed", "task_time_s", "min_clearance_m", "reservoir_min_J",
-            "operator_energy_min_J", "max_force_N", "rms_tracking_error_m", "delay_mean_ms",
-            "delay_std_ms", "delay_min_ms", "delay_max_ms", "loss_rate", "sim_time_s",
-            "wall_time_s"}
+    need = {
+        "task_completed",
+        "task_time_s",
+        "min_clearance_m",
+        "reservoir_min_J",
+        "operator_energy_min_J",
+        "max_force_N",
+        "rms_tracking_error_m",
+        "delay_mean_ms",
+        "delay_std_ms",
+        "delay_min_ms",
+        "delay_max_ms",
+        "loss_rate",
+        "sim_time_s",
+        "wall_time_s",
+    }
     assert need <= m.keys()
     assert len(list(tmp_path.glob("*.png"))) == 3
-    r2 = subprocess.run([*qt, "replay", str(rec), "--json"], capture_output=True, text=True,
-                        timeout=300)
+    r2 = subprocess.run(
+        [*qt, "replay", str(rec), "--json"], capture_output=True, text=True, timeout=300
+    )
     m2 = json.loads(r2.stdout)
     assert m2["min_clearance_m"] == m["min_clearance_m"]
     assert m2["max_force_N"] == m["max_force_N"]
-    for args, needle in ((["sim", "teleop", "--channel", "nope"], "nope"),
-                         (["sim", "teleop", "--scenario", "nope.toml"], "nope.toml"),
-                         (["replay", str(tmp_path / "missing.csv")], "missing.csv")):
+    for args, needle in (
+        (["sim", "teleop", "--channel", "nope"], "nope"),
+        (["sim", "teleop", "--scenario", "nope.toml"], "nope.toml"),
+        (["replay", str(tmp_path / "missing.csv")], "missing.csv"),
+    ):
         bad = subprocess.run([*qt, *args], capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and "Traceback" not in bad.stderr
         assert needle in bad.stderr.strip().splitlines()[-1]
@@ -166,9 +218,25 @@ def test_sweep_writes_csv_and_figure(tmp_path):
     qt = [sys.executable, "-m", "quadteleop"]
     toml = tmp_path / "short.toml"
     toml.write_text('duration_max_s = 6.0\n[operator]\nkind = "task"\n')
-    r = subprocess.run([*qt, "sweep", "--scenario", str(toml), "--delays", "0,200",
-                        "--losses", "0,0.5", "--jobs", "2", "--out", str(tmp_path / "sw")],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            *qt,
+            "sweep",
+            "--scenario",
+            str(toml),
+            "--delays",
+            "0,200",
+            "--losses",
+            "0,0.5",
+            "--jobs",
+            "2",
+            "--out",
+            str(tmp_path / "sw"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     lines = (tmp_path / "sw" / "sweep.csv").read_text().splitlines()
     assert len(lines) == 1 + 4
@@ -177,10 +245,12 @@ def test_sweep_writes_csv_and_figure(tmp_path):
 
 
 def test_scenario_errors_name_the_key(tmp_path):
-    for text, needle in (("[master]\nK = -1\n", "master: K"),
-                         ("[slave]\nplant = 'rocket'\n", "plant"),
-                         ("[[obstacles]]\nradius_m = 0.3\ninfluence_m = 0.2\n", "influence_m"),
-                         ("bogus = 1\n", "bogus")):
+    for text, needle in (
+        ("[master]\nK = -1\n", "master: K"),
+        ("[slave]\nplant = 'rocket'\n", "plant"),
+        ("[[obstacles]]\nradius_m = 0.3\ninfluence_m = 0.2\n", "influence_m"),
+        ("bogus = 1\n", "bogus"),
+    ):
         path = tmp_path / "s.toml"
         path.write_text(text)
         with pytest.raises(ValueError, match=needle):

@@ -299,7 +299,10 @@ class Stack:
         for name, args in self.commands.items():
             log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115 (closed with the child)
             self.children[name] = subprocess.Popen(
-                [PYTHON, *args], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                [PYTHON, *args],
+                cwd=ROOT,
+                stdout=log,
+                stderr=subprocess.STDOUT,
                 env={**os.environ, "QUADTELEOP_WEBUI_TOKEN": self.token},
             )
             log.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 
@@ -10,7 +11,8 @@ class RateLimitedLog:
     """Passes at most `lines` lines per `per_s` seconds to `log`; counts and reports the rest.
 
     The first line after a quiet spell says how many were suppressed, so nothing is lost
-    from the record but the repetitions.
+    from the record but the repetitions. Safe to call from several threads (zenoh callbacks,
+    a UI's event loop and its own loop).
     """
 
     def __init__(
@@ -26,25 +28,30 @@ class RateLimitedLog:
         self._lines = lines
         self._per_s = per_s
         self._clock = clock
+        self._lock = threading.Lock()
         self._window_start = -float("inf")
         self._in_window = 0
         self.suppressed = 0  # lines not passed on since the last one that was
         self.total_suppressed = 0  # lines not passed on, ever
 
     def __call__(self, line: str) -> None:
-        now = self._clock()
-        if now - self._window_start >= self._per_s:
-            self._window_start = now
-            self._in_window = 0
-        if self._in_window >= self._lines:
-            self.suppressed += 1
-            self.total_suppressed += 1
-            return
-        self._in_window += 1
-        if self.suppressed:
-            line = f"{line} ({self.suppressed} similar lines suppressed)"
-            self.suppressed = 0
-        self._log(line)
+        with self._lock:
+            now = self._clock()
+            if now - self._window_start >= self._per_s:
+                self._window_start = now
+                self._in_window = 0
+            if self._in_window >= self._lines:
+                self.suppressed += 1
+                self.total_suppressed += 1
+                return
+            self._in_window += 1
+            if self.suppressed:
+                line = f"{line} ({self.suppressed} similar lines suppressed)"
+                self.suppressed = 0
+            try:
+                self._log(line)
+            except Exception:  # a broken log (stderr closed) must not break its caller
+                pass
 
 
 class Refusals:

@@ -247,7 +247,7 @@ class Relay:
         try:
             # Never a file: a profile from the network names no path on this host.
             profile = profile_from_dict(data, "channel/profile", allow_files=False)
-        except (ValueError, TypeError, RecursionError) as exc:
-            return str(exc) if not isinstance(exc, RecursionError) else "channel/profile: too deep"
+        except (ValueError, TypeError) as exc:
+            return str(exc)
         self.reconfigure(profile, seed)
         return None

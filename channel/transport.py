@@ -530,15 +530,16 @@ class Latest(Generic[T]):
         self.received = 0  # payloads that arrived, valid or not
         self.subscriber: zenoh.Subscriber[None] | None = None  # set by subscribe_latest
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        """The zenoh callback: over-long or over-rate payloads are dropped before decoding."""
+    def on_sample(self, sample: zenoh.Sample) -> bool:
+        """The zenoh callback: over-long or over-rate payloads are dropped before decoding.
+        True if the sample is now the value held."""
         payload = sample.payload
         if len(payload) > self._max_bytes:
             with self._cond:
                 self.received += 1
                 self.rejects.add(Reason.SIZE)
-            return
-        self.offer(payload.to_bytes(), time.monotonic_ns())
+            return False
+        return self.offer(payload.to_bytes(), time.monotonic_ns())
 
     def offer(self, data: bytes, recv_time_ns: int) -> bool:
         """Decode `data`, arrived at `recv_time_ns`; True if it is now the value held."""

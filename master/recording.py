@@ -37,6 +37,7 @@ import stat
 import time
 from pathlib import Path
 
+from channel.impairment import read_text_file
 from master.operator import OperatorView
 
 Vec3 = tuple[float, float, float]
@@ -188,21 +189,6 @@ def resolve_recording(directory: Path, name: str) -> Path:
     return path
 
 
-def _read_text(path: Path) -> str:
-    """The file's UTF-8 text, at most MAX_RECORDING_BYTES; ValueError naming the file."""
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_RECORDING_BYTES + 1)
-    except OSError as exc:
-        raise ValueError(f"{path.name}: cannot read recording ({exc.strerror or exc})") from None
-    if len(data) > MAX_RECORDING_BYTES:
-        raise ValueError(f"{path.name}: recording larger than {MAX_RECORDING_BYTES // 2**20} MiB")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{path.name}: recording is not UTF-8 text (byte {exc.start})") from None
-
-
 def _check_meta(name: str, meta: dict) -> None:
     """Types and ranges of the meta keys this module knows (the composer checks its own)."""
     fmt = meta.get("format", FORMAT)
@@ -232,7 +218,7 @@ def read_recording_file(path: Path) -> tuple[dict, tuple[tuple[float, Vec3], ...
     name = path.name
     if not path.is_file():
         raise ValueError(f"{path}: no such recording")
-    lines = _read_text(path).splitlines()
+    lines = read_text_file(path, "recording", MAX_RECORDING_BYTES).splitlines()
     if not lines or lines[0].strip() != MAGIC:
         raise ValueError(
             f"{name}: not a quadteleop operator recording (first line must be {MAGIC!r})"

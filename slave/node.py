@@ -158,10 +158,7 @@ def run_slave(
         echo = Echo(declare_teleop_publisher(session, keys.slave_echo))
 
         def on_q(sample) -> None:
-            if len(sample.payload) > VEC3_MESSAGE_SIZE:
-                q_slot.on_sample(sample)  # counted as oversized, never copied
-                return
-            if q_slot.offer(sample.payload.to_bytes(), time.monotonic_ns()):
+            if q_slot.on_sample(sample):
                 echo.answer(q_slot.get())
 
         q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)

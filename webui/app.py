@@ -37,6 +37,7 @@ import viser
 import zenoh
 
 from channel.keys import Keys
+from channel.logs import RateLimitedLog
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -47,7 +48,7 @@ from channel.transport import (
 )
 from channel.wire import Kind, Message, VehicleState, decode_json, decode_vehicle_state
 from webui.channel_form import CUSTOM, PRESETS, form_profile, preset_profile, profile_form
-from webui.guard import Admission, GuardError, RateLimitedLog, resolve_token
+from webui.guard import Admission, GuardError, resolve_token
 from webui.gui import Panel, Settled, finite_vec3, recordings_list
 from webui.history import ChannelWindow, History
 from webui.inputs import Refusals, filter_gui_updates

@@ -50,12 +50,10 @@ import viser
 import websockets.asyncio.server
 from websockets.http11 import Request, Response
 
-from channel.logs import RateLimitedLog as _RateLimitedLog
+from channel.logs import RateLimitedLog
 
 TOKEN_ENV = "QUADTELEOP_WEBUI_TOKEN"
 TOKEN_RE = re.compile(r"[A-Za-z0-9_.~-]{16,256}")  # URL- and cookie-safe, not guessable
-LOG_WINDOW_S = 10.0  # rate limit of refusal logs: at most LOG_LINES lines per window
-LOG_LINES = 3
 DEFAULT_PORTS = {"http": 80, "https": 443}
 PAGE_HEADERS = {
     "X-Frame-Options": "DENY",
@@ -71,25 +69,6 @@ FORBIDDEN_TEXT = (
 
 class GuardError(RuntimeError):
     """The admission guard cannot be set up (bad origin, bad token, viser changed)."""
-
-
-class RateLimitedLog:
-    """`channel.logs.RateLimitedLog` (at most `lines` lines per `per_s`; the next line shown
-    says how many were suppressed), made safe to call from viser's event loop and the UI
-    loop at once, and never raising."""
-
-    def __init__(
-        self, log: Callable[[str], None], lines: int = LOG_LINES, per_s: float = LOG_WINDOW_S
-    ) -> None:
-        self._inner = _RateLimitedLog(log, lines=lines, per_s=per_s)
-        self._lock = threading.Lock()
-
-    def __call__(self, line: str) -> None:
-        with self._lock:
-            try:
-                self._inner(line)
-            except Exception:  # a broken log must not break the caller
-                pass
 
 
 def shown(value: object, limit: int = 60) -> str:

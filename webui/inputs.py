@@ -26,7 +26,8 @@ from typing import Any
 import viser
 from viser import _messages as viser_messages
 
-from webui.guard import GuardError, RateLimitedLog, shown
+from channel.logs import RateLimitedLog
+from webui.guard import GuardError, shown
 from webui.status import plain
 
 TEXT_MAX = 200  # longest text value accepted

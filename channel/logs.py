@@ -12,7 +12,7 @@ class RateLimitedLog:
 
     The first line after a quiet spell says how many were suppressed, so nothing is lost
     from the record but the repetitions. Safe to call from several threads (zenoh callbacks,
-    a UI's event loop and its own loop).
+    a UI's event loop and its own loop); it never raises (a broken stderr is ignored).
     """
 
     def __init__(

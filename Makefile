@@ -30,14 +30,19 @@ cc:
 	  $$SUDO apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq gcc >/dev/null; }
 
-test: $(STAMP) chromium cc
+# The lint runs first: any lint, format or type error fails `make test`, and so CI.
+test: $(STAMP) chromium cc lint
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
+# ruff on everything; mypy --strict on the packages (its configuration: pyproject.toml).
+LINTED := master slave channel webui quadteleop tests bench
 lint: $(STAMP)
-	$(BIN)/ruff check master slave channel webui quadteleop tests bench
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .hypothesis .mypy_cache .ruff_cache

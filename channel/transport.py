@@ -60,7 +60,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Generic, TypeVar
 
 import zenoh
 
@@ -109,7 +109,7 @@ def bind_problem(host: str, port: int) -> tuple[str, str] | None:
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as exc:
-        return "host", exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
+        return "host", (exc.strerror if isinstance(exc, socket.gaierror) else None) or str(exc)
     family, _, _, _, address = infos[0]
     with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -363,6 +363,7 @@ def _track(session: zenoh.Session) -> None:
         if not _exit_hook_installed:
             # atexit is too late: the interpreter joins non-daemon threads, zenoh's callback
             # threads among them, before atexit handlers run. This hook runs before the join.
+            # A private CPython function (3.9+), hence absent from typeshed.
             threading._register_atexit(_close_open_sessions)  # type: ignore[attr-defined]
             _exit_hook_installed = True
 
@@ -449,7 +450,8 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     )
     try:
         # The listener first, then the current status: a match in between is not missed.
-        if publisher.matching_status.matching:
+        # zenoh 1.10's stub says matching_status is a bool; it is a zenoh.MatchingStatus.
+        if publisher.matching_status.matching:  # type: ignore[attr-defined]
             return True
         return matched.wait(timeout_s)
     finally:
@@ -493,7 +495,7 @@ class StreamPublisher:
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
         return self._put(encode_vehicle_state(self.next_seq, t, state, self.epoch))
 
-    def put_json(self, obj: Mapping[str, Any], send_time_ns: int | None = None) -> int:
+    def put_json(self, obj: Mapping[str, object], send_time_ns: int | None = None) -> int:
         """Send a JSON message; returns its sequence number."""
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
         return self._put(encode_json(self.next_seq, t, obj, self.epoch))
@@ -554,8 +556,11 @@ class Latest(Generic[T]):
             if value is None:
                 return False
             rx = self._receiver
-            if rx is not None and not rx.accept(value, recv_time_ns * 1e-9):  # type: ignore[arg-type]
-                return False
+            if rx is not None:
+                if not isinstance(value, Sample):  # a receiver judges Samples only
+                    raise TypeError(f"a LatestReceiver needs Samples, got {type(value).__name__}")
+                if not rx.accept(value, recv_time_ns * 1e-9):
+                    return False
             self._value = value
             self._recv_time_ns = recv_time_ns
             self._version += 1

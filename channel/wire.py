@@ -46,13 +46,17 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 from channel.messages import Sample
 
 T = TypeVar("T")
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z)
+Buffer: TypeAlias = bytes | bytearray | memoryview  # what the decoders accept
+# A JSON message's object as parsed, before anyone validated it: its values are Any on
+# purpose (a true boundary), and each consumer checks the fields it reads.
+JSONObject: TypeAlias = dict[str, Any]
 
 MAGIC = b"QT"
 VERSION = 2
@@ -235,7 +239,7 @@ def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState, epoch: in
     )
 
 
-def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, Any], epoch: int = 0) -> bytes:
+def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, object], epoch: int = 0) -> bytes:
     """JSON: a JSON object (no NaN or infinities), at most JSON_MAX_BYTES once encoded."""
     if not isinstance(obj, Mapping):
         raise TypeError(f"a JSON message carries an object, got {type(obj).__name__}")
@@ -247,8 +251,16 @@ def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, Any], epoch: int 
     return HEADER.pack(MAGIC, VERSION, Kind.JSON, epoch, seq, send_time_ns) + payload
 
 
-def _header(data: object, rejects: Rejects) -> tuple[int, int, int, int] | None:
-    """(kind, seq, send_time_ns, epoch) of a well-formed header, else None (reason counted)."""
+class _Header(NamedTuple):
+    data: Buffer  # the whole message, now known to be bytes-like
+    kind: int
+    seq: int
+    send_time_ns: int
+    epoch: int
+
+
+def _header(data: object, rejects: Rejects) -> _Header | None:
+    """The fields of a well-formed header, else None (reason counted)."""
     if not isinstance(data, _BYTES_LIKE):
         rejects.add(Reason.TYPE)
         return None
@@ -267,11 +279,11 @@ def _header(data: object, rejects: Rejects) -> tuple[int, int, int, int] | None:
     elif t_ns < 0:
         rejects.add(Reason.TIME)
     else:
-        return kind, seq, t_ns, epoch
+        return _Header(data, kind, seq, t_ns, epoch)
     return None
 
 
-def decode_sample(data: bytes, kind: Kind, rejects: Rejects) -> Sample | None:
+def decode_sample(data: Buffer, kind: Kind, rejects: Rejects) -> Sample | None:
     """A 3-vector stream message of the expected `kind` as a `Sample`, or None (counted).
 
     The hot path of the 1-2 kHz teleoperation loops: a good message costs one unpack and one
@@ -297,14 +309,14 @@ def _reject_vec3(data: object, kind: Kind, rejects: Rejects) -> Sample | None:
     h = _header(data, rejects)
     if h is None:
         return None
-    k, seq, t_ns, epoch = h
+    buf, k, seq, t_ns, epoch = h
     if k != kind:
         rejects.add(Reason.WRONG_KIND)
         return None
-    if len(data) != VEC3_MESSAGE_SIZE:  # type: ignore[arg-type]
+    if len(buf) != VEC3_MESSAGE_SIZE:
         rejects.add(Reason.LENGTH)
         return None
-    x, y, z = VEC3_MESSAGE.unpack_from(data)[6:]  # type: ignore[arg-type]
+    x, y, z = VEC3_MESSAGE.unpack_from(buf)[6:]
     if not x * x + y * y + z * z <= _TELEOP_MAX_NORM2:
         finite = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
         rejects.add(Reason.RANGE if finite else Reason.NONFINITE)
@@ -313,6 +325,8 @@ def _reject_vec3(data: object, kind: Kind, rejects: Rejects) -> Sample | None:
 
 
 def _vehicle_state(values: tuple[Any, ...], rejects: Rejects) -> VehicleState | None:
+    # `values`: struct.unpack_from's fields after the header (Any in typeshed), 16 float64s
+    # and one uint8 (failsafe, index 15).
     floats = values[:15] + values[16:]
     if not all(map(math.isfinite, floats)):
         rejects.add(Reason.NONFINITE)
@@ -337,19 +351,19 @@ def _vehicle_state(values: tuple[Any, ...], rejects: Rejects) -> VehicleState | 
     return VehicleState(p, v, q, vp, mass, thrust, failsafe, err)
 
 
-def decode_vehicle_state(data: bytes, rejects: Rejects) -> Message[VehicleState] | None:
+def decode_vehicle_state(data: Buffer, rejects: Rejects) -> Message[VehicleState] | None:
     """A VEHICLE_STATE message, or None (reason counted)."""
     h = _header(data, rejects)
     if h is None:
         return None
-    if h[0] != Kind.VEHICLE_STATE:
+    if h.kind != Kind.VEHICLE_STATE:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_vehicle_state_body(data, h[1], h[2], rejects, h[3])
+    return _decode_vehicle_state_body(h.data, h.seq, h.send_time_ns, rejects, h.epoch)
 
 
 def _decode_vehicle_state_body(
-    data: bytes, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
+    data: Buffer, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
 ) -> Message[VehicleState] | None:
     if len(data) != VEHICLE_STATE_MESSAGE_SIZE:
         rejects.add(Reason.LENGTH)
@@ -372,8 +386,8 @@ def _finite_float(text: str) -> float:
 
 
 def _decode_json_body(
-    data: bytes, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
-) -> Message[dict[str, Any]] | None:
+    data: Buffer, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
+) -> Message[JSONObject] | None:
     if len(data) - HEADER_SIZE > JSON_MAX_BYTES:
         rejects.add(Reason.JSON_SIZE)
         return None
@@ -389,15 +403,15 @@ def _decode_json_body(
     return Message(Kind.JSON, seq, t_ns, obj, epoch)
 
 
-def decode_json(data: bytes, rejects: Rejects) -> Message[dict[str, Any]] | None:
+def decode_json(data: Buffer, rejects: Rejects) -> Message[JSONObject] | None:
     """A JSON message (its object as a dict), or None (reason counted)."""
     h = _header(data, rejects)
     if h is None:
         return None
-    if h[0] != Kind.JSON:
+    if h.kind != Kind.JSON:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_json_body(data, h[1], h[2], rejects, h[3])
+    return _decode_json_body(h.data, h.seq, h.send_time_ns, rejects, h.epoch)
 
 
 def encode_echo(
@@ -411,22 +425,25 @@ def encode_echo(
     )
 
 
-def decode_echo(data: bytes, rejects: Rejects) -> Message[tuple[int, int]] | None:
+def decode_echo(data: Buffer, rejects: Rejects) -> Message[tuple[int, int]] | None:
     """An ECHO as Message(body=(echoed seq, echoed send time ns)), or None (counted)."""
     h = _header(data, rejects)
     if h is None:
         return None
-    kind, seq, t_ns, epoch = h
-    if kind != Kind.ECHO:
+    if h.kind != Kind.ECHO:
         rejects.add(Reason.WRONG_KIND)
         return None
-    return _decode_echo_body(data, seq, t_ns, rejects, epoch)
+    return _decode_echo_body(h.data, h.seq, h.send_time_ns, rejects, h.epoch)
 
 
-def _decode_echo_body(data, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0):
+def _decode_echo_body(
+    data: Buffer, seq: int, t_ns: int, rejects: Rejects, epoch: int = 0
+) -> Message[tuple[int, int]] | None:
     if len(data) != ECHO_MESSAGE_SIZE:
         rejects.add(Reason.LENGTH)
         return None
+    echo_seq: int
+    echo_t: int
     echo_seq, echo_t = ECHO_MESSAGE.unpack_from(data)[6:]
     if echo_seq >= _SEQ_END:
         rejects.add(Reason.SEQ)
@@ -437,19 +454,25 @@ def _decode_echo_body(data, seq: int, t_ns: int, rejects: Rejects, epoch: int = 
     return Message(Kind.ECHO, seq, t_ns, (echo_seq, echo_t), epoch)
 
 
-def decode(data: bytes, rejects: Rejects) -> Message[Any] | None:
+AnyMessage: TypeAlias = (
+    Message[Vec3] | Message[VehicleState] | Message[JSONObject] | Message[tuple[int, int]]
+)
+
+
+def decode(data: Buffer, rejects: Rejects) -> AnyMessage | None:
     """Any message, its kind read from the header (for relays, recorders, tools)."""
     h = _header(data, rejects)
     if h is None:
         return None
-    kind, seq, t_ns, epoch = h
+    buf, kind, seq, t_ns, epoch = h
     if kind == Kind.VEHICLE_STATE:
-        return _decode_vehicle_state_body(data, seq, t_ns, rejects, epoch)
+        return _decode_vehicle_state_body(buf, seq, t_ns, rejects, epoch)
     if kind == Kind.JSON:
-        return _decode_json_body(data, seq, t_ns, rejects, epoch)
+        return _decode_json_body(buf, seq, t_ns, rejects, epoch)
     if kind == Kind.ECHO:
-        return _decode_echo_body(data, seq, t_ns, rejects, epoch)
-    sample = decode_sample(data, Kind(kind), rejects)
+        return _decode_echo_body(buf, seq, t_ns, rejects, epoch)
+    sample = decode_sample(buf, Kind(kind), rejects)
     if sample is None:
         return None
-    return Message(Kind(kind), seq, t_ns, sample.values, epoch)
+    x, y, z = sample.values  # a 3-vector kind: decode_sample checked the length
+    return Message(Kind(kind), seq, t_ns, (x, y, z), epoch)

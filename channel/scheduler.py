@@ -17,6 +17,7 @@ whole period, or the kernel's real-time throttling stops it; it spins `spin_s` o
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import threading
@@ -339,7 +340,7 @@ def apply_realtime_on(which_cpu: int, fifo_priority: int) -> RealtimeReport:
     return apply_realtime(cpus=[cpus[which_cpu]] if cpus else None, fifo_priority=fifo_priority)
 
 
-def add_loop_args(parser) -> None:
+def add_loop_args(parser: argparse.ArgumentParser) -> None:
     """--rt and --duration, the options every real-time process shares."""
     parser.add_argument(
         "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"

@@ -43,12 +43,11 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
 
 import zenoh
 
 from channel.keys import check_prefix
-from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE, VEHICLE_STATE_MESSAGE
+from channel.wire import JSON, MAX_MESSAGE_BYTES, VEC3_MESSAGE, VEHICLE_STATE_MESSAGE
 
 
 class Role(StrEnum):
@@ -269,7 +268,7 @@ def access_control(
     credentials: Credentials | None,
     mutual_tls: bool,
     hub_role: Role | None = None,
-) -> dict[str, Any]:
+) -> dict[str, JSON]:
     """The hub's ``access_control`` section (deny by default).
 
     `hub_role`, the hub's own role, publishes from inside the hub: no client may publish as
@@ -287,7 +286,7 @@ def access_control(
     """
     check_prefix(prefix)
     everything = f"{prefix}/**"
-    rules: list[dict[str, Any]] = [
+    rules: list[dict[str, JSON]] = [
         {
             "id": "subscribe",
             "messages": ["declare_subscriber"],
@@ -313,8 +312,8 @@ def access_control(
                 "key_exprs": [everything],
             }
         )
-        subjects: list[dict[str, Any]] = [{"id": "anyone"}]
-        policies = [
+        subjects: list[dict[str, JSON]] = [{"id": "anyone"}]
+        policies: list[dict[str, JSON]] = [
             {"id": "anyone", "rules": ["subscribe", "receive", "publish"], "subjects": ["anyone"]}
         ]
     else:
@@ -322,7 +321,7 @@ def access_control(
         subjects = []
         policies = []
         for role in roles:
-            subject: dict[str, Any] = {"id": f"role-{role}"}
+            subject: dict[str, JSON] = {"id": f"role-{role}"}
             if credentials is not None:
                 subject["usernames"] = [credentials.user(role)]
             if mutual_tls:
@@ -349,7 +348,7 @@ def access_control(
             {
                 "id": "everyone",
                 "rules": ["subscribe", "receive"],
-                "subjects": [s["id"] for s in subjects],
+                "subjects": [f"role-{role}" for role in roles],  # the ids of `subjects`
             }
         )
     return {
@@ -361,7 +360,7 @@ def access_control(
     }
 
 
-def low_pass_filter(prefix: str) -> list[dict[str, Any]]:
+def low_pass_filter(prefix: str) -> list[dict[str, JSON]]:
     """The ``low_pass_filter`` section: size limits by key, both flows, every process.
 
     zenoh applies the smallest limit among the filters whose key expression includes the
@@ -386,7 +385,7 @@ def low_pass_filter(prefix: str) -> list[dict[str, Any]]:
     ]
 
 
-def downsampling(prefix: str) -> list[dict[str, Any]]:
+def downsampling(prefix: str) -> list[dict[str, JSON]]:
     """The hub's ``downsampling`` section: `RATE_LIMITS_HZ` on the puts it receives."""
     check_prefix(prefix)
     return [

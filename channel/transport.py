@@ -68,6 +68,7 @@ from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
 from channel.messages import LatestReceiver, ReceiverStats, Sample
 from channel.security import Role, Security, apply_security
 from channel.wire import (
+    JSON,
     MAX_MESSAGE_BYTES,
     VEC3_MESSAGE_SIZE,
     Kind,
@@ -495,7 +496,7 @@ class StreamPublisher:
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
         return self._put(encode_vehicle_state(self.next_seq, t, state, self.epoch))
 
-    def put_json(self, obj: Mapping[str, object], send_time_ns: int | None = None) -> int:
+    def put_json(self, obj: Mapping[str, JSON], send_time_ns: int | None = None) -> int:
         """Send a JSON message; returns its sequence number."""
         t = time.monotonic_ns() if send_time_ns is None else send_time_ns
         return self._put(encode_json(self.next_seq, t, obj, self.epoch))

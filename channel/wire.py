@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
@@ -54,6 +54,9 @@ T = TypeVar("T")
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z)
 Buffer: TypeAlias = bytes | bytearray | memoryview  # what the decoders accept
+# A JSON value as this code builds one to send or write (read-only views, so that a
+# list[dict[str, float]] is one): what json.dumps(allow_nan=False) turns into JSON.
+JSON: TypeAlias = "None | bool | int | float | str | Sequence[JSON] | Mapping[str, JSON]"
 # A JSON message's object as parsed, before anyone validated it: its values are Any on
 # purpose (a true boundary), and each consumer checks the fields it reads.
 JSONObject: TypeAlias = dict[str, Any]
@@ -239,7 +242,7 @@ def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState, epoch: in
     )
 
 
-def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, object], epoch: int = 0) -> bytes:
+def encode_json(seq: int, send_time_ns: int, obj: Mapping[str, JSON], epoch: int = 0) -> bytes:
     """JSON: a JSON object (no NaN or infinities), at most JSON_MAX_BYTES once encoded."""
     if not isinstance(obj, Mapping):
         raise TypeError(f"a JSON message carries an object, got {type(obj).__name__}")

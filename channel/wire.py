@@ -114,6 +114,7 @@ class Reason(StrEnum):
     JSON_TYPE = "json_type"  # valid JSON whose top level is not an object
     RATE = "rate"  # over the stream's rate limit: dropped before decoding
     SIZE = "size"  # longer than any valid message: dropped before decoding
+    RECORD = "record"  # a JSON object that is not a valid record of the stream's types
 
 
 class Rejects:

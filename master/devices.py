@@ -10,14 +10,15 @@ The real-time master treats every device alike:
     every tick:
         q, q_dot = device.read()      # master frame (NED-aligned), m and m/s
         device.apply_force(tau_N)     # held until the next tick; the last gate (below)
-        device.advance(dt_s)          # the virtual stylus integrates M q'' = sat(tau) + f + f_wall
+        device.advance(dt_s, hand_N)  # the virtual stylus integrates M q'' = sat(tau) + f + f_wall
         every CHECK_EVERY_TICKS ticks: device.check()   # watchdog trip, force-off, device gone
     finally:
         err = device.close()          # forces off, brakes on, closed; never raises
 
 A physical device's own mechanics do what `advance` does for the virtual one, so there it is a
-no-op; the hand force f is then the operator's real hand, and for the virtual stylus it is
-whatever `set_hand_force` last received (the browser's drag or an operator script).
+no-op and the hand force f is the operator's real hand; the virtual stylus takes the hand force
+the master tick computed (`master.tick`, from the browser's drag or an operator script) as the
+input of `advance`. `simulates_hand` tells the tick which of the two it drives.
 
 `apply_force` is the last gate before the motors (`gate_force`): a non-finite component, or
 one larger than the device's force limit, sends zero force and raises DeviceError, which
@@ -80,6 +81,7 @@ class HapticDevice(Protocol):
     name: str  # short name for logs and the command line ("stylus", "omega3")
     workspace_radius_m: float  # radius of the reachable sphere about q = 0, m
     force_limit_N: float  # largest force norm the device applies, N: the loop limits to it
+    simulates_hand: bool  # True: the hand is a model whose force `advance` takes; False: real
 
     def open(self) -> None:
         """Connect and configure, leaving forces OFF (brakes on); raises DeviceError.
@@ -110,8 +112,9 @@ class HapticDevice(Protocol):
         limit. A non-finite or over-limit component: zero force sent and DeviceError."""
         ...
 
-    def advance(self, dt_s: float) -> None:
-        """Let dt_s pass with the held force (virtual devices integrate; physical ones: no-op)."""
+    def advance(self, dt_s: float, hand_N: Vec3) -> None:
+        """Let dt_s pass with the held force and the hand force `hand_N` (N) of a simulated
+        hand (virtual devices integrate; physical ones, whose hand is real: no-op)."""
         ...
 
     def close(self) -> str | None:
@@ -129,6 +132,7 @@ class VirtualStylusDevice:
     """
 
     name = "stylus"
+    simulates_hand = True
 
     def __init__(self, params: StylusParams | None = None, state: StylusState | None = None):
         self.params = params if params is not None else StylusParams()
@@ -136,7 +140,6 @@ class VirtualStylusDevice:
         self.force_limit_N = self.params.force_limit_N
         self.state = state if state is not None else StylusState(ZERO, ZERO)
         self._tau_N: Vec3 = ZERO  # held actuator force, after the limit
-        self._hand_N: Vec3 = ZERO  # held hand force on the handle
 
     def open(self) -> None:
         self._tau_N = ZERO
@@ -158,12 +161,8 @@ class VirtualStylusDevice:
             raise
         return self._tau_N
 
-    def set_hand_force(self, force_N: Sequence[float]) -> None:
-        """The operator's force on the handle, held until the next call, N."""
-        self._hand_N = (float(force_N[0]), float(force_N[1]), float(force_N[2]))
-
-    def advance(self, dt_s: float) -> None:
-        self.state = stylus_step(self.params, self.state, self._tau_N, self._hand_N, dt_s)
+    def advance(self, dt_s: float, hand_N: Vec3) -> None:
+        self.state = stylus_step(self.params, self.state, self._tau_N, hand_N, dt_s)
 
     def close(self) -> str | None:
         self._tau_N = ZERO

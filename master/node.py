@@ -1,11 +1,12 @@
 """The real-time master process: device, coupling (28) and PSPM at 2 kHz over zenoh.
 
-Every tick (`PeriodicScheduler`, absolute deadlines, sleep then spin):
+Every tick (`PeriodicScheduler`, absolute deadlines, sleep then spin) is read, tick, publish:
 
-    y(k) newer than the last one?  -> master_receive (PSPM modulates it into ybar)
-    q, q' = device.read();  tau = master_force(...);  device.apply_force(tau)
-    stylus: hand force from the hand target (browser or replay);  device.advance(dt)
-    every rate/q_send_hz ticks: publish q(k) with its sequence number and send time
+    read:     the newest y(k) (fresh or not), on a hand tick the newest hand target (browser
+              or replay), q and q' from the device
+    tick:     master_tick (master/tick.py): PSPM, coupling (28), hand, watchdog, monitors:
+              the same function the co-simulation and the tests run
+    publish:  device.apply_force(tau), device.advance(dt, hand force), q(k) when it is due
 
 The feedback arrives in a latest-wins slot filled by zenoh's callback thread; the loop only
 reads it. Status (timing, metrics) goes out at 2 Hz, the fast state for the UI at `state_hz`.
@@ -33,11 +34,11 @@ import math
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from channel.logs import RateLimitedLog, Refusals
-from channel.messages import LatestReceiver, clamp_norm
+from channel.messages import LatestReceiver
 from channel.scheduler import (
     PeriodicScheduler,
     SchedulerParams,
@@ -59,14 +60,6 @@ from channel.transport import (
 from channel.wire import ECHO_MESSAGE_SIZE, Kind, Reason, Rejects, decode_echo, decode_json
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
-from master.hand import hand_force
-from master.master_loop import (
-    MasterParams,
-    MasterState,
-    master_force,
-    master_init,
-    master_receive,
-)
 from master.operator import OperatorView
 from master.recording import (
     ReplayOperator,
@@ -75,11 +68,23 @@ from master.recording import (
     resolve_recording,
     write_new_recording,
 )
-from master.stylus import StylusState
+from master.tick import (
+    Feedback,
+    MasterParams,
+    MasterTickParams,
+    MasterTickState,
+    for_device,
+    hand_due,
+    master_tick,
+    master_tick_init,
+    master_tick_params,
+    with_coupling,
+)
 
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
+FEEDBACK_NAMES = {Feedback.NONE: "none", Feedback.FRESH: "fresh", Feedback.STALE: "stale"}
 MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
 # Live gain changes: the web UI's own bounds, N/m and N s/m ...
 GAIN_BOUNDS: dict[str, tuple[float, float]] = {
@@ -93,10 +98,6 @@ MAX_DERATING = 0.5
 HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
 CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
 RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
-# A hand target reaches at most this many workspace radii from the centre: the hand spring
-# then holds the stylus against its wall (about 1.02 R at the default gains), well inside
-# the slave's q_max (1.25 R); recorded operators press to 1.05 R.
-HAND_REACH = 1.25
 MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped
 
 
@@ -104,11 +105,10 @@ MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved
 class MasterNodeConfig:
     """How the master process runs."""
 
-    params: MasterParams = field(default_factory=MasterParams)  # the control laws' gains
-    rate_hz: float = 2000.0  # loop rate, Hz
-    q_send_hz: float = 500.0  # q(k) publication rate, Hz
+    # The tick: laws, rates (loop, q(k), hand targets), reach, feedback watchdog; from
+    # quadteleop.compose.build_master for a scenario.
+    params: MasterTickParams = field(default_factory=lambda: master_tick_params(MasterParams()))
     state_hz: float = 60.0  # fast state for the UI, Hz
-    operator_hz: float = 250.0  # rate of recorded hand targets, Hz
     via_relay: bool = True  # read y from the channel relay (False: from the slave directly)
     device: str = "stylus"  # "stylus", "omega3" or "replay"
     replay: tuple[tuple[float, Vec3], ...] | None = None  # hand targets for "replay"
@@ -116,7 +116,6 @@ class MasterNodeConfig:
     realtime: bool = False  # pin to the last CPU and use SCHED_FIFO where permitted
     duration_s: float | None = None  # stop after this long (replay: at its end + 1 s)
     y_send_hz: float = 500.0  # the slave's y(k) rate, Hz (bounds how fast its seq can grow)
-    feedback_stale_after_s: float = 1.5  # no fresh y(k) for this long: "stale", s
     recordings_dir: Path = Path("recordings")  # the only place recordings are written or read
 
 
@@ -158,13 +157,13 @@ def make_device(cfg: MasterNodeConfig) -> HapticDevice:
     if cfg.device == "omega3":
         from master.omega3 import Omega3Config, Omega3Device
 
-        return Omega3Device(Omega3Config(force_limit_N=cfg.params.stylus.force_limit_N))
+        return Omega3Device(Omega3Config(force_limit_N=cfg.params.laws.stylus.force_limit_N))
     raise DeviceError(f"unknown device {cfg.device!r}: expected stylus, omega3 or replay")
 
 
-def _gains_update(params: MasterParams, body: dict) -> MasterParams | str:
+def _gains_update(params: MasterTickParams, body: dict) -> MasterTickParams | str:
     """New params from a {"cmd": "gains"} message, or the reason it is refused."""
-    c = params.coupling
+    c = params.laws.coupling
     new: dict[str, Vec3] = {}
     for name, (lo, hi) in GAIN_BOUNDS.items():
         if name in body:
@@ -178,7 +177,7 @@ def _gains_update(params: MasterParams, body: dict) -> MasterParams | str:
     if unknown:
         return f"gains: unknown field {unknown[0]!r:.40}"
     B, K1, K = new.get("B", c.B), new.get("K1", c.K1), new.get("K", c.K)
-    M, dt = params.stylus.mass_kg, params.dt_s
+    M, dt = params.laws.stylus.mass_kg, params.dt_s
     for i in range(3):
         derating = 0.5 * dt * (K1[i] + K[i] + B[i] * B[i] / M) / B[i]
         if derating > MAX_DERATING:
@@ -188,28 +187,101 @@ def _gains_update(params: MasterParams, body: dict) -> MasterParams | str:
                 f"of its damping; at most {100 * MAX_DERATING:.0f} %)"
             )
     try:
-        return replace(params, coupling=CouplingParams(B=B, K1=K1, K=K))
+        return with_coupling(params, CouplingParams(B=B, K1=K1, K=K))
     except ValueError as exc:
         return f"gains: {exc}"
+
+
+class _Commands:
+    """What the control commands change: the tick's parameters, the replay, the recording."""
+
+    def __init__(self, cfg: MasterNodeConfig, params: MasterTickParams, log) -> None:
+        self.cfg = cfg
+        self.params = params
+        self.log = log
+        self.refused = Refusals("master", log)
+        self.files = _RecordingFiles(cfg, log)
+        self.replay = ReplayOperator(cfg.replay) if cfg.device == "replay" and cfg.replay else None
+        self.recording: list[tuple[float, Vec3]] | None = None
+        self.record_name: str | None = None
+        self.recordings = _list_recordings(cfg.recordings_dir)
+        self.recordings_t = 0.0
+
+    def act(self, body: dict, t: float) -> None:
+        cmd = body.get("cmd")
+        if "path" in body:
+            self.refused(cmd, "paths are not accepted over the network")
+        elif cmd == "gains":
+            upd = _gains_update(self.params, body)
+            if isinstance(upd, str):
+                self.refused(cmd, upd)
+            else:
+                self.params = upd
+                self.log(f"master: gains now {upd.laws.coupling}")
+        elif cmd == "record":
+            if self.recording is None:
+                self.recording, self.record_name = [], None
+                self.log("master: recording the operator")
+        elif cmd == "stop_record":
+            if self.recording is not None:
+                self.files.save(self.recording)
+                self.recording = None
+        elif cmd == "replay":
+            if not self.files.load(body.get("name")):
+                self.refused(cmd, "replay: a recording is still being saved or loaded")
+        elif cmd == "stop_replay":
+            self.replay = None
+        else:
+            self.refused(cmd, "unknown command")
+
+    def take_file_results(self, t: float) -> None:
+        """File work runs on its own thread, never in the loop: take its results."""
+        for event, value in self.files.results():
+            if event == "saved":
+                self.record_name = value  # type: ignore[assignment]
+                self.files.list()
+            elif event == "loaded":
+                name, rows = value  # type: ignore[misc]
+                # Replay from now: shift the recording's clock to this tick.
+                self.replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
+                self.log(f"master: replaying {name} ({len(rows)} rows)")
+            elif event == "listed":
+                self.recordings = value  # type: ignore[assignment]
+            else:
+                self.refused("replay", value)
+        if self.recording is not None and len(self.recording) >= MAX_RECORDING_ROWS:
+            self.log("master: recording reached its length limit: saved, recording stopped")
+            self.files.save(self.recording)
+            self.recording = None
+
+    def refresh_list(self, t: float) -> None:
+        if t - self.recordings_t >= RECORDINGS_REFRESH_S:
+            self.files.list()
+            self.recordings_t = t
+
+    def close(self) -> None:
+        if self.recording is not None:
+            self.files.save(self.recording)
+        self.files.close()
 
 
 def run_master(
     cfg: MasterNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
 ) -> dict:
-    """Run until `stop` is set (or the duration / replay ends); returns the final status."""
+    """Run until `stop` is set (or the duration / replay ends); returns the final status.
+
+    Each tick: take the newest y(k) and hand target, read the device, `master_tick`, apply
+    its force, publish what it says is due. Everything else here is I/O.
+    """
     device = make_device(cfg)
-    params = cfg.params
     keys = transport.keys
-    dt = 1.0 / cfg.rate_hz
-    q_every = max(1, round(cfg.rate_hz / cfg.q_send_hz))
-    state_every = max(1, round(cfg.rate_hz / cfg.state_hz))
-    op_every = max(1, round(cfg.rate_hz / cfg.operator_hz))
-    status_every = round(cfg.rate_hz / 2.0)
-    control_every = round(cfg.rate_hz / 10.0)
-    replay = ReplayOperator(cfg.replay) if cfg.device == "replay" and cfg.replay else None
     duration = cfg.duration_s
-    if replay is not None and duration is None:
-        duration = replay.duration_s + 1.0
+    if cfg.device == "replay" and cfg.replay and duration is None:
+        duration = ReplayOperator(cfg.replay).duration_s + 1.0
+    rate_hz = 1.0 / cfg.params.dt_s
+    state_every = max(1, round(rate_hz / cfg.state_hz))
+    status_every = round(rate_hz / 2.0)
+    control_every = round(rate_hz / 10.0)
     # The network first, the device last: a device opened (let alone armed) before a session
     # that may fail to open, or wait seconds for its hub, would sit armed with nobody ticking.
     session = open_session(transport)
@@ -235,31 +307,25 @@ def run_master(
         )
         rtt = RoundTrip()
         echo_sub = session.declare_subscriber(keys.slave_echo, rtt.on_sample)
-        sched = PeriodicScheduler(SchedulerParams(rate_hz=cfg.rate_hz))
+        sched = PeriodicScheduler(SchedulerParams(rate_hz=rate_hz))
         if cfg.realtime:
             log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
-        ms = master_init(params, 0.0)
-        mon = _Monitors(ms.pspm.energy)
-        y_ver = hand_ver = ctl_ver = 0
-        hand: Vec3 = ZERO
-        hand_t = -math.inf
-        y_t = -math.inf  # when the newest fresh y(k) was taken
-        feedback = "none"
-        recording: list[tuple[float, Vec3]] | None = None
-        record_name: str | None = None
-        files = _RecordingFiles(cfg, log)
-        recordings = _list_recordings(cfg.recordings_dir)
-        recordings_t = 0.0
-        refused = Refusals("master", log)
+        device.open()  # forces off until arm(), just before the first tick
+        params = for_device(cfg.params, device.force_limit_N, device.simulates_hand)
+        if cfg.device == "stylus":  # the browser's hand lets go when its targets stop
+            params = params._replace(hand_timeout_s=HAND_TIMEOUT_S)
+        ms = master_tick_init(params)
+        feedback_prev = ms.feedback
+        cmds = _Commands(cfg, params, log)
         watchdog_log = RateLimitedLog(log)
-        hand_params = params.hand
-        reach_m = HAND_REACH * params.stylus.radius_m
+        y_ver = hand_ver = ctl_ver = 0
+        y_in: Vec3 = ZERO
+        target: Vec3 = ZERO
 
         def status_now(t_s: float) -> dict:
-            st = _status(rtt, cfg, device, sched, ms, y_slot, mon, t_s, replay)
+            st = _status(rtt, cfg, device, sched, ms, y_slot, t_s, cmds.replay)
+            p = cmds.params
             st.update(
-                feedback=feedback,
-                y_age_s=None if y_t == -math.inf else t_s - y_t,
                 rejects={
                     "y": y_slot.reject_counts(),
                     "hand": hand_slot.reject_counts(),
@@ -267,162 +333,90 @@ def run_master(
                     "echo": rtt.rejects.as_dict(),
                 },
                 hand_received=hand_rx.accepted,
-                hand_clamped=mon.hand_clamped,
-                refused=refused.latest,
-                refusals=refused.count,
+                refused=cmds.refused.latest,
+                refusals=cmds.refused.count,
                 gain_limits={k: list(v) for k, v in GAIN_BOUNDS.items()},
                 gains={
-                    "K": params.coupling.K[0],
-                    "K1": params.coupling.K1[0],
-                    "B": params.coupling.B[0],
+                    "K": p.laws.coupling.K[0],
+                    "K1": p.laws.coupling.K1[0],
+                    "B": p.laws.coupling.B[0],
                 },
-                recording=record_name if recording is not None else None,
-                recordings=recordings,
+                recording=cmds.record_name if cmds.recording is not None else None,
+                recordings=cmds.recordings,
             )
             return st
 
-        device.open()  # forces off until arm(), just before the first tick
-        if device.force_limit_N < params.stylus.force_limit_N:
-            # The loop limits its force to what the device may apply (its rating).
-            stylus = replace(params.stylus, force_limit_N=device.force_limit_N)
-            params = replace(params, stylus=stylus)
         sched.start()
         device.arm()
-        status: dict = {}
         k = 0
         while not stop.is_set():
             tick = sched.wait()
             k = tick.k
-            t = k * dt
+            t = k * params.dt_s
             if duration is not None and t >= duration:
                 break
             if k % CHECK_EVERY_TICKS == 0:
                 device.check()  # a watchdog trip or any force-off cause stops the loop
             y_s, _, ver = y_slot.get_stamped()
-            if ver != y_ver and y_s is not None:
+            y_fresh = ver != y_ver and y_s is not None
+            if y_fresh:
                 y_ver = ver
-                y_t = t
-                ms = master_receive(params, ms, t, y_s.values)  # type: ignore[arg-type]
-                if ms.pspm.energy < mon.reservoir_min:
-                    mon.reservoir_min = ms.pspm.energy
-            new_feedback = _feedback_state(t - y_t, cfg.feedback_stale_after_s, y_t)
-            if new_feedback != feedback:
-                if new_feedback == "stale" or feedback == "stale":
-                    watchdog_log(f"master: feedback {feedback} -> {new_feedback} at t = {t:.2f} s")
-                feedback = new_feedback
-            if k % op_every == 0:
-                if replay is not None and replay.done and cfg.device != "replay":
-                    replay = None  # a replay started from the UI ended: back to the browser
-                if replay is not None:
-                    target = replay.hand_target(OperatorView(t, ZERO, ZERO, ms.device.q, ZERO))
-                else:
-                    target = hand
-                    h_s, _, hv = hand_slot.get_stamped()
-                    if hv != hand_ver and h_s is not None:
-                        hand_ver = hv
-                        target = h_s.values  # type: ignore[assignment]
-                        hand_t = t
-                    elif t - hand_t > HAND_TIMEOUT_S:
-                        target = ZERO
-                # The hand reaches no further than HAND_REACH, whoever says otherwise.
-                hand, clamped = clamp_norm(target, reach_m)  # type: ignore[arg-type]
-                if clamped:
-                    mon.hand_clamped += 1
-                if recording is not None:
-                    recording.append((t, hand))
+                y_in = y_s.values  # type: ignore[union-attr,assignment]
             q, qd = device.read()
-            pspm_state, tau = master_force(params, ms.pspm, t, q, qd)
-            ms = MasterState(StylusState(q, qd), pspm_state)
-            device.apply_force(tau)
-            if isinstance(device, VirtualStylusDevice):
-                f = hand_force(hand_params, hand, ZERO, q, qd)
-                device.set_hand_force(f)
-                mon.energy += (f[0] * qd[0] + f[1] * qd[1] + f[2] * qd[2]) * dt
-                if mon.energy < mon.energy_min:
-                    mon.energy_min = mon.energy
-            else:
-                f = (-tau[0], -tau[1], -tau[2])  # what the hand holds against, at rest
+            hand_fresh = hand_due(params, k)
+            if hand_fresh:
+                replay = cmds.replay
+                if replay is not None and replay.done and cfg.device != "replay":
+                    replay = cmds.replay = None  # a replay from the UI ended: the browser again
+                if replay is not None:
+                    target = replay.hand_target(OperatorView(t, ZERO, ZERO, q, ZERO))
+                else:
+                    h_s, _, hv = hand_slot.get_stamped()
+                    hand_fresh = hv != hand_ver and h_s is not None
+                    if hand_fresh:
+                        hand_ver = hv
+                        target = h_s.values  # type: ignore[union-attr,assignment]
+            ms, out = master_tick(params, ms, k, q, qd, hand_fresh, target, y_fresh, y_in)
+            device.apply_force(out.tau_N)
             # After a stall the virtual device catches up with the clock (a real one would
             # have moved meanwhile); capped so that a long stall is not replayed in a burst.
             for _ in range(1 + min(tick.skipped, MAX_CATCH_UP)):
-                device.advance(dt)
-            fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-            if fn > mon.f_max:
-                mon.f_max = fn
-            if k % q_every == 0:
+                device.advance(params.dt_s, out.hand_N)
+            if out.feedback_changed:
+                if Feedback.STALE in (ms.feedback, feedback_prev):
+                    was, now = FEEDBACK_NAMES[feedback_prev], FEEDBACK_NAMES[ms.feedback]
+                    watchdog_log(f"master: feedback {was} -> {now} at t = {t:.2f} s")
+                feedback_prev = ms.feedback
+            if out.hand_due and cmds.recording is not None:
+                cmds.recording.append((t, ms.hand_m))
+            if out.q_due:
                 q_pub.put_vec3(Kind.MASTER_Q, q)
-                mon.n_sent += 1
             if k % state_every == 1:
                 state_pub.put_json(
                     {
                         "t": t,
                         "q": q,
-                        "hand": hand,
-                        "force_N": tau,
-                        "hand_force_N": f,
+                        "hand": ms.hand_m,
+                        "force_N": out.tau_N,
+                        "hand_force_N": out.hand_N,
                         "ybar": ms.pspm.ybar,
                         "energy_J": ms.pspm.energy,
-                        "feedback": feedback,
+                        "feedback": FEEDBACK_NAMES[ms.feedback],
                     }
                 )
             if k % control_every == 2:
                 c = ctl_slot.get_stamped()
                 if c[2] != ctl_ver and c[0] is not None:
                     ctl_ver = c[2]
-                    body = c[0].body
-                    cmd = body.get("cmd")
-                    if "path" in body:
-                        refused(cmd, "paths are not accepted over the network")
-                    elif cmd == "gains":
-                        upd = _gains_update(params, body)
-                        if isinstance(upd, str):
-                            refused(cmd, upd)
-                        else:
-                            params = upd
-                            log(f"master: gains now {params.coupling}")
-                    elif cmd == "record":
-                        if recording is None:
-                            recording, record_name = [], None
-                            log("master: recording the operator")
-                    elif cmd == "stop_record":
-                        if recording is not None:
-                            files.save(recording)
-                            recording = None
-                    elif cmd == "replay":
-                        if not files.load(body.get("name")):
-                            refused(cmd, "replay: a recording is still being saved or loaded")
-                    elif cmd == "stop_replay":
-                        replay = None
-                    else:
-                        refused(cmd, "unknown command")
-                # File work runs on its own thread, never in this loop: take its results.
-                for event, value in files.results():
-                    if event == "saved":
-                        record_name = value  # type: ignore[assignment]
-                        files.list()
-                    elif event == "loaded":
-                        name, rows = value
-                        # Replay from now: shift the recording's clock to this tick.
-                        replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
-                        log(f"master: replaying {name} ({len(rows)} rows)")
-                    elif event == "listed":
-                        recordings = value
-                    else:
-                        refused("replay", value)
-                if recording is not None and len(recording) >= MAX_RECORDING_ROWS:
-                    log("master: recording reached its length limit: saved, recording stopped")
-                    files.save(recording)
-                    recording = None
+                    cmds.act(c[0].body, t)
+                    if cmds.params is not params:
+                        params = cmds.params
+                cmds.take_file_results(t)
             if k % status_every == 3:
-                if t - recordings_t >= RECORDINGS_REFRESH_S:
-                    files.list()
-                    recordings_t = t
-                status = status_now(t)
-                status_pub.put_json(status)
-        if recording is not None:
-            files.save(recording)
-        files.close()
-        status = status_now(k * dt)
+                cmds.refresh_list(t)
+                status_pub.put_json(status_now(t))
+        cmds.close()
+        status = status_now(k * params.dt_s)
         status["final"] = True
         status_pub.put_json(status)
         echo_sub.undeclare()
@@ -433,24 +427,6 @@ def run_master(
         if problem:
             log(f"master: {problem}")
         session.close()
-
-
-@dataclass
-class _Monitors:
-    """What the loop measures for the status (J, N, counts)."""
-
-    reservoir_min: float  # min E(k), J
-    energy: float = 0.0  # integral of f^T q' dt so far, J
-    energy_min: float = 0.0  # its minimum, J
-    f_max: float = 0.0  # largest hand force, N
-    n_sent: int = 0  # q(k) published
-    hand_clamped: int = 0  # hand targets beyond the workspace, clamped
-
-
-def _feedback_state(age_s: float, stale_after_s: float, y_t: float) -> str:
-    if y_t == -math.inf:
-        return "none"
-    return "stale" if age_s >= stale_after_s else "fresh"
 
 
 class _RecordingFiles:
@@ -513,7 +489,7 @@ def _list_recordings(directory: Path) -> list[str]:
 
 
 def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
-    meta = {"operator_hz": cfg.operator_hz, **cfg.record_meta}
+    meta = {"operator_hz": 1.0 / (cfg.params.dt_s * cfg.params.hand_every), **cfg.record_meta}
     # Recordings start at 0 s, whenever they were started, so that they replay as written.
     t0 = samples[0][0] if samples else 0.0
     rows = [(t - t0, h) for t, h in samples]
@@ -527,9 +503,10 @@ def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
     return path
 
 
-def _status(rtt, cfg, device, sched, ms, y_slot, mon: _Monitors, t, replay) -> dict:
+def _status(rtt, cfg, device, sched, ms: MasterTickState, y_slot, t, replay) -> dict:
     s = sched.stats.summary()
     rx = y_slot.stats()
+    mon = ms.mon
     return {
         "t": t,
         "device": device.name if cfg.device != "replay" else "replay",
@@ -542,15 +519,19 @@ def _status(rtt, cfg, device, sched, ms, y_slot, mon: _Monitors, t, replay) -> d
             "late": s.late,
             "skipped": s.skipped,
         },
+        "feedback": FEEDBACK_NAMES[ms.feedback],
+        "y_age_s": None if ms.y_t_s == -math.inf else t - ms.y_t_s,
         "energy_J": ms.pspm.energy,
-        "reservoir_min_J": mon.reservoir_min,
-        "operator_energy_J": mon.energy,
-        "operator_energy_min_J": mon.energy_min,
-        "max_force_N": mon.f_max,
+        "reservoir_min_J": mon.reservoir_min_J,
+        "operator_energy_J": mon.hand_work_J,
+        "operator_energy_min_J": mon.hand_work_min_J,
+        "max_force_N": mon.max_force_N,
+        "hand_clamped": mon.hand_clamped,
         "receptions": ms.pspm.receptions,
         "modulated": ms.pspm.modulated,
-        "q_sent": mon.n_sent,
+        "q_sent": mon.q_sent,
         "y_received": None if rx is None else rx.accepted,
+        "y_unique": None if rx is None else rx.unique,
         "y_rejected": y_slot.rejects.total,
         "replay_done": None if replay is None else replay.done,
         "round_trip": rtt.summary(),
@@ -607,7 +588,7 @@ def add_node_args(p) -> None:
     add_transport_args(p)
 
 
-def node_config_from_args(args, params: MasterParams, **extra) -> MasterNodeConfig:
+def node_config_from_args(args, params: MasterTickParams, **extra) -> MasterNodeConfig:
     """MasterNodeConfig from `add_node_args` options; ValueError (one line) if bad."""
     from master.recording import read_recording_file
 
@@ -621,13 +602,12 @@ def node_config_from_args(args, params: MasterParams, **extra) -> MasterNodeConf
     if not (math.isfinite(stale) and 0.0 < stale <= 60.0):
         raise ValueError(f"--feedback-stale-after must be in (0, 60] s, got {stale:g}")
     return MasterNodeConfig(
-        params=params,
+        params=params._replace(feedback_stale_after_s=stale),
         device=device,
         replay=replay,
         via_relay=not args.direct,
         realtime=args.rt,
         duration_s=args.duration,
-        feedback_stale_after_s=stale,
         recordings_dir=args.recordings,
         **extra,
     )

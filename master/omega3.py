@@ -220,6 +220,7 @@ class Omega3Device:
     """An Omega.3 in the master frame: read() -> (q, q_dot), apply_force(f) -> sat(f)."""
 
     name = "omega3"
+    simulates_hand = False  # the operator's own hand holds the handle
 
     def __init__(
         self, config: Omega3Config | None = None, clock: Callable[[], float] = time.monotonic
@@ -449,7 +450,7 @@ class Omega3Device:
         self._check(dhd.setForce(master_to_device(self._axes, f), device_id), "dhd.setForce")
         return f
 
-    def advance(self, dt_s: float) -> None:
+    def advance(self, dt_s: float, hand_N: tuple[float, float, float]) -> None:
         """The device's own mechanics integrate M q'' = tau + f: nothing to do."""
 
     # -- close --------------------------------------------------------------------------

@@ -46,7 +46,7 @@ from channel.transport import (
 )
 from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
-from quadteleop.cosim import build_task_monitor
+from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
 from quadteleop.scenario import Scenario
 

@@ -23,16 +23,15 @@ def add_scenario_arg(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
-    from dataclasses import replace
-
     from channel.profiles import load_profile
     from channel.transport import transport_config_from_args
     from master.node import main_entry, node_config_from_args
-    from quadteleop.cosim import build_master_params
+    from quadteleop.compose import build_master, master_laws
 
-    params = build_master_params(scn)
+    laws = master_laws(scn)
     if args.no_pspm:
-        params = replace(params, use_pspm=False)
+        laws = laws._replace(use_pspm=False)
+    params = build_master(scn, laws=laws)
     meta = {
         "seed": args.seed,
         "scenario": asdict(scn),
@@ -41,10 +40,7 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
     cfg = node_config_from_args(
         args,
         params,
-        rate_hz=scn.rates.master_hz,
-        q_send_hz=scn.rates.q_send_hz,
         y_send_hz=scn.rates.y_send_hz,
-        operator_hz=scn.rates.operator_hz,
         record_meta=meta,
     )
     return main_entry(cfg, transport_config_from_args(args, Role.MASTER))
@@ -52,16 +48,14 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
 
 def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
     from channel.transport import transport_config_from_args
-    from quadteleop.cosim import build_slave_params
-    from slave.node import main_entry, node_config_from_args
+    from quadteleop.compose import build_slave
+    from slave.node import STATE_HZ, main_entry, node_config_from_args
 
     cfg = node_config_from_args(
         args,
-        build_slave_params(scn),
+        build_slave(scn, state_hz=STATE_HZ),
         start=scn.start,
         mass_init_kg=scn.slave.mass_init_kg,
-        rate_hz=scn.rates.slave_hz,
-        y_send_hz=scn.rates.y_send_hz,
         q_send_hz=scn.rates.q_send_hz,
     )
     return main_entry(cfg, transport_config_from_args(args, Role.SLAVE))

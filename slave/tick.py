@@ -1,50 +1,69 @@
-"""One period of the slave: filter, virtual point, tracker and simulated vehicle.
+"""One slave tick: failsafe, filter, virtual point, tracker, simulated vehicle, monitors.
 
 As implemented: docs/equations.md, sections 2-8.
 
     q(k) --(22)--> qbar --(21), (23), (24)--> p, p', p'', p''' = x_d --(18)-(20), (13)--> lambda, w
     --(1), (2)--> x, and back  y = (x' + grad phi(p)) / eta   (27)
 
-`slave_step` is pure: the same code runs in the 1 kHz real-time slave process and in the
-virtual-time co-simulation. It enforces Proposition 1's premise itself: q(k) is clamped to the
-ball of radius `SlaveParams.q_max_m` (the stylus workspace for which condition (25) was
-checked) before it enters the filter, so no q(k) from any peer can push the VP, and with it
-the vehicle, into an obstacle; `SlaveOutput.q_clamped` tells the node to count it. The ground
-bounds the virtual point from below (z <= 0 in NED): an operator who keeps pushing down after
-touchdown does not bury the reference in the floor, so the vehicle can take off as soon as the
-operator asks.
+`slave_tick` is the only slave period there is: the 1 kHz real-time process
+(`slave/node.py`: take q, tick, publish), the virtual-time co-simulation
+(`quadteleop/cosim.py`: link, tick) and the tests call it. Around the laws' period
+(`slave_step`) it holds the rate division (which ticks send y(k) and the vehicle state), the
+tracking and clearance monitors, and the failsafe, when no fresh q(k) has been taken:
+
+  - after `hover_after_s` (default 1.5 s, well above the worst expected delay, 600 ms, and the
+    longest loss bursts of the paper's 81 % channel) the VP is brought to rest: q := 0, so
+    p' = -grad phi and the vehicle hovers where it is;
+  - after `land_after_s` (default 6 s) the VP descends at `land_speed_mps` until the vehicle
+    rests on the ground;
+  - the next fresh q(k) (a newer sample, or a restarted master's new stream, which the receiver
+    takes up once the old one has been silent for 0.5 s) resumes normal operation at once.
+The times the failsafe first entered hover and land, and first resumed, are monitors too, so
+that virtual time tests the failsafe on the code that flies.
+
+`slave_step` enforces Proposition 1's premise itself: q(k) is clamped to the ball of radius
+`SlaveParams.q_max_m` (the stylus workspace for which condition (25) was checked) before it
+enters the filter, so no q(k) from any peer can push the VP, and with it the vehicle, into an
+obstacle. The ground bounds the virtual point from below (z <= 0 in NED): an operator who keeps
+pushing down after touchdown does not bury the reference in the floor, so the vehicle can take
+off as soon as the operator asks.
+
+Every record is a `typing.NamedTuple` (floats, ints, bools, 3-tuples and nested records), built
+once (parameters, by `slave_tick_params`, which checks them) or positionally per tick (states).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from typing import NamedTuple
 
+from channel.control import Failsafe
 from channel.messages import clamp_norm
 from slave import smoothing_filter, virtual_point
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.plant import DynamicPlant, MixedPlant, QuadState
-from slave.potential import PotentialSum
+from slave.potential import PotentialSum, check_proposition1
 from slave.smoothing_filter import FilterParams, FilterState
 from slave.so3 import IDENTITY, Vec3
 from slave.tracker import TrackerGains, tracker_step
 from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
 
+NAN3: Vec3 = (math.nan, math.nan, math.nan)
 
-@dataclass(frozen=True, slots=True)
-class SlaveParams:
+
+class SlaveParams(NamedTuple):
     """Everything the slave's control laws need."""
 
-    potential: PotentialSum = field(default_factory=PotentialSum)  # obstacles, (21)
-    vp: VirtualPointParams = field(default_factory=VirtualPointParams)  # eta
-    filt: FilterParams = field(default_factory=FilterParams)  # b' (k' = b'^2)
-    tracker: TrackerGains = field(default_factory=TrackerGains)  # (18)-(20)
-    limits: ControllerLimits = field(default_factory=ControllerLimits)  # mass, thrust bounds
-    plant: MixedPlant | DynamicPlant = field(default_factory=MixedPlant)  # simulated vehicle
+    potential: PotentialSum = PotentialSum()  # obstacles, (21)
+    vp: VirtualPointParams = VirtualPointParams()  # eta
+    filt: FilterParams = FilterParams()  # b' (k' = b'^2)
+    tracker: TrackerGains = TrackerGains()  # (18)-(20)
+    limits: ControllerLimits = ControllerLimits()  # mass, thrust bounds
+    plant: MixedPlant | DynamicPlant = MixedPlant()  # simulated vehicle
     q_max_m: float = 0.1  # Prop. 1's q_max: |q| beyond this is clamped to it, m
 
 
-@dataclass(frozen=True, slots=True)
-class SlaveState:
+class SlaveState(NamedTuple):
     """The slave's integrated states."""
 
     filt: FilterState  # (22)
@@ -53,14 +72,24 @@ class SlaveState:
     vehicle: QuadState  # the simulated quadrotor
 
 
-@dataclass(frozen=True, slots=True)
-class SlaveOutput:
+class SlaveOutput(NamedTuple):
     """What one slave period produced (at its start time)."""
 
     ref: VpReference  # x_d = p and its derivatives
     command: Command  # thrust and rates sent to the vehicle
     y: Vec3  # haptic feedback (27), m
-    q_clamped: bool = False  # q(k) lay outside the ball of radius q_max_m and was clamped
+    q_clamped: bool  # q(k) lay outside the ball of radius q_max_m and was clamped
+
+
+def check_slave_params(p: SlaveParams) -> None:
+    """ValueError (one line) unless the laws' conditions hold: Proposition 1's (25) for q_max,
+    and the tracker's 0 < eps < b / m_max (Sec. 3)."""
+    check_proposition1(p.potential, p.vp.eta_per_s, p.q_max_m)
+    g, m_max = p.tracker, p.limits.mass_bounds_kg[1]
+    if not 0.0 < g.eps < g.b / m_max:
+        raise ValueError(f"tracker gain eps={g.eps} must be < b / m_max = {g.b / m_max:.4g}")
+    if not (math.isfinite(p.q_max_m) and p.q_max_m > 0.0):
+        raise ValueError(f"q_max_m must be finite and > 0, got {p.q_max_m!r}")
 
 
 def slave_init(params: SlaveParams, start: Vec3, mass_init_kg: float) -> SlaveState:
@@ -85,10 +114,19 @@ def slave_step(
     dt: float,
     disturbance_N: Vec3 = (0.0, 0.0, 0.0),
 ) -> tuple[SlaveState, SlaveOutput]:
-    """One period: reference, command and feedback at t; the state at t + dt."""
+    """The laws' period: reference, command and feedback at t; the state at t + dt."""
     q_held, clamped = clamp_norm(q_held, params.q_max_m)
     filt_next, fout = smoothing_filter.step(state.filt, q_held, dt, params.filt)
     vp_next, ref = virtual_point.step(state.vp, fout, params.potential, dt, params.vp)
+    # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
+    # as `virtual_point.haptic_feedback` without evaluating phi again.
+    inv_eta = 1.0 / params.vp.eta_per_s
+    qb, pd, v = fout.qbar_m, ref.p_dot_m_s, state.vehicle.v
+    y = (
+        (v[0] - pd[0]) * inv_eta + qb[0],
+        (v[1] - pd[1]) * inv_eta + qb[1],
+        (v[2] - pd[2]) * inv_eta + qb[2],
+    )
     ref = _floor(ref)
     p = vp_next.p_m
     if p[2] > 0.0:
@@ -107,13 +145,183 @@ def slave_step(
         ref.p_ddot_m_s2,
         ref.p_dddot_m_s3,
     )
-    # (27) with grad phi(p) = eta qbar - p' from (21): the same y without evaluating phi again.
-    inv_eta = 1.0 / params.vp.eta_per_s
-    qb, pd, v = fout.qbar_m, ref.p_dot_m_s, veh.v
-    y = (
-        (v[0] - pd[0]) * inv_eta + qb[0],
-        (v[1] - pd[1]) * inv_eta + qb[1],
-        (v[2] - pd[2]) * inv_eta + qb[2],
-    )
     veh_next = params.plant.step(veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)
+
+
+class SlaveTickParams(NamedTuple):
+    """Everything `slave_tick` reads; build it with `slave_tick_params`."""
+
+    laws: SlaveParams
+    dt_s: float  # slave period, s
+    y_every: int  # ticks per y(k) sent
+    state_every: int  # ticks per vehicle state for the UI (0: never)
+    hover_after_s: float  # no fresh q(k) for this long: hover, s
+    land_after_s: float  # no fresh q(k) for this long: land, s
+    land_speed_mps: float  # failsafe descent speed, m/s
+    has_obstacles: bool  # whether to evaluate the clearance monitor
+
+
+def slave_tick_params(
+    laws: SlaveParams,
+    *,
+    rate_hz: float = 1000.0,
+    y_send_hz: float = 500.0,
+    state_hz: float = 60.0,
+    hover_after_s: float = 1.5,
+    land_after_s: float = 6.0,
+    land_speed_mps: float = 0.3,
+) -> SlaveTickParams:
+    """The tick's parameters; ValueError (one line) if the laws or the failsafe are bad."""
+    check_slave_params(laws)
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise ValueError(f"slave rate must be a finite number > 0 Hz, got {rate_hz!r}")
+    y_every = round(rate_hz / y_send_hz)
+    if y_every < 1 or abs(rate_hz / y_send_hz - y_every) > 1e-9 * y_every:
+        raise ValueError(f"y_send_hz ({y_send_hz:g} Hz) must divide the slave rate {rate_hz:g} Hz")
+    if not 0.0 < hover_after_s < land_after_s < math.inf:
+        raise ValueError("hover_after_s must be > 0 and less than land_after_s")
+    if not (math.isfinite(land_speed_mps) and land_speed_mps > 0.0):
+        raise ValueError(f"land_speed_mps must be finite and > 0, got {land_speed_mps!r}")
+    return SlaveTickParams(
+        laws=laws,
+        dt_s=1.0 / rate_hz,
+        y_every=y_every,
+        state_every=max(1, round(rate_hz / state_hz)) if state_hz > 0.0 else 0,
+        hover_after_s=float(hover_after_s),
+        land_after_s=float(land_after_s),
+        land_speed_mps=float(land_speed_mps),
+        has_obstacles=bool(laws.potential.obstacles),
+    )
+
+
+def with_laws(p: SlaveTickParams, laws: SlaveParams) -> SlaveTickParams:
+    """The same tick with other laws (a live gain change); ValueError if they are bad."""
+    check_slave_params(laws)
+    return p._replace(laws=laws, has_obstacles=bool(laws.potential.obstacles))
+
+
+class SlaveMonitors(NamedTuple):
+    """Tracking, clearance, clamps and the failsafe timeline, on the code that flies."""
+
+    track_sq_sum_m2: float  # sum of |x - p|^2 over ticks, m^2
+    ticks: int  # ticks so far
+    clearance_min_m: float  # least distance to an obstacle surface, m (inf: no obstacles)
+    q_clamped: int  # q(k) beyond q_max_m, clamped
+    y_sent: int  # y(k) due so far
+    hover_at_s: float  # when the failsafe first entered hover, s (nan: never)
+    land_at_s: float  # when it first entered land, s (nan: never)
+    resume_at_s: float  # when it first came back to nominal from hover or land, s (nan: never)
+
+
+class SlaveTickState(NamedTuple):
+    laws: SlaveState  # filter, VP, controller, vehicle
+    q_m: Vec3  # the held q(k), m
+    q_t_s: float  # when the newest fresh q(k) was taken, s (the start counts as fresh)
+    failsafe: int  # Failsafe
+    mon: SlaveMonitors
+
+
+class SlaveTickOutput(NamedTuple):
+    """What one tick produced, at its start time t = k dt."""
+
+    t_s: float  # tick time, s
+    vehicle: QuadState  # the vehicle at t (before the step)
+    ref: VpReference  # x_d at t
+    command: Command  # thrust and rates applied over the step
+    y: Vec3  # haptic feedback (27) at t, m
+    y_due: bool  # publish y now
+    state_due: bool  # publish the vehicle state now
+    tracking_error_m: float  # |x - p| at t, m
+    failsafe_changed: bool  # state.failsafe differs from the previous tick's
+
+
+def slave_tick_init(
+    p: SlaveTickParams, start: Vec3, mass_init_kg: float, t0_s: float = 0.0
+) -> SlaveTickState:
+    """At rest at `start`; the start counts as a fresh q = 0 (the failsafe clock starts)."""
+    mon = SlaveMonitors(0.0, 0, math.inf, 0, 0, math.nan, math.nan, math.nan)
+    zero = (0.0, 0.0, 0.0)
+    return SlaveTickState(
+        slave_init(p.laws, start, mass_init_kg), zero, t0_s, int(Failsafe.NOMINAL), mon
+    )
+
+
+def failsafe_of(p: SlaveTickParams, age_s: float) -> int:
+    """The failsafe state for a stream whose newest fresh sample is `age_s` old."""
+    if age_s < p.hover_after_s:
+        return int(Failsafe.NOMINAL)
+    if age_s < p.land_after_s:
+        return int(Failsafe.HOVER)
+    return int(Failsafe.LAND)
+
+
+def slave_tick(
+    p: SlaveTickParams,
+    s: SlaveTickState,
+    k: int,
+    q_fresh: bool,
+    q: Vec3,
+    disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+) -> tuple[SlaveTickState, SlaveTickOutput]:
+    """Tick k: q is taken if fresh; the failsafe decides what the VP follows."""
+    t = k * p.dt_s
+    q_held, q_t = s.q_m, s.q_t_s
+    if q_fresh:
+        q_held, q_t = q, t
+    mode = failsafe_of(p, t - q_t)
+    if mode == Failsafe.NOMINAL:
+        q_cmd = q_held
+    elif mode == Failsafe.HOVER:
+        q_cmd = (0.0, 0.0, 0.0)
+    else:
+        q_cmd = (0.0, 0.0, p.land_speed_mps / p.laws.vp.eta_per_s)  # VP velocity / eta
+    veh = s.laws.vehicle
+    laws, out = slave_step(p.laws, s.laws, q_cmd, p.dt_s, disturbance_N)
+    x, pp = veh.x, out.ref.p_m
+    ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
+    e2 = ex * ex + ey * ey + ez * ez
+    m = s.mon
+    clearance_min = m.clearance_min_m
+    if p.has_obstacles:
+        c = p.laws.potential.clearance(x)
+        if c < clearance_min:
+            clearance_min = c
+    hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
+    changed = mode != s.failsafe
+    if changed:
+        if mode == Failsafe.HOVER and math.isnan(hover_at):
+            hover_at = t
+        elif mode == Failsafe.LAND and math.isnan(land_at):
+            land_at = t
+        elif mode == Failsafe.NOMINAL and math.isnan(resume_at):
+            resume_at = t
+    y_due = k % p.y_every == 0
+    mon = SlaveMonitors(
+        m.track_sq_sum_m2 + e2,
+        m.ticks + 1,
+        clearance_min,
+        m.q_clamped + 1 if out.q_clamped else m.q_clamped,
+        m.y_sent + 1 if y_due else m.y_sent,
+        hover_at,
+        land_at,
+        resume_at,
+    )
+    se = p.state_every
+    state = SlaveTickState(laws, q_held, q_t, mode, mon)
+    return state, SlaveTickOutput(
+        t,
+        veh,
+        out.ref,
+        out.command,
+        out.y,
+        y_due,
+        se > 0 and k % se == 0,
+        math.sqrt(e2),
+        changed,
+    )
+
+
+def rms_tracking_error_m(mon: SlaveMonitors) -> float:
+    """RMS of |x - p| over the ticks so far, m (nan before the first tick)."""
+    return math.sqrt(mon.track_sq_sum_m2 / mon.ticks) if mon.ticks else math.nan

@@ -14,12 +14,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from channel.messages import LatestReceiver, Sample, clamp_norm
-from master.master_loop import MasterParams
 from master.node import GAIN_BOUNDS, _gains_update
-from quadteleop.cosim import build_slave_params
+from master.tick import MasterParams, MasterTickParams, master_tick_params
+from quadteleop.compose import slave_laws
 from quadteleop.scenario import load_scenario
 from slave.potential import check_proposition1, eta_limit
-from slave.slave_loop import slave_init, slave_step
+from slave.tick import slave_init, slave_step
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ
@@ -118,7 +118,7 @@ def test_clamp_norm_zeroes_a_non_finite_vector() -> None:
 def test_a_10_m_q_cannot_push_the_vehicle_into_the_column() -> None:
     """The attack of the issue: |q| = 10 m aimed at the column, held for 20 s, at 1 kHz."""
     scn = load_scenario("paper-task")
-    params = build_slave_params(scn)
+    params = slave_laws(scn)
     standoff = check_proposition1(params.potential, params.vp.eta_per_s, params.q_max_m)
     ss = slave_init(params, scn.start, scn.slave.mass_init_kg)
     q = (10.0, 0.0, 0.0)  # start (-1.5, 0, -1) north of it lies the column at the origin
@@ -136,7 +136,7 @@ def test_a_10_m_q_cannot_push_the_vehicle_into_the_column() -> None:
 
 
 def test_eta_limit_is_where_condition_25_still_holds() -> None:
-    params = build_slave_params(load_scenario("paper-task"))
+    params = slave_laws(load_scenario("paper-task"))
     e = eta_limit(params.potential, params.q_max_m)
     check_proposition1(params.potential, e, params.q_max_m)
     check_proposition1(params.potential, e / 0.9 * 0.999, params.q_max_m)
@@ -157,14 +157,16 @@ def test_eta_limit_is_where_condition_25_still_holds() -> None:
     ],
 )
 def test_gain_changes_outside_the_bounds_are_refused_with_a_reason(body, reason) -> None:
-    out = _gains_update(MasterParams(), body)
+    out = _gains_update(master_tick_params(MasterParams()), body)
     assert isinstance(out, str) and reason in out
 
 
 def test_gain_changes_inside_the_bounds_are_taken() -> None:
-    out = _gains_update(MasterParams(), {"cmd": "gains", "K": 300.0, "K1": 20.0, "B": 6.0})
-    assert isinstance(out, MasterParams)
-    assert (out.coupling.K, out.coupling.K1, out.coupling.B) == (
+    out = _gains_update(
+        master_tick_params(MasterParams()), {"cmd": "gains", "K": 300.0, "K1": 20.0, "B": 6.0}
+    )
+    assert isinstance(out, MasterTickParams)
+    assert (out.laws.coupling.K, out.laws.coupling.K1, out.laws.coupling.B) == (
         (300.0,) * 3,
         (20.0,) * 3,
         (6.0,) * 3,

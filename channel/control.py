@@ -1,0 +1,400 @@
+"""Typed commands and statuses between the processes: frozen records and their one codec.
+
+Commands (web UI -> master, web UI -> slave) and statuses (master, slave -> web UI, launcher)
+are frozen dataclasses; `to_json` writes one as a JSON object tagged with its record's name
+(sent in a JSON message of `channel/wire.py`), `from_json` (or `record_decoder`, for a
+subscription) reads it back into the record, validated as strictly as the binary samples:
+the tag must name one of the records the receiver accepts, every field must be present (or
+have a default) with its declared type, numbers finite, strings printable and short,
+collections short, no unknown fields; anything else is refused (`RecordError`, one line naming
+the record and the field; a subscription counts it as `Reason.RECORD`). No dict of strings
+crosses a process boundary: what a receiver acts on is the record.
+
+Supported field types: bool, int, float (ints are taken as floats), str, IntEnum subclasses,
+`X | None`, `tuple[float, float, float]` (and other fixed tuples), `tuple[X, ...]`,
+`dict[str, X]`, and nested records.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import IntEnum
+from functools import cache
+from typing import Any, ClassVar, TypeVar, Union, cast
+
+from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
+
+MAX_TEXT_CHARS = 200  # longest string field
+MAX_ITEMS = 100  # longest tuple or dict field
+MAX_DEPTH = 6  # deepest nesting of records and collections
+
+Vec3 = tuple[float, float, float]
+
+
+class Failsafe(IntEnum):
+    """The slave's failsafe state (also the VehicleState wire code)."""
+
+    NOMINAL = 0  # following q(k)
+    HOVER = 1  # no fresh q(k) for hover_after_s: VP at rest
+    LAND = 2  # none for land_after_s: VP descends to the ground
+
+
+class Feedback(IntEnum):
+    """What the master knows about the feedback stream y(k)."""
+
+    NONE = 0  # no y(k) taken yet
+    FRESH = 1  # the newest y(k) is younger than feedback_stale_after_s
+    STALE = 2  # none for feedback_stale_after_s: ybar is held, the operator is told
+
+
+# -- commands ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class SetCoupling:
+    """New gains of the coupling (28), all three axes alike; None keeps the current one."""
+
+    tag: ClassVar[str] = "set_coupling"
+    K_N_per_m: float | None = None  # coupling stiffness K, N/m
+    K1_N_per_m: float | None = None  # centring stiffness K1, N/m
+    B_Ns_per_m: float | None = None  # coupling damping B, N s/m
+
+
+@dataclass(frozen=True, slots=True)
+class StartRecording:
+    """Record the operator's hand targets (into a new file under a generated name)."""
+
+    tag: ClassVar[str] = "start_recording"
+
+
+@dataclass(frozen=True, slots=True)
+class StopRecording:
+    """Stop recording and save."""
+
+    tag: ClassVar[str] = "stop_recording"
+
+
+@dataclass(frozen=True, slots=True)
+class Replay:
+    """Replay a recording of the master's recordings directory, by the name its status lists."""
+
+    tag: ClassVar[str] = "replay"
+    name: str  # a name from MasterStatus.recordings (never a path)
+
+
+@dataclass(frozen=True, slots=True)
+class StopReplay:
+    """Back to the browser's hand."""
+
+    tag: ClassVar[str] = "stop_replay"
+
+
+@dataclass(frozen=True, slots=True)
+class ResetVehicle:
+    """Vehicle back to the start point, at rest."""
+
+    tag: ClassVar[str] = "reset_vehicle"
+
+
+@dataclass(frozen=True, slots=True)
+class SetAdaptation:
+    """Mass adaptation (11) on or off."""
+
+    tag: ClassVar[str] = "set_adaptation"
+    on: bool
+
+
+@dataclass(frozen=True, slots=True)
+class SetEta:
+    """New eta of (21) (taken only within condition (25) with a margin)."""
+
+    tag: ClassVar[str] = "set_eta"
+    eta_per_s: float  # VP velocity per metre of master deflection, 1/s
+
+
+MasterCommand = SetCoupling | StartRecording | StopRecording | Replay | StopReplay
+SlaveCommand = ResetVehicle | SetAdaptation | SetEta
+MASTER_COMMANDS: tuple[type, ...] = (SetCoupling, StartRecording, StopRecording, Replay, StopReplay)
+SLAVE_COMMANDS: tuple[type, ...] = (ResetVehicle, SetAdaptation, SetEta)
+
+
+# -- statuses ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    """A real-time loop's tick timing (lateness after each deadline), us and counts."""
+
+    ticks: int
+    p50_us: float | None
+    p99_us: float | None
+    p999_us: float | None
+    max_us: float | None
+    late: int  # ticks later than half a period
+    skipped: int  # periods skipped after stalls
+
+
+@dataclass(frozen=True, slots=True)
+class RoundTrip:
+    """q(k) -> slave -> echo on the master's clock, ms."""
+
+    count: int
+    p50_ms: float | None
+    p99_ms: float | None
+    p999_ms: float | None
+    max_ms: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """The latest command a process refused, and why."""
+
+    cmd: str
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class MasterStatus:
+    """The master process, at 2 Hz (and once more, `final`, as it stops)."""
+
+    tag: ClassVar[str] = "master_status"
+    t_s: float  # master time, s
+    device: str  # "stylus", "omega3" or "replay"
+    timing: Timing
+    feedback: Feedback
+    y_age_s: float | None  # age of the newest fresh y(k), s (None: none yet)
+    energy_J: float  # PSPM reservoir E now, J
+    reservoir_min_J: float  # its minimum, J
+    operator_energy_J: float  # int f^T q' dt of the (simulated) hand, J
+    operator_energy_min_J: float  # its minimum, J
+    max_force_N: float  # largest hand force, N
+    hand_clamped: int  # hand targets clamped to the reach
+    receptions: int  # y(k) taken by PSPM
+    modulated: int  # of which PSPM modulated
+    q_sent: int  # q(k) published
+    y_received: int  # y(k) accepted by the receiver
+    y_unique: int  # distinct y(k) of the followed stream
+    hand_received: int  # hand targets accepted
+    rejects: dict[str, dict[str, int]]  # stream -> reason -> count
+    refused: Refusal | None
+    refusals: int
+    gains: dict[str, float]  # "K", "K1", "B" now
+    gain_limits: dict[str, tuple[float, float]]  # their bounds
+    recording: str | None  # the recording being written (None: not recording)
+    recordings: tuple[str, ...]  # names that Replay accepts
+    replay_done: bool | None  # None: no replay
+    round_trip: RoundTrip
+    final: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SlaveStatus:
+    """The slave process, at 2 Hz (and once more, `final`, as it stops)."""
+
+    tag: ClassVar[str] = "slave_status"
+    t_s: float  # slave time, s
+    failsafe: Failsafe
+    q_age_s: float  # age of the newest fresh q(k), s
+    timing: Timing
+    x_m: Vec3  # vehicle position, NED m
+    v_mps: Vec3  # vehicle velocity, NED m/s
+    mass_estimate_kg: float
+    min_clearance_m: float | None  # None without obstacles
+    rms_tracking_error_m: float | None  # None before the first tick
+    failsafe_hover_s: float | None  # when the failsafe first entered hover, s
+    failsafe_land_s: float | None  # ... land, s
+    failsafe_resume_s: float | None  # ... first resumed, s
+    y_sent: int
+    q_received: int
+    q_unique: int
+    q_rejected: int
+    q_clamped: int
+    q_max_m: float
+    rejects: dict[str, dict[str, int]]
+    refused: Refusal | None
+    refusals: int
+    eta_per_s: float
+    eta_limits: tuple[float, float]
+    final: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class MasterState:
+    """The master's fast state for the UI (60 Hz)."""
+
+    tag: ClassVar[str] = "master_state"
+    t_s: float
+    q_m: Vec3  # handle position, m
+    hand_m: Vec3  # held hand target, m
+    force_N: Vec3  # coupling force on the device, N
+    hand_force_N: Vec3  # the hand's force on the device, N
+    ybar_m: Vec3  # PSPM's held set position, m
+    energy_J: float
+    feedback: Feedback
+
+
+# -- the codec -----------------------------------------------------------------------------
+
+R = TypeVar("R")
+
+
+class RecordError(ValueError):
+    """A JSON object that is not a valid record; its text names the record and the field."""
+
+
+def to_json(record: object) -> JSONObject:
+    """The record as one JSON object {"type": tag, field: value, ...} (non-finite: null)."""
+    body: JSONObject = {"type": _tag(type(record))}
+    fields = _plain(record)
+    assert isinstance(fields, dict)
+    body.update(fields)
+    return body
+
+
+def from_json(body: object, accepted: tuple[type[R], ...]) -> R:
+    """The record that `body` (a parsed JSON object) encodes, if it is one of `accepted`.
+
+    RecordError (one line naming the record and field) otherwise.
+    """
+    if not isinstance(body, dict):
+        raise RecordError("a record must be a JSON object")
+    tag = body.get("type")
+    for cls in accepted:
+        if _tag(cls) == tag:
+            fields = {k: v for k, v in body.items() if k != "type"}
+            return cast(R, _record(cls, fields, 0))
+    names = ", ".join(_tag(c) for c in accepted)
+    raise RecordError(f"type {str(tag)[:40]!r} is not one of {names}")
+
+
+def record_decoder(
+    accepted: tuple[type[R], ...],
+) -> Callable[[Buffer, Rejects], Message[R] | None]:
+    """A decoder for `subscribe_latest`: a JSON message whose object is one of `accepted`."""
+
+    def decode(data: Buffer, rejects: Rejects) -> Message[R] | None:
+        msg = decode_json(data, rejects)
+        if msg is None:
+            return None
+        try:
+            record = from_json(msg.body, accepted)
+        except RecordError:
+            rejects.add(Reason.RECORD)
+            return None
+        return Message(msg.kind, msg.seq, msg.send_time_ns, record, msg.epoch)
+
+    return decode
+
+
+def _tag(cls: type) -> str:
+    tag = getattr(cls, "tag", None)
+    if not isinstance(tag, str):
+        raise TypeError(f"{cls.__name__} is not a record of channel.control")
+    return tag
+
+
+def _plain(value: object) -> JSON:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, bool | str) or value is None:
+        return value
+    if isinstance(value, IntEnum):
+        return int(value)
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    raise TypeError(f"cannot encode {type(value).__name__}")
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _record(cls: type, body: dict[str, Any], depth: int) -> object:
+    name = cls.__name__
+    if depth > MAX_DEPTH:
+        raise RecordError(f"{name}: nested too deeply")
+    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(body) - set(fields))
+    if unknown:
+        raise RecordError(f"{name}: unknown field {unknown[0]!r:.40}")
+    kwargs = {}
+    for key, f in fields.items():
+        if key in body:
+            kwargs[key] = _value(hints[key], body[key], depth + 1, f"{name}.{key}")
+        elif f.default is dataclasses.MISSING:
+            raise RecordError(f"{name}: missing field {key!r}")
+    return cls(**kwargs)
+
+
+def _value(tp: Any, v: Any, depth: int, where: str) -> Any:  # Any: a parsed JSON value
+    if depth > MAX_DEPTH:
+        raise RecordError(f"{where}: nested too deeply")
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(tp)
+        if v is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _value(inner, v, depth, where)
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise RecordError(f"{where}: expected true or false")
+        return v
+    if tp is int or (isinstance(tp, type) and issubclass(tp, IntEnum)):
+        if isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63:
+            raise RecordError(f"{where}: expected an integer")
+        if tp is int:
+            return v
+        try:
+            return tp(v)
+        except ValueError:
+            raise RecordError(f"{where}: {v} is not a {tp.__name__}") from None
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise RecordError(f"{where}: expected a number")
+        try:
+            x = float(v)
+        except OverflowError:
+            raise RecordError(f"{where}: number out of range") from None
+        if not math.isfinite(x):
+            raise RecordError(f"{where}: expected a finite number")
+        return x
+    if tp is str:
+        if not (isinstance(v, str) and len(v) <= MAX_TEXT_CHARS and v.isprintable()):
+            raise RecordError(f"{where}: expected at most {MAX_TEXT_CHARS} printable characters")
+        return v
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(v, list) or len(v) > MAX_ITEMS:
+            raise RecordError(f"{where}: expected a list of at most {MAX_ITEMS}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_value(args[0], x, depth + 1, where) for x in v)
+        if len(v) != len(args):
+            raise RecordError(f"{where}: expected {len(args)} items")
+        return tuple(_value(a, x, depth + 1, where) for a, x in zip(args, v, strict=True))
+    if origin is dict:
+        key_tp, val_tp = typing.get_args(tp)
+        if not isinstance(v, dict) or len(v) > MAX_ITEMS:
+            raise RecordError(f"{where}: expected an object of at most {MAX_ITEMS} entries")
+        return {
+            _value(key_tp, k, depth + 1, where): _value(val_tp, x, depth + 1, f"{where}.{k:.20}")
+            for k, x in v.items()
+        }
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(v, dict):
+            raise RecordError(f"{where}: expected an object")
+        return _record(tp, v, depth)
+    raise TypeError(f"{where}: unsupported field type {tp!r}")

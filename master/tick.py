@@ -1,0 +1,261 @@
+"""One master tick: feedback reception with PSPM, the coupling (28), the hand, the monitors.
+
+As implemented: docs/equations.md, sections 9 and 10.
+
+    y(k) taken this tick?    ybar(k) = PSPM(q(t_k), y(k))    (or ybar = y without PSPM)
+    every tick:              tau = sat(-B q' - K1 q - K (q - ybar))
+    the hand:                f = K_h (h - q) + B_h (h' - q')  (a simulated hand), or -tau
+
+`master_tick` is the only master period there is: the 2 kHz real-time process
+(`master/node.py`: read the device, tick, apply and publish), the virtual-time co-simulation
+(`quadteleop/cosim.py`: link, tick) and the tests call it, with the device's reading and the
+newest samples as inputs. It holds what one level up used to repeat: the rate division (which
+ticks take a hand target and send q(k)), the hand target's reach and timeout, the feedback
+watchdog (no fresh y(k) for `feedback_stale_after_s`: "stale", ybar held) and the passivity
+monitors of Theorem 2 (reservoir minimum, the hand's work int f^T q' dt and its minimum,
+peak hand force). The device itself (its dynamics, its gate) stays behind
+`master.devices.HapticDevice`, which takes the tick's hand force as an input.
+
+Every record here is a `typing.NamedTuple` of floats, ints, bools and 3-tuples, built once
+(parameters) or positionally per tick (states), so that a JIT can type the tick.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from channel.control import Feedback
+from channel.messages import clamp_norm
+from master.coupling import CouplingParams, coupling_force
+from master.hand import HandParams, hand_force
+from master.pspm import (
+    PSPMParams,
+    PSPMState,
+    pspm_init,
+    pspm_observe,
+    pspm_receive,
+    sampled_harvest_damping,
+)
+from master.stylus import StylusParams, saturate_force
+
+Vec3 = tuple[float, float, float]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+class MasterParams(NamedTuple):
+    """The master's laws: device, coupling (28), PSPM reservoir, hand model."""
+
+    coupling: CouplingParams = CouplingParams()  # B, K1, K of (28)
+    stylus: StylusParams = StylusParams()  # M, workspace radius, force limit
+    hand: HandParams = HandParams()  # operator grip (a simulated hand)
+    E0_J: float = 0.05  # initial reservoir E(0), J
+    Ebar_J: float = 0.1  # reservoir cap, J
+    use_pspm: bool = True  # False: ybar = y (to show why PSPM is needed)
+
+
+class MasterTickParams(NamedTuple):
+    """Everything `master_tick` reads; build it with `master_tick_params`."""
+
+    laws: MasterParams
+    pspm: PSPMParams  # derived: PSPM modulates the coupling's own K, with the sampled B
+    dt_s: float  # tick, s (the coupling force is held over it)
+    q_every: int  # ticks per q(k) sent
+    hand_every: int  # ticks per hand target taken (the operator's rate)
+    hand_reach_m: float  # a hand target reaches at most this far from the centre, m
+    hand_timeout_s: float  # a hand target older than this is released (inf: never), s
+    feedback_stale_after_s: float  # no fresh y(k) for this long: Feedback.STALE, s
+    simulated_hand: bool  # the hand is the model of master.hand (else a real hand: f = -tau)
+
+
+def _every(rate_hz: float, of_hz: float, name: str) -> int:
+    n = round(of_hz / rate_hz)
+    if not (rate_hz > 0.0 and n >= 1 and abs(of_hz / rate_hz - n) <= 1e-9 * n):
+        raise ValueError(f"{name} ({rate_hz:g} Hz) must divide the master rate {of_hz:g} Hz")
+    return n
+
+
+def master_tick_params(
+    laws: MasterParams,
+    *,
+    rate_hz: float = 2000.0,
+    q_send_hz: float = 500.0,
+    hand_hz: float = 250.0,
+    hand_reach: float = 1.25,
+    hand_timeout_s: float = math.inf,
+    feedback_stale_after_s: float = 1.5,
+    simulated_hand: bool = True,
+) -> MasterTickParams:
+    """The tick's parameters from the laws and the rates; ValueError (one line) if bad.
+
+    `hand_reach` is in workspace radii. A coupling force held over a tick dissipates a little
+    less than B q'^2: PSPM harvests with the derated B (`sampled_harvest_damping`), which keeps
+    the sampled loop exactly passive (docs/equations.md, section 10).
+    """
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise ValueError(f"master rate must be a finite number > 0 Hz, got {rate_hz!r}")
+    if not 0.0 <= laws.E0_J <= laws.Ebar_J:
+        raise ValueError(f"E0_J ({laws.E0_J}) must lie in [0, Ebar_J = {laws.Ebar_J}]")
+    if not (feedback_stale_after_s > 0.0 and hand_timeout_s > 0.0 and hand_reach > 0.0):
+        raise ValueError("feedback_stale_after_s, hand_timeout_s and hand_reach must be > 0")
+    dt = 1.0 / rate_hz
+    c = laws.coupling
+    B = sampled_harvest_damping(c.B, c.K1, c.K, laws.stylus.mass_kg, dt)
+    return MasterTickParams(
+        laws=laws,
+        pspm=PSPMParams(K=c.K, B=B, Ebar=laws.Ebar_J),
+        dt_s=dt,
+        q_every=_every(q_send_hz, rate_hz, "q_send_hz"),
+        hand_every=_every(hand_hz, rate_hz, "operator_hz"),
+        hand_reach_m=hand_reach * laws.stylus.radius_m,
+        hand_timeout_s=float(hand_timeout_s),
+        feedback_stale_after_s=float(feedback_stale_after_s),
+        simulated_hand=bool(simulated_hand),
+    )
+
+
+def with_coupling(p: MasterTickParams, coupling: CouplingParams) -> MasterTickParams:
+    """The same tick with other coupling gains (and PSPM's derived damping with them)."""
+    laws = p.laws._replace(coupling=coupling)
+    B = sampled_harvest_damping(coupling.B, coupling.K1, coupling.K, laws.stylus.mass_kg, p.dt_s)
+    return p._replace(laws=laws, pspm=PSPMParams(K=coupling.K, B=B, Ebar=laws.Ebar_J))
+
+
+def for_device(p: MasterTickParams, force_limit_N: float, simulates_hand: bool) -> MasterTickParams:
+    """The tick for a device: forces limited to its rating too, its kind of hand."""
+    laws = p.laws
+    if force_limit_N < laws.stylus.force_limit_N:
+        laws = laws._replace(stylus=laws.stylus._replace(force_limit_N=float(force_limit_N)))
+    return p._replace(laws=laws, simulated_hand=bool(simulates_hand))
+
+
+class MasterMonitors(NamedTuple):
+    """Theorem 2's figures and the tick's counts, on the code that flies."""
+
+    reservoir_min_J: float  # min over receptions of E(k), J
+    hand_work_J: float  # int f^T q' dt of the (simulated) hand so far, J
+    hand_work_min_J: float  # its minimum (>= -E(0) - stored energy if passive), J
+    max_force_N: float  # largest |f| of the hand, N
+    q_sent: int  # q(k) due so far
+    y_taken: int  # fresh y(k) taken
+    hand_clamped: int  # hand targets beyond hand_reach_m, clamped
+
+
+class MasterTickState(NamedTuple):
+    """The master's integrated state between ticks (the device's own state is the device's)."""
+
+    pspm: PSPMState  # reservoir, held ybar, the range of q since the last reception
+    hand_m: Vec3  # the held hand target, m
+    hand_t_s: float  # when it was taken, s
+    y_t_s: float  # when the newest fresh y(k) was taken, s (-inf: never)
+    feedback: int  # Feedback
+    mon: MasterMonitors
+
+
+class MasterTickOutput(NamedTuple):
+    """What one tick produced, at its start time t = k dt."""
+
+    t_s: float  # tick time, s
+    tau_N: Vec3  # coupling force for the device (after the force limit), N
+    hand_N: Vec3  # force of the hand on the device (the model's, or -tau for a real hand), N
+    q_due: bool  # publish q(k) (the q read this tick) now
+    hand_due: bool  # a hand-target tick (the operator's rate)
+    feedback_changed: bool  # state.feedback differs from the previous tick's
+
+
+def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
+    """At rest: ybar = 0, E = E0, no feedback yet, hand target at the centre."""
+    e0 = p.laws.E0_J
+    pspm = pspm_init(p.pspm, e0, ZERO, t0_s)
+    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0)
+    return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon)
+
+
+def hand_due(p: MasterTickParams, k: int) -> bool:
+    """Whether tick k takes a hand target (the caller asks its operator only then)."""
+    return k % p.hand_every == 0
+
+
+def master_tick(
+    p: MasterTickParams,
+    s: MasterTickState,
+    k: int,
+    q: Vec3,
+    q_dot: Vec3,
+    hand_fresh: bool,
+    hand_target: Vec3,
+    y_fresh: bool,
+    y: Vec3,
+) -> tuple[MasterTickState, MasterTickOutput]:
+    """Tick k: the device reads (q, q_dot); `hand_target` and `y` are taken if fresh.
+
+    A hand target is taken only on hand ticks (`hand_due`); without one for hand_timeout_s
+    the hand lets go (target 0). The device applies `tau_N`, and a simulated hand `hand_N`.
+    """
+    t = k * p.dt_s
+    laws = p.laws
+    mon = s.mon
+    pspm = s.pspm
+    y_t = s.y_t_s
+    y_taken = mon.y_taken
+    reservoir_min = mon.reservoir_min_J
+    if y_fresh:
+        if laws.use_pspm:
+            pspm, _ = pspm_receive(p.pspm, pspm, t, q, y)
+        else:
+            pspm = PSPMState(
+                pspm.t_start,
+                pspm.q_max,
+                pspm.q_min,
+                y,
+                pspm.energy,
+                pspm.receptions + 1,
+                pspm.modulated,
+            )
+        y_t = t
+        y_taken += 1
+        if pspm.energy < reservoir_min:
+            reservoir_min = pspm.energy
+    if y_t == -math.inf:
+        feedback = int(Feedback.NONE)
+    elif t - y_t >= p.feedback_stale_after_s:
+        feedback = int(Feedback.STALE)
+    else:
+        feedback = int(Feedback.FRESH)
+
+    hand, hand_t, clamped_n = s.hand_m, s.hand_t_s, mon.hand_clamped
+    due = k % p.hand_every == 0
+    if due:
+        if hand_fresh:
+            hand, clamped = clamp_norm(hand_target, p.hand_reach_m)
+            hand_t = t
+            if clamped:
+                clamped_n += 1
+        elif t - hand_t > p.hand_timeout_s:
+            hand = ZERO
+
+    pspm = pspm_observe(p.pspm, pspm, t, q)
+    tau = saturate_force(
+        coupling_force(laws.coupling, q, q_dot, pspm.ybar), laws.stylus.force_limit_N
+    )
+    work, work_min = mon.hand_work_J, mon.hand_work_min_J
+    if p.simulated_hand:
+        f = hand_force(laws.hand, hand, ZERO, q, q_dot)
+        work += (f[0] * q_dot[0] + f[1] * q_dot[1] + f[2] * q_dot[2]) * p.dt_s
+        if work < work_min:
+            work_min = work
+    else:
+        f = (-tau[0], -tau[1], -tau[2])  # what a real hand holds against, at rest
+    fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    q_due = k % p.q_every == 0
+    mon = MasterMonitors(
+        reservoir_min,
+        work,
+        work_min,
+        fn if fn > mon.max_force_N else mon.max_force_N,
+        mon.q_sent + 1 if q_due else mon.q_sent,
+        y_taken,
+        clamped_n,
+    )
+    state = MasterTickState(pspm, hand, hand_t, y_t, feedback, mon)
+    return state, MasterTickOutput(t, tau, f, q_due, due, feedback != s.feedback)

@@ -1,0 +1,71 @@
+"""The figures of merit of a teleoperation run, defined once for virtual and real time.
+
+The co-simulation (`quadteleop/cosim.py`) reads them from the ticks' monitors directly; the
+launcher's headless run (`quadteleop/launcher.py`) from the same monitors, carried in the
+processes' typed statuses (`channel/control.py`). Both call `teleop_metrics`.
+
+    loss_rate = 1 - (distinct samples the receivers took up) / (samples sent), both streams
+    rms_tracking_error_m = sqrt(mean over slave ticks of |x - p|^2)
+    operator_energy_*_J  = int f^T q' dt of the hand on the device (Theorem 2: >= -E(0) - ...)
+    failsafe_*_s         = when the slave's failsafe first entered hover / land / resumed
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from master.tick import MasterMonitors
+from slave.tick import SlaveMonitors, rms_tracking_error_m
+
+
+class LinkCounts(NamedTuple):
+    """Samples sent and distinct samples taken up, per stream."""
+
+    q_sent: int  # q(k) the master sent
+    q_unique: int  # distinct q(k) the slave's receiver classified (taken or stale)
+    y_sent: int  # y(k) the slave sent
+    y_unique: int  # distinct y(k) the master's receiver classified
+
+
+def loss_rate(links: LinkCounts) -> float:
+    """1 - distinct samples received / samples sent, over both streams (nan if none sent)."""
+    sent = links.q_sent + links.y_sent
+    if sent <= 0:
+        return math.nan
+    return max(0.0, 1.0 - (links.q_unique + links.y_unique) / sent)
+
+
+def _time_or_none(t: float) -> float | None:
+    return None if math.isnan(t) else t
+
+
+def teleop_metrics(
+    master: MasterMonitors,
+    slave: SlaveMonitors,
+    links: LinkCounts,
+    *,
+    reservoir_final_J: float,
+    receptions: int,
+    modulated: int,
+    mass_estimate_kg: float,
+) -> dict[str, float | int | None]:
+    """The shared figures (see the module's docstring)."""
+    return {
+        "min_clearance_m": slave.clearance_min_m,
+        "reservoir_min_J": master.reservoir_min_J,
+        "reservoir_final_J": reservoir_final_J,
+        "operator_energy_min_J": master.hand_work_min_J,
+        "operator_energy_final_J": master.hand_work_J,
+        "max_force_N": master.max_force_N,
+        "rms_tracking_error_m": rms_tracking_error_m(slave),
+        "loss_rate": loss_rate(links),
+        "pspm_receptions": receptions,
+        "pspm_modulated_fraction": modulated / max(receptions, 1),
+        "final_mass_estimate_kg": mass_estimate_kg,
+        "hand_clamped": master.hand_clamped,
+        "q_clamped": slave.q_clamped,
+        "failsafe_hover_s": _time_or_none(slave.hover_at_s),
+        "failsafe_land_s": _time_or_none(slave.land_at_s),
+        "failsafe_resume_s": _time_or_none(slave.resume_at_s),
+    }

@@ -20,7 +20,7 @@ import json
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from channel.security import Role
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def load_world(path: Path | None) -> dict:
+def load_world(path: Path | None) -> Mapping[str, object]:
     """The world dict of `path` (JSON), or DEFAULT_WORLD; ValueError (one line) if bad."""
     if path is None:
         return DEFAULT_WORLD

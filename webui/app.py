@@ -30,7 +30,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import ParamSpec
 
 import numpy as np
 import viser
@@ -39,6 +39,7 @@ import zenoh
 from channel.keys import Keys
 from channel.logs import RateLimitedLog
 from channel.transport import (
+    Latest,
     StreamPublisher,
     TransportConfig,
     declare_control_publisher,
@@ -46,17 +47,34 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Kind, Message, VehicleState, decode_json, decode_vehicle_state
-from webui.channel_form import CUSTOM, PRESETS, form_profile, preset_profile, profile_form
+from channel.wire import (
+    JSON,
+    JSONObject,
+    Kind,
+    Message,
+    VehicleState,
+    decode_json,
+    decode_vehicle_state,
+)
+from webui.channel_form import (
+    CUSTOM,
+    PRESETS,
+    ProfileDict,
+    form_profile,
+    preset_profile,
+    profile_form,
+)
 from webui.guard import Admission, GuardError, resolve_token
 from webui.gui import Panel, Settled, finite_vec3, recordings_list
 from webui.history import ChannelWindow, History
-from webui.inputs import Refusals, filter_gui_updates
+from webui.inputs import Refusals, filter_gui_updates, set_widget_value
 from webui.scene import ConsoleLayout, Scene, console_layout
 from webui.serve import WebUIError, is_loopback, start_viser
 from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
 from webui.stylus import BrowserStylus
-from webui.world import World, world_from_dict
+from webui.world import Vec3, World, world_from_dict
+
+P = ParamSpec("P")
 
 CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
 HISTORY_S = 30.0  # plots show this much of the past, s
@@ -80,7 +98,7 @@ class _Outbox:
 
     def __init__(self, publisher: StreamPublisher) -> None:
         self.publisher = publisher
-        self.queue: deque[dict[str, Any]] = deque(maxlen=16)
+        self.queue: deque[dict[str, JSON]] = deque(maxlen=16)
         self.last_s = -math.inf
 
     def send(self, now_s: float) -> None:
@@ -134,14 +152,14 @@ class WebUI:
         )
 
         p = self.panel
-        self.preset = Settled(p.value("preset"))
+        self.preset = Settled(p.choice("preset"))
         self.form = Settled(p.channel_form())
-        self.gains = Settled((p.value("K"), p.value("K1"), p.value("B")))
-        self.eta = Settled(p.value("eta"))
-        self.adapt = Settled(p.value("adapt"))
+        self.gains = Settled((p.number("K"), p.number("K1"), p.number("B")))
+        self.eta = Settled(p.number("eta"))
+        self.adapt = Settled(p.flag("adapt"))
         self.recordings: tuple[str, ...] = ()  # the master's, newest first, as last listed
-        self.sent_profile: dict[str, Any] | None = None  # last profile sent to the relay
-        self.synced_profile: dict[str, Any] | None = None  # last relay profile shown
+        self.sent_profile: ProfileDict | None = None  # last profile sent to the relay
+        self.synced_profile: ProfileDict | None = None  # last relay profile shown
 
         fast = int(HISTORY_S * HISTORY_HZ)
         self.master_hist = History(4, fast)  # felt force N, E, D (N), reservoir E (J)
@@ -155,7 +173,7 @@ class WebUI:
         self.last_vehicle: VehicleState | None = None
         self.vehicle_recv_s = -math.inf
         self.failsafe = -1
-        self.spring_shown: tuple | None = None  # (q, h) last drawn as the hand's spring
+        self.spring_shown: tuple[Vec3, Vec3] | None = None  # (q, h) last drawn as the spring
         self.drag_ends = 0
         self.due = {"scene": 0.0, "plot": 0.0, "trail": 0.0, "status": 0.0, "hist": 0.0}
         self.scene_updates = 0  # vehicle redraws so far
@@ -195,10 +213,12 @@ class WebUI:
         self._guarded("drawing", self._draw, now)  # its input comes from the network too
         self.refusals.show_notes()
 
-    def _guarded(self, what: str, step: Callable[..., None], *args: Any) -> None:
+    def _guarded(
+        self, what: str, step: Callable[P, object], *args: P.args, **kwargs: P.kwargs
+    ) -> None:
         """Run one intent; an exception is counted and logged, never raised into the loop."""
         try:
-            step(*args)
+            step(*args, **kwargs)
         except Exception as exc:
             self.errors += 1
             self._error_log(
@@ -208,8 +228,8 @@ class WebUI:
 
     def _take_intents(self) -> None:
         p, st = self.panel, self.stylus
-        st.spring_back = bool(p.value("spring_back"))
-        st.step_m = float(p.value("step_mm")) * 1e-3
+        st.spring_back = p.flag("spring_back")
+        st.step_m = p.number("step_mm") * 1e-3
         pos, active, ends = p.handle_intent.take()
         if pos is not None:
             st.drag_to(pos)
@@ -219,10 +239,10 @@ class WebUI:
                 st.release()
         while p.nudges:
             action = p.nudges.popleft()
-            if action == "centre":
+            if isinstance(action, str):  # "centre", the one nudge that is no step
                 st.centre()
             else:
-                st.nudge(*action)  # type: ignore[misc]
+                st.nudge(*action)
         while p.clicks:
             self._guarded("a click", self._click, p.clicks.popleft())
         if not st.dragging:
@@ -245,7 +265,7 @@ class WebUI:
             self.to_master.queue.append({"cmd": "stop_record"})
             p.recording_note.content = "asked the master to stop recording"
         elif name == "replay_start":
-            chosen = p.value("recording")
+            chosen = p.choice("recording")
             if chosen in self.recordings:
                 self.to_master.queue.append({"cmd": "replay", "name": chosen})
                 p.recording_note.content = f"asked the master to replay **{plain(chosen, 130)}**"
@@ -257,24 +277,24 @@ class WebUI:
 
     def _controls(self, now: float) -> None:
         p = self.panel
-        if self.gains.poll((p.value("K"), p.value("K1"), p.value("B")), now):
-            K, K1, B = self.gains.sent  # type: ignore[misc]
+        if self.gains.poll((p.number("K"), p.number("K1"), p.number("B")), now):
+            K, K1, B = self.gains.sent
             self.to_master.queue.append({"cmd": "gains", "K": K, "K1": K1, "B": B})
-        if self.eta.poll(p.value("eta"), now):
+        if self.eta.poll(p.number("eta"), now):
             self.to_slave.queue.append({"cmd": "gains", "eta": self.eta.sent})
-        if self.adapt.poll(p.value("adapt"), now):
-            self.to_slave.queue.append({"cmd": "adapt", "on": bool(self.adapt.sent)})
-        if self.preset.poll(p.value("preset"), now):
+        if self.adapt.poll(p.flag("adapt"), now):
+            self.to_slave.queue.append({"cmd": "adapt", "on": self.adapt.sent})
+        if self.preset.poll(p.choice("preset"), now):
             name = self.preset.sent
             if name in PRESETS:
-                profile = preset_profile(name)  # type: ignore[arg-type]
+                profile = preset_profile(name)
                 p.show_channel_form(profile_form(profile))
                 self.form.assume(p.channel_form())
                 self._send_profile(profile)
             else:
                 self._send_form()
         elif self.form.poll(p.channel_form(), now):
-            p.preset.value = CUSTOM
+            set_widget_value(p.preset, CUSTOM)
             p.inputs["preset"].assume(CUSTOM)
             self.preset.assume(CUSTOM)
             self._send_form()
@@ -287,12 +307,12 @@ class WebUI:
             return
         self._send_profile(profile)
 
-    def _send_profile(self, profile: dict[str, Any]) -> None:
+    def _send_profile(self, profile: ProfileDict) -> None:
         self.profile_pub.put_json(profile)
         self.sent_profile = profile
         self.panel.channel_note.content = f"sent **{plain(profile['name'])}** to the relay"
 
-    def _sync_channel_fields(self, profile: Mapping[str, Any]) -> None:
+    def _sync_channel_fields(self, profile: ProfileDict) -> None:
         """Show the relay's running profile, unless it is the one this UI just sent."""
         if profile == self.synced_profile:
             return
@@ -304,7 +324,7 @@ class WebUI:
             return
         form = profile_form(dict(profile))  # raises on a malformed profile: nothing changes
         shown = name if name in PRESETS and profile == preset_profile(name) else CUSTOM
-        p.preset.value = shown
+        set_widget_value(p.preset, shown)
         p.inputs["preset"].assume(shown)
         self.preset.assume(shown)
         p.show_channel_form(form)
@@ -314,22 +334,22 @@ class WebUI:
     def _draw(self, now: float) -> None:
         o, due = self.options, self.due
         vmsg, v_recv_ns, vv = self.vehicle.get_stamped()
-        new_vehicle = vv != self.versions["vehicle"] and vmsg is not None
+        new_vehicle = vmsg if vv != self.versions["vehicle"] else None
         mmsg, _, mv = self.master_state.get_stamped()
-        new_master = mv != self.versions["master"] and mmsg is not None
-        if now >= due["scene"] and (new_vehicle or new_master):
+        new_master = mmsg if mv != self.versions["master"] else None
+        if now >= due["scene"] and (new_vehicle is not None or new_master is not None):
             due["scene"] = max(due["scene"] + 1.0 / o.scene_hz, now - 0.5 / o.scene_hz)
             sample = now >= due["hist"]
             if sample:
                 due["hist"] = max(due["hist"] + 1.0 / HISTORY_HZ, now - 0.5 / HISTORY_HZ)
-            if new_vehicle:
+            if new_vehicle is not None:
                 self.versions["vehicle"] = vv
-                self._show_vehicle(vmsg, v_recv_ns, now, sample)  # type: ignore[arg-type]
-            if new_master:
+                self._show_vehicle(new_vehicle, v_recv_ns, now, sample)
+            if new_master is not None:
                 self.versions["master"] = mv
-                self._show_master(mmsg.body, now, sample)  # type: ignore[union-attr]
-        q = mmsg.body.get("q") if mmsg is not None else None
-        spring = (tuple(q) if _vec3(q) else (0.0, 0.0, 0.0), self.stylus.hand_m)  # type: ignore[arg-type]
+                self._show_master(new_master.body, now, sample)
+        q = _json_vec3(mmsg.body.get("q")) if mmsg is not None else None
+        spring = (q or (0.0, 0.0, 0.0), self.stylus.hand_m)
         if spring != self.spring_shown:
             self.spring_shown = spring
             self.scene.show_spring(*spring)
@@ -356,14 +376,16 @@ class WebUI:
             due["status"] = now + 1.0 / o.status_hz
             self._guarded("the status panel", self._status, now)
 
-    def _recordings(self, body: Mapping[str, Any]) -> None:
+    def _recordings(self, body: JSONObject) -> None:
         """The dropdown follows the master's list of recordings (a malformed list is ignored)."""
         names = recordings_list(body.get("recordings"))
         if names is not None and names != self.recordings:
             self.recordings = names
             self.panel.show_recordings(names)
 
-    def _show_vehicle(self, msg: Message[VehicleState], recv_ns: int, now: float, sample: bool):
+    def _show_vehicle(
+        self, msg: Message[VehicleState], recv_ns: int, now: float, sample: bool
+    ) -> None:
         s = msg.body
         self.last_vehicle = s
         self.vehicle_recv_s = recv_ns * 1e-9
@@ -375,17 +397,18 @@ class WebUI:
         if sample:
             self.vehicle_hist.push(now, (s.mass_estimate_kg, 1e3 * s.tracking_error_m))
 
-    def _show_master(self, body: Mapping[str, Any], now: float, sample: bool) -> None:
-        q, f, e = body.get("q"), body.get("force_N"), body.get("energy_J")
-        if not (_vec3(q) and _vec3(f)):
+    def _show_master(self, body: JSONObject, now: float, sample: bool) -> None:
+        q, f, e = _json_vec3(body.get("q")), _json_vec3(body.get("force_N")), body.get("energy_J")
+        if q is None or f is None:
             return
-        self.scene.show_master(q, f)  # type: ignore[arg-type]
+        self.scene.show_master(q, f)
         if sample and isinstance(e, int | float):
-            self.master_hist.push(now, (f[0], f[1], f[2], e))  # type: ignore[index]
+            self.master_hist.push(now, (f[0], f[1], f[2], e))
 
-    def _channel(self, stats: Mapping[str, Any], now: float) -> None:
-        if isinstance(stats.get("profile"), Mapping):
-            self._sync_channel_fields(stats["profile"])
+    def _channel(self, stats: JSONObject, now: float) -> None:
+        profile = stats.get("profile")
+        if isinstance(profile, Mapping):
+            self._sync_channel_fields(dict(profile))
         w = self.channel_window.update(stats)
         if w:
             nan = math.nan
@@ -415,7 +438,7 @@ class WebUI:
     def _status(self, now: float) -> None:
         now_ns = time.monotonic_ns()
 
-        def link(slot) -> Link:
+        def link(slot: Latest[Message[JSONObject]]) -> Link:
             msg, recv_ns, version = slot.get_stamped()
             if msg is None:
                 return Link(None, math.inf)
@@ -435,16 +458,18 @@ class WebUI:
         )
 
 
-def _vec3(v: Any) -> bool:
-    return (
-        isinstance(v, list | tuple)
-        and len(v) == 3
-        and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
-    )
+def _json_vec3(v: object) -> Vec3 | None:
+    """`v` as a 3-vector if it is a JSON list of three finite numbers, else None."""
+    if not isinstance(v, list | tuple) or len(v) != 3:
+        return None
+    x, y, z = v
+    if not all(isinstance(c, int | float) and math.isfinite(c) for c in (x, y, z)):
+        return None
+    return float(x), float(y), float(z)
 
 
 def run_webui(
-    world: dict,
+    world: Mapping[str, object],
     transport: TransportConfig,
     host: str,
     port: int,

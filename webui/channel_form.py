@@ -20,9 +20,14 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 from channel.profiles import NAMED_PROFILES, profile_from_dict
+
+# A channel profile as a dict, in the layout of its TOML file (`ChannelProfile.to_dict`):
+# tables of numbers and strings. Any, because one also comes from the relay's stats, parsed
+# and unchecked: `profile_form` and `profile_from_dict` check what they read.
+ProfileDict: TypeAlias = dict[str, Any]
 
 PRESETS = ("none", "paper-35ms", "paper-500ms")
 CUSTOM = "custom"
@@ -39,7 +44,7 @@ class ChannelForm:
     burst: float = 1.0  # mean length of a run of losses, samples (1: independent)
 
 
-def form_profile(form: ChannelForm, name: str = CUSTOM) -> dict[str, Any]:
+def form_profile(form: ChannelForm, name: str = CUSTOM) -> ProfileDict:
     """The profile dict of `form`; ValueError (one line naming the field) if it is invalid."""
     mean, std = float(form.delay_mean_ms), float(form.jitter_ms)
     rate, burst = float(form.loss_pct) / 100.0, float(form.burst)
@@ -53,7 +58,7 @@ def form_profile(form: ChannelForm, name: str = CUSTOM) -> dict[str, Any]:
     if burst < 1.0:
         raise ValueError("burst must be >= 1 sample")
     if std == 0.0:
-        delay: dict[str, Any] = {"model": "constant", "value_ms": mean}
+        delay: dict[str, str | float] = {"model": "constant", "value_ms": mean}
     else:
         delay = {
             "model": "truncnormal",
@@ -63,7 +68,7 @@ def form_profile(form: ChannelForm, name: str = CUSTOM) -> dict[str, Any]:
             "max_ms": mean + JITTER_SPAN * std,
         }
     if rate == 0.0:
-        loss: dict[str, Any] = {"model": "none"}
+        loss: dict[str, str | float] = {"model": "none"}
     elif burst == 1.0 or rate == 1.0:
         loss = {"model": "bernoulli", "rate": rate}
     else:
@@ -84,7 +89,7 @@ def form_profile(form: ChannelForm, name: str = CUSTOM) -> dict[str, Any]:
         raise ValueError(str(exc).removeprefix("channel: ")) from None
 
 
-def preset_profile(name: str) -> dict[str, Any]:
+def preset_profile(name: str) -> ProfileDict:
     """The shipped profile `name` (one of PRESETS), as the relay takes it."""
     return NAMED_PROFILES[name].to_dict()
 
@@ -95,7 +100,7 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return m, math.sqrt(sum((v - m) ** 2 for v in values) / n)
 
 
-def profile_form(profile: dict[str, Any]) -> ChannelForm:
+def profile_form(profile: ProfileDict) -> ChannelForm:
     """The four numbers that describe a profile dict (approximately, for uniform, trace and
     general Gilbert-Elliott models, which the form cannot express exactly)."""
     delay = profile.get("delay", {})

@@ -42,12 +42,13 @@ import os
 import re
 import secrets
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from urllib.parse import parse_qs, urlsplit
 
 import viser
 import websockets.asyncio.server
+from websockets.asyncio.server import ServerConnection
 from websockets.http11 import Request, Response
 
 from channel.logs import RateLimitedLog
@@ -280,35 +281,46 @@ class Admission:
     def cookie_header(self) -> str:
         return f"{self.cookie_name}={self.token}; Path=/; HttpOnly; SameSite=Strict"
 
-    def process_request(self, inner: Callable | None) -> Callable:
+    def process_request(self, inner: ProcessRequest | None) -> ProcessRequest:
         """A websockets `process_request` that checks first, then calls `inner`."""
+        return _Guarded(self, inner)
 
-        async def guarded(connection, request: Request) -> Response | None:
-            upgrade = request.headers.get("Upgrade", "").lower() == "websocket"
-            try:
-                verdict = self.check(request)
-            except Exception as exc:  # a malformed request: refuse, never serve it
-                verdict = Verdict("malformed", f"{type(exc).__name__}")
-            self.note(verdict, getattr(connection, "remote_address", None), upgrade)
-            if verdict.reason is not None:
-                return connection.respond(http.HTTPStatus.FORBIDDEN, FORBIDDEN_TEXT)
-            # viser accepts 50 MiB messages (for its renders); a browser sends this UI a few
-            # kB at a time, and each accepted megabyte costs several in the process for good.
-            protocol = getattr(connection, "protocol", None)
-            if protocol is not None and hasattr(protocol, "max_message_size"):
-                protocol.max_message_size = MAX_CLIENT_MESSAGE_BYTES
-            response = inner(connection, request) if inner is not None else None
-            if asyncio.iscoroutine(response) or isinstance(response, asyncio.Future):
-                response = await response
-            if isinstance(response, Response):
-                for name, value in PAGE_HEADERS.items():
-                    response.headers[name] = value
-                if verdict.set_cookie:
-                    response.headers["Set-Cookie"] = self.cookie_header()
-            return response
 
-        guarded.quadteleop_guard = self  # type: ignore[attr-defined]
-        return guarded
+# What websockets calls with each opening handshake (`Server.process_request`).
+ProcessRequest = Callable[[ServerConnection, Request], Awaitable[Response | None] | Response | None]
+
+
+class _Guarded:
+    """`Admission.process_request`: the admission's checks, then websockets' own handler."""
+
+    def __init__(self, admission: Admission, inner: ProcessRequest | None) -> None:
+        self.quadteleop_guard = admission  # how install_guard and guard_of recognise it
+        self.inner = inner
+
+    async def __call__(self, connection: ServerConnection, request: Request) -> Response | None:
+        admission = self.quadteleop_guard
+        upgrade = request.headers.get("Upgrade", "").lower() == "websocket"
+        try:
+            verdict = admission.check(request)
+        except Exception as exc:  # a malformed request: refuse, never serve it
+            verdict = Verdict("malformed", f"{type(exc).__name__}")
+        admission.note(verdict, getattr(connection, "remote_address", None), upgrade)
+        if verdict.reason is not None:
+            return connection.respond(http.HTTPStatus.FORBIDDEN, FORBIDDEN_TEXT)
+        # viser accepts 50 MiB messages (for its renders); a browser sends this UI a few
+        # kB at a time, and each accepted megabyte costs several in the process for good.
+        protocol = getattr(connection, "protocol", None)
+        if protocol is not None and hasattr(protocol, "max_message_size"):
+            protocol.max_message_size = MAX_CLIENT_MESSAGE_BYTES
+        response = self.inner(connection, request) if self.inner is not None else None
+        if isinstance(response, Awaitable):  # a coroutine or a future: as websockets does
+            response = await response
+        if isinstance(response, Response):
+            for name, value in PAGE_HEADERS.items():
+                response.headers[name] = value
+            if verdict.set_cookie:
+                response.headers["Set-Cookie"] = admission.cookie_header()
+        return response
 
 
 MAX_CLIENT_MESSAGE_BYTES = 256 * 1024  # largest websocket message taken from a browser
@@ -327,7 +339,7 @@ def install_guard(server: viser.ViserServer, admission: Admission) -> None:
     ws = server._websock_server  # viser.infra.WebsockServer
     loop = ws._background_event_loop
     found = _servers_of(loop) if loop is not None else []
-    if len(found) != 1:
+    if loop is None or len(found) != 1:
         raise GuardError(
             f"cannot guard viser's web server (found {len(found)} websockets servers on its "
             f"loop; viser {viser.__version__} may have changed how it serves)"

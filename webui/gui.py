@@ -21,18 +21,23 @@ import math
 import re
 import threading
 from collections import deque
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, Literal, TypeAlias, TypeVar
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
-from webui.inputs import Checked, Refusals
+from webui.inputs import Checked, Note, Refusals, WidgetValue, set_widget_value
 from webui.world import World
 
+T = TypeVar("T")
 Vec3 = tuple[float, float, float]
+Nudge: TypeAlias = tuple[str, int] | str  # (axis, +-1) one key step, or "centre"
+Hotkey: TypeAlias = Literal["I", "K", "L", "J", "O", "U", "H"]
+Callback: TypeAlias = Coroutine[Any, Any, None]  # what an async viser callback returns
 SETTLE_S = 0.3  # a value input unchanged for this long is acted on
 INTENT_QUEUE = 64  # pending key presses and clicks kept; older ones are dropped
 PLOT_HEIGHT_PX = 112
@@ -57,7 +62,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 # Hotkeys of the browser stylus (viser's camera already uses W A S D Q E and the arrows).
-KEYS: dict[str, tuple[str, int] | str] = {
+KEYS: dict[Hotkey, Nudge] = {
     "I": ("north", +1),
     "K": ("north", -1),
     "L": ("east", +1),
@@ -104,15 +109,15 @@ class HandleIntent:
             return p, self._active, self._ends
 
 
-class Settled:
+class Settled(Generic[T]):
     """Acts on a polled value once it has stayed the same for SETTLE_S."""
 
-    def __init__(self, value: object) -> None:
+    def __init__(self, value: T) -> None:
         self.sent = value  # the value last acted on (or assumed)
         self._seen = value
         self._since = 0.0
 
-    def poll(self, value: object, now_s: float) -> bool:
+    def poll(self, value: T, now_s: float) -> bool:
         """True once when `value` has changed from `sent` and settled; it becomes `sent`."""
         if value != self._seen:
             self._seen, self._since = value, now_s
@@ -121,7 +126,7 @@ class Settled:
             return True
         return False
 
-    def assume(self, value: object) -> None:
+    def assume(self, value: T) -> None:
         """The UI itself set the input to `value`: nothing to act on."""
         self.sent = self._seen = value
 
@@ -147,7 +152,7 @@ PLOTS = {
 }
 
 
-def recordings_list(value: Any) -> tuple[str, ...] | None:
+def recordings_list(value: object) -> tuple[str, ...] | None:
     """The master's "recordings" (names, newest first) if well formed, else None."""
     if not isinstance(value, list) or len(value) > RECORDINGS_MAX:
         return None
@@ -157,7 +162,10 @@ def recordings_list(value: Any) -> tuple[str, ...] | None:
 
 
 def finite_vec3(v: Any) -> Vec3 | None:
-    """Three finite floats from `v` (a viser pose), or None."""
+    """Three finite floats from `v` (a viser pose), or None.
+
+    `v` is Any on purpose: whatever a browser sent, unchecked; anything that does not index
+    into three floats is refused here."""
     try:
         if len(v) != 3:
             return None
@@ -176,7 +184,7 @@ class Panel:
         gui = self._gui = server.gui
         self.refusals = refusals if refusals is not None else Refusals()
         self.handle_intent = HandleIntent()
-        self.nudges: deque[tuple[str, int] | str] = deque(maxlen=INTENT_QUEUE)
+        self.nudges: deque[Nudge] = deque(maxlen=INTENT_QUEUE)
         self.clicks: deque[str] = deque(maxlen=INTENT_QUEUE)
 
         with gui.add_folder("Status"):
@@ -250,10 +258,10 @@ class Panel:
         self.plot_panel.set_width(PLOT_PANEL_WIDTH_PX)
 
         for key, action in KEYS.items():
-            cmd = server.gui.add_command(f"stylus: {key}", hotkey=key)  # type: ignore[arg-type]
+            cmd = server.gui.add_command(f"stylus: {key}", hotkey=key)
             cmd.on_trigger(self._queue_nudge(action))
 
-        async def on_nudge(event) -> None:
+        async def on_nudge(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
             if event.client_id is not None and self._option(event, NUDGES, self.stylus_note):
                 self.nudges.append(NUDGES[event.target.value])
 
@@ -261,22 +269,29 @@ class Panel:
         self._click(self.centre, "centre")
         self._click(self.reset, "reset")
 
-        async def on_record(event) -> None:
+        async def on_record(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
             if self._option(event, RECORD_BUTTONS, self.recording_note):
                 self.clicks.append(RECORD_BUTTONS[event.target.value])
 
-        async def on_replay(event) -> None:
+        async def on_replay(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
             if self._option(event, REPLAY_BUTTONS, self.recording_note):
                 self.clicks.append(REPLAY_BUTTONS[event.target.value])
 
         self.record.on_click(on_record)
         self.replay.on_click(on_replay)
 
-    def _number(self, label: str, key: str, value: float, step: float):
+    def _number(
+        self, label: str, key: str, value: float, step: float
+    ) -> viser.GuiNumberHandle[float]:
         lo, hi = BOUNDS[key]
         return self._gui.add_number(label, value, min=lo, max=hi, step=step)
 
-    def _option(self, event, options, note) -> bool:
+    def _option(
+        self,
+        event: viser.GuiEvent[viser.GuiButtonGroupHandle],
+        options: Mapping[str, object],
+        note: Note,
+    ) -> bool:
         """True if a button group's clicked value is one of its options; else refused."""
         value = event.target.value
         if isinstance(value, str) and value in options:
@@ -284,18 +299,30 @@ class Panel:
         self.refusals.add(str(event.target.label), value, "not one of the buttons", note)
         return False
 
-    def value(self, key: str) -> Any:
+    def value(self, key: str) -> WidgetValue:
         """The checked value of input `key` (see `inputs`)."""
         return self.inputs[key].read()
 
-    def _queue_nudge(self, action: tuple[str, int] | str):
-        async def on_trigger(_event) -> None:
+    def number(self, key: str) -> float:
+        """The checked value of number input `key`."""
+        return self.inputs[key].number()
+
+    def flag(self, key: str) -> bool:
+        """The checked value of checkbox `key`."""
+        return self.inputs[key].flag()
+
+    def choice(self, key: str) -> str:
+        """The checked value of dropdown `key`."""
+        return self.inputs[key].choice()
+
+    def _queue_nudge(self, action: Nudge) -> Callable[[viser.CommandEvent], Callback]:
+        async def on_trigger(_event: viser.CommandEvent) -> None:
             self.nudges.append(action)
 
         return on_trigger
 
     def _click(self, button: viser.GuiButtonHandle, name: str) -> None:
-        async def on_click(_event) -> None:
+        async def on_click(_event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             self.clicks.append(name)
 
         button.on_click(on_click)
@@ -303,7 +330,7 @@ class Panel:
     def watch_handle(self, handle: viser.TransformControlsHandle) -> None:
         """Record the drag handle's gestures into `handle_intent`."""
 
-        async def on_update(event) -> None:
+        async def on_update(event: viser.TransformControlsEvent) -> None:
             p = finite_vec3(event.target.position)
             if p is None:
                 self.refusals.add("stylus handle", event.target.position, "not 3 finite numbers")
@@ -315,10 +342,10 @@ class Panel:
     def channel_form(self) -> ChannelForm:
         """The channel fields as they are now (checked)."""
         return ChannelForm(
-            float(self.value("delay_ms")),
-            float(self.value("jitter_ms")),
-            float(self.value("loss_pct")),
-            float(self.value("burst")),
+            self.number("delay_ms"),
+            self.number("jitter_ms"),
+            self.number("loss_pct"),
+            self.number("burst"),
         )
 
     def show_channel_form(self, form: ChannelForm) -> None:
@@ -333,7 +360,7 @@ class Panel:
             if not math.isfinite(v):
                 v = hi if v > 0 else lo
             shown = round(min(max(v, lo), hi), digits)
-            getattr(self, key).value = shown
+            set_widget_value(self.inputs[key].handle, shown)
             self.inputs[key].assume(shown)
 
     def show_recordings(self, names: tuple[str, ...]) -> None:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -62,7 +61,7 @@ class ChannelWindow:
     def __init__(self) -> None:
         self._prev: dict[str, tuple[int, int, float | None]] = {}
 
-    def update(self, stats: Mapping[str, Any]) -> dict[str, DirectionWindow]:
+    def update(self, stats: Mapping[str, object]) -> dict[str, DirectionWindow]:
         """The directions ("q", "y") with samples in the interval ending at `stats`."""
         out: dict[str, DirectionWindow] = {}
         for d in ("q", "y"):

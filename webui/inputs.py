@@ -21,16 +21,33 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TypeAlias
 
 import viser
 from viser import _messages as viser_messages
+from viser.infra import ClientId, Message
 
 from channel.logs import RateLimitedLog
 from webui.guard import GuardError, shown
 from webui.status import plain
 
 TEXT_MAX = 200  # longest text value accepted
+
+WidgetValue: TypeAlias = float | bool | str  # a number, a checkbox, a dropdown or a text
+# A value widget: viser's number, checkbox, dropdown and text handles.
+Widget: TypeAlias = (
+    viser.GuiInputHandle[float] | viser.GuiInputHandle[bool] | viser.GuiInputHandle[str]
+)
+Note: TypeAlias = viser.GuiMarkdownHandle  # where a refusal is explained to the operator
+
+
+def set_widget_value(handle: Widget, value: WidgetValue) -> None:
+    """`handle.value = value`, for a `value` of the widget's own type.
+
+    viser defines the `value` setter apart from its getter (a method in between), which mypy
+    takes for a read-only property: the setter exists, and this is the one place it is used.
+    """
+    handle.value = value  # type: ignore[misc]
 
 
 class Refusals:
@@ -39,10 +56,10 @@ class Refusals:
     def __init__(self, log: Callable[[str], None] = print) -> None:
         self._lock = threading.Lock()
         self.by_widget: dict[str, int] = {}
-        self.notes: deque[tuple[Any, str]] = deque(maxlen=64)  # (markdown handle, text)
+        self.notes: deque[tuple[Note, str]] = deque(maxlen=64)  # (markdown handle, text)
         self._log = RateLimitedLog(log)
 
-    def add(self, label: str, value: object, reason: str, note: Any = None) -> None:
+    def add(self, label: str, value: object, reason: str, note: Note | None = None) -> None:
         with self._lock:
             self.by_widget[label] = n = self.by_widget.get(label, 0) + 1
         text = f"{label} = {shown(value)}: {reason}"
@@ -82,9 +99,9 @@ class Checked:
 
     def __init__(
         self,
-        handle: Any,
+        handle: Widget,
         refusals: Refusals,
-        note: Any,
+        note: Note,
         *,
         bounds: tuple[float, float] | None = None,
         options: Sequence[str] | None = None,
@@ -99,7 +116,7 @@ class Checked:
         self.options: tuple[str, ...] | None = tuple(options) if options is not None else None
         self.boolean = boolean
         self.max_len = max_len
-        self.good = handle.value
+        self.good: WidgetValue = handle.value
         if self.reason(self.good) is not None:
             raise ValueError(f"{self.label}: initial value {self.good!r} is out of its bounds")
 
@@ -122,7 +139,7 @@ class Checked:
                 return "control characters"
         return None
 
-    def read(self) -> Any:
+    def read(self) -> WidgetValue:
         """The widget's value if good; else the last good value (the widget reset to it)."""
         value = self.handle.value
         if value is self.good or (type(value) is type(self.good) and value == self.good):
@@ -133,20 +150,44 @@ class Checked:
             return value
         self.refusals.add(self.label, value, why, self.note)
         try:
-            self.handle.value = self.good
+            set_widget_value(self.handle, self.good)
         except Exception:  # the widget cannot be reset (viser refused): keep reading good
             pass
         return self.good
 
-    def assume(self, value: Any) -> None:
+    def number(self) -> float:
+        """`read` of a number widget (bounds given): a finite float within them."""
+        value = self.read()
+        if self.bounds is None or isinstance(value, bool | str):
+            raise TypeError(f"{self.label}: not a number widget")
+        return float(value)
+
+    def flag(self) -> bool:
+        """`read` of a checkbox (boolean=True)."""
+        value = self.read()
+        if not (self.boolean and isinstance(value, bool)):
+            raise TypeError(f"{self.label}: not a checkbox")
+        return value
+
+    def choice(self) -> str:
+        """`read` of a dropdown (options given): one of its options."""
+        value = self.read()
+        if self.options is None or not isinstance(value, str):
+            raise TypeError(f"{self.label}: not a dropdown")
+        return value
+
+    def assume(self, value: WidgetValue) -> None:
         """The UI itself set the widget to `value` (which must be good)."""
         if self.reason(value) is None:
             self.good = value
 
     def set_options(self, options: Sequence[str]) -> None:
         """New options for a dropdown (the UI's own, e.g. from the master's status)."""
+        handle = self.handle
+        if not isinstance(handle, viser.GuiDropdownHandle):
+            raise TypeError(f"{self.label}: not a dropdown")
         self.options = tuple(options)
-        self.handle.options = self.options
+        handle.options = self.options
         self.assume(self.handle.value)
         if self.good not in self.options:
             self.good = self.options[0]
@@ -174,13 +215,12 @@ def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
     ws = server._websock_server
     handlers = ws._incoming_handlers.get(viser_messages.GuiUpdateMessage, [])
     original = server.gui._handle_gui_updates
-    try:
-        i = handlers.index(original)
-    except ValueError:
+    i = next((k for k, h in enumerate(handlers) if h == original), None)
+    if i is None:
         raise GuardError(
             f"cannot filter viser's GUI updates (viser {viser.__version__} may have changed "
             "how it registers them)"
-        ) from None
+        )
     labels: dict[str, str] = {}
 
     def label_of(uuid: object) -> str:
@@ -191,7 +231,9 @@ def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
             labels[uuid] = str(getattr(handle, "label", "?")) if handle is not None else "?"
         return labels[uuid]
 
-    async def filtered(client_id, message) -> None:
+    async def filtered(client_id: ClientId, message: Message) -> None:
+        if not isinstance(message, viser_messages.GuiUpdateMessage):
+            return  # never: viser hands this list GuiUpdateMessages only
         updates = message.updates
         if not isinstance(updates, dict) or set(updates) != {"value"}:
             keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
@@ -208,5 +250,4 @@ def filter_gui_updates(server: viser.ViserServer, refusals: Refusals) -> None:
         except Exception as exc:  # viser could not cast it: the widget keeps its value
             refusals.add(label_of(message.uuid), updates["value"], f"{type(exc).__name__}")
 
-    filtered.quadteleop_filter = True  # type: ignore[attr-defined]
     handlers[i] = filtered

@@ -21,10 +21,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import viser
 
 from channel.wire import VehicleState
-from webui.world import World
+from webui.world import Obstacle, World
 
 Vec3 = tuple[float, float, float]
 
@@ -90,7 +91,7 @@ def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw_rad / 2.0), 0.0, 0.0, math.sin(yaw_rad / 2.0))
 
 
-def segments(points: np.ndarray) -> np.ndarray:
+def segments(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
     """(N, 3) polyline points -> (N - 1, 2, 3) line segments (one degenerate if N < 2)."""
     if len(points) < 2:
         p = points[0] if len(points) else np.zeros(3)
@@ -156,7 +157,7 @@ class Scene:
         self._console(sc, world, layout)
 
     @staticmethod
-    def _obstacle(sc, i: int, o) -> None:
+    def _obstacle(sc: viser.SceneApi, i: int, o: Obstacle) -> None:
         if o.kind == "column":
             pos = (o.centre_m[0], o.centre_m[1], -COLUMN_HEIGHT_M / 2.0)
             sc.add_cylinder(
@@ -189,7 +190,7 @@ class Scene:
             )
 
     @staticmethod
-    def _vehicle(sc, start: Vec3) -> viser.FrameHandle:
+    def _vehicle(sc: viser.SceneApi, start: Vec3) -> viser.FrameHandle:
         v = sc.add_frame("/vehicle", show_axes=False, position=start)
         for k, yaw in enumerate((math.pi / 4.0, -math.pi / 4.0)):
             sc.add_box(
@@ -219,7 +220,7 @@ class Scene:
         )
         return v
 
-    def _console(self, sc, world: World, layout: ConsoleLayout) -> None:
+    def _console(self, sc: viser.SceneApi, world: World, layout: ConsoleLayout) -> None:
         r = world.workspace_radius_m * layout.scale
         sc.add_frame("/console", show_axes=False, position=layout.centre_m)
         sc.add_icosphere("/console/centre", radius=0.012, color=SPRING, cast_shadow=False)
@@ -272,7 +273,7 @@ class Scene:
         if code:
             self.failsafe_label.text = f"failsafe: {name}"
 
-    def show_trail(self, points: np.ndarray) -> None:
+    def show_trail(self, points: npt.NDArray[np.float64]) -> None:
         """The vehicle's recent path, (N, 3)."""
         self.trail.points = segments(points)
 

@@ -82,7 +82,7 @@ def start_viser(host: str, port: int, label: str, admission: Admission) -> viser
     WebUIError."""
     check_port_free(host, port)
     quiet_websockets_log()
-    server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    server = _NoShareServer(host=host, port=port, label=label, verbose=False)
     if server.get_port() != port:
         # Taken between the check and viser's bind: viser moved on to another port.
         taken = server.get_port()
@@ -97,11 +97,14 @@ def start_viser(host: str, port: int, label: str, admission: Admission) -> viser
         server.stop()
         raise WebUIError(str(exc)) from None
     server.gui.configure_theme(show_share_button=False)
-    # viser's handler of a client's share request looks the method up on the instance at
-    # each request: a page (or a crafted client) cannot open a tunnel to the internet.
-    server.request_share_url = _refuse_share  # type: ignore[method-assign]
     return server
 
 
-def _refuse_share(verbose: bool = True) -> None:
-    return None
+class _NoShareServer(viser.ViserServer):
+    """A ViserServer that refuses share requests.
+
+    viser's handler of a client's share request calls `self.request_share_url`: a page (or
+    a crafted client) cannot open a tunnel to the internet."""
+
+    def request_share_url(self, verbose: bool = True) -> None:
+        return None

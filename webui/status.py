@@ -16,7 +16,6 @@ import math
 import string
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 STALE_S = 1.5  # a 2 Hz status older than this: the link is lost
 FAILSAFE_NAMES = {0: "nominal", 1: "hover", 2: "land"}  # the slave's VehicleState codes
@@ -24,7 +23,7 @@ REASONS_SHOWN = 6  # most reasons listed per stream
 _SAFE = frozenset(string.ascii_letters + string.digits + " .,:;=+/%'()-")
 
 
-def plain(value: Any, limit: int = 60) -> str:
+def plain(value: object, limit: int = 60) -> str:
     """`value` as text safe in markdown: letters, digits, a little punctuation; bounded."""
     text = value if isinstance(value, str) else str(value)
     cut = len(text) > limit
@@ -32,18 +31,18 @@ def plain(value: Any, limit: int = 60) -> str:
     return out + ("..." if cut else "")
 
 
-def _count(v: Any) -> int | None:
+def _count(v: object) -> int | None:
     """A count: an int >= 0 (not a bool), else None."""
     return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
 
 
-def _number(v: Any) -> float | None:
+def _number(v: object) -> float | None:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         return None
     return float(v)
 
 
-def reason_counts(m: Any) -> tuple[int, list[tuple[str, int]]]:
+def reason_counts(m: object) -> tuple[int, list[tuple[str, int]]]:
     """(total, [(reason, n)] largest first) of a {reason: n} mapping; bad entries ignored."""
     if not isinstance(m, Mapping):
         return 0, []
@@ -52,7 +51,7 @@ def reason_counts(m: Any) -> tuple[int, list[tuple[str, int]]]:
     return sum(n for _, n in items), items
 
 
-def counts_phrase(m: Any, verb: str = "rejected") -> str | None:
+def counts_phrase(m: object, verb: str = "rejected") -> str | None:
     """ "3 rejected (seq_jump 2, range 1)", or None if there is nothing to count."""
     total, items = reason_counts(m)
     if not total:
@@ -62,7 +61,7 @@ def counts_phrase(m: Any, verb: str = "rejected") -> str | None:
     return f"{total} {verb} ({shown}{more})"
 
 
-def rejects_text(rejects: Any) -> str | None:
+def rejects_text(rejects: object) -> str | None:
     """Per stream ({"q": {reason: n}, ...}) or flat ({reason: n}) reject counts."""
     if not isinstance(rejects, Mapping):
         return None
@@ -76,7 +75,7 @@ def rejects_text(rejects: Any) -> str | None:
     return "; ".join(parts) or None
 
 
-def feedback_line(m: Mapping[str, Any]) -> str | None:
+def feedback_line(m: Mapping[str, object]) -> str | None:
     """The master's word on the feedback stream y, prominent when it is not fresh."""
     fb = m.get("feedback")
     if fb == "stale":
@@ -87,7 +86,7 @@ def feedback_line(m: Mapping[str, Any]) -> str | None:
     return None
 
 
-def refused_text(node: str, body: Mapping[str, Any]) -> str | None:
+def refused_text(node: str, body: Mapping[str, object]) -> str | None:
     """A node's latest refused command and how many it refused."""
     n = _count(body.get("refusals"))
     last = body.get("refused")
@@ -103,7 +102,7 @@ def refused_text(node: str, body: Mapping[str, Any]) -> str | None:
 
 
 def node_rejects(
-    node: str, body: Mapping[str, Any], clamped: tuple[str, str] | None = None
+    node: str, body: Mapping[str, object], clamped: tuple[str, str] | None = None
 ) -> str | None:
     """ "**master** y: 3 rejected (...); hand targets clamped 4" """
     parts = []
@@ -123,7 +122,7 @@ def node_rejects(
 class Link:
     """The newest status message of one process and how old it is."""
 
-    body: Mapping[str, Any] | None  # the JSON status (None before the first)
+    body: Mapping[str, object] | None  # the JSON status (None before the first)
     age_s: float  # time since it arrived, s (inf before the first)
 
     @property
@@ -161,12 +160,12 @@ def link_cell(link: Link) -> str:
     return s
 
 
-def _us(v: Any) -> str:
+def _us(v: object) -> str:
     x = _number(v)
     return "-" if x is None else f"{x:.0f}"
 
 
-def timing_cell(status: Mapping[str, Any] | None) -> str:
+def timing_cell(status: Mapping[str, object] | None) -> str:
     """A loop's period error percentiles (us) and late ticks, from its status' `timing`."""
     t = (status or {}).get("timing")
     if not isinstance(t, Mapping):
@@ -178,26 +177,26 @@ def timing_cell(status: Mapping[str, Any] | None) -> str:
     )
 
 
-def _int_text(v: Any) -> str:
+def _int_text(v: object) -> str:
     n = _count(v)
     return "-" if n is None else str(n)
 
 
-def _pct(v: Any) -> str:
+def _pct(v: object) -> str:
     x = _number(v)
     return "-" if x is None else f"{100.0 * x:.1f} %"
 
 
-def _ms(v: Any) -> str:
+def _ms(v: object) -> str:
     x = _number(v)
     return "-" if x is None else f"{x:.1f} ms"
 
 
-def _body(link: Link) -> Mapping[str, Any]:
+def _body(link: Link) -> Mapping[str, object]:
     return link.body if isinstance(link.body, Mapping) else {}
 
 
-def _sub(m: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+def _sub(m: Mapping[str, object], key: str) -> Mapping[str, object]:
     v = m.get(key)
     return v if isinstance(v, Mapping) else {}
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+
+from channel.wire import JSON
 
 Vec3 = tuple[float, float, float]
 
@@ -56,7 +57,7 @@ class World:
     name: str = "world"  # scenario name, shown in the panel
 
 
-DEFAULT_WORLD: dict[str, Any] = {
+DEFAULT_WORLD: dict[str, JSON] = {
     "name": "paper column",
     "start": (-1.5, 0.0, -1.0),
     "obstacles": [
@@ -82,13 +83,16 @@ def _fail(where: str, what: str) -> ValueError:
     return ValueError(f"world: {where} {what}")
 
 
-def _table(data: Any, where: str) -> Mapping[str, Any]:
+# What world_from_dict reads is not validated yet: values are `object` until checked.
+def _table(data: object, where: str) -> Mapping[str, object]:
     if not isinstance(data, Mapping):
         raise _fail(where, f"must be a table (got {type(data).__name__})")
     return data
 
 
-def _number(data: Mapping[str, Any], key: str, where: str, default: float, positive: bool):
+def _number(
+    data: Mapping[str, object], key: str, where: str, default: float, positive: bool
+) -> float:
     v = data.get(key, default)
     name = f"{where}{key}"
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -98,7 +102,7 @@ def _number(data: Mapping[str, Any], key: str, where: str, default: float, posit
     return float(v)
 
 
-def _vector(v: Any, n: int, where: str) -> tuple[float, ...]:
+def _vector(v: object, n: int, where: str) -> tuple[float, ...]:
     if (
         not isinstance(v, Sequence)
         or isinstance(v, str)
@@ -111,38 +115,48 @@ def _vector(v: Any, n: int, where: str) -> tuple[float, ...]:
     return tuple(float(x) for x in v)
 
 
-def _obstacle(data: Any, where: str) -> Obstacle:
+def _vec3(v: object, where: str) -> Vec3:
+    x, y, z = _vector(v, 3, where)
+    return x, y, z
+
+
+def _vec2(v: object, where: str) -> tuple[float, float]:
+    x, y = _vector(v, 2, where)
+    return x, y
+
+
+def _obstacle(data: object, where: str) -> Obstacle:
     t = _table(data, where)
     kind = t.get("kind", "column")
-    if kind not in OBSTACLE_KINDS:
+    if not isinstance(kind, str) or kind not in OBSTACLE_KINDS:
         raise _fail(f"{where}.kind", f"must be one of {', '.join(OBSTACLE_KINDS)} (got {kind!r})")
-    centre = _vector(t.get("centre", (0.0, 0.0, 0.0)), 3, f"{where}.centre")
+    centre = _vec3(t.get("centre", (0.0, 0.0, 0.0)), f"{where}.centre")
     radius = _number(t, "radius_m", f"{where}.", 0.3, True)
     influence = _number(t, "influence_m", f"{where}.", 0.65, True)
     if not influence > radius:
         raise _fail(
             f"{where}.influence_m", f"must exceed radius_m = {radius:g} (got {influence:g})"
         )
-    return Obstacle(kind, centre, radius, influence)  # type: ignore[arg-type]
+    return Obstacle(kind, centre, radius, influence)
 
 
-def _pad(data: Any, where: str, index: int) -> Pad:
+def _pad(data: object, where: str, index: int) -> Pad:
     t = _table(data, where)
     name = t.get("name", f"pad {index + 1}")
     if not isinstance(name, str):
         raise _fail(f"{where}.name", f"must be a string (got {name!r})")
-    centre = _vector(t.get("centre", (0.0, 0.0)), 2, f"{where}.centre")
-    return Pad(name, centre, _number(t, "radius_m", f"{where}.", 0.25, True))  # type: ignore[arg-type]
+    centre = _vec2(t.get("centre", (0.0, 0.0)), f"{where}.centre")
+    return Pad(name, centre, _number(t, "radius_m", f"{where}.", 0.25, True))
 
 
-def _list(data: Mapping[str, Any], key: str) -> Sequence[Any]:
+def _list(data: Mapping[str, object], key: str) -> Sequence[object]:
     v = data.get(key, ())
     if not isinstance(v, Sequence) or isinstance(v, str):
         raise _fail(key, f"must be a list (got {type(v).__name__})")
     return v
 
 
-def world_from_dict(data: Mapping[str, Any]) -> World:
+def world_from_dict(data: Mapping[str, object]) -> World:
     """The `World` of a scenario dict (`dataclasses.asdict(Scenario)` or `DEFAULT_WORLD`)."""
     data = _table(data, "world")
     master = _table(data.get("master", {}), "master")
@@ -154,7 +168,7 @@ def world_from_dict(data: Mapping[str, Any]) -> World:
     if not isinstance(name, str):
         raise _fail("name", f"must be a string (got {name!r})")
     return World(
-        start_m=_vector(data.get("start", (-1.5, 0.0, -1.0)), 3, "start"),  # type: ignore[arg-type]
+        start_m=_vec3(data.get("start", (-1.5, 0.0, -1.0)), "start"),
         obstacles=tuple(
             _obstacle(o, f"obstacles[{i}]") for i, o in enumerate(_list(data, "obstacles"))
         ),

@@ -11,25 +11,45 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class CouplingParams:
-    """Diagonal gains of (28); defaults in docs/equations.md, section 9."""
+class _CouplingFields(NamedTuple):
+    """Fields of `CouplingParams`."""
 
-    B: Vec3 = (4.0, 4.0, 4.0)  # damping on q', N s/m (>= 0)
-    K1: Vec3 = (40.0, 40.0, 40.0)  # spring to the workspace centre, N/m (>= 0)
-    K: Vec3 = (150.0, 150.0, 150.0)  # spring to the set position ybar, N/m (>= 0)
+    B: Vec3  # damping on q', N s/m (>= 0)
+    K1: Vec3  # spring to the workspace centre, N/m (>= 0)
+    K: Vec3  # spring to the set position ybar, N/m (>= 0)
 
-    def __post_init__(self) -> None:
-        for name in ("B", "K1", "K"):
-            v = getattr(self, name)
-            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
-                raise ValueError(f"{name} must be 3 finite values >= 0, got {v!r}")
-            object.__setattr__(self, name, (float(v[0]), float(v[1]), float(v[2])))
+
+class CouplingParams(_CouplingFields):
+    """Diagonal gains of (28); defaults in docs/equations.md, section 9.
+
+    A NamedTuple (a JIT can type it): built once, validated and normalised to 3-tuples of
+    floats here; `_replace` validates too.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        B: Sequence[float] = (4.0, 4.0, 4.0),
+        K1: Sequence[float] = (40.0, 40.0, 40.0),
+        K: Sequence[float] = (150.0, 150.0, 150.0),
+    ) -> Self:
+        return super().__new__(cls, _gain3("B", B), _gain3("K1", K1), _gain3("K", K))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
+
+
+def _gain3(name: str, v: Sequence[float]) -> Vec3:
+    if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+        raise ValueError(f"{name} must be 3 finite values >= 0, got {v!r}")
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def coupling_force(

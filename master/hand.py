@@ -10,24 +10,39 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class HandParams:
-    """Grip impedance of the operator's hand (docs/equations.md, section 9)."""
+class _HandFields(NamedTuple):
+    """Fields of `HandParams`."""
 
-    K_h: float = 200.0  # grip stiffness, N/m (>= 0)
-    B_h: float = 4.0  # grip damping, N s/m (>= 0)
+    K_h: float  # grip stiffness, N/m (>= 0)
+    B_h: float  # grip damping, N s/m (>= 0)
 
-    def __post_init__(self) -> None:
-        for name in ("K_h", "B_h"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-            object.__setattr__(self, name, v)
+
+class HandParams(_HandFields):
+    """Grip impedance of the operator's hand (docs/equations.md, section 9).
+
+    A NamedTuple of floats (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, K_h: float = 200.0, B_h: float = 4.0) -> Self:
+        return super().__new__(cls, _non_negative("K_h", K_h), _non_negative("B_h", B_h))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
+
+
+def _non_negative(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0.0):
+        raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+    return v
 
 
 def hand_force(

@@ -21,16 +21,18 @@ exactly passive. Saturation: the guarantee assumes the device applies tau as com
 actuator limit scales tau down, B dissipates less than D assumes and the springs hold less than
 P counts, so PSPM may then pay out energy it never received.
 
-The laws are pure functions of an explicit frozen state (`pspm_observe`, `pspm_receive`);
+The laws are pure functions of an explicit immutable state (`pspm_observe`, `pspm_receive`);
 `PSPM` is a thin stateful wrapper for the 2 kHz loop. Everything is computed with plain floats
-on 3-tuples because that is several times faster than numpy for 3-vectors in CPython.
+on 3-tuples because that is several times faster than numpy for 3-vectors in CPython. The
+records are `typing.NamedTuple`s of floats, ints and 3-tuples of floats, so that a JIT can type
+them: `PSPMState` marks "not yet" with NaN, never with None (see its docstring).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 Vec3 = tuple[float, float, float]
 
@@ -39,29 +41,55 @@ _SHRINK = 1.0 - 8.0 * 2.0**-52
 _NEWTON_MAX_ITER = 60
 
 
-@dataclass(frozen=True, slots=True)
-class PSPMParams:
-    """Gains and reservoir cap of PSPM; K and B must be the coupling's (28) K and B."""
+_NAN = math.nan
+# "No sample yet" range: one shared object, so that two fresh states still compare equal (tuple
+# equality tests identity before ==, and nan != nan).
+_NAN3: Vec3 = (_NAN, _NAN, _NAN)
+
+
+class _PSPMFields(NamedTuple):
+    """Fields of `PSPMParams`."""
 
     K: Vec3  # diagonal of the coupling stiffness K that ybar modulates, N/m (> 0)
     B: Vec3  # diagonal of the coupling damping B whose dissipation is reharvested, N s/m (>= 0)
     Ebar: float  # cap of the virtual energy reservoir E, J (> 0)
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "K", _vec3("K", self.K, positive=True))
-        object.__setattr__(self, "B", _vec3("B", self.B, positive=False))
-        object.__setattr__(self, "Ebar", float(self.Ebar))
-        if not (math.isfinite(self.Ebar) and self.Ebar > 0.0):
-            raise ValueError(f"Ebar must be finite and > 0, got {self.Ebar!r}")
+
+class PSPMParams(_PSPMFields):
+    """Gains and reservoir cap of PSPM; K and B must be the coupling's (28) K and B.
+
+    A NamedTuple (a JIT can type it): validated and normalised to floats here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, K: Sequence[float], B: Sequence[float], Ebar: float) -> Self:
+        k = _vec3("K", K, positive=True)
+        b = _vec3("B", B, positive=False)
+        cap = float(Ebar)
+        if not (math.isfinite(cap) and cap > 0.0):
+            raise ValueError(f"Ebar must be finite and > 0, got {cap!r}")
+        return super().__new__(cls, k, b, cap)
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
 
-@dataclass(frozen=True, slots=True)
-class PSPMState:
-    """Reservoir, held set position and the running range of q since the last reception."""
+class PSPMState(NamedTuple):
+    """Reservoir, held set position and the running range of q since the last reception.
 
-    t_start: float | None  # start of the current interval t_{k-1}, s (None: not started yet)
-    q_max: Vec3 | None  # per-axis max of q over the current interval, m (None: no sample yet)
-    q_min: Vec3 | None  # per-axis min of q over the current interval, m (None: no sample yet)
+    Built positionally by the laws, never validated (hot path). NaN means "not yet":
+    `t_start` is NaN until the first interval starts (the first observation, when `pspm_init`
+    got no t0), and `q_max`, `q_min` are (nan, nan, nan) until the interval's first sample
+    (`pspm_observe`; a reception starts the next interval with q(t_k) as its sample). Test
+    them with `math.isnan`, not `==`: states compare equal while they share the sentinel
+    objects (`pspm_init`'s), a copy whose NaNs are new objects (a pickle) does not.
+    """
+
+    t_start: float  # start of the current interval t_{k-1}, s (NaN: not started yet)
+    q_max: Vec3  # per-axis max of q over the current interval, m (NaN: no sample yet)
+    q_min: Vec3  # per-axis min of q over the current interval, m (NaN: no sample yet)
     ybar: Vec3  # held modulated set position ybar(k), m
     energy: float  # virtual energy reservoir E(k), J (0 <= E <= Ebar)
     receptions: int  # number of receptions processed
@@ -75,31 +103,36 @@ def pspm_init(
     t0: float | None = None,
 ) -> PSPMState:
     """Initial state: E(0) = E0, ybar(0) = ybar0; the first interval starts at t0 if given,
-    else at the first observation."""
+    else at the first observation (t_start NaN until then); no sample yet (range NaN)."""
     if not (math.isfinite(E0) and 0.0 <= E0 <= params.Ebar):
         raise ValueError(f"E0 must be finite and in [0, Ebar={params.Ebar}], got {E0!r}")
     _check_vec3("ybar0", ybar0, positive=None)
     if t0 is not None and not math.isfinite(t0):
         raise ValueError(f"t0 must be finite, got {t0!r}")
     y0 = (float(ybar0[0]), float(ybar0[1]), float(ybar0[2]))
-    return PSPMState(None if t0 is None else float(t0), None, None, y0, float(E0), 0, 0)
+    return PSPMState(_NAN if t0 is None else float(t0), _NAN3, _NAN3, y0, float(E0), 0, 0)
 
 
 def pspm_observe(params: PSPMParams, state: PSPMState, t: float, q: Sequence[float]) -> PSPMState:
-    """Fold one master sample q(t) into the running max/min that define D (Sec. 4)."""
+    """Fold one master sample q(t) into the running max/min that define D (Sec. 4).
+
+    The first sample of an interval (range NaN) becomes its range, and starts the interval at
+    t if it has not started yet (t_start NaN).
+    """
     q0, q1, q2 = q
-    hi = state.q_max
-    if hi is None:
+    h0, h1, h2 = state.q_max
+    l0, l1, l2 = state.q_min
+    # Inside the range: nothing to do (never true while the range is NaN).
+    if l0 <= q0 <= h0 and l1 <= q1 <= h1 and l2 <= q2 <= h2:
+        return state
+    if h0 != h0:  # NaN: no sample yet in this interval
         qq = (float(q0), float(q1), float(q2))
-        t_start = float(t) if state.t_start is None else state.t_start
+        t_start = state.t_start
+        if t_start != t_start:  # NaN: the interval starts now
+            t_start = float(t)
         return PSPMState(
             t_start, qq, qq, state.ybar, state.energy, state.receptions, state.modulated
         )
-    lo = state.q_min
-    h0, h1, h2 = hi
-    l0, l1, l2 = lo  # type: ignore[misc]
-    if l0 <= q0 <= h0 and l1 <= q1 <= h1 and l2 <= q2 <= h2:
-        return state
     return PSPMState(
         state.t_start,
         (
@@ -134,12 +167,11 @@ def pspm_receive(
     k0, k1, k2 = params.K
 
     D = 0.0
-    hi = state.q_max
-    if hi is not None and state.t_start is not None:
+    h0, h1, h2 = state.q_max
+    if h0 == h0:  # not NaN: the interval has a sample (a NaN t_start fails dt > 0 below)
         dt = t - state.t_start
         if dt > 0.0:
-            h0, h1, h2 = hi
-            l0, l1, l2 = state.q_min  # type: ignore[misc]
+            l0, l1, l2 = state.q_min
             # q(t_k) closes the interval: q is continuous, so it belongs to [t_{k-1}, t_k).
             r0 = (q0 if q0 > h0 else h0) - (q0 if q0 < l0 else l0)
             r1 = (q1 if q1 > h1 else h1) - (q1 if q1 < l1 else l1)
@@ -281,12 +313,13 @@ def sampled_harvest_damping(
     b = _vec3("B", B, positive=False)
     k1 = _vec3("K1", K1, positive=False)
     k = _vec3("K", K, positive=False)
-    out = tuple(b[i] - 0.5 * dt_s * (k1[i] + k[i] + b[i] * b[i] / mass_kg) for i in range(3))
+    o0, o1, o2 = (b[i] - 0.5 * dt_s * (k1[i] + k[i] + b[i] * b[i] / mass_kg) for i in range(3))
+    out = (o0, o1, o2)
     if min(out) < 0.0:
         raise ValueError(
             f"B = {b} is too small for K1 + K at dt_s = {dt_s}: the sampled coupling is active"
         )
-    return out  # type: ignore[return-value]
+    return out
 
 
 def _check_vec3(name: str, v: Sequence[float], positive: bool | None) -> None:

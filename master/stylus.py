@@ -24,41 +24,60 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class StylusParams:
-    """Mass, workspace wall and force limit of the virtual device (Omega.3: 12 N)."""
+class _StylusFields(NamedTuple):
+    """Fields of `StylusParams`."""
 
-    mass_kg: float = 0.25  # moving mass M, kg (> 0)
-    radius_m: float = 0.08  # workspace sphere radius R about the centre, m (> 0)
-    wall_stiffness_N_per_m: float = 2000.0  # radial wall spring on penetration, N/m (>= 0)
-    wall_damping_Ns_per_m: float = 20.0  # radial wall damper on penetration, N s/m (>= 0)
-    force_limit_N: float = 12.0  # actuator force norm limit F_max, N (> 0; inf: none)
+    mass_kg: float  # moving mass M, kg (> 0)
+    radius_m: float  # workspace sphere radius R about the centre, m (> 0)
+    wall_stiffness_N_per_m: float  # radial wall spring on penetration, N/m (>= 0)
+    wall_damping_Ns_per_m: float  # radial wall damper on penetration, N s/m (>= 0)
+    force_limit_N: float  # actuator force norm limit F_max, N (> 0; inf: none)
 
-    def __post_init__(self) -> None:
-        for name, positive in (
-            ("mass_kg", True),
-            ("radius_m", True),
-            ("wall_stiffness_N_per_m", False),
-            ("wall_damping_Ns_per_m", False),
-        ):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and (v > 0.0 if positive else v >= 0.0)):
-                raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}")
-            object.__setattr__(self, name, v)
-        limit = float(self.force_limit_N)
+
+class StylusParams(_StylusFields):
+    """Mass, workspace wall and force limit of the virtual device (Omega.3: 12 N).
+
+    A NamedTuple of floats (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        mass_kg: float = 0.25,
+        radius_m: float = 0.08,
+        wall_stiffness_N_per_m: float = 2000.0,
+        wall_damping_Ns_per_m: float = 20.0,
+        force_limit_N: float = 12.0,
+    ) -> Self:
+        M = _finite("mass_kg", mass_kg, positive=True)
+        R = _finite("radius_m", radius_m, positive=True)
+        k = _finite("wall_stiffness_N_per_m", wall_stiffness_N_per_m, positive=False)
+        b = _finite("wall_damping_Ns_per_m", wall_damping_Ns_per_m, positive=False)
+        limit = float(force_limit_N)
         if not limit > 0.0:
             raise ValueError("force_limit_N must be > 0 (inf for no limit)")
-        object.__setattr__(self, "force_limit_N", limit)
+        return super().__new__(cls, M, R, k, b, limit)
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
 
-@dataclass(frozen=True, slots=True)
-class StylusState:
-    """Handle position and velocity."""
+def _finite(name: str, value: float, positive: bool) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and (v > 0.0 if positive else v >= 0.0)):
+        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}")
+    return v
+
+
+class StylusState(NamedTuple):
+    """Handle position and velocity (plain NamedTuple: built positionally every tick)."""
 
     q: Vec3  # handle position about the workspace centre, m
     q_dot: Vec3  # handle velocity, m/s

@@ -17,7 +17,8 @@ DT = 0.0005
 ZERO = (0.0, 0.0, 0.0)
 
 
-def test_defaults_are_spec_section_5() -> None:
+def test_defaults_are_those_of_equations_section_9() -> None:
+    """The defaults listed in docs/equations.md, section 9."""
     c = CouplingParams()
     assert (c.B, c.K1, c.K) == ((4.0,) * 3, (40.0,) * 3, (150.0,) * 3)
     h = HandParams()
@@ -125,3 +126,35 @@ def test_hand_force_is_a_spring_damper() -> None:
 def test_hand_parameters_are_validated(field) -> None:
     with pytest.raises(ValueError, match=field):
         HandParams(**{field: -1.0})
+
+
+def jit_typable(value: object) -> bool:
+    """A float, int or bool, or a tuple (NamedTuples included) of such values, recursively."""
+    if isinstance(value, tuple):
+        return all(jit_typable(v) for v in value)
+    return type(value) in (float, int, bool)
+
+
+def test_records_are_typed_named_tuples_normalised_at_construction() -> None:
+    """Plain immutable records a JIT can type: ints become floats, sequences 3-tuples."""
+    c = CouplingParams(B=[1, 2, 3], K1=np.array([10, 20, 30]), K=(100, 200, 300))
+    h = HandParams(K_h=200, B_h=4)
+    d = StylusParams(mass_kg=1, force_limit_N=12)
+    s = stylus_step(d, StylusState(ZERO, ZERO), (1.0, 0.0, 0.0), ZERO, DT)
+    for record in (c, h, d, s, CouplingParams(), HandParams(), StylusParams()):
+        assert isinstance(record, tuple) and hasattr(record, "_fields")
+        assert jit_typable(record), record
+    assert c.K1 == (10.0, 20.0, 30.0) and d.mass_kg == 1.0
+    assert c == CouplingParams(B=(1.0, 2.0, 3.0), K1=(10.0, 20.0, 30.0), K=(100.0, 200.0, 300.0))
+
+
+def test_replace_validates_like_the_constructor() -> None:
+    assert StylusParams()._replace(force_limit_N=5) == StylusParams(force_limit_N=5.0)
+    assert type(StylusParams()._replace(force_limit_N=5).force_limit_N) is float
+    assert CouplingParams()._replace(K=[1, 2, 3]).K == (1.0, 2.0, 3.0)
+    with pytest.raises(ValueError, match="force_limit_N"):
+        StylusParams()._replace(force_limit_N=0.0)
+    with pytest.raises(ValueError, match="K1"):
+        CouplingParams()._replace(K1=(1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match="B_h"):
+        HandParams()._replace(B_h=math.nan)

@@ -333,3 +333,40 @@ def test_non_finite_feedback_is_rejected() -> None:
     with pytest.raises(ValueError, match="y"):
         p.receive(0.002, (0.0, 0.0, 0.0), (0.0, float("nan"), 0.0))
     assert p.receptions == 0
+
+
+def test_state_marks_not_yet_with_nan_never_none() -> None:
+    """PSPMState is a typed NamedTuple: NaN t_start before the interval starts, NaN range
+    before its first sample; the shared NaN objects keep two fresh states equal."""
+    params = PSPMParams(K=(150, 150, 150), B=[4, 4, 4], Ebar=1)
+    assert (params.K, params.B, params.Ebar) == ((150.0,) * 3, (4.0,) * 3, 1.0)
+    assert all(type(x) is float for x in (*params.K, *params.B, params.Ebar))
+    fresh = pspm_init(params, 0.05)
+    assert None not in fresh
+    assert math.isnan(fresh.t_start)
+    assert all(math.isnan(x) for x in (*fresh.q_max, *fresh.q_min))
+    assert fresh == pspm_init(params, 0.05)
+    # The first observation starts the interval and the range.
+    s = pspm_observe(params, fresh, 0.5, (0.01, 0.0, -0.02))
+    assert s.t_start == 0.5 and s.q_max == s.q_min == (0.01, 0.0, -0.02)
+    # With t0 the interval has started, but its range is still empty.
+    s0 = pspm_init(params, 0.05, t0=0.2)
+    assert s0.t_start == 0.2 and all(math.isnan(x) for x in s0.q_max)
+    assert pspm_observe(params, s0, 0.5, (0.01, 0.0, 0.0)).t_start == 0.2
+    # A reception before any sample harvests no D (there is no range) but restarts the
+    # interval at t_k with q(t_k) as its sample: E = E0 + P_old - P_new = 0.05 + 0.0075.
+    for start in (fresh, s0):
+        s1, ybar = pspm_receive(params, start, 1.0, (0.01, 0.0, 0.0), (0.01, 0.0, 0.0))
+        assert ybar == (0.01, 0.0, 0.0) and s1.t_start == 1.0
+        assert s1.q_max == s1.q_min == (0.01, 0.0, 0.0)
+        assert math.isclose(s1.energy, 0.05 + 0.5 * 150.0 * 0.01**2, rel_tol=1e-14)
+    assert all(type(x) in (float, int) for x in (s1.t_start, *s1.q_max, s1.energy, s1.receptions))
+
+
+def test_params_replace_validates() -> None:
+    params = PSPMParams(K=(150.0,) * 3, B=(4.0,) * 3, Ebar=0.1)
+    assert params._replace(Ebar=1) == PSPMParams(K=(150.0,) * 3, B=(4.0,) * 3, Ebar=1.0)
+    with pytest.raises(ValueError, match="Ebar"):
+        params._replace(Ebar=0.0)
+    with pytest.raises(ValueError, match="K"):
+        params._replace(K=(150.0, 0.0, 150.0))

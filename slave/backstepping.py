@@ -11,38 +11,55 @@ the third row. The mass estimate follows (11) projected onto `[m_min, m_max]`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 from slave.so3 import Mat3, Vec3
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerLimits:
-    """Bounds every backstepping controller enforces."""
+class _LimitsFields(NamedTuple):
+    """Fields of `ControllerLimits`."""
 
-    mass_bounds_kg: tuple[float, float] = (0.2, 2.0)  # projection interval of mhat, kg
-    thrust_bounds_N: tuple[float, float] = (0.5, 40.0)  # lambda stays inside, N (never 0)
-    g_mps2: float = 9.81  # gravity, m/s^2
+    mass_bounds_kg: tuple[float, float]  # projection interval of mhat, kg
+    thrust_bounds_N: tuple[float, float]  # lambda stays inside, N (never 0)
+    g_mps2: float  # gravity, m/s^2
 
-    def __post_init__(self) -> None:
-        lo, hi = self.mass_bounds_kg
+
+class ControllerLimits(_LimitsFields):
+    """Bounds every backstepping controller enforces.
+
+    A NamedTuple of floats and float pairs (a JIT can type it), validated here and by
+    `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        mass_bounds_kg: tuple[float, float] = (0.2, 2.0),
+        thrust_bounds_N: tuple[float, float] = (0.5, 40.0),
+        g_mps2: float = 9.81,
+    ) -> Self:
+        lo, hi = mass_bounds_kg
         if not 0.0 < lo < hi:
             raise ValueError(f"mass_bounds must satisfy 0 < lo < hi, got ({lo}, {hi})")
-        tlo, thi = self.thrust_bounds_N
+        tlo, thi = thrust_bounds_N
         if not 0.0 < tlo < thi:
             raise ValueError(f"thrust_bounds must satisfy 0 < lo < hi, got ({tlo}, {thi})")
+        return super().__new__(cls, (float(lo), float(hi)), (float(tlo), float(thi)), float(g_mps2))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerState:
-    """The integrated states of a backstepping controller."""
+class ControllerState(NamedTuple):
+    """The integrated states of a backstepping controller (plain NamedTuple, built per step)."""
 
     thrust_N: float  # lambda, integrated from the third row of (13), N
     mass_kg: float  # mhat, the adaptive mass estimate (11), kg
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     """What a controller sends to the vehicle for the next step, plus what it estimated."""
 
     thrust_N: float  # lambda to hold over the step, N
@@ -56,7 +73,8 @@ def initial_state(mass_init_kg: float, limits: ControllerLimits) -> ControllerSt
     lo, hi = limits.mass_bounds_kg
     if not lo <= mass_init_kg <= hi:
         raise ValueError(f"mass_init {mass_init_kg} kg outside mass_bounds ({lo}, {hi})")
-    return ControllerState(thrust_N=mass_init_kg * limits.g_mps2, mass_kg=mass_init_kg)
+    m = float(mass_init_kg)
+    return ControllerState(m * limits.g_mps2, m)
 
 
 def project_mass_rate(mhat: float, mhat_dot: float, bounds: tuple[float, float]) -> float:
@@ -98,7 +116,5 @@ def decode(
     lam_next = min(max(lam + dt * (r3 - alpha * lam), tlo), thi)
     mlo, mhi = limits.mass_bounds_kg
     mhat_next = min(max(state.mass_kg + dt * mhat_dot, mlo), mhi)
-    command = Command(
-        thrust_N=lam, rates=(w1, w2, w3), accel_estimate=accel_estimate, mass_rate=mhat_dot
-    )
-    return ControllerState(thrust_N=lam_next, mass_kg=mhat_next), command
+    command = Command(lam, (w1, w2, w3), accel_estimate, mhat_dot)
+    return ControllerState(lam_next, mhat_next), command

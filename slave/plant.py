@@ -24,24 +24,29 @@ as soon as the thrust lifts it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Protocol
+import operator
+from typing import Any, NamedTuple, Protocol, Self
 
 from slave.so3 import IDENTITY, Mat3, Vec3, expm_so3, matmul, rotate
 
 G_MPS2 = 9.81  # standard gravity used throughout, m/s^2
 
 
-@dataclass(frozen=True, slots=True)
-class QuadState:
-    """State of a simulated quadrotor, NED world frame, FRD body frame."""
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+class QuadState(NamedTuple):
+    """State of a simulated quadrotor, NED world frame, FRD body frame.
+
+    A plain NamedTuple (a JIT can type it), built positionally by the plants every step.
+    """
 
     x: Vec3  # position, m
     v: Vec3  # velocity, m/s
-    R: Mat3  # R_world_body, row-major
-    w: Vec3 = (0.0, 0.0, 0.0)  # body angular velocity (dynamic plant), rad/s
+    R: Mat3  # R_world_body, row-major (dimensionless)
+    w: Vec3 = _ZERO3  # body angular velocity (dynamic plant), rad/s
     thrust_N: float = 0.0  # thrust the motors produce now (dynamic plant), N
-    torque_Nm: Vec3 = (0.0, 0.0, 0.0)  # body torque the motors produce now (dynamic plant), N m
+    torque_Nm: Vec3 = _ZERO3  # body torque the motors produce now (dynamic plant), N m
 
     @property
     def on_ground(self) -> bool:
@@ -51,7 +56,7 @@ class QuadState:
 
 def hover_state(x: Vec3 = (0.0, 0.0, -1.0), mass_kg: float = 0.8) -> QuadState:
     """At rest, level, at x, with the motors producing the hover thrust."""
-    return QuadState(x=x, v=(0.0, 0.0, 0.0), R=IDENTITY, thrust_N=mass_kg * G_MPS2)
+    return QuadState(x, _ZERO3, IDENTITY, _ZERO3, mass_kg * G_MPS2, _ZERO3)
 
 
 class Plant(Protocol):
@@ -80,17 +85,31 @@ def _ground(x: Vec3, v: Vec3) -> tuple[Vec3, Vec3]:
     return (x[0], x[1], 0.0), (0.0, 0.0, min(v[2], 0.0))
 
 
-@dataclass(frozen=True, slots=True)
-class MixedPlant:
-    """The mixed quadrotor (eqs. 1-2), integrated exactly under zero-order hold."""
+class _MixedFields(NamedTuple):
+    """Fields of `MixedPlant`."""
 
-    mass_kg: float = 0.8  # true mass, kg
-    g_mps2: float = G_MPS2  # gravity, m/s^2
-    ground: bool = True  # the plane z = 0 is solid
+    mass_kg: float  # true mass, kg
+    g_mps2: float  # gravity, m/s^2
+    ground: bool  # the plane z = 0 is solid
 
-    def __post_init__(self) -> None:
-        if not self.mass_kg > 0.0:
-            raise ValueError(f"plant mass_kg must be > 0, got {self.mass_kg}")
+
+class MixedPlant(_MixedFields):
+    """The mixed quadrotor (eqs. 1-2), integrated exactly under zero-order hold.
+
+    Its parameters are a NamedTuple of floats and a bool (a JIT can type them), validated here
+    and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, mass_kg: float = 0.8, g_mps2: float = G_MPS2, ground: bool = True) -> Self:
+        if not mass_kg > 0.0:
+            raise ValueError(f"plant mass_kg must be > 0, got {mass_kg}")
+        return super().__new__(cls, float(mass_kg), float(g_mps2), bool(ground))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     def acceleration(
         self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
@@ -157,11 +176,24 @@ class MixedPlant:
         if self.ground:
             x, v = _ground(x, v)
         R_next = matmul(R, expm_so3(w1 * h, w2 * h, w3 * h))
-        return QuadState(x=x, v=v, R=R_next, w=rates, thrust_N=thrust_N)
+        return QuadState(x, v, R_next, rates, thrust_N, _ZERO3)
 
 
-@dataclass(frozen=True, slots=True)
-class DynamicPlant:
+class _DynamicFields(NamedTuple):
+    """Fields of `DynamicPlant`."""
+
+    mass_kg: float  # true mass, kg
+    inertia_kgm2: Vec3  # principal moments of inertia, kg m^2
+    rate_gain: float  # body-rate loop bandwidth k_rate, 1/s
+    motor_tau_s: float  # motor (thrust and torque) time constant, s
+    drag_Nspm: float  # linear drag coefficient c_drag, N s/m
+    max_thrust_N: float  # motor saturation, N
+    substeps: int  # integration sub-steps per step
+    g_mps2: float  # gravity, m/s^2
+    ground: bool  # the plane z = 0 is solid
+
+
+class DynamicPlant(_DynamicFields):
     """Rigid body with a body-rate inner loop, first-order motor lag and linear drag.
 
         J w' = tau - w x J w,   tau_cmd = J k_rate (w_cmd - w) + w x J w
@@ -169,31 +201,57 @@ class DynamicPlant:
         m x'' = -T R e3 + m g e3 - c_drag x' + delta,   R' = R S(w)
 
     integrated with `substeps` semi-implicit sub-steps per call (R by the exponential map).
+    Its parameters are a NamedTuple of floats, an int, a bool and a 3-tuple (a JIT can type
+    them), validated here and by `_replace`.
     """
 
-    mass_kg: float = 0.8  # true mass, kg
-    inertia_kgm2: Vec3 = (0.008, 0.008, 0.015)  # principal moments of inertia, kg m^2
-    rate_gain: float = 40.0  # body-rate loop bandwidth k_rate, 1/s
-    motor_tau_s: float = 0.015  # motor (thrust and torque) time constant, s
-    drag_Nspm: float = 0.0  # linear drag coefficient c_drag, N s/m
-    max_thrust_N: float = 40.0  # motor saturation, N
-    substeps: int = 4  # integration sub-steps per step
-    g_mps2: float = G_MPS2  # gravity, m/s^2
-    ground: bool = True  # the plane z = 0 is solid
+    __slots__ = ()
 
-    def __post_init__(self) -> None:
+    def __new__(
+        cls,
+        mass_kg: float = 0.8,
+        inertia_kgm2: Vec3 = (0.008, 0.008, 0.015),
+        rate_gain: float = 40.0,
+        motor_tau_s: float = 0.015,
+        drag_Nspm: float = 0.0,
+        max_thrust_N: float = 40.0,
+        substeps: int = 4,
+        g_mps2: float = G_MPS2,
+        ground: bool = True,
+    ) -> Self:
+        try:
+            n = operator.index(substeps)  # an integer (range() needs one)
+        except TypeError:
+            n = 0
         checks = {
-            "mass_kg": self.mass_kg > 0.0,
-            "inertia_kgm2": all(j > 0.0 for j in self.inertia_kgm2),
-            "rate_gain": self.rate_gain > 0.0,
-            "motor_tau_s": self.motor_tau_s > 0.0,
-            "drag_Nspm": self.drag_Nspm >= 0.0,
-            "max_thrust_N": self.max_thrust_N > 0.0,
-            "substeps": self.substeps >= 1,
+            "mass_kg": (mass_kg > 0.0, mass_kg),
+            "inertia_kgm2": (all(j > 0.0 for j in inertia_kgm2), inertia_kgm2),
+            "rate_gain": (rate_gain > 0.0, rate_gain),
+            "motor_tau_s": (motor_tau_s > 0.0, motor_tau_s),
+            "drag_Nspm": (drag_Nspm >= 0.0, drag_Nspm),
+            "max_thrust_N": (max_thrust_N > 0.0, max_thrust_N),
+            "substeps": (n >= 1, substeps),
         }
-        for name, ok in checks.items():
+        for name, (ok, value) in checks.items():
             if not ok:
-                raise ValueError(f"dynamic plant {name} out of range: {getattr(self, name)}")
+                raise ValueError(f"dynamic plant {name} out of range: {value}")
+        Jx, Jy, Jz = inertia_kgm2
+        return super().__new__(
+            cls,
+            float(mass_kg),
+            (float(Jx), float(Jy), float(Jz)),
+            float(rate_gain),
+            float(motor_tau_s),
+            float(drag_Nspm),
+            float(max_thrust_N),
+            int(n),
+            float(g_mps2),
+            bool(ground),
+        )
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     def acceleration(
         self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
@@ -252,7 +310,7 @@ class DynamicPlant:
             if self.ground:
                 x, v = _ground(x, v)
             R = matmul(R, expm_so3(w[0] * h, w[1] * h, w[2] * h))
-        return replace(state, x=x, v=v, R=R, w=w, thrust_N=T, torque_Nm=tq)
+        return QuadState(x, v, R, w, T, tq)
 
 
 def make_plant(kind: str, mass_kg: float, drag_Nspm: float = 0.0) -> MixedPlant | DynamicPlant:

@@ -21,9 +21,8 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Protocol, cast, runtime_checkable
+from collections.abc import Iterable, Sequence
+from typing import Any, NamedTuple, Protocol, Self, cast, runtime_checkable
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
@@ -181,18 +180,37 @@ def _hessian_rate(
     )  # fmt: skip
 
 
-@dataclass(frozen=True, slots=True)
-class SphereObstacle:
-    """A sphere; phi depends on the distance from its centre."""
+class _SphereFields(NamedTuple):
+    """Fields of `SphereObstacle`."""
 
     centre_m: Vec3  # centre, NED world (m)
-    radius_m: float = DEFAULT_RADIUS_M  # surface radius (m)
-    influence_m: float = DEFAULT_INFLUENCE_M  # d0: phi = 0 beyond this distance from the centre (m)
-    gain: float = DEFAULT_GAIN  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
+    radius_m: float  # surface radius (m)
+    influence_m: float  # d0: phi = 0 beyond this distance from the centre (m)
+    gain: float  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "centre_m", _finite_tuple("centre_m", self.centre_m, 3))
-        _check_profile(self.radius_m, self.influence_m, self.gain)
+
+class SphereObstacle(_SphereFields):
+    """A sphere; phi depends on the distance from its centre.
+
+    A NamedTuple of floats and a 3-tuple (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        centre_m: Sequence[float],
+        radius_m: float = DEFAULT_RADIUS_M,
+        influence_m: float = DEFAULT_INFLUENCE_M,
+        gain: float = DEFAULT_GAIN,
+    ) -> Self:
+        cx, cy, cz = _finite_tuple("centre_m", centre_m, 3)
+        _check_profile(radius_m, influence_m, gain)
+        return super().__new__(cls, (cx, cy, cz), float(radius_m), float(influence_m), float(gain))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     def value(self, p_m: Sequence[float]) -> float:
         """phi(p) = (c/4)(d0 - ||p - centre||)^4 inside d0, else 0 (m^2/s)."""
@@ -239,18 +257,37 @@ class SphereObstacle:
         return rx * rx + ry * ry + rz * rz < self.influence_m * self.influence_m
 
 
-@dataclass(frozen=True, slots=True)
-class ColumnObstacle:
-    """An infinite vertical column; phi depends on the horizontal distance from its axis."""
+class _ColumnFields(NamedTuple):
+    """Fields of `ColumnObstacle`."""
 
     axis_xy_m: tuple[float, float]  # (north, east) of the vertical axis, NED world (m)
-    radius_m: float = DEFAULT_RADIUS_M  # surface radius (m)
-    influence_m: float = DEFAULT_INFLUENCE_M  # d0: phi = 0 beyond this distance from the axis (m)
-    gain: float = DEFAULT_GAIN  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
+    radius_m: float  # surface radius (m)
+    influence_m: float  # d0: phi = 0 beyond this distance from the axis (m)
+    gain: float  # c in phi = (c/4)(d0 - d)^4 (1/(m^2 s))
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "axis_xy_m", _finite_tuple("axis_xy_m", self.axis_xy_m, 2))
-        _check_profile(self.radius_m, self.influence_m, self.gain)
+
+class ColumnObstacle(_ColumnFields):
+    """An infinite vertical column; phi depends on the horizontal distance from its axis.
+
+    A NamedTuple of floats and a pair (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        axis_xy_m: Sequence[float],
+        radius_m: float = DEFAULT_RADIUS_M,
+        influence_m: float = DEFAULT_INFLUENCE_M,
+        gain: float = DEFAULT_GAIN,
+    ) -> Self:
+        ax, ay = _finite_tuple("axis_xy_m", axis_xy_m, 2)
+        _check_profile(radius_m, influence_m, gain)
+        return super().__new__(cls, (ax, ay), float(radius_m), float(influence_m), float(gain))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     def value(self, p_m: Sequence[float]) -> float:
         """phi(p) = (c/4)(d0 - d)^4 inside d0, d the horizontal distance to the axis (m^2/s)."""
@@ -296,18 +333,30 @@ class ColumnObstacle:
         return rx * rx + ry * ry < self.influence_m * self.influence_m
 
 
-@dataclass(frozen=True, slots=True)
-class PotentialSum:
-    """phi = sum of the obstacles' potentials; empty means free space (phi = 0)."""
+class _SumFields(NamedTuple):
+    """Fields of `PotentialSum`."""
 
-    obstacles: tuple[Obstacle, ...] = ()  # obstacles whose potentials add
+    obstacles: tuple[Obstacle, ...]  # obstacles whose potentials add (SphereObstacle, ...)
 
-    def __post_init__(self) -> None:
-        obstacles = tuple(self.obstacles)
-        for i, ob in enumerate(obstacles):
+
+class PotentialSum(_SumFields):
+    """phi = sum of the obstacles' potentials; empty means free space (phi = 0).
+
+    A NamedTuple holding a tuple of obstacle NamedTuples, validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, obstacles: Iterable[Obstacle] = ()) -> Self:
+        obs = tuple(obstacles)
+        for i, ob in enumerate(obs):
             if not isinstance(ob, Obstacle):
                 raise ValueError(f"obstacles[{i}] must be an obstacle, got {type(ob).__name__}")
-        object.__setattr__(self, "obstacles", obstacles)
+        return super().__new__(cls, obs)
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     def value(self, p_m: Sequence[float]) -> float:
         """Sum of the obstacles' phi(p) (m^2/s)."""

@@ -15,24 +15,37 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 Vec3 = tuple[float, float, float]
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True, slots=True)
-class FilterParams:
-    """Gains of (22); k' is derived from b' so the filter is critically damped by construction."""
+class _FilterFields(NamedTuple):
+    """Fields of `FilterParams`."""
 
-    b_prime_per_s: float = 10.0  # b': damping rate; the double pole sits at -b' (1/s)
+    b_prime_per_s: float  # b': damping rate; the double pole sits at -b' (1/s)
 
-    def __post_init__(self) -> None:
-        b = self.b_prime_per_s
+
+class FilterParams(_FilterFields):
+    """Gains of (22); k' is derived from b' so the filter is critically damped by construction.
+
+    A NamedTuple of floats (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, b_prime_per_s: float = 10.0) -> Self:
+        b = b_prime_per_s
         is_number = isinstance(b, int | float) and not isinstance(b, bool)
         if not (is_number and math.isfinite(b) and b > 0.0):
             raise ValueError(f"b_prime_per_s must be > 0 and finite, got {b!r}")
+        return super().__new__(cls, float(b))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
     @property
     def k_prime_per_s2(self) -> float:
@@ -43,16 +56,14 @@ class FilterParams:
 DEFAULT_FILTER_PARAMS = FilterParams()
 
 
-@dataclass(frozen=True, slots=True)
-class FilterState:
-    """State of (22)."""
+class FilterState(NamedTuple):
+    """State of (22) (plain NamedTuple: built positionally every period)."""
 
     qbar_m: Vec3 = _ZERO3  # filtered master position (m)
     qbar_dot_m_s: Vec3 = _ZERO3  # its rate (m/s)
 
 
-@dataclass(frozen=True, slots=True)
-class FilterOutput:
+class FilterOutput(NamedTuple):
     """qbar and its first two derivatives at one instant, as the VP (21), (23), (24) needs."""
 
     qbar_m: Vec3  # filtered master position (m)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 
@@ -31,24 +32,57 @@ from slave.backstepping import (
 from slave.so3 import Mat3, Vec3, as_mat3, as_vec3
 
 
-@dataclass(frozen=True, slots=True)
-class TrackerGains:
-    """Gains of (18)-(20); defaults in docs/equations.md section 3, results in README.md."""
+class _TrackerFields(NamedTuple):
+    """Fields of `TrackerGains`."""
 
-    b: float = 3.2  # damping on e', N s/m
-    k: float = 6.0  # stiffness on e, N/m
-    alpha: float = 6.0  # backstepping gain of (10), 1/s
-    gamma1: float = 10.0  # backstepping coupling gain of (10)
-    gamma2: float = 0.05  # adaptation gain of (11)
-    eps: float = 1.0  # cross term of y1 = e' + eps e, 1/s; needs 0 < eps < b / m_max
-    adapt: bool = True  # integrate mhat by (11); off: mhat stays at its initial value
-    yaw_hold: bool = True  # w3 holds the heading at 0; off: w3 = 0
+    b: float  # damping on e', N s/m
+    k: float  # stiffness on e, N/m
+    alpha: float  # backstepping gain of (10), 1/s
+    gamma1: float  # backstepping coupling gain of (10), N/m (nu_e' = -gamma1 y1 - ...)
+    gamma2: float  # adaptation gain of (11), kg s^2/m^2 (mhat' = gamma2 y1^T (g e3 - x_d''))
+    eps: float  # cross term of y1 = e' + eps e, 1/s; needs 0 < eps < b / m_max
+    adapt: bool  # integrate mhat by (11); off: mhat stays at its initial value
+    yaw_hold: bool  # w3 holds the heading at 0; off: w3 = 0
 
-    def __post_init__(self) -> None:
-        for name in ("b", "k", "alpha", "gamma1", "gamma2", "eps"):
-            value = getattr(self, name)
+
+class TrackerGains(_TrackerFields):
+    """Gains of (18)-(20); defaults in docs/equations.md section 3, results in README.md.
+
+    A NamedTuple of floats and bools (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        b: float = 3.2,
+        k: float = 6.0,
+        alpha: float = 6.0,
+        gamma1: float = 10.0,
+        gamma2: float = 0.05,
+        eps: float = 1.0,
+        adapt: bool = True,
+        yaw_hold: bool = True,
+    ) -> Self:
+        gains = {"b": b, "k": k, "alpha": alpha, "gamma1": gamma1, "gamma2": gamma2, "eps": eps}
+        for name, value in gains.items():
             if not value > 0.0:
                 raise ValueError(f"tracker gain {name} must be > 0, got {value}")
+        return super().__new__(
+            cls,
+            float(b),
+            float(k),
+            float(alpha),
+            float(gamma1),
+            float(gamma2),
+            float(eps),
+            bool(adapt),
+            bool(yaw_hold),
+        )
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
 
 def tracker_step(
@@ -120,9 +154,9 @@ class BacksteppingTracker:
     last: Command | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
-        self.limits = ControllerLimits(
-            mass_bounds_kg=tuple(self.mass_bounds), thrust_bounds_N=tuple(self.thrust_bounds)
-        )
+        m_lo, m_hi = self.mass_bounds
+        t_lo, t_hi = self.thrust_bounds
+        self.limits = ControllerLimits(mass_bounds_kg=(m_lo, m_hi), thrust_bounds_N=(t_lo, t_hi))
         if not self.gains.eps < self.gains.b / self.limits.mass_bounds_kg[1]:
             raise ValueError(
                 f"tracker gain eps={self.gains.eps} must be < b / m_max = "

@@ -14,37 +14,48 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any, NamedTuple, Self
 
 from slave.potential import Potential, Vec3
 from slave.smoothing_filter import FilterOutput
 
 
-@dataclass(frozen=True, slots=True)
-class VirtualPointParams:
-    """Scale of (21)."""
+class _VirtualPointFields(NamedTuple):
+    """Fields of `VirtualPointParams`."""
 
-    eta_per_s: float = 10.0  # eta: VP speed per metre of master deflection (1/s)
+    eta_per_s: float  # eta: VP speed per metre of master deflection (1/s)
 
-    def __post_init__(self) -> None:
-        eta = self.eta_per_s
+
+class VirtualPointParams(_VirtualPointFields):
+    """Scale of (21).
+
+    A NamedTuple of floats (a JIT can type it), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, eta_per_s: float = 10.0) -> Self:
+        eta = eta_per_s
         is_number = isinstance(eta, int | float) and not isinstance(eta, bool)
         if not (is_number and math.isfinite(eta) and eta > 0.0):
             raise ValueError(f"eta_per_s must be > 0 and finite, got {eta!r}")
+        return super().__new__(cls, float(eta))
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes`, validated like the constructor."""
+        return type(self)(**(self._asdict() | changes))
 
 
 DEFAULT_VP_PARAMS = VirtualPointParams()
 
 
-@dataclass(frozen=True, slots=True)
-class VirtualPointState:
-    """State of (21)."""
+class VirtualPointState(NamedTuple):
+    """State of (21) (plain NamedTuple: built positionally every period)."""
 
     p_m: Vec3  # VP position, NED world (m)
 
 
-@dataclass(frozen=True, slots=True)
-class VpReference:
+class VpReference(NamedTuple):
     """The VP and its derivatives at one instant: x_d, x_d', x_d'', x_d''' for the tracker."""
 
     p_m: Vec3  # VP position, NED world (m)

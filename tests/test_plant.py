@@ -111,3 +111,27 @@ def test_bad_parameters_name_the_field():
         DynamicPlant(motor_tau_s=-1.0)
     with pytest.raises(ValueError, match="unknown plant"):
         make_plant("rocket", 0.8)
+
+
+def jit_typable(value):
+    """A float, int or bool, or a tuple (NamedTuples included) of such values, recursively."""
+    if isinstance(value, tuple):
+        return all(jit_typable(v) for v in value)
+    return type(value) in (float, int, bool)
+
+
+@pytest.mark.parametrize("plant", [MixedPlant(mass_kg=1), DynamicPlant(mass_kg=1, max_thrust_N=30)])
+def test_plants_and_states_are_typed_named_tuples(plant):
+    assert plant.mass_kg == 1.0 and jit_typable(plant)
+    s = plant.step(hover_state((0.0, 0.0, -1.0), 1.0), 9.0, (0.1, 0.0, 0.0), 1e-3)
+    assert isinstance(s, QuadState) and jit_typable(s) and len(s.R) == 9
+    assert plant._replace(mass_kg=2).mass_kg == 2.0
+    with pytest.raises(ValueError, match="mass_kg"):
+        plant._replace(mass_kg=-1.0)
+
+
+def test_dynamic_plant_substeps_must_be_an_integer():
+    assert DynamicPlant(substeps=np.int64(3)).substeps == 3
+    for bad in (0, 2.5, "4"):
+        with pytest.raises(ValueError, match="substeps"):
+            DynamicPlant(substeps=bad)

@@ -309,3 +309,19 @@ def test_active_marks_exactly_where_the_derivatives_can_be_nonzero():
             assert all(h == 0.0 for h in pot.hessian_rate(p, (0.3, -0.2, 0.1)))
         else:
             assert pot.value(p) > 0.0
+
+
+def test_obstacles_are_typed_named_tuples():
+    """Obstacles are NamedTuples of floats (a JIT can type them), a sum a tuple of them."""
+    sphere = SphereObstacle([1, 0, -1], 0.5, 1, 100)
+    column = ColumnObstacle(np.array([0, 1]), gain=50)
+    both = PotentialSum([sphere, column])
+    assert sphere.centre_m == (1.0, 0.0, -1.0) and column.axis_xy_m == (0.0, 1.0)
+    assert both.obstacles == (sphere, column)
+    for ob in (sphere, column):
+        assert all(type(v) is float for v in (*ob[0], *ob[1:]))
+    assert sphere._replace(gain=200).gain == 200.0
+    with pytest.raises(ValueError, match="influence_m"):
+        column._replace(influence_m=0.1)
+    with pytest.raises(ValueError, match=r"obstacles\[0\]"):
+        both._replace(obstacles=("column",))

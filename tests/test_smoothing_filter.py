@@ -150,3 +150,11 @@ def test_rejects_invalid_gain(b):
 def test_rejects_invalid_dt(dt):
     with pytest.raises(ValueError, match="dt_s"):
         step(FilterState(), (0.0, 0.0, 0.0), dt)
+
+
+def test_params_are_a_float_named_tuple_validated_on_replace():
+    params = FilterParams(b_prime_per_s=40)
+    assert type(params.b_prime_per_s) is float and params.k_prime_per_s2 == 1600.0
+    assert params._replace(b_prime_per_s=5).b_prime_per_s == 5.0
+    with pytest.raises(ValueError, match="b_prime_per_s"):
+        params._replace(b_prime_per_s=0.0)

@@ -103,3 +103,29 @@ def test_acceleration_estimate_is_15():
     np.testing.assert_allclose(
         trk.last.accel_estimate, -(lam / 0.6) * R[:, 2] + [0, 0, G_MPS2], atol=1e-12
     )
+
+
+def jit_typable(value):
+    """A float, int or bool, or a tuple (NamedTuples included) of such values, recursively."""
+    if isinstance(value, tuple):
+        return all(jit_typable(v) for v in value)
+    return type(value) in (float, int, bool)
+
+
+def test_records_are_typed_named_tuples():
+    """Gains, limits, state and command: plain NamedTuples a JIT can type, ints made floats."""
+    gains = TrackerGains(b=3, k=6, adapt=1)
+    limits = ControllerLimits(mass_bounds_kg=(1, 2), thrust_bounds_N=(1, 30), g_mps2=10)
+    assert gains.b == 3.0 and gains.adapt is True and limits.mass_bounds_kg == (1.0, 2.0)
+    ctrl = ControllerState(thrust_N=15.0, mass_kg=1.5)
+    x = (0.1, 0.0, -1.0)
+    z = (0.0, 0.0, 0.0)
+    ctrl1, cmd = tracker_step(gains, limits, ctrl, 1e-3, x, z, so3.IDENTITY, z, z, z, z)
+    for record in (gains, limits, ctrl, ctrl1, cmd, TrackerGains(), ControllerLimits()):
+        assert isinstance(record, tuple) and hasattr(record, "_fields")
+        assert jit_typable(record), record
+    assert gains._replace(adapt=False).adapt is False
+    with pytest.raises(ValueError, match="gain alpha"):
+        gains._replace(alpha=0.0)
+    with pytest.raises(ValueError, match="thrust_bounds"):
+        limits._replace(thrust_bounds_N=(2.0, 1.0))

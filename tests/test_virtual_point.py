@@ -178,3 +178,11 @@ def test_rejects_invalid_dt():
     out = sf.FilterOutput((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="dt_s"):
         vp.step(vp.VirtualPointState((0.0, 0.0, 0.0)), out, COLUMN, 0.0)
+
+
+def test_params_are_a_float_named_tuple_validated_on_replace():
+    params = vp.VirtualPointParams(eta_per_s=5)
+    assert type(params.eta_per_s) is float and params == (5.0,)
+    assert params._replace(eta_per_s=8).eta_per_s == 8.0
+    with pytest.raises(ValueError, match="eta_per_s"):
+        params._replace(eta_per_s=-1.0)

@@ -14,6 +14,16 @@ a FIFO pipe instead (no copy is delivered before one sent earlier, at the cost o
 inflated by queueing behind slow predecessors). `ImpairedLink` is the virtual-time queue built
 on it, for the co-simulation; the real-time relay calls `deliveries` with its clock.
 
+Link outages (`Outage`, `in_outage`, `OutageSchedule`): a sample SENT while its direction of
+the link is down is lost, whatever the loss model says; samples sent before an outage still
+arrive with their delay. An `Impairment` given an `OutageSchedule` masks its own result with
+it, so the co-simulation (`ImpairedLink`) and the relay share this one definition. The
+outage times count from the link's start, `origin_s` on the clock of `deliveries`: 0 in
+virtual time (t = 0 of the run), the moment the relay took the profile in real time. The
+draws are made for a masked sample as for any other, so a seed gives the same fate to every
+sample sent outside the outages with or without them (in FIFO mode, a sample lost to an
+outage queues nobody behind it, so later deliveries can only be earlier).
+
 Everything is pure: no clock is read, times are arguments. The random draws are per sample
 with `random.Random` (a few hundred ns each, much cheaper than a numpy call per sample), and
 the same seed gives identical results to the last bit. Models that carry state (the trace
@@ -27,7 +37,9 @@ import math
 import random
 import re
 import warnings
-from collections.abc import Sequence
+from bisect import bisect_right
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from statistics import NormalDist
@@ -132,14 +144,18 @@ def solve_truncated_normal(
     # Imported here, not at module top: only construction needs scipy, and importing
     # scipy.stats and scipy.optimize takes about 0.7 s, which every importer would pay.
     import numpy as np
+    import numpy.typing as npt
     from scipy.optimize import root
     from scipy.stats import truncnorm
 
-    def residual(z: Sequence[float]) -> list[float]:
-        mu, log_sigma = z[0], z[1]
+    def residual(z: npt.NDArray[np.float64]) -> list[float]:
+        mu, log_sigma = float(z[0]), float(z[1])
         try:
             sigma = math.exp(log_sigma)
-            mean, var = truncnorm.stats(-mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv")
+            # scipy-stubs 1.17 misspells this keyword "moment"; scipy's is "moments".
+            mean, var = truncnorm.stats(  # type: ignore[call-overload]
+                -mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv"
+            )
             return [float(mean) - m, math.sqrt(float(var)) - s]
         except (ArithmeticError, ValueError):  # sigma overflowed, or a negative variance
             return [math.nan, math.nan]
@@ -151,7 +167,7 @@ def solve_truncated_normal(
         warnings.simplefilter("ignore", RuntimeWarning)
         # The second start helps when std is close to the uniform's (sigma much larger than s).
         for start in ([m, math.log(s)], [m, math.log(s) + 2.0]):
-            sol = root(residual, start, method="hybr", options={"xtol": 1e-13})
+            sol = root(residual, np.array(start), method="hybr", options={"xtol": 1e-13})
             if max(abs(r) for r in residual(sol.x)) < 1e-9:
                 mu, sigma = float(sol.x[0]), math.exp(float(sol.x[1]))
                 return lo_s + width * mu, width * sigma
@@ -405,11 +421,117 @@ class GilbertElliottLoss:
         return lost
 
 
+OUTAGE_DIRECTIONS = ("both", "master_to_slave", "slave_to_master")
+"""What an outage may cut: both directions, q(k) only (master -> slave), y(k) only."""
+LINK_DIRECTIONS = ("master_to_slave", "slave_to_master")
+"""The direction of one link: q(k) master -> slave, y(k) slave -> master."""
+MAX_OUTAGES = 1000  # outages a profile may declare
+MAX_OUTAGE_S = 3600.0  # latest start_s and longest duration_s of an outage (s)
+
+
+@dataclass(frozen=True, slots=True)
+class Outage:
+    """The link is down in `direction` for samples sent at t in [start_s, start_s + duration_s).
+
+    t counts from the link's start (see the module docstring). The interval is half-open: a
+    sample sent at `start_s` is lost, one sent at `end_s` is not.
+    """
+
+    start_s: float  # when the link goes down, s after its start, in [0, MAX_OUTAGE_S]
+    duration_s: float  # how long it stays down, s, in (0, MAX_OUTAGE_S]
+    direction: str = "both"  # one of OUTAGE_DIRECTIONS
+
+    def __post_init__(self) -> None:
+        for name, v in (("start_s", self.start_s), ("duration_s", self.duration_s)):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"outage {name} must be a finite number, got {v!r}")
+        if not 0.0 <= self.start_s <= MAX_OUTAGE_S:
+            raise ValueError(
+                f"outage start_s must lie in [0, {MAX_OUTAGE_S:g}], got {self.start_s!r}"
+            )
+        if not 0.0 < self.duration_s <= MAX_OUTAGE_S:
+            raise ValueError(
+                f"outage duration_s must lie in (0, {MAX_OUTAGE_S:g}], got {self.duration_s!r}"
+            )
+        if self.direction not in OUTAGE_DIRECTIONS:
+            raise ValueError(
+                f"outage direction must be one of {', '.join(OUTAGE_DIRECTIONS)}, "
+                f"got {self.direction!r}"
+            )
+
+    @property
+    def end_s(self) -> float:
+        """When the link is up again (s after its start): the first send time not lost."""
+        return self.start_s + self.duration_s
+
+    def applies_to(self, direction: str) -> bool:
+        """Whether this outage cuts the link direction `direction` (one of LINK_DIRECTIONS)."""
+        return self.direction == "both" or self.direction == direction
+
+    def to_dict(self) -> dict[str, float | str]:
+        """The [[outages]] table of a profile file."""
+        return {"start_s": self.start_s, "duration_s": self.duration_s, "direction": self.direction}
+
+
+def _check_link_direction(direction: str) -> None:
+    if direction not in LINK_DIRECTIONS:
+        raise ValueError(
+            f"link direction must be one of {', '.join(LINK_DIRECTIONS)}, got {direction!r}"
+        )
+
+
+def in_outage(outages: Iterable[Outage], direction: str, t_s: float) -> bool:
+    """THE definition: a sample sent at `t_s` (s after the link's start) on the link direction
+    `direction` ("master_to_slave" or "slave_to_master") is lost iff some outage that applies
+    to that direction (its own, or "both") has start_s <= t_s < start_s + duration_s.
+    Overlapping outages are simply their union. `OutageSchedule.covers` is the same test in
+    O(log n), for the links.
+    """
+    _check_link_direction(direction)
+    return any(o.applies_to(direction) and o.start_s <= t_s < o.end_s for o in outages)
+
+
+class OutageSchedule:
+    """The outages of one link direction, merged into sorted disjoint half-open intervals.
+
+    `covers(t)` equals `in_outage(outages, direction, t)` (the intervals' ends are the
+    outages' own `end_s`, so the two agree to the last bit) but bisects instead of scanning:
+    a link asks once per sample.
+    """
+
+    __slots__ = ("direction", "intervals", "_starts")
+
+    def __init__(self, outages: Iterable[Outage], direction: str) -> None:
+        _check_link_direction(direction)
+        spans = sorted((o.start_s, o.end_s) for o in outages if o.applies_to(direction))
+        merged: list[tuple[float, float]] = []
+        for start, end in spans:
+            if merged and start <= merged[-1][1]:  # overlapping or touching: one interval
+                merged[-1] = (merged[-1][0], max(merged[-1][1], end))
+            else:
+                merged.append((start, end))
+        self.direction = direction
+        self.intervals: tuple[tuple[float, float], ...] = tuple(merged)  # [start, end), s
+        self._starts = [start for start, _ in merged]
+
+    def covers(self, t_s: float) -> bool:
+        """Whether a sample sent at `t_s` (s after the link's start) is lost to an outage."""
+        i = bisect_right(self._starts, t_s) - 1
+        return i >= 0 and t_s < self.intervals[i][1]
+
+    def __bool__(self) -> bool:
+        """False when no outage applies to this direction."""
+        return bool(self.intervals)
+
+
 class Impairment:
-    """Delay, loss, duplication and (optionally forbidden) reordering, from one seeded RNG.
+    """Delay, loss, duplication, (optionally forbidden) reordering, from one seeded RNG;
+    and outages, which drop every sample sent while the link is down.
 
     `deliveries(t)` must be called once per sample, in send order; the draw sequence (loss,
-    delay, duplicate?, second delay) is fixed so that a seed reproduces a run exactly.
+    delay, duplicate?, second delay) is fixed so that a seed reproduces a run exactly. The
+    outages (an `OutageSchedule`) are timed from `origin_s`, on the clock of `deliveries`:
+    a sample sent at t is in an outage iff `outages.covers(t - origin_s)`.
     """
 
     __slots__ = (
@@ -418,6 +540,8 @@ class Impairment:
         "seed",
         "duplicate_probability",
         "in_order",
+        "outages",
+        "origin_s",
         "_rng",
         "_floor_s",
     )
@@ -429,28 +553,46 @@ class Impairment:
         seed: int,
         duplicate_probability: float = 0.0,
         in_order: bool = False,
+        outages: OutageSchedule | None = None,
+        origin_s: float = 0.0,
     ) -> None:
         _check_probability("duplicate_probability", duplicate_probability)
+        if not math.isfinite(origin_s):
+            raise ValueError(f"origin_s must be finite, got {origin_s!r}")
         self.delay = delay
         self.loss = loss
         self.seed = seed
         self.duplicate_probability = duplicate_probability
         self.in_order = in_order
+        self.outages = outages  # None or empty: the link never goes down
+        self.origin_s = origin_s  # t = 0 of the outages, on the clock of deliveries() (s)
         self._rng = random.Random(seed)
         self._floor_s = -math.inf  # latest delivery scheduled so far (FIFO mode only)
+
+    def in_outage(self, send_time_s: float) -> bool:
+        """Whether a sample sent at `send_time_s` (the clock of `deliveries`) is lost to an
+        outage; draws nothing."""
+        outages = self.outages
+        return outages is not None and outages.covers(send_time_s - self.origin_s)
 
     def deliveries(self, send_time_s: float) -> tuple[float, ...]:
         """Delivery times of the copies of a sample sent at `send_time_s` (s), ascending.
 
-        () when lost, one time normally, two when duplicated. With `in_order`, each time is
-        at least every delivery time returned before (FIFO: queueing, never overtaking).
+        () when lost (by the loss model, or sent during an outage), one time normally, two
+        when duplicated. With `in_order`, each time is at least every delivery time returned
+        before (FIFO: queueing, never overtaking). A sample sent during an outage takes its
+        draws like any other (the rest of the run does not depend on the outages) and is
+        then dropped, without queueing later ones behind it.
         """
         rng = self._rng
+        down = self.in_outage(send_time_s)
         if self.loss.lost(rng):
             return ()
         t1 = send_time_s + self.delay.sample_s(rng)
         if self.duplicate_probability > 0.0 and rng.random() < self.duplicate_probability:
             t2 = send_time_s + self.delay.sample_s(rng)
+            if down:
+                return ()
             if t2 < t1:
                 t1, t2 = t2, t1
             if self.in_order:
@@ -458,6 +600,8 @@ class Impairment:
                 t2 = max(t2, t1)
                 self._floor_s = t2
             return (t1, t2)
+        if down:
+            return ()
         if self.in_order:
             t1 = max(t1, self._floor_s)
             self._floor_s = t1
@@ -471,12 +615,22 @@ class ImpairedLink(Generic[T]):
     the order they were scheduled, so runs are deterministic and FIFO mode stays FIFO.
     """
 
-    __slots__ = ("impairment", "sent", "dropped", "duplicated", "delivered", "_heap", "_order")
+    __slots__ = (
+        "impairment",
+        "sent",
+        "dropped",
+        "outage_dropped",
+        "duplicated",
+        "delivered",
+        "_heap",
+        "_order",
+    )
 
     def __init__(self, impairment: Impairment) -> None:
         self.impairment = impairment
         self.sent = 0  # samples handed to send()
-        self.dropped = 0  # samples lost (no copy scheduled)
+        self.dropped = 0  # samples lost (no copy scheduled), outages included
+        self.outage_dropped = 0  # of which sent during an outage
         self.duplicated = 0  # samples scheduled twice
         self.delivered = 0  # copies popped so far
         self._heap: list[tuple[float, int, T]] = []
@@ -488,6 +642,8 @@ class ImpairedLink(Generic[T]):
         self.sent += 1
         if not times:
             self.dropped += 1
+            if self.impairment.in_outage(t_s):
+                self.outage_dropped += 1
         elif len(times) > 1:
             self.duplicated += 1
         for t in times:

@@ -1,19 +1,23 @@
 """Named channel profiles and their TOML files (README.md, "Channel profile format (TOML)").
 
-A profile describes ONE direction of the channel (q(k) master -> slave, or y(k) back); both
-directions usually get the same profile with different seeds. Three are shipped, as TOML files
-in `channel/profiles/`, and held in `NAMED_PROFILES` with the paper's Sec. 5.3 values:
+A profile's delay, loss and duplication describe ONE direction of the channel (q(k) master ->
+slave, or y(k) back): both directions draw them alike, with different seeds; its outages say
+which direction they cut. Four are shipped, as TOML files in `channel/profiles/`, and held in
+`NAMED_PROFILES` (the paper's are its Sec. 5.3 values):
 
     none          no delay, no loss
     paper-35ms    delay 20-50 ms, realised mean 35 ms, std 6.1 ms; Bernoulli loss 59.62 %
     paper-500ms   delay 400-600 ms, realised mean 500.1 ms, std 40.8 ms; Bernoulli loss 81.24 %
+    outage-demo   paper-35ms's delay, no loss; both directions down from 5 s to 13 s
 
 `load_profile("paper-35ms")` reads a shipped file; `load_profile("my.toml")` any other;
-`profile.build(seed)` gives the `Impairment`. `profile.to_dict()` returns the same layout as
-the file (so that a profile can be sent over the network and rebuilt by `profile_from_dict`),
-`profile.to_toml()` the file's text.
+`profile.build(seed, direction)` gives the `Impairment` of one direction ("master_to_slave"
+for q, "slave_to_master" for y: their outages may differ). `profile.to_dict()` returns the
+same layout as the file (so that a profile can be sent over the network and rebuilt by
+`profile_from_dict`), `profile.to_toml()` the file's text.
 
-TOML format (milliseconds in the fields named *_ms; seconds everywhere inside)::
+TOML format (milliseconds in the fields named *_ms, seconds in those named *_s; seconds
+everywhere inside)::
 
     name = "paper-35ms"          # optional in a file (default: the file's stem)
     description = "free text"    # optional
@@ -38,6 +42,19 @@ TOML format (milliseconds in the fields named *_ms; seconds everywhere inside)::
     #                  (probabilities per sample), or instead rate (mean loss, in [0, 1)) and
     #                  mean_burst_length (mean run of consecutive losses, in samples, >= 1).
 
+    [[outages]]                  # optional, repeatable (at most MAX_OUTAGES): the link is down
+    start_s = 5.0                # from start_s (s after the link started, in [0, 3600])
+    duration_s = 3.0             # for duration_s (s, in (0, 3600]); a sample SENT meanwhile is
+    direction = "both"           # lost; "both" (default) | "master_to_slave" (q only) |
+                                 # "slave_to_master" (y only). Overlapping outages: their union.
+
+The link starts (t = 0 of the outages) at t = 0 of a virtual-time run, and in real time when
+the relay starts forwarding with the profile (`channel.relay.Relay`). A profile describes both
+directions, so `build` takes the direction whose impairment it makes: that direction's
+outages and the "both" ones apply. Without a direction (`build(seed)`, the call that predates
+outages) only "both" outages can apply, so a profile that has direction-specific ones refuses
+it (ValueError) rather than building a link that silently ignores them.
+
 Unknown keys, wrong types and out-of-range values raise a one-line ValueError that names the
 file and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``; so does a file
 that is not UTF-8 or not TOML at all (nested too deeply, for instance).
@@ -45,7 +62,8 @@ that is not UTF-8 or not TOML at all (nested too deeply, for instance).
 Bounds: every delay (and std_ms) is at most `MAX_DELAY_MS`, since the relay holds each copy
 in flight until it is due; a trace holds at most `MAX_TRACE_VALUES` delays; a Gilbert-Elliott
 mean_burst_length is at most `MAX_BURST_SAMPLES`; a name is at most `MAX_NAME_CHARS`
-printable characters, a description at most `MAX_DESCRIPTION_CHARS`.
+printable characters, a description at most `MAX_DESCRIPTION_CHARS`; at most `MAX_OUTAGES`
+outages, each starting and lasting at most `MAX_OUTAGE_S`.
 
 A profile from the network (the relay's `channel/profile` key, the web UI) must never make
 the receiver open a file: `profile_from_dict` refuses `delay.file` unless it is called with
@@ -67,7 +85,11 @@ from types import MappingProxyType
 from typing import Any
 
 from channel.impairment import (
+    LINK_DIRECTIONS,
+    MAX_OUTAGE_S,
+    MAX_OUTAGES,
     MAX_TRACE_VALUES,
+    OUTAGE_DIRECTIONS,
     BernoulliLoss,
     ConstantDelay,
     DelayModel,
@@ -75,6 +97,8 @@ from channel.impairment import (
     Impairment,
     LossModel,
     NoLoss,
+    Outage,
+    OutageSchedule,
     TraceDelay,
     TruncatedNormalDelay,
     UniformDelay,
@@ -277,7 +301,8 @@ LossSpec = NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec
 
 @dataclass(frozen=True, slots=True)
 class ChannelProfile:
-    """One direction of an impaired channel: delay, loss, duplication, ordering."""
+    """An impaired channel: delay, loss, duplication, ordering (each direction drawn alike,
+    with its own seed), and outages (per direction)."""
 
     name: str  # profile name, e.g. "paper-35ms"
     delay: DelaySpec = ConstantDelaySpec()  # one-way delay model
@@ -285,20 +310,52 @@ class ChannelProfile:
     duplicate_probability: float = 0.0  # chance that a delivered sample arrives twice
     in_order: bool = False  # True: FIFO pipe, no overtaking; False: UDP-like reordering
     description: str = ""  # free text for humans
+    outages: tuple[Outage, ...] = ()  # link outages, in the file's order (at most MAX_OUTAGES)
 
-    def build(self, seed: int) -> Impairment:
-        """A fresh `Impairment` with its own RNG seeded by `seed` and fresh model state."""
+    def __post_init__(self) -> None:
+        if not isinstance(self.outages, tuple) or not all(
+            isinstance(o, Outage) for o in self.outages
+        ):
+            raise TypeError("outages must be a tuple of Outage")
+        if len(self.outages) > MAX_OUTAGES:
+            raise ValueError(f"a profile holds at most {MAX_OUTAGES} outages")
+
+    def build(
+        self, seed: int, direction: str | None = None, *, origin_s: float = 0.0
+    ) -> Impairment:
+        """A fresh `Impairment` with its own RNG seeded by `seed` and fresh model state.
+
+        `direction` is the link it is for: "master_to_slave" (q) or "slave_to_master" (y);
+        its outages and those of "both" apply, timed from `origin_s` on the clock the link
+        will call `deliveries` with (0 in virtual time). `direction=None` (the default, and
+        the call written before outages existed) applies the "both" outages, and raises
+        ValueError for a profile that has direction-specific ones, which it could not apply.
+        """
+        if direction is None:
+            directed = sorted({o.direction for o in self.outages} - {"both"})
+            if directed:
+                raise ValueError(
+                    f"profile {self.name!r} has {', '.join(directed)} outages: build it with "
+                    f"direction= one of {', '.join(LINK_DIRECTIONS)}"
+                )
+            direction = LINK_DIRECTIONS[0]  # any: only "both" outages exist
+        schedule = OutageSchedule(self.outages, direction)
         return Impairment(
             self.delay.build(),
             self.loss.build(),
             seed,
             duplicate_probability=self.duplicate_probability,
             in_order=self.in_order,
+            outages=schedule if schedule else None,
+            origin_s=origin_s,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Nested dict in the TOML layout (ms fields); `profile_from_dict` inverts it."""
-        return {
+        """Nested dict in the TOML layout (ms fields); `profile_from_dict` inverts it.
+
+        "outages" (a list of tables) is present only when there are outages, so that a
+        profile without any keeps the layout it had before they existed."""
+        data: dict[str, Any] = {
             "name": self.name,
             "description": self.description,
             "duplicate_probability": self.duplicate_probability,
@@ -306,14 +363,20 @@ class ChannelProfile:
             "delay": self.delay.to_dict(),
             "loss": self.loss.to_dict(),
         }
+        if self.outages:
+            data["outages"] = [o.to_dict() for o in self.outages]
+        return data
 
     def to_toml(self) -> str:
         """The profile as TOML text, readable by `load_profile` / `profile_from_toml`."""
         data = self.to_dict()
+        outages = data.pop("outages", [])
         lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
         for k, v in data.items():
             if isinstance(v, dict):
                 lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+        for o in outages:
+            lines += ["", "[[outages]]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in o.items()]
         return "\n".join(lines) + "\n"
 
 
@@ -359,6 +422,7 @@ class _Table:
         default: float | None = None,
         *,
         ge: float | None = None,
+        gt: float | None = None,
         le: float | None = None,
         lt: float | None = None,
     ) -> float:
@@ -377,6 +441,8 @@ class _Table:
             raise self.fail(key, f"must be finite (got {_show(raw)})")
         if ge is not None and v < ge:
             raise self.fail(key, f"must be >= {ge:g} (got {v!r})")
+        if gt is not None and v <= gt:
+            raise self.fail(key, f"must be > {gt:g} (got {v!r})")
         if le is not None and v > le:
             raise self.fail(key, f"must be <= {le:g} (got {v!r})")
         if lt is not None and v >= lt:
@@ -532,6 +598,23 @@ def _parse_loss(t: _Table) -> LossSpec:
     return GilbertElliottLossSpec(p_gb, p_bg, in_good, in_bad)
 
 
+def _parse_outages(top: _Table) -> tuple[Outage, ...]:
+    raw = top.raw("outages")
+    if not isinstance(raw, list):
+        raise top.fail("outages", f"must be an array of tables, [[outages]] (got {_show(raw)})")
+    if len(raw) > MAX_OUTAGES:
+        raise top.fail("outages", f"must hold at most {MAX_OUTAGES} outages (got {len(raw)})")
+    outages = []
+    for i, item in enumerate(raw):
+        t = _Table(item, top.source, f"outages[{i}].")
+        start = t.number("start_s", ge=0.0, le=MAX_OUTAGE_S)
+        duration = t.number("duration_s", gt=0.0, le=MAX_OUTAGE_S)
+        direction = t.choice("direction", OUTAGE_DIRECTIONS, "both")
+        t.finish(("start_s", "duration_s", "direction"))
+        outages.append(Outage(start, duration, direction))
+    return tuple(outages)
+
+
 def profile_from_dict(
     data: Mapping[str, Any],
     source: str = "<dict>",
@@ -564,8 +647,19 @@ def profile_from_dict(
         )
     if top.has("loss"):
         loss = _parse_loss(_Table(top.raw("loss"), source, "loss."))
-    top.finish(("name", "description", "duplicate_probability", "in_order", "delay", "loss"))
-    return ChannelProfile(name, delay, loss, duplicate_probability, in_order, description)
+    outages = _parse_outages(top) if top.has("outages") else ()
+    top.finish(
+        ("name", "description", "duplicate_probability", "in_order", "delay", "loss", "outages")
+    )
+    return ChannelProfile(
+        name,
+        delay,
+        loss,
+        duplicate_probability,
+        in_order,
+        description,
+        outages,
+    )
 
 
 def parse_toml(text: str, source: str) -> dict[str, Any]:
@@ -612,7 +706,7 @@ def profile_names() -> tuple[str, ...]:
 
 
 def load_profile(name_or_path: str | PathLike[str]) -> ChannelProfile:
-    """A shipped profile by name ("none", "paper-35ms", "paper-500ms"), or a TOML file.
+    """A shipped profile by name (see `profile_names`), or a TOML file.
 
     Anything that is a PathLike, ends in ".toml" or contains a path separator is a file.
     """
@@ -645,6 +739,15 @@ NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
             description=(
                 "Ha et al. 2014, Sec. 5.3: delay 400-600 ms (mean 500.1, std 40.8), loss 81.24 %"
             ),
+        ),
+        "outage-demo": ChannelProfile(
+            name="outage-demo",
+            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
+            description=(
+                "paper-35ms's delay, no loss; both directions down from 5 s to 13 s: the slave "
+                "hovers from 6.5 s, descends from 11 s, resumes at 13 s"
+            ),
+            outages=(Outage(start_s=5.0, duration_s=8.0, direction="both"),),
         ),
     }
 )

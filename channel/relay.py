@@ -11,6 +11,16 @@ realised statistics on `<prefix>/channel/stats` every 0.5 s and takes a new prof
 `ChannelProfile.to_dict()` as JSON, optionally `{"profile": ..., "seed": N}`) on
 `<prefix>/channel/profile` while running; samples already in flight keep their times.
 
+Outages (a profile's `[[outages]]`, `channel.impairment.in_outage`): the relay's link starts,
+t = 0 of the outage times, when the relay starts forwarding with the profile: at
+`Relay.start()` (in `python -m channel`, just before it subscribes to q and y) for the profile
+it was started with, at the reconfiguration for a profile taken on `channel/profile` (which
+therefore restarts the schedule). A sample that ARRIVES at the relay (its send time into the
+impaired channel) while its direction is down is counted as received, then dropped (`dropped`
+and `outage_dropped`); copies already in flight are still delivered. The summary tells, per
+direction, whether it is down now (`outage`), and the link time (`link_time_s`, s since
+t = 0) and the profile's `outages`.
+
 Bounded against floods and hostile profiles: each direction takes at most `MAX_INPUT_HZ`
 samples per second (the rest are counted as `rate` and never decoded), at most
 `MAX_IN_FLIGHT` copies wait in the heap and none longer than `MAX_HOLD_S` (more are dropped
@@ -27,7 +37,9 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from channel.impairment import Impairment
 from channel.messages import RunningStats
@@ -41,6 +53,7 @@ MAX_INPUT_HZ = 2000.0  # samples per second and direction taken in (q and y are 
 MAX_IN_FLIGHT = 20_000  # copies held at most (500 Hz x 2 directions x 10 s x duplicates)
 MAX_HOLD_S = MAX_DELAY_MS * 1e-3  # no copy is held longer than the longest valid delay, s
 MAX_PROFILES_PER_S = 5.0  # reconfigurations taken per second
+LINK_DIRECTION = {"q": "master_to_slave", "y": "slave_to_master"}  # the outages' names
 
 
 @dataclass
@@ -49,14 +62,15 @@ class DirectionStats:
 
     received: int = 0  # valid samples in
     rejected: int = 0  # payloads the decoder refused, or over the input rate
-    dropped: int = 0  # lost by the impairment
+    dropped: int = 0  # lost by the impairment (loss model or outage)
+    outage_dropped: int = 0  # of which arrived while this direction was in an outage
     overflow: int = 0  # copies dropped because MAX_IN_FLIGHT or MAX_HOLD_S was reached
     forwarded: int = 0  # copies published
     injected_delay: RunningStats = field(default_factory=RunningStats)  # drawn delay, s
     end_to_end: RunningStats = field(default_factory=RunningStats)  # publish - sender stamp, s
     timer_error: TickStats = field(default_factory=TickStats)  # publish - due, ns
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         inj = self.injected_delay.summary()
         te = self.timer_error
         e2e = self.end_to_end.summary()
@@ -64,6 +78,7 @@ class DirectionStats:
             "received": self.received,
             "rejected": self.rejected,
             "dropped": self.dropped,
+            "outage_dropped": self.outage_dropped,
             "overflow": self.overflow,
             "forwarded": self.forwarded,
             "loss_rate": self.dropped / self.received if self.received else None,
@@ -89,7 +104,9 @@ def _us_of_ns(stats: TickStats, x_ns: float) -> float | None:
 class Relay:
     """Impairs and forwards both directions; `publish(key_out, payload)` does the sending."""
 
-    def __init__(self, profile: ChannelProfile, seed: int, publish) -> None:
+    def __init__(
+        self, profile: ChannelProfile, seed: int, publish: Callable[[str, bytes], object]
+    ) -> None:
         self._publish = publish
         self._lock = threading.Condition(threading.Lock())
         # (due time s, tie-break, direction, output key, payload, sender's stamp s)
@@ -101,17 +118,25 @@ class Relay:
         self._input_limit = {"q": RateLimit(MAX_INPUT_HZ), "y": RateLimit(MAX_INPUT_HZ)}
         self._profile_limit = RateLimit(MAX_PROFILES_PER_S, burst=2.0)
         self.seed = seed
-        self._configure(profile, seed)
+        # Until start(), the link's t = 0 is the construction (a relay driven by offer()
+        # calls without its timer thread, in a test).
+        self._configure(profile, seed, time.monotonic())
         self._thread = threading.Thread(target=self._run, name="relay-timer", daemon=True)
 
-    def _configure(self, profile: ChannelProfile, seed: int) -> None:
+    def _configure(self, profile: ChannelProfile, seed: int, origin_s: float) -> None:
         self.profile = profile
+        self.origin_s = origin_s  # t = 0 of the profile's outages, time.monotonic() s
         self.impairments: dict[str, Impairment] = {
-            "q": profile.build(2 * seed),
-            "y": profile.build(2 * seed + 1),
+            d: profile.build(2 * seed + i, LINK_DIRECTION[d], origin_s=origin_s)
+            for i, d in enumerate(("q", "y"))
         }
 
     def start(self) -> None:
+        """Start forwarding: t = 0 of the outages of the profile the relay was made with."""
+        with self._lock:
+            self.origin_s = time.monotonic()
+            for imp in self.impairments.values():
+                imp.origin_s = self.origin_s
         self._thread.start()
 
     def stop(self) -> None:
@@ -122,9 +147,9 @@ class Relay:
             self._thread.join(timeout=2.0)
 
     def reconfigure(self, profile: ChannelProfile, seed: int | None = None) -> None:
-        """Take a new profile from now on (fresh statistics)."""
+        """Take a new profile from now on (fresh statistics; t = 0 of its outages now)."""
         with self._lock:
-            self._configure(profile, self.seed if seed is None else seed)
+            self._configure(profile, self.seed if seed is None else seed, time.monotonic())
             self.stats = {"q": DirectionStats(), "y": DirectionStats()}
 
     def offer(self, direction: str, key_out: str, payload: bytes, now_s: float) -> None:
@@ -141,12 +166,15 @@ class Relay:
                 st.rejected += 1
                 return
             st.received += 1
-            times = self.impairments[direction].deliveries(now_s)
+            impairment = self.impairments[direction]
+            times = impairment.deliveries(now_s)
             if not times:
                 st.dropped += 1
+                if impairment.in_outage(now_s):
+                    st.outage_dropped += 1
                 return
             room = MAX_IN_FLIGHT - len(self._heap)
-            kept = [t for t in times if t - now_s <= MAX_HOLD_S][: max(0, room)]
+            kept = tuple(t for t in times if t - now_s <= MAX_HOLD_S)[: max(0, room)]
             if len(kept) < len(times):
                 st.overflow += len(times) - len(kept)
                 if not kept:
@@ -198,16 +226,20 @@ class Relay:
                 st.timer_error.record(round((now - t_due) * 1e9))
                 st.end_to_end.add(now - send_s)
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         with self._lock:
-            return {
+            now = time.monotonic()
+            out: dict[str, Any] = {
                 "profile": self.profile.to_dict(),
                 "seed": self.seed,
-                "q": self.stats["q"].summary(),
-                "y": self.stats["y"].summary(),
-                "in_flight": len(self._heap),
-                "rejects": self.rejects.as_dict(),
+                "link_time_s": now - self.origin_s,
+                "outages": [o.to_dict() for o in self.profile.outages],
             }
+            for d in ("q", "y"):
+                out[d] = {**self.stats[d].summary(), "outage": self.impairments[d].in_outage(now)}
+            out["in_flight"] = len(self._heap)
+            out["rejects"] = self.rejects.as_dict()
+            return out
 
     def reject_oversized(self, direction: str) -> None:
         """A payload too long to be a sample, dropped before it was copied or decoded."""
@@ -215,16 +247,23 @@ class Relay:
             self.rejects.add(Reason.SIZE)
             self.stats[direction].rejected += 1
 
-    def compact_summary(self, max_bytes: int = 32 * 1024) -> dict:
-        """`summary()`, with a long trace profile's values left out so that it fits a message."""
+    def compact_summary(self, max_bytes: int = 32 * 1024) -> dict[str, Any]:
+        """`summary()`, with a long trace profile's values, then a long list of outages, left
+        out (replaced by their counts) so that it fits a message."""
         s = self.summary()
-        if len(json.dumps(s["profile"])) > max_bytes:
+        if len(json.dumps(s)) > max_bytes:
             profile = dict(s["profile"])
             delay = dict(profile.get("delay", {}))
-            n = len(delay.pop("values_ms", ()))
-            delay["values_count"] = n
-            profile["delay"] = delay
+            if "values_ms" in delay:
+                delay["values_count"] = len(delay.pop("values_ms"))
+                profile["delay"] = delay
             s["profile"] = profile
+        if len(json.dumps(s)) > max_bytes and s["outages"]:
+            n = len(s["outages"])
+            s["profile"].pop("outages", None)
+            s["profile"]["outages_count"] = n
+            s["outages"] = []
+            s["outages_count"] = n
         return s
 
     def handle_profile_message(self, payload: bytes, now_s: float | None = None) -> str | None:

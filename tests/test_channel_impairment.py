@@ -17,9 +17,12 @@ from channel.impairment import (
     ImpairedLink,
     Impairment,
     NoLoss,
+    Outage,
+    OutageSchedule,
     TraceDelay,
     TruncatedNormalDelay,
     UniformDelay,
+    in_outage,
     read_trace_ms,
 )
 from channel.messages import LatestReceiver, Sample
@@ -318,7 +321,8 @@ def test_duplicates_are_delivered_twice_but_accepted_once(
     schedules = {}
     for k in range(n):
         schedules[k] = link.send(k * PERIOD_S, Sample(k, k * PERIOD_S, ()))
-    rx, copies, accepted = LatestReceiver(), {}, []
+    rx, accepted = LatestReceiver(), []
+    copies: dict[int, int] = {}
     for t_pop in [*sorted(pops), math.inf]:
         for t, s in link.pop_due_timed(t_pop):
             assert t <= t_pop
@@ -331,3 +335,73 @@ def test_duplicates_are_delivered_twice_but_accepted_once(
     assert len(accepted) == len(set(accepted)) and accepted == sorted(accepted)
     assert rx.duplicate == link.duplicated
     assert rx.unique == link.sent - link.dropped
+
+
+OUTAGES = (
+    Outage(1.0, 0.5),  # both directions
+    Outage(1.2, 0.6, "master_to_slave"),  # overlaps the first: q is down from 1.0 to 1.8 s
+    Outage(3.0, 0.25, "slave_to_master"),
+)
+
+
+def outage_run(
+    outages: OutageSchedule | None, in_order: bool, bursty: bool = True, n: int = 2500
+) -> list[tuple[float, ...]]:
+    imp = Impairment(
+        UniformDelay(0.02, 0.05),
+        GilbertElliottLoss.from_rate_and_burst(0.3, 4.0) if bursty else BernoulliLoss(0.1),
+        6,
+        duplicate_probability=0.2,
+        in_order=in_order,
+        outages=outages,
+    )
+    return [imp.deliveries(k * PERIOD_S) for k in range(n)]
+
+
+@pytest.mark.parametrize("direction", ["master_to_slave", "slave_to_master"])
+def test_an_outage_drops_what_is_sent_during_it_and_changes_nothing_else(direction: str) -> None:
+    free = outage_run(None, in_order=False)
+    cut = outage_run(OutageSchedule(OUTAGES, direction), in_order=False)
+    down = [in_outage(OUTAGES, direction, k * PERIOD_S) for k in range(len(free))]
+    assert sum(down) == (400 if direction == "master_to_slave" else 250 + 125)
+    for k, (f, c) in enumerate(zip(free, cut, strict=True)):
+        assert c == (() if down[k] else f), k
+    # Samples sent just before the outage still arrive, with their delay, during it.
+    assert any(t > 1.0 for k, f in enumerate(cut) if k * PERIOD_S < 1.0 for t in f)
+
+
+def test_an_outage_in_fifo_mode_queues_nobody_behind_the_lost_samples() -> None:
+    free = outage_run(None, in_order=True, bursty=False)
+    cut = outage_run(OutageSchedule(OUTAGES, "master_to_slave"), in_order=True, bursty=False)
+    later = 0
+    for k, (f, c) in enumerate(zip(free, cut, strict=True)):
+        if in_outage(OUTAGES, "master_to_slave", k * PERIOD_S):
+            assert c == ()
+        else:
+            assert len(c) == len(f) and all(tc <= tf for tc, tf in zip(c, f, strict=True))
+            later += c != f
+    assert later > 0  # samples after the outage no longer queue behind those it dropped
+    flat = [t for d in cut for t in d]
+    assert flat == sorted(flat)
+
+
+def test_outage_bounds_are_half_open_and_timed_from_the_origin() -> None:
+    sched = OutageSchedule((Outage(5.0, 3.0),), "slave_to_master")
+    imp = Impairment(ConstantDelay(0.035), NoLoss(), 0, outages=sched, origin_s=1000.0)
+    sent = (1004.999, 1005.0, 1007.999, 1008.0)
+    assert [imp.deliveries(t) for t in sent] == [(1004.999 + 0.035,), (), (), (1008.0 + 0.035,)]
+    assert [imp.in_outage(t) for t in sent] == [False, True, True, False]
+    assert not Impairment(ConstantDelay(0.0), NoLoss(), 0).in_outage(5.0)
+
+
+def test_link_counts_what_outages_drop() -> None:
+    sched = OutageSchedule((Outage(1.0, 1.0),), "master_to_slave")
+    link: ImpairedLink[int] = ImpairedLink(
+        Impairment(ConstantDelay(0.01), BernoulliLoss(0.5), 2, outages=sched)
+    )
+    for k in range(1500):
+        link.send(k * PERIOD_S, k)
+    got = link.pop_due(math.inf)
+    assert link.outage_dropped == 500  # every sample sent in [1, 2) s, lost or not anyway
+    assert not [k for k in got if 500 <= k < 1000]
+    assert link.dropped == link.sent - len(got) and 250 < link.dropped - 500 < 750

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from channel.impairment import GilbertElliottLoss, TruncatedNormalDelay
+from channel.impairment import GilbertElliottLoss, Outage, TruncatedNormalDelay
 from channel.profiles import (
     NAMED_PROFILES,
     PROFILE_DIR,
@@ -27,7 +27,7 @@ from channel.profiles import (
 
 
 def test_named_profiles_hold_the_spec_values() -> None:
-    assert set(NAMED_PROFILES) == {"none", "paper-35ms", "paper-500ms"}
+    assert set(NAMED_PROFILES) == {"none", "paper-35ms", "paper-500ms", "outage-demo"}
     assert NAMED_PROFILES["paper-35ms"].delay == TruncatedNormalDelaySpec(
         mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050
     )
@@ -38,6 +38,33 @@ def test_named_profiles_hold_the_spec_values() -> None:
     assert NAMED_PROFILES["paper-500ms"].loss == BernoulliLossSpec(0.8124)
     none = NAMED_PROFILES["none"]
     assert none.delay == ConstantDelaySpec(0.0) and none.loss == NoLossSpec()
+    for name in ("none", "paper-35ms", "paper-500ms"):
+        assert NAMED_PROFILES[name].outages == ()
+        assert "outages" not in NAMED_PROFILES[name].to_dict()  # the layout of before
+
+
+def test_outage_demo_cuts_both_directions_long_enough_to_land() -> None:
+    demo = load_profile("outage-demo")
+    assert demo.delay == NAMED_PROFILES["paper-35ms"].delay and demo.loss == NoLossSpec()
+    assert demo.outages == (Outage(5.0, 8.0, "both"),)
+    # The slave hovers 1.5 s and lands 6 s after its last fresh q: both inside the outage,
+    # even for the last q sent before it (delivered at most 50 ms later).
+    (o,) = demo.outages
+    assert o.start_s + 0.050 + 6.0 < o.end_s
+
+
+def test_packaged_profiles_cite_what_exists() -> None:
+    root = PROFILE_DIR.parent.parent
+    equations = (root / "docs" / "equations.md").read_text()
+    readme = (root / "README.md").read_text()
+    assert "## 11. Channel models" in equations
+    assert "#### Channel profile format (TOML)" in readme
+    assert "### Real time over zenoh" in readme
+    for path in PROFILE_DIR.glob("*.toml"):
+        text = path.read_text()
+        assert "SPEC" not in text, path.name
+        if "Sec. 5.3" in text:
+            assert "Ha, Zuo, Choi, Lee 2014, Sec. 5.3" in text, path.name
 
 
 @pytest.mark.parametrize("name", sorted(NAMED_PROFILES))
@@ -78,6 +105,16 @@ EXTRA_PROFILES = [
     ),
     ChannelProfile("ge4", loss=GilbertElliottLossSpec(0.02, 0.1, 0.01, 0.7)),
     ChannelProfile("trace", TraceDelaySpec((0.031, 0.0425, 0.0))),
+    ChannelProfile(
+        "outages",
+        UniformDelaySpec(0.02, 0.05),
+        outages=(
+            Outage(5.0, 3.0),
+            Outage(0.0, 0.001, "master_to_slave"),
+            Outage(4.5, 1.25, "slave_to_master"),
+            Outage(3600.0, 3600.0, "both"),
+        ),
+    ),
 ]
 
 
@@ -91,6 +128,57 @@ def test_dict_and_toml_round_trips_are_exact(profile: ChannelProfile) -> None:
     text = profile.to_toml()
     assert tomllib.loads(text) == d
     assert profile_from_toml(text) == profile
+
+
+def test_outages_in_toml(tmp_path: Path) -> None:
+    f = tmp_path / "cut.toml"
+    f.write_text(
+        "[[outages]]\nstart_s = 5\nduration_s = 3.0\n"
+        '[[outages]]\nstart_s = 6.0\nduration_s = 0.5\ndirection = "slave_to_master"\n'
+    )
+    p = load_profile(f)
+    assert p.outages == (Outage(5.0, 3.0, "both"), Outage(6.0, 0.5, "slave_to_master"))
+    assert all(type(x) is float for o in p.outages for x in (o.start_s, o.duration_s))
+    assert p.to_dict()["outages"] == [
+        {"start_s": 5.0, "duration_s": 3.0, "direction": "both"},
+        {"start_s": 6.0, "duration_s": 0.5, "direction": "slave_to_master"},
+    ]
+    (tmp_path / "none.toml").write_text("outages = []\n")
+    assert load_profile(tmp_path / "none.toml").outages == ()
+
+
+def test_build_takes_the_direction_of_the_link() -> None:
+    p = ChannelProfile("p", outages=(Outage(1.0, 1.0, "master_to_slave"), Outage(5.0, 1.0, "both")))
+    q, y = p.build(0, "master_to_slave"), p.build(1, direction="slave_to_master")
+    assert (q.deliveries(1.5), y.deliveries(1.5)) == ((), (1.5,))
+    assert (q.deliveries(5.5), y.deliveries(5.5)) == ((), ())
+    assert (q.deliveries(6.0), y.deliveries(6.0)) == ((6.0,), (6.0,))
+    # The call of before (no direction) cannot apply a direction's outages: refused.
+    with pytest.raises(ValueError, match="master_to_slave outages: build it with direction="):
+        p.build(0)
+    with pytest.raises(ValueError, match="link direction must be one of"):
+        p.build(0, "both")
+    # ... and applies the "both" ones.
+    both = ChannelProfile("b", outages=(Outage(5.0, 1.0),)).build(0)
+    assert [both.deliveries(t) for t in (4.9, 5.0, 5.9, 6.0)] == [(4.9,), (), (), (6.0,)]
+    # origin_s moves t = 0 of the outages onto the caller's clock (the relay's monotonic).
+    late = p.build(0, "master_to_slave", origin_s=100.0)
+    assert (late.deliveries(1.5), late.deliveries(101.5)) == ((1.5,), ())
+
+
+def test_profile_refuses_malformed_outages_in_code() -> None:
+    with pytest.raises(TypeError, match="tuple of Outage"):
+        ChannelProfile("x", outages=[Outage(1.0, 1.0)])  # type: ignore[arg-type]  # a list
+    with pytest.raises(ValueError, match="at most 1000 outages"):
+        ChannelProfile("x", outages=tuple(Outage(float(i), 1.0) for i in range(1001)))
+    for args, message in (
+        ((-1.0, 1.0), "start_s must lie in"),
+        ((1.0, 0.0), "duration_s must lie in"),
+        ((float("nan"), 1.0), "start_s must be a finite number"),
+        ((1.0, 1.0, "up"), "direction must be one of"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            Outage(*args)
 
 
 def test_shipped_toml_text_has_the_serialised_layout() -> None:
@@ -176,6 +264,36 @@ BAD = [
     ("foo = 1\n", "foo is not a known key here"),
     ('name = ""\n', "name must not be empty"),
     ("name = \n", "paper.toml: Invalid value"),
+    ("outages = 3\n", "outages must be an array of tables, [[outages]] (got 3)"),
+    ("outages = [3]\n", "outages[0] must be a table"),
+    ("[outages]\nstart_s = 1\nduration_s = 1\n", "outages must be an array of tables"),
+    ("[[outages]]\nduration_s = 1\n", "outages[0].start_s is required"),
+    ("[[outages]]\nstart_s = 1\n", "outages[0].duration_s is required"),
+    ("[[outages]]\nstart_s = -1\nduration_s = 1\n", "outages[0].start_s must be >= 0 (got -1.0)"),
+    ("[[outages]]\nstart_s = 3601\nduration_s = 1\n", "outages[0].start_s must be <= 3600"),
+    ("[[outages]]\nstart_s = 1\nduration_s = 0\n", "outages[0].duration_s must be > 0 (got 0.0)"),
+    ("[[outages]]\nstart_s = 1\nduration_s = -2\n", "outages[0].duration_s must be > 0"),
+    ("[[outages]]\nstart_s = 1\nduration_s = 1e9\n", "outages[0].duration_s must be <= 3600"),
+    ("[[outages]]\nstart_s = inf\nduration_s = 1\n", "outages[0].start_s must be finite"),
+    ("[[outages]]\nstart_s = nan\nduration_s = 1\n", "outages[0].start_s must be finite"),
+    ('[[outages]]\nstart_s = "5"\nduration_s = 1\n', "outages[0].start_s must be a number"),
+    ("[[outages]]\nstart_s = true\nduration_s = 1\n", "outages[0].start_s must be a number"),
+    (
+        '[[outages]]\nstart_s = 1\nduration_s = 1\ndirection = "up"\n',
+        "outages[0].direction must be one of both, master_to_slave, slave_to_master (got 'up')",
+    ),
+    (
+        "[[outages]]\nstart_s = 1\nduration_s = 1\ndirection = 1\n",
+        "outages[0].direction must be a string",
+    ),
+    (
+        "[[outages]]\nstart_s = 1\nduration_s = 1\n" * 2 + "end_s = 3\n",
+        "outages[1].end_s is not a known key here (expected one of: start_s, duration_s, dire",
+    ),
+    (
+        "[[outages]]\nstart_s = 1\nduration_s = 1\n" * 1001,
+        "outages must hold at most 1000 outages (got 1001)",
+    ),
 ]
 
 
@@ -198,3 +316,24 @@ def test_dict_errors_name_their_source() -> None:
         profile_from_dict({"name": "x", "loss": {"model": "bernoulli", "rate": -0.1}}, "relay")
     with pytest.raises(ValueError, match=r"^<dict>: name is required"):
         profile_from_dict({})
+
+
+@pytest.mark.parametrize(
+    ("outages", "message"),
+    [
+        ({"start_s": 1.0}, "outages must be an array of tables"),
+        ([{"start_s": 10**400, "duration_s": 1.0}], "outages[0].start_s must be finite"),
+        ([{"start_s": 1.0, "duration_s": 2**70}], "outages[0].duration_s must be <= 3600"),
+        ([{"start_s": 1.0, "duration_s": 1.0, "direction": None}], "direction must be a string"),
+        ([{"start_s": 1.0, "duration_s": 1.0, "direction": "x" * 5000}], "direction must be at"),
+        ([{"start_s": 1.0, "duration_s": 1.0, 7: 1}], "outages[0].7 is not a known key"),
+        ([{"start_s": 1.0, "duration_s": 1.0, "k\n" * 100: 1}], "outages[0].'k\\nk"),
+        ([None], "outages[0] must be a table"),
+    ],
+)
+def test_outages_from_the_network_are_hostile_input(outages: object, message: str) -> None:
+    # The relay's channel/profile key: JSON, not TOML, so any type and size may arrive.
+    with pytest.raises(ValueError) as info:
+        profile_from_dict({"name": "x", "outages": outages}, "channel/profile")
+    error = str(info.value)
+    assert error.startswith("channel/profile: ") and message in error and "\n" not in error

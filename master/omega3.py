@@ -57,6 +57,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import ModuleType
+from typing import Protocol
 
 from master.devices import ZERO, DeviceError, Vec3, gate_force
 
@@ -199,6 +200,15 @@ class Omega3Config:
             raise ValueError("effector_mass_kg must be finite and > 0 (or absent)")
 
 
+class _Status(Protocol):
+    """What the adapter reads of forcedimension_core.containers.Status (ctypes ints)."""
+
+    connected: int
+    power: int
+    force: int
+    forceoffcause: int
+
+
 def load_sdk() -> tuple[ModuleType, ModuleType]:
     """forcedimension_core's dhd and drd modules, or DeviceError with one line."""
     loader_said = io.StringIO()
@@ -239,7 +249,7 @@ class Omega3Device:
         self._id: int | None = None
         self._armed = False
         self._fault: str | None = None  # why forces are off for good (until close)
-        self._status: object | None = None  # forcedimension_core.containers.Status
+        self._status: _Status | None = None  # forcedimension_core.containers.Status
         self._p_device = [0.0, 0.0, 0.0]  # SDK output buffers, device frame
         self._v_device = [0.0, 0.0, 0.0]
         self._history: deque[tuple[float, Vec3]] = deque(maxlen=4096)  # (t s, device p m)
@@ -351,15 +361,15 @@ class Omega3Device:
         self._armed = True
         self._check(dhd.setForce(ZERO, device_id), "dhd.setForce")  # the watchdog starts
 
-    def _poll(self):
+    def _poll(self) -> _Status:
         """The device's status (forcedimension_core.containers.Status), or DeviceError."""
         dhd, device_id, status = self._dhd, self._id, self._status
-        assert dhd is not None and device_id is not None
+        assert dhd is not None and device_id is not None and status is not None
         if dhd.getStatus(status, device_id) < 0:
             raise DeviceError(f"omega3: device gone: dhd.getStatus failed: {dhd.errorGetLastStr()}")
-        if not status.connected:  # type: ignore[attr-defined]
+        if not status.connected:
             raise DeviceError("omega3: device gone: it reports no connection to its controller")
-        if not status.power:  # type: ignore[attr-defined]
+        if not status.power:
             raise DeviceError("omega3: the device's power is off")
         return status
 
@@ -462,12 +472,13 @@ class Omega3Device:
         self._id = None
         self._armed, self._fault = False, None
         failed: list[str] = []
-        for what, step in (
+        steps: tuple[tuple[str, Callable[[], int]], ...] = (
             ("dhd.setForce(0)", lambda: dhd.setForce(ZERO, device_id)),
             ("dhd.enableForce(off)", lambda: dhd.enableForce(False, device_id)),
             ("dhd.setBrakes(on)", lambda: dhd.setBrakes(True, device_id)),
             ("drd.close", lambda: drd.close(device_id)),
-        ):
+        )
+        for what, step in steps:
             try:
                 if step() < 0:
                     failed.append(f"{what} failed: {dhd.errorGetLastStr()}")

@@ -35,9 +35,11 @@ import os
 import re
 import stat
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from channel.impairment import read_text_file
+from channel.wire import JSON, JSONObject
 from master.operator import OperatorView
 
 Vec3 = tuple[float, float, float]
@@ -57,21 +59,25 @@ no leading dot, nothing but letters, digits, '_', '.', '-'; ends in '.csv'."""
 MAX_NAME_ATTEMPTS = 1000  # session-...-1 ... -999: then the directory is refused
 
 
-def format_recording(meta: dict, samples: list[tuple[float, Vec3]]) -> str:
+def format_recording(meta: Mapping[str, JSON], samples: Sequence[tuple[float, Vec3]]) -> str:
     """The file's text."""
-    meta = {"format": FORMAT, **meta}
-    lines = [MAGIC, "# meta: " + json.dumps(meta, separators=(",", ":")), COLUMNS]
+    full = {"format": FORMAT, **meta}
+    lines = [MAGIC, "# meta: " + json.dumps(full, separators=(",", ":")), COLUMNS]
     lines += [f"{t!r},{h[0]!r},{h[1]!r},{h[2]!r}" for t, h in samples]
     return "\n".join(lines) + "\n"
 
 
-def write_recording_file(path: Path, meta: dict, samples: list[tuple[float, Vec3]]) -> None:
+def write_recording_file(
+    path: Path, meta: Mapping[str, JSON], samples: Sequence[tuple[float, Vec3]]
+) -> None:
     """Write (or overwrite) the recording at `path`, creating its directory."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(format_recording(meta, samples))
 
 
-def write_new_recording(directory: Path, meta: dict, samples) -> Path:
+def write_new_recording(
+    directory: Path, meta: Mapping[str, JSON], samples: Iterable[tuple[float, Vec3]]
+) -> Path:
     """Write a recording under a new name in `directory`; returns its path.
 
     The directory is created (mode 0o700) if it does not exist. The name is
@@ -189,7 +195,7 @@ def resolve_recording(directory: Path, name: str) -> Path:
     return path
 
 
-def _check_meta(name: str, meta: dict) -> None:
+def _check_meta(name: str, meta: JSONObject) -> None:
     """Types and ranges of the meta keys this module knows (the composer checks its own)."""
     fmt = meta.get("format", FORMAT)
     if isinstance(fmt, bool) or not isinstance(fmt, int):
@@ -212,8 +218,11 @@ def _check_meta(name: str, meta: dict) -> None:
         raise ValueError(f"{name}: meta.seed must be an integer of at most 63 bits")
 
 
-def read_recording_file(path: Path) -> tuple[dict, tuple[tuple[float, Vec3], ...]]:
-    """(meta, samples); any defect is a ValueError naming the file and the line."""
+def read_recording_file(path: Path) -> tuple[JSONObject, tuple[tuple[float, Vec3], ...]]:
+    """(meta, samples); any defect is a ValueError naming the file and the line.
+
+    The meta's keys beyond format, operator_hz and seed are not checked here (parsed JSON:
+    whoever reads them checks them)."""
     path = Path(path)
     name = path.name
     if not path.is_file():

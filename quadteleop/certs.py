@@ -211,7 +211,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_certs_parser(sub: argparse._SubParsersAction) -> None:
+def add_certs_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``certs DIR [--host HOST]... [--days N]`` subcommand to `sub`."""
     help_text = "make a CA and one mutual-TLS certificate per role (CN = the role's name)"
     p = sub.add_parser(

@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 
 from quadteleop.flight import FlightResult  # noqa: E402
 
+if TYPE_CHECKING:  # the co-simulation is imported only by those who ran one
+    from quadteleop.cosim import TeleopResult
+    from quadteleop.scenario import Scenario
 
-def _shade_pushes(ax, res: FlightResult) -> None:
+
+def _shade_pushes(ax: Axes, res: FlightResult) -> None:
     for i, p in enumerate(res.pushes):
         ax.axvspan(
             p.start_s,
@@ -93,7 +99,7 @@ def flight_figures(res: FlightResult, out_dir: Path) -> list[Path]:
     return written
 
 
-def teleop_figures(res, scn, out_dir: Path) -> list[Path]:
+def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path]:
     """Like the paper's Figs. 10-12: 3D path with obstacle and pads, felt force with the
     obstacle touches, reservoir E(k), and the measured delay and loss."""
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -8,10 +8,12 @@ that period (mixed) or in sub-steps (dynamic).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import time
 from dataclasses import dataclass, field
+from typing import Any, TypeAlias
 
 import numpy as np
 
@@ -27,6 +29,9 @@ EXPERIMENTS = ("trajectory", "velocity-field")
 MAX_DURATION_S = 3600.0  # longest flight, s (memory and time grow with duration x rate)
 MIN_CONTROL_RATE_HZ = 50.0  # slowest controller rate, Hz (the plant steps at this rate)
 MAX_CONTROL_RATE_HZ = 20_000.0  # fastest controller rate, Hz
+
+# A run's metrics: numbers, and the few settings that label them (experiment, plant, adapt).
+Metrics: TypeAlias = dict[str, float | str | bool]
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +115,7 @@ class FlightResult:
     """Metrics and the recorded time series (at `log_rate_hz`)."""
 
     config: FlightConfig
-    metrics: dict[str, float]
+    metrics: Metrics
     t: np.ndarray  # (N,) s
     x: np.ndarray  # (N, 3) position, NED m
     x_ref: np.ndarray  # (N, 3) reference position (trajectory) or NaN (field), m
@@ -140,7 +145,8 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
     vfield = LimitCycleField()
     target_altitude = circle.height_m if is_traj else vfield.height_m
 
-    logs: dict[str, list] = {k: [] for k in ("t", "x", "xr", "err", "m", "ae", "at", "lam")}
+    logs: dict[str, list[float]] = {k: [] for k in ("t", "err", "m", "lam")}
+    vlogs: dict[str, list[Vec3]] = {k: [] for k in ("x", "xr", "ae", "at")}
     sum_e2 = sum_ev2 = 0.0
     max_e = 0.0
     n_settled = 0
@@ -183,12 +189,12 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
             n_alt += 1
         if i % log_every == 0:
             logs["t"].append(t)
-            logs["x"].append(state.x)
-            logs["xr"].append(xd)
+            vlogs["x"].append(state.x)
+            vlogs["xr"].append(xd)
             logs["err"].append(math.sqrt(err2 if is_traj else ev2))
             logs["m"].append(ctrl.mass_kg)
-            logs["ae"].append(cmd.accel_estimate)
-            logs["at"].append(plant.acceleration(state, cmd.thrust_N, dist))
+            vlogs["ae"].append(cmd.accel_estimate)
+            vlogs["at"].append(plant.acceleration(state, cmd.thrust_N, dist))
             logs["lam"].append(cmd.thrust_N)
         state = plant.step(state, cmd.thrust_N, cmd.rates, dt, dist)
 
@@ -196,20 +202,20 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
         config=cfg,
         metrics={},
         t=np.array(logs["t"]),
-        x=np.array(logs["x"]),
-        x_ref=np.array(logs["xr"]),
+        x=np.array(vlogs["x"]),
+        x_ref=np.array(vlogs["xr"]),
         error=np.array(logs["err"]),
         mass=np.array(logs["m"]),
-        accel_est=np.array(logs["ae"]),
-        accel_true=np.array(logs["at"]),
+        accel_est=np.array(vlogs["ae"]),
+        accel_true=np.array(vlogs["at"]),
         thrust=np.array(logs["lam"]),
         pushes=pushes,
     )
     wall = time.perf_counter() - wall0
-    m: dict[str, float] = {
-        "experiment": cfg.experiment,  # type: ignore[dict-item]
-        "plant": cfg.plant,  # type: ignore[dict-item]
-        "adapt": cfg.adapt,  # type: ignore[dict-item]
+    m: Metrics = {
+        "experiment": cfg.experiment,
+        "plant": cfg.plant,
+        "adapt": cfg.adapt,
         "true_mass_kg": cfg.mass_kg,
         "initial_mass_estimate_kg": cfg.mass_init_kg,
         "settle_s": cfg.settle_s,
@@ -239,14 +245,23 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
     return result
 
 
-def _fields(obj) -> dict:
-    return {name: getattr(obj, name) for name in obj.__dataclass_fields__}
+def _fields(gains: object) -> dict[str, Any]:
+    """A gains record's fields by name, a dataclass's or a NamedTuple's.
+
+    Any: each goes back, unchanged, to the constructor of the record it came from."""
+    if dataclasses.is_dataclass(gains) and not isinstance(gains, type):
+        return {f.name: getattr(gains, f.name) for f in dataclasses.fields(gains)}
+    names: tuple[str, ...] = getattr(type(gains), "_fields", ())
+    return {name: getattr(gains, name) for name in names}
 
 
-def _push_metrics(res: FlightResult, pushes: tuple[Push, ...], threshold: float) -> dict:
+def _push_metrics(
+    res: FlightResult, pushes: tuple[Push, ...], threshold: float
+) -> dict[str, float]:
     """Peak error after each push and the time from its onset until back under threshold."""
     out: dict[str, float] = {}
-    peaks, recoveries = [], []
+    peaks: list[float] = []
+    recoveries: list[float] = []
     for i, p in enumerate(pushes):
         end = pushes[i + 1].start_s if i + 1 < len(pushes) else p.start_s + 6.0
         window = (res.t >= p.start_s) & (res.t < min(end, p.start_s + 6.0))

@@ -19,7 +19,7 @@ from typing import Any
 __all__ = ["dumps", "json_safe"]
 
 
-def json_safe(obj: Any) -> Any:
+def json_safe(obj: object) -> object:
     """`obj` with every non-finite float replaced by None and every tuple by a list.
 
     Recurses into dicts, lists and tuples; numpy scalars and arrays become Python numbers and
@@ -37,6 +37,8 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-def dumps(obj: Any, **kw: Any) -> str:
-    """`json.dumps` of `json_safe(obj)`, refusing NaN and Infinity (`allow_nan=False`)."""
+def dumps(obj: object, **kw: Any) -> str:
+    """`json.dumps` of `json_safe(obj)`, refusing NaN and Infinity (`allow_nan=False`).
+
+    `kw` goes to json.dumps as it is (indent, sort_keys, ...)."""
     return json.dumps(json_safe(obj), allow_nan=False, **kw)

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
+from channel.wire import JSON
 from master.recording import ReplayOperator, read_recording_file, write_recording_file
 from quadteleop.scenario import (
     Scenario,
@@ -39,7 +40,7 @@ class Recording:
     samples: tuple[tuple[float, Vec3], ...]  # (t_s, hand target)
 
 
-def recording_meta(scenario: Scenario, channel: ChannelProfile, seed: int) -> dict:
+def recording_meta(scenario: Scenario, channel: ChannelProfile, seed: int) -> dict[str, JSON]:
     return {
         "operator_hz": scenario.rates.operator_hz,
         "seed": seed,

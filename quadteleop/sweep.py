@@ -18,16 +18,22 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TypeAlias
 
 from channel.profiles import (
     MAX_DELAY_MS,
     BernoulliLossSpec,
     ChannelProfile,
     ConstantDelaySpec,
+    DelaySpec,
     NoLossSpec,
     TruncatedNormalDelaySpec,
 )
 from quadteleop.scenario import Scenario
+
+# One CSV row: the grid point and the run's metrics of COLUMNS (numbers; task_completed a
+# bool).
+SweepRow: TypeAlias = dict[str, float | bool]
 
 COLUMNS = (
     "delay_ms",
@@ -66,6 +72,7 @@ def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
         raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}")
     d = delay_ms / 1000.0
     std = jitter * d
+    delay: DelaySpec
     if d > 0.0 and std > 0.0:
         delay = TruncatedNormalDelaySpec(d, std, max(0.0, d - 3.0 * std), d + 3.0 * std)
     else:
@@ -74,13 +81,13 @@ def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
     return ChannelProfile(name=f"d{delay_ms:g}ms-l{loss:g}", delay=delay, loss=loss_spec)
 
 
-def _run_point(args: tuple[Scenario, SweepPoint, float]) -> dict:
+def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
     scn, pt, jitter = args
     res = run_teleop(scn, grid_profile(pt.delay_ms, pt.loss, jitter), seed=pt.seed)
     m = res.metrics
-    row = {"delay_ms": pt.delay_ms, "loss": pt.loss, "seed": pt.seed}
+    row: SweepRow = {"delay_ms": pt.delay_ms, "loss": pt.loss, "seed": pt.seed}
     row.update({k: m[k] for k in COLUMNS if k in m})
     return row
 
@@ -94,7 +101,7 @@ def run_sweep(
     jobs: int,
     out_dir: Path,
     progress: bool = True,
-) -> list[dict]:
+) -> list[SweepRow]:
     """Run the grid in parallel, write `sweep.csv` and `sweep.png` into out_dir."""
     points = [SweepPoint(d, l, s) for d in delays_ms for l in losses for s in seeds]
     if not points:
@@ -103,7 +110,7 @@ def run_sweep(
         for l in losses:
             grid_profile(d, l, jitter).build(0)  # every grid point valid before any run
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows: list[dict] = []
+    rows: list[SweepRow] = []
     t0 = time.perf_counter()
     jobs = max(1, min(jobs, len(points)))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -136,7 +143,7 @@ def _progress(done: int, total: int, elapsed: float) -> None:
     )
 
 
-def sweep_figure(rows: list[dict], path: Path) -> None:
+def sweep_figure(rows: list[SweepRow], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,7 +160,7 @@ def sweep_figure(rows: list[dict], path: Path) -> None:
         strict=True,
     ):
         for loss in losses:
-            ys = []
+            ys: list[float] = []
             for d in delays:
                 vals = [
                     r[key]
@@ -162,7 +169,7 @@ def sweep_figure(rows: list[dict], path: Path) -> None:
                     and r["loss"] == loss
                     and not (isinstance(r[key], float) and math.isnan(r[key]))
                 ]
-                ys.append(np.mean(vals) if vals else np.nan)
+                ys.append(float(np.mean(vals)) if vals else math.nan)
             ax.plot(delays, ys, "o-", label=f"loss {loss:.0%}")
         ax.set_xlabel("mean delay [ms]")
         ax.set_ylabel(label)
@@ -175,7 +182,9 @@ def sweep_figure(rows: list[dict], path: Path) -> None:
 
 
 def default_jobs() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def with_scenario_duration(scn: Scenario, duration_s: float | None) -> Scenario:

@@ -27,8 +27,9 @@ def as_vec3(a: Sequence[float] | np.ndarray) -> Vec3:
 
 def as_mat3(R: Sequence[float] | np.ndarray) -> Mat3:
     """A (3, 3) array or a row-major 9-sequence as a row-major 9-tuple of floats."""
-    flat = np.asarray(R, dtype=float).reshape(9).tolist()
-    return tuple(flat)  # type: ignore[return-value]
+    flat: list[float] = np.asarray(R, dtype=float).reshape(9).tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = flat
+    return (r00, r01, r02, r10, r11, r12, r20, r21, r22)
 
 
 def to_array(R: Mat3) -> np.ndarray:

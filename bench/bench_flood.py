@@ -28,9 +28,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from channel.control import Failsafe, MasterStatus, SlaveStatus, record_decoder, to_json
 from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session, subscribe_latest
-from channel.wire import decode_json
 
 QT = [sys.executable, "-m", "quadteleop"]
 
@@ -98,10 +98,10 @@ def run_once(seconds: float, flood: bool, tmp: Path, rt: bool) -> dict:
     attackers = []
     mon = TransportConfig(connect=(e,), security=Security(Role.MONITOR, credentials=auth))
     with open_session(mon) as s:
-        st = subscribe_latest(s, mon.keys.master_status, decode_json)
-        sst = subscribe_latest(s, mon.keys.slave_status, decode_json)
+        st = subscribe_latest(s, mon.keys.master_status, record_decoder((MasterStatus,)))
+        sst = subscribe_latest(s, mon.keys.slave_status, record_decoder((SlaveStatus,)))
         modes: set[str] = set()
-        st.wait_for(lambda m: m.body["t"] > 1.0, timeout_s=30.0)
+        st.wait_for(lambda m: m.body.t_s > 1.0, timeout_s=30.0)
         if flood:
             for role, key in (("webui", "master/hand"), ("relay", "relay/y")):
                 attackers.append(
@@ -114,13 +114,13 @@ def run_once(seconds: float, flood: bool, tmp: Path, rt: bool) -> dict:
                     )
                 )
         t_end = time.monotonic() + seconds + 30.0
-        while not st.wait_for(lambda m: bool(m.body.get("final")), timeout_s=0.25):
+        while not st.wait_for(lambda m: m.body.final, timeout_s=0.25):
             slave = sst.get()
             if slave is not None:
-                modes.add(slave.body["failsafe"])
+                modes.add(Failsafe(slave.body.failsafe).name.lower())
             if time.monotonic() > t_end:
                 break
-        final = st.get().body
+        final = to_json(st.get().body)
     offered = [float(a.communicate(timeout=30)[0] or 0.0) for a in attackers]
     for p in procs:
         p.send_signal(2)

@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 
+from channel.control import MasterStatus, record_decoder, to_json
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -62,7 +63,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
         cfg = TransportConfig(connect=(e,))
         with open_session(cfg) as session:
             k = cfg.keys
-            mstat = subscribe_latest(session, k.master_status, decode_json)
+            mstat = subscribe_latest(session, k.master_status, record_decoder((MasterStatus,)))
             cstat = subscribe_latest(session, k.channel_stats, decode_json)
             hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
             if not mstat.wait(timeout_s=30.0):
@@ -83,7 +84,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
             time.sleep(seconds)
             stop.set()
             th.join()
-            m = mstat.get().body
+            m = to_json(mstat.get().body)
             c = cstat.get().body if cstat.get() else {}
     finally:
         for p in procs:

@@ -29,7 +29,7 @@ from typing import Any, ClassVar, TypeVar, Union, cast
 
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
 
-MAX_TEXT_CHARS = 200  # longest string field
+MAX_TEXT_CHARS = 400  # longest string field
 MAX_ITEMS = 100  # longest tuple or dict field
 MAX_DEPTH = 6  # deepest nesting of records and collections
 

@@ -37,8 +37,25 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from channel.control import (
+    MASTER_COMMANDS,
+    Feedback,
+    MasterCommand,
+    MasterState,
+    MasterStatus,
+    Refusal,
+    Replay,
+    SetCoupling,
+    StartRecording,
+    StopRecording,
+    StopReplay,
+    Timing,
+    record_decoder,
+    to_json,
+)
+from channel.control import RoundTrip as RoundTripStats
 from channel.logs import RateLimitedLog, Refusals
-from channel.messages import LatestReceiver
+from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
     PeriodicScheduler,
     SchedulerParams,
@@ -48,6 +65,7 @@ from channel.scheduler import (
     run_process,
 )
 from channel.transport import (
+    Latest,
     StreamPublisher,
     TransportConfig,
     TransportError,
@@ -57,7 +75,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import ECHO_MESSAGE_SIZE, Kind, Reason, Rejects, decode_echo, decode_json
+from channel.wire import ECHO_MESSAGE_SIZE, Kind, Message, Reason, Rejects, decode_echo
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
 from master.operator import OperatorView
@@ -69,7 +87,6 @@ from master.recording import (
     write_new_recording,
 )
 from master.tick import (
-    Feedback,
     MasterParams,
     MasterTickParams,
     MasterTickState,
@@ -84,7 +101,6 @@ from master.tick import (
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
-FEEDBACK_NAMES = {Feedback.NONE: "none", Feedback.FRESH: "fresh", Feedback.STALE: "stale"}
 MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
 # Live gain changes: the web UI's own bounds, N/m and N s/m ...
 GAIN_BOUNDS: dict[str, tuple[float, float]] = {
@@ -137,23 +153,23 @@ class RoundTrip:
             with self.lock:
                 self.hist.record(now - msg.body[1])
 
-    def summary(self) -> dict:
+    def summary(self) -> RoundTripStats:
         with self.lock:
             h = self.hist
             if not h.ticks:
-                return {"count": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
-            return {
-                "count": h.ticks,
-                "p50_ms": 1e-6 * h.percentile_ns(50.0),
-                "p99_ms": 1e-6 * h.percentile_ns(99.0),
-                "p999_ms": 1e-6 * h.percentile_ns(99.9),
-                "max_ms": 1e-6 * h.max_ns,
-            }
+                return RoundTripStats(0, None, None, None, None)
+            return RoundTripStats(
+                h.ticks,
+                1e-6 * h.percentile_ns(50.0),
+                1e-6 * h.percentile_ns(99.0),
+                1e-6 * h.percentile_ns(99.9),
+                1e-6 * h.max_ns,
+            )
 
 
 def make_device(cfg: MasterNodeConfig) -> HapticDevice:
     if cfg.device in ("stylus", "replay"):
-        return VirtualStylusDevice(cfg.params.stylus)
+        return VirtualStylusDevice(cfg.params.laws.stylus)
     if cfg.device == "omega3":
         from master.omega3 import Omega3Config, Omega3Device
 
@@ -161,21 +177,17 @@ def make_device(cfg: MasterNodeConfig) -> HapticDevice:
     raise DeviceError(f"unknown device {cfg.device!r}: expected stylus, omega3 or replay")
 
 
-def _gains_update(params: MasterTickParams, body: dict) -> MasterTickParams | str:
-    """New params from a {"cmd": "gains"} message, or the reason it is refused."""
+def _gains_update(params: MasterTickParams, cmd: SetCoupling) -> MasterTickParams | str:
+    """New params from a SetCoupling command, or the reason it is refused."""
     c = params.laws.coupling
     new: dict[str, Vec3] = {}
-    for name, (lo, hi) in GAIN_BOUNDS.items():
-        if name in body:
-            v = body[name]
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                return f"gains: {name} must be a finite number"
-            if not lo <= v <= hi:
-                return f"gains: {name} = {v:g} is outside [{lo:g}, {hi:g}]"
-            new[name] = (float(v),) * 3
-    unknown = sorted(set(body) - {"cmd", *GAIN_BOUNDS})
-    if unknown:
-        return f"gains: unknown field {unknown[0]!r:.40}"
+    for name, value in (("K", cmd.K_N_per_m), ("K1", cmd.K1_N_per_m), ("B", cmd.B_Ns_per_m)):
+        if value is None:
+            continue
+        lo, hi = GAIN_BOUNDS[name]
+        if not lo <= value <= hi:
+            return f"gains: {name} = {value:g} is outside [{lo:g}, {hi:g}]"
+        new[name] = (value, value, value)
     B, K1, K = new.get("B", c.B), new.get("K1", c.K1), new.get("K", c.K)
     M, dt = params.laws.stylus.mass_kg, params.dt_s
     for i in range(3):
@@ -207,32 +219,28 @@ class _Commands:
         self.recordings = _list_recordings(cfg.recordings_dir)
         self.recordings_t = 0.0
 
-    def act(self, body: dict, t: float) -> None:
-        cmd = body.get("cmd")
-        if "path" in body:
-            self.refused(cmd, "paths are not accepted over the network")
-        elif cmd == "gains":
-            upd = _gains_update(self.params, body)
+    def act(self, cmd: MasterCommand) -> None:
+        """Act on a command (already validated by the codec: types, ranges of the record)."""
+        if isinstance(cmd, SetCoupling):
+            upd = _gains_update(self.params, cmd)
             if isinstance(upd, str):
-                self.refused(cmd, upd)
+                self.refused(cmd.tag, upd)
             else:
                 self.params = upd
                 self.log(f"master: gains now {upd.laws.coupling}")
-        elif cmd == "record":
+        elif isinstance(cmd, StartRecording):
             if self.recording is None:
                 self.recording, self.record_name = [], None
                 self.log("master: recording the operator")
-        elif cmd == "stop_record":
+        elif isinstance(cmd, StopRecording):
             if self.recording is not None:
                 self.files.save(self.recording)
                 self.recording = None
-        elif cmd == "replay":
-            if not self.files.load(body.get("name")):
-                self.refused(cmd, "replay: a recording is still being saved or loaded")
-        elif cmd == "stop_replay":
+        elif isinstance(cmd, Replay):
+            if not self.files.load(cmd.name):
+                self.refused(cmd.tag, "replay: a recording is still being saved or loaded")
+        elif isinstance(cmd, StopReplay):
             self.replay = None
-        else:
-            self.refused(cmd, "unknown command")
 
     def take_file_results(self, t: float) -> None:
         """File work runs on its own thread, never in the loop: take its results."""
@@ -267,7 +275,7 @@ class _Commands:
 
 def run_master(
     cfg: MasterNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
-) -> dict:
+) -> MasterStatus:
     """Run until `stop` is set (or the duration / replay ends); returns the final status.
 
     Each tick: take the newest y(k) and hand target, read the device, `master_tick`, apply
@@ -303,7 +311,10 @@ def run_master(
             session, keys.master_hand, Kind.HAND_TARGET, hand_rx, max_rate_hz=HAND_MAX_HZ
         )
         ctl_slot = subscribe_latest(
-            session, keys.master_control, decode_json, max_rate_hz=CONTROL_MAX_HZ
+            session,
+            keys.master_control,
+            record_decoder(MASTER_COMMANDS),
+            max_rate_hz=CONTROL_MAX_HZ,
         )
         rtt = RoundTrip()
         echo_sub = session.declare_subscriber(keys.slave_echo, rtt.on_sample)
@@ -322,29 +333,11 @@ def run_master(
         y_in: Vec3 = ZERO
         target: Vec3 = ZERO
 
-        def status_now(t_s: float) -> dict:
-            st = _status(rtt, cfg, device, sched, ms, y_slot, t_s, cmds.replay)
-            p = cmds.params
-            st.update(
-                rejects={
-                    "y": y_slot.reject_counts(),
-                    "hand": hand_slot.reject_counts(),
-                    "control": ctl_slot.rejects.as_dict(),
-                    "echo": rtt.rejects.as_dict(),
-                },
-                hand_received=hand_rx.accepted,
-                refused=cmds.refused.latest,
-                refusals=cmds.refused.count,
-                gain_limits={k: list(v) for k, v in GAIN_BOUNDS.items()},
-                gains={
-                    "K": p.laws.coupling.K[0],
-                    "K1": p.laws.coupling.K1[0],
-                    "B": p.laws.coupling.B[0],
-                },
-                recording=cmds.record_name if cmds.recording is not None else None,
-                recordings=cmds.recordings,
-            )
-            return st
+        def status_now(t_s: float, final: bool = False) -> MasterStatus:
+            return _status(
+                cfg, device, sched, ms, cmds, rtt, t_s, final,
+                y_slot=y_slot, hand_slot=hand_slot, ctl_slot=ctl_slot, hand_rx=hand_rx,
+            )  # fmt: skip
 
         sched.start()
         device.arm()
@@ -384,7 +377,8 @@ def run_master(
                 device.advance(params.dt_s, out.hand_N)
             if out.feedback_changed:
                 if Feedback.STALE in (ms.feedback, feedback_prev):
-                    was, now = FEEDBACK_NAMES[feedback_prev], FEEDBACK_NAMES[ms.feedback]
+                    was = Feedback(feedback_prev).name.lower()
+                    now = Feedback(ms.feedback).name.lower()
                     watchdog_log(f"master: feedback {was} -> {now} at t = {t:.2f} s")
                 feedback_prev = ms.feedback
             if out.hand_due and cmds.recording is not None:
@@ -392,33 +386,25 @@ def run_master(
             if out.q_due:
                 q_pub.put_vec3(Kind.MASTER_Q, q)
             if k % state_every == 1:
-                state_pub.put_json(
-                    {
-                        "t": t,
-                        "q": q,
-                        "hand": ms.hand_m,
-                        "force_N": out.tau_N,
-                        "hand_force_N": out.hand_N,
-                        "ybar": ms.pspm.ybar,
-                        "energy_J": ms.pspm.energy,
-                        "feedback": FEEDBACK_NAMES[ms.feedback],
-                    }
-                )
+                fast = MasterState(
+                    t, q, ms.hand_m, out.tau_N, out.hand_N, ms.pspm.ybar, ms.pspm.energy,
+                    Feedback(ms.feedback),
+                )  # fmt: skip
+                state_pub.put_json(to_json(fast))
             if k % control_every == 2:
                 c = ctl_slot.get_stamped()
                 if c[2] != ctl_ver and c[0] is not None:
                     ctl_ver = c[2]
-                    cmds.act(c[0].body, t)
+                    cmds.act(c[0].body)
                     if cmds.params is not params:
                         params = cmds.params
                 cmds.take_file_results(t)
             if k % status_every == 3:
                 cmds.refresh_list(t)
-                status_pub.put_json(status_now(t))
+                status_pub.put_json(to_json(status_now(t)))
         cmds.close()
-        status = status_now(k * params.dt_s)
-        status["final"] = True
-        status_pub.put_json(status)
+        status = status_now(k * params.dt_s, final=True)
+        status_pub.put_json(to_json(status))
         echo_sub.undeclare()
         return status
     finally:
@@ -503,39 +489,64 @@ def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
     return path
 
 
-def _status(rtt, cfg, device, sched, ms: MasterTickState, y_slot, t, replay) -> dict:
+def _status(
+    cfg: MasterNodeConfig,
+    device: HapticDevice,
+    sched: PeriodicScheduler,
+    ms: MasterTickState,
+    cmds: _Commands,
+    rtt: RoundTrip,
+    t: float,
+    final: bool,
+    *,
+    y_slot: Latest[Sample],
+    hand_slot: Latest[Sample],
+    ctl_slot: Latest[Message[MasterCommand]],
+    hand_rx: LatestReceiver,
+) -> MasterStatus:
     s = sched.stats.summary()
     rx = y_slot.stats()
     mon = ms.mon
-    return {
-        "t": t,
-        "device": device.name if cfg.device != "replay" else "replay",
-        "timing": {
-            "ticks": s.ticks,
-            "p50_us": s.p50_us,
-            "p99_us": s.p99_us,
-            "p999_us": s.p999_us,
-            "max_us": s.max_us,
-            "late": s.late,
-            "skipped": s.skipped,
+    c = cmds.params.laws.coupling
+    latest = cmds.refused.latest
+    return MasterStatus(
+        t_s=t,
+        device=device.name if cfg.device != "replay" else "replay",
+        timing=Timing(s.ticks, s.p50_us, s.p99_us, s.p999_us, s.max_us, s.late, s.skipped),
+        feedback=Feedback(ms.feedback),
+        y_age_s=None if ms.y_t_s == -math.inf else t - ms.y_t_s,
+        energy_J=ms.pspm.energy,
+        reservoir_min_J=mon.reservoir_min_J,
+        operator_energy_J=mon.hand_work_J,
+        operator_energy_min_J=mon.hand_work_min_J,
+        max_force_N=mon.max_force_N,
+        hand_clamped=mon.hand_clamped,
+        receptions=ms.pspm.receptions,
+        modulated=ms.pspm.modulated,
+        q_sent=mon.q_sent,
+        y_received=0 if rx is None else rx.accepted,
+        y_unique=0 if rx is None else rx.unique,
+        hand_received=hand_rx.accepted,
+        rejects={
+            "y": y_slot.reject_counts(),
+            "hand": hand_slot.reject_counts(),
+            "control": ctl_slot.rejects.as_dict(),
+            "echo": rtt.rejects.as_dict(),
         },
-        "feedback": FEEDBACK_NAMES[ms.feedback],
-        "y_age_s": None if ms.y_t_s == -math.inf else t - ms.y_t_s,
-        "energy_J": ms.pspm.energy,
-        "reservoir_min_J": mon.reservoir_min_J,
-        "operator_energy_J": mon.hand_work_J,
-        "operator_energy_min_J": mon.hand_work_min_J,
-        "max_force_N": mon.max_force_N,
-        "hand_clamped": mon.hand_clamped,
-        "receptions": ms.pspm.receptions,
-        "modulated": ms.pspm.modulated,
-        "q_sent": mon.q_sent,
-        "y_received": None if rx is None else rx.accepted,
-        "y_unique": None if rx is None else rx.unique,
-        "y_rejected": y_slot.rejects.total,
-        "replay_done": None if replay is None else replay.done,
-        "round_trip": rtt.summary(),
-    }
+        refused=None if latest is None else _refusal(latest),
+        refusals=cmds.refused.count,
+        gains={"K": c.K[0], "K1": c.K1[0], "B": c.B[0]},
+        gain_limits=dict(GAIN_BOUNDS),
+        recording=cmds.record_name if cmds.recording is not None else None,
+        recordings=tuple(cmds.recordings),
+        replay_done=None if cmds.replay is None else cmds.replay.done,
+        round_trip=rtt.summary(),
+        final=final,
+    )
+
+
+def _refusal(latest: dict[str, str | None]) -> Refusal:
+    return Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300])
 
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:

@@ -2,10 +2,14 @@
 
 The processes it stands in for: README.md, "Real time over zenoh".
 
-One clock drives everything: master ticks at `master_hz` (2 kHz), the slave runs every
-`master_hz / slave_hz` ticks (1 kHz), the master sends q(k) and the slave sends y(k) at their
-send rates through two seeded `ImpairedLink`s, and the receivers keep the newest sample
-(`LatestReceiver`). The operator updates its hand target at `operator_hz` from what it sees.
+One clock drives everything: link, tick. The master's tick (`master.tick.master_tick`, the
+function the real-time master runs) runs at `master_hz` (2 kHz) on the same virtual stylus
+device as real time, the slave's (`slave.tick.slave_tick`) every `master_hz / slave_hz` ticks
+(1 kHz); q(k) and y(k) go, when the ticks say they are due, through two seeded
+`ImpairedLink`s (one per direction, with the profile's outages), and each receiver hands its
+tick the newest sample that arrived (`LatestReceiver`), as the real-time latest-wins slots do.
+The operator updates its hand target at `operator_hz` from what it sees. The figures of merit
+come from the ticks' own monitors (`quadteleop.metrics`).
 
 Send rates: both streams default to 500 Hz (README.md, "Scenario format (TOML)"). That is
 four master ticks and two slave ticks per sample: fast enough that the held q(k) and the PSPM
@@ -76,8 +80,8 @@ def run_teleop(
     device.arm()
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.slave.mass_init_kg)
-    link_q: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed))
-    link_y: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed + 1))
+    link_q: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed, "master_to_slave"))
+    link_y: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed + 1, "slave_to_master"))
     rx_q, rx_y = LatestReceiver(), LatestReceiver()
     seq_q = seq_y = 0
     target: Vec3 = ZERO

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import dataclasses
 import math
 import os
 import shutil
@@ -34,6 +35,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from channel.control import MasterState, MasterStatus, SlaveStatus, record_decoder
 from channel.keys import check_prefix
 from channel.profiles import load_profile
 from channel.security import Role, Security, create_credentials, read_credentials
@@ -46,9 +48,12 @@ from channel.transport import (
 )
 from channel.wire import Rejects, decode_json, decode_vehicle_state
 from master.operator import OperatorView
+from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
+from quadteleop.metrics import LinkCounts, teleop_metrics
 from quadteleop.scenario import Scenario
+from slave.tick import SlaveMonitors
 
 GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
 ZERO = (0.0, 0.0, 0.0)
@@ -303,10 +308,14 @@ class Observer:
         self.lock = threading.Lock()
         self.master_start_ns: int | None = None
         self.done_at_s: float | None = None
-        self.master = subscribe_latest(self.session, k.master_status, decode_json)
-        self.slave = subscribe_latest(self.session, k.slave_status, decode_json)
+        self.master = subscribe_latest(
+            self.session, k.master_status, record_decoder((MasterStatus,))
+        )
+        self.slave = subscribe_latest(self.session, k.slave_status, record_decoder((SlaveStatus,)))
         self.channel = subscribe_latest(self.session, k.channel_stats, decode_json)
-        self.master_state = subscribe_latest(self.session, k.master_state, decode_json)
+        self.master_state = subscribe_latest(
+            self.session, k.master_state, record_decoder((MasterState,))
+        )
         self.state_sub = self.session.declare_subscriber(k.slave_state, self._on_state)
 
     def _on_state(self, sample) -> None:
@@ -316,10 +325,7 @@ class Observer:
             return
         with self.lock:
             if self.master_start_ns is None:
-                t_master = ms.body.get("t")
-                if not isinstance(t_master, int | float):
-                    return
-                self.master_start_ns = ms.send_time_ns - int(t_master * 1e9)
+                self.master_start_ns = ms.send_time_ns - int(ms.body.t_s * 1e9)
             t = (msg.send_time_ns - self.master_start_ns) * 1e-9
             st = msg.body
             self.monitor.hand_target(OperatorView(t, st.p_world_m, st.v_world_mps, ZERO, ZERO))
@@ -330,16 +336,14 @@ class Observer:
         self.session.close()
 
 
-def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
+def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str, object]:
+    """The run's figures from the processes' final statuses, defined as in virtual time
+    (`quadteleop.metrics.teleop_metrics`); the delays are the relay's."""
     m = obs.master.get()
     s = obs.slave.get()
     c = obs.channel.get()
-    mb = m.body if m else {}
-    sb = s.body if s else {}
     cb = c.body if c else {}
     q, y = cb.get("q", {}), cb.get("y", {})
-    recv = (q.get("received") or 0) + (y.get("received") or 0)
-    dropped = (q.get("dropped") or 0) + (y.get("dropped") or 0)
 
     def both(key: str, how) -> float:
         vals = [d.get(key) for d in (q, y) if d.get(key) is not None]
@@ -348,6 +352,20 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
     with obs.lock:
         done = obs.done_at_s
         events = [(e.t_s, e.label) for e in obs.monitor.events]
+    shared: dict[str, object] = {}
+    if m is not None and s is not None:
+        mb, sb = m.body, s.body
+        shared = dict(
+            teleop_metrics(
+                master_monitors(mb),
+                slave_monitors(sb),
+                LinkCounts(mb.q_sent, sb.q_unique, sb.y_sent, mb.y_unique),
+                reservoir_final_J=mb.energy_J,
+                receptions=mb.receptions,
+                modulated=mb.modulated,
+                mass_estimate_kg=sb.mass_estimate_kg,
+            )
+        )
     return {
         "scenario": opt.scenario.name,
         "channel": cb.get("profile", {}).get("name", opt.channel),
@@ -356,27 +374,49 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict:
         "task_completed": done is not None,
         "task_time_s": done,
         "goals_reached": len(events),
-        "min_clearance_m": sb.get("min_clearance_m", math.nan),
-        "reservoir_min_J": mb.get("reservoir_min_J", math.nan),
-        "operator_energy_min_J": mb.get("operator_energy_min_J", math.nan),
-        "max_force_N": mb.get("max_force_N", math.nan),
-        "rms_tracking_error_m": sb.get("rms_tracking_error_m", math.nan),
+        **shared,
         "delay_mean_ms": both("delay_mean_ms", lambda v: sum(v) / len(v)),
         "delay_std_ms": both("delay_std_ms", max),
         "delay_min_ms": both("delay_min_ms", min),
         "delay_max_ms": both("delay_max_ms", max),
-        "loss_rate": dropped / recv if recv else math.nan,
-        "pspm_receptions": mb.get("receptions"),
-        "pspm_modulated_fraction": (mb.get("modulated", 0) / mb["receptions"])
-        if mb.get("receptions")
-        else math.nan,
-        "final_mass_estimate_kg": sb.get("mass_estimate_kg", math.nan),
-        "master_timing": mb.get("timing"),
-        "slave_timing": sb.get("timing"),
-        "sim_time_s": mb.get("t", math.nan),
+        "master_timing": None if m is None else dataclasses.asdict(m.body.timing),
+        "slave_timing": None if s is None else dataclasses.asdict(s.body.timing),
+        "sim_time_s": math.nan if m is None else m.body.t_s,
         "wall_time_s": wall_s,
         "events": events,
     }
+
+
+def master_monitors(st: MasterStatus) -> MasterMonitors:
+    """The master tick's monitors as its status carries them."""
+    return MasterMonitors(
+        st.reservoir_min_J,
+        st.operator_energy_J,
+        st.operator_energy_min_J,
+        st.max_force_N,
+        st.q_sent,
+        st.receptions,
+        st.hand_clamped,
+    )
+
+
+def slave_monitors(st: SlaveStatus) -> SlaveMonitors:
+    """The slave tick's monitors as its status carries them (the RMS as one tick's sum)."""
+    rms = st.rms_tracking_error_m
+
+    def t(x: float | None) -> float:
+        return math.nan if x is None else x
+
+    return SlaveMonitors(
+        0.0 if rms is None else rms * rms,
+        0 if rms is None else 1,
+        math.inf if st.min_clearance_m is None else st.min_clearance_m,
+        st.q_clamped,
+        st.y_sent,
+        t(st.failsafe_hover_s),
+        t(st.failsafe_land_s),
+        t(st.failsafe_resume_s),
+    )
 
 
 def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) -> int:
@@ -427,7 +467,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log) -> int:
                 break
         if obs is not None:
             # The master's last status ("final") is published just before it exits.
-            obs.master.wait_for(lambda m: bool(m.body.get("final")), timeout_s=2.0)
+            obs.master.wait_for(lambda m: m.body.final, timeout_s=2.0)
             obs.slave.wait(timeout_s=1.0, newer_than=obs.slave.version)
             metrics = headless_metrics(obs, opt, time.monotonic() - t0)
             print(json_dumps(metrics))

@@ -26,8 +26,21 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from channel.control import (
+    SLAVE_COMMANDS,
+    Failsafe,
+    Refusal,
+    ResetVehicle,
+    SetAdaptation,
+    SlaveCommand,
+    SlaveStatus,
+    Timing,
+    record_decoder,
+    to_json,
+)
 from channel.logs import Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
@@ -50,15 +63,14 @@ from channel.transport import (
 from channel.wire import (
     VEC3_MESSAGE_SIZE,
     Kind,
+    Message,
     VehicleState,
-    decode_json,
     decode_sample,
     encode_echo,
 )
 from slave.potential import eta_limit
 from slave.so3 import quat_wxyz
 from slave.tick import (
-    Failsafe,
     SlaveParams,
     SlaveTickParams,
     SlaveTickState,
@@ -118,7 +130,7 @@ class Echo:
 
 def run_slave(
     cfg: SlaveNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
-) -> dict:
+) -> SlaveStatus:
     """Run until `stop` is set (or the duration ends); returns the final status."""
     params = cfg.params
     keys = transport.keys
@@ -146,7 +158,7 @@ def run_slave(
 
         q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
         ctl_slot = subscribe_latest(
-            session, keys.slave_control, decode_json, max_rate_hz=CONTROL_MAX_HZ
+            session, keys.slave_control, record_decoder(SLAVE_COMMANDS), max_rate_hz=CONTROL_MAX_HZ
         )
         eta_max = min(ETA_CAP, eta_limit(params.laws.potential, params.laws.q_max_m))
         refusals = Refusals("slave", log)
@@ -159,10 +171,8 @@ def run_slave(
         q_ver = ctl_ver = 0
         k = 0
 
-        def status_now(t_s: float) -> dict:
-            st = _status(sched, ss, q_slot, t_s)
-            st.update(_guard_status(q_slot, ctl_slot, ss, refusals, eta_max, params))
-            return st
+        def status_now(t_s: float, final: bool = False) -> SlaveStatus:
+            return _status(sched, ss, params, q_slot, ctl_slot, refusals, eta_max, t_s, final)
 
         sched.start()
         while not stop.is_set():
@@ -207,94 +217,93 @@ def run_slave(
                     ctl_ver = cv
                     params, ss = _control(c_msg.body, params, ss, cfg, log, eta_max, refusals)
             if k % status_every == 2:
-                status_pub.put_json(status_now(t))
-        status = status_now(k * params.dt_s)
-        status["final"] = True
-        status_pub.put_json(status)
+                status_pub.put_json(to_json(status_now(t)))
+        status = status_now(k * params.dt_s, final=True)
+        status_pub.put_json(to_json(status))
         return status
     finally:
         session.close()
 
 
-def _control(body: dict, params: SlaveTickParams, ss: SlaveTickState, cfg, log, eta_max, refused):
-    cmd = body.get("cmd")
+def _control(
+    cmd: SlaveCommand,
+    params: SlaveTickParams,
+    ss: SlaveTickState,
+    cfg: SlaveNodeConfig,
+    log: Callable[[str], None],
+    eta_max: float,
+    refused: Refusals,
+) -> tuple[SlaveTickParams, SlaveTickState]:
+    """Act on a command (its types already validated by the codec); the new params and state."""
     laws = params.laws
-    if cmd == "reset":
+    if isinstance(cmd, ResetVehicle):
         log("slave: reset to the start point")
         fresh = slave_tick_init(params, cfg.start, ss.laws.ctrl.mass_kg, ss.q_t_s)
         return params, fresh._replace(mon=ss.mon, failsafe=ss.failsafe)
-    if cmd == "adapt":
-        if not isinstance(body.get("on"), bool):
-            refused(cmd, "adapt: on must be true or false")
-            return params, ss
-        log(f"slave: adaptation {'on' if body['on'] else 'off'}")
-        tracker = laws.tracker._replace(adapt=body["on"])
+    if isinstance(cmd, SetAdaptation):
+        log(f"slave: adaptation {'on' if cmd.on else 'off'}")
+        tracker = laws.tracker._replace(adapt=cmd.on)
         return with_laws(params, laws._replace(tracker=tracker)), ss
-    if cmd == "gains":
-        eta = body.get("eta")
-        if isinstance(eta, bool) or not isinstance(eta, int | float) or not math.isfinite(eta):
-            refused(cmd, "gains: eta must be a finite number")
-        elif not ETA_MIN <= eta <= eta_max:
-            refused(
-                cmd,
-                f"gains: eta = {eta:g} is outside [{ETA_MIN:g}, {eta_max:.4g}] 1/s "
-                "(Proposition 1's condition (25) for this scenario's obstacles)",
-            )
-        else:
-            log(f"slave: eta now {eta}")
-            vp = VirtualPointParams(eta_per_s=float(eta))
-            return with_laws(params, laws._replace(vp=vp)), ss
+    eta = cmd.eta_per_s
+    if not ETA_MIN <= eta <= eta_max:
+        refused(
+            cmd.tag,
+            f"gains: eta = {eta:g} is outside [{ETA_MIN:g}, {eta_max:.4g}] 1/s "
+            "(Proposition 1's condition (25) for this scenario's obstacles)",
+        )
         return params, ss
-    refused(cmd, "unknown command")
-    return params, ss
+    log(f"slave: eta now {eta}")
+    return with_laws(params, laws._replace(vp=VirtualPointParams(eta_per_s=eta))), ss
 
 
-def _guard_status(q_slot, ctl_slot, ss: SlaveTickState, refusals, eta_max, params) -> dict:
-    """What the slave refused, dropped and clamped, for the status."""
-    return {
-        "rejects": {"q": q_slot.reject_counts(), "control": ctl_slot.rejects.as_dict()},
-        "q_clamped": ss.mon.q_clamped,
-        "q_max_m": params.laws.q_max_m,
-        "refused": refusals.latest,
-        "refusals": refusals.count,
-        "eta": params.laws.vp.eta_per_s,
-        "eta_limits": [ETA_MIN, eta_max],
-    }
-
-
-def _status(sched, ss: SlaveTickState, q_slot, t) -> dict:
+def _status(
+    sched: PeriodicScheduler,
+    ss: SlaveTickState,
+    params: SlaveTickParams,
+    q_slot: Latest[Sample],
+    ctl_slot: Latest[Message[SlaveCommand]],
+    refusals: Refusals,
+    eta_max: float,
+    t: float,
+    final: bool,
+) -> SlaveStatus:
     s = sched.stats.summary()
     rx = q_slot.stats()
     mon = ss.mon
     veh = ss.laws.vehicle
+    latest = refusals.latest
 
     def when(x: float) -> float | None:
         return None if math.isnan(x) else x
 
-    return {
-        "t": t,
-        "failsafe": Failsafe(ss.failsafe).name.lower(),
-        "q_age_s": t - ss.q_t_s,
-        "timing": {
-            "ticks": s.ticks,
-            "p50_us": s.p50_us,
-            "p99_us": s.p99_us,
-            "p999_us": s.p999_us,
-            "max_us": s.max_us,
-            "late": s.late,
-        },
-        "vehicle": {"x": veh.x, "v": veh.v},
-        "mass_estimate_kg": ss.laws.ctrl.mass_kg,
-        "min_clearance_m": mon.clearance_min_m if math.isfinite(mon.clearance_min_m) else None,
-        "rms_tracking_error_m": rms_tracking_error_m(mon) if mon.ticks else None,
-        "failsafe_hover_s": when(mon.hover_at_s),
-        "failsafe_land_s": when(mon.land_at_s),
-        "failsafe_resume_s": when(mon.resume_at_s),
-        "y_sent": mon.y_sent,
-        "q_received": None if rx is None else rx.accepted,
-        "q_unique": None if rx is None else rx.unique,
-        "q_rejected": q_slot.rejects.total,
-    }
+    return SlaveStatus(
+        t_s=t,
+        failsafe=Failsafe(ss.failsafe),
+        q_age_s=t - ss.q_t_s,
+        timing=Timing(s.ticks, s.p50_us, s.p99_us, s.p999_us, s.max_us, s.late, s.skipped),
+        x_m=veh.x,
+        v_mps=veh.v,
+        mass_estimate_kg=ss.laws.ctrl.mass_kg,
+        min_clearance_m=mon.clearance_min_m if math.isfinite(mon.clearance_min_m) else None,
+        rms_tracking_error_m=rms_tracking_error_m(mon) if mon.ticks else None,
+        failsafe_hover_s=when(mon.hover_at_s),
+        failsafe_land_s=when(mon.land_at_s),
+        failsafe_resume_s=when(mon.resume_at_s),
+        y_sent=mon.y_sent,
+        q_received=0 if rx is None else rx.accepted,
+        q_unique=0 if rx is None else rx.unique,
+        q_rejected=q_slot.rejects.total,
+        q_clamped=mon.q_clamped,
+        q_max_m=params.laws.q_max_m,
+        rejects={"q": q_slot.reject_counts(), "control": ctl_slot.rejects.as_dict()},
+        refused=None
+        if latest is None
+        else Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300]),
+        refusals=refusals.count,
+        eta_per_s=params.laws.vp.eta_per_s,
+        eta_limits=(ETA_MIN, eta_max),
+        final=final,
+    )
 
 
 def main_entry(cfg: SlaveNodeConfig, transport: TransportConfig) -> int:

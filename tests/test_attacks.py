@@ -19,9 +19,19 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from channel.control import (
+    MasterStatus,
+    Replay,
+    SetCoupling,
+    SetEta,
+    SlaveStatus,
+    record_decoder,
+    to_json,
+)
 from channel.keys import Keys
 from channel.messages import LatestReceiver
 from channel.security import Role, Security, create_credentials
@@ -85,14 +95,14 @@ def _attack(endpoint: str, auth: Path, tmp: Path, report: dict, stop: threading.
         prof = declare_control_publisher(s, KEYS.channel_profile)
         evil = tmp / "evil" / "owned.csv"
         for body in (
-            {"cmd": "record", "path": str(evil)},
-            {"cmd": "replay", "path": "/etc/passwd"},
-            {"cmd": "gains", "K": 1e9, "K1": 1e9, "B": 1e-9},
+            {"type": "start_recording", "path": str(evil)},  # no such field: not a command
+            to_json(Replay("/etc/passwd")),  # not a recording's name
+            to_json(SetCoupling(1e9, 1e9, 1e-9)),
         ):
             mctl.put(encode_json(0, 0, body))
             time.sleep(0.3)  # the master takes one command per 0.1 s
-        for body in ({"cmd": "gains", "eta": 1e6}, {"cmd": "gains", "eta": 39.0}):
-            sctl.put(encode_json(0, 0, body))
+        for eta in (1e6, 39.0):
+            sctl.put(encode_json(0, 0, to_json(SetEta(eta))))
             time.sleep(0.3)
         trace = {"model": "trace", "file": "/etc/passwd"}
         prof.put(encode_json(0, 0, {"name": "t", "delay": trace}))
@@ -155,13 +165,13 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
     )
     report: dict = {}
     stop = threading.Event()
-    statuses: dict[str, dict] = {}
+    statuses: dict[str, Any] = {}
     try:
         with open_session(_client(endpoint, Role.MONITOR, auth)) as mon:
-            mstat = subscribe_latest(mon, KEYS.master_status, decode_json)
-            sstat = subscribe_latest(mon, KEYS.slave_status, decode_json)
+            mstat = subscribe_latest(mon, KEYS.master_status, record_decoder((MasterStatus,)))
+            sstat = subscribe_latest(mon, KEYS.slave_status, record_decoder((SlaveStatus,)))
             cstat = subscribe_latest(mon, KEYS.channel_stats, decode_json)
-            assert mstat.wait_for(lambda m: m.body["receptions"] > 10, timeout_s=30.0)
+            assert mstat.wait_for(lambda m: m.body.receptions > 10, timeout_s=30.0)
             attacker = threading.Thread(
                 target=_attack, args=(endpoint, auth, tmp_path, report, stop), daemon=True
             )
@@ -171,7 +181,7 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
             out, err = run.communicate(timeout=120)
             for name, slot in (("master", mstat), ("slave", sstat), ("channel", cstat)):
                 msg = slot.get()
-                statuses[name] = msg.body if msg is not None else {}
+                statuses[name] = msg.body if msg is not None else None
     finally:
         stop.set()
         if run.poll() is None:
@@ -188,27 +198,28 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
     assert report["no credentials"].startswith("refused"), report
     assert report["wrong password"].startswith("refused"), report
     assert report["record path written"] is False
-    assert m["refusals"] >= 3 and "gains" in m["refused"]["reason"], m
-    assert s["refusals"] >= 2 and s["eta"] == 10.0, s  # 1e6 and 39 (past (25)'s 38.6) refused
+    assert m.rejects["control"].get("record", 0) >= 1, m  # the command with a path
+    assert m.refusals >= 2 and m.refused is not None and "gains" in m.refused.reason, m
+    assert s.refusals >= 2 and s.eta_per_s == 10.0, s  # 1e6 and 39 (past (25)'s 38.6) refused
     # Nothing of the relay role's forgeries reached the slave or the master.
-    q_rejects, y_rejects = s["rejects"]["q"], m["rejects"]["y"]
+    q_rejects, y_rejects = s.rejects["q"], m.rejects["y"]
     assert not {"jumped", "foreign", "rate"} & set(q_rejects), q_rejects
     assert not {"jumped", "foreign", "rate"} & set(y_rejects), y_rejects
-    assert s["q_clamped"] == 0
+    assert s.q_clamped == 0
     assert c["profile"]["name"] == "paper-35ms"  # no hostile profile was taken
     # The file, the 1e12 ms and what of the flood the hub's 20 Hz limit let by: refused.
     assert c["refusals"] >= 3 and "loss.rate" in c["refused"]["reason"], c
     # The 2 kHz loop held through the floods.
-    assert m["timing"]["p99_us"] < 2000.0, m["timing"]  # bench_flood.py measures it properly
+    assert m.timing.p99_us < 2000.0, m.timing  # bench_flood.py measures it properly
     # Bounded logs: 5000 invalid profiles cost a few lines.
     assert err.count("channel: refused") <= 20, err.count("channel: refused")
     print(
         f"\nrun under attack: task {real['task_time_s']:.2f} s "
         f"(virtual {virtual['task_time_s']:.2f} s), clearance {real['min_clearance_m']:.3f} m, "
         f"hand flood offered "
-        f"{report['hand flood rate (Hz offered)']} Hz, master hand rejects {m['rejects']['hand']},"
-        f" refusals master {m['refusals']} slave {s['refusals']} channel {c['refusals']}, "
-        f"relay log lines {err.count('channel: refused')}, master p99 {m['timing']['p99_us']:.0f}"
+        f"{report['hand flood rate (Hz offered)']} Hz, master hand rejects {m.rejects['hand']},"
+        f" refusals master {m.refusals} slave {s.refusals} channel {c['refusals']}, "
+        f"relay log lines {err.count('channel: refused')}, master p99 {m.timing.p99_us:.0f}"
         f" us, {report['no credentials']}, wrong password {report['wrong password']}"
     )
 
@@ -280,9 +291,9 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
     )
     try:
         with open_session(_tls_client(ep, certs, Role.MONITOR)) as mon:
-            sstat = subscribe_latest(mon, KEYS.slave_status, decode_json)
+            sstat = subscribe_latest(mon, KEYS.slave_status, record_decoder((SlaveStatus,)))
             state = subscribe_latest(mon, KEYS.slave_state, decode_vehicle_state)
-            assert sstat.wait_for(lambda m: (m.body.get("q_received") or 0) > 50, 30.0), (
+            assert sstat.wait_for(lambda m: m.body.q_received > 50, 30.0), (
                 tmp_path / "slave.err"
             ).read_text() + (tmp_path / "master.err").read_text()
             # No client certificate, or one of another CA: the TLS handshake fails.

@@ -858,13 +858,12 @@ def test_virtual_stylus_device_is_stylus_step() -> None:
     dev.check()
     assert dev.force_limit_N == 12.0
     assert dev.apply_force((0.0, 9.0, 12.0)) == pytest.approx((0.0, 7.2, 9.6))  # 12 N
-    dev.set_hand_force((1.0, 0.0, 0.0))
-    dev.advance(0.0005)
+    dev.advance(0.0005, (1.0, 0.0, 0.0))
     expected = stylus_step(params, start, (0.0, 7.2, 9.6), (1.0, 0.0, 0.0), 0.0005)
     assert dev.read()[0] == pytest.approx(expected.q)
     assert dev.read()[1] == pytest.approx(expected.q_dot)
     assert dev.close() is None
-    dev.advance(0.0005)  # released: only the hand pushes
+    dev.advance(0.0005, (1.0, 0.0, 0.0))  # released: only the hand pushes
     after = stylus_step(params, expected, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0005)
     assert dev.read()[1] == pytest.approx(after.q_dot)
     assert dev.close() is None
@@ -877,7 +876,7 @@ def test_the_virtual_stylus_gates_forces_like_a_device() -> None:
     with pytest.raises(DeviceError, match="stylus: non-finite force"):
         dev.apply_force((NAN, 0.0, 0.0))
     s0 = dev.state
-    dev.advance(0.0005)
+    dev.advance(0.0005, (0.0, 0.0, 0.0))
     assert dev.state.q_dot == s0.q_dot  # zero force held: nothing moves it
 
 
@@ -980,7 +979,7 @@ def test_the_node_arms_only_to_tick_and_closes_in_order(fake: FakeSDK, tmp_path:
     first_force = calls.index("dhdSetForce")
     assert calls.index("drdOpen") < arm[0] < calls.index("dhdGetStatus", arm[0])
     assert first_force < arm[0]  # ... with zero force set before forces came on
-    assert status["t"] > 0.15  # it ticked
+    assert status.t_s > 0.15  # it ticked
     # Zero force, forces off, brakes on, closed: the last four calls the SDK sees.
     assert calls[-4:] == ["dhdSetForce", "dhdEnableForce", "dhdSetBrakes", "drdClose"]
     assert fake.log()[-4][1][:3] == (0.0, 0.0, 0.0) and fake.log()[-3][1][0] == 0

@@ -19,6 +19,14 @@ from pathlib import Path
 
 import pytest
 
+from channel.control import (
+    Failsafe,
+    Feedback,
+    MasterState,
+    MasterStatus,
+    SlaveStatus,
+    record_decoder,
+)
 from channel.messages import LatestReceiver
 from channel.security import Role, Security, create_credentials
 from channel.transport import (
@@ -30,7 +38,7 @@ from channel.transport import (
     subscribe_samples,
     wait_for_subscribers,
 )
-from channel.wire import Kind, decode_json, decode_vehicle_state
+from channel.wire import Kind, decode_vehicle_state
 
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
@@ -120,9 +128,9 @@ def test_processes_start_exchange_and_stop_without_hanging(stack):
     with open_session(cfg) as session:
         k = cfg.keys
         state = subscribe_latest(session, k.slave_state, decode_vehicle_state)
-        mstat = subscribe_latest(session, k.master_status, decode_json)
+        mstat = subscribe_latest(session, k.master_status, record_decoder((MasterStatus,)))
         hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
-        assert mstat.wait_for(lambda m: m.body["receptions"] > 50, timeout_s=20.0), stack.stderr(
+        assert mstat.wait_for(lambda m: m.body.receptions > 50, timeout_s=20.0), stack.stderr(
             "master"
         ) + stack.stderr("slave")
         assert state.wait(timeout_s=10.0)
@@ -133,8 +141,8 @@ def test_processes_start_exchange_and_stop_without_hanging(stack):
             time.sleep(0.01)
         assert state.wait_for(lambda m: m.body.p_world_m[0] > x0[0] + 0.2, timeout_s=5.0)
         status = mstat.get().body
-        assert status["y_received"] > 100 and status["q_sent"] > 100
-        assert status["round_trip"]["count"] > 100
+        assert status.y_received > 100 and status.q_sent > 100
+        assert status.round_trip.count > 100
     took = stack.stop()
     assert all(t < 2.0 for t in took.values()), took
     assert all(p.returncode == 0 for p in stack.procs.values())
@@ -216,9 +224,9 @@ def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):
     with open_session(cfg) as session:
         k = cfg.keys
         state = subscribe_latest(session, k.slave_state, decode_vehicle_state)
-        sstat = subscribe_latest(session, k.slave_status, decode_json)
+        sstat = subscribe_latest(session, k.slave_status, record_decoder((SlaveStatus,)))
         hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
-        assert sstat.wait_for(lambda m: (m.body["q_received"] or 0) > 50, timeout_s=20.0)
+        assert sstat.wait_for(lambda m: m.body.q_received > 50, timeout_s=20.0)
         for _ in range(100):  # fly east at about 0.4 m/s
             hand.put_vec3(Kind.HAND_TARGET, (0.0, 0.05, 0.0))
             time.sleep(0.01)
@@ -226,18 +234,20 @@ def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):
         stack.procs["master"].send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         # It must not fly away on the last sample held: hover ...
-        assert state.wait_for(lambda m: m.body.failsafe == 1, timeout_s=3.0)
+        assert state.wait_for(lambda m: m.body.failsafe == Failsafe.HOVER, timeout_s=3.0)
         assert time.monotonic() - t_kill > 0.4
         assert state.wait_for(
-            lambda m: m.body.failsafe == 1 and math.hypot(*m.body.v_world_mps[:2]) < 0.05,
+            lambda m: (
+                m.body.failsafe == Failsafe.HOVER and math.hypot(*m.body.v_world_mps[:2]) < 0.05
+            ),
             timeout_s=3.0,
         )
         # ... then land.
-        assert state.wait_for(lambda m: m.body.failsafe == 2, timeout_s=5.0)
+        assert state.wait_for(lambda m: m.body.failsafe == Failsafe.LAND, timeout_s=5.0)
         assert state.wait_for(lambda m: m.body.p_world_m[2] > -0.02, timeout_s=10.0)
         # A fresh master: the slave resumes.
         stack.master("--device", "stylus")
-        assert state.wait_for(lambda m: m.body.failsafe == 0, timeout_s=20.0)
+        assert state.wait_for(lambda m: m.body.failsafe == Failsafe.NOMINAL, timeout_s=20.0)
 
 
 def test_bad_endpoint_and_missing_device_are_one_line_errors(tmp_path):
@@ -316,8 +326,8 @@ def test_quadteleop_run_serves_the_ui_and_stops_everything_on_ctrl_c(tmp_path):
             security=Security(Role.MONITOR, credentials=auth),
         )
         with open_session(cfg) as session:
-            st = subscribe_latest(session, cfg.keys.master_status, decode_json)
-            assert st.wait_for(lambda m: m.body["receptions"] > 10, timeout_s=20.0)
+            st = subscribe_latest(session, cfg.keys.master_status, record_decoder((MasterStatus,)))
+            assert st.wait_for(lambda m: m.body.receptions > 10, timeout_s=20.0)
         t0 = time.monotonic()
         launcher.send_signal(signal.SIGINT)
         launcher.wait(timeout=10.0)
@@ -361,19 +371,19 @@ def test_a_killed_slave_makes_the_master_report_stale_feedback_until_a_new_one(s
     stack.master("--device", "stylus", "--feedback-stale-after", "0.5")
     cfg = stack.client()
     with open_session(cfg) as session:
-        mstat = subscribe_latest(session, cfg.keys.master_status, decode_json)
-        mstate = subscribe_latest(session, cfg.keys.master_state, decode_json)
-        assert mstat.wait_for(lambda m: m.body["feedback"] == "fresh", timeout_s=20.0)
+        mstat = subscribe_latest(session, cfg.keys.master_status, record_decoder((MasterStatus,)))
+        mstate = subscribe_latest(session, cfg.keys.master_state, record_decoder((MasterState,)))
+        assert mstat.wait_for(lambda m: m.body.feedback == Feedback.FRESH, timeout_s=20.0)
         stack.procs["slave"].send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
-        assert mstat.wait_for(lambda m: m.body["feedback"] == "stale", timeout_s=5.0)
+        assert mstat.wait_for(lambda m: m.body.feedback == Feedback.STALE, timeout_s=5.0)
         assert time.monotonic() - t_kill > 0.4
-        held = mstate.get().body["ybar"]
+        held = mstate.get().body.ybar_m
         assert mstate.wait(timeout_s=2.0, newer_than=mstate.version)
-        assert mstate.get().body["ybar"] == held  # ybar held while nothing arrives
+        assert mstate.get().body.ybar_m == held  # ybar held while nothing arrives
         assert "feedback fresh -> stale" in stack.stderr("master")
         stack.slave()  # a new slave: a new epoch, numbering from 0
-        assert mstat.wait_for(lambda m: m.body["feedback"] == "fresh", timeout_s=20.0)
+        assert mstat.wait_for(lambda m: m.body.feedback == Feedback.FRESH, timeout_s=20.0)
         assert mstat.wait_for(
-            lambda m: m.body["rejects"]["y"].get("stream_switches", 0) >= 1, timeout_s=5.0
+            lambda m: m.body.rejects["y"].get("stream_switches", 0) >= 1, timeout_s=5.0
         )

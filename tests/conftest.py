@@ -1,7 +1,9 @@
 """Test-suite options."""
 
+import pytest
 
-def pytest_addoption(parser):
+
+def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--omega3-hardware",
         action="store_true",

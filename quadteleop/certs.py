@@ -23,6 +23,7 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TypeVar
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -30,6 +31,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from channel.security import Role
+
+P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
 
 CA_NAME = "quadteleop CA"
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")  # always in every certificate
@@ -211,7 +214,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_certs_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_certs_parser(sub: argparse._SubParsersAction[P]) -> None:
     """Add the ``certs DIR [--host HOST]... [--days N]`` subcommand to `sub`."""
     help_text = "make a CA and one mutual-TLS certificate per role (CN = the role's name)"
     p = sub.add_parser(

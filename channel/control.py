@@ -206,9 +206,9 @@ class SlaveStatus:
     mass_estimate_kg: float
     min_clearance_m: float | None  # None without obstacles
     rms_tracking_error_m: float | None  # None before the first tick
-    failsafe_hover_s: float | None  # when the failsafe first entered hover, s
+    failsafe_hover_s: float | None  # when the failsafe last entered hover, slave time s
     failsafe_land_s: float | None  # ... land, s
-    failsafe_resume_s: float | None  # ... first resumed, s
+    failsafe_resume_s: float | None  # ... last resumed, s
     y_sent: int
     q_received: int
     q_unique: int

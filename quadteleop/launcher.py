@@ -366,6 +366,18 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
                 mass_estimate_kg=sb.mass_estimate_kg,
             )
         )
+    if m is not None and s is not None and c is not None:
+        # Failsafe times on the link's clock, as in virtual time (t = 0 when the relay started
+        # forwarding: its outages' origin); one machine's monotonic clock relates the two.
+        link_time = cb.get("link_time_s")
+        if isinstance(link_time, int | float) and math.isfinite(link_time):
+            slave_origin_ns = s.send_time_ns - s.body.t_s * 1e9
+            link_origin_ns = c.send_time_ns - link_time * 1e9
+            offset = (slave_origin_ns - link_origin_ns) * 1e-9
+            for key in ("failsafe_hover_s", "failsafe_land_s", "failsafe_resume_s"):
+                t = shared.get(key)
+                if isinstance(t, float):
+                    shared[key] = t + offset
     return {
         "scenario": opt.scenario.name,
         "channel": cb.get("profile", {}).get("name", opt.channel),

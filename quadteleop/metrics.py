@@ -7,7 +7,8 @@ processes' typed statuses (`channel/control.py`). Both call `teleop_metrics`.
     loss_rate = 1 - (distinct samples the receivers took up) / (samples sent), both streams
     rms_tracking_error_m = sqrt(mean over slave ticks of |x - p|^2)
     operator_energy_*_J  = int f^T q' dt of the hand on the device (Theorem 2: >= -E(0) - ...)
-    failsafe_*_s         = when the slave's failsafe first entered hover / land / resumed
+    failsafe_*_s         = when the slave's failsafe last entered hover / land / resumed, s
+                           after the link started (the start of the outages' clock)
 """
 
 from __future__ import annotations

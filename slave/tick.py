@@ -18,8 +18,9 @@ tracking and clearance monitors, and the failsafe, when no fresh q(k) has been t
     rests on the ground;
   - the next fresh q(k) (a newer sample, or a restarted master's new stream, which the receiver
     takes up once the old one has been silent for 0.5 s) resumes normal operation at once.
-The times the failsafe first entered hover and land, and first resumed, are monitors too, so
-that virtual time tests the failsafe on the code that flies.
+The times the failsafe last entered hover and land, and last resumed, are monitors too, so
+that virtual time tests the failsafe on the code that flies (the latest ones: a real-time slave
+that starts before its master hovers once at start-up, and an outage's transitions follow).
 
 `slave_step` enforces Proposition 1's premise itself: q(k) is clamped to the ball of radius
 `SlaveParams.q_max_m` (the stylus workspace for which condition (25) was checked) before it
@@ -209,9 +210,9 @@ class SlaveMonitors(NamedTuple):
     clearance_min_m: float  # least distance to an obstacle surface, m (inf: no obstacles)
     q_clamped: int  # q(k) beyond q_max_m, clamped
     y_sent: int  # y(k) due so far
-    hover_at_s: float  # when the failsafe first entered hover, s (nan: never)
-    land_at_s: float  # when it first entered land, s (nan: never)
-    resume_at_s: float  # when it first came back to nominal from hover or land, s (nan: never)
+    hover_at_s: float  # when the failsafe last entered hover, s (nan: never)
+    land_at_s: float  # when it last entered land, s (nan: never)
+    resume_at_s: float  # when it last came back to nominal from hover or land, s (nan: never)
 
 
 class SlaveTickState(NamedTuple):
@@ -290,11 +291,11 @@ def slave_tick(
     hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
     changed = mode != s.failsafe
     if changed:
-        if mode == Failsafe.HOVER and math.isnan(hover_at):
+        if mode == Failsafe.HOVER:
             hover_at = t
-        elif mode == Failsafe.LAND and math.isnan(land_at):
+        elif mode == Failsafe.LAND:
             land_at = t
-        elif mode == Failsafe.NOMINAL and math.isnan(resume_at):
+        else:
             resume_at = t
     y_due = k % p.y_every == 0
     mon = SlaveMonitors(

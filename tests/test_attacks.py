@@ -339,7 +339,7 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
             during = sstat.get().body
             # The real master's stream is taken up again once the forgeries stop.
             assert sstat.wait_for(
-                lambda m: m.body["rejects"]["q"].get("stream_switches", 0) >= 1, 5.0
+                lambda m: m.body.rejects["q"].get("stream_switches", 0) >= 1, 5.0
             )
             back = time.monotonic() - t_stop
             assert state.wait_for(
@@ -355,12 +355,12 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
                 p.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
                 p.kill()
-    assert during["q_clamped"] > 100  # the forged 10 m were clamped to q_max
-    assert during["rejects"]["q"].get("jumped", 0) >= 1  # the one near 2**63
+    assert during.q_clamped > 100  # the forged 10 m were clamped to q_max
+    assert during.rejects["q"].get("jumped", 0) >= 1  # the one near 2**63
     # Proposition 1 held: the VP stays beyond the standoff, the vehicle within mm of it.
-    assert after["min_clearance_m"] > 0.1, after["min_clearance_m"]
+    assert after.min_clearance_m > 0.1, after.min_clearance_m
     assert back < 2.0
     print(
-        f"\nmTLS set-up: forged q clamped {during['q_clamped']} times, min clearance "
-        f"{after['min_clearance_m']:.3f} m, real master back {back:.2f} s after the forgeries"
+        f"\nmTLS set-up: forged q clamped {during.q_clamped} times, min clearance "
+        f"{after.min_clearance_m:.3f} m, real master back {back:.2f} s after the forgeries"
     )

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from channel.control import MasterState, record_decoder
 from channel.keys import session_prefix
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import decode_json, decode_vehicle_state
@@ -358,7 +359,9 @@ class Watcher:
         self.session = open_session(cfg)
         keys = cfg.keys
         self.vehicle = subscribe_latest(self.session, keys.slave_state, decode_vehicle_state)
-        self.master = subscribe_latest(self.session, keys.master_state, decode_json)
+        self.master = subscribe_latest(
+            self.session, keys.master_state, record_decoder((MasterState,))
+        )
         self.stats = subscribe_latest(self.session, keys.channel_stats, decode_json)
         self.hands: list[tuple[float, tuple[float, float, float]]] = []  # distinct hand targets
         self._stop = threading.Event()
@@ -370,7 +373,7 @@ class Watcher:
         while not self._stop.is_set():
             if self.master.wait(0.1, version):
                 msg, _, version = self.master.get_stamped()
-                h = tuple(msg.body["hand"])  # type: ignore[union-attr]
+                h = msg.body.hand_m  # type: ignore[union-attr]
                 if h != last:
                     self.hands.append((time.monotonic(), h))  # type: ignore[arg-type]
                     last = h
@@ -549,7 +552,7 @@ def release_focus(page) -> None:
 
 
 def wait_hand(watcher: Watcher, predicate, timeout_s: float = 5.0) -> bool:
-    return watcher.master.wait_for(lambda m: predicate(tuple(m.body["hand"])), timeout_s)
+    return watcher.master.wait_for(lambda m: predicate(m.body.hand_m), timeout_s)
 
 
 def test_keys_move_the_hand_target(page, watcher) -> None:

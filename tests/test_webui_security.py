@@ -12,6 +12,7 @@ channel/profile is collected. The tokened page is opened in Debian's chromium.
 
 from __future__ import annotations
 
+import dataclasses
 import http.client
 import math
 import os
@@ -36,6 +37,18 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.http11 import Request
 from websockets.sync.client import connect
 
+from channel.control import (
+    Feedback,
+    MasterStatus,
+    Replay,
+    RoundTrip,
+    SetEta,
+    StartRecording,
+    StopRecording,
+    StopReplay,
+    Timing,
+    to_json,
+)
 from channel.keys import session_prefix
 from channel.transport import (
     StreamPublisher,
@@ -256,11 +269,44 @@ def test_positions_and_recording_lists_from_the_network() -> None:
         assert recordings_list(bad) is None, bad
 
 
+def master_status(**fields: Any) -> MasterStatus:
+    """A valid MasterStatus, as a master at rest would send it, with `fields` changed."""
+    base = MasterStatus(
+        t_s=1.0,
+        device="stylus",
+        timing=Timing(10, 1.0, 2.0, 3.0, 4.0, 0, 0),
+        feedback=Feedback.FRESH,
+        y_age_s=0.002,
+        energy_J=0.05,
+        reservoir_min_J=0.05,
+        operator_energy_J=0.0,
+        operator_energy_min_J=0.0,
+        max_force_N=0.0,
+        hand_clamped=0,
+        receptions=1,
+        modulated=0,
+        q_sent=1,
+        y_received=1,
+        y_unique=1,
+        hand_received=0,
+        rejects={},
+        refused=None,
+        refusals=0,
+        gains={"K": 150.0, "K1": 40.0, "B": 4.0},
+        gain_limits={"K": (1.0, 2000.0)},
+        recording=None,
+        recordings=(),
+        replay_done=None,
+        round_trip=RoundTrip(0, None, None, None, None),
+    )
+    return dataclasses.replace(base, **fields)
+
+
 def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:
     master = Link(
         {
             "device": "stylus",
-            "feedback": "stale",
+            "feedback": int(Feedback.STALE),
             "y_age_s": 2.34,
             "rejects": {"y": {"seq_jump": 2, "range": 1}, "hand": {"non_finite": 4}},
             "hand_clamped": 7,
@@ -292,7 +338,7 @@ def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:
     assert "12 in flight" in text and "recording op-20240101.csv" in text
     assert "**this UI refused** 3 connections (origin 2, host 1); 4 GUI values" in text
     assert "no y" in status_markdown(
-        Link({"feedback": "none"}, 0.1), slave, channel, 0.1, 0, 1, 60.0
+        Link({"feedback": int(Feedback.NONE)}, 0.1), slave, channel, 0.1, 0, 1, 60.0
     )
 
 
@@ -751,10 +797,10 @@ def test_crafted_gui_values_are_refused_counted_and_never_end_the_process(
         assert ui.alive(), ui.log()
 
         # Nothing out of bounds went out: no gains, no profile, no odd command at all.
-        assert [m for m in ui.slave_control.all() if m.get("cmd") == "gains"] == []
-        assert [m for m in ui.master_control.all() if m.get("cmd") == "gains"] == []
+        assert [m for m in ui.slave_control.all() if m.get("type") == "set_eta"] == []
+        assert [m for m in ui.master_control.all() if m.get("type") == "set_coupling"] == []
         assert ui.profiles.all() == []
-        assert all(m.get("cmd") in ("record", "stop_record", "replay", "stop_replay")
+        assert all(m.get("type") in ("start_recording", "stop_recording", "replay", "stop_replay")
                    for m in ui.master_control.all()) and not any(
             "name" in m or "path" in m for m in ui.master_control.all()
         )  # fmt: skip
@@ -769,7 +815,7 @@ def test_crafted_gui_values_are_refused_counted_and_never_end_the_process(
 
         # And the panel still works: a good eta is sent to the slave.
         c.set("eta (1/s)", {"value": 20.0})
-        assert ui.slave_control.wait_for(lambda m: m == {"cmd": "gains", "eta": 20.0}), (
+        assert ui.slave_control.wait_for(lambda m: m == to_json(SetEta(20.0))), (
             ui.slave_control.all()
         )
         c.set("eta (1/s)", {"value": WORLD_ETA})
@@ -861,19 +907,19 @@ def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
             field.fill("12.5")
             field.press("Tab")
             release_focus(page)
-            assert tokened.slave_control.wait_for(lambda m: m == {"cmd": "gains", "eta": 12.5})
+            assert tokened.slave_control.wait_for(lambda m: m == to_json(SetEta(12.5)))
 
             # Record and stop: commands without a path.
             page.get_by_role("button", name="record", exact=True).click()
-            assert tokened.master_control.wait_for(lambda m: m == {"cmd": "record"})
+            assert tokened.master_control.wait_for(lambda m: m == to_json(StartRecording()))
             page.get_by_role("button", name="stop recording", exact=True).click()
-            assert tokened.master_control.wait_for(lambda m: m == {"cmd": "stop_record"})
+            assert tokened.master_control.wait_for(lambda m: m == to_json(StopRecording()))
 
             # The master lists its recordings; the dropdown follows; Replay sends the name.
             names = ["op-2.csv", "op-1.csv"]
-            bad = {"recordings": ["../../etc/passwd.csv"]}
+            bad = to_json(master_status(recordings=("../../etc/passwd.csv",)))
             for _ in range(3):
-                status_pub.put_json({"recordings": names, "recording": None})
+                status_pub.put_json(to_json(master_status(recordings=tuple(names))))
                 time.sleep(0.2)
             dropdown = page.get_by_label("recordings", exact=True)
             deadline = time.monotonic() + 10.0
@@ -887,11 +933,11 @@ def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
             release_focus(page)
             time.sleep(0.5)
             page.get_by_role("button", name="replay", exact=True).click()
-            assert tokened.master_control.wait_for(
-                lambda m: m == {"cmd": "replay", "name": "op-1.csv"}
-            ), tokened.master_control.all()
+            assert tokened.master_control.wait_for(lambda m: m == to_json(Replay("op-1.csv"))), (
+                tokened.master_control.all()
+            )
             page.get_by_role("button", name="stop replay", exact=True).click()
-            assert tokened.master_control.wait_for(lambda m: m == {"cmd": "stop_replay"})
+            assert tokened.master_control.wait_for(lambda m: m == to_json(StopReplay()))
             assert not any("path" in m for m in tokened.master_control.all())
             page.screenshot(path=str(tmp_path / "tokened.png"))
         finally:

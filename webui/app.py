@@ -36,6 +36,23 @@ import numpy as np
 import viser
 import zenoh
 
+from channel.control import (
+    MasterCommand,
+    MasterState,
+    MasterStatus,
+    Replay,
+    ResetVehicle,
+    SetAdaptation,
+    SetCoupling,
+    SetEta,
+    SlaveCommand,
+    SlaveStatus,
+    StartRecording,
+    StopRecording,
+    StopReplay,
+    record_decoder,
+    to_json,
+)
 from channel.keys import Keys
 from channel.logs import RateLimitedLog
 from channel.transport import (
@@ -48,7 +65,6 @@ from channel.transport import (
     subscribe_latest,
 )
 from channel.wire import (
-    JSON,
     JSONObject,
     Kind,
     Message,
@@ -98,13 +114,13 @@ class _Outbox:
 
     def __init__(self, publisher: StreamPublisher) -> None:
         self.publisher = publisher
-        self.queue: deque[dict[str, JSON]] = deque(maxlen=16)
+        self.queue: deque[MasterCommand | SlaveCommand] = deque(maxlen=16)
         self.last_s = -math.inf
 
     def send(self, now_s: float) -> None:
         if self.queue and now_s - self.last_s >= CONTROL_GAP_S:
             self.last_s = now_s
-            self.publisher.put_json(self.queue.popleft())  # popped first: a bad one goes
+            self.publisher.put_json(to_json(self.queue.popleft()))  # popped first: a bad one goes
 
 
 class WebUI:
@@ -138,9 +154,15 @@ class WebUI:
         self.stylus = BrowserStylus(world.workspace_radius_m, self.layout.scale)
 
         self.vehicle = subscribe_latest(session, keys.slave_state, decode_vehicle_state)
-        self.master_state = subscribe_latest(session, keys.master_state, decode_json)
-        self.master_status = subscribe_latest(session, keys.master_status, decode_json)
-        self.slave_status = subscribe_latest(session, keys.slave_status, decode_json)
+        self.master_state = subscribe_latest(
+            session, keys.master_state, record_decoder((MasterState,))
+        )
+        self.master_status = subscribe_latest(
+            session, keys.master_status, record_decoder((MasterStatus,))
+        )
+        self.slave_status = subscribe_latest(
+            session, keys.slave_status, record_decoder((SlaveStatus,))
+        )
         self.channel_stats = subscribe_latest(session, keys.channel_stats, decode_json)
         self.hand_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_hand))
         self.profile_pub = StreamPublisher(declare_control_publisher(session, keys.channel_profile))
@@ -256,34 +278,34 @@ class WebUI:
         if name == "centre":
             self.stylus.centre()
         elif name == "reset":
-            self.to_slave.queue.append({"cmd": "reset"})
+            self.to_slave.queue.append(ResetVehicle())
             self.trail.clear()
         elif name == "record_start":
-            self.to_master.queue.append({"cmd": "record"})
+            self.to_master.queue.append(StartRecording())
             p.recording_note.content = "asked the master to record"
         elif name == "record_stop":
-            self.to_master.queue.append({"cmd": "stop_record"})
+            self.to_master.queue.append(StopRecording())
             p.recording_note.content = "asked the master to stop recording"
         elif name == "replay_start":
             chosen = p.choice("recording")
             if chosen in self.recordings:
-                self.to_master.queue.append({"cmd": "replay", "name": chosen})
+                self.to_master.queue.append(Replay(chosen))
                 p.recording_note.content = f"asked the master to replay **{plain(chosen, 130)}**"
             else:
                 p.recording_note.content = "no recording chosen (the master lists none yet)"
         elif name == "replay_stop":
-            self.to_master.queue.append({"cmd": "stop_replay"})
+            self.to_master.queue.append(StopReplay())
             p.recording_note.content = "asked the master to stop replaying"
 
     def _controls(self, now: float) -> None:
         p = self.panel
         if self.gains.poll((p.number("K"), p.number("K1"), p.number("B")), now):
             K, K1, B = self.gains.sent
-            self.to_master.queue.append({"cmd": "gains", "K": K, "K1": K1, "B": B})
+            self.to_master.queue.append(SetCoupling(K, K1, B))
         if self.eta.poll(p.number("eta"), now):
-            self.to_slave.queue.append({"cmd": "gains", "eta": self.eta.sent})
+            self.to_slave.queue.append(SetEta(self.eta.sent))
         if self.adapt.poll(p.flag("adapt"), now):
-            self.to_slave.queue.append({"cmd": "adapt", "on": self.adapt.sent})
+            self.to_slave.queue.append(SetAdaptation(self.adapt.sent))
         if self.preset.poll(p.choice("preset"), now):
             name = self.preset.sent
             if name in PRESETS:
@@ -348,7 +370,7 @@ class WebUI:
             if new_master is not None:
                 self.versions["master"] = mv
                 self._show_master(new_master.body, now, sample)
-        q = _json_vec3(mmsg.body.get("q")) if mmsg is not None else None
+        q = mmsg.body.q_m if mmsg is not None else None
         spring = (q or (0.0, 0.0, 0.0), self.stylus.hand_m)
         if spring != self.spring_shown:
             self.spring_shown = spring
@@ -376,9 +398,9 @@ class WebUI:
             due["status"] = now + 1.0 / o.status_hz
             self._guarded("the status panel", self._status, now)
 
-    def _recordings(self, body: JSONObject) -> None:
+    def _recordings(self, body: MasterStatus) -> None:
         """The dropdown follows the master's list of recordings (a malformed list is ignored)."""
-        names = recordings_list(body.get("recordings"))
+        names = recordings_list(list(body.recordings))
         if names is not None and names != self.recordings:
             self.recordings = names
             self.panel.show_recordings(names)
@@ -397,12 +419,10 @@ class WebUI:
         if sample:
             self.vehicle_hist.push(now, (s.mass_estimate_kg, 1e3 * s.tracking_error_m))
 
-    def _show_master(self, body: JSONObject, now: float, sample: bool) -> None:
-        q, f, e = _json_vec3(body.get("q")), _json_vec3(body.get("force_N")), body.get("energy_J")
-        if q is None or f is None:
-            return
+    def _show_master(self, body: MasterState, now: float, sample: bool) -> None:
+        q, f, e = body.q_m, body.force_N, body.energy_J
         self.scene.show_master(q, f)
-        if sample and isinstance(e, int | float):
+        if sample:
             self.master_hist.push(now, (f[0], f[1], f[2], e))
 
     def _channel(self, stats: JSONObject, now: float) -> None:
@@ -438,8 +458,14 @@ class WebUI:
     def _status(self, now: float) -> None:
         now_ns = time.monotonic_ns()
 
-        def link(slot: Latest[Message[JSONObject]]) -> Link:
+        def link(slot: Latest[Message[MasterStatus]] | Latest[Message[SlaveStatus]]) -> Link:
             msg, recv_ns, version = slot.get_stamped()
+            if msg is None:
+                return Link(None, math.inf)
+            return Link(to_json(msg.body), (now_ns - recv_ns) * 1e-9)
+
+        def stats_link() -> Link:
+            msg, recv_ns, version = self.channel_stats.get_stamped()
             if msg is None:
                 return Link(None, math.inf)
             return Link(msg.body, (now_ns - recv_ns) * 1e-9)
@@ -448,7 +474,7 @@ class WebUI:
         self.panel.status.content = status_markdown(
             link(self.master_status),
             link(self.slave_status),
-            link(self.channel_stats),
+            stats_link(),
             v_age,
             self.last_vehicle.failsafe if self.last_vehicle is not None else None,
             len(self.server.get_clients()),

@@ -17,8 +17,10 @@ import string
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from channel.control import Failsafe, Feedback
+
 STALE_S = 1.5  # a 2 Hz status older than this: the link is lost
-FAILSAFE_NAMES = {0: "nominal", 1: "hover", 2: "land"}  # the slave's VehicleState codes
+FAILSAFE_NAMES = {int(f): f.name.lower() for f in Failsafe}  # the VehicleState codes
 REASONS_SHOWN = 6  # most reasons listed per stream
 _SAFE = frozenset(string.ascii_letters + string.digits + " .,:;=+/%'()-")
 
@@ -78,10 +80,10 @@ def rejects_text(rejects: object) -> str | None:
 def feedback_line(m: Mapping[str, object]) -> str | None:
     """The master's word on the feedback stream y, prominent when it is not fresh."""
     fb = m.get("feedback")
-    if fb == "stale":
+    if fb == Feedback.STALE:
         age = _number(m.get("y_age_s"))
         return f"**FEEDBACK STALE for {age:.1f} s**" if age is not None else "**FEEDBACK STALE**"
-    if fb == "none":
+    if fb == Feedback.NONE:
         return "**NO FEEDBACK yet** (the master has no y from the slave)"
     return None
 
@@ -230,7 +232,7 @@ def status_markdown(
         mode.append("recording")
     if m.get("replay_done") is False:
         mode.append("replaying")
-    if m.get("feedback") == "fresh":
+    if m.get("feedback") == Feedback.FRESH:
         mode.append("feedback fresh")
     vehicle = (
         "not seen"

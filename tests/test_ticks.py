@@ -1,0 +1,198 @@
+"""The seams: the ticks that real time, virtual time and these tests all run.
+
+- hypothesis over `master_tick` behind an impaired link with adversarial feedback: E >= 0 and
+  Theorem 2's bound on the hand's work, on the code that flies (and, without PSPM, the same
+  check catches the violation, so it can fail);
+- `slave_tick`'s y equals eq. (27) evaluated directly (`virtual_point.haptic_feedback`);
+- the failsafe's timeline in virtual time, through a profile's outage;
+- the ticks' rate division and the hand's reach and timeout.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from channel.control import Failsafe, Feedback
+from channel.impairment import ImpairedLink
+from channel.messages import LatestReceiver, Sample
+from channel.profiles import load_profile
+from master.devices import VirtualStylusDevice
+from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
+from quadteleop.compose import build_slave, compose
+from quadteleop.cosim import run_teleop
+from quadteleop.scenario import load_scenario
+from slave.tick import slave_tick, slave_tick_init
+from slave.virtual_point import haptic_feedback
+
+Vec3 = tuple[float, float, float]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+def fly_master(
+    y_values: list[Vec3],
+    hand_amp: float,
+    hand_hz: float,
+    profile: str,
+    seed: int,
+    use_pspm: bool = True,
+    seconds: float = 2.0,
+) -> tuple[float, float, float, float]:
+    """The master tick on the virtual stylus, y(k) through an impaired link at 500 Hz.
+
+    Returns (min E, hand work min, the bound -E(0), final stored energy of device + springs).
+    """
+    laws = MasterParams(use_pspm=use_pspm)
+    p = master_tick_params(laws)
+    dev = VirtualStylusDevice(laws.stylus)
+    dev.open()
+    dev.arm()
+    s = master_tick_init(p)
+    link: ImpairedLink[Sample] = ImpairedLink(load_profile(profile).build(seed, "slave_to_master"))
+    rx = LatestReceiver()
+    y_in = ZERO
+    e_min = s.pspm.energy
+    n = int(seconds / p.dt_s)
+    for k in range(n):
+        t = k * p.dt_s
+        if k % 4 == 0:  # the slave's y(k) at 500 Hz, whatever its values
+            link.send(t, Sample(k // 4, t, y_values[(k // 4) % len(y_values)]))
+        y_fresh = False
+        for t_del, smp in link.pop_due_timed(t):
+            if rx.accept(smp, t_del):
+                y_fresh, y_in = True, smp.values  # type: ignore[assignment]
+        q, qd = dev.read()
+        target = (hand_amp * math.sin(2 * math.pi * hand_hz * t), 0.3 * hand_amp, 0.0)
+        s, out = master_tick(p, s, k, q, qd, hand_due(p, k), target, y_fresh, y_in)
+        dev.apply_force(out.tau_N)
+        dev.advance(p.dt_s, out.hand_N)
+        e_min = min(e_min, s.pspm.energy)
+        assert 0.0 <= s.pspm.energy <= laws.Ebar_J + 1e-12
+    return e_min, s.mon.hand_work_min_J, -laws.E0_J, s.mon.reservoir_min_J
+
+
+vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    y_values=st.lists(vec, min_size=1, max_size=40),
+    hand_amp=st.floats(0.0, 0.1),
+    hand_hz=st.floats(0.1, 5.0),
+    profile=st.sampled_from(["none", "paper-35ms", "paper-500ms"]),
+    seed=st.integers(0, 2**16),
+)
+def test_the_master_tick_is_passive_behind_an_impaired_link_for_any_feedback(
+    y_values: list[Vec3], hand_amp: float, hand_hz: float, profile: str, seed: int
+) -> None:
+    e_min, work_min, bound, reservoir_min = fly_master(y_values, hand_amp, hand_hz, profile, seed)
+    assert e_min >= 0.0
+    assert reservoir_min == pytest.approx(e_min)  # the tick's monitor is E's minimum
+    # Theorem 2 on the sampled loop: the hand extracts at most E(0) (device starts at rest).
+    assert work_min >= bound - 1e-9, (work_min, bound)
+
+
+def test_without_pspm_the_same_check_catches_an_active_master() -> None:
+    """The check can fail: feedback jumping between far set points pumps energy into the hand."""
+    y_values = [(0.3, 0.0, 0.0)] * 10 + [(-0.3, 0.0, 0.0)] * 10  # a 25 Hz square wave
+    _, work_min, bound, _ = fly_master(y_values, 0.0, 1.0, "none", 0, use_pspm=False)
+    assert work_min < 10 * bound, work_min
+    _, work_min_pspm, bound, _ = fly_master(y_values, 0.0, 1.0, "none", 0, use_pspm=True)
+    assert work_min_pspm >= bound - 1e-9
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    qs=st.lists(st.tuples(*[st.floats(-0.12, 0.12, allow_nan=False)] * 3), min_size=1),
+    hold=st.integers(1, 200),
+)
+def test_slave_tick_y_is_equation_27(qs: list[Vec3], hold: int) -> None:
+    """y = (x' + grad phi(p)) / eta at the tick's own x' and p, near the paper's column."""
+    scn = load_scenario("paper-task")
+    p = build_slave(scn)
+    s = slave_tick_init(p, (-0.75, 0.1, -1.0), scn.slave.mass_init_kg)  # inside the influence
+    worst = 0.0
+    for k in range(len(qs) * hold):
+        q = qs[k // hold]
+        s, out = slave_tick(p, s, k, k % hold == 0, q)
+        y27 = haptic_feedback(out.vehicle.v, out.ref.p_m, p.laws.potential, p.laws.vp)
+        worst = max(worst, max(abs(a - b) for a, b in zip(out.y, y27, strict=True)))
+    assert worst < 1e-9, worst
+
+
+def test_y_of_27_feels_the_obstacle() -> None:
+    """At rest inside the column's influence, y = grad phi(p) / eta: towards the column, so
+    that the coupling holds the handle where the potential balances eta q (Sec. 4)."""
+    scn = load_scenario("paper-task")
+    p = build_slave(scn)
+    s = slave_tick_init(p, (-0.5, 0.0, -1.0), scn.slave.mass_init_kg)
+    s, out = slave_tick(p, s, 0, True, ZERO)
+    assert p.laws.potential.value(out.ref.p_m) > 0.0
+    g = p.laws.potential.gradient(out.ref.p_m)
+    assert out.y[0] > 1e-3 and abs(out.y[1]) < 1e-12  # south of the column: y points north
+    assert out.y == pytest.approx(tuple(gi / p.laws.vp.eta_per_s for gi in g), abs=1e-15)
+
+
+def test_failsafe_timeline_in_virtual_time() -> None:
+    """outage-demo: both directions down from 5 s for 8 s, paper-35ms delay, no loss."""
+    scn = load_scenario("paper-task")
+    res = run_teleop(scn, load_profile("outage-demo"), seed=3, duration_s=16.0)
+    m = res.metrics
+    last_q = 5.0 + 0.050  # the last q(k) sent before 5 s arrives within the 50 ms max delay
+    assert 5.0 + 1.5 < m["failsafe_hover_s"] <= last_q + 1.5 + 0.002
+    assert m["failsafe_land_s"] == pytest.approx(m["failsafe_hover_s"] + 4.5, abs=0.002)
+    assert 13.0 + 0.020 <= m["failsafe_resume_s"] <= 13.0 + 0.050 + 0.002  # first fresh q
+    # Meanwhile the vehicle held its place, then descended at the failsafe's 0.3 m/s.
+    t, x = res.series["t"], res.series["x"]
+    i_h, i_l = (int(round(m[k] * 100)) for k in ("failsafe_hover_s", "failsafe_land_s"))
+    assert max(abs(x[i_l - 1, j] - x[i_h + 100, j]) for j in range(3)) < 0.05
+    descent = (x[i_l + 150, 2] - x[i_l + 50, 2]) / (t[i_l + 150] - t[i_l + 50])
+    assert descent == pytest.approx(0.3, abs=0.03)
+
+
+def test_the_failsafe_state_machine_tick_by_tick() -> None:
+    p = build_slave(load_scenario("paper-task"), hover_after_s=0.05, land_after_s=0.1)
+    s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
+    modes = []
+    for k in range(300):
+        fresh = k < 20 or k >= 250
+        s, out = slave_tick(p, s, k, fresh, (0.01, 0.0, 0.0))
+        modes.append(s.failsafe)
+        assert out.failsafe_changed == (k > 0 and modes[-1] != modes[-2])
+    # the last fresh q at tick 19 (19 ms): hover 50 ms later, land 100 ms later, resume at 250
+    assert modes.index(Failsafe.HOVER) == 69 and modes.index(Failsafe.LAND) == 119
+    assert modes[250:] == [Failsafe.NOMINAL] * 50 and set(modes[119:250]) == {Failsafe.LAND}
+    assert (s.mon.hover_at_s, s.mon.land_at_s, s.mon.resume_at_s) == pytest.approx(
+        (0.069, 0.119, 0.250)
+    )
+
+
+def test_rate_division_reach_timeout_and_watchdog_of_the_master_tick() -> None:
+    p = master_tick_params(MasterParams(), hand_timeout_s=0.01, feedback_stale_after_s=0.02)
+    s = master_tick_init(p)
+    sent = []
+    for k in range(200):
+        fresh = k < 16
+        s, out = master_tick(p, s, k, ZERO, ZERO, fresh, (1.0, 0.0, 0.0), k == 3, (0.01, 0, 0))
+        sent.append(out.q_due)
+        if k == 15:
+            assert s.hand_m == pytest.approx((p.hand_reach_m, 0.0, 0.0))  # clamped to the reach
+        if k == 10:
+            assert s.feedback == Feedback.FRESH
+    assert sum(sent) == 50 and s.mon.q_sent == 50  # 500 Hz of 2 kHz
+    assert s.mon.hand_clamped == 2  # hand ticks 0 and 8 took the far target
+    assert s.hand_m == ZERO  # released 10 ms after the last one
+    assert s.feedback == Feedback.STALE and s.mon.y_taken == 1
+
+
+def test_compose_builds_what_both_clocks_run() -> None:
+    scn = load_scenario("paper-task")
+    comp = compose(scn)
+    assert comp.slave_every == 2 and comp.master.q_every == 4 and comp.slave.y_every == 2
+    assert comp.master.hand_every == 8 and comp.slave.laws.q_max_m == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="eps"):
+        bad = comp.slave.laws._replace(tracker=comp.slave.laws.tracker._replace(eps=100.0))
+        build_slave(scn, laws=bad)

@@ -30,12 +30,17 @@ operator; the first fresh sample, also from a restarted slave, ends it.
 
 from __future__ import annotations
 
+import argparse
 import math
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+import zenoh
 
 from channel.control import (
     MASTER_COMMANDS,
@@ -75,7 +80,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import ECHO_MESSAGE_SIZE, Kind, Message, Reason, Rejects, decode_echo
+from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects, decode_echo
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
 from master.operator import OperatorView
@@ -99,6 +104,7 @@ from master.tick import (
 )
 
 Vec3 = tuple[float, float, float]
+Log = Callable[[str], None]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
 MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
@@ -128,7 +134,7 @@ class MasterNodeConfig:
     via_relay: bool = True  # read y from the channel relay (False: from the slave directly)
     device: str = "stylus"  # "stylus", "omega3" or "replay"
     replay: tuple[tuple[float, Vec3], ...] | None = None  # hand targets for "replay"
-    record_meta: dict = field(default_factory=dict)  # added to recordings' meta line
+    record_meta: dict[str, JSON] = field(default_factory=dict)  # added to recordings' meta
     realtime: bool = False  # pin to the last CPU and use SCHED_FIFO where permitted
     duration_s: float | None = None  # stop after this long (replay: at its end + 1 s)
     y_send_hz: float = 500.0  # the slave's y(k) rate, Hz (bounds how fast its seq can grow)
@@ -143,7 +149,7 @@ class RoundTrip:
         self.hist = TickStats()  # round trips, ns
         self.rejects = Rejects()
 
-    def on_sample(self, sample) -> None:
+    def on_sample(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
         if len(sample.payload) != ECHO_MESSAGE_SIZE:
             self.rejects.add(Reason.LENGTH)
@@ -207,7 +213,7 @@ def _gains_update(params: MasterTickParams, cmd: SetCoupling) -> MasterTickParam
 class _Commands:
     """What the control commands change: the tick's parameters, the replay, the recording."""
 
-    def __init__(self, cfg: MasterNodeConfig, params: MasterTickParams, log) -> None:
+    def __init__(self, cfg: MasterNodeConfig, params: MasterTickParams, log: Log) -> None:
         self.cfg = cfg
         self.params = params
         self.log = log
@@ -244,19 +250,19 @@ class _Commands:
 
     def take_file_results(self, t: float) -> None:
         """File work runs on its own thread, never in the loop: take its results."""
-        for event, value in self.files.results():
-            if event == "saved":
-                self.record_name = value  # type: ignore[assignment]
-                self.files.list()
-            elif event == "loaded":
-                name, rows = value  # type: ignore[misc]
+        for result in self.files.results():
+            if isinstance(result, _Saved):
+                self.record_name = result.name
+                self.files.relist()
+            elif isinstance(result, _Loaded):
+                rows = result.rows
                 # Replay from now: shift the recording's clock to this tick.
                 self.replay = ReplayOperator(tuple((t + tr, h) for tr, h in rows))
-                self.log(f"master: replaying {name} ({len(rows)} rows)")
-            elif event == "listed":
-                self.recordings = value  # type: ignore[assignment]
+                self.log(f"master: replaying {result.name} ({len(rows)} rows)")
+            elif isinstance(result, _Listed):
+                self.recordings = result.names
             else:
-                self.refused("replay", value)
+                self.refused("replay", result.reason)
         if self.recording is not None and len(self.recording) >= MAX_RECORDING_ROWS:
             self.log("master: recording reached its length limit: saved, recording stopped")
             self.files.save(self.recording)
@@ -264,7 +270,7 @@ class _Commands:
 
     def refresh_list(self, t: float) -> None:
         if t - self.recordings_t >= RECORDINGS_REFRESH_S:
-            self.files.list()
+            self.files.relist()
             self.recordings_t = t
 
     def close(self) -> None:
@@ -274,7 +280,7 @@ class _Commands:
 
 
 def run_master(
-    cfg: MasterNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
+    cfg: MasterNodeConfig, transport: TransportConfig, stop: threading.Event, log: Log = print
 ) -> MasterStatus:
     """Run until `stop` is set (or the duration / replay ends); returns the final status.
 
@@ -310,7 +316,7 @@ def run_master(
         hand_slot = subscribe_samples(
             session, keys.master_hand, Kind.HAND_TARGET, hand_rx, max_rate_hz=HAND_MAX_HZ
         )
-        ctl_slot = subscribe_latest(
+        ctl_slot: Latest[Message[MasterCommand]] = subscribe_latest(
             session,
             keys.master_control,
             record_decoder(MASTER_COMMANDS),
@@ -415,6 +421,30 @@ def run_master(
         session.close()
 
 
+@dataclass(frozen=True, slots=True)
+class _Saved:
+    name: str | None  # the recording's name (None: it could not be written)
+
+
+@dataclass(frozen=True, slots=True)
+class _Loaded:
+    name: str
+    rows: tuple[tuple[float, Vec3], ...]  # (t, hand target) from 0 s
+
+
+@dataclass(frozen=True, slots=True)
+class _Listed:
+    names: list[str]
+
+
+@dataclass(frozen=True, slots=True)
+class _Refused:
+    reason: str
+
+
+_FileResult = _Saved | _Loaded | _Listed | _Refused
+
+
 class _RecordingFiles:
     """Saving, loading and listing recordings on a thread of their own.
 
@@ -423,27 +453,27 @@ class _RecordingFiles:
     hands work over here and takes the results at its next control tick.
     """
 
-    def __init__(self, cfg: MasterNodeConfig, log) -> None:
+    def __init__(self, cfg: MasterNodeConfig, log: Log) -> None:
         self._cfg = cfg
         self._log = log
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recordings")
-        self._pending: list[Future] = []
+        self._pending: list[Future[_FileResult]] = []
 
     def save(self, samples: list[tuple[float, Vec3]]) -> None:
         self._pending.append(self._pool.submit(self._save, samples))
 
-    def load(self, name: object) -> bool:
+    def load(self, name: str) -> bool:
         """Queue loading `name`; False while other file work is pending."""
         if self._pending:
             return False
         self._pending.append(self._pool.submit(self._load, name))
         return True
 
-    def list(self) -> None:
+    def relist(self) -> None:
         if not self._pending:
             self._pending.append(self._pool.submit(self._list))
 
-    def results(self) -> list[tuple[str, object]]:
+    def results(self) -> list[_FileResult]:
         done = [f for f in self._pending if f.done()]
         self._pending = [f for f in self._pending if not f.done()]
         return [f.result() for f in done]
@@ -452,19 +482,19 @@ class _RecordingFiles:
         """Finish what was asked (a recording being saved is not lost)."""
         self._pool.shutdown(wait=True)
 
-    def _save(self, samples) -> tuple[str, object]:
+    def _save(self, samples: list[tuple[float, Vec3]]) -> _FileResult:
         path = _save(self._cfg, samples, self._log)
-        return "saved", None if path is None else path.name
+        return _Saved(None if path is None else path.name)
 
-    def _load(self, name: object) -> tuple[str, object]:
+    def _load(self, name: str) -> _FileResult:
         try:
-            path = resolve_recording(self._cfg.recordings_dir, name)  # type: ignore[arg-type]
-            return "loaded", (path.name, read_recording_file(path)[1])
+            path = resolve_recording(self._cfg.recordings_dir, name)
+            return _Loaded(path.name, read_recording_file(path)[1])
         except ValueError as exc:
-            return "refused", f"replay: {exc}"
+            return _Refused(f"replay: {exc}")
 
-    def _list(self) -> tuple[str, object]:
-        return "listed", _list_recordings(self._cfg.recordings_dir)
+    def _list(self) -> _FileResult:
+        return _Listed(_list_recordings(self._cfg.recordings_dir))
 
 
 def _list_recordings(directory: Path) -> list[str]:
@@ -474,8 +504,11 @@ def _list_recordings(directory: Path) -> list[str]:
         return []
 
 
-def _save(cfg: MasterNodeConfig, samples, log) -> Path | None:
-    meta = {"operator_hz": 1.0 / (cfg.params.dt_s * cfg.params.hand_every), **cfg.record_meta}
+def _save(cfg: MasterNodeConfig, samples: list[tuple[float, Vec3]], log: Log) -> Path | None:
+    meta: dict[str, JSON] = {
+        "operator_hz": 1.0 / (cfg.params.dt_s * cfg.params.hand_every),
+        **cfg.record_meta,
+    }
     # Recordings start at 0 s, whenever they were started, so that they replay as written.
     t0 = samples[0][0] if samples else 0.0
     rows = [(t - t0, h) for t, h in samples]
@@ -558,7 +591,7 @@ def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
     )
 
 
-def add_node_args(p) -> None:
+def add_node_args(p: argparse.ArgumentParser) -> None:
     """Runtime options of the master process (gains come from the caller)."""
     from channel.transport import add_transport_args
 
@@ -599,7 +632,9 @@ def add_node_args(p) -> None:
     add_transport_args(p)
 
 
-def node_config_from_args(args, params: MasterTickParams, **extra) -> MasterNodeConfig:
+def node_config_from_args(
+    args: argparse.Namespace, params: MasterTickParams, **extra: Any
+) -> MasterNodeConfig:
     """MasterNodeConfig from `add_node_args` options; ValueError (one line) if bad."""
     from master.recording import read_recording_file
 

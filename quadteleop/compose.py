@@ -142,12 +142,10 @@ class Composition(NamedTuple):
     slave_every: int  # master ticks per slave tick
 
 
-def compose(scn: Scenario, **slave_options: float) -> Composition:
+def compose(scn: Scenario) -> Composition:
     """Master and slave tick parameters for a co-simulation of the scenario."""
     r = scn.rates
-    return Composition(
-        build_master(scn), build_slave(scn, **slave_options), round(r.master_hz / r.slave_hz)
-    )
+    return Composition(build_master(scn), build_slave(scn), round(r.master_hz / r.slave_hz))
 
 
 def task_goals(scn: Scenario) -> tuple[Goal, ...]:

@@ -33,7 +33,7 @@ from master.devices import VirtualStylusDevice
 from master.operator import Operator, OperatorView, TaskOperator
 from master.tick import hand_due, master_tick, master_tick_init
 from quadteleop.compose import build_operator, build_task_monitor, compose
-from quadteleop.metrics import LinkCounts, teleop_metrics
+from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from quadteleop.scenario import Scenario
 from slave.tick import slave_tick, slave_tick_init
 
@@ -45,7 +45,7 @@ ZERO: Vec3 = (0.0, 0.0, 0.0)
 class TeleopResult:
     """Metrics and the recorded time series of one run."""
 
-    metrics: dict
+    metrics: Metrics
     events: list[tuple[float, str]]  # (time, goal reached)
     hand_record: list[tuple[float, Vec3]]  # operator hand targets at operator rate
     series: dict[str, np.ndarray] = field(default_factory=dict)  # at log rate
@@ -97,7 +97,9 @@ def run_teleop(
     done_at: float | None = None
     delays_q: list[tuple[float, float]] = []
     delays_y: list[tuple[float, float]] = []
-    log: dict[str, list] = {k: [] for k in ("t", "x", "p", "q", "f", "E", "h", "m", "clear")}
+    log: dict[str, list[object]] = {
+        k: [] for k in ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
+    }
     t = 0.0
     i = 0
     for i in range(n_ticks):
@@ -178,7 +180,7 @@ def run_teleop(
         modulated=ms.pspm.modulated,
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
     )
-    metrics = {
+    metrics: Metrics = {
         "scenario": scn.name,
         "channel": profile.name,
         "seed": seed,

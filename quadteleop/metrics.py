@@ -20,6 +20,10 @@ from master.tick import MasterMonitors
 from slave.tick import SlaveMonitors, rms_tracking_error_m
 
 
+# A run's figures by name: numbers, counts, names and flags (None: not measured).
+Metrics = dict[str, str | float | int | bool | None]
+
+
 class LinkCounts(NamedTuple):
     """Samples sent and distinct samples taken up, per stream."""
 
@@ -50,7 +54,7 @@ def teleop_metrics(
     receptions: int,
     modulated: int,
     mass_estimate_kg: float,
-) -> dict[str, float | int | None]:
+) -> Metrics:
     """The shared figures (see the module's docstring)."""
     return {
         "min_clearance_m": slave.clearance_min_m,

@@ -88,7 +88,14 @@ def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     res = run_teleop(scn, grid_profile(pt.delay_ms, pt.loss, jitter), seed=pt.seed)
     m = res.metrics
     row: SweepRow = {"delay_ms": pt.delay_ms, "loss": pt.loss, "seed": pt.seed}
-    row.update({k: m[k] for k in COLUMNS if k in m})
+    for k in COLUMNS:
+        v = m.get(k)
+        if isinstance(v, float | bool):
+            row[k] = v
+        elif isinstance(v, int):
+            row[k] = float(v)
+        elif v is None:
+            row[k] = math.nan
     return row
 
 

@@ -23,11 +23,15 @@ status; q(k) is rate-limited before decoding and follows one sender's stream
 
 from __future__ import annotations
 
+import argparse
 import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
 
 from channel.control import (
     SLAVE_COMMANDS,
@@ -115,7 +119,7 @@ class Echo:
     """Answers each q(k) taken with its seq and send time, from the receive callback: the
     master's round trip then measures the network path, not this loop's 1 ms sampling."""
 
-    def __init__(self, publisher) -> None:
+    def __init__(self, publisher: zenoh.Publisher) -> None:
         self.publisher = publisher
         self.seq = 0
 
@@ -129,7 +133,10 @@ class Echo:
 
 
 def run_slave(
-    cfg: SlaveNodeConfig, transport: TransportConfig, stop: threading.Event, log=print
+    cfg: SlaveNodeConfig,
+    transport: TransportConfig,
+    stop: threading.Event,
+    log: Callable[[str], None] = print,
 ) -> SlaveStatus:
     """Run until `stop` is set (or the duration ends); returns the final status."""
     params = cfg.params
@@ -152,12 +159,12 @@ def run_slave(
         )
         echo = Echo(declare_teleop_publisher(session, keys.slave_echo))
 
-        def on_q(sample) -> None:
+        def on_q(sample: zenoh.Sample) -> None:
             if q_slot.on_sample(sample):
                 echo.answer(q_slot.get())
 
         q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
-        ctl_slot = subscribe_latest(
+        ctl_slot: Latest[Message[SlaveCommand]] = subscribe_latest(
             session, keys.slave_control, record_decoder(SLAVE_COMMANDS), max_rate_hz=CONTROL_MAX_HZ
         )
         eta_max = min(ETA_CAP, eta_limit(params.laws.potential, params.laws.q_max_m))
@@ -315,7 +322,7 @@ def main_entry(cfg: SlaveNodeConfig, transport: TransportConfig) -> int:
     )
 
 
-def add_node_args(p) -> None:
+def add_node_args(p: argparse.ArgumentParser) -> None:
     """Runtime options of the slave process (laws and world come from the caller)."""
     from channel.transport import add_transport_args
 
@@ -342,7 +349,9 @@ def add_node_args(p) -> None:
     add_transport_args(p)
 
 
-def node_config_from_args(args, params: SlaveTickParams, **extra) -> SlaveNodeConfig:
+def node_config_from_args(
+    args: argparse.Namespace, params: SlaveTickParams, **extra: Any
+) -> SlaveNodeConfig:
     """SlaveNodeConfig from `add_node_args` options; ValueError (one line) if bad."""
     if not 0.0 < args.hover_after < args.land_after:
         raise ValueError("--hover-after must be > 0 and less than --land-after")

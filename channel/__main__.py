@@ -7,7 +7,10 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
+
+import zenoh
 
 from channel.keys import Keys
 from channel.logs import Refusals
@@ -24,7 +27,7 @@ from channel.transport import (
     open_session,
     transport_config_from_args,
 )
-from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
+from channel.wire import JSON, MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,19 +84,19 @@ def main(argv: list[str] | None = None) -> int:
 
         refused = Refusals("channel", log)
 
-        def on_q(sample) -> None:
+        def on_q(sample: zenoh.Sample) -> None:
             if len(sample.payload) > VEC3_MESSAGE_SIZE:
                 relay.reject_oversized("q")
                 return
             relay.offer("q", keys.relay_q, sample.payload.to_bytes(), time.monotonic())
 
-        def on_y(sample) -> None:
+        def on_y(sample: zenoh.Sample) -> None:
             if len(sample.payload) > VEC3_MESSAGE_SIZE:
                 relay.reject_oversized("y")
                 return
             relay.offer("y", keys.relay_y, sample.payload.to_bytes(), time.monotonic())
 
-        def on_profile(sample) -> None:
+        def on_profile(sample: zenoh.Sample) -> None:
             if len(sample.payload) > MAX_MESSAGE_BYTES:
                 relay.rejects.add(Reason.SIZE)
                 refused("profile", "payload too large")
@@ -125,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _with_refusals(summary: dict, refused: Refusals) -> dict:
+def _with_refusals(summary: Mapping[str, JSON], refused: Refusals) -> dict[str, JSON]:
     return {**summary, "refused": refused.latest, "refusals": refused.count}
 
 

@@ -11,10 +11,16 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from quadteleop.jsonsafe import dumps
+
+if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
+    from channel.profiles import ChannelProfile
+    from quadteleop.cosim import TeleopResult
+    from quadteleop.scenario import Scenario
 
 MAX_SIM_DURATION_S = 3600.0  # longest simulated run of any `sim` experiment, s (= flight.py's)
 MIN_FLIGHT_RATE_HZ = 50.0  # slowest controller rate of the flights, Hz (= flight.py's)
@@ -32,12 +38,12 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (naming the option), exit status 2."""
 
-    def error(self, message: str) -> None:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         message = " ".join(message.split())
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _number(text: str, kind: type = float) -> float:
+def _number(text: str, kind: Callable[[str], float] = float) -> float:
     try:
         value = kind(text)
     except (ValueError, OverflowError):
@@ -47,7 +53,9 @@ def _number(text: str, kind: type = float) -> float:
     return value
 
 
-def _positive(kind: type = float, maximum: float = math.inf) -> Callable[[str], float]:
+def _positive(
+    kind: Callable[[str], float] = float, maximum: float = math.inf
+) -> Callable[[str], float]:
     """Type of an option that takes a finite number > 0 (and <= `maximum`)."""
 
     def parse(text: str) -> float:
@@ -61,7 +69,7 @@ def _positive(kind: type = float, maximum: float = math.inf) -> Callable[[str], 
     return parse
 
 
-def _within(lo: float, hi: float, kind: type = float) -> Callable[[str], float]:
+def _within(lo: float, hi: float, kind: Callable[[str], float] = float) -> Callable[[str], float]:
     """Type of an option that takes a number in [lo, hi]."""
 
     def parse(text: str) -> float:
@@ -83,7 +91,7 @@ def _seed(text: str) -> int:
     return value
 
 
-def _add_flight_parser(sub: argparse._SubParsersAction, name: str, help_text: str) -> None:
+def _add_flight_parser(sub: argparse._SubParsersAction[_Parser], name: str, help_text: str) -> None:
     p = sub.add_parser(name, help=help_text, description=help_text)
     p.add_argument("--no-adapt", action="store_true", help="freeze the mass estimate (no (11))")
     p.add_argument("--mass", type=_positive(), default=0.8, metavar="KG", help="true mass")
@@ -168,7 +176,7 @@ def _cmd_flight(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_channel(name_or_path: str):
+def _load_channel(name_or_path: str) -> ChannelProfile:
     from channel.profiles import load_profile
 
     try:
@@ -177,7 +185,7 @@ def _load_channel(name_or_path: str):
         raise UsageError(f"--channel: {exc}") from None
 
 
-def _load_scenario(name_or_path: str):
+def _load_scenario(name_or_path: str) -> Scenario:
     from quadteleop.scenario import load_scenario
 
     try:
@@ -186,7 +194,7 @@ def _load_scenario(name_or_path: str):
         raise UsageError(f"--scenario: {exc}") from None
 
 
-def _teleop_scenario(args: argparse.Namespace):
+def _teleop_scenario(args: argparse.Namespace) -> Scenario:
     from dataclasses import replace
 
     scn = _load_scenario(args.scenario)
@@ -195,7 +203,13 @@ def _teleop_scenario(args: argparse.Namespace):
     return scn
 
 
-def _finish_teleop(args, scn, profile, seed, res) -> int:
+def _finish_teleop(
+    args: argparse.Namespace,
+    scn: Scenario,
+    profile: ChannelProfile,
+    seed: int,
+    res: TeleopResult,
+) -> int:
     written: list[Path] = []
     if args.out is not None:
         from quadteleop.figures import teleop_figures
@@ -387,7 +401,7 @@ def _add_teleop_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
-def _report(metrics: dict, written: Sequence[Path], as_json: bool) -> None:
+def _report(metrics: Mapping[str, object], written: Sequence[Path], as_json: bool) -> None:
     if as_json:
         print(dumps(metrics))
         for path in written:
@@ -594,8 +608,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if hasattr(args, "process"):
-            return args.process(args, _load_scenario(args.scenario))
-        return args.handler(args)
+            process: Callable[[argparse.Namespace, Scenario], int] = args.process
+            return process(args, _load_scenario(args.scenario))
+        handler: Callable[[argparse.Namespace], int] = args.handler
+        return handler(args)
     except UsageError as exc:
         print(f"quadteleop: error: {exc}", file=sys.stderr)
         return 2

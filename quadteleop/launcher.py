@@ -32,8 +32,11 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import zenoh
 
 from channel.control import MasterState, MasterStatus, SlaveStatus, record_decoder
 from channel.keys import check_prefix
@@ -63,7 +66,7 @@ ZERO = (0.0, 0.0, 0.0)
 class Child:
     name: str
     argv: list[str]
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen[bytes] | None = None  # set once started
 
 
 @dataclass
@@ -83,7 +86,7 @@ class RunOptions:
     recordings: Path = Path("recordings")  # the master's recordings directory
     credentials: Path | None = None  # an existing credentials file (default: a new one)
     allow_origins: tuple[str, ...] = ()  # extra web origins the UI accepts
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, object] = field(default_factory=dict)
 
 
 class LaunchError(ValueError):
@@ -146,7 +149,7 @@ def _check_free(host: str, port: int, option: str, hint: str) -> None:
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent(parent_pid: int):
+def _die_with_parent(parent_pid: int) -> Callable[[], None]:
     """A preexec_fn: SIGTERM this child when the launcher dies, however it dies."""
     libc_name = ctypes.util.find_library("c")
     libc = ctypes.CDLL(libc_name, use_errno=True) if libc_name else None
@@ -230,7 +233,7 @@ def children(opt: RunOptions, credentials: Path) -> list[Child]:
 class Supervisor:
     """Starts the children in order, watches them, and stops them all."""
 
-    def __init__(self, kids: list[Child], log=print) -> None:
+    def __init__(self, kids: list[Child], log: Callable[[str], None] = print) -> None:
         self.kids = kids
         self.log = log
         self.failed: str | None = None
@@ -257,17 +260,17 @@ class Supervisor:
         return None
 
     def stop(self) -> None:
-        alive = [k for k in self.kids if k.proc is not None and k.proc.poll() is None]
-        for kid in reversed(alive):
-            kid.proc.send_signal(signal.SIGINT)
+        alive = [(k, k.proc) for k in self.kids if k.proc is not None and k.proc.poll() is None]
+        for _, proc in reversed(alive):
+            proc.send_signal(signal.SIGINT)
         deadline = time.monotonic() + GRACE_S
-        for kid in alive:
+        for kid, proc in alive:
             try:
-                kid.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 self.log(f"quadteleop: {kid.name} did not stop in {GRACE_S} s: killed")
-                kid.proc.kill()
-                kid.proc.wait()
+                proc.kill()
+                proc.wait()
 
 
 HUB_WAIT_S = 20.0  # the hub has this long to listen
@@ -318,7 +321,7 @@ class Observer:
         )
         self.state_sub = self.session.declare_subscriber(k.slave_state, self._on_state)
 
-    def _on_state(self, sample) -> None:
+    def _on_state(self, sample: zenoh.Sample) -> None:
         msg = decode_vehicle_state(sample.payload.to_bytes(), self.rejects)
         ms = self.master_state.get()
         if msg is None or ms is None:
@@ -345,7 +348,7 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
     cb = c.body if c else {}
     q, y = cb.get("q", {}), cb.get("y", {})
 
-    def both(key: str, how) -> float:
+    def both(key: str, how: Callable[[list[float]], float]) -> float:
         vals = [d.get(key) for d in (q, y) if d.get(key) is not None]
         return how(vals) if vals else math.nan
 
@@ -431,7 +434,11 @@ def slave_monitors(st: SlaveStatus) -> SlaveMonitors:
     )
 
 
-def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) -> int:
+def _log_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def run(opt: RunOptions, log: Callable[[str], None] = _log_stderr) -> int:
     """Run the setup until Ctrl-C (interactive) or the replay's end (headless).
 
     Raises LaunchError (one line) for a bad option or a taken port, before any child starts.
@@ -445,7 +452,7 @@ def run(opt: RunOptions, log=lambda m: print(m, file=sys.stderr, flush=True)) ->
         shutil.rmtree(private, ignore_errors=True)
 
 
-def _run(opt: RunOptions, credentials: Path, private: Path, log) -> int:
+def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str], None]) -> int:
     kids = children(opt, credentials)
     sup = Supervisor(kids, log)
     stop = threading.Event()
@@ -472,8 +479,11 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log) -> int:
             exited = sup.poll()
             if exited is not None:
                 master = next(k for k in kids if k.name == "master")
-                if opt.headless and master.proc.poll() == 0 and exited.startswith("master"):
-                    break  # the replay is over
+                # poll() names the master only once it has started (and exited).
+                if opt.headless and exited.startswith("master"):
+                    assert master.proc is not None
+                    if master.proc.poll() == 0:
+                        break  # the replay is over
                 log(f"quadteleop: {exited}; stopping the others")
                 status = 1
                 break

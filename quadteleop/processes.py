@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import asdict
+from typing import TypeVar
 
 from channel.security import Role
 from quadteleop.scenario import Scenario
+
+P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
 
 
 def add_scenario_arg(p: argparse.ArgumentParser) -> None:
@@ -83,7 +86,7 @@ def cmd_channel(args: argparse.Namespace, scn: Scenario) -> int:
     return channel_main(argv)
 
 
-def add_process_parsers(sub) -> None:
+def add_process_parsers(sub: argparse._SubParsersAction[P]) -> None:
     """The master, slave and channel subcommands of `quadteleop`."""
     from channel.transport import add_transport_args
     from master.node import add_node_args as add_master_args

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from channel.control import MASTER_COMMANDS, RecordError, SetCoupling, from_json
 from channel.messages import LatestReceiver, Sample, clamp_norm
 from master.node import GAIN_BOUNDS, _gains_update
 from master.tick import MasterParams, MasterTickParams, master_tick_params
@@ -144,27 +145,38 @@ def test_eta_limit_is_where_condition_25_still_holds() -> None:
         check_proposition1(params.potential, e / 0.9 * 1.001, params.q_max_m)
 
 
+def _gain_change(body: dict[str, object]) -> MasterTickParams | str:
+    """What the master makes of a set_coupling message: the codec first, then the bounds."""
+    try:
+        cmd = from_json({"type": "set_coupling", **body}, MASTER_COMMANDS)
+    except RecordError as exc:
+        return str(exc)
+    assert isinstance(cmd, SetCoupling)
+    return _gains_update(master_tick_params(MasterParams()), cmd)
+
+
 @pytest.mark.parametrize(
     ("body", "reason"),
     [
-        ({"cmd": "gains", "K": math.inf}, "finite"),
-        ({"cmd": "gains", "K1": "40"}, "finite"),
-        ({"cmd": "gains", "B": True}, "finite"),
-        ({"cmd": "gains", "K": 1e6}, "outside"),
-        ({"cmd": "gains", "B": 0.0}, "outside"),
-        ({"cmd": "gains", "B": 0.1, "K": 2000.0}, "too small"),
-        ({"cmd": "gains", "K": 100.0, "evil": 1}, "unknown"),
+        ({"K_N_per_m": math.inf}, "finite"),
+        ({"K1_N_per_m": "40"}, "expected a number"),
+        ({"B_Ns_per_m": True}, "expected a number"),
+        ({"K_N_per_m": 1e6}, "outside"),
+        ({"B_Ns_per_m": 0.0}, "outside"),
+        ({"B_Ns_per_m": 0.1, "K_N_per_m": 2000.0}, "too small"),
+        ({"K_N_per_m": 100.0, "evil": 1}, "unknown field 'evil'"),
+        ({"K_N_per_m": 100.0, "path": "/etc/passwd"}, "unknown field 'path'"),
     ],
 )
-def test_gain_changes_outside_the_bounds_are_refused_with_a_reason(body, reason) -> None:
-    out = _gains_update(master_tick_params(MasterParams()), body)
-    assert isinstance(out, str) and reason in out
+def test_gain_changes_outside_the_bounds_are_refused_with_a_reason(
+    body: dict[str, object], reason: str
+) -> None:
+    out = _gain_change(body)
+    assert isinstance(out, str) and reason in out, out
 
 
 def test_gain_changes_inside_the_bounds_are_taken() -> None:
-    out = _gains_update(
-        master_tick_params(MasterParams()), {"cmd": "gains", "K": 300.0, "K1": 20.0, "B": 6.0}
-    )
+    out = _gain_change({"K_N_per_m": 300.0, "K1_N_per_m": 20.0, "B_Ns_per_m": 6.0})
     assert isinstance(out, MasterTickParams)
     assert (out.laws.coupling.K, out.laws.coupling.K1, out.laws.coupling.B) == (
         (300.0,) * 3,

@@ -1,0 +1,182 @@
+"""The typed commands and statuses and their one codec (channel/control.py).
+
+Round trips of every record through JSON bytes, as they cross a process boundary, and the
+refusals: an unknown or unaccepted type, a missing, unknown or mistyped field, non-finite
+numbers, over-long strings and collections, deep nesting. Each refusal names the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from channel.control import (
+    MASTER_COMMANDS,
+    SLAVE_COMMANDS,
+    Failsafe,
+    Feedback,
+    MasterState,
+    MasterStatus,
+    RecordError,
+    Refusal,
+    Replay,
+    ResetVehicle,
+    RoundTrip,
+    SetAdaptation,
+    SetCoupling,
+    SetEta,
+    SlaveStatus,
+    Timing,
+    from_json,
+    record_decoder,
+    to_json,
+)
+from channel.wire import Kind, Reason, Rejects, decode_json, encode_json
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+vec3 = st.tuples(finite, finite, finite)
+name = st.text(st.characters(categories=("L", "N")), min_size=1, max_size=40)
+
+
+def wire(record: object) -> object:
+    """What the receiver parses: the record's JSON object through bytes."""
+    return json.loads(json.dumps(to_json(record)))
+
+
+@settings(max_examples=50)
+@given(
+    st.one_of(
+        st.builds(SetCoupling, st.none() | finite, st.none() | finite, st.none() | finite),
+        st.builds(Replay, name),
+        st.builds(SetEta, finite),
+        st.builds(SetAdaptation, st.booleans()),
+        st.just(ResetVehicle()),
+    )
+)
+def test_commands_round_trip(cmd: object) -> None:
+    accepted = MASTER_COMMANDS + SLAVE_COMMANDS
+    assert from_json(wire(cmd), accepted) == cmd
+
+
+def slave_status(**kw: Any) -> SlaveStatus:
+    base = SlaveStatus(
+        t_s=1.0,
+        failsafe=Failsafe.HOVER,
+        q_age_s=1.6,
+        timing=Timing(5, 1.0, 2.0, None, 3.0, 0, 0),
+        x_m=(1.0, 2.0, -1.0),
+        v_mps=(0.0, 0.0, 0.0),
+        mass_estimate_kg=0.8,
+        min_clearance_m=None,
+        rms_tracking_error_m=0.001,
+        failsafe_hover_s=1.5,
+        failsafe_land_s=None,
+        failsafe_resume_s=None,
+        y_sent=10,
+        q_received=3,
+        q_unique=3,
+        q_rejected=0,
+        q_clamped=0,
+        q_max_m=0.1,
+        rejects={"q": {"rate": 2}},
+        refused=Refusal("set_eta", "gains: eta = 99 is outside [0.5, 38.6] 1/s"),
+        refusals=1,
+        eta_per_s=10.0,
+        eta_limits=(0.5, 38.6),
+    )
+    return dataclasses.replace(base, **kw)
+
+
+@settings(max_examples=30)
+@given(x=vec3, fs=st.sampled_from(list(Failsafe)), final=st.booleans())
+def test_statuses_round_trip_with_their_enums(x: tuple[float, float, float], fs: Failsafe,
+                                              final: bool) -> None:  # fmt: skip
+    s = slave_status(x_m=x, failsafe=fs, final=final)
+    back = from_json(wire(s), (SlaveStatus,))
+    assert back == s and isinstance(back.failsafe, Failsafe)
+    m = MasterState(0.5, x, x, x, x, x, 0.01, Feedback.STALE)
+    assert from_json(wire(m), (MasterState,)) == m
+
+
+def test_non_finite_values_travel_as_null_and_are_refused_where_a_number_is_due() -> None:
+    body = to_json(SetEta(math.inf))
+    assert body["eta_per_s"] is None
+    with pytest.raises(RecordError, match="SetEta.eta_per_s: expected a number"):
+        from_json(body, SLAVE_COMMANDS)
+
+
+@pytest.mark.parametrize(
+    ("body", "accepted", "reason"),
+    [
+        ({"type": "set_eta", "eta_per_s": 10.0}, MASTER_COMMANDS, "is not one of"),
+        ({"type": "launch_missiles"}, SLAVE_COMMANDS, "is not one of"),
+        ({"eta_per_s": 10.0}, SLAVE_COMMANDS, "is not one of"),
+        ({"type": "set_eta"}, SLAVE_COMMANDS, "missing field 'eta_per_s'"),
+        ({"type": "set_eta", "eta_per_s": 1.0, "x": 1}, SLAVE_COMMANDS, "unknown field 'x'"),
+        ({"type": "set_eta", "eta_per_s": "10"}, SLAVE_COMMANDS, "expected a number"),
+        ({"type": "set_eta", "eta_per_s": True}, SLAVE_COMMANDS, "expected a number"),
+        ({"type": "set_eta", "eta_per_s": 10**400}, SLAVE_COMMANDS, "out of range"),
+        ({"type": "set_adaptation", "on": 1}, SLAVE_COMMANDS, "expected true or false"),
+        ({"type": "replay", "name": "a" * 401}, MASTER_COMMANDS, "printable characters"),
+        ({"type": "replay", "name": "a\nb"}, MASTER_COMMANDS, "printable characters"),
+        ({"type": "replay", "name": ["a"]}, MASTER_COMMANDS, "printable characters"),
+        ([1, 2], MASTER_COMMANDS, "must be a JSON object"),
+    ],
+)
+def test_what_is_not_a_valid_record_is_refused_naming_the_field(
+    body: object, accepted: tuple[type, ...], reason: str
+) -> None:
+    with pytest.raises(RecordError, match=reason):
+        from_json(body, accepted)
+
+
+def test_status_fields_are_checked_deeply() -> None:
+    good = to_json(slave_status())
+    for path, value, reason in (
+        (("failsafe",), 7, "7 is not a Failsafe"),
+        (("x_m",), [1.0, 2.0], "expected 3 items"),
+        (("timing", "ticks"), 1.5, "expected an integer"),
+        (("rejects",), {"q": {"rate": "many"}}, "expected an integer"),
+        (("rejects",), {str(i): {} for i in range(101)}, "at most 100"),
+        (("refused",), {"cmd": "x"}, "missing field 'reason'"),
+        (("eta_limits",), [0.5, 1e999], "expected a finite number"),
+    ):
+        bad = json.loads(json.dumps(good))
+        target = bad
+        for key in path[:-1]:
+            target = target[key]
+        target[path[-1]] = value
+        with pytest.raises(RecordError, match=reason):
+            from_json(bad, (SlaveStatus,))
+
+
+def test_a_subscription_counts_what_it_refuses() -> None:
+    decode = record_decoder(MASTER_COMMANDS)
+    rejects = Rejects()
+    ok = decode(encode_json(1, 2, to_json(Replay("op.csv"))), rejects)
+    assert ok is not None and ok.body == Replay("op.csv") and ok.kind == Kind.JSON
+    assert decode(encode_json(1, 2, {"type": "replay", "path": "/etc"}), rejects) is None
+    assert decode(b"QT junk", rejects) is None
+    counts = rejects.as_dict()
+    assert counts.get(Reason.RECORD.value) == 1 and sum(counts.values()) == 2
+    assert decode_json(encode_json(1, 2, to_json(ResetVehicle())), Rejects()) is not None
+
+
+def test_master_status_of_a_real_shape_round_trips() -> None:
+    s = MasterStatus(
+        t_s=2.0, device="stylus", timing=Timing(1, 1.0, 1.0, 1.0, 1.0, 0, 0),
+        feedback=Feedback.FRESH, y_age_s=None, energy_J=0.05, reservoir_min_J=0.04,
+        operator_energy_J=-0.01, operator_energy_min_J=-0.02, max_force_N=3.0, hand_clamped=0,
+        receptions=5, modulated=1, q_sent=9, y_received=5, y_unique=5, hand_received=7,
+        rejects={"y": {}, "hand": {"rate": 3}}, refused=None, refusals=0,
+        gains={"K": 150.0, "K1": 40.0, "B": 4.0}, gain_limits={"K": (1.0, 2000.0)},
+        recording=None, recordings=("op-1.csv",), replay_done=None,
+        round_trip=RoundTrip(0, None, None, None, None), final=True,
+    )  # fmt: skip
+    assert from_json(wire(s), (MasterStatus,)) == s

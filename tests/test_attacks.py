@@ -318,8 +318,8 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
                         500.0,
                     )
             before = sstat.get().body
-            assert before["rejects"]["q"].get("foreign", 0) == 0
-            assert before["q_clamped"] == 0
+            assert before.rejects["q"].get("foreign", 0) == 0
+            assert before.q_clamped == 0
             x1 = state.get().body.p_world_m
             assert math.dist(x0, x1) < 0.05
             # The relay's certificate: forge within the real master's stream for 3 s.

@@ -388,7 +388,12 @@ class PotentialSum(_SumFields):
     def clearance(self, p_m: Sequence[float]) -> float:
         """Distance to the nearest obstacle surface (m), negative inside; inf without obstacles."""
         p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
-        return min((ob.clearance(p) for ob in self.obstacles), default=math.inf)
+        best = math.inf
+        for ob in self.obstacles:  # a loop, not min(generator): it runs every slave tick
+            c = ob.clearance(p)
+            if c < best:
+                best = c
+        return best
 
     def active(self, p_m: Sequence[float]) -> bool:
         """Inside some obstacle's influence distance."""

@@ -59,7 +59,7 @@ def master_ticks(n: int) -> list[int]:
 def slave_ticks(n: int) -> list[int]:
     scn = load_scenario("paper-task")
     p = compose(scn).slave
-    s = slave_tick_init(p, scn.start, scn.slave.mass_init_kg)
+    s = slave_tick_init(p, scn.start, scn.mass_init_kg)
     out: list[int] = []
     clock = time.perf_counter_ns
     for k in range(n):

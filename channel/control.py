@@ -27,13 +27,12 @@ from enum import IntEnum
 from functools import cache
 from typing import Any, ClassVar, TypeVar, Union, cast
 
+from channel.vec import Vec3
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
 
 MAX_TEXT_CHARS = 400  # longest string field
 MAX_ITEMS = 100  # longest tuple or dict field
 MAX_DEPTH = 6  # deepest nesting of records and collections
-
-Vec3 = tuple[float, float, float]
 
 
 class Failsafe(IntEnum):

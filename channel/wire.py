@@ -49,9 +49,9 @@ from enum import IntEnum, StrEnum
 from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 from channel.messages import Sample
+from channel.vec import Vec3
 
 T = TypeVar("T")
-Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z)
 Buffer: TypeAlias = bytes | bytearray | memoryview  # what the decoders accept
 # A JSON value as this code builds one to send or write (read-only views, so that a

@@ -13,7 +13,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Self
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
 
 
 class _CouplingFields(NamedTuple):

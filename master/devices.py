@@ -33,9 +33,9 @@ import sys
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
+from channel.vec import Vec3
 from master.stylus import StylusParams, StylusState, saturate_force, stylus_step
 
-Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 # The loop polls device.check() this often: 5 ms at 2 kHz, well inside the Omega.3's 31.9 ms

@@ -80,6 +80,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
+from channel.vec import Vec3
 from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects, decode_echo
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
@@ -103,7 +104,6 @@ from master.tick import (
     with_coupling,
 )
 
-Vec3 = tuple[float, float, float]
 Log = Callable[[str], None]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)

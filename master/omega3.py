@@ -59,7 +59,8 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Protocol
 
-from master.devices import ZERO, DeviceError, Vec3, gate_force
+from channel.vec import Vec3
+from master.devices import ZERO, DeviceError, gate_force
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 AxisMap = tuple[tuple[int, int, int], Vec3]  # (index, sign): (R v)_i = sign_i v[index_i]

@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Protocol
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
+
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 

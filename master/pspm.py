@@ -34,7 +34,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Self
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
 
 # Shrink factor for the projected point when rounding leaves it just outside the ellipsoid.
 _SHRINK = 1.0 - 8.0 * 2.0**-52

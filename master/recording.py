@@ -39,10 +39,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from channel.impairment import read_text_file
+from channel.vec import Vec3
 from channel.wire import JSON, JSONObject
 from master.operator import OperatorView
 
-Vec3 = tuple[float, float, float]
 MAGIC = "# quadteleop operator recording"
 COLUMNS = "t_s,hand_north_m,hand_east_m,hand_down_m"
 FORMAT = 1

@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 from channel.control import Feedback
 from channel.messages import clamp_norm
+from channel.vec import Vec3
 from master.coupling import CouplingParams, coupling_force
 from master.hand import HandParams, hand_force
 from master.pspm import (
@@ -39,7 +40,6 @@ from master.pspm import (
 )
 from master.stylus import StylusParams, saturate_force
 
-Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 

@@ -199,7 +199,7 @@ def _teleop_scenario(args: argparse.Namespace) -> Scenario:
 
     scn = _load_scenario(args.scenario)
     if getattr(args, "no_pspm", False):
-        scn = replace(scn, master=replace(scn.master, pspm=False))
+        scn = replace(scn, master=scn.master._replace(use_pspm=False))
     return scn
 
 
@@ -319,15 +319,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_webui(args: argparse.Namespace) -> int:
     import threading
-    from dataclasses import asdict
 
     from channel.scheduler import stop_on_signals
     from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
+    from quadteleop.scenario import scenario_to_dict
     from webui.app import run_webui
     from webui.serve import WebUIError
 
-    world = asdict(_load_scenario(args.scenario))
+    world = scenario_to_dict(_load_scenario(args.scenario))
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()
     stop_on_signals(stop)
@@ -349,9 +349,9 @@ def _cmd_webui(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     import tempfile
-    from dataclasses import asdict
 
     from quadteleop.launcher import RunOptions, run
+    from quadteleop.scenario import scenario_to_dict
 
     scenario_arg, channel = args.scenario or "paper-task", args.channel
     scn = _load_scenario(scenario_arg)
@@ -368,7 +368,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if args.scenario is None:
                 scn = rec.scenario
                 scenario_arg = str(Path(tmp) / "scenario.json")
-                Path(scenario_arg).write_text(json.dumps(asdict(scn)))
+                Path(scenario_arg).write_text(json.dumps(scenario_to_dict(scn)))
             if channel is None:
                 channel = str(Path(tmp) / "channel.toml")
                 Path(channel).write_text(rec.channel.to_toml())

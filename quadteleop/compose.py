@@ -13,8 +13,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from master.coupling import CouplingParams
-from master.hand import HandParams
 from master.operator import (
     Goal,
     Goto,
@@ -26,62 +24,22 @@ from master.operator import (
     Touch,
     WiggleOperator,
 )
-from master.stylus import StylusParams
 from master.tick import MasterParams, MasterTickParams, master_tick_params
-from quadteleop.scenario import Scenario
-from slave.plant import make_plant
-from slave.potential import ColumnObstacle, Obstacle, PotentialSum, SphereObstacle
-from slave.smoothing_filter import FilterParams
+from quadteleop.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
-from slave.tracker import TrackerGains
-from slave.virtual_point import VirtualPointParams
 
-# The slave's q_max, in workspace radii: the wall lets the hand press the handle slightly
-# past the workspace radius (about 1.02 R at the default gains; the master's hand reach is
-# the same 1.25 R).
-Q_MAX_RADII = 1.25
-HAND_REACH_RADII = Q_MAX_RADII
+HAND_REACH_RADII = Q_MAX_RADII  # the master's hand reach, in workspace radii: the slave's q_max
 HAND_TIMEOUT_S = 1.0  # a browser's hand target older than this is released, s
 
 
-def build_potential(scn: Scenario) -> PotentialSum:
-    """The scenario's obstacles as one summed potential."""
-    obstacles: list[Obstacle] = []
-    for ob in scn.obstacles:
-        if ob.kind == "column":
-            obstacles.append(
-                ColumnObstacle(
-                    (ob.centre[0], ob.centre[1]), ob.radius_m, ob.influence_m, ob.strength
-                )
-            )
-        else:
-            obstacles.append(SphereObstacle(ob.centre, ob.radius_m, ob.influence_m, ob.strength))
-    return PotentialSum(tuple(obstacles))
-
-
 def master_laws(scn: Scenario) -> MasterParams:
-    m = scn.master
-    return MasterParams(
-        coupling=CouplingParams(B=(m.B,) * 3, K1=(m.K1,) * 3, K=(m.K,) * 3),
-        stylus=StylusParams(
-            mass_kg=m.mass_kg, radius_m=m.workspace_radius_m, force_limit_N=m.force_limit_N
-        ),
-        hand=HandParams(K_h=m.hand_stiffness, B_h=m.hand_damping),
-        E0_J=m.E0_J,
-        Ebar_J=m.Ebar_J,
-        use_pspm=m.pspm,
-    )
+    """The master's laws: the scenario's own record."""
+    return scn.master
 
 
 def slave_laws(scn: Scenario) -> SlaveParams:
-    return SlaveParams(
-        potential=build_potential(scn),
-        vp=VirtualPointParams(eta_per_s=scn.slave.eta),
-        filt=FilterParams(b_prime_per_s=scn.slave.filter_b),
-        tracker=TrackerGains(adapt=scn.slave.adapt),
-        plant=make_plant(scn.slave.plant, scn.slave.mass_kg),
-        q_max_m=Q_MAX_RADII * scn.master.workspace_radius_m,
-    )
+    """The slave's laws (obstacles and q_max included): the scenario's own record."""
+    return scn.slave
 
 
 def build_master(
@@ -154,7 +112,8 @@ def task_goals(scn: Scenario) -> tuple[Goal, ...]:
     touch = None
     if scn.obstacles:
         ob = scn.obstacles[0]
-        touch = Touch(ob.centre, ob.kind == "column", ob.influence_m, f"touch {ob.kind}")
+        kind = obstacle_kind(ob)
+        touch = Touch(obstacle_centre(ob), kind == "column", ob.influence_m, f"touch {kind}")
     pads = [Land(p.centre, p.radius_m, f"land on {p.name}") for p in scn.pads[:2]]
     for pad in pads:
         if touch is not None:
@@ -168,13 +127,14 @@ def task_goals(scn: Scenario) -> tuple[Goal, ...]:
 
 def _task_params(scn: Scenario) -> TaskParams:
     op = scn.operator
+    m = scn.master
     return TaskParams(
-        eta=scn.slave.eta,
-        compliance=1.0 + scn.master.K1 / max(scn.master.hand_stiffness, 1e-9),
+        eta=scn.slave.vp.eta_per_s,
+        compliance=1.0 + m.coupling.K1[0] / max(m.hand.K_h, 1e-9),
         speed_mps=op.speed_mps,
         gain=op.gain,
         cruise_altitude_m=op.cruise_altitude_m,
-        push_deflection_m=min(op.push_deflection_m, 0.95 * scn.master.workspace_radius_m),
+        push_deflection_m=min(op.push_deflection_m, 0.95 * m.stylus.radius_m),
     )
 
 

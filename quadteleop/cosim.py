@@ -29,6 +29,7 @@ import numpy as np
 from channel.impairment import ImpairedLink
 from channel.messages import LatestReceiver, Sample
 from channel.profiles import ChannelProfile
+from channel.vec import Vec3
 from master.devices import VirtualStylusDevice
 from master.operator import Operator, OperatorView, TaskOperator
 from master.tick import hand_due, master_tick, master_tick_init
@@ -37,7 +38,6 @@ from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from quadteleop.scenario import Scenario
 from slave.tick import slave_tick, slave_tick_init
 
-Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -79,7 +79,7 @@ def run_teleop(
     device.open()
     device.arm()
     ms = master_tick_init(mp)
-    ss = slave_tick_init(sp, scn.start, scn.slave.mass_init_kg)
+    ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
     link_q: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed, "master_to_slave"))
     link_y: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed + 1, "slave_to_master"))
     rx_q, rx_y = LatestReceiver(), LatestReceiver()
@@ -90,8 +90,8 @@ def run_teleop(
     f_last: Vec3 = ZERO
     hand_record: list[tuple[float, Vec3]] = []
 
-    K1 = scn.master.K1
-    eta = scn.slave.eta
+    K1 = scn.master.coupling.K1[0]
+    eta = scn.slave.vp.eta_per_s
     inf_reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
     cruise_err: list[float] = []
     done_at: float | None = None
@@ -184,7 +184,7 @@ def run_teleop(
         "scenario": scn.name,
         "channel": profile.name,
         "seed": seed,
-        "pspm": scn.master.pspm,
+        "pspm": scn.master.use_pspm,
         "task_completed": done_at is not None,
         "task_time_s": done_at if done_at is not None else math.nan,
         "goals_reached": len(events),

@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
 from quadteleop.flight import FlightResult  # noqa: E402
+from quadteleop.scenario import obstacle_centre, obstacle_kind  # noqa: E402
 
 if TYPE_CHECKING:  # the co-simulation is imported only by those who ran one
     from quadteleop.cosim import TeleopResult
@@ -113,20 +114,21 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
     ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
     th = np.linspace(0, 2 * np.pi, 40)
     for ob in scn.obstacles:
-        if ob.kind == "column":
+        centre = obstacle_centre(ob)
+        if obstacle_kind(ob) == "column":
             for z in np.linspace(0.0, 1.5, 7):
                 ax.plot(
-                    ob.centre[0] + ob.radius_m * np.cos(th),
-                    ob.centre[1] + ob.radius_m * np.sin(th),
+                    centre[0] + ob.radius_m * np.cos(th),
+                    centre[1] + ob.radius_m * np.sin(th),
                     np.full_like(th, z),
                     color="tab:red",
                     lw=0.6,
                 )
         else:
             ax.plot(
-                ob.centre[0] + ob.radius_m * np.cos(th),
-                ob.centre[1] + ob.radius_m * np.sin(th),
-                np.full_like(th, -ob.centre[2]),
+                centre[0] + ob.radius_m * np.cos(th),
+                centre[1] + ob.radius_m * np.sin(th),
+                np.full_like(th, -centre[2]),
                 color="tab:red",
                 lw=0.8,
             )

@@ -17,11 +17,12 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
+from channel.vec import Vec3
 from slave.backstepping import ControllerLimits, initial_state
 from slave.field import LimitCycleField
 from slave.field_follower import FieldGains, field_step
 from slave.plant import QuadState, make_plant
-from slave.so3 import IDENTITY, Vec3
+from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
 from slave.trajectory import CircleTrajectory
 

@@ -19,7 +19,6 @@ from typing import NamedTuple
 from master.tick import MasterMonitors
 from slave.tick import SlaveMonitors, rms_tracking_error_m
 
-
 # A run's figures by name: numbers, counts, names and flags (None: not measured).
 Metrics = dict[str, str | float | int | bool | None]
 

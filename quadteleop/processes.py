@@ -8,11 +8,10 @@ default parameters; these commands take the world, gains and rates from a scenar
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict
 from typing import TypeVar
 
 from channel.security import Role
-from quadteleop.scenario import Scenario
+from quadteleop.scenario import Scenario, scenario_to_dict
 
 P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
 
@@ -37,7 +36,7 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
     params = build_master(scn, laws=laws)
     meta = {
         "seed": args.seed,
-        "scenario": asdict(scn),
+        "scenario": scenario_to_dict(scn),
         "channel": load_profile(args.channel or scn.channel).to_dict(),
     }
     cfg = node_config_from_args(
@@ -58,7 +57,7 @@ def cmd_slave(args: argparse.Namespace, scn: Scenario) -> int:
         args,
         build_slave(scn, state_hz=STATE_HZ),
         start=scn.start,
-        mass_init_kg=scn.slave.mass_init_kg,
+        mass_init_kg=scn.mass_init_kg,
         q_send_hz=scn.rates.q_send_hz,
     )
     return main_entry(cfg, transport_config_from_args(args, Role.SLAVE))

@@ -12,10 +12,11 @@ Any other type, or a bad value, is one line naming the file and the meta key.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
+from channel.vec import Vec3
 from channel.wire import JSON
 from master.recording import ReplayOperator, read_recording_file, write_recording_file
 from quadteleop.scenario import (
@@ -24,11 +25,10 @@ from quadteleop.scenario import (
     load_scenario,
     packaged_scenarios,
     scenario_from_dict,
+    scenario_to_dict,
 )
 
 __all__ = ["Recording", "ReplayOperator", "read_recording", "write_recording", "recording_meta"]
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ def recording_meta(scenario: Scenario, channel: ChannelProfile, seed: int) -> di
     return {
         "operator_hz": scenario.rates.operator_hz,
         "seed": seed,
-        "scenario": asdict(scenario),
+        "scenario": scenario_to_dict(scenario),
         "channel": channel.to_dict(),
     }
 

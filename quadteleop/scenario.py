@@ -1,10 +1,16 @@
-"""Teleoperation scenarios: a TOML file mapped onto frozen dataclasses.
+"""Teleoperation scenarios: a TOML file mapped onto the laws' own parameter records.
 
 A scenario fixes the world (obstacles, landing pads, start point), the gains and rates of
-master and slave, the channel profile and the operator. Every table and key is optional
-(defaults as in README.md, "Scenario format (TOML)"); unknown keys and out-of-range values
-are rejected with one line naming the file and the key. The format (all lengths in metres,
-NED: z down, so an altitude of 1 m is z = -1):
+master and slave, the channel profile and the operator. It holds the laws' own records, built
+once here: `master` is the master's `MasterParams` (coupling, stylus, hand, reservoir),
+`slave` the slave's `SlaveParams` (its potential holds the obstacles, as `ColumnObstacle` and
+`SphereObstacle`; its q_max is Q_MAX_RADII workspace radii), so every default lives in one
+place, the record, and every quantity has the record's one name and unit. The TOML tables
+below are how those records are written down (`scenario_to_dict` writes them back, for
+recordings and the web UI). Every table and key is optional (defaults: the records'; README.md,
+"Scenario format (TOML)"); unknown keys and out-of-range values are rejected with one line
+naming the file and the key. The format (all lengths in metres, NED: z down, so an altitude
+of 1 m is z = -1):
 
     name = "paper-task"
     duration_max_s = 240.0          # the run stops here if the task is not done
@@ -16,7 +22,8 @@ NED: z down, so an altitude of 1 m is z = -1):
     centre = [0.0, 0.0, 0.0]        # axis (north, east) for a column, centre for a sphere
     radius_m = 0.3
     influence_m = 0.65              # d0: the potential acts closer than this to the centre/axis
-    strength = 100.0                # c in phi = (c/4)(d0 - d)^4
+    gain = 100.0                    # c in phi = (c/4)(d0 - d)^4, 1/(m^2 s) ("strength" in
+                                    # files written before this name, still read)
 
     [[pads]]
     name = "pad 1"
@@ -71,18 +78,31 @@ MAX_SCENARIO_BYTES is refused in one line naming it.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import reprlib
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard, TypeVar
 
 from channel.impairment import read_text_file
 from channel.profiles import parse_toml
+from channel.vec import Vec3
+from channel.wire import JSON
+from master.coupling import CouplingParams
+from master.hand import HandParams
+from master.tick import MasterParams
+from slave.plant import MixedPlant, make_plant
+from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
+from slave.smoothing_filter import FilterParams
+from slave.tick import SlaveParams
+from slave.virtual_point import VirtualPointParams
 
-Vec3 = tuple[float, float, float]
+R = TypeVar("R")
+
 
 MIN_RATE_HZ = 1.0  # slowest loop or stream rate, Hz
 MAX_RATE_HZ = 100_000.0  # fastest loop or stream rate, Hz
@@ -99,38 +119,39 @@ OPERATOR_KINDS = ("task", "wiggle", "idle")
 PLANTS = ("mixed", "dynamic")
 
 
-@dataclass(frozen=True, slots=True)
-class ObstacleSpec:
-    kind: str = "column"  # "column" or "sphere"
-    centre: Vec3 = (0.0, 0.0, 0.0)  # column axis (x, y) or sphere centre, NED m
-    radius_m: float = 0.3  # physical radius, m
-    influence_m: float = 0.65  # d0, from the centre/axis, m
-    strength: float = 100.0  # c of phi = (c/4)(d0 - d)^4, N/m^3
+Obstacle = ColumnObstacle | SphereObstacle
 
-    def __post_init__(self) -> None:
-        _choice("kind", self.kind, OBSTACLE_KINDS)
-        _point("centre", self.centre, 3)
-        _positive("radius_m", self.radius_m, WORLD_LIMIT_M)
-        _positive("strength", self.strength)
-        _positive("influence_m", self.influence_m, WORLD_LIMIT_M)
-        if not self.influence_m > self.radius_m:
-            raise ValueError(f"influence_m ({self.influence_m}) must exceed radius_m")
+# The slave clamps q(k) to this many workspace radii (Proposition 1's q_max): the wall lets the
+# hand press the handle slightly past the radius (about 1.02 R at the default gains).
+Q_MAX_RADII = 1.25
+DEFAULT_MASS_INIT_KG = 0.8  # the tracker's initial mass estimate, kg
 
-    def contains(self, point: tuple[float, ...]) -> bool:
-        """Whether `point` (NED m; (north, east) or 3D) lies inside the obstacle or on its
-        surface: within radius_m of a column's axis, horizontally, or of a sphere's centre."""
-        dx, dy = point[0] - self.centre[0], point[1] - self.centre[1]
-        dz = (
-            0.0 if self.kind == "column" else (point[2] if len(point) > 2 else 0.0) - self.centre[2]
-        )
-        return math.sqrt(dx * dx + dy * dy + dz * dz) <= self.radius_m
 
-    def describe(self) -> str:
-        """A few words for error messages."""
-        c = self.centre
-        if self.kind == "column":
-            return f"a column of radius {self.radius_m:g} m about ({c[0]:g}, {c[1]:g})"
-        return f"a sphere of radius {self.radius_m:g} m about ({c[0]:g}, {c[1]:g}, {c[2]:g})"
+def obstacle_kind(ob: Obstacle) -> str:
+    """ "column" or "sphere"."""
+    return "column" if isinstance(ob, ColumnObstacle) else "sphere"
+
+
+def obstacle_centre(ob: Obstacle) -> Vec3:
+    """A sphere's centre, or a column's axis at z = 0, NED m."""
+    if isinstance(ob, ColumnObstacle):
+        return (ob.axis_xy_m[0], ob.axis_xy_m[1], 0.0)
+    return ob.centre_m
+
+
+def obstacle_contains(ob: Obstacle, point: tuple[float, ...]) -> bool:
+    """Whether `point` (NED m; (north, east) on the ground, or 3D) lies inside the obstacle
+    or on its surface."""
+    p = (point[0], point[1], point[2] if len(point) > 2 else 0.0)
+    return ob.clearance(p) <= 0.0
+
+
+def describe_obstacle(ob: Obstacle) -> str:
+    """A few words for error messages."""
+    c = obstacle_centre(ob)
+    if isinstance(ob, ColumnObstacle):
+        return f"a column of radius {ob.radius_m:g} m about ({c[0]:g}, {c[1]:g})"
+    return f"a sphere of radius {ob.radius_m:g} m about ({c[0]:g}, {c[1]:g}, {c[2]:g})"
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,45 +193,6 @@ class RatesSpec:
 
 
 @dataclass(frozen=True, slots=True)
-class MasterSpec:
-    mass_kg: float = 0.25  # device moving mass M, kg
-    B: float = 4.0  # coupling damping, N s/m
-    K1: float = 40.0  # spring to the device centre, N/m
-    K: float = 150.0  # spring to the modulated set position, N/m
-    E0_J: float = 0.05  # initial reservoir E(0), J
-    Ebar_J: float = 0.1  # reservoir cap, J
-    workspace_radius_m: float = 0.08  # stylus workspace sphere, m
-    force_limit_N: float = 12.0  # actuator force limit, N
-    hand_stiffness: float = 200.0  # operator grip stiffness, N/m
-    hand_damping: float = 4.0  # operator grip damping, N s/m
-    pspm: bool = True  # modulate y by PSPM; false: ybar = y (for comparison only)
-
-    def __post_init__(self) -> None:
-        for name in ("mass_kg", "B", "K1", "K", "Ebar_J", "workspace_radius_m", "force_limit_N"):
-            _positive(name, getattr(self, name))
-        if not 0.0 <= self.E0_J <= self.Ebar_J:
-            raise ValueError(f"E0_J ({self.E0_J}) must lie in [0, Ebar_J = {self.Ebar_J}]")
-        for name in ("hand_stiffness", "hand_damping"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0")
-
-
-@dataclass(frozen=True, slots=True)
-class SlaveSpec:
-    eta: float = 10.0  # VP velocity scale of (21), 1/s
-    filter_b: float = 10.0  # b' of (22); k' = b'^2 (critical damping)
-    mass_kg: float = 0.8  # true vehicle mass, kg
-    mass_init_kg: float = 0.8  # initial mass estimate, kg
-    adapt: bool = True  # mass adaptation (11)
-    plant: str = "mixed"  # "mixed" or "dynamic"
-
-    def __post_init__(self) -> None:
-        for name in ("eta", "filter_b", "mass_kg", "mass_init_kg"):
-            _positive(name, getattr(self, name))
-        _choice("plant", self.plant, PLANTS)
-
-
-@dataclass(frozen=True, slots=True)
 class OperatorSpec:
     kind: str = "task"  # "task", "wiggle" or "idle"
     speed_mps: float = 0.5  # cruise speed aimed for, m/s
@@ -235,12 +217,21 @@ class Scenario:
     duration_max_s: float = 240.0  # stop here if the task is not done, s
     start: Vec3 = (-1.5, 0.0, -1.0)  # start point, NED m
     channel: str = "none"  # channel profile name or file
-    obstacles: tuple[ObstacleSpec, ...] = ()
     pads: tuple[PadSpec, ...] = ()
     rates: RatesSpec = field(default_factory=RatesSpec)
-    master: MasterSpec = field(default_factory=MasterSpec)
-    slave: SlaveSpec = field(default_factory=SlaveSpec)
+    master: MasterParams = MasterParams()  # the master's laws
+    slave: SlaveParams = SlaveParams()  # the slave's laws; its potential holds the obstacles
+    mass_init_kg: float = DEFAULT_MASS_INIT_KG  # the tracker's initial mass estimate, kg
     operator: OperatorSpec = field(default_factory=OperatorSpec)
+
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        """The obstacles, as the slave's potential holds them."""
+        return tuple(
+            ob
+            for ob in self.slave.potential.obstacles
+            if isinstance(ob, ColumnObstacle | SphereObstacle)
+        )
 
     def __post_init__(self) -> None:
         _name("name", self.name)
@@ -248,6 +239,7 @@ class Scenario:
         if not (isinstance(self.channel, str) and 0 < len(self.channel) <= MAX_CHANNEL_CHARS):
             raise ValueError(f"channel must be a profile name or file, got {_show(self.channel)}")
         _point("start", self.start, 3)
+        _positive("mass_init_kg", self.mass_init_kg)
         if self.start[2] > 0.0:
             raise ValueError(
                 f"start {_xyz(self.start)} is below the ground (z must be <= 0 in NED)"
@@ -256,17 +248,157 @@ class Scenario:
             raise ValueError(f"obstacles: at most {MAX_OBSTACLES}, got {len(self.obstacles)}")
         if len(self.pads) > MAX_PADS:
             raise ValueError(f"pads: at most {MAX_PADS}, got {len(self.pads)}")
+        if self.slave.q_max_m < self.master.stylus.radius_m:
+            raise ValueError(
+                f"the slave's q_max ({self.slave.q_max_m:g} m) must be at least the stylus "
+                f"workspace radius ({self.master.stylus.radius_m:g} m)"
+            )
         for i, ob in enumerate(self.obstacles):
-            if ob.contains(self.start):
+            if obstacle_contains(ob, self.start):
                 raise ValueError(
-                    f"start {_xyz(self.start)} lies inside (or on) obstacles[{i}], {ob.describe()}"
+                    f"start {_xyz(self.start)} lies inside (or on) obstacles[{i}], "
+                    f"{describe_obstacle(ob)}"
                 )
             for j, pad in enumerate(self.pads):
-                if ob.contains(pad.centre):
+                if obstacle_contains(ob, pad.centre):
                     raise ValueError(
                         f"pads[{j}] ({pad.name}): centre {_xyz(pad.centre)} lies inside "
-                        f"(or on) obstacles[{i}], {ob.describe()}"
+                        f"(or on) obstacles[{i}], {describe_obstacle(ob)}"
                     )
+
+
+# -- the TOML tables of the laws' records ---------------------------------------------------
+
+Table = dict[str, float | bool | str | tuple[float, ...]]
+
+
+def master_table(m: MasterParams) -> Table:
+    """The [master] table that writes `m` down (the coupling's gains alike on the 3 axes)."""
+    return {
+        "mass_kg": m.stylus.mass_kg,
+        "B": m.coupling.B[0],
+        "K1": m.coupling.K1[0],
+        "K": m.coupling.K[0],
+        "E0_J": m.E0_J,
+        "Ebar_J": m.Ebar_J,
+        "workspace_radius_m": m.stylus.radius_m,
+        "force_limit_N": m.stylus.force_limit_N,
+        "hand_stiffness": m.hand.K_h,
+        "hand_damping": m.hand.B_h,
+        "pspm": m.use_pspm,
+    }
+
+
+def _master_record(t: Table) -> MasterParams:
+    for name in ("mass_kg", "B", "K1", "K", "Ebar_J", "workspace_radius_m", "force_limit_N"):
+        _positive(name, t[name])
+    if not 0.0 <= _f(t["E0_J"]) <= _f(t["Ebar_J"]):
+        raise ValueError(f"E0_J ({t['E0_J']}) must lie in [0, Ebar_J = {t['Ebar_J']}]")
+    for name in ("hand_stiffness", "hand_damping"):
+        if not _f(t[name]) >= 0.0:
+            raise ValueError(f"{name} must be >= 0")
+    default = MasterParams()
+    return MasterParams(
+        coupling=CouplingParams(B=(_f(t["B"]),) * 3, K1=(_f(t["K1"]),) * 3, K=(_f(t["K"]),) * 3),
+        stylus=default.stylus._replace(
+            mass_kg=_f(t["mass_kg"]),
+            radius_m=_f(t["workspace_radius_m"]),
+            force_limit_N=_f(t["force_limit_N"]),
+        ),
+        hand=HandParams(K_h=_f(t["hand_stiffness"]), B_h=_f(t["hand_damping"])),
+        E0_J=_f(t["E0_J"]),
+        Ebar_J=_f(t["Ebar_J"]),
+        use_pspm=bool(t["pspm"]),
+    )
+
+
+def slave_table(s: SlaveParams, mass_init_kg: float) -> Table:
+    """The [slave] table that writes `s` down (its obstacles are the [[obstacles]])."""
+    return {
+        "eta": s.vp.eta_per_s,
+        "filter_b": s.filt.b_prime_per_s,
+        "mass_kg": s.plant.mass_kg,
+        "mass_init_kg": mass_init_kg,
+        "adapt": s.tracker.adapt,
+        "plant": "mixed" if isinstance(s.plant, MixedPlant) else "dynamic",
+    }
+
+
+def _slave_record(t: Table, obstacles: tuple[Obstacle, ...], radius_m: float) -> SlaveParams:
+    for name in ("eta", "filter_b", "mass_kg", "mass_init_kg"):
+        _positive(name, t[name])
+    _choice("plant", str(t["plant"]), PLANTS)
+    default = SlaveParams()
+    return default._replace(
+        potential=PotentialSum(obstacles),
+        vp=VirtualPointParams(eta_per_s=_f(t["eta"])),
+        filt=FilterParams(b_prime_per_s=_f(t["filter_b"])),
+        tracker=default.tracker._replace(adapt=bool(t["adapt"])),
+        plant=make_plant(str(t["plant"]), _f(t["mass_kg"])),
+        q_max_m=Q_MAX_RADII * radius_m,
+    )
+
+
+def obstacle_table(ob: Obstacle) -> Table:
+    """The [[obstacles]] entry that writes `ob` down."""
+    return {
+        "kind": obstacle_kind(ob),
+        "centre": obstacle_centre(ob),
+        "radius_m": ob.radius_m,
+        "influence_m": ob.influence_m,
+        "gain": ob.gain,
+    }
+
+
+def _obstacle_record(t: Table) -> Obstacle:
+    _choice("kind", str(t["kind"]), OBSTACLE_KINDS)
+    centre = t["centre"]
+    assert isinstance(centre, tuple)
+    _point("centre", centre, 3)
+    _positive("radius_m", t["radius_m"], WORLD_LIMIT_M)
+    _positive("gain", t["gain"])
+    _positive("influence_m", t["influence_m"], WORLD_LIMIT_M)
+    r, d0, c = _f(t["radius_m"]), _f(t["influence_m"]), _f(t["gain"])
+    if not d0 > r:
+        raise ValueError(f"influence_m ({d0}) must exceed radius_m")
+    if t["kind"] == "column":
+        return ColumnObstacle((centre[0], centre[1]), r, d0, c)
+    return SphereObstacle((centre[0], centre[1], centre[2]), r, d0, c)
+
+
+def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
+    """The scenario as the TOML document that reads back to it (`scenario_from_dict`), with
+    lists for arrays: what recordings embed and what the web UI draws."""
+
+    def plain(t: Mapping[str, object]) -> dict[str, JSON]:
+        out: dict[str, JSON] = {}
+        for k, v in t.items():
+            if isinstance(v, tuple):
+                out[k] = [float(x) for x in v]
+            elif isinstance(v, bool | int | float | str) or v is None:
+                out[k] = v
+            else:
+                raise TypeError(f"{k}: cannot write {type(v).__name__} into a scenario")
+        return out
+
+    return {
+        "name": scn.name,
+        "duration_max_s": scn.duration_max_s,
+        "start": list(scn.start),
+        "channel": scn.channel,
+        "obstacles": [plain(obstacle_table(ob)) for ob in scn.obstacles],
+        "pads": [plain(asdict(p)) for p in scn.pads],
+        "rates": plain(asdict(scn.rates)),
+        "master": plain(master_table(scn.master)),
+        "slave": plain(slave_table(scn.slave, scn.mass_init_kg)),
+        "operator": plain(asdict(scn.operator)),
+    }
+
+
+def _f(value: object) -> float:
+    """A table's number (already checked to be one)."""
+    assert isinstance(value, int | float) and not isinstance(value, bool)
+    return float(value)
 
 
 _repr = reprlib.Repr()
@@ -283,11 +415,11 @@ def _xyz(point: tuple[float, ...]) -> str:
     return "(" + ", ".join(f"{c:g}" for c in point) + ")"
 
 
-def _is_number(value: Any) -> bool:
+def _is_number(value: object) -> TypeGuard[float]:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _positive(name: str, value: float, limit: float = math.inf) -> None:
+def _positive(name: str, value: object, limit: float = math.inf) -> None:
     if not (_is_number(value) and 0 < value <= limit):
         bound = "> 0" if limit == math.inf else f"in (0, {limit:g}]"
         raise ValueError(f"{name} must be a finite number {bound}, got {_show(value)}")
@@ -375,8 +507,30 @@ def _key(key: Any) -> str:
     return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
 
 
-_TABLES = {"rates": RatesSpec, "master": MasterSpec, "slave": SlaveSpec, "operator": OperatorSpec}
-_LISTS = {"obstacles": ObstacleSpec, "pads": PadSpec}
+def _build_table(defaults: Table, table: Any, where: str, aliases: Mapping[str, str]) -> Table:
+    """`defaults` updated by `table`'s keys, each checked against its default's type."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table")
+    values = dict(defaults)
+    known = sorted(defaults)
+    for key, value in table.items():
+        name = aliases.get(key, key) if isinstance(key, str) else key
+        if name not in defaults:
+            raise ValueError(f"{where}.{_key(key)}: unknown key (known: {', '.join(known)})")
+        values[name] = _coerce(f"{where}.{key}", defaults[name], value)
+    return values
+
+
+def _record(build: Callable[[], R], where: str) -> R:
+    try:
+        return build()
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+_TABLES = {"rates": RatesSpec, "operator": OperatorSpec}
+_LAWS = ("master", "slave")
+_OLD_NAMES = {"strength": "gain"}  # [[obstacles]] keys of files written before the rename
 
 
 def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenario:
@@ -385,24 +539,46 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
         raise ValueError(f"{where} must be a table (an object), got {_show(data)}")
     defaults = Scenario()
     kwargs: dict[str, Any] = {}
+    tables: dict[str, Any] = {}
+    obstacles: tuple[Obstacle, ...] = ()
     for key, value in data.items():
         if key in _TABLES:
             kwargs[key] = _build(_TABLES[key], value, f"{where}: {key}")
-        elif key in _LISTS:
+        elif key in _LAWS:
+            tables[key] = value
+        elif key in ("obstacles", "pads"):
             if not isinstance(value, list):
                 raise ValueError(f"{where}: {key} must be an array of tables ([[{key}]])")
             limit = MAX_OBSTACLES if key == "obstacles" else MAX_PADS
             if len(value) > limit:
                 raise ValueError(f"{where}: {key}: at most {limit}, got {len(value)}")
-            kwargs[key] = tuple(
-                _build(_LISTS[key], item, f"{where}: {key}[{i}]") for i, item in enumerate(value)
-            )
+            if key == "pads":
+                kwargs[key] = tuple(
+                    _build(PadSpec, item, f"{where}: {key}[{i}]") for i, item in enumerate(value)
+                )
+                continue
+            default_ob = obstacle_table(ColumnObstacle((0.0, 0.0)))
+            items = []
+            for i, item in enumerate(value):
+                at = f"{where}: {key}[{i}]"
+                t = _build_table(default_ob, item, at, _OLD_NAMES)
+                items.append(_record(functools.partial(_obstacle_record, t), at))
+            obstacles = tuple(items)
         elif key in ("name", "duration_max_s", "start", "channel"):
             kwargs[key] = _coerce(f"{where}: {key}", getattr(defaults, key), value)
         else:
             raise ValueError(f"{where}: {_key(key)}: unknown key")
+    at = f"{where}: master"
+    mt = _build_table(master_table(defaults.master), tables.get("master", {}), at, {})
+    master = _record(lambda: _master_record(mt), at)
+    at = f"{where}: slave"
+    st = _build_table(
+        slave_table(defaults.slave, defaults.mass_init_kg), tables.get("slave", {}), at, {}
+    )
+    radius = master.stylus.radius_m
+    slave = _record(lambda: _slave_record(st, obstacles, radius), at)
     try:
-        return Scenario(**kwargs)
+        return Scenario(**kwargs, master=master, slave=slave, mass_init_kg=_f(st["mass_init_kg"]))
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
 

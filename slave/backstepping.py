@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple, Self
 
-from slave.so3 import Mat3, Vec3
+from channel.vec import Vec3
+from slave.so3 import G_MPS2, Mat3
 
 
 class _LimitsFields(NamedTuple):
@@ -37,7 +38,7 @@ class ControllerLimits(_LimitsFields):
         cls,
         mass_bounds_kg: tuple[float, float] = (0.2, 2.0),
         thrust_bounds_N: tuple[float, float] = (0.5, 40.0),
-        g_mps2: float = 9.81,
+        g_mps2: float = G_MPS2,
     ) -> Self:
         lo, hi = mass_bounds_kg
         if not 0.0 < lo < hi:

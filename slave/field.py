@@ -15,7 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from slave.so3 import Mat3, Vec3
+from channel.vec import Vec3
+from slave.so3 import Mat3
 
 
 class VelocityField(Protocol):

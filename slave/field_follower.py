@@ -15,9 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from channel.vec import Vec3
 from slave.backstepping import Command, ControllerLimits, ControllerState, decode, project_mass_rate
 from slave.field import VelocityField
-from slave.so3 import Mat3, Vec3
+from slave.so3 import Mat3
 
 
 @dataclass(frozen=True, slots=True)

@@ -64,6 +64,7 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
+from channel.vec import Vec3
 from channel.wire import (
     VEC3_MESSAGE_SIZE,
     Kind,
@@ -86,7 +87,6 @@ from slave.tick import (
 )
 from slave.virtual_point import VirtualPointParams
 
-Vec3 = tuple[float, float, float]
 ETA_MIN = 0.5  # least eta a live change may set, 1/s
 ETA_CAP = 50.0  # most eta a live change may set without obstacles (VP at eta q_max m/s), 1/s
 CONTROL_MAX_HZ = 20.0  # commands taken per second

@@ -27,10 +27,8 @@ import math
 import operator
 from typing import Any, NamedTuple, Protocol, Self
 
-from slave.so3 import IDENTITY, Mat3, Vec3, expm_so3, matmul, rotate
-
-G_MPS2 = 9.81  # standard gravity used throughout, m/s^2
-
+from channel.vec import Vec3
+from slave.so3 import G_MPS2, IDENTITY, Mat3, expm_so3, matmul, rotate
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 

@@ -24,7 +24,8 @@ import operator
 from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple, Protocol, Self, cast, runtime_checkable
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
+
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)

@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Self
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 

@@ -3,7 +3,8 @@
 A rotation matrix `R_world_body` is carried as a row-major 9-tuple
 `(r11, r12, r13, r21, r22, r23, r31, r32, r33)`; a 3-vector as a 3-tuple. Plain floats are
 several times faster than numpy for 3-vectors in CPython, and these run at 1-2 kHz.
-Quaternions appear only at the edges (`quat_wxyz`, for viser).
+Quaternions appear only at the edges (`quat_wxyz`, for viser). The world frame is NED (z
+down), so gravity is +G_MPS2 along z: one value for the simulated vehicle and the controller.
 """
 
 from __future__ import annotations
@@ -13,9 +14,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
+
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
+G_MPS2 = 9.81  # standard gravity used throughout (plant and controller), m/s^2
 IDENTITY: Mat3 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 

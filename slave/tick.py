@@ -40,12 +40,13 @@ from typing import NamedTuple
 
 from channel.control import Failsafe
 from channel.messages import clamp_norm
+from channel.vec import Vec3
 from slave import smoothing_filter, virtual_point
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.plant import DynamicPlant, MixedPlant, QuadState
 from slave.potential import PotentialSum, check_proposition1
 from slave.smoothing_filter import FilterParams, FilterState
-from slave.so3 import IDENTITY, Vec3
+from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
 from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
 

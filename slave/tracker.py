@@ -21,6 +21,7 @@ from typing import Any, NamedTuple, Self
 
 import numpy as np
 
+from channel.vec import Vec3
 from slave.backstepping import (
     Command,
     ControllerLimits,
@@ -29,7 +30,7 @@ from slave.backstepping import (
     initial_state,
     project_mass_rate,
 )
-from slave.so3 import Mat3, Vec3, as_mat3, as_vec3
+from slave.so3 import Mat3, as_mat3, as_vec3
 
 
 class _TrackerFields(NamedTuple):

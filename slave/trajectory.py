@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from slave.so3 import Vec3
+from channel.vec import Vec3
 
 
 class Trajectory(Protocol):

@@ -16,7 +16,8 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Self
 
-from slave.potential import Potential, Vec3
+from channel.vec import Vec3
+from slave.potential import Potential
 from slave.smoothing_filter import FilterOutput
 
 

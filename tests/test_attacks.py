@@ -338,9 +338,7 @@ def test_attacks_fail_against_the_cross_machine_setup_with_mutual_tls(tmp_path: 
             t_stop = time.monotonic()
             during = sstat.get().body
             # The real master's stream is taken up again once the forgeries stop.
-            assert sstat.wait_for(
-                lambda m: m.body.rejects["q"].get("stream_switches", 0) >= 1, 5.0
-            )
+            assert sstat.wait_for(lambda m: m.body.rejects["q"].get("stream_switches", 0) >= 1, 5.0)
             back = time.monotonic() - t_stop
             assert state.wait_for(
                 lambda m: math.sqrt(sum(v * v for v in m.body.v_world_mps)) < 0.05, 10.0

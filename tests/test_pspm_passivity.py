@@ -30,6 +30,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from channel.vec import Vec3
 from master.coupling import CouplingParams, coupling_force, coupling_potential
 from master.hand import HandParams, hand_force
 from master.pspm import PSPM, sampled_harvest_damping
@@ -37,7 +38,6 @@ from master.stylus import StylusParams, StylusState, kinetic_energy, stylus_step
 
 DT = 0.0005  # master period, s (2 kHz)
 ZERO = (0.0, 0.0, 0.0)
-Vec3 = tuple[float, float, float]
 # Theorem 2 is about (28) itself: no actuator limit here (saturation is a caveat, see below).
 UNSATURATED = StylusParams(force_limit_N=math.inf)
 SPEC_COUPLING = CouplingParams()

@@ -121,7 +121,7 @@ def test_a_10_m_q_cannot_push_the_vehicle_into_the_column() -> None:
     scn = load_scenario("paper-task")
     params = slave_laws(scn)
     standoff = check_proposition1(params.potential, params.vp.eta_per_s, params.q_max_m)
-    ss = slave_init(params, scn.start, scn.slave.mass_init_kg)
+    ss = slave_init(params, scn.start, scn.mass_init_kg)
     q = (10.0, 0.0, 0.0)  # start (-1.5, 0, -1) north of it lies the column at the origin
     clearance, clamped = math.inf, 0
     for _ in range(20_000):

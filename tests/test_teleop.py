@@ -76,7 +76,7 @@ def _wiggle(paper, pspm: bool, duration: float):
     scn = dataclasses.replace(
         paper,
         operator=dataclasses.replace(paper.operator, kind="wiggle", wiggle_amplitude_m=0.02),
-        master=dataclasses.replace(paper.master, pspm=pspm),
+        master=paper.master._replace(use_pspm=pspm),
     )
     return run_teleop(scn, load_profile("paper-500ms"), seed=0, duration_s=duration).metrics
 
@@ -256,6 +256,7 @@ def test_scenario_errors_name_the_key(tmp_path):
         with pytest.raises(ValueError, match=needle):
             load_scenario(path)
     weak = tmp_path / "weak.toml"
-    weak.write_text("[[obstacles]]\nstrength = 1.0\n")
-    with pytest.raises(ValueError, match="Proposition 1"):
-        run_teleop(load_scenario(weak), load_profile("none"), duration_s=0.1)
+    for key in ("gain", "strength"):  # "strength": the name in files written before "gain"
+        weak.write_text(f"[[obstacles]]\n{key} = 1.0\n")
+        with pytest.raises(ValueError, match="Proposition 1"):
+            run_teleop(load_scenario(weak), load_profile("none"), duration_s=0.1)

@@ -20,6 +20,7 @@ from channel.control import Failsafe, Feedback
 from channel.impairment import ImpairedLink
 from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
+from channel.vec import Vec3
 from master.devices import VirtualStylusDevice
 from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave, compose
@@ -28,7 +29,6 @@ from quadteleop.scenario import load_scenario
 from slave.tick import slave_tick, slave_tick_init
 from slave.virtual_point import haptic_feedback
 
-Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -113,7 +113,7 @@ def test_slave_tick_y_is_equation_27(qs: list[Vec3], hold: int) -> None:
     """y = (x' + grad phi(p)) / eta at the tick's own x' and p, near the paper's column."""
     scn = load_scenario("paper-task")
     p = build_slave(scn)
-    s = slave_tick_init(p, (-0.75, 0.1, -1.0), scn.slave.mass_init_kg)  # inside the influence
+    s = slave_tick_init(p, (-0.75, 0.1, -1.0), scn.mass_init_kg)  # inside the influence
     worst = 0.0
     for k in range(len(qs) * hold):
         q = qs[k // hold]
@@ -128,7 +128,7 @@ def test_y_of_27_feels_the_obstacle() -> None:
     that the coupling holds the handle where the potential balances eta q (Sec. 4)."""
     scn = load_scenario("paper-task")
     p = build_slave(scn)
-    s = slave_tick_init(p, (-0.5, 0.0, -1.0), scn.slave.mass_init_kg)
+    s = slave_tick_init(p, (-0.5, 0.0, -1.0), scn.mass_init_kg)
     s, out = slave_tick(p, s, 0, True, ZERO)
     assert p.laws.potential.value(out.ref.p_m) > 0.0
     g = p.laws.potential.gradient(out.ref.p_m)

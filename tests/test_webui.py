@@ -79,9 +79,9 @@ def free_port() -> int:
 
 def scenario_world() -> dict:
     """The world of the paper-task scenario, as the composer hands it over."""
-    from quadteleop.scenario import load_scenario
+    from quadteleop.scenario import load_scenario, scenario_to_dict
 
-    return dataclasses.asdict(load_scenario("paper-task"))
+    return scenario_to_dict(load_scenario("paper-task"))
 
 
 # ---------------------------------------------------------------- pure parts

@@ -64,6 +64,7 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
+from channel.vec import Vec3
 from channel.wire import (
     JSONObject,
     Kind,
@@ -88,7 +89,7 @@ from webui.scene import ConsoleLayout, Scene, console_layout
 from webui.serve import WebUIError, is_loopback, start_viser
 from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
 from webui.stylus import BrowserStylus
-from webui.world import Vec3, World, world_from_dict
+from webui.world import World, world_from_dict
 
 P = ParamSpec("P")
 

@@ -29,12 +29,12 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from channel.vec import Vec3
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
 from webui.inputs import Checked, Note, Refusals, WidgetValue, set_widget_value
 from webui.world import World
 
 T = TypeVar("T")
-Vec3 = tuple[float, float, float]
 Nudge: TypeAlias = tuple[str, int] | str  # (axis, +-1) one key step, or "centre"
 Hotkey: TypeAlias = Literal["I", "K", "L", "J", "O", "U", "H"]
 Callback: TypeAlias = Coroutine[Any, Any, None]  # what an async viser callback returns

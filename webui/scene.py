@@ -24,10 +24,9 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from channel.vec import Vec3
 from channel.wire import VehicleState
 from webui.world import Obstacle, World
-
-Vec3 = tuple[float, float, float]
 
 COLUMN_HEIGHT_M = 2.2  # columns are infinite; drawn this tall
 ARM_M = 0.2  # vehicle centre to rotor axis, m

@@ -21,7 +21,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-Vec3 = tuple[float, float, float]
+from channel.vec import Vec3
+
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 AXES = {"north": 0, "east": 1, "down": 2}

@@ -15,9 +15,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from channel.vec import Vec3
 from channel.wire import JSON
-
-Vec3 = tuple[float, float, float]
 
 OBSTACLE_KINDS = ("column", "sphere")
 
@@ -66,7 +65,7 @@ DEFAULT_WORLD: dict[str, JSON] = {
             "centre": (0.0, 0.0, 0.0),
             "radius_m": 0.3,
             "influence_m": 0.65,
-            "strength": 100.0,
+            "gain": 100.0,
         }
     ],
     "pads": [

@@ -1,0 +1,12 @@
+"""The one 3-vector type of the project: a tuple of three floats.
+
+Positions (m), velocities (m/s), forces (N) and the like travel as `Vec3` between every package
+(master, slave, channel, web UI): plain tuples, because in CPython they are several times
+faster than numpy arrays for 3-vectors, and because a JIT types them as UniTuple(float64, 3).
+"""
+
+from __future__ import annotations
+
+from typing import TypeAlias
+
+Vec3: TypeAlias = tuple[float, float, float]

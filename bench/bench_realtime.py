@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 
-from channel.control import MasterStatus, record_decoder, to_json
+from channel.control import ChannelStats, MasterStatus, record_decoder, to_json
 from channel.transport import (
     StreamPublisher,
     TransportConfig,
@@ -35,7 +35,7 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Kind, decode_json
+from channel.wire import Kind
 
 QT = [sys.executable, "-m", "quadteleop"]
 
@@ -64,7 +64,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
         with open_session(cfg) as session:
             k = cfg.keys
             mstat = subscribe_latest(session, k.master_status, record_decoder((MasterStatus,)))
-            cstat = subscribe_latest(session, k.channel_stats, decode_json)
+            cstat = subscribe_latest(session, k.channel_stats, record_decoder((ChannelStats,)))
             hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
             if not mstat.wait(timeout_s=30.0):
                 raise SystemExit("the master did not come up")
@@ -85,7 +85,8 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
             stop.set()
             th.join()
             m = to_json(mstat.get().body)
-            c = cstat.get().body if cstat.get() else {}
+            c_msg = cstat.get()
+            c = to_json(c_msg.body) if c_msg is not None else {}
     finally:
         for p in procs:
             p.send_signal(signal.SIGINT)
@@ -122,7 +123,7 @@ def main() -> None:
             f" p99 {s.get('timer_error_p99_us', float('nan')):.0f} us, max "
             f"{s.get('timer_error_max_us', float('nan')):.0f} us; realised delay mean "
             f"{s.get('delay_mean_ms', float('nan')):.2f} ms, std "
-            f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('loss_rate', 0):.4f}"
+            f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('drop_rate', 0):.4f}"
         )
     b = run_once("none", args.seconds, args.rt, args.ui)
     r = b["master"]["round_trip"]

@@ -7,11 +7,11 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 import zenoh
 
+from channel.control import to_json
 from channel.keys import Keys
 from channel.logs import Refusals
 from channel.profiles import load_profile
@@ -27,7 +27,7 @@ from channel.transport import (
     open_session,
     transport_config_from_args,
 )
-from channel.wire import JSON, MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
+from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,21 +116,13 @@ def main(argv: list[str] | None = None) -> int:
         stats = StreamPublisher(stats_pub)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while not stop.wait(0.5):
-            stats.put_json(_with_refusals(relay.compact_summary(), refused))
+            stats.put_json(to_json(relay.channel_stats(refused)))
             if t_end is not None and time.monotonic() >= t_end:
                 break
-        stats.put_json(_with_refusals(relay.compact_summary(), refused))
+        stats.put_json(to_json(relay.channel_stats(refused)))
         relay.stop()
         for s in subs:
             s.undeclare()
     finally:
         session.close()
     return 0
-
-
-def _with_refusals(summary: Mapping[str, JSON], refused: Refusals) -> dict[str, JSON]:
-    return {**summary, "refused": refused.latest, "refusals": refused.count}
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -25,10 +25,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cache
-from typing import Any, ClassVar, TypeVar, Union, cast
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar, Union, cast
 
 from channel.vec import Vec3
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
+
+if TYPE_CHECKING:
+    from channel.profiles import ChannelProfile
 
 MAX_TEXT_CHARS = 400  # longest string field
 MAX_ITEMS = 100  # longest tuple or dict field
@@ -114,6 +117,15 @@ class SetEta:
 
     tag: ClassVar[str] = "set_eta"
     eta_per_s: float  # VP velocity per metre of master deflection, 1/s
+
+
+@dataclass(frozen=True, slots=True)
+class SetProfile:
+    """A new channel profile for the relay (its clock, the outages' origin, restarts)."""
+
+    tag: ClassVar[str] = "set_profile"
+    profile: ChannelProfile  # validated by channel.profiles (never a trace file)
+    seed: int | None = None  # a new seed for its draws (None: keep the current one)
 
 
 MasterCommand = SetCoupling | StartRecording | StopRecording | Replay | StopReplay
@@ -223,6 +235,45 @@ class SlaveStatus:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkStats:
+    """One direction of the relay (q: master to slave, y: slave to master), since it was set."""
+
+    received: int  # samples that reached the relay
+    rejected: int  # of which malformed or oversized: never forwarded
+    dropped: int  # of which the impairment dropped (its loss model or an outage)
+    outage_dropped: int  # of which an outage dropped
+    overflow: int  # of which the relay's queue limits dropped
+    forwarded: int  # copies sent on (duplicates included)
+    drop_rate: float | None  # dropped / received: the impairment's realised loss at the relay
+    delay_mean_ms: float | None  # the drawn delays' statistics, ms
+    delay_std_ms: float | None
+    delay_min_ms: float | None
+    delay_max_ms: float | None
+    end_to_end_mean_ms: float | None  # send to forward, as the relay sees it, ms
+    timer_error_p50_us: float | None  # forward time minus the drawn one, us
+    timer_error_p99_us: float | None
+    timer_error_max_us: float | None
+    outage: bool  # this direction is down now
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelStats:
+    """The channel relay, at 2 Hz."""
+
+    tag: ClassVar[str] = "channel_stats"
+    profile_name: str
+    profile: ChannelProfile | None  # the profile in force (None: too long for a message)
+    seed: int
+    link_time_s: float  # time on the link's clock (its outages' origin), s
+    q: LinkStats
+    y: LinkStats
+    in_flight: int  # copies waiting for their delivery time
+    rejects: dict[str, int]  # wire rejections by reason
+    refused: Refusal | None  # the latest refused reconfiguration
+    refusals: int
+
+
+@dataclass(frozen=True, slots=True)
 class MasterState:
     """The master's fast state for the UI (60 Hz)."""
 
@@ -298,6 +349,8 @@ def _tag(cls: type) -> str:
 
 
 def _plain(value: object) -> JSON:
+    if type(value).__name__ == "ChannelProfile" and hasattr(value, "to_dict"):
+        return cast(JSON, value.to_dict())
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, bool | str) or value is None:
@@ -317,7 +370,23 @@ def _plain(value: object) -> JSON:
 
 @cache
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    # ChannelProfile is imported only where a record that holds one is read: the master and
+    # slave processes never pay for channel.profiles.
+    from channel.profiles import ChannelProfile
+
+    return typing.get_type_hints(cls, localns={"ChannelProfile": ChannelProfile})
+
+
+def _profile(v: Any, where: str) -> object:
+    """A channel profile from the network: its own validator, never a file."""
+    from channel.profiles import profile_from_dict
+
+    if not isinstance(v, dict):
+        raise RecordError(f"{where}: expected an object")
+    try:
+        return profile_from_dict(v, where, allow_files=False)
+    except ValueError as exc:
+        raise RecordError(str(exc)) from None
 
 
 def _record(cls: type, body: dict[str, Any], depth: int) -> object:
@@ -392,6 +461,8 @@ def _value(tp: Any, v: Any, depth: int, where: str) -> Any:  # Any: a parsed JSO
             _value(key_tp, k, depth + 1, where): _value(val_tp, x, depth + 1, f"{where}.{k:.20}")
             for k, x in v.items()
         }
+    if isinstance(tp, type) and tp.__name__ == "ChannelProfile":
+        return _profile(v, where)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(v, dict):
             raise RecordError(f"{where}: expected an object")

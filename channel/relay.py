@@ -41,9 +41,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from channel.control import ChannelStats, LinkStats, RecordError, Refusal, SetProfile, from_json
 from channel.impairment import Impairment
+from channel.logs import Refusals
 from channel.messages import RunningStats
-from channel.profiles import MAX_DELAY_MS, ChannelProfile, profile_from_dict
+from channel.profiles import MAX_DELAY_MS, ChannelProfile
 from channel.scheduler import TickStats
 from channel.transport import RateLimit
 from channel.wire import Kind, Reason, Rejects, decode_json, decode_sample
@@ -53,6 +55,7 @@ MAX_INPUT_HZ = 2000.0  # samples per second and direction taken in (q and y are 
 MAX_IN_FLIGHT = 20_000  # copies held at most (500 Hz x 2 directions x 10 s x duplicates)
 MAX_HOLD_S = MAX_DELAY_MS * 1e-3  # no copy is held longer than the longest valid delay, s
 MAX_PROFILES_PER_S = 5.0  # reconfigurations taken per second
+MAX_PROFILE_BYTES = 24 * 1024  # a longer profile document is left out of channel/stats
 LINK_DIRECTION = {"q": "master_to_slave", "y": "slave_to_master"}  # the outages' names
 
 
@@ -81,7 +84,7 @@ class DirectionStats:
             "outage_dropped": self.outage_dropped,
             "overflow": self.overflow,
             "forwarded": self.forwarded,
-            "loss_rate": self.dropped / self.received if self.received else None,
+            "drop_rate": self.dropped / self.received if self.received else None,
             "delay_mean_ms": _ms(inj.mean_s),
             "delay_std_ms": _ms(inj.std_s),
             "delay_min_ms": _ms(inj.min_s),
@@ -247,24 +250,29 @@ class Relay:
             self.rejects.add(Reason.SIZE)
             self.stats[direction].rejected += 1
 
-    def compact_summary(self, max_bytes: int = 32 * 1024) -> dict[str, Any]:
-        """`summary()`, with a long trace profile's values, then a long list of outages, left
-        out (replaced by their counts) so that it fits a message."""
+    def channel_stats(self, refused: Refusals | None = None) -> ChannelStats:
+        """The relay's status record, as published on channel/stats. The profile in force
+        travels with it unless its document is longer than MAX_PROFILE_BYTES (a long trace,
+        many outages): then only its name does, so that the record always fits a message."""
         s = self.summary()
-        if len(json.dumps(s)) > max_bytes:
-            profile = dict(s["profile"])
-            delay = dict(profile.get("delay", {}))
-            if "values_ms" in delay:
-                delay["values_count"] = len(delay.pop("values_ms"))
-                profile["delay"] = delay
-            s["profile"] = profile
-        if len(json.dumps(s)) > max_bytes and s["outages"]:
-            n = len(s["outages"])
-            s["profile"].pop("outages", None)
-            s["profile"]["outages_count"] = n
-            s["outages"] = []
-            s["outages_count"] = n
-        return s
+        profile: ChannelProfile | None = self.profile
+        if len(json.dumps(s["profile"])) > MAX_PROFILE_BYTES:
+            profile = None
+        latest = None if refused is None else refused.latest
+        return ChannelStats(
+            profile_name=self.profile.name,
+            profile=profile,
+            seed=self.seed,
+            link_time_s=s["link_time_s"],
+            q=LinkStats(**s["q"]),
+            y=LinkStats(**s["y"]),
+            in_flight=s["in_flight"],
+            rejects=s["rejects"],
+            refused=None
+            if latest is None
+            else Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300]),
+            refusals=0 if refused is None else refused.count,
+        )
 
     def handle_profile_message(self, payload: bytes, now_s: float | None = None) -> str | None:
         """A reconfiguration message; returns an error line (and changes nothing) if bad."""
@@ -274,19 +282,13 @@ class Relay:
         msg = decode_json(payload, self.rejects)
         if msg is None:
             return "channel/profile: not a valid JSON message"
-        body = msg.body
-        data = body.get("profile", body)
-        seed = body.get("seed") if "profile" in body else None
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32
-        ):
-            return "channel/profile: seed must be an integer in [0, 2**32)"
-        if not isinstance(data, dict):
-            return "channel/profile: profile must be an object"
         try:
             # Never a file: a profile from the network names no path on this host.
-            profile = profile_from_dict(data, "channel/profile", allow_files=False)
-        except (ValueError, TypeError) as exc:
-            return str(exc)
-        self.reconfigure(profile, seed)
+            cmd = from_json(msg.body, (SetProfile,))
+        except RecordError as exc:
+            self.rejects.add(Reason.RECORD)
+            return f"channel/profile: {exc}"
+        if cmd.seed is not None and not 0 <= cmd.seed < 2**32:
+            return "channel/profile: seed must be an integer in [0, 2**32)"
+        self.reconfigure(cmd.profile, cmd.seed)
         return None

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import zenoh
 
-from channel.control import MasterState, MasterStatus, SlaveStatus, record_decoder
+from channel.control import ChannelStats, MasterState, MasterStatus, SlaveStatus, record_decoder
 from channel.keys import check_prefix
 from channel.profiles import load_profile
 from channel.security import Role, Security, create_credentials, read_credentials
@@ -49,7 +49,7 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Rejects, decode_json, decode_vehicle_state
+from channel.wire import Rejects, decode_vehicle_state
 from master.operator import OperatorView
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
@@ -315,7 +315,9 @@ class Observer:
             self.session, k.master_status, record_decoder((MasterStatus,))
         )
         self.slave = subscribe_latest(self.session, k.slave_status, record_decoder((SlaveStatus,)))
-        self.channel = subscribe_latest(self.session, k.channel_stats, decode_json)
+        self.channel = subscribe_latest(
+            self.session, k.channel_stats, record_decoder((ChannelStats,))
+        )
         self.master_state = subscribe_latest(
             self.session, k.master_state, record_decoder((MasterState,))
         )
@@ -345,11 +347,10 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
     m = obs.master.get()
     s = obs.slave.get()
     c = obs.channel.get()
-    cb = c.body if c else {}
-    q, y = cb.get("q", {}), cb.get("y", {})
+    links = () if c is None else (c.body.q, c.body.y)
 
     def both(key: str, how: Callable[[list[float]], float]) -> float:
-        vals = [d.get(key) for d in (q, y) if d.get(key) is not None]
+        vals = [v for d in links if isinstance(v := getattr(d, key), float)]
         return how(vals) if vals else math.nan
 
     with obs.lock:
@@ -372,18 +373,16 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
     if m is not None and s is not None and c is not None:
         # Failsafe times on the link's clock, as in virtual time (t = 0 when the relay started
         # forwarding: its outages' origin); one machine's monotonic clock relates the two.
-        link_time = cb.get("link_time_s")
-        if isinstance(link_time, int | float) and math.isfinite(link_time):
-            slave_origin_ns = s.send_time_ns - s.body.t_s * 1e9
-            link_origin_ns = c.send_time_ns - link_time * 1e9
-            offset = (slave_origin_ns - link_origin_ns) * 1e-9
-            for key in ("failsafe_hover_s", "failsafe_land_s", "failsafe_resume_s"):
-                t = shared.get(key)
-                if isinstance(t, float):
-                    shared[key] = t + offset
+        slave_origin_ns = s.send_time_ns - s.body.t_s * 1e9
+        link_origin_ns = c.send_time_ns - c.body.link_time_s * 1e9
+        offset = (slave_origin_ns - link_origin_ns) * 1e-9
+        for key in ("failsafe_hover_s", "failsafe_land_s", "failsafe_resume_s"):
+            t = shared.get(key)
+            if isinstance(t, float):
+                shared[key] = t + offset
     return {
         "scenario": opt.scenario.name,
-        "channel": cb.get("profile", {}).get("name", opt.channel),
+        "channel": opt.channel if c is None else c.body.profile_name,
         "seed": opt.seed,
         "mode": "real-time",
         "task_completed": done is not None,

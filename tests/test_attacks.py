@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 
 from channel.control import (
+    ChannelStats,
     MasterStatus,
     Replay,
     SetCoupling,
@@ -44,7 +45,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.wire import Kind, decode_json, decode_vehicle_state, encode_json, encode_vec3
+from channel.wire import Kind, decode_vehicle_state, encode_json, encode_vec3
 from tests.test_realtime import free_port
 
 QT = [sys.executable, "-m", "quadteleop"]
@@ -104,13 +105,17 @@ def _attack(endpoint: str, auth: Path, tmp: Path, report: dict, stop: threading.
         for eta in (1e6, 39.0):
             sctl.put(encode_json(0, 0, to_json(SetEta(eta))))
             time.sleep(0.3)
+
+        def set_profile(profile: dict[str, object]) -> bytes:
+            return encode_json(0, 0, {"type": "set_profile", "profile": profile})
+
         trace = {"model": "trace", "file": "/etc/passwd"}
-        prof.put(encode_json(0, 0, {"name": "t", "delay": trace}))
+        prof.put(set_profile({"name": "t", "delay": trace}))
         time.sleep(0.3)
         slow = {"model": "constant", "value_ms": 1e12}
-        prof.put(encode_json(0, 0, {"name": "slow", "delay": slow}))
+        prof.put(set_profile({"name": "slow", "delay": slow}))
         time.sleep(0.3)
-        bad = encode_json(0, 0, {"name": "x", "loss": {"model": "bernoulli", "rate": 7}})
+        bad = set_profile({"name": "x", "loss": {"model": "bernoulli", "rate": 7}})
         _burst(prof, bad, 5000)  # an invalid-profile flood
         mctl.put(b"QT" + bytes(8 * 1024 * 1024))  # 8 MiB
         report["record path written"] = evil.exists() or evil.parent.exists()
@@ -170,7 +175,7 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
         with open_session(_client(endpoint, Role.MONITOR, auth)) as mon:
             mstat = subscribe_latest(mon, KEYS.master_status, record_decoder((MasterStatus,)))
             sstat = subscribe_latest(mon, KEYS.slave_status, record_decoder((SlaveStatus,)))
-            cstat = subscribe_latest(mon, KEYS.channel_stats, decode_json)
+            cstat = subscribe_latest(mon, KEYS.channel_stats, record_decoder((ChannelStats,)))
             assert mstat.wait_for(lambda m: m.body.receptions > 10, timeout_s=30.0)
             attacker = threading.Thread(
                 target=_attack, args=(endpoint, auth, tmp_path, report, stop), daemon=True
@@ -206,9 +211,9 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
     assert not {"jumped", "foreign", "rate"} & set(q_rejects), q_rejects
     assert not {"jumped", "foreign", "rate"} & set(y_rejects), y_rejects
     assert s.q_clamped == 0
-    assert c["profile"]["name"] == "paper-35ms"  # no hostile profile was taken
+    assert c.profile_name == "paper-35ms"  # no hostile profile was taken
     # The file, the 1e12 ms and what of the flood the hub's 20 Hz limit let by: refused.
-    assert c["refusals"] >= 3 and "loss.rate" in c["refused"]["reason"], c
+    assert c.refusals >= 3 and c.refused is not None and "loss.rate" in c.refused.reason, c
     # The 2 kHz loop held through the floods.
     assert m.timing.p99_us < 2000.0, m.timing  # bench_flood.py measures it properly
     # Bounded logs: 5000 invalid profiles cost a few lines.
@@ -218,7 +223,7 @@ def test_attacks_fail_against_quadteleop_run(tmp_path: Path) -> None:
         f"(virtual {virtual['task_time_s']:.2f} s), clearance {real['min_clearance_m']:.3f} m, "
         f"hand flood offered "
         f"{report['hand flood rate (Hz offered)']} Hz, master hand rejects {m.rejects['hand']},"
-        f" refusals master {m.refusals} slave {s.refusals} channel {c['refusals']}, "
+        f" refusals master {m.refusals} slave {s.refusals} channel {c.refusals}, "
         f"relay log lines {err.count('channel: refused')}, master p99 {m.timing.p99_us:.0f}"
         f" us, {report['no credentials']}, wrong password {report['wrong password']}"
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from typing import Any
 
 import pytest
@@ -31,6 +32,7 @@ from channel.control import (
     SetAdaptation,
     SetCoupling,
     SetEta,
+    SetProfile,
     SlaveStatus,
     Timing,
     from_json,
@@ -180,3 +182,18 @@ def test_master_status_of_a_real_shape_round_trips() -> None:
         round_trip=RoundTrip(0, None, None, None, None), final=True,
     )  # fmt: skip
     assert from_json(wire(s), (MasterStatus,)) == s
+
+
+def test_a_profile_travels_as_a_record_validated_by_its_own_reader() -> None:
+    from channel.profiles import load_profile
+
+    cmd = SetProfile(load_profile("outage-demo"), seed=7)
+    assert from_json(wire(cmd), (SetProfile,)) == cmd
+    for profile, reason in (
+        ({"name": "t", "delay": {"model": "trace", "file": "/etc/passwd"}}, "file"),
+        ({"name": "x", "loss": {"model": "bernoulli", "rate": 7}}, "loss.rate"),
+        ({"name": "x", "outages": [{"start_s": -1.0, "duration_s": 1.0}]}, "outages[0].start_s"),
+        ("paper-35ms", "expected an object"),
+    ):
+        with pytest.raises(RecordError, match=re.escape(reason)):
+            from_json({"type": "set_profile", "profile": profile}, (SetProfile,))

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from channel.control import ChannelStats, SetProfile, from_json, record_decoder, to_json
 from channel.impairment import (
     LINK_DIRECTIONS,
     OUTAGE_DIRECTIONS,
@@ -32,7 +33,7 @@ from channel.transport import (
     subscribe_latest,
     wait_for_subscribers,
 )
-from channel.wire import Kind, Rejects, decode_json, decode_sample, encode_json, encode_vec3
+from channel.wire import Kind, Rejects, decode_sample, encode_json, encode_vec3
 from tests.test_realtime import Stack
 
 PERIOD_S = 0.002  # q(k) and y(k) at 500 Hz
@@ -159,23 +160,24 @@ def test_relay_summary_says_which_direction_is_down_and_a_new_profile_restarts_t
         time.sleep(0.05)
         # The same over the network (channel/profile): the clock restarts at the message.
         before = relay.origin_s
-        err = relay.handle_profile_message(encode_json(0, 0, {"profile": cut.to_dict()}))
+        err = relay.handle_profile_message(encode_json(0, 0, to_json(SetProfile(cut))))
         assert err is None and relay.profile == cut and relay.origin_s > before
         assert relay.summary()["y"]["outage"] is True
     finally:
         relay.stop()
 
 
-def test_compact_summary_fits_with_a_thousand_outages() -> None:
+def test_channel_stats_fit_a_message_with_a_thousand_outages() -> None:
     outages = tuple(Outage(i * 3.0 + 0.123456789, 1.5, "master_to_slave") for i in range(1000))
     relay = Relay(ChannelProfile("many", outages=outages), 0, lambda key, data: None)
     assert len(json.dumps(relay.summary())) > 32 * 1024
-    s = relay.compact_summary()
-    assert len(json.dumps(s)) <= 32 * 1024
-    assert s["outages_count"] == s["profile"]["outages_count"] == 1000
-    assert "outage" in s["q"] and "outage" in s["y"]
+    s = relay.channel_stats()
+    encoded = json.dumps(to_json(s))
+    assert len(encoded) <= 32 * 1024 and s.profile is None and s.profile_name == "many"
+    assert from_json(json.loads(encoded), (ChannelStats,)) == s
     small = Relay(ChannelProfile("one", outages=outages[:3]), 0, lambda key, data: None)
-    assert small.compact_summary()["outages"] == [o.to_dict() for o in outages[:3]]
+    back = from_json(json.loads(json.dumps(to_json(small.channel_stats()))), (ChannelStats,))
+    assert back.profile is not None and back.profile.outages == outages[:3]
 
 
 # --- the relay as a process, over real zenoh sessions on loopback ----------------------------
@@ -220,7 +222,7 @@ def test_a_real_relay_drops_what_is_sent_during_an_outage_in_that_direction_only
             session.declare_subscriber(k.relay_q, collect("q", Kind.MASTER_Q)),
             session.declare_subscriber(k.relay_y, collect("y", Kind.SLAVE_Y)),
         ]
-        stats = subscribe_latest(session, k.channel_stats, decode_json)
+        stats = subscribe_latest(session, k.channel_stats, record_decoder((ChannelStats,)))
         pub_q = declare_teleop_publisher(session, k.master_q)
         pub_y = declare_teleop_publisher(session, k.slave_y)
         ready = wait_for_subscribers(pub_q, 20.0) and wait_for_subscribers(pub_y, 20.0)
@@ -228,7 +230,7 @@ def test_a_real_relay_drops_what_is_sent_during_an_outage_in_that_direction_only
         first = stats.get()
         assert first is not None
         # t = 0 of the relay's outages, on this machine's monotonic clock (the relay's too).
-        t0 = first.send_time_ns * 1e-9 - first.body["link_time_s"]
+        t0 = first.send_time_ns * 1e-9 - first.body.link_time_s
         assert time.monotonic() - t0 < START_S - 2.0, "the relay took too long to start"
         q_out, y_out = StreamPublisher(pub_q), StreamPublisher(pub_y)
         sent: dict[str, dict[int, float]] = {"q": {}, "y": {}}
@@ -244,12 +246,12 @@ def test_a_real_relay_drops_what_is_sent_during_an_outage_in_that_direction_only
                 version = stats.version
                 if m is not None:
                     b = m.body
-                    seen.append((b["link_time_s"], b["q"]["outage"], b["y"]["outage"]))
+                    seen.append((b.link_time_s, b.q.outage, b.y.outage))
             t_next += 1.0 / SEND_HZ
             time.sleep(max(0.0, t_next - time.monotonic()))
         n_q, n_y = len(sent["q"]), len(sent["y"])
         assert stats.wait_for(
-            lambda m: m.body["q"]["received"] >= n_q and m.body["y"]["received"] >= n_y,
+            lambda m: m.body.q.received >= n_q and m.body.y.received >= n_y,
             timeout_s=5.0,
         ), stats.get()
         final = stats.get()
@@ -275,12 +277,11 @@ def test_a_real_relay_drops_what_is_sent_during_an_outage_in_that_direction_only
     assert missing == list(range(missing[0], missing[-1] + 1))  # one run: the outage
     assert (len(missing) / SEND_HZ) == pytest.approx(DURATION_S, abs=2 * GUARD_S)
     assert set(range(y_from, n_y)) <= y_got  # the other direction loses nothing
-    q, y = final.body["q"], final.body["y"]
-    assert q["dropped"] == q["outage_dropped"] == len(missing)
-    assert (y["dropped"], y["outage_dropped"]) == (0, 0)
-    assert final.body["outages"] == [
-        {"start_s": START_S, "duration_s": DURATION_S, "direction": "master_to_slave"}
-    ]
+    q, y = final.body.q, final.body.y
+    assert q.dropped == q.outage_dropped == len(missing)
+    assert (y.dropped, y.outage_dropped) == (0, 0)
+    assert final.body.profile is not None
+    assert final.body.profile.outages == (Outage(START_S, DURATION_S, "master_to_slave"),)
     # The stats said so while it happened: q down (and y up) inside, both up outside.
     during = [
         (q_down, y_down) for lt, q_down, y_down in seen if START_S <= lt < START_S + DURATION_S

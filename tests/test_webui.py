@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from channel.control import MasterState, record_decoder
+from channel.control import ChannelStats, MasterState, record_decoder
 from channel.keys import session_prefix
 from channel.transport import TransportConfig, open_session, subscribe_latest
-from channel.wire import decode_json, decode_vehicle_state
+from channel.wire import decode_vehicle_state
 from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
 from webui.gui import SETTLE_S, Settled
@@ -362,7 +362,9 @@ class Watcher:
         self.master = subscribe_latest(
             self.session, keys.master_state, record_decoder((MasterState,))
         )
-        self.stats = subscribe_latest(self.session, keys.channel_stats, decode_json)
+        self.stats = subscribe_latest(
+            self.session, keys.channel_stats, record_decoder((ChannelStats,))
+        )
         self.hands: list[tuple[float, tuple[float, float, float]]] = []  # distinct hand targets
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._watch_hand, daemon=True)
@@ -568,8 +570,9 @@ def test_keys_move_the_hand_target(page, watcher) -> None:
 def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) -> None:
     def q_loss(m) -> bool:
         b = m.body
-        return b["profile"]["loss"] == {"model": "bernoulli", "rate": 0.5} and (
-            b["q"]["received"] >= 500 and b["y"]["received"] >= 500
+        loss = None if b.profile is None else b.profile.to_dict()["loss"]
+        return loss == {"model": "bernoulli", "rate": 0.5} and (
+            b.q.received >= 500 and b.y.received >= 500
         )
 
     field = page.get_by_label("loss (%)", exact=True)
@@ -578,9 +581,9 @@ def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) ->
     release_focus(page)
     assert watcher.stats.wait_for(q_loss, 15.0), watcher.stats.get()
     body = watcher.stats.get().body  # type: ignore[union-attr]
-    for d in ("q", "y"):
-        assert 0.42 < body[d]["loss_rate"] < 0.58, body[d]
-    assert body["profile"]["name"] == "custom"
+    for link in (body.q, body.y):
+        assert link.drop_rate is not None and 0.42 < link.drop_rate < 0.58, link
+    assert body.profile_name == "custom"
 
 
 def click_button(page, name: str) -> None:

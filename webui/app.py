@@ -37,6 +37,7 @@ import viser
 import zenoh
 
 from channel.control import (
+    ChannelStats,
     MasterCommand,
     MasterState,
     MasterStatus,
@@ -45,6 +46,7 @@ from channel.control import (
     SetAdaptation,
     SetCoupling,
     SetEta,
+    SetProfile,
     SlaveCommand,
     SlaveStatus,
     StartRecording,
@@ -55,6 +57,7 @@ from channel.control import (
 )
 from channel.keys import Keys
 from channel.logs import RateLimitedLog
+from channel.profiles import profile_from_dict
 from channel.transport import (
     Latest,
     StreamPublisher,
@@ -66,11 +69,9 @@ from channel.transport import (
 )
 from channel.vec import Vec3
 from channel.wire import (
-    JSONObject,
     Kind,
     Message,
     VehicleState,
-    decode_json,
     decode_vehicle_state,
 )
 from webui.channel_form import (
@@ -164,7 +165,9 @@ class WebUI:
         self.slave_status = subscribe_latest(
             session, keys.slave_status, record_decoder((SlaveStatus,))
         )
-        self.channel_stats = subscribe_latest(session, keys.channel_stats, decode_json)
+        self.channel_stats = subscribe_latest(
+            session, keys.channel_stats, record_decoder((ChannelStats,))
+        )
         self.hand_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_hand))
         self.profile_pub = StreamPublisher(declare_control_publisher(session, keys.channel_profile))
         self.to_master = _Outbox(
@@ -331,7 +334,8 @@ class WebUI:
         self._send_profile(profile)
 
     def _send_profile(self, profile: ProfileDict) -> None:
-        self.profile_pub.put_json(profile)
+        # The form's dict has been read by profile_from_dict already (channel_form.py).
+        self.profile_pub.put_json(to_json(SetProfile(profile_from_dict(profile, "channel"))))
         self.sent_profile = profile
         self.panel.channel_note.content = f"sent **{plain(profile['name'])}** to the relay"
 
@@ -426,11 +430,10 @@ class WebUI:
         if sample:
             self.master_hist.push(now, (f[0], f[1], f[2], e))
 
-    def _channel(self, stats: JSONObject, now: float) -> None:
-        profile = stats.get("profile")
-        if isinstance(profile, Mapping):
-            self._sync_channel_fields(dict(profile))
-        w = self.channel_window.update(stats)
+    def _channel(self, stats: ChannelStats, now: float) -> None:
+        if stats.profile is not None:
+            self._sync_channel_fields(stats.profile.to_dict())
+        w = self.channel_window.update(to_json(stats))
         if w:
             nan = math.nan
             q, y = w.get("q"), w.get("y")
@@ -459,23 +462,21 @@ class WebUI:
     def _status(self, now: float) -> None:
         now_ns = time.monotonic_ns()
 
-        def link(slot: Latest[Message[MasterStatus]] | Latest[Message[SlaveStatus]]) -> Link:
+        def link(
+            slot: Latest[Message[MasterStatus]]
+            | Latest[Message[SlaveStatus]]
+            | Latest[Message[ChannelStats]],
+        ) -> Link:
             msg, recv_ns, version = slot.get_stamped()
             if msg is None:
                 return Link(None, math.inf)
             return Link(to_json(msg.body), (now_ns - recv_ns) * 1e-9)
 
-        def stats_link() -> Link:
-            msg, recv_ns, version = self.channel_stats.get_stamped()
-            if msg is None:
-                return Link(None, math.inf)
-            return Link(msg.body, (now_ns - recv_ns) * 1e-9)
-
         v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf
         self.panel.status.content = status_markdown(
             link(self.master_status),
             link(self.slave_status),
-            stats_link(),
+            link(self.channel_stats),
             v_age,
             self.last_vehicle.failsafe if self.last_vehicle is not None else None,
             len(self.server.get_clients()),

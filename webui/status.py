@@ -223,7 +223,7 @@ def status_markdown(
     if failsafe:
         fs = f"**{fs.upper()}**"
     m, s, c = _body(master), _body(slave), _body(channel)
-    profile, q, y = _sub(c, "profile"), _sub(c, "q"), _sub(c, "y")
+    q, y = _sub(c, "q"), _sub(c, "y")
     mode = []
     rec = m.get("recording")
     if isinstance(rec, str) and rec:
@@ -247,7 +247,7 @@ def status_markdown(
         f"| master | {link_cell(master)} | "
         f"{plain(device, 30) if isinstance(device, str) else '-'} {', '.join(mode)} |",
         f"| slave | {link_cell(slave)} | failsafe {fs}, state {vehicle} |",
-        f"| channel | {link_cell(channel)} | {plain(profile.get('name', '-'), 40)}, "
+        f"| channel | {link_cell(channel)} | {plain(c.get('profile_name', '-'), 40)}, "
         f"{in_flight if in_flight is not None else '-'} in flight |",
     ]
     feedback = feedback_line(m)
@@ -268,8 +268,8 @@ def status_markdown(
         "",
         f"**slave loop** {timing_cell(slave.body)}",
         "",
-        f"**channel since set** q: loss {_pct(q.get('loss_rate'))}, delay "
-        f"{_ms(q.get('delay_mean_ms'))}; y: loss {_pct(y.get('loss_rate'))}, delay "
+        f"**channel since set** q: loss {_pct(q.get('drop_rate'))}, delay "
+        f"{_ms(q.get('delay_mean_ms'))}; y: loss {_pct(y.get('drop_rate'))}, delay "
         f"{_ms(y.get('delay_mean_ms'))}",
         "",
         f"browsers {browsers}, UI loop {loop_hz:.0f} Hz",

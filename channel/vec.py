@@ -10,3 +10,8 @@ from __future__ import annotations
 from typing import TypeAlias
 
 Vec3: TypeAlias = tuple[float, float, float]
+
+
+def vec3_of(values: tuple[float, ...]) -> Vec3:
+    """A 3-vector stream's payload as a Vec3 (the wire decoders only pass 3 values on)."""
+    return (values[0], values[1], values[2])

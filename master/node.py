@@ -59,6 +59,7 @@ from channel.control import (
     to_json,
 )
 from channel.control import RoundTrip as RoundTripStats
+from channel.keys import Keys
 from channel.logs import RateLimitedLog, Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
@@ -80,7 +81,7 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.vec import Vec3
+from channel.vec import Vec3, vec3_of
 from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects, decode_echo
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
@@ -279,139 +280,185 @@ class _Commands:
         self.files.close()
 
 
+class _MasterIO:
+    """The master's side of the network: what it publishes, and the newest of what it reads.
+
+    zenoh's callback threads fill latest-wins slots; the loop only reads them, and each read
+    says whether the value is fresh (newer than the one the loop took last).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, cfg: MasterNodeConfig) -> None:
+        self.q = StreamPublisher(declare_teleop_publisher(session, keys.master_q))
+        self.state = StreamPublisher(declare_control_publisher(session, keys.master_state))
+        self.status = StreamPublisher(declare_control_publisher(session, keys.master_status))
+        # The slave's numbers grow at y_send_hz; the relay may deliver copies in bunches.
+        self.y_rx = LatestReceiver(max_rate_hz=2.0 * cfg.y_send_hz)
+        self.y_slot = subscribe_samples(
+            session,
+            keys.master_y_in(cfg.via_relay),
+            Kind.SLAVE_Y,
+            self.y_rx,
+            max_rate_hz=4.0 * cfg.y_send_hz,
+        )
+        self.hand_rx = LatestReceiver(max_rate_hz=2.0 * HAND_MAX_HZ)
+        self.hand_slot = subscribe_samples(
+            session, keys.master_hand, Kind.HAND_TARGET, self.hand_rx, max_rate_hz=HAND_MAX_HZ
+        )
+        self.ctl_slot: Latest[Message[MasterCommand]] = subscribe_latest(
+            session,
+            keys.master_control,
+            record_decoder(MASTER_COMMANDS),
+            max_rate_hz=CONTROL_MAX_HZ,
+        )
+        self.rtt = RoundTrip()
+        self._echo = session.declare_subscriber(keys.slave_echo, self.rtt.on_sample)
+        self._versions = {"y": 0, "hand": 0, "control": 0}
+
+    def _fresh(self, name: str, version: int) -> bool:
+        if version == self._versions[name]:
+            return False
+        self._versions[name] = version
+        return True
+
+    def newest_y(self) -> Vec3 | None:
+        """The newest y(k) if it is fresh, else None."""
+        smp, _, version = self.y_slot.get_stamped()
+        return vec3_of(smp.values) if smp is not None and self._fresh("y", version) else None
+
+    def newest_hand(self) -> Vec3 | None:
+        """The browser's newest hand target if it is fresh, else None."""
+        smp, _, version = self.hand_slot.get_stamped()
+        return vec3_of(smp.values) if smp is not None and self._fresh("hand", version) else None
+
+    def newest_command(self) -> MasterCommand | None:
+        msg, _, version = self.ctl_slot.get_stamped()
+        return msg.body if msg is not None and self._fresh("control", version) else None
+
+    def close(self) -> None:
+        self._echo.undeclare()
+
+
+class _MasterLoop:
+    """One real-time master tick, as read, tick, publish; the state between ticks."""
+
+    def __init__(
+        self, cfg: MasterNodeConfig, device: HapticDevice, io: _MasterIO, rate_hz: float, log: Log
+    ) -> None:
+        params = for_device(cfg.params, device.force_limit_N, device.simulates_hand)
+        if cfg.device == "stylus":  # the browser's hand lets go when its targets stop
+            params = params._replace(hand_timeout_s=HAND_TIMEOUT_S)
+        self.cfg, self.device, self.io = cfg, device, io
+        self.params = params
+        self.ms = master_tick_init(params)
+        self.cmds = _Commands(cfg, params, log)
+        self.watchdog_log = RateLimitedLog(log)
+        self.y_in: Vec3 = ZERO
+        self.target: Vec3 = ZERO
+        self.state_every = max(1, round(rate_hz / cfg.state_hz))
+        self.status_every = round(rate_hz / 2.0)
+        self.control_every = round(rate_hz / 10.0)
+
+    def tick(self, k: int, skipped: int, sched: PeriodicScheduler) -> None:
+        p, io, device = self.params, self.io, self.device
+        t = k * p.dt_s
+        if k % CHECK_EVERY_TICKS == 0:
+            device.check()  # a watchdog trip or any force-off cause stops the loop
+        y = io.newest_y()
+        if y is not None:
+            self.y_in = y
+        q, qd = device.read()
+        hand_fresh = hand_due(p, k) and self._hand_target(t, q)
+        before = self.ms.feedback
+        self.ms, out = master_tick(
+            p, self.ms, k, q, qd, hand_fresh, self.target, y is not None, self.y_in
+        )
+        ms = self.ms
+        device.apply_force(out.tau_N)
+        # After a stall the virtual device catches up with the clock (a real one would have
+        # moved meanwhile); capped so that a long stall is not replayed in a burst.
+        for _ in range(1 + min(skipped, MAX_CATCH_UP)):
+            device.advance(p.dt_s, out.hand_N)
+        if out.feedback_changed and Feedback.STALE in (ms.feedback, before):
+            was, now = Feedback(before).name.lower(), Feedback(ms.feedback).name.lower()
+            self.watchdog_log(f"master: feedback {was} -> {now} at t = {t:.2f} s")
+        if out.hand_due and self.cmds.recording is not None:
+            self.cmds.recording.append((t, ms.hand_m))
+        if out.q_due:
+            io.q.put_vec3(Kind.MASTER_Q, q)
+        if k % self.state_every == 1:
+            fast = MasterState(
+                t, q, ms.hand_m, out.tau_N, out.hand_N, ms.pspm.ybar, ms.pspm.energy,
+                Feedback(ms.feedback),
+            )  # fmt: skip
+            io.state.put_json(to_json(fast))
+        if k % self.control_every == 2:
+            cmd = io.newest_command()
+            if cmd is not None:
+                self.cmds.act(cmd)
+                self.params = self.cmds.params
+            self.cmds.take_file_results(t)
+        if k % self.status_every == 3:
+            self.cmds.refresh_list(t)
+            io.status.put_json(to_json(self.status(t, sched)))
+
+    def _hand_target(self, t: float, q: Vec3) -> bool:
+        """Take this hand tick's target (a replay's, or the browser's); False if none is new."""
+        cmds = self.cmds
+        if cmds.replay is not None and cmds.replay.done and self.cfg.device != "replay":
+            cmds.replay = None  # a replay started from the UI ended: the browser's hand again
+        if cmds.replay is not None:
+            self.target = cmds.replay.hand_target(OperatorView(t, ZERO, ZERO, q, ZERO))
+            return True
+        hand = self.io.newest_hand()
+        if hand is None:
+            return False
+        self.target = hand
+        return True
+
+    def status(self, t: float, sched: PeriodicScheduler, final: bool = False) -> MasterStatus:
+        io = self.io
+        return _status(
+            self.cfg, self.device, sched, self.ms, self.cmds, io.rtt, t, final,
+            y_slot=io.y_slot, hand_slot=io.hand_slot, ctl_slot=io.ctl_slot, hand_rx=io.hand_rx,
+        )  # fmt: skip
+
+
 def run_master(
     cfg: MasterNodeConfig, transport: TransportConfig, stop: threading.Event, log: Log = print
 ) -> MasterStatus:
     """Run until `stop` is set (or the duration / replay ends); returns the final status.
 
     Each tick: take the newest y(k) and hand target, read the device, `master_tick`, apply
-    its force, publish what it says is due. Everything else here is I/O.
+    its force, publish what it says is due (`_MasterLoop.tick`). Everything else is I/O.
     """
     device = make_device(cfg)
-    keys = transport.keys
     duration = cfg.duration_s
     if cfg.device == "replay" and cfg.replay and duration is None:
         duration = ReplayOperator(cfg.replay).duration_s + 1.0
     rate_hz = 1.0 / cfg.params.dt_s
-    state_every = max(1, round(rate_hz / cfg.state_hz))
-    status_every = round(rate_hz / 2.0)
-    control_every = round(rate_hz / 10.0)
     # The network first, the device last: a device opened (let alone armed) before a session
     # that may fail to open, or wait seconds for its hub, would sit armed with nobody ticking.
     session = open_session(transport)
     try:
-        q_pub = StreamPublisher(declare_teleop_publisher(session, keys.master_q))
-        state_pub = StreamPublisher(declare_control_publisher(session, keys.master_state))
-        status_pub = StreamPublisher(declare_control_publisher(session, keys.master_status))
-        # The slave's numbers grow at y_send_hz; the relay may deliver copies in bunches.
-        y_rx = LatestReceiver(max_rate_hz=2.0 * cfg.y_send_hz)
-        y_slot = subscribe_samples(
-            session,
-            keys.master_y_in(cfg.via_relay),
-            Kind.SLAVE_Y,
-            y_rx,
-            max_rate_hz=4.0 * cfg.y_send_hz,
-        )
-        hand_rx = LatestReceiver(max_rate_hz=2.0 * HAND_MAX_HZ)
-        hand_slot = subscribe_samples(
-            session, keys.master_hand, Kind.HAND_TARGET, hand_rx, max_rate_hz=HAND_MAX_HZ
-        )
-        ctl_slot: Latest[Message[MasterCommand]] = subscribe_latest(
-            session,
-            keys.master_control,
-            record_decoder(MASTER_COMMANDS),
-            max_rate_hz=CONTROL_MAX_HZ,
-        )
-        rtt = RoundTrip()
-        echo_sub = session.declare_subscriber(keys.slave_echo, rtt.on_sample)
+        io = _MasterIO(session, transport.keys, cfg)
         sched = PeriodicScheduler(SchedulerParams(rate_hz=rate_hz))
         if cfg.realtime:
             log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
         device.open()  # forces off until arm(), just before the first tick
-        params = for_device(cfg.params, device.force_limit_N, device.simulates_hand)
-        if cfg.device == "stylus":  # the browser's hand lets go when its targets stop
-            params = params._replace(hand_timeout_s=HAND_TIMEOUT_S)
-        ms = master_tick_init(params)
-        feedback_prev = ms.feedback
-        cmds = _Commands(cfg, params, log)
-        watchdog_log = RateLimitedLog(log)
-        y_ver = hand_ver = ctl_ver = 0
-        y_in: Vec3 = ZERO
-        target: Vec3 = ZERO
-
-        def status_now(t_s: float, final: bool = False) -> MasterStatus:
-            return _status(
-                cfg, device, sched, ms, cmds, rtt, t_s, final,
-                y_slot=y_slot, hand_slot=hand_slot, ctl_slot=ctl_slot, hand_rx=hand_rx,
-            )  # fmt: skip
-
+        loop = _MasterLoop(cfg, device, io, rate_hz, log)
         sched.start()
         device.arm()
         k = 0
         while not stop.is_set():
             tick = sched.wait()
             k = tick.k
-            t = k * params.dt_s
-            if duration is not None and t >= duration:
+            if duration is not None and k * cfg.params.dt_s >= duration:
                 break
-            if k % CHECK_EVERY_TICKS == 0:
-                device.check()  # a watchdog trip or any force-off cause stops the loop
-            y_s, _, ver = y_slot.get_stamped()
-            y_fresh = ver != y_ver and y_s is not None
-            if y_fresh:
-                y_ver = ver
-                y_in = y_s.values  # type: ignore[union-attr,assignment]
-            q, qd = device.read()
-            hand_fresh = hand_due(params, k)
-            if hand_fresh:
-                replay = cmds.replay
-                if replay is not None and replay.done and cfg.device != "replay":
-                    replay = cmds.replay = None  # a replay from the UI ended: the browser again
-                if replay is not None:
-                    target = replay.hand_target(OperatorView(t, ZERO, ZERO, q, ZERO))
-                else:
-                    h_s, _, hv = hand_slot.get_stamped()
-                    hand_fresh = hv != hand_ver and h_s is not None
-                    if hand_fresh:
-                        hand_ver = hv
-                        target = h_s.values  # type: ignore[union-attr,assignment]
-            ms, out = master_tick(params, ms, k, q, qd, hand_fresh, target, y_fresh, y_in)
-            device.apply_force(out.tau_N)
-            # After a stall the virtual device catches up with the clock (a real one would
-            # have moved meanwhile); capped so that a long stall is not replayed in a burst.
-            for _ in range(1 + min(tick.skipped, MAX_CATCH_UP)):
-                device.advance(params.dt_s, out.hand_N)
-            if out.feedback_changed:
-                if Feedback.STALE in (ms.feedback, feedback_prev):
-                    was = Feedback(feedback_prev).name.lower()
-                    now = Feedback(ms.feedback).name.lower()
-                    watchdog_log(f"master: feedback {was} -> {now} at t = {t:.2f} s")
-                feedback_prev = ms.feedback
-            if out.hand_due and cmds.recording is not None:
-                cmds.recording.append((t, ms.hand_m))
-            if out.q_due:
-                q_pub.put_vec3(Kind.MASTER_Q, q)
-            if k % state_every == 1:
-                fast = MasterState(
-                    t, q, ms.hand_m, out.tau_N, out.hand_N, ms.pspm.ybar, ms.pspm.energy,
-                    Feedback(ms.feedback),
-                )  # fmt: skip
-                state_pub.put_json(to_json(fast))
-            if k % control_every == 2:
-                c = ctl_slot.get_stamped()
-                if c[2] != ctl_ver and c[0] is not None:
-                    ctl_ver = c[2]
-                    cmds.act(c[0].body)
-                    if cmds.params is not params:
-                        params = cmds.params
-                cmds.take_file_results(t)
-            if k % status_every == 3:
-                cmds.refresh_list(t)
-                status_pub.put_json(to_json(status_now(t)))
-        cmds.close()
-        status = status_now(k * params.dt_s, final=True)
-        status_pub.put_json(to_json(status))
-        echo_sub.undeclare()
+            loop.tick(k, tick.skipped, sched)
+        loop.cmds.close()
+        status = loop.status(k * cfg.params.dt_s, sched, final=True)
+        io.status.put_json(to_json(status))
+        io.close()
         return status
     finally:
         # Forces off, brakes on, device closed (close never raises); then the session.

@@ -29,14 +29,14 @@ import numpy as np
 from channel.impairment import ImpairedLink
 from channel.messages import LatestReceiver, Sample
 from channel.profiles import ChannelProfile
-from channel.vec import Vec3
+from channel.vec import Vec3, vec3_of
 from master.devices import VirtualStylusDevice
 from master.operator import Operator, OperatorView, TaskOperator
-from master.tick import hand_due, master_tick, master_tick_init
+from master.tick import MasterTickState, hand_due, master_tick, master_tick_init
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from quadteleop.scenario import Scenario
-from slave.tick import slave_tick, slave_tick_init
+from slave.tick import SlaveTickOutput, SlaveTickState, slave_tick, slave_tick_init
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
@@ -50,6 +50,84 @@ class TeleopResult:
     hand_record: list[tuple[float, Vec3]]  # operator hand targets at operator rate
     series: dict[str, np.ndarray] = field(default_factory=dict)  # at log rate
     delays: dict[str, np.ndarray] = field(default_factory=dict)  # (N, 2): recv time, delay
+
+
+class _VirtualLink:
+    """One direction in virtual time: the impaired link (with the profile's outages) and the
+    receiver that keeps the newest sample, as the real-time latest-wins slot does."""
+
+    def __init__(self, profile: ChannelProfile, seed: int, direction: str) -> None:
+        self.link: ImpairedLink[Sample] = ImpairedLink(profile.build(seed, direction))
+        self.rx = LatestReceiver()
+        self.sent = 0
+        self._delays: list[tuple[float, float]] = []  # (receive time, one-way delay), s
+
+    def send(self, t: float, values: Vec3) -> None:
+        self.link.send(t, Sample(self.sent, t, values))
+        self.sent += 1
+
+    def newest(self, t: float) -> Vec3 | None:
+        """The newest sample taken up by `t`, if one arrived since the last call."""
+        fresh: Vec3 | None = None
+        for t_del, smp in self.link.pop_due_timed(t):
+            self._delays.append((t, t - smp.send_time_s))
+            if self.rx.accept(smp, t_del):
+                fresh = vec3_of(smp.values)
+        return fresh
+
+    def delays(self) -> np.ndarray:
+        return np.array(self._delays).reshape(-1, 2)
+
+
+class _Log:
+    """The time series at the log rate, and the cruise-force error of Sec. 5.3."""
+
+    NAMES = ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
+
+    def __init__(self, scn: Scenario) -> None:
+        self.K1 = scn.master.coupling.K1[0]
+        self.eta = scn.slave.vp.eta_per_s
+        self.potential = scn.slave.potential
+        self.reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
+        self.cruise_err: list[float] = []
+        self.rows: dict[str, list[object]] = {k: [] for k in self.NAMES}
+
+    def record(
+        self,
+        t: float,
+        so: SlaveTickOutput,
+        q: Vec3,
+        qd: Vec3,
+        f: Vec3,
+        ms: MasterTickState,
+        ss: SlaveTickState,
+    ) -> None:
+        x, v, p = so.vehicle.x, so.vehicle.v, so.ref.p_m
+        c = self.potential.clearance(x) if self.potential.obstacles else math.inf
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        # Cruise: moving, clear of every obstacle's reach, stylus steady. The felt force should
+        # then be K1 q = K1 v / eta (the hand holds the stylus where the VP moves at v).
+        if (
+            speed > 0.25
+            and c > self.reach + 0.05
+            and abs(qd[0]) + abs(qd[1]) + abs(qd[2]) < 0.005
+            and x[2] < -0.3
+        ):
+            k = self.K1 / self.eta
+            fe = (f[0] - k * v[0], f[1] - k * v[1], f[2] - k * v[2])
+            self.cruise_err.append(math.sqrt(fe[0] ** 2 + fe[1] ** 2 + fe[2] ** 2) / (k * speed))
+        for name, value in zip(
+            self.NAMES,
+            (t, x, p, q, f, ms.pspm.energy, ms.hand_m, ss.laws.ctrl.mass_kg, c),
+            strict=True,
+        ):
+            self.rows[name].append(value)
+
+    def cruise_force_error_rel(self) -> float:
+        return float(np.median(self.cruise_err)) if self.cruise_err else math.nan
+
+    def series(self) -> dict[str, np.ndarray]:
+        return {k: np.array(v) for k, v in self.rows.items()}
 
 
 def run_teleop(
@@ -70,7 +148,6 @@ def run_teleop(
     horizon = scn.duration_max_s if duration_s is None else duration_s
     n_ticks = int(round(horizon * scn.rates.master_hz))
 
-    potential = sp.laws.potential
     operator = build_operator(scn) if operator is None else operator
     # Task progress is judged from the vehicle alone, so a replayed or live operator is scored
     # by the same conditions as the scripted one.
@@ -80,36 +157,23 @@ def run_teleop(
     device.arm()
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
-    link_q: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed, "master_to_slave"))
-    link_y: ImpairedLink[Sample] = ImpairedLink(profile.build(2 * seed + 1, "slave_to_master"))
-    rx_q, rx_y = LatestReceiver(), LatestReceiver()
-    seq_q = seq_y = 0
+    link_q = _VirtualLink(profile, 2 * seed, "master_to_slave")
+    link_y = _VirtualLink(profile, 2 * seed + 1, "slave_to_master")
     target: Vec3 = ZERO
     q_in: Vec3 = ZERO
     y_in: Vec3 = ZERO
     f_last: Vec3 = ZERO
     hand_record: list[tuple[float, Vec3]] = []
 
-    K1 = scn.master.coupling.K1[0]
-    eta = scn.slave.vp.eta_per_s
-    inf_reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
-    cruise_err: list[float] = []
+    log = _Log(scn)
     done_at: float | None = None
-    delays_q: list[tuple[float, float]] = []
-    delays_y: list[tuple[float, float]] = []
-    log: dict[str, list[object]] = {
-        k: [] for k in ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
-    }
     t = 0.0
     i = 0
     for i in range(n_ticks):
         t = i * dt_m
-        # The newest feedback sample this tick, as the real-time master's latest-wins slot.
-        y_fresh = False
-        for t_del, smp in link_y.pop_due_timed(t):
-            delays_y.append((t, t - smp.send_time_s))
-            if rx_y.accept(smp, t_del):
-                y_fresh, y_in = True, smp.values  # type: ignore[assignment]
+        y = link_y.newest(t)
+        if y is not None:
+            y_in = y
         q, qd = device.read()
         hand_fresh = hand_due(mp, i)
         if hand_fresh:
@@ -119,62 +183,35 @@ def run_teleop(
                 monitor.hand_target(view)
             if done_at is None and monitor.done:
                 done_at = t
-        ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y_fresh, y_in)
+        ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y is not None, y_in)
         if hand_fresh:
             hand_record.append((t, ms.hand_m))
         device.apply_force(mo.tau_N)
         device.advance(dt_m, mo.hand_N)
         f = f_last = mo.hand_N
         if mo.q_due:
-            link_q.send(t, Sample(seq_q, t, q))
-            seq_q += 1
+            link_q.send(t, q)
 
         if i % slave_every == 0:
-            q_fresh = False
-            for t_del, smp in link_q.pop_due_timed(t):
-                delays_q.append((t, t - smp.send_time_s))
-                if rx_q.accept(smp, t_del):
-                    q_fresh, q_in = True, smp.values  # type: ignore[assignment]
-            ss, so = slave_tick(sp, ss, i // slave_every, q_fresh, q_in)
+            qk = link_q.newest(t)
+            if qk is not None:
+                q_in = qk
+            ss, so = slave_tick(sp, ss, i // slave_every, qk is not None, q_in)
             if so.y_due:
-                link_y.send(t, Sample(seq_y, t, so.y))
-                seq_y += 1
+                link_y.send(t, so.y)
             if i % log_every == 0:
-                veh = so.vehicle
-                x, v, p = veh.x, veh.v, so.ref.p_m
-                c = potential.clearance(x) if sp.has_obstacles else math.inf
-                speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-                # Cruise: moving, clear of every obstacle's reach, stylus steady.
-                if (
-                    speed > 0.25
-                    and c > inf_reach + 0.05
-                    and abs(qd[0]) + abs(qd[1]) + abs(qd[2]) < 0.005
-                    and x[2] < -0.3
-                ):
-                    fe = (f[0] - K1 * v[0] / eta, f[1] - K1 * v[1] / eta, f[2] - K1 * v[2] / eta)
-                    cruise_err.append(
-                        math.sqrt(fe[0] ** 2 + fe[1] ** 2 + fe[2] ** 2) / (K1 * speed / eta)
-                    )
-                log["t"].append(t)
-                log["x"].append(x)
-                log["p"].append(p)
-                log["q"].append(q)
-                log["f"].append(f)
-                log["E"].append(ms.pspm.energy)
-                log["h"].append(ms.hand_m)
-                log["m"].append(ss.laws.ctrl.mass_kg)
-                log["clear"].append(c)
+                log.record(t, so, q, qd, f, ms, ss)
         if done_at is not None and t >= done_at + linger_s:
             break
 
     sim_time = (i + 1) * dt_m
     wall = time.perf_counter() - wall0
-    all_delays = np.array([d for _, d in delays_q] + [d for _, d in delays_y])
+    all_delays = np.concatenate([link_q.delays()[:, 1], link_y.delays()[:, 1]])
     events = monitor.events
     shared = teleop_metrics(
         ms.mon,
         ss.mon,
-        LinkCounts(seq_q, rx_q.unique, seq_y, rx_y.unique),
+        LinkCounts(link_q.sent, link_q.rx.unique, link_y.sent, link_y.rx.unique),
         reservoir_final_J=ms.pspm.energy,
         receptions=ms.pspm.receptions,
         modulated=ms.pspm.modulated,
@@ -189,22 +226,22 @@ def run_teleop(
         "task_time_s": done_at if done_at is not None else math.nan,
         "goals_reached": len(events),
         **shared,
-        "cruise_force_error_rel": float(np.median(cruise_err)) if cruise_err else math.nan,
+        "cruise_force_error_rel": log.cruise_force_error_rel(),
         "delay_mean_ms": 1e3 * float(all_delays.mean()) if all_delays.size else math.nan,
         "delay_std_ms": 1e3 * float(all_delays.std()) if all_delays.size else math.nan,
         "delay_min_ms": 1e3 * float(all_delays.min()) if all_delays.size else math.nan,
         "delay_max_ms": 1e3 * float(all_delays.max()) if all_delays.size else math.nan,
-        "stale_dropped": rx_q.stale + rx_y.stale,
-        "duplicates_dropped": rx_q.duplicate + rx_y.duplicate,
+        "stale_dropped": link_q.rx.stale + link_y.rx.stale,
+        "duplicates_dropped": link_q.rx.duplicate + link_y.rx.duplicate,
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall,
     }
-    series = {k: np.array(v) for k, v in log.items()}
+    series = log.series()
     return TeleopResult(
         metrics=metrics,
         events=[(e.t_s, e.label) for e in events],
         hand_record=hand_record,
         series=series,
-        delays={"q": np.array(delays_q).reshape(-1, 2), "y": np.array(delays_y).reshape(-1, 2)},
+        delays={"q": link_q.delays(), "y": link_y.delays()},
     )

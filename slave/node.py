@@ -45,6 +45,7 @@ from channel.control import (
     record_decoder,
     to_json,
 )
+from channel.keys import Keys
 from channel.logs import Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
@@ -64,7 +65,7 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.vec import Vec3
+from channel.vec import Vec3, vec3_of
 from channel.wire import (
     VEC3_MESSAGE_SIZE,
     Kind,
@@ -77,6 +78,7 @@ from slave.potential import eta_limit
 from slave.so3 import quat_wxyz
 from slave.tick import (
     SlaveParams,
+    SlaveTickOutput,
     SlaveTickParams,
     SlaveTickState,
     rms_tracking_error_m,
@@ -132,26 +134,16 @@ class Echo:
         self.seq += 1
 
 
-def run_slave(
-    cfg: SlaveNodeConfig,
-    transport: TransportConfig,
-    stop: threading.Event,
-    log: Callable[[str], None] = print,
-) -> SlaveStatus:
-    """Run until `stop` is set (or the duration ends); returns the final status."""
-    params = cfg.params
-    keys = transport.keys
-    rate_hz = 1.0 / params.dt_s
-    status_every = round(rate_hz / 2.0)
-    control_every = round(rate_hz / 10.0)
-    session = open_session(transport)
-    try:
-        y_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_y))
-        state_pub = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
-        status_pub = StreamPublisher(declare_control_publisher(session, keys.slave_status))
+class _SlaveIO:
+    """The slave's side of the network: what it publishes, and the newest of what it reads."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, cfg: SlaveNodeConfig) -> None:
+        self.y = StreamPublisher(declare_teleop_publisher(session, keys.slave_y))
+        self.state = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
+        self.status = StreamPublisher(declare_control_publisher(session, keys.slave_status))
         # The master numbers q(k) at q_send_hz; arrivals (with the relay's duplicates and
         # bunching) are capped at twice that again before decoding.
-        q_slot: Latest[Sample] = Latest(
+        self.q_slot: Latest[Sample] = Latest(
             lambda data, rejects: decode_sample(data, Kind.MASTER_Q, rejects),
             LatestReceiver(max_rate_hz=2.0 * cfg.q_send_hz),
             max_rate_hz=4.0 * cfg.q_send_hz,
@@ -160,13 +152,49 @@ def run_slave(
         echo = Echo(declare_teleop_publisher(session, keys.slave_echo))
 
         def on_q(sample: zenoh.Sample) -> None:
-            if q_slot.on_sample(sample):
-                echo.answer(q_slot.get())
+            if self.q_slot.on_sample(sample):
+                echo.answer(self.q_slot.get())
 
-        q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
-        ctl_slot: Latest[Message[SlaveCommand]] = subscribe_latest(
+        self.q_slot.subscriber = session.declare_subscriber(keys.slave_q_in(cfg.via_relay), on_q)
+        self.ctl_slot: Latest[Message[SlaveCommand]] = subscribe_latest(
             session, keys.slave_control, record_decoder(SLAVE_COMMANDS), max_rate_hz=CONTROL_MAX_HZ
         )
+        self._q_version = self._ctl_version = 0
+
+    def newest_q(self) -> Vec3 | None:
+        """The newest q(k) if it is fresh, else None."""
+        smp, _, version = self.q_slot.get_stamped()
+        if smp is None or version == self._q_version:
+            return None
+        self._q_version = version
+        return vec3_of(smp.values)
+
+    def newest_command(self) -> SlaveCommand | None:
+        msg, _, version = self.ctl_slot.get_stamped()
+        if msg is None or version == self._ctl_version:
+            return None
+        self._ctl_version = version
+        return msg.body
+
+
+def run_slave(
+    cfg: SlaveNodeConfig,
+    transport: TransportConfig,
+    stop: threading.Event,
+    log: Callable[[str], None] = print,
+) -> SlaveStatus:
+    """Run until `stop` is set (or the duration ends); returns the final status.
+
+    Each tick: take the newest q(k), `slave_tick` (after the ticks a stall skipped), publish
+    what it says is due. Everything else is I/O.
+    """
+    params = cfg.params
+    rate_hz = 1.0 / params.dt_s
+    status_every = round(rate_hz / 2.0)
+    control_every = round(rate_hz / 10.0)
+    session = open_session(transport)
+    try:
+        io = _SlaveIO(session, transport.keys, cfg)
         eta_max = min(ETA_CAP, eta_limit(params.laws.potential, params.laws.q_max_m))
         refusals = Refusals("slave", log)
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
@@ -175,11 +203,10 @@ def run_slave(
             log(f"slave: real-time: {apply_realtime_on(0, 70).line()}")
         ss = slave_tick_init(params, cfg.start, cfg.mass_init_kg)
         q_in: Vec3 = (0.0, 0.0, 0.0)
-        q_ver = ctl_ver = 0
         k = 0
 
         def status_now(t_s: float, final: bool = False) -> SlaveStatus:
-            return _status(sched, ss, params, q_slot, ctl_slot, refusals, eta_max, t_s, final)
+            return _status(sched, ss, params, io, refusals, eta_max, t_s, final)
 
         sched.start()
         while not stop.is_set():
@@ -188,48 +215,48 @@ def run_slave(
             t = k * params.dt_s
             if cfg.duration_s is not None and t >= cfg.duration_s:
                 break
-            smp, _, ver = q_slot.get_stamped()
-            q_fresh = ver != q_ver and smp is not None
-            if q_fresh:
-                q_ver = ver
-                q_in = smp.values  # type: ignore[union-attr,assignment]
+            q = io.newest_q()
+            if q is not None:
+                q_in = q
             # After a stall the simulated vehicle catches up with the clock (a real one would
             # have flown on); capped so that a long stall is not replayed in a burst.
             for j in range(k - min(tick.skipped, MAX_CATCH_UP), k):
                 ss, _ = slave_tick(params, ss, j, False, q_in)
-            mode_before = ss.failsafe
-            ss, out = slave_tick(params, ss, k, q_fresh, q_in)
-            if ss.failsafe != mode_before:
-                was, now = Failsafe(mode_before).name.lower(), Failsafe(ss.failsafe).name.lower()
+            before = ss.failsafe
+            ss, out = slave_tick(params, ss, k, q is not None, q_in)
+            if out.failsafe_changed:
+                was, now = Failsafe(before).name.lower(), Failsafe(ss.failsafe).name.lower()
                 log(f"slave: failsafe {was} -> {now} at t = {t:.2f} s")
             if out.y_due:
-                y_pub.put_vec3(Kind.SLAVE_Y, out.y)
+                io.y.put_vec3(Kind.SLAVE_Y, out.y)
             if out.state_due:
-                veh = out.vehicle
-                state_pub.put_vehicle_state(
-                    VehicleState(
-                        p_world_m=veh.x,
-                        v_world_mps=veh.v,
-                        q_world_body_wxyz=quat_wxyz(veh.R),
-                        vp_world_m=out.ref.p_m,
-                        mass_estimate_kg=ss.laws.ctrl.mass_kg,
-                        thrust_N=out.command.thrust_N,
-                        failsafe=ss.failsafe,
-                        tracking_error_m=out.tracking_error_m,
-                    )
-                )
+                io.state.put_vehicle_state(_vehicle_state(ss, out))
             if k % control_every == 1:
-                c_msg, _, cv = ctl_slot.get_stamped()
-                if cv != ctl_ver and c_msg is not None:
-                    ctl_ver = cv
-                    params, ss = _control(c_msg.body, params, ss, cfg, log, eta_max, refusals)
+                cmd = io.newest_command()
+                if cmd is not None:
+                    params, ss = _control(cmd, params, ss, cfg, log, eta_max, refusals)
             if k % status_every == 2:
-                status_pub.put_json(to_json(status_now(t)))
+                io.status.put_json(to_json(status_now(t)))
         status = status_now(k * params.dt_s, final=True)
-        status_pub.put_json(to_json(status))
+        io.status.put_json(to_json(status))
         return status
     finally:
         session.close()
+
+
+def _vehicle_state(ss: SlaveTickState, out: SlaveTickOutput) -> VehicleState:
+    """The vehicle at the tick's time, for the UI."""
+    veh = out.vehicle
+    return VehicleState(
+        p_world_m=veh.x,
+        v_world_mps=veh.v,
+        q_world_body_wxyz=quat_wxyz(veh.R),
+        vp_world_m=out.ref.p_m,
+        mass_estimate_kg=ss.laws.ctrl.mass_kg,
+        thrust_N=out.command.thrust_N,
+        failsafe=ss.failsafe,
+        tracking_error_m=out.tracking_error_m,
+    )
 
 
 def _control(
@@ -267,14 +294,14 @@ def _status(
     sched: PeriodicScheduler,
     ss: SlaveTickState,
     params: SlaveTickParams,
-    q_slot: Latest[Sample],
-    ctl_slot: Latest[Message[SlaveCommand]],
+    io: _SlaveIO,
     refusals: Refusals,
     eta_max: float,
     t: float,
     final: bool,
 ) -> SlaveStatus:
     s = sched.stats.summary()
+    q_slot, ctl_slot = io.q_slot, io.ctl_slot
     rx = q_slot.stats()
     mon = ss.mon
     veh = ss.laws.vehicle

@@ -185,6 +185,8 @@ class MasterStatus:
     operator_energy_min_J: float  # its minimum, J
     max_force_N: float  # largest hand force, N
     hand_clamped: int  # hand targets clamped to the reach
+    feedback_stale_s: float | None  # when the feedback last went stale, master time s
+    feedback_resume_s: float | None  # when it last came back from stale, master time s
     receptions: int  # y(k) taken by PSPM
     modulated: int  # of which PSPM modulated
     q_sent: int  # q(k) published
@@ -286,6 +288,16 @@ class MasterState:
     ybar_m: Vec3  # PSPM's held set position, m
     energy_J: float
     feedback: Feedback
+
+
+def optional(x: float) -> float | None:
+    """A monitor's time as a status carries it: None for nan (never happened)."""
+    return None if math.isnan(x) else x
+
+
+def nan_if_none(x: float | None) -> float:
+    """The inverse of `optional`."""
+    return math.nan if x is None else x
 
 
 # -- the codec -----------------------------------------------------------------------------
@@ -395,7 +407,7 @@ def _record(cls: type, body: dict[str, Any], depth: int) -> object:
         raise RecordError(f"{name}: nested too deeply")
     hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(body) - set(fields))
+    unknown = sorted(str(k) for k in set(body) - set(fields))
     if unknown:
         raise RecordError(f"{name}: unknown field {unknown[0]!r:.40}")
     kwargs = {}

@@ -6,6 +6,8 @@ import threading
 import time
 from collections.abc import Callable
 
+from channel.control import Refusal
+
 
 class RateLimitedLog:
     """Passes at most `lines` lines per `per_s` seconds to `log`; counts and reports the rest.
@@ -54,18 +56,21 @@ class RateLimitedLog:
                 pass
 
 
+MAX_REASON_CHARS = 300  # a refusal's reason, as a status carries it
+
+
 class Refusals:
     """Commands a node refused: a count, the latest reason (for its status), a bounded log."""
 
     def __init__(self, who: str, log: Callable[[str], None]) -> None:
         self.who = who  # the node's name, first word of each line
         self.count = 0  # commands refused so far
-        self.latest: dict[str, str | None] | None = None  # {"cmd", "reason"} of the latest
+        self.latest: Refusal | None = None  # the latest, as the node's status carries it
         self._log = RateLimitedLog(log)
 
     def __call__(self, cmd: object, reason: str) -> None:
         """Refuse `cmd` (a command name from the network: shown only if it is a str)."""
         self.count += 1
-        shown = cmd[:40] if isinstance(cmd, str) else None
-        self.latest = {"cmd": shown, "reason": reason}
+        shown = cmd[:40] if isinstance(cmd, str) and cmd.isprintable() else "-"
+        self.latest = Refusal(shown, reason[:MAX_REASON_CHARS])
         self._log(f"{self.who}: refused {shown!r}: {reason}")

@@ -320,6 +320,13 @@ class ChannelProfile:
         if len(self.outages) > MAX_OUTAGES:
             raise ValueError(f"a profile holds at most {MAX_OUTAGES} outages")
 
+    def build_link(self, run_seed: int, direction: str, *, origin_s: float = 0.0) -> Impairment:
+        """The impairment of one direction of a run seeded `run_seed`: the one rule for both
+        clocks (the co-simulation and the relay), q drawing with seed 2 run_seed and y with
+        2 run_seed + 1, so that a seed reproduces a run's channel in virtual and real time."""
+        index = LINK_DIRECTIONS.index(direction)
+        return self.build(2 * run_seed + index, direction, origin_s=origin_s)
+
     def build(
         self, seed: int, direction: str | None = None, *, origin_s: float = 0.0
     ) -> Impairment:
@@ -637,6 +644,8 @@ def profile_from_dict(
     if not name.isprintable():
         raise top.fail("name", f"must be printable characters only (got {_show(name)})")
     description = top.string("description", "")
+    if not description.isprintable():
+        raise top.fail("description", "must be printable characters only (no control codes)")
     duplicate_probability = top.number("duplicate_probability", 0.0, ge=0.0, le=1.0)
     in_order = top.boolean("in_order", False)
     delay: DelaySpec = ConstantDelaySpec()

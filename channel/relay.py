@@ -7,9 +7,11 @@ Each arriving sample is validated (the wire decoder), then the direction's `Impa
 its fate: lost, or one or more delivery times. Deliveries go into a heap; one timer thread
 sleeps until the earliest is due (then spins the last 0.3 ms) and publishes it, so the delay is
 realised by a timer, never by sleeping in the receive callback. The relay publishes its
-realised statistics on `<prefix>/channel/stats` every 0.5 s and takes a new profile (a
-`ChannelProfile.to_dict()` as JSON, optionally `{"profile": ..., "seed": N}`) on
-`<prefix>/channel/profile` while running; samples already in flight keep their times.
+realised statistics (a `channel.control.ChannelStats`) on `<prefix>/channel/stats` every
+0.5 s and takes a new profile (a `channel.control.SetProfile` record: the profile, read by
+`channel.profiles`' own validator, never naming a file, and optionally a seed) on
+`<prefix>/channel/profile` while running; samples already in flight keep their times. Each
+direction draws with the seed rule of `ChannelProfile.build_link`, as the co-simulation does.
 
 Outages (a profile's `[[outages]]`, `channel.impairment.in_outage`): the relay's link starts,
 t = 0 of the outage times, when the relay starts forwarding with the profile: at
@@ -41,7 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from channel.control import ChannelStats, LinkStats, RecordError, Refusal, SetProfile, from_json
+from channel.control import ChannelStats, LinkStats, RecordError, SetProfile, from_json
 from channel.impairment import Impairment
 from channel.logs import Refusals
 from channel.messages import RunningStats
@@ -130,8 +132,7 @@ class Relay:
         self.profile = profile
         self.origin_s = origin_s  # t = 0 of the profile's outages, time.monotonic() s
         self.impairments: dict[str, Impairment] = {
-            d: profile.build(2 * seed + i, LINK_DIRECTION[d], origin_s=origin_s)
-            for i, d in enumerate(("q", "y"))
+            d: profile.build_link(seed, LINK_DIRECTION[d], origin_s=origin_s) for d in ("q", "y")
         }
 
     def start(self) -> None:
@@ -258,7 +259,6 @@ class Relay:
         profile: ChannelProfile | None = self.profile
         if len(json.dumps(s["profile"])) > MAX_PROFILE_BYTES:
             profile = None
-        latest = None if refused is None else refused.latest
         return ChannelStats(
             profile_name=self.profile.name,
             profile=profile,
@@ -268,9 +268,7 @@ class Relay:
             y=LinkStats(**s["y"]),
             in_flight=s["in_flight"],
             rejects=s["rejects"],
-            refused=None
-            if latest is None
-            else Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300]),
+            refused=None if refused is None else refused.latest,
             refusals=0 if refused is None else refused.count,
         )
 

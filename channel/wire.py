@@ -62,6 +62,8 @@ JSON: TypeAlias = "None | bool | int | float | str | Sequence[JSON] | Mapping[st
 JSONObject: TypeAlias = dict[str, Any]
 
 MAGIC = b"QT"
+# The slave's failsafe states on the wire (channel.control.Failsafe: nominal, hover, land).
+FAILSAFE_CODES = (0, 1, 2)
 VERSION = 2
 
 TELEOP_MAX_NORM_M = 10.0  # bound on |q|, |y| and the hand target (m)
@@ -159,7 +161,7 @@ class VehicleState:
     vp_world_m: Vec3  # virtual point p = x_d (m)
     mass_estimate_kg: float  # adaptive mass estimate mhat (kg)
     thrust_N: float  # collective thrust lambda (N)
-    failsafe: int  # failsafe state code, 0..255, 0 = nominal (meaning defined by the slave)
+    failsafe: int  # the slave's Failsafe (0 nominal, 1 hover, 2 land)
     tracking_error_m: float  # |x - x_d| (m)
 
 
@@ -223,8 +225,8 @@ def encode_hand_target(seq: int, send_time_ns: int, p_m: Vec3 | tuple[float, ...
 def encode_vehicle_state(seq: int, send_time_ns: int, s: VehicleState, epoch: int = 0) -> bytes:
     """VEHICLE_STATE (153 bytes)."""
     _check_header_ints(seq, send_time_ns, epoch)
-    if not 0 <= s.failsafe <= 255:
-        raise ValueError(f"failsafe must be in [0, 255], got {s.failsafe}")
+    if s.failsafe not in FAILSAFE_CODES:
+        raise ValueError(f"failsafe must be a Failsafe code {FAILSAFE_CODES}, got {s.failsafe}")
     return VEHICLE_STATE_MESSAGE.pack(
         MAGIC,
         VERSION,
@@ -345,6 +347,7 @@ def _vehicle_state(values: tuple[Any, ...], rejects: Rejects) -> VehicleState | 
         and 0.0 < mass <= MASS_MAX_KG
         and 0.0 <= thrust <= THRUST_MAX_N
         and 0.0 <= err <= 2.0 * POSITION_MAX_M
+        and failsafe in FAILSAFE_CODES
     )
     if not in_range:
         rejects.add(Reason.RANGE)
@@ -397,7 +400,12 @@ def _decode_json_body(
         return None
     try:
         text = bytes(data[HEADER_SIZE:]).decode("utf-8")
-        obj = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+        obj = json.loads(
+            text,
+            parse_constant=_reject_constant,
+            parse_float=_finite_float,
+            object_pairs_hook=_unique_keys,
+        )
     except (ValueError, RecursionError):  # JSONDecodeError and UnicodeDecodeError included
         rejects.add(Reason.JSON)
         return None
@@ -405,6 +413,14 @@ def _decode_json_body(
         rejects.add(Reason.JSON_TYPE)
         return None
     return Message(Kind.JSON, seq, t_ns, obj, epoch)
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """An object with every key once: a repeated key (two "type"s, say) is not JSON we take."""
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        raise ValueError("a key is repeated")
+    return obj
 
 
 def decode_json(data: Buffer, rejects: Rejects) -> Message[JSONObject] | None:

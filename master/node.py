@@ -10,17 +10,18 @@ Every tick (`PeriodicScheduler`, absolute deadlines, sleep then spin) is read, t
 
 The feedback arrives in a latest-wins slot filled by zenoh's callback thread; the loop only
 reads it. Status (timing, metrics) goes out at 2 Hz, the fast state for the UI at `state_hz`.
-Commands on `<prefix>/master/control` (JSON) are only recorded by the callback and acted on
-by the loop: {"cmd": "gains", "K": .., "K1": .., "B": ..}, {"cmd": "record"} (a new file under
-a generated name in the recordings directory), {"cmd": "stop_record"},
-{"cmd": "replay", "name": ..} (hand targets from a recording of that directory, by the name
-the status lists, from now on), {"cmd": "stop_replay"}. Nothing from the network names a
-path: a command carrying one is refused.
+Commands on `<prefix>/master/control` are records of `channel.control` (`MASTER_COMMANDS`),
+decoded and validated by its codec in the callback and acted on by the loop: `SetCoupling`
+(K, K1, B), `StartRecording` (a new file under a generated name in the recordings directory),
+`StopRecording`, `Replay(name)` (hand targets from a recording of that directory, by the name
+the status lists, from now on), `StopReplay`. Nothing from the network names a path: a message
+with any field the record does not have is refused by the codec. The status is a
+`MasterStatus`, the fast state a `MasterState`.
 
 What the master accepts from the network is its own to judge (README.md, "Real time over
 zenoh" and "Security"): hand targets are clamped to the stylus workspace; gains are taken only
 within `GAIN_BOUNDS` and while the sampled coupling stays passive with a margin
-(`MAX_DERATING`); every stream is rate-limited before decoding and follows one sender's
+(`master.tick.MAX_DERATING`); every stream is rate-limited before decoding and follows one sender's
 stream (`LatestReceiver`), so no forged sequence number locks the real slave out; every
 rejection is counted by reason in the status, and refusals are logged at a bounded rate.
 Feedback watchdog: with no fresh y(k) for `feedback_stale_after_s`, ybar is held (as PSPM
@@ -48,13 +49,13 @@ from channel.control import (
     MasterCommand,
     MasterState,
     MasterStatus,
-    Refusal,
     Replay,
     SetCoupling,
     StartRecording,
     StopRecording,
     StopReplay,
     Timing,
+    optional,
     record_decoder,
     to_json,
 )
@@ -94,14 +95,14 @@ from master.recording import (
     write_new_recording,
 )
 from master.tick import (
-    MasterParams,
+    FEEDBACK_STALE_AFTER_S,
     MasterTickParams,
     MasterTickState,
+    check_watchdog,
     for_device,
     hand_due,
     master_tick,
     master_tick_init,
-    master_tick_params,
     with_coupling,
 )
 
@@ -115,9 +116,7 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
     "K1": (1.0, 2000.0),
     "B": (0.1, 100.0),
 }
-# ... and the sampled coupling's harvest damping B - (dt/2)(K1 + K + B^2/M) kept above
-# (1 - MAX_DERATING) B, so that PSPM's passivity margin (master/pspm.py) stays wide.
-MAX_DERATING = 0.5
+# ... and the sampled coupling keeping half its damping (master.tick.check_coupling).
 HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
 CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
 RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
@@ -130,7 +129,7 @@ class MasterNodeConfig:
 
     # The tick: laws, rates (loop, q(k), hand targets), reach, feedback watchdog; from
     # quadteleop.compose.build_master for a scenario.
-    params: MasterTickParams = field(default_factory=lambda: master_tick_params(MasterParams()))
+    params: MasterTickParams
     state_hz: float = 60.0  # fast state for the UI, Hz
     via_relay: bool = True  # read y from the channel relay (False: from the slave directly)
     device: str = "stylus"  # "stylus", "omega3" or "replay"
@@ -196,15 +195,6 @@ def _gains_update(params: MasterTickParams, cmd: SetCoupling) -> MasterTickParam
             return f"gains: {name} = {value:g} is outside [{lo:g}, {hi:g}]"
         new[name] = (value, value, value)
     B, K1, K = new.get("B", c.B), new.get("K1", c.K1), new.get("K", c.K)
-    M, dt = params.laws.stylus.mass_kg, params.dt_s
-    for i in range(3):
-        derating = 0.5 * dt * (K1[i] + K[i] + B[i] * B[i] / M) / B[i]
-        if derating > MAX_DERATING:
-            return (
-                f"gains: B = {B[i]:g} is too small for K1 + K = {K1[i] + K[i]:g} at "
-                f"{1.0 / dt:g} Hz (the sampled coupling would lose {100 * derating:.0f} % "
-                f"of its damping; at most {100 * MAX_DERATING:.0f} %)"
-            )
     try:
         return with_coupling(params, CouplingParams(B=B, K1=K1, K=K))
     except ValueError as exc:
@@ -588,7 +578,6 @@ def _status(
     rx = y_slot.stats()
     mon = ms.mon
     c = cmds.params.laws.coupling
-    latest = cmds.refused.latest
     return MasterStatus(
         t_s=t,
         device=device.name if cfg.device != "replay" else "replay",
@@ -601,6 +590,8 @@ def _status(
         operator_energy_min_J=mon.hand_work_min_J,
         max_force_N=mon.max_force_N,
         hand_clamped=mon.hand_clamped,
+        feedback_stale_s=optional(mon.stale_at_s),
+        feedback_resume_s=optional(mon.fresh_at_s),
         receptions=ms.pspm.receptions,
         modulated=ms.pspm.modulated,
         q_sent=mon.q_sent,
@@ -613,7 +604,7 @@ def _status(
             "control": ctl_slot.rejects.as_dict(),
             "echo": rtt.rejects.as_dict(),
         },
-        refused=None if latest is None else _refusal(latest),
+        refused=cmds.refused.latest,
         refusals=cmds.refused.count,
         gains={"K": c.K[0], "K1": c.K1[0], "B": c.B[0]},
         gain_limits=dict(GAIN_BOUNDS),
@@ -623,10 +614,6 @@ def _status(
         round_trip=rtt.summary(),
         final=final,
     )
-
-
-def _refusal(latest: dict[str, str | None]) -> Refusal:
-    return Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300])
 
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
@@ -671,9 +658,10 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--feedback-stale-after",
         type=float,
-        default=1.5,
+        default=FEEDBACK_STALE_AFTER_S,
         metavar="S",
-        help="no fresh y for S seconds: tell the operator the feedback is stale (default 1.5)",
+        help="no fresh y for S seconds: tell the operator the feedback is stale (default "
+        f"{FEEDBACK_STALE_AFTER_S:g})",
     )
     add_loop_args(p)
     add_transport_args(p)
@@ -691,9 +679,10 @@ def node_config_from_args(
         if args.replay is None:
             raise ValueError("--device replay needs --replay FILE")
         replay = read_recording_file(args.replay)[1]
-    stale = args.feedback_stale_after
-    if not (math.isfinite(stale) and 0.0 < stale <= 60.0):
-        raise ValueError(f"--feedback-stale-after must be in (0, 60] s, got {stale:g}")
+    try:
+        stale = check_watchdog(args.feedback_stale_after)
+    except ValueError as exc:
+        raise ValueError(f"--feedback-stale-after: {exc}") from None
     return MasterNodeConfig(
         params=params._replace(feedback_stale_after_s=stale),
         device=device,

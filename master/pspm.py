@@ -290,6 +290,20 @@ def _project(
     return (q0, q1, q2), 0.0
 
 
+def sampled_derating(
+    B: Sequence[float], K1: Sequence[float], K: Sequence[float], mass_kg: float, dt_s: float
+) -> float:
+    """The largest fraction of B's dissipation that holding (28) over ticks of dt_s loses:
+    max_i (dt/2) (K1_i + K_i + B_i^2 / M) / B_i (`sampled_harvest_damping` = B (1 - this));
+    inf for a zero B."""
+    worst = 0.0
+    for b, k1, k in zip(B, K1, K, strict=True):
+        if b <= 0.0:
+            return math.inf
+        worst = max(worst, 0.5 * dt_s * (k1 + k + b * b / mass_kg) / b)
+    return worst
+
+
 def sampled_harvest_damping(
     B: Sequence[float],
     K1: Sequence[float],

@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 from channel.control import Feedback
 from channel.messages import clamp_norm
+from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from master.coupling import CouplingParams, coupling_force
 from master.hand import HandParams, hand_force
@@ -36,11 +37,19 @@ from master.pspm import (
     pspm_init,
     pspm_observe,
     pspm_receive,
+    sampled_derating,
     sampled_harvest_damping,
 )
 from master.stylus import StylusParams, saturate_force
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
+FEEDBACK_STALE_AFTER_S = 1.5  # no fresh y(k) for this long: Feedback.STALE, s (default)
+MAX_STALE_AFTER_S = 60.0  # longest watchdog delay one may set, s
+HAND_REACH_RADII = 1.25  # a hand target reaches this many workspace radii (the slave's q_max)
+# The sampled coupling's harvest damping B - (dt/2)(K1 + K + B^2/M) is kept above
+# (1 - MAX_DERATING) B, for a scenario's gains and for live changes alike, so that PSPM's
+# passivity margin (master/pspm.py) stays wide.
+MAX_DERATING = 0.5
 
 
 class MasterParams(NamedTuple):
@@ -68,22 +77,39 @@ class MasterTickParams(NamedTuple):
     simulated_hand: bool  # the hand is the model of master.hand (else a real hand: f = -tau)
 
 
-def _every(rate_hz: float, of_hz: float, name: str) -> int:
-    n = round(of_hz / rate_hz)
-    if not (rate_hz > 0.0 and n >= 1 and abs(of_hz / rate_hz - n) <= 1e-9 * n):
-        raise ValueError(f"{name} ({rate_hz:g} Hz) must divide the master rate {of_hz:g} Hz")
-    return n
+def check_coupling(coupling: CouplingParams, mass_kg: float, dt_s: float) -> None:
+    """ValueError (one line) unless the coupling, held over ticks of dt_s, keeps at least
+    (1 - MAX_DERATING) of its damping B (docs/equations.md, section 10)."""
+    c = coupling
+    derating = sampled_derating(c.B, c.K1, c.K, mass_kg, dt_s)
+    if derating > MAX_DERATING:
+        i = max(range(3), key=lambda j: (c.K1[j] + c.K[j]) / max(c.B[j], 1e-300))
+        raise ValueError(
+            f"B = {c.B[i]:g} is too small for K1 + K = {c.K1[i] + c.K[i]:g} at "
+            f"{1.0 / dt_s:g} Hz (the sampled coupling would lose {100 * min(derating, 99.99):.0f}"
+            f" % of its damping; at most {100 * MAX_DERATING:.0f} %)"
+        )
+
+
+def check_watchdog(feedback_stale_after_s: float) -> float:
+    """The feedback watchdog's delay if it is in (0, MAX_STALE_AFTER_S] s, else ValueError."""
+    s = float(feedback_stale_after_s)
+    if not 0.0 < s <= MAX_STALE_AFTER_S:
+        raise ValueError(
+            f"the feedback watchdog must be in (0, {MAX_STALE_AFTER_S:g}] s, got {s:g}"
+        )
+    return s
 
 
 def master_tick_params(
     laws: MasterParams,
     *,
-    rate_hz: float = 2000.0,
-    q_send_hz: float = 500.0,
-    hand_hz: float = 250.0,
-    hand_reach: float = 1.25,
+    rate_hz: float,
+    q_send_hz: float,
+    hand_hz: float,
+    hand_reach: float = HAND_REACH_RADII,
     hand_timeout_s: float = math.inf,
-    feedback_stale_after_s: float = 1.5,
+    feedback_stale_after_s: float = FEEDBACK_STALE_AFTER_S,
     simulated_hand: bool = True,
 ) -> MasterTickParams:
     """The tick's parameters from the laws and the rates; ValueError (one line) if bad.
@@ -96,26 +122,29 @@ def master_tick_params(
         raise ValueError(f"master rate must be a finite number > 0 Hz, got {rate_hz!r}")
     if not 0.0 <= laws.E0_J <= laws.Ebar_J:
         raise ValueError(f"E0_J ({laws.E0_J}) must lie in [0, Ebar_J = {laws.Ebar_J}]")
-    if not (feedback_stale_after_s > 0.0 and hand_timeout_s > 0.0 and hand_reach > 0.0):
-        raise ValueError("feedback_stale_after_s, hand_timeout_s and hand_reach must be > 0")
+    if not (hand_timeout_s > 0.0 and hand_reach > 0.0):
+        raise ValueError("hand_timeout_s and hand_reach must be > 0")
     dt = 1.0 / rate_hz
     c = laws.coupling
+    check_coupling(c, laws.stylus.mass_kg, dt)
     B = sampled_harvest_damping(c.B, c.K1, c.K, laws.stylus.mass_kg, dt)
     return MasterTickParams(
         laws=laws,
         pspm=PSPMParams(K=c.K, B=B, Ebar=laws.Ebar_J),
         dt_s=dt,
-        q_every=_every(q_send_hz, rate_hz, "q_send_hz"),
-        hand_every=_every(hand_hz, rate_hz, "operator_hz"),
+        q_every=ticks_per(q_send_hz, rate_hz, "q_send_hz"),
+        hand_every=ticks_per(hand_hz, rate_hz, "operator_hz"),
         hand_reach_m=hand_reach * laws.stylus.radius_m,
         hand_timeout_s=float(hand_timeout_s),
-        feedback_stale_after_s=float(feedback_stale_after_s),
+        feedback_stale_after_s=check_watchdog(feedback_stale_after_s),
         simulated_hand=bool(simulated_hand),
     )
 
 
 def with_coupling(p: MasterTickParams, coupling: CouplingParams) -> MasterTickParams:
-    """The same tick with other coupling gains (and PSPM's derived damping with them)."""
+    """The same tick with other coupling gains (and PSPM's derived damping with them);
+    ValueError (one line) if they keep too little damping at this rate."""
+    check_coupling(coupling, p.laws.stylus.mass_kg, p.dt_s)
     laws = p.laws._replace(coupling=coupling)
     B = sampled_harvest_damping(coupling.B, coupling.K1, coupling.K, laws.stylus.mass_kg, p.dt_s)
     return p._replace(laws=laws, pspm=PSPMParams(K=coupling.K, B=B, Ebar=laws.Ebar_J))
@@ -139,6 +168,8 @@ class MasterMonitors(NamedTuple):
     q_sent: int  # q(k) due so far
     y_taken: int  # fresh y(k) taken
     hand_clamped: int  # hand targets beyond hand_reach_m, clamped
+    stale_at_s: float  # when the feedback last went stale, s (nan: never)
+    fresh_at_s: float  # when it last came back from stale, s (nan: never)
 
 
 class MasterTickState(NamedTuple):
@@ -167,7 +198,7 @@ def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
     """At rest: ybar = 0, E = E0, no feedback yet, hand target at the centre."""
     e0 = p.laws.E0_J
     pspm = pspm_init(p.pspm, e0, ZERO, t0_s)
-    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0)
+    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, math.nan, math.nan)
     return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon)
 
 
@@ -248,6 +279,12 @@ def master_tick(
         f = (-tau[0], -tau[1], -tau[2])  # what a real hand holds against, at rest
     fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
     q_due = k % p.q_every == 0
+    stale_at, fresh_at = mon.stale_at_s, mon.fresh_at_s
+    if feedback != s.feedback:
+        if feedback == Feedback.STALE:
+            stale_at = t
+        elif s.feedback == Feedback.STALE:
+            fresh_at = t
     mon = MasterMonitors(
         reservoir_min,
         work,
@@ -256,6 +293,8 @@ def master_tick(
         mon.q_sent + 1 if q_due else mon.q_sent,
         y_taken,
         clamped_n,
+        stale_at,
+        fresh_at,
     )
     state = MasterTickState(pspm, hand, hand_t, y_t, feedback, mon)
     return state, MasterTickOutput(t, tau, f, q_due, due, feedback != s.feedback)

@@ -176,13 +176,13 @@ def _cmd_flight(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_channel(name_or_path: str) -> ChannelProfile:
+def _load_channel(name_or_path: str, where: str = "--channel") -> ChannelProfile:
     from channel.profiles import load_profile
 
     try:
         return load_profile(name_or_path)
     except ValueError as exc:
-        raise UsageError(f"--channel: {exc}") from None
+        raise UsageError(f"{where}: {exc}") from None
 
 
 def _load_scenario(name_or_path: str) -> Scenario:
@@ -231,7 +231,10 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     limit = max(MAX_SIM_DURATION_S, scn.duration_max_s)
     if args.duration is not None and args.duration > limit:
         raise UsageError(f"--duration must be <= {limit:g} s, got {args.duration:g}")
-    profile = _load_channel(args.channel if args.channel is not None else scn.channel)
+    if args.channel is not None:
+        profile = _load_channel(args.channel)
+    else:
+        profile = _load_channel(scn.channel, f"scenario {scn.name}: channel")
     try:
         res = run_teleop(scn, profile, seed=args.seed, duration_s=args.duration)
     except ValueError as exc:

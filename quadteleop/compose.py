@@ -1,16 +1,17 @@
-"""The one place where a scenario becomes a master, a slave and a channel.
+"""The one place where a scenario becomes a master tick, a slave tick and the task.
 
-Every caller builds its parts here: the virtual-time co-simulation (`quadteleop/cosim.py`), the
-real-time processes (`quadteleop/processes.py`, `python -m master|slave`), the launcher and the
-web UI. A scenario (`quadteleop/scenario.py`) holds the numbers; this module turns them into
-the laws' own parameter records, the ticks' parameters (`master.tick.master_tick_params`,
+Every caller builds its ticks here: the virtual-time co-simulation (`quadteleop/cosim.py`),
+the real-time processes (`quadteleop/processes.py`, `python -m master|slave`) and the launcher
+(the task it judges). A scenario (`quadteleop/scenario.py`) holds the laws' own parameter
+records; this module turns them into the ticks' parameters (`master.tick.master_tick_params`,
 `slave.tick.slave_tick_params`, which check them: Proposition 1's condition (25) for the stylus
-workspace, the tracker's eps condition, the rates), the task and its operator.
+workspace, the tracker's conditions, the rates), the task and its operator. The channel's two
+directions come from the profile, by one seed rule for both clocks
+(`channel.profiles.ChannelProfile.build_link`); the web UI draws `scenario_to_dict`'s world.
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 from master.operator import (
@@ -28,9 +29,6 @@ from master.tick import MasterParams, MasterTickParams, master_tick_params
 from quadteleop.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
 
-HAND_REACH_RADII = Q_MAX_RADII  # the master's hand reach, in workspace radii: the slave's q_max
-HAND_TIMEOUT_S = 1.0  # a browser's hand target older than this is released, s
-
 
 def master_laws(scn: Scenario) -> MasterParams:
     """The master's laws: the scenario's own record."""
@@ -43,14 +41,10 @@ def slave_laws(scn: Scenario) -> SlaveParams:
 
 
 def build_master(
-    scn: Scenario,
-    *,
-    laws: MasterParams | None = None,
-    simulated_hand: bool = True,
-    hand_timeout_s: float = math.inf,
-    feedback_stale_after_s: float = 1.5,
+    scn: Scenario, *, laws: MasterParams | None = None, simulated_hand: bool = True
 ) -> MasterTickParams:
-    """The master tick's parameters for this scenario (ValueError naming the scenario)."""
+    """The master tick's parameters for this scenario (ValueError naming it); the real-time
+    node sets its device's force limit, its hand's timeout and its watchdog on them."""
     r = scn.rates
     try:
         return master_tick_params(
@@ -58,25 +52,18 @@ def build_master(
             rate_hz=r.master_hz,
             q_send_hz=r.q_send_hz,
             hand_hz=r.operator_hz,
-            hand_reach=HAND_REACH_RADII,
-            hand_timeout_s=hand_timeout_s,
-            feedback_stale_after_s=feedback_stale_after_s,
+            hand_reach=Q_MAX_RADII,
             simulated_hand=simulated_hand,
         )
     except ValueError as exc:
-        raise ValueError(f"scenario {scn.name}: {exc}") from None
+        raise ValueError(f"scenario {scn.name}: master: {exc}") from None
 
 
 def build_slave(
-    scn: Scenario,
-    *,
-    laws: SlaveParams | None = None,
-    state_hz: float = 0.0,
-    hover_after_s: float = 1.5,
-    land_after_s: float = 6.0,
-    land_speed_mps: float = 0.3,
+    scn: Scenario, *, laws: SlaveParams | None = None, state_hz: float = 0.0
 ) -> SlaveTickParams:
-    """The slave tick's parameters; checks Proposition 1 for the stylus workspace."""
+    """The slave tick's parameters (ValueError naming the scenario): Proposition 1 for the
+    stylus workspace, the tracker's conditions, the rates; the failsafe's defaults."""
     r = scn.rates
     try:
         return slave_tick_params(
@@ -84,12 +71,9 @@ def build_slave(
             rate_hz=r.slave_hz,
             y_send_hz=r.y_send_hz,
             state_hz=state_hz,
-            hover_after_s=hover_after_s,
-            land_after_s=land_after_s,
-            land_speed_mps=land_speed_mps,
         )
     except ValueError as exc:
-        raise ValueError(f"scenario {scn.name}: {exc}") from None
+        raise ValueError(f"scenario {scn.name}: slave: {exc}") from None
 
 
 class Composition(NamedTuple):

@@ -57,7 +57,7 @@ class _VirtualLink:
     receiver that keeps the newest sample, as the real-time latest-wins slot does."""
 
     def __init__(self, profile: ChannelProfile, seed: int, direction: str) -> None:
-        self.link: ImpairedLink[Sample] = ImpairedLink(profile.build(seed, direction))
+        self.link: ImpairedLink[Sample] = ImpairedLink(profile.build_link(seed, direction))
         self.rx = LatestReceiver()
         self.sent = 0
         self._delays: list[tuple[float, float]] = []  # (receive time, one-way delay), s
@@ -157,8 +157,8 @@ def run_teleop(
     device.arm()
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
-    link_q = _VirtualLink(profile, 2 * seed, "master_to_slave")
-    link_y = _VirtualLink(profile, 2 * seed + 1, "slave_to_master")
+    link_q = _VirtualLink(profile, seed, "master_to_slave")
+    link_y = _VirtualLink(profile, seed, "slave_to_master")
     target: Vec3 = ZERO
     q_in: Vec3 = ZERO
     y_in: Vec3 = ZERO

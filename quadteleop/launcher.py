@@ -38,7 +38,14 @@ from pathlib import Path
 
 import zenoh
 
-from channel.control import ChannelStats, MasterState, MasterStatus, SlaveStatus, record_decoder
+from channel.control import (
+    ChannelStats,
+    MasterState,
+    MasterStatus,
+    SlaveStatus,
+    nan_if_none,
+    record_decoder,
+)
 from channel.keys import check_prefix
 from channel.profiles import load_profile
 from channel.security import Role, Security, create_credentials, read_credentials
@@ -371,15 +378,18 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
             )
         )
     if m is not None and s is not None and c is not None:
-        # Failsafe times on the link's clock, as in virtual time (t = 0 when the relay started
-        # forwarding: its outages' origin); one machine's monotonic clock relates the two.
-        slave_origin_ns = s.send_time_ns - s.body.t_s * 1e9
+        # Event times on the link's clock, as in virtual time (t = 0 when the relay started
+        # forwarding: its outages' origin); one machine's monotonic clock relates the clocks.
         link_origin_ns = c.send_time_ns - c.body.link_time_s * 1e9
-        offset = (slave_origin_ns - link_origin_ns) * 1e-9
-        for key in ("failsafe_hover_s", "failsafe_land_s", "failsafe_resume_s"):
-            t = shared.get(key)
-            if isinstance(t, float):
-                shared[key] = t + offset
+        for msg, keys in (
+            (s, ("failsafe_hover_s", "failsafe_land_s", "failsafe_resume_s")),
+            (m, ("feedback_stale_s", "feedback_resume_s")),
+        ):
+            offset = (msg.send_time_ns - msg.body.t_s * 1e9 - link_origin_ns) * 1e-9
+            for key in keys:
+                t = shared.get(key)
+                if isinstance(t, float):
+                    shared[key] = t + offset
     return {
         "scenario": opt.scenario.name,
         "channel": opt.channel if c is None else c.body.profile_name,
@@ -411,6 +421,8 @@ def master_monitors(st: MasterStatus) -> MasterMonitors:
         st.q_sent,
         st.receptions,
         st.hand_clamped,
+        nan_if_none(st.feedback_stale_s),
+        nan_if_none(st.feedback_resume_s),
     )
 
 
@@ -418,18 +430,15 @@ def slave_monitors(st: SlaveStatus) -> SlaveMonitors:
     """The slave tick's monitors as its status carries them (the RMS as one tick's sum)."""
     rms = st.rms_tracking_error_m
 
-    def t(x: float | None) -> float:
-        return math.nan if x is None else x
-
     return SlaveMonitors(
         0.0 if rms is None else rms * rms,
         0 if rms is None else 1,
         math.inf if st.min_clearance_m is None else st.min_clearance_m,
         st.q_clamped,
         st.y_sent,
-        t(st.failsafe_hover_s),
-        t(st.failsafe_land_s),
-        t(st.failsafe_resume_s),
+        nan_if_none(st.failsafe_hover_s),
+        nan_if_none(st.failsafe_land_s),
+        nan_if_none(st.failsafe_resume_s),
     )
 
 

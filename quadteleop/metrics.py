@@ -9,6 +9,7 @@ processes' typed statuses (`channel/control.py`). Both call `teleop_metrics`.
     operator_energy_*_J  = int f^T q' dt of the hand on the device (Theorem 2: >= -E(0) - ...)
     failsafe_*_s         = when the slave's failsafe last entered hover / land / resumed, s
                            after the link started (the start of the outages' clock)
+    feedback_*_s         = when the master's feedback watchdog last went stale / came back
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from channel.control import optional
 from master.tick import MasterMonitors
 from slave.tick import SlaveMonitors, rms_tracking_error_m
 
@@ -38,10 +40,6 @@ def loss_rate(links: LinkCounts) -> float:
     if sent <= 0:
         return math.nan
     return max(0.0, 1.0 - (links.q_unique + links.y_unique) / sent)
-
-
-def _time_or_none(t: float) -> float | None:
-    return None if math.isnan(t) else t
 
 
 def teleop_metrics(
@@ -69,7 +67,9 @@ def teleop_metrics(
         "final_mass_estimate_kg": mass_estimate_kg,
         "hand_clamped": master.hand_clamped,
         "q_clamped": slave.q_clamped,
-        "failsafe_hover_s": _time_or_none(slave.hover_at_s),
-        "failsafe_land_s": _time_or_none(slave.land_at_s),
-        "failsafe_resume_s": _time_or_none(slave.resume_at_s),
+        "failsafe_hover_s": optional(slave.hover_at_s),
+        "failsafe_land_s": optional(slave.land_at_s),
+        "failsafe_resume_s": optional(slave.resume_at_s),
+        "feedback_stale_s": optional(master.stale_at_s),
+        "feedback_resume_s": optional(master.fresh_at_s),
     }

@@ -83,22 +83,23 @@ import json
 import math
 import reprlib
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeGuard, TypeVar
 
 from channel.impairment import read_text_file
 from channel.profiles import parse_toml
+from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from channel.wire import JSON
 from master.coupling import CouplingParams
 from master.hand import HandParams
-from master.tick import MasterParams
+from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
-from slave.tick import SlaveParams
+from slave.tick import SlaveParams, slave_tick_params
 from slave.virtual_point import VirtualPointParams
 
 R = TypeVar("R")
@@ -122,8 +123,9 @@ PLANTS = ("mixed", "dynamic")
 Obstacle = ColumnObstacle | SphereObstacle
 
 # The slave clamps q(k) to this many workspace radii (Proposition 1's q_max): the wall lets the
-# hand press the handle slightly past the radius (about 1.02 R at the default gains).
-Q_MAX_RADII = 1.25
+# hand press the handle slightly past the radius (about 1.02 R at the default gains); the
+# master's hand reach is the same.
+Q_MAX_RADII = HAND_REACH_RADII
 DEFAULT_MASS_INIT_KG = 0.8  # the tracker's initial mass estimate, kg
 
 
@@ -187,9 +189,7 @@ class RatesSpec:
             ("operator_hz", self.operator_hz, self.master_hz),
             ("slave_hz", self.slave_hz, self.master_hz),
         ):
-            ratio = base / rate
-            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                raise ValueError(f"{name} ({rate}) must divide {base} Hz")
+            ticks_per(rate, base, name)
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,6 +258,12 @@ class Scenario:
                 raise ValueError(
                     f"start {_xyz(self.start)} lies inside (or on) obstacles[{i}], "
                     f"{describe_obstacle(ob)}"
+                )
+            if ob.active(self.start):
+                raise ValueError(
+                    f"start {_xyz(self.start)} lies within obstacles[{i}]'s influence "
+                    f"(influence_m = {ob.influence_m:g}), {describe_obstacle(ob)}: its potential "
+                    "would throw the vehicle away at the first tick"
                 )
             for j, pad in enumerate(self.pads):
                 if obstacle_contains(ob, pad.centre):
@@ -561,6 +567,8 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
             items = []
             for i, item in enumerate(value):
                 at = f"{where}: {key}[{i}]"
+                if isinstance(item, dict) and {"gain", "strength"} <= set(item):
+                    raise ValueError(f"{at}: gain and strength (its older name) are both given")
                 t = _build_table(default_ob, item, at, _OLD_NAMES)
                 items.append(_record(functools.partial(_obstacle_record, t), at))
             obstacles = tuple(items)
@@ -578,9 +586,34 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
     radius = master.stylus.radius_m
     slave = _record(lambda: _slave_record(st, obstacles, radius), at)
     try:
-        return Scenario(**kwargs, master=master, slave=slave, mass_init_kg=_f(st["mass_init_kg"]))
+        scn = Scenario(**kwargs, master=master, slave=slave, mass_init_kg=_f(st["mass_init_kg"]))
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
+    _check_runs(scn, where)
+    return scn
+
+
+def _check_runs(scn: Scenario, where: str) -> None:
+    """What the ticks will check, checked now, naming the file and the table: the coupling's
+    sampled damping at master_hz, the slave's laws (eta, Proposition 1 for the workspace, the
+    tracker, the filter at slave_hz) and the initial mass estimate."""
+    r = scn.rates
+    try:
+        master_tick_params(
+            scn.master, rate_hz=r.master_hz, q_send_hz=r.q_send_hz, hand_hz=r.operator_hz
+        )
+    except ValueError as exc:
+        raise ValueError(f"{where}: master: {exc}") from None
+    lo, hi = scn.slave.limits.mass_bounds_kg
+    if not lo <= scn.mass_init_kg <= hi:
+        raise ValueError(
+            f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} is outside the tracker's "
+            f"mass bounds [{lo:g}, {hi:g}] kg"
+        )
+    try:
+        slave_tick_params(scn.slave, rate_hz=r.slave_hz, y_send_hz=r.y_send_hz)
+    except ValueError as exc:
+        raise ValueError(f"{where}: slave: {exc}") from None
 
 
 def packaged_scenarios() -> list[str]:
@@ -614,9 +647,23 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             raise ValueError(f"{source}: invalid JSON: {str(exc)[:200]}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{source}: a scenario must be a JSON object")
-        return scenario_from_dict(data, source)
+        return _channel_beside(scenario_from_dict(data, source), name_or_path)
     data = parse_toml(text, f"{source}: invalid TOML")
-    return scenario_from_dict(data, source)
+    return _channel_beside(scenario_from_dict(data, source), name_or_path)
+
+
+def _channel_beside(scn: Scenario, source: str | Path) -> Scenario:
+    """A scenario file's relative `channel` file is found beside the scenario file (a packaged
+    scenario's channel is a profile name)."""
+    from channel.profiles import NAMED_PROFILES
+
+    if scn.channel in NAMED_PROFILES or is_packaged_name(str(source)):
+        return scn
+    channel = Path(scn.channel)
+    beside = Path(source).parent / channel
+    if not channel.is_absolute() and beside.is_file():
+        return replace(scn, channel=str(beside))
+    return scn
 
 
 def is_packaged_name(name: Any) -> bool:

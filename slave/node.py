@@ -3,21 +3,21 @@
 Every tick is take, tick, publish: the newest q(k) (a latest-wins slot filled by zenoh's
 callback thread), `slave_tick` (slave/tick.py: the failsafe, the laws, the monitors: the same
 function the co-simulation and the tests run), then y(k) and the vehicle state when the tick
-says they are due, and a JSON status at 2 Hz.
+says they are due, and the status at 2 Hz.
 
 Failsafe (in `slave_tick`), when master samples stop arriving (no new q(k) accepted): hover
 after `hover_after_s` (1.5 s), land after `land_after_s` (6 s), resume on the next fresh q(k)
 (also from a restarted master's new stream, which the receiver takes up once the old one has
 been silent for 0.5 s).
-Commands on `<prefix>/slave/control` (JSON), recorded by the callback and acted on by the loop:
-{"cmd": "reset"} (vehicle back to the start, at rest), {"cmd": "adapt", "on": bool},
-{"cmd": "gains", "eta": ..}.
+Commands on `<prefix>/slave/control` are records of `channel.control` (`SLAVE_COMMANDS`),
+validated by its codec in the callback and acted on by the loop: `ResetVehicle` (back to the
+start, at rest), `SetAdaptation(on)`, `SetEta(eta_per_s)`. The status is a `SlaveStatus`.
 
 What the slave accepts from the network is its own to judge: q(k) is clamped to Proposition
 1's q_max inside the tick, so that no q from any peer brings the VP closer to an obstacle
-than the potential allows; eta is taken only within [`ETA_MIN`, `eta_limit`] (condition (25)
-with a margin, `slave.potential.eta_limit`) and refused otherwise, with the reason in the
-status; q(k) is rate-limited before decoding and follows one sender's stream
+than the potential allows; eta is taken only within [`ETA_MIN_PER_S`, `eta_limit`]
+(condition (25) with a margin, `slave.potential.eta_limit`) and refused otherwise, with the
+reason in the status; q(k) is rate-limited before decoding and follows one sender's stream
 (`LatestReceiver`), so that no forged or replayed sequence number locks the real master out.
 """
 
@@ -28,7 +28,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -36,12 +36,12 @@ import zenoh
 from channel.control import (
     SLAVE_COMMANDS,
     Failsafe,
-    Refusal,
     ResetVehicle,
     SetAdaptation,
     SlaveCommand,
     SlaveStatus,
     Timing,
+    optional,
     record_decoder,
     to_json,
 )
@@ -77,20 +77,21 @@ from channel.wire import (
 from slave.potential import eta_limit
 from slave.so3 import quat_wxyz
 from slave.tick import (
-    SlaveParams,
+    ETA_MAX_PER_S,
+    ETA_MIN_PER_S,
+    HOVER_AFTER_S,
+    LAND_AFTER_S,
     SlaveTickOutput,
     SlaveTickParams,
     SlaveTickState,
     rms_tracking_error_m,
     slave_tick,
     slave_tick_init,
-    slave_tick_params,
+    with_failsafe,
     with_laws,
 )
 from slave.virtual_point import VirtualPointParams
 
-ETA_MIN = 0.5  # least eta a live change may set, 1/s
-ETA_CAP = 50.0  # most eta a live change may set without obstacles (VP at eta q_max m/s), 1/s
 CONTROL_MAX_HZ = 20.0  # commands taken per second
 STATE_HZ = 60.0  # vehicle state for the UI, Hz
 # Periods the simulated vehicle catches up after a stall: a real vehicle flies on while the
@@ -106,9 +107,7 @@ class SlaveNodeConfig:
 
     # The tick: laws, rates (loop, y(k), vehicle state), failsafe; from
     # quadteleop.compose.build_slave for a scenario.
-    params: SlaveTickParams = field(
-        default_factory=lambda: slave_tick_params(SlaveParams(), state_hz=STATE_HZ)
-    )
+    params: SlaveTickParams
     start: Vec3 = (-1.5, 0.0, -1.0)  # initial (and reset) position, NED m
     mass_init_kg: float = 0.8  # initial mass estimate, kg
     q_send_hz: float = 500.0  # the master's q(k) rate, Hz (bounds how fast its seq can grow)
@@ -195,7 +194,7 @@ def run_slave(
     session = open_session(transport)
     try:
         io = _SlaveIO(session, transport.keys, cfg)
-        eta_max = min(ETA_CAP, eta_limit(params.laws.potential, params.laws.q_max_m))
+        eta_max = min(ETA_MAX_PER_S, eta_limit(params.laws.potential, params.laws.q_max_m))
         refusals = Refusals("slave", log)
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
         sched = PeriodicScheduler(SchedulerParams(rate_hz=rate_hz, spin_s=SPIN_S))
@@ -279,15 +278,20 @@ def _control(
         tracker = laws.tracker._replace(adapt=cmd.on)
         return with_laws(params, laws._replace(tracker=tracker)), ss
     eta = cmd.eta_per_s
-    if not ETA_MIN <= eta <= eta_max:
+    if not ETA_MIN_PER_S <= eta <= eta_max:
         refused(
             cmd.tag,
-            f"gains: eta = {eta:g} is outside [{ETA_MIN:g}, {eta_max:.4g}] 1/s "
+            f"gains: eta = {eta:g} is outside [{ETA_MIN_PER_S:g}, {eta_max:.4g}] 1/s "
             "(Proposition 1's condition (25) for this scenario's obstacles)",
         )
         return params, ss
+    try:
+        new = with_laws(params, laws._replace(vp=VirtualPointParams(eta_per_s=eta)))
+    except ValueError as exc:
+        refused(cmd.tag, f"gains: {exc}")
+        return params, ss
     log(f"slave: eta now {eta}")
-    return with_laws(params, laws._replace(vp=VirtualPointParams(eta_per_s=eta))), ss
+    return new, ss
 
 
 def _status(
@@ -305,10 +309,6 @@ def _status(
     rx = q_slot.stats()
     mon = ss.mon
     veh = ss.laws.vehicle
-    latest = refusals.latest
-
-    def when(x: float) -> float | None:
-        return None if math.isnan(x) else x
 
     return SlaveStatus(
         t_s=t,
@@ -320,9 +320,9 @@ def _status(
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
         min_clearance_m=mon.clearance_min_m if math.isfinite(mon.clearance_min_m) else None,
         rms_tracking_error_m=rms_tracking_error_m(mon) if mon.ticks else None,
-        failsafe_hover_s=when(mon.hover_at_s),
-        failsafe_land_s=when(mon.land_at_s),
-        failsafe_resume_s=when(mon.resume_at_s),
+        failsafe_hover_s=optional(mon.hover_at_s),
+        failsafe_land_s=optional(mon.land_at_s),
+        failsafe_resume_s=optional(mon.resume_at_s),
         y_sent=mon.y_sent,
         q_received=0 if rx is None else rx.accepted,
         q_unique=0 if rx is None else rx.unique,
@@ -330,12 +330,10 @@ def _status(
         q_clamped=mon.q_clamped,
         q_max_m=params.laws.q_max_m,
         rejects={"q": q_slot.reject_counts(), "control": ctl_slot.rejects.as_dict()},
-        refused=None
-        if latest is None
-        else Refusal(str(latest.get("cmd") or "-")[:40], str(latest.get("reason") or "")[:300]),
+        refused=refusals.latest,
         refusals=refusals.count,
         eta_per_s=params.laws.vp.eta_per_s,
-        eta_limits=(ETA_MIN, eta_max),
+        eta_limits=(ETA_MIN_PER_S, eta_max),
         final=final,
     )
 
@@ -361,16 +359,16 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--hover-after",
         type=float,
-        default=1.5,
+        default=HOVER_AFTER_S,
         metavar="S",
-        help="no fresh q for S seconds: hover (default 1.5)",
+        help=f"no fresh q for S seconds: hover (default {HOVER_AFTER_S:g})",
     )
     p.add_argument(
         "--land-after",
         type=float,
-        default=6.0,
+        default=LAND_AFTER_S,
         metavar="S",
-        help="no fresh q for S seconds: land (default 6)",
+        help=f"no fresh q for S seconds: land (default {LAND_AFTER_S:g})",
     )
     add_loop_args(p)
     add_transport_args(p)
@@ -380,9 +378,10 @@ def node_config_from_args(
     args: argparse.Namespace, params: SlaveTickParams, **extra: Any
 ) -> SlaveNodeConfig:
     """SlaveNodeConfig from `add_node_args` options; ValueError (one line) if bad."""
-    if not 0.0 < args.hover_after < args.land_after:
-        raise ValueError("--hover-after must be > 0 and less than --land-after")
-    params = params._replace(hover_after_s=args.hover_after, land_after_s=args.land_after)
+    try:
+        params = with_failsafe(params, args.hover_after, args.land_after)
+    except ValueError as exc:
+        raise ValueError(f"--hover-after, --land-after: {exc}") from None
     return SlaveNodeConfig(
         params=params,
         via_relay=not args.direct,

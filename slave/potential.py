@@ -449,7 +449,8 @@ def check_proposition1(
                 f"Proposition 1 fails for {ob!r}: ||grad phi|| at the surface is "
                 f"{surface:.4g} m/s <= eta*q_max = {eta_per_s:g}*{q_max_m:g} = "
                 f"{eta_per_s * q_max_m:.4g} m/s, so the VP can reach it "
-                f"(raise gain or influence_m, or lower eta or q_max)"
+                f"(raise the obstacle's gain or influence_m, or lower eta; q_max is the stylus "
+                f"workspace's reach)"
             )
         worst = min(worst, standoff - ob.radius_m)
     return worst

@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 from channel.control import Failsafe
 from channel.messages import clamp_norm
+from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from slave import smoothing_filter, virtual_point
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
@@ -51,6 +52,15 @@ from slave.tracker import TrackerGains, tracker_step
 from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
 
 NAN3: Vec3 = (math.nan, math.nan, math.nan)
+HOVER_AFTER_S = 1.5  # no fresh q(k) for this long: hover, s (default)
+LAND_AFTER_S = 6.0  # no fresh q(k) for this long: land, s (default)
+LAND_SPEED_MPS = 0.3  # the failsafe's descent, m/s (default)
+LAND_Q_FRACTION = 0.9  # the descent's q is at most this fraction of q_max
+MAX_FAILSAFE_S = 3600.0  # longest failsafe delay one may set, s
+ETA_MIN_PER_S = 0.5  # least eta, for a scenario and for a live change, 1/s
+ETA_MAX_PER_S = 50.0  # most eta (the VP at eta q_max m/s), also without obstacles, 1/s
+MAX_FILTER_B_DT = 0.05  # the filter's b' dt at most: its double pole well inside the period
+MIN_RATE_HZ = 1.0  # slowest slave loop, Hz
 
 
 class SlaveParams(NamedTuple):
@@ -83,10 +93,26 @@ class SlaveOutput(NamedTuple):
     q_clamped: bool  # q(k) lay outside the ball of radius q_max_m and was clamped
 
 
-def check_slave_params(p: SlaveParams) -> None:
-    """ValueError (one line) unless the laws' conditions hold: Proposition 1's (25) for q_max,
-    and the tracker's 0 < eps < b / m_max (Sec. 3)."""
-    check_proposition1(p.potential, p.vp.eta_per_s, p.q_max_m)
+def check_slave_params(p: SlaveParams, dt_s: float) -> None:
+    """ValueError (one line) unless the laws' conditions hold: eta in [ETA_MIN, ETA_MAX],
+    Proposition 1's (25) for q_max, the tracker's 0 < eps < b / m_max (Sec. 3), the vehicle's
+    mass within the tracker's projection bounds, and the filter's pole well inside the
+    period (b' dt <= MAX_FILTER_B_DT)."""
+    eta = p.vp.eta_per_s
+    if not ETA_MIN_PER_S <= eta <= ETA_MAX_PER_S:
+        raise ValueError(f"eta = {eta:g} 1/s is outside [{ETA_MIN_PER_S:g}, {ETA_MAX_PER_S:g}]")
+    lo, hi = p.limits.mass_bounds_kg
+    if not lo <= p.plant.mass_kg <= hi:
+        raise ValueError(
+            f"the vehicle's mass {p.plant.mass_kg:g} kg is outside the tracker's mass bounds "
+            f"[{lo:g}, {hi:g}] kg"
+        )
+    if p.filt.b_prime_per_s * dt_s > MAX_FILTER_B_DT:
+        raise ValueError(
+            f"the filter's b' = {p.filt.b_prime_per_s:g} 1/s is too fast for a "
+            f"{1.0 / dt_s:g} Hz slave (at most {MAX_FILTER_B_DT / dt_s:g} 1/s)"
+        )
+    check_proposition1(p.potential, eta, p.q_max_m)
     g, m_max = p.tracker, p.limits.mass_bounds_kg[1]
     if not 0.0 < g.eps < g.b / m_max:
         raise ValueError(f"tracker gain eps={g.eps} must be < b / m_max = {g.b / m_max:.4g}")
@@ -160,47 +186,68 @@ class SlaveTickParams(NamedTuple):
     state_every: int  # ticks per vehicle state for the UI (0: never)
     hover_after_s: float  # no fresh q(k) for this long: hover, s
     land_after_s: float  # no fresh q(k) for this long: land, s
-    land_speed_mps: float  # failsafe descent speed, m/s
+    land_speed_mps: float  # failsafe descent speed, m/s (slower if eta q_max is less)
+    land_q_m: float  # derived: the q of the descent, land_speed / eta capped below q_max, m
     has_obstacles: bool  # whether to evaluate the clearance monitor
 
 
 def slave_tick_params(
     laws: SlaveParams,
     *,
-    rate_hz: float = 1000.0,
-    y_send_hz: float = 500.0,
-    state_hz: float = 60.0,
-    hover_after_s: float = 1.5,
-    land_after_s: float = 6.0,
-    land_speed_mps: float = 0.3,
+    rate_hz: float,
+    y_send_hz: float,
+    state_hz: float = 0.0,
+    hover_after_s: float = HOVER_AFTER_S,
+    land_after_s: float = LAND_AFTER_S,
+    land_speed_mps: float = LAND_SPEED_MPS,
 ) -> SlaveTickParams:
-    """The tick's parameters; ValueError (one line) if the laws or the failsafe are bad."""
-    check_slave_params(laws)
-    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
-        raise ValueError(f"slave rate must be a finite number > 0 Hz, got {rate_hz!r}")
-    y_every = round(rate_hz / y_send_hz)
-    if y_every < 1 or abs(rate_hz / y_send_hz - y_every) > 1e-9 * y_every:
-        raise ValueError(f"y_send_hz ({y_send_hz:g} Hz) must divide the slave rate {rate_hz:g} Hz")
-    if not 0.0 < hover_after_s < land_after_s < math.inf:
-        raise ValueError("hover_after_s must be > 0 and less than land_after_s")
+    """The tick's parameters; ValueError (one line) if the laws, the rates or the failsafe are
+    bad. `state_hz` = 0: no vehicle state for a UI (virtual time)."""
+    if not (math.isfinite(rate_hz) and MIN_RATE_HZ <= rate_hz):
+        raise ValueError(f"slave rate must be a finite number >= {MIN_RATE_HZ:g} Hz")
+    dt = 1.0 / rate_hz
+    check_slave_params(laws, dt)
     if not (math.isfinite(land_speed_mps) and land_speed_mps > 0.0):
         raise ValueError(f"land_speed_mps must be finite and > 0, got {land_speed_mps!r}")
-    return SlaveTickParams(
+    p = SlaveTickParams(
         laws=laws,
-        dt_s=1.0 / rate_hz,
-        y_every=y_every,
+        dt_s=dt,
+        y_every=ticks_per(y_send_hz, rate_hz, "y_send_hz"),
+        # The UI's rate need not divide the loop's: the nearest whole number of ticks.
         state_every=max(1, round(rate_hz / state_hz)) if state_hz > 0.0 else 0,
-        hover_after_s=float(hover_after_s),
-        land_after_s=float(land_after_s),
+        hover_after_s=HOVER_AFTER_S,
+        land_after_s=LAND_AFTER_S,
         land_speed_mps=float(land_speed_mps),
+        land_q_m=_land_q(laws, land_speed_mps),
         has_obstacles=bool(laws.potential.obstacles),
     )
+    return with_failsafe(p, hover_after_s, land_after_s)
+
+
+def _land_q(laws: SlaveParams, land_speed_mps: float) -> float:
+    """The q that makes the VP descend at land_speed_mps: land_speed / eta, but no more than
+    90 % of q_max (the clamp in slave_step), so with a small eta the landing is slower."""
+    return min(land_speed_mps / laws.vp.eta_per_s, LAND_Q_FRACTION * laws.q_max_m)
+
+
+def with_failsafe(p: SlaveTickParams, hover_after_s: float, land_after_s: float) -> SlaveTickParams:
+    """The same tick with other failsafe delays; ValueError unless 0 < hover < land <= 1 h."""
+    if not 0.0 < hover_after_s < land_after_s <= MAX_FAILSAFE_S:
+        raise ValueError(
+            f"the failsafe needs 0 < hover after ({hover_after_s:g} s) < land after "
+            f"({land_after_s:g} s) <= {MAX_FAILSAFE_S:g} s"
+        )
+    return p._replace(hover_after_s=float(hover_after_s), land_after_s=float(land_after_s))
 
 
 def with_laws(p: SlaveTickParams, laws: SlaveParams) -> SlaveTickParams:
     """The same tick with other laws (a live gain change); ValueError if they are bad."""
-    check_slave_params(laws)
-    return p._replace(laws=laws, has_obstacles=bool(laws.potential.obstacles))
+    check_slave_params(laws, p.dt_s)
+    return p._replace(
+        laws=laws,
+        land_q_m=_land_q(laws, p.land_speed_mps),
+        has_obstacles=bool(laws.potential.obstacles),
+    )
 
 
 class SlaveMonitors(NamedTuple):
@@ -277,7 +324,7 @@ def slave_tick(
     elif mode == Failsafe.HOVER:
         q_cmd = (0.0, 0.0, 0.0)
     else:
-        q_cmd = (0.0, 0.0, p.land_speed_mps / p.laws.vp.eta_per_s)  # VP velocity / eta
+        q_cmd = (0.0, 0.0, p.land_q_m)  # the VP descends at eta land_q_m (<= land speed)
     veh = s.laws.vehicle
     laws, out = slave_step(p.laws, s.laws, q_cmd, p.dt_s, disturbance_N)
     x, pp = veh.x, out.ref.p_m

@@ -445,3 +445,45 @@ def test_a_recordings_channel_may_not_name_a_trace_file(tmp_path, capsys):
     f = _recording(tmp_path / "op.csv", {"operator_hz": 250, "channel": channel})
     line = _fails(capsys, "replay", f)
     assert "op.csv: meta.channel: delay.file" in line
+
+
+# 6. What the ticks would refuse is refused at load, naming the file and the table
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("[master]\nK = 1e38\n", ("master:", "B = 4", "too small", "2000 Hz")),
+        (
+            "[rates]\nmaster_hz = 1.0\nslave_hz = 1.0\nq_send_hz = 1.0\ny_send_hz = 1.0\n"
+            "operator_hz = 1.0\n",
+            ("master:", "at 1 Hz"),
+        ),
+        (
+            'name = "paper-task"\n[[obstacles]]\ngain = 1.0\n',
+            ("odd.toml", "slave:", "Proposition 1", "lower eta"),
+        ),
+        ("[slave]\nmass_init_kg = 1000.0\n", ("slave.mass_init_kg", "mass bounds")),
+        ("[slave]\nmass_kg = 2.5\n", ("slave:", "mass bounds")),
+        ("[slave]\nfilter_b = 1000.0\n", ("slave:", "filter", "at most 50")),
+        ("[slave]\neta = 1e6\n", ("slave:", "eta = 1e+06", "[0.5, 50]")),
+        (
+            "start = [-0.64, 0.0, -1.0]\n[[obstacles]]\nkind = 'column'\n",
+            ("start", "influence", "obstacles[0]"),
+        ),
+        ("[[obstacles]]\ngain = 100.0\nstrength = 5.0\n", ("obstacles[0]", "both given")),
+    ],
+)
+def test_a_scenario_the_ticks_would_refuse_is_refused_at_load(tmp_path, capsys, text, needles):
+    f = tmp_path / "odd.toml"
+    f.write_text(text)
+    line = _fails(capsys, "sim", "teleop", "--scenario", f, "--duration", "0.1")
+    assert "odd.toml" in line and all(n in line for n in needles), line
+
+
+def test_the_slave_refuses_a_failsafe_that_never_lands(capsys):
+    from slave.__main__ import main as slave_main
+
+    assert slave_main(["--land-after", "inf", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--land-after" in err and "3600" in err and "Traceback" not in err

@@ -152,7 +152,8 @@ def _gain_change(body: dict[str, object]) -> MasterTickParams | str:
     except RecordError as exc:
         return str(exc)
     assert isinstance(cmd, SetCoupling)
-    return _gains_update(master_tick_params(MasterParams()), cmd)
+    params = master_tick_params(MasterParams(), rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
+    return _gains_update(params, cmd)
 
 
 @pytest.mark.parametrize(

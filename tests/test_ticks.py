@@ -26,8 +26,8 @@ from master.tick import MasterParams, hand_due, master_tick, master_tick_init, m
 from quadteleop.compose import build_slave, compose
 from quadteleop.cosim import run_teleop
 from quadteleop.scenario import load_scenario
-from slave.tick import slave_tick, slave_tick_init
-from slave.virtual_point import haptic_feedback
+from slave.tick import slave_tick, slave_tick_init, with_failsafe, with_laws
+from slave.virtual_point import VirtualPointParams, haptic_feedback
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
@@ -46,7 +46,7 @@ def fly_master(
     Returns (min E, hand work min, the bound -E(0), final stored energy of device + springs).
     """
     laws = MasterParams(use_pspm=use_pspm)
-    p = master_tick_params(laws)
+    p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
     dev = VirtualStylusDevice(laws.stylus)
     dev.open()
     dev.arm()
@@ -154,7 +154,7 @@ def test_failsafe_timeline_in_virtual_time() -> None:
 
 
 def test_the_failsafe_state_machine_tick_by_tick() -> None:
-    p = build_slave(load_scenario("paper-task"), hover_after_s=0.05, land_after_s=0.1)
+    p = with_failsafe(build_slave(load_scenario("paper-task")), 0.05, 0.1)
     s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
     modes = []
     for k in range(300):
@@ -171,7 +171,14 @@ def test_the_failsafe_state_machine_tick_by_tick() -> None:
 
 
 def test_rate_division_reach_timeout_and_watchdog_of_the_master_tick() -> None:
-    p = master_tick_params(MasterParams(), hand_timeout_s=0.01, feedback_stale_after_s=0.02)
+    p = master_tick_params(
+        MasterParams(),
+        rate_hz=2000.0,
+        q_send_hz=500.0,
+        hand_hz=250.0,
+        hand_timeout_s=0.01,
+        feedback_stale_after_s=0.02,
+    )
     s = master_tick_init(p)
     sent = []
     for k in range(200):
@@ -196,3 +203,41 @@ def test_compose_builds_what_both_clocks_run() -> None:
     with pytest.raises(ValueError, match="eps"):
         bad = comp.slave.laws._replace(tracker=comp.slave.laws.tracker._replace(eps=100.0))
         build_slave(scn, laws=bad)
+
+
+def test_with_a_small_eta_the_failsafe_lands_slower_not_clamped_silently() -> None:
+    scn = load_scenario("paper-task")
+    p = build_slave(scn)
+    assert p.land_q_m == pytest.approx(0.3 / 10.0)  # 0.3 m/s at eta = 10
+    slow = with_laws(p, p.laws._replace(vp=VirtualPointParams(eta_per_s=1.0)))
+    assert slow.land_q_m == pytest.approx(0.9 * p.laws.q_max_m)  # 0.09 m/s: under the clamp
+    s = slave_tick_init(slow, (-1.5, 0.0, -1.0), scn.mass_init_kg)
+    zs = []
+    for k in range(int(9.0 / slow.dt_s)):  # no q at all: hover at 1.5 s, land from 6 s
+        s, out = slave_tick(slow, s, k, False, ZERO)
+        zs.append(out.vehicle.x[2])
+    rate = (zs[int(8.5 / slow.dt_s)] - zs[int(7.5 / slow.dt_s)]) / 1.0
+    assert rate == pytest.approx(0.09, abs=0.01)
+
+
+def test_an_outage_of_y_alone_makes_the_feedback_stale_and_leaves_the_slave_nominal(
+    tmp_path,
+) -> None:
+    from channel.profiles import load_profile as load
+
+    text = (channel_dir() / "outage-demo.toml").read_text().replace('"both"', '"slave_to_master"')
+    f = tmp_path / "y-cut.toml"
+    f.write_text(text.replace('name = "outage-demo"', 'name = "y-cut"'))
+    m = run_teleop(load_scenario("paper-task"), load(str(f)), seed=1, duration_s=16.0).metrics
+    assert m["failsafe_hover_s"] is None and m["failsafe_land_s"] is None
+    stale, back = m["feedback_stale_s"], m["feedback_resume_s"]
+    assert isinstance(stale, float) and 5.0 + 1.5 < stale <= 5.05 + 1.5 + 0.001
+    assert isinstance(back, float) and 13.0 < back <= 13.05 + 0.001
+
+
+def channel_dir():
+    from pathlib import Path
+
+    import channel
+
+    return Path(channel.__file__).parent / "profiles"

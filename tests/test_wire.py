@@ -57,7 +57,7 @@ def vehicle_states(draw: st.DrawFn) -> VehicleState:
         vp_world_m=draw(st.tuples(pos, pos, pos)),
         mass_estimate_kg=draw(st.floats(1e-6, 1e3)),
         thrust_N=draw(st.floats(0.0, 1e4)),
-        failsafe=draw(st.integers(0, 255)),
+        failsafe=draw(st.sampled_from([0, 1, 2])),
         tracking_error_m=draw(st.floats(0.0, 2e4)),
     )
 
@@ -353,3 +353,24 @@ def test_encoders_refuse_what_json_cannot_carry() -> None:
     fields = {f: getattr(STATE, f) for f in STATE.__dataclass_fields__}
     with pytest.raises(ValueError, match="failsafe"):
         encode_vehicle_state(1, 1, VehicleState(**{**fields, "failsafe": 256}))
+
+
+def test_a_failsafe_code_the_slave_does_not_have_is_out_of_range() -> None:
+    fields = {f: getattr(STATE, f) for f in STATE.__dataclass_fields__}
+    with pytest.raises(ValueError, match="failsafe"):
+        encode_vehicle_state(1, 1, VehicleState(**{**fields, "failsafe": 3}))
+    good = bytearray(encode_vehicle_state(1, 1, STATE))
+    at = good.index(bytes([STATE.failsafe]), HEADER_SIZE + 8 * 15)
+    for code in (3, 7, 255):
+        good[at] = code
+        rejects = Rejects()
+        assert decode_vehicle_state(bytes(good), rejects) is None
+        assert rejects[Reason.RANGE] == 1
+
+
+def test_a_repeated_key_makes_a_json_message_invalid() -> None:
+    payload = b'{"type": "set_eta", "type": "reset_vehicle"}'
+    rejects = Rejects()
+    assert decode_json(with_json_payload(payload), rejects) is None
+    assert rejects[Reason.JSON] == 1
+    assert decode_json(with_json_payload(b'{"type": "reset_vehicle"}'), Rejects()) is not None

@@ -510,7 +510,7 @@ def run_webui(
 ) -> None:
     """Serve the web UI on http://`host`:`port` until `stop` is set.
 
-    `world` is `dataclasses.asdict(Scenario)` (see `webui.world`). Raises WebUIError (one
+    `world` is `scenario_to_dict(Scenario)` (see `webui.world`). Raises WebUIError (one
     line) when the port is taken, an origin in `allow_origins` is malformed or the token in
     $QUADTELEOP_WEBUI_TOKEN is unusable; ValueError for a bad world, TransportError when
     zenoh refuses.

@@ -112,7 +112,12 @@ def node_rejects(
         parts.append(r)
     if clamped is not None and (n := _count(body.get(clamped[0]))):
         parts.append(f"{clamped[1]} {n}")
-    overflow = body.get("overflow")  # the relay's: a count, or counts by stream
+    overflow = body.get("overflow")  # a count, or counts by stream
+    if overflow is None:  # the relay's: per direction, in its q and y
+        per = {
+            d: sub.get("overflow") for d in ("q", "y") if isinstance(sub := body.get(d), Mapping)
+        }
+        overflow = {d: n for d, n in per.items() if _count(n)} or None
     if n := _count(overflow):
         parts.append(f"overflow {n}")
     elif (phrase := counts_phrase(overflow, "overflowed")) is not None:

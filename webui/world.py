@@ -1,10 +1,10 @@
-"""What the web UI draws of the world, read from a plain dict (a scenario's `asdict`).
+"""What the web UI draws of the world, read from a plain dict (`scenario_to_dict`'s).
 
 The UI never imports the scenario module (`quadteleop` composes, nothing imports it): the
-composer hands over `dataclasses.asdict(Scenario)`, and `world_from_dict` reads the few keys
-drawn here. Keys it does not draw (rates, operator, ...) are ignored; a key it draws that has
-the wrong type or an out-of-range value raises a one-line ValueError naming the key, e.g.
-``world: obstacles[0].radius_m must be a number > 0 (got -1)``.
+composer hands over `quadteleop.scenario.scenario_to_dict(Scenario)`, and `world_from_dict`
+reads the few keys drawn here. Keys it does not draw (rates, operator, ...) are ignored; a key
+it draws that has the wrong type or an out-of-range value raises a one-line ValueError naming
+the key, e.g. ``world: obstacles[0].radius_m must be a number > 0 (got -1)``.
 
 All positions NED (north, east, down) in metres; an altitude of 1 m is z = -1.
 """
@@ -156,7 +156,7 @@ def _list(data: Mapping[str, object], key: str) -> Sequence[object]:
 
 
 def world_from_dict(data: Mapping[str, object]) -> World:
-    """The `World` of a scenario dict (`dataclasses.asdict(Scenario)` or `DEFAULT_WORLD`)."""
+    """The `World` of a scenario dict (`scenario_to_dict(Scenario)` or `DEFAULT_WORLD`)."""
     data = _table(data, "world")
     master = _table(data.get("master", {}), "master")
     slave = _table(data.get("slave", {}), "slave")

@@ -644,8 +644,8 @@ def profile_from_dict(
     if not name.isprintable():
         raise top.fail("name", f"must be printable characters only (got {_show(name)})")
     description = top.string("description", "")
-    if not description.isprintable():
-        raise top.fail("description", "must be printable characters only (no control codes)")
+    if not all(c.isprintable() or c in "\n\t" for c in description):
+        raise top.fail("description", "must be printable text (no control codes)")
     duplicate_probability = top.number("duplicate_probability", 0.0, ge=0.0, le=1.0)
     in_order = top.boolean("in_order", False)
     delay: DelaySpec = ConstantDelaySpec()

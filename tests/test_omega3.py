@@ -935,11 +935,14 @@ def _node_setup(tmp_path: Path, **kw):
 
     from channel.transport import TransportConfig
     from master.node import MasterNodeConfig
+    from quadteleop.compose import build_master
+    from quadteleop.scenario import Scenario
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = MasterNodeConfig(device="omega3", recordings_dir=tmp_path / "rec", **kw)
+    params = build_master(Scenario())
+    cfg = MasterNodeConfig(params, device="omega3", recordings_dir=tmp_path / "rec", **kw)
     hub = TransportConfig(listen=(f"tcp/127.0.0.1:{port}",))
     client = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), connect_wait_s=0.3)
     return cfg, hub, client

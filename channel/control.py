@@ -185,6 +185,7 @@ class MasterStatus:
     operator_energy_min_J: float  # its minimum, J
     max_force_N: float  # largest hand force, N
     hand_clamped: int  # hand targets clamped to the reach
+    force_limited: int  # ticks whose force (28) exceeded the actuator's limit
     feedback_stale_s: float | None  # when the feedback last went stale, master time s
     feedback_resume_s: float | None  # when it last came back from stale, master time s
     receptions: int  # y(k) taken by PSPM

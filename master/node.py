@@ -590,6 +590,7 @@ def _status(
         operator_energy_min_J=mon.hand_work_min_J,
         max_force_N=mon.max_force_N,
         hand_clamped=mon.hand_clamped,
+        force_limited=mon.limited_ticks,
         feedback_stale_s=optional(mon.stale_at_s),
         feedback_resume_s=optional(mon.fresh_at_s),
         receptions=ms.pspm.receptions,

@@ -206,6 +206,55 @@ def pspm_receive(
     )
 
 
+def pspm_limit(
+    params: PSPMParams,
+    state: PSPMState,
+    q: Sequence[float],
+    a: Sequence[float],
+    limit_N: float,
+) -> PSPMState:
+    """Keep the coupling force within the actuator's limit without making the master active.
+
+    The force is tau = a - K (q - ybar), with a = -B q' - K1 q the rest of (28). Scaling tau
+    down, as a plain saturation does, makes the loop active: the held springs then absorb less
+    than their potential counts while the handle moves in and more while it moves out (a hand
+    and an adversarial y extract energy, tests/test_ticks.py). Instead ybar is moved toward q,
+    ybar' = q + s (ybar - q) with the largest s in [0, 1] for which |a - K (q - ybar')| <= limit:
+    a set-position modulation like PSPM's own, in which the spring energy released,
+    (1 - s^2) P, goes into the reservoir (capped at Ebar: a loss), so the springs plus the
+    reservoir lose no energy and Theorem 2's bound still holds. Where even s = 0 is not enough
+    (|a| > limit: the damper and the centring spring alone exceed it) the caller still has to
+    saturate what remains.
+    """
+    k0, k1, k2 = params.K
+    q0, q1, q2 = float(q[0]), float(q[1]), float(q[2])
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    y0, y1, y2 = state.ybar
+    e0, e1, e2 = q0 - y0, q1 - y1, q2 - y2
+    b0, b1, b2 = -k0 * e0, -k1 * e1, -k2 * e2
+    L2 = limit_N * limit_N
+    f0, f1, f2 = a0 + b0, a1 + b1, a2 + b2
+    if f0 * f0 + f1 * f1 + f2 * f2 <= L2:
+        return state
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    if aa >= L2:
+        s = 0.0
+    else:
+        # |a + s b|^2 = L^2: negative at s = 0, positive at s = 1, one root between.
+        bb = b0 * b0 + b1 * b1 + b2 * b2
+        ab = a0 * b0 + a1 * b1 + a2 * b2
+        s = (-ab + math.sqrt(ab * ab - bb * (aa - L2))) / bb
+        s = min(max(s, 0.0), 1.0)
+    P = 0.5 * (k0 * e0 * e0 + k1 * e1 * e1 + k2 * e2 * e2)
+    energy = state.energy + (1.0 - s * s) * P
+    if energy > params.Ebar:
+        energy = params.Ebar
+    ybar = (q0 - s * e0, q1 - s * e1, q2 - s * e2)
+    return PSPMState(
+        state.t_start, state.q_max, state.q_min, ybar, energy, state.receptions, state.modulated
+    )
+
+
 def project_onto_ellipsoid(
     K: Sequence[float], q: Sequence[float], y: Sequence[float], level: float
 ) -> Vec3:

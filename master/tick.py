@@ -35,6 +35,7 @@ from master.pspm import (
     PSPMParams,
     PSPMState,
     pspm_init,
+    pspm_limit,
     pspm_observe,
     pspm_receive,
     sampled_derating,
@@ -168,6 +169,7 @@ class MasterMonitors(NamedTuple):
     q_sent: int  # q(k) due so far
     y_taken: int  # fresh y(k) taken
     hand_clamped: int  # hand targets beyond hand_reach_m, clamped
+    limited_ticks: int  # ticks whose force (28) exceeded the actuator's limit
     stale_at_s: float  # when the feedback last went stale, s (nan: never)
     fresh_at_s: float  # when it last came back from stale, s (nan: never)
 
@@ -198,7 +200,7 @@ def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
     """At rest: ybar = 0, E = E0, no feedback yet, hand target at the centre."""
     e0 = p.laws.E0_J
     pspm = pspm_init(p.pspm, e0, ZERO, t0_s)
-    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, math.nan, math.nan)
+    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan)
     return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon)
 
 
@@ -266,9 +268,22 @@ def master_tick(
             hand = ZERO
 
     pspm = pspm_observe(p.pspm, pspm, t, q)
-    tau = saturate_force(
-        coupling_force(laws.coupling, q, q_dot, pspm.ybar), laws.stylus.force_limit_N
-    )
+    limit = laws.stylus.force_limit_N
+    tau = coupling_force(laws.coupling, q, q_dot, pspm.ybar)
+    limited = mon.limited_ticks
+    if tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2] > limit * limit:
+        # Within the actuator's limit by moving ybar, never by scaling tau (pspm_limit).
+        limited += 1
+        if laws.use_pspm:
+            c = laws.coupling
+            a = (
+                -c.B[0] * q_dot[0] - c.K1[0] * q[0],
+                -c.B[1] * q_dot[1] - c.K1[1] * q[1],
+                -c.B[2] * q_dot[2] - c.K1[2] * q[2],
+            )
+            pspm = pspm_limit(p.pspm, pspm, q, a, limit)
+            tau = coupling_force(c, q, q_dot, pspm.ybar)
+        tau = saturate_force(tau, limit)  # rounding, or what the damper alone exceeds
     work, work_min = mon.hand_work_J, mon.hand_work_min_J
     if p.simulated_hand:
         f = hand_force(laws.hand, hand, ZERO, q, q_dot)
@@ -293,6 +308,7 @@ def master_tick(
         mon.q_sent + 1 if q_due else mon.q_sent,
         y_taken,
         clamped_n,
+        limited,
         stale_at,
         fresh_at,
     )

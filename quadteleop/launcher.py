@@ -421,6 +421,7 @@ def master_monitors(st: MasterStatus) -> MasterMonitors:
         st.q_sent,
         st.receptions,
         st.hand_clamped,
+        st.force_limited,
         nan_if_none(st.feedback_stale_s),
         nan_if_none(st.feedback_resume_s),
     )

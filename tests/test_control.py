@@ -175,7 +175,7 @@ def test_master_status_of_a_real_shape_round_trips() -> None:
         t_s=2.0, device="stylus", timing=Timing(1, 1.0, 1.0, 1.0, 1.0, 0, 0),
         feedback=Feedback.FRESH, y_age_s=None, energy_J=0.05, reservoir_min_J=0.04,
         operator_energy_J=-0.01, operator_energy_min_J=-0.02, max_force_N=3.0, hand_clamped=0,
-        feedback_stale_s=None, feedback_resume_s=2.5,
+        force_limited=0, feedback_stale_s=None, feedback_resume_s=2.5,
         receptions=5, modulated=1, q_sent=9, y_received=5, y_unique=5, hand_received=7,
         rejects={"y": {}, "hand": {"rate": 3}}, refused=None, refusals=0,
         gains={"K": 150.0, "K1": 40.0, "B": 4.0}, gain_limits={"K": (1.0, 2000.0)},

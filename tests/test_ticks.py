@@ -22,6 +22,7 @@ from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
 from channel.vec import Vec3
 from master.devices import VirtualStylusDevice
+from master.pspm import PSPMState, pspm_limit
 from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave, compose
 from quadteleop.cosim import run_teleop
@@ -74,13 +75,13 @@ def fly_master(
     return e_min, s.mon.hand_work_min_J, -laws.E0_J, s.mon.reservoir_min_J
 
 
-vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
+vec = st.tuples(*[st.floats(-2.0, 2.0, allow_nan=False)] * 3)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     y_values=st.lists(vec, min_size=1, max_size=40),
-    hand_amp=st.floats(0.0, 0.1),
+    hand_amp=st.floats(0.0, 0.12),  # up to past the 0.08 m workspace: against its wall
     hand_hz=st.floats(0.1, 5.0),
     profile=st.sampled_from(["none", "paper-35ms", "paper-500ms"]),
     seed=st.integers(0, 2**16),
@@ -93,6 +94,50 @@ def test_the_master_tick_is_passive_behind_an_impaired_link_for_any_feedback(
     assert reservoir_min == pytest.approx(e_min)  # the tick's monitor is E's minimum
     # Theorem 2 on the sampled loop: the hand extracts at most E(0) (device starts at rest).
     assert work_min >= bound - 1e-9, (work_min, bound)
+
+
+def test_the_force_limit_does_not_make_the_master_active() -> None:
+    """Found by the test above: y jumping by 1 m while the hand moves the handle 6 cm at 2 Hz
+    drives (28) past the 12 N limit on most ticks; scaling tau down there let the hand extract
+    0.57 J in 2 s (E(0) = 0.05 J). Moving ybar instead (pspm_limit) keeps the bound."""
+    ys = [(0.5, 0.0, 0.0), (-0.5, 0.0, 0.0)]
+    for profile in ("none", "paper-35ms", "paper-500ms"):
+        _, work_min, bound, _ = fly_master(ys, 0.0625, 2.0, profile, 0)
+        assert work_min >= bound - 1e-9, (profile, work_min)
+
+
+limits = st.floats(0.5, 50.0)
+
+
+@settings(max_examples=200)
+@given(q=vec, ybar=vec, a=vec.map(lambda v: tuple(10 * x for x in v)), limit=limits,
+       energy=st.floats(0.0, 0.1))  # fmt: skip
+def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
+    q: Vec3, ybar: Vec3, a: Vec3, limit: float, energy: float
+) -> None:
+    p = master_tick_params(MasterParams(), rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
+    K = p.pspm.K
+    s0 = PSPMState(0.0, q, q, ybar, energy, 0, 0)
+    s1 = pspm_limit(p.pspm, s0, q, a, limit)
+
+    def spring(yb: Vec3) -> float:
+        return 0.5 * sum(k * (qi - yi) ** 2 for k, qi, yi in zip(K, q, yb, strict=True))
+
+    tau = [ai - k * (qi - yi) for ai, k, qi, yi in zip(a, K, q, s1.ybar, strict=True)]
+    if math.hypot(*a) < limit:
+        assert math.hypot(*tau) <= limit * (1 + 1e-9) + 1e-12
+    # ybar moved along the segment towards q, never past it
+    sc = [(y1 - qi) / (y0 - qi) for y0, y1, qi in zip(ybar, s1.ybar, q, strict=True)
+          if abs(y0 - qi) > 1e-9]  # fmt: skip
+    assert (
+        all(-1e-9 <= x <= 1 + 1e-9 for x in sc) and max(sc, default=0) - min(sc, default=0) < 1e-6
+    )
+    # the springs and the reservoir lose no energy, except what the cap drops
+    before, after = spring(ybar) + energy, spring(s1.ybar) + s1.energy
+    assert s1.energy >= energy - 1e-15 and s1.energy <= p.pspm.Ebar + 1e-15
+    assert after <= before + 1e-12 * (1 + before)
+    if s1.energy < p.pspm.Ebar - 1e-12:
+        assert after == pytest.approx(before, rel=1e-9, abs=1e-12)
 
 
 def test_without_pspm_the_same_check_catches_an_active_master() -> None:

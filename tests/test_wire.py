@@ -216,7 +216,7 @@ def test_nonfinite_vectors_are_rejected(kind: Kind, i: int, bad: float, v: tuple
 
 @given(kind=st.sampled_from(sorted(VEC3_KINDS)), v=VEC3, scale=st.floats(1.0, 1e300))
 def test_vectors_beyond_10_m_are_rejected(kind: Kind, v: tuple, scale: float) -> None:
-    n = math.sqrt(sum(x * x for x in v))
+    n = math.hypot(*v)  # not sqrt(sum of squares): that underflows for components near 1e-160
     if n == 0.0:
         v, n = (1.0, 0.0, 0.0), 1.0
     far = tuple(x / n * 10.0 * (1.0 + 1e-9) * scale for x in v)

@@ -17,9 +17,10 @@ Sampled data: with (28) held over master ticks the loop dissipates a little less
 q'^T B q'. Harvesting with B, as written, lets a persistent adversary extract up to
 (dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the default gains and 2 kHz) beyond
 E(0) plus the stored energy; passing B = `sampled_harvest_damping(...)` keeps the sampled loop
-exactly passive. Saturation: the guarantee assumes the device applies tau as commanded; while an
-actuator limit scales tau down, B dissipates less than D assumes and the springs hold less than
-P counts, so PSPM may then pay out energy it never received.
+exactly passive. Saturation: the guarantee assumes the device applies tau as commanded; an
+actuator limit that scaled tau down would make the loop active (B dissipates less than D
+assumes, the springs hold less than P counts), so `pspm_limit` meets the limit by moving ybar
+instead, putting the released spring energy into the reservoir.
 
 The laws are pure functions of an explicit immutable state (`pspm_observe`, `pspm_receive`);
 `PSPM` is a thin stateful wrapper for the 2 kHz loop. Everything is computed with plain floats

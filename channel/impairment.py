@@ -36,7 +36,6 @@ import heapq
 import math
 import random
 import re
-import warnings
 from bisect import bisect_right
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -118,12 +117,11 @@ def solve_truncated_normal(
     Truncation pulls the mean towards the middle and shrinks the spread, so asking a normal
     for the measured mean and std directly would under-shoot the std (by 0.3 ms for the
     paper's 35 ms profile, 2.1 ms for the 500 ms one). Solves E[X] = mean, Std[X] = std for
-    X ~ N(mu, sigma^2) | [lo, hi] with scipy's truncnorm moments, in units where
+    X ~ N(mu, sigma^2) | [lo, hi] (`truncated_normal_moments`), in units where
     [lo, hi] = [0, 1]. Raises ValueError when no truncated normal has these moments (std
     too large for the range: a truncated normal is at most as spread as the uniform; or
     mean too close to a bound for that std); the clearly impossible cases are refused before
-    solving, and scipy's RuntimeWarnings while solving are silenced (the ValueError is the
-    one message).
+    solving.
     """
     width = hi_s - lo_s
     unreachable = ValueError(
@@ -141,37 +139,90 @@ def solve_truncated_normal(
     # uniform on [lo, hi] (s^2 < 1/12), and no law on [0, 1] with mean m has s^2 > m (1 - m).
     if not (s * s < 1.0 / 12.0 and s * s < m * (1.0 - m)):
         raise unreachable
-    # Imported here, not at module top: only construction needs scipy, and importing
-    # scipy.stats and scipy.optimize takes about 0.7 s, which every importer would pay.
-    import numpy as np
-    import numpy.typing as npt
-    from scipy.optimize import root
-    from scipy.stats import truncnorm
-
-    def residual(z: npt.NDArray[np.float64]) -> list[float]:
-        mu, log_sigma = float(z[0]), float(z[1])
-        try:
-            sigma = math.exp(log_sigma)
-            # scipy-stubs 1.17 misspells this keyword "moment"; scipy's is "moments".
-            mean, var = truncnorm.stats(  # type: ignore[call-overload]
-                -mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv"
-            )
-            return [float(mean) - m, math.sqrt(float(var)) - s]
-        except (ArithmeticError, ValueError):  # sigma overflowed, or a negative variance
-            return [math.nan, math.nan]
-
-    # Probing near the edge of the reachable moments overflows inside scipy (exp, power of
-    # huge or tiny sigma); the residual is then NaN and the start is rejected. Silence those
-    # RuntimeWarnings: the ValueError below says it better, in one line.
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
-        warnings.simplefilter("ignore", RuntimeWarning)
-        # The second start helps when std is close to the uniform's (sigma much larger than s).
-        for start in ([m, math.log(s)], [m, math.log(s) + 2.0]):
-            sol = root(residual, np.array(start), method="hybr", options={"xtol": 1e-13})
-            if max(abs(r) for r in residual(sol.x)) < 1e-9:
-                mu, sigma = float(sol.x[0]), math.exp(float(sol.x[1]))
-                return lo_s + width * mu, width * sigma
+    # Newton on (mu, log sigma), from two starts (the second helps when std is close to the
+    # uniform's: sigma much larger than s); the moments are the standard library's
+    # (`truncated_normal_moments`), so no scipy is imported on the run path.
+    for start in ((m, math.log(s)), (m, math.log(s) + 2.0)):
+        z = _newton_moments(m, s, start)
+        if z is not None:
+            mu, sigma = z
+            return lo_s + width * mu, width * sigma
     raise unreachable
+
+
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def truncated_normal_moments(mu: float, sigma: float) -> tuple[float, float]:
+    """(mean, std) of N(mu, sigma^2) restricted to [0, 1], with the standard library only.
+
+    With a = -mu / sigma, b = (1 - mu) / sigma, Z = Phi(b) - Phi(a) and phi the standard
+    density: mean = mu + sigma (phi(a) - phi(b)) / Z and
+    var = sigma^2 (1 + (a phi(a) - b phi(b)) / Z - ((phi(a) - phi(b)) / Z)^2). For mu < 1/2
+    the problem is reflected about 1/2, so that a < 0 and Z is a difference of erfc tails
+    rather than of numbers close to 1. (nan, nan) when Z or the variance vanishes in
+    floating point (an interval far in a tail).
+    """
+    if not (math.isfinite(mu) and math.isfinite(sigma) and sigma > 0.0):
+        return math.nan, math.nan
+    if mu < 0.5:  # the interval lies mostly right of mu: reflect about 1/2
+        mean, std = truncated_normal_moments(1.0 - mu, sigma)
+        return 1.0 - mean, std
+    a, b = -mu / sigma, (1.0 - mu) / sigma  # a < 0 here (mu >= 1/2)
+    Z = 0.5 * (math.erfc(-b / _SQRT2) - math.erfc(-a / _SQRT2))
+    if not Z > 1e-250:  # the interval lies this far in a tail: no digits left
+        return math.nan, math.nan
+    pa = _INV_SQRT_2PI * math.exp(-0.5 * a * a)
+    pb = _INV_SQRT_2PI * math.exp(-0.5 * b * b)
+    r = (pa - pb) / Z
+    var = sigma * sigma * (1.0 + (a * pa - b * pb) / Z - r * r)
+    mean = mu + sigma * r
+    if not (var > 0.0 and 0.0 <= mean <= 1.0):  # cancellation ate the digits
+        return math.nan, math.nan
+    return mean, math.sqrt(var)
+
+
+def _residual(m: float, s: float, mu: float, log_sigma: float) -> tuple[float, float]:
+    if log_sigma > 700.0:
+        return math.nan, math.nan
+    mean, std = truncated_normal_moments(mu, math.exp(log_sigma))
+    return mean - m, std - s
+
+
+def _newton_moments(m: float, s: float, start: tuple[float, float]) -> tuple[float, float] | None:
+    """(mu, sigma) in the unit interval with the moments (m, s), by damped Newton on
+    (mu, log sigma) with a finite-difference Jacobian; None if it does not converge."""
+    mu, ls = start
+    r0, r1 = _residual(m, s, mu, ls)
+    for _ in range(100):
+        if not (math.isfinite(r0) and math.isfinite(r1)):
+            return None
+        if max(abs(r0), abs(r1)) < 1e-14:
+            break
+        h = 1e-7
+        a0, a1 = _residual(m, s, mu + h, ls)
+        b0, b1 = _residual(m, s, mu, ls + h)
+        j00, j10 = (a0 - r0) / h, (a1 - r1) / h
+        j01, j11 = (b0 - r0) / h, (b1 - r1) / h
+        det = j00 * j11 - j01 * j10
+        if not (math.isfinite(det) and det != 0.0):
+            return None
+        d_mu = (j11 * r0 - j01 * r1) / det
+        d_ls = (j00 * r1 - j10 * r0) / det
+        step = 1.0
+        norm = max(abs(r0), abs(r1))
+        while step > 1e-6:  # halve the step until the residual shrinks
+            n0, n1 = _residual(m, s, mu - step * d_mu, ls - step * d_ls)
+            if math.isfinite(n0) and math.isfinite(n1) and max(abs(n0), abs(n1)) < norm:
+                break
+            step *= 0.5
+        else:
+            return None
+        mu, ls, r0, r1 = mu - step * d_mu, ls - step * d_ls, n0, n1
+    if max(abs(r0), abs(r1)) >= 1e-9:
+        return None
+    return mu, math.exp(ls)
 
 
 class TruncatedNormalDelay:

@@ -3,6 +3,7 @@
 import math
 import random
 import statistics
+import warnings
 from pathlib import Path
 
 import pytest
@@ -405,3 +406,32 @@ def test_link_counts_what_outages_drop() -> None:
     assert link.outage_dropped == 500  # every sample sent in [1, 2) s, lost or not anyway
     assert not [k for k in got if 500 <= k < 1000]
     assert link.dropped == link.sent - len(got) and 250 < link.dropped - 500 < 750
+
+
+@settings(max_examples=300, deadline=None)
+@given(mu=st.floats(-1.0, 2.0), log_sigma=st.floats(-4.0, 2.0))
+def test_the_standard_library_moments_are_scipys(mu: float, log_sigma: float) -> None:
+    """The run path solves the truncated normal without scipy; scipy checks it here."""
+    from channel.impairment import truncated_normal_moments
+
+    sigma = math.exp(log_sigma)
+    mean, std = truncated_normal_moments(mu, sigma)
+    if math.isnan(mean):  # an interval too far in a tail to have digits left: refused
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m, v = truncnorm.stats(-mu / sigma, (1.0 - mu) / sigma, mu, sigma, moments="mv")
+    assert mean == pytest.approx(float(m), abs=1e-9)
+    assert std == pytest.approx(math.sqrt(float(v)), abs=1e-9)
+
+
+def test_the_paper_profiles_solve_as_they_did_with_scipy() -> None:
+    from channel.impairment import solve_truncated_normal
+
+    # (mu, sigma) of the two paper profiles as scipy's root-finder solved them (7d9b938)
+    assert solve_truncated_normal(0.035, 0.0061, 0.020, 0.050) == pytest.approx(
+        (0.035, 0.006567553270789293), rel=1e-12
+    )
+    assert solve_truncated_normal(0.5001, 0.0408, 0.4, 0.6) == pytest.approx(
+        (0.5001163246664125, 0.044004418307054), rel=1e-12
+    )

@@ -46,7 +46,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
+def run_once(profile: str, seconds: float, rt: bool, ui: bool, spin: list[str]) -> dict:
     port = free_port()
     e = f"tcp/127.0.0.1:{port}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -54,7 +54,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool) -> dict:
     cmds = [
         [*QT, "channel", "--channel", profile, "--listen", e],
         [*QT, "slave", "--connect", e],
-        [*QT, "master", "--connect", e, "--device", "stylus", *rtf],
+        [*QT, "master", "--connect", e, "--device", "stylus", *rtf, *spin],
     ]
     if ui:
         cmds.append([*QT, "webui", "--connect", e, "--port", str(free_port())])
@@ -104,9 +104,13 @@ def main() -> None:
     ap.add_argument("--profile", default="paper-35ms")
     ap.add_argument("--rt", action="store_true", help="CPU affinity and SCHED_FIFO")
     ap.add_argument("--ui", action="store_true", help="also run the web UI process")
+    ap.add_argument("--spin-us", type=float, help="the master's spin window (default: its own)")
     args = ap.parse_args()
     tag = f"{'RT' if args.rt else 'no RT'}{', web UI' if args.ui else ''}"
-    a = run_once(args.profile, args.seconds, args.rt, args.ui)
+    if args.spin_us is not None:
+        tag += f", master spin {args.spin_us:g} us"
+    spin = [] if args.spin_us is None else ["--spin-us", str(args.spin_us)]
+    a = run_once(args.profile, args.seconds, args.rt, args.ui, spin)
     t = a["master"]["timing"]
     per_10k = 1e4 * t["late"] / max(t["ticks"], 1)
     print(f"whole stack, {args.seconds:.0f} s, {tag}, profile {args.profile}")
@@ -114,7 +118,7 @@ def main() -> None:
         f"  master 2 kHz period error: p50 {t['p50_us']:.1f} us, p99 {t['p99_us']:.1f} us, "
         f"p99.9 {t['p999_us']:.0f} us, max {t['max_us'] / 1e3:.1f} ms; late > 1 ms: "
         f"{t['late']} of {t['ticks']} ticks ({per_10k:.1f} per 10,000), skipped "
-        f"{t['skipped']}"
+        f"{t['skipped']}; master loop CPU {t.get('cpu_percent') or float('nan'):.1f} % of a core"
     )
     for d in ("q", "y"):
         s = a["channel"].get(d, {})
@@ -125,7 +129,7 @@ def main() -> None:
             f"{s.get('delay_mean_ms', float('nan')):.2f} ms, std "
             f"{s.get('delay_std_ms', float('nan')):.2f} ms, loss {s.get('drop_rate', 0):.4f}"
         )
-    b = run_once("none", args.seconds, args.rt, args.ui)
+    b = run_once("none", args.seconds, args.rt, args.ui, spin)
     r = b["master"]["round_trip"]
     print(
         f"  round trip master -> relay -> slave -> master, impairment off: p50 "

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 
-from channel.scheduler import PeriodicScheduler, SchedulerParams, Tick
+from channel.scheduler import PeriodicScheduler, SchedulerParams, Tick, set_timer_slack
 
 
 class Workload:
@@ -43,15 +44,26 @@ def main() -> None:
     ap.add_argument("--rt", action="store_true", help="pin to one CPU and run SCHED_FIFO")
     ap.add_argument("--cpu", type=int, default=None, help="CPU for --rt (default: the last)")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority for --rt")
+    ap.add_argument("--spin", type=float, default=SchedulerParams().spin_s * 1e6,
+                    help="spin window before each deadline, us")  # fmt: skip
+    ap.add_argument("--slack", type=int, default=None, help="timer slack, ns (default: kept)")
     args = ap.parse_args()
 
-    sched = PeriodicScheduler(SchedulerParams(rate_hz=args.rate))
+    if args.slack is not None:
+        set_timer_slack(args.slack)
+    sched = PeriodicScheduler(SchedulerParams(rate_hz=args.rate, spin_s=args.spin * 1e-6))
     rt = "off"
     if args.rt:
         cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
         rt = sched.apply_realtime(cpus={cpu}, fifo_priority=args.priority).line()
+    cpu0, wall0 = time.process_time(), time.monotonic()
     summary = sched.run(Workload(sched.period_s), args.seconds)
-    print(f"scheduler {args.rate:.0f} Hz for {args.seconds:.0f} s, realtime: {rt}")
+    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    print(
+        f"scheduler {args.rate:.0f} Hz for {args.seconds:.0f} s, spin {args.spin:.0f} us, "
+        f"timer slack {'kept' if args.slack is None else f'{args.slack} ns'}, realtime: {rt}"
+    )
+    print(f"  CPU {100 * cpu:.1f} % of one core")
     print(f"  {summary.line()}")
     print(
         f"  expected ticks {round(args.seconds * args.rate)}, mean period error"

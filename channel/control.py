@@ -148,6 +148,7 @@ class Timing:
     max_us: float | None
     late: int  # ticks later than half a period
     skipped: int  # periods skipped after stalls
+    cpu_percent: float | None = None  # the loop thread's CPU, % of one core since start
 
 
 @dataclass(frozen=True, slots=True)

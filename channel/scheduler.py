@@ -35,6 +35,7 @@ class SchedulerParams:
     rate_hz: float = 2000.0  # tick rate, Hz (> 0)
     spin_s: float = 0.0003  # spin this long before each deadline after sleeping, s (>= 0)
     late_threshold_s: float = 0.001  # ticks later than this are counted as late, s (> 0)
+    timer_slack_ns: int | None = None  # the loop thread's timer slack, set at start (None: kept)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
@@ -191,6 +192,22 @@ class RealtimeReport:
         return f"affinity {cpus}, SCHED_FIFO {fifo}{notes}"
 
 
+PR_SET_TIMERSLACK = 29  # prctl option (linux/prctl.h)
+
+
+def set_timer_slack(slack_ns: int) -> bool:
+    """Set the calling thread's timer slack (Linux; default 50 us): how late the kernel may
+    wake a sleep to batch wake-ups. With 1 ns a sleep ends about when asked, so the loop needs
+    to spin only for the scheduling latency, not for the slack. False where not available."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def apply_realtime(
     cpus: Iterable[int] | None = None, fifo_priority: int | None = None
 ) -> RealtimeReport:
@@ -247,6 +264,8 @@ class PeriodicScheduler:
         self._spin_ns = round(self.params.spin_s * 1e9)
         self._start_ns: int | None = None
         self._k_due = 0
+        self._cpu0_s = 0.0
+        self._wall0_s = 0.0
 
     @property
     def start_ns(self) -> int | None:
@@ -261,8 +280,12 @@ class PeriodicScheduler:
 
     def start(self, start_ns: int | None = None) -> None:
         """Set d_0 (default: now) and reset the statistics; the first wait serves d_0."""
+        if self.params.timer_slack_ns is not None:
+            set_timer_slack(self.params.timer_slack_ns)
         self._start_ns = self._clock_ns() if start_ns is None else start_ns
         self._k_due = 0
+        self._cpu0_s = time.thread_time()
+        self._wall0_s = time.monotonic()
         self.stats = TickStats(self.stats.late_threshold_ns)
 
     def wait(self) -> Tick:
@@ -284,6 +307,14 @@ class PeriodicScheduler:
         self.stats.record(tick.late_ns, tick.skipped)
         self._k_due = tick.k + 1
         return tick
+
+    def cpu_fraction(self) -> float | None:
+        """CPU time of the loop's thread per second since start (1.0: one core busy), or None
+        before start. Call it from the loop's thread."""
+        if self._start_ns is None:
+            return None
+        wall = time.monotonic() - self._wall0_s
+        return (time.thread_time() - self._cpu0_s) / wall if wall > 0.0 else None
 
     def run(self, step: Callable[[Tick], object], duration_s: float) -> TickSummary:
         """Call step(tick) on every tick whose deadline falls in [0, duration_s) from now."""
@@ -355,3 +386,9 @@ def add_loop_args(parser: argparse.ArgumentParser) -> None:
         "--rt", action="store_true", help="pin the loop to a CPU and use SCHED_FIFO where permitted"
     )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        metavar="US",
+        help="spin this long before each deadline after sleeping (default: the process's)",
+    )

@@ -120,6 +120,14 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
 HAND_MAX_HZ = 240.0  # hand targets taken per second (the web UI sends 60)
 CONTROL_MAX_HZ = 20.0  # commands taken per second (the web UI spaces them by 0.25 s)
 RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this often
+# The loop sleeps until SPIN_S before each deadline, then spins; with the thread's timer slack
+# at 1 ns (the kernel then wakes it about when asked) the spin covers the scheduling latency
+# only. bench/bench_realtime.py --rt, whole stack: 100 us against the former 300 us kept the
+# period error (p99 74 vs 69 us) and cut the loop's CPU from 66 % to 26 % of a core, so the
+# relay and zenoh's threads get theirs (relay timer p99 0.37 vs 1.04 ms, round trip p99 1.55
+# vs 4.55 ms).
+SPIN_S = 1e-4
+TIMER_SLACK_NS = 1
 MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped
 
 
@@ -139,6 +147,7 @@ class MasterNodeConfig:
     duration_s: float | None = None  # stop after this long (replay: at its end + 1 s)
     y_send_hz: float = 500.0  # the slave's y(k) rate, Hz (bounds how fast its seq can grow)
     recordings_dir: Path = Path("recordings")  # the only place recordings are written or read
+    spin_s: float = SPIN_S  # the loop spins this long before each deadline, s
 
 
 class RoundTrip:
@@ -431,7 +440,9 @@ def run_master(
     session = open_session(transport)
     try:
         io = _MasterIO(session, transport.keys, cfg)
-        sched = PeriodicScheduler(SchedulerParams(rate_hz=rate_hz))
+        sched = PeriodicScheduler(
+            SchedulerParams(rate_hz=rate_hz, spin_s=cfg.spin_s, timer_slack_ns=TIMER_SLACK_NS)
+        )
         if cfg.realtime:
             log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
         device.open()  # forces off until arm(), just before the first tick
@@ -581,7 +592,16 @@ def _status(
     return MasterStatus(
         t_s=t,
         device=device.name if cfg.device != "replay" else "replay",
-        timing=Timing(s.ticks, s.p50_us, s.p99_us, s.p999_us, s.max_us, s.late, s.skipped),
+        timing=Timing(
+            s.ticks,
+            s.p50_us,
+            s.p99_us,
+            s.p999_us,
+            s.max_us,
+            s.late,
+            s.skipped,
+            _percent(sched.cpu_fraction()),
+        ),  # fmt: skip
         feedback=Feedback(ms.feedback),
         y_age_s=None if ms.y_t_s == -math.inf else t - ms.y_t_s,
         energy_J=ms.pspm.energy,
@@ -615,6 +635,17 @@ def _status(
         round_trip=rtt.summary(),
         final=final,
     )
+
+
+def _spin_s(spin_us: float, period_s: float) -> float:
+    s = spin_us * 1e-6
+    if not (math.isfinite(s) and 0.0 <= s < period_s):
+        raise ValueError(f"--spin-us must be in [0, {period_s * 1e6:g}) us, got {spin_us:g}")
+    return s
+
+
+def _percent(x: float | None) -> float | None:
+    return None if x is None else 100.0 * x
 
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
@@ -692,5 +723,6 @@ def node_config_from_args(
         realtime=args.rt,
         duration_s=args.duration,
         recordings_dir=args.recordings,
+        spin_s=SPIN_S if args.spin_us is None else _spin_s(args.spin_us, params.dt_s),
         **extra,
     )

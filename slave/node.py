@@ -113,6 +113,7 @@ class SlaveNodeConfig:
     q_send_hz: float = 500.0  # the master's q(k) rate, Hz (bounds how fast its seq can grow)
     via_relay: bool = True  # read q from the channel relay (False: from the master directly)
     realtime: bool = False  # pin to a CPU and use SCHED_FIFO where permitted
+    spin_s: float = SPIN_S  # the loop spins this long before each deadline, s
     duration_s: float | None = None  # stop after this long
 
 
@@ -197,7 +198,9 @@ def run_slave(
         eta_max = min(ETA_MAX_PER_S, eta_limit(params.laws.potential, params.laws.q_max_m))
         refusals = Refusals("slave", log)
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
-        sched = PeriodicScheduler(SchedulerParams(rate_hz=rate_hz, spin_s=SPIN_S))
+        sched = PeriodicScheduler(
+            SchedulerParams(rate_hz=rate_hz, spin_s=cfg.spin_s, timer_slack_ns=1)
+        )
         if cfg.realtime:
             log(f"slave: real-time: {apply_realtime_on(0, 70).line()}")
         ss = slave_tick_init(params, cfg.start, cfg.mass_init_kg)
@@ -314,7 +317,16 @@ def _status(
         t_s=t,
         failsafe=Failsafe(ss.failsafe),
         q_age_s=t - ss.q_t_s,
-        timing=Timing(s.ticks, s.p50_us, s.p99_us, s.p999_us, s.max_us, s.late, s.skipped),
+        timing=Timing(
+            s.ticks,
+            s.p50_us,
+            s.p99_us,
+            s.p999_us,
+            s.max_us,
+            s.late,
+            s.skipped,
+            None if (cpu := sched.cpu_fraction()) is None else 100.0 * cpu,
+        ),  # fmt: skip
         x_m=veh.x,
         v_mps=veh.v,
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
@@ -382,9 +394,13 @@ def node_config_from_args(
         params = with_failsafe(params, args.hover_after, args.land_after)
     except ValueError as exc:
         raise ValueError(f"--hover-after, --land-after: {exc}") from None
+    spin_s = SPIN_S if args.spin_us is None else args.spin_us * 1e-6
+    if not (math.isfinite(spin_s) and 0.0 <= spin_s < params.dt_s):
+        raise ValueError(f"--spin-us must be in [0, {params.dt_s * 1e6:g}) us")
     return SlaveNodeConfig(
         params=params,
         via_relay=not args.direct,
+        spin_s=spin_s,
         realtime=args.rt,
         duration_s=args.duration,
         **extra,

@@ -214,3 +214,37 @@ def test_params_are_validated() -> None:
         SchedulerParams(rate_hz=0.0)
     with pytest.raises(ValueError, match="spin_s"):
         SchedulerParams(rate_hz=2000.0, spin_s=0.001)
+
+
+def test_timer_slack_is_set_for_the_calling_thread_only() -> None:
+    """PR_SET_TIMERSLACK on the loop's thread (Linux), read back with PR_GET_TIMERSLACK; what it
+    buys (a shorter spin) is measured by bench/bench_scheduler.py, not here."""
+    import ctypes
+    import threading
+
+    from channel.scheduler import set_timer_slack
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    seen: dict[str, int] = {}
+
+    def probe() -> None:
+        assert set_timer_slack(1)
+        seen["slack"] = int(libc.prctl(30, 0, 0, 0, 0))  # PR_GET_TIMERSLACK
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    assert seen["slack"] == 1
+    assert int(libc.prctl(30, 0, 0, 0, 0)) != 1  # this thread's slack was left alone
+
+
+def test_the_scheduler_reports_its_threads_cpu() -> None:
+    sched = PeriodicScheduler(SchedulerParams(rate_hz=1000.0, spin_s=0.0009, timer_slack_ns=1))
+    assert sched.cpu_fraction() is None
+    sched.run(lambda tick: None, 0.3)
+    busy = sched.cpu_fraction()
+    assert busy is not None and 0.0 < busy <= 1.05  # spinning 0.9 of every 1 ms period
+    lazy = PeriodicScheduler(SchedulerParams(rate_hz=1000.0, spin_s=0.0, timer_slack_ns=1))
+    lazy.run(lambda tick: None, 0.3)
+    idle = lazy.cpu_fraction()
+    assert idle is not None and idle < busy

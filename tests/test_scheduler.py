@@ -228,14 +228,17 @@ def test_timer_slack_is_set_for_the_calling_thread_only() -> None:
     seen: dict[str, int] = {}
 
     def probe() -> None:
+        assert set_timer_slack(7)
+        seen["first"] = int(libc.prctl(30, 0, 0, 0, 0))
         assert set_timer_slack(1)
         seen["slack"] = int(libc.prctl(30, 0, 0, 0, 0))  # PR_GET_TIMERSLACK
 
+    mine = int(libc.prctl(30, 0, 0, 0, 0))
     t = threading.Thread(target=probe)
     t.start()
     t.join()
-    assert seen["slack"] == 1
-    assert int(libc.prctl(30, 0, 0, 0, 0)) != 1  # this thread's slack was left alone
+    assert seen["first"] == 7 and seen["slack"] == 1
+    assert int(libc.prctl(30, 0, 0, 0, 0)) == mine  # this thread's slack was left alone
 
 
 def test_the_scheduler_reports_its_threads_cpu() -> None:

@@ -25,6 +25,8 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+from channel.control import Timing
+
 SWITCH_INTERVAL_S = 2e-4  # GIL switch interval for processes with a real-time loop, s
 
 
@@ -315,6 +317,15 @@ class PeriodicScheduler:
             return None
         wall = time.monotonic() - self._wall0_s
         return (time.thread_time() - self._cpu0_s) / wall if wall > 0.0 else None
+
+    def timing(self) -> Timing:
+        """The loop's timing and CPU as a status carries them (call it from the loop's thread)."""
+        s = self.stats.summary()
+        cpu = self.cpu_fraction()
+        return Timing(
+            s.ticks, s.p50_us, s.p99_us, s.p999_us, s.max_us, s.late, s.skipped,
+            None if cpu is None else 100.0 * cpu,
+        )  # fmt: skip
 
     def run(self, step: Callable[[Tick], object], duration_s: float) -> TickSummary:
         """Call step(tick) on every tick whose deadline falls in [0, duration_s) from now."""

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 
 class _CouplingFields(NamedTuple):
@@ -41,9 +41,7 @@ class CouplingParams(_CouplingFields):
     ) -> Self:
         return super().__new__(cls, _gain3("B", B), _gain3("K1", K1), _gain3("K", K))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 def _gain3(name: str, v: Sequence[float]) -> Vec3:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 
 class _HandFields(NamedTuple):
@@ -33,9 +33,7 @@ class HandParams(_HandFields):
     def __new__(cls, K_h: float = 200.0, B_h: float = 4.0) -> Self:
         return super().__new__(cls, _non_negative("K_h", K_h), _non_negative("B_h", B_h))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 def _non_negative(name: str, value: float) -> float:

@@ -54,7 +54,6 @@ from channel.control import (
     StartRecording,
     StopRecording,
     StopReplay,
-    Timing,
     optional,
     record_decoder,
     to_json,
@@ -585,23 +584,13 @@ def _status(
     ctl_slot: Latest[Message[MasterCommand]],
     hand_rx: LatestReceiver,
 ) -> MasterStatus:
-    s = sched.stats.summary()
     rx = y_slot.stats()
     mon = ms.mon
     c = cmds.params.laws.coupling
     return MasterStatus(
         t_s=t,
         device=device.name if cfg.device != "replay" else "replay",
-        timing=Timing(
-            s.ticks,
-            s.p50_us,
-            s.p99_us,
-            s.p999_us,
-            s.max_us,
-            s.late,
-            s.skipped,
-            _percent(sched.cpu_fraction()),
-        ),  # fmt: skip
+        timing=sched.timing(),
         feedback=Feedback(ms.feedback),
         y_age_s=None if ms.y_t_s == -math.inf else t - ms.y_t_s,
         energy_J=ms.pspm.energy,
@@ -642,10 +631,6 @@ def _spin_s(spin_us: float, period_s: float) -> float:
     if not (math.isfinite(s) and 0.0 <= s < period_s):
         raise ValueError(f"--spin-us must be in [0, {period_s * 1e6:g}) us, got {spin_us:g}")
     return s
-
-
-def _percent(x: float | None) -> float | None:
-    return None if x is None else 100.0 * x
 
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:

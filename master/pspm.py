@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 # Shrink factor for the projected point when rounding leaves it just outside the ellipsoid.
 _SHRINK = 1.0 - 8.0 * 2.0**-52
@@ -72,9 +72,7 @@ class PSPMParams(_PSPMFields):
             raise ValueError(f"Ebar must be finite and > 0, got {cap!r}")
         return super().__new__(cls, k, b, cap)
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 class PSPMState(NamedTuple):

@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 
 class _StylusFields(NamedTuple):
@@ -64,9 +64,7 @@ class StylusParams(_StylusFields):
             raise ValueError("force_limit_N must be > 0 (inf for no limit)")
         return super().__new__(cls, M, R, k, b, limit)
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 def _finite(name: str, value: float, positive: bool) -> float:

@@ -30,16 +30,6 @@ from quadteleop.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
 
 
-def master_laws(scn: Scenario) -> MasterParams:
-    """The master's laws: the scenario's own record."""
-    return scn.master
-
-
-def slave_laws(scn: Scenario) -> SlaveParams:
-    """The slave's laws (obstacles and q_max included): the scenario's own record."""
-    return scn.slave
-
-
 def build_master(
     scn: Scenario, *, laws: MasterParams | None = None, simulated_hand: bool = True
 ) -> MasterTickParams:
@@ -48,7 +38,7 @@ def build_master(
     r = scn.rates
     try:
         return master_tick_params(
-            master_laws(scn) if laws is None else laws,
+            scn.master if laws is None else laws,
             rate_hz=r.master_hz,
             q_send_hz=r.q_send_hz,
             hand_hz=r.operator_hz,
@@ -67,7 +57,7 @@ def build_slave(
     r = scn.rates
     try:
         return slave_tick_params(
-            slave_laws(scn) if laws is None else laws,
+            scn.slave if laws is None else laws,
             rate_hz=r.slave_hz,
             y_send_hz=r.y_send_hz,
             state_hz=state_hz,

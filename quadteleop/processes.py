@@ -28,9 +28,9 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
     from channel.profiles import load_profile
     from channel.transport import transport_config_from_args
     from master.node import main_entry, node_config_from_args
-    from quadteleop.compose import build_master, master_laws
+    from quadteleop.compose import build_master
 
-    laws = master_laws(scn)
+    laws = scn.master
     if args.no_pspm:
         laws = laws._replace(use_pspm=False)
     params = build_master(scn, laws=laws)

@@ -11,9 +11,9 @@ the third row. The mass estimate follows (11) projected onto `[m_min, m_max]`.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, Mat3
 
 
@@ -48,9 +48,7 @@ class ControllerLimits(_LimitsFields):
             raise ValueError(f"thrust_bounds must satisfy 0 < lo < hi, got ({tlo}, {thi})")
         return super().__new__(cls, (float(lo), float(hi)), (float(tlo), float(thi)), float(g_mps2))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 class ControllerState(NamedTuple):

@@ -40,7 +40,6 @@ from channel.control import (
     SetAdaptation,
     SlaveCommand,
     SlaveStatus,
-    Timing,
     optional,
     record_decoder,
     to_json,
@@ -307,7 +306,6 @@ def _status(
     t: float,
     final: bool,
 ) -> SlaveStatus:
-    s = sched.stats.summary()
     q_slot, ctl_slot = io.q_slot, io.ctl_slot
     rx = q_slot.stats()
     mon = ss.mon
@@ -317,16 +315,7 @@ def _status(
         t_s=t,
         failsafe=Failsafe(ss.failsafe),
         q_age_s=t - ss.q_t_s,
-        timing=Timing(
-            s.ticks,
-            s.p50_us,
-            s.p99_us,
-            s.p999_us,
-            s.max_us,
-            s.late,
-            s.skipped,
-            None if (cpu := sched.cpu_fraction()) is None else 100.0 * cpu,
-        ),  # fmt: skip
+        timing=sched.timing(),
         x_m=veh.x,
         v_mps=veh.v,
         mass_estimate_kg=ss.laws.ctrl.mass_kg,

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Any, NamedTuple, Protocol, Self
+from typing import NamedTuple, Protocol, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, IDENTITY, Mat3, expm_so3, matmul, rotate
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -105,9 +105,7 @@ class MixedPlant(_MixedFields):
             raise ValueError(f"plant mass_kg must be > 0, got {mass_kg}")
         return super().__new__(cls, float(mass_kg), float(g_mps2), bool(ground))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def acceleration(
         self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)
@@ -247,9 +245,7 @@ class DynamicPlant(_DynamicFields):
             bool(ground),
         )
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def acceleration(
         self, state: QuadState, thrust_N: float, disturbance_N: Vec3 = (0.0, 0.0, 0.0)

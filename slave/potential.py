@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Iterable, Sequence
-from typing import Any, NamedTuple, Protocol, Self, cast, runtime_checkable
+from typing import NamedTuple, Protocol, Self, cast, runtime_checkable
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
@@ -209,9 +209,7 @@ class SphereObstacle(_SphereFields):
         _check_profile(radius_m, influence_m, gain)
         return super().__new__(cls, (cx, cy, cz), float(radius_m), float(influence_m), float(gain))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def value(self, p_m: Sequence[float]) -> float:
         """phi(p) = (c/4)(d0 - ||p - centre||)^4 inside d0, else 0 (m^2/s)."""
@@ -286,9 +284,7 @@ class ColumnObstacle(_ColumnFields):
         _check_profile(radius_m, influence_m, gain)
         return super().__new__(cls, (ax, ay), float(radius_m), float(influence_m), float(gain))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def value(self, p_m: Sequence[float]) -> float:
         """phi(p) = (c/4)(d0 - d)^4 inside d0, d the horizontal distance to the axis (m^2/s)."""
@@ -355,9 +351,7 @@ class PotentialSum(_SumFields):
                 raise ValueError(f"obstacles[{i}] must be an obstacle, got {type(ob).__name__}")
         return super().__new__(cls, obs)
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def value(self, p_m: Sequence[float]) -> float:
         """Sum of the obstacles' phi(p) (m^2/s)."""

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -43,9 +43,7 @@ class FilterParams(_FilterFields):
             raise ValueError(f"b_prime_per_s must be > 0 and finite, got {b!r}")
         return super().__new__(cls, float(b))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
     @property
     def k_prime_per_s2(self) -> float:

@@ -51,7 +51,6 @@ from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
 from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
 
-NAN3: Vec3 = (math.nan, math.nan, math.nan)
 HOVER_AFTER_S = 1.5  # no fresh q(k) for this long: hover, s (default)
 LAND_AFTER_S = 6.0  # no fresh q(k) for this long: land, s (default)
 LAND_SPEED_MPS = 0.3  # the failsafe's descent, m/s (default)

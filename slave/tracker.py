@@ -17,11 +17,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
 import numpy as np
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 from slave.backstepping import (
     Command,
     ControllerLimits,
@@ -81,9 +81,7 @@ class TrackerGains(_TrackerFields):
             bool(yaw_hold),
         )
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 def tracker_step(

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Self
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 from slave.potential import Potential
 from slave.smoothing_filter import FilterOutput
 
@@ -42,9 +42,7 @@ class VirtualPointParams(_VirtualPointFields):
             raise ValueError(f"eta_per_s must be > 0 and finite, got {eta!r}")
         return super().__new__(cls, float(eta))
 
-    def _replace(self, **changes: Any) -> Self:
-        """A copy with `changes`, validated like the constructor."""
-        return type(self)(**(self._asdict() | changes))
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 DEFAULT_VP_PARAMS = VirtualPointParams()

@@ -7,11 +7,9 @@ numbers, over-long strings and collections, deep nesting. Each refusal names the
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import re
-from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -25,21 +23,19 @@ from channel.control import (
     MasterState,
     MasterStatus,
     RecordError,
-    Refusal,
     Replay,
     ResetVehicle,
-    RoundTrip,
     SetAdaptation,
     SetCoupling,
     SetEta,
     SetProfile,
     SlaveStatus,
-    Timing,
     from_json,
     record_decoder,
     to_json,
 )
 from channel.wire import Kind, Reason, Rejects, decode_json, encode_json
+from tests.records import master_status, slave_status
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 vec3 = st.tuples(finite, finite, finite)
@@ -64,35 +60,6 @@ def wire(record: object) -> object:
 def test_commands_round_trip(cmd: object) -> None:
     accepted = MASTER_COMMANDS + SLAVE_COMMANDS
     assert from_json(wire(cmd), accepted) == cmd
-
-
-def slave_status(**kw: Any) -> SlaveStatus:
-    base = SlaveStatus(
-        t_s=1.0,
-        failsafe=Failsafe.HOVER,
-        q_age_s=1.6,
-        timing=Timing(5, 1.0, 2.0, None, 3.0, 0, 0),
-        x_m=(1.0, 2.0, -1.0),
-        v_mps=(0.0, 0.0, 0.0),
-        mass_estimate_kg=0.8,
-        min_clearance_m=None,
-        rms_tracking_error_m=0.001,
-        failsafe_hover_s=1.5,
-        failsafe_land_s=None,
-        failsafe_resume_s=None,
-        y_sent=10,
-        q_received=3,
-        q_unique=3,
-        q_rejected=0,
-        q_clamped=0,
-        q_max_m=0.1,
-        rejects={"q": {"rate": 2}},
-        refused=Refusal("set_eta", "gains: eta = 99 is outside [0.5, 38.6] 1/s"),
-        refusals=1,
-        eta_per_s=10.0,
-        eta_limits=(0.5, 38.6),
-    )
-    return dataclasses.replace(base, **kw)
 
 
 @settings(max_examples=30)
@@ -171,16 +138,10 @@ def test_a_subscription_counts_what_it_refuses() -> None:
 
 
 def test_master_status_of_a_real_shape_round_trips() -> None:
-    s = MasterStatus(
-        t_s=2.0, device="stylus", timing=Timing(1, 1.0, 1.0, 1.0, 1.0, 0, 0),
-        feedback=Feedback.FRESH, y_age_s=None, energy_J=0.05, reservoir_min_J=0.04,
-        operator_energy_J=-0.01, operator_energy_min_J=-0.02, max_force_N=3.0, hand_clamped=0,
-        force_limited=0, feedback_stale_s=None, feedback_resume_s=2.5,
-        receptions=5, modulated=1, q_sent=9, y_received=5, y_unique=5, hand_received=7,
-        rejects={"y": {}, "hand": {"rate": 3}}, refused=None, refusals=0,
-        gains={"K": 150.0, "K1": 40.0, "B": 4.0}, gain_limits={"K": (1.0, 2000.0)},
-        recording=None, recordings=("op-1.csv",), replay_done=None,
-        round_trip=RoundTrip(0, None, None, None, None), final=True,
+    s = master_status(
+        y_age_s=None, operator_energy_J=-0.01, operator_energy_min_J=-0.02,
+        feedback_resume_s=2.5, rejects={"y": {}, "hand": {"rate": 3}},
+        recordings=("op-1.csv",), final=True,
     )  # fmt: skip
     assert from_json(wire(s), (MasterStatus,)) == s
 

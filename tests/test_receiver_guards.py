@@ -17,7 +17,6 @@ from channel.control import MASTER_COMMANDS, RecordError, SetCoupling, from_json
 from channel.messages import LatestReceiver, Sample, clamp_norm
 from master.node import GAIN_BOUNDS, _gains_update
 from master.tick import MasterParams, MasterTickParams, master_tick_params
-from quadteleop.compose import slave_laws
 from quadteleop.scenario import load_scenario
 from slave.potential import check_proposition1, eta_limit
 from slave.tick import slave_init, slave_step
@@ -119,7 +118,7 @@ def test_clamp_norm_zeroes_a_non_finite_vector() -> None:
 def test_a_10_m_q_cannot_push_the_vehicle_into_the_column() -> None:
     """The attack of the issue: |q| = 10 m aimed at the column, held for 20 s, at 1 kHz."""
     scn = load_scenario("paper-task")
-    params = slave_laws(scn)
+    params = scn.slave
     standoff = check_proposition1(params.potential, params.vp.eta_per_s, params.q_max_m)
     ss = slave_init(params, scn.start, scn.mass_init_kg)
     q = (10.0, 0.0, 0.0)  # start (-1.5, 0, -1) north of it lies the column at the origin
@@ -137,7 +136,7 @@ def test_a_10_m_q_cannot_push_the_vehicle_into_the_column() -> None:
 
 
 def test_eta_limit_is_where_condition_25_still_holds() -> None:
-    params = slave_laws(load_scenario("paper-task"))
+    params = load_scenario("paper-task").slave
     e = eta_limit(params.potential, params.q_max_m)
     check_proposition1(params.potential, e, params.q_max_m)
     check_proposition1(params.potential, e / 0.9 * 0.999, params.q_max_m)

@@ -12,7 +12,6 @@ channel/profile is collected. The tokened page is opened in Debian's chromium.
 
 from __future__ import annotations
 
-import dataclasses
 import http.client
 import math
 import os
@@ -39,14 +38,11 @@ from websockets.sync.client import connect
 
 from channel.control import (
     Feedback,
-    MasterStatus,
     Replay,
-    RoundTrip,
     SetEta,
     StartRecording,
     StopRecording,
     StopReplay,
-    Timing,
     to_json,
 )
 from channel.keys import session_prefix
@@ -58,6 +54,7 @@ from channel.transport import (
     subscribe_samples,
 )
 from channel.wire import Kind, Rejects, decode_json
+from tests.records import master_status
 from tests.test_webui import free_port, free_ports, launch_browser, release_focus, wait_rendered
 from webui.guard import (
     TOKEN_ENV,
@@ -267,42 +264,6 @@ def test_positions_and_recording_lists_from_the_network() -> None:
         {"a.csv": 1},
     ):
         assert recordings_list(bad) is None, bad
-
-
-def master_status(**fields: Any) -> MasterStatus:
-    """A valid MasterStatus, as a master at rest would send it, with `fields` changed."""
-    base = MasterStatus(
-        t_s=1.0,
-        device="stylus",
-        timing=Timing(10, 1.0, 2.0, 3.0, 4.0, 0, 0),
-        feedback=Feedback.FRESH,
-        y_age_s=0.002,
-        energy_J=0.05,
-        reservoir_min_J=0.05,
-        operator_energy_J=0.0,
-        operator_energy_min_J=0.0,
-        max_force_N=0.0,
-        hand_clamped=0,
-        force_limited=0,
-        feedback_stale_s=None,
-        feedback_resume_s=None,
-        receptions=1,
-        modulated=0,
-        q_sent=1,
-        y_received=1,
-        y_unique=1,
-        hand_received=0,
-        rejects={},
-        refused=None,
-        refusals=0,
-        gains={"K": 150.0, "K1": 40.0, "B": 4.0},
-        gain_limits={"K": (1.0, 2000.0)},
-        recording=None,
-        recordings=(),
-        replay_done=None,
-        round_trip=RoundTrip(0, None, None, None, None),
-    )
-    return dataclasses.replace(base, **fields)
 
 
 def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:

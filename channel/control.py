@@ -187,6 +187,7 @@ class MasterStatus:
     max_force_N: float  # largest hand force, N
     hand_clamped: int  # hand targets clamped to the reach
     force_limited: int  # ticks whose force (28) exceeded the actuator's limit
+    force_shortfall_J: float  # energy the limited force failed to absorb, charged to PSPM, J
     feedback_stale_s: float | None  # when the feedback last went stale, master time s
     feedback_resume_s: float | None  # when it last came back from stale, master time s
     receptions: int  # y(k) taken by PSPM

@@ -137,12 +137,21 @@ def solve_truncated_normal(
     # Necessary conditions, checked before solving (outside them the solver only wanders
     # through overflows): a truncated normal is log-concave, so it is at most as spread as the
     # uniform on [lo, hi] (s^2 < 1/12), and no law on [0, 1] with mean m has s^2 > m (1 - m).
-    if not (s * s < 1.0 / 12.0 and s * s < m * (1.0 - m)):
+    # Log-concave on a half-line, it is also at most as spread as the exponential: s < m and
+    # s < 1 - m (the exponential's limit s = m is reached only as mu -> -inf).
+    if not (s * s < 1.0 / 12.0 and s * s < m * (1.0 - m) and s < m and s < 1.0 - m):
         raise unreachable
-    # Newton on (mu, log sigma), from two starts (the second helps when std is close to the
-    # uniform's: sigma much larger than s); the moments are the standard library's
+    # Newton on (mu, log sigma), from several starts (the later ones help when std is close to
+    # the uniform's: sigma much larger than s); the moments are the standard library's
     # (`truncated_normal_moments`), so no scipy is imported on the run path.
-    for start in ((m, math.log(s)), (m, math.log(s) + 2.0)):
+    ls = math.log(s)
+    starts = [(m, ls), (m, ls + 2.0), (m, ls + 5.0)]
+    # Nearly uniform but skewed: the density is then nearly linear, mu far outside [0, 1] on
+    # the side away from the mean, with sigma about sqrt(|mu|) (a linear tilt).
+    for far in (3.0, 10.0, 30.0, 100.0):
+        mu0 = -far if m < 0.5 else 1.0 + far
+        starts.append((mu0, 0.5 * math.log(far + 1.0)))
+    for start in starts:
         z = _newton_moments(m, s, start)
         if z is not None:
             mu, sigma = z
@@ -192,7 +201,8 @@ def _residual(m: float, s: float, mu: float, log_sigma: float) -> tuple[float, f
 
 def _newton_moments(m: float, s: float, start: tuple[float, float]) -> tuple[float, float] | None:
     """(mu, sigma) in the unit interval with the moments (m, s), by damped Newton on
-    (mu, log sigma) with a finite-difference Jacobian; None if it does not converge."""
+    (mu, log sigma) with a finite-difference Jacobian; None unless the residual ends below
+    1e-9 (it stops at 1e-14, or where no step reduces it further)."""
     mu, ls = start
     r0, r1 = _residual(m, s, mu, ls)
     for _ in range(100):
@@ -200,11 +210,15 @@ def _newton_moments(m: float, s: float, start: tuple[float, float]) -> tuple[flo
             return None
         if max(abs(r0), abs(r1)) < 1e-14:
             break
-        h = 1e-7
+        # Central differences: the moments lose digits to cancellation far in a tail, and a
+        # one-sided difference's error there can stall the iteration.
+        h = 1e-6
         a0, a1 = _residual(m, s, mu + h, ls)
         b0, b1 = _residual(m, s, mu, ls + h)
-        j00, j10 = (a0 - r0) / h, (a1 - r1) / h
-        j01, j11 = (b0 - r0) / h, (b1 - r1) / h
+        c0, c1 = _residual(m, s, mu - h, ls)
+        e0, e1 = _residual(m, s, mu, ls - h)
+        j00, j10 = (a0 - c0) / (2.0 * h), (a1 - c1) / (2.0 * h)
+        j01, j11 = (b0 - e0) / (2.0 * h), (b1 - e1) / (2.0 * h)
         det = j00 * j11 - j01 * j10
         if not (math.isfinite(det) and det != 0.0):
             return None
@@ -218,7 +232,9 @@ def _newton_moments(m: float, s: float, start: tuple[float, float]) -> tuple[flo
                 break
             step *= 0.5
         else:
-            return None
+            # No step shrinks the residual: it is at the moments' rounding noise (about 1e-14
+            # near the uniform's spread, where sigma is large) or the solve failed.
+            break
         mu, ls, r0, r1 = mu - step * d_mu, ls - step * d_ls, n0, n1
     if max(abs(r0), abs(r1)) >= 1e-9:
         return None

@@ -28,6 +28,19 @@ from dataclasses import dataclass
 from channel.control import Timing
 
 SWITCH_INTERVAL_S = 2e-4  # GIL switch interval for processes with a real-time loop, s
+MAX_TIMER_SLACK_NS = 1_000_000  # most timer slack a loop may ask for (1 ms), ns
+MAX_SPIN_FRACTION = 0.5  # a loop's --spin-us is at most this fraction of its period
+
+
+def spin_window_s(spin_us: float, period_s: float) -> float:
+    """The spin window of a loop's `--spin-us` in s; ValueError (one line, with the value)
+    unless it is in [0, MAX_SPIN_FRACTION of the period]: under SCHED_FIFO a loop that spins
+    most of its period starves zenoh's threads and the relay, and the kernel throttles it."""
+    s = float(spin_us) * 1e-6
+    most = MAX_SPIN_FRACTION * period_s
+    if not (math.isfinite(s) and 0.0 <= s <= most):
+        raise ValueError(f"--spin-us must be in [0, {most * 1e6:g}] us, got {spin_us!r}")
+    return s
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +59,14 @@ class SchedulerParams:
             raise ValueError("spin_s must be >= 0 and shorter than a period")
         if not (math.isfinite(self.late_threshold_s) and self.late_threshold_s > 0.0):
             raise ValueError("late_threshold_s must be finite and > 0")
+        slack = self.timer_slack_ns
+        # 0 would reset the thread to its default slack, a negative one never wakes the sleep.
+        if slack is not None and not (
+            type(slack) is int and 1 <= slack <= MAX_TIMER_SLACK_NS  # noqa: E721 (no bools)
+        ):
+            raise ValueError(
+                f"timer_slack_ns must be an integer in [1, {MAX_TIMER_SLACK_NS}] ns, got {slack!r}"
+            )
 
     @property
     def period_ns(self) -> int:
@@ -206,7 +227,7 @@ def set_timer_slack(slack_ns: int) -> bool:
 
         libc = ctypes.CDLL(None, use_errno=True)
         return int(libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0)) == 0
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError, ValueError):  # no libc or no prctl (not Linux)
         return False
 
 

@@ -69,6 +69,7 @@ from channel.scheduler import (
     add_loop_args,
     apply_realtime_on,
     run_process,
+    spin_window_s,
 )
 from channel.transport import (
     Latest,
@@ -600,6 +601,7 @@ def _status(
         max_force_N=mon.max_force_N,
         hand_clamped=mon.hand_clamped,
         force_limited=mon.limited_ticks,
+        force_shortfall_J=mon.shortfall_J,
         feedback_stale_s=optional(mon.stale_at_s),
         feedback_resume_s=optional(mon.fresh_at_s),
         receptions=ms.pspm.receptions,
@@ -624,13 +626,6 @@ def _status(
         round_trip=rtt.summary(),
         final=final,
     )
-
-
-def _spin_s(spin_us: float, period_s: float) -> float:
-    s = spin_us * 1e-6
-    if not (math.isfinite(s) and 0.0 <= s < period_s):
-        raise ValueError(f"--spin-us must be in [0, {period_s * 1e6:g}) us, got {spin_us:g}")
-    return s
 
 
 def main_entry(cfg: MasterNodeConfig, transport: TransportConfig) -> int:
@@ -708,6 +703,6 @@ def node_config_from_args(
         realtime=args.rt,
         duration_s=args.duration,
         recordings_dir=args.recordings,
-        spin_s=SPIN_S if args.spin_us is None else _spin_s(args.spin_us, params.dt_s),
+        spin_s=SPIN_S if args.spin_us is None else spin_window_s(args.spin_us, params.dt_s),
         **extra,
     )

@@ -15,16 +15,15 @@ that rate replays exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Protocol
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
 
 from channel.vec import Vec3
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True, slots=True)
-class OperatorView:
+class OperatorView(NamedTuple):
     """What the operator perceives at one instant."""
 
     t_s: float  # time, s
@@ -73,9 +72,35 @@ class Goto:
 
 Goal = Touch | Land | Goto
 
+TOUCH, LAND, GOTO = 0, 1, 2  # GoalSpec.kind
 
-@dataclass(frozen=True, slots=True)
-class TaskParams:
+
+class GoalSpec(NamedTuple):
+    """A goal as the script reads it: one record type for every kind (so that a tuple of
+    them is uniform and the script compiles, channel/jit.py); the label stays with the Goal."""
+
+    kind: int  # TOUCH, LAND or GOTO
+    point: Vec3  # Touch: centre (axis); Land: (north, east, 0); Goto: the point, NED m
+    vertical_axis: bool  # Touch: a column (only the horizontal direction counts)
+    influence_m: float  # Touch: the potential's reach, m
+    radius_m: float  # Land: pad radius, m
+    tolerance_m: float  # Goto: how close counts as there, m
+
+
+def goal_spec(goal: Goal) -> GoalSpec:
+    if isinstance(goal, Touch):
+        c = goal.centre
+        return GoalSpec(TOUCH, (float(c[0]), float(c[1]), float(c[2])), bool(goal.vertical_axis),
+                        float(goal.influence_m), 0.0, 0.0)  # fmt: skip
+    if isinstance(goal, Land):
+        cx, cy = goal.centre
+        return GoalSpec(LAND, (float(cx), float(cy), 0.0), False, 0.0, float(goal.radius_m), 0.0)
+    pt = goal.point
+    return GoalSpec(GOTO, (float(pt[0]), float(pt[1]), float(pt[2])), False, 0.0, 0.0,
+                    float(goal.tolerance_m))  # fmt: skip
+
+
+class TaskParams(NamedTuple):
     """How the scripted operator flies."""
 
     eta: float = 10.0  # VP velocity per stylus deflection, 1/s (the slave's eta)
@@ -100,13 +125,13 @@ class TaskEvent:
     label: str  # the goal's label
 
 
-@dataclass(frozen=True, slots=True)
-class TaskState:
-    index: int = 0  # current goal
-    since_s: float | None = None  # when the goal's completion condition began to hold, s
+class TaskState(NamedTuple):
+    """The script's state (NaN: not yet)."""
+
+    goal: int = 0  # index of the current goal
+    since_s: float = math.nan  # when the goal's completion condition began to hold, s
     hand: Vec3 = ZERO  # current (smoothed) hand target, m
-    last_t_s: float | None = None  # time of the previous update, s
-    events: tuple[TaskEvent, ...] = ()  # goals reached so far
+    last_t_s: float = math.nan  # time of the previous update, s
 
 
 def _sat(v: Vec3, limit: float) -> Vec3:
@@ -132,16 +157,19 @@ def _cruise_velocity(p: TaskParams, x: Vec3, target: Vec3) -> Vec3:
 
 
 def task_step(
-    p: TaskParams, goals: tuple[Goal, ...], s: TaskState, view: OperatorView
-) -> TaskState:
-    """One operator update: decide the desired deflection, move the hand toward it."""
-    if s.index >= len(goals):
+    p: TaskParams, goals: tuple[GoalSpec, ...], s: TaskState, view: OperatorView
+) -> tuple[TaskState, bool]:
+    """One operator update: decide the desired deflection, move the hand toward it. Returns
+    the new state and whether the goal s.goal was reached now."""
+    reached = False
+    if s.goal >= len(goals):
         q_des = ZERO
         s_next = s
     else:
-        q_des, s_next = _pursue(p, goals[s.index], s, view)
+        q_des, s_next = _pursue(p, goals[s.goal], s, view)
+        reached = s_next.goal > s.goal
     target = (q_des[0] * p.compliance, q_des[1] * p.compliance, q_des[2] * p.compliance)
-    dt = 0.0 if s.last_t_s is None else view.t_s - s.last_t_s
+    dt = 0.0 if math.isnan(s.last_t_s) else view.t_s - s.last_t_s
     a = 1.0 - math.exp(-dt / p.smoothing_s) if dt > 0.0 else 0.0
     h = s.hand
     hand = (
@@ -149,42 +177,33 @@ def task_step(
         h[1] + a * (target[1] - h[1]),
         h[2] + a * (target[2] - h[2]),
     )
-    return replace(s_next, hand=hand, last_t_s=view.t_s)
+    return TaskState(s_next.goal, s_next.since_s, hand, view.t_s), reached
 
 
-def _held(
-    p: TaskParams,
-    s: TaskState,
-    view: OperatorView,
-    condition: bool,
-    label: str,
-    hold_s: float | None = None,
-) -> TaskState:
+def _held(p: TaskParams, s: TaskState, t: float, condition: bool, hold_s: float) -> TaskState:
     if not condition:
-        return replace(s, since_s=None)
-    if s.since_s is None:
-        return replace(s, since_s=view.t_s)
-    if view.t_s - s.since_s >= (p.hold_s if hold_s is None else hold_s):
-        return replace(
-            s,
-            index=s.index + 1,
-            since_s=None,
-            events=s.events + (TaskEvent(view.t_s, label),),
-        )
+        return TaskState(s.goal, math.nan, s.hand, s.last_t_s)
+    if math.isnan(s.since_s):
+        return TaskState(s.goal, t, s.hand, s.last_t_s)
+    if t - s.since_s >= hold_s:
+        return TaskState(s.goal + 1, math.nan, s.hand, s.last_t_s)
     return s
 
 
-def _pursue(p: TaskParams, goal: Goal, s: TaskState, view: OperatorView) -> tuple[Vec3, TaskState]:
+def _pursue(
+    p: TaskParams, goal: GoalSpec, s: TaskState, view: OperatorView
+) -> tuple[Vec3, TaskState]:
     x, v = view.vehicle_x, view.vehicle_v
     speed = _norm(v)
     alt = -p.cruise_altitude_m
-    if isinstance(goal, Goto):
-        vel = _cruise_velocity(p, x, goal.point)
-        there = _norm((goal.point[0] - x[0], goal.point[1] - x[1], goal.point[2] - x[2]))
-        s = _held(p, s, view, there < goal.tolerance_m and speed < 0.1, goal.label)
+    if goal.kind == GOTO:
+        pt = goal.point
+        vel = _cruise_velocity(p, x, pt)
+        there = _norm((pt[0] - x[0], pt[1] - x[1], pt[2] - x[2]))
+        s = _held(p, s, view.t_s, there < goal.tolerance_m and speed < 0.1, p.hold_s)
         return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s
-    if isinstance(goal, Land):
-        cx, cy = goal.centre
+    if goal.kind == LAND:
+        cx, cy = goal.point[0], goal.point[1]
         dxy = math.hypot(cx - x[0], cy - x[1])
         if dxy > 0.5 * goal.radius_m and x[2] < -0.05:
             vel = _cruise_velocity(p, x, (cx, cy, min(alt, x[2]) if dxy > 0.3 else x[2]))
@@ -192,20 +211,19 @@ def _pursue(p: TaskParams, goal: Goal, s: TaskState, view: OperatorView) -> tupl
             vxy = _sat((p.gain * (cx - x[0]), p.gain * (cy - x[1]), 0.0), p.speed_mps)
             vel = (vxy[0], vxy[1], p.descent_mps)
         landed = x[2] > -0.03 and speed < 0.05 and dxy < goal.radius_m
-        s = _held(p, s, view, landed, goal.label)
+        s = _held(p, s, view.t_s, landed, p.hold_s)
         if landed:
             vel = (0.0, 0.0, 0.0)
         return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s
     # Touch: reach cruise altitude, then head for the obstacle; inside its reach, push.
-    d = (
-        goal.centre[0] - x[0],
-        goal.centre[1] - x[1],
-        0.0 if goal.vertical_axis else goal.centre[2] - x[2],
-    )
+    c = goal.point
+    d = (c[0] - x[0], c[1] - x[1], 0.0 if goal.vertical_axis else c[2] - x[2])
     dist = _norm(d)
     if x[2] > alt + 0.3:
         vel = _cruise_velocity(p, x, (x[0], x[1], alt))
-        return (vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), replace(s, since_s=None)
+        return (vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), TaskState(
+            s.goal, math.nan, s.hand, s.last_t_s
+        )
     u = (d[0] / dist, d[1] / dist, d[2] / dist) if dist > 0.0 else (1.0, 0.0, 0.0)
     vz = max(-p.speed_mps, min(p.speed_mps, p.gain * (alt - x[2]))) if goal.vertical_axis else 0.0
     if dist < goal.influence_m + 0.1:
@@ -214,8 +232,8 @@ def _pursue(p: TaskParams, goal: Goal, s: TaskState, view: OperatorView) -> tupl
         k = p.push_deflection_m
         vr = v[0] * u[0] + v[1] * u[1] + v[2] * u[2]
         vt = (v[0] - vr * u[0], v[1] - vr * u[1], 0.0 if goal.vertical_axis else v[2] - vr * u[2])
-        c = p.slide_damping / p.eta
-        q = (k * u[0] - c * vt[0], k * u[1] - c * vt[1], k * u[2] - c * vt[2] + vz / p.eta)
+        cd = p.slide_damping / p.eta
+        q = (k * u[0] - cd * vt[0], k * u[1] - cd * vt[1], k * u[2] - cd * vt[2] + vz / p.eta)
         blocked = dist < goal.influence_m and abs(vr) < 0.05 and speed < 0.15
     else:
         q = (
@@ -224,29 +242,40 @@ def _pursue(p: TaskParams, goal: Goal, s: TaskState, view: OperatorView) -> tupl
             p.speed_mps * u[2] / p.eta + vz / p.eta,
         )
         blocked = False
-    s = _held(p, s, view, blocked, goal.label, p.touch_hold_s)
+    s = _held(p, s, view.t_s, blocked, p.touch_hold_s)
     return _sat(q, p.max_deflection_m), s
 
 
 class TaskOperator:
     """The paper's task as a feedback script over `goals`."""
 
+    open_loop = False  # its target depends on what it sees
+
     def __init__(self, params: TaskParams, goals: tuple[Goal, ...]) -> None:
         self.params = params
         self.goals = goals
+        self.specs = tuple(goal_spec(g) for g in goals)
         self.state = TaskState()
+        self._events: list[TaskEvent] = []
 
     def hand_target(self, view: OperatorView) -> Vec3:
-        self.state = task_step(self.params, self.goals, self.state, view)
+        index = self.state.goal
+        self.state, reached = task_step(self.params, self.specs, self.state, view)
+        if reached:
+            self.reached(index, view.t_s)
         return self.state.hand
+
+    def reached(self, index: int, t_s: float) -> None:
+        """Count goal `index` as reached at t_s (the compiled loop reports its own)."""
+        self._events.append(TaskEvent(t_s, self.goals[index].label))
 
     @property
     def done(self) -> bool:
-        return self.state.index >= len(self.goals)
+        return self.state.goal >= len(self.goals)
 
     @property
     def events(self) -> tuple[TaskEvent, ...]:
-        return self.state.events
+        return tuple(self._events)
 
 
 @dataclass
@@ -256,6 +285,7 @@ class WiggleOperator:
     amplitude_m: float = 0.01  # m
     frequency_hz: float = 0.7  # Hz
     done: bool = False
+    open_loop = True  # its target depends on the time only
 
     def hand_target(self, view: OperatorView) -> Vec3:
         return (self.amplitude_m * math.sin(2.0 * math.pi * self.frequency_hz * view.t_s), 0.0, 0.0)
@@ -266,6 +296,7 @@ class IdleOperator:
     """Holds the hand at the workspace centre."""
 
     done: bool = False
+    open_loop = True  # its target depends on the time only
 
     def hand_target(self, view: OperatorView) -> Vec3:
         return ZERO

@@ -93,6 +93,7 @@ class PSPMState(NamedTuple):
     energy: float  # virtual energy reservoir E(k), J (0 <= E <= Ebar)
     receptions: int  # number of receptions processed
     modulated: int  # number of receptions where ybar(k) != y(k)
+    debt_J: float  # energy the held force fell short of absorbing, owed by the next D, J (>= 0)
 
 
 def pspm_init(
@@ -109,7 +110,7 @@ def pspm_init(
     if t0 is not None and not math.isfinite(t0):
         raise ValueError(f"t0 must be finite, got {t0!r}")
     y0 = (float(ybar0[0]), float(ybar0[1]), float(ybar0[2]))
-    return PSPMState(_NAN if t0 is None else float(t0), _NAN3, _NAN3, y0, float(E0), 0, 0)
+    return PSPMState(_NAN if t0 is None else float(t0), _NAN3, _NAN3, y0, float(E0), 0, 0, 0.0)
 
 
 def pspm_observe(params: PSPMParams, state: PSPMState, t: float, q: Sequence[float]) -> PSPMState:
@@ -130,7 +131,14 @@ def pspm_observe(params: PSPMParams, state: PSPMState, t: float, q: Sequence[flo
         if t_start != t_start:  # NaN: the interval starts now
             t_start = float(t)
         return PSPMState(
-            t_start, qq, qq, state.ybar, state.energy, state.receptions, state.modulated
+            t_start,
+            qq,
+            qq,
+            state.ybar,
+            state.energy,
+            state.receptions,
+            state.modulated,
+            state.debt_J,
         )
     return PSPMState(
         state.t_start,
@@ -148,6 +156,7 @@ def pspm_observe(params: PSPMParams, state: PSPMState, t: float, q: Sequence[flo
         state.energy,
         state.receptions,
         state.modulated,
+        state.debt_J,
     )
 
 
@@ -158,11 +167,13 @@ def pspm_receive(
 
     ybar(k) = argmin ||y - ybar|| s.t. 1/2 ||q - ybar||_K^2 <= P_old + E(k-1) + D, and
     E(k) = min(E(k-1) + D - (P_new - P_old), Ebar), E(k) >= 0 exactly (Sec. 4, after eq. 28).
+    A debt (`pspm_charge`) is paid first: the level is P_old + E(k-1) + D - debt, and what it
+    cannot pay (level < 0: ybar(k) = q(t_k)) stays owed.
     """
     q0, q1, q2 = float(q[0]), float(q[1]), float(q[2])
     y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
     if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
-        raise ValueError(f"y must be finite, got {tuple(y)!r}")
+        raise ValueError("y(k) must be finite")  # (the wire refuses it before: a constant)
     k0, k1, k2 = params.K
 
     D = 0.0
@@ -181,7 +192,7 @@ def pspm_receive(
     yb0, yb1, yb2 = state.ybar
     e0, e1, e2 = q0 - yb0, q1 - yb1, q2 - yb2
     P_old = 0.5 * (k0 * e0 * e0 + k1 * e1 * e1 + k2 * e2 * e2)
-    level = P_old + state.energy + D
+    level = P_old + state.energy + D - state.debt_J
 
     z0, z1, z2 = y0 - q0, y1 - q1, y2 - q2
     P_y = 0.5 * (k0 * z0 * z0 + k1 * z1 * z1 + k2 * z2 * z2)
@@ -194,14 +205,33 @@ def pspm_receive(
         modulated = state.modulated + 1
 
     energy = level - P_new
+    debt = 0.0
     if energy < 0.0:
+        debt = -energy  # owed to the next receptions' D (never forgiven)
         energy = 0.0
     elif energy > params.Ebar:
         energy = params.Ebar
     qq = (q0, q1, q2)
     return (
-        PSPMState(float(t), qq, qq, ybar, energy, state.receptions + 1, modulated),
+        PSPMState(float(t), qq, qq, ybar, energy, state.receptions + 1, modulated, debt),
         ybar,
+    )
+
+
+def pspm_charge(state: PSPMState, shortfall_J: float) -> PSPMState:
+    """Owe `shortfall_J` (> 0) to the reservoir: energy the force actually applied put into
+    the device beyond what (28) with the held ybar would have (an actuator limit that scaled
+    the damper or the centring spring down). The next reception pays it from D and E before
+    anything is spent on ybar (docs/equations.md, section 10)."""
+    return PSPMState(
+        state.t_start,
+        state.q_max,
+        state.q_min,
+        state.ybar,
+        state.energy,
+        state.receptions,
+        state.modulated,
+        state.debt_J + shortfall_J,
     )
 
 
@@ -250,7 +280,14 @@ def pspm_limit(
         energy = params.Ebar
     ybar = (q0 - s * e0, q1 - s * e1, q2 - s * e2)
     return PSPMState(
-        state.t_start, state.q_max, state.q_min, ybar, energy, state.receptions, state.modulated
+        state.t_start,
+        state.q_max,
+        state.q_min,
+        ybar,
+        energy,
+        state.receptions,
+        state.modulated,
+        state.debt_J,
     )
 
 

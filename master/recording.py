@@ -282,6 +282,8 @@ def read_recording_file(path: Path) -> tuple[JSONObject, tuple[tuple[float, Vec3
 class ReplayOperator:
     """Plays recorded hand targets back, each held until the next row's time."""
 
+    open_loop = True  # its target depends on the time only
+
     def __init__(self, samples: tuple[tuple[float, Vec3], ...]) -> None:
         self.samples = samples
         self.index = -1

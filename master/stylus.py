@@ -100,7 +100,9 @@ def saturate_force(tau: Sequence[float], limit_N: float) -> Vec3:
         return (t0, t1, t2)
     m = max(abs(t0), abs(t1), abs(t2))  # overflowed: some component is huge or infinite
     if math.isinf(m):
-        u0, u1, u2 = (math.copysign(1.0, t) if math.isinf(t) else 0.0 for t in (t0, t1, t2))
+        u0 = math.copysign(1.0, t0) if math.isinf(t0) else 0.0
+        u1 = math.copysign(1.0, t1) if math.isinf(t1) else 0.0
+        u2 = math.copysign(1.0, t2) if math.isinf(t2) else 0.0
     else:
         u0, u1, u2 = t0 / m, t1 / m, t2 / m
     if math.isinf(limit_N):  # no limit

@@ -34,6 +34,7 @@ from master.hand import HandParams, hand_force
 from master.pspm import (
     PSPMParams,
     PSPMState,
+    pspm_charge,
     pspm_init,
     pspm_limit,
     pspm_observe,
@@ -51,6 +52,8 @@ HAND_REACH_RADII = 1.25  # a hand target reaches this many workspace radii (the 
 # (1 - MAX_DERATING) B, for a scenario's gains and for live changes alike, so that PSPM's
 # passivity margin (master/pspm.py) stays wide.
 MAX_DERATING = 0.5
+# The watchdog's states as plain ints (the tick is compiled: channel/jit.py).
+_NONE, _FRESH, _STALE = int(Feedback.NONE), int(Feedback.FRESH), int(Feedback.STALE)
 
 
 class MasterParams(NamedTuple):
@@ -163,7 +166,7 @@ class MasterMonitors(NamedTuple):
     """Theorem 2's figures and the tick's counts, on the code that flies."""
 
     reservoir_min_J: float  # min over receptions of E(k), J
-    hand_work_J: float  # int f^T q' dt of the (simulated) hand so far, J
+    hand_work_J: float  # sum f^T dq of the (simulated) hand so far (dq: the device's moves), J
     hand_work_min_J: float  # its minimum (>= -E(0) - stored energy if passive), J
     max_force_N: float  # largest |f| of the hand, N
     q_sent: int  # q(k) due so far
@@ -172,6 +175,7 @@ class MasterMonitors(NamedTuple):
     limited_ticks: int  # ticks whose force (28) exceeded the actuator's limit
     stale_at_s: float  # when the feedback last went stale, s (nan: never)
     fresh_at_s: float  # when it last came back from stale, s (nan: never)
+    shortfall_J: float  # energy the limited force failed to absorb, charged to PSPM, J
 
 
 class MasterTickState(NamedTuple):
@@ -183,6 +187,9 @@ class MasterTickState(NamedTuple):
     y_t_s: float  # when the newest fresh y(k) was taken, s (-inf: never)
     feedback: int  # Feedback
     mon: MasterMonitors
+    q_prev_m: Vec3  # the device's q at the previous tick, m (the move since is dq)
+    hand_prev_N: Vec3  # the hand force of the previous tick (held over its move dq), N
+    tau_gap_N: Vec3  # the previous tick's (28) minus the force applied (the limit's cut), N
 
 
 class MasterTickOutput(NamedTuple):
@@ -200,8 +207,8 @@ def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
     """At rest: ybar = 0, E = E0, no feedback yet, hand target at the centre."""
     e0 = p.laws.E0_J
     pspm = pspm_init(p.pspm, e0, ZERO, t0_s)
-    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan)
-    return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon)
+    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan, 0.0)
+    return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon, ZERO, ZERO, ZERO)
 
 
 def hand_due(p: MasterTickParams, k: int) -> bool:
@@ -229,6 +236,18 @@ def master_tick(
     laws = p.laws
     mon = s.mon
     pspm = s.pspm
+    # The previous tick's forces were held while the device moved by dq: the hand's work, and
+    # what the limited force put in beyond (28), owed to PSPM's reservoir (section 10).
+    qp, fp, gp = s.q_prev_m, s.hand_prev_N, s.tau_gap_N
+    d0, d1, d2 = q[0] - qp[0], q[1] - qp[1], q[2] - qp[2]
+    work = mon.hand_work_J + fp[0] * d0 + fp[1] * d1 + fp[2] * d2
+    work_min = work if work < mon.hand_work_min_J else mon.hand_work_min_J
+    shortfall_total = mon.shortfall_J
+    shortfall = -(gp[0] * d0 + gp[1] * d1 + gp[2] * d2)
+    if shortfall > 0.0:
+        shortfall_total += shortfall
+        if laws.use_pspm:
+            pspm = pspm_charge(pspm, shortfall)
     y_t = s.y_t_s
     y_taken = mon.y_taken
     reservoir_min = mon.reservoir_min_J
@@ -244,17 +263,18 @@ def master_tick(
                 pspm.energy,
                 pspm.receptions + 1,
                 pspm.modulated,
+                pspm.debt_J,
             )
         y_t = t
         y_taken += 1
         if pspm.energy < reservoir_min:
             reservoir_min = pspm.energy
     if y_t == -math.inf:
-        feedback = int(Feedback.NONE)
+        feedback = _NONE
     elif t - y_t >= p.feedback_stale_after_s:
-        feedback = int(Feedback.STALE)
+        feedback = _STALE
     else:
-        feedback = int(Feedback.FRESH)
+        feedback = _FRESH
 
     hand, hand_t, clamped_n = s.hand_m, s.hand_t_s, mon.hand_clamped
     due = k % p.hand_every == 0
@@ -271,6 +291,7 @@ def master_tick(
     limit = laws.stylus.force_limit_N
     tau = coupling_force(laws.coupling, q, q_dot, pspm.ybar)
     limited = mon.limited_ticks
+    gap = ZERO
     if tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2] > limit * limit:
         # Within the actuator's limit by moving ybar, never by scaling tau (pspm_limit).
         limited += 1
@@ -283,22 +304,22 @@ def master_tick(
             )
             pspm = pspm_limit(p.pspm, pspm, q, a, limit)
             tau = coupling_force(c, q, q_dot, pspm.ybar)
-        tau = saturate_force(tau, limit)  # rounding, or what the damper alone exceeds
-    work, work_min = mon.hand_work_J, mon.hand_work_min_J
+        # Rounding, or what the damper and the centring spring alone exceed: the cut is
+        # charged to the reservoir once the device has moved (the next tick).
+        nominal = tau
+        tau = saturate_force(tau, limit)
+        gap = (nominal[0] - tau[0], nominal[1] - tau[1], nominal[2] - tau[2])
     if p.simulated_hand:
         f = hand_force(laws.hand, hand, ZERO, q, q_dot)
-        work += (f[0] * q_dot[0] + f[1] * q_dot[1] + f[2] * q_dot[2]) * p.dt_s
-        if work < work_min:
-            work_min = work
     else:
         f = (-tau[0], -tau[1], -tau[2])  # what a real hand holds against, at rest
     fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
     q_due = k % p.q_every == 0
     stale_at, fresh_at = mon.stale_at_s, mon.fresh_at_s
     if feedback != s.feedback:
-        if feedback == Feedback.STALE:
+        if feedback == _STALE:
             stale_at = t
-        elif s.feedback == Feedback.STALE:
+        elif s.feedback == _STALE:
             fresh_at = t
     mon = MasterMonitors(
         reservoir_min,
@@ -311,6 +332,17 @@ def master_tick(
         limited,
         stale_at,
         fresh_at,
+        shortfall_total,
     )
-    state = MasterTickState(pspm, hand, hand_t, y_t, feedback, mon)
+    state = MasterTickState(
+        pspm,
+        hand,
+        hand_t,
+        y_t,
+        feedback,
+        mon,
+        (q[0], q[1], q[2]),
+        f if p.simulated_hand else ZERO,
+        gap,
+    )
     return state, MasterTickOutput(t, tau, f, q_due, due, feedback != s.feedback)

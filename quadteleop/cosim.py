@@ -11,6 +11,14 @@ tick the newest sample that arrived (`LatestReceiver`), as the real-time latest-
 The operator updates its hand target at `operator_hz` from what it sees. The figures of merit
 come from the ticks' own monitors (`quadteleop.metrics`).
 
+Two runtimes, one source (channel/jit.py): `_loop` runs a stretch of ticks, with the two
+ticks, the stylus, the task script and the channel's deliveries, compiled by numba (the
+default) or in CPython (`QUADTELEOP_JIT=0`); both give the same numbers. What does not depend
+on the state is drawn ahead, in CPython, by the channel's own code (`_DrawnLink`: each
+sample's delivery times and the receiver's verdict, one stretch at a time), and an open-loop
+operator (a replay, a wiggle) is tabulated at its hand ticks; the task script runs inside the
+loop, as the operator or as the monitor that scores a replay.
+
 Send rates: both streams default to 500 Hz (README.md, "Scenario format (TOML)"). That is
 four master ticks and two slave ticks per sample: fast enough that the held q(k) and the PSPM
 receptions add well under a period of the filter's (22) 10 rad/s double pole to the loop, slow
@@ -20,25 +28,42 @@ losses were measured.
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from channel.impairment import ImpairedLink
+from channel.jit import CompileClock, compiled, jit_enabled
 from channel.messages import LatestReceiver, Sample
 from channel.profiles import ChannelProfile
-from channel.vec import Vec3, vec3_of
-from master.devices import VirtualStylusDevice
-from master.operator import Operator, OperatorView, TaskOperator
-from master.tick import MasterTickState, hand_due, master_tick, master_tick_init
+from channel.vec import Vec3
+from master.devices import DeviceError, gate_force
+from master.operator import (
+    GoalSpec,
+    Operator,
+    OperatorView,
+    TaskOperator,
+    TaskParams,
+    TaskState,
+    task_step,
+)
+from master.stylus import StylusState, saturate_force, stylus_step
+from master.tick import MasterTickParams, MasterTickState, master_tick, master_tick_init
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from quadteleop.scenario import Scenario
-from slave.tick import SlaveTickOutput, SlaveTickState, slave_tick, slave_tick_init
+from slave.potential import potential_clearance
+from slave.tick import SlaveTickParams, SlaveTickState, slave_tick, slave_tick_init
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
+STRETCH_S = 1.0  # simulated time per call of the loop (the channel is drawn ahead by this)
+# Columns of the log rows `_loop` writes (the last six feed the cruise-force error only).
+_LOG_COLUMNS = ("t", "x", "x", "x", "p", "p", "p", "q", "q", "q", "f", "f", "f", "E",
+                "h", "h", "h", "m", "clear", "v", "v", "v", "qd", "qd", "qd")  # fmt: skip
+SERIES = ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
 
 
 @dataclass
@@ -52,82 +77,256 @@ class TeleopResult:
     delays: dict[str, np.ndarray] = field(default_factory=dict)  # (N, 2): recv time, delay
 
 
-class _VirtualLink:
-    """One direction in virtual time: the impaired link (with the profile's outages) and the
-    receiver that keeps the newest sample, as the real-time latest-wins slot does."""
+class _DrawnLink:
+    """One direction of the channel, drawn ahead by its own code: when each sample sent is
+    delivered (`Impairment.deliveries`, the seeded draws), at which receiving tick it is taken
+    (the first poll at or after its delivery, as `ImpairedLink.pop_due_timed` would), and what
+    the latest-wins receiver makes of it (`LatestReceiver.accept`). None of it depends on the
+    values sent, so the loop only reads `fresh[poll]`: the sample taken at that poll, or -1.
 
-    def __init__(self, profile: ChannelProfile, seed: int, direction: str) -> None:
-        self.link: ImpairedLink[Sample] = ImpairedLink(profile.build_link(seed, direction))
-        self.rx = LatestReceiver()
-        self.sent = 0
-        self._delays: list[tuple[float, float]] = []  # (receive time, one-way delay), s
+    Samples are sent at master ticks `seq * send_every` (at t = tick * dt), polled at master
+    ticks `poll * poll_every`; `after_send` when the receiver polls before the sender sends
+    within a tick (y: the master polls, then the slave sends).
+    """
 
-    def send(self, t: float, values: Vec3) -> None:
-        self.link.send(t, Sample(self.sent, t, values))
-        self.sent += 1
-
-    def newest(self, t: float) -> Vec3 | None:
-        """The newest sample taken up by `t`, if one arrived since the last call."""
-        fresh: Vec3 | None = None
-        for t_del, smp in self.link.pop_due_timed(t):
-            self._delays.append((t, t - smp.send_time_s))
-            if self.rx.accept(smp, t_del):
-                fresh = vec3_of(smp.values)
-        return fresh
-
-    def delays(self) -> np.ndarray:
-        return np.array(self._delays).reshape(-1, 2)
-
-
-class _Log:
-    """The time series at the log rate, and the cruise-force error of Sec. 5.3."""
-
-    NAMES = ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
-
-    def __init__(self, scn: Scenario) -> None:
-        self.K1 = scn.master.coupling.K1[0]
-        self.eta = scn.slave.vp.eta_per_s
-        self.potential = scn.slave.potential
-        self.reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
-        self.cruise_err: list[float] = []
-        self.rows: dict[str, list[object]] = {k: [] for k in self.NAMES}
-
-    def record(
+    def __init__(
         self,
-        t: float,
-        so: SlaveTickOutput,
-        q: Vec3,
-        qd: Vec3,
-        f: Vec3,
-        ms: MasterTickState,
-        ss: SlaveTickState,
+        profile: ChannelProfile,
+        seed: int,
+        direction: str,
+        dt_s: float,
+        send_every: int,
+        poll_every: int,
+        n_ticks: int,
+        after_send: bool,
     ) -> None:
-        x, v, p = so.vehicle.x, so.vehicle.v, so.ref.p_m
-        c = self.potential.clearance(x) if self.potential.obstacles else math.inf
+        self.imp = profile.build_link(seed, direction)
+        self.rx = LatestReceiver()
+        self.dt, self.send_every, self.poll_every = dt_s, send_every, poll_every
+        self.after_send = after_send
+        self.fresh = np.full(n_ticks // poll_every + 2, -1, dtype=np.int64)
+        self.values = np.zeros((n_ticks // send_every + 2, 3))
+        self._heap: list[tuple[float, int, int, int]] = []  # (t_del, order, seq, send tick)
+        self._order = 0
+        self._next_seq = 0
+        # per delivery taken, in order: poll tick, receive time, delay, receiver's counts
+        self._taken: list[tuple[int, float, float, int, int, int]] = []
+
+    def _poll_of(self, t_del: float, send_tick: int) -> int:
+        """The first poll (as an index) whose time is at or after t_del."""
+        pe, dt = self.poll_every, self.dt
+        k = max(0, math.ceil(t_del / (pe * dt)))
+        while k > 0 and (k - 1) * pe * dt >= t_del:
+            k -= 1
+        while (k * pe) * dt < t_del:
+            k += 1
+        if self.after_send:
+            k = max(k, -(-(send_tick + 1) // pe))
+        return k
+
+    def draw(self, upto_tick: int) -> None:
+        """Draw every sample sent before master tick `upto_tick`, and take what arrives at
+        the polls before it."""
+        se, dt, heap, imp = self.send_every, self.dt, self._heap, self.imp
+        while self._next_seq * se < upto_tick:
+            tick = self._next_seq * se
+            for t_del in imp.deliveries(tick * dt):
+                heapq.heappush(heap, (t_del, self._order, self._next_seq, tick))
+                self._order += 1
+            self._next_seq += 1
+        rx, pe = self.rx, self.poll_every
+        while heap:
+            t_del, _, seq, tick = heap[0]
+            poll = self._poll_of(t_del, tick)
+            if poll * pe >= upto_tick:
+                break
+            heapq.heappop(heap)
+            t_poll = (poll * pe) * dt
+            if rx.accept(Sample(seq, tick * dt, ZERO), t_del):
+                self.fresh[poll] = seq
+            self._taken.append(
+                (poll * pe, t_poll, t_poll - tick * dt, rx.unique, rx.stale, rx.duplicate)
+            )
+
+    def sent_by(self, last_tick: int) -> int:
+        return last_tick // self.send_every + 1
+
+    def taken_by(self, last_tick: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """(receive time, delay) of the deliveries taken by `last_tick`, and the receiver's
+        (unique, stale, duplicate) counts then."""
+        rows = [r for r in self._taken if r[0] <= last_tick]
+        delays = np.array([(r[1], r[2]) for r in rows]).reshape(-1, 2)
+        counts = (rows[-1][3], rows[-1][4], rows[-1][5]) if rows else (0, 0, 0)
+        return delays, counts
+
+
+def _loop(
+    mp: MasterTickParams,
+    sp: SlaveTickParams,
+    tp: TaskParams,
+    goals: tuple[GoalSpec, ...],
+    ms: MasterTickState,
+    ss: SlaveTickState,
+    ts: TaskState,
+    dev: StylusState,
+    i0: int,
+    i1: int,
+    slave_every: int,
+    log_every: int,
+    scripted: bool,
+    table: np.ndarray,
+    y_fresh: np.ndarray,
+    y_vals: np.ndarray,
+    q_fresh: np.ndarray,
+    q_vals: np.ndarray,
+    log: np.ndarray,
+    n_log: int,
+    hands: np.ndarray,
+    n_hand: int,
+    event_t: np.ndarray,
+    done_at: float,
+    linger_s: float,
+    f_last: Vec3,
+    target: Vec3,
+    q_in: Vec3,
+    y_in: Vec3,
+) -> tuple[Any, ...]:
+    """Master ticks i0 .. i1 - 1 (the slave's every `slave_every`), or until the task is done
+    plus `linger_s`. One source for CPython and numba (channel/jit.py): only records, floats,
+    ints, bools and numpy arrays. The operator is the task script (`scripted`), or the
+    tabulated targets `table` with the script as the monitor; `done_at` is nan until done.
+    Returns the states and counters to carry on, and a device fault (0: none, else the tick).
+    """
+    dt = mp.dt_s
+    stylus = mp.laws.stylus
+    limit = stylus.force_limit_N
+    has_obstacles = sp.has_obstacles
+    n_goals = len(goals)
+    i = i0
+    stop = False
+    fault = -1
+    tau_fault = ZERO
+    for i in range(i0, i1):
+        t = i * dt
+        seq = y_fresh[i]
+        y_new = seq >= 0
+        if y_new:
+            y_in = (float(y_vals[seq, 0]), float(y_vals[seq, 1]), float(y_vals[seq, 2]))
+        q, qd = dev.q, dev.q_dot
+        hand_fresh = i % mp.hand_every == 0
+        if hand_fresh:
+            veh = ss.laws.vehicle
+            view = OperatorView(t, veh.x, veh.v, q, f_last)
+            index = ts.goal
+            ts, reached = task_step(tp, goals, ts, view)
+            if reached:
+                event_t[index] = t
+            if scripted:
+                target = ts.hand
+            else:
+                h = i // mp.hand_every
+                target = (float(table[h, 0]), float(table[h, 1]), float(table[h, 2]))
+            if math.isnan(done_at) and ts.goal >= n_goals:
+                done_at = t
+        ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y_new, y_in)
+        if hand_fresh:
+            hm = ms.hand_m
+            hands[n_hand, 0] = t
+            hands[n_hand, 1] = hm[0]
+            hands[n_hand, 2] = hm[1]
+            hands[n_hand, 3] = hm[2]
+            n_hand += 1
+        tau = mo.tau_N
+        # The device's gate (master.devices.gate_force): the caller raises its DeviceError.
+        finite = math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])
+        if not finite or max(abs(tau[0]), abs(tau[1]), abs(tau[2])) > limit * (1.0 + 1e-9):
+            fault, tau_fault = i, tau
+            break
+        dev = stylus_step(stylus, dev, saturate_force(tau, limit), mo.hand_N, dt)
+        f = f_last = mo.hand_N
+        if mo.q_due:
+            k = i // mp.q_every
+            q_vals[k, 0] = q[0]
+            q_vals[k, 1] = q[1]
+            q_vals[k, 2] = q[2]
+        if i % slave_every == 0:
+            j = i // slave_every
+            seq = q_fresh[j]
+            q_new = seq >= 0
+            if q_new:
+                q_in = (float(q_vals[seq, 0]), float(q_vals[seq, 1]), float(q_vals[seq, 2]))
+            ss, so = slave_tick(sp, ss, j, q_new, q_in, ZERO)
+            if so.y_due:
+                k = j // sp.y_every
+                y_vals[k, 0] = so.y[0]
+                y_vals[k, 1] = so.y[1]
+                y_vals[k, 2] = so.y[2]
+            if i % log_every == 0:
+                x, v, p = so.vehicle.x, so.vehicle.v, so.ref.p_m
+                row = log[n_log]
+                row[0] = t
+                row[1], row[2], row[3] = x[0], x[1], x[2]
+                row[4], row[5], row[6] = p[0], p[1], p[2]
+                row[7], row[8], row[9] = q[0], q[1], q[2]
+                row[10], row[11], row[12] = f[0], f[1], f[2]
+                row[13] = ms.pspm.energy
+                hm = ms.hand_m
+                row[14], row[15], row[16] = hm[0], hm[1], hm[2]
+                row[17] = ss.laws.ctrl.mass_kg
+                row[18] = potential_clearance(sp.laws.potential, x) if has_obstacles else math.inf
+                row[19], row[20], row[21] = v[0], v[1], v[2]
+                row[22], row[23], row[24] = qd[0], qd[1], qd[2]
+                n_log += 1
+        if not math.isnan(done_at) and t >= done_at + linger_s:
+            stop = True
+            break
+    return (
+        ms, ss, ts, dev, i, stop, fault, n_log, n_hand, done_at, f_last, target, q_in, y_in,
+        tau_fault,
+    )  # fmt: skip
+
+
+def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
+    """Median relative error of the felt force in cruise (Sec. 5.3): moving, clear of every
+    obstacle's reach, stylus steady; the felt force should then be K1 q = K1 v / eta."""
+    K1 = scn.master.coupling.K1[0]
+    eta = scn.slave.vp.eta_per_s
+    reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
+    errors = []
+    k = K1 / eta
+    for r in rows.tolist():
+        x2, f, c = r[3], (r[10], r[11], r[12]), r[18]
+        v, qd = (r[19], r[20], r[21]), (r[22], r[23], r[24])
         speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        # Cruise: moving, clear of every obstacle's reach, stylus steady. The felt force should
-        # then be K1 q = K1 v / eta (the hand holds the stylus where the VP moves at v).
-        if (
-            speed > 0.25
-            and c > self.reach + 0.05
-            and abs(qd[0]) + abs(qd[1]) + abs(qd[2]) < 0.005
-            and x[2] < -0.3
-        ):
-            k = self.K1 / self.eta
-            fe = (f[0] - k * v[0], f[1] - k * v[1], f[2] - k * v[2])
-            self.cruise_err.append(math.sqrt(fe[0] ** 2 + fe[1] ** 2 + fe[2] ** 2) / (k * speed))
-        for name, value in zip(
-            self.NAMES,
-            (t, x, p, q, f, ms.pspm.energy, ms.hand_m, ss.laws.ctrl.mass_kg, c),
-            strict=True,
-        ):
-            self.rows[name].append(value)
+        if speed > 0.25 and c > reach + 0.05 and abs(qd[0]) + abs(qd[1]) + abs(qd[2]) < 0.005:
+            if x2 < -0.3:
+                fe = (f[0] - k * v[0], f[1] - k * v[1], f[2] - k * v[2])
+                errors.append(math.sqrt(fe[0] ** 2 + fe[1] ** 2 + fe[2] ** 2) / (k * speed))
+    return float(np.median(errors)) if errors else math.nan
 
-    def cruise_force_error_rel(self) -> float:
-        return float(np.median(self.cruise_err)) if self.cruise_err else math.nan
 
-    def series(self) -> dict[str, np.ndarray]:
-        return {k: np.array(v) for k, v in self.rows.items()}
+def _series(rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {
+        "t": rows[:, 0].copy(),
+        "x": rows[:, 1:4].copy(),
+        "p": rows[:, 4:7].copy(),
+        "q": rows[:, 7:10].copy(),
+        "f": rows[:, 10:13].copy(),
+        "E": rows[:, 13].copy(),
+        "h": rows[:, 14:17].copy(),
+        "m": rows[:, 17].copy(),
+        "clear": rows[:, 18].copy(),
+    }
+
+
+def _tabulate(operator: Operator, hand_every: int, dt: float, n_ticks: int) -> np.ndarray:
+    """An open-loop operator's targets at every hand tick (it reads only the time)."""
+    n = (n_ticks - 1) // hand_every + 1
+    out = np.zeros((n, 3))
+    for h in range(n):
+        target = operator.hand_target(OperatorView(h * hand_every * dt, ZERO, ZERO, ZERO, ZERO))
+        out[h] = target
+    return out
 
 
 def run_teleop(
@@ -138,110 +337,131 @@ def run_teleop(
     duration_s: float | None = None,
     log_rate_hz: float = 100.0,
     linger_s: float = 1.0,
+    jit: bool | None = None,
 ) -> TeleopResult:
-    """Run the scenario until the operator is done (plus `linger_s`) or `duration_s`."""
+    """Run the scenario until the operator is done (plus `linger_s`) or `duration_s`.
+
+    The operator is the scenario's, a TaskOperator, or an open-loop one (`open_loop = True`:
+    its targets depend on the time only, such as a replay). `jit`: compiled (True), CPython
+    (False), or as `QUADTELEOP_JIT` says (None).
+    """
     wall0 = time.perf_counter()
     comp = compose(scn)
     mp, sp, slave_every = comp.master, comp.slave, comp.slave_every
     dt_m = mp.dt_s
     log_every = max(1, round(scn.rates.master_hz / log_rate_hz))
     horizon = scn.duration_max_s if duration_s is None else duration_s
-    n_ticks = int(round(horizon * scn.rates.master_hz))
+    n_ticks = max(1, int(round(horizon * scn.rates.master_hz)))
 
     operator = build_operator(scn) if operator is None else operator
     # Task progress is judged from the vehicle alone, so a replayed or live operator is scored
     # by the same conditions as the scripted one.
+    scripted = isinstance(operator, TaskOperator)
+    if not (scripted or getattr(operator, "open_loop", False)):
+        raise TypeError(
+            f"{type(operator).__name__}: run_teleop takes a TaskOperator or an open-loop "
+            "operator (open_loop = True: its targets depend on the time only)"
+        )
     monitor = operator if isinstance(operator, TaskOperator) else build_task_monitor(scn)
-    device = VirtualStylusDevice(mp.laws.stylus)
-    device.open()
-    device.arm()
+    table = np.zeros((1, 3)) if scripted else _tabulate(operator, mp.hand_every, dt_m, n_ticks)
+
+    link_q = _DrawnLink(profile, seed, "master_to_slave", dt_m, mp.q_every, slave_every,
+                        n_ticks, after_send=False)  # fmt: skip
+    link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
+                        n_ticks, after_send=True)  # fmt: skip
+    log = np.zeros((n_ticks // log_every + 2, len(_LOG_COLUMNS)))
+    hands = np.zeros((n_ticks // mp.hand_every + 2, 4))
+    event_t = np.full(len(monitor.specs), math.nan)
+
+    use_jit = jit_enabled() if jit is None else jit
+    loop: Any = _loop
+    clock = CompileClock("virtual-time")
+    if use_jit:
+        with clock:
+            loop = compiled(_loop)
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
-    link_q = _VirtualLink(profile, seed, "master_to_slave")
-    link_y = _VirtualLink(profile, seed, "slave_to_master")
-    target: Vec3 = ZERO
-    q_in: Vec3 = ZERO
-    y_in: Vec3 = ZERO
-    f_last: Vec3 = ZERO
-    hand_record: list[tuple[float, Vec3]] = []
-
-    log = _Log(scn)
-    done_at: float | None = None
-    t = 0.0
-    i = 0
-    for i in range(n_ticks):
-        t = i * dt_m
-        y = link_y.newest(t)
-        if y is not None:
-            y_in = y
-        q, qd = device.read()
-        hand_fresh = hand_due(mp, i)
-        if hand_fresh:
-            view = OperatorView(t, ss.laws.vehicle.x, ss.laws.vehicle.v, q, f_last)
-            target = operator.hand_target(view)
-            if monitor is not operator:
-                monitor.hand_target(view)
-            if done_at is None and monitor.done:
-                done_at = t
-        ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y is not None, y_in)
-        if hand_fresh:
-            hand_record.append((t, ms.hand_m))
-        device.apply_force(mo.tau_N)
-        device.advance(dt_m, mo.hand_N)
-        f = f_last = mo.hand_N
-        if mo.q_due:
-            link_q.send(t, q)
-
-        if i % slave_every == 0:
-            qk = link_q.newest(t)
-            if qk is not None:
-                q_in = qk
-            ss, so = slave_tick(sp, ss, i // slave_every, qk is not None, q_in)
-            if so.y_due:
-                link_y.send(t, so.y)
-            if i % log_every == 0:
-                log.record(t, so, q, qd, f, ms, ss)
-        if done_at is not None and t >= done_at + linger_s:
+    carry: tuple[Any, ...] = (
+        ms, ss, monitor.state, StylusState(ZERO, ZERO), 0, False, -1, 0, 0, math.nan,
+        ZERO, ZERO, ZERO, ZERO, ZERO,
+    )  # fmt: skip
+    stretch = max(1, int(round(STRETCH_S / dt_m)))
+    i0 = 0
+    first = use_jit
+    while i0 < n_ticks:
+        i1 = min(n_ticks, i0 + stretch)
+        link_q.draw(i1)
+        link_y.draw(i1)
+        ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _ = carry
+        args = (
+            mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
+            log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
+            link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
+            target, q_in, y_in,
+        )  # fmt: skip
+        if first:
+            with clock:  # the first call compiles (or loads) the kernels
+                carry = loop(*args)
+            first = False
+        else:
+            carry = loop(*args)
+        i_last, stop, fault = carry[4], carry[5], carry[6]
+        if fault >= 0:  # what the device's gate says about the force (it raises)
+            gate_force(carry[14], mp.laws.stylus.force_limit_N, "stylus")
+            raise DeviceError(f"stylus: force {carry[14]} refused at tick {fault}")
+        if stop:
             break
+        i0 = i1
+    ms, ss, ts, _, i_last, _, _, n_log, n_hand, done_at, _, _, _, _, _ = carry
+    monitor.state = ts
+    for index in np.argsort(event_t, kind="stable").tolist():
+        if not math.isnan(event_t[index]):
+            monitor.reached(index, float(event_t[index]))
 
-    sim_time = (i + 1) * dt_m
+    sim_time = (i_last + 1) * dt_m
     wall = time.perf_counter() - wall0
-    all_delays = np.concatenate([link_q.delays()[:, 1], link_y.delays()[:, 1]])
+    delays_q, (uq, stale_q, dup_q) = link_q.taken_by(i_last)
+    delays_y, (uy, stale_y, dup_y) = link_y.taken_by(i_last)
+    all_delays = np.concatenate([delays_q[:, 1], delays_y[:, 1]])
     events = monitor.events
     shared = teleop_metrics(
         ms.mon,
         ss.mon,
-        LinkCounts(link_q.sent, link_q.rx.unique, link_y.sent, link_y.rx.unique),
+        LinkCounts(link_q.sent_by(i_last), uq, link_y.sent_by(i_last) if i_last >= 0 else 0, uy),
         reservoir_final_J=ms.pspm.energy,
         receptions=ms.pspm.receptions,
         modulated=ms.pspm.modulated,
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
     )
+    rows = log[:n_log]
+    finished = not math.isnan(done_at)
     metrics: Metrics = {
         "scenario": scn.name,
         "channel": profile.name,
         "seed": seed,
         "pspm": scn.master.use_pspm,
-        "task_completed": done_at is not None,
-        "task_time_s": done_at if done_at is not None else math.nan,
+        "task_completed": finished,
+        "task_time_s": float(done_at) if finished else math.nan,
         "goals_reached": len(events),
         **shared,
-        "cruise_force_error_rel": log.cruise_force_error_rel(),
+        "cruise_force_error_rel": _cruise_force_error_rel(scn, rows),
         "delay_mean_ms": 1e3 * float(all_delays.mean()) if all_delays.size else math.nan,
         "delay_std_ms": 1e3 * float(all_delays.std()) if all_delays.size else math.nan,
         "delay_min_ms": 1e3 * float(all_delays.min()) if all_delays.size else math.nan,
         "delay_max_ms": 1e3 * float(all_delays.max()) if all_delays.size else math.nan,
-        "stale_dropped": link_q.rx.stale + link_y.rx.stale,
-        "duplicates_dropped": link_q.rx.duplicate + link_y.rx.duplicate,
+        "stale_dropped": stale_q + stale_y,
+        "duplicates_dropped": dup_q + dup_y,
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall,
+        "jit": use_jit,
     }
-    series = log.series()
     return TeleopResult(
         metrics=metrics,
         events=[(e.t_s, e.label) for e in events],
-        hand_record=hand_record,
-        series=series,
-        delays={"q": link_q.delays(), "y": link_y.delays()},
+        hand_record=[
+            (float(r[0]), (float(r[1]), float(r[2]), float(r[3]))) for r in hands[:n_hand].tolist()
+        ],  # fmt: skip
+        series=_series(rows),
+        delays={"q": delays_q, "y": delays_y},
     )

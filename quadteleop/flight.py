@@ -17,14 +17,22 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
+from channel.jit import CompileClock, compiled, jit_enabled
 from channel.vec import Vec3
-from slave.backstepping import ControllerLimits, initial_state
+from slave.backstepping import ControllerLimits, ControllerState, initial_state
 from slave.field import LimitCycleField
 from slave.field_follower import FieldGains, field_step
-from slave.plant import QuadState, make_plant
+from slave.plant import (
+    DynamicPlant,
+    MixedPlant,
+    QuadState,
+    make_plant,
+    plant_acceleration,
+    plant_step,
+)
 from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
-from slave.trajectory import CircleTrajectory
+from slave.trajectory import CircleTrajectory, trajectory_evaluate
 
 EXPERIMENTS = ("trajectory", "velocity-field")
 MAX_DURATION_S = 3600.0  # longest flight, s (memory and time grow with duration x rate)
@@ -128,8 +136,89 @@ class FlightResult:
     pushes: tuple[Push, ...]
 
 
-def run_flight(cfg: FlightConfig) -> FlightResult:
-    """Fly one experiment and measure it."""
+def _flight_loop(
+    is_traj: bool,
+    circle: CircleTrajectory,
+    vfield: LimitCycleField,
+    tracker_gains: TrackerGains,
+    follower_gains: FieldGains,
+    limits: ControllerLimits,
+    plant: MixedPlant | DynamicPlant,
+    ctrl: ControllerState,
+    state: QuadState,
+    pushes: np.ndarray,
+    n_steps: int,
+    dt: float,
+    log_every: int,
+    settle_s: float,
+    alt_from: float,
+    target_altitude: float,
+    log: np.ndarray,
+) -> tuple[Any, ...]:
+    """The flight's control periods: one source for CPython and numba (channel/jit.py).
+    `pushes` rows: start, duration, force (3); `log` rows: t, x, x_ref, error, mhat, xhat'',
+    x'', lambda. Returns the final states, the metrics' sums and the rows written."""
+    sum_e2 = sum_ev2 = 0.0
+    max_e = 0.0
+    n_settled = 0
+    alt_sum = 0.0
+    n_alt = 0
+    n_log = 0
+    nan3 = (math.nan, math.nan, math.nan)
+    for i in range(n_steps):
+        t = i * dt
+        if is_traj:
+            xd, xd1, xd2, xd3 = trajectory_evaluate(circle, t)
+            ctrl, cmd = tracker_step(
+                tracker_gains, limits, ctrl, dt, state.x, state.v, state.R, xd, xd1, xd2, xd3
+            )
+            x = state.x
+            ex, ey, ez = x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]
+            err2 = ex * ex + ey * ey + ez * ez
+            ev2 = 0.0
+        else:
+            ctrl, cmd, ev = field_step(
+                follower_gains, limits, ctrl, vfield, dt, state.x, state.v, state.R
+            )
+            xd = nan3
+            err2 = 0.0
+            ev2 = ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]
+        dist = (0.0, 0.0, 0.0)
+        for k in range(pushes.shape[0]):  # the hand pushes (Push.at)
+            if pushes[k, 0] <= t < pushes[k, 0] + pushes[k, 1]:
+                f = (float(pushes[k, 2]), float(pushes[k, 3]), float(pushes[k, 4]))
+                if f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0:
+                    dist = f
+        if t >= settle_s:
+            n_settled += 1
+            sum_e2 += err2
+            sum_ev2 += ev2
+            e = math.sqrt(err2)
+            if e > max_e:
+                max_e = e
+        if t >= alt_from:
+            alt_sum += target_altitude + state.x[2]
+            n_alt += 1
+        if i % log_every == 0:
+            row = log[n_log]
+            x, ae = state.x, cmd.accel_estimate
+            at = plant_acceleration(plant, state, cmd.thrust_N, dist)
+            row[0] = t
+            row[1], row[2], row[3] = x[0], x[1], x[2]
+            row[4], row[5], row[6] = xd[0], xd[1], xd[2]
+            row[7] = math.sqrt(err2 if is_traj else ev2)
+            row[8] = ctrl.mass_kg
+            row[9], row[10], row[11] = ae[0], ae[1], ae[2]
+            row[12], row[13], row[14] = at[0], at[1], at[2]
+            row[15] = cmd.thrust_N
+            n_log += 1
+        state = plant_step(plant, state, cmd.thrust_N, cmd.rates, dt, dist)
+    return ctrl, state, sum_e2, sum_ev2, max_e, n_settled, alt_sum, n_alt, n_log
+
+
+def run_flight(cfg: FlightConfig, jit: bool | None = None) -> FlightResult:
+    """Fly one experiment and measure it (`jit`: compiled, CPython, or as QUADTELEOP_JIT
+    says when None)."""
     wall0 = time.perf_counter()
     dt = 1.0 / cfg.control_rate_hz
     n_steps = int(round(cfg.duration_s * cfg.control_rate_hz))
@@ -146,70 +235,33 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
     vfield = LimitCycleField()
     target_altitude = circle.height_m if is_traj else vfield.height_m
 
-    logs: dict[str, list[float]] = {k: [] for k in ("t", "err", "m", "lam")}
-    vlogs: dict[str, list[Vec3]] = {k: [] for k in ("x", "xr", "ae", "at")}
-    sum_e2 = sum_ev2 = 0.0
-    max_e = 0.0
-    n_settled = 0
-    alt_sum = 0.0
-    n_alt = 0
+    push_table = np.array(
+        [(p.start_s, p.duration_s, *p.force_N) for p in pushes], dtype=float
+    ).reshape(-1, 5)
     alt_from = cfg.duration_s - min(5.0, cfg.duration_s - cfg.settle_s)
-    nan3 = (math.nan, math.nan, math.nan)
-    for i in range(n_steps):
-        t = i * dt
-        if is_traj:
-            xd, xd1, xd2, xd3 = circle.evaluate(t)
-            ctrl, cmd = tracker_step(
-                tracker_gains, limits, ctrl, dt, state.x, state.v, state.R, xd, xd1, xd2, xd3
-            )
-            x = state.x
-            ex, ey, ez = x[0] - xd[0], x[1] - xd[1], x[2] - xd[2]
-            err2 = ex * ex + ey * ey + ez * ez
-            ev2 = 0.0
-        else:
-            ctrl, cmd, ev = field_step(
-                follower_gains, limits, ctrl, vfield, dt, state.x, state.v, state.R
-            )
-            xd = nan3
-            err2 = 0.0
-            ev2 = ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]
-        dist = (0.0, 0.0, 0.0)
-        for p in pushes:
-            f = p.at(t)
-            if f[0] or f[1] or f[2]:
-                dist = f
-        if t >= cfg.settle_s:
-            n_settled += 1
-            sum_e2 += err2
-            sum_ev2 += ev2
-            e = math.sqrt(err2)
-            if e > max_e:
-                max_e = e
-        if t >= alt_from:
-            alt_sum += target_altitude + state.x[2]
-            n_alt += 1
-        if i % log_every == 0:
-            logs["t"].append(t)
-            vlogs["x"].append(state.x)
-            vlogs["xr"].append(xd)
-            logs["err"].append(math.sqrt(err2 if is_traj else ev2))
-            logs["m"].append(ctrl.mass_kg)
-            vlogs["ae"].append(cmd.accel_estimate)
-            vlogs["at"].append(plant.acceleration(state, cmd.thrust_N, dist))
-            logs["lam"].append(cmd.thrust_N)
-        state = plant.step(state, cmd.thrust_N, cmd.rates, dt, dist)
-
+    log = np.zeros((n_steps // log_every + 2, 16))
+    use_jit = jit_enabled() if jit is None else jit
+    loop: Any = _flight_loop
+    clock = CompileClock("flight")
+    with clock:
+        if use_jit:
+            loop = compiled(_flight_loop)
+        ctrl, state, sum_e2, sum_ev2, max_e, n_settled, alt_sum, n_alt, n_log = loop(
+            is_traj, circle, vfield, tracker_gains, follower_gains, limits, plant, ctrl, state,
+            push_table, n_steps, dt, log_every, cfg.settle_s, alt_from, target_altitude, log,
+        )  # fmt: skip
+    rows = log[:n_log]
     result = FlightResult(
         config=cfg,
         metrics={},
-        t=np.array(logs["t"]),
-        x=np.array(vlogs["x"]),
-        x_ref=np.array(vlogs["xr"]),
-        error=np.array(logs["err"]),
-        mass=np.array(logs["m"]),
-        accel_est=np.array(vlogs["ae"]),
-        accel_true=np.array(vlogs["at"]),
-        thrust=np.array(logs["lam"]),
+        t=rows[:, 0].copy(),
+        x=rows[:, 1:4].copy(),
+        x_ref=rows[:, 4:7].copy(),
+        error=rows[:, 7].copy(),
+        mass=rows[:, 8].copy(),
+        accel_est=rows[:, 9:12].copy(),
+        accel_true=rows[:, 12:15].copy(),
+        thrust=rows[:, 15].copy(),
         pushes=pushes,
     )
     wall = time.perf_counter() - wall0
@@ -226,6 +278,7 @@ def run_flight(cfg: FlightConfig) -> FlightResult:
         "sim_time_s": n_steps * dt,
         "wall_time_s": wall,
         "real_time_factor": n_steps * dt / wall,
+        "jit": use_jit,
     }
     if is_traj:
         m["rms_position_error_m"] = math.sqrt(sum_e2 / max(n_settled, 1))

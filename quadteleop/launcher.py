@@ -424,6 +424,7 @@ def master_monitors(st: MasterStatus) -> MasterMonitors:
         st.force_limited,
         nan_if_none(st.feedback_stale_s),
         nan_if_none(st.feedback_resume_s),
+        st.force_shortfall_J,
     )
 
 

@@ -67,6 +67,7 @@ def teleop_metrics(
         "final_mass_estimate_kg": mass_estimate_kg,
         "hand_clamped": master.hand_clamped,
         "force_limited_ticks": master.limited_ticks,
+        "force_shortfall_J": master.shortfall_J,
         "q_clamped": slave.q_clamped,
         "failsafe_hover_s": optional(slave.hover_at_s),
         "failsafe_land_s": optional(slave.land_at_s),

@@ -12,10 +12,10 @@ height converges as z' = -(z + h). The Jacobian `J = dV/dx` and its time derivat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol, Self
 
-from channel.vec import Vec3
+from channel.jit import polymorphic
+from channel.vec import Vec3, validated_replace
 from slave.so3 import Mat3
 
 
@@ -29,18 +29,29 @@ class VelocityField(Protocol):
     def jacobian_rate(self, x: Vec3, xdot: Vec3) -> Mat3: ...
 
 
-@dataclass(frozen=True, slots=True)
-class LimitCycleField:
-    """The paper's circular limit-cycle field."""
+class _FieldFields(NamedTuple):
+    radius_m: float  # limit-cycle radius r, m
+    height_m: float  # limit-cycle altitude h (z = -h in NED), m
+    omega: float  # circulation rate w, 1/s
+    kappa: float  # radial convergence gain kap, 1/s
 
-    radius_m: float = 0.9  # limit-cycle radius r, m
-    height_m: float = 1.0  # limit-cycle altitude h (z = -h in NED), m
-    omega: float = 1.0  # circulation rate w, 1/s
-    kappa: float = 1.0  # radial convergence gain kap, 1/s
 
-    def __post_init__(self) -> None:
-        if not self.radius_m > 0.0:
-            raise ValueError(f"field radius_m must be > 0, got {self.radius_m}")
+class LimitCycleField(_FieldFields):
+    """The paper's circular limit-cycle field.
+
+    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls, radius_m: float = 0.9, height_m: float = 1.0, omega: float = 1.0, kappa: float = 1.0
+    ) -> Self:
+        if not radius_m > 0.0:
+            raise ValueError(f"field radius_m must be > 0, got {radius_m}")
+        return super().__new__(cls, float(radius_m), float(height_m), float(omega), float(kappa))
+
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def velocity(self, x: Vec3) -> Vec3:
         """V(x), m/s."""
@@ -85,3 +96,20 @@ class LimitCycleField:
             0.0,
             0.0,
         )
+
+
+# The field's terms for the follower (slave/field_follower.py): the method in CPython, its
+# compiled twin in the compiled flight loop (channel/jit.py).
+@polymorphic({LimitCycleField: LimitCycleField.velocity})
+def field_velocity(field: VelocityField, x: Vec3) -> Vec3:
+    return field.velocity(x)
+
+
+@polymorphic({LimitCycleField: LimitCycleField.jacobian})
+def field_jacobian(field: VelocityField, x: Vec3) -> Mat3:
+    return field.jacobian(x)
+
+
+@polymorphic({LimitCycleField: LimitCycleField.jacobian_rate})
+def field_jacobian_rate(field: VelocityField, x: Vec3, xdot: Vec3) -> Mat3:
+    return field.jacobian_rate(x, xdot)

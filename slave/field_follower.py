@@ -13,30 +13,48 @@ signs follow from (12), as in (19).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple, Self
 
-from channel.vec import Vec3
+from channel.vec import Vec3, validated_replace
 from slave.backstepping import Command, ControllerLimits, ControllerState, decode, project_mass_rate
-from slave.field import VelocityField
+from slave.field import VelocityField, field_jacobian, field_jacobian_rate, field_velocity
 from slave.so3 import Mat3
 
 
-@dataclass(frozen=True, slots=True)
-class FieldGains:
-    """Gains of (17); defaults in docs/equations.md, section 4."""
+class _FieldGainsFields(NamedTuple):
+    b: float  # velocity-error damping, N s/m
+    alpha: float  # backstepping gain, 1/s
+    gamma1: float  # backstepping coupling gain
+    gamma2: float  # adaptation gain
+    adapt: bool  # integrate mhat; off: it stays at its initial value
+    yaw_hold: bool  # w3 holds the heading at 0
 
-    b: float = 2.4  # velocity-error damping, N s/m
-    alpha: float = 6.0  # backstepping gain, 1/s
-    gamma1: float = 10.0  # backstepping coupling gain
-    gamma2: float = 0.05  # adaptation gain
-    adapt: bool = True  # integrate mhat; off: it stays at its initial value
-    yaw_hold: bool = True  # w3 holds the heading at 0
 
-    def __post_init__(self) -> None:
-        for name in ("b", "alpha", "gamma1", "gamma2"):
-            value = getattr(self, name)
+class FieldGains(_FieldGainsFields):
+    """Gains of (17); defaults in docs/equations.md, section 4.
+
+    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        b: float = 2.4,
+        alpha: float = 6.0,
+        gamma1: float = 10.0,
+        gamma2: float = 0.05,
+        adapt: bool = True,
+        yaw_hold: bool = True,
+    ) -> Self:
+        for name, value in (("b", b), ("alpha", alpha), ("gamma1", gamma1), ("gamma2", gamma2)):
             if not value > 0.0:
                 raise ValueError(f"field gain {name} must be > 0, got {value}")
+        return super().__new__(
+            cls, float(b), float(alpha), float(gamma1), float(gamma2), bool(adapt), bool(yaw_hold)
+        )
+
+    _replace = validated_replace  # a copy, validated like the constructor
 
 
 def field_step(
@@ -53,9 +71,9 @@ def field_step(
     b, alpha, g1 = gains.b, gains.alpha, gains.gamma1
     g = limits.g_mps2
     lam, mhat = state.thrust_N, state.mass_kg
-    V = field.velocity(x)
-    J = field.jacobian(x)
-    Jd = field.jacobian_rate(x, v)
+    V = field_velocity(field, x)
+    J = field_jacobian(field, x)
+    Jd = field_jacobian_rate(field, x, v)
     u, w, s = v
     Vd = (
         J[0] * u + J[1] * w + J[2] * s,

@@ -53,6 +53,7 @@ from channel.scheduler import (
     add_loop_args,
     apply_realtime_on,
     run_process,
+    spin_window_s,
 )
 from channel.transport import (
     Latest,
@@ -383,9 +384,7 @@ def node_config_from_args(
         params = with_failsafe(params, args.hover_after, args.land_after)
     except ValueError as exc:
         raise ValueError(f"--hover-after, --land-after: {exc}") from None
-    spin_s = SPIN_S if args.spin_us is None else args.spin_us * 1e-6
-    if not (math.isfinite(spin_s) and 0.0 <= spin_s < params.dt_s):
-        raise ValueError(f"--spin-us must be in [0, {params.dt_s * 1e6:g}) us")
+    spin_s = SPIN_S if args.spin_us is None else spin_window_s(args.spin_us, params.dt_s)
     return SlaveNodeConfig(
         params=params,
         via_relay=not args.direct,

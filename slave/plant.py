@@ -27,6 +27,7 @@ import math
 import operator
 from typing import NamedTuple, Protocol, Self
 
+from channel.jit import polymorphic
 from channel.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, IDENTITY, Mat3, expm_so3, matmul, rotate
 
@@ -305,6 +306,27 @@ class DynamicPlant(_DynamicFields):
                 x, v = _ground(x, v)
             R = matmul(R, expm_so3(w[0] * h, w[1] * h, w[2] * h))
         return QuadState(x, v, R, w, T, tq)
+
+
+@polymorphic({MixedPlant: MixedPlant.acceleration, DynamicPlant: DynamicPlant.acceleration})
+def plant_acceleration(
+    plant: MixedPlant | DynamicPlant, state: QuadState, thrust_N: float, disturbance_N: Vec3
+) -> Vec3:
+    """`plant.acceleration(...)`, for the compiled loops (channel/jit.py)."""
+    return plant.acceleration(state, thrust_N, disturbance_N)
+
+
+@polymorphic({MixedPlant: MixedPlant.step, DynamicPlant: DynamicPlant.step})
+def plant_step(
+    plant: MixedPlant | DynamicPlant,
+    state: QuadState,
+    thrust_N: float,
+    rates: Vec3,
+    dt: float,
+    disturbance_N: Vec3,
+) -> QuadState:
+    """`plant.step(...)`: the call the compiled slave tick can make (channel/jit.py)."""
+    return plant.step(state, thrust_N, rates, dt, disturbance_N)
 
 
 def make_plant(kind: str, mass_kg: float, drag_Nspm: float = 0.0) -> MixedPlant | DynamicPlant:

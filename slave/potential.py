@@ -20,10 +20,10 @@ Plain floats, not numpy: these run in a 1 kHz loop, where numpy is slower on 3-v
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Iterable, Sequence
-from typing import NamedTuple, Protocol, Self, cast, runtime_checkable
+from typing import NamedTuple, Protocol, Self, runtime_checkable
 
+from channel.jit import ByType, literal_unroll, polymorphic
 from channel.vec import Vec3, validated_replace
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
@@ -360,51 +360,169 @@ class PotentialSum(_SumFields):
 
     def gradient(self, p_m: Sequence[float]) -> Vec3:
         """Sum of the obstacles' gradients (m/s)."""
-        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
-        gx = gy = gz = 0.0
-        for ob in self.obstacles:
-            x, y, z = ob.gradient(p)
-            gx += x
-            gy += y
-            gz += z
-        return (gx, gy, gz)
+        return _sum_gradient(self, (float(p_m[0]), float(p_m[1]), float(p_m[2])))
 
     def hessian(self, p_m: Sequence[float]) -> Mat3:
         """Sum of the obstacles' Hessians, row-major (1/s)."""
-        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
-        return _sum33([ob.hessian(p) for ob in self.obstacles])
+        return _sum_hessian(self, (float(p_m[0]), float(p_m[1]), float(p_m[2])))
 
     def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
         """Sum of the obstacles' dH/dt along p', row-major (1/s^2)."""
         p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
         v = (float(p_dot_m_s[0]), float(p_dot_m_s[1]), float(p_dot_m_s[2]))
-        return _sum33([ob.hessian_rate(p, v) for ob in self.obstacles])
+        return _sum_hessian_rate(self, p, v)
 
     def clearance(self, p_m: Sequence[float]) -> float:
         """Distance to the nearest obstacle surface (m), negative inside; inf without obstacles."""
-        p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
-        best = math.inf
-        for ob in self.obstacles:  # a loop, not min(generator): it runs every slave tick
-            c = ob.clearance(p)
-            if c < best:
-                best = c
-        return best
+        return _sum_clearance(self, (float(p_m[0]), float(p_m[1]), float(p_m[2])))
 
     def active(self, p_m: Sequence[float]) -> bool:
         """Inside some obstacle's influence distance."""
-        return any(ob.active(p_m) for ob in self.obstacles)
+        return _sum_active(self, (float(p_m[0]), float(p_m[1]), float(p_m[2])))
 
 
-def _sum33(terms: list[Mat3]) -> Mat3:
-    # Out of its influence an obstacle returns the shared ZERO33: skipping it keeps the usual
-    # case (one obstacle active, or none) free of 9-element additions.
-    active = [t for t in terms if t is not ZERO33]
-    if not active:
-        return ZERO33
-    total = active[0]
-    for term in active[1:]:
-        total = cast(Mat3, tuple(map(operator.add, total, term)))
+# The sums over a PotentialSum's obstacles, for CPython and the compiled ticks alike
+# (channel/jit.py): `literal_unroll` because the obstacles' classes differ, the obstacles'
+# own terms through the dispatchers below. An obstacle out of its influence adds zeros,
+# skipped (the usual case: one obstacle active, or none).
+
+
+def _sum_gradient(pot: PotentialSum, p: Vec3) -> Vec3:
+    gx = gy = gz = 0.0
+    for ob in literal_unroll(pot.obstacles):
+        if potential_active(ob, p):
+            x, y, z = potential_gradient(ob, p)
+            gx += x
+            gy += y
+            gz += z
+    return (gx, gy, gz)
+
+
+def _add33(a: Mat3, b: Mat3) -> Mat3:
+    return (
+        a[0] + b[0], a[1] + b[1], a[2] + b[2],
+        a[3] + b[3], a[4] + b[4], a[5] + b[5],
+        a[6] + b[6], a[7] + b[7], a[8] + b[8],
+    )  # fmt: skip
+
+
+def _sum_hessian(pot: PotentialSum, p: Vec3) -> Mat3:
+    total, n = ZERO33, 0
+    for ob in literal_unroll(pot.obstacles):
+        if potential_active(ob, p):
+            h = potential_hessian(ob, p)
+            total = h if n == 0 else _add33(total, h)
+            n += 1
     return total
+
+
+def _sum_hessian_rate(pot: PotentialSum, p: Vec3, v: Vec3) -> Mat3:
+    total, n = ZERO33, 0
+    for ob in literal_unroll(pot.obstacles):
+        if potential_active(ob, p):
+            h = potential_hessian_rate(ob, p, v)
+            total = h if n == 0 else _add33(total, h)
+            n += 1
+    return total
+
+
+def _sum_clearance(pot: PotentialSum, p: Vec3) -> float:
+    best = math.inf
+    for ob in literal_unroll(pot.obstacles):
+        c = potential_clearance(ob, p)
+        if c < best:
+            best = c
+    return best
+
+
+def _sum_active(pot: PotentialSum, p: Vec3) -> bool:
+    for ob in literal_unroll(pot.obstacles):
+        if potential_active(ob, p):
+            return True
+    return False
+
+
+# Free space (a PotentialSum without obstacles): what the sums give, for the compiler, which
+# cannot unroll an empty tuple.
+def _free_gradient(pot: PotentialSum, p: Vec3) -> Vec3:
+    return ZERO3
+
+
+def _free_hessian(pot: PotentialSum, p: Vec3) -> Mat3:
+    return ZERO33
+
+
+def _free_hessian_rate(pot: PotentialSum, p: Vec3, v: Vec3) -> Mat3:
+    return ZERO33
+
+
+def _free_clearance(pot: PotentialSum, p: Vec3) -> float:
+    return math.inf
+
+
+def _free_active(pot: PotentialSum, p: Vec3) -> bool:
+    return False
+
+
+def _sum_or_free(summed: object, free: object) -> ByType:
+    return ByType(lambda t: free if len(t.types[0]) == 0 else summed)
+
+
+# The potential's terms for the laws (slave/virtual_point.py, slave/tick.py): in CPython the
+# record's method; compiled, the twin of that method, chosen by the record's class.
+@polymorphic(
+    {
+        SphereObstacle: SphereObstacle.gradient,
+        ColumnObstacle: ColumnObstacle.gradient,
+        PotentialSum: _sum_or_free(_sum_gradient, _free_gradient),
+    }
+)
+def potential_gradient(pot: Potential, p: Vec3) -> Vec3:
+    return pot.gradient(p)
+
+
+@polymorphic(
+    {
+        SphereObstacle: SphereObstacle.hessian,
+        ColumnObstacle: ColumnObstacle.hessian,
+        PotentialSum: _sum_or_free(_sum_hessian, _free_hessian),
+    }
+)
+def potential_hessian(pot: Potential, p: Vec3) -> Mat3:
+    return pot.hessian(p)
+
+
+@polymorphic(
+    {
+        SphereObstacle: SphereObstacle.hessian_rate,
+        ColumnObstacle: ColumnObstacle.hessian_rate,
+        PotentialSum: _sum_or_free(_sum_hessian_rate, _free_hessian_rate),
+    }
+)
+def potential_hessian_rate(pot: Potential, p: Vec3, v: Vec3) -> Mat3:
+    return pot.hessian_rate(p, v)
+
+
+@polymorphic(
+    {
+        SphereObstacle: SphereObstacle.clearance,
+        ColumnObstacle: ColumnObstacle.clearance,
+        PotentialSum: _sum_or_free(_sum_clearance, _free_clearance),
+    }
+)
+def potential_clearance(pot: Potential, p: Vec3) -> float:
+    return pot.clearance(p)
+
+
+@polymorphic(
+    {
+        SphereObstacle: SphereObstacle.active,
+        ColumnObstacle: ColumnObstacle.active,
+        PotentialSum: _sum_or_free(_sum_active, _free_active),
+    }
+)
+def potential_active(pot: Potential, p: Vec3) -> bool:
+    return pot.active(p)
 
 
 def standoff_distance_m(obstacle: Obstacle, eta_per_s: float, q_max_m: float) -> float:

@@ -101,7 +101,7 @@ def step(
     x(dt) = (x0 + (x0' + a x0) dt) e^{-a dt},  x'(dt) = (x0' - a (x0' + a x0) dt) e^{-a dt}.
     """
     if not dt_s > 0.0:
-        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        raise ValueError("dt_s must be > 0")  # (a constant: the step is compiled too)
     out = output(state, q_m, params)
     a = params.b_prime_per_s
     decay = math.exp(-a * dt_s)

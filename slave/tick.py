@@ -42,14 +42,15 @@ from channel.control import Failsafe
 from channel.messages import clamp_norm
 from channel.scheduler import ticks_per
 from channel.vec import Vec3
-from slave import smoothing_filter, virtual_point
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
-from slave.plant import DynamicPlant, MixedPlant, QuadState
-from slave.potential import PotentialSum, check_proposition1
+from slave.plant import DynamicPlant, MixedPlant, QuadState, plant_step
+from slave.potential import PotentialSum, check_proposition1, potential_clearance
 from slave.smoothing_filter import FilterParams, FilterState
+from slave.smoothing_filter import step as filter_step
 from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
 from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
+from slave.virtual_point import step as vp_step
 
 HOVER_AFTER_S = 1.5  # no fresh q(k) for this long: hover, s (default)
 LAND_AFTER_S = 6.0  # no fresh q(k) for this long: land, s (default)
@@ -60,6 +61,8 @@ ETA_MIN_PER_S = 0.5  # least eta, for a scenario and for a live change, 1/s
 ETA_MAX_PER_S = 50.0  # most eta (the VP at eta q_max m/s), also without obstacles, 1/s
 MAX_FILTER_B_DT = 0.05  # the filter's b' dt at most: its double pole well inside the period
 MIN_RATE_HZ = 1.0  # slowest slave loop, Hz
+# The failsafe's states as plain ints (the tick is compiled: channel/jit.py).
+_NOMINAL, _HOVER, _LAND = int(Failsafe.NOMINAL), int(Failsafe.HOVER), int(Failsafe.LAND)
 
 
 class SlaveParams(NamedTuple):
@@ -143,8 +146,8 @@ def slave_step(
 ) -> tuple[SlaveState, SlaveOutput]:
     """The laws' period: reference, command and feedback at t; the state at t + dt."""
     q_held, clamped = clamp_norm(q_held, params.q_max_m)
-    filt_next, fout = smoothing_filter.step(state.filt, q_held, dt, params.filt)
-    vp_next, ref = virtual_point.step(state.vp, fout, params.potential, dt, params.vp)
+    filt_next, fout = filter_step(state.filt, q_held, dt, params.filt)
+    vp_next, ref = vp_step(state.vp, fout, params.potential, dt, params.vp)
     # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
     # as `virtual_point.haptic_feedback` without evaluating phi again.
     inv_eta = 1.0 / params.vp.eta_per_s
@@ -172,7 +175,7 @@ def slave_step(
         ref.p_ddot_m_s2,
         ref.p_dddot_m_s3,
     )
-    veh_next = params.plant.step(veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
+    veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)
 
 
@@ -298,10 +301,10 @@ def slave_tick_init(
 def failsafe_of(p: SlaveTickParams, age_s: float) -> int:
     """The failsafe state for a stream whose newest fresh sample is `age_s` old."""
     if age_s < p.hover_after_s:
-        return int(Failsafe.NOMINAL)
+        return _NOMINAL
     if age_s < p.land_after_s:
-        return int(Failsafe.HOVER)
-    return int(Failsafe.LAND)
+        return _HOVER
+    return _LAND
 
 
 def slave_tick(
@@ -318,9 +321,9 @@ def slave_tick(
     if q_fresh:
         q_held, q_t = q, t
     mode = failsafe_of(p, t - q_t)
-    if mode == Failsafe.NOMINAL:
+    if mode == _NOMINAL:
         q_cmd = q_held
-    elif mode == Failsafe.HOVER:
+    elif mode == _HOVER:
         q_cmd = (0.0, 0.0, 0.0)
     else:
         q_cmd = (0.0, 0.0, p.land_q_m)  # the VP descends at eta land_q_m (<= land speed)
@@ -332,15 +335,15 @@ def slave_tick(
     m = s.mon
     clearance_min = m.clearance_min_m
     if p.has_obstacles:
-        c = p.laws.potential.clearance(x)
+        c = potential_clearance(p.laws.potential, x)
         if c < clearance_min:
             clearance_min = c
     hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
     changed = mode != s.failsafe
     if changed:
-        if mode == Failsafe.HOVER:
+        if mode == _HOVER:
             hover_at = t
-        elif mode == Failsafe.LAND:
+        elif mode == _LAND:
             land_at = t
         else:
             resume_at = t

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol, Self
 
-from channel.vec import Vec3
+from channel.jit import polymorphic
+from channel.vec import Vec3, validated_replace
 
 
 class Trajectory(Protocol):
@@ -15,20 +15,36 @@ class Trajectory(Protocol):
     def evaluate(self, t: float) -> tuple[Vec3, Vec3, Vec3, Vec3]: ...
 
 
-@dataclass(frozen=True, slots=True)
-class CircleTrajectory:
-    """A horizontal circle flown at constant speed: the paper's Sec. 5.2 reference."""
+class _CircleFields(NamedTuple):
+    radius_m: float  # circle radius, m
+    height_m: float  # altitude (z = -height in NED), m
+    period_s: float  # time for one lap, s
+    centre: tuple[float, float]  # (north, east) of the centre, m
 
-    radius_m: float = 0.9  # circle radius, m
-    height_m: float = 1.0  # altitude (z = -height in NED), m
-    period_s: float = 7.0  # time for one lap, s
-    centre: tuple[float, float] = (0.0, 0.0)  # (north, east) of the centre, m
 
-    def __post_init__(self) -> None:
-        if not self.radius_m > 0.0:
-            raise ValueError(f"trajectory radius_m must be > 0, got {self.radius_m}")
-        if not self.period_s > 0.0:
-            raise ValueError(f"trajectory period_s must be > 0, got {self.period_s}")
+class CircleTrajectory(_CircleFields):
+    """A horizontal circle flown at constant speed: the paper's Sec. 5.2 reference.
+
+    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        radius_m: float = 0.9,
+        height_m: float = 1.0,
+        period_s: float = 7.0,
+        centre: tuple[float, float] = (0.0, 0.0),
+    ) -> Self:
+        if not radius_m > 0.0:
+            raise ValueError(f"trajectory radius_m must be > 0, got {radius_m}")
+        if not period_s > 0.0:
+            raise ValueError(f"trajectory period_s must be > 0, got {period_s}")
+        c = (float(centre[0]), float(centre[1]))
+        return super().__new__(cls, float(radius_m), float(height_m), float(period_s), c)
+
+    _replace = validated_replace  # a copy, validated like the constructor
 
     def evaluate(self, t: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
         w = 2.0 * math.pi / self.period_s
@@ -41,3 +57,9 @@ class CircleTrajectory:
             (-rw2 * c, -rw2 * s, 0.0),
             (rw3 * s, -rw3 * c, 0.0),
         )
+
+
+@polymorphic({CircleTrajectory: CircleTrajectory.evaluate})
+def trajectory_evaluate(traj: Trajectory, t: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+    """`traj.evaluate(t)`: the call the compiled flight loop can make (channel/jit.py)."""
+    return traj.evaluate(t)

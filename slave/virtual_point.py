@@ -17,7 +17,13 @@ from collections.abc import Sequence
 from typing import NamedTuple, Self
 
 from channel.vec import Vec3, validated_replace
-from slave.potential import Potential
+from slave.potential import (
+    Potential,
+    potential_active,
+    potential_gradient,
+    potential_hessian,
+    potential_hessian_rate,
+)
 from slave.smoothing_filter import FilterOutput
 
 
@@ -76,7 +82,7 @@ def derivatives(
     qd0, qd1, qd2 = filt.qbar_dot_m_s
     qa0, qa1, qa2 = filt.qbar_ddot_m_s2
 
-    if not potential.active(p):
+    if not potential_active(potential, p):
         # Free space: grad phi, H and dH/dt vanish and (21), (23), (24) reduce to eta qbar^(n).
         return VpReference(
             p,
@@ -84,15 +90,15 @@ def derivatives(
             (eta * qd0, eta * qd1, eta * qd2),
             (eta * qa0, eta * qa1, eta * qa2),
         )
-    g0, g1, g2 = potential.gradient(p)
+    g0, g1, g2 = potential_gradient(potential, p)
     v0, v1, v2 = eta * q0 - g0, eta * q1 - g1, eta * q2 - g2
 
-    h00, h01, h02, h10, h11, h12, h20, h21, h22 = potential.hessian(p)
+    h00, h01, h02, h10, h11, h12, h20, h21, h22 = potential_hessian(potential, p)
     a0 = eta * qd0 - (h00 * v0 + h01 * v1 + h02 * v2)
     a1 = eta * qd1 - (h10 * v0 + h11 * v1 + h12 * v2)
     a2 = eta * qd2 - (h20 * v0 + h21 * v1 + h22 * v2)
 
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = potential.hessian_rate(p, (v0, v1, v2))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = potential_hessian_rate(potential, p, (v0, v1, v2))
     j0 = eta * qa0 - (h00 * a0 + h01 * a1 + h02 * a2) - (r00 * v0 + r01 * v1 + r02 * v2)
     j1 = eta * qa1 - (h10 * a0 + h11 * a1 + h12 * a2) - (r10 * v0 + r11 * v1 + r12 * v2)
     j2 = eta * qa2 - (h20 * a0 + h21 * a1 + h22 * a2) - (r20 * v0 + r21 * v1 + r22 * v2)
@@ -114,7 +120,7 @@ def step(
     stays well below 2.5.
     """
     if not dt_s > 0.0:
-        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        raise ValueError("dt_s must be > 0")  # (a constant: the step is compiled too)
     ref = derivatives(state.p_m, filt, potential, params)
     h2 = 0.5 * dt_s * dt_s
     h3 = h2 * dt_s / 3.0

@@ -31,6 +31,7 @@ def master_status(**fields: Any) -> MasterStatus:
         max_force_N=0.0,
         hand_clamped=0,
         force_limited=0,
+        force_shortfall_J=0.0,
         feedback_stale_s=None,
         feedback_resume_s=None,
         receptions=1,

@@ -435,3 +435,22 @@ def test_the_paper_profiles_solve_as_they_did_with_scipy() -> None:
     assert solve_truncated_normal(0.5001, 0.0408, 0.4, 0.6) == pytest.approx(
         (0.5001163246664125, 0.044004418307054), rel=1e-12
     )
+
+
+@settings(max_examples=300, deadline=None)
+@given(mu=st.floats(-3.0, 4.0), log_sigma=st.floats(-2.5, 1.5))
+def test_every_reachable_truncated_normal_is_solved_back(mu: float, log_sigma: float) -> None:
+    """Moments of a drawn (mu, sigma) on [20, 50] ms solve back to them (a review found
+    reachable targets refused: the line search stalled at the moments' rounding noise, and
+    a skewed, nearly uniform law needs mu far outside the interval). Only the near-exponential
+    corner (std within 1 % of the distance from the mean to a bound) may be refused."""
+    from channel.impairment import solve_truncated_normal, truncated_normal_moments
+
+    sigma = 10.0**log_sigma
+    m, s = truncated_normal_moments(mu, sigma)
+    if math.isnan(m) or s > 0.99 * min(m, 1.0 - m):
+        return
+    lo, w = 0.020, 0.030
+    mu_s, sigma_s = solve_truncated_normal(lo + w * m, w * s, lo, lo + w)
+    m2, s2 = truncated_normal_moments((mu_s - lo) / w, sigma_s / w)
+    assert m2 == pytest.approx(m, abs=1e-9) and s2 == pytest.approx(s, abs=1e-9)

@@ -251,3 +251,20 @@ def test_the_scheduler_reports_its_threads_cpu() -> None:
     lazy.run(lambda tick: None, 0.3)
     idle = lazy.cpu_fraction()
     assert idle is not None and idle < busy
+
+
+@pytest.mark.parametrize("slack", [0, -1, 2_000_000, 1.5, True])
+def test_a_bad_timer_slack_is_refused_naming_it(slack: object) -> None:
+    """0 would reset the thread's slack to the default, -1 never wakes the sleep."""
+    with pytest.raises(ValueError, match="timer_slack_ns"):
+        SchedulerParams(timer_slack_ns=slack)  # type: ignore[arg-type]
+
+
+def test_the_spin_window_is_at_most_half_a_period() -> None:
+    from channel.scheduler import spin_window_s
+
+    assert spin_window_s(100.0, 5e-4) == pytest.approx(1e-4)
+    assert spin_window_s(250.0, 5e-4) == pytest.approx(2.5e-4)
+    for bad in (251.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match=r"--spin-us must be in \[0, 250\] us"):
+            spin_window_s(bad, 5e-4)

@@ -117,7 +117,7 @@ def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
 ) -> None:
     p = master_tick_params(MasterParams(), rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
     K = p.pspm.K
-    s0 = PSPMState(0.0, q, q, ybar, energy, 0, 0)
+    s0 = PSPMState(0.0, q, q, ybar, energy, 0, 0, 0.0)
     s1 = pspm_limit(p.pspm, s0, q, a, limit)
 
     def spring(yb: Vec3) -> float:
@@ -286,3 +286,72 @@ def channel_dir():
     import channel
 
     return Path(channel.__file__).parent / "profiles"
+
+
+def _blend(a: float, b: float, u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return a + (b - a) * 0.5 * (1.0 - math.cos(math.pi * u))
+
+
+def _hand_path(t: float) -> tuple[float, bool]:
+    """A stiff hand's path: 5 Hz wiggles that saturate the damper (PSPM harvests), then a slow
+    pass while y points far back (PSPM spends), over and over. Returns (x, spend phase)."""
+    move, wiggle, spend = 0.1, 0.2, 0.1
+    if t < move:
+        return _blend(0.0, 0.02, t / move), False
+    u = (t - move) % (2 * move + wiggle + spend)
+    if u < wiggle:
+        return 0.04 - 0.02 * math.cos(2 * math.pi * 5.0 * u), False
+    u -= wiggle
+    if u < move:
+        return _blend(0.02, 0.005, u / move), False
+    u -= move
+    if u < spend:
+        return _blend(0.005, -0.008, u / spend), True
+    return _blend(-0.008, 0.02, (u - spend) / move), False
+
+
+@pytest.mark.parametrize("K1", [40.0, 500.0, 2000.0])
+def test_a_saturated_damper_is_charged_to_the_reservoir(K1: float) -> None:
+    """|B q' + K1 q| beyond the 12 N limit: the force is scaled down, so the damper dissipates
+    less than PSPM's D counts. Without charging the cut to the reservoir (pspm_charge) a stiff
+    hand and an adversarial y extracted 0.54 J in 10 s at K1 = 2000 (E(0) = 0.05 J). The
+    hand's work is summed here on the device's actual moves, and the tick's monitor agrees."""
+    from master.coupling import CouplingParams
+    from master.hand import HandParams
+
+    kh = 3000.0
+    laws = MasterParams(coupling=CouplingParams(K1=(K1,) * 3), hand=HandParams(K_h=kh, B_h=4.0))
+    p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=2000.0)
+    dev = VirtualStylusDevice(laws.stylus)
+    dev.open()
+    dev.arm()
+    s = master_tick_init(p)
+    dt, M = p.dt_s, laws.stylus.mass_kg
+    tau, work, work_min = ZERO, 0.0, 0.0
+    for k in range(int(4.0 / dt)):
+        t = k * dt
+        q, qd = dev.read()
+        x0, spend = _hand_path(t)
+        x1, xm = _hand_path(t + dt)[0], _hand_path(max(t - dt, 0.0))[0]
+        v, acc = (x1 - xm) / (2 * dt), (x1 - 2 * x0 + xm) / dt**2
+        # the hand's target is placed so that its force makes the handle follow x(t)
+        f = (
+            -tau[0] + M * acc + kh * (x0 - q[0]) + 10.0 * (v - qd[0]),
+            -tau[1] - kh * q[1] - 10.0 * qd[1],
+            -tau[2] - kh * q[2] - 10.0 * qd[2],
+        )
+        hand = tuple(q[i] + (f[i] + 4.0 * qd[i]) / kh for i in range(3))
+        y = (q[0] - 1.0, q[1], q[2]) if spend else q
+        s, out = master_tick(p, s, k, q, qd, True, hand, k % 4 == 0, y)  # type: ignore[arg-type]
+        tau = out.tau_N
+        dev.apply_force(out.tau_N)
+        dev.advance(dt, out.hand_N)
+        work += sum(fi * (b - a) for fi, a, b in zip(out.hand_N, q, dev.state.q, strict=True))
+        work_min = min(work_min, work)
+        assert s.pspm.energy >= 0.0
+    assert work_min >= -laws.E0_J - 1e-9, work_min
+    if K1 > 100.0:
+        assert s.mon.limited_ticks > 1000 and s.mon.shortfall_J > 0.0  # the case is exercised
+    # the monitor sums f . dq one tick late: the same minimum up to the last tick's move
+    assert s.mon.hand_work_min_J == pytest.approx(work_min, abs=1e-6)

@@ -1,0 +1,191 @@
+"""One source, two runtimes: the laws' functions run in CPython, or compiled by numba.
+
+The ticks (`master.tick.master_tick`, `slave.tick.slave_tick`), the laws they call and the
+virtual-time loop (`quadteleop.cosim`) are plain Python functions of NamedTuples, floats, ints,
+bools and 3-tuples. `compiled(fn)` returns a numba twin of `fn`: the same code object with its
+globals rebound, so that every function of this project it calls is the twin of that function
+(compiled the same way, recursively) and `literal_unroll` is numba's. The Python function
+itself is never changed: the real-time processes keep calling it, the tests call both.
+
+Where the source calls a method of a record whose class varies (a plant's `step`, an
+obstacle's `gradient`), it calls a dispatcher declared with `polymorphic`: in CPython the
+dispatcher's own body runs (the method call); compiled, an overload picks the twin of the
+class's method from the record's type, at compile time.
+
+`QUADTELEOP_JIT=0` (or numba missing) keeps everything in CPython: numba is not imported.
+Twins are compiled with `cache=True` into a cache directory named by a hash of this project's
+sources (`cache_dir`): numba checks only the compiled function's own file, so a change to a
+law in another file would otherwise leave a stale kernel. The first compilation prints one
+line to stderr with the time it took (`CompileClock`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import time
+import types
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
+
+ENV = "QUADTELEOP_JIT"
+_PACKAGES = ("master.", "slave.", "channel.", "quadteleop.")
+
+T = TypeVar("T")
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def jit_enabled() -> bool:
+    """Whether virtual time runs compiled: numba is installed and QUADTELEOP_JIT is not 0."""
+    if os.environ.get(ENV, "1").strip() in ("0", "false", "no", "off"):
+        return False
+    return importlib.util.find_spec("numba") is not None
+
+
+def cache_dir() -> str:
+    """Where the kernels are cached: a directory per version of this project's sources (and of
+    Python and numba), under NUMBA_CACHE_DIR if set, else the user's cache directory."""
+    import numba
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    h = hashlib.sha256(f"{sys.version}|{numba.__version__}".encode())
+    for package in ("master", "slave", "channel", "quadteleop"):
+        folder = os.path.join(root, package)
+        for name in sorted(os.listdir(folder)):
+            if name.endswith(".py"):
+                with open(os.path.join(folder, name), "rb") as f:
+                    h.update(name.encode() + b"\0" + f.read())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "quadteleop"
+    )
+    return os.path.join(base, f"kernels-{h.hexdigest()[:16]}")
+
+
+def literal_unroll(values: T) -> T:
+    """Iterate a tuple whose items have different types: itself in CPython, numba's
+    `literal_unroll` in a twin (each item's type then compiles its own loop body)."""
+    return values
+
+
+class ByType:
+    """An implementation that depends on more of the record's numba type than its class
+    (`pick(numba_type)` returns the function), for `polymorphic`."""
+
+    def __init__(self, pick: Callable[[Any], Any]) -> None:
+        self.pick = pick
+
+
+_POLYMORPHIC: dict[Callable[..., Any], dict[type, Any]] = {}
+_TWINS: dict[Callable[..., Any], Any] = {}
+_OVERLOADED: set[Callable[..., Any]] = set()
+
+
+def polymorphic(implementations: dict[type, Any]) -> Callable[[F], F]:
+    """Declare `fn` a dispatcher on the class of its first argument: its body runs in CPython;
+    a twin calls the twin of `implementations[class]` (a function taking the record first,
+    such as the class's method)."""
+
+    def declare(fn: F) -> F:
+        _POLYMORPHIC[fn] = dict(implementations)
+        return fn
+
+    return declare
+
+
+def _ours(fn: types.FunctionType) -> bool:
+    module = fn.__module__ or ""
+    return module.startswith(_PACKAGES) and fn.__module__ != __name__
+
+
+def _names(code: types.CodeType) -> Iterable[str]:
+    yield from code.co_names
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            yield from _names(const)
+
+
+def compiled(fn: Callable[..., Any]) -> Any:
+    """The numba twin of `fn` (memoised): its callees in this project compiled too."""
+    twin = _TWINS.get(fn)
+    if twin is not None:
+        return twin
+    import numba
+
+    if not _TWINS:
+        numba.config.CACHE_DIR = cache_dir()  # type: ignore[attr-defined]
+    _register_overloads()
+    assert isinstance(fn, types.FunctionType), fn
+    scope = dict(fn.__globals__)
+    for name in set(_names(fn.__code__)):
+        obj = scope.get(name)
+        if obj is literal_unroll:
+            scope[name] = numba.literal_unroll
+        elif isinstance(obj, types.FunctionType) and obj not in _POLYMORPHIC and _ours(obj):
+            scope[name] = compiled(obj)
+    copy = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = fn.__qualname__
+    copy.__module__ = fn.__module__
+    copy.__kwdefaults__ = fn.__kwdefaults__
+    twin = numba.njit(cache=True)(copy)
+    _TWINS[fn] = twin
+    return twin
+
+
+def _register_overloads() -> None:
+    from numba.extending import overload
+
+    for dispatcher, impls in _POLYMORPHIC.items():
+        if dispatcher in _OVERLOADED:
+            continue
+        _OVERLOADED.add(dispatcher)
+        overload(dispatcher)(_typed_choice(dispatcher, impls))
+
+
+def _typed_choice(dispatcher: Callable[..., Any], impls: dict[type, Any]) -> Callable[..., Any]:
+    """numba's overload of `dispatcher`: the twin for the first argument's record type. Both
+    the overload and the implementation it returns take the dispatcher's own arguments."""
+    code = dispatcher.__code__
+    if dispatcher.__defaults__ or dispatcher.__kwdefaults__:
+        raise TypeError(f"{dispatcher.__qualname__}: a polymorphic function takes no defaults")
+    args = ", ".join(code.co_varnames[: code.co_argcount])
+    first = code.co_varnames[0]
+
+    def pick(record_type: Any) -> Any:
+        cls = getattr(record_type, "instance_class", None)
+        fn = impls.get(cls) if cls is not None else None
+        if isinstance(fn, ByType):
+            fn = fn.pick(record_type)
+        if fn is None:
+            return None
+        scope: dict[str, Any] = {"target": compiled(fn)}
+        exec(f"def impl({args}):\n    return target({args})\n", scope)
+        return scope["impl"]
+
+    scope: dict[str, Any] = {"pick": pick}
+    exec(f"def choose({args}):\n    return pick({first})\n", scope)
+    return scope["choose"]  # type: ignore[no-any-return]
+
+
+class CompileClock:
+    """Announce, once, that kernels were compiled (not loaded from the cache) and how long."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self._t0 = 0.0
+
+    def __enter__(self) -> CompileClock:
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        misses = sum(sum(t.stats.cache_misses.values()) for t in _TWINS.values())
+        if misses and not getattr(CompileClock, "_said", False):
+            CompileClock._said = True  # type: ignore[attr-defined]
+            took = time.perf_counter() - self._t0
+            print(
+                f"quadteleop: compiled the {self.what} kernels in {took:.1f} s "
+                f"(cached for the next runs; {ENV}=0 runs them in CPython)",
+                file=sys.stderr,
+            )

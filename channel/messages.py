@@ -14,6 +14,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
 
 
 def clamp_norm(
@@ -115,14 +118,122 @@ class ReceiverStats:
     switches: int = 0  # times the receiver took up another stream (restart, or a forgery shed)
 
 
+class ReceiverRule(NamedTuple):
+    """The parameters of `receiver_take` (see `LatestReceiver`)."""
+
+    window: int  # sequence numbers the duplicate/stale classification remembers
+    max_rate_hz: float  # the sender's highest plausible rate, Hz (inf: no bound)
+    max_spread_s: float  # delay spread the jump bound allows for, s
+    switch_after_s: float  # silence of the followed stream before another is taken up, s
+    jump_slack: int  # sequence numbers allowed ahead of the rate bound
+
+
+class ReceiverState(NamedTuple):
+    """The counters and the followed stream of `receiver_take` (the seen-ring aside)."""
+
+    following: bool  # a stream is followed (a sample has been accepted since the last take-up)
+    latest_seq: int  # the newest accepted sample's number
+    latest_epoch: int  # its stream
+    latest_recv_s: float  # when it arrived, s (nan before any)
+    accepted: int
+    stale: int
+    duplicate: int
+    unique: int
+    has_first: bool  # first_seq is set
+    first_seq: int  # the smallest number received of the followed stream
+    jumped: int
+    foreign: int
+    switches: int
+
+
+RECEIVER_START = ReceiverState(False, 0, 0, math.nan, 0, 0, 0, 0, False, 0, 0, 0, 0)
+FOREIGN, JUMPED, DROPPED, ACCEPTED = 0, 1, 2, 3  # verdicts of receiver_take
+
+
+def _seen_before(rule: ReceiverRule, seen: np.ndarray, seq: int, age: int) -> bool:
+    return age < rule.window and seen[seq % rule.window] == seq
+
+
+def receiver_take(
+    rule: ReceiverRule,
+    s: ReceiverState,
+    seen: np.ndarray,
+    seq: int,
+    epoch: int,
+    recv_time_s: float,
+) -> tuple[ReceiverState, int]:
+    """The latest-wins rule for one arriving sample: the new state and the verdict (ACCEPTED:
+    newer than all before it; DROPPED: stale or a duplicate, its delay still counts; FOREIGN
+    or JUMPED: not trusted, no delay). `seen` (`window` int64s, -1 when empty) remembers the
+    numbers received: slot seq % window holds seq once it came. Used by `LatestReceiver` and
+    by the compiled co-simulation (channel/jit.py)."""
+    (following, latest_seq, latest_epoch, latest_recv, accepted, stale, duplicate, unique,
+     has_first, first_seq, jumped, foreign, switches) = s  # fmt: skip
+    window = rule.window
+    if following:
+        silent = recv_time_s - latest_recv >= rule.switch_after_s
+        take_up = False
+        if epoch != latest_epoch:
+            if not silent:
+                return ReceiverState(following, latest_seq, latest_epoch, latest_recv,
+                                     accepted, stale, duplicate, unique, has_first, first_seq,
+                                     jumped, foreign + 1, switches), FOREIGN  # fmt: skip
+            take_up = True
+        else:
+            shift = seq - latest_seq
+            rate = rule.max_rate_hz
+            if (
+                shift > rule.jump_slack
+                and math.isfinite(rate)
+                and shift > rule.jump_slack + rate * (recv_time_s - latest_recv + rule.max_spread_s)
+            ):
+                return ReceiverState(following, latest_seq, latest_epoch, latest_recv,
+                                     accepted, stale, duplicate, unique, has_first, first_seq,
+                                     jumped + 1, foreign, switches), JUMPED  # fmt: skip
+            if shift <= 0 and silent and not _seen_before(rule, seen, seq, -shift):
+                # The stream this receiver follows has gone quiet, yet an older number
+                # arrives: the newest was a forgery (or the sender restarted in place).
+                take_up = True
+        if take_up:  # forget the followed stream's numbering: start afresh with this sample
+            switches += 1
+            following = False
+            unique = 0
+            has_first = False
+    if not following:
+        seen.fill(-1)
+        first_seq, has_first = seq, True
+    else:
+        shift = seq - latest_seq
+        if shift <= 0:
+            age = -shift
+            if age >= window:
+                stale += 1
+            elif seen[seq % window] == seq:
+                duplicate += 1
+            else:
+                seen[seq % window] = seq
+                stale += 1
+                unique += 1
+                if has_first and seq < first_seq:
+                    first_seq = seq
+            return ReceiverState(following, latest_seq, latest_epoch, latest_recv, accepted,
+                                 stale, duplicate, unique, has_first, first_seq, jumped,
+                                 foreign, switches), DROPPED  # fmt: skip
+    seen[seq % window] = seq
+    return ReceiverState(True, seq, epoch, recv_time_s, accepted + 1, stale, duplicate,
+                         unique + 1, has_first, first_seq, jumped, foreign,
+                         switches), ACCEPTED  # fmt: skip
+
+
 class LatestReceiver:
     """Latest-sample-wins receiver: keeps the newest sample, drops stale ones and duplicates.
 
     `accept` returns True only for a sample whose sequence number exceeds every one seen
-    before. Older samples are dropped and classified, using a bitmap of the last `window`
-    sequence numbers (bounded memory), as duplicates (that number was already received) or
-    stale (first copy, overtaken by a newer sample). A sample older than the window cannot be
-    classified and is counted as stale but not as unique, which biases the loss estimate up;
+    before. Older samples are dropped and classified, using a ring of the last `window`
+    sequence numbers (bounded memory, `receiver_take`), as duplicates (that number was
+    already received) or stale (first copy, overtaken by a newer sample). A sample older
+    than the window cannot be classified and is counted as stale but not as unique, which
+    biases the loss estimate up;
     with the default window of 1024 and 500 Hz streams that takes a reordering of over 2 s.
 
     One stream at a time, so that no single packet can take the stream over for good:
@@ -145,26 +256,8 @@ class LatestReceiver:
     the accepted ones only. Foreign and jumped samples do not: their stamps are not trusted.
     """
 
-    __slots__ = (
-        "latest",
-        "latest_recv_time_s",
-        "accepted",
-        "stale",
-        "duplicate",
-        "unique",
-        "first_seq",
-        "jumped",
-        "foreign",
-        "switches",
-        "max_rate_hz",
-        "max_spread_s",
-        "switch_after_s",
-        "_window",
-        "_mask",
-        "_seen",
-        "_delay",
-        "_accepted_delay",
-    )
+    __slots__ = ("latest", "max_rate_hz", "max_spread_s", "switch_after_s", "rule", "state",
+                 "_seen", "_delay", "_accepted_delay")  # fmt: skip
 
     JUMP_SLACK = 64  # sequence numbers allowed ahead of the rate bound
 
@@ -185,22 +278,14 @@ class LatestReceiver:
         if not (math.isfinite(switch_after_s) and switch_after_s > 0):
             raise ValueError(f"switch_after_s must be a finite number > 0, got {switch_after_s!r}")
         self.latest: Sample | None = None  # newest sample accepted
-        self.latest_recv_time_s: float = math.nan  # when `latest` arrived (s)
-        self.accepted = 0
-        self.stale = 0
-        self.duplicate = 0
-        self.unique = 0
-        self.first_seq: int | None = None
-        self.jumped = 0
-        self.foreign = 0
-        self.switches = 0
         self.max_rate_hz = max_rate_hz  # the sender's highest plausible rate, Hz (None: no bound)
         self.max_spread_s = max_spread_s  # delay spread the jump bound allows for, s
         self.switch_after_s = switch_after_s  # silence of the followed stream before another, s
-        self._window = window
-        self._mask = (1 << window) - 1
-        # Bit i set <=> sequence number (newest - i) has been received.
-        self._seen = 0
+        rate = math.inf if max_rate_hz is None else float(max_rate_hz)
+        self.rule = ReceiverRule(int(window), rate, float(max_spread_s), float(switch_after_s),
+                                 self.JUMP_SLACK)  # fmt: skip
+        self.state = RECEIVER_START
+        self._seen = np.full(int(window), -1, dtype=np.int64)
         self._delay = RunningStats()
         self._accepted_delay = RunningStats()
 
@@ -215,73 +300,57 @@ class LatestReceiver:
         `recv_time_s` must be on the sender's clock (one clock per host, docs/equations.md,
         section 1) for the delay statistics to mean anything.
         """
-        seq = sample.seq
-        latest = self.latest
-        if latest is not None:
-            silent = recv_time_s - self.latest_recv_time_s >= self.switch_after_s
-            if sample.epoch != latest.epoch:
-                if not silent:
-                    self.foreign += 1
-                    return False
-                self._take_up()
-                latest = None
-            else:
-                shift = seq - latest.seq
-                rate = self.max_rate_hz
-                if (
-                    shift > self.JUMP_SLACK
-                    and rate is not None
-                    and shift
-                    > self.JUMP_SLACK
-                    + rate * (recv_time_s - self.latest_recv_time_s + self.max_spread_s)
-                ):
-                    self.jumped += 1
-                    return False
-                if shift <= 0 and silent and not (self._seen >> -shift) & 1:
-                    # The stream this receiver follows has gone quiet, yet an older number
-                    # arrives: the newest was a forgery (or the sender restarted in place).
-                    self._take_up()
-                    latest = None
+        self.state, verdict = receiver_take(
+            self.rule, self.state, self._seen, sample.seq, sample.epoch, recv_time_s
+        )
+        if not self.state.following:
+            self.latest = None
+        if verdict <= JUMPED:
+            return False
         delay_s = recv_time_s - sample.send_time_s
         self._delay.add(delay_s)
-        if latest is None:
-            self.first_seq = seq
-            self._seen = 1
-        else:
-            shift = seq - latest.seq
-            if shift <= 0:
-                age = -shift
-                if age >= self._window:
-                    self.stale += 1
-                elif (self._seen >> age) & 1:
-                    self.duplicate += 1
-                else:
-                    self._seen |= 1 << age
-                    self.stale += 1
-                    self.unique += 1
-                    first = self.first_seq
-                    if first is not None and seq < first:
-                        self.first_seq = seq
-                return False
-            if shift >= self._window:
-                self._seen = 1  # a jump past the window: nothing earlier can be classified
-            else:
-                # Keep only `window` bits so that memory stays bounded.
-                self._seen = ((self._seen << shift) | 1) & self._mask
+        if verdict == DROPPED:
+            return False
         self.latest = sample
-        self.latest_recv_time_s = recv_time_s
-        self.accepted += 1
-        self.unique += 1
         self._accepted_delay.add(delay_s)
         return True
 
-    def _take_up(self) -> None:
-        """Forget the followed stream's numbering: the next sample starts a stream afresh."""
-        self.switches += 1
-        self.latest = None
-        self.unique = 0
-        self.first_seq = None
-        self._seen = 0
+    # The counters, as attributes (read-only).
+    @property
+    def latest_recv_time_s(self) -> float:
+        return self.state.latest_recv_s
+
+    @property
+    def accepted(self) -> int:
+        return self.state.accepted
+
+    @property
+    def stale(self) -> int:
+        return self.state.stale
+
+    @property
+    def duplicate(self) -> int:
+        return self.state.duplicate
+
+    @property
+    def unique(self) -> int:
+        return self.state.unique
+
+    @property
+    def first_seq(self) -> int | None:
+        return self.state.first_seq if self.state.has_first else None
+
+    @property
+    def jumped(self) -> int:
+        return self.state.jumped
+
+    @property
+    def foreign(self) -> int:
+        return self.state.foreign
+
+    @property
+    def switches(self) -> int:
+        return self.state.switches
 
     def loss_rate(self, sent_count: int | None = None) -> float:
         """Estimated loss: 1 - unique / expected.

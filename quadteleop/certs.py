@@ -23,12 +23,12 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+if TYPE_CHECKING:  # imported where used: cryptography takes 55 ms to import, and the
+    # command line builds this parser for every command
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
 
 from channel.security import Role
 
@@ -47,6 +47,8 @@ _DNS_NAME = re.compile(rf"(?:\*\.)?{_LABEL}(?:\.{_LABEL})*")
 
 
 def _subject_alt_names(hosts: Sequence[str]) -> list[x509.GeneralName]:
+    from cryptography import x509
+
     names: list[x509.GeneralName] = []
     seen: set[str] = set()
     for host in (*hosts, *DEFAULT_HOSTS):
@@ -81,6 +83,8 @@ def _write_new(path: Path, data: bytes, mode: int) -> None:
 
 
 def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
     return key.private_bytes(
         serialization.Encoding.PEM,
         serialization.PrivateFormat.PKCS8,
@@ -89,6 +93,9 @@ def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
 
 
 def _name(common_name: str) -> x509.Name:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
     return x509.Name(
         [
             x509.NameAttribute(NameOID.ORGANIZATION_NAME, "quadteleop"),
@@ -107,6 +114,11 @@ def make_certs(directory: Path, hosts: Sequence[str], days: int = 365) -> dict[s
     ValueError for a bad host or `days`, FileExistsError (nothing written) if any of the
     files exists.
     """
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
     if isinstance(hosts, str):
         raise ValueError(f"hosts must be a sequence of host names, got the string {hosts!r}")
     if isinstance(days, bool) or not isinstance(days, int) or not 1 <= days <= 36500:

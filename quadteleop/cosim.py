@@ -28,7 +28,7 @@ losses were measured.
 
 from __future__ import annotations
 
-import heapq
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from channel.jit import CompileClock, compiled, jit_enabled
-from channel.messages import LatestReceiver, Sample
+from channel.messages import ACCEPTED, LatestReceiver, ReceiverRule, ReceiverState, receiver_take
 from channel.profiles import ChannelProfile
 from channel.vec import Vec3
 from master.devices import DeviceError, gate_force
@@ -79,10 +79,11 @@ class TeleopResult:
 
 class _DrawnLink:
     """One direction of the channel, drawn ahead by its own code: when each sample sent is
-    delivered (`Impairment.deliveries`, the seeded draws), at which receiving tick it is taken
-    (the first poll at or after its delivery, as `ImpairedLink.pop_due_timed` would), and what
-    the latest-wins receiver makes of it (`LatestReceiver.accept`). None of it depends on the
-    values sent, so the loop only reads `fresh[poll]`: the sample taken at that poll, or -1.
+    delivered (`Impairment.deliveries`, the seeded draws, in CPython), at which receiving tick
+    it is taken (the first poll at or after its delivery, as `ImpairedLink.pop_due_timed`
+    would) and what the latest-wins receiver makes of it (`receiver_take`, the rule of
+    `LatestReceiver`): `_take_deliveries`, compiled or not with the loop. None of it depends on
+    the values sent, so the loop only reads `fresh[poll]`: the sample taken then, or -1.
 
     Samples are sent at master ticks `seq * send_every` (at t = tick * dt), polled at master
     ticks `poll * poll_every`; `after_send` when the receiver polls before the sender sends
@@ -99,54 +100,56 @@ class _DrawnLink:
         poll_every: int,
         n_ticks: int,
         after_send: bool,
+        take: Any,
     ) -> None:
         self.imp = profile.build_link(seed, direction)
-        self.rx = LatestReceiver()
+        rx = LatestReceiver()  # the co-simulation's receivers: its defaults
+        self.rule, self.rx_state, self.seen = rx.rule, rx.state, rx._seen
         self.dt, self.send_every, self.poll_every = dt_s, send_every, poll_every
         self.after_send = after_send
+        self.take = take
         self.fresh = np.full(n_ticks // poll_every + 2, -1, dtype=np.int64)
         self.values = np.zeros((n_ticks // send_every + 2, 3))
-        self._heap: list[tuple[float, int, int, int]] = []  # (t_del, order, seq, send tick)
+        # deliveries drawn but not taken yet: time, order, sample number, send tick
+        self._pending = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                         np.zeros(0, np.int64))  # fmt: skip
         self._order = 0
         self._next_seq = 0
         # per delivery taken, in order: poll tick, receive time, delay, receiver's counts
-        self._taken: list[tuple[int, float, float, int, int, int]] = []
-
-    def _poll_of(self, t_del: float, send_tick: int) -> int:
-        """The first poll (as an index) whose time is at or after t_del."""
-        pe, dt = self.poll_every, self.dt
-        k = max(0, math.ceil(t_del / (pe * dt)))
-        while k > 0 and (k - 1) * pe * dt >= t_del:
-            k -= 1
-        while (k * pe) * dt < t_del:
-            k += 1
-        if self.after_send:
-            k = max(k, -(-(send_tick + 1) // pe))
-        return k
+        self.taken = np.zeros((64, 6))
+        self.n_taken = 0
 
     def draw(self, upto_tick: int) -> None:
         """Draw every sample sent before master tick `upto_tick`, and take what arrives at
         the polls before it."""
-        se, dt, heap, imp = self.send_every, self.dt, self._heap, self.imp
-        while self._next_seq * se < upto_tick:
-            tick = self._next_seq * se
-            for t_del in imp.deliveries(tick * dt):
-                heapq.heappush(heap, (t_del, self._order, self._next_seq, tick))
-                self._order += 1
-            self._next_seq += 1
-        rx, pe = self.rx, self.poll_every
-        while heap:
-            t_del, _, seq, tick = heap[0]
-            poll = self._poll_of(t_del, tick)
-            if poll * pe >= upto_tick:
-                break
-            heapq.heappop(heap)
-            t_poll = (poll * pe) * dt
-            if rx.accept(Sample(seq, tick * dt, ZERO), t_del):
-                self.fresh[poll] = seq
-            self._taken.append(
-                (poll * pe, t_poll, t_poll - tick * dt, rx.unique, rx.stale, rx.duplicate)
-            )
+        se, dt, deliveries = self.send_every, self.dt, self.imp.deliveries
+        first = self._next_seq
+        last = max(first, -(-upto_tick // se))  # samples first .. last - 1 are sent
+        copies = [deliveries((n * se) * dt) for n in range(first, last)]
+        self._next_seq = last
+        counts = np.fromiter(map(len, copies), dtype=np.int64, count=len(copies))
+        t_new = np.fromiter((t for c in copies for t in c), dtype=float, count=int(counts.sum()))
+        seq_new = np.repeat(np.arange(first, last, dtype=np.int64), counts)
+        order_new = np.arange(self._order, self._order + t_new.size, dtype=np.int64)
+        self._order += t_new.size
+        t_del, order, seqs, ticks = t_new, order_new, seq_new, seq_new * se
+        pt, po, ps, pk = self._pending
+        at = np.concatenate([pt, t_del])
+        ao = np.concatenate([po, order])
+        aseq = np.concatenate([ps, seqs])
+        atick = np.concatenate([pk, ticks])
+        by = np.lexsort((ao, at))  # delivery order: time, then the order they were drawn
+        at, ao, aseq, atick = at[by], ao[by], aseq[by], atick[by]
+        need = self.n_taken + at.size + 1
+        if need > self.taken.shape[0]:
+            grown = np.zeros((max(need, 2 * self.taken.shape[0]), 6))
+            grown[: self.n_taken] = self.taken[: self.n_taken]
+            self.taken = grown
+        self.rx_state, stop, self.n_taken = self.take(
+            self.rule, self.rx_state, self.seen, at, aseq, atick, self.poll_every,
+            self.after_send, dt, upto_tick, self.fresh, self.taken, self.n_taken,
+        )  # fmt: skip
+        self._pending = (at[stop:], ao[stop:], aseq[stop:], atick[stop:])
 
     def sent_by(self, last_tick: int) -> int:
         return last_tick // self.send_every + 1
@@ -154,10 +157,55 @@ class _DrawnLink:
     def taken_by(self, last_tick: int) -> tuple[np.ndarray, tuple[int, int, int]]:
         """(receive time, delay) of the deliveries taken by `last_tick`, and the receiver's
         (unique, stale, duplicate) counts then."""
-        rows = [r for r in self._taken if r[0] <= last_tick]
-        delays = np.array([(r[1], r[2]) for r in rows]).reshape(-1, 2)
-        counts = (rows[-1][3], rows[-1][4], rows[-1][5]) if rows else (0, 0, 0)
-        return delays, counts
+        rows = self.taken[: self.n_taken]
+        rows = rows[rows[:, 0] <= last_tick]
+        counts = (int(rows[-1, 3]), int(rows[-1, 4]), int(rows[-1, 5])) if len(rows) else (0, 0, 0)
+        return rows[:, 1:3].copy(), counts
+
+
+def _take_deliveries(
+    rule: ReceiverRule,
+    rx: ReceiverState,
+    seen: np.ndarray,
+    t_del: np.ndarray,
+    seq: np.ndarray,
+    send_tick: np.ndarray,
+    poll_every: int,
+    after_send: bool,
+    dt: float,
+    upto_tick: int,
+    fresh: np.ndarray,
+    taken: np.ndarray,
+    n_taken: int,
+) -> tuple[ReceiverState, int, int]:
+    """Take the deliveries (in delivery order) whose poll comes before `upto_tick`: each at
+    the first poll whose time is at or after its delivery time, judged by the receiver's rule.
+    Returns the receiver, the index of the first delivery left, and the rows of `taken`."""
+    pe = poll_every
+    for n in range(t_del.size):
+        td = t_del[n]
+        k = max(0, math.ceil(td / (pe * dt)))
+        while k > 0 and ((k - 1) * pe) * dt >= td:
+            k -= 1
+        while (k * pe) * dt < td:
+            k += 1
+        if after_send:
+            k = max(k, -(-(send_tick[n] + 1) // pe))
+        if k * pe >= upto_tick:
+            return rx, n, n_taken
+        rx, verdict = receiver_take(rule, rx, seen, seq[n], 0, td)
+        if verdict == ACCEPTED:
+            fresh[k] = seq[n]
+        t_poll = (k * pe) * dt
+        row = taken[n_taken]
+        row[0] = k * pe
+        row[1] = t_poll
+        row[2] = t_poll - send_tick[n] * dt
+        row[3] = rx.unique
+        row[4] = rx.stale
+        row[5] = rx.duplicate
+        n_taken += 1
+    return rx, t_del.size, n_taken
 
 
 def _loop(
@@ -288,21 +336,19 @@ def _loop(
 
 def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
     """Median relative error of the felt force in cruise (Sec. 5.3): moving, clear of every
-    obstacle's reach, stylus steady; the felt force should then be K1 q = K1 v / eta."""
-    K1 = scn.master.coupling.K1[0]
-    eta = scn.slave.vp.eta_per_s
+    obstacle's reach, stylus steady, above 0.3 m; the felt force should then be
+    K1 q = K1 v / eta (the hand holds the stylus where the VP moves at v)."""
+    k = scn.master.coupling.K1[0] / scn.slave.vp.eta_per_s
     reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
-    errors = []
-    k = K1 / eta
-    for r in rows.tolist():
-        x2, f, c = r[3], (r[10], r[11], r[12]), r[18]
-        v, qd = (r[19], r[20], r[21]), (r[22], r[23], r[24])
-        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        if speed > 0.25 and c > reach + 0.05 and abs(qd[0]) + abs(qd[1]) + abs(qd[2]) < 0.005:
-            if x2 < -0.3:
-                fe = (f[0] - k * v[0], f[1] - k * v[1], f[2] - k * v[2])
-                errors.append(math.sqrt(fe[0] ** 2 + fe[1] ** 2 + fe[2] ** 2) / (k * speed))
-    return float(np.median(errors)) if errors else math.nan
+    v, f, qd = rows[:, 19:22], rows[:, 10:13], rows[:, 22:25]
+    speed = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    steady = np.abs(qd[:, 0]) + np.abs(qd[:, 1]) + np.abs(qd[:, 2]) < 0.005
+    cruise = (speed > 0.25) & (rows[:, 18] > reach + 0.05) & steady & (rows[:, 3] < -0.3)
+    if not cruise.any():
+        return math.nan
+    fe = f[cruise] - k * v[cruise]
+    err = np.sqrt(fe[:, 0] * fe[:, 0] + fe[:, 1] * fe[:, 1] + fe[:, 2] * fe[:, 2])
+    return float(np.median(err / (k * speed[cruise])))
 
 
 def _series(rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -365,20 +411,21 @@ def run_teleop(
     monitor = operator if isinstance(operator, TaskOperator) else build_task_monitor(scn)
     table = np.zeros((1, 3)) if scripted else _tabulate(operator, mp.hand_every, dt_m, n_ticks)
 
-    link_q = _DrawnLink(profile, seed, "master_to_slave", dt_m, mp.q_every, slave_every,
-                        n_ticks, after_send=False)  # fmt: skip
-    link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
-                        n_ticks, after_send=True)  # fmt: skip
     log = np.zeros((n_ticks // log_every + 2, len(_LOG_COLUMNS)))
     hands = np.zeros((n_ticks // mp.hand_every + 2, 4))
     event_t = np.full(len(monitor.specs), math.nan)
 
     use_jit = jit_enabled() if jit is None else jit
     loop: Any = _loop
+    take: Any = _take_deliveries
     clock = CompileClock("virtual-time")
     if use_jit:
         with clock:
-            loop = compiled(_loop)
+            loop, take = compiled(_loop), compiled(_take_deliveries)
+    link_q = _DrawnLink(profile, seed, "master_to_slave", dt_m, mp.q_every, slave_every,
+                        n_ticks, after_send=False, take=take)  # fmt: skip
+    link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
+                        n_ticks, after_send=True, take=take)  # fmt: skip
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
     carry: tuple[Any, ...] = (
@@ -388,23 +435,26 @@ def run_teleop(
     stretch = max(1, int(round(STRETCH_S / dt_m)))
     i0 = 0
     first = use_jit
+    wall_loop = wall_draws = 0.0
     while i0 < n_ticks:
         i1 = min(n_ticks, i0 + stretch)
-        link_q.draw(i1)
-        link_y.draw(i1)
         ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _ = carry
-        args = (
-            mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
-            log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
-            link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
-            target, q_in, y_in,
-        )  # fmt: skip
-        if first:
-            with clock:  # the first call compiles (or loads) the kernels
-                carry = loop(*args)
-            first = False
-        else:
-            carry = loop(*args)
+        # (the first stretch compiles the kernels, or loads them from the cache)
+        with clock if first else contextlib.nullcontext():
+            t0 = time.perf_counter()
+            link_q.draw(i1)
+            link_y.draw(i1)
+            t1 = time.perf_counter()
+            carry = loop(
+                mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
+                log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
+                link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
+                target, q_in, y_in,
+            )  # fmt: skip
+            t2 = time.perf_counter()
+        first = False
+        wall_draws += t1 - t0
+        wall_loop += t2 - t1
         i_last, stop, fault = carry[4], carry[5], carry[6]
         if fault >= 0:  # what the device's gate says about the force (it raises)
             gate_force(carry[14], mp.laws.stylus.force_limit_N, "stylus")
@@ -454,6 +504,8 @@ def run_teleop(
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall,
+        "wall_loop_s": wall_loop,  # of which in the loop (ticks, stylus, script, receivers)
+        "wall_draws_s": wall_draws,  # and drawing the channel ahead (its seeded draws)
         "jit": use_jit,
     }
     return TeleopResult(

@@ -50,6 +50,7 @@ COLUMNS = (
     "delay_std_ms",
     "loss_rate",
     "pspm_modulated_fraction",
+    "sim_time_s",
     "wall_time_s",
 )
 

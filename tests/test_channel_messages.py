@@ -62,7 +62,7 @@ def test_jump_past_window_keeps_memory_bounded_and_classification_working() -> N
     rx = LatestReceiver(window=64)
     rx.accept(sample(0), 0.0)
     rx.accept(sample(10**15), 0.0)
-    assert rx._seen.bit_length() <= 64
+    assert rx._seen.size == 64  # the ring of numbers seen is the window, whatever the numbers
     assert not rx.accept(sample(10**15 - 1), 0.0)
     assert not rx.accept(sample(10**15 - 1), 0.0)
     assert (rx.stale, rx.duplicate) == (1, 1)

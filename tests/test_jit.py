@@ -35,7 +35,7 @@ from slave.tick import slave_tick, slave_tick_init
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = sorted(p.stem for p in (ROOT / "channel" / "profiles").glob("*.toml"))
-RUNTIME_ONLY = ("wall_time_s", "real_time_factor", "jit")
+RUNTIME_ONLY = ("wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s", "jit")
 
 
 def _same_run(a: TeleopResult, b: TeleopResult) -> None:

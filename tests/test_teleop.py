@@ -98,7 +98,7 @@ def test_same_seed_same_metrics_to_the_last_digit(paper):
     a = run_teleop(paper, profile, seed=7, duration_s=12.0).metrics
     b = run_teleop(paper, profile, seed=7, duration_s=12.0).metrics
     c = run_teleop(paper, profile, seed=8, duration_s=12.0).metrics
-    strip = {"wall_time_s", "real_time_factor"}
+    strip = {"wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s"}
     assert {k: v for k, v in a.items() if k not in strip} == {
         k: v for k, v in b.items() if k not in strip
     }
@@ -119,7 +119,7 @@ def test_record_and_replay_give_the_same_metrics(paper, tmp_path):
         operator=ReplayOperator(rec.samples),
         duration_s=15.0,
     )
-    strip = {"wall_time_s", "real_time_factor"}
+    strip = {"wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s"}
     for key, value in live.metrics.items():
         if key not in strip:
             assert again.metrics[key] == value or (

@@ -11,6 +11,7 @@ import sys
 from channel.security import Role
 from channel.transport import transport_config_from_args
 from master.coupling import CouplingParams
+from master.methods import METHODS
 from master.node import add_node_args, main_entry, node_config_from_args
 from quadteleop.compose import build_master
 from quadteleop.scenario import Scenario
@@ -26,7 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--B", type=float, default=c.B[0], help="coupling damping B, N s/m")
     p.add_argument("--E0", type=float, default=_DEFAULT.E0_J, help="initial PSPM reservoir, J")
     p.add_argument("--Ebar", type=float, default=_DEFAULT.Ebar_J, help="PSPM reservoir cap, J")
-    p.add_argument("--no-pspm", action="store_true", help="use y directly (unsafe)")
+    p.add_argument("--method", choices=METHODS, default="pspm", help="the passivity method")
+    p.add_argument("--no-pspm", action="store_true", help="the same as --method none (unsafe)")
     add_node_args(p)
     args = p.parse_args(argv)
     try:
@@ -34,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
             coupling=CouplingParams(B=(args.B,) * 3, K1=(args.K1,) * 3, K=(args.K,) * 3),
             E0_J=args.E0,
             Ebar_J=args.Ebar,
-            use_pspm=not args.no_pspm,
+            method="none" if args.no_pspm else args.method,
         )
         scn = Scenario(name="python -m master", master=laws)
         cfg = node_config_from_args(args, build_master(scn))

@@ -86,6 +86,7 @@ from channel.vec import Vec3, vec3_of
 from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects, decode_echo
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
+from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import OperatorView
 from master.recording import (
     ReplayOperator,
@@ -385,8 +386,10 @@ class _MasterLoop:
         if out.q_due:
             io.q.put_vec3(Kind.MASTER_Q, q)
         if k % self.state_every == 1:
+            ybar = method_set_position(self.params.passivity, ms.passivity)
+            ledger = _finite_or_zero(method_ledger(self.params.passivity, ms.passivity))
             fast = MasterState(
-                t, q, ms.hand_m, out.tau_N, out.hand_N, ms.pspm.ybar, ms.pspm.energy,
+                t, q, ms.hand_m, out.tau_N, out.hand_N, ybar, ledger,
                 Feedback(ms.feedback),
             )  # fmt: skip
             io.state.put_json(to_json(fast))
@@ -570,6 +573,11 @@ def _save(cfg: MasterNodeConfig, samples: list[tuple[float, Vec3]], log: Log) ->
     return path
 
 
+def _finite_or_zero(x: float) -> float:
+    """A ledger for a status (finite numbers only): 0 for a method without one (none)."""
+    return x if math.isfinite(x) else 0.0
+
+
 def _status(
     cfg: MasterNodeConfig,
     device: HapticDevice,
@@ -594,8 +602,8 @@ def _status(
         timing=sched.timing(),
         feedback=Feedback(ms.feedback),
         y_age_s=None if ms.y_t_s == -math.inf else t - ms.y_t_s,
-        energy_J=ms.pspm.energy,
-        reservoir_min_J=mon.reservoir_min_J,
+        energy_J=_finite_or_zero(method_ledger(cmds.params.passivity, ms.passivity)),
+        reservoir_min_J=_finite_or_zero(mon.reservoir_min_J),
         operator_energy_J=mon.hand_work_J,
         operator_energy_min_J=mon.hand_work_min_J,
         max_force_N=mon.max_force_N,
@@ -604,8 +612,8 @@ def _status(
         force_shortfall_J=mon.shortfall_J,
         feedback_stale_s=optional(mon.stale_at_s),
         feedback_resume_s=optional(mon.fresh_at_s),
-        receptions=ms.pspm.receptions,
-        modulated=ms.pspm.modulated,
+        receptions=mon.y_taken,
+        modulated=method_activity(cmds.params.passivity, ms.passivity),
         q_sent=mon.q_sent,
         y_received=0 if rx is None else rx.accepted,
         y_unique=0 if rx is None else rx.unique,

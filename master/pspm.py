@@ -74,6 +74,31 @@ class PSPMParams(_PSPMFields):
 
     _replace = validated_replace  # a copy, validated like the constructor
 
+    # The master tick's passivity method (master/methods.py, PassivityMethod).
+    def receive(self, s: PSPMState, t: float, q: Vec3, y: Vec3) -> PSPMState:
+        return pspm_receive(self, s, t, q, y)[0]
+
+    def observe(self, s: PSPMState, t: float, q: Vec3) -> PSPMState:
+        return pspm_observe(self, s, t, q)
+
+    def damp(self, s: PSPMState, q_dot: Vec3, dt: float) -> tuple[PSPMState, Vec3]:
+        return s, (0.0, 0.0, 0.0)
+
+    def limit(self, s: PSPMState, q: Vec3, a: Vec3, limit_N: float) -> PSPMState:
+        return pspm_limit(self, s, q, a, limit_N)
+
+    def charge(self, s: PSPMState, shortfall_J: float) -> PSPMState:
+        return pspm_charge(s, shortfall_J)
+
+    def set_position(self, s: PSPMState) -> Vec3:
+        return s.ybar
+
+    def ledger(self, s: PSPMState) -> float:
+        return s.energy
+
+    def activity(self, s: PSPMState) -> int:
+        return s.modulated
+
 
 class PSPMState(NamedTuple):
     """Reservoir, held set position and the running range of q since the last reception.

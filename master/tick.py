@@ -31,18 +31,27 @@ from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from master.coupling import CouplingParams, coupling_force
 from master.hand import HandParams, hand_force
+from master.methods import (
+    METHODS,
+    NoPassivity,
+    NoPassivityState,
+    method_charge,
+    method_damp,
+    method_ledger,
+    method_limit,
+    method_observe,
+    method_receive,
+    method_set_position,
+)
 from master.pspm import (
     PSPMParams,
     PSPMState,
-    pspm_charge,
     pspm_init,
-    pspm_limit,
-    pspm_observe,
-    pspm_receive,
     sampled_derating,
     sampled_harvest_damping,
 )
 from master.stylus import StylusParams, saturate_force
+from master.tdpa import ALPHA_MAX_NS_PER_M, TDPAParams, TDPAState, tdpa_init
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 FEEDBACK_STALE_AFTER_S = 1.5  # no fresh y(k) for this long: Feedback.STALE, s (default)
@@ -62,16 +71,21 @@ class MasterParams(NamedTuple):
     coupling: CouplingParams = CouplingParams()  # B, K1, K of (28)
     stylus: StylusParams = StylusParams()  # M, workspace radius, force limit
     hand: HandParams = HandParams()  # operator grip (a simulated hand)
-    E0_J: float = 0.05  # initial reservoir E(0), J
-    Ebar_J: float = 0.1  # reservoir cap, J
-    use_pspm: bool = True  # False: ybar = y (to show why PSPM is needed)
+    E0_J: float = 0.05  # initial reservoir E(0) (TDPA: W(0)), J
+    Ebar_J: float = 0.1  # reservoir cap (TDPA: the ledger's), J
+    method: str = "pspm"  # the passivity method: none, pspm or tdpa (master/methods.py)
+    alpha_max: float = ALPHA_MAX_NS_PER_M  # TDPA: the most damping its controller adds, N s/m
+
+    @property
+    def use_pspm(self) -> bool:
+        return self.method == "pspm"
 
 
 class MasterTickParams(NamedTuple):
     """Everything `master_tick` reads; build it with `master_tick_params`."""
 
     laws: MasterParams
-    pspm: PSPMParams  # derived: PSPM modulates the coupling's own K, with the sampled B
+    passivity: NoPassivity | PSPMParams | TDPAParams  # the method, on the coupling's K, sampled B
     dt_s: float  # tick, s (the coupling force is held over it)
     q_every: int  # ticks per q(k) sent
     hand_every: int  # ticks per hand target taken (the operator's rate)
@@ -131,10 +145,9 @@ def master_tick_params(
     dt = 1.0 / rate_hz
     c = laws.coupling
     check_coupling(c, laws.stylus.mass_kg, dt)
-    B = sampled_harvest_damping(c.B, c.K1, c.K, laws.stylus.mass_kg, dt)
     return MasterTickParams(
         laws=laws,
-        pspm=PSPMParams(K=c.K, B=B, Ebar=laws.Ebar_J),
+        passivity=passivity_params(laws, c, dt),
         dt_s=dt,
         q_every=ticks_per(q_send_hz, rate_hz, "q_send_hz"),
         hand_every=ticks_per(hand_hz, rate_hz, "operator_hz"),
@@ -145,13 +158,33 @@ def master_tick_params(
     )
 
 
+def check_method(method: str) -> str:
+    """The method's name if it is one of METHODS, else ValueError (one line)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    return method
+
+
+def passivity_params(
+    laws: MasterParams, c: CouplingParams, dt_s: float
+) -> NoPassivity | PSPMParams | TDPAParams:
+    """The method's parameters: PSPM and TDPA work on the coupling's K and credit the sampled
+    harvest damping B_s (docs/equations.md, sections 10 and 13)."""
+    method = check_method(laws.method)
+    if method == "none":
+        return NoPassivity()
+    B = sampled_harvest_damping(c.B, c.K1, c.K, laws.stylus.mass_kg, dt_s)
+    if method == "pspm":
+        return PSPMParams(K=c.K, B=B, Ebar=laws.Ebar_J)
+    return TDPAParams(K=c.K, B=B, Wbar=laws.Ebar_J, alpha_max=laws.alpha_max)
+
+
 def with_coupling(p: MasterTickParams, coupling: CouplingParams) -> MasterTickParams:
     """The same tick with other coupling gains (and PSPM's derived damping with them);
     ValueError (one line) if they keep too little damping at this rate."""
     check_coupling(coupling, p.laws.stylus.mass_kg, p.dt_s)
     laws = p.laws._replace(coupling=coupling)
-    B = sampled_harvest_damping(coupling.B, coupling.K1, coupling.K, laws.stylus.mass_kg, p.dt_s)
-    return p._replace(laws=laws, pspm=PSPMParams(K=coupling.K, B=B, Ebar=laws.Ebar_J))
+    return p._replace(laws=laws, passivity=passivity_params(laws, coupling, p.dt_s))
 
 
 def for_device(p: MasterTickParams, force_limit_N: float, simulates_hand: bool) -> MasterTickParams:
@@ -175,13 +208,15 @@ class MasterMonitors(NamedTuple):
     limited_ticks: int  # ticks whose force (28) exceeded the actuator's limit
     stale_at_s: float  # when the feedback last went stale, s (nan: never)
     fresh_at_s: float  # when it last came back from stale, s (nan: never)
-    shortfall_J: float  # energy the limited force failed to absorb, charged to PSPM, J
+    shortfall_J: float  # energy the limited force failed to absorb, charged to the ledger, J
+    force_jump_max_N: float  # largest change of tau between two ticks, N
+    ticks: int  # ticks so far
 
 
 class MasterTickState(NamedTuple):
     """The master's integrated state between ticks (the device's own state is the device's)."""
 
-    pspm: PSPMState  # reservoir, held ybar, the range of q since the last reception
+    passivity: NoPassivityState | PSPMState | TDPAState  # the method's: ybar, its ledger
     hand_m: Vec3  # the held hand target, m
     hand_t_s: float  # when it was taken, s
     y_t_s: float  # when the newest fresh y(k) was taken, s (-inf: never)
@@ -190,6 +225,7 @@ class MasterTickState(NamedTuple):
     q_prev_m: Vec3  # the device's q at the previous tick, m (the move since is dq)
     hand_prev_N: Vec3  # the hand force of the previous tick (held over its move dq), N
     tau_gap_N: Vec3  # the previous tick's (28) minus the force applied (the limit's cut), N
+    tau_prev_N: Vec3  # the previous tick's force, N
 
 
 class MasterTickOutput(NamedTuple):
@@ -204,11 +240,21 @@ class MasterTickOutput(NamedTuple):
 
 
 def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
-    """At rest: ybar = 0, E = E0, no feedback yet, hand target at the centre."""
+    """At rest: ybar = 0, the ledger at E0, no feedback yet, hand target at the centre."""
     e0 = p.laws.E0_J
-    pspm = pspm_init(p.pspm, e0, ZERO, t0_s)
-    mon = MasterMonitors(e0, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan, 0.0)
-    return MasterTickState(pspm, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon, ZERO, ZERO, ZERO)
+    m = p.passivity
+    state: NoPassivityState | PSPMState | TDPAState
+    if isinstance(m, PSPMParams):
+        state = pspm_init(m, e0, ZERO, t0_s)
+    elif isinstance(m, TDPAParams):
+        state = tdpa_init(m, e0, ZERO)
+    else:
+        state = NoPassivityState(ZERO, 0)
+    ledger = method_ledger(m, state)
+    mon = MasterMonitors(ledger, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan, 0.0, 0.0, 0)
+    return MasterTickState(
+        state, ZERO, t0_s, -math.inf, int(Feedback.NONE), mon, ZERO, ZERO, ZERO, ZERO
+    )
 
 
 def hand_due(p: MasterTickParams, k: int) -> bool:
@@ -231,13 +277,15 @@ def master_tick(
 
     A hand target is taken only on hand ticks (`hand_due`); without one for hand_timeout_s
     the hand lets go (target 0). The device applies `tau_N`, and a simulated hand `hand_N`.
+    The passivity method (none, PSPM, TDPA) is asked through master/methods.py.
     """
     t = k * p.dt_s
     laws = p.laws
     mon = s.mon
-    pspm = s.pspm
+    pm = p.passivity
+    ps = s.passivity
     # The previous tick's forces were held while the device moved by dq: the hand's work, and
-    # what the limited force put in beyond (28), owed to PSPM's reservoir (section 10).
+    # what the limited force put in beyond (28), owed to the method's ledger (section 10).
     qp, fp, gp = s.q_prev_m, s.hand_prev_N, s.tau_gap_N
     d0, d1, d2 = q[0] - qp[0], q[1] - qp[1], q[2] - qp[2]
     work = mon.hand_work_J + fp[0] * d0 + fp[1] * d1 + fp[2] * d2
@@ -246,29 +294,13 @@ def master_tick(
     shortfall = -(gp[0] * d0 + gp[1] * d1 + gp[2] * d2)
     if shortfall > 0.0:
         shortfall_total += shortfall
-        if laws.use_pspm:
-            pspm = pspm_charge(pspm, shortfall)
+        ps = method_charge(pm, ps, shortfall)
     y_t = s.y_t_s
     y_taken = mon.y_taken
-    reservoir_min = mon.reservoir_min_J
     if y_fresh:
-        if laws.use_pspm:
-            pspm, _ = pspm_receive(p.pspm, pspm, t, q, y)
-        else:
-            pspm = PSPMState(
-                pspm.t_start,
-                pspm.q_max,
-                pspm.q_min,
-                y,
-                pspm.energy,
-                pspm.receptions + 1,
-                pspm.modulated,
-                pspm.debt_J,
-            )
+        ps = method_receive(pm, ps, t, q, y)
         y_t = t
         y_taken += 1
-        if pspm.energy < reservoir_min:
-            reservoir_min = pspm.energy
     if y_t == -math.inf:
         feedback = _NONE
     elif t - y_t >= p.feedback_stale_after_s:
@@ -287,25 +319,33 @@ def master_tick(
         elif t - hand_t > p.hand_timeout_s:
             hand = ZERO
 
-    pspm = pspm_observe(p.pspm, pspm, t, q)
+    ps = method_observe(pm, ps, t, q)
     limit = laws.stylus.force_limit_N
-    tau = coupling_force(laws.coupling, q, q_dot, pspm.ybar)
+    c = laws.coupling
+    tau = coupling_force(c, q, q_dot, method_set_position(pm, ps))
+    ps, extra = method_damp(pm, ps, q_dot, p.dt_s)  # TDPA's variable damper
+    damped = extra[0] != 0.0 or extra[1] != 0.0 or extra[2] != 0.0
+    if damped:
+        tau = (tau[0] + extra[0], tau[1] + extra[1], tau[2] + extra[2])
     limited = mon.limited_ticks
     gap = ZERO
     if tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2] > limit * limit:
-        # Within the actuator's limit by moving ybar, never by scaling tau (pspm_limit).
+        # Within the actuator's limit by moving ybar where the method does (PSPM), never by
+        # scaling tau alone (pspm_limit); what scaling must still cut is charged.
         limited += 1
-        if laws.use_pspm:
-            c = laws.coupling
-            a = (
-                -c.B[0] * q_dot[0] - c.K1[0] * q[0],
-                -c.B[1] * q_dot[1] - c.K1[1] * q[1],
-                -c.B[2] * q_dot[2] - c.K1[2] * q[2],
-            )
-            pspm = pspm_limit(p.pspm, pspm, q, a, limit)
-            tau = coupling_force(c, q, q_dot, pspm.ybar)
+        a = (
+            -c.B[0] * q_dot[0] - c.K1[0] * q[0],
+            -c.B[1] * q_dot[1] - c.K1[1] * q[1],
+            -c.B[2] * q_dot[2] - c.K1[2] * q[2],
+        )
+        if damped:
+            a = (a[0] + extra[0], a[1] + extra[1], a[2] + extra[2])
+        ps = method_limit(pm, ps, q, a, limit)
+        tau = coupling_force(c, q, q_dot, method_set_position(pm, ps))
+        if damped:
+            tau = (tau[0] + extra[0], tau[1] + extra[1], tau[2] + extra[2])
         # Rounding, or what the damper and the centring spring alone exceed: the cut is
-        # charged to the reservoir once the device has moved (the next tick).
+        # charged to the ledger once the device has moved (the next tick).
         nominal = tau
         tau = saturate_force(tau, limit)
         gap = (nominal[0] - tau[0], nominal[1] - tau[1], nominal[2] - tau[2])
@@ -321,6 +361,11 @@ def master_tick(
             stale_at = t
         elif s.feedback == _STALE:
             fresh_at = t
+    ledger = method_ledger(pm, ps)
+    reservoir_min = ledger if ledger < mon.reservoir_min_J else mon.reservoir_min_J
+    tp = s.tau_prev_N
+    j0, j1, j2 = tau[0] - tp[0], tau[1] - tp[1], tau[2] - tp[2]
+    jump = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2) if mon.ticks > 0 else 0.0
     mon = MasterMonitors(
         reservoir_min,
         work,
@@ -333,9 +378,11 @@ def master_tick(
         stale_at,
         fresh_at,
         shortfall_total,
+        jump if jump > mon.force_jump_max_N else mon.force_jump_max_N,
+        mon.ticks + 1,
     )
     state = MasterTickState(
-        pspm,
+        ps,
         hand,
         hand_t,
         y_t,
@@ -344,5 +391,6 @@ def master_tick(
         (q[0], q[1], q[2]),
         f if p.simulated_hand else ZERO,
         gap,
+        tau,
     )
     return state, MasterTickOutput(t, tau, f, q_due, due, feedback != s.feedback)

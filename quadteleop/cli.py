@@ -195,12 +195,7 @@ def _load_scenario(name_or_path: str) -> Scenario:
 
 
 def _teleop_scenario(args: argparse.Namespace) -> Scenario:
-    from dataclasses import replace
-
-    scn = _load_scenario(args.scenario)
-    if getattr(args, "no_pspm", False):
-        scn = replace(scn, master=scn.master._replace(use_pspm=False))
-    return scn
+    return _with_method(_load_scenario(args.scenario), args)
 
 
 def _finish_teleop(
@@ -253,9 +248,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     profile = rec.channel if args.channel is None else _load_channel(args.channel)
     seed = rec.seed if args.seed is None else args.seed
     op = ReplayOperator(rec.samples)
-    duration = min(rec.scenario.duration_max_s, op.duration_s + 1.0 / rec.operator_hz)
-    res = run_teleop(rec.scenario, profile, seed=seed, operator=op, duration_s=duration)
-    return _finish_teleop(args, rec.scenario, profile, seed, res)
+    scn = _with_method(rec.scenario, args)
+    duration = min(scn.duration_max_s, op.duration_s + 1.0 / rec.operator_hz)
+    res = run_teleop(scn, profile, seed=seed, operator=op, duration_s=duration)
+    return _finish_teleop(args, scn, profile, seed, res)
 
 
 def _number_list(text: str) -> list[float]:
@@ -379,6 +375,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 seed = rec.seed
         elif args.headless:
             raise UsageError("--headless needs --replay FILE (no browser to fly with)")
+        if args.method is not None:  # the children read the scenario from its file
+            scn = _with_method(scn, args)
+            scenario_arg = str(Path(tmp) / "scenario-method.json")
+            Path(scenario_arg).write_text(json.dumps(scenario_to_dict(scn)))
         opt = RunOptions(
             scenario_arg=scenario_arg,
             scenario=scn,
@@ -397,6 +397,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
             allow_origins=tuple(args.allow_origin),
         )
         return run(opt)
+
+
+def _add_method(p: argparse.ArgumentParser, default_help: str = "the scenario's") -> None:
+    from master.methods import METHODS
+
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        help=f"the master's passivity method (default: {default_help}); none uses y directly",
+    )
+
+
+def _with_method(scn: Scenario, args: argparse.Namespace) -> Scenario:
+    """The scenario with --method (or --no-pspm, its alias for none) applied."""
+    from dataclasses import replace
+
+    if getattr(args, "no_pspm", False):
+        if getattr(args, "method", None) not in (None, "none"):
+            raise UsageError(f"--no-pspm and --method {args.method} contradict each other")
+        return replace(scn, master=scn.master._replace(method="none"))
+    if getattr(args, "method", None) is not None:
+        return replace(scn, master=scn.master._replace(method=args.method))
+    return scn
 
 
 def _add_teleop_common(p: argparse.ArgumentParser) -> None:
@@ -460,10 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after S simulated seconds (default: when the task is done; at most "
         f"{MAX_SIM_DURATION_S:g} s or the scenario's duration_max_s)",
     )
+    _add_method(tp)
     tp.add_argument(
         "--no-pspm",
         action="store_true",
-        help="use the feedback y directly (no passivity; for comparison)",
+        help="the same as --method none: the feedback y directly (no passivity; for comparison)",
     )
     tp.add_argument(
         "--record", type=Path, metavar="FILE", help="record the operator's hand targets to FILE"
@@ -480,6 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("file", type=Path, metavar="FILE")
     rp.add_argument("--channel", metavar="PROFILE", help="override the recorded channel")
     rp.add_argument("--seed", type=_seed, help="override the recorded seed")
+    _add_method(rp, "the recording's")
+    rp.add_argument("--no-pspm", action="store_true", help="the same as --method none")
     _add_teleop_common(rp)
     rp.set_defaults(handler=_cmd_replay)
 
@@ -512,7 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="delay standard deviation as a fraction of the mean (finite, >= 0)",
     )
     sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")
-    sw.add_argument("--no-pspm", action="store_true", help="use y directly")
+    _add_method(sw)
+    sw.add_argument("--no-pspm", action="store_true", help="the same as --method none")
     sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.set_defaults(handler=_cmd_sweep)
@@ -582,6 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="URL",
         help="a further web origin the UI accepts websocket connections from (repeatable)",
     )
+    _add_method(run)
     run.set_defaults(handler=_cmd_run)
 
     from quadteleop.processes import add_process_parsers

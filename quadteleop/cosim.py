@@ -40,7 +40,9 @@ from channel.jit import CompileClock, compiled, jit_enabled
 from channel.messages import ACCEPTED, LatestReceiver, ReceiverRule, ReceiverState, receiver_take
 from channel.profiles import ChannelProfile
 from channel.vec import Vec3
+from master.coupling import coupling_force
 from master.devices import DeviceError, gate_force
+from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import (
     GoalSpec,
     Operator,
@@ -51,6 +53,7 @@ from master.operator import (
     task_step,
 )
 from master.stylus import StylusState, saturate_force, stylus_step
+from master.tdpa import TDPAState
 from master.tick import MasterTickParams, MasterTickState, master_tick, master_tick_init
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
@@ -238,12 +241,18 @@ def _loop(
     target: Vec3,
     q_in: Vec3,
     y_in: Vec3,
+    y_now: Vec3,
+    fom: tuple[float, float, float, int],
 ) -> tuple[Any, ...]:
     """Master ticks i0 .. i1 - 1 (the slave's every `slave_every`), or until the task is done
     plus `linger_s`. One source for CPython and numba (channel/jit.py): only records, floats,
     ints, bools and numpy arrays. The operator is the task script (`scripted`), or the
     tabulated targets `table` with the script as the monitor; `done_at` is nan until done.
-    Returns the states and counters to carry on, and a device fault (0: none, else the tick).
+    Returns the states and counters to carry on, and a device fault (-1: none, else the
+    tick). `y_now` is the slave's newest y, undelayed, and `fom` sums what a perfect network
+    would have let the operator feel (SPEC-style figures of merit, docs/equations.md
+    section 13): the squared force error |tau - tau_ideal|^2, its maximum, the squared drift
+    |ybar - y_now|^2 and the ticks.
     """
     dt = mp.dt_s
     stylus = mp.laws.stylus
@@ -277,6 +286,14 @@ def _loop(
             if math.isnan(done_at) and ts.goal >= n_goals:
                 done_at = t
         ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y_new, y_in)
+        tau = mo.tau_N
+        ideal = coupling_force(mp.laws.coupling, q, qd, y_now)
+        e0, e1, e2 = tau[0] - ideal[0], tau[1] - ideal[1], tau[2] - ideal[2]
+        fe2 = e0 * e0 + e1 * e1 + e2 * e2
+        yb = method_set_position(mp.passivity, ms.passivity)
+        d0, d1, d2 = yb[0] - y_now[0], yb[1] - y_now[1], yb[2] - y_now[2]
+        fom = (fom[0] + fe2, fe2 if fe2 > fom[1] else fom[1], fom[2] + d0 * d0 + d1 * d1 + d2 * d2,
+               fom[3] + 1)  # fmt: skip
         if hand_fresh:
             hm = ms.hand_m
             hands[n_hand, 0] = t
@@ -284,7 +301,6 @@ def _loop(
             hands[n_hand, 2] = hm[1]
             hands[n_hand, 3] = hm[2]
             n_hand += 1
-        tau = mo.tau_N
         # The device's gate (master.devices.gate_force): the caller raises its DeviceError.
         finite = math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])
         if not finite or max(abs(tau[0]), abs(tau[1]), abs(tau[2])) > limit * (1.0 + 1e-9):
@@ -304,6 +320,7 @@ def _loop(
             if q_new:
                 q_in = (float(q_vals[seq, 0]), float(q_vals[seq, 1]), float(q_vals[seq, 2]))
             ss, so = slave_tick(sp, ss, j, q_new, q_in, ZERO)
+            y_now = so.y
             if so.y_due:
                 k = j // sp.y_every
                 y_vals[k, 0] = so.y[0]
@@ -317,7 +334,7 @@ def _loop(
                 row[4], row[5], row[6] = p[0], p[1], p[2]
                 row[7], row[8], row[9] = q[0], q[1], q[2]
                 row[10], row[11], row[12] = f[0], f[1], f[2]
-                row[13] = ms.pspm.energy
+                row[13] = method_ledger(mp.passivity, ms.passivity)
                 hm = ms.hand_m
                 row[14], row[15], row[16] = hm[0], hm[1], hm[2]
                 row[17] = ss.laws.ctrl.mass_kg
@@ -330,8 +347,21 @@ def _loop(
             break
     return (
         ms, ss, ts, dev, i, stop, fault, n_log, n_hand, done_at, f_last, target, q_in, y_in,
-        tau_fault,
+        tau_fault, y_now, fom,
     )  # fmt: skip
+
+
+def _method_extras(ms: MasterTickState) -> Metrics:
+    """What only one method has: TDPA's ticks with its damper saturated (the deficit waits),
+    and its ledger's minimum within ticks too (between a reception's debit and the credit)."""
+    st = ms.passivity
+    if isinstance(st, TDPAState):
+        return {
+            "ledger_min_J": st.W_min,
+            "tdpa_saturated_ticks": st.saturated_ticks,
+            "tdpa_damped_ticks": st.damped_ticks,
+        }
+    return {}
 
 
 def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
@@ -430,7 +460,7 @@ def run_teleop(
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
     carry: tuple[Any, ...] = (
         ms, ss, monitor.state, StylusState(ZERO, ZERO), 0, False, -1, 0, 0, math.nan,
-        ZERO, ZERO, ZERO, ZERO, ZERO,
+        ZERO, ZERO, ZERO, ZERO, ZERO, ZERO, (0.0, 0.0, 0.0, 0),
     )  # fmt: skip
     stretch = max(1, int(round(STRETCH_S / dt_m)))
     i0 = 0
@@ -438,7 +468,8 @@ def run_teleop(
     wall_loop = wall_draws = 0.0
     while i0 < n_ticks:
         i1 = min(n_ticks, i0 + stretch)
-        ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _ = carry
+        (ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _,
+         y_now, fom) = carry  # fmt: skip
         # (the first stretch compiles the kernels, or loads them from the cache)
         with clock if first else contextlib.nullcontext():
             t0 = time.perf_counter()
@@ -449,7 +480,7 @@ def run_teleop(
                 mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
                 log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
                 link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
-                target, q_in, y_in,
+                target, q_in, y_in, y_now, fom,
             )  # fmt: skip
             t2 = time.perf_counter()
         first = False
@@ -462,7 +493,7 @@ def run_teleop(
         if stop:
             break
         i0 = i1
-    ms, ss, ts, _, i_last, _, _, n_log, n_hand, done_at, _, _, _, _, _ = carry
+    ms, ss, ts, _, i_last, _, _, n_log, n_hand, done_at, _, _, _, _, _, _, fom = carry
     monitor.state = ts
     for index in np.argsort(event_t, kind="stable").tolist():
         if not math.isnan(event_t[index]):
@@ -478,10 +509,11 @@ def run_teleop(
         ms.mon,
         ss.mon,
         LinkCounts(link_q.sent_by(i_last), uq, link_y.sent_by(i_last) if i_last >= 0 else 0, uy),
-        reservoir_final_J=ms.pspm.energy,
-        receptions=ms.pspm.receptions,
-        modulated=ms.pspm.modulated,
+        reservoir_final_J=method_ledger(mp.passivity, ms.passivity),
+        receptions=ms.mon.y_taken,
+        modulated=method_activity(mp.passivity, ms.passivity),
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
+        method=scn.master.method,
     )
     rows = log[:n_log]
     finished = not math.isnan(done_at)
@@ -490,6 +522,10 @@ def run_teleop(
         "channel": profile.name,
         "seed": seed,
         "pspm": scn.master.use_pspm,
+        "force_error_rms_N": math.sqrt(fom[0] / fom[3]) if fom[3] else math.nan,
+        "force_error_max_N": math.sqrt(fom[1]) if fom[3] else math.nan,
+        "setpoint_drift_rms_m": math.sqrt(fom[2] / fom[3]) if fom[3] else math.nan,
+        **_method_extras(ms),
         "task_completed": finished,
         "task_time_s": float(done_at) if finished else math.nan,
         "goals_reached": len(events),

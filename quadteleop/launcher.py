@@ -375,6 +375,7 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
                 receptions=mb.receptions,
                 modulated=mb.modulated,
                 mass_estimate_kg=sb.mass_estimate_kg,
+                method=opt.scenario.master.method,
             )
         )
     if m is not None and s is not None and c is not None:
@@ -425,6 +426,8 @@ def master_monitors(st: MasterStatus) -> MasterMonitors:
         nan_if_none(st.feedback_stale_s),
         nan_if_none(st.feedback_resume_s),
         st.force_shortfall_J,
+        math.nan,  # (the status does not carry the force jumps nor the ticks)
+        0,
     )
 
 

@@ -51,19 +51,26 @@ def teleop_metrics(
     receptions: int,
     modulated: int,
     mass_estimate_kg: float,
+    method: str = "pspm",
 ) -> Metrics:
-    """The shared figures (see the module's docstring)."""
+    """The shared figures (see the module's docstring). `modulated` counts what the method
+    did: receptions modulated (pspm) or ticks damped (tdpa)."""
+    per = receptions if method == "pspm" else master.ticks
     return {
+        "method": method,
         "min_clearance_m": slave.clearance_min_m,
         "reservoir_min_J": master.reservoir_min_J,
         "reservoir_final_J": reservoir_final_J,
+        "ledger_min_J": master.reservoir_min_J,
+        "passivity_activity": modulated / max(per, 1) if method != "none" else 0.0,
+        "force_jump_max_N": master.force_jump_max_N,
         "operator_energy_min_J": master.hand_work_min_J,
         "operator_energy_final_J": master.hand_work_J,
         "max_force_N": master.max_force_N,
         "rms_tracking_error_m": rms_tracking_error_m(slave),
         "loss_rate": loss_rate(links),
         "pspm_receptions": receptions,
-        "pspm_modulated_fraction": modulated / max(receptions, 1),
+        "pspm_modulated_fraction": modulated / max(receptions, 1) if method == "pspm" else 0.0,
         "final_mass_estimate_kg": mass_estimate_kg,
         "hand_clamped": master.hand_clamped,
         "force_limited_ticks": master.limited_ticks,

@@ -11,6 +11,7 @@ import argparse
 from typing import TypeVar
 
 from channel.security import Role
+from master.methods import METHODS
 from quadteleop.scenario import Scenario, scenario_to_dict
 
 P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
@@ -32,7 +33,9 @@ def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
 
     laws = scn.master
     if args.no_pspm:
-        laws = laws._replace(use_pspm=False)
+        laws = laws._replace(method="none")
+    elif args.method is not None:
+        laws = laws._replace(method=args.method)
     params = build_master(scn, laws=laws)
     meta = {
         "seed": args.seed,
@@ -99,7 +102,10 @@ def add_process_parsers(sub: argparse._SubParsersAction[P]) -> None:
     add_scenario_arg(m)
     m.add_argument("--channel", help="channel profile named in recordings' meta line")
     m.add_argument("--seed", type=int, default=0, help="seed named in recordings' meta line")
-    m.add_argument("--no-pspm", action="store_true", help="use y directly (unsafe)")
+    m.add_argument(
+        "--method", choices=METHODS, help="the passivity method (default: the scenario's)"
+    )
+    m.add_argument("--no-pspm", action="store_true", help="the same as --method none (unsafe)")
     add_master_args(m)
     m.set_defaults(process=cmd_master)
 

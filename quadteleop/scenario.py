@@ -48,7 +48,8 @@ of 1 m is z = -1):
     force_limit_N = 12.0
     hand_stiffness = 200.0          # N/m
     hand_damping = 4.0              # N s/m
-    pspm = true                     # false: y is used directly (unsafe; for comparison)
+    method = "pspm"                 # none (y used directly: unsafe), pspm (the paper) or tdpa
+    alpha_max = 30.0                # tdpa: the most damping its controller adds, N s/m
 
     [slave]
     eta = 10.0                      # 1/s: VP velocity per metre of stylus deflection
@@ -95,7 +96,7 @@ from channel.vec import Vec3
 from channel.wire import JSON
 from master.coupling import CouplingParams
 from master.hand import HandParams
-from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
+from master.tick import HAND_REACH_RADII, MasterParams, check_method, master_tick_params
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
@@ -291,7 +292,8 @@ def master_table(m: MasterParams) -> Table:
         "force_limit_N": m.stylus.force_limit_N,
         "hand_stiffness": m.hand.K_h,
         "hand_damping": m.hand.B_h,
-        "pspm": m.use_pspm,
+        "method": m.method,
+        "alpha_max": m.alpha_max,
     }
 
 
@@ -314,7 +316,8 @@ def _master_record(t: Table) -> MasterParams:
         hand=HandParams(K_h=_f(t["hand_stiffness"]), B_h=_f(t["hand_damping"])),
         E0_J=_f(t["E0_J"]),
         Ebar_J=_f(t["Ebar_J"]),
-        use_pspm=bool(t["pspm"]),
+        method=check_method(str(t["method"])),
+        alpha_max=_f(t["alpha_max"]),
     )
 
 
@@ -577,7 +580,16 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
         else:
             raise ValueError(f"{where}: {_key(key)}: unknown key")
     at = f"{where}: master"
-    mt = _build_table(master_table(defaults.master), tables.get("master", {}), at, {})
+    mtable = tables.get("master", {})
+    if isinstance(mtable, dict) and "pspm" in mtable:  # the older form of `method`
+        if "method" in mtable:
+            raise ValueError(f"{at}: method and pspm (its older form) are both given")
+        old = mtable["pspm"]
+        if not isinstance(old, bool):
+            raise ValueError(f"{at}.pspm: expected true or false, got {_show(old)}")
+        mtable = {k: v for k, v in mtable.items() if k != "pspm"}
+        mtable["method"] = "pspm" if old else "none"
+    mt = _build_table(master_table(defaults.master), mtable, at, {})
     master = _record(lambda: _master_record(mt), at)
     at = f"{where}: slave"
     st = _build_table(

@@ -76,7 +76,7 @@ def _wiggle(paper, pspm: bool, duration: float):
     scn = dataclasses.replace(
         paper,
         operator=dataclasses.replace(paper.operator, kind="wiggle", wiggle_amplitude_m=0.02),
-        master=paper.master._replace(use_pspm=pspm),
+        master=paper.master._replace(method="pspm" if pspm else "none"),
     )
     return run_teleop(scn, load_profile("paper-500ms"), seed=0, duration_s=duration).metrics
 

@@ -46,7 +46,7 @@ def fly_master(
 
     Returns (min E, hand work min, the bound -E(0), final stored energy of device + springs).
     """
-    laws = MasterParams(use_pspm=use_pspm)
+    laws = MasterParams(method="pspm" if use_pspm else "none")
     p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
     dev = VirtualStylusDevice(laws.stylus)
     dev.open()
@@ -55,7 +55,7 @@ def fly_master(
     link: ImpairedLink[Sample] = ImpairedLink(load_profile(profile).build(seed, "slave_to_master"))
     rx = LatestReceiver()
     y_in = ZERO
-    e_min = s.pspm.energy
+    e_min = s.passivity.energy if use_pspm else laws.E0_J
     n = int(seconds / p.dt_s)
     for k in range(n):
         t = k * p.dt_s
@@ -70,8 +70,9 @@ def fly_master(
         s, out = master_tick(p, s, k, q, qd, hand_due(p, k), target, y_fresh, y_in)
         dev.apply_force(out.tau_N)
         dev.advance(p.dt_s, out.hand_N)
-        e_min = min(e_min, s.pspm.energy)
-        assert 0.0 <= s.pspm.energy <= laws.Ebar_J + 1e-12
+        if use_pspm:
+            e_min = min(e_min, s.passivity.energy)
+            assert 0.0 <= s.passivity.energy <= laws.Ebar_J + 1e-12
     return e_min, s.mon.hand_work_min_J, -laws.E0_J, s.mon.reservoir_min_J
 
 
@@ -116,9 +117,9 @@ def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
     q: Vec3, ybar: Vec3, a: Vec3, limit: float, energy: float
 ) -> None:
     p = master_tick_params(MasterParams(), rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
-    K = p.pspm.K
+    K = p.passivity.K
     s0 = PSPMState(0.0, q, q, ybar, energy, 0, 0, 0.0)
-    s1 = pspm_limit(p.pspm, s0, q, a, limit)
+    s1 = pspm_limit(p.passivity, s0, q, a, limit)
 
     def spring(yb: Vec3) -> float:
         return 0.5 * sum(k * (qi - yi) ** 2 for k, qi, yi in zip(K, q, yb, strict=True))
@@ -134,9 +135,9 @@ def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
     )
     # the springs and the reservoir lose no energy, except what the cap drops
     before, after = spring(ybar) + energy, spring(s1.ybar) + s1.energy
-    assert s1.energy >= energy - 1e-15 and s1.energy <= p.pspm.Ebar + 1e-15
+    assert s1.energy >= energy - 1e-15 and s1.energy <= p.passivity.Ebar + 1e-15
     assert after <= before + 1e-12 * (1 + before)
-    if s1.energy < p.pspm.Ebar - 1e-12:
+    if s1.energy < p.passivity.Ebar - 1e-12:
         assert after == pytest.approx(before, rel=1e-9, abs=1e-12)
 
 
@@ -349,7 +350,7 @@ def test_a_saturated_damper_is_charged_to_the_reservoir(K1: float) -> None:
         dev.advance(dt, out.hand_N)
         work += sum(fi * (b - a) for fi, a, b in zip(out.hand_N, q, dev.state.q, strict=True))
         work_min = min(work_min, work)
-        assert s.pspm.energy >= 0.0
+        assert s.passivity.energy >= 0.0
     assert work_min >= -laws.E0_J - 1e-9, work_min
     if K1 > 100.0:
         assert s.mon.limited_ticks > 1000 and s.mon.shortfall_J > 0.0  # the case is exercised

@@ -1,0 +1,194 @@
+"""Passivity methods behind one interface (master/methods.py): none, PSPM, TDPA.
+
+- TDPA's ledger: a deficit is paid back at once when the damper is not saturated and the
+  handle moves; it waits at rest; debits and credits are the spring's and the damper's energy;
+- behind an impaired link with adversarial feedback and a moving hand (hypothesis), the hand's
+  energy stays above -E(0) with PSPM and above -(E(0) - min W) with TDPA, while `none` is
+  shown active on the SPEC's wiggle by the column (the check can fail);
+- the methods run in both runtimes, to the bit, and reach the command line and the scenario.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from channel.impairment import ImpairedLink
+from channel.messages import LatestReceiver, Sample
+from channel.profiles import load_profile
+from channel.vec import Vec3
+from master.devices import VirtualStylusDevice
+from master.methods import METHODS, NoPassivity, PassivityMethod
+from master.operator import WiggleOperator
+from master.pspm import PSPMParams
+from master.tdpa import TDPAParams, tdpa_damp, tdpa_init, tdpa_receive
+from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
+from quadteleop.cosim import run_teleop
+from quadteleop.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+K: Vec3 = (150.0, 150.0, 150.0)
+B: Vec3 = (3.9, 3.9, 3.9)
+
+
+def test_every_method_record_is_a_passivity_method() -> None:
+    for record in (NoPassivity(), PSPMParams(K, B, 0.1), TDPAParams(K, B, 0.1)):
+        assert isinstance(record, PassivityMethod)
+    assert METHODS == ("none", "pspm", "tdpa")
+
+
+def test_tdpa_debits_a_jump_and_pays_it_back_as_soon_as_the_handle_moves() -> None:
+    p = TDPAParams(K, B, Wbar=0.1, alpha_max=30.0)
+    s = tdpa_init(p, 0.01)
+    q = (0.01, 0.0, 0.0)
+    s = tdpa_receive(p, s, q, (0.03, 0.0, 0.0))  # the spring: 1/2 150 0.01^2 -> 1/2 150 0.02^2
+    assert s.W == pytest.approx(0.01 - 0.5 * 150.0 * (0.02**2 - 0.01**2), abs=1e-15)
+    assert s.ybar == (0.03, 0.0, 0.0) and s.W_min == s.W
+    at_rest, f = tdpa_damp(p, s, ZERO, 5e-4)
+    assert f == (-0.0, -0.0, -0.0) and at_rest.W == s.W  # at rest the deficit waits
+    dt, v = 5e-4, (1.0, 0.0, 0.0)
+    paid, f = tdpa_damp(p, s, v, dt)
+    credit = dt * 3.9 * 1.0
+    alpha = -(s.W + credit) / (dt * 1.0)
+    assert alpha < 30.0  # unsaturated: the whole deficit is paid this tick
+    assert paid.alpha == pytest.approx(alpha) and f[0] == pytest.approx(-alpha * 1.0)
+    assert paid.W == pytest.approx(0.0, abs=1e-15) and paid.damped_ticks == 1
+    slow, _ = tdpa_damp(p, s, (0.05, 0.0, 0.0), dt)  # alpha would be 1000s: saturated
+    assert slow.alpha == 30.0 and slow.saturated_ticks == 1 and slow.W < 0.0
+    capped = tdpa_receive(p, tdpa_init(p, 0.1), (0.03, 0.0, 0.0), (0.03, 0.0, 0.0))
+    assert tdpa_damp(p, capped, (1.0, 0.0, 0.0), dt)[0].W == 0.1  # credits stop at Wbar
+
+
+def _fly(method: str, ys: list[Vec3], amp: float, hz: float, profile: str, seed: int) -> tuple:
+    laws = MasterParams(method=method)
+    p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
+    dev = VirtualStylusDevice(laws.stylus)
+    dev.open()
+    dev.arm()
+    s = master_tick_init(p)
+    link: ImpairedLink[Sample] = ImpairedLink(load_profile(profile).build(seed, "slave_to_master"))
+    rx = LatestReceiver()
+    y_in, work, work_min = ZERO, 0.0, 0.0
+    for k in range(int(2.0 / p.dt_s)):
+        t = k * p.dt_s
+        if k % 4 == 0:
+            link.send(t, Sample(k // 4, t, ys[(k // 4) % len(ys)]))
+        fresh = False
+        for t_del, smp in link.pop_due_timed(t):
+            if rx.accept(smp, t_del):
+                fresh, y_in = True, smp.values  # type: ignore[assignment]
+        q, qd = dev.read()
+        target = (amp * math.sin(2 * math.pi * hz * t), 0.3 * amp, 0.0)
+        s, out = master_tick(p, s, k, q, qd, hand_due(p, k), target, fresh, y_in)
+        dev.apply_force(out.tau_N)
+        dev.advance(p.dt_s, out.hand_N)
+        work += sum(f * (b - a) for f, a, b in zip(out.hand_N, q, dev.state.q, strict=True))
+        work_min = min(work_min, work)
+    return work_min, s, laws.E0_J
+
+
+vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    ys=st.lists(vec, min_size=1, max_size=30),
+    amp=st.floats(0.0, 0.1),
+    hz=st.floats(0.2, 5.0),
+    profile=st.sampled_from(["paper-35ms", "paper-500ms", "outage-demo"]),
+    seed=st.integers(0, 2**16),
+)
+def test_pspm_and_tdpa_keep_the_hand_passive_behind_an_impaired_link(
+    ys: list[Vec3], amp: float, hz: float, profile: str, seed: int
+) -> None:
+    work, s, e0 = _fly("pspm", ys, amp, hz, profile, seed)
+    assert work >= -e0 - 1e-9, work
+    work, s, e0 = _fly("tdpa", ys, amp, hz, profile, seed)
+    w_min = s.passivity.W_min
+    assert w_min <= e0 and work >= -(e0 - w_min) - 1e-9, (work, w_min)
+    # the tick's monitor sees W at the end of each tick; W_min also between debit and credit
+    assert s.mon.reservoir_min_J >= w_min
+
+
+def _wiggle(method: str) -> dict[str, object]:
+    scn = load_scenario("paper-task")
+    scn = replace(scn, master=scn.master._replace(method=method))
+    op = WiggleOperator(0.02, 0.7)
+    return run_teleop(
+        scn, load_profile("paper-500ms"), seed=0, operator=op, duration_s=20.0
+    ).metrics
+
+
+def test_none_is_active_where_pspm_and_tdpa_are_not() -> None:
+    """The SPEC's reference (2 cm, 0.7 Hz wiggle, 400-600 ms and 81 % loss, 20 s): none -0.49 J,
+    PSPM -0.048 J, TDPA -0.055 J with min W -0.022 J."""
+    none, pspm, tdpa = (_wiggle(m) for m in METHODS)
+    e0 = 0.05
+    assert none["operator_energy_min_J"] < -5 * e0  # the hand extracted energy: active
+    assert -e0 - 1e-9 <= pspm["operator_energy_min_J"] < -0.8 * e0  # PSPM at its bound
+    w_min = tdpa["ledger_min_J"]
+    assert isinstance(w_min, float) and -0.05 < w_min < 0.0  # deficits were pending
+    assert tdpa["operator_energy_min_J"] >= -(e0 - w_min) - 1e-9
+    assert tdpa["tdpa_saturated_ticks"] > 0 and tdpa["passivity_activity"] > 0.1
+    assert pspm["passivity_activity"] > 0.1 and none["passivity_activity"] == 0.0
+    for m in (none, pspm, tdpa):
+        for key in ("force_error_rms_N", "setpoint_drift_rms_m", "force_jump_max_N"):
+            assert isinstance(m[key], float) and math.isfinite(m[key]), key
+    # PSPM's signature is the set position's drift from y, TDPA's the force jumps
+    assert pspm["setpoint_drift_rms_m"] > tdpa["setpoint_drift_rms_m"]  # type: ignore[operator]
+
+
+@pytest.mark.parametrize("method", ["none", "tdpa"])
+def test_every_method_is_the_same_compiled_and_in_cpython(method: str) -> None:
+    scn = load_scenario("paper-task")
+    scn = replace(scn, master=scn.master._replace(method=method))
+    op = WiggleOperator(0.02, 0.7)
+    runs = [
+        run_teleop(scn, load_profile("paper-500ms"), seed=2, operator=op, duration_s=8.0, jit=j)
+        for j in (False, True)
+    ]
+    skip = ("wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s", "jit")
+    a, b = ({k: v for k, v in r.metrics.items() if k not in skip} for r in runs)
+    assert json.dumps(a, default=str) == json.dumps(b, default=str)
+    for name in runs[0].series:
+        assert np.array_equal(runs[0].series[name], runs[1].series[name], equal_nan=True)
+
+
+def test_the_method_comes_from_the_scenario_and_the_older_pspm_key() -> None:
+    base = scenario_to_dict(load_scenario("paper-task"))
+    assert base["master"]["method"] == "pspm"
+    for given_, method in (({"method": "tdpa"}, "tdpa"), ({"pspm": False}, "none")):
+        master = {k: v for k, v in base["master"].items() if k != "method"} | given_
+        assert scenario_from_dict({**base, "master": master}).master.method == method
+    with pytest.raises(ValueError, match="method and pspm"):
+        scenario_from_dict({**base, "master": base["master"] | {"pspm": True}})
+    with pytest.raises(ValueError, match="master: method must be one of none, pspm, tdpa"):
+        scenario_from_dict({**base, "master": base["master"] | {"method": "magic"}})
+
+
+def test_method_on_the_command_line() -> None:
+    def teleop(*extra: str) -> dict[str, object]:
+        out = subprocess.run(
+            [sys.executable, "-m", "quadteleop", "sim", "teleop", "--duration", "3", "--json",
+             *extra], capture_output=True, text=True, timeout=300, cwd=ROOT,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout)  # type: ignore[no-any-return]
+
+    assert teleop("--method", "tdpa")["method"] == "tdpa"
+    assert teleop("--no-pspm")["method"] == "none"
+    bad = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sim", "teleop", "--no-pspm", "--method", "tdpa"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "contradict" in bad.stderr and "Traceback" not in bad.stderr

@@ -141,6 +141,7 @@ def solve_truncated_normal(
     # s < 1 - m (the exponential's limit s = m is reached only as mu -> -inf).
     if not (s * s < 1.0 / 12.0 and s * s < m * (1.0 - m) and s < m and s < 1.0 - m):
         raise unreachable
+    near = min(m, 1.0 - m)
     # Newton on (mu, log sigma), from several starts (the later ones help when std is close to
     # the uniform's: sigma much larger than s); the moments are the standard library's
     # (`truncated_normal_moments`), so no scipy is imported on the run path.
@@ -156,6 +157,13 @@ def solve_truncated_normal(
         if z is not None:
             mu, sigma = z
             return lo_s + width * mu, width * sigma
+    if s > 0.99 * near:
+        raise ValueError(
+            f"could not solve the truncated normal on [{lo_s:.6g}, {hi_s:.6g}] s for mean "
+            f"{mean_s:.6g} s and std {std_s:.6g} s: the std is within 1 % of the distance "
+            "from the mean to a bound, a nearly exponential law that a truncated normal "
+            "reaches only in the limit (lower the std, or use a trace delay)"
+        )
     raise unreachable
 
 

@@ -38,8 +38,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def jit_enabled() -> bool:
-    """Whether virtual time runs compiled: numba is installed and QUADTELEOP_JIT is not 0."""
-    if os.environ.get(ENV, "1").strip() in ("0", "false", "no", "off"):
+    """Whether virtual time runs compiled: numba is installed and QUADTELEOP_JIT is not 0
+    (nor false, no or off, in any case)."""
+    if os.environ.get(ENV, "1").strip().lower() in ("0", "false", "no", "off"):
         return False
     return importlib.util.find_spec("numba") is not None
 
@@ -61,6 +62,67 @@ def cache_dir() -> str:
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "quadteleop"
     )
     return os.path.join(base, f"kernels-{h.hexdigest()[:16]}")
+
+
+_CACHE = [True]  # whether the twins are cached (False: the directory cannot be written)
+KEEP_CACHES = 3  # kernel directories kept (the newest; one per version of the sources)
+
+
+def _use_cache(numba: Any) -> None:
+    """Point numba at `cache_dir()` if it can be written, and remove older kernel
+    directories; else compile without a cache, saying so once. numba's own fallback (the
+    `__pycache__` beside the sources) is not keyed by the sources: it would keep stale
+    kernels after an edit, so it is never used."""
+    directory = cache_dir()
+    try:
+        os.makedirs(directory, exist_ok=True)
+        probe = os.path.join(directory, ".writable")
+        with open(probe, "w") as f:
+            f.write("ok")
+    except OSError as exc:
+        _CACHE[0] = False
+        print(
+            f"quadteleop: the kernel cache {directory} cannot be written ({exc.strerror}): "
+            f"compiling without a cache (set NUMBA_CACHE_DIR to a writable directory)",
+            file=sys.stderr,
+        )
+        return
+    numba.config.CACHE_DIR = directory
+    _prune(os.path.dirname(directory), keep=os.path.basename(directory))
+
+
+def _prune(base: str, keep: str) -> None:
+    """Remove all but the KEEP_CACHES newest kernel directories under `base` (and `keep`)."""
+    import shutil
+
+    try:
+        olds = [e for e in os.scandir(base) if e.name.startswith("kernels-") and e.name != keep]
+        olds.sort(key=lambda e: e.stat().st_mtime, reverse=True)
+        for entry in olds[KEEP_CACHES - 1 :]:
+            shutil.rmtree(entry.path, ignore_errors=True)
+    except OSError:
+        pass
+
+
+def first_call(fn: Callable[..., T], *args: Any) -> T:
+    """`fn(*args)` for the first call of a twin, which loads its kernels from the cache: a
+    damaged cache file is removed and the kernels compiled again, once."""
+    import pickle
+
+    try:
+        return fn(*args)
+    except (pickle.UnpicklingError, EOFError) as exc:
+        directory = cache_dir()
+        print(
+            f"quadteleop: the kernel cache {directory} is damaged ({type(exc).__name__}): "
+            "compiling the kernels again",
+            file=sys.stderr,
+        )
+        import shutil
+
+        shutil.rmtree(directory, ignore_errors=True)
+        os.makedirs(directory, exist_ok=True)
+        return fn(*args)
 
 
 def literal_unroll(values: T) -> T:
@@ -114,7 +176,7 @@ def compiled(fn: Callable[..., Any]) -> Any:
     import numba
 
     if not _TWINS:
-        numba.config.CACHE_DIR = cache_dir()  # type: ignore[attr-defined]
+        _use_cache(numba)
     _register_overloads()
     assert isinstance(fn, types.FunctionType), fn
     scope = dict(fn.__globals__)
@@ -128,7 +190,7 @@ def compiled(fn: Callable[..., Any]) -> Any:
     copy.__qualname__ = fn.__qualname__
     copy.__module__ = fn.__module__
     copy.__kwdefaults__ = fn.__kwdefaults__
-    twin = numba.njit(cache=True)(copy)
+    twin = numba.njit(cache=_CACHE[0])(copy)
     _TWINS[fn] = twin
     return twin
 

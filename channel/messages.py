@@ -146,6 +146,7 @@ class ReceiverState(NamedTuple):
     switches: int
 
 
+MAX_SEQ = 2**63  # sequence numbers are below this (the ring holds int64; channel.wire too)
 RECEIVER_START = ReceiverState(False, 0, 0, math.nan, 0, 0, 0, 0, False, 0, 0, 0, 0)
 FOREIGN, JUMPED, DROPPED, ACCEPTED = 0, 1, 2, 3  # verdicts of receiver_take
 
@@ -300,8 +301,11 @@ class LatestReceiver:
         `recv_time_s` must be on the sender's clock (one clock per host, docs/equations.md,
         section 1) for the delay statistics to mean anything.
         """
+        seq = sample.seq
+        if not (isinstance(seq, int) and 0 <= seq < MAX_SEQ):
+            raise ValueError(f"a sequence number must be an integer in [0, 2**63), got {seq!r}")
         self.state, verdict = receiver_take(
-            self.rule, self.state, self._seen, sample.seq, sample.epoch, recv_time_s
+            self.rule, self.state, self._seen, seq, sample.epoch, recv_time_s
         )
         if not self.state.following:
             self.latest = None

@@ -23,7 +23,7 @@ Every record here is a `typing.NamedTuple` of floats, ints, bools and 3-tuples, 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple, Self
 
 from channel.control import Feedback
 from channel.messages import clamp_norm
@@ -65,20 +65,74 @@ MAX_DERATING = 0.5
 _NONE, _FRESH, _STALE = int(Feedback.NONE), int(Feedback.FRESH), int(Feedback.STALE)
 
 
-class MasterParams(NamedTuple):
-    """The master's laws: device, coupling (28), PSPM reservoir, hand model."""
+def check_method(method: str) -> str:
+    """The method's name if it is one of METHODS, else ValueError (one line)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    return method
 
-    coupling: CouplingParams = CouplingParams()  # B, K1, K of (28)
-    stylus: StylusParams = StylusParams()  # M, workspace radius, force limit
-    hand: HandParams = HandParams()  # operator grip (a simulated hand)
-    E0_J: float = 0.05  # initial reservoir E(0) (TDPA: W(0)), J
-    Ebar_J: float = 0.1  # reservoir cap (TDPA: the ledger's), J
-    method: str = "pspm"  # the passivity method: none, pspm or tdpa (master/methods.py)
-    alpha_max: float = ALPHA_MAX_NS_PER_M  # TDPA: the most damping its controller adds, N s/m
+
+_COUPLING, _STYLUS, _HAND = CouplingParams(), StylusParams(), HandParams()  # the defaults
+
+
+class _MasterFields(NamedTuple):
+    coupling: CouplingParams  # B, K1, K of (28)
+    stylus: StylusParams  # M, workspace radius, force limit
+    hand: HandParams  # operator grip (a simulated hand)
+    E0_J: float  # initial reservoir E(0) (TDPA: W(0)), J
+    Ebar_J: float  # reservoir cap (TDPA: the ledger's), J
+    method_code: int  # the passivity method, an index into METHODS (see `method`)
+    alpha_max: float  # TDPA: the most damping its controller adds, N s/m
+
+
+class MasterParams(_MasterFields):
+    """The master's laws: device, coupling (28), passivity method and ledger, hand model.
+
+    `method` is given by name (none, pspm or tdpa: master/methods.py) and kept as its index,
+    so that the record holds numbers only (the compiled loop takes it in well under a
+    microsecond; a string field makes numba type the whole record the slow way, 68 us).
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        coupling: CouplingParams = _COUPLING,
+        stylus: StylusParams = _STYLUS,
+        hand: HandParams = _HAND,
+        E0_J: float = 0.05,
+        Ebar_J: float = 0.1,
+        method: str | int = "pspm",
+        alpha_max: float = ALPHA_MAX_NS_PER_M,
+    ) -> Self:
+        """`method` by name, or by its index into METHODS (as a copy or a pickle passes it)."""
+        if isinstance(method, int) and not isinstance(method, bool):
+            if not 0 <= method < len(METHODS):
+                raise ValueError(f"method must index {METHODS}, got {method}")
+            code = method
+        else:
+            code = METHODS.index(check_method(str(method)))
+        if not (math.isfinite(alpha_max) and alpha_max > 0.0):
+            raise ValueError(f"alpha_max must be finite and > 0, got {alpha_max!r}")
+        return super().__new__(
+            cls, coupling, stylus, hand, float(E0_J), float(Ebar_J), code, float(alpha_max)
+        )
+
+    def _replace(self, **changes: Any) -> Self:
+        """A copy with `changes` (`method` by name), validated like the constructor."""
+        fields: dict[str, Any] = self._asdict()
+        fields["method"] = fields.pop("method_code")
+        fields.update(changes)
+        return type(self)(**fields)
+
+    @property
+    def method(self) -> str:
+        """The passivity method's name: none, pspm or tdpa."""
+        return METHODS[self.method_code]
 
     @property
     def use_pspm(self) -> bool:
-        return self.method == "pspm"
+        return self.method_code == 1
 
 
 class MasterTickParams(NamedTuple):
@@ -156,13 +210,6 @@ def master_tick_params(
         feedback_stale_after_s=check_watchdog(feedback_stale_after_s),
         simulated_hand=bool(simulated_hand),
     )
-
-
-def check_method(method: str) -> str:
-    """The method's name if it is one of METHODS, else ValueError (one line)."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    return method
 
 
 def passivity_params(

@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
+from master.devices import DeviceError
 from quadteleop.jsonsafe import dumps
 
 if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
@@ -646,6 +647,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"quadteleop: error: {exc}", file=sys.stderr)
         return 2
+    except DeviceError as exc:  # a device's gate refused a force (virtual time too)
+        print(f"quadteleop: error: {exc}", file=sys.stderr)
+        return 1
     except ValueError as exc:
         # Configuration assembled from several sources (scenario, profile, endpoints).
         print(f"quadteleop: error: {exc}", file=sys.stderr)

@@ -29,6 +29,7 @@ losses were measured.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from channel.jit import CompileClock, compiled, jit_enabled
+from channel.jit import CompileClock, compiled, first_call, jit_enabled
 from channel.messages import ACCEPTED, LatestReceiver, ReceiverRule, ReceiverState, receiver_take
 from channel.profiles import ChannelProfile
 from channel.vec import Vec3
@@ -111,8 +112,9 @@ class _DrawnLink:
         self.dt, self.send_every, self.poll_every = dt_s, send_every, poll_every
         self.after_send = after_send
         self.take = take
-        self.fresh = np.full(n_ticks // poll_every + 2, -1, dtype=np.int64)
-        self.values = np.zeros((n_ticks // send_every + 2, 3))
+        self.fresh = np.full(0, -1, dtype=np.int64)
+        self.values = np.zeros((0, 3))
+        self.reserve(min(n_ticks, 1))
         # deliveries drawn but not taken yet: time, order, sample number, send tick
         self._pending = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
                          np.zeros(0, np.int64))  # fmt: skip
@@ -122,9 +124,24 @@ class _DrawnLink:
         self.taken = np.zeros((64, 6))
         self.n_taken = 0
 
+    def reserve(self, upto_tick: int) -> None:
+        """Room in `fresh` and `values` for the ticks before `upto_tick` (grown by doubling, so
+        that a long horizon costs memory only as far as the run goes)."""
+        need_f = upto_tick // self.poll_every + 2
+        if need_f > self.fresh.size:
+            grown = np.full(max(need_f, 2 * self.fresh.size), -1, dtype=np.int64)
+            grown[: self.fresh.size] = self.fresh
+            self.fresh = grown
+        need_v = upto_tick // self.send_every + 2
+        if need_v > self.values.shape[0]:
+            bigger = np.zeros((max(need_v, 2 * self.values.shape[0]), 3))
+            bigger[: self.values.shape[0]] = self.values
+            self.values = bigger
+
     def draw(self, upto_tick: int) -> None:
         """Draw every sample sent before master tick `upto_tick`, and take what arrives at
         the polls before it."""
+        self.reserve(upto_tick)
         se, dt, deliveries = self.send_every, self.dt, self.imp.deliveries
         first = self._next_seq
         last = max(first, -(-upto_tick // se))  # samples first .. last - 1 are sent
@@ -364,6 +381,15 @@ def _method_extras(ms: MasterTickState) -> Metrics:
     return {}
 
 
+def _room(rows: np.ndarray, need: int) -> np.ndarray:
+    """`rows` with at least `need` rows (the old ones kept; grown by doubling)."""
+    if need <= rows.shape[0]:
+        return rows
+    grown = np.zeros((max(need, 2 * rows.shape[0]), rows.shape[1]))
+    grown[: rows.shape[0]] = rows
+    return grown
+
+
 def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
     """Median relative error of the felt force in cruise (Sec. 5.3): moving, clear of every
     obstacle's reach, stylus steady, above 0.3 m; the felt force should then be
@@ -433,6 +459,11 @@ def run_teleop(
     # Task progress is judged from the vehicle alone, so a replayed or live operator is scored
     # by the same conditions as the scripted one.
     scripted = isinstance(operator, TaskOperator)
+    if scripted and type(operator).hand_target is not TaskOperator.hand_target:
+        raise TypeError(
+            f"{type(operator).__name__}: run_teleop runs the task script itself "
+            "(master.operator.task_step), so an overridden hand_target would be ignored"
+        )
     if not (scripted or getattr(operator, "open_loop", False)):
         raise TypeError(
             f"{type(operator).__name__}: run_teleop takes a TaskOperator or an open-loop "
@@ -441,8 +472,8 @@ def run_teleop(
     monitor = operator if isinstance(operator, TaskOperator) else build_task_monitor(scn)
     table = np.zeros((1, 3)) if scripted else _tabulate(operator, mp.hand_every, dt_m, n_ticks)
 
-    log = np.zeros((n_ticks // log_every + 2, len(_LOG_COLUMNS)))
-    hands = np.zeros((n_ticks // mp.hand_every + 2, 4))
+    log = np.zeros((0, len(_LOG_COLUMNS)))
+    hands = np.zeros((0, 4))
     event_t = np.full(len(monitor.specs), math.nan)
 
     use_jit = jit_enabled() if jit is None else jit
@@ -451,7 +482,8 @@ def run_teleop(
     clock = CompileClock("virtual-time")
     if use_jit:
         with clock:
-            loop, take = compiled(_loop), compiled(_take_deliveries)
+            loop, ctake = compiled(_loop), compiled(_take_deliveries)
+            take = functools.partial(first_call, ctake)  # (a damaged cache is rebuilt)
     link_q = _DrawnLink(profile, seed, "master_to_slave", dt_m, mp.q_every, slave_every,
                         n_ticks, after_send=False, take=take)  # fmt: skip
     link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
@@ -470,14 +502,16 @@ def run_teleop(
         i1 = min(n_ticks, i0 + stretch)
         (ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _,
          y_now, fom) = carry  # fmt: skip
+        log = _room(log, i1 // log_every + 2)
+        hands = _room(hands, i1 // mp.hand_every + 2)
         # (the first stretch compiles the kernels, or loads them from the cache)
         with clock if first else contextlib.nullcontext():
             t0 = time.perf_counter()
             link_q.draw(i1)
             link_y.draw(i1)
             t1 = time.perf_counter()
-            carry = loop(
-                mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
+            carry = first_call(
+                loop, mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
                 log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
                 link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
                 target, q_in, y_in, y_now, fom,

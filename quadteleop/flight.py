@@ -17,7 +17,7 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
-from channel.jit import CompileClock, compiled, jit_enabled
+from channel.jit import CompileClock, compiled, first_call, jit_enabled
 from channel.vec import Vec3
 from slave.backstepping import ControllerLimits, ControllerState, initial_state
 from slave.field import LimitCycleField
@@ -246,7 +246,8 @@ def run_flight(cfg: FlightConfig, jit: bool | None = None) -> FlightResult:
     with clock:
         if use_jit:
             loop = compiled(_flight_loop)
-        ctrl, state, sum_e2, sum_ev2, max_e, n_settled, alt_sum, n_alt, n_log = loop(
+        ctrl, state, sum_e2, sum_ev2, max_e, n_settled, alt_sum, n_alt, n_log = first_call(
+            loop,
             is_traj, circle, vfield, tracker_gains, follower_gains, limits, plant, ctrl, state,
             push_table, n_steps, dt, log_every, cfg.settle_s, alt_from, target_altitude, log,
         )  # fmt: skip

@@ -137,3 +137,12 @@ def test_any_arrival_order_accepts_each_seq_at_most_once(arrivals: list[int]) ->
     if arrivals:
         span = max(arrivals) - min(arrivals) + 1
         assert rx.loss_rate() == pytest.approx(1.0 - distinct / span)
+
+
+@pytest.mark.parametrize("seq", [-1, 2**63, 2**70])
+def test_a_sequence_number_outside_int64_is_refused_naming_it(seq: int) -> None:
+    """The ring of numbers seen holds int64 (receiver_take); the wire refuses these too."""
+    rx = LatestReceiver()
+    with pytest.raises(ValueError, match=r"sequence number must be an integer in \[0, 2\*\*63\)"):
+        rx.accept(sample(seq), 0.0)
+    assert rx.accepted == 0 and rx.stale == 0

@@ -165,3 +165,50 @@ def test_quadteleop_jit_0_runs_in_cpython_without_numba() -> None:
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_an_unwritable_cache_compiles_without_one_and_writes_nothing_beside_the_sources(
+    tmp_path: Path,
+) -> None:
+    """numba's own fallback (the sources' __pycache__) is not keyed by the sources: after an
+    edit elsewhere it would keep a stale kernel, so it must never be used."""
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    env = {"NUMBA_CACHE_DIR": str(blocker / "cache"), "QUADTELEOP_JIT": "1"}
+    out = _run_cli(env, "--scenario", "paper-task", "--channel", "none", "--duration", "1")
+    assert out.returncode == 0, out.stderr
+    assert "cannot be written" in out.stderr and "without a cache" in out.stderr
+    assert not list(ROOT.glob("*/__pycache__/*.nbi")), "kernels written beside the sources"
+
+
+def test_a_damaged_cache_is_rebuilt_with_one_line(tmp_path: Path) -> None:
+    env = {"NUMBA_CACHE_DIR": str(tmp_path), "QUADTELEOP_JIT": "1"}
+    args = ("--scenario", "paper-task", "--channel", "none", "--duration", "1", "--json")
+    assert _run_cli(env, *args).returncode == 0
+    for f in tmp_path.rglob("*.nbc"):
+        f.write_bytes(f.read_bytes()[:20])  # truncated: pickle data ends early
+    again = _run_cli(env, *args)
+    assert again.returncode == 0, again.stderr
+    assert "damaged" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_quadteleop_jit_reads_its_value_in_any_case(monkeypatch: pytest.MonkeyPatch) -> None:
+    from channel.jit import jit_enabled
+
+    for off in ("0", "false", "False", "OFF", "No"):
+        monkeypatch.setenv("QUADTELEOP_JIT", off)
+        assert not jit_enabled(), off
+    monkeypatch.setenv("QUADTELEOP_JIT", "1")
+    assert jit_enabled()
+
+
+def test_a_task_operator_with_its_own_hand_target_is_refused() -> None:
+    from master.operator import TaskOperator, TaskParams
+
+    class Mine(TaskOperator):
+        def hand_target(self, view):  # type: ignore[no-untyped-def]
+            return (0.0, 0.0, 0.0)
+
+    scn = load_scenario("paper-task")
+    with pytest.raises(TypeError, match="Mine: run_teleop runs the task script itself"):
+        run_teleop(scn, load_profile("none"), operator=Mine(TaskParams(), ()), duration_s=0.1)

@@ -278,10 +278,22 @@ def _check_sweep(args: argparse.Namespace) -> None:
         raise UsageError(f"--delays must be <= {MAX_DELAY_MS:g} ms each")
     if not 1 <= args.seeds <= MAX_SWEEP_SEEDS:
         raise UsageError(f"--seeds must lie in [1, {MAX_SWEEP_SEEDS}], got {args.seeds}")
-    runs = len(args.delays) * len(args.losses) * args.seeds
+    if args.methods is not None:
+        from master.methods import METHODS
+
+        names = [m.strip() for m in args.methods.split(",") if m.strip()]
+        bad = [m for m in names if m not in METHODS]
+        if bad or not names or len(set(names)) != len(names):
+            raise UsageError(
+                f"--methods must be distinct names among {', '.join(METHODS)}, got {args.methods!r}"
+            )
+        if args.method is not None or args.no_pspm:
+            raise UsageError("--methods and --method (or --no-pspm) contradict each other")
+        args.methods = tuple(names)
+    runs = len(args.delays) * len(args.losses) * args.seeds * len(args.methods or (1,))
     if runs > MAX_SWEEP_RUNS:
         raise UsageError(
-            f"--delays x --losses x --seeds is {runs} runs, more than {MAX_SWEEP_RUNS}"
+            f"--methods x --delays x --losses x --seeds is {runs} runs, more than {MAX_SWEEP_RUNS}"
         )
     if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
         raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
@@ -309,6 +321,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         args.jitter,
         args.jobs or default_jobs(),
         args.out,
+        methods=args.methods,
     )
     if args.json:
         print(dumps(rows))
@@ -541,6 +554,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")
     _add_method(sw)
     sw.add_argument("--no-pspm", action="store_true", help="the same as --method none")
+    sw.add_argument(
+        "--methods",
+        metavar="LIST",
+        help="compare passivity methods on the same channel draws, e.g. none,pspm,tdpa",
+    )
     sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.set_defaults(handler=_cmd_sweep)

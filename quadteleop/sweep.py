@@ -33,9 +33,10 @@ from quadteleop.scenario import Scenario
 
 # One CSV row: the grid point and the run's metrics of COLUMNS (numbers; task_completed a
 # bool).
-SweepRow: TypeAlias = dict[str, float | bool]
+SweepRow: TypeAlias = dict[str, float | bool | str]
 
 COLUMNS = (
+    "method",
     "delay_ms",
     "loss",
     "seed",
@@ -50,6 +51,12 @@ COLUMNS = (
     "delay_std_ms",
     "loss_rate",
     "pspm_modulated_fraction",
+    "ledger_min_J",
+    "force_error_rms_N",
+    "force_error_max_N",
+    "setpoint_drift_rms_m",
+    "force_jump_max_N",
+    "passivity_activity",
     "sim_time_s",
     "wall_time_s",
 )
@@ -60,6 +67,7 @@ class SweepPoint:
     delay_ms: float  # mean one-way delay, ms
     loss: float  # Bernoulli loss probability
     seed: int  # channel seed
+    method: str = "pspm"  # the master's passivity method
 
 
 def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
@@ -86,10 +94,14 @@ def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
     scn, pt, jitter = args
+    scn = replace(scn, master=scn.master._replace(method=pt.method))
     res = run_teleop(scn, grid_profile(pt.delay_ms, pt.loss, jitter), seed=pt.seed)
     m = res.metrics
-    row: SweepRow = {"delay_ms": pt.delay_ms, "loss": pt.loss, "seed": pt.seed}
+    row: SweepRow = {"method": pt.method, "delay_ms": pt.delay_ms, "loss": pt.loss,
+                     "seed": pt.seed}  # fmt: skip
     for k in COLUMNS:
+        if k in row:
+            continue
         v = m.get(k)
         if isinstance(v, float | bool):
             row[k] = v
@@ -109,9 +121,15 @@ def run_sweep(
     jobs: int,
     out_dir: Path,
     progress: bool = True,
+    methods: tuple[str, ...] | None = None,
 ) -> list[SweepRow]:
-    """Run the grid in parallel, write `sweep.csv` and `sweep.png` into out_dir."""
-    points = [SweepPoint(d, l, s) for d in delays_ms for l in losses for s in seeds]
+    """Run the grid in parallel (every method on the same channel draws: the seed is the
+    grid point's), write `sweep.csv` and `sweep.png` into out_dir. `methods`: the master's
+    passivity methods to compare (default: the scenario's)."""
+    methods = (scn.master.method,) if methods is None else methods
+    points = [
+        SweepPoint(d, l, s, m) for m in methods for d in delays_ms for l in losses for s in seeds
+    ]
     if not points:
         raise ValueError("the sweep grid is empty (no delays, losses or seeds)")
     for d in delays_ms:
@@ -129,7 +147,8 @@ def run_sweep(
                 _progress(n, len(points), time.perf_counter() - t0)
     if progress:
         print(file=sys.stderr)
-    rows.sort(key=lambda r: (r["delay_ms"], r["loss"], r["seed"]))
+    order = {m: i for i, m in enumerate(methods)}
+    rows.sort(key=lambda r: (order[str(r["method"])], r["delay_ms"], r["loss"], r["seed"]))
     with open(out_dir / "sweep.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=COLUMNS)
         writer.writeheader()
@@ -152,40 +171,51 @@ def _progress(done: int, total: int, elapsed: float) -> None:
 
 
 def sweep_figure(rows: list[SweepRow], path: Path) -> None:
+    """Small multiples: a row of panels per method (task time, passivity margin, force error,
+    clearance against the mean delay, one line per loss), means over the seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    delays = sorted({r["delay_ms"] for r in rows})
-    losses = sorted({r["loss"] for r in rows})
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    for ax, key, label in zip(
-        axes,
-        ("task_time_s", "min_clearance_m", "max_force_N"),
-        ("task time [s]", "min clearance [m]", "peak force [N]"),
-        strict=True,
-    ):
-        for loss in losses:
-            ys: list[float] = []
-            for d in delays:
-                vals = [
-                    r[key]
-                    for r in rows
-                    if r["delay_ms"] == d
-                    and r["loss"] == loss
-                    and not (isinstance(r[key], float) and math.isnan(r[key]))
-                ]
-                ys.append(float(np.mean(vals)) if vals else math.nan)
-            ax.plot(delays, ys, "o-", label=f"loss {loss:.0%}")
+    methods = list(dict.fromkeys(str(r["method"]) for r in rows))
+    delays = sorted({float(r["delay_ms"]) for r in rows})
+    losses = sorted({float(r["loss"]) for r in rows})
+    panels = (
+        ("task_time_s", "task time [s]"),
+        ("operator_energy_min_J", "min operator energy [J]"),
+        ("force_error_rms_N", "force error RMS [N]"),
+        ("min_clearance_m", "min clearance [m]"),
+    )
+    fig, axes = plt.subplots(
+        len(methods), len(panels), figsize=(15, 3.4 * len(methods)), squeeze=False,
+        sharex=True, sharey="col",
+    )  # fmt: skip
+    for row_axes, method in zip(axes, methods, strict=True):
+        for ax, (key, label) in zip(row_axes, panels, strict=True):
+            for loss in losses:
+                ys: list[float] = []
+                for d in delays:
+                    vals = [
+                        float(r[key])
+                        for r in rows
+                        if r["method"] == method
+                        and r["delay_ms"] == d
+                        and r["loss"] == loss
+                        and not math.isnan(float(r[key]))
+                    ]
+                    ys.append(float(np.mean(vals)) if vals else math.nan)
+                ax.plot(delays, ys, "o-", label=f"loss {loss:.0%}")
+            ax.set_title(f"{method}: {label}", fontsize=10)
+            ax.grid(alpha=0.3)
+        row_axes[0].set_ylabel(method)
+    for ax in axes[-1]:
         ax.set_xlabel("mean delay [ms]")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.suptitle("paper task under network impairment (mean over seeds)")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("the paper task under network impairment, per passivity method (mean over seeds)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 

@@ -192,3 +192,32 @@ def test_method_on_the_command_line() -> None:
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert bad.returncode == 2 and "contradict" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_sweep_compares_the_methods_on_the_same_channel_draws(tmp_path: Path) -> None:
+    from quadteleop.sweep import run_sweep
+
+    scn = replace(load_scenario("paper-task"), duration_max_s=4.0)
+    rows = run_sweep(scn, [200.0], [0.0, 0.5], [3], 0.1, 2, tmp_path, progress=False,
+                     methods=METHODS)  # fmt: skip
+    assert [(r["method"], r["loss"]) for r in rows] == [
+        (m, loss) for m in METHODS for loss in (0.0, 0.5)
+    ]
+    for loss in (0.0, 0.5):
+        same = [r for r in rows if r["loss"] == loss]
+        # the same seed, the same sends: the same realised channel for every method
+        assert len({r["delay_mean_ms"] for r in same}) == 1
+        assert len({r["loss_rate"] for r in same}) == 1
+    header = (tmp_path / "sweep.csv").read_text().splitlines()[0].split(",")
+    for key in ("method", "operator_energy_min_J", "ledger_min_J", "force_error_rms_N",
+                "setpoint_drift_rms_m", "force_jump_max_N", "passivity_activity"):  # fmt: skip
+        assert key in header, key
+    assert (tmp_path / "sweep.png").stat().st_size > 20_000
+
+
+def test_sweep_methods_option_is_checked() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sweep", "--methods", "pspm,magic"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert out.returncode == 2 and "--methods must be distinct names" in out.stderr

@@ -45,19 +45,26 @@ def jit_enabled() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def cache_dir() -> str:
-    """Where the kernels are cached: a directory per version of this project's sources (and of
-    Python and numba), under NUMBA_CACHE_DIR if set, else the user's cache directory."""
-    import numba
-
+def sources_hash() -> str:
+    """A hash of this project's sources (the four packages' .py files) and of Python's
+    version: what a cached result depends on besides its inputs."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    h = hashlib.sha256(f"{sys.version}|{numba.__version__}".encode())
+    h = hashlib.sha256(sys.version.encode())
     for package in ("master", "slave", "channel", "quadteleop"):
         folder = os.path.join(root, package)
         for name in sorted(os.listdir(folder)):
             if name.endswith(".py"):
                 with open(os.path.join(folder, name), "rb") as f:
                     h.update(name.encode() + b"\0" + f.read())
+    return h.hexdigest()
+
+
+def cache_dir() -> str:
+    """Where the kernels are cached: a directory per version of this project's sources (and of
+    Python and numba), under NUMBA_CACHE_DIR if set, else the user's cache directory."""
+    import numba
+
+    h = hashlib.sha256(f"{sources_hash()}|{numba.__version__}".encode())
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "quadteleop"
     )

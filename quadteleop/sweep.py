@@ -6,6 +6,11 @@ independent virtual-time co-simulations, spread over the machine's cores. A grid
 outside the profiles' bounds (a delay beyond `channel.profiles.MAX_DELAY_MS`, a loss outside
 [0, 1], a negative or non-finite jitter, a jitter no truncated normal can realise) is a
 one-line ValueError before anything runs.
+
+Every finished run is kept in `OUT/runs/HASH.json`, HASH a hash of the run's full configuration
+(the scenario with its method, the grid point's channel, the seed) and of the sources
+(`run_key`): an interrupted sweep started again runs only what is missing and gives the same
+table; a changed scenario, profile or code runs again.
 """
 
 from __future__ import annotations
@@ -90,6 +95,48 @@ def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
     return ChannelProfile(name=f"d{delay_ms:g}ms-l{loss:g}", delay=delay, loss=loss_spec)
 
 
+def run_key(scn: Scenario, pt: SweepPoint, jitter: float, code: str) -> str:
+    """The hash of a run's full configuration: the scenario as it runs (method included), the
+    grid point's channel profile, the seed, and the sources (`code`): a cached row is reused
+    only for exactly this run of exactly this code."""
+    import hashlib
+    import json
+
+    from quadteleop.scenario import scenario_to_dict
+
+    run = replace(scn, master=scn.master._replace(method=pt.method))
+    config = {
+        "scenario": scenario_to_dict(run),
+        "channel": grid_profile(pt.delay_ms, pt.loss, jitter).to_toml(),
+        "seed": pt.seed,
+        "code": code,
+    }
+    text = json.dumps(config, sort_keys=True, allow_nan=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _cached(path: Path) -> SweepRow | None:
+    """A cached row, or None (missing or unreadable: it is run again)."""
+    import json
+
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    ok = isinstance(row, dict) and set(row) == set(COLUMNS)
+    return {k: (math.nan if v is None else v) for k, v in row.items()} if ok else None
+
+
+def _store(path: Path, row: SweepRow) -> None:
+    """Write a row atomically (an interrupted sweep leaves whole rows or none)."""
+    import json
+
+    tmp = path.with_suffix(".tmp")
+    clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+    tmp.write_text(json.dumps(clean))
+    os.replace(tmp, path)
+
+
 def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
@@ -136,15 +183,35 @@ def run_sweep(
         for l in losses:
             grid_profile(d, l, jitter).build(0)  # every grid point valid before any run
     out_dir.mkdir(parents=True, exist_ok=True)
+    runs_dir = out_dir / "runs"  # one file per finished run, named by its configuration's hash
+    runs_dir.mkdir(exist_ok=True)
+    from channel.jit import sources_hash
+
+    code = sources_hash()
     rows: list[SweepRow] = []
+    todo: list[tuple[SweepPoint, Path]] = []
+    for p in points:
+        path = runs_dir / f"{run_key(scn, p, jitter, code)}.json"
+        row = _cached(path)
+        if row is None:
+            todo.append((p, path))
+        else:
+            rows.append(row)
     t0 = time.perf_counter()
-    jobs = max(1, min(jobs, len(points)))
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(_run_point, (scn, p, jitter)) for p in points]
-        for n, fut in enumerate(as_completed(futures), start=1):
-            rows.append(fut.result())
-            if progress:
-                _progress(n, len(points), time.perf_counter() - t0)
+    done = len(rows)
+    if progress and done:
+        print(f"{done} of {len(points)} runs already done ({runs_dir})", file=sys.stderr)
+    if todo:
+        jobs = max(1, min(jobs, len(todo)))
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(_run_point, (scn, p, jitter)): path for p, path in todo}
+            for fut in as_completed(futures):
+                row = fut.result()
+                _store(futures[fut], row)
+                rows.append(row)
+                done += 1
+                if progress:
+                    _progress(done, len(points), time.perf_counter() - t0)
     if progress:
         print(file=sys.stderr)
     order = {m: i for i, m in enumerate(methods)}

@@ -221,3 +221,28 @@ def test_sweep_methods_option_is_checked() -> None:
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert out.returncode == 2 and "--methods must be distinct names" in out.stderr
+
+
+def test_an_interrupted_sweep_resumes_and_gives_the_same_table(tmp_path: Path) -> None:
+    from quadteleop.sweep import run_sweep
+
+    scn = replace(load_scenario("paper-task"), duration_max_s=3.0)
+    grid = ([0.0, 200.0], [0.0, 0.5], [1])
+    first = run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+    runs = sorted((tmp_path / "runs").glob("*.json"))
+    assert len(runs) == 8
+    for path in runs[::2]:  # "interrupted": half the runs never finished
+        path.unlink()
+    again = run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+
+    def table(rows: list[dict[str, object]]) -> str:
+        return json.dumps([{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows])
+
+    assert table(again) == table(first)
+    kept = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
+    run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")} == kept
+    # another scenario is another configuration: nothing is reused
+    other = replace(scn, duration_max_s=2.5)
+    run_sweep(other, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm",))
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 12

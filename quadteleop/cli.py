@@ -322,6 +322,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         args.jobs or default_jobs(),
         args.out,
         methods=args.methods,
+        scheduler=args.scheduler,
     )
     if args.json:
         print(dumps(rows))
@@ -554,6 +555,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")
     _add_method(sw)
     sw.add_argument("--no-pspm", action="store_true", help="the same as --method none")
+    sw.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on this dask.distributed cluster (default: a local one, all cores)",
+    )
     sw.add_argument(
         "--methods",
         metavar="LIST",

@@ -15,15 +15,16 @@ table; a changed scenario, profile or code runs again.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TypeAlias
+from typing import Any, TypeAlias
 
 from channel.profiles import (
     MAX_DELAY_MS,
@@ -137,6 +138,39 @@ def _store(path: Path, row: SweepRow) -> None:
     os.replace(tmp, path)
 
 
+@contextlib.contextmanager
+def _dask_client(scheduler: str | None, jobs: int) -> Iterator[Any]:
+    """A client of the cluster at `scheduler`, or of a local cluster of `jobs` worker
+    processes (one thread each: the runs hold the GIL), it and its HTTP server on loopback
+    only, shut down on exit. (distributed's Client, LocalCluster and as_completed are
+    unannotated: the ignores below.)"""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)  # its start-up chatter
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=10)  # type: ignore[no-untyped-call]
+        except OSError as exc:
+            raise ValueError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        with client:
+            yield client
+        return
+    with (
+        LocalCluster(  # type: ignore[no-untyped-call]
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",  # (its HTTP server: a free port, loopback)
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        Client(cluster) as client,  # type: ignore[no-untyped-call]
+    ):
+        yield client
+
+
 def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
@@ -169,10 +203,13 @@ def run_sweep(
     out_dir: Path,
     progress: bool = True,
     methods: tuple[str, ...] | None = None,
+    scheduler: str | None = None,
 ) -> list[SweepRow]:
     """Run the grid in parallel (every method on the same channel draws: the seed is the
     grid point's), write `sweep.csv` and `sweep.png` into out_dir. `methods`: the master's
-    passivity methods to compare (default: the scenario's)."""
+    passivity methods to compare (default: the scenario's). The runs go to a dask.distributed
+    cluster: `scheduler` (tcp://HOST:PORT of a running one), or by default a local one of
+    `jobs` single-threaded worker processes on loopback, started and stopped here."""
     methods = (scn.master.method,) if methods is None else methods
     points = [
         SweepPoint(d, l, s, m) for m in methods for d in delays_ms for l in losses for s in seeds
@@ -202,10 +239,13 @@ def run_sweep(
     if progress and done:
         print(f"{done} of {len(points)} runs already done ({runs_dir})", file=sys.stderr)
     if todo:
-        jobs = max(1, min(jobs, len(todo)))
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_run_point, (scn, p, jitter)): path for p, path in todo}
-            for fut in as_completed(futures):
+        with _dask_client(scheduler, max(1, min(jobs, len(todo)))) as client:
+            from distributed import as_completed
+
+            futures = {
+                client.submit(_run_point, (scn, p, jitter), pure=False): path for p, path in todo
+            }
+            for fut in as_completed(futures):  # type: ignore[no-untyped-call]
                 row = fut.result()
                 _store(futures[fut], row)
                 rows.append(row)

@@ -246,3 +246,76 @@ def test_an_interrupted_sweep_resumes_and_gives_the_same_table(tmp_path: Path) -
     other = replace(scn, duration_max_s=2.5)
     run_sweep(other, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm",))
     assert len(list((tmp_path / "runs").glob("*.json"))) == 12
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_sweep_on_a_dask_cluster_gives_the_local_table(tmp_path: Path) -> None:
+    """A real `dask scheduler` and two `dask worker` processes on loopback."""
+    import os
+    import time
+
+    from distributed import Client
+
+    from quadteleop.sweep import run_sweep
+
+    dask = str(Path(sys.executable).with_name("dask"))
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "QUADTELEOP_JIT": "1"}
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        )
+    ]  # fmt: skip
+    try:
+        for _ in range(2):
+            procs.append(
+                subprocess.Popen(
+                    [dask, "worker", addr, "--nworkers", "1", "--nthreads", "1",
+                     "--no-dashboard", "--host", "127.0.0.1"],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=ROOT,
+                )
+            )  # fmt: skip
+        deadline = time.monotonic() + 60.0
+        while True:  # the scheduler listens, then the workers join
+            try:
+                with Client(addr, timeout=5) as c:
+                    c.wait_for_workers(2, timeout=60)
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the dask scheduler did not start"
+                time.sleep(0.5)
+        scn = replace(load_scenario("paper-task"), duration_max_s=3.0)
+        grid = ([0.0, 200.0], [0.0, 0.5], [1, 2])
+        remote = run_sweep(scn, *grid, 0.1, 2, tmp_path / "remote", progress=False,
+                           methods=("pspm", "tdpa"), scheduler=addr)  # fmt: skip
+        local = run_sweep(scn, *grid, 0.1, 2, tmp_path / "local", progress=False,
+                          methods=("pspm", "tdpa"))  # fmt: skip
+        strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in remote]
+        assert len(remote) == 16
+        assert json.dumps(strip) == json.dumps(
+            [{k: v for k, v in r.items() if k != "wall_time_s"} for r in local]
+        )
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sweep", "--delays", "0", "--losses", "0",
+         "--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "--scheduler tcp://127.0.0.1" in out.stderr and "cannot connect" in out.stderr

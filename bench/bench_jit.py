@@ -7,8 +7,8 @@ Interleaved, in this one process (one core), kernels loaded from the cache:
 - the flight experiments (Sec. 5.1, 5.2; mixed and dynamic plant);
 - one tick called from Python (what a real-time node would pay to call the compiled tick);
 - `quadteleop sim teleop --scenario paper-task --json` end to end, in a fresh process each time;
-- a sweep (`quadteleop.sweep.run_sweep`, the README's 20-run grid) on `--jobs` worker
-  processes: simulated seconds per wall second.
+- sweeps (`quadteleop.sweep.run_sweep`, the README's 20-run grid, and 100 runs) on a local
+  dask cluster of `--jobs` workers: simulated seconds per wall second.
 Medians with p10 and p90 (or min and max for few runs): the machine is shared and noisy.
 
     .venv/bin/python bench/bench_jit.py [--repeats 7] [--skip-sweep]
@@ -127,18 +127,21 @@ def end_to_end(repeats: int) -> None:
 
 
 def sweep(jobs: int) -> None:
+    """The README's 20-run grid, then the same with 5 seeds (100 runs): a local dask cluster
+    of `jobs` workers is started inside each sweep, as `quadteleop sweep` does."""
     scn = load_scenario("paper-task")
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        rows = run_sweep(scn, [0, 35, 100, 250, 500], [0, 0.3, 0.6, 0.8], [1], 0.1, jobs,
-                         Path(tmp), progress=False)  # fmt: skip
-        wall = time.perf_counter() - t0
-    sim = sum(float(r["sim_time_s"]) for r in rows if not math.isnan(float(r["sim_time_s"])))
-    print(
-        f"sweep, {len(rows)} runs on {jobs} worker processes: {wall:.1f} s wall, "
-        f"{sim:.0f} s simulated, {sim / wall:.0f} simulated s per wall s, "
-        f"{len(rows) / wall:.2f} runs per s (figure and CSV included)"
-    )
+    for seeds in (1, 5):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            rows = run_sweep(scn, [0, 35, 100, 250, 500], [0, 0.3, 0.6, 0.8],
+                             list(range(seeds)), 0.1, jobs, Path(tmp), progress=False)  # fmt: skip
+            wall = time.perf_counter() - t0
+        sim = sum(float(r["sim_time_s"]) for r in rows if not math.isnan(float(r["sim_time_s"])))
+        print(
+            f"sweep, {len(rows)} runs on a local dask cluster of {jobs} workers: {wall:.1f} s "
+            f"wall, {sim:.0f} s simulated, {sim / wall:.0f} simulated s per wall s, "
+            f"{len(rows) / wall:.2f} runs per s (cluster start, figure and CSV included)"
+        )
 
 
 def main() -> None:

@@ -12,6 +12,8 @@ dispatchers below, for what `PassivityMethod` lists:
     limit(state, q, a, F_max)    the force limit, by moving the set position (PSPM) or not
     charge(state, J)             what an actuator limit kept the force from absorbing
     set_position(state)          ybar
+    start(E0, t0)                the state at rest (CPython only, as figures)
+    figures(state)               what only this method has, for a run's metrics
     ledger(state)                E (PSPM), W (TDPA), nan (none)
     activity(state)              receptions modulated (PSPM), ticks damped (TDPA), 0 (none)
 
@@ -41,6 +43,8 @@ ZERO: Vec3 = (0.0, 0.0, 0.0)
 class PassivityMethod(Protocol):
     """What the master tick asks of a method's parameter record (see the module)."""
 
+    def start(self, E0: float, t0: float) -> Any: ...
+
     def receive(self, state: Any, t: float, q: Vec3, y: Vec3) -> Any: ...
 
     def observe(self, state: Any, t: float, q: Vec3) -> Any: ...
@@ -57,6 +61,8 @@ class PassivityMethod(Protocol):
 
     def activity(self, state: Any) -> int: ...
 
+    def figures(self, state: Any) -> dict[str, float]: ...
+
 
 class NoPassivityState(NamedTuple):
     ybar: Vec3  # the held set position, the last y(k) taken, m
@@ -67,6 +73,9 @@ class NoPassivity(NamedTuple):
     """`none`: the feedback as it comes, ybar(k) = y(k) (no parameters)."""
 
     code: int = 0  # (a record needs a field)
+
+    def start(self, E0: float, t0: float) -> NoPassivityState:
+        return NoPassivityState(ZERO, 0)
 
     def receive(self, s: NoPassivityState, t: float, q: Vec3, y: Vec3) -> NoPassivityState:
         return NoPassivityState((y[0], y[1], y[2]), s.receptions + 1)
@@ -91,6 +100,9 @@ class NoPassivity(NamedTuple):
 
     def activity(self, s: NoPassivityState) -> int:
         return 0
+
+    def figures(self, s: NoPassivityState) -> dict[str, float]:
+        return {}
 
 
 def _by_class(name: str) -> dict[type, Any]:

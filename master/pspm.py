@@ -75,6 +75,9 @@ class PSPMParams(_PSPMFields):
     _replace = validated_replace  # a copy, validated like the constructor
 
     # The master tick's passivity method (master/methods.py, PassivityMethod).
+    def start(self, E0: float, t0: float) -> PSPMState:
+        return pspm_init(self, E0, (0.0, 0.0, 0.0), t0)
+
     def receive(self, s: PSPMState, t: float, q: Vec3, y: Vec3) -> PSPMState:
         return pspm_receive(self, s, t, q, y)[0]
 
@@ -98,6 +101,9 @@ class PSPMParams(_PSPMFields):
 
     def activity(self, s: PSPMState) -> int:
         return s.modulated
+
+    def figures(self, s: PSPMState) -> dict[str, float]:
+        return {}
 
 
 class PSPMState(NamedTuple):

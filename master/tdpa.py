@@ -67,6 +67,9 @@ class TDPAParams(_TDPAFields):
     _replace = validated_replace  # a copy, validated like the constructor
 
     # The master tick's passivity method (master/methods.py, PassivityMethod).
+    def start(self, E0: float, t0: float) -> TDPAState:
+        return tdpa_init(self, E0)
+
     def receive(self, s: TDPAState, t: float, q: Vec3, y: Vec3) -> TDPAState:
         return tdpa_receive(self, s, q, y)
 
@@ -90,6 +93,15 @@ class TDPAParams(_TDPAFields):
 
     def activity(self, s: TDPAState) -> int:
         return s.damped_ticks
+
+    def figures(self, s: TDPAState) -> dict[str, float]:
+        """Its ledger's minimum within ticks too (between a reception's debit and the
+        credit), and the ticks its damper acted and was saturated (the deficit waited)."""
+        return {
+            "ledger_min_J": s.W_min,
+            "tdpa_damped_ticks": s.damped_ticks,
+            "tdpa_saturated_ticks": s.saturated_ticks,
+        }
 
 
 class TDPAState(NamedTuple):

@@ -46,12 +46,11 @@ from master.methods import (
 from master.pspm import (
     PSPMParams,
     PSPMState,
-    pspm_init,
     sampled_derating,
     sampled_harvest_damping,
 )
 from master.stylus import StylusParams, saturate_force
-from master.tdpa import ALPHA_MAX_NS_PER_M, TDPAParams, TDPAState, tdpa_init
+from master.tdpa import ALPHA_MAX_NS_PER_M, TDPAParams, TDPAState
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 FEEDBACK_STALE_AFTER_S = 1.5  # no fresh y(k) for this long: Feedback.STALE, s (default)
@@ -288,15 +287,8 @@ class MasterTickOutput(NamedTuple):
 
 def master_tick_init(p: MasterTickParams, t0_s: float = 0.0) -> MasterTickState:
     """At rest: ybar = 0, the ledger at E0, no feedback yet, hand target at the centre."""
-    e0 = p.laws.E0_J
     m = p.passivity
-    state: NoPassivityState | PSPMState | TDPAState
-    if isinstance(m, PSPMParams):
-        state = pspm_init(m, e0, ZERO, t0_s)
-    elif isinstance(m, TDPAParams):
-        state = tdpa_init(m, e0, ZERO)
-    else:
-        state = NoPassivityState(ZERO, 0)
+    state = m.start(p.laws.E0_J, t0_s)
     ledger = method_ledger(m, state)
     mon = MasterMonitors(ledger, 0.0, 0.0, 0.0, 0, 0, 0, 0, math.nan, math.nan, 0.0, 0.0, 0)
     return MasterTickState(

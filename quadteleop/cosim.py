@@ -54,7 +54,6 @@ from master.operator import (
     task_step,
 )
 from master.stylus import StylusState, saturate_force, stylus_step
-from master.tdpa import TDPAState
 from master.tick import MasterTickParams, MasterTickState, master_tick, master_tick_init
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
@@ -368,19 +367,6 @@ def _loop(
     )  # fmt: skip
 
 
-def _method_extras(ms: MasterTickState) -> Metrics:
-    """What only one method has: TDPA's ticks with its damper saturated (the deficit waits),
-    and its ledger's minimum within ticks too (between a reception's debit and the credit)."""
-    st = ms.passivity
-    if isinstance(st, TDPAState):
-        return {
-            "ledger_min_J": st.W_min,
-            "tdpa_saturated_ticks": st.saturated_ticks,
-            "tdpa_damped_ticks": st.damped_ticks,
-        }
-    return {}
-
-
 def _room(rows: np.ndarray, need: int) -> np.ndarray:
     """`rows` with at least `need` rows (the old ones kept; grown by doubling)."""
     if need <= rows.shape[0]:
@@ -559,7 +545,7 @@ def run_teleop(
         "force_error_rms_N": math.sqrt(fom[0] / fom[3]) if fom[3] else math.nan,
         "force_error_max_N": math.sqrt(fom[1]) if fom[3] else math.nan,
         "setpoint_drift_rms_m": math.sqrt(fom[2] / fom[3]) if fom[3] else math.nan,
-        **_method_extras(ms),
+        **mp.passivity.figures(ms.passivity),
         "task_completed": finished,
         "task_time_s": float(done_at) if finished else math.nan,
         "goals_reached": len(events),

@@ -96,7 +96,7 @@ from channel.vec import Vec3
 from channel.wire import JSON
 from master.coupling import CouplingParams
 from master.hand import HandParams
-from master.tick import HAND_REACH_RADII, MasterParams, check_method, master_tick_params
+from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
@@ -316,7 +316,7 @@ def _master_record(t: Table) -> MasterParams:
         hand=HandParams(K_h=_f(t["hand_stiffness"]), B_h=_f(t["hand_damping"])),
         E0_J=_f(t["E0_J"]),
         Ebar_J=_f(t["Ebar_J"]),
-        method=check_method(str(t["method"])),
+        method=str(t["method"]),
         alpha_max=_f(t["alpha_max"]),
     )
 

@@ -22,18 +22,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.impairment import ImpairedLink
-from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
 from channel.vec import Vec3
-from master.devices import VirtualStylusDevice
 from master.methods import METHODS, NoPassivity, PassivityMethod
 from master.operator import WiggleOperator
 from master.pspm import PSPMParams
 from master.tdpa import TDPAParams, tdpa_damp, tdpa_init, tdpa_receive
-from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
 from quadteleop.cosim import run_teleop
 from quadteleop.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from tests.master_runs import fly_master
 
 ROOT = Path(__file__).resolve().parents[1]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -69,34 +66,6 @@ def test_tdpa_debits_a_jump_and_pays_it_back_as_soon_as_the_handle_moves() -> No
     assert tdpa_damp(p, capped, (1.0, 0.0, 0.0), dt)[0].W == 0.1  # credits stop at Wbar
 
 
-def _fly(method: str, ys: list[Vec3], amp: float, hz: float, profile: str, seed: int) -> tuple:
-    laws = MasterParams(method=method)
-    p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
-    dev = VirtualStylusDevice(laws.stylus)
-    dev.open()
-    dev.arm()
-    s = master_tick_init(p)
-    link: ImpairedLink[Sample] = ImpairedLink(load_profile(profile).build(seed, "slave_to_master"))
-    rx = LatestReceiver()
-    y_in, work, work_min = ZERO, 0.0, 0.0
-    for k in range(int(2.0 / p.dt_s)):
-        t = k * p.dt_s
-        if k % 4 == 0:
-            link.send(t, Sample(k // 4, t, ys[(k // 4) % len(ys)]))
-        fresh = False
-        for t_del, smp in link.pop_due_timed(t):
-            if rx.accept(smp, t_del):
-                fresh, y_in = True, smp.values  # type: ignore[assignment]
-        q, qd = dev.read()
-        target = (amp * math.sin(2 * math.pi * hz * t), 0.3 * amp, 0.0)
-        s, out = master_tick(p, s, k, q, qd, hand_due(p, k), target, fresh, y_in)
-        dev.apply_force(out.tau_N)
-        dev.advance(p.dt_s, out.hand_N)
-        work += sum(f * (b - a) for f, a, b in zip(out.hand_N, q, dev.state.q, strict=True))
-        work_min = min(work_min, work)
-    return work_min, s, laws.E0_J
-
-
 vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
 
 
@@ -111,13 +80,14 @@ vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
 def test_pspm_and_tdpa_keep_the_hand_passive_behind_an_impaired_link(
     ys: list[Vec3], amp: float, hz: float, profile: str, seed: int
 ) -> None:
-    work, s, e0 = _fly("pspm", ys, amp, hz, profile, seed)
-    assert work >= -e0 - 1e-9, work
-    work, s, e0 = _fly("tdpa", ys, amp, hz, profile, seed)
-    w_min = s.passivity.W_min
-    assert w_min <= e0 and work >= -(e0 - w_min) - 1e-9, (work, w_min)
+    pspm = fly_master(ys, amp, hz, profile, seed, method="pspm")
+    e0 = -pspm.bound
+    assert pspm.work_min >= -e0 - 1e-9, pspm.work_min
+    tdpa = fly_master(ys, amp, hz, profile, seed, method="tdpa")
+    w_min = tdpa.state.passivity.W_min
+    assert w_min <= e0 and tdpa.work_min >= -(e0 - w_min) - 1e-9, (tdpa.work_min, w_min)
     # the tick's monitor sees W at the end of each tick; W_min also between debit and credit
-    assert s.mon.reservoir_min_J >= w_min
+    assert tdpa.state.mon.reservoir_min_J >= w_min
 
 
 def _wiggle(method: str) -> dict[str, object]:

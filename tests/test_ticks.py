@@ -17,63 +17,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from channel.control import Failsafe, Feedback
-from channel.impairment import ImpairedLink
-from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
 from channel.vec import Vec3
 from master.devices import VirtualStylusDevice
 from master.pspm import PSPMState, pspm_limit
-from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
+from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave, compose
 from quadteleop.cosim import run_teleop
 from quadteleop.scenario import load_scenario
 from slave.tick import slave_tick, slave_tick_init, with_failsafe, with_laws
 from slave.virtual_point import VirtualPointParams, haptic_feedback
+from tests.master_runs import fly_master
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
-
-
-def fly_master(
-    y_values: list[Vec3],
-    hand_amp: float,
-    hand_hz: float,
-    profile: str,
-    seed: int,
-    use_pspm: bool = True,
-    seconds: float = 2.0,
-) -> tuple[float, float, float, float]:
-    """The master tick on the virtual stylus, y(k) through an impaired link at 500 Hz.
-
-    Returns (min E, hand work min, the bound -E(0), final stored energy of device + springs).
-    """
-    laws = MasterParams(method="pspm" if use_pspm else "none")
-    p = master_tick_params(laws, rate_hz=2000.0, q_send_hz=500.0, hand_hz=250.0)
-    dev = VirtualStylusDevice(laws.stylus)
-    dev.open()
-    dev.arm()
-    s = master_tick_init(p)
-    link: ImpairedLink[Sample] = ImpairedLink(load_profile(profile).build(seed, "slave_to_master"))
-    rx = LatestReceiver()
-    y_in = ZERO
-    e_min = s.passivity.energy if use_pspm else laws.E0_J
-    n = int(seconds / p.dt_s)
-    for k in range(n):
-        t = k * p.dt_s
-        if k % 4 == 0:  # the slave's y(k) at 500 Hz, whatever its values
-            link.send(t, Sample(k // 4, t, y_values[(k // 4) % len(y_values)]))
-        y_fresh = False
-        for t_del, smp in link.pop_due_timed(t):
-            if rx.accept(smp, t_del):
-                y_fresh, y_in = True, smp.values  # type: ignore[assignment]
-        q, qd = dev.read()
-        target = (hand_amp * math.sin(2 * math.pi * hand_hz * t), 0.3 * hand_amp, 0.0)
-        s, out = master_tick(p, s, k, q, qd, hand_due(p, k), target, y_fresh, y_in)
-        dev.apply_force(out.tau_N)
-        dev.advance(p.dt_s, out.hand_N)
-        if use_pspm:
-            e_min = min(e_min, s.passivity.energy)
-            assert 0.0 <= s.passivity.energy <= laws.Ebar_J + 1e-12
-    return e_min, s.mon.hand_work_min_J, -laws.E0_J, s.mon.reservoir_min_J
 
 
 vec = st.tuples(*[st.floats(-2.0, 2.0, allow_nan=False)] * 3)
@@ -90,7 +46,13 @@ vec = st.tuples(*[st.floats(-2.0, 2.0, allow_nan=False)] * 3)
 def test_the_master_tick_is_passive_behind_an_impaired_link_for_any_feedback(
     y_values: list[Vec3], hand_amp: float, hand_hz: float, profile: str, seed: int
 ) -> None:
-    e_min, work_min, bound, reservoir_min = fly_master(y_values, hand_amp, hand_hz, profile, seed)
+    f = fly_master(y_values, hand_amp, hand_hz, profile, seed)
+    e_min, work_min, bound, reservoir_min = (
+        f.e_min,
+        f.state.mon.hand_work_min_J,
+        f.bound,
+        (f.state.mon.reservoir_min_J),
+    )
     assert e_min >= 0.0
     assert reservoir_min == pytest.approx(e_min)  # the tick's monitor is E's minimum
     # Theorem 2 on the sampled loop: the hand extracts at most E(0) (device starts at rest).
@@ -103,7 +65,8 @@ def test_the_force_limit_does_not_make_the_master_active() -> None:
     0.57 J in 2 s (E(0) = 0.05 J). Moving ybar instead (pspm_limit) keeps the bound."""
     ys = [(0.5, 0.0, 0.0), (-0.5, 0.0, 0.0)]
     for profile in ("none", "paper-35ms", "paper-500ms"):
-        _, work_min, bound, _ = fly_master(ys, 0.0625, 2.0, profile, 0)
+        f = fly_master(ys, 0.0625, 2.0, profile, 0)
+        work_min, bound = f.state.mon.hand_work_min_J, f.bound
         assert work_min >= bound - 1e-9, (profile, work_min)
 
 
@@ -144,9 +107,11 @@ def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
 def test_without_pspm_the_same_check_catches_an_active_master() -> None:
     """The check can fail: feedback jumping between far set points pumps energy into the hand."""
     y_values = [(0.3, 0.0, 0.0)] * 10 + [(-0.3, 0.0, 0.0)] * 10  # a 25 Hz square wave
-    _, work_min, bound, _ = fly_master(y_values, 0.0, 1.0, "none", 0, use_pspm=False)
+    f = fly_master(y_values, 0.0, 1.0, "none", 0, method="none")
+    work_min, bound = f.state.mon.hand_work_min_J, f.bound
     assert work_min < 10 * bound, work_min
-    _, work_min_pspm, bound, _ = fly_master(y_values, 0.0, 1.0, "none", 0, use_pspm=True)
+    f = fly_master(y_values, 0.0, 1.0, "none", 0)
+    work_min_pspm, bound = f.state.mon.hand_work_min_J, f.bound
     assert work_min_pspm >= bound - 1e-9
 
 

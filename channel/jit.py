@@ -28,7 +28,7 @@ import sys
 import time
 import types
 from collections.abc import Callable, Iterable
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 ENV = "QUADTELEOP_JIT"
 _PACKAGES = ("master.", "slave.", "channel.", "quadteleop.")
@@ -240,6 +240,8 @@ def _typed_choice(dispatcher: Callable[..., Any], impls: dict[type, Any]) -> Cal
 class CompileClock:
     """Announce, once, that kernels were compiled (not loaded from the cache) and how long."""
 
+    said: ClassVar[bool] = False  # the line is printed once per process
+
     def __init__(self, what: str) -> None:
         self.what = what
         self._t0 = 0.0
@@ -250,8 +252,8 @@ class CompileClock:
 
     def __exit__(self, *exc: object) -> None:
         misses = sum(sum(t.stats.cache_misses.values()) for t in _TWINS.values())
-        if misses and not getattr(CompileClock, "_said", False):
-            CompileClock._said = True  # type: ignore[attr-defined]
+        if misses and not CompileClock.said:
+            CompileClock.said = True
             took = time.perf_counter() - self._t0
             print(
                 f"quadteleop: compiled the {self.what} kernels in {took:.1f} s "

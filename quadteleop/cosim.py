@@ -54,7 +54,13 @@ from master.operator import (
     task_step,
 )
 from master.stylus import StylusState, saturate_force, stylus_step
-from master.tick import MasterTickParams, MasterTickState, master_tick, master_tick_init
+from master.tick import (
+    MasterTickParams,
+    MasterTickState,
+    hand_due,
+    master_tick,
+    master_tick_init,
+)
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from quadteleop.scenario import Scenario
@@ -101,7 +107,6 @@ class _DrawnLink:
         dt_s: float,
         send_every: int,
         poll_every: int,
-        n_ticks: int,
         after_send: bool,
         take: Any,
     ) -> None:
@@ -111,9 +116,8 @@ class _DrawnLink:
         self.dt, self.send_every, self.poll_every = dt_s, send_every, poll_every
         self.after_send = after_send
         self.take = take
-        self.fresh = np.full(0, -1, dtype=np.int64)
+        self.fresh = np.full(0, -1, dtype=np.int64)  # both grown by `draw` (`reserve`)
         self.values = np.zeros((0, 3))
-        self.reserve(min(n_ticks, 1))
         # deliveries drawn but not taken yet: time, order, sample number, send tick
         self._pending = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
                          np.zeros(0, np.int64))  # fmt: skip
@@ -286,7 +290,7 @@ def _loop(
         if y_new:
             y_in = (float(y_vals[seq, 0]), float(y_vals[seq, 1]), float(y_vals[seq, 2]))
         q, qd = dev.q, dev.q_dot
-        hand_fresh = i % mp.hand_every == 0
+        hand_fresh = hand_due(mp, i)
         if hand_fresh:
             veh = ss.laws.vehicle
             view = OperatorView(t, veh.x, veh.v, q, f_last)
@@ -471,9 +475,9 @@ def run_teleop(
             loop, ctake = compiled(_loop), compiled(_take_deliveries)
             take = functools.partial(first_call, ctake)  # (a damaged cache is rebuilt)
     link_q = _DrawnLink(profile, seed, "master_to_slave", dt_m, mp.q_every, slave_every,
-                        n_ticks, after_send=False, take=take)  # fmt: skip
+                        after_send=False, take=take)  # fmt: skip
     link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
-                        n_ticks, after_send=True, take=take)  # fmt: skip
+                        after_send=True, take=take)  # fmt: skip
     ms = master_tick_init(mp)
     ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
     carry: tuple[Any, ...] = (

@@ -31,7 +31,7 @@ from channel.profiles import load_profile
 from quadteleop.compose import compose
 from quadteleop.flight import FlightConfig, run_flight
 from quadteleop.scenario import load_scenario
-from quadteleop.sweep import default_jobs, run_sweep
+from quadteleop.sweep import SweepGrid, default_jobs, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,8 +133,9 @@ def sweep(jobs: int) -> None:
     for seeds in (1, 5):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            rows = run_sweep(scn, [0, 35, 100, 250, 500], [0, 0.3, 0.6, 0.8],
-                             list(range(seeds)), 0.1, jobs, Path(tmp), progress=False)  # fmt: skip
+            grid = SweepGrid(delays_ms=(0, 35, 100, 250, 500), losses=(0, 0.3, 0.6, 0.8),
+                             seeds=tuple(range(seeds)))  # fmt: skip
+            rows = run_sweep(scn, grid, jobs, Path(tmp), progress=False)
             wall = time.perf_counter() - t0
         sim = sum(float(r["sim_time_s"]) for r in rows if not math.isnan(float(r["sim_time_s"])))
         print(

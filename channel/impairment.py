@@ -356,14 +356,21 @@ def read_text_file(path: str | Path, what: str, max_bytes: int = MAX_TEXT_FILE_B
     return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
-def read_trace_ms(path: str | Path, column: int = 0, max_ms: float = math.inf) -> tuple[float, ...]:
-    """Delays in milliseconds from a text/CSV file: one record per line, fields split by
-    commas, semicolons or whitespace, `column` (0-based) taken; blank lines and `#` comments
-    are ignored, and so is a first record that is not numeric (a CSV header). Each delay must
-    lie in [0, max_ms]; at most MAX_TRACE_VALUES of them. Errors name the file and the line.
+LOST_MARKERS = frozenset({"lost", "-"})  # a trace record that says its sample was lost
+
+
+def read_trace_records(
+    path: str | Path, column: int = 0, max_ms: float = math.inf
+) -> tuple[float | None, ...]:
+    """One entry per record of a delay trace file: the delay in milliseconds, or None for a
+    lost sample (the field `lost` or `-`). One record per line, fields split by commas,
+    semicolons or whitespace, `column` (0-based) taken; blank lines and `#` comments are
+    ignored, and so is a first record that is neither a number nor a marker (a CSV header).
+    Each delay must lie in [0, max_ms]; at most MAX_TRACE_VALUES records. Errors name the file
+    and the line.
     """
     path = Path(path)
-    values: list[float] = []
+    records: list[float | None] = []
     header_allowed = True
     for lineno, raw in enumerate(read_text_file(path, "delay trace").splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
@@ -372,26 +379,45 @@ def read_trace_ms(path: str | Path, column: int = 0, max_ms: float = math.inf) -
         fields = [f for f in _FIELD_SPLIT.split(line) if f]
         if column >= len(fields):
             raise ValueError(f"{path.name}:{lineno}: no column {column} in {raw.strip()[:80]!r}")
+        text = fields[column]
+        if len(records) == MAX_TRACE_VALUES:
+            raise ValueError(f"{path.name}:{lineno}: more than {MAX_TRACE_VALUES} records")
+        if text.lower() in LOST_MARKERS:
+            header_allowed = False
+            records.append(None)
+            continue
         try:
-            value = float(fields[column])
+            value = float(text)
         except ValueError:
             if header_allowed:
                 header_allowed = False
                 continue
             raise ValueError(
-                f"{path.name}:{lineno}: not a delay in ms: {fields[column][:80]!r}"
+                f"{path.name}:{lineno}: not a delay in ms (nor 'lost'): {text[:80]!r}"
             ) from None
         header_allowed = False
         if not (math.isfinite(value) and value >= 0.0):
             raise ValueError(f"{path.name}:{lineno}: delay must be finite and >= 0 ms, got {value}")
         if value > max_ms:
             raise ValueError(f"{path.name}:{lineno}: delay must be <= {max_ms:g} ms, got {value}")
-        if len(values) == MAX_TRACE_VALUES:
-            raise ValueError(f"{path.name}:{lineno}: more than {MAX_TRACE_VALUES} delays")
-        values.append(value)
-    if not values:
+        records.append(value)
+    if not records:
         raise ValueError(f"{path.name}: no delays found")
-    return tuple(values)
+    return tuple(records)
+
+
+def read_trace_ms(path: str | Path, column: int = 0, max_ms: float = math.inf) -> tuple[float, ...]:
+    """The delays (ms) of the delivered samples of a trace file (`read_trace_records`; the
+    lost ones skipped, so that a delay trace replays the delivered samples in order)."""
+    values = tuple(v for v in read_trace_records(path, column, max_ms) if v is not None)
+    if not values:
+        raise ValueError(f"{Path(path).name}: no delays found (every record is lost)")
+    return values
+
+
+def read_loss_pattern(path: str | Path, column: int = 0) -> tuple[bool, ...]:
+    """Per record of a trace file (`read_trace_records`), whether its sample was lost."""
+    return tuple(v is None for v in read_trace_records(path, column))
 
 
 class NoLoss:
@@ -416,6 +442,26 @@ class BernoulliLoss:
     def lost(self, rng: random.Random) -> bool:
         """One draw: lost iff u < p."""
         return rng.random() < self.p
+
+
+class TraceLoss:
+    """Replay a recorded loss pattern cyclically, in send order, from the first sample: sample
+    n is lost iff `pattern[n mod len]`; draws nothing from `rng`. With a `TraceDelay` of the
+    delivered samples' delays, the pair replays a measured link sample by sample."""
+
+    __slots__ = ("pattern", "_next")
+
+    def __init__(self, pattern: Sequence[bool]) -> None:
+        if not 1 <= len(pattern) <= MAX_TRACE_VALUES:
+            raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
+        self.pattern = tuple(bool(p) for p in pattern)
+        self._next = 0
+
+    def lost(self, rng: random.Random) -> bool:
+        """The next entry of the pattern, wrapping around at its end."""
+        lost = self.pattern[self._next]
+        self._next = (self._next + 1) % len(self.pattern)
+        return lost
 
 
 class GilbertElliottLoss:

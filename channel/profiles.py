@@ -2,13 +2,14 @@
 
 A profile's delay, loss and duplication describe ONE direction of the channel (q(k) master ->
 slave, or y(k) back): both directions draw them alike, with different seeds; its outages say
-which direction they cut. Four are shipped, as TOML files in `channel/profiles/`, and held in
+which direction they cut. Five are shipped, as TOML files in `channel/profiles/`, and held in
 `NAMED_PROFILES` (the paper's are its Sec. 5.3 values):
 
     none          no delay, no loss
     paper-35ms    delay 20-50 ms, realised mean 35 ms, std 6.1 ms; Bernoulli loss 59.62 %
     paper-500ms   delay 400-600 ms, realised mean 500.1 ms, std 40.8 ms; Bernoulli loss 81.24 %
     outage-demo   paper-35ms's delay, no loss; both directions down from 5 s to 13 s
+    bursty-35ms   paper-35ms's delay; Gilbert-Elliott loss 40 % in bursts of 100 samples
 
 `load_profile("paper-35ms")` reads a shipped file; `load_profile("my.toml")` any other;
 `profile.build(seed, direction)` gives the `Impairment` of one direction ("master_to_slave"
@@ -34,6 +35,7 @@ everywhere inside)::
     # trace: file = "trace.csv" (relative to this file; ms, one record per line, fields split
     #        by commas/semicolons/spaces, a header line allowed) and column = 0 (0-based),
     #        or values_ms = [31.0, 42.5, ...]; replayed cyclically from the first value.
+    #        A record `lost` (or `-`) is a lost sample, skipped here (see [loss] "trace").
 
     [loss]                       # optional (default: model = "none")
     model = "bernoulli"          # "none" | "bernoulli" | "gilbert-elliott"
@@ -41,6 +43,11 @@ everywhere inside)::
     # gilbert-elliott: p_good_to_bad, p_bad_to_good, loss_in_good = 0.0, loss_in_bad = 1.0
     #                  (probabilities per sample), or instead rate (mean loss, in [0, 1)) and
     #                  mean_burst_length (mean run of consecutive losses, in samples, >= 1).
+    # trace: pattern = "0010011..." (per sample sent: 1 lost, 0 delivered; whitespace
+    #        ignored), or file = "trace.csv" and column = 0 as for the delay (a record `lost`
+    #        or `-` is a lost sample); replayed cyclically from the first sample. The delay
+    #        trace and the loss trace of one file replay a measured link sample by sample
+    #        (`quadteleop probe` writes such a pair).
 
     [[outages]]                  # optional, repeatable (at most MAX_OUTAGES): the link is down
     start_s = 5.0                # from start_s (s after the link started, in [0, 3600])
@@ -100,8 +107,10 @@ from channel.impairment import (
     Outage,
     OutageSchedule,
     TraceDelay,
+    TraceLoss,
     TruncatedNormalDelay,
     UniformDelay,
+    read_loss_pattern,
     read_text_file,
     read_trace_ms,
     solve_truncated_normal,
@@ -296,7 +305,37 @@ class GilbertElliottLossSpec:
         }
 
 
-LossSpec = NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec
+@dataclass(frozen=True, slots=True)
+class TraceLossSpec:
+    """A recorded loss pattern, replayed cyclically (see `TraceLoss`)."""
+
+    lost: tuple[bool, ...]  # per sample sent, in order: whether it was lost
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.lost) <= MAX_TRACE_VALUES:
+            raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
+
+    @property
+    def rate(self) -> float:
+        """The fraction of the samples lost."""
+        return sum(self.lost) / len(self.lost)
+
+    @property
+    def mean_burst(self) -> float:
+        """The mean run of consecutive lost samples (0 when none is lost)."""
+        runs = sum(1 for i, x in enumerate(self.lost) if x and (i == 0 or not self.lost[i - 1]))
+        return sum(self.lost) / runs if runs else 0.0
+
+    def build(self) -> LossModel:
+        """The loss model, starting at the first sample of the pattern."""
+        return TraceLoss(self.lost)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The [loss] table, the pattern inline as a string of 0 (delivered) and 1 (lost)."""
+        return {"model": "trace", "pattern": "".join("1" if x else "0" for x in self.lost)}
+
+
+LossSpec = NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec | TraceLossSpec
 
 
 @dataclass(frozen=True, slots=True)
@@ -493,7 +532,7 @@ class _Table:
 
 
 _DELAY_MODELS = ("constant", "uniform", "truncnormal", "trace")
-_LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott")
+_LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott", "trace")
 
 
 def _bounds(t: _Table) -> tuple[float, float]:
@@ -560,9 +599,7 @@ def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
         t.finish(("model", "values_ms"))
         return TraceDelaySpec(tuple(_s(float(v)) for v in values))
     path = base_dir / t.string("file")
-    column = t.raw("column") if t.has("column") else 0
-    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= 1000:
-        raise t.fail("column", f"must be an integer in [0, 1000] (got {_show(column)})")
+    column = _column(t)
     t.finish(("model", "file", "column"))
     if not path.is_file():
         raise t.fail("file", f"names no readable file ({path})")
@@ -573,8 +610,41 @@ def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
     return TraceDelaySpec(tuple(_s(v) for v in values_ms))
 
 
-def _parse_loss(t: _Table) -> LossSpec:
+def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
+    if t.has("file") and not allow_files:
+        raise t.fail("file:", FILES_REFUSED)
+    if t.has("pattern") == t.has("file"):
+        raise t.fail("pattern", "or file is required for model 'trace' (exactly one of them)")
+    if t.has("pattern"):
+        text = "".join(t.string("pattern", None, 2 * MAX_TRACE_VALUES).split())
+        if not text or set(text) - {"0", "1"}:
+            raise t.fail("pattern", "must be a non-empty string of 0 (delivered) and 1 (lost)")
+        if len(text) > MAX_TRACE_VALUES:
+            raise t.fail("pattern", f"must hold at most {MAX_TRACE_VALUES} samples")
+        t.finish(("model", "pattern"))
+        return TraceLossSpec(tuple(c == "1" for c in text))
+    path = base_dir / t.string("file")
+    column = _column(t)
+    t.finish(("model", "file", "column"))
+    if not path.is_file():
+        raise t.fail("file", f"names no readable file ({path})")
+    try:
+        return TraceLossSpec(read_loss_pattern(path, column))
+    except ValueError as exc:
+        raise t.fail("file:", str(exc)) from None
+
+
+def _column(t: _Table) -> int:
+    column = t.raw("column") if t.has("column") else 0
+    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= 1000:
+        raise t.fail("column", f"must be an integer in [0, 1000] (got {_show(column)})")
+    return column
+
+
+def _parse_loss(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
     model = t.choice("model", _LOSS_MODELS, "none")
+    if model == "trace":
+        return _parse_loss_trace(t, base_dir, allow_files)
     if model == "none":
         t.finish(("model",))
         return NoLossSpec()
@@ -655,7 +725,7 @@ def profile_from_dict(
             _Table(top.raw("delay"), source, "delay."), Path(base_dir), allow_files
         )
     if top.has("loss"):
-        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."))
+        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."), Path(base_dir), allow_files)
     outages = _parse_outages(top) if top.has("outages") else ()
     top.finish(
         ("name", "description", "duplicate_probability", "in_order", "delay", "loss", "outages")
@@ -747,6 +817,15 @@ NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
             loss=BernoulliLossSpec(rate=0.8124),
             description=(
                 "Ha et al. 2014, Sec. 5.3: delay 400-600 ms (mean 500.1, std 40.8), loss 81.24 %"
+            ),
+        ),
+        "bursty-35ms": ChannelProfile(
+            name="bursty-35ms",
+            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
+            loss=GilbertElliottLossSpec.from_rate_and_burst(0.4, 100.0),
+            description=(
+                "paper-35ms's delay; Gilbert-Elliott loss 40 % in bursts of 100 samples (200 ms) "
+                "on average"
             ),
         ),
         "outage-demo": ChannelProfile(

@@ -13,7 +13,7 @@ import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from master.devices import DeviceError
 from quadteleop.jsonsafe import dumps
@@ -22,12 +22,13 @@ if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
     from channel.profiles import ChannelProfile
     from quadteleop.cosim import TeleopResult
     from quadteleop.scenario import Scenario
+    from quadteleop.sweep import SweepGrid
 
 MAX_SIM_DURATION_S = 3600.0  # longest simulated run of any `sim` experiment, s (= flight.py's)
 MIN_FLIGHT_RATE_HZ = 50.0  # slowest controller rate of the flights, Hz (= flight.py's)
 MAX_FLIGHT_RATE_HZ = 20_000.0  # fastest, Hz
 MAX_SEED = 2**63 - 1  # largest |--seed| (what a recording's meta line holds)
-MAX_SWEEP_RUNS = 10_000  # largest sweep grid (delays x losses x seeds)
+MAX_SWEEP_RUNS = 10_000  # largest sweep grid (methods x channels x seeds)
 MAX_SWEEP_SEEDS = 10_000  # largest --seeds
 MAX_JOBS = 1024  # largest --jobs
 
@@ -267,20 +268,65 @@ def _number_list(text: str) -> list[float]:
     return values
 
 
-def _check_sweep(args: argparse.Namespace) -> None:
-    """The sweep's options, each error naming its option."""
-    from channel.profiles import MAX_DELAY_MS
-    from quadteleop.sweep import grid_profile
+_SWEEP_AXES = ("delays", "losses", "jitters", "bursts", "duplicates")
 
-    if any(l > 1.0 for l in args.losses):
-        raise UsageError("--losses must lie in [0, 1]")
-    if any(d > MAX_DELAY_MS for d in args.delays):
-        raise UsageError(f"--delays must be <= {MAX_DELAY_MS:g} ms each")
+
+def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
+    """The sweep's grid from its options, each error naming its option."""
+    from channel.profiles import MAX_DELAY_MS, load_profile
+    from master.methods import METHODS
+    from quadteleop.sweep import SweepGrid
+
+    if args.jitter is not None and args.jitters is not None:
+        raise UsageError("--jitter and --jitters contradict each other (--jitter X is --jitters X)")
+    if args.jitter is not None:
+        if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
+            raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
+        args.jitters = [args.jitter]
+    if args.profiles is not None:
+        given = [f"--{a}" for a in _SWEEP_AXES if getattr(args, a) is not None]
+        if given:
+            raise UsageError(
+                f"--profiles runs the profiles as they are: drop {', '.join(given)} (or write "
+                "the variants as profile files)"
+            )
+        names = [n.strip() for n in args.profiles.split(",") if n.strip()]
+        if not names or len(set(names)) != len(names):
+            raise UsageError(
+                f"--profiles must be distinct profile names or files, got {args.profiles!r}"
+            )
+        profiles = []
+        for n in names:
+            try:
+                profiles.append(load_profile(n))
+            except ValueError as exc:
+                raise UsageError(f"--profiles: {exc}") from None
+        if len({p.name for p in profiles}) != len(profiles):
+            raise UsageError("--profiles: two profiles have the same name")
+        axes: dict[str, tuple[Any, ...]] = {"profiles": tuple(profiles)}
+    else:
+        defaults = {"delays": [0.0, 35.0, 100.0, 250.0, 500.0], "losses": [0.0, 0.3, 0.6, 0.8],
+                    "jitters": [0.1], "bursts": [0.0], "duplicates": [0.0]}  # fmt: skip
+        for a in _SWEEP_AXES:
+            if getattr(args, a) is None:
+                setattr(args, a, defaults[a])
+        if any(v > 1.0 for v in args.losses):
+            raise UsageError("--losses must lie in [0, 1]")
+        if any(v > 1.0 for v in args.duplicates):
+            raise UsageError("--duplicates must lie in [0, 1]")
+        if any(v > MAX_DELAY_MS for v in args.delays):
+            raise UsageError(f"--delays must be <= {MAX_DELAY_MS:g} ms each")
+        if any(0.0 < v < 1.0 or v > 1e6 for v in args.bursts):
+            raise UsageError("--bursts must be 0 (independent losses) or in [1, 1e6] samples")
+        axes = {"delays_ms": tuple(args.delays), "losses": tuple(args.losses),
+                "jitters": tuple(args.jitters), "bursts": tuple(args.bursts),
+                "duplicates": tuple(args.duplicates)}  # fmt: skip
     if not 1 <= args.seeds <= MAX_SWEEP_SEEDS:
         raise UsageError(f"--seeds must lie in [1, {MAX_SWEEP_SEEDS}], got {args.seeds}")
+    if not 0 <= args.first_seed <= 2**31:
+        raise UsageError(f"--first-seed must lie in [0, 2^31], got {args.first_seed}")
+    methods: tuple[str, ...] | None = None
     if args.methods is not None:
-        from master.methods import METHODS
-
         names = [m.strip() for m in args.methods.split(",") if m.strip()]
         bad = [m for m in names if m not in METHODS]
         if bad or not names or len(set(names)) != len(names):
@@ -289,41 +335,39 @@ def _check_sweep(args: argparse.Namespace) -> None:
             )
         if args.method is not None or args.no_pspm:
             raise UsageError("--methods and --method (or --no-pspm) contradict each other")
-        args.methods = tuple(names)
-    runs = len(args.delays) * len(args.losses) * args.seeds * len(args.methods or (1,))
-    if runs > MAX_SWEEP_RUNS:
-        raise UsageError(
-            f"--methods x --delays x --losses x --seeds is {runs} runs, more than {MAX_SWEEP_RUNS}"
-        )
-    if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
-        raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
+        methods = tuple(names)
     if not 0 <= args.jobs <= MAX_JOBS:
         raise UsageError(f"--jobs must lie in [0, {MAX_JOBS}] (0: all cores), got {args.jobs}")
-    for delay in args.delays:
-        try:
-            grid_profile(delay, 0.0, args.jitter).build(0)
-        except ValueError as exc:
-            raise UsageError(
-                f"--jitter {args.jitter:g} is too large for --delays {delay:g}: {exc}"
-            ) from None
+    seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
+    channels = 1
+    for v in axes.values():
+        channels *= len(v)
+    runs = channels * len(seeds) * len(methods or (1,))
+    if runs > MAX_SWEEP_RUNS:
+        raise UsageError(f"the sweep grid is {runs} runs, more than {MAX_SWEEP_RUNS}")
+    grid = SweepGrid(methods=methods or ("pspm",), seeds=seeds, **axes)
+    try:
+        grid.channels()
+    except ValueError as exc:
+        text = str(exc)
+        for word, option in (("delay", "--delays"), ("jitter", "--jitters"), ("loss", "--losses"),
+                             ("burst", "--bursts"), ("duplicate", "--duplicates")):  # fmt: skip
+            text = text.replace(f"({word} ", f"({option} ").replace(f", {word} ", f", {option} ")
+        raise UsageError(f"the sweep's {text}") from None
+    return grid
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from quadteleop.sweep import default_jobs, run_sweep
 
-    _check_sweep(args)
+    grid = _sweep_grid(args)
     scn = _teleop_scenario(args)
-    rows = run_sweep(
-        scn,
-        args.delays,
-        args.losses,
-        list(range(args.seeds)),
-        args.jitter,
-        args.jobs or default_jobs(),
-        args.out,
-        methods=args.methods,
-        scheduler=args.scheduler,
-    )
+    if args.methods is None:
+        from dataclasses import replace
+
+        grid = replace(grid, methods=(scn.master.method,))
+    rows = run_sweep(grid=grid, scn=scn, jobs=args.jobs or default_jobs(), out_dir=args.out,
+                     scheduler=args.scheduler)  # fmt: skip
     if args.json:
         print(dumps(rows))
     else:
@@ -534,24 +578,43 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--delays",
         type=_number_list,
-        default=[0.0, 35.0, 100.0, 250.0, 500.0],
         metavar="MS,MS,...",
-        help="mean one-way delays, ms",
+        help="mean one-way delays, ms (default 0,35,100,250,500)",
     )
     sw.add_argument(
         "--losses",
         type=_number_list,
-        default=[0.0, 0.3, 0.6, 0.8],
         metavar="P,P,...",
-        help="Bernoulli loss probabilities",
+        help="loss rates, in [0, 1] (default 0,0.3,0.6,0.8)",
+    )
+    sw.add_argument(
+        "--jitters",
+        type=_number_list,
+        metavar="J,J,...",
+        help="delay standard deviations as fractions of the mean (default 0.1)",
+    )
+    sw.add_argument("--jitter", type=_number, help="the same as --jitters with one value")
+    sw.add_argument(
+        "--bursts",
+        type=_number_list,
+        metavar="B,B,...",
+        help="mean loss burst lengths, samples: 0 independent losses (default), "
+        ">= 1 Gilbert-Elliott bursts",
+    )
+    sw.add_argument(
+        "--duplicates",
+        type=_number_list,
+        metavar="P,P,...",
+        help="duplicate probabilities, in [0, 1] (default 0)",
+    )
+    sw.add_argument(
+        "--profiles",
+        metavar="LIST",
+        help="packaged profiles or .toml files, run as they are, instead of the "
+        "parametric axes above, e.g. paper-35ms,paper-500ms,bursty",
     )
     sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
-    sw.add_argument(
-        "--jitter",
-        type=_number,
-        default=0.1,
-        help="delay standard deviation as a fraction of the mean (finite, >= 0)",
-    )
+    sw.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")
     _add_method(sw)
     sw.add_argument("--no-pspm", action="store_true", help="the same as --method none")

@@ -1,14 +1,17 @@
-"""Network-impairment sweeps: the paper task over a grid of delay and loss (and seeds).
+"""Network-impairment sweeps: the paper task over a grid of channels, methods and seeds.
 
-Each grid point is a channel profile with a truncated-normal delay (mean `d`, standard
-deviation `jitter * d`, cut at `d (1 -+ 3 jitter)`) and Bernoulli loss `l`; the runs are
-independent virtual-time co-simulations, spread over the machine's cores. A grid point
-outside the profiles' bounds (a delay beyond `channel.profiles.MAX_DELAY_MS`, a loss outside
-[0, 1], a negative or non-finite jitter, a jitter no truncated normal can realise) is a
-one-line ValueError before anything runs.
+A sweep is a `SweepGrid`: the master's passivity methods, the seeds, and the channels, either
+parametric (every combination of a mean delay, a jitter, a loss rate, a loss burst length and
+a duplicate probability: `parametric_profile`) or a list of packaged or file profiles
+(`channel.profiles.load_profile`). Every method runs on the same channel draws (a run's
+channel seed is the grid point's seed). The runs are independent virtual-time
+co-simulations, spread over a dask.distributed cluster. A grid point outside the profiles'
+bounds (a delay beyond `channel.profiles.MAX_DELAY_MS`, a loss outside [0, 1], a jitter no
+truncated normal can realise, a burst shorter than its loss rate allows) is a one-line
+ValueError before anything runs.
 
 Every finished run is kept in `OUT/runs/HASH.json`, HASH a hash of the run's full configuration
-(the scenario with its method, the grid point's channel, the seed) and of the sources
+(the scenario with its method, the grid point's channel profile, the seed) and of the sources
 (`run_key`): an interrupted sweep started again runs only what is missing and gives the same
 table; a changed scenario, profile or code runs again.
 """
@@ -17,12 +20,13 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import itertools
 import math
 import os
 import sys
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeAlias
 
@@ -32,20 +36,24 @@ from channel.profiles import (
     ChannelProfile,
     ConstantDelaySpec,
     DelaySpec,
+    GilbertElliottLossSpec,
+    LossSpec,
     NoLossSpec,
+    TraceDelaySpec,
+    TraceLossSpec,
     TruncatedNormalDelaySpec,
+    UniformDelaySpec,
 )
 from quadteleop.scenario import Scenario
 
 # One CSV row: the grid point and the run's metrics of COLUMNS (numbers; task_completed a
-# bool).
+# bool; method and profile strings).
 SweepRow: TypeAlias = dict[str, float | bool | str]
 
+GRID_COLUMNS = ("method", "profile", "delay_ms", "jitter", "loss", "burst_len", "duplicate",
+                "seed")  # fmt: skip
 COLUMNS = (
-    "method",
-    "delay_ms",
-    "loss",
-    "seed",
+    *GRID_COLUMNS,
     "task_completed",
     "task_time_s",
     "min_clearance_m",
@@ -67,24 +75,57 @@ COLUMNS = (
     "wall_time_s",
 )
 
+# The parametric axes, in the order the figure picks its x axis and its lines from.
+AXES = ("delay_ms", "loss", "jitter", "burst_len", "duplicate")
+AXIS_LABELS = {
+    "delay_ms": "mean delay [ms]",
+    "loss": "loss rate",
+    "jitter": "jitter [std / mean]",
+    "burst_len": "mean loss burst [samples]",
+    "duplicate": "duplicate probability",
+}
+
 
 @dataclass(frozen=True)
 class SweepPoint:
-    delay_ms: float  # mean one-way delay, ms
-    loss: float  # Bernoulli loss probability
+    """One run: a method, a channel and a seed. `delay_ms` ... `duplicate` are the channel's
+    coordinates (for a packaged or file profile, its nominal values: `nominal`)."""
+
+    method: str  # the master's passivity method
+    channel: ChannelProfile  # the run's channel (both directions, seeded by `seed`)
     seed: int  # channel seed
-    method: str = "pspm"  # the master's passivity method
+    delay_ms: float  # mean one-way delay, ms
+    jitter: float  # delay std / mean (nan for a profile whose delay is not a truncated normal)
+    loss: float  # mean loss rate
+    burst_len: float  # mean run of consecutive losses (samples); 0: independent losses
+    duplicate: float  # duplicate probability
+
+    def coordinates(self) -> SweepRow:
+        return {"method": self.method, "profile": self.channel.name, "delay_ms": self.delay_ms,
+                "jitter": self.jitter, "loss": self.loss, "burst_len": self.burst_len,
+                "duplicate": self.duplicate, "seed": self.seed}  # fmt: skip
 
 
-def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
-    """The channel of one grid point: mean delay `delay_ms` (ms, in [0, MAX_DELAY_MS]),
-    Bernoulli loss `loss` (in [0, 1]), delay std `jitter` x mean (finite, >= 0)."""
+def parametric_profile(
+    delay_ms: float, loss: float, jitter: float, burst_len: float = 0.0, duplicate: float = 0.0
+) -> ChannelProfile:
+    """The channel of one parametric grid point: mean delay `delay_ms` (ms, in
+    [0, MAX_DELAY_MS]) with std `jitter` x mean (a normal truncated to mean (1 -+ 3 jitter),
+    realising both), loss rate `loss` (in [0, 1]) independent when `burst_len` is 0 and in
+    Gilbert-Elliott bursts of mean length `burst_len` samples otherwise, and a second copy with
+    probability `duplicate`. Out of range: a one-line ValueError naming the coordinate."""
     if not (math.isfinite(delay_ms) and 0.0 <= delay_ms <= MAX_DELAY_MS):
         raise ValueError(f"delay_ms must lie in [0, {MAX_DELAY_MS:g}] ms, got {delay_ms!r}")
     if not 0.0 <= loss <= 1.0:
         raise ValueError(f"loss must lie in [0, 1], got {loss!r}")
     if not (math.isfinite(jitter) and jitter >= 0.0):
         raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}")
+    if not 0.0 <= duplicate <= 1.0:
+        raise ValueError(f"duplicate must lie in [0, 1], got {duplicate!r}")
+    if not (burst_len == 0.0 or 1.0 <= burst_len <= 1e6):
+        raise ValueError(
+            f"burst_len must be 0 (independent losses) or in [1, 1e6], got {burst_len!r}"
+        )
     d = delay_ms / 1000.0
     std = jitter * d
     delay: DelaySpec
@@ -92,14 +133,118 @@ def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
         delay = TruncatedNormalDelaySpec(d, std, max(0.0, d - 3.0 * std), d + 3.0 * std)
     else:
         delay = ConstantDelaySpec(d)
-    loss_spec = BernoulliLossSpec(loss) if loss > 0.0 else NoLossSpec()
-    return ChannelProfile(name=f"d{delay_ms:g}ms-l{loss:g}", delay=delay, loss=loss_spec)
+    loss_spec: LossSpec
+    if loss == 0.0:
+        loss_spec = NoLossSpec()
+    elif burst_len == 0.0:
+        loss_spec = BernoulliLossSpec(loss)
+    else:
+        if loss >= 1.0:
+            raise ValueError("loss must be < 1 for bursty losses (burst_len > 0)")
+        if burst_len < loss / (1.0 - loss):
+            raise ValueError(
+                f"burst_len must be >= {loss / (1.0 - loss):.4g} samples for loss {loss:g}, "
+                f"got {burst_len:g}"
+            )
+        loss_spec = GilbertElliottLossSpec.from_rate_and_burst(loss, burst_len)
+    name = f"d{delay_ms:g}ms-j{jitter:g}-l{loss:g}-b{burst_len:g}-u{duplicate:g}"
+    return ChannelProfile(name=name, delay=delay, loss=loss_spec, duplicate_probability=duplicate)
 
 
-def run_key(scn: Scenario, pt: SweepPoint, jitter: float, code: str) -> str:
+def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
+    """The delay x loss grid point of earlier sweeps: `parametric_profile` without bursts
+    or duplicates."""
+    return parametric_profile(delay_ms, loss, jitter)
+
+
+def nominal(profile: ChannelProfile) -> tuple[float, float, float, float]:
+    """A profile's nominal (delay_ms, jitter, loss, burst_len): the mean delay of its model,
+    std / mean (nan unless a truncated normal), its mean loss rate, its mean loss burst (0 for
+    independent losses; for a trace, the mean run of its lost samples)."""
+    spec = profile.delay
+    jitter = math.nan
+    if isinstance(spec, ConstantDelaySpec):
+        delay_s = spec.delay_s
+    elif isinstance(spec, UniformDelaySpec):
+        delay_s = 0.5 * (spec.lo_s + spec.hi_s)
+    elif isinstance(spec, TruncatedNormalDelaySpec):
+        delay_s = spec.mean_s
+        jitter = spec.std_s / spec.mean_s if spec.mean_s > 0.0 else math.nan
+    elif isinstance(spec, TraceDelaySpec):
+        delay_s = sum(spec.delays_s) / len(spec.delays_s)
+    else:  # pragma: no cover - the DelaySpec union is closed
+        raise TypeError(f"unknown delay spec {type(spec).__name__}")
+    loss = profile.loss
+    if isinstance(loss, NoLossSpec):
+        rate, burst = 0.0, 0.0
+    elif isinstance(loss, BernoulliLossSpec):
+        rate, burst = loss.rate, 0.0
+    elif isinstance(loss, GilbertElliottLossSpec):
+        model = loss.build()
+        rate = model.mean_loss_rate  # type: ignore[attr-defined]
+        burst = 1.0 / loss.p_bad_to_good if loss.p_bad_to_good > 0.0 else math.inf
+    elif isinstance(loss, TraceLossSpec):
+        rate, burst = loss.rate, loss.mean_burst
+    else:  # pragma: no cover - the LossSpec union is closed
+        raise TypeError(f"unknown loss spec {type(loss).__name__}")
+    return round(1000.0 * delay_s, 9), jitter, rate, burst
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """What a sweep runs: every method x channel x seed. The channels are `profiles` when
+    given (packaged or file profiles, as they are), else every combination of the parametric
+    axes (`parametric_profile`)."""
+
+    methods: tuple[str, ...] = ("pspm",)
+    delays_ms: tuple[float, ...] = (0.0,)
+    losses: tuple[float, ...] = (0.0,)
+    jitters: tuple[float, ...] = (0.1,)
+    bursts: tuple[float, ...] = (0.0,)
+    duplicates: tuple[float, ...] = (0.0,)
+    seeds: tuple[int, ...] = (0,)
+    profiles: tuple[ChannelProfile, ...] = field(default=())
+
+    def channels(self) -> list[tuple[ChannelProfile, tuple[float, float, float, float, float]]]:
+        """Each channel with its coordinates (delay_ms, jitter, loss, burst_len, duplicate);
+        every one built once, so that a bad point fails before any run."""
+        out = []
+        if self.profiles:
+            for p in self.profiles:
+                p.build_link(0, "master_to_slave")
+                d, j, l, b = nominal(p)
+                out.append((p, (d, j, l, b, p.duplicate_probability)))
+        else:
+            for d, j, l, b, u in itertools.product(
+                self.delays_ms, self.jitters, self.losses, self.bursts, self.duplicates
+            ):
+                where = (f"delay {d:g} ms, jitter {j:g}, loss {l:g}, burst {b:g}, "
+                         f"duplicate {u:g}")  # fmt: skip
+                try:
+                    profile = parametric_profile(d, l, j, b, u)
+                    profile.build_link(0, "master_to_slave")
+                except ValueError as exc:
+                    raise ValueError(f"grid point ({where}): {exc}") from None
+                out.append((profile, (d, j, l, b, u)))
+        return out
+
+    def points(self) -> list[SweepPoint]:
+        channels = self.channels()
+        points = [
+            SweepPoint(m, p, s, d, j, l, b, u)
+            for m in self.methods
+            for p, (d, j, l, b, u) in channels
+            for s in self.seeds
+        ]
+        if not points:
+            raise ValueError("the sweep grid is empty (no methods, channels or seeds)")
+        return points
+
+
+def run_key(scn: Scenario, pt: SweepPoint, code: str) -> str:
     """The hash of a run's full configuration: the scenario as it runs (method included), the
-    grid point's channel profile, the seed, and the sources (`code`): a cached row is reused
-    only for exactly this run of exactly this code."""
+    grid point's channel profile (a trace's values included), the seed, and the sources
+    (`code`): a cached row is reused only for exactly this run of exactly this code."""
     import hashlib
     import json
 
@@ -108,7 +253,7 @@ def run_key(scn: Scenario, pt: SweepPoint, jitter: float, code: str) -> str:
     run = replace(scn, master=scn.master._replace(method=pt.method))
     config = {
         "scenario": scenario_to_dict(run),
-        "channel": grid_profile(pt.delay_ms, pt.loss, jitter).to_toml(),
+        "channel": pt.channel.to_toml(),
         "seed": pt.seed,
         "code": code,
     }
@@ -171,15 +316,14 @@ def _dask_client(scheduler: str | None, jobs: int) -> Iterator[Any]:
         yield client
 
 
-def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
+def _run_point(args: tuple[Scenario, SweepPoint]) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
-    scn, pt, jitter = args
+    scn, pt = args
     scn = replace(scn, master=scn.master._replace(method=pt.method))
-    res = run_teleop(scn, grid_profile(pt.delay_ms, pt.loss, jitter), seed=pt.seed)
+    res = run_teleop(scn, pt.channel, seed=pt.seed)
     m = res.metrics
-    row: SweepRow = {"method": pt.method, "delay_ms": pt.delay_ms, "loss": pt.loss,
-                     "seed": pt.seed}  # fmt: skip
+    row = pt.coordinates()
     for k in COLUMNS:
         if k in row:
             continue
@@ -193,32 +337,26 @@ def _run_point(args: tuple[Scenario, SweepPoint, float]) -> SweepRow:
     return row
 
 
+def _sort_key(methods: Sequence[str], channels: Sequence[str]) -> Any:
+    order = {m: i for i, m in enumerate(methods)}
+    where = {c: i for i, c in enumerate(channels)}
+    return lambda r: (order[str(r["method"])], where[str(r["profile"])], r["seed"])
+
+
 def run_sweep(
     scn: Scenario,
-    delays_ms: list[float],
-    losses: list[float],
-    seeds: list[int],
-    jitter: float,
+    grid: SweepGrid,
     jobs: int,
     out_dir: Path,
     progress: bool = True,
-    methods: tuple[str, ...] | None = None,
     scheduler: str | None = None,
 ) -> list[SweepRow]:
-    """Run the grid in parallel (every method on the same channel draws: the seed is the
-    grid point's), write `sweep.csv` and `sweep.png` into out_dir. `methods`: the master's
-    passivity methods to compare (default: the scenario's). The runs go to a dask.distributed
-    cluster: `scheduler` (tcp://HOST:PORT of a running one), or by default a local one of
-    `jobs` single-threaded worker processes on loopback, started and stopped here."""
-    methods = (scn.master.method,) if methods is None else methods
-    points = [
-        SweepPoint(d, l, s, m) for m in methods for d in delays_ms for l in losses for s in seeds
-    ]
-    if not points:
-        raise ValueError("the sweep grid is empty (no delays, losses or seeds)")
-    for d in delays_ms:
-        for l in losses:
-            grid_profile(d, l, jitter).build(0)  # every grid point valid before any run
+    """Run the grid (every method on the same channel draws: the seed is the grid point's),
+    write `sweep.csv` (one row per run, in grid order) and `sweep.png` into out_dir. The runs
+    go to a dask.distributed cluster: `scheduler` (tcp://HOST:PORT of a running one), or by
+    default a local one of `jobs` single-threaded worker processes on loopback, started and
+    stopped here. Finished runs are cached under out_dir/runs (see the module docstring)."""
+    points = grid.points()  # every channel built: a bad grid fails before any run
     out_dir.mkdir(parents=True, exist_ok=True)
     runs_dir = out_dir / "runs"  # one file per finished run, named by its configuration's hash
     runs_dir.mkdir(exist_ok=True)
@@ -228,7 +366,7 @@ def run_sweep(
     rows: list[SweepRow] = []
     todo: list[tuple[SweepPoint, Path]] = []
     for p in points:
-        path = runs_dir / f"{run_key(scn, p, jitter, code)}.json"
+        path = runs_dir / f"{run_key(scn, p, code)}.json"
         row = _cached(path)
         if row is None:
             todo.append((p, path))
@@ -242,9 +380,7 @@ def run_sweep(
         with _dask_client(scheduler, max(1, min(jobs, len(todo)))) as client:
             from distributed import as_completed
 
-            futures = {
-                client.submit(_run_point, (scn, p, jitter), pure=False): path for p, path in todo
-            }
+            futures = {client.submit(_run_point, (scn, p), pure=False): path for p, path in todo}
             for fut in as_completed(futures):  # type: ignore[no-untyped-call]
                 row = fut.result()
                 _store(futures[fut], row)
@@ -254,13 +390,13 @@ def run_sweep(
                     _progress(done, len(points), time.perf_counter() - t0)
     if progress:
         print(file=sys.stderr)
-    order = {m: i for i, m in enumerate(methods)}
-    rows.sort(key=lambda r: (order[str(r["method"])], r["delay_ms"], r["loss"], r["seed"]))
+    channels = list(dict.fromkeys(p.channel.name for p in points))
+    rows.sort(key=_sort_key(grid.methods, channels))
     with open(out_dir / "sweep.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
-    sweep_figure(rows, out_dir / "sweep.png")
+    sweep_figure(rows, out_dir / "sweep.png", bool(grid.profiles), scn.master.E0_J, scn.name)
     return rows
 
 
@@ -277,50 +413,117 @@ def _progress(done: int, total: int, elapsed: float) -> None:
     )
 
 
-def sweep_figure(rows: list[SweepRow], path: Path) -> None:
-    """Small multiples: a row of panels per method (task time, passivity margin, force error,
-    clearance against the mean delay, one line per loss), means over the seeds."""
+PANELS = (
+    ("task_time_s", "task time [s]"),
+    ("operator_energy_min_J", "min operator energy [J]"),
+    ("force_error_rms_N", "force error RMS [N]"),
+    ("setpoint_drift_rms_m", "set-point drift RMS [m]"),
+    ("force_jump_max_N", "largest force jump [N]"),
+    ("min_clearance_m", "min clearance [m]"),
+)
+
+
+def _mean(vals: list[float]) -> float:
+    vals = [v for v in vals if not math.isnan(v)]
+    return sum(vals) / len(vals) if vals else math.nan
+
+
+def _bound(ax: Any, key: str, e0_J: float | None) -> None:
+    """-E(0) on the operator's energy panel: above it, the hand drew no more than the
+    reservoir's initial energy (the passivity bound)."""
+    if key == "operator_energy_min_J" and e0_J is not None:
+        ax.axhline(-e0_J, color="k", ls="--", lw=0.8, label="-E(0)")
+
+
+def _empty_note(axes: Any, rows: list[SweepRow]) -> None:
+    """Say so on a panel that has nothing to show (task time when no run finished)."""
+    for ax, (key, _) in zip(axes.flat if hasattr(axes, "flat") else axes, PANELS, strict=False):
+        if all(math.isnan(float(r[key])) for r in rows):
+            ax.text(0.5, 0.5, "no run finished the task" if key == "task_time_s" else "no data",
+                    ha="center", va="center", transform=ax.transAxes, color="0.4")  # fmt: skip
+
+
+def sweep_figure(
+    rows: list[SweepRow],
+    path: Path,
+    by_profile: bool = False,
+    e0_J: float | None = None,
+    task: str = "the task",
+) -> None:
+    """The sweep's figure: six panels (task time; the passivity margin, as the operator's least
+    energy, with -E(0) dashed when `e0_J` is given; force error; set-point drift; the largest
+    force jump; clearance), means over the seeds. Parametric grids: small multiples, a row of
+    panels per method, against the first axis that varies (delay, loss, jitter, burst,
+    duplicates), one line per value of the second, further axes averaged. Profiles
+    (`by_profile`): the profiles along x, the methods side by side, each seed a dot and the
+    mean a bar."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     methods = list(dict.fromkeys(str(r["method"]) for r in rows))
-    delays = sorted({float(r["delay_ms"]) for r in rows})
-    losses = sorted({float(r["loss"]) for r in rows})
-    panels = (
-        ("task_time_s", "task time [s]"),
-        ("operator_energy_min_J", "min operator energy [J]"),
-        ("force_error_rms_N", "force error RMS [N]"),
-        ("min_clearance_m", "min clearance [m]"),
-    )
-    fig, axes = plt.subplots(
-        len(methods), len(panels), figsize=(15, 3.4 * len(methods)), squeeze=False,
-        sharex=True, sharey="col",
-    )  # fmt: skip
-    for row_axes, method in zip(axes, methods, strict=True):
-        for ax, (key, label) in zip(row_axes, panels, strict=True):
-            for loss in losses:
-                ys: list[float] = []
-                for d in delays:
-                    vals = [
-                        float(r[key])
-                        for r in rows
-                        if r["method"] == method
-                        and r["delay_ms"] == d
-                        and r["loss"] == loss
-                        and not math.isnan(float(r[key]))
-                    ]
-                    ys.append(float(np.mean(vals)) if vals else math.nan)
-                ax.plot(delays, ys, "o-", label=f"loss {loss:.0%}")
-            ax.set_title(f"{method}: {label}", fontsize=10)
-            ax.grid(alpha=0.3)
-        row_axes[0].set_ylabel(method)
-    for ax in axes[-1]:
-        ax.set_xlabel("mean delay [ms]")
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle("the paper task under network impairment, per passivity method (mean over seeds)")
+    if by_profile:
+        profiles = list(dict.fromkeys(str(r["profile"]) for r in rows))
+        fig, axes = plt.subplots(2, len(PANELS) // 2, figsize=(14, 8), squeeze=False)
+        width = 0.8 / len(methods)
+        for ax, (key, label) in zip(axes.flat, PANELS, strict=True):
+            _bound(ax, key, e0_J)
+            for mi, method in enumerate(methods):
+                for pi, prof in enumerate(profiles):
+                    vals = [float(r[key]) for r in rows
+                            if r["method"] == method and r["profile"] == prof]  # fmt: skip
+                    x = pi - 0.4 + width * (mi + 0.5)
+                    colour = f"C{mi}"
+                    ax.bar(x, _mean(vals), width * 0.9, color=colour, alpha=0.35,
+                           label=method if pi == 0 else None)  # fmt: skip
+                    ax.plot([x] * len(vals), vals, ".", color=colour, ms=4)
+            ax.set_xticks(range(len(profiles)), profiles, rotation=20, ha="right", fontsize=8)
+            ax.set_title(label, fontsize=10)
+            ax.grid(alpha=0.3, axis="y")
+        axes[0][0].legend(fontsize=8)
+        seeds = len({r["seed"] for r in rows})
+        for ax in axes.flat:
+            ax.set_xlim(-0.5, len(profiles) - 0.5)
+        fig.suptitle(f"{task} per channel profile and passivity method ({seeds} seeds: dots; "
+                     "mean: bars)")  # fmt: skip
+    else:
+        varying = [a for a in AXES if len({float(r[a]) for r in rows}) > 1]
+        x_axis = varying[0] if varying else "delay_ms"
+        line_axis = varying[1] if len(varying) > 1 else None
+        xs = sorted({float(r[x_axis]) for r in rows})
+        lines = sorted({float(r[line_axis]) for r in rows}) if line_axis else [math.nan]
+        fig, axes = plt.subplots(
+            len(methods), len(PANELS), figsize=(15, 3.4 * len(methods)), squeeze=False,
+            sharex=True, sharey="col",
+        )  # fmt: skip
+        for row_axes, method in zip(axes, methods, strict=True):
+            for ax, (key, label) in zip(row_axes, PANELS, strict=True):
+                _bound(ax, key, e0_J)
+                for value in lines:
+                    ys = [
+                        _mean([float(r[key]) for r in rows if r["method"] == method
+                               and float(r[x_axis]) == x
+                               and (line_axis is None or float(r[line_axis]) == value)])
+                        for x in xs
+                    ]  # fmt: skip
+                    name = None if line_axis is None else f"{AXIS_LABELS[line_axis]} {value:g}"
+                    ax.plot(xs, ys, "o-", label=name)
+                ax.set_title(f"{method}: {label}", fontsize=10)
+                ax.grid(alpha=0.3)
+            row_axes[0].set_ylabel(method)
+        for ax in axes[-1]:
+            ax.set_xlabel(AXIS_LABELS[x_axis])
+        if line_axis is not None:
+            axes[0][0].legend(fontsize=8)
+        rest = [AXIS_LABELS[a].split(" [")[0] for a in varying[2:]]
+        over = ", ".join(["seeds", *rest])
+        fig.suptitle(f"{task} under network impairment, per passivity method (mean over {over})")
+    if by_profile:
+        _empty_note(axes, rows)
+    else:
+        for row_axes in axes:
+            _empty_note(row_axes, rows)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

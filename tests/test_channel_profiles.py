@@ -27,7 +27,8 @@ from channel.profiles import (
 
 
 def test_named_profiles_hold_the_spec_values() -> None:
-    assert set(NAMED_PROFILES) == {"none", "paper-35ms", "paper-500ms", "outage-demo"}
+    assert set(NAMED_PROFILES) == {"none", "paper-35ms", "paper-500ms", "outage-demo",
+                                   "bursty-35ms"}  # fmt: skip
     assert NAMED_PROFILES["paper-35ms"].delay == TruncatedNormalDelaySpec(
         mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050
     )

@@ -286,6 +286,27 @@ def test_duration_max_is_bounded(tmp_path, capsys):
         (["--delays", "1e300"], "--delays"),
         (["--losses", "1.5"], "--losses"),
         (["--delays", "nan"], "--delays"),
+        (["--duplicates", "1.5"], "--duplicates"),
+        (["--bursts", "0.5"], "--bursts"),
+        (["--bursts", "2", "--losses", "0.8"], "--bursts 2, --duplicates 0): burst_len must be >= 4"),
+        (["--jitter", "0.1", "--jitters", "0.2"], "--jitter and --jitters"),
+        (["--profiles", "paper-35ms", "--delays", "35"], "drop --delays"),
+        (["--profiles", "paper-35ms,nosuch"], "unknown channel profile 'nosuch'"),
+        (["--profiles", "paper-35ms,paper-35ms"], "--profiles must be distinct"),
+        (["--first-seed", "-1"], "--first-seed"),
+        (
+            [
+                "--delays",
+                "0,1,2,3,4,5,6,7,8,9",
+                "--losses",
+                "0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9",
+                "--bursts",
+                "0,5,10,20,40,60,80,100,200,400",
+                "--seeds",
+                "20",
+            ],
+            "more than 10000",
+        ),
     ],
 )
 def test_bad_sweep_options_are_one_line(tmp_path, capsys, args, option):

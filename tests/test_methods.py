@@ -165,11 +165,11 @@ def test_method_on_the_command_line() -> None:
 
 
 def test_a_sweep_compares_the_methods_on_the_same_channel_draws(tmp_path: Path) -> None:
-    from quadteleop.sweep import run_sweep
+    from quadteleop.sweep import SweepGrid, run_sweep
 
     scn = replace(load_scenario("paper-task"), duration_max_s=4.0)
-    rows = run_sweep(scn, [200.0], [0.0, 0.5], [3], 0.1, 2, tmp_path, progress=False,
-                     methods=METHODS)  # fmt: skip
+    grid = SweepGrid(methods=METHODS, delays_ms=(200.0,), losses=(0.0, 0.5), seeds=(3,))
+    rows = run_sweep(scn, grid, 2, tmp_path, progress=False)
     assert [(r["method"], r["loss"]) for r in rows] == [
         (m, loss) for m in METHODS for loss in (0.0, 0.5)
     ]
@@ -194,27 +194,27 @@ def test_sweep_methods_option_is_checked() -> None:
 
 
 def test_an_interrupted_sweep_resumes_and_gives_the_same_table(tmp_path: Path) -> None:
-    from quadteleop.sweep import run_sweep
+    from quadteleop.sweep import SweepGrid, run_sweep
 
     scn = replace(load_scenario("paper-task"), duration_max_s=3.0)
-    grid = ([0.0, 200.0], [0.0, 0.5], [1])
-    first = run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+    grid = SweepGrid(("pspm", "tdpa"), delays_ms=(0.0, 200.0), losses=(0.0, 0.5), seeds=(1,))
+    first = run_sweep(scn, grid, 2, tmp_path, progress=False)
     runs = sorted((tmp_path / "runs").glob("*.json"))
     assert len(runs) == 8
     for path in runs[::2]:  # "interrupted": half the runs never finished
         path.unlink()
-    again = run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+    again = run_sweep(scn, grid, 2, tmp_path, progress=False)
 
     def table(rows: list[dict[str, object]]) -> str:
         return json.dumps([{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows])
 
     assert table(again) == table(first)
     kept = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
-    run_sweep(scn, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm", "tdpa"))
+    run_sweep(scn, grid, 2, tmp_path, progress=False)
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")} == kept
     # another scenario is another configuration: nothing is reused
     other = replace(scn, duration_max_s=2.5)
-    run_sweep(other, *grid, 0.1, 2, tmp_path, progress=False, methods=("pspm",))
+    run_sweep(other, replace(grid, methods=("pspm",)), 2, tmp_path, progress=False)
     assert len(list((tmp_path / "runs").glob("*.json"))) == 12
 
 
@@ -233,7 +233,7 @@ def test_a_sweep_on_a_dask_cluster_gives_the_local_table(tmp_path: Path) -> None
 
     from distributed import Client
 
-    from quadteleop.sweep import run_sweep
+    from quadteleop.sweep import SweepGrid, run_sweep
 
     dask = str(Path(sys.executable).with_name("dask"))
     port = _free_port()
@@ -264,11 +264,10 @@ def test_a_sweep_on_a_dask_cluster_gives_the_local_table(tmp_path: Path) -> None
                 assert time.monotonic() < deadline, "the dask scheduler did not start"
                 time.sleep(0.5)
         scn = replace(load_scenario("paper-task"), duration_max_s=3.0)
-        grid = ([0.0, 200.0], [0.0, 0.5], [1, 2])
-        remote = run_sweep(scn, *grid, 0.1, 2, tmp_path / "remote", progress=False,
-                           methods=("pspm", "tdpa"), scheduler=addr)  # fmt: skip
-        local = run_sweep(scn, *grid, 0.1, 2, tmp_path / "local", progress=False,
-                          methods=("pspm", "tdpa"))  # fmt: skip
+        grid = SweepGrid(("pspm", "tdpa"), delays_ms=(0.0, 200.0), losses=(0.0, 0.5),
+                         seeds=(1, 2))  # fmt: skip
+        remote = run_sweep(scn, grid, 2, tmp_path / "remote", progress=False, scheduler=addr)
+        local = run_sweep(scn, grid, 2, tmp_path / "local", progress=False)
         strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in remote]
         assert len(remote) == 16
         assert json.dumps(strip) == json.dumps(

@@ -1,0 +1,129 @@
+"""Sweeps over every channel axis (quadteleop/sweep.py): delay, jitter, loss, loss bursts,
+duplicates, packaged and file profiles, seeds; each axis shapes the channel the runs draw, the
+rows carry their coordinates, and profiles run as they are."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from channel.profiles import (
+    BernoulliLossSpec,
+    GilbertElliottLossSpec,
+    TruncatedNormalDelaySpec,
+    load_profile,
+)
+from quadteleop.scenario import load_scenario
+from quadteleop.sweep import SweepGrid, nominal, parametric_profile, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _draw(profile, n: int = 200_000, seed: int = 4) -> tuple[float, float, float, float]:
+    """(loss rate, mean loss run, duplicate fraction of deliveries, delay std / mean) of n
+    samples sent at 500 Hz through one direction of `profile`."""
+    link = profile.build_link(seed, "master_to_slave")
+    lost, runs, copies, delays = 0, 0, 0, []
+    was_lost = False
+    for i in range(n):
+        t = i / 500.0
+        d = link.deliveries(t)
+        if not d:
+            lost += 1
+            runs += not was_lost
+            was_lost = True
+            continue
+        was_lost = False
+        copies += len(d) - 1
+        delays.append(d[0] - t)
+    mean = sum(delays) / len(delays)
+    std = math.sqrt(sum((x - mean) ** 2 for x in delays) / len(delays))
+    return lost / n, (lost / runs if runs else 0.0), copies / (n - lost), std / mean
+
+
+def test_each_axis_shapes_the_channel() -> None:
+    base = parametric_profile(100.0, 0.3, 0.1)
+    assert isinstance(base.loss, BernoulliLossSpec) and base.duplicate_probability == 0.0
+    d = base.delay
+    assert isinstance(d, TruncatedNormalDelaySpec)
+    assert (d.mean_s, d.std_s, d.lo_s, d.hi_s) == pytest.approx((0.1, 0.01, 0.07, 0.13))
+    rate, run, dup, jit = _draw(base)
+    assert abs(rate - 0.3) < 0.005 and abs(run - 1 / 0.7) < 0.02  # independent: 1 / (1 - p)
+    assert dup == 0.0 and abs(jit - 0.1) < 0.003
+    bursty = parametric_profile(100.0, 0.3, 0.25, burst_len=40.0, duplicate=0.05)
+    assert isinstance(bursty.loss, GilbertElliottLossSpec)
+    rate, run, dup, jit = _draw(bursty, n=400_000)
+    assert abs(rate - 0.3) < 0.03 and abs(run - 40.0) < 3.0  # the same rate, in bursts
+    assert abs(dup - 0.05) < 0.003 and abs(jit - 0.25) < 0.005
+    assert nominal(bursty) == pytest.approx((100.0, 0.25, 0.3, 40.0))
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        ((-1.0, 0.0, 0.1), "delay_ms"),
+        ((100.0, 1.2, 0.1), "loss"),
+        ((100.0, 0.3, -0.1), "jitter"),
+        ((100.0, 0.8, 0.1, 2.0), "burst_len must be >= 4"),
+        ((100.0, 0.3, 0.1, 0.5), "burst_len must be 0"),
+        ((100.0, 0.3, 0.1, 0.0, 1.5), "duplicate"),
+    ],
+)
+def test_a_bad_grid_point_names_its_coordinate(args: tuple[float, ...], needle: str) -> None:
+    with pytest.raises(ValueError, match=needle):
+        parametric_profile(*args)
+
+
+def test_a_sweep_over_bursts_and_duplicates_keeps_its_coordinates(tmp_path: Path) -> None:
+    scn = replace(load_scenario("paper-task"), duration_max_s=3.0)
+    grid = SweepGrid(("pspm",), delays_ms=(35.0,), losses=(0.4,), jitters=(0.1,),
+                     bursts=(0.0, 50.0), duplicates=(0.0, 0.2), seeds=(1, 2))  # fmt: skip
+    rows = run_sweep(scn, grid, 2, tmp_path, progress=False)
+    assert [(r["burst_len"], r["duplicate"], r["seed"]) for r in rows] == [
+        (b, u, s) for b in (0.0, 50.0) for u in (0.0, 0.2) for s in (1, 2)
+    ]
+    assert len({r["profile"] for r in rows}) == 4
+    for r in rows:
+        assert r["delay_ms"] == 35.0 and r["loss"] == 0.4 and r["jitter"] == 0.1
+        assert 0.2 < float(r["loss_rate"]) < 0.65  # 1500 samples of the channel, both kinds
+    # bursts change the draws (the same rate, another pattern), duplicates the delivered copies
+    by = {(r["burst_len"], r["duplicate"], r["seed"]): r for r in rows}
+    assert by[(0.0, 0.0, 1)]["loss_rate"] != by[(50.0, 0.0, 1)]["loss_rate"]
+    table = list(csv.DictReader((tmp_path / "sweep.csv").open()))
+    assert [row["burst_len"] for row in table] == [str(r["burst_len"]) for r in rows]
+
+
+def test_profiles_run_as_they_are_beside_a_file_profile(tmp_path: Path) -> None:
+    own = tmp_path / "my-link.toml"
+    own.write_text(
+        'name = "my-link"\n[delay]\nmodel = "constant"\nvalue_ms = 80.0\n'
+        '[loss]\nmodel = "bernoulli"\nrate = 0.25\n'
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sweep", "--scenario", "wiggle-column",
+         "--profiles", f"paper-500ms,bursty-35ms,{own}", "--methods", "none,tdpa",
+         "--seeds", "2", "--first-seed", "5", "--out", str(tmp_path / "sw")],
+        capture_output=True, text=True, timeout=600, cwd=ROOT,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    rows = list(csv.DictReader((tmp_path / "sw" / "sweep.csv").open()))
+    assert [(r["method"], r["profile"], r["seed"]) for r in rows] == [
+        (m, p, s) for m in ("none", "tdpa") for p in ("paper-500ms", "bursty-35ms", "my-link")
+        for s in ("5", "6")
+    ]  # fmt: skip
+    nominal_of = {r["profile"]: (float(r["delay_ms"]), float(r["loss"])) for r in rows}
+    assert nominal_of["paper-500ms"] == pytest.approx((500.1, 0.8124))
+    assert nominal_of["bursty-35ms"] == pytest.approx((35.0, 0.4))
+    assert nominal_of["my-link"] == (80.0, 0.25)
+    assert all(r["burst_len"] == "100.0" for r in rows if r["profile"] == "bursty-35ms")
+    e = {(r["method"], r["profile"]): float(r["operator_energy_min_J"]) for r in rows}
+    # the SPEC's reference link: the hand draws energy out without a method, not with TDPA
+    assert e[("none", "paper-500ms")] < -0.25 and e[("tdpa", "paper-500ms")] > -0.08
+    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 30_000
+    assert load_profile(own).name == "my-link"

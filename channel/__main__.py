@@ -14,6 +14,7 @@ import zenoh
 from channel.control import to_json
 from channel.keys import Keys
 from channel.logs import Refusals
+from channel.probe import ECHO_RELAY, Echo
 from channel.profiles import load_profile
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 log(f"channel: profile now {relay.profile.name}")
 
+        echo = Echo(session, keys.probe_ping, keys.relay_pong, ECHO_RELAY)  # quadteleop probe
         subs = [
             session.declare_subscriber(keys.master_q, on_q),
             session.declare_subscriber(keys.slave_y, on_y),
@@ -121,8 +123,13 @@ def main(argv: list[str] | None = None) -> int:
                 break
         stats.put_json(to_json(relay.channel_stats(refused)))
         relay.stop()
+        echo.close()
         for s in subs:
             s.undeclare()
     finally:
         session.close()
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

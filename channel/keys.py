@@ -17,6 +17,9 @@ so that several setups can share a router or a network without hearing each othe
     <prefix>/master/control   JSON            commands to the master (gains, record, replay)
     <prefix>/slave/control    JSON            commands to the slave (reset, gains, adaptation)
     <prefix>/slave/echo       ECHO            slave -> master: each q(k) taken, for the round trip
+    <prefix>/probe/ping       PROBE_PING      quadteleop probe -> an echo (channel.probe)
+    <prefix>/probe/pong       PROBE_PONG      quadteleop probe --serve -> the probe
+    <prefix>/relay/pong       PROBE_PONG      the relay's echo -> the probe
 
 The endpoints always publish on their own keys (master/q, slave/y); whether they read the
 other side directly or through the relay is the composer's choice, `Keys.slave_q_in` and
@@ -138,6 +141,21 @@ class Keys:
     def slave_echo(self) -> str:
         """The slave's echo of each q(k) it takes (round-trip measurement)."""
         return self._key("slave/echo")
+
+    @property
+    def probe_ping(self) -> str:
+        """A link probe's pings (`quadteleop probe`)."""
+        return self._key("probe/ping")
+
+    @property
+    def probe_pong(self) -> str:
+        """The answers of `quadteleop probe --serve`."""
+        return self._key("probe/pong")
+
+    @property
+    def relay_pong(self) -> str:
+        """The relay's answers to a probe's pings."""
+        return self._key("relay/pong")
 
     @property
     def everything(self) -> str:

@@ -58,6 +58,8 @@ class Role(StrEnum):
     RELAY = "relay"
     WEBUI = "webui"
     MONITOR = "monitor"  # a read-only observer (recorders, the launcher's judge)
+    PROBE = "probe"  # `quadteleop probe`: measures a link
+    ECHO = "echo"  # `quadteleop probe --serve`: answers a probe
 
 
 # The keys (relative to the prefix) each role publishes; the hub lets it publish no other.
@@ -65,9 +67,11 @@ PUBLISHES: Mapping[Role, tuple[str, ...]] = MappingProxyType(
     {
         Role.MASTER: ("master/q", "master/state", "master/status"),
         Role.SLAVE: ("slave/y", "slave/state", "slave/status", "slave/echo"),
-        Role.RELAY: ("relay/q", "relay/y", "channel/stats"),
+        Role.RELAY: ("relay/q", "relay/y", "channel/stats", "relay/pong"),
         Role.WEBUI: ("master/hand", "master/control", "slave/control", "channel/profile"),
         Role.MONITOR: (),
+        Role.PROBE: ("probe/ping",),
+        Role.ECHO: ("probe/pong",),
     }
 )
 
@@ -82,6 +86,9 @@ TELEOP_KEYS = (
     "master/hand",
     "slave/echo",
     "slave/state",
+    "probe/ping",
+    "probe/pong",
+    "relay/pong",
 )
 TELEOP_MAX_BYTES = 256
 MASTER_STATE_MAX_BYTES = 1024
@@ -99,7 +106,9 @@ assert max(VEC3_MESSAGE.size, VEHICLE_STATE_MESSAGE.size) <= TELEOP_MAX_BYTES
 # without downsampling none. So the teleoperation streams (master/q, slave/y, relay/q,
 # relay/y, slave/echo) are not limited here: an experiment's losses must be the ones the
 # channel injects, and measured. Their receivers bound them instead, with a token bucket
-# that allows bursts, checked before decoding (channel.transport.RateLimit).
+# that allows bursts, checked before decoding (channel.transport.RateLimit). Likewise the
+# link probe's pings and pongs (probe/ping, probe/pong, relay/pong): a probe measures the
+# link, and the echo answers at most channel.probe.MAX_PROBE_RATE_HZ pings a second.
 RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
     {
         "master/hand": 2000.0,  # 60 Hz from the web UI; latest wins, a lost one is harmless

@@ -706,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     from quadteleop.certs import add_certs_parser
 
     add_certs_parser(sub)
+    from quadteleop.linkcli import add_link_parsers
+
+    add_link_parsers(sub)
     ui = sub.add_parser(
         "webui",
         help="the viser web UI process",

@@ -171,10 +171,10 @@ def test_credentials_file_is_private_and_never_overwritten(tmp_path: Path) -> No
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
     c = read_credentials(path)
-    assert set(c) == set(Role) and len(c) == 5
+    assert set(c) == set(Role) and len(c) == 7
     users = {u for u, _ in c.values()}
     passwords = {p for _, p in c.values()}
-    assert len(users) == 5 and len(passwords) == 5
+    assert len(users) == 7 and len(passwords) == 7
     for role, (user, password) in c.items():
         assert user.startswith(f"{role}.") and len(user) > len(role) + 12
         assert len(password) >= 40 and ":" not in password
@@ -226,9 +226,10 @@ def test_security_and_config_sections() -> None:
     assert not Security(Role.MASTER).authenticated
     assert Security(Role.MASTER, mutual_tls=True).authenticated
     published = [k for keys in PUBLISHES.values() for k in keys]
-    assert len(published) == len(set(published)) == 14 and PUBLISHES[Role.MONITOR] == ()
+    assert len(published) == len(set(published)) == 17 and PUBLISHES[Role.MONITOR] == ()
     assert not {"relay/q", "relay/y", "master/q", "slave/y"} & set(RATE_LIMITS_HZ)
-    unlimited = {"relay/q", "relay/y", "master/q", "slave/y", "slave/echo"}
+    unlimited = {"relay/q", "relay/y", "master/q", "slave/y", "slave/echo", "probe/ping",
+                 "probe/pong", "relay/pong"}  # fmt: skip
     assert set(RATE_LIMITS_HZ) == set(published) - unlimited
     acl = access_control(PREFIX, None, mutual_tls=True)
     assert acl["default_permission"] == "deny"

@@ -1,0 +1,586 @@
+"""Measure a real zenoh link: probe pings, an echo that answers them, and the analysis that
+turns the answers into one-way delays, losses, bursts and reordering (README.md, "Measuring a
+real link").
+
+    prober --<prefix>/probe/ping--> echo (`quadteleop probe --serve`, or the relay)
+    prober <--<prefix>/probe/pong--- echo            (the relay answers on <prefix>/relay/pong)
+
+The prober sends pings at a fixed rate (by default the 500 Hz of the q and y streams, and of
+their size); the echo answers each one at once with a pong that carries the ping's sequence
+number and send time, the echo's receive and send times (its monotonic clock, for the time it
+held the ping, and its wall clock, for synchronised clocks), the pong's own sequence number
+(its losses are the return direction's), and an acknowledgement of the last 64 pings it
+received (so that a forward delivery is known even when its own pong is lost). The one-way
+delay is half the round trip less the echo's hold time, or, when the user says the two clocks
+are synchronised (PTP, or NTP to well under the delay), the difference of the wall clocks in
+each direction.
+
+Wire (the header of `channel.wire`: magic, version, kind, epoch, seq, send_time_ns; all
+little-endian)::
+
+    kind 7 PROBE_PING  header (epoch: the probe's; seq; send_time_ns: its monotonic clock)
+                       wall clock at send, int64 ns; 16 bytes of padding          48 bytes
+    kind 8 PROBE_PONG  header (epoch: the echo's; seq: pong number for this probe; send
+                       time: the echo's monotonic clock), probe epoch uint32, echo kind
+                       uint8 (1 peer, 2 relay), 3 bytes padding, echoed seq uint64, echoed
+                       send time int64, echo receive time (monotonic) int64, echo receive
+                       and send times (wall clock) int64 x 2, acknowledged top seq uint64,
+                       acknowledgement mask uint64 (bit i: top - i received), pings that
+                       arrived out of order so far uint64                         96 bytes
+
+Everything received is validated before use: a pong must be of this probe (its epoch), from
+the one echo the prober follows, answer a ping it sent (sequence number and send time equal
+to its own record), and carry times in order; anything else is counted and ignored. The echo
+answers at most `MAX_PROBE_RATE_HZ` pings a second and follows one probe at a time.
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import itertools
+import math
+import statistics
+import struct
+import threading
+import time
+from array import array
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from channel.impairment import LINK_DIRECTIONS
+from channel.profiles import ChannelProfile
+from channel.transport import RateLimit, declare_teleop_publisher, new_epoch
+from channel.wire import MAGIC, VERSION, Kind, Reason, Rejects, read_header
+
+PING = struct.Struct("<2sBBIQqq16x")
+PONG = struct.Struct("<2sBBIQqIB3xQqqqqQQQ")
+PING_SIZE = PING.size  # 48: the size of a q(k) or y(k) sample
+PONG_SIZE = PONG.size  # 96
+ECHO_PEER = 1  # `quadteleop probe --serve`
+ECHO_RELAY = 2  # the channel relay
+ECHO_KINDS = {ECHO_PEER: "peer", ECHO_RELAY: "relay"}
+MAX_PROBE_RATE_HZ = 10_000.0  # fastest probe, and the echo's answer budget, pings/s
+MAX_PROBE_DURATION_S = 3600.0  # longest probe, s
+MAX_HOLD_NS = 1_000_000_000  # an echo that held a ping longer than 1 s is not believed
+ACK_BITS = 64
+_U64 = (1 << 64) - 1
+
+
+class Ping(NamedTuple):
+    epoch: int  # the probe's identity
+    seq: int  # ping number, from 0
+    send_mono_ns: int  # the prober's monotonic clock at send
+    send_real_ns: int  # the prober's wall clock at send
+
+
+class Pong(NamedTuple):
+    echo_epoch: int  # the echo's identity
+    seq: int  # pong number for this probe, from 0
+    send_mono_ns: int  # the echo's monotonic clock at send
+    probe_epoch: int  # the probe it answers
+    echo_kind: int  # ECHO_PEER or ECHO_RELAY
+    ping_seq: int  # the ping it answers
+    ping_send_mono_ns: int  # that ping's send time, echoed
+    recv_mono_ns: int  # the echo's monotonic clock when the ping arrived
+    recv_real_ns: int  # the echo's wall clock when the ping arrived
+    send_real_ns: int  # the echo's wall clock at send
+    ack_top: int  # the highest ping seq the echo has received
+    ack_mask: int  # bit i set: ping ack_top - i received
+    reordered: int  # pings that arrived after a later one, so far
+
+
+def encode_ping(p: Ping) -> bytes:
+    return PING.pack(MAGIC, VERSION, Kind.PROBE_PING, p.epoch, p.seq, p.send_mono_ns,
+                     p.send_real_ns)  # fmt: skip
+
+
+def decode_ping(data: object, rejects: Rejects) -> Ping | None:
+    """A PROBE_PING, or None (the reason counted)."""
+    h = read_header(data, rejects)
+    if h is None:
+        return None
+    if h.kind != Kind.PROBE_PING:
+        rejects.add(Reason.WRONG_KIND)
+        return None
+    if len(h.data) != PING_SIZE:
+        rejects.add(Reason.LENGTH)
+        return None
+    real_ns = PING.unpack_from(h.data)[6]
+    if real_ns < 0:
+        rejects.add(Reason.TIME)
+        return None
+    return Ping(h.epoch, h.seq, h.send_time_ns, real_ns)
+
+
+def encode_pong(p: Pong) -> bytes:
+    return PONG.pack(MAGIC, VERSION, Kind.PROBE_PONG, p.echo_epoch, p.seq, p.send_mono_ns,
+                     p.probe_epoch, p.echo_kind, p.ping_seq, p.ping_send_mono_ns,
+                     p.recv_mono_ns, p.recv_real_ns, p.send_real_ns, p.ack_top, p.ack_mask,
+                     p.reordered)  # fmt: skip
+
+
+def decode_pong(data: object, rejects: Rejects) -> Pong | None:
+    """A PROBE_PONG, or None (the reason counted): its own fields in range and in order
+    (received before sent, held under a second); whether it answers this prober's ping is the
+    prober's check (`ProbeLog.take`)."""
+    h = read_header(data, rejects)
+    if h is None:
+        return None
+    if h.kind != Kind.PROBE_PONG:
+        rejects.add(Reason.WRONG_KIND)
+        return None
+    if len(h.data) != PONG_SIZE:
+        rejects.add(Reason.LENGTH)
+        return None
+    f = PONG.unpack_from(h.data)
+    pong = Pong(h.epoch, h.seq, h.send_time_ns, *f[6:])
+    if pong.echo_kind not in ECHO_KINDS:
+        rejects.add(Reason.RANGE)
+        return None
+    if pong.ping_seq >= 1 << 63 or pong.ack_top >= 1 << 63 or pong.reordered >= 1 << 63:
+        rejects.add(Reason.SEQ)
+        return None
+    hold = pong.send_mono_ns - pong.recv_mono_ns
+    if min(pong.ping_send_mono_ns, pong.recv_mono_ns, pong.recv_real_ns, pong.send_real_ns) < 0:
+        rejects.add(Reason.TIME)
+        return None
+    if not 0 <= hold <= MAX_HOLD_NS:
+        rejects.add(Reason.TIME)
+        return None
+    return pong
+
+
+@dataclass
+class EchoState:
+    """The echo's rule, for one probe at a time: number the pongs, acknowledge the last 64
+    pings, count the pings that arrived out of order. A ping of another probe (epoch) starts
+    afresh: the newest probe is answered."""
+
+    kind: int = ECHO_PEER
+    epoch: int = field(default_factory=new_epoch)
+    probe_epoch: int = -1
+    pongs: int = 0  # pongs sent for this probe
+    top: int = -1  # highest ping seq received
+    mask: int = 0  # bit i: ping top - i received
+    reordered: int = 0
+
+    def answer(self, ping: Ping, recv_mono_ns: int, recv_real_ns: int, send_mono_ns: int,
+               send_real_ns: int) -> Pong:  # fmt: skip
+        if ping.epoch != self.probe_epoch:
+            self.probe_epoch, self.pongs, self.top, self.mask, self.reordered = (
+                ping.epoch,
+                0,
+                -1,
+                0,
+                0,
+            )
+        s = ping.seq
+        if s > self.top:
+            shift = s - self.top
+            self.mask = ((self.mask << shift) | 1) & _U64 if shift < ACK_BITS else 1
+            self.top = s
+        else:
+            self.reordered += 1
+            if self.top - s < ACK_BITS:
+                self.mask |= 1 << (self.top - s)
+        sent_real = max(send_real_ns, recv_real_ns)
+        pong = Pong(self.epoch, self.pongs, send_mono_ns, ping.epoch, self.kind, s,
+                    ping.send_mono_ns, recv_mono_ns, recv_real_ns, sent_real, self.top,
+                    self.mask, self.reordered)  # fmt: skip
+        self.pongs += 1
+        return pong
+
+
+class _Timer:
+    """Runs each scheduled action at its monotonic time (sleeps, then spins the last 0.3 ms),
+    in time order, on one thread."""
+
+    def __init__(self) -> None:
+        self._heap: list[tuple[float, int, Callable[[], None]]] = []
+        self._tie = itertools.count()
+        self._cv = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="probe-echo-timer", daemon=True)
+        self._thread.start()
+
+    def at(self, due_s: float, action: Callable[[], None]) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (due_s, next(self._tie), action))
+            self._cv.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._stop and (
+                    not self._heap or self._heap[0][0] - time.monotonic() > 0.0003
+                ):
+                    wait = None if not self._heap else self._heap[0][0] - time.monotonic()
+                    self._cv.wait(None if wait is None else max(0.0, wait - 0.0003))
+                if self._stop:
+                    return
+                due, _, action = heapq.heappop(self._heap)
+            while time.monotonic() < due:
+                pass
+            action()
+
+    def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify_all()
+        self._thread.join(timeout=5.0)
+
+
+class Echo:
+    """Answer the pings arriving on `key_in` with pongs on `key_out`, from the zenoh callback
+    (at most MAX_PROBE_RATE_HZ a second; what fails validation is counted in `rejects`).
+
+    `emulate`: answer as if the link were this channel profile (for trying the probe on one
+    machine, or checking a measurement against a known link): each ping is taken when the
+    profile's forward direction ("master_to_slave", seed rule of `ChannelProfile.build_link`
+    with `seed`) delivers it, or never, and its pong leaves when the return direction
+    ("slave_to_master") delivers it, or never; the pong's stamps are those of the moment the
+    ping was taken, so that the return delay is on the wire."""
+
+    def __init__(
+        self,
+        session: Any,
+        key_in: str,
+        key_out: str,
+        kind: int = ECHO_PEER,
+        emulate: ChannelProfile | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.state = EchoState(kind)
+        self.rejects = Rejects()
+        self.answered = 0
+        self._limit = RateLimit(MAX_PROBE_RATE_HZ)
+        self._lock = threading.Lock()
+        self._links = None
+        self._timer: _Timer | None = None
+        if emulate is not None:
+            self._links = tuple(emulate.build_link(seed, d) for d in LINK_DIRECTIONS)
+            self._timer = _Timer()
+        self._pub = declare_teleop_publisher(session, key_out)
+        self._sub = session.declare_subscriber(key_in, self._on_ping)
+
+    def _on_ping(self, sample: Any) -> None:
+        recv_mono, recv_real = time.monotonic_ns(), time.time_ns()
+        if len(sample.payload) != PING_SIZE:
+            self.rejects.add(Reason.SIZE)
+            return
+        with self._lock:
+            if not self._limit.allow(recv_mono * 1e-9):
+                self.rejects.add(Reason.RATE)
+                return
+            ping = decode_ping(sample.payload.to_bytes(), self.rejects)
+            if ping is None:
+                return
+            if self._links is not None and self._timer is not None:
+                for t in self._links[0].deliveries(recv_mono * 1e-9):
+                    self._timer.at(t, functools.partial(self._take, ping))
+                return
+            pong = self.state.answer(ping, recv_mono, recv_real, time.monotonic_ns(),
+                                     time.time_ns())  # fmt: skip
+            self.answered += 1
+        self._pub.put(encode_pong(pong))
+
+    def _take(self, ping: Ping) -> None:
+        """Emulation: the ping arrives now; its pong goes out when the return link says."""
+        assert self._links is not None and self._timer is not None
+        now_mono, now_real = time.monotonic_ns(), time.time_ns()
+        with self._lock:
+            pong = self.state.answer(ping, now_mono, now_real, now_mono, now_real)
+            self.answered += 1
+            data = encode_pong(pong)
+            for t in self._links[1].deliveries(now_mono * 1e-9):
+                self._timer.at(t, functools.partial(self._pub.put, data))
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.close()
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+class Reply(NamedTuple):
+    pong: Pong
+    recv_mono_ns: int  # the prober's monotonic clock when the pong arrived
+    recv_real_ns: int  # the prober's wall clock when the pong arrived
+
+
+class ProbeLog:
+    """What a probe sent and what came back: the prober's record, filled by `send` (its loop)
+    and `take` (the zenoh callback), read by `analyse` once the probe is over."""
+
+    def __init__(self, rate_hz: float, echo: str = "any") -> None:
+        if echo not in ("any", "peer", "relay"):
+            raise ValueError(f"echo must be any, peer or relay, got {echo!r}")
+        self.rate_hz = rate_hz
+        self.epoch = new_epoch()
+        self.echo = echo
+        self.send_mono_ns = array("q")
+        self.send_real_ns = array("q")
+        self.replies: list[Reply] = []
+        self.followed: tuple[int, int] | None = None  # (echo epoch, kind) answered by
+        self.rejects = Rejects()
+        self.ignored = {"other_probe": 0, "other_echo": 0, "forged": 0}
+        self._lock = threading.Lock()
+
+    def send(self, mono_ns: int, real_ns: int) -> Ping:
+        with self._lock:
+            seq = len(self.send_mono_ns)
+            self.send_mono_ns.append(mono_ns)
+            self.send_real_ns.append(real_ns)
+        return Ping(self.epoch, seq, mono_ns, real_ns)
+
+    def take(self, data: object, recv_mono_ns: int, recv_real_ns: int) -> bool:
+        """Validate one pong and keep it; False (counted) when it is not an answer to this
+        probe from the echo it follows."""
+        pong = decode_pong(data, self.rejects)
+        if pong is None:
+            return False
+        with self._lock:
+            if pong.probe_epoch != self.epoch:
+                self.ignored["other_probe"] += 1
+                return False
+            who = (pong.echo_epoch, pong.echo_kind)
+            if self.followed is None and self.echo in ("any", ECHO_KINDS[pong.echo_kind]):
+                self.followed = who
+            if who != self.followed:
+                self.ignored["other_echo"] += 1
+                return False
+            n = len(self.send_mono_ns)
+            if (
+                pong.ping_seq >= n
+                or pong.ack_top >= n
+                or self.send_mono_ns[pong.ping_seq] != pong.ping_send_mono_ns
+                or recv_mono_ns < pong.ping_send_mono_ns
+            ):
+                self.ignored["forged"] += 1
+                return False
+            self.replies.append(Reply(pong, recv_mono_ns, recv_real_ns))
+        return True
+
+
+def run_probe(
+    session: Any,
+    key_ping: str,
+    keys_pong: Sequence[str],
+    rate_hz: float,
+    duration_s: float,
+    drain_s: float = 2.0,
+    echo: str = "any",
+    progress: Callable[[float], None] | None = None,
+) -> ProbeLog:
+    """Ping at `rate_hz` for `duration_s` (absolute deadlines: a late ping does not shift the
+    next ones), listening for answers on `keys_pong`, then wait `drain_s` for the last ones.
+    `echo` ("any", "peer" or "relay"): the kind of echo to follow (the first that answers)."""
+    if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_PROBE_RATE_HZ):
+        raise ValueError(f"rate must lie in (0, {MAX_PROBE_RATE_HZ:g}] Hz, got {rate_hz!r}")
+    if not (math.isfinite(duration_s) and 0.0 < duration_s <= MAX_PROBE_DURATION_S):
+        raise ValueError(
+            f"duration must lie in (0, {MAX_PROBE_DURATION_S:g}] s, got {duration_s!r}"
+        )
+    log = ProbeLog(rate_hz, echo)
+
+    def on_pong(sample: Any) -> None:
+        if len(sample.payload) != PONG_SIZE:
+            log.rejects.add(Reason.SIZE)
+            return
+        log.take(sample.payload.to_bytes(), time.monotonic_ns(), time.time_ns())
+
+    pub = declare_teleop_publisher(session, key_ping)
+    subs = [session.declare_subscriber(k, on_pong) for k in keys_pong]
+    try:
+        n = max(1, round(rate_hz * duration_s))
+        period_ns = 1e9 / rate_hz
+        t0 = time.monotonic_ns() + 50_000_000  # 50 ms for the subscription to spread
+        next_report = 1.0
+        for i in range(n):
+            due = t0 + round(i * period_ns)
+            wait = (due - time.monotonic_ns()) * 1e-9
+            if wait > 0:
+                time.sleep(wait)
+            pub.put(encode_ping(log.send(time.monotonic_ns(), time.time_ns())))
+            if progress is not None and (i + 1) / n >= next_report / 10:
+                progress((i + 1) / n)
+                next_report += 1
+        time.sleep(drain_s)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        pub.undeclare()
+    return log
+
+
+# ---------------------------------------------------------------------------------------
+# Analysis (pure)
+
+
+def _runs(lost: Sequence[bool]) -> list[int]:
+    """The lengths of the runs of consecutive True."""
+    runs, n = [], 0
+    for x in lost:
+        if x:
+            n += 1
+        elif n:
+            runs.append(n)
+            n = 0
+    if n:
+        runs.append(n)
+    return runs
+
+
+def _percentile(sorted_vals: Sequence[float], q: float) -> float:
+    if not sorted_vals:
+        return math.nan
+    k = min(len(sorted_vals) - 1, max(0, math.ceil(q * len(sorted_vals)) - 1))
+    return sorted_vals[k]
+
+
+def delay_summary(delays_ms: Sequence[float]) -> dict[str, float]:
+    s = sorted(delays_ms)
+    if not s:
+        return {k: math.nan for k in ("mean", "std", "min", "p50", "p90", "p99", "max")}
+    return {
+        "mean": statistics.fmean(s),
+        "std": statistics.pstdev(s),
+        "min": s[0],
+        "p50": _percentile(s, 0.5),
+        "p90": _percentile(s, 0.9),
+        "p99": _percentile(s, 0.99),
+        "max": s[-1],
+    }
+
+
+def _loss_summary(lost: Sequence[bool]) -> dict[str, float]:
+    runs = _runs(lost)
+    return {
+        "samples": float(len(lost)),
+        "lost": float(sum(lost)),
+        "loss_rate": sum(lost) / len(lost) if lost else math.nan,
+        "bursts": float(len(runs)),
+        "burst_mean": statistics.fmean(runs) if runs else 0.0,
+        "burst_max": float(max(runs, default=0)),
+    }
+
+
+def _fill(delays: list[float | None], delivered: Sequence[bool]) -> tuple[list[float | None], int]:
+    """Per sample: None if lost, else its delay; a delivered sample whose delay is unknown
+    (its answer was lost) takes the last known delay before it (else the first after it).
+    Returns the records and how many delays were so filled in."""
+    known = [d for d in delays if d is not None]
+    if not known:
+        raise ValueError("no round trip completed: nothing was measured (is the echo up?)")
+    last = known[0]
+    out: list[float | None] = []
+    filled = 0
+    for d, ok in zip(delays, delivered, strict=True):
+        if not ok:
+            out.append(None)
+        elif d is None:
+            out.append(last)
+            filled += 1
+        else:
+            out.append(d)
+            last = d
+    return out, filled
+
+
+@dataclass
+class ProbeReport:
+    """A probe's figures (`summary`, JSON-ready) and the per-sample records of the direction
+    it was asked for (`records`: delay in ms, or None for a lost sample) for a trace profile."""
+
+    summary: dict[str, Any]
+    records: list[float | None]
+
+
+def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward") -> ProbeReport:
+    """One-way delays (half the round trip less the echo's hold time, or the wall clocks'
+    differences when `synchronised`), losses, bursts, duplicates and reordering per
+    direction. `direction`: "forward" (prober to echo: one record per ping) or "return" (echo
+    to prober: one record per pong the echo sent)."""
+    if direction not in ("forward", "return"):
+        raise ValueError(f"direction must be forward or return, got {direction!r}")
+    n = len(log.send_mono_ns)
+    delivered = [False] * n
+    fwd: list[float | None] = [None] * n
+    copies = [0] * n
+    pong_seen: dict[int, float] = {}  # pong seq -> return delay (ms)
+    order: list[int] = []
+    rtts: list[float] = []
+    reordered_fwd = 0
+    negative = 0
+    for r in log.replies:
+        p = r.pong
+        i = p.ping_seq
+        hold_ns = p.send_mono_ns - p.recv_mono_ns
+        rtt_ns = r.recv_mono_ns - log.send_mono_ns[i]
+        if synchronised:
+            d_fwd = (p.recv_real_ns - log.send_real_ns[i]) * 1e-6
+            d_ret = (r.recv_real_ns - p.send_real_ns) * 1e-6
+        else:
+            d_fwd = d_ret = max(0.0, (rtt_ns - hold_ns) * 0.5e-6)
+        negative += (d_fwd < 0.0) + (d_ret < 0.0)
+        d_fwd, d_ret = max(0.0, d_fwd), max(0.0, d_ret)
+        copies[i] += 1
+        delivered[i] = True
+        if fwd[i] is None:
+            fwd[i] = d_fwd
+            rtts.append(rtt_ns * 1e-6)
+        if p.seq not in pong_seen:
+            pong_seen[p.seq] = d_ret
+            order.append(p.seq)
+        for b in range(ACK_BITS):
+            if p.ack_mask >> b & 1 and p.ack_top - b >= 0:
+                delivered[p.ack_top - b] = True
+        reordered_fwd = max(reordered_fwd, p.reordered)
+    pongs_sent = max(pong_seen, default=-1) + 1
+    ret_lost = [j not in pong_seen for j in range(pongs_sent)]
+    reordered_ret, top = 0, -1
+    for j in order:
+        if j < top:
+            reordered_ret += 1
+        top = max(top, j)
+    fwd_lost = [not d for d in delivered]
+    fwd_records, fwd_filled = _fill(fwd, delivered)
+    ret_records = [None if lost else pong_seen[j] for j, lost in enumerate(ret_lost)]
+    duration = (log.send_mono_ns[-1] - log.send_mono_ns[0]) * 1e-9 if n > 1 else 0.0
+    gaps = sorted((log.send_mono_ns[k + 1] - log.send_mono_ns[k]) * 1e-3 for k in range(n - 1))
+    summary: dict[str, Any] = {
+        "method": "synchronised clocks" if synchronised else "round trip / 2",
+        "echo": ECHO_KINDS[log.followed[1]] if log.followed else None,
+        "rate_hz": log.rate_hz,
+        "sent": n,
+        "duration_s": duration,
+        "send_period_us": {"p50": _percentile(gaps, 0.5), "p99": _percentile(gaps, 0.99)},
+        "answers": len(log.replies),
+        "rtt_ms": delay_summary(rtts),
+        "forward": {
+            **_loss_summary(fwd_lost),
+            "duplicates": float(sum(max(0, c - 1) for c in copies)),
+            "reordered": float(reordered_fwd),
+            "delay_ms": delay_summary([d for d in fwd if d is not None]),
+            "delays_filled_in": float(fwd_filled),
+        },
+        "return": {
+            **_loss_summary(ret_lost),
+            "reordered": float(reordered_ret),
+            "delay_ms": delay_summary([d for d in ret_records if d is not None]),
+        },
+        "ignored": dict(log.ignored) | {"invalid": log.rejects.total},
+        "direction": direction,
+        "warnings": [],
+    }
+    if negative:
+        summary["warnings"].append(
+            f"{negative} one-way delays came out negative and were set to 0: the clocks are "
+            "not synchronised to better than the delay (drop --synchronised-clocks)"
+        )
+    if n and not log.replies:
+        summary["warnings"].append("no answer came back: is an echo running on this prefix?")
+    records = fwd_records if direction == "forward" else ret_records
+    return ProbeReport(summary, records)

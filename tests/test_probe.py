@@ -1,0 +1,404 @@
+"""Real links into trace profiles (channel/probe.py, channel/traces.py, quadteleop/linkcli.py).
+
+- the probe's wire, the echo's acknowledgements and the prober's validation, on drawn input;
+- the analysis recovers known delays and losses, per direction, by both methods;
+- live, on loopback with authentication and access control: a probe against an echo that
+  emulates paper-35ms measures that link (its seeded draws, sample by sample), writes a trace
+  profile, and virtual time replays it exactly; the relay answers probes too;
+- plain delay traces and Mahimahi traces import to the figures worked out by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from channel.probe import (
+    ECHO_PEER,
+    ECHO_RELAY,
+    PING_SIZE,
+    PONG_SIZE,
+    EchoState,
+    Ping,
+    ProbeLog,
+    analyse,
+    decode_ping,
+    decode_pong,
+    encode_ping,
+    encode_pong,
+)
+from channel.profiles import load_profile, load_profile_file, profile_from_dict
+from channel.security import create_credentials
+from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
+from channel.wire import Reason, Rejects
+
+ROOT = Path(__file__).resolve().parents[1]
+QT = [sys.executable, "-m", "quadteleop"]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# 1. Wire and rules
+
+
+def test_ping_and_pong_round_trip_and_refuse_garbage() -> None:
+    ping = Ping(7, 12, 1_000, 2_000)
+    assert len(encode_ping(ping)) == PING_SIZE == 48
+    assert decode_ping(encode_ping(ping), Rejects()) == ping
+    echo = EchoState(ECHO_RELAY)
+    pong = echo.answer(ping, 1_500, 2_500, 1_600, 2_600)
+    data = encode_pong(pong)
+    assert len(data) == PONG_SIZE and decode_pong(data, Rejects()) == pong
+    r = Rejects()
+    assert decode_pong(encode_ping(ping), r) is None and r[Reason.WRONG_KIND] == 1
+    assert decode_pong(data[:-1], r) is None and r[Reason.LENGTH] == 1
+    bad_hold = encode_pong(pong._replace(send_mono_ns=pong.recv_mono_ns - 1))
+    assert decode_pong(bad_hold, r) is None and r[Reason.TIME] == 1
+    bad_kind = encode_pong(pong._replace(echo_kind=9))
+    assert decode_pong(bad_kind, r) is None and r[Reason.RANGE] == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_decoders_never_raise(data: bytes) -> None:
+    r = Rejects()
+    assert decode_ping(data, r) is None or len(data) == PING_SIZE
+    assert decode_pong(data, r) is None or len(data) == PONG_SIZE
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 300), min_size=1, max_size=200))
+def test_the_echo_acknowledges_exactly_what_it_received(arrivals: list[int]) -> None:
+    echo = EchoState()
+    seen: set[int] = set()
+    top, reordered = -1, 0
+    for seq in arrivals:
+        pong = echo.answer(Ping(5, seq, 0, 0), 10, 10, 10, 10)
+        if seq <= top:
+            reordered += 1
+        top = max(top, seq)
+        seen.add(seq)
+        acked = {pong.ack_top - b for b in range(64) if pong.ack_mask >> b & 1}
+        assert pong.ack_top == top
+        assert acked == {s for s in seen if top - s < 64}
+        assert pong.reordered == reordered
+    assert echo.pongs == len(arrivals)
+
+
+def test_the_prober_keeps_only_answers_to_its_own_pings() -> None:
+    log = ProbeLog(500.0, echo="peer")
+    pings = [log.send(1_000_000 * i, 5_000_000 * i) for i in range(3)]
+    peer, relay = EchoState(ECHO_PEER), EchoState(ECHO_RELAY)
+    good = peer.answer(pings[0], 2_000_000, 0, 2_100_000, 0)
+    assert log.take(encode_pong(good), 3_000_000, 0)
+    assert not log.take(encode_pong(relay.answer(pings[1], 1, 1, 2, 2)), 3_000_000, 0)
+    forged = peer.answer(pings[1]._replace(send_mono_ns=999), 2_000_000, 0, 2_000_000, 0)
+    assert not log.take(encode_pong(forged), 3_000_000, 0)
+    unsent = peer.answer(Ping(log.epoch, 3, 0, 0), 2_000_000, 0, 2_000_000, 0)
+    assert not log.take(encode_pong(unsent), 3_000_000, 0)
+    other = EchoState().answer(Ping(log.epoch ^ 1, 0, 0, 0), 1, 1, 1, 1)
+    assert not log.take(encode_pong(other), 3_000_000, 0)
+    assert log.ignored == {"other_probe": 1, "other_echo": 1, "forged": 2}
+    assert len(log.replies) == 1
+
+
+def _synthetic(fwd_ms: list[float | None], ret_ms: list[float | None], hold_ms: float = 0.3):
+    """A probe log through a known link: ping i sent at 2 i ms, delayed fwd_ms[i] (None:
+    lost), held hold_ms at the echo, its pong delayed ret_ms[k] (k: the pong's number)."""
+    log = ProbeLog(500.0)
+    echo = EchoState(ECHO_PEER)
+    offset = 7_000_000_000  # the echo's clocks are another machine's: offset monotonic
+    events = []
+    for i, f in enumerate(fwd_ms):
+        ping = log.send(2_000_000 * i, 10**18 + 2_000_000 * i)
+        if f is not None:
+            events.append((2_000_000 * i + round(f * 1e6), ping))
+    k = 0
+    for t_arrive, ping in sorted(events, key=lambda e: e[0]):
+        real = 10**18 + t_arrive
+        pong = echo.answer(ping, t_arrive + offset, real, t_arrive + offset + round(hold_ms * 1e6),
+                           real + round(hold_ms * 1e6))  # fmt: skip
+        r = ret_ms[k]
+        k += 1
+        if r is not None:
+            t_back = t_arrive + round((hold_ms + r) * 1e6)
+            assert log.take(encode_pong(pong), t_back, 10**18 + t_back)
+    return log
+
+
+def test_the_analysis_recovers_a_known_link() -> None:
+    fwd: list[float | None] = [10.0, None, None, 12.0, 11.0, None, 10.5, 10.0, 13.0, 10.0]
+    ret: list[float | None] = [10.0, 12.0, None, 11.0, 10.5, 10.0, None]  # per pong sent
+    log = _synthetic(fwd, ret)
+    sync = analyse(log, synchronised=True)
+    s = sync.summary
+    # pings 4 and 8 were answered by lost pongs: a later pong acknowledges 4 (delivered, its
+    # delay filled in); 8 arrived last, so nothing tells it from a lost one
+    assert s["forward"]["lost"] == 4 and s["forward"]["bursts"] == 3
+    # of the pongs, the third was lost; the last one's loss is invisible (nothing came after)
+    assert s["forward"]["burst_max"] == 2 and s["return"]["lost"] == 1
+    assert s["return"]["samples"] == 6
+    assert s["forward"]["delays_filled_in"] == 1
+    got = sync.records
+    assert got[:4] == [pytest.approx(10.0), None, None, pytest.approx(12.0)]
+    assert got[4] == pytest.approx(12.0)  # filled in from the last known delay
+    assert got[5] is None and got[6:8] == pytest.approx([10.5, 10.0])
+    assert got[8] is None and got[9] == pytest.approx(10.0)
+    # half the round trip, less the echo's hold: exact when the directions are equal
+    sym = analyse(_synthetic([20.0, 30.0, None, 25.0], [20.0, 25.0, 30.0]))  # in arrival order
+    assert sym.records == [pytest.approx(20.0), pytest.approx(30.0), None, pytest.approx(25.0)]
+    assert sym.summary["rtt_ms"]["max"] == pytest.approx(60.3)
+    ret_records = analyse(log, synchronised=True, direction="return").records
+    assert ret_records == [pytest.approx(10.0), pytest.approx(12.0), None, pytest.approx(11.0),
+                           pytest.approx(10.5), pytest.approx(10.0)]  # fmt: skip
+
+
+# 2. Trace profiles
+
+
+def test_a_trace_profile_replays_its_records_sample_by_sample(tmp_path: Path) -> None:
+    records: list[float | None] = [31.5, None, 40.0, None, None, 22.25, 35.0]
+    toml, csv = write_trace_profile(tmp_path / "lab.toml", records, description="a test")
+    profile = load_profile_file(toml)
+    assert profile.name == "lab"
+    for direction in ("master_to_slave", "slave_to_master"):
+        link = profile.build_link(3, direction)
+        for n in range(3 * len(records)):  # wraps around
+            t = 0.002 * n
+            want = records[n % len(records)]
+            got = link.deliveries(t)
+            assert got == (() if want is None else (pytest.approx(t + want / 1000.0),))
+    with pytest.raises(ValueError, match="already exists"):
+        write_trace_profile(toml, records)
+    with pytest.raises(ValueError, match="every sample was lost"):
+        write_trace_profile(tmp_path / "x.toml", [None, None])
+    # over the network: the pattern inline, never a file
+    data = profile.to_dict()
+    assert data["loss"] == {"model": "trace", "pattern": "0101100"}
+    assert profile_from_dict(data) == profile
+    data["loss"] = {"model": "trace", "file": str(csv)}
+    with pytest.raises(ValueError, match="trace files may only be given"):
+        profile_from_dict(data)
+    data["loss"] = {"model": "trace", "pattern": "01x"}
+    with pytest.raises(ValueError, match="loss.pattern must be a non-empty string of 0"):
+        profile_from_dict(data)
+
+
+def test_a_plain_delay_trace_imports(tmp_path: Path) -> None:
+    src = tmp_path / "delays.txt"
+    src.write_text("# one delay per line\n12.5\nlost\n14\n-\n13.25\n")
+    cmd = [*QT, "import-trace", str(src), "--out", str(tmp_path / "d.toml"), "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["lost"] == 2
+    link = load_profile(tmp_path / "d.toml").build_link(0, "master_to_slave")
+    assert [link.deliveries(0.0) for _ in range(5)] == [
+        (pytest.approx(0.0125),),
+        (),
+        (pytest.approx(0.014),),
+        (),
+        (pytest.approx(0.01325),),
+    ]
+
+
+def test_mahimahi_traces_queue_the_stream_as_mm_link_does(tmp_path: Path) -> None:
+    # one 1500-byte opportunity per ms; samples every 2 ms: each leaves at the next whole ms
+    one = mahimahi_records((1,), 500.0, 0.02)
+    assert one == [1.0] + [0.0] * 9
+    # 100 pkt/s of capacity against 500 pkt/s of 1500-byte samples, drop-tail of 5: 80 % lost
+    slow = mahimahi_records((10,), 500.0, 20.0, packet_bytes=1500, queue_packets=5)
+    lost = sum(r is None for r in slow) / len(slow)
+    assert abs(lost - 0.8) < 0.01
+    assert max(r for r in slow if r is not None) <= 60.0
+    # byte-level: two 750-byte samples per opportunity, 200 pkt/s: 60 % lost
+    half = mahimahi_records((10,), 500.0, 20.0, packet_bytes=750, queue_packets=10)
+    assert abs(sum(r is None for r in half) / len(half) - 0.6) < 0.01
+    # unbounded queue behind a slower link: refused, naming the fix
+    with pytest.raises(ValueError, match="--queue-packets"):
+        mahimahi_records((10,), 500.0, 60.0, packet_bytes=1500)
+    # a base delay adds; the trace wraps with the period of its last line
+    wrapped = mahimahi_records((0, 4), 250.0, 0.04, base_delay_ms=20.0)
+    assert wrapped[:4] == [20.0, 20.0, 20.0, 20.0]  # sends at 0, 4, 8, 12 ms: opportunities
+    trace = tmp_path / "cell.mahi"
+    trace.write_text("5\n5\n9\n12\n")
+    assert read_mahimahi(trace) == (5, 5, 9, 12)
+    trace.write_text("5\n4\n")
+    with pytest.raises(ValueError, match=r"cell.mahi:2: timestamps must not decrease"):
+        read_mahimahi(trace)
+    trace.write_text("1\n2\n3\n")
+    out = subprocess.run([*QT, "import-trace", str(trace), "--format", "mahimahi", "--rate",
+                          "500", "--duration", "2", "--out", str(tmp_path / "m.toml")],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert len(load_profile(tmp_path / "m.toml").loss.to_dict()["pattern"]) == 1000
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["import-trace", "missing.txt", "--out", "x.toml"], "missing.txt: no such delay trace"),
+        (["import-trace", "{src}", "--out", "x.csv"], "must end in .toml"),
+        (
+            ["import-trace", "{src}", "--format", "delays", "--rate", "5", "--out", "x.toml"],
+            "--rate applies to --format mahimahi only",
+        ),
+        (["probe", "--rate", "0"], "--rate must lie in"),
+        (["probe", "--emulate", "paper-35ms"], "--emulate is --serve's"),
+        (["probe", "--serve", "--emulate", "nosuch"], "unknown channel profile 'nosuch'"),
+        (["probe", "--duration", "-1"], "--duration must lie in"),
+    ],
+)
+def test_bad_link_options_are_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
+    src = tmp_path / "d.txt"
+    src.write_text("1\n2\n")
+    argv = [a.format(src=src) for a in args]
+    out = subprocess.run([*QT, *argv], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], out.stderr
+
+
+# 3. Live, on loopback, authenticated
+
+
+def _wait_for(proc: subprocess.Popen[str], text: str, timeout_s: float = 30.0) -> None:
+    assert proc.stderr is not None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if text in line:
+            return
+        assert line or proc.poll() is None, f"exited {proc.returncode}"
+    raise AssertionError(f"no {text!r} within {timeout_s} s")
+
+
+def test_a_probe_measures_an_emulated_link_and_virtual_time_replays_it(tmp_path: Path) -> None:
+    creds = create_credentials(tmp_path)
+    port = free_port()
+    serve = subprocess.Popen(
+        [*QT, "probe", "--serve", "--emulate", "paper-35ms", "--seed", "3", "--listen",
+         f"tcp/127.0.0.1:{port}", "--auth", str(creds), "--duration", "60"],
+        stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
+    )  # fmt: skip
+    try:
+        _wait_for(serve, "answering pings")
+        out = subprocess.run(
+            [*QT, "probe", "--connect", f"tcp/127.0.0.1:{port}", "--auth", str(creds),
+             "--duration", "6", "--synchronised-clocks", "--json", "--out",
+             str(tmp_path / "link.toml")],
+            capture_output=True, text=True, timeout=120, env=ENV, cwd=ROOT,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+    finally:
+        serve.terminate()
+        serve.wait(timeout=30)
+    s = json.loads(out.stdout)
+    assert s["sent"] == 3000 and s["echo"] == "peer" and s["method"] == "synchronised clocks"
+    fwd, ret = s["forward"], s["return"]
+    assert abs(fwd["loss_rate"] - 0.5962) < 0.04 and abs(ret["loss_rate"] - 0.5962) < 0.06
+    assert abs(fwd["delay_ms"]["mean"] - 35.0) < 1.5 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0
+    assert 19.5 < fwd["delay_ms"]["min"] and fwd["delay_ms"]["max"] < 53.0
+    assert abs(ret["delay_ms"]["mean"] - 35.0) < 1.5
+    assert fwd["reordered"] > 100  # 20-50 ms of jitter against 2 ms between pings
+    # sample by sample: the echo's seeded forward draws, in the order the pings arrived
+    link = load_profile("paper-35ms").build_link(3, "master_to_slave")
+    want = [link.deliveries(0.002 * i) for i in range(3000)]
+    got = load_profile(tmp_path / "link.toml")
+    pattern = got.loss.to_dict()["pattern"]
+    same_fate = sum((c == "1") == (not w) for c, w in zip(pattern, want, strict=True))
+    assert same_fate >= 0.99 * 3000, same_fate
+    # the written profile is what virtual time replays
+    replay = got.build_link(0, "master_to_slave")
+    records = (tmp_path / "link.csv").read_text().splitlines()[2:]
+    for n, line in enumerate(records):
+        field = line.split(",")[1]
+        d = replay.deliveries(0.002 * n)
+        assert d == (() if field == "lost" else (pytest.approx(0.002 * n + float(field) / 1e3),))
+    teleop = subprocess.run([*QT, "sim", "teleop", "--channel", str(tmp_path / "link.toml"),
+                             "--duration", "4", "--json"], capture_output=True, text=True,
+                            timeout=300, cwd=ROOT)  # fmt: skip
+    assert teleop.returncode == 0, teleop.stderr
+    metrics = json.loads(teleop.stdout)
+    assert metrics["channel"] == "link" and abs(metrics["loss_rate"] - fwd["loss_rate"]) < 0.03
+
+
+def test_the_relay_answers_probes_and_nobody_forges_its_answers(tmp_path: Path) -> None:
+    """The relay as the hub, with credentials: `--echo relay` measures the link to it; a
+    client with the probe's credentials cannot publish answers (access control)."""
+    from channel.security import Role, Security
+    from channel.transport import TransportConfig, open_session
+
+    creds = create_credentials(tmp_path)
+    port = free_port()
+    relay = subprocess.Popen(
+        [sys.executable, "-m", "channel", "--listen", f"tcp/127.0.0.1:{port}", "--auth",
+         str(creds), "--duration", "60"], stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
+    )  # fmt: skip
+    try:
+        _wait_for(relay, "relaying with profile")
+        cfg = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",),
+                              security=Security(Role.PROBE, credentials=creds))  # fmt: skip
+        heard: list[bytes] = []
+        with open_session(cfg) as forger, open_session(
+            TransportConfig(connect=(f"tcp/127.0.0.1:{port}",),
+                            security=Security(Role.MONITOR, credentials=creds))
+        ) as monitor:  # fmt: skip
+            subs = [monitor.declare_subscriber(k, lambda s: heard.append(s.payload.to_bytes()))
+                    for k in (cfg.keys.relay_pong, cfg.keys.probe_pong)]  # fmt: skip
+            time.sleep(0.5)
+            fake = encode_pong(EchoState(ECHO_RELAY).answer(Ping(1, 0, 0, 0), 1, 1, 1, 1))
+            for _ in range(20):
+                forger.put(cfg.keys.relay_pong, fake)
+                forger.put(cfg.keys.probe_pong, fake)
+            time.sleep(0.5)
+            for sub in subs:
+                sub.undeclare()
+        assert heard == []  # dropped by the hub's access control
+        out = subprocess.run(
+            [*QT, "probe", "--connect", f"tcp/127.0.0.1:{port}", "--auth", str(creds),
+             "--echo", "relay", "--duration", "2", "--drain", "0.5", "--json"],
+            capture_output=True, text=True, timeout=120, env=ENV, cwd=ROOT,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+    finally:
+        relay.terminate()
+        relay.wait(timeout=30)
+    s = json.loads(out.stdout)
+    assert s["echo"] == "relay" and s["sent"] == 1000
+    assert s["forward"]["loss_rate"] < 0.01 and s["rtt_ms"]["p50"] < 20.0
+
+
+def test_a_probe_without_an_echo_says_so(tmp_path: Path) -> None:
+    port = free_port()
+    hub = subprocess.Popen(
+        [*QT, "probe", "--serve", "--listen", f"tcp/127.0.0.1:{port}", "--prefix",
+         "quadteleop/elsewhere", "--duration", "30"], stderr=subprocess.PIPE, text=True,
+        env=ENV, cwd=ROOT,
+    )  # fmt: skip
+    try:
+        _wait_for(hub, "answering pings")
+        out = subprocess.run(
+            [*QT, "probe", "--connect", f"tcp/127.0.0.1:{port}", "--duration", "0.5",
+             "--drain", "0.3", "--out", str(tmp_path / "x.toml")],
+            capture_output=True, text=True, timeout=60, env=ENV, cwd=ROOT,
+        )  # fmt: skip
+    finally:
+        hub.terminate()
+        hub.wait(timeout=30)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "no answer came back" in out.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "x.toml").exists()

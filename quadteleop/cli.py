@@ -371,7 +371,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(rows))
     else:
-        print(f"wrote {args.out / 'sweep.csv'} and {args.out / 'sweep.png'} ({len(rows)} runs)")
+        from quadteleop.sweep import summary_table
+
+        print(summary_table(rows))
+        print(
+            f"wrote {args.out / 'sweep.csv'}, {args.out / 'sweep.png'} and "
+            f"{args.out / 'summary.md'} ({len(rows)} runs)",
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -570,9 +577,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser(
         "sweep",
-        help="the task over a grid of delay and loss, in parallel",
-        description="Run the teleoperation task over a grid of delay and loss "
-        "(and seeds) on all cores; write sweep.csv and sweep.png.",
+        help="the task over a grid of channels, passivity methods and seeds, in parallel",
+        description="Run the teleoperation task over a grid of channels (delay, jitter, loss, "
+        "bursts, duplicates; or profiles), passivity methods and seeds, on a dask cluster "
+        "(a local one by default); write sweep.csv, sweep.png and summary.md and print the "
+        "summary.",
     )
     sw.add_argument("--scenario", default="paper-task")
     sw.add_argument(

@@ -352,7 +352,8 @@ def run_sweep(
     scheduler: str | None = None,
 ) -> list[SweepRow]:
     """Run the grid (every method on the same channel draws: the seed is the grid point's),
-    write `sweep.csv` (one row per run, in grid order) and `sweep.png` into out_dir. The runs
+    write `sweep.csv` (one row per run, in grid order), `sweep.png` and `summary.md` (per
+    method and channel, mean +- std over the seeds: `summary_table`) into out_dir. The runs
     go to a dask.distributed cluster: `scheduler` (tcp://HOST:PORT of a running one), or by
     default a local one of `jobs` single-threaded worker processes on loopback, started and
     stopped here. Finished runs are cached under out_dir/runs (see the module docstring)."""
@@ -397,7 +398,55 @@ def run_sweep(
         writer.writeheader()
         writer.writerows(rows)
     sweep_figure(rows, out_dir / "sweep.png", bool(grid.profiles), scn.master.E0_J, scn.name)
+    (out_dir / "summary.md").write_text(summary_table(rows) + "\n")
     return rows
+
+
+SUMMARY_FIGURES = (
+    ("operator_energy_min_J", "min operator energy [J]", ".3f"),
+    ("ledger_min_J", "min ledger [J]", ".3f"),
+    ("force_error_rms_N", "force error RMS [N]", ".3f"),
+    ("setpoint_drift_rms_m", "drift RMS [mm]", ".2f"),
+    ("force_jump_max_N", "largest force jump [N]", ".2f"),
+    ("passivity_activity", "activity", ".3f"),
+    ("task_time_s", "task time [s]", ".1f"),
+    ("min_clearance_m", "min clearance [m]", ".3f"),
+)
+
+
+def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
+    """Per method and channel (in the table's order): the number of runs, how many finished
+    the task, and the mean and standard deviation over the seeds of each of SUMMARY_FIGURES
+    (runs where a figure is undefined left out of it)."""
+    groups: dict[tuple[str, str], list[SweepRow]] = {}
+    for r in rows:
+        groups.setdefault((str(r["method"]), str(r["profile"])), []).append(r)
+    out = []
+    for (method, profile), rs in groups.items():
+        done = sum(bool(r["task_completed"]) for r in rs)
+        entry: dict[str, Any] = {"method": method, "profile": profile, "runs": len(rs),
+                                 "completed": done}  # fmt: skip
+        for key, _, _ in SUMMARY_FIGURES:
+            vals = [float(r[key]) for r in rs if not math.isnan(float(r[key]))]
+            scale = 1000.0 if key == "setpoint_drift_rms_m" else 1.0
+            mean = scale * sum(vals) / len(vals) if vals else math.nan
+            var = sum((scale * v - mean) ** 2 for v in vals) / len(vals) if vals else math.nan
+            entry[key] = (mean, math.sqrt(var))
+        out.append(entry)
+    return out
+
+
+def summary_table(rows: list[SweepRow]) -> str:
+    """`summarise` as a Markdown table: mean +- std over the seeds."""
+    head = ["method", "channel", "done", *[label for _, label, _ in SUMMARY_FIGURES]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for e in summarise(rows):
+        cells = [e["method"], e["profile"], f"{e['completed']}/{e['runs']}"]
+        for key, _, fmt in SUMMARY_FIGURES:
+            mean, std = e[key]
+            cells.append("-" if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _progress(done: int, total: int, elapsed: float) -> None:

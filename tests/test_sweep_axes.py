@@ -126,4 +126,13 @@ def test_profiles_run_as_they_are_beside_a_file_profile(tmp_path: Path) -> None:
     # the SPEC's reference link: the hand draws energy out without a method, not with TDPA
     assert e[("none", "paper-500ms")] < -0.25 and e[("tdpa", "paper-500ms")] > -0.08
     assert (tmp_path / "sw" / "sweep.png").stat().st_size > 30_000
+    # the summary: one line per method and channel, mean +- std over the two seeds
+    table = out.stdout.strip().splitlines()
+    assert table == (tmp_path / "sw" / "summary.md").read_text().strip().splitlines()
+    assert len(table) == 2 + 6 and table[0].startswith("| method | channel | done |")
+    none_500 = next(line for line in table if line.startswith("| none | paper-500ms |"))
+    vals = [float(r["operator_energy_min_J"]) for r in rows
+            if r["method"] == "none" and r["profile"] == "paper-500ms"]  # fmt: skip
+    mean = sum(vals) / len(vals)
+    assert f"| {mean:.3f} +- " in none_500
     assert load_profile(own).name == "my-link"

@@ -19,6 +19,7 @@ docs/sweep_throughput.png), with the min-max range as error bars.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import statistics
@@ -106,6 +107,7 @@ def main() -> None:
                     label=f"{workers} worker{'s' if workers > 1 else ''}, {mode}")  # fmt: skip
     ax.set_xscale("log")
     ax.set_xticks([p[0] for p in next(iter(table.values()))], minor=False)
+    ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
     ax.set_xlabel("runs in the sweep (the paper task, 5 delays x 4 losses x seeds)")
     ax.set_ylabel("simulated seconds per wall second")
@@ -115,7 +117,11 @@ def main() -> None:
     fig.tight_layout()
     args.figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.figure, dpi=100)
-    print(f"wrote {args.figure}")
+    raw = args.figure.with_suffix(".json")
+    raw.write_text(json.dumps([{"mode": m, "workers": w, "seeds": s, "runs": r[0][2],
+                                "wall_s": [x[0] for x in r], "sim_s": [x[1] for x in r]}
+                               for (m, w, s), r in sorted(results.items())], indent=1))  # fmt: skip
+    print(f"wrote {args.figure} and {raw}")
 
 
 if __name__ == "__main__":

@@ -270,7 +270,7 @@ def _loop(
     tabulated targets `table` with the script as the monitor; `done_at` is nan until done.
     Returns the states and counters to carry on, and a device fault (-1: none, else the
     tick). `y_now` is the slave's newest y, undelayed, and `fom` sums what a perfect network
-    would have let the operator feel (SPEC-style figures of merit, docs/equations.md
+    would have let the operator feel (the figures of merit of docs/equations.md
     section 13): the squared force error |tau - tau_ideal|^2, its maximum, the squared drift
     |ybar - y_now|^2 and the ticks.
     """

@@ -4,7 +4,7 @@
   handle moves; it waits at rest; debits and credits are the spring's and the damper's energy;
 - behind an impaired link with adversarial feedback and a moving hand (hypothesis), the hand's
   energy stays above -E(0) with PSPM and above -(E(0) - min W) with TDPA, while `none` is
-  shown active on the SPEC's wiggle by the column (the check can fail);
+  shown active on the reference wiggle by the column (the check can fail);
 - the methods run in both runtimes, to the bit, and reach the command line and the scenario.
 """
 
@@ -100,7 +100,7 @@ def _wiggle(method: str) -> dict[str, object]:
 
 
 def test_none_is_active_where_pspm_and_tdpa_are_not() -> None:
-    """The SPEC's reference (2 cm, 0.7 Hz wiggle, 400-600 ms and 81 % loss, 20 s): none -0.49 J,
+    """The reference case (docs/equations.md, section 13: 2 cm, 0.7 Hz wiggle, 400-600 ms and 81 % loss, 20 s): none -0.49 J,
     PSPM -0.048 J, TDPA -0.055 J with min W -0.022 J."""
     none, pspm, tdpa = (_wiggle(m) for m in METHODS)
     e0 = 0.05

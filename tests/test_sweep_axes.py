@@ -123,7 +123,7 @@ def test_profiles_run_as_they_are_beside_a_file_profile(tmp_path: Path) -> None:
     assert nominal_of["my-link"] == (80.0, 0.25)
     assert all(r["burst_len"] == "100.0" for r in rows if r["profile"] == "bursty-35ms")
     e = {(r["method"], r["profile"]): float(r["operator_energy_min_J"]) for r in rows}
-    # the SPEC's reference link: the hand draws energy out without a method, not with TDPA
+    # the reference link: the hand draws energy out without a method, not with TDPA
     assert e[("none", "paper-500ms")] < -0.25 and e[("tdpa", "paper-500ms")] > -0.08
     assert (tmp_path / "sw" / "sweep.png").stat().st_size > 30_000
     # the summary: one line per method and channel, mean +- std over the two seeds

@@ -100,8 +100,8 @@ def _wiggle(method: str) -> dict[str, object]:
 
 
 def test_none_is_active_where_pspm_and_tdpa_are_not() -> None:
-    """The reference case (docs/equations.md, section 13: 2 cm, 0.7 Hz wiggle, 400-600 ms and 81 % loss, 20 s): none -0.49 J,
-    PSPM -0.048 J, TDPA -0.055 J with min W -0.022 J."""
+    """The reference case (docs/equations.md, section 13: 2 cm, 0.7 Hz wiggle, 400-600 ms and
+    81 % loss, 20 s): none -0.49 J, PSPM -0.048 J, TDPA -0.055 J with min W -0.022 J."""
     none, pspm, tdpa = (_wiggle(m) for m in METHODS)
     e0 = 0.05
     assert none["operator_energy_min_J"] < -5 * e0  # the hand extracted energy: active

@@ -6,22 +6,19 @@ Interleaved, in this one process (one core), kernels loaded from the cache:
   channel's seeded draws stay in CPython, `_DrawnLink.draw`);
 - the flight experiments (Sec. 5.1, 5.2; mixed and dynamic plant);
 - one tick called from Python (what a real-time node would pay to call the compiled tick);
-- `quadteleop sim teleop --scenario paper-task --json` end to end, in a fresh process each time;
-- sweeps (`quadteleop.sweep.run_sweep`, the README's 20-run grid, and 100 runs) on a local
-  dask cluster of `--jobs` workers: simulated seconds per wall second.
-Medians with p10 and p90 (or min and max for few runs): the machine is shared and noisy.
+- `quadteleop sim teleop --scenario paper-task --json` end to end, in a fresh process each time.
+Sweeps: bench/bench_sweep.py. Medians with p10 and p90 (or min and max for few runs): the
+machine is shared and noisy.
 
-    .venv/bin/python bench/bench_jit.py [--repeats 7] [--skip-sweep]
+    .venv/bin/python bench/bench_jit.py [--repeats 7]
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,7 +28,6 @@ from channel.profiles import load_profile
 from quadteleop.compose import compose
 from quadteleop.flight import FlightConfig, run_flight
 from quadteleop.scenario import load_scenario
-from quadteleop.sweep import SweepGrid, default_jobs, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -126,30 +122,9 @@ def end_to_end(repeats: int) -> None:
     )
 
 
-def sweep(jobs: int) -> None:
-    """The README's 20-run grid, then the same with 5 seeds (100 runs): a local dask cluster
-    of `jobs` workers is started inside each sweep, as `quadteleop sweep` does."""
-    scn = load_scenario("paper-task")
-    for seeds in (1, 5):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            grid = SweepGrid(delays_ms=(0, 35, 100, 250, 500), losses=(0, 0.3, 0.6, 0.8),
-                             seeds=tuple(range(seeds)))  # fmt: skip
-            rows = run_sweep(scn, grid, jobs, Path(tmp), progress=False)
-            wall = time.perf_counter() - t0
-        sim = sum(float(r["sim_time_s"]) for r in rows if not math.isnan(float(r["sim_time_s"])))
-        print(
-            f"sweep, {len(rows)} runs on a local dask cluster of {jobs} workers: {wall:.1f} s "
-            f"wall, {sim:.0f} s simulated, {sim / wall:.0f} simulated s per wall s, "
-            f"{len(rows) / wall:.2f} runs per s (cluster start, figure and CSV included)"
-        )
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--jobs", type=int, default=default_jobs())
-    ap.add_argument("--skip-sweep", action="store_true")
     args = ap.parse_args()
     cosim.run_teleop(load_scenario("paper-task"), load_profile("none"), duration_s=1.0)
     for plant in ("mixed", "dynamic"):  # kernels loaded (one per plant), imports done
@@ -158,8 +133,6 @@ def main() -> None:
     teleop(args.repeats)
     flights(max(3, args.repeats // 2))
     end_to_end(5)
-    if not args.skip_sweep:
-        sweep(args.jobs)
     sys.stdout.flush()
 
 

@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench chromium cc clean
+.PHONY: run test lint bench chromium cc clean screenshot
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,11 @@ cc:
 # The lint runs first: any lint, format or type error fails `make test`, and so CI.
 test: $(STAMP) chromium cc lint
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+
+# The README's picture of the web UI (the browser test that takes it, writing here).
+screenshot: $(STAMP) chromium
+	QUADTELEOP_SCREENSHOT=$(CURDIR)/docs/screenshot.png MPLBACKEND=Agg $(BIN)/python -m pytest -q \
+	  tests/test_webui.py -k screenshot_of_the_running_ui
 
 # ruff on everything; mypy --strict on the packages (its configuration: pyproject.toml).
 LINTED := master slave channel webui quadteleop tests bench

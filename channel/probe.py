@@ -9,8 +9,9 @@ The prober sends pings at a fixed rate (by default the 500 Hz of the q and y str
 their size); the echo answers each one at once with a pong that carries the ping's sequence
 number and send time, the echo's receive and send times (its monotonic clock, for the time it
 held the ping, and its wall clock, for synchronised clocks), the pong's own sequence number
-(its losses are the return direction's), and an acknowledgement of the last 64 pings it
-received (so that a forward delivery is known even when its own pong is lost). The one-way
+(its losses are the return direction's), and an acknowledgement of the last 1024 pings it
+received (so that a forward delivery is known even when its own pong is lost, through
+blackouts of the return path up to 1024 ping periods, 2 s at 500 Hz). The one-way
 delay is half the round trip less the echo's hold time, or, when the user says the two clocks
 are synchronised (PTP, or NTP to well under the delay), the difference of the wall clocks in
 each direction.
@@ -24,14 +25,20 @@ little-endian)::
                        time: the echo's monotonic clock), probe epoch uint32, echo kind
                        uint8 (1 peer, 2 relay), 3 bytes padding, echoed seq uint64, echoed
                        send time int64, echo receive time (monotonic) int64, echo receive
-                       and send times (wall clock) int64 x 2, acknowledged top seq uint64,
-                       acknowledgement mask uint64 (bit i: top - i received), pings that
-                       arrived out of order so far uint64                         96 bytes
+                       and send times (wall clock) int64 x 2, the highest ping seq received
+                       uint64, pings received out of order, twice, and refused (over the
+                       echo's rate) so far uint32 x 3, 4 bytes padding, and the
+                       acknowledgement: 1024 bits, bit k set if ping top - 1023 + k was
+                       received                                                 232 bytes
 
-Everything received is validated before use: a pong must be of this probe (its epoch), from
-the one echo the prober follows, answer a ping it sent (sequence number and send time equal
-to its own record), and carry times in order; anything else is counted and ignored. The echo
-answers at most `MAX_PROBE_RATE_HZ` pings a second and follows one probe at a time.
+Everything received is validated before use: a pong must be of this probe (its epoch), answer
+a ping it sent (sequence number and send time equal to its own record), carry times in
+order and numbers in range, and only then may it choose the echo the prober follows (the
+first valid answer's); anything else is counted, ignored, and reported. The echo answers at
+most `MAX_PROBE_RATE_HZ` pings a second (those it refuses are counted in its answers, so the
+prober can say its loss is overstated), keeps a separate state for each of the last
+`MAX_PROBES` probes, and refuses a ping whose number jumps more than `MAX_SEQ_JUMP` ahead of
+its probe's highest (so that a forged ping cannot move a probe's acknowledgements past it).
 """
 
 from __future__ import annotations
@@ -49,23 +56,27 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from channel.impairment import LINK_DIRECTIONS
+from channel.impairment import LINK_DIRECTIONS, Impairment
 from channel.profiles import ChannelProfile
 from channel.transport import RateLimit, declare_teleop_publisher, new_epoch
 from channel.wire import MAGIC, VERSION, Kind, Reason, Rejects, read_header
 
 PING = struct.Struct("<2sBBIQqq16x")
-PONG = struct.Struct("<2sBBIQqIB3xQqqqqQQQ")
+PONG = struct.Struct("<2sBBIQqIB3xQqqqqQIII4x128s")
 PING_SIZE = PING.size  # 48: the size of a q(k) or y(k) sample
-PONG_SIZE = PONG.size  # 96
+PONG_SIZE = PONG.size  # 232
 ECHO_PEER = 1  # `quadteleop probe --serve`
 ECHO_RELAY = 2  # the channel relay
 ECHO_KINDS = {ECHO_PEER: "peer", ECHO_RELAY: "relay"}
 MAX_PROBE_RATE_HZ = 10_000.0  # fastest probe, and the echo's answer budget, pings/s
 MAX_PROBE_DURATION_S = 3600.0  # longest probe, s
 MAX_HOLD_NS = 1_000_000_000  # an echo that held a ping longer than 1 s is not believed
-ACK_BITS = 64
-_U64 = (1 << 64) - 1
+ACK_BITS = 1024  # the acknowledgement window, pings
+ACK_BYTES = ACK_BITS // 8
+_ACK_FULL = (1 << ACK_BITS) - 1
+MAX_PROBES = 8  # probes an echo keeps a state for at once
+MAX_SEQ_JUMP = 100_000  # a ping this far ahead of its probe's highest is refused
+MAX_PROBE_SAMPLES = 1_000_000  # most pings of one probe (a trace's length, and its memory)
 
 
 class Ping(NamedTuple):
@@ -87,8 +98,10 @@ class Pong(NamedTuple):
     recv_real_ns: int  # the echo's wall clock when the ping arrived
     send_real_ns: int  # the echo's wall clock at send
     ack_top: int  # the highest ping seq the echo has received
-    ack_mask: int  # bit i set: ping ack_top - i received
     reordered: int  # pings that arrived after a later one, so far
+    duplicates: int  # pings that arrived a second time, so far
+    refused: int  # pings of any probe the echo refused (its rate limit), so far
+    ack: int  # bit k set: ping ack_top - (ACK_BITS - 1) + k received
 
 
 def encode_ping(p: Ping) -> bytes:
@@ -117,8 +130,8 @@ def decode_ping(data: object, rejects: Rejects) -> Ping | None:
 def encode_pong(p: Pong) -> bytes:
     return PONG.pack(MAGIC, VERSION, Kind.PROBE_PONG, p.echo_epoch, p.seq, p.send_mono_ns,
                      p.probe_epoch, p.echo_kind, p.ping_seq, p.ping_send_mono_ns,
-                     p.recv_mono_ns, p.recv_real_ns, p.send_real_ns, p.ack_top, p.ack_mask,
-                     p.reordered)  # fmt: skip
+                     p.recv_mono_ns, p.recv_real_ns, p.send_real_ns, p.ack_top, p.reordered,
+                     p.duplicates, p.refused, p.ack.to_bytes(ACK_BYTES, "little"))  # fmt: skip
 
 
 def decode_pong(data: object, rejects: Rejects) -> Pong | None:
@@ -134,12 +147,15 @@ def decode_pong(data: object, rejects: Rejects) -> Pong | None:
     if len(h.data) != PONG_SIZE:
         rejects.add(Reason.LENGTH)
         return None
-    f = PONG.unpack_from(h.data)
-    pong = Pong(h.epoch, h.seq, h.send_time_ns, *f[6:])
+    (_, _, _, _, _, _, probe_epoch, kind, ping_seq, ping_send, recv_mono, recv_real, send_real,
+     top, reordered, duplicates, refused, ack) = PONG.unpack_from(h.data)  # fmt: skip
+    pong = Pong(h.epoch, h.seq, h.send_time_ns, probe_epoch, kind, ping_seq, ping_send,
+                recv_mono, recv_real, send_real, top, reordered, duplicates, refused,
+                int.from_bytes(ack, "little"))  # fmt: skip
     if pong.echo_kind not in ECHO_KINDS:
         rejects.add(Reason.RANGE)
         return None
-    if pong.ping_seq >= 1 << 63 or pong.ack_top >= 1 << 63 or pong.reordered >= 1 << 63:
+    if pong.ping_seq >= 1 << 63 or pong.ack_top >= 1 << 63:
         rejects.add(Reason.SEQ)
         return None
     hold = pong.send_mono_ns - pong.recv_mono_ns
@@ -153,44 +169,61 @@ def decode_pong(data: object, rejects: Rejects) -> Pong | None:
 
 
 @dataclass
+class _ProbeState:
+    """What an echo keeps of one probe."""
+
+    pongs: int = 0  # pongs sent for this probe
+    top: int = -1  # highest ping seq received
+    ack: int = 0  # bit k: ping top - (ACK_BITS - 1) + k received
+    reordered: int = 0
+    duplicates: int = 0
+
+
+@dataclass
 class EchoState:
-    """The echo's rule, for one probe at a time: number the pongs, acknowledge the last 64
-    pings, count the pings that arrived out of order. A ping of another probe (epoch) starts
-    afresh: the newest probe is answered."""
+    """The echo's rule: for each of the last MAX_PROBES probes (by epoch), number the pongs,
+    acknowledge the last ACK_BITS pings, count the pings that arrived out of order and twice.
+    `answer` returns None for a ping whose number jumps more than MAX_SEQ_JUMP ahead."""
 
     kind: int = ECHO_PEER
     epoch: int = field(default_factory=new_epoch)
-    probe_epoch: int = -1
-    pongs: int = 0  # pongs sent for this probe
-    top: int = -1  # highest ping seq received
-    mask: int = 0  # bit i: ping top - i received
-    reordered: int = 0
+    probes: dict[int, _ProbeState] = field(default_factory=dict)
+    refused: int = 0  # pings refused, every probe (rate limit, jumps)
 
     def answer(self, ping: Ping, recv_mono_ns: int, recv_real_ns: int, send_mono_ns: int,
-               send_real_ns: int) -> Pong:  # fmt: skip
-        if ping.epoch != self.probe_epoch:
-            self.probe_epoch, self.pongs, self.top, self.mask, self.reordered = (
-                ping.epoch,
-                0,
-                -1,
-                0,
-                0,
-            )
+               send_real_ns: int) -> Pong | None:  # fmt: skip
+        st = self.probes.pop(ping.epoch, None)
+        if st is None:
+            st = _ProbeState()
+            if len(self.probes) >= MAX_PROBES:
+                del self.probes[next(iter(self.probes))]  # the least recently heard
+        self.probes[ping.epoch] = st  # (re)inserted: the most recently heard
         s = ping.seq
-        if s > self.top:
-            shift = s - self.top
-            self.mask = ((self.mask << shift) | 1) & _U64 if shift < ACK_BITS else 1
-            self.top = s
+        if s > st.top + MAX_SEQ_JUMP:
+            self.refused += 1
+            return None
+        if s > st.top:
+            shift = s - st.top
+            st.ack = ((st.ack >> shift) if shift < ACK_BITS else 0) | 1 << (ACK_BITS - 1)
+            st.top = s
         else:
-            self.reordered += 1
-            if self.top - s < ACK_BITS:
-                self.mask |= 1 << (self.top - s)
+            k = s - st.top + ACK_BITS - 1
+            if s == st.top or (k >= 0 and st.ack >> k & 1):
+                st.duplicates += 1
+            else:
+                st.reordered += 1
+                if k >= 0:
+                    st.ack |= 1 << k
         sent_real = max(send_real_ns, recv_real_ns)
-        pong = Pong(self.epoch, self.pongs, send_mono_ns, ping.epoch, self.kind, s,
-                    ping.send_mono_ns, recv_mono_ns, recv_real_ns, sent_real, self.top,
-                    self.mask, self.reordered)  # fmt: skip
-        self.pongs += 1
+        pong = Pong(self.epoch, st.pongs, send_mono_ns, ping.epoch, self.kind, s,
+                    ping.send_mono_ns, recv_mono_ns, recv_real_ns, sent_real, st.top,
+                    min(st.reordered, _U32), min(st.duplicates, _U32),
+                    min(self.refused, _U32), st.ack)  # fmt: skip
+        st.pongs += 1
         return pong
+
+
+_U32 = (1 << 32) - 1
 
 
 class _Timer:
@@ -241,7 +274,8 @@ class Echo:
     profile's forward direction ("master_to_slave", seed rule of `ChannelProfile.build_link`
     with `seed`) delivers it, or never, and its pong leaves when the return direction
     ("slave_to_master") delivers it, or never; the pong's stamps are those of the moment the
-    ping was taken, so that the return delay is on the wire."""
+    ping was taken, so that the return delay is on the wire. The emulated link starts (t = 0
+    of the profile's outages) when the first ping arrives."""
 
     def __init__(
         self,
@@ -257,10 +291,10 @@ class Echo:
         self.answered = 0
         self._limit = RateLimit(MAX_PROBE_RATE_HZ)
         self._lock = threading.Lock()
-        self._links = None
+        self._emulate, self._seed = emulate, seed
+        self._links: tuple[Impairment, ...] | None = None
         self._timer: _Timer | None = None
         if emulate is not None:
-            self._links = tuple(emulate.build_link(seed, d) for d in LINK_DIRECTIONS)
             self._timer = _Timer()
         self._pub = declare_teleop_publisher(session, key_out)
         self._sub = session.declare_subscriber(key_in, self._on_ping)
@@ -273,16 +307,25 @@ class Echo:
         with self._lock:
             if not self._limit.allow(recv_mono * 1e-9):
                 self.rejects.add(Reason.RATE)
+                self.state.refused += 1
                 return
             ping = decode_ping(sample.payload.to_bytes(), self.rejects)
             if ping is None:
                 return
-            if self._links is not None and self._timer is not None:
+            if self._emulate is not None and self._timer is not None:
+                if self._links is None:  # the emulated link starts at the first ping heard
+                    self._links = tuple(
+                        self._emulate.build_link(self._seed, d, origin_s=recv_mono * 1e-9)
+                        for d in LINK_DIRECTIONS
+                    )
                 for t in self._links[0].deliveries(recv_mono * 1e-9):
                     self._timer.at(t, functools.partial(self._take, ping))
                 return
             pong = self.state.answer(ping, recv_mono, recv_real, time.monotonic_ns(),
                                      time.time_ns())  # fmt: skip
+            if pong is None:
+                self.rejects.add(Reason.SEQ)
+                return
             self.answered += 1
         self._pub.put(encode_pong(pong))
 
@@ -292,6 +335,9 @@ class Echo:
         now_mono, now_real = time.monotonic_ns(), time.time_ns()
         with self._lock:
             pong = self.state.answer(ping, now_mono, now_real, now_mono, now_real)
+            if pong is None:
+                self.rejects.add(Reason.SEQ)
+                return
             self.answered += 1
             data = encode_pong(pong)
             for t in self._links[1].deliveries(now_mono * 1e-9):
@@ -326,6 +372,7 @@ class ProbeLog:
         self.followed: tuple[int, int] | None = None  # (echo epoch, kind) answered by
         self.rejects = Rejects()
         self.ignored = {"other_probe": 0, "other_echo": 0, "forged": 0}
+        self.interrupted = False  # Ctrl-C ended the probe before its duration
         self._lock = threading.Lock()
 
     def send(self, mono_ns: int, real_ns: int) -> Ping:
@@ -337,7 +384,8 @@ class ProbeLog:
 
     def take(self, data: object, recv_mono_ns: int, recv_real_ns: int) -> bool:
         """Validate one pong and keep it; False (counted) when it is not an answer to this
-        probe from the echo it follows."""
+        probe, from the echo it follows, to a ping it sent. The first valid answer chooses
+        the echo to follow (of the kind `echo` asks for)."""
         pong = decode_pong(data, self.rejects)
         if pong is None:
             return False
@@ -345,20 +393,22 @@ class ProbeLog:
             if pong.probe_epoch != self.epoch:
                 self.ignored["other_probe"] += 1
                 return False
+            n = len(self.send_mono_ns)
+            if (
+                pong.ping_seq >= n
+                or pong.ack_top >= n
+                or pong.ack_top < pong.ping_seq
+                or pong.seq > 2 * n + 16  # at most one answer per copy of a ping
+                or self.send_mono_ns[pong.ping_seq] != pong.ping_send_mono_ns
+                or recv_mono_ns < pong.ping_send_mono_ns
+            ):
+                self.ignored["forged"] += 1
+                return False
             who = (pong.echo_epoch, pong.echo_kind)
             if self.followed is None and self.echo in ("any", ECHO_KINDS[pong.echo_kind]):
                 self.followed = who
             if who != self.followed:
                 self.ignored["other_echo"] += 1
-                return False
-            n = len(self.send_mono_ns)
-            if (
-                pong.ping_seq >= n
-                or pong.ack_top >= n
-                or self.send_mono_ns[pong.ping_seq] != pong.ping_send_mono_ns
-                or recv_mono_ns < pong.ping_send_mono_ns
-            ):
-                self.ignored["forged"] += 1
                 return False
             self.replies.append(Reply(pong, recv_mono_ns, recv_real_ns))
         return True
@@ -383,6 +433,11 @@ def run_probe(
         raise ValueError(
             f"duration must lie in (0, {MAX_PROBE_DURATION_S:g}] s, got {duration_s!r}"
         )
+    n = max(1, round(rate_hz * duration_s))
+    if n > MAX_PROBE_SAMPLES:
+        raise ValueError(
+            f"rate x duration is {n} pings, more than {MAX_PROBE_SAMPLES} (a trace's length)"
+        )
     log = ProbeLog(rate_hz, echo)
 
     def on_pong(sample: Any) -> None:
@@ -394,19 +449,21 @@ def run_probe(
     pub = declare_teleop_publisher(session, key_ping)
     subs = [session.declare_subscriber(k, on_pong) for k in keys_pong]
     try:
-        n = max(1, round(rate_hz * duration_s))
         period_ns = 1e9 / rate_hz
         t0 = time.monotonic_ns() + 50_000_000  # 50 ms for the subscription to spread
         next_report = 1.0
-        for i in range(n):
-            due = t0 + round(i * period_ns)
-            wait = (due - time.monotonic_ns()) * 1e-9
-            if wait > 0:
-                time.sleep(wait)
-            pub.put(encode_ping(log.send(time.monotonic_ns(), time.time_ns())))
-            if progress is not None and (i + 1) / n >= next_report / 10:
-                progress((i + 1) / n)
-                next_report += 1
+        try:
+            for i in range(n):
+                due = t0 + round(i * period_ns)
+                wait = (due - time.monotonic_ns()) * 1e-9
+                if wait > 0:
+                    time.sleep(wait)
+                pub.put(encode_ping(log.send(time.monotonic_ns(), time.time_ns())))
+                if progress is not None and (i + 1) / n >= next_report / 10:
+                    progress((i + 1) / n)
+                    next_report += 1
+        except KeyboardInterrupt:  # Ctrl-C ends the probe early: what was sent is measured
+            log.interrupted = True
         time.sleep(drain_s)
     finally:
         for sub in subs:
@@ -498,21 +555,31 @@ class ProbeReport:
     records: list[float | None]
 
 
+def _bits(value: int, n: int) -> list[bool]:
+    """Bits 0 .. n-1 of `value`."""
+    text = bin(value)[2:][::-1][:n]
+    return [c == "1" for c in text] + [False] * (n - len(text))
+
+
 def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward") -> ProbeReport:
     """One-way delays (half the round trip less the echo's hold time, or the wall clocks'
     differences when `synchronised`), losses, bursts, duplicates and reordering per
     direction. `direction`: "forward" (prober to echo: one record per ping) or "return" (echo
-    to prober: one record per pong the echo sent)."""
+    to prober: one record per pong the echo sent). A ping is delivered when an answer to it,
+    or an acknowledgement covering it, came back; a ping that no acknowledgement received
+    covers has an unknown fate (a return blackout longer than the window): counted lost, and
+    said in the warnings."""
     if direction not in ("forward", "return"):
         raise ValueError(f"direction must be forward or return, got {direction!r}")
     n = len(log.send_mono_ns)
-    delivered = [False] * n
     fwd: list[float | None] = [None] * n
-    copies = [0] * n
+    acked = 0  # bit i: ping i acknowledged
+    covered = 0  # bit i: ping i inside a received acknowledgement's window
     pong_seen: dict[int, float] = {}  # pong seq -> return delay (ms)
     order: list[int] = []
     rtts: list[float] = []
-    reordered_fwd = 0
+    reordered_fwd = duplicates_fwd = duplicates_ret = 0
+    refused = [r.pong.refused for r in log.replies]
     negative = 0
     for r in log.replies:
         p = r.pong
@@ -526,18 +593,25 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
             d_fwd = d_ret = max(0.0, (rtt_ns - hold_ns) * 0.5e-6)
         negative += (d_fwd < 0.0) + (d_ret < 0.0)
         d_fwd, d_ret = max(0.0, d_fwd), max(0.0, d_ret)
-        copies[i] += 1
-        delivered[i] = True
         if fwd[i] is None:
             fwd[i] = d_fwd
             rtts.append(rtt_ns * 1e-6)
-        if p.seq not in pong_seen:
+        if p.seq in pong_seen:
+            duplicates_ret += 1
+        else:
             pong_seen[p.seq] = d_ret
             order.append(p.seq)
-        for b in range(ACK_BITS):
-            if p.ack_mask >> b & 1 and p.ack_top - b >= 0:
-                delivered[p.ack_top - b] = True
+        base = p.ack_top - (ACK_BITS - 1)
+        if base >= 0:
+            acked |= p.ack << base
+            covered |= _ACK_FULL << base
+        else:
+            acked |= p.ack >> -base
+            covered |= _ACK_FULL >> -base
         reordered_fwd = max(reordered_fwd, p.reordered)
+        duplicates_fwd = max(duplicates_fwd, p.duplicates)
+    delivered = [a or d is not None for a, d in zip(_bits(acked, n), fwd, strict=True)]
+    unknown = sum(not c and d is None for c, d in zip(_bits(covered, n), fwd, strict=True))
     pongs_sent = max(pong_seen, default=-1) + 1
     ret_lost = [j not in pong_seen for j in range(pongs_sent)]
     reordered_ret, top = 0, -1
@@ -550,37 +624,60 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
     ret_records = [None if lost else pong_seen[j] for j, lost in enumerate(ret_lost)]
     duration = (log.send_mono_ns[-1] - log.send_mono_ns[0]) * 1e-9 if n > 1 else 0.0
     gaps = sorted((log.send_mono_ns[k + 1] - log.send_mono_ns[k]) * 1e-3 for k in range(n - 1))
+    refused_here = max(refused) - min(refused) if refused else 0
     summary: dict[str, Any] = {
         "method": "synchronised clocks" if synchronised else "round trip / 2",
         "echo": ECHO_KINDS[log.followed[1]] if log.followed else None,
         "rate_hz": log.rate_hz,
         "sent": n,
+        "interrupted": log.interrupted,
         "duration_s": duration,
         "send_period_us": {"p50": _percentile(gaps, 0.5), "p99": _percentile(gaps, 0.99)},
         "answers": len(log.replies),
         "rtt_ms": delay_summary(rtts),
         "forward": {
             **_loss_summary(fwd_lost),
-            "duplicates": float(sum(max(0, c - 1) for c in copies)),
+            "duplicates": float(duplicates_fwd),
             "reordered": float(reordered_fwd),
             "delay_ms": delay_summary([d for d in fwd if d is not None]),
             "delays_filled_in": float(fwd_filled),
+            "fate_unknown": float(unknown),
         },
         "return": {
             **_loss_summary(ret_lost),
+            "duplicates": float(duplicates_ret),
             "reordered": float(reordered_ret),
             "delay_ms": delay_summary([d for d in ret_records if d is not None]),
         },
+        "echo_refused": float(refused_here),
         "ignored": dict(log.ignored) | {"invalid": log.rejects.total},
         "direction": direction,
         "warnings": [],
     }
+    warn = summary["warnings"].append
     if negative:
-        summary["warnings"].append(
-            f"{negative} one-way delays came out negative and were set to 0: the clocks are "
-            "not synchronised to better than the delay (drop --synchronised-clocks)"
-        )
+        warn(f"{negative} one-way delays came out negative and were set to 0: the clocks are "
+             "not synchronised to better than the delay (drop --synchronised-clocks)")  # fmt: skip
+    if unknown:
+        warn(f"{unknown} pings fell outside every acknowledgement that came back (a return "
+             f"blackout over {ACK_BITS} pings long): counted lost, their fate unknown")  # fmt: skip
+    if refused_here:
+        warn(f"the echo refused {refused_here} pings over its rate limit (another probe, or a "
+             "flood, at the same time): the forward loss is overstated")  # fmt: skip
+    if log.ignored["other_echo"]:
+        warn(f"{log.ignored['other_echo']} answers from another echo were ignored (this probe "
+             "followed the first to answer; --echo peer or relay chooses)")  # fmt: skip
+    if log.ignored["other_probe"]:
+        warn(f"{log.ignored['other_probe']} answers to another probe were heard (two probes "
+             "on one prefix share the echo's rate)")  # fmt: skip
+    if log.ignored["forged"] or log.rejects.total:
+        warn(f"{log.ignored['forged']} answers that match no ping sent and "
+             f"{log.rejects.total} malformed ones were refused")  # fmt: skip
+    if duplicates_fwd or duplicates_ret:
+        warn("the link duplicates samples: the trace replays each sample's first copy only")
+    if log.interrupted:
+        warn(f"interrupted: {n} pings were sent before Ctrl-C")
     if n and not log.replies:
-        summary["warnings"].append("no answer came back: is an echo running on this prefix?")
+        warn("no answer came back: is an echo running on this prefix?")
     records = fwd_records if direction == "forward" else ret_records
     return ProbeReport(summary, records)

@@ -17,14 +17,17 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from channel.probe import (
+    ACK_BITS,
     ECHO_PEER,
     ECHO_RELAY,
+    MAX_PROBES,
     PING_SIZE,
     PONG_SIZE,
     EchoState,
@@ -61,6 +64,7 @@ def test_ping_and_pong_round_trip_and_refuse_garbage() -> None:
     assert decode_ping(encode_ping(ping), Rejects()) == ping
     echo = EchoState(ECHO_RELAY)
     pong = echo.answer(ping, 1_500, 2_500, 1_600, 2_600)
+    assert pong is not None
     data = encode_pong(pong)
     assert len(data) == PONG_SIZE and decode_pong(data, Rejects()) == pong
     r = Rejects()
@@ -81,39 +85,70 @@ def test_decoders_never_raise(data: bytes) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.integers(0, 300), min_size=1, max_size=200))
+@given(st.lists(st.integers(0, 3000), min_size=1, max_size=300))
 def test_the_echo_acknowledges_exactly_what_it_received(arrivals: list[int]) -> None:
     echo = EchoState()
     seen: set[int] = set()
-    top, reordered = -1, 0
+    top, reordered, twice = -1, 0, 0
     for seq in arrivals:
         pong = echo.answer(Ping(5, seq, 0, 0), 10, 10, 10, 10)
-        if seq <= top:
+        assert pong is not None
+        if seq in seen and top - seq < ACK_BITS:  # the echo remembers only its window
+            twice += 1
+        elif seq < top:
             reordered += 1
         top = max(top, seq)
         seen.add(seq)
-        acked = {pong.ack_top - b for b in range(64) if pong.ack_mask >> b & 1}
+        base = pong.ack_top - (ACK_BITS - 1)
+        acked = {base + k for k in range(ACK_BITS) if pong.ack >> k & 1}
         assert pong.ack_top == top
-        assert acked == {s for s in seen if top - s < 64}
-        assert pong.reordered == reordered
-    assert echo.pongs == len(arrivals)
+        assert acked == {s for s in seen if top - s < ACK_BITS}
+        assert (pong.reordered, pong.duplicates) == (reordered, twice)
+    assert echo.probes[5].pongs == len(arrivals)
+
+
+def test_the_echo_keeps_each_probe_apart_and_refuses_jumps() -> None:
+    echo = EchoState()
+    a = [echo.answer(Ping(1, i, 0, 0), 1, 1, 1, 1) for i in range(3)]
+    b = [echo.answer(Ping(2, i, 0, 0), 1, 1, 1, 1) for i in range(2)]
+    a.append(echo.answer(Ping(1, 3, 0, 0), 1, 1, 1, 1))
+    assert [p.seq for p in a if p] == [0, 1, 2, 3] and [p.seq for p in b if p] == [0, 1]
+    # a forged ping far ahead cannot move the probe's acknowledgements past its pings
+    assert echo.answer(Ping(1, 2**62, 0, 0), 1, 1, 1, 1) is None and echo.refused == 1
+    assert echo.probes[1].top == 3
+    for epoch in range(10, 10 + MAX_PROBES):  # the least recently heard probe is forgotten
+        echo.answer(Ping(epoch, 0, 0, 0), 1, 1, 1, 1)
+    assert 1 not in echo.probes and len(echo.probes) == MAX_PROBES
+
+
+def _pong(echo: EchoState, ping: Ping, t_ns: int) -> bytes:
+    pong = echo.answer(ping, t_ns, 0, t_ns + 100_000, 0)
+    assert pong is not None
+    return encode_pong(pong)
 
 
 def test_the_prober_keeps_only_answers_to_its_own_pings() -> None:
     log = ProbeLog(500.0, echo="peer")
     pings = [log.send(1_000_000 * i, 5_000_000 * i) for i in range(3)]
     peer, relay = EchoState(ECHO_PEER), EchoState(ECHO_RELAY)
-    good = peer.answer(pings[0], 2_000_000, 0, 2_100_000, 0)
-    assert log.take(encode_pong(good), 3_000_000, 0)
-    assert not log.take(encode_pong(relay.answer(pings[1], 1, 1, 2, 2)), 3_000_000, 0)
+    # junk first: an answer to no ping sent must not choose the echo to follow
+    junk = EchoState(ECHO_PEER).answer(Ping(log.epoch, 7, 0, 0), 1, 1, 1, 1)
+    assert junk is not None and not log.take(encode_pong(junk), 3_000_000, 0)
+    assert log.followed is None
+    assert log.take(_pong(peer, pings[0], 2_000_000), 3_000_000, 0)
+    assert not log.take(_pong(relay, pings[1], 2_000_000), 3_000_000, 0)
     forged = peer.answer(pings[1]._replace(send_mono_ns=999), 2_000_000, 0, 2_000_000, 0)
-    assert not log.take(encode_pong(forged), 3_000_000, 0)
-    unsent = peer.answer(Ping(log.epoch, 3, 0, 0), 2_000_000, 0, 2_000_000, 0)
-    assert not log.take(encode_pong(unsent), 3_000_000, 0)
+    assert forged is not None and not log.take(encode_pong(forged), 3_000_000, 0)
+    # an answer numbered far beyond the pings sent (a memory bomb for the analysis)
+    bomb = peer.answer(pings[2], 2_000_000, 0, 2_000_000, 0)
+    assert bomb is not None and not log.take(encode_pong(bomb._replace(seq=2**62)), 3_000_000, 0)
     other = EchoState().answer(Ping(log.epoch ^ 1, 0, 0, 0), 1, 1, 1, 1)
-    assert not log.take(encode_pong(other), 3_000_000, 0)
-    assert log.ignored == {"other_probe": 1, "other_echo": 1, "forged": 2}
+    assert other is not None and not log.take(encode_pong(other), 3_000_000, 0)
+    assert log.ignored == {"other_probe": 1, "other_echo": 1, "forged": 3}
     assert len(log.replies) == 1
+    report = analyse(log)
+    assert report.summary["forward"]["samples"] == 3
+    assert any("3 answers that match no ping" in w for w in report.summary["warnings"])
 
 
 def _synthetic(fwd_ms: list[float | None], ret_ms: list[float | None], hold_ms: float = 0.3):
@@ -132,12 +167,28 @@ def _synthetic(fwd_ms: list[float | None], ret_ms: list[float | None], hold_ms: 
         real = 10**18 + t_arrive
         pong = echo.answer(ping, t_arrive + offset, real, t_arrive + offset + round(hold_ms * 1e6),
                            real + round(hold_ms * 1e6))  # fmt: skip
+        assert pong is not None
         r = ret_ms[k]
         k += 1
         if r is not None:
             t_back = t_arrive + round((hold_ms + r) * 1e6)
             assert log.take(encode_pong(pong), t_back, 10**18 + t_back)
     return log
+
+
+def test_a_long_return_blackout_does_not_lose_forward_deliveries() -> None:
+    """900 answers lost in a row (1.8 s at 500 Hz, shorter than the 1024-ping window): every
+    ping they answered is still known delivered; beyond the window, the fate is unknown."""
+    n = 1500
+    fwd: list[float | None] = [10.0] * n
+    ret: list[float | None] = [10.0] * 300 + [None] * 900 + [10.0] * 300
+    s = analyse(_synthetic(fwd, ret)).summary
+    assert s["forward"]["lost"] == 0 and s["forward"]["fate_unknown"] == 0
+    assert s["forward"]["delays_filled_in"] == 900 and s["return"]["lost"] == 900
+    long = [10.0] * 300 + [None] * 1100 + [10.0] * 100
+    s = analyse(_synthetic(fwd, long)).summary
+    assert s["forward"]["fate_unknown"] == (1400 - (ACK_BITS - 1)) - 300  # pings 300-376
+    assert any("outside every acknowledgement" in w for w in s["warnings"])
 
 
 def test_the_analysis_recovers_a_known_link() -> None:
@@ -149,6 +200,7 @@ def test_the_analysis_recovers_a_known_link() -> None:
     # pings 4 and 8 were answered by lost pongs: a later pong acknowledges 4 (delivered, its
     # delay filled in); 8 arrived last, so nothing tells it from a lost one
     assert s["forward"]["lost"] == 4 and s["forward"]["bursts"] == 3
+    assert s["forward"]["fate_unknown"] == 0  # 8 is inside the last window, acknowledged not
     # of the pongs, the third was lost; the last one's loss is invisible (nothing came after)
     assert s["forward"]["burst_max"] == 2 and s["return"]["lost"] == 1
     assert s["return"]["samples"] == 6
@@ -286,11 +338,13 @@ def _wait_for(proc: subprocess.Popen[str], text: str, timeout_s: float = 30.0) -
     raise AssertionError(f"no {text!r} within {timeout_s} s")
 
 
-def test_a_probe_measures_an_emulated_link_and_virtual_time_replays_it(tmp_path: Path) -> None:
-    creds = create_credentials(tmp_path)
+def _probe_emulated(tmp_path: Path, emulate: str, *extra: str) -> dict[str, Any]:
+    """A 6 s probe (3000 pings at 500 Hz, synchronised clocks: one machine) against an echo
+    emulating `emulate` (seed 3), authenticated, on loopback; its figures."""
+    creds = create_credentials(tmp_path / "secrets")
     port = free_port()
     serve = subprocess.Popen(
-        [*QT, "probe", "--serve", "--emulate", "paper-35ms", "--seed", "3", "--listen",
+        [*QT, "probe", "--serve", "--emulate", emulate, "--seed", "3", "--listen",
          f"tcp/127.0.0.1:{port}", "--auth", str(creds), "--duration", "60"],
         stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
     )  # fmt: skip
@@ -298,31 +352,47 @@ def test_a_probe_measures_an_emulated_link_and_virtual_time_replays_it(tmp_path:
         _wait_for(serve, "answering pings")
         out = subprocess.run(
             [*QT, "probe", "--connect", f"tcp/127.0.0.1:{port}", "--auth", str(creds),
-             "--duration", "6", "--synchronised-clocks", "--json", "--out",
-             str(tmp_path / "link.toml")],
+             "--duration", "6", "--synchronised-clocks", "--json", *extra],
             capture_output=True, text=True, timeout=120, env=ENV, cwd=ROOT,
         )  # fmt: skip
         assert out.returncode == 0, out.stderr
     finally:
         serve.terminate()
         serve.wait(timeout=30)
-    s = json.loads(out.stdout)
+    return json.loads(out.stdout)  # type: ignore[no-any-return]
+
+
+def _fates(profile: str | Path, direction: str = "master_to_slave") -> list[bool]:
+    """Whether each of 3000 samples sent at 500 Hz is lost, by the profile's seed-3 draws."""
+    link = load_profile(profile).build_link(3, direction)
+    return [not link.deliveries(0.002 * i) for i in range(3000)]
+
+
+@pytest.mark.parametrize("emulate", ["paper-35ms", "bursty-35ms"])
+def test_a_probe_measures_an_emulated_link_sample_by_sample(tmp_path: Path, emulate: str) -> None:
+    s = _probe_emulated(tmp_path, emulate, "--out", str(tmp_path / "link.toml"))
     assert s["sent"] == 3000 and s["echo"] == "peer" and s["method"] == "synchronised clocks"
     fwd, ret = s["forward"], s["return"]
-    assert abs(fwd["loss_rate"] - 0.5962) < 0.04 and abs(ret["loss_rate"] - 0.5962) < 0.06
-    assert abs(fwd["delay_ms"]["mean"] - 35.0) < 1.5 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0
-    assert 19.5 < fwd["delay_ms"]["min"] and fwd["delay_ms"]["max"] < 53.0
-    assert abs(ret["delay_ms"]["mean"] - 35.0) < 1.5
-    assert fwd["reordered"] > 100  # 20-50 ms of jitter against 2 ms between pings
+    want = _fates(emulate)
+    true_rate = sum(want) / len(want)
+    assert abs(fwd["loss_rate"] - true_rate) < 0.01, (fwd["loss_rate"], true_rate)
+    assert fwd["fate_unknown"] == 0 and s["warnings"] == []
     # sample by sample: the echo's seeded forward draws, in the order the pings arrived
-    link = load_profile("paper-35ms").build_link(3, "master_to_slave")
-    want = [link.deliveries(0.002 * i) for i in range(3000)]
-    got = load_profile(tmp_path / "link.toml")
-    pattern = got.loss.to_dict()["pattern"]
-    same_fate = sum((c == "1") == (not w) for c, w in zip(pattern, want, strict=True))
+    pattern = load_profile(tmp_path / "link.toml").loss.to_dict()["pattern"]
+    same_fate = sum((c == "1") == w for c, w in zip(pattern, want, strict=True))
     assert same_fate >= 0.99 * 3000, same_fate
+    assert abs(fwd["delay_ms"]["mean"] - 35.0) < 1.5 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0
+    assert 19.5 < fwd["delay_ms"]["min"] and fwd["delay_ms"]["p99"] < 52.0  # (max: stalls)
+    assert abs(ret["delay_ms"]["mean"] - 35.0) < 1.5
+    # the answers' fates: the return direction's draws, one per ping taken, in that order
+    back = _fates(emulate, "slave_to_master")[: int(ret["samples"])]
+    assert abs(ret["loss_rate"] - sum(back) / len(back)) < 0.01
+    if emulate == "bursty-35ms":
+        assert fwd["burst_mean"] > 20.0  # bursts, not independent losses (1.7 at 40 %)
+        return
+    assert fwd["reordered"] > 100  # 20-50 ms of jitter against 2 ms between pings
     # the written profile is what virtual time replays
-    replay = got.build_link(0, "master_to_slave")
+    replay = load_profile(tmp_path / "link.toml").build_link(0, "master_to_slave")
     records = (tmp_path / "link.csv").read_text().splitlines()[2:]
     for n, line in enumerate(records):
         field = line.split(",")[1]
@@ -334,6 +404,19 @@ def test_a_probe_measures_an_emulated_link_and_virtual_time_replays_it(tmp_path:
     assert teleop.returncode == 0, teleop.stderr
     metrics = json.loads(teleop.stdout)
     assert metrics["channel"] == "link" and abs(metrics["loss_rate"] - fwd["loss_rate"]) < 0.03
+
+
+def test_an_emulated_outage_cuts_its_own_direction(tmp_path: Path) -> None:
+    """The emulated link starts at the first ping: an outage of q only, 1 s to 2 s, cuts the
+    forward direction's pings of that second, in one burst, and no answer."""
+    cut = tmp_path / "cut.toml"
+    cut.write_text('name = "cut"\n[delay]\nmodel = "constant"\nvalue_ms = 5.0\n'
+                   '[[outages]]\nstart_s = 1.0\nduration_s = 1.0\n'
+                   'direction = "master_to_slave"\n')  # fmt: skip
+    s = _probe_emulated(tmp_path, str(cut))
+    fwd, ret = s["forward"], s["return"]
+    assert fwd["bursts"] == 1 and 480 <= fwd["lost"] <= 520, fwd
+    assert ret["lost"] == 0 and abs(fwd["delay_ms"]["mean"] - 5.0) < 1.0
 
 
 def test_the_relay_answers_probes_and_nobody_forges_its_answers(tmp_path: Path) -> None:
@@ -360,7 +443,7 @@ def test_the_relay_answers_probes_and_nobody_forges_its_answers(tmp_path: Path) 
             subs = [monitor.declare_subscriber(k, lambda s: heard.append(s.payload.to_bytes()))
                     for k in (cfg.keys.relay_pong, cfg.keys.probe_pong)]  # fmt: skip
             time.sleep(0.5)
-            fake = encode_pong(EchoState(ECHO_RELAY).answer(Ping(1, 0, 0, 0), 1, 1, 1, 1))
+            fake = _pong(EchoState(ECHO_RELAY), Ping(1, 0, 0, 0), 1)
             for _ in range(20):
                 forger.put(cfg.keys.relay_pong, fake)
                 forger.put(cfg.keys.probe_pong, fake)

@@ -7,7 +7,8 @@ and drive the page as an operator would: the canvas renders, a drag of the stylu
 moves the vehicle (and drag updates keep coming during a drag and after one), keys move the
 hand, typing a loss rate into the panel changes the relay's realised loss, and the operator
 is recorded and replayed by name (the master's recordings directory, listed in its status:
-the panel never sends a path). A screenshot of the running UI goes to docs/screenshot.png.
+the panel never sends a path). A screenshot of the running UI goes to a temporary folder, or
+with `make screenshot` to docs/screenshot.png.
 (Attacks on the UI, and its token, are tested in test_webui_security.py.)
 """
 
@@ -633,8 +634,10 @@ def test_the_operator_is_recorded_and_replayed_by_name(page, stack, watcher) -> 
     assert "paths are not accepted" not in master_log.read_text()
 
 
-def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher) -> None:
-    """docs/screenshot.png: a wider window, the stylus pushed north-east by keys."""
+def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher, tmp_path) -> None:
+    """A wider window, the stylus pushed north-east by keys; the picture goes to a temporary
+    folder (the tests leave the checkout as they found it), or, from `make screenshot`, to
+    the README's docs/screenshot.png ($QUADTELEOP_SCREENSHOT)."""
     page.set_viewport_size(SCREENSHOT_VIEWPORT)
     release_focus(page)
     for key in ("h", "i", "i", "i", "l", "l"):
@@ -652,7 +655,8 @@ def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher) -> None:
         }"""
     )
     page.wait_for_timeout(1500)  # the vehicle on its way, the stylus lagging the hand
-    (ROOT / "docs").mkdir(exist_ok=True)
-    page.screenshot(path=str(ROOT / "docs" / "screenshot.png"))
+    target = Path(os.environ.get("QUADTELEOP_SCREENSHOT") or tmp_path / "screenshot.png")
+    page.screenshot(path=str(target))
+    assert target.stat().st_size > 50_000  # a rendered scene, not a blank page
     page.keyboard.press("h")
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))

@@ -307,12 +307,18 @@ class TraceDelay:
 
     __slots__ = ("delays_s", "_next")
 
-    def __init__(self, delays_s: Sequence[float]) -> None:
+    def __init__(self, delays_s: Sequence[float], checked: bool = False) -> None:
+        """`checked`: `delays_s` is a tuple of floats already validated (a profile's spec
+        checked them when it was made; a trace may hold a million)."""
         if len(delays_s) == 0:
             raise ValueError("a delay trace needs at least one delay")
-        for i, d in enumerate(delays_s):
-            _check_delay(f"delays_s[{i}]", d)
-        self.delays_s = tuple(float(d) for d in delays_s)
+        self.delays_s: tuple[float, ...]
+        if checked and isinstance(delays_s, tuple):
+            self.delays_s = delays_s
+        else:
+            for i, d in enumerate(delays_s):
+                _check_delay(f"delays_s[{i}]", d)
+            self.delays_s = tuple(float(d) for d in delays_s)
         self._next = 0
 
     @classmethod
@@ -454,7 +460,9 @@ class TraceLoss:
     def __init__(self, pattern: Sequence[bool]) -> None:
         if not 1 <= len(pattern) <= MAX_TRACE_VALUES:
             raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
-        self.pattern = tuple(bool(p) for p in pattern)
+        self.pattern: tuple[bool, ...] = (
+            pattern if isinstance(pattern, tuple) else tuple(bool(p) for p in pattern)
+        )
         self._next = 0
 
     def lost(self, rng: random.Random) -> bool:

@@ -464,7 +464,10 @@ def run_probe(
                     next_report += 1
         except KeyboardInterrupt:  # Ctrl-C ends the probe early: what was sent is measured
             log.interrupted = True
-        time.sleep(drain_s)
+        try:
+            time.sleep(drain_s)
+        except KeyboardInterrupt:  # a second Ctrl-C: no more waiting for the last answers
+            log.interrupted = True
     finally:
         for sub in subs:
             sub.undeclare()

@@ -233,7 +233,7 @@ class TraceDelaySpec:
 
     def build(self) -> DelayModel:
         """The delay model, starting at the first value of the trace."""
-        return TraceDelay(self.delays_s)
+        return TraceDelay(self.delays_s, checked=True)  # (checked in __post_init__)
 
     def to_dict(self) -> dict[str, Any]:
         """The [delay] table, with the values inline (a file path would not travel)."""

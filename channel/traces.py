@@ -18,25 +18,26 @@ record (the trace wraps around when the run is longer). Written by `quadteleop p
   semicolons or spaces between fields, `column` chosen, `#` comments and a header line
   allowed: `channel.impairment.read_trace_records`);
 - a Mahimahi packet-delivery trace (mm-link): one line per delivery opportunity, the integer
-  millisecond at which 1500 bytes may cross the link, repeated for several in one ms, the
+  millisecond at which 1504 bytes may cross the link, repeated for several in one ms, the
   whole trace repeating with the period of its last line. A stream of `packet_bytes` samples
-  at `rate_hz` is queued behind it (byte-level accounting as mm-link does; unused bytes of an
-  opportunity are wasted), optionally in a drop-tail queue of `queue_packets`, and each
-  sample's delay is its wait plus `base_delay_ms` (mm-delay).
+  at `rate_hz` is queued behind it as mm-link queues it (`mahimahi_records`), optionally in
+  a drop-tail queue of `queue_packets`, and each sample's delay is its wait plus
+  `base_delay_ms` (mm-delay).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
 from channel.impairment import MAX_TRACE_VALUES, read_text_file
-from channel.profiles import MAX_DELAY_MS, load_profile_file
+from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS, load_profile_file
 
-MTU_BYTES = 1500  # what one Mahimahi delivery opportunity carries
+MTU_BYTES = 1504  # what one Mahimahi delivery opportunity carries (mm-link's PACKET_SIZE)
 MAX_MAHIMAHI_LINES = 10_000_000
 
 
@@ -69,6 +70,8 @@ def write_trace_profile(
             if p.exists():
                 raise ValueError(f"{p}: already exists (--force to overwrite)")
     name = name or path.stem
+    if not (name.isprintable() and len(name) <= MAX_NAME_CHARS):
+        raise ValueError(f"the profile's name must be 1 to {MAX_NAME_CHARS} printable characters")
     lost = sum(r is None for r in records_ms)
     lines = ["sample,delay_ms"]
     lines += [f"{i},{'lost' if r is None else f'{r:.6f}'}" for i, r in enumerate(records_ms)]
@@ -100,12 +103,20 @@ def write_trace_profile(
         tmp = p.with_name(p.name + ".tmp")
         tmp.write_text(body)
         os.replace(tmp, p)
-    load_profile_file(path)  # what was written loads
+    try:
+        load_profile_file(path)  # what was written loads
+    except ValueError:
+        for p in (path, csv_path):
+            p.unlink(missing_ok=True)
+        raise
     return path, csv_path
 
 
 def _quoted(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+_DIGITS = re.compile(r"[0-9]+")
 
 
 def read_mahimahi(path: str | Path) -> tuple[int, ...]:
@@ -117,7 +128,7 @@ def read_mahimahi(path: str | Path) -> tuple[int, ...]:
         line = raw.strip()
         if not line:
             continue
-        if not line.isdigit():
+        if not _DIGITS.fullmatch(line) or len(line) > 15:
             raise ValueError(
                 f"{path.name}:{lineno}: not a millisecond timestamp (an integer >= 0): "
                 f"{line[:80]!r}"
@@ -137,6 +148,9 @@ def read_mahimahi(path: str | Path) -> tuple[int, ...]:
     return tuple(out)
 
 
+DEFAULT_MAHIMAHI_S = 60.0  # a stream of at least this long by default, s
+
+
 def mahimahi_records(
     opportunities_ms: Sequence[int],
     rate_hz: float,
@@ -147,56 +161,73 @@ def mahimahi_records(
 ) -> list[float | None]:
     """The per-sample delays (ms; None: dropped by the queue) of a stream of `packet_bytes`
     samples sent at `rate_hz` from t = 0 through the Mahimahi link `opportunities_ms`, for
-    `duration_s` (default: one period of the trace). ValueError, one line, when a delay would
-    pass MAX_DELAY_MS (the stream is faster than the link and the queue is unbounded)."""
+    `duration_s` (default: one period of the trace, at least DEFAULT_MAHIMAHI_S), as mm-link
+    does it (its LinkQueue): before a packet is queued, every opportunity up to its arrival
+    is used, so it leaves at a later one; an opportunity carries MTU_BYTES, spent on the
+    packet in transit first, then on the queue's head (a packet may span opportunities);
+    the drop-tail limit counts the queue, not the packet in transit. ValueError, one line,
+    naming the parameter, when one is out of range or a delay would pass MAX_DELAY_MS (the
+    stream is faster than the link and the queue is unbounded)."""
     if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= 10_000.0):
-        raise ValueError(f"rate must lie in (0, 10000] Hz, got {rate_hz!r}")
-    if not 1 <= packet_bytes <= 65_535:
-        raise ValueError(f"packet size must lie in [1, 65535] bytes, got {packet_bytes!r}")
+        raise ValueError(f"--rate must lie in (0, 10000] Hz, got {rate_hz!r}")
+    if not 1 <= packet_bytes <= MTU_BYTES:
+        raise ValueError(f"--packet-bytes must lie in [1, {MTU_BYTES}], got {packet_bytes!r}")
     if queue_packets is not None and not 1 <= queue_packets <= 1_000_000:
-        raise ValueError(f"queue must hold 1 to 1000000 packets, got {queue_packets!r}")
+        raise ValueError(f"--queue-packets must lie in [1, 1000000], got {queue_packets!r}")
     if not (math.isfinite(base_delay_ms) and 0.0 <= base_delay_ms <= MAX_DELAY_MS):
-        raise ValueError(f"base delay must lie in [0, {MAX_DELAY_MS:g}] ms, got {base_delay_ms!r}")
+        raise ValueError(
+            f"--base-delay-ms must lie in [0, {MAX_DELAY_MS:g}] ms, got {base_delay_ms!r}"
+        )
     period = opportunities_ms[-1]
     if duration_s is None:
-        duration_s = period / 1000.0
-    if not (math.isfinite(duration_s) and duration_s > 0.0):
-        raise ValueError(f"duration must be > 0 s, got {duration_s!r}")
+        duration_s = max(period / 1000.0, DEFAULT_MAHIMAHI_S)
+    if not (math.isfinite(duration_s) and 0.0 < duration_s <= 3600.0):
+        raise ValueError(f"--duration must lie in (0, 3600] s, got {duration_s!r}")
     n = max(1, round(rate_hz * duration_s))
     if n > MAX_TRACE_VALUES:
-        raise ValueError(f"{n} samples: a trace holds at most {MAX_TRACE_VALUES} (shorten it)")
+        raise ValueError(
+            f"--rate x --duration is {n} samples, more than a trace holds ({MAX_TRACE_VALUES})"
+        )
     out: list[float | None] = [None] * n
     arrival = [1000.0 * i / rate_hz for i in range(n)]
-    queue: deque[list[float]] = deque()  # [sample index, bytes left]
-    nxt = 0  # next sample to arrive
-    cycle = 0
+    queue: deque[int] = deque()  # samples waiting
+    transit = -1  # the sample being sent, -1: none
+    transit_left = 0  # its bytes still to send
     limit_ms = MAX_DELAY_MS - base_delay_ms
-    while nxt < n or queue:
-        base = cycle * period
-        for t_rel in opportunities_ms:
-            t = base + t_rel
-            while nxt < n and arrival[nxt] <= t:
-                if queue_packets is None or len(queue) < queue_packets:
-                    queue.append([float(nxt), float(packet_bytes)])
-                nxt += 1
-            if queue and t - arrival[int(queue[0][0])] > limit_ms:
+    m = len(opportunities_ms)
+    k = 0  # opportunities used so far (k // m: the cycle)
+
+    def next_time() -> int:
+        return (k // m) * period + opportunities_ms[k % m]
+
+    def use(t: int) -> None:
+        nonlocal transit, transit_left
+        budget = MTU_BYTES
+        while budget > 0:
+            if transit < 0:
+                if not queue:
+                    return
+                transit, transit_left = queue.popleft(), packet_bytes
+            if t - arrival[transit] > limit_ms:
                 raise ValueError(
-                    f"sample {int(queue[0][0])} would wait over {limit_ms:g} ms: the link "
-                    f"carries less than the stream's {rate_hz:g} x {packet_bytes} B/s; bound "
-                    "the queue (--queue-packets) or lower --rate or --packet-bytes"
+                    f"sample {transit} would wait over {limit_ms:g} ms: the link carries less "
+                    f"than the stream's {rate_hz:g} x {packet_bytes} B/s; bound the queue "
+                    "(--queue-packets) or lower --rate or --packet-bytes"
                 )
-            budget = float(MTU_BYTES)
-            while queue and budget > 0.0:
-                head = queue[0]
-                if head[1] <= budget:
-                    budget -= head[1]
-                    i = int(head[0])
-                    out[i] = t - arrival[i] + base_delay_ms
-                    queue.popleft()
-                else:
-                    head[1] -= budget
-                    budget = 0.0
-            if nxt >= n and not queue:
-                break
-        cycle += 1
+            sent = min(budget, transit_left)
+            transit_left -= sent
+            budget -= sent
+            if transit_left == 0:
+                out[transit] = t - arrival[transit] + base_delay_ms
+                transit = -1
+
+    for i in range(n):
+        while next_time() <= arrival[i]:  # mm-link's rationalize(now), then enqueue
+            use(next_time())
+            k += 1
+        if queue_packets is None or len(queue) < queue_packets:
+            queue.append(i)
+    while queue or transit >= 0:
+        use(next_time())
+        k += 1
     return out

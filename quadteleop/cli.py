@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -269,6 +270,7 @@ def _number_list(text: str) -> list[float]:
 
 
 _SWEEP_AXES = ("delays", "losses", "jitters", "bursts", "duplicates")
+_SCHEDULER = re.compile(r"(tcp|tls)://[^\s/:]+(:\d{1,5})?")
 
 
 def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
@@ -279,6 +281,16 @@ def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
 
     if args.jitter is not None and args.jitters is not None:
         raise UsageError("--jitter and --jitters contradict each other (--jitter X is --jitters X)")
+    if args.profiles is not None and args.jitter is not None:
+        raise UsageError("--profiles runs the profiles as they are: drop --jitter")
+    for axis in _SWEEP_AXES:
+        values = getattr(args, axis)
+        if values is not None and len(set(values)) != len(values):
+            raise UsageError(f"--{axis} repeats a value: {','.join(f'{v:g}' for v in values)}")
+    if args.scheduler is not None and not _SCHEDULER.fullmatch(args.scheduler):
+        raise UsageError(f"--scheduler must be tcp://HOST:PORT (or tls://), got {args.scheduler!r}")
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a folder")
     if args.jitter is not None:
         if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
             raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
@@ -301,8 +313,14 @@ def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
                 profiles.append(load_profile(n))
             except ValueError as exc:
                 raise UsageError(f"--profiles: {exc}") from None
-        if len({p.name for p in profiles}) != len(profiles):
-            raise UsageError("--profiles: two profiles have the same name")
+        names_seen: dict[str, str] = {}
+        for given, prof in zip(names, profiles, strict=True):
+            if prof.name in names_seen:
+                raise UsageError(
+                    f"--profiles: {names_seen[prof.name]} and {given} are both named "
+                    f"{prof.name!r} (rows are told apart by name)"
+                )
+            names_seen[prof.name] = given
         axes: dict[str, tuple[Any, ...]] = {"profiles": tuple(profiles)}
     else:
         defaults = {"delays": [0.0, 35.0, 100.0, 250.0, 500.0], "losses": [0.0, 0.3, 0.6, 0.8],
@@ -620,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--profiles",
         metavar="LIST",
         help="packaged profiles or .toml files, run as they are, instead of the "
-        "parametric axes above, e.g. paper-35ms,paper-500ms,bursty",
+        "parametric axes above, e.g. paper-35ms,paper-500ms,bursty-35ms",
     )
     sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
     sw.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import threading
 from pathlib import Path
@@ -59,6 +60,7 @@ def _cmd_probe(args: argparse.Namespace) -> int:
         ECHO_PEER,
         MAX_PROBE_DURATION_S,
         MAX_PROBE_RATE_HZ,
+        MAX_PROBE_SAMPLES,
         Echo,
         analyse,
         run_probe,
@@ -80,7 +82,10 @@ def _cmd_probe(args: argparse.Namespace) -> int:
                 "--serve only answers: --out and --synchronised-clocks are the prober's"
             )
         if args.emulate is not None:
-            load_profile(args.emulate)  # a bad profile: one line, before joining
+            try:
+                load_profile(args.emulate)  # a bad profile: one line, before joining
+            except ValueError as exc:
+                raise LinkError(f"--emulate: {exc}") from None
         if args.duration_given and not (
             math.isfinite(args.duration) and 0.0 < args.duration <= 366 * 86400.0
         ):
@@ -92,9 +97,18 @@ def _cmd_probe(args: argparse.Namespace) -> int:
             )
         if not (math.isfinite(args.drain) and 0.0 <= args.drain <= 60.0):
             raise LinkError(f"--drain must lie in [0, 60] s, got {args.drain:g}")
+        pings = max(1, round(args.rate * args.duration))
+        if pings > MAX_PROBE_SAMPLES:
+            raise LinkError(
+                f"--rate x --duration is {pings} pings, more than {MAX_PROBE_SAMPLES} (the "
+                "longest trace): lower one of them"
+            )
         if args.out is not None:
             if args.out.suffix != ".toml":
                 raise LinkError(f"--out {args.out}: a profile file must end in .toml")
+            folder = args.out.parent if str(args.out.parent) else Path(".")
+            if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+                raise LinkError(f"--out {args.out}: {folder} is not a folder this user can write")
             for p in (args.out, args.out.with_suffix(".csv")):
                 if p.exists() and not args.force:
                     raise LinkError(f"--out: {p} already exists (--force to overwrite)")
@@ -174,11 +188,17 @@ def _cmd_probe(args: argparse.Namespace) -> int:
 
 def _cmd_import_trace(args: argparse.Namespace) -> int:
     from channel.impairment import read_trace_records
-    from channel.profiles import MAX_DELAY_MS
+    from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS
     from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
 
     if args.out.suffix != ".toml":
         raise LinkError(f"--out {args.out}: a profile file must end in .toml")
+    if not 0 <= args.column <= 1000:
+        raise LinkError(f"--column must lie in [0, 1000], got {args.column}")
+    if args.name is not None and not (
+        args.name and args.name.isprintable() and len(args.name) <= MAX_NAME_CHARS
+    ):
+        raise LinkError(f"--name must be 1 to {MAX_NAME_CHARS} printable characters")
     if args.format == "delays":
         for opt in ("rate", "packet_bytes", "queue_packets", "base_delay_ms", "duration"):
             if getattr(args, opt) is not None:
@@ -338,7 +358,7 @@ def add_link_parsers(sub: argparse._SubParsersAction[P]) -> None:
         "--packet-bytes",
         type=int,
         metavar="B",
-        help="mahimahi: bytes per sample on the link (default 100)",
+        help="mahimahi: bytes per sample on the link, at most 1504 (default 100)",
     )
     it.add_argument(
         "--queue-packets",
@@ -356,7 +376,7 @@ def add_link_parsers(sub: argparse._SubParsersAction[P]) -> None:
         "--duration",
         type=float,
         metavar="S",
-        help="mahimahi: how long a stream (default one period of the trace)",
+        help="mahimahi: how long a stream (default one period of the trace, at least 60 s)",
     )
     it.add_argument("--name", help="the profile's name (default the --out file's stem)")
     it.add_argument("--out", type=Path, required=True, metavar="FILE.toml")

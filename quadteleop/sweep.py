@@ -147,7 +147,7 @@ def parametric_profile(
                 f"got {burst_len:g}"
             )
         loss_spec = GilbertElliottLossSpec.from_rate_and_burst(loss, burst_len)
-    name = f"d{delay_ms:g}ms-j{jitter:g}-l{loss:g}-b{burst_len:g}-u{duplicate:g}"
+    name = f"d{delay_ms:.12g}ms-j{jitter:.12g}-l{loss:.12g}-b{burst_len:.12g}-u{duplicate:.12g}"
     return ChannelProfile(name=name, delay=delay, loss=loss_spec, duplicate_probability=duplicate)
 
 
@@ -241,10 +241,19 @@ class SweepGrid:
         return points
 
 
-def run_key(scn: Scenario, pt: SweepPoint, code: str) -> str:
+def channel_digest(channel: ChannelProfile) -> str:
+    """The hash of a channel profile's every field (a trace's values included: the repr of a
+    frozen record of floats, exact and canonical, and ten times faster than its TOML)."""
+    import hashlib
+
+    return hashlib.sha256(repr(channel).encode()).hexdigest()
+
+
+def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str | None = None) -> str:
     """The hash of a run's full configuration: the scenario as it runs (method included), the
-    grid point's channel profile (a trace's values included), the seed, and the sources
-    (`code`): a cached row is reused only for exactly this run of exactly this code."""
+    grid point's channel profile (`channel_digest`, or `channel` when the caller has it
+    already), the seed, and the sources (`code`): a cached row is reused only for exactly
+    this run of exactly this code."""
     import hashlib
     import json
 
@@ -253,7 +262,7 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str) -> str:
     run = replace(scn, master=scn.master._replace(method=pt.method))
     config = {
         "scenario": scenario_to_dict(run),
-        "channel": pt.channel.to_toml(),
+        "channel": channel_digest(pt.channel) if channel is None else channel,
         "seed": pt.seed,
         "code": code,
     }
@@ -261,16 +270,30 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-def _cached(path: Path) -> SweepRow | None:
-    """A cached row, or None (missing or unreadable: it is run again)."""
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _cached(path: Path, pt: SweepPoint) -> SweepRow | None:
+    """The cached row of `pt`, or None (missing, unreadable, or not this point's: it is run
+    again)."""
     import json
 
     try:
         row = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    ok = isinstance(row, dict) and set(row) == set(COLUMNS)
-    return {k: (math.nan if v is None else v) for k, v in row.items()} if ok else None
+    if not (isinstance(row, dict) and set(row) == set(COLUMNS)):
+        return None
+    row = {k: (math.nan if v is None else v) for k, v in row.items()}
+    want = pt.coordinates()
+    if not all(_same(row[k], v) for k, v in want.items()):
+        return None
+    if not all(isinstance(row[k], int | float) for k in COLUMNS if k not in want):
+        return None
+    return row
 
 
 def _store(path: Path, row: SweepRow) -> None:
@@ -302,24 +325,44 @@ def _dask_client(scheduler: str | None, jobs: int) -> Iterator[Any]:
         with client:
             yield client
         return
-    with (
-        LocalCluster(  # type: ignore[no-untyped-call]
+    # The workers start with SIGINT ignored (an ignored signal stays ignored across exec):
+    # Ctrl-C in a terminal reaches the whole process group, and it is this process's to
+    # handle (it stops the cluster), not the workers' (each would print a traceback).
+    with _sigint_ignored():
+        cluster = LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=jobs,
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
             dashboard_address="127.0.0.1:0",  # (its HTTP server: a free port, loopback)
             silence_logs=logging.ERROR,
-        ) as cluster,
-        Client(cluster) as client,  # type: ignore[no-untyped-call]
-    ):
+        )
+    with cluster, Client(cluster) as client:  # type: ignore[no-untyped-call]
         yield client
 
 
-def _run_point(args: tuple[Scenario, SweepPoint]) -> SweepRow:
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+_NO_CHANNEL = ChannelProfile(name="(sent apart)")  # a point's channel, scattered to the workers
+
+
+def _run_point(scn: Scenario, pt: SweepPoint, channel: ChannelProfile) -> SweepRow:
     from quadteleop.cosim import run_teleop
 
-    scn, pt = args
+    pt = replace(pt, channel=channel)
     scn = replace(scn, master=scn.master._replace(method=pt.method))
     res = run_teleop(scn, pt.channel, seed=pt.seed)
     m = res.metrics
@@ -366,9 +409,13 @@ def run_sweep(
     code = sources_hash()
     rows: list[SweepRow] = []
     todo: list[tuple[SweepPoint, Path]] = []
+    digests: dict[int, str] = {}  # each channel hashed once (a trace may be megabytes)
     for p in points:
-        path = runs_dir / f"{run_key(scn, p, code)}.json"
-        row = _cached(path)
+        if id(p.channel) not in digests:
+            digests[id(p.channel)] = channel_digest(p.channel)
+        digest = digests[id(p.channel)]
+        path = runs_dir / f"{run_key(scn, p, code, digest)}.json"
+        row = _cached(path, p)
         if row is None:
             todo.append((p, path))
         else:
@@ -381,14 +428,29 @@ def run_sweep(
         with _dask_client(scheduler, max(1, min(jobs, len(todo)))) as client:
             from distributed import as_completed
 
-            futures = {client.submit(_run_point, (scn, p), pure=False): path for p, path in todo}
-            for fut in as_completed(futures):  # type: ignore[no-untyped-call]
-                row = fut.result()
-                _store(futures[fut], row)
-                rows.append(row)
-                done += 1
+            # each distinct channel travels to the workers once, not with every run
+            shared = {}
+            for p, _ in todo:
+                if id(p.channel) not in shared:
+                    shared[id(p.channel)] = client.scatter(p.channel, broadcast=True)
+            futures = {
+                client.submit(_run_point, scn, replace(p, channel=_NO_CHANNEL),
+                              shared[id(p.channel)], pure=False): path
+                for p, path in todo
+            }  # fmt: skip
+            try:
+                for fut in as_completed(futures):  # type: ignore[no-untyped-call]
+                    row = fut.result()
+                    _store(futures[fut], row)
+                    rows.append(row)
+                    done += 1
+                    if progress:
+                        _progress(done, len(points), time.perf_counter() - t0)
+            except KeyboardInterrupt:
                 if progress:
-                    _progress(done, len(points), time.perf_counter() - t0)
+                    print(f"\ninterrupted: {done} of {len(points)} runs done, kept in "
+                          f"{runs_dir}; the same command resumes", file=sys.stderr)  # fmt: skip
+                raise
     if progress:
         print(file=sys.stderr)
     channels = list(dict.fromkeys(p.channel.name for p in points))

@@ -294,6 +294,9 @@ def test_duration_max_is_bounded(tmp_path, capsys):
         (["--profiles", "paper-35ms,nosuch"], "unknown channel profile 'nosuch'"),
         (["--profiles", "paper-35ms,paper-35ms"], "--profiles must be distinct"),
         (["--first-seed", "-1"], "--first-seed"),
+        (["--delays", "35,35"], "--delays repeats a value"),
+        (["--scheduler", "foo"], "--scheduler must be tcp://HOST:PORT"),
+        (["--profiles", "paper-35ms", "--jitter", "0.2"], "drop --jitter"),
         (
             [
                 "--delays",

@@ -268,29 +268,46 @@ def test_a_plain_delay_trace_imports(tmp_path: Path) -> None:
 
 
 def test_mahimahi_traces_queue_the_stream_as_mm_link_does(tmp_path: Path) -> None:
-    # one 1500-byte opportunity per ms; samples every 2 ms: each leaves at the next whole ms
+    # mm-link uses every opportunity up to a packet's arrival before it queues the packet:
+    # one 1504-byte opportunity per ms, samples every 2 ms (at whole ms) each wait 1 ms
     one = mahimahi_records((1,), 500.0, 0.02)
-    assert one == [1.0] + [0.0] * 9
-    # 100 pkt/s of capacity against 500 pkt/s of 1500-byte samples, drop-tail of 5: 80 % lost
-    slow = mahimahi_records((10,), 500.0, 20.0, packet_bytes=1500, queue_packets=5)
-    lost = sum(r is None for r in slow) / len(slow)
-    assert abs(lost - 0.8) < 0.01
-    assert max(r for r in slow if r is not None) <= 60.0
-    # byte-level: two 750-byte samples per opportunity, 200 pkt/s: 60 % lost
-    half = mahimahi_records((10,), 500.0, 20.0, packet_bytes=750, queue_packets=10)
+    assert one == [1.0] * 10
+    # opportunities at 0 and 4 ms, repeating every 4 ms; samples at 0, 4, 8, 12 ms each take
+    # the next one, 4 ms later; a base delay adds
+    assert mahimahi_records((0, 4), 250.0, 0.016, base_delay_ms=20.0) == [24.0] * 4
+    # 1500-byte samples every 2 ms behind one opportunity per 10 ms, a drop-tail queue of 2:
+    # samples 0 and 1 queue, 2-4 find it full (nothing is in transit before the first
+    # opportunity); at 10 ms, before sample 5 is queued, 0 leaves (1500 bytes) and 1 takes
+    # the opportunity's last 4 bytes into transit; at 20 ms 1 leaves, 5 takes 8 bytes; at
+    # 30 ms 5 leaves
+    slow = mahimahi_records((10,), 500.0, 0.012, packet_bytes=1500, queue_packets=2)
+    assert slow == [10.0, 18.0, None, None, None, 20.0]
+    long = mahimahi_records((10,), 500.0, 20.0, packet_bytes=1500, queue_packets=5)
+    assert abs(sum(r is None for r in long) / len(long) - 0.8) < 0.01  # 100 of 500 pkt/s
+    assert max(r for r in long if r is not None) <= 70.0  # 6 ahead of it, 10 ms each, + 10
+    # byte-level: 752-byte samples, two per 1504-byte opportunity: 200 pkt/s of 500
+    half = mahimahi_records((10,), 500.0, 20.0, packet_bytes=752, queue_packets=10)
     assert abs(sum(r is None for r in half) / len(half) - 0.6) < 0.01
+    # a sample spans opportunities: 1000 bytes each, 1504 per ms; sample 1 (at 0.5 ms) takes
+    # 504 bytes of the 1 ms opportunity and the rest of the 2 ms one
+    span = mahimahi_records((1,), 2000.0, 0.001, packet_bytes=1000)
+    assert span == [1.0, 1.5]
     # unbounded queue behind a slower link: refused, naming the fix
     with pytest.raises(ValueError, match="--queue-packets"):
         mahimahi_records((10,), 500.0, 60.0, packet_bytes=1500)
-    # a base delay adds; the trace wraps with the period of its last line
-    wrapped = mahimahi_records((0, 4), 250.0, 0.04, base_delay_ms=20.0)
-    assert wrapped[:4] == [20.0, 20.0, 20.0, 20.0]  # sends at 0, 4, 8, 12 ms: opportunities
+    with pytest.raises(ValueError, match="--packet-bytes must lie in"):
+        mahimahi_records((10,), 500.0, 1.0, packet_bytes=2000)
+    # a one-line trace is a constant-rate link: at least a minute of it by default
+    assert len(mahimahi_records((1,), 500.0)) == 30_000
     trace = tmp_path / "cell.mahi"
     trace.write_text("5\n5\n9\n12\n")
     assert read_mahimahi(trace) == (5, 5, 9, 12)
-    trace.write_text("5\n4\n")
-    with pytest.raises(ValueError, match=r"cell.mahi:2: timestamps must not decrease"):
-        read_mahimahi(trace)
+    for text, needle in (("5\n4\n", r"cell.mahi:2: timestamps must not decrease"),
+                         ("5\n\u0663\n", r"cell.mahi:2: not a millisecond timestamp"),
+                         ("0\n0\n", "the last timestamp must be > 0")):  # fmt: skip
+        trace.write_text(text)
+        with pytest.raises(ValueError, match=needle):
+            read_mahimahi(trace)
     trace.write_text("1\n2\n3\n")
     out = subprocess.run([*QT, "import-trace", str(trace), "--format", "mahimahi", "--rate",
                           "500", "--duration", "2", "--out", str(tmp_path / "m.toml")],
@@ -310,8 +327,25 @@ def test_mahimahi_traces_queue_the_stream_as_mm_link_does(tmp_path: Path) -> Non
         ),
         (["probe", "--rate", "0"], "--rate must lie in"),
         (["probe", "--emulate", "paper-35ms"], "--emulate is --serve's"),
-        (["probe", "--serve", "--emulate", "nosuch"], "unknown channel profile 'nosuch'"),
+        (["probe", "--serve", "--emulate", "nosuch"], "--emulate: unknown channel profile"),
         (["probe", "--duration", "-1"], "--duration must lie in"),
+        (["probe", "--rate", "10000", "--duration", "101"], "--rate x --duration is 1010000"),
+        (["probe", "--out", "/nonexistent/x.toml"], "is not a folder this user can write"),
+        (["import-trace", "{src}", "--column", "-1", "--out", "x.toml"], "--column must lie"),
+        (["import-trace", "{src}", "--name", "a\x01b", "--out", "x.toml"], "--name must be"),
+        (
+            [
+                "import-trace",
+                "{src}",
+                "--format",
+                "mahimahi",
+                "--queue-packets",
+                "0",
+                "--out",
+                "x.toml",
+            ],
+            "--queue-packets must lie in",
+        ),
     ],
 )
 def test_bad_link_options_are_one_line(tmp_path: Path, args: list[str], needle: str) -> None:

@@ -97,6 +97,19 @@ def test_a_sweep_over_bursts_and_duplicates_keeps_its_coordinates(tmp_path: Path
     assert by[(0.0, 0.0, 1)]["loss_rate"] != by[(50.0, 0.0, 1)]["loss_rate"]
     table = list(csv.DictReader((tmp_path / "sweep.csv").open()))
     assert [row["burst_len"] for row in table] == [str(r["burst_len"]) for r in rows]
+    # a run file edited into another point's row (or into nonsense) is run again, not trusted
+    runs = sorted((tmp_path / "runs").glob("*.json"))
+    import json
+
+    for path, change in zip(runs[:2], ({"method": "magic"}, {"seed": 7}), strict=True):
+        path.write_text(json.dumps({**json.loads(path.read_text()), **change}))
+    again = run_sweep(scn, grid, 2, tmp_path, progress=False)
+
+    def strip(rs: list[dict[str, object]]) -> str:
+        return json.dumps([{k: v for k, v in r.items() if k != "wall_time_s"} for r in rs])
+
+    assert strip(again) == strip(rows)
+    assert all(json.loads(p.read_text())["method"] == "pspm" for p in runs)
 
 
 def test_profiles_run_as_they_are_beside_a_file_profile(tmp_path: Path) -> None:

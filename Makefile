@@ -21,7 +21,7 @@ chromium:
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
 run: $(STAMP)
-	$(BIN)/quadteleop run
+	$(BIN)/quadteleop run $(ARGS)
 
 # The Omega.3 adapter's tests compile a fake of the SDK's C library with the system compiler.
 cc:

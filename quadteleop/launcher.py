@@ -58,6 +58,7 @@ from channel.transport import (
 )
 from channel.wire import Rejects, decode_vehicle_state
 from master.operator import OperatorView
+from master.recording import read_recording_file
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
@@ -465,6 +466,41 @@ def run(opt: RunOptions, log: Callable[[str], None] = _log_stderr) -> int:
         shutil.rmtree(private, ignore_errors=True)
 
 
+class _ReplayProgress:
+    """A headless replay's progress on stderr, every PROGRESS_S: the master's time against the
+    recording's length, the goals the vehicle reached, its altitude."""
+
+    def __init__(self, opt: RunOptions, obs: Observer, log: Callable[[str], None]) -> None:
+        self.obs, self.log = obs, log
+        self.length_s = math.nan
+        if opt.replay is not None:
+            try:
+                rows = read_recording_file(opt.replay)[1]
+                self.length_s = rows[-1][0] if rows else 0.0
+            except ValueError:
+                pass  # the master reports a bad file itself
+        self.next_s = time.monotonic() + PROGRESS_S
+
+    def tick(self) -> None:
+        now = time.monotonic()
+        if now < self.next_s:
+            return
+        self.next_s = now + PROGRESS_S
+        master = self.obs.master.get()
+        if master is None:
+            self.log("quadteleop: replay: waiting for the master")
+            return
+        t = master.body.t_s
+        with self.obs.lock:
+            reached = len(self.obs.monitor.events)
+            goals = len(self.obs.monitor.goals)
+        of = "" if math.isnan(self.length_s) else f" of {self.length_s:.0f} s"
+        self.log(f"quadteleop: replay: {t:.0f} s{of}, {reached} of {goals} goals reached")
+
+
+PROGRESS_S = 5.0  # a headless replay's progress line, every this long, s
+
+
 def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str], None]) -> int:
     kids = children(opt, credentials)
     sup = Supervisor(kids, log)
@@ -488,7 +524,10 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
                 )
             except TransportError as exc:
                 raise LaunchError(f"the headless monitor cannot join the setup: {exc}") from None
+        progress = _ReplayProgress(opt, obs, log) if obs is not None else None
         while not stop.wait(0.1):
+            if progress is not None:
+                progress.tick()
             exited = sup.poll()
             if exited is not None:
                 master = next(k for k in kids if k.name == "master")

@@ -206,6 +206,9 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
         env=ENV,
     )
     assert rt.returncode == 0, rt.stderr
+    # a headless replay says how far it is, every 5 s
+    progress = [line for line in rt.stderr.splitlines() if "quadteleop: replay: " in line]
+    assert len(progress) >= 2 and " of 13 s, " in progress[-1], rt.stderr  # a 13 s hop
     real = json.loads(rt.stdout)
     assert real["task_completed"], real
     assert real["goals_reached"] == virtual["goals_reached"]

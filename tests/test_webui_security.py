@@ -822,6 +822,8 @@ def tokened(tmp_path_factory) -> Iterator[UiProcess]:
 def test_with_require_token_the_page_and_websocket_need_it(tokened: UiProcess) -> None:
     port, same = tokened.port, tokened.same_origin
     assert f"webui: open http://127.0.0.1:{port}/?token={TOKEN}" in tokened.log()
+    # printed once, with its token (viser's banner, which shows it without, is not)
+    assert tokened.log().count(f"127.0.0.1:{port}") == 1, tokened.log()
     assert http_get(port, "/")[0] == 403
     assert http_get(port, "/?token=wrong-token-wrong-token")[0] == 403
     status, headers = http_get(port, f"/?token={TOKEN}")

@@ -6,11 +6,14 @@ wrong one. Here the host is always explicit (127.0.0.1 unless the operator says 
 the port is checked before viser starts and again after (`get_port`), and a taken port is a
 `WebUIError`. viser's "share" button, which would open a public tunnel to the UI, is hidden
 and its requests refused. Before `start_viser` returns, the admission guard (`webui.guard`:
-Host, Origin, token) stands in front of viser's page and websocket.
+Host, Origin, token) stands in front of viser's page and websocket. viser's own banner (its
+URLs, without the token) is not printed: the UI prints its URL once, with the token.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import ipaddress
 import logging
 import sys
@@ -82,7 +85,8 @@ def start_viser(host: str, port: int, label: str, admission: Admission) -> viser
     WebUIError."""
     check_port_free(host, port)
     quiet_websockets_log()
-    server = _NoShareServer(host=host, port=port, label=label, verbose=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: the URL without its token
+        server = _NoShareServer(host=host, port=port, label=label, verbose=False)
     if server.get_port() != port:
         # Taken between the check and viser's bind: viser moved on to another port.
         taken = server.get_port()
@@ -108,3 +112,7 @@ class _NoShareServer(viser.ViserServer):
 
     def request_share_url(self, verbose: bool = True) -> None:
         return None
+
+    def stop(self) -> None:
+        with contextlib.redirect_stdout(io.StringIO()):  # "(viser) Server stopped"
+            super().stop()

@@ -129,9 +129,20 @@ class SetProfile:
 
 
 MasterCommand = SetCoupling | StartRecording | StopRecording | Replay | StopReplay
-SlaveCommand = ResetVehicle | SetAdaptation | SetEta
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorFailsafe:
+    """The operator's own failsafe, kept until another: LAND (descend and land now), HOVER
+    (HOLD: the virtual point comes to rest where it is), NOMINAL (release: fly again)."""
+
+    tag: ClassVar[str] = "operator_failsafe"
+    mode: Failsafe
+
+
+SlaveCommand = ResetVehicle | SetAdaptation | SetEta | OperatorFailsafe
 MASTER_COMMANDS: tuple[type, ...] = (SetCoupling, StartRecording, StopRecording, Replay, StopReplay)
-SLAVE_COMMANDS: tuple[type, ...] = (ResetVehicle, SetAdaptation, SetEta)
+SLAVE_COMMANDS: tuple[type, ...] = (ResetVehicle, SetAdaptation, SetEta, OperatorFailsafe)
 
 
 # -- statuses ------------------------------------------------------------------------------
@@ -236,6 +247,7 @@ class SlaveStatus:
     refusals: int
     eta_per_s: float
     eta_limits: tuple[float, float]
+    operator_failsafe: Failsafe = Failsafe.NOMINAL  # the operator's LAND or HOLD, if any
     final: bool = False
 
 

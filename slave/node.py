@@ -11,7 +11,9 @@ after `hover_after_s` (1.5 s), land after `land_after_s` (6 s), resume on the ne
 been silent for 0.5 s).
 Commands on `<prefix>/slave/control` are records of `channel.control` (`SLAVE_COMMANDS`),
 validated by its codec in the callback and acted on by the loop: `ResetVehicle` (back to the
-start, at rest), `SetAdaptation(on)`, `SetEta(eta_per_s)`. The status is a `SlaveStatus`.
+start, at rest), `SetAdaptation(on)`, `SetEta(eta_per_s)`, `OperatorFailsafe(mode)` (the
+operator's LAND or HOLD, kept until released: `slave.tick.slave_tick`). The status is a
+`SlaveStatus`.
 
 What the slave accepts from the network is its own to judge: q(k) is clamped to Proposition
 1's q_max inside the tick, so that no q from any peer brings the VP closer to an obstacle
@@ -36,6 +38,7 @@ import zenoh
 from channel.control import (
     SLAVE_COMMANDS,
     Failsafe,
+    OperatorFailsafe,
     ResetVehicle,
     SetAdaptation,
     SlaveCommand,
@@ -272,10 +275,14 @@ def _control(
 ) -> tuple[SlaveTickParams, SlaveTickState]:
     """Act on a command (its types already validated by the codec); the new params and state."""
     laws = params.laws
+    if isinstance(cmd, OperatorFailsafe):
+        what = {Failsafe.LAND: "land now", Failsafe.HOVER: "hold", Failsafe.NOMINAL: "release"}
+        log(f"slave: operator: {what[cmd.mode]}")
+        return params, ss._replace(operator=int(cmd.mode))
     if isinstance(cmd, ResetVehicle):
         log("slave: reset to the start point")
         fresh = slave_tick_init(params, cfg.start, ss.laws.ctrl.mass_kg, ss.q_t_s)
-        return params, fresh._replace(mon=ss.mon, failsafe=ss.failsafe)
+        return params, fresh._replace(mon=ss.mon, failsafe=ss.failsafe, operator=ss.operator)
     if isinstance(cmd, SetAdaptation):
         log(f"slave: adaptation {'on' if cmd.on else 'off'}")
         tracker = laws.tracker._replace(adapt=cmd.on)
@@ -336,6 +343,7 @@ def _status(
         refusals=refusals.count,
         eta_per_s=params.laws.vp.eta_per_s,
         eta_limits=(ETA_MIN_PER_S, eta_max),
+        operator_failsafe=Failsafe(ss.operator),
         final=final,
     )
 

@@ -271,6 +271,7 @@ class SlaveTickState(NamedTuple):
     q_t_s: float  # when the newest fresh q(k) was taken, s (the start counts as fresh)
     failsafe: int  # Failsafe
     mon: SlaveMonitors
+    operator: int  # the operator's own failsafe (LAND, HOLD = HOVER, or NOMINAL: none)
 
 
 class SlaveTickOutput(NamedTuple):
@@ -294,8 +295,9 @@ def slave_tick_init(
     mon = SlaveMonitors(0.0, 0, math.inf, 0, 0, math.nan, math.nan, math.nan)
     zero = (0.0, 0.0, 0.0)
     return SlaveTickState(
-        slave_init(p.laws, start, mass_init_kg), zero, t0_s, int(Failsafe.NOMINAL), mon
-    )
+        slave_init(p.laws, start, mass_init_kg), zero, t0_s, int(Failsafe.NOMINAL), mon,
+        int(Failsafe.NOMINAL),
+    )  # fmt: skip
 
 
 def failsafe_of(p: SlaveTickParams, age_s: float) -> int:
@@ -315,12 +317,16 @@ def slave_tick(
     q: Vec3,
     disturbance_N: Vec3 = (0.0, 0.0, 0.0),
 ) -> tuple[SlaveTickState, SlaveTickOutput]:
-    """Tick k: q is taken if fresh; the failsafe decides what the VP follows."""
+    """Tick k: q is taken if fresh; the failsafe decides what the VP follows: the link's
+    (`failsafe_of` the age of the newest q) or the operator's (`s.operator`, set by the
+    operator's LAND or HOLD until released), whichever is graver (LAND > HOVER > NOMINAL)."""
     t = k * p.dt_s
     q_held, q_t = s.q_m, s.q_t_s
     if q_fresh:
         q_held, q_t = q, t
     mode = failsafe_of(p, t - q_t)
+    if s.operator > mode:  # the operator's LAND or HOLD, unless the link's own is graver
+        mode = s.operator
     if mode == _NOMINAL:
         q_cmd = q_held
     elif mode == _HOVER:
@@ -359,7 +365,7 @@ def slave_tick(
         resume_at,
     )
     se = p.state_every
-    state = SlaveTickState(laws, q_held, q_t, mode, mon)
+    state = SlaveTickState(laws, q_held, q_t, mode, mon, s.operator)
     return state, SlaveTickOutput(
         t,
         veh,

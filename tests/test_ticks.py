@@ -181,6 +181,40 @@ def test_the_failsafe_state_machine_tick_by_tick() -> None:
     )
 
 
+def test_the_operators_land_and_hold_override_a_fresh_stream() -> None:
+    """With q fresh and pushing east: HOLD brings the VP to rest where it is (as fast as the
+    filter (22) lets q go), LAND descends at the failsafe's speed, release follows q again;
+    the link's own failsafe still wins when graver."""
+    p = build_slave(load_scenario("paper-task"))
+    s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
+    push = (0.0, 0.02, 0.0)  # east
+    vp = []
+    for k in range(3600):  # 3.6 s at 1 kHz
+        if k == 1000:
+            s = s._replace(operator=int(Failsafe.HOVER))
+        if k == 2000:
+            s = s._replace(operator=int(Failsafe.LAND))
+        if k == 2800:
+            s = s._replace(operator=int(Failsafe.NOMINAL))
+        s, out = slave_tick(p, s, k, True, push)
+        vp.append(out.ref.p_m)
+        assert s.failsafe == (Failsafe.NOMINAL if k < 1000 or k >= 2800 else
+                              Failsafe.HOVER if k < 2000 else Failsafe.LAND)  # fmt: skip
+    east = [v[1] for v in vp]
+    assert east[999] - east[500] > 0.05  # following q east
+    assert abs(east[1999] - east[1900]) < 1e-4  # HOLD: at rest
+    assert abs(vp[1999][2] - vp[1900][2]) < 1e-4
+    sink = (vp[2700][2] - vp[2300][2]) / 0.4
+    assert sink == pytest.approx(0.3, abs=0.05)  # LAND: down at the failsafe's speed (NED)
+    assert east[3599] - east[3200] > 0.03  # released: east again
+    # the link's failsafe is graver than HOLD: a stale stream lands even while held
+    q = with_failsafe(p, 0.05, 0.1)
+    s = slave_tick_init(q, (-1.5, 0.0, -1.0), 0.8)._replace(operator=int(Failsafe.HOVER))
+    for k in range(200):
+        s, _ = slave_tick(q, s, k, False, push)
+    assert s.failsafe == Failsafe.LAND
+
+
 def test_rate_division_reach_timeout_and_watchdog_of_the_master_tick() -> None:
     p = master_tick_params(
         MasterParams(),

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from channel.control import ChannelStats, MasterState, record_decoder
+from channel.control import ChannelStats, Failsafe, MasterState, record_decoder
 from channel.keys import session_prefix
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import decode_vehicle_state
@@ -660,3 +660,36 @@ def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher, tmp_path) 
     assert target.stat().st_size > 50_000  # a rendered scene, not a blank page
     page.keyboard.press("h")
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+
+
+def test_land_and_hold_reach_the_slave_and_show_in_the_status(page, watcher) -> None:
+    """LAND by its hotkey (Space), HOLD by its button: the slave's failsafe follows over the
+    authenticated control path, the page's status says so, and release flies again."""
+
+    def failsafe(mode: Failsafe) -> bool:
+        return watcher.vehicle.wait_for(lambda m: m.body.failsafe == mode, timeout_s=5.0)
+
+    def status_says(text: str) -> bool:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if page.get_by_text(text).count() > 0:
+                return True
+            time.sleep(0.2)
+        return False
+
+    release_focus(page)
+    z0 = watcher.position()[2]
+    t0 = time.monotonic()
+    page.keyboard.press("Space")
+    assert failsafe(Failsafe.LAND)
+    assert time.monotonic() - t0 < 2.0  # at once: first in the queue, polled at 10 Hz
+    assert status_says("operator: LAND")
+    time.sleep(1.0)
+    assert watcher.position()[2] > z0 + 0.15  # descending (NED: z grows downwards)
+    click_button(page, "release")
+    assert failsafe(Failsafe.NOMINAL)
+    click_button(page, "HOLD")
+    assert failsafe(Failsafe.HOVER)
+    assert status_says("operator: HOLD")
+    click_button(page, "release")
+    assert failsafe(Failsafe.NOMINAL)

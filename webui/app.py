@@ -38,9 +38,11 @@ import zenoh
 
 from channel.control import (
     ChannelStats,
+    Failsafe,
     MasterCommand,
     MasterState,
     MasterStatus,
+    OperatorFailsafe,
     Replay,
     ResetVehicle,
     SetAdaptation,
@@ -95,6 +97,11 @@ from webui.world import World, world_from_dict
 P = ParamSpec("P")
 
 CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
+SAFETY_MODES = {
+    "land": (Failsafe.LAND, "land now"),
+    "hold": (Failsafe.HOVER, "hold where it is"),
+    "release": (Failsafe.NOMINAL, "fly again (released)"),
+}
 HISTORY_S = 30.0  # plots show this much of the past, s
 HISTORY_HZ = 20.0  # plotted samples per second (a 300 px plot needs no more)
 
@@ -284,6 +291,11 @@ class WebUI:
         elif name == "reset":
             self.to_slave.queue.append(ResetVehicle())
             self.trail.clear()
+        elif name in SAFETY_MODES:
+            mode, said = SAFETY_MODES[name]
+            # First in the queue: the operator's failsafe waits for no other command.
+            self.to_slave.queue.appendleft(OperatorFailsafe(mode))
+            p.safety_note.content = f"asked the vehicle to **{said}**"
         elif name == "record_start":
             self.to_master.queue.append(StartRecording())
             p.recording_note.content = "asked the master to record"

@@ -36,7 +36,7 @@ from webui.world import World
 
 T = TypeVar("T")
 Nudge: TypeAlias = tuple[str, int] | str  # (axis, +-1) one key step, or "centre"
-Hotkey: TypeAlias = Literal["I", "K", "L", "J", "O", "U", "H"]
+Hotkey: TypeAlias = Literal["I", "K", "L", "J", "O", "U", "H", "P", "space"]
 Callback: TypeAlias = Coroutine[Any, Any, None]  # what an async viser callback returns
 SETTLE_S = 0.3  # a value input unchanged for this long is acted on
 INTENT_QUEUE = 64  # pending key presses and clicks kept; older ones are dropped
@@ -44,6 +44,8 @@ PLOT_HEIGHT_PX = 112
 PLOT_PANEL_WIDTH_PX = 330
 RECORD_BUTTONS = {"record": "record_start", "stop recording": "record_stop"}  # -> click
 REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
+SAFETY_BUTTONS = {"LAND": "land", "HOLD": "hold", "release": "release"}  # -> click
+SAFETY_KEYS: dict[Hotkey, str] = {"space": "land", "P": "hold"}  # the vehicle's hotkeys
 NO_RECORDINGS = "(no recordings yet)"  # the recordings dropdown before the master lists any
 RECORDINGS_MAX = 50  # most recordings taken from the master's status
 RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.csv")
@@ -189,6 +191,12 @@ class Panel:
 
         with gui.add_folder("Status"):
             self.status = gui.add_markdown("waiting for the first messages...")
+        with gui.add_folder("Vehicle"):
+            self.safety = gui.add_button_group("vehicle", tuple(SAFETY_BUTTONS))
+            self.safety_note = gui.add_markdown(
+                "**LAND** (key **Space**): descend and land now. **HOLD** (key **P**): the "
+                "vehicle stops where it is. Both last until **release**."
+            )
         with gui.add_folder("Browser stylus"):
             gui.add_markdown(
                 "Drag the gizmo in the console (left of the start). Keys: **I/K** north/south, "
@@ -280,6 +288,15 @@ class Panel:
         self.record.on_click(on_record)
         self.replay.on_click(on_replay)
 
+        async def on_safety(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
+            if self._option(event, SAFETY_BUTTONS, self.safety_note):
+                self.clicks.appendleft(SAFETY_BUTTONS[event.target.value])  # before the rest
+
+        self.safety.on_click(on_safety)
+        for key, name in SAFETY_KEYS.items():
+            cmd = server.gui.add_command(f"vehicle: {name}", hotkey=key)
+            cmd.on_trigger(self._queue_click(name))
+
     def _number(
         self, label: str, key: str, value: float, step: float
     ) -> viser.GuiNumberHandle[float]:
@@ -318,6 +335,12 @@ class Panel:
     def _queue_nudge(self, action: Nudge) -> Callable[[viser.CommandEvent], Callback]:
         async def on_trigger(_event: viser.CommandEvent) -> None:
             self.nudges.append(action)
+
+        return on_trigger
+
+    def _queue_click(self, name: str) -> Callable[[viser.CommandEvent], Callback]:
+        async def on_trigger(_event: viser.CommandEvent) -> None:
+            self.clicks.appendleft(name)  # the vehicle's keys go before anything queued
 
         return on_trigger
 

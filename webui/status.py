@@ -208,6 +208,16 @@ def _sub(m: Mapping[str, object], key: str) -> Mapping[str, object]:
     return v if isinstance(v, Mapping) else {}
 
 
+def _operator(slave: Mapping[str, object]) -> str:
+    """The operator's LAND or HOLD, when one holds."""
+    mode = slave.get("operator_failsafe")
+    if mode == 2:
+        return " (**operator: LAND**)"
+    if mode == 1:
+        return " (**operator: HOLD**)"
+    return ""
+
+
 def status_markdown(
     master: Link,
     slave: Link,
@@ -251,7 +261,7 @@ def status_markdown(
         "|---|---|---|",
         f"| master | {link_cell(master)} | "
         f"{plain(device, 30) if isinstance(device, str) else '-'} {', '.join(mode)} |",
-        f"| slave | {link_cell(slave)} | failsafe {fs}, state {vehicle} |",
+        f"| slave | {link_cell(slave)} | failsafe {fs}{_operator(s)}, state {vehicle} |",
         f"| channel | {link_cell(channel)} | {plain(c.get('profile_name', '-'), 40)}, "
         f"{in_flight if in_flight is not None else '-'} in flight |",
     ]

@@ -406,11 +406,13 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     from channel.scheduler import stop_on_signals
     from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
+    from quadteleop.compose import build_task_monitor
     from quadteleop.scenario import scenario_to_dict
     from webui.app import run_webui
     from webui.serve import WebUIError
 
-    world = scenario_to_dict(_load_scenario(args.scenario))
+    scn = _load_scenario(args.scenario)
+    world = scenario_to_dict(scn)
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()
     stop_on_signals(stop)
@@ -424,6 +426,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
             log=lambda m: print(m, file=sys.stderr, flush=True),
             allow_origins=tuple(args.allow_origin),
             require_token=not args.no_token,
+            task_monitor=lambda: build_task_monitor(scn),
         )
     except (TransportError, WebUIError) as exc:
         raise UsageError(str(exc)) from None

@@ -693,3 +693,42 @@ def test_land_and_hold_reach_the_slave_and_show_in_the_status(page, watcher) -> 
     assert status_says("operator: HOLD")
     click_button(page, "release")
     assert failsafe(Failsafe.NOMINAL)
+
+
+def test_the_heads_up_readout_shows_the_flight_numbers(page, watcher) -> None:
+    """Altitude, distance to the column's surface (0.3 m radius), the reservoir and the
+    timer, against the vehicle's own published position."""
+    x = watcher.position()
+    alt, clear = -x[2], math.hypot(x[0], x[1]) - 0.3
+    deadline = time.monotonic() + 10.0
+    text = ""
+    while time.monotonic() < deadline:
+        text = page.evaluate("() => document.body.innerText")
+        if f"altitude {alt:.2f} m" in text and f"to obstacle {clear:.2f} m" in text:
+            break
+        time.sleep(0.3)
+    assert f"altitude {alt:.2f} m" in text and f"to obstacle {clear:.2f} m" in text, text[:600]
+    assert "reservoir 0." in text and "timer " in text
+
+
+def test_the_readout_ticks_off_goals_and_measures_clearance() -> None:
+    from webui.hud import Goal, clearance_m, hud_markdown
+    from webui.world import Obstacle
+
+    column = Obstacle("column", (0.0, 0.0, 0.0), 0.3, 0.65)
+    ball = Obstacle("sphere", (2.0, 0.0, -1.0), 0.5, 1.0)
+    assert clearance_m([column], (3.0, 4.0, -7.0)) == pytest.approx(4.7)  # horizontal only
+    assert clearance_m([column, ball], (2.0, 0.0, -2.0)) == pytest.approx(0.5)
+    assert clearance_m([], (0.0, 0.0, 0.0)) == math.inf
+    md = hud_markdown(x=(-1.5, 0.0, -1.0), v=(0.3, 0.4, 0.0), obstacles=[column],
+                      force_N=(0.0, 3.0, 4.0), energy_J=0.05, delay_ms=35.2, loss=0.6,
+                      timer_s=75.25, goals=[Goal("touch column", 12.34), Goal("land on pad 1",
+                      None), Goal("return to start", None)])  # fmt: skip
+    assert "**altitude** 1.00 m · **speed** 0.50 m/s · **to obstacle** 1.20 m" in md
+    assert "**felt force** 5.00 N" in md and "**delay** 35 ms" in md and "60 %" in md
+    assert "**timer** 1:15.2" in md and "**task** 1 of 3 goals" in md
+    assert "- ✔ touch column at 12.3 s" in md and "- ▶ **land on pad 1** (next)" in md
+    assert "- ○ return to start" in md and "task complete" not in md
+    done = hud_markdown(x=None, v=None, obstacles=[], force_N=None, energy_J=None,
+                        delay_ms=None, loss=None, timer_s=0.0, goals=[Goal("a", 1.0)])  # fmt: skip
+    assert "**task complete**" in done and "**altitude** -" in done

@@ -76,6 +76,7 @@ from channel.wire import (
     VehicleState,
     decode_vehicle_state,
 )
+from master.operator import OperatorView, TaskOperator
 from webui.channel_form import (
     CUSTOM,
     PRESETS,
@@ -87,6 +88,7 @@ from webui.channel_form import (
 from webui.guard import Admission, GuardError, resolve_token
 from webui.gui import Panel, Settled, finite_vec3, recordings_list
 from webui.history import ChannelWindow, History
+from webui.hud import Goal, hud_markdown
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
 from webui.scene import ConsoleLayout, Scene, console_layout
 from webui.serve import WebUIError, is_loopback, start_viser
@@ -95,6 +97,7 @@ from webui.stylus import BrowserStylus
 from webui.world import World, world_from_dict
 
 P = ParamSpec("P")
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
 SAFETY_MODES = {
@@ -145,9 +148,15 @@ class WebUI:
         log: Callable[[str], None],
         admission: Admission | None = None,
         refusals: Refusals | None = None,
+        task_monitor: Callable[[], TaskOperator] | None = None,
     ) -> None:
         self.server = server
         self.world = world
+        self.task_monitor = task_monitor  # a fresh monitor of the task (None: not tracked)
+        self.task = task_monitor() if task_monitor is not None else None
+        self.timer_t0 = time.monotonic()  # the readout's timer: since start or reset
+        self.last_master: MasterState | None = None
+        self.last_link: tuple[float, float] = (math.nan, math.nan)  # q: delay ms, loss
         self.options = options
         self.log = log
         self.admission = admission
@@ -291,6 +300,9 @@ class WebUI:
         elif name == "reset":
             self.to_slave.queue.append(ResetVehicle())
             self.trail.clear()
+            self.timer_t0 = time.monotonic()  # a new flight: the timer and the goals restart
+            if self.task_monitor is not None:
+                self.task = self.task_monitor()
         elif name in SAFETY_MODES:
             mode, said = SAFETY_MODES[name]
             # First in the queue: the operator's failsafe waits for no other command.
@@ -428,6 +440,9 @@ class WebUI:
         s = msg.body
         self.last_vehicle = s
         self.vehicle_recv_s = recv_ns * 1e-9
+        if self.task is not None:
+            view = OperatorView(now - self.timer_t0, s.p_world_m, s.v_world_mps, ZERO3, ZERO3)
+            self.task.hand_target(view)  # scores the goals (its hand output is not used)
         self.scene.show_vehicle(s)
         self.scene_updates += 1
         if s.failsafe != self.failsafe:
@@ -438,6 +453,7 @@ class WebUI:
 
     def _show_master(self, body: MasterState, now: float, sample: bool) -> None:
         q, f, e = body.q_m, body.force_N, body.energy_J
+        self.last_master = body
         self.scene.show_master(q, f)
         if sample:
             self.master_hist.push(now, (f[0], f[1], f[2], e))
@@ -449,6 +465,8 @@ class WebUI:
         if w:
             nan = math.nan
             q, y = w.get("q"), w.get("y")
+            if q is not None:
+                self.last_link = (q.delay_ms, q.loss_rate)
             self.channel_hist.push(
                 now,
                 (
@@ -484,6 +502,23 @@ class WebUI:
                 return Link(None, math.inf)
             return Link(to_json(msg.body), (now_ns - recv_ns) * 1e-9)
 
+        v, m = self.last_vehicle, self.last_master
+        task = self.task
+        goals = None
+        if task is not None:
+            when = {e.label: e.t_s for e in task.events}
+            goals = [Goal(g.label, when.get(g.label)) for g in task.goals]
+        self.panel.hud.content = hud_markdown(
+            x=v.p_world_m if v is not None else None,
+            v=v.v_world_mps if v is not None else None,
+            obstacles=self.world.obstacles,
+            force_N=m.force_N if m is not None else None,
+            energy_J=m.energy_J if m is not None else None,
+            delay_ms=self.last_link[0],
+            loss=self.last_link[1],
+            timer_s=now - self.timer_t0,
+            goals=goals,
+        )
         v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf
         self.panel.status.content = status_markdown(
             link(self.master_status),
@@ -518,6 +553,7 @@ def run_webui(
     *,
     options: UiOptions | None = None,
     allow_origins: Sequence[str] = (),
+    task_monitor: Callable[[], TaskOperator] | None = None,
     require_token: bool = True,
 ) -> None:
     """Serve the web UI on http://`host`:`port` until `stop` is set.
@@ -565,9 +601,8 @@ def run_webui(
             raise WebUIError(str(exc)) from None
         session = open_session(transport)
         try:
-            ui = WebUI(
-                server, session, transport.keys, w, options or UiOptions(), log, admission, refusals
-            )
+            ui = WebUI(server, session, transport.keys, w, options or UiOptions(), log,
+                       admission, refusals, task_monitor)  # fmt: skip
             log(f"webui: open {admission.url()} (scene in NED, up = -z)")
             t0 = time.monotonic()
             ui.run(stop)

@@ -189,6 +189,8 @@ class Panel:
         self.nudges: deque[Nudge] = deque(maxlen=INTENT_QUEUE)
         self.clicks: deque[str] = deque(maxlen=INTENT_QUEUE)
 
+        with gui.add_folder("Flight"):
+            self.hud = gui.add_markdown("waiting for the vehicle...")
         with gui.add_folder("Status"):
             self.status = gui.add_markdown("waiting for the first messages...")
         with gui.add_folder("Vehicle"):

@@ -732,3 +732,18 @@ def test_the_readout_ticks_off_goals_and_measures_clearance() -> None:
     done = hud_markdown(x=None, v=None, obstacles=[], force_N=None, energy_J=None,
                         delay_ms=None, loss=None, timer_s=0.0, goals=[Goal("a", 1.0)])  # fmt: skip
     assert "**task complete**" in done and "**altitude** -" in done
+
+
+def test_the_felt_force_arrow_is_scaled_and_coloured_by_magnitude() -> None:
+    from webui.scene import FORCE_MAX_M, FORCE_MIN_M, force_arrow
+
+    v, c = force_arrow((0.0, 0.0, 0.01))
+    assert np.allclose(v, 0.0)  # below 0.05 N: hidden
+    v, c = force_arrow((1.3, 0.0, 0.0))  # a light contact: long enough to see
+    assert v[0] == pytest.approx(FORCE_MIN_M) and c[2] > 100  # cyan-ish
+    v, _ = force_arrow((0.0, 5.0, 0.0))
+    assert v[1] == pytest.approx(0.6)  # 0.12 m per N in between
+    v, c = force_arrow((0.0, 0.0, 30.0))
+    assert v[2] == pytest.approx(FORCE_MAX_M) and c == (255, 0, 200)  # magenta at the top
+    assert force_arrow((3.0, 0.0, 0.0))[1] == (255, 190, 0)
+    assert np.allclose(force_arrow((math.nan, 0.0, 0.0))[0], 0.0)

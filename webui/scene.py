@@ -11,7 +11,8 @@ The master's side is drawn as a console beside the arena: the stylus workspace s
 3 m arena), with axes aligned with the world's (north, east, down), so that pushing the
 handle north flies the vehicle north. In it: the stylus q (a ball), the hand target h (the
 drag handle, a viser transform gizmo), the hand's spring between them, and the felt force
-(the device force of the master, what the operator's hand holds against) as a red arrow.
+(the device force of the master, what the operator's hand holds against) as an arrow whose
+length and colour grow with its magnitude (`force_arrow`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,32 @@ COLUMN_HEIGHT_M = 2.2  # columns are infinite; drawn this tall
 ARM_M = 0.2  # vehicle centre to rotor axis, m
 ROTOR_RADIUS_M = 0.08
 FORCE_SCALE_M_PER_N = 0.12  # felt-force arrow length per newton, scene metres
+FORCE_MIN_M = 0.3  # a felt force above FORCE_SHOWN_N is drawn at least this long, m
+FORCE_MAX_M = 1.5  # and at most this long, m
+FORCE_SHOWN_N = 0.05  # below this the arrow is hidden (zero length), N
+# The arrow's colour by magnitude (N): cyan, amber, magenta; none of them the gizmo's red,
+# green or blue.
+FORCE_COLOURS = ((0.0, (0, 200, 255)), (3.0, (255, 190, 0)), (8.0, (255, 0, 200)))
+
+
+def force_arrow(force_N: Sequence[float]) -> tuple[npt.NDArray[np.float64], tuple[int, int, int]]:
+    """The felt-force arrow's vector (scene metres: FORCE_SCALE_M_PER_N, at least FORCE_MIN_M
+    and at most FORCE_MAX_M long, zero below FORCE_SHOWN_N) and its colour, interpolated in
+    FORCE_COLOURS by the magnitude."""
+    f = np.array(force_N, dtype=np.float64)
+    mag = float(np.linalg.norm(f)) if np.all(np.isfinite(f)) else 0.0
+    if mag < FORCE_SHOWN_N:
+        return np.zeros(3), FORCE_COLOURS[0][1]
+    length = min(max(mag * FORCE_SCALE_M_PER_N, FORCE_MIN_M), FORCE_MAX_M)
+    colour = FORCE_COLOURS[-1][1]
+    for (n0, c0), (n1, c1) in zip(FORCE_COLOURS, FORCE_COLOURS[1:], strict=False):
+        if mag <= n1:
+            a = (mag - n0) / (n1 - n0)
+            colour = tuple(round(c0[i] + a * (c1[i] - c0[i])) for i in range(3))  # type: ignore[assignment]
+            break
+    return f * (length / mag), colour
+
+
 CONSOLE_RADIUS_M = 0.6  # drawn radius of the stylus workspace, scene metres
 HANDLE_SIZE_M = 0.3  # size of the drag gizmo, scene metres
 
@@ -246,10 +273,11 @@ class Scene:
             "/console/force",
             np.zeros((1, 2, 3), dtype=np.float32),
             FORCE,
-            shaft_radius=0.015,
-            head_radius=0.04,
-            head_length=0.06,
+            shaft_radius=0.025,
+            head_radius=0.06,
+            head_length=0.09,
         )
+        self._force_colour: tuple[int, int, int] | None = None
         self.handle = sc.add_transform_controls(
             "/console/hand",
             scale=HANDLE_SIZE_M,
@@ -280,9 +308,12 @@ class Scene:
         """The stylus q and the felt force, in the console (stylus metres, newtons)."""
         s = self.layout.scale
         q = np.array(q_m, dtype=np.float64) * s
-        f = np.array(force_N, dtype=np.float64) * FORCE_SCALE_M_PER_N
+        f, colour = force_arrow(force_N)
         self.stylus.position = tuple(q)
         self.force.points = np.array([[q, q + f]], dtype=np.float32)
+        if colour != self._force_colour:
+            self._force_colour = colour
+            self.force.colors = np.array(colour, dtype=np.uint8)
 
     def show_spring(self, q_m: Sequence[float], hand_m: Sequence[float]) -> None:
         """The hand's spring, from the stylus q to the hand target h."""

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import json
 import math
 import os
 import signal
@@ -280,8 +279,6 @@ class Stack:
         self.token = "stack-token-" + str(self.zport) + "-abcdefgh"
         self.url = f"http://127.0.0.1:{self.ui_port}/?token={self.token}"
         self.world = scenario_world()
-        world_file = tmp / "world.json"
-        world_file.write_text(json.dumps(self.world))
         self.recordings = tmp / "recordings"
         hub = f"tcp/127.0.0.1:{self.zport}"
         self.commands = {
@@ -289,8 +286,9 @@ class Stack:
             "slave": ["-m", "quadteleop", "slave", "--connect", hub],
             "master": ["-m", "quadteleop", "master", "--connect", hub, "--device", "stylus",
                        "--recordings", str(self.recordings)],
-            "webui": ["-m", "webui", "--world", str(world_file), "--connect", hub,
-                      "--port", str(self.ui_port)],
+            # as `quadteleop run` starts it: the scenario's world and its task monitor
+            "webui": ["-m", "quadteleop", "webui", "--scenario", "paper-task", "--connect",
+                      hub, "--port", str(self.ui_port)],
         }  # fmt: skip
         for args in self.commands.values():
             args += ["--prefix", self.prefix]
@@ -649,7 +647,7 @@ def test_a_screenshot_of_the_running_ui_for_the_readme(page, watcher, tmp_path) 
             document.querySelectorAll('.mantine-Notification-closeButton')
                 .forEach((b) => b.click());  // viser's "software WebGL rendering" notice
             const status = document.evaluate(
-                "//*[normalize-space(text())='Status']", document, null,
+                "//*[normalize-space(text())='Flight']", document, null,
                 XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
             if (status) status.scrollIntoView();  // the panel back to its top
         }"""
@@ -709,6 +707,7 @@ def test_the_heads_up_readout_shows_the_flight_numbers(page, watcher) -> None:
         time.sleep(0.3)
     assert f"altitude {alt:.2f} m" in text and f"to obstacle {clear:.2f} m" in text, text[:600]
     assert "reservoir 0." in text and "timer " in text
+    assert "of 5 goals" in text and "touch column" in text and "return to start" in text
 
 
 def test_the_readout_ticks_off_goals_and_measures_clearance() -> None:
@@ -747,3 +746,60 @@ def test_the_felt_force_arrow_is_scaled_and_coloured_by_magnitude() -> None:
     assert v[2] == pytest.approx(FORCE_MAX_M) and c == (255, 0, 200)  # magenta at the top
     assert force_arrow((3.0, 0.0, 0.0))[1] == (255, 190, 0)
     assert np.allclose(force_arrow((math.nan, 0.0, 0.0))[0], 0.0)
+
+
+@pytest.mark.parametrize("preset", ["overview", "top-down"])
+def test_the_camera_presets_see_every_pad_the_column_and_the_start(preset: str) -> None:
+    from webui.scene import camera_view
+
+    world = world_from_dict(scenario_world())
+    view = camera_view(world, preset)
+    cam = dataclasses.make_dataclass("Cam", ["camera_m", "look_at_m"])(
+        view.position_m, view.look_at_m
+    )
+    box = {"x": 0.0, "y": 0.0, "width": VIEWPORT["width"], "height": VIEWPORT["height"]}
+    points = [(*p.centre_m, 0.0) for p in world.pads] + [world.start_m]
+    points += [(o.centre_m[0], o.centre_m[1], 0.0) for o in world.obstacles]
+    for pt in points:
+        u, v = project(cam, box, pt)
+        assert 0.05 * box["width"] < u < 0.95 * box["width"], (preset, pt, u)
+        assert 0.05 * box["height"] < v < 0.95 * box["height"], (preset, pt, v)
+    follow = camera_view(world, "follow", (1.0, 2.0, -1.0))
+    assert follow.look_at_m == (1.0, 2.0, -1.0) and follow.position_m[2] < -1.0  # above it
+
+
+def test_the_camera_buttons_move_the_view(page) -> None:
+    before = page.locator("canvas").first.screenshot()
+    click_button(page, "top-down")
+    page.wait_for_timeout(1500)
+    after = page.locator("canvas").first.screenshot()
+    click_button(page, "overview")
+    page.wait_for_timeout(1000)
+    from PIL import Image, ImageChops
+
+    a = Image.open(io.BytesIO(before)).convert("L")
+    b = Image.open(io.BytesIO(after)).convert("L")
+    changed = np.asarray(ImageChops.difference(a, b)) > 40
+    assert changed.mean() > 0.05  # a different view, not the same one redrawn
+
+
+def test_the_page_says_within_2_s_that_a_process_is_gone(page, stack) -> None:
+    """The master killed: the status's master row says lost within 2 s. (The last test of
+    the stack: it leaves the master dead.)"""
+
+    def master_row() -> str:
+        text = page.evaluate("() => document.body.innerText")
+        return next((line for line in text.splitlines() if line.startswith("master")), "")
+
+    deadline = time.monotonic() + 10.0
+    while "up" not in master_row() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert "up" in master_row(), master_row()
+    master = stack.children.pop("master")  # (killed on purpose: not checked alive after)
+    master.send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    while "lost" not in master_row() and time.monotonic() - t_kill < 5.0:
+        time.sleep(0.05)
+    took = time.monotonic() - t_kill
+    master.wait(timeout=10)
+    assert "lost" in master_row() and took < 2.0, (took, master_row())

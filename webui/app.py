@@ -90,7 +90,7 @@ from webui.gui import Panel, Settled, finite_vec3, recordings_list
 from webui.history import ChannelWindow, History
 from webui.hud import Goal, hud_markdown
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
-from webui.scene import ConsoleLayout, Scene, console_layout
+from webui.scene import CAMERAS, ConsoleLayout, Scene, camera_view, console_layout
 from webui.serve import WebUIError, is_loopback, start_viser
 from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
 from webui.stylus import BrowserStylus
@@ -98,6 +98,7 @@ from webui.world import World, world_from_dict
 
 P = ParamSpec("P")
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+FOLLOW_HZ = 10.0  # the follow camera's updates per second
 
 CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
 SAFETY_MODES = {
@@ -156,6 +157,8 @@ class WebUI:
         self.task = task_monitor() if task_monitor is not None else None
         self.timer_t0 = time.monotonic()  # the readout's timer: since start or reset
         self.last_master: MasterState | None = None
+        self.camera_mode = "fixed"  # a preset of webui.scene.CAMERAS once one is chosen
+        self.camera_t = 0.0
         self.last_link: tuple[float, float] = (math.nan, math.nan)  # q: delay ms, loss
         self.options = options
         self.log = log
@@ -303,6 +306,10 @@ class WebUI:
             self.timer_t0 = time.monotonic()  # a new flight: the timer and the goals restart
             if self.task_monitor is not None:
                 self.task = self.task_monitor()
+        elif name.startswith("camera:") and name[7:] in CAMERAS:
+            self.camera_mode = name[7:]
+            self._aim_cameras(force=True)
+            p.camera_note.content = f"camera: **{self.camera_mode}**"
         elif name in SAFETY_MODES:
             mode, said = SAFETY_MODES[name]
             # First in the queue: the operator's failsafe waits for no other command.
@@ -324,6 +331,18 @@ class WebUI:
         elif name == "replay_stop":
             self.to_master.queue.append(StopReplay())
             p.recording_note.content = "asked the master to stop replaying"
+
+    def _aim_cameras(self, force: bool = False) -> None:
+        """Every connected browser's camera to the preset (follow: at most FOLLOW_HZ)."""
+        now = time.monotonic()
+        if not force and (self.camera_mode != "follow" or now - self.camera_t < 1.0 / FOLLOW_HZ):
+            return
+        self.camera_t = now
+        x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
+        view = camera_view(self.world, self.camera_mode, x)
+        for client in self.server.get_clients().values():
+            client.camera.position = view.position_m
+            client.camera.look_at = view.look_at_m
 
     def _controls(self, now: float) -> None:
         p = self.panel
@@ -440,6 +459,7 @@ class WebUI:
         s = msg.body
         self.last_vehicle = s
         self.vehicle_recv_s = recv_ns * 1e-9
+        self._aim_cameras()
         if self.task is not None:
             view = OperatorView(now - self.timer_t0, s.p_world_m, s.v_world_mps, ZERO3, ZERO3)
             self.task.hand_target(view)  # scores the goals (its hand output is not used)

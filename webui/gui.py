@@ -46,6 +46,7 @@ RECORD_BUTTONS = {"record": "record_start", "stop recording": "record_stop"}  # 
 REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
 SAFETY_BUTTONS = {"LAND": "land", "HOLD": "hold", "release": "release"}  # -> click
 SAFETY_KEYS: dict[Hotkey, str] = {"space": "land", "P": "hold"}  # the vehicle's hotkeys
+CAMERA_BUTTONS = ("overview", "follow", "top-down")  # = webui.scene.CAMERAS
 NO_RECORDINGS = "(no recordings yet)"  # the recordings dropdown before the master lists any
 RECORDINGS_MAX = 50  # most recordings taken from the master's status
 RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.csv")
@@ -199,6 +200,11 @@ class Panel:
                 "**LAND** (key **Space**): descend and land now. **HOLD** (key **P**): the "
                 "vehicle stops where it is. Both last until **release**."
             )
+        with gui.add_folder("View"):
+            self.camera = gui.add_button_group("camera", CAMERA_BUTTONS)
+            self.camera_note = gui.add_markdown(
+                "**overview**: every pad; **follow**: behind the vehicle; **top-down**: north up."
+            )
         with gui.add_folder("Browser stylus"):
             gui.add_markdown(
                 "Drag the gizmo in the console (left of the start). Keys: **I/K** north/south, "
@@ -295,6 +301,13 @@ class Panel:
                 self.clicks.appendleft(SAFETY_BUTTONS[event.target.value])  # before the rest
 
         self.safety.on_click(on_safety)
+
+        async def on_camera(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
+            options = {c: c for c in CAMERA_BUTTONS}
+            if self._option(event, options, self.camera_note):
+                self.clicks.append(f"camera:{event.target.value}")
+
+        self.camera.on_click(on_camera)
         for key, name in SAFETY_KEYS.items():
             cmd = server.gui.add_command(f"vehicle: {name}", hotkey=key)
             cmd.on_trigger(self._queue_click(name))

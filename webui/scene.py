@@ -113,6 +113,35 @@ def console_layout(world: World) -> ConsoleLayout:
     )
 
 
+@dataclass(frozen=True, slots=True)
+class CameraView:
+    """A camera preset: where the camera is and what it looks at (NED, scene metres)."""
+
+    position_m: Vec3
+    look_at_m: Vec3
+
+
+CAMERAS = ("overview", "follow", "top-down")  # the panel's presets
+FOLLOW_OFFSET_M: Vec3 = (-2.2, -1.2, -1.6)  # follow: behind (south-west of) and above, m
+
+
+def camera_view(world: World, preset: str, vehicle_m: Vec3 | None = None) -> CameraView:
+    """The camera of a preset: "overview" sees every pad, the obstacles and the start from
+    south-west and above; "top-down" looks straight down on the arena (north up on the
+    screen); "follow" sits behind and above the vehicle, looking at it."""
+    n0, n1, e0, e1 = arena_bounds(world)
+    cn, ce = 0.5 * (n0 + n1), 0.5 * (e0 + e1)
+    span = max(n1 - n0, e1 - e0, 2.0)
+    if preset == "follow" and vehicle_m is not None:
+        x = vehicle_m
+        o = FOLLOW_OFFSET_M
+        return CameraView((x[0] + o[0], x[1] + o[1], x[2] + o[2]), x)
+    if preset == "top-down":
+        # a hair south of straight above, so that "up" on the screen is north
+        return CameraView((cn - 0.01 * span, ce, -1.6 * span - 1.0), (cn, ce, 0.0))
+    return CameraView((n0 - 0.9 * span, ce - 0.6 * span, -1.1 * span), (cn, ce, -0.3))
+
+
 def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw_rad / 2.0), 0.0, 0.0, math.sin(yaw_rad / 2.0))
 
@@ -166,6 +195,10 @@ class Scene:
             thickness=0.006,
         )
         sc.add_label("/start/label", "start", position=(0.0, 0.0, -0.08))
+        # compass marks at the ground grid's north and east edges (NED: x north, y east)
+        half = 0.5 * size
+        sc.add_label("/compass/N", "N", position=(0.5 * (n0 + n1) + half, 0.5 * (e0 + e1), 0.0))
+        sc.add_label("/compass/E", "E", position=(0.5 * (n0 + n1), 0.5 * (e0 + e1) + half, 0.0))
         self.vehicle = self._vehicle(sc, s)
         self.vp = sc.add_icosphere(
             "/vp", radius=0.035, color=VP, opacity=0.85, position=s, cast_shadow=False

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -100,6 +100,27 @@ def flight_figures(res: FlightResult, out_dir: Path) -> list[Path]:
     return written
 
 
+def _equal_axes(ax: Any, x: np.ndarray, scn: Scenario) -> None:
+    """One metre the same length on every axis (round pads look round): a cube around the
+    path, the pads, the obstacles and the start."""
+    pts = [np.column_stack([x[:, 0], x[:, 1], -x[:, 2]])] if x.size else []
+    pts.append(np.array([[scn.start[0], scn.start[1], -scn.start[2]]]))
+    for pad in scn.pads:
+        r = pad.radius_m
+        pts.append(np.array([[pad.centre[0] - r, pad.centre[1] - r, 0.0],
+                             [pad.centre[0] + r, pad.centre[1] + r, 0.0]]))  # fmt: skip
+    for ob in scn.obstacles:
+        c, r = obstacle_centre(ob), ob.radius_m
+        pts.append(np.array([[c[0] - r, c[1] - r, 0.0], [c[0] + r, c[1] + r, 1.5]]))
+    allp = np.vstack(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    mid, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) + 0.1
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(0.0, 2.0 * half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+
+
 def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path]:
     """Like the paper's Figs. 10-12: 3D path with obstacle and pads, felt force with the
     obstacle touches, reservoir E(k), and the measured delay and loss."""
@@ -144,11 +165,18 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
     ax.scatter(
         [scn.start[0]], [scn.start[1]], [-scn.start[2]], color="k", marker="^", label="start"
     )
+    # the legend's entries for the drawn outlines (one each, not one per ring)
+    if scn.obstacles:
+        ax.plot([], [], color="tab:red", lw=0.8, label="obstacle")
+    if scn.pads:
+        ax.plot([], [], color="tab:green", lw=1.5, label="landing pads")
+    _equal_axes(ax, S["x"], scn)
     ax.set_xlabel("north [m]")
     ax.set_ylabel("east [m]")
     ax.set_zlabel("altitude [m]")
-    ax.set_title(f"paper task, channel {res.metrics['channel']}: 3D path")
-    ax.legend(loc="upper left")
+    ax.locator_params(nbins=5)  # fewer ticks: labels that do not collide
+    ax.set_title(f"{scn.name}, channel {res.metrics['channel']}: 3D path")
+    ax.legend(loc="upper left", fontsize=8)
     written.append(out_dir / f"{tag}_path3d.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
@@ -201,7 +229,7 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
             counts, _ = np.histogram(sent_t, bins)
             rate = scn.rates.q_send_hz if key == "q" else scn.rates.y_send_hz
             axes[2].step(bins[:-1], 1.0 - counts / rate, where="post", color=color, lw=0.9)
-    axes[2].set_ylabel("loss per second")
+    axes[2].set_ylabel("loss rate, per 1 s [-]")
     axes[2].set_ylim(0, 1)
     axes[2].set_xlabel("time [s]")
     fig.suptitle("PSPM reservoir and the channel's realised delay and loss")

@@ -260,3 +260,25 @@ def test_scenario_errors_name_the_key(tmp_path):
         weak.write_text(f"[[obstacles]]\n{key} = 1.0\n")
         with pytest.raises(ValueError, match="Proposition 1"):
             run_teleop(load_scenario(weak), load_profile("none"), duration_s=0.1)
+
+
+def test_the_3d_path_has_equal_axes_that_hold_every_pad():
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quadteleop.figures import _equal_axes
+    from quadteleop.scenario import load_scenario
+
+    scn = load_scenario("paper-task")
+    path = np.array([[-1.5, 0.0, -1.0], [0.5, 0.2, -1.2]])
+    ax = plt.figure().add_subplot(projection="3d")
+    _equal_axes(ax, path, scn)
+    spans = [hi - lo for lo, hi in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
+    assert spans[0] == pytest.approx(spans[1]) == pytest.approx(spans[2])  # round pads
+    for pad in scn.pads:
+        assert ax.get_xlim()[0] < pad.centre[0] - pad.radius_m
+        assert pad.centre[1] + pad.radius_m < ax.get_ylim()[1]
+    plt.close("all")

@@ -73,6 +73,7 @@ MAX_PROBE_DURATION_S = 3600.0  # longest probe, s
 MAX_HOLD_NS = 1_000_000_000  # an echo that held a ping longer than 1 s is not believed
 ACK_BITS = 1024  # the acknowledgement window, pings
 ACK_BYTES = ACK_BITS // 8
+_U32 = (1 << 32) - 1  # the pong's counters saturate here
 _ACK_FULL = (1 << ACK_BITS) - 1
 MAX_PROBES = 8  # probes an echo keeps a state for at once
 MAX_SEQ_JUMP = 100_000  # a ping this far ahead of its probe's highest is refused
@@ -221,9 +222,6 @@ class EchoState:
                     min(self.refused, _U32), st.ack)  # fmt: skip
         st.pongs += 1
         return pong
-
-
-_U32 = (1 << 32) - 1
 
 
 class _Timer:

@@ -83,13 +83,13 @@ from __future__ import annotations
 import math
 import reprlib
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 from os import PathLike
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypeVar
 
 from channel.impairment import (
     LINK_DIRECTIONS,
@@ -116,6 +116,7 @@ from channel.impairment import (
     solve_truncated_normal,
 )
 
+_T = TypeVar("_T")
 PROFILE_DIR = Path(__file__).with_name("profiles")  # the shipped <name>.toml files
 
 MAX_DELAY_MS = 10_000.0
@@ -598,16 +599,22 @@ def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
                 )
         t.finish(("model", "values_ms"))
         return TraceDelaySpec(tuple(_s(float(v)) for v in values))
+    values_ms = _read_trace_file(t, base_dir, lambda p, c: read_trace_ms(p, c, MAX_DELAY_MS))
+    return TraceDelaySpec(tuple(_s(v) for v in values_ms))
+
+
+def _read_trace_file(t: _Table, base_dir: Path, read: Callable[[Path, int], _T]) -> _T:
+    """A trace table's `file` (relative to `base_dir`) and `column`, read by `read`; every
+    failure a one-line error naming the key."""
     path = base_dir / t.string("file")
     column = _column(t)
     t.finish(("model", "file", "column"))
     if not path.is_file():
         raise t.fail("file", f"names no readable file ({path})")
     try:
-        values_ms = read_trace_ms(path, column, MAX_DELAY_MS)
+        return read(path, column)
     except ValueError as exc:
         raise t.fail("file:", str(exc)) from None
-    return TraceDelaySpec(tuple(_s(v) for v in values_ms))
 
 
 def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
@@ -623,15 +630,7 @@ def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
             raise t.fail("pattern", f"must hold at most {MAX_TRACE_VALUES} samples")
         t.finish(("model", "pattern"))
         return TraceLossSpec(tuple(c == "1" for c in text))
-    path = base_dir / t.string("file")
-    column = _column(t)
-    t.finish(("model", "file", "column"))
-    if not path.is_file():
-        raise t.fail("file", f"names no readable file ({path})")
-    try:
-        return TraceLossSpec(read_loss_pattern(path, column))
-    except ValueError as exc:
-        raise t.fail("file:", str(exc)) from None
+    return TraceLossSpec(_read_trace_file(t, base_dir, read_loss_pattern))
 
 
 def _column(t: _Table) -> int:

@@ -151,12 +151,6 @@ def parametric_profile(
     return ChannelProfile(name=name, delay=delay, loss=loss_spec, duplicate_probability=duplicate)
 
 
-def grid_profile(delay_ms: float, loss: float, jitter: float) -> ChannelProfile:
-    """The delay x loss grid point of earlier sweeps: `parametric_profile` without bursts
-    or duplicates."""
-    return parametric_profile(delay_ms, loss, jitter)
-
-
 def nominal(profile: ChannelProfile) -> tuple[float, float, float, float]:
     """A profile's nominal (delay_ms, jitter, loss, burst_len): the mean delay of its model,
     std / mean (nan unless a truncated normal), its mean loss rate, its mean loss burst (0 for

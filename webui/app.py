@@ -118,7 +118,7 @@ class UiOptions:
     scene_hz: float = 60.0  # most scene updates per second (vehicle and console)
     plot_hz: float = 4.0  # plot refreshes per second
     trail_hz: float = 10.0  # trail samples (and redraws) per second
-    status_hz: float = 2.0  # status panel refreshes per second
+    status_hz: float = 4.0  # status panel refreshes per second
     trail_points: int = 600  # longest trail kept (at trail_hz: a minute)
 
 

@@ -19,7 +19,9 @@ from dataclasses import dataclass
 
 from channel.control import Failsafe, Feedback
 
-STALE_S = 1.5  # a 2 Hz status older than this: the link is lost
+STALE_S = 1.2  # a 2 Hz status older than this (2.4 periods): the link is lost
+# (with the panel refreshed at 4 Hz, the page says "lost" at most 1.2 + 0.25 s after the
+# last status; the issue asks for 2 s)
 FAILSAFE_NAMES = {int(f): f.name.lower() for f in Failsafe}  # the VehicleState codes
 REASONS_SHOWN = 6  # most reasons listed per stream
 _SAFE = frozenset(string.ascii_letters + string.digits + " .,:;=+/%'()-")

@@ -433,6 +433,91 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_record(args: argparse.Namespace) -> int:
+    import threading
+
+    from channel.scheduler import stop_on_signals
+    from channel.security import Role
+    from channel.transport import (
+        TransportError,
+        close_session,
+        open_session,
+        transport_config_from_args,
+    )
+    from quadteleop.launcher import LaunchError, check_new_file
+    from quadteleop.mcaplog import SessionRecorder
+
+    scn = _load_scenario(args.scenario)
+    try:
+        check_new_file(args.file, "FILE")
+        transport = transport_config_from_args(args, Role.MONITOR)
+        session = open_session(transport)
+    except (LaunchError, ValueError, TransportError) as exc:
+        raise UsageError(str(exc)) from None
+    stop = threading.Event()
+    stop_on_signals(stop)
+    try:
+        rec = SessionRecorder(session, transport.keys, args.file, scn, source="quadteleop record")
+    except OSError as exc:
+        close_session(session)
+        raise UsageError(f"{args.file}: {exc.strerror}") from None
+    print(f"recording {transport.keys.prefix}/** into {args.file}; Ctrl-C stops", file=sys.stderr)
+    stop.wait(args.duration)
+    counts = rec.close()
+    close_session(session)
+    print(
+        f"recorded {counts.written} messages ({counts.rejected} rejected, "
+        f"{counts.unknown_key} on other keys, {counts.overflow} dropped) into {args.file}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from quadteleop.figures import teleop_figures
+    from quadteleop.mcaplog import (
+        iter_topics,
+        latency_breakdown,
+        latency_figure,
+        latency_summary,
+        read_session,
+        session_result,
+    )
+
+    try:
+        log = read_session(args.file)
+        res = session_result(log)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = args.out if args.out is not None else args.file.with_suffix("")
+    written = teleop_figures(res, log.scenario, out) + latency_figure(log, out)
+    summary = latency_summary(latency_breakdown(log))
+    metrics: dict[str, object] = dict(res.metrics)
+    metrics["messages"] = dict(iter_topics(log))
+    if log.skipped:
+        metrics["skipped_messages"] = log.skipped
+    metrics["latency_ms"] = summary
+    if args.json:
+        _report(metrics, written, True)
+        return 0
+    print(f"{args.file}: {res.metrics['duration_s']:.1f} s, channel {res.metrics['channel']}, "
+          f"{res.metrics['goals_reached']} of {res.metrics['goals']} goals")  # fmt: skip
+    for topic, n in iter_topics(log):
+        print(f"  /{topic:<16} {n:>8} messages")
+    if summary:
+        print("per-stage latency over the operator's motions (median [p10, p90], ms):")
+        for name, st in summary.items():
+            print(
+                f"  {name:<16} {st['median_ms']:8.1f}  [{st['p10_ms']:.1f}, "
+                f"{st['p90_ms']:.1f}]  ({st['motions']:.0f} motions)"
+            )
+    else:
+        print("no motion of the operator's hand from rest: no per-stage latency")
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     import tempfile
 
@@ -442,6 +527,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario_arg, channel = args.scenario or "paper-task", args.channel
     scn = _load_scenario(scenario_arg)
     seed = args.seed if args.seed is not None else 0
+    replay = args.replay
     with tempfile.TemporaryDirectory(prefix="quadteleop-run-") as tmp:
         if args.replay is not None:
             from quadteleop.recording import read_recording
@@ -460,6 +546,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 Path(channel).write_text(rec.channel.to_toml())
             if args.seed is None:
                 seed = rec.seed
+            if args.replay.suffix.lower() == ".mcap":  # the master replays CSV files
+                from quadteleop.recording import write_recording
+
+                replay = Path(tmp) / "replay.csv"
+                write_recording(replay, rec.scenario, rec.channel, rec.seed, list(rec.samples))
         elif args.headless:
             raise UsageError("--headless needs --replay FILE (no browser to fly with)")
         if args.method is not None:  # the children read the scenario from its file
@@ -475,8 +566,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ui_host=args.host,
             ui_port=args.port,
             headless=args.headless,
-            replay=args.replay,
+            replay=replay,
             device=args.device,
+            record_mcap=args.record_mcap,
             realtime=args.rt,
             prefix=args.prefix,
             recordings=args.recordings,
@@ -727,8 +819,42 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="URL",
         help="a further web origin the UI accepts websocket connections from (repeatable)",
     )
+    run.add_argument(
+        "--record-mcap",
+        type=Path,
+        metavar="FILE",
+        help="record every stream of the session, with send and receive times, into this new "
+        "MCAP file (quadteleop report FILE, quadteleop replay FILE, Foxglove)",
+    )
     _add_method(run)
     run.set_defaults(handler=_cmd_run)
+
+    rc = sub.add_parser(
+        "record",
+        help="record a running setup's every stream into a new MCAP file",
+        description="Join a running setup as its read-only monitor (--auth: the setup's "
+        "credentials file) and record every stream, with send and receive times, until "
+        "Ctrl-C or --duration.",
+    )
+    rc.add_argument("file", type=Path, metavar="FILE", help="the MCAP file to create")
+    rc.add_argument("--scenario", default="paper-task", help="the setup's scenario (metadata)")
+    rc.add_argument("--duration", type=_positive(), default=None, help="stop after this, s")
+    from channel.transport import add_transport_args
+
+    add_transport_args(rc)
+    rc.set_defaults(handler=_cmd_record)
+
+    rep = sub.add_parser(
+        "report",
+        help="the figures of a session recorded in MCAP, with its latency breakdown",
+        description="Read a session recorded in MCAP (run --record-mcap, record, the web "
+        "UI's button) and write its teleoperation figures and its per-stage latency.",
+    )
+    rep.add_argument("file", type=Path, metavar="FILE.mcap")
+    rep.add_argument("--out", type=Path, metavar="DIR", help="figures' folder (default FILE's "
+                     "name without .mcap)")  # fmt: skip
+    rep.add_argument("--json", action="store_true", help="print the figures of merit as JSON")
+    rep.set_defaults(handler=_cmd_report)
 
     from quadteleop.processes import add_process_parsers
 

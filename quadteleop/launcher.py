@@ -62,6 +62,7 @@ from master.recording import read_recording_file
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
+from quadteleop.mcaplog import SessionRecorder
 from quadteleop.metrics import LinkCounts, teleop_metrics
 from quadteleop.scenario import Scenario
 from slave.tick import SlaveMonitors
@@ -94,6 +95,7 @@ class RunOptions:
     recordings: Path = Path("recordings")  # the master's recordings directory
     credentials: Path | None = None  # an existing credentials file (default: a new one)
     allow_origins: tuple[str, ...] = ()  # extra web origins the UI accepts
+    record_mcap: Path | None = None  # record the session's every stream into this new file
     extra: dict[str, object] = field(default_factory=dict)
 
 
@@ -138,9 +140,19 @@ def check_options(opt: RunOptions) -> None:
     rec = opt.recordings
     if rec.exists() and (rec.is_symlink() or not rec.is_dir()):
         raise LaunchError(f"--recordings {rec}: not a directory")
+    if opt.record_mcap is not None:
+        check_new_file(opt.record_mcap, "--record-mcap")
     _check_free("127.0.0.1", opt.zenoh_port, "--zenoh-port", "another setup or zenoh router?")
     if not opt.headless:
         _check_free(opt.ui_host, opt.ui_port, "--port", "another web UI running?")
+
+
+def check_new_file(path: Path, option: str) -> None:
+    """A file to create: its directory exists, the file does not (never overwritten)."""
+    if path.exists() or path.is_symlink():
+        raise LaunchError(f"{option} {path}: already exists (a recording is never overwritten)")
+    if not path.parent.is_dir():
+        raise LaunchError(f"{option} {path}: no directory {path.parent}")
 
 
 def _check_free(host: str, port: int, option: str, hint: str) -> None:
@@ -508,6 +520,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     obs: Observer | None = None
+    recorder: tuple[zenoh.Session, SessionRecorder] | None = None
     status = 0
     t0 = time.monotonic()
     try:
@@ -524,6 +537,9 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
                 )
             except TransportError as exc:
                 raise LaunchError(f"the headless monitor cannot join the setup: {exc}") from None
+        if opt.record_mcap is not None:
+            recorder = _start_recorder(opt, credentials)
+            log(f"quadteleop: recording every stream into {opt.record_mcap}")
         progress = _ReplayProgress(opt, obs, log) if obs is not None else None
         while not stop.wait(0.1):
             if progress is not None:
@@ -546,8 +562,39 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
             metrics = headless_metrics(obs, opt, time.monotonic() - t0)
             print(json_dumps(metrics))
     finally:
+        if recorder is not None:
+            session, rec = recorder
+            counts = rec.close()
+            session.close()
+            log(
+                f"quadteleop: recorded {counts.written} messages into {rec.path}"
+                + (f" ({counts.rejected} rejected)" if counts.rejected else "")
+                + (f" ({counts.overflow} dropped: writer behind)" if counts.overflow else "")
+            )
         sup.stop()
         if obs is not None:
             obs.close()
         signal.signal(signal.SIGINT, previous)
     return status
+
+
+def _start_recorder(opt: RunOptions, credentials: Path) -> tuple[zenoh.Session, SessionRecorder]:
+    """The session recorder, on a read-only monitor session of its own."""
+    assert opt.record_mcap is not None
+    transport = TransportConfig(
+        connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
+        prefix=opt.prefix,
+        security=Security(Role.MONITOR, credentials=credentials),
+    )
+    try:
+        session = open_session(transport)
+    except TransportError as exc:
+        raise LaunchError(f"the session recorder cannot join the setup: {exc}") from None
+    try:
+        rec = SessionRecorder(
+            session, transport.keys, opt.record_mcap, opt.scenario, source="quadteleop run"
+        )
+    except OSError as exc:
+        session.close()
+        raise LaunchError(f"--record-mcap {opt.record_mcap}: {exc.strerror}") from None
+    return session, rec

@@ -18,7 +18,13 @@ from pathlib import Path
 from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
 from channel.vec import Vec3
 from channel.wire import JSON
-from master.recording import ReplayOperator, read_recording_file, write_recording_file
+from master.recording import (
+    MAX_HAND_M,
+    MAX_RECORDING_ROWS,
+    ReplayOperator,
+    read_recording_file,
+    write_recording_file,
+)
 from quadteleop.scenario import (
     Scenario,
     is_packaged_name,
@@ -60,8 +66,11 @@ def write_recording(
 
 
 def read_recording(path: Path) -> Recording:
-    """Parse a recording; any defect is a ValueError naming the file and the line."""
+    """Parse a recording (a CSV one, or a session in MCAP: `.mcap`); any defect is a
+    ValueError naming the file and the line (or the metadata key)."""
     path = Path(path)
+    if path.suffix.lower() == ".mcap":
+        return read_session_recording(path)
     meta, samples = read_recording_file(path)  # checks format, operator_hz, seed, the rows
     name = path.name
     scn_data = meta.get("scenario")
@@ -90,6 +99,28 @@ def read_recording(path: Path) -> Recording:
         )
     seed = meta.get("seed", 0)
     return Recording(scenario, channel, seed, float(meta["operator_hz"]), samples)
+
+
+def read_session_recording(path: Path) -> Recording:
+    """The operator of a session recorded in MCAP (`quadteleop.mcaplog`), as a recording: the
+    hand targets the master held at its hand ticks, the scenario of the metadata, the channel
+    profile and seed the relay ran at the start (none and 0 if it never said)."""
+    from quadteleop.mcaplog import read_session, session_channel, session_operator
+
+    log = read_session(path)
+    rows = session_operator(log)
+    if not rows:
+        raise ValueError(f"{path.name}: no hand targets recorded (/master/hand, /master/state)")
+    if len(rows) > MAX_RECORDING_ROWS:
+        raise ValueError(f"{path.name}: more than {MAX_RECORDING_ROWS} hand targets")
+    for t, target in rows:
+        if max(abs(c) for c in target) > MAX_HAND_M:
+            raise ValueError(
+                f"{path.name}: hand target at {t:.3f} s beyond {MAX_HAND_M} m of the centre"
+            )
+    channel, seed = session_channel(log)
+    hz = float(log.meta["operator_hz"])
+    return Recording(log.scenario, channel or load_profile("none"), seed, hz, tuple(rows))
 
 
 def _kind(value: object) -> str:

@@ -198,8 +198,19 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
     assert vt.returncode == 0, vt.stderr
     virtual = json.loads(vt.stdout)
     assert virtual["task_completed"]
+    session = tmp_path / "hop.mcap"
     rt = subprocess.run(
-        [*QT, "run", "--headless", "--replay", str(rec), "--zenoh-port", str(free_port())],
+        [
+            *QT,
+            "run",
+            "--headless",
+            "--replay",
+            str(rec),
+            "--zenoh-port",
+            str(free_port()),
+            "--record-mcap",
+            str(session),
+        ],  # fmt: skip
         capture_output=True,
         text=True,
         timeout=120,
@@ -217,6 +228,42 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
     assert real["loss_rate"] == pytest.approx(0.5962, abs=0.06)
     assert real["reservoir_min_J"] >= 0.0
     assert real["rms_tracking_error_m"] < 0.02
+    _check_the_session_recording(session, virtual, tmp_path)
+
+
+def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> None:
+    """The run's MCAP recording: every stream, read by the `mcap` reader; its operator
+    replays to the same goals; its report gives the channel's delay as the q stage."""
+    from mcap.reader import make_reader
+
+    with open(session, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = {
+        summary.channels[cid].topic: n
+        for cid, n in summary.statistics.channel_message_counts.items()
+    }
+    for topic in ("master/q", "relay/q", "slave/y", "relay/y", "slave/state", "master/state",
+                  "master/status", "slave/status", "channel/stats", "slave/echo"):  # fmt: skip
+        assert counts.get(f"/{topic}", 0) > 0, (topic, counts)
+    assert counts["/master/q"] > 400 * 12  # q at 500 Hz for the 13 s hop
+    replay = subprocess.run(
+        [*QT, "replay", str(session), "--json"], capture_output=True, text=True, timeout=120
+    )
+    assert replay.returncode == 0, replay.stderr
+    again = json.loads(replay.stdout)
+    assert again["goals_reached"] == virtual["goals_reached"] and again["task_completed"]
+    assert again["channel"] == "paper-35ms"
+    report = subprocess.run(
+        [*QT, "report", str(session), "--out", str(tmp / "report"), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert report.returncode == 0, report.stderr
+    got = json.loads(report.stdout)
+    assert got["goals_reached"] == virtual["goals_reached"]
+    q_stage = got["latency_ms"]["q to slave"]
+    assert 20.0 <= q_stage["p10_ms"] and q_stage["p90_ms"] <= 60.0, q_stage  # 20-50 ms + the hub
+    assert len(list((tmp / "report").glob("*.png"))) == 4
 
 
 def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):

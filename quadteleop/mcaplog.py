@@ -1,0 +1,742 @@
+"""Sessions in MCAP: every stream of a setup with its send and receive times.
+
+`SessionRecorder` joins a running setup (any role may listen to the whole prefix; `run
+--record-mcap` uses the read-only monitor, the web UI's button its own session) and writes
+each message it hears to one MCAP file, one channel per key, JSON-encoded with a JSON schema
+so that Foxglove plots every field:
+
+    topic             message (every one also has seq, epoch, send_s, recv_s)
+    /master/q         x, y, z       q(k) as the master sent it
+    /relay/q          x, y, z       q(k) as the relay delivered it to the slave
+    /slave/y          x, y, z       y(k) as the slave sent it
+    /relay/y          x, y, z       y(k) as the relay delivered it to the master
+    /master/hand      x, y, z       the web UI's hand target
+    /slave/state      p, v, q_wxyz, vp, mass_kg, thrust_N, failsafe, tracking_error_m
+    /slave/echo       echo_seq, echo_send_s (the round trip's q(k))
+    /master/state,    body: the JSON record as sent (q, hand, felt force, ybar, E, ...;
+    /master/status,   statuses, channel statistics, commands, channel profiles)
+    /slave/status, /channel/stats, /master/control, /slave/control, /channel/profile
+
+`send_s` is the sender's stamp (its `time.monotonic_ns()`), `recv_s` the recorder's, both in
+seconds from the recording's start; the MCAP log time is `recv_s` on the wall clock, the
+publish time `send_s`. A relayed sample keeps its sender's stamp, so `recv_s - send_s` on
+/relay/q is the whole master-to-slave latency, injected delay included. Stamps compare only
+on one host (one monotonic clock): across machines the per-stage latencies are meaningless,
+the per-stream spacing still holds. The metadata record "quadteleop" holds the format, the
+scenario (JSON), the prefix and the clocks' origins; the channel profile and its seed are in
+each /channel/stats message.
+
+Everything heard is hostile until decoded: a payload `channel.wire.decode` refuses, a key the
+setup does not use, the link probe's traffic, or more than MAX_PENDING messages waiting for
+the writer are counted (`SessionRecorder.counts`), never written. Reading (`read_session`)
+treats the file as hostile too: any defect is one line naming the file.
+
+From a recording: `session_operator` gives the hand targets back as an operator recording
+(`quadteleop replay FILE.mcap` replays it exactly like a CSV one), `session_result` the time
+series of `quadteleop.figures.teleop_figures`, and `latency_breakdown` the per-stage
+latencies of each motion the operator started (`quadteleop report FILE.mcap`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import threading
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+from channel.keys import Keys
+from channel.profiles import ChannelProfile, profile_from_dict
+from channel.vec import Vec3
+from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
+from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
+
+FORMAT = 1
+PROFILE = "quadteleop"  # the MCAP header's profile
+META_NAME = "quadteleop"  # the metadata record's name
+MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
+FLUSH_S = 0.05  # the writer thread's period, s
+MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
+MAX_MESSAGES = 20_000_000  # most messages read from one file
+
+# The keys recorded (relative to the prefix) and the wire kind each must carry.
+VEC3_TOPICS = ("master/q", "relay/q", "slave/y", "relay/y", "master/hand")
+JSON_TOPICS = (
+    "master/state",
+    "master/status",
+    "slave/status",
+    "channel/stats",
+    "master/control",
+    "slave/control",
+    "channel/profile",
+)
+TOPICS: Mapping[str, Kind] = {
+    **{k: (Kind.SLAVE_Y if "/y" in k else Kind.HAND_TARGET if "hand" in k else Kind.MASTER_Q)
+       for k in VEC3_TOPICS},
+    "slave/state": Kind.VEHICLE_STATE,
+    "slave/echo": Kind.ECHO,
+    **{k: Kind.JSON for k in JSON_TOPICS},
+}  # fmt: skip
+
+_HEADER_PROPS = {
+    "seq": {"type": "integer", "description": "the sender's sequence number"},
+    "epoch": {"type": "integer", "description": "the sender's stream identity"},
+    "send_s": {"type": "number", "description": "sender's stamp, s from the recording start"},
+    "recv_s": {"type": "number", "description": "recorder's receipt, s from the start"},
+}
+_VEC = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+
+
+def _schema(title: str, props: Mapping[str, object]) -> bytes:
+    doc = {"title": title, "type": "object", "properties": {**_HEADER_PROPS, **props}}
+    return json.dumps(doc).encode()
+
+
+SCHEMAS: Mapping[Kind, tuple[str, bytes]] = {
+    Kind.MASTER_Q: ("quadteleop.Vec3Sample", _schema("a 3-vector sample, m", {
+        "x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}})),
+    Kind.VEHICLE_STATE: ("quadteleop.VehicleState", _schema("the vehicle, NED world frame", {
+        "p": _VEC, "v": _VEC, "vp": _VEC,
+        "q_wxyz": {"type": "array", "items": {"type": "number"}},
+        "mass_kg": {"type": "number"}, "thrust_N": {"type": "number"},
+        "failsafe": {"type": "integer"}, "tracking_error_m": {"type": "number"}})),
+    Kind.ECHO: ("quadteleop.Echo", _schema("the slave's echo of a q(k)", {
+        "echo_seq": {"type": "integer"}, "echo_send_s": {"type": "number"}})),
+    Kind.JSON: ("quadteleop.Record", _schema("a JSON record as sent", {
+        "body": {"type": "object"}})),
+}  # fmt: skip
+
+
+def _schema_kind(kind: Kind) -> Kind:
+    return Kind.MASTER_Q if kind in (Kind.SLAVE_Y, Kind.HAND_TARGET) else kind
+
+
+@dataclass(frozen=True)
+class Clock:
+    """The recording's origin on the monotonic clock the stamps use and on the wall clock."""
+
+    mono_ns: int
+    wall_ns: int
+
+    @classmethod
+    def now(cls) -> Clock:
+        return cls(time.monotonic_ns(), time.time_ns())
+
+    def seconds(self, mono_ns: int) -> float:
+        return (mono_ns - self.mono_ns) * 1e-9
+
+    def wall(self, mono_ns: int) -> int:
+        """A monotonic stamp on the wall clock, ns (>= 0, as MCAP's times are unsigned)."""
+        return max(0, self.wall_ns + mono_ns - self.mono_ns)
+
+
+def message_record(msg: Message[Any], clock: Clock, recv_ns: int) -> dict[str, JSON]:
+    """The JSON object one decoded message is written as."""
+    out: dict[str, JSON] = {
+        "seq": msg.seq,
+        "epoch": msg.epoch,
+        "send_s": clock.seconds(msg.send_time_ns),
+        "recv_s": clock.seconds(recv_ns),
+    }
+    body = msg.body
+    if isinstance(body, VehicleState):
+        out.update(
+            p=list(body.p_world_m),
+            v=list(body.v_world_mps),
+            q_wxyz=list(body.q_world_body_wxyz),
+            vp=list(body.vp_world_m),
+            mass_kg=body.mass_estimate_kg,
+            thrust_N=body.thrust_N,
+            failsafe=body.failsafe,
+            tracking_error_m=body.tracking_error_m,
+        )
+    elif msg.kind == Kind.ECHO:
+        echo_seq, echo_ns = body
+        out.update(echo_seq=echo_seq, echo_send_s=clock.seconds(echo_ns))
+    elif msg.kind == Kind.JSON:
+        out["body"] = body
+    else:
+        out.update(x=body[0], y=body[1], z=body[2])
+    return out
+
+
+class SessionWriter:
+    """One MCAP file of a session: a channel per topic, registered on first use."""
+
+    def __init__(self, stream: IO[bytes], clock: Clock, meta: Mapping[str, str]) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.clock = clock
+        self._w = Writer(stream, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="quadteleop")
+        self._w.add_metadata(META_NAME, dict(meta))
+        self._schemas: dict[Kind, int] = {}
+        self._channels: dict[str, int] = {}
+        self.written = 0
+
+    def _channel(self, topic: str, kind: Kind) -> int:
+        ch = self._channels.get(topic)
+        if ch is None:
+            sk = _schema_kind(kind)
+            sid = self._schemas.get(sk)
+            if sid is None:
+                name, data = SCHEMAS[sk]
+                sid = self._schemas[sk] = self._w.register_schema(name, "jsonschema", data)
+            ch = self._channels[topic] = self._w.register_channel("/" + topic, "json", sid)
+        return ch
+
+    def write(self, topic: str, msg: Message[Any], recv_ns: int) -> None:
+        rec = message_record(msg, self.clock, recv_ns)
+        self._w.add_message(
+            channel_id=self._channel(topic, msg.kind),
+            log_time=self.clock.wall(recv_ns),
+            data=json.dumps(rec, allow_nan=False, separators=(",", ":")).encode(),
+            publish_time=self.clock.wall(msg.send_time_ns),
+            sequence=msg.seq & 0xFFFFFFFF,
+        )
+        self.written += 1
+
+    def finish(self) -> None:
+        self._w.finish()  # type: ignore[no-untyped-call]
+
+
+def recording_meta(scn: Scenario, prefix: str, clock: Clock, source: str) -> dict[str, str]:
+    """The metadata record: every value a string, as MCAP's metadata are."""
+    return {
+        "format": str(FORMAT),
+        "scenario": json.dumps(scenario_to_dict(scn)),
+        "operator_hz": repr(scn.rates.operator_hz),
+        "prefix": prefix,
+        "t0_monotonic_ns": str(clock.mono_ns),
+        "t0_wall_ns": str(clock.wall_ns),
+        "source": source,
+    }
+
+
+@dataclass
+class RecorderCounts:
+    """What the recorder heard and what became of it."""
+
+    heard: int = 0
+    written: int = 0
+    rejected: int = 0  # payloads channel.wire.decode refused, or of another kind than the key's
+    unknown_key: int = 0  # keys no process of the setup publishes (probe traffic included)
+    overflow: int = 0  # dropped: the writer was MAX_PENDING behind
+
+
+class SessionRecorder:
+    """Records every stream of the setup under `keys` into `path` until `close()`.
+
+    The zenoh callback only stamps and queues (bounded); a writer thread decodes and writes
+    every FLUSH_S. `path` is created, never overwritten (FileExistsError).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        path: Path,
+        scn: Scenario,
+        source: str = "quadteleop",
+    ) -> None:
+        self.path = Path(path)
+        self.clock = Clock.now()
+        self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+        self._writer = SessionWriter(
+            self._file, self.clock, recording_meta(scn, keys.prefix, self.clock, source)
+        )
+        self._cut = len(keys.prefix) + 1
+        self.counts = RecorderCounts()
+        self.rejects = Rejects()
+        self._lock = threading.Lock()
+        self._pending: list[tuple[str, bytes, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        self._sub: zenoh.Subscriber[None] | None = session.declare_subscriber(
+            f"{keys.prefix}/**", self._on_sample
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        recv_ns = time.monotonic_ns()
+        key = str(sample.key_expr)[self._cut :]
+        with self._lock:
+            self.counts.heard += 1
+            if key not in TOPICS:
+                self.counts.unknown_key += 1
+                return
+            if len(self._pending) >= MAX_PENDING:
+                self.counts.overflow += 1
+                return
+            self._pending.append((key, sample.payload.to_bytes(), recv_ns))
+
+    def _drain(self) -> None:
+        with self._lock:
+            batch, self._pending = self._pending, []
+        rejected = 0
+        for key, data, recv_ns in batch:
+            msg = decode(data, self.rejects)
+            if msg is None or msg.kind != TOPICS[key]:
+                rejected += 1
+                continue
+            self._writer.write(key, msg, recv_ns)
+        with self._lock:
+            self.counts.rejected += rejected
+            self.counts.written = self._writer.written
+
+    def _run(self) -> None:
+        while not self._stop.wait(FLUSH_S):
+            self._drain()
+
+    def close(self) -> RecorderCounts:
+        """Stop listening, write what is queued, finish the file; the final counts."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        self._stop.set()
+        self._thread.join()
+        self._drain()
+        self._writer.finish()
+        self._file.close()
+        return self.counts
+
+
+# -- reading -------------------------------------------------------------------------------
+
+
+@dataclass
+class Stream:
+    """One topic's messages, in the order recorded: the header columns and the fields."""
+
+    seq: np.ndarray
+    send_s: np.ndarray
+    recv_s: np.ndarray
+    rows: list[dict[str, Any]]
+
+    def vectors(self, name: str) -> np.ndarray:
+        """(N, 3) of a 3-vector field: x, y, z for the Vec3 streams, or a named one."""
+        if name == "xyz":
+            return np.array([[r["x"], r["y"], r["z"]] for r in self.rows], float).reshape(-1, 3)
+        return np.array([r[name] for r in self.rows], float).reshape(-1, 3)
+
+    def bodies(self) -> list[dict[str, Any]]:
+        return [r["body"] for r in self.rows]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+@dataclass
+class SessionLog:
+    """A recorded session: its metadata and its streams by topic (without the '/')."""
+
+    path: Path
+    meta: dict[str, str]
+    scenario: Scenario
+    streams: dict[str, Stream] = field(default_factory=dict)
+    skipped: int = 0  # messages of unknown topics or malformed, not read
+
+    def stream(self, topic: str) -> Stream:
+        s = self.streams.get(topic)
+        return s if s is not None else Stream(np.zeros(0), np.zeros(0), np.zeros(0), [])
+
+
+def _row_ok(topic: str, row: object) -> bool:
+    """Whether a message read from a file has the fields its topic's readers use."""
+    if not isinstance(row, dict):
+        return False
+    head = (row.get("seq"), row.get("send_s"), row.get("recv_s"))
+    if not isinstance(head[0], int) or not all(_finite(v) for v in head[1:]):
+        return False
+    kind = TOPICS[topic]
+    if kind == Kind.JSON:
+        return isinstance(row.get("body"), dict)
+    if kind == Kind.VEHICLE_STATE:
+        return all(_vec3(row.get(k)) for k in ("p", "v", "vp")) and _finite(row.get("mass_kg"))
+    if kind == Kind.ECHO:
+        return True
+    return all(_finite(row.get(k)) for k in ("x", "y", "z"))
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _vec3(v: object) -> bool:
+    return isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)
+
+
+def read_session(path: Path) -> SessionLog:
+    """Read a session recording; any defect is one ValueError line naming the file."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    name = path.name
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the recording ({exc.strerror})") from None
+    if size > MAX_FILE_BYTES:
+        raise ValueError(f"{name}: {size} bytes, more than a recording may hold")
+    rows: dict[str, list[dict[str, Any]]] = {}
+    meta: dict[str, str] | None = None
+    skipped = 0
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            for m in reader.iter_metadata():
+                if m.name == META_NAME:
+                    meta = dict(m.metadata)
+            if meta is None:
+                raise ValueError(f"{name}: not a quadteleop session (no '{META_NAME}' metadata)")
+            n = 0
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                n += 1
+                if n > MAX_MESSAGES:
+                    raise ValueError(f"{name}: more than {MAX_MESSAGES} messages")
+                topic = channel.topic.removeprefix("/")
+                if topic not in TOPICS:
+                    skipped += 1
+                    continue
+                try:
+                    row = json.loads(message.data)
+                except (ValueError, UnicodeDecodeError):
+                    row = None
+                if not _row_ok(topic, row):
+                    skipped += 1
+                    continue
+                rows.setdefault(topic, []).append(row)
+    except (McapError, OSError, EOFError, KeyError, struct.error) as exc:
+        raise ValueError(f"{name}: not a readable MCAP file ({exc})".splitlines()[0]) from None
+    if meta.get("format") != str(FORMAT):
+        raise ValueError(f"{name}: metadata 'format' must be {FORMAT}, got {meta.get('format')!r}")
+    try:
+        scn_data = json.loads(meta["scenario"])
+    except (KeyError, ValueError):
+        raise ValueError(f"{name}: metadata 'scenario' is missing or not JSON") from None
+    if not isinstance(scn_data, dict):
+        raise ValueError(f"{name}: metadata 'scenario' must be a JSON object")
+    scenario = scenario_from_dict(scn_data, f"{name}: metadata scenario")
+    log = SessionLog(path, meta, scenario, skipped=skipped)
+    for topic, rs in rows.items():
+        rs.sort(key=lambda r: r["recv_s"])
+        log.streams[topic] = Stream(
+            np.array([r["seq"] for r in rs], dtype=np.int64),
+            np.array([r["send_s"] for r in rs], float),
+            np.array([r["recv_s"] for r in rs], float),
+            rs,
+        )
+    return log
+
+
+# -- the operator back out -----------------------------------------------------------------
+
+
+def master_clock_offset(log: SessionLog) -> float | None:
+    """recorder time - master time (s), from the master's states (None without any)."""
+    st = log.stream("master/state")
+    offs = [s - b.get("t_s", math.nan) for s, b in zip(st.send_s, st.bodies(), strict=True)]
+    offs = [o for o in offs if _finite(o)]
+    return float(np.median(offs)) if offs else None
+
+
+def session_channel(log: SessionLog) -> tuple[ChannelProfile | None, int]:
+    """The channel profile and seed in force at the start (the first channel statistics)."""
+    for body in log.stream("channel/stats").bodies():
+        prof = body.get("profile")
+        seed = body.get("seed", 0)
+        if isinstance(prof, dict) and isinstance(seed, int) and not isinstance(seed, bool):
+            try:
+                return profile_from_dict(prof, f"{log.path.name}: channel/stats profile"), seed
+            except ValueError:
+                return None, 0
+    return None, 0
+
+
+def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
+    """The operator's hand targets at the master's hand ticks, from 0 s, as the master would
+    have written them in a CSV recording: the newest web UI hand target it had received at
+    each tick (the recorder's receipt standing in for the master's). A session driven by a
+    replay inside the master (no /master/hand) gives the held target of its 60 Hz states."""
+    hz = float(log.meta.get("operator_hz", "nan"))
+    if not (math.isfinite(hz) and hz > 0):
+        raise ValueError(f"{log.path.name}: metadata 'operator_hz' must be a positive number")
+    hand = log.stream("master/hand")
+    if len(hand):
+        t, v = hand.recv_s, hand.vectors("xyz")
+    else:
+        st = log.stream("master/state")
+        bodies = [b for b in st.bodies() if _finite(b.get("t_s")) and _vec3(b.get("hand_m"))]
+        if not bodies:
+            return []
+        t = np.array([b["t_s"] for b in bodies], float)
+        v = np.array([b["hand_m"] for b in bodies], float)
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+    t0 = math.ceil(t[0] * hz) / hz  # the first hand tick holding a target
+    n = math.ceil((t[-1] - t0) * hz - 1e-9) + 1  # through the tick that takes the last
+    ticks = t0 + np.arange(n) / hz
+    idx = np.searchsorted(t, ticks, side="right") - 1
+    rows: list[tuple[float, Vec3]] = []
+    last: Vec3 | None = None
+    for k, i in enumerate(idx):
+        x, y, z = (float(c) for c in v[i])
+        target = (x, y, z)
+        if target != last:  # a CSV row per change; the target is held until the next
+            rows.append((k / hz, target))
+            last = target
+    return rows
+
+
+# -- the figures' series and the latency breakdown -----------------------------------------
+
+
+def _zoh(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    return values[idx]
+
+
+def session_result(log: SessionLog) -> Any:
+    """A `TeleopResult` of the session for `teleop_figures`: the vehicle's states' times as
+    the time axis (from the first state, s), the master's states held between theirs, the
+    goals scored from the vehicle's motion, the relayed samples' latencies as the delays."""
+    from master.operator import OperatorView
+    from quadteleop.compose import build_task_monitor
+    from quadteleop.cosim import TeleopResult
+
+    scn = log.scenario
+    vs, ms = log.stream("slave/state"), log.stream("master/state")
+    if not len(vs):
+        raise ValueError(f"{log.path.name}: no vehicle states recorded (/slave/state)")
+    t_abs = vs.send_s
+    t0 = float(t_abs[0])
+    x, p = vs.vectors("p"), vs.vectors("vp")
+    mass = np.array([r["mass_kg"] for r in vs.rows], float)
+    kept = [(s, b) for s, b in zip(ms.send_s, ms.bodies(), strict=True)
+            if all(_vec3(b.get(k)) for k in ("q_m", "force_N", "hand_m"))]  # fmt: skip
+    bodies = [b for _, b in kept]
+    m_t = np.array([s for s, _ in kept], float)
+    if bodies:
+        q = _zoh(m_t, np.array([b["q_m"] for b in bodies], float), t_abs)
+        f = _zoh(m_t, np.array([b["force_N"] for b in bodies], float), t_abs)
+        h = _zoh(m_t, np.array([b["hand_m"] for b in bodies], float), t_abs)
+        e = _zoh(m_t, np.array([float(b.get("energy_J", math.nan)) for b in bodies]), t_abs)
+    else:
+        q = f = h = np.full((len(t_abs), 3), math.nan)
+        e = np.full(len(t_abs), math.nan)
+    clear = np.array(
+        [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
+    )
+    monitor = build_task_monitor(scn)
+    zero = (0.0, 0.0, 0.0)
+    for ti, xi, vi in zip(t_abs - t0, x, vs.vectors("v"), strict=True):
+        monitor.hand_target(OperatorView(float(ti), tuple(xi), tuple(vi), zero, zero))
+    delays = {}
+    for key, topic in (("q", "relay/q"), ("y", "relay/y")):
+        s = log.stream(topic)
+        delays[key] = np.column_stack([s.recv_s - t0, s.recv_s - s.send_s]).reshape(-1, 2)
+    profile, seed = session_channel(log)
+    channel = profile.name if profile is not None else "unknown"
+    series = {"t": t_abs - t0, "x": x, "p": p, "q": q, "f": f, "E": e, "h": h, "m": mass,
+              "clear": clear}  # fmt: skip
+    metrics: dict[str, str | float | int | bool | None] = {
+        "channel": channel,
+        "seed": seed,
+        "duration_s": float(t_abs[-1] - t0),
+        "goals_reached": len(monitor.events),
+        "goals": len(monitor.goals),
+        "task_done": monitor.done,
+    }
+    events = [(ev.t_s, ev.label) for ev in monitor.events]
+    return TeleopResult(metrics, events, [], series, delays)
+
+
+ONSET_REST_S = 0.3  # a motion starts after at least this long at rest, s
+ONSET_M = 1e-4  # q, y and ybar (the master side, m): this far from rest has moved
+ONSET_Q_REST_M = 1e-3  # a replay's q: a rest is within this, a motion beyond it, m
+ONSET_VEHICLE_M = 1e-3  # the vehicle (world, m): this far from where it was has moved
+
+
+def _onset(t: np.ndarray, v: np.ndarray, after: float, thr: float) -> float:
+    """The first time >= `after` at which `v` is `thr` from its value at `after`; nan if none."""
+    if not len(t):
+        return math.nan
+    i0 = max(0, int(np.searchsorted(t, after, side="right")) - 1)
+    ref = v[i0]
+    moved = np.nonzero((t >= after) & (np.linalg.norm(v - ref, axis=1) > thr))[0]
+    return float(t[moved[0]]) if len(moved) else math.nan
+
+
+def _arrival(sent: Stream, relayed: Stream, t_send: float) -> float:
+    """When the first sample sent at or after `t_send` (or a later one: the first of them may
+    be lost) arrived through the relay, s; nan if none did."""
+    if not math.isfinite(t_send) or not len(sent) or not len(relayed):
+        return math.nan
+    i = int(np.searchsorted(sent.send_s, t_send, side="left"))
+    if i >= len(sent):
+        return math.nan
+    seq = sent.seq[i]
+    later = np.nonzero(relayed.seq >= seq)[0]  # (relayed in receipt order)
+    return float(relayed.recv_s[later].min()) if len(later) else math.nan
+
+
+def rest_onsets(t: np.ndarray, v: np.ndarray, thr: float) -> list[float]:
+    """When each motion from rest began: the first value more than `thr` from one that the
+    stream held (within `thr`) for at least ONSET_REST_S before it."""
+    out: list[float] = []
+    a = 0  # the rest's first sample
+    for i in range(1, len(t)):
+        if np.linalg.norm(v[i] - v[a]) > thr:
+            if t[i - 1] - t[a] >= ONSET_REST_S:
+                out.append(float(t[i]))
+            a = i
+    return out
+
+
+def hand_onsets(log: SessionLog) -> tuple[list[float], bool]:
+    """When each motion of the operator began (send times, s), and whether they are the hand
+    target's (the web UI's /master/hand: any change after a rest) or, for an operator the
+    master replays itself, q's (a move of ONSET_Q_REST_M after a rest)."""
+    hand = log.stream("master/hand")
+    if len(hand) >= 2:
+        return rest_onsets(hand.send_s, hand.vectors("xyz"), 0.0), True
+    q = log.stream("master/q")
+    return rest_onsets(q.send_s, q.vectors("xyz"), ONSET_Q_REST_M), False
+
+
+STAGES = (
+    ("hand to q", "the hand's motion to q(k) moving, as the master sent it"),
+    ("q to slave", "q(k) moving, sent, to its arrival at the slave (the channel)"),
+    ("slave to y", "q(k) at the slave to y(k) moving, as the slave sent it"),
+    ("y to master", "y(k) moving, sent, to its arrival at the master (the channel)"),
+    ("y to force", "y(k) at the master to ybar (and so the felt force) moving"),
+)
+
+
+def latency_breakdown(log: SessionLog) -> list[dict[str, float]]:
+    """Per motion of the operator (`hand_onsets`), the latencies of its stages, s: hand -> q
+    sent -> q at the slave -> y sent -> y at the master -> ybar in the master's state; and
+    to the vehicle's motion (its state's send time). Each stage's onset is the first sample
+    ONSET_M (the vehicle: ONSET_VEHICLE_M) from where the stage was when the previous one
+    moved. Without hand targets
+    (a replay inside the master) the motions start at q and "hand to q" is 0."""
+    q_m, q_r = log.stream("master/q"), log.stream("relay/q")
+    y_s, y_r = log.stream("slave/y"), log.stream("relay/y")
+    vs, ms = log.stream("slave/state"), log.stream("master/state")
+    ybar_rows = [(s, b["ybar_m"]) for s, b in zip(ms.send_s, ms.bodies(), strict=True)
+                 if _vec3(b.get("ybar_m"))]  # fmt: skip
+    yb_t = np.array([r[0] for r in ybar_rows], float)
+    yb_v = np.array([r[1] for r in ybar_rows], float).reshape(-1, 3)
+    out = []
+    onsets, from_hand = hand_onsets(log)
+    for t_hand in onsets:
+        t_q = _onset(q_m.send_s, q_m.vectors("xyz"), t_hand, ONSET_M) if from_hand else t_hand
+        t_qs = _arrival(q_m, q_r, t_q)
+        t_y = _onset(y_s.send_s, y_s.vectors("xyz"), t_qs, ONSET_M)
+        t_ym = _arrival(y_s, y_r, t_y)
+        t_f = _onset(yb_t, yb_v, t_ym, ONSET_M)
+        t_vehicle = _onset(vs.send_s, vs.vectors("p"), t_qs, ONSET_VEHICLE_M)
+        out.append(
+            {
+                "t_hand_s": t_hand,
+                "hand to q": t_q - t_hand,
+                "q to slave": t_qs - t_q,
+                "slave to y": t_y - t_qs,
+                "y to master": t_ym - t_y,
+                "y to force": t_f - t_ym,
+                "hand to vehicle": t_vehicle - t_hand,
+                "hand to force": t_f - t_hand,
+            }
+        )
+    return out
+
+
+def transport_latencies(log: SessionLog) -> dict[str, np.ndarray]:
+    """Per stream, each message's receipt minus its send stamp, s (the relayed ones: the
+    whole channel's latency)."""
+    return {
+        topic: log.stream(topic).recv_s - log.stream(topic).send_s
+        for topic in ("master/hand", "master/q", "relay/q", "slave/y", "relay/y", "slave/state")
+        if len(log.stream(topic))
+    }
+
+
+def latency_summary(rows: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """Median, 10th and 90th percentiles of each stage over the motions, ms."""
+    out: dict[str, dict[str, float]] = {}
+    names = [s for s, _ in STAGES] + ["hand to vehicle", "hand to force"]
+    for name in names:
+        vals = np.array([r[name] for r in rows], float) * 1e3
+        vals = vals[np.isfinite(vals)]
+        if len(vals):
+            out[name] = {
+                "median_ms": float(np.median(vals)),
+                "p10_ms": float(np.percentile(vals, 10)),
+                "p90_ms": float(np.percentile(vals, 90)),
+                "motions": len(vals),
+            }
+    return out
+
+
+def latency_figure(log: SessionLog, out_dir: Path) -> list[Path]:
+    """The per-stage latency of each motion (stacked bars) and every stream's transport
+    latency (distributions), as PNG files in `out_dir`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = latency_breakdown(log)
+    lat = transport_latencies(log)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    ax = axes[0]
+    stages = [s for s, _ in STAGES]
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+    for i, r in enumerate(rows):
+        left = 0.0
+        for stage, c in zip(stages, colours, strict=True):
+            w = r[stage] * 1e3
+            if math.isfinite(w):
+                ax.barh(i, w, left=left, color=c, label=stage if i == 0 else None)
+                left += w
+        veh = r["hand to vehicle"] * 1e3
+        if math.isfinite(veh):
+            ax.plot([veh], [i], "k|", ms=14, mew=2, label="vehicle moves" if i == 0 else None)
+    ax.set_xlabel("time from the hand's motion [ms]")
+    ax.set_ylabel("motion of the hand [#]")
+    ax.set_title(f"per-stage latency of {len(rows)} motions")
+    if rows:
+        ax.legend(loc="lower right", fontsize=8)
+    ax = axes[1]
+    for topic, d in lat.items():
+        if len(d):
+            v = np.sort(d * 1e3)
+            ax.plot(v, np.arange(1, len(v) + 1) / len(v), lw=1.2, label=f"/{topic} ({len(v)})")
+    ax.set_xlabel("receipt - send stamp [ms]")
+    ax.set_ylabel("fraction of messages [-]")
+    ax.set_title("every message's latency to the recorder")
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.grid(alpha=0.3)
+    if lat:
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"{log.path.name}: latency breakdown")
+    fig.tight_layout()
+    path = out_dir / f"{log.path.stem}_latency.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def iter_topics(log: SessionLog) -> Iterator[tuple[str, int]]:
+    """(topic, messages) of the recording, by name."""
+    for topic in sorted(log.streams):
+        yield topic, len(log.streams[topic])

@@ -1,0 +1,333 @@
+"""Sessions in MCAP (quadteleop/mcaplog.py): written by the recorder, read back by the `mcap`
+package's own reader, the operator taken back out, the latency breakdown recovered from
+streams of known stage latencies, hostile files refused in one line, and a real recorder on
+an authenticated zenoh setup counting what it refuses."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from channel.control import Feedback, MasterState, to_json
+from channel.keys import Keys
+from channel.security import Role, create_credentials
+from channel.wire import (
+    Kind,
+    Rejects,
+    VehicleState,
+    decode,
+    encode_echo,
+    encode_json,
+    encode_vec3,
+    encode_vehicle_state,
+)
+from quadteleop.mcaplog import (
+    Clock,
+    SessionLog,
+    SessionRecorder,
+    SessionWriter,
+    latency_breakdown,
+    read_session,
+    recording_meta,
+    rest_onsets,
+    session_operator,
+)
+from quadteleop.scenario import load_scenario
+from tests.test_security import PREFIX, Net
+
+QT = [sys.executable, "-m", "quadteleop"]
+SCN = load_scenario("paper-task")
+T0_NS = 10_000_000_000  # the synthetic sessions' origin on the monotonic clock
+HOVER = VehicleState(
+    (0.0, 0.0, -1.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 0.8, 7.85, 0, 0.0
+)
+
+
+def _ns(t_s: float) -> int:
+    return T0_NS + round(t_s * 1e9)
+
+
+class Session:
+    """A synthetic session written through `SessionWriter` exactly as the recorder does:
+    encoded on the wire, decoded, written with its receipt time."""
+
+    def __init__(self) -> None:
+        self.buf = io.BytesIO()
+        self.clock = Clock(T0_NS, 1_700_000_000_000_000_000)
+        self.w = SessionWriter(self.buf, self.clock, recording_meta(SCN, PREFIX, self.clock, "t"))
+        self.seq: dict[str, int] = {}
+
+    def put(self, topic: str, payload_of_seq, send_s: float, recv_s: float) -> None:
+        seq = self.seq.get(topic, 0)
+        self.seq[topic] = seq + 1
+        msg = decode(payload_of_seq(seq, _ns(send_s)), Rejects())
+        assert msg is not None
+        self.w.write(topic, msg, _ns(recv_s))
+
+    def vec(self, topic: str, kind: Kind, v, send_s: float, recv_s: float) -> None:
+        self.put(topic, lambda s, t: encode_vec3(kind, s, t, v), send_s, recv_s)
+
+    def save(self, path: Path) -> Path:
+        self.w.finish()
+        path.write_bytes(self.buf.getvalue())
+        return path
+
+
+def test_every_kind_reads_back_exactly_through_the_mcap_reader(tmp_path: Path) -> None:
+    s = Session()
+    s.vec("master/q", Kind.MASTER_Q, (0.01, -0.02, 0.03), 0.5, 0.5004)
+    s.vec("relay/q", Kind.MASTER_Q, (0.01, -0.02, 0.03), 0.5, 0.5351)
+    s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.05, 0.0), 0.25, 0.2502)
+    s.put("slave/state", lambda q, t: encode_vehicle_state(q, t, HOVER), 0.6, 0.6003)
+    s.put("slave/echo", lambda q, t: encode_echo(q, t, 7, _ns(0.5)), 0.61, 0.6102)
+    state = MasterState(
+        1.25, (0.1, 0.0, 0.0), (0.1, 0.0, 0.0), (0.5, 0, 0), (0, 0, 0), (0, 0, 0), 0.3,
+        Feedback.FRESH,
+    )  # fmt: skip
+    s.put("master/state", lambda q, t: encode_json(q, t, to_json(state)), 0.7, 0.7001)
+    path = s.save(tmp_path / "s.mcap")
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == {
+            "/master/q", "/relay/q", "/master/hand", "/slave/state", "/slave/echo",
+            "/master/state",
+        }  # fmt: skip
+        for ch in topics.values():
+            assert ch.message_encoding == "json"
+            assert summary.schemas[ch.schema_id].encoding == "jsonschema"
+        got = {c.topic: (m, json.loads(m.data)) for _, c, m in reader.iter_messages()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert json.loads(meta["quadteleop"]["scenario"])["name"] == "paper-task"
+    m, rec = got["/relay/q"]
+    assert (rec["x"], rec["y"], rec["z"]) == (0.01, -0.02, 0.03)
+    assert rec["send_s"] == pytest.approx(0.5, abs=1e-9)
+    assert rec["recv_s"] == pytest.approx(0.5351, abs=1e-9)
+    assert m.log_time == s.clock.wall_ns + round(0.5351e9)  # receipt on the wall clock
+    assert m.publish_time == s.clock.wall_ns + round(0.5e9)  # the sender's stamp
+    assert got["/slave/state"][1]["vp"] == [0.0, 0.0, -1.0]
+    assert got["/slave/echo"][1]["echo_seq"] == 7
+    assert got["/slave/echo"][1]["echo_send_s"] == pytest.approx(0.5, abs=1e-9)
+    assert got["/master/state"][1]["body"]["energy_J"] == 0.3
+
+    log = read_session(path)
+    assert log.scenario == SCN
+    assert log.stream("relay/q").recv_s - log.stream("relay/q").send_s == pytest.approx(0.0351)
+    assert log.stream("master/state").bodies()[0]["t_s"] == 1.25
+
+
+def test_the_operator_is_the_newest_target_at_each_hand_tick(tmp_path: Path) -> None:
+    """As the master would have written it: at each hand tick (250 Hz) the newest target
+    received; from the first tick holding one, at 0 s; a row per change."""
+    s = Session()
+    rng = np.random.default_rng(3)
+    recv = np.cumsum(rng.uniform(0.010, 0.025, 60)) + 0.3  # a jittery ~60 Hz browser
+    targets = [(0.001 * i, -0.0005 * i, 0.0) for i in range(60)]
+    for t, v in zip(recv, targets, strict=True):
+        s.vec("master/hand", Kind.HAND_TARGET, v, t - 0.002, t)
+    rows = session_operator(read_session(s.save(tmp_path / "s.mcap")))
+    hz = SCN.rates.operator_hz
+    t0 = math.ceil(recv[0] * hz) / hz
+    expect, last = [], None
+    for k in range(math.ceil((recv[-1] - t0) * hz) + 1):  # through the last one's tick
+        newest = targets[int(np.searchsorted(recv, t0 + k / hz, side="right")) - 1]
+        if newest != last:
+            expect.append((k / hz, newest))
+            last = newest
+    assert rows == expect
+    assert rows[0] == (0.0, targets[0]) and len(rows) == 60
+
+
+def _chain_session(stages: dict[str, float], onsets: list[float], path: Path) -> SessionLog:
+    """Streams at their real rates (q, y at 500 Hz, the states at 60 Hz) in which each motion
+    of the hand (a step at each onset) reaches every stage after the given latency."""
+    s = Session()
+    d_q, d_y = stages["q to slave"], stages["y to master"]
+    t_end = onsets[-1] + 1.5
+
+    def after(t: float, t_move: list[float]) -> float:
+        return 0.01 * sum(t >= tm for tm in t_move)  # 10 mm per motion, held
+
+    t_q = [t + stages["hand to q"] for t in onsets]
+    t_y = [t + stages["hand to q"] + d_q + stages["slave to y"] for t in onsets]
+    t_f = [t + stages["y to master"] + stages["y to force"] for t in t_y]
+    t_v = [t + stages["hand to q"] + d_q + 0.012 for t in onsets]
+    for k in range(int(t_end * 60)):
+        t = k / 60
+        s.vec("master/hand", Kind.HAND_TARGET, (after(t, onsets), 0, 0), t, t + 0.0005)
+    for k in range(int(t_end * 500)):
+        t = k / 500
+        s.vec("master/q", Kind.MASTER_Q, (after(t, t_q), 0, 0), t, t + 0.0003)
+        s.vec("relay/q", Kind.MASTER_Q, (after(t, t_q), 0, 0), t, t + d_q)
+        s.vec("slave/y", Kind.SLAVE_Y, (after(t, t_y), 0, 0), t, t + 0.0003)
+        s.vec("relay/y", Kind.SLAVE_Y, (after(t, t_y), 0, 0), t, t + d_y)
+    for k in range(int(t_end * 60)):
+        t = k / 60 + 0.001
+        x = after(t, t_v)
+        vs = VehicleState((x, 0, -1), (0, 0, 0), (1, 0, 0, 0), (x, 0, -1), 0.8, 7.85, 0, 0.0)
+        s.put("slave/state", lambda q, tn, vs=vs: encode_vehicle_state(q, tn, vs), t, t + 1e-4)
+        yb = after(t, t_f)
+        ms = MasterState(t, (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0), (yb, 0, 0), 0.1,
+                         Feedback.FRESH)  # fmt: skip
+        s.put("master/state", lambda q, tn, ms=ms: encode_json(q, tn, to_json(ms)), t, t)
+    return read_session(s.save(path))
+
+
+def test_the_breakdown_recovers_each_stage_of_every_motion(tmp_path: Path) -> None:
+    stages = {"hand to q": 0.006, "q to slave": 0.035, "slave to y": 0.020,
+              "y to master": 0.030, "y to force": 0.024}  # fmt: skip
+    onsets = [1.0, 2.5, 4.0]
+    rows = latency_breakdown(_chain_session(stages, onsets, tmp_path / "chain.mcap"))
+    assert [r["t_hand_s"] for r in rows] == pytest.approx(
+        [math.ceil(t * 60) / 60 for t in onsets], abs=1e-6
+    )  # the first hand message after each step
+    for r in rows:
+        hand_late = r["t_hand_s"] - onsets[rows.index(r)]  # the hand's 60 Hz sampling
+        # each stage within its stream's period: 2 ms (q, y at 500 Hz), 16.7 ms (the states)
+        assert r["hand to q"] == pytest.approx(stages["hand to q"] - hand_late, abs=0.0021)
+        assert r["q to slave"] == pytest.approx(stages["q to slave"], abs=0.0021)
+        assert r["slave to y"] == pytest.approx(stages["slave to y"], abs=0.0041)
+        assert r["y to master"] == pytest.approx(stages["y to master"], abs=0.0021)
+        assert r["y to force"] == pytest.approx(stages["y to force"], abs=0.0170)
+        assert r["hand to vehicle"] == pytest.approx(
+            stages["hand to q"] - hand_late + stages["q to slave"] + 0.012, abs=0.0170
+        )
+
+
+def test_a_motion_starts_only_after_a_rest() -> None:
+    t = np.arange(0, 3, 0.01)
+    v = np.zeros((len(t), 3))
+    v[t >= 1.0, 0] = 0.01  # a step after 1 s at rest: a motion
+    v[t >= 1.1, 0] = 0.02  # 0.1 s later: the same motion going on
+    v[t >= 2.0, 0] = 0.03  # after 0.9 s at rest: a second one
+    assert rest_onsets(t, v, 0.0) == pytest.approx([1.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        (b"", "not a readable MCAP file"),
+        (b"\x89MCAP0\r\n" + b"\x00" * 40, "not a readable MCAP file"),
+        (b"# quadteleop operator recording\n", "not a readable MCAP file"),
+    ],
+)
+def test_a_bad_file_is_one_line_naming_it(tmp_path: Path, content: bytes, says: str) -> None:
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=f"^bad.mcap: {says}") as e:
+        read_session(path)
+    assert "\n" not in str(e.value)
+    for cmd in (["report", str(path)], ["replay", str(path)]):
+        out = subprocess.run([*QT, *cmd], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, out.stderr
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and "bad.mcap" in lines[0] and "Traceback" not in out.stderr
+
+
+def test_a_truncated_or_foreign_recording_is_refused_in_one_line(tmp_path: Path) -> None:
+    s = Session()
+    s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.0, 0.0), 0.1, 0.1)
+    good = s.save(tmp_path / "good.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match="^cut.mcap: ") as e:
+        read_session(cut)
+    assert "\n" not in str(e.value)
+    # an MCAP file of someone else's: no quadteleop metadata
+    from mcap.writer import Writer
+
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.finish()
+    with pytest.raises(ValueError, match="^other.mcap: not a quadteleop session"):
+        read_session(other)
+    # the metadata's scenario is untrusted: a bad one is named
+    buf = io.BytesIO()
+    clock = Clock(T0_NS, 0)
+    meta = recording_meta(SCN, PREFIX, clock, "t")
+    meta["scenario"] = json.dumps({"name": "x", "rates": {"operator_hz": -1}})
+    SessionWriter(buf, clock, meta).finish()
+    (tmp_path / "scn.mcap").write_bytes(buf.getvalue())
+    with pytest.raises(ValueError, match="^scn.mcap: metadata scenario") as e:
+        read_session(tmp_path / "scn.mcap")
+    assert "\n" not in str(e.value)
+
+
+def test_malformed_messages_in_a_file_are_skipped_and_counted(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    clock = Clock(T0_NS, 0)
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("quadteleop", recording_meta(SCN, PREFIX, clock, "t"))
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        hand = w.register_channel("/master/hand", "json", sid)
+        odd = w.register_channel("/not/ours", "json", sid)
+        good = {"seq": 0, "epoch": 1, "send_s": 0.1, "recv_s": 0.1, "x": 0.0, "y": 0.0, "z": 0.0}
+        for data in (b"not json", b'{"seq": "0"}', json.dumps({**good, "x": "1"}).encode()):
+            w.add_message(hand, 0, data, 0)
+        w.add_message(odd, 0, json.dumps(good).encode(), 0)
+        w.add_message(hand, 1, json.dumps(good).encode(), 1)
+        w.finish()
+    log = read_session(path)
+    assert log.skipped == 4 and len(log.stream("master/hand")) == 1
+
+
+@pytest.fixture
+def creds(tmp_path: Path) -> Path:
+    return create_credentials(tmp_path / "auth")
+
+
+def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
+    tmp_path: Path, creds: Path
+) -> None:
+    """A monitor-role recorder: every valid message written with its stamps; a forged payload,
+    a message of the wrong kind for its key and keys the setup does not use are counted."""
+    net = Net()
+    try:
+        hub = net.hub(Role.RELAY, credentials=creds)
+        master = net.client(Role.MASTER, credentials=creds)
+        monitor = net.client(Role.MONITOR, credentials=creds)
+        keys = Keys(PREFIX)
+        rec = SessionRecorder(monitor, keys, tmp_path / "s.mcap", SCN)
+        time.sleep(0.5)  # the subscription reaches the hub
+        pub = master.declare_publisher(keys.master_q)
+        sent = []
+        for i in range(50):
+            t_ns = time.monotonic_ns()
+            sent.append(t_ns)
+            pub.put(encode_vec3(Kind.MASTER_Q, i, t_ns, (0.001 * i, 0.0, 0.0), epoch=9))
+            time.sleep(0.002)
+        pub.put(b"QT\x02\x01" + b"\xff" * 10)  # a forged, truncated q
+        pub.put(encode_json(0, time.monotonic_ns(), {"a": 1}))  # JSON on the q key
+        hub.put(f"{PREFIX}/not/a/key", b"x")
+        hub.put(f"{PREFIX}/probe/ping", b"x")
+        deadline = time.monotonic() + 5.0
+        while rec.counts.heard < 54 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        counts = rec.close()
+        with pytest.raises(FileExistsError):
+            SessionRecorder(monitor, keys, tmp_path / "s.mcap", SCN)  # never overwritten
+    finally:
+        net.close()
+    assert (counts.heard, counts.written, counts.rejected, counts.unknown_key) == (54, 50, 2, 2)
+    q = read_session(tmp_path / "s.mcap").stream("master/q")
+    assert list(q.seq) == list(range(50))
+    assert q.vectors("xyz")[:, 0] == pytest.approx([0.001 * i for i in range(50)])
+    lat = q.recv_s - q.send_s
+    assert np.all(lat > 0) and np.median(lat) < 0.05  # loopback, through the hub

@@ -407,6 +407,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
     from quadteleop.compose import build_task_monitor
+    from quadteleop.mcaplog import SessionRecording, start_session_recorder
     from quadteleop.scenario import scenario_to_dict
     from webui.app import run_webui
     from webui.serve import WebUIError
@@ -427,6 +428,9 @@ def _cmd_webui(args: argparse.Namespace) -> int:
             allow_origins=tuple(args.allow_origin),
             require_token=not args.no_token,
             task_monitor=lambda: build_task_monitor(scn),
+            record_session=lambda session, keys: start_session_recorder(
+                session, keys, SessionRecording(args.recordings, scn), "quadteleop webui"
+            ),
         )
     except (TransportError, WebUIError) as exc:
         raise UsageError(str(exc)) from None
@@ -871,6 +875,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="The web UI (viser) of a running setup.",
     )
     ui.add_argument("--scenario", default="paper-task")
+    ui.add_argument(
+        "--recordings",
+        type=Path,
+        default=Path("recordings"),
+        metavar="DIR",
+        help="where the 'record session' button writes MCAP files (default ./recordings)",
+    )
     from channel.transport import add_transport_args
     from webui.options import add_ui_args
 

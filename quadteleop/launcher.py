@@ -243,6 +243,8 @@ def children(opt: RunOptions, credentials: Path) -> list[Child]:
                     opt.ui_host,
                     "--port",
                     str(opt.ui_port),
+                    "--recordings",
+                    str(opt.recordings),
                     *[a for o in opt.allow_origins for a in ("--allow-origin", o)],
                 ],
             )

@@ -27,8 +27,9 @@ scenario (JSON), the prefix and the clocks' origins; the channel profile and its
 each /channel/stats message.
 
 Everything heard is hostile until decoded: a payload `channel.wire.decode` refuses, a key the
-setup does not use, the link probe's traffic, or more than MAX_PENDING messages waiting for
-the writer are counted (`SessionRecorder.counts`), never written. Reading (`read_session`)
+setup does not use, the link probe's traffic, or more than MAX_PENDING messages (or
+MAX_PENDING_BYTES) waiting for the writer are counted (`SessionRecorder.counts`), never
+written. Reading (`read_session`)
 treats the file as hostile too: any defect is one line naming the file.
 
 From a recording: `session_operator` gives the hand targets back as an operator recording
@@ -62,6 +63,7 @@ FORMAT = 1
 PROFILE = "quadteleop"  # the MCAP header's profile
 META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
+MAX_PENDING_BYTES = 64 * 2**20  # and their bytes (JSON messages may be 64 KiB each)
 FLUSH_S = 0.05  # the writer thread's period, s
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
 MAX_MESSAGES = 20_000_000  # most messages read from one file
@@ -248,6 +250,7 @@ class SessionRecorder:
     ) -> None:
         self.path = Path(path)
         self.clock = Clock.now()
+        self.started_s = self.clock.mono_ns * 1e-9  # on time.monotonic()
         self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
         self._writer = SessionWriter(
             self._file, self.clock, recording_meta(scn, keys.prefix, self.clock, source)
@@ -257,6 +260,7 @@ class SessionRecorder:
         self.rejects = Rejects()
         self._lock = threading.Lock()
         self._pending: list[tuple[str, bytes, int]] = []
+        self._bytes = 0  # of the pending payloads
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
@@ -272,14 +276,16 @@ class SessionRecorder:
             if key not in TOPICS:
                 self.counts.unknown_key += 1
                 return
-            if len(self._pending) >= MAX_PENDING:
+            data = sample.payload.to_bytes()
+            if len(self._pending) >= MAX_PENDING or self._bytes + len(data) > MAX_PENDING_BYTES:
                 self.counts.overflow += 1
                 return
-            self._pending.append((key, sample.payload.to_bytes(), recv_ns))
+            self._pending.append((key, data, recv_ns))
+            self._bytes += len(data)
 
     def _drain(self) -> None:
         with self._lock:
-            batch, self._pending = self._pending, []
+            batch, self._pending, self._bytes = self._pending, [], 0
         rejected = 0
         for key, data, recv_ns in batch:
             msg = decode(data, self.rejects)
@@ -306,6 +312,37 @@ class SessionRecorder:
         self._writer.finish()
         self._file.close()
         return self.counts
+
+
+SESSION_NAME_ATTEMPTS = 1000  # session-<time>.mcap, -1 ... -999: then the directory is refused
+
+
+@dataclass(frozen=True)
+class SessionRecording:
+    """Where and of what the web UI records sessions (its "record session" button)."""
+
+    directory: Path  # a private directory (created 0700 if missing), e.g. the recordings
+    scenario: Scenario  # the setup's scenario, for the metadata
+
+
+def start_session_recorder(
+    session: zenoh.Session, keys: Keys, where: SessionRecording, source: str
+) -> SessionRecorder:
+    """A recorder into a new file `session-<local time>[-n].mcap` of `where.directory`
+    (OSError, one line, for a directory that is not private or cannot be written)."""
+    from master.recording import check_private_directory
+
+    directory = where.directory
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_private_directory(directory)
+    stem = time.strftime("session-%Y%m%d-%H%M%S")
+    for n in range(SESSION_NAME_ATTEMPTS):
+        path = directory / (f"{stem}-{n}.mcap" if n else f"{stem}.mcap")
+        try:
+            return SessionRecorder(session, keys, path, where.scenario, source=source)
+        except FileExistsError:
+            continue
+    raise OSError(f"{directory}: {SESSION_NAME_ATTEMPTS} sessions named {stem}*.mcap exist")
 
 
 # -- reading -------------------------------------------------------------------------------

@@ -288,7 +288,7 @@ class Stack:
                        "--recordings", str(self.recordings)],
             # as `quadteleop run` starts it: the scenario's world and its task monitor
             "webui": ["-m", "quadteleop", "webui", "--scenario", "paper-task", "--connect",
-                      hub, "--port", str(self.ui_port)],
+                      hub, "--port", str(self.ui_port), "--recordings", str(self.recordings)],
         }  # fmt: skip
         for args in self.commands.values():
             args += ["--prefix", self.prefix]
@@ -585,6 +585,14 @@ def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) ->
     assert body.profile_name == "custom"
 
 
+# The page's keydown events' times (the browser's own event stamps, on the wall clock, ms).
+KEYDOWN_STAMPS = """() => {
+    window.__keydowns = [];
+    window.addEventListener('keydown',
+        (e) => window.__keydowns.push(performance.timeOrigin + e.timeStamp), true);
+}"""
+
+
 def click_button(page, name: str) -> None:
     """Click the panel's button `name` through the DOM (Playwright's click waits for stable
     frames, seconds each under swiftshader)."""
@@ -781,6 +789,70 @@ def test_the_camera_buttons_move_the_view(page) -> None:
     b = Image.open(io.BytesIO(after)).convert("L")
     changed = np.asarray(ImageChops.difference(a, b)) > 40
     assert changed.mean() > 0.05  # a different view, not the same one redrawn
+
+
+def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
+    page, stack, watcher
+) -> None:
+    """'record session', four flight keys each from rest, 'stop': a new MCAP file in the
+    recordings directory, read by the `mcap` reader, with every stream; each key press is
+    followed through every stage (hand, q, the slave, y, the master's ybar, the vehicle)."""
+    from mcap.reader import make_reader
+
+    from quadteleop.mcaplog import latency_breakdown, read_session
+
+    before = set(stack.recordings.glob("session-*.mcap"))
+    release_focus(page)
+    click_button(page, "record session")
+    deadline = time.monotonic() + 10.0
+    while not set(stack.recordings.glob("session-*.mcap")) - before:
+        assert time.monotonic() < deadline, stack.logs()
+        time.sleep(0.1)
+    (path,) = set(stack.recordings.glob("session-*.mcap")) - before
+    time.sleep(1.0)
+    page.evaluate(KEYDOWN_STAMPS)
+    presses = []
+    for key in ("i", "l", "k", "j"):
+        presses.append(time.monotonic())
+        page.keyboard.press(key)
+        time.sleep(1.0)  # at rest again before the next (ONSET_REST_S)
+    click_button(page, "stop")  # (back at the centre: north, east, south, west)
+    deadline = time.monotonic() + 10.0
+    while page.get_by_text(f"wrote {path.name}").count() == 0:
+        assert time.monotonic() < deadline, stack.logs()
+        time.sleep(0.2)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {c.topic for c in summary.channels.values()}
+    assert {
+        "/master/hand",
+        "/master/q",
+        "/relay/q",
+        "/slave/y",
+        "/relay/y",
+        "/slave/state",
+        "/master/state",
+        "/master/status",
+        "/slave/status",
+        "/channel/stats",
+    } <= topics
+    log = read_session(path)
+    rows = latency_breakdown(log)
+    assert len(rows) == 4, rows  # the four keys
+    t0 = int(log.meta["t0_monotonic_ns"]) * 1e-9
+    wall0 = int(log.meta["t0_wall_ns"]) * 1e-9
+    keydowns = page.evaluate("() => window.__keydowns")  # the page's own stamps, ms
+    assert len(keydowns) == 4
+    for press, down_ms, r in zip(presses, keydowns, rows, strict=True):
+        # Playwright's press to the page's keydown: the headless renderer's own lag
+        assert 0.0 < down_ms * 1e-3 - (wall0 + press - t0) < 2.0
+        key_to_hand = wall0 + r["t_hand_s"] - down_ms * 1e-3
+        assert 0.0 < key_to_hand < 0.5, (key_to_hand, r)  # the websocket and the UI loop
+        for stage in ("hand to q", "q to slave", "slave to y", "y to master", "y to force"):
+            assert 0.0 <= r[stage] < 1.0, (stage, r)
+        assert r["q to slave"] < 0.02  # channel "none": the hub's hop only
+        assert r["hand to vehicle"] < 1.0
 
 
 def test_the_page_says_within_2_s_that_a_process_is_gone(page, stack) -> None:

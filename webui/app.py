@@ -30,7 +30,8 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import ParamSpec
+from pathlib import Path
+from typing import ParamSpec, Protocol
 
 import numpy as np
 import viser
@@ -136,6 +137,31 @@ class _Outbox:
             self.publisher.put_json(to_json(self.queue.popleft()))  # popped first: a bad one goes
 
 
+class RecorderCounts(Protocol):
+    @property
+    def heard(self) -> int: ...  # messages heard
+    @property
+    def written(self) -> int: ...  # messages written
+    @property
+    def overflow(self) -> int: ...  # messages dropped, the writer behind
+
+
+class SessionRecorder(Protocol):
+    """A session recorder (quadteleop.mcaplog.SessionRecorder): records until closed."""
+
+    @property
+    def path(self) -> Path: ...
+    @property
+    def counts(self) -> RecorderCounts: ...
+    @property
+    def started_s(self) -> float: ...  # time.monotonic() at its start
+    def close(self) -> RecorderCounts: ...
+
+
+# Starts a session recorder on the UI's zenoh session (OSError, one line, if it cannot).
+StartRecorder = Callable[[zenoh.Session, Keys], SessionRecorder]
+
+
 class WebUI:
     """The UI loop's state: subscriptions, publishers, the scene and the panel."""
 
@@ -150,8 +176,12 @@ class WebUI:
         admission: Admission | None = None,
         refusals: Refusals | None = None,
         task_monitor: Callable[[], TaskOperator] | None = None,
+        record_session: StartRecorder | None = None,
     ) -> None:
         self.server = server
+        self.zenoh, self.keys = session, keys
+        self.record_session = record_session  # the "record session" button (None: absent)
+        self.session_rec: SessionRecorder | None = None
         self.world = world
         self.task_monitor = task_monitor  # a fresh monitor of the task (None: not tracked)
         self.task = task_monitor() if task_monitor is not None else None
@@ -331,6 +361,51 @@ class WebUI:
         elif name == "replay_stop":
             self.to_master.queue.append(StopReplay())
             p.recording_note.content = "asked the master to stop replaying"
+        elif name == "session_start":
+            self._session_start()
+        elif name == "session_stop":
+            self.close_session_recording()
+
+    def _session_start(self) -> None:
+        p = self.panel
+        if self.session_rec is not None:
+            p.session_note.content = f"already recording **{self.session_rec.path.name}**"
+            return
+        if self.record_session is None:
+            p.session_note.content = "**not available**: this web UI has no recordings directory"
+            return
+        try:
+            self.session_rec = self.record_session(self.zenoh, self.keys)
+        except OSError as exc:
+            p.session_note.content = f"**not recording**: {plain(str(exc), 160)}"
+            self.log(f"webui: session recording refused: {exc}")
+            return
+        self.log(f"webui: recording the session into {self.session_rec.path}")
+        self._session_note()
+
+    def _session_note(self) -> None:
+        rec = self.session_rec
+        if rec is None:
+            return
+        c = rec.counts
+        age = time.monotonic() - rec.started_s
+        self.panel.session_note.content = (
+            f"recording **{plain(rec.path.name, 80)}**: {age:.0f} s, {c.heard} messages"
+            + (f", **{c.overflow} dropped**" if c.overflow else "")
+        )
+
+    def close_session_recording(self) -> None:
+        """Stop the session recording, if one is going (the file is finished and closed)."""
+        rec, self.session_rec = self.session_rec, None
+        if rec is None:
+            self.panel.session_note.content = "no session is being recorded"
+            return
+        c = rec.close()
+        self.log(f"webui: recorded {c.written} messages into {rec.path}")
+        self.panel.session_note.content = (
+            f"wrote **{plain(rec.path.name, 80)}**: {c.written} messages"
+            f" (`quadteleop report {plain(rec.path.name, 80)}`)"
+        )
 
     def _aim_cameras(self, force: bool = False) -> None:
         """Every connected browser's camera to the preset (follow: at most FOLLOW_HZ)."""
@@ -445,6 +520,7 @@ class WebUI:
         if now >= due["status"]:
             due["status"] = now + 1.0 / o.status_hz
             self._guarded("the status panel", self._status, now)
+            self._session_note()
 
     def _recordings(self, body: MasterStatus) -> None:
         """The dropdown follows the master's list of recordings (a malformed list is ignored)."""
@@ -575,6 +651,7 @@ def run_webui(
     allow_origins: Sequence[str] = (),
     task_monitor: Callable[[], TaskOperator] | None = None,
     require_token: bool = True,
+    record_session: StartRecorder | None = None,
 ) -> None:
     """Serve the web UI on http://`host`:`port` until `stop` is set.
 
@@ -622,10 +699,14 @@ def run_webui(
         session = open_session(transport)
         try:
             ui = WebUI(server, session, transport.keys, w, options or UiOptions(), log,
-                       admission, refusals, task_monitor)  # fmt: skip
+                       admission, refusals, task_monitor, record_session)  # fmt: skip
             log(f"webui: open {admission.url()} (scene in NED, up = -z)")
             t0 = time.monotonic()
-            ui.run(stop)
+            try:
+                ui.run(stop)
+            finally:
+                if ui.session_rec is not None:
+                    ui.close_session_recording()
             dt = time.monotonic() - t0
             log(
                 f"webui: {ui.scene_updates} scene updates in {dt:.1f} s "

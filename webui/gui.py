@@ -44,6 +44,7 @@ PLOT_HEIGHT_PX = 112
 PLOT_PANEL_WIDTH_PX = 330
 RECORD_BUTTONS = {"record": "record_start", "stop recording": "record_stop"}  # -> click
 REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
+SESSION_BUTTONS = {"record session": "session_start", "stop": "session_stop"}  # MCAP
 SAFETY_BUTTONS = {"LAND": "land", "HOLD": "hold", "release": "release"}  # -> click
 SAFETY_KEYS: dict[Hotkey, str] = {"space": "land", "P": "hold"}  # the vehicle's hotkeys
 CAMERA_BUTTONS = ("overview", "follow", "top-down")  # = webui.scene.CAMERAS
@@ -237,6 +238,12 @@ class Panel:
             self.recording_note = gui.add_markdown(
                 "The master records under a name of its own, in its recordings directory."
             )
+        with gui.add_folder("Session recording (MCAP)"):
+            self.session_rec = gui.add_button_group("session", tuple(SESSION_BUTTONS))
+            self.session_note = gui.add_markdown(
+                "Every stream, with its send and receive times, into a new MCAP file "
+                "(open it in Foxglove; `quadteleop report FILE.mcap`)."
+            )
         r = self.refusals
         self.inputs: dict[str, Checked] = {
             "spring_back": Checked(self.spring_back, r, self.stylus_note, boolean=True),
@@ -293,8 +300,13 @@ class Panel:
             if self._option(event, REPLAY_BUTTONS, self.recording_note):
                 self.clicks.append(REPLAY_BUTTONS[event.target.value])
 
+        async def on_session(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
+            if self._option(event, SESSION_BUTTONS, self.session_note):
+                self.clicks.append(SESSION_BUTTONS[event.target.value])
+
         self.record.on_click(on_record)
         self.replay.on_click(on_replay)
+        self.session_rec.on_click(on_session)
 
         async def on_safety(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
             if self._option(event, SAFETY_BUTTONS, self.safety_note):

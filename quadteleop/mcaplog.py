@@ -65,6 +65,7 @@ META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
 MAX_PENDING_BYTES = 64 * 2**20  # and their bytes (JSON messages may be 64 KiB each)
 FLUSH_S = 0.05  # the writer thread's period, s
+CHUNK_BYTES = 256 * 1024  # MCAP chunk size (zstd)
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
 MAX_MESSAGES = 20_000_000  # most messages read from one file
 
@@ -176,7 +177,9 @@ class SessionWriter:
         from mcap.writer import CompressionType, Writer
 
         self.clock = clock
-        self._w = Writer(stream, compression=CompressionType.ZSTD)
+        # 256 KiB chunks: finishing one (compressing it, in the writing call) took 3.9 ms at
+        # most against 7-11 ms for the default 1 MiB, measured (bench/bench_mcap.py)
+        self._w = Writer(stream, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES)
         self._w.start(profile=PROFILE, library="quadteleop")
         self._w.add_metadata(META_NAME, dict(meta))
         self._schemas: dict[Kind, int] = {}

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from channel.control import ChannelStats, Failsafe, MasterState, record_decoder
 from channel.keys import session_prefix
@@ -38,7 +40,7 @@ from channel.wire import decode_vehicle_state
 from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
 from webui.gui import SETTLE_S, Settled
-from webui.history import ChannelWindow, History
+from webui.history import ChannelWindow, History, nice_step, y_range
 from webui.scene import HANDLE_SIZE_M, ConsoleLayout, console_layout, segments
 from webui.serve import WebUIError, check_port_free, is_loopback
 from webui.status import Link, status_markdown
@@ -190,6 +192,52 @@ def test_the_history_keeps_the_newest_rows_oldest_first() -> None:
     assert list(t) == [-3.0, -2.0, -1.0, 0.0] and list(b) == [20, 30, 40, 50]
 
 
+def test_a_plot_shows_only_its_window() -> None:
+    """The x axis is the last 30 s: rows older than the window are not sent (a lagging feed
+    once showed -50 s on a "last 30 s" axis)."""
+    h = History(1, 100)
+    for i in range(60):
+        h.push(float(i), (i,))
+    t, v = h.series(59.0, 30.0)
+    assert t[0] == -30.0 and t[-1] == 0.0 and len(t) == 31
+    assert h.newest_s() == 59.0
+    t, v = h.series(200.0, 30.0)  # nothing new for 141 s
+    assert list(t) == [0.0] and list(v) == [0.0]  # the placeholder row
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(-1e4, 1e4), min_size=1, max_size=40),
+    st.sampled_from([(1.0, None), (0.2, 0.0), (20.0, 0.0), (100.0, 0.0)]),
+)
+def test_a_plots_y_range_holds_its_data_and_is_never_narrower_than_its_minimum(
+    data: list[float], spec: tuple[float, float | None]
+) -> None:
+    min_span, floor = spec
+    vals = np.array(data) if floor is None else np.abs(np.array(data))
+    lo, hi = y_range([vals], min_span, floor)
+    assert lo <= vals.min() and vals.max() <= hi
+    assert hi - lo >= min_span * (1 - 1e-9)
+    assert floor is None or lo >= floor
+    step = nice_step(hi - lo)
+    assert hi - lo <= 3.0 * max(float(np.ptp(vals)), min_span) + 2 * step  # not far too wide
+
+
+def test_noise_at_rest_does_not_move_a_plots_axis() -> None:
+    """The complaint: autoscaling turned noise at rest into oscillations, and a constant
+    0.8 kg gave the tick labels "0.8 / 0.8"."""
+    rng = np.random.default_rng(1)
+    rng_now = y_range([rng.normal(0.0, 0.01, 50)], 1.0)
+    for _ in range(200):  # noise about 0 N, its sign flipping
+        assert y_range([rng.normal(0.0, 0.01, 50)], 1.0, None, rng_now) == rng_now
+    assert rng_now[1] - rng_now[0] >= 1.0
+    lo, hi = y_range([np.full(20, 0.8)], 0.2, 0.0)
+    step = nice_step(hi - lo)
+    assert step >= 0.05 and (hi - lo) / step <= 5  # ticks 0.05 apart or more: distinct labels
+    # a real change moves it: the data leave the range
+    assert y_range([np.array([0.0, 3.5])], 1.0, None, rng_now) != rng_now
+
+
 def test_segments_join_a_polyline() -> None:
     s = segments(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], dtype=float))
     assert s.shape == (2, 2, 3) and s[1, 0].tolist() == [1, 0, 0]
@@ -215,7 +263,12 @@ def test_the_status_names_each_link_and_the_failsafe() -> None:
     assert "| master | up | stylus" in text
     assert "| slave | stopped |" in text and "**HOVER**" in text
     assert "| channel | **not seen** |" in text
-    assert "p50 3 / p99 40 / p99.9 90 / max 700 us, late 2 of 1000" in text
+    # in words and milliseconds, not percentiles of microseconds
+    assert (
+        "ticks start within 0.04 ms of time (99 %), 0.09 ms (99.9 %), worst 0.70 ms; "
+        "2 of 1000 late" in text
+    )
+    assert "p99" not in text and " us" not in text and "in flight" not in text
     assert "**lost** (5 s)" in text
     assert Link({}, 3.0).state == "lost"
 

@@ -87,11 +87,29 @@ from webui.channel_form import (
     profile_form,
 )
 from webui.guard import Admission, GuardError, resolve_token
-from webui.gui import Panel, Settled, finite_vec3, recordings_list
-from webui.history import ChannelWindow, History
+from webui.gui import (
+    PLOT_STALE_S,
+    PLOT_WINDOW_S,
+    PLOTS,
+    Panel,
+    Settled,
+    finite_vec3,
+    plot_scales,
+    recordings_list,
+)
+from webui.history import ChannelWindow, History, y_range
 from webui.hud import Goal, hud_markdown
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
-from webui.scene import CAMERAS, ConsoleLayout, Scene, camera_view, console_layout
+from webui.scene import (
+    CAMERAS,
+    WIDE_ASPECT,
+    CameraView,
+    ConsoleLayout,
+    Scene,
+    backed_off,
+    camera_view,
+    console_layout,
+)
 from webui.serve import WebUIError, is_loopback, start_viser
 from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
 from webui.stylus import BrowserStylus
@@ -188,6 +206,7 @@ class WebUI:
         self.timer_t0 = time.monotonic()  # the readout's timer: since start or reset
         self.last_master: MasterState | None = None
         self.camera_mode = "fixed"  # a preset of webui.scene.CAMERAS once one is chosen
+        self.framed: set[int] = set()  # browsers whose first view was fitted to their screen
         self.camera_t = 0.0
         self.last_link: tuple[float, float] = (math.nan, math.nan)  # q: delay ms, loss
         self.options = options
@@ -241,6 +260,7 @@ class WebUI:
         self.vehicle_hist = History(2, fast)  # mass estimate (kg), tracking error (mm)
         self.channel_hist = History(4, int(HISTORY_S * 2.0) + 4)  # delay q, y (ms); loss q, y
         self.channel_window = ChannelWindow()
+        self.plot_ranges: dict[str, tuple[float, float]] = {}  # each plot's y range, as sent
         self.trail: deque[tuple[float, float, float]] = deque(
             [world.start_m], maxlen=options.trail_points
         )
@@ -286,6 +306,7 @@ class WebUI:
         self._guarded("a command to the master", self.to_master.send, now)
         self._guarded("a command to the slave", self.to_slave.send, now)
         self._guarded("drawing", self._draw, now)  # its input comes from the network too
+        self._guarded("a new browser's view", self._frame_new_clients)
         self.refusals.show_notes()
 
     def _guarded(
@@ -414,10 +435,33 @@ class WebUI:
             return
         self.camera_t = now
         x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
-        view = camera_view(self.world, self.camera_mode, x)
         for client in self.server.get_clients().values():
+            view = camera_view(self.world, self.camera_mode, x, _aspect(client))
             client.camera.position = view.position_m
             client.camera.look_at = view.look_at_m
+
+    def _frame_new_clients(self) -> None:
+        """A browser that connected on a narrow screen (a phone held upright) gets the
+        initial view backed off to its width, once, when its camera first reports."""
+        clients = self.server.get_clients()
+        self.framed &= set(clients)  # (those gone)
+        for cid, client in clients.items():
+            if cid in self.framed:
+                continue
+            aspect = _aspect(client)
+            if not math.isfinite(aspect):
+                continue  # its camera has not reported yet
+            self.framed.add(cid)
+            if aspect < WIDE_ASPECT:
+                mode = self.camera_mode if self.camera_mode in CAMERAS else None
+                x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
+                view = (
+                    camera_view(self.world, mode, x, aspect)
+                    if mode is not None
+                    else backed_off(CameraView(self.layout.camera_m, self.layout.look_at_m), aspect)
+                )
+                client.camera.position = view.position_m
+                client.camera.look_at = view.look_at_m
 
     def _controls(self, now: float) -> None:
         p = self.panel
@@ -574,16 +618,32 @@ class WebUI:
             )
 
     def _plots(self, now: float) -> None:
-        plots = self.panel.plots
-        t, fn, fe, fd, e = self.master_hist.series(now)
-        plots["force"].data = (t, fn, fe, fd)
-        plots["energy"].data = (t, e)
-        t, m, err = self.vehicle_hist.series(now)
-        plots["mass"].data = (t, m)
-        plots["error"].data = (t, err)
-        t, dq, dy, lq, ly = self.channel_hist.series(now)
-        plots["delay"].data = (t, dq, dy)
-        plots["loss"].data = (t, lq, ly)
+        """Each plot: the last PLOT_WINDOW_S of its history on a fixed x axis, its y range
+        (changed only when the data leave it), and "no data for N s" in its title."""
+        w = PLOT_WINDOW_S
+        t, fn, fe, fd, e = self.master_hist.series(now, w)
+        self._plot("force", self.master_hist, now, (t, fn, fe, fd))
+        self._plot("energy", self.master_hist, now, (t, e))
+        t, m, err = self.vehicle_hist.series(now, w)
+        self._plot("mass", self.vehicle_hist, now, (t, m))
+        self._plot("error", self.vehicle_hist, now, (t, err))
+        t, dq, dy, lq, ly = self.channel_hist.series(now, w)
+        self._plot("delay", self.channel_hist, now, (t, dq, dy))
+        self._plot("loss", self.channel_hist, now, (t, lq, ly))
+
+    def _plot(self, key: str, hist: History, now: float, data: tuple[np.ndarray, ...]) -> None:
+        plot, spec = self.panel.plots[key], PLOTS[key]
+        plot.data = data
+        y = y_range(data[1:], spec.min_span, spec.floor, self.plot_ranges.get(key))
+        if y != self.plot_ranges.get(key):
+            self.plot_ranges[key] = y
+            plot.scales = plot_scales(y)
+        age = now - hist.newest_s()
+        title = spec.title if age < PLOT_STALE_S else (
+            f"{spec.title}: no data" + (f" for {age:.0f} s" if math.isfinite(age) else "")
+        )  # fmt: skip
+        if plot.title != title:
+            plot.title = title
 
     def _status(self, now: float) -> None:
         now_ns = time.monotonic_ns()
@@ -627,6 +687,15 @@ class WebUI:
             ui_refused=self.admission.counts() if self.admission is not None else None,
             gui_refused=self.refusals.counts(),
         )
+
+
+def _aspect(client: viser.ClientHandle) -> float:
+    """A browser's screen width / height (nan until its camera has reported)."""
+    try:
+        a = float(client.camera.aspect)
+    except (AttributeError, RuntimeError, TypeError, ValueError):
+        return math.nan
+    return a if math.isfinite(a) and a > 0.0 else math.nan
 
 
 def _json_vec3(v: object) -> Vec3 | None:

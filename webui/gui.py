@@ -31,6 +31,7 @@ import viser.uplot as uplot
 
 from channel.vec import Vec3
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
+from webui.history import y_range
 from webui.inputs import Checked, Note, Refusals, WidgetValue, set_widget_value
 from webui.world import World
 
@@ -142,18 +143,30 @@ class PlotSpec:
     title: str
     labels: tuple[str, ...]  # one per series
     colors: tuple[str, ...]
+    min_span: float  # the y axis spans at least this (noise at rest stays flat)
+    floor: float | None = None  # and never goes below this
 
 
 PLOTS = {
     "force": PlotSpec(
-        "felt force (N)", ("north", "east", "down"), ("#d62728", "#2ca02c", "#1f77b4")
+        "felt force (N)", ("north", "east", "down"), ("#d62728", "#2ca02c", "#1f77b4"), 1.0
     ),
-    "energy": PlotSpec("PSPM reservoir E (J)", ("E",), ("#9467bd",)),
-    "mass": PlotSpec("mass estimate (kg)", ("m hat",), ("#8c564b",)),
-    "error": PlotSpec("tracking error |x - x_d| (mm)", ("error",), ("#ff7f0e",)),
-    "delay": PlotSpec("realised delay (ms)", ("q", "y"), ("#1f77b4", "#d62728")),
-    "loss": PlotSpec("realised loss (%)", ("q", "y"), ("#1f77b4", "#d62728")),
+    "energy": PlotSpec("PSPM reservoir E (J)", ("E",), ("#9467bd",), 0.2, 0.0),
+    "mass": PlotSpec("mass estimate (kg)", ("m hat",), ("#8c564b",), 0.2, 0.0),
+    "error": PlotSpec("tracking error |x - x_d| (mm)", ("error",), ("#ff7f0e",), 10.0, 0.0),
+    "delay": PlotSpec("realised delay (ms)", ("q", "y"), ("#1f77b4", "#d62728"), 20.0, 0.0),
+    "loss": PlotSpec("realised loss (%)", ("q", "y"), ("#1f77b4", "#d62728"), 100.0, 0.0),
 }
+PLOT_WINDOW_S = 30.0  # the plots' x axis: the last this many seconds, fixed
+PLOT_STALE_S = 2.0  # a plot whose newest sample is older says so in its title
+
+
+def plot_scales(y: tuple[float, float]) -> dict[str, uplot.Scale]:
+    """A live plot's scales: x the last PLOT_WINDOW_S seconds, y the range `y`."""
+    return {
+        "x": uplot.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0)),
+        "y": uplot.Scale(auto=False, range=y),
+    }
 
 
 def recordings_list(value: object) -> tuple[str, ...] | None:
@@ -274,7 +287,9 @@ class Panel:
                         ),
                     ),
                     title=spec.title,
-                    scales={"x": uplot.Scale(time=False)},
+                    scales=plot_scales(y_range((), spec.min_span, spec.floor)),
+                    # the series' names, not their values under a cursor ("--" without one)
+                    legend=uplot.Legend(show=True, live=False),
                     height=PLOT_HEIGHT_PX,
                 )
         self.plot_panel.dock_left()

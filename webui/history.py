@@ -37,13 +37,55 @@ class History:
         self._next = (i + 1) % cap
         self.count = min(self.count + 1, cap)
 
-    def series(self, now_s: float) -> tuple[np.ndarray, ...]:
-        """(t - now, column 0, column 1, ...), oldest first; one zero row when empty."""
-        if self.count == 0:
-            return (np.zeros(1),) + tuple(np.zeros(1) for _ in range(self._v.shape[1]))
+    def series(self, now_s: float, window_s: float = math.inf) -> tuple[np.ndarray, ...]:
+        """(t - now, column 0, column 1, ...), oldest first, of the rows at most `window_s`
+        old; one zero row when there is none."""
         cap = len(self._t)
         idx = (np.arange(self.count) + (self._next - self.count)) % cap
+        idx = idx[self._t[idx] >= now_s - window_s]
+        if len(idx) == 0:
+            return (np.zeros(1),) + tuple(np.zeros(1) for _ in range(self._v.shape[1]))
         return (self._t[idx] - now_s,) + tuple(self._v[idx, j] for j in range(self._v.shape[1]))
+
+    def newest_s(self) -> float:
+        """The newest row's time (-inf when empty)."""
+        return float(self._t[(self._next - 1) % len(self._t)]) if self.count else -math.inf
+
+
+def nice_step(span: float) -> float:
+    """A 1, 2 or 5 times a power of ten near a quarter of `span` (> 0): the ticks' step."""
+    raw = span / 4.0
+    k = 10.0 ** math.floor(math.log10(raw))
+    return next(m * k for m in (1.0, 2.0, 5.0, 10.0) if m * k >= raw)
+
+
+def y_range(
+    columns: Sequence[np.ndarray],
+    min_span: float,
+    floor: float | None = None,
+    current: tuple[float, float] | None = None,
+) -> tuple[float, float]:
+    """A plot's y range: the data's, at least `min_span` wide about its middle (so that
+    noise at rest stays flat and the ticks' labels differ), not below `floor`, rounded out
+    to whole ticks (`nice_step`). The `current` range is kept while the data fit in it and
+    fill at least a quarter of it: the axis moves only when the data leave it (or shrink)."""
+    vals = np.concatenate([np.asarray(c, float) for c in columns]) if columns else np.zeros(0)
+    vals = vals[np.isfinite(vals)]
+    lo, hi = (float(vals.min()), float(vals.max())) if len(vals) else (0.0, 0.0)
+    if current is not None:
+        c_lo, c_hi = current
+        if c_lo <= lo and hi <= c_hi and c_hi - c_lo <= 4.0 * max(hi - lo, min_span):
+            return current
+    if hi - lo < min_span:
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - 0.5 * min_span, mid + 0.5 * min_span
+    if floor is not None and lo < floor:
+        lo, hi = floor, max(hi, floor + min_span)
+    step = nice_step(hi - lo)
+    lo, hi = math.floor(lo / step) * step, math.ceil(hi / step) * step
+    if floor is not None:
+        lo = max(lo, floor)
+    return lo, hi
 
 
 @dataclass(frozen=True, slots=True)

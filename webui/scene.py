@@ -123,23 +123,46 @@ class CameraView:
 
 CAMERAS = ("overview", "follow", "top-down")  # the panel's presets
 FOLLOW_OFFSET_M: Vec3 = (-2.2, -1.2, -1.6)  # follow: behind (south-west of) and above, m
+WIDE_ASPECT = 1.6  # the presets are framed for a screen this wide (width / height)
+MAX_BACK_OFF = 3.0  # farthest a narrow screen's camera backs off, times the preset's distance
 
 
-def camera_view(world: World, preset: str, vehicle_m: Vec3 | None = None) -> CameraView:
+def camera_view(
+    world: World, preset: str, vehicle_m: Vec3 | None = None, aspect: float = WIDE_ASPECT
+) -> CameraView:
     """The camera of a preset: "overview" sees every pad, the obstacles and the start from
     south-west and above; "top-down" looks straight down on the arena (north up on the
-    screen); "follow" sits behind and above the vehicle, looking at it."""
+    screen); "follow" sits behind and above the vehicle, looking at it. On a screen narrower
+    than WIDE_ASPECT (width / height: a phone held upright) the camera backs off along its
+    line of sight, so that what a wide screen shows side by side stays in view."""
     n0, n1, e0, e1 = arena_bounds(world)
     cn, ce = 0.5 * (n0 + n1), 0.5 * (e0 + e1)
     span = max(n1 - n0, e1 - e0, 2.0)
     if preset == "follow" and vehicle_m is not None:
         x = vehicle_m
         o = FOLLOW_OFFSET_M
-        return CameraView((x[0] + o[0], x[1] + o[1], x[2] + o[2]), x)
-    if preset == "top-down":
+        view = CameraView((x[0] + o[0], x[1] + o[1], x[2] + o[2]), x)
+    elif preset == "top-down":
         # a hair south of straight above, so that "up" on the screen is north
-        return CameraView((cn - 0.01 * span, ce, -1.6 * span - 1.0), (cn, ce, 0.0))
-    return CameraView((n0 - 0.9 * span, ce - 0.6 * span, -1.1 * span), (cn, ce, -0.3))
+        view = CameraView((cn - 0.01 * span, ce, -1.6 * span - 1.0), (cn, ce, 0.0))
+    else:
+        view = CameraView((n0 - 0.9 * span, ce - 0.6 * span, -1.1 * span), (cn, ce, -0.3))
+    return backed_off(view, aspect)
+
+
+def backed_off(view: CameraView, aspect: float) -> CameraView:
+    """`view` from farther along its line of sight, so that the horizontal field of view of a
+    screen of `aspect` spans what WIDE_ASPECT's does at the look-at point (at most 3 times
+    as far, MAX_BACK_OFF; unchanged for a wide screen or a bad aspect)."""
+    if not (math.isfinite(aspect) and 0.0 < aspect < WIDE_ASPECT):
+        return view
+    # The width seen at distance d is 2 d tan(hfov / 2) = 2 d aspect tan(fov_y / 2): the
+    # same width at the look-at point takes WIDE_ASPECT / aspect times the distance.
+    k = min(MAX_BACK_OFF, WIDE_ASPECT / aspect)
+    p, a = view.position_m, view.look_at_m
+    return CameraView(
+        (a[0] + k * (p[0] - a[0]), a[1] + k * (p[1] - a[1]), a[2] + k * (p[2] - a[2])), a
+    )
 
 
 def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:

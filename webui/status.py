@@ -169,20 +169,21 @@ def link_cell(link: Link) -> str:
     return s
 
 
-def _us(v: object) -> str:
+def _ms_of_us(v: object) -> str:
     x = _number(v)
-    return "-" if x is None else f"{x:.0f}"
+    return "-" if x is None else f"{x / 1000.0:.2f} ms"
 
 
 def timing_cell(status: Mapping[str, object] | None) -> str:
-    """A loop's period error percentiles (us) and late ticks, from its status' `timing`."""
+    """How well a loop keeps its period, in words: how late its ticks started (99 % and
+    99.9 % of them, the worst) and how many missed their period, from its status' `timing`."""
     t = (status or {}).get("timing")
     if not isinstance(t, Mapping):
         return "-"
     return (
-        f"p50 {_us(t.get('p50_us'))} / p99 {_us(t.get('p99_us'))} / "
-        f"p99.9 {_us(t.get('p999_us'))} / max {_us(t.get('max_us'))} us, "
-        f"late {_int_text(t.get('late'))} of {_int_text(t.get('ticks'))}"
+        f"ticks start within {_ms_of_us(t.get('p99_us'))} of time (99 %), "
+        f"{_ms_of_us(t.get('p999_us'))} (99.9 %), worst {_ms_of_us(t.get('max_us'))}; "
+        f"{_int_text(t.get('late'))} of {_int_text(t.get('ticks'))} late"
     )
 
 
@@ -264,8 +265,8 @@ def status_markdown(
         f"| master | {link_cell(master)} | "
         f"{plain(device, 30) if isinstance(device, str) else '-'} {', '.join(mode)} |",
         f"| slave | {link_cell(slave)} | failsafe {fs}{_operator(s)}, state {vehicle} |",
-        f"| channel | {link_cell(channel)} | {plain(c.get('profile_name', '-'), 40)}, "
-        f"{in_flight if in_flight is not None else '-'} in flight |",
+        f"| channel | {link_cell(channel)} | profile {plain(c.get('profile_name', '-'), 40)}, "
+        f"{in_flight if in_flight is not None else '-'} samples held for their delay |",
     ]
     feedback = feedback_line(m)
     counts = [
@@ -285,9 +286,9 @@ def status_markdown(
         "",
         f"**slave loop** {timing_cell(slave.body)}",
         "",
-        f"**channel since set** q: loss {_pct(q.get('drop_rate'))}, delay "
-        f"{_ms(q.get('delay_mean_ms'))}; y: loss {_pct(y.get('drop_rate'))}, delay "
-        f"{_ms(y.get('delay_mean_ms'))}",
+        f"**channel since its profile was set**: to the vehicle (q) "
+        f"{_pct(q.get('drop_rate'))} lost, {_ms(q.get('delay_mean_ms'))} delay; back (y) "
+        f"{_pct(y.get('drop_rate'))} lost, {_ms(y.get('delay_mean_ms'))} delay",
         "",
         f"browsers {browsers}, UI loop {loop_hz:.0f} Hz",
     ]

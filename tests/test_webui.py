@@ -809,24 +809,56 @@ def test_the_felt_force_arrow_is_scaled_and_coloured_by_magnitude() -> None:
     assert np.allclose(force_arrow((math.nan, 0.0, 0.0))[0], 0.0)
 
 
-@pytest.mark.parametrize("preset", ["overview", "top-down"])
-def test_the_camera_presets_see_every_pad_the_column_and_the_start(preset: str) -> None:
+PHONE = {"width": 390, "height": 844}  # a phone held upright (the issue's screen)
+
+
+@pytest.mark.parametrize(
+    ("preset", "screen"),
+    [("overview", VIEWPORT), ("top-down", VIEWPORT), ("overview", PHONE), ("top-down", PHONE)],
+)
+def test_the_camera_presets_see_every_pad_the_column_and_the_start(preset: str, screen) -> None:
+    """On the test's wide window and, backed off to its width, on a phone's upright one."""
     from webui.scene import camera_view
 
     world = world_from_dict(scenario_world())
-    view = camera_view(world, preset)
+    view = camera_view(world, preset, None, screen["width"] / screen["height"])
     cam = dataclasses.make_dataclass("Cam", ["camera_m", "look_at_m"])(
         view.position_m, view.look_at_m
     )
-    box = {"x": 0.0, "y": 0.0, "width": VIEWPORT["width"], "height": VIEWPORT["height"]}
+    box = {"x": 0.0, "y": 0.0, "width": screen["width"], "height": screen["height"]}
     points = [(*p.centre_m, 0.0) for p in world.pads] + [world.start_m]
     points += [(o.centre_m[0], o.centre_m[1], 0.0) for o in world.obstacles]
     for pt in points:
         u, v = project(cam, box, pt)
         assert 0.05 * box["width"] < u < 0.95 * box["width"], (preset, pt, u)
         assert 0.05 * box["height"] < v < 0.95 * box["height"], (preset, pt, v)
+    if screen is PHONE and preset == "overview":
+        # upright, everything shows in the top 45 % that viser's bottom sheet leaves free
+        for pt in points:
+            assert project(cam, box, pt)[1] < 0.45 * box["height"], (pt, project(cam, box, pt))
     follow = camera_view(world, "follow", (1.0, 2.0, -1.0))
     assert follow.look_at_m == (1.0, 2.0, -1.0) and follow.position_m[2] < -1.0  # above it
+
+
+def test_the_first_view_on_a_phone_shows_the_arena_above_the_panel() -> None:
+    """The UI's initial camera, fitted to an upright phone: the pads, the start and the
+    column project inside the screen's width and its top 45 %; a wide screen is unchanged."""
+    from webui.scene import CameraView, backed_off
+
+    world = world_from_dict(scenario_world())
+    layout = console_layout(world)
+    wide = CameraView(layout.camera_m, layout.look_at_m)
+    assert backed_off(wide, 1.7) == wide and backed_off(wide, math.nan) == wide
+    view = backed_off(wide, PHONE["width"] / PHONE["height"])
+    cam = dataclasses.make_dataclass("Cam", ["camera_m", "look_at_m"])(
+        view.position_m, view.look_at_m
+    )
+    box = {"x": 0.0, "y": 0.0, **PHONE}
+    points = [(*p.centre_m, 0.0) for p in world.pads] + [world.start_m]
+    points += [(o.centre_m[0], o.centre_m[1], 0.0) for o in world.obstacles]
+    for pt in points:
+        u, v = project(cam, box, pt)
+        assert 0.0 < u < box["width"] and 0.0 < v < 0.45 * box["height"], (pt, u, v)
 
 
 def test_the_camera_buttons_move_the_view(page) -> None:

@@ -126,6 +126,7 @@ SAFETY_MODES = {
     "release": (Failsafe.NOMINAL, "fly again (released)"),
 }
 HISTORY_S = 30.0  # plots show this much of the past, s
+FRAME_AFTER_S = 1.0  # a narrow screen's view is fitted this long after its camera reports
 HISTORY_HZ = 20.0  # plotted samples per second (a 300 px plot needs no more)
 
 
@@ -207,6 +208,7 @@ class WebUI:
         self.last_master: MasterState | None = None
         self.camera_mode = "fixed"  # a preset of webui.scene.CAMERAS once one is chosen
         self.framed: set[int] = set()  # browsers whose first view was fitted to their screen
+        self.first_report: dict[int, float] = {}  # when a browser's camera first reported
         self.camera_t = 0.0
         self.last_link: tuple[float, float] = (math.nan, math.nan)  # q: delay ms, loss
         self.options = options
@@ -441,17 +443,25 @@ class WebUI:
             client.camera.look_at = view.look_at_m
 
     def _frame_new_clients(self) -> None:
-        """A browser that connected on a narrow screen (a phone held upright) gets the
-        initial view backed off to its width, once, when its camera first reports."""
+        """A browser on a narrow screen gets its first view fitted to it (`backed_off`:
+        farther, and upright lifted above viser's bottom sheet), once, FRAME_AFTER_S after
+        its camera first reports."""
         clients = self.server.get_clients()
         self.framed &= set(clients)  # (those gone)
+        now = time.monotonic()
         for cid, client in clients.items():
             if cid in self.framed:
                 continue
             aspect = _aspect(client)
             if not math.isfinite(aspect):
                 continue  # its camera has not reported yet
+            # Once its page has settled (a camera set at once is overwritten by the page's
+            # own start-up, measured): FRAME_AFTER_S after the first report.
+            first = self.first_report.setdefault(cid, now)
+            if now - first < FRAME_AFTER_S:
+                continue
             self.framed.add(cid)
+            del self.first_report[cid]
             if aspect < WIDE_ASPECT:
                 mode = self.camera_mode if self.camera_mode in CAMERAS else None
                 x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
@@ -693,8 +703,8 @@ def _aspect(client: viser.ClientHandle) -> float:
     """A browser's screen width / height (nan until its camera has reported)."""
     try:
         a = float(client.camera.aspect)
-    except (AttributeError, RuntimeError, TypeError, ValueError):
-        return math.nan
+    except (AssertionError, AttributeError, RuntimeError, TypeError, ValueError, ZeroDivisionError):
+        return math.nan  # (viser asserts that the camera has reported)
     return a if math.isfinite(a) and a > 0.0 else math.nan
 
 

@@ -124,7 +124,9 @@ class CameraView:
 CAMERAS = ("overview", "follow", "top-down")  # the panel's presets
 FOLLOW_OFFSET_M: Vec3 = (-2.2, -1.2, -1.6)  # follow: behind (south-west of) and above, m
 WIDE_ASPECT = 1.6  # the presets are framed for a screen this wide (width / height)
-MAX_BACK_OFF = 3.0  # farthest a narrow screen's camera backs off, times the preset's distance
+MAX_BACK_OFF = 2.0  # farthest a narrow screen's camera backs off, times the preset's distance
+PORTRAIT_LIFT = 0.25  # upright, the look-at point shows this far above the centre (of H)
+FOV_Y_RAD = math.radians(75.0)  # viser's vertical field of view
 
 
 def camera_view(
@@ -151,17 +153,29 @@ def camera_view(
 
 
 def backed_off(view: CameraView, aspect: float) -> CameraView:
-    """`view` from farther along its line of sight, so that the horizontal field of view of a
-    screen of `aspect` spans what WIDE_ASPECT's does at the look-at point (at most 3 times
-    as far, MAX_BACK_OFF; unchanged for a wide screen or a bad aspect)."""
+    """`view` for a screen of `aspect` (width / height) narrower than WIDE_ASPECT: from
+    farther along its line of sight (sqrt(WIDE_ASPECT / aspect) times, at most MAX_BACK_OFF:
+    the width seen grows with the distance, the vehicle should not shrink to a dot) and, held
+    upright (aspect < 1: viser's bottom sheet covers up to 60 % of the screen from below),
+    moved down along the screen's up so that the look-at point shows PORTRAIT_LIFT of the
+    height above the centre, in the part of the screen the sheet leaves free. Unchanged for
+    a wide screen or a bad aspect."""
     if not (math.isfinite(aspect) and 0.0 < aspect < WIDE_ASPECT):
         return view
-    # The width seen at distance d is 2 d tan(hfov / 2) = 2 d aspect tan(fov_y / 2): the
-    # same width at the look-at point takes WIDE_ASPECT / aspect times the distance.
-    k = min(MAX_BACK_OFF, WIDE_ASPECT / aspect)
-    p, a = view.position_m, view.look_at_m
+    k = min(MAX_BACK_OFF, math.sqrt(WIDE_ASPECT / aspect))
+    p, a = np.array(view.position_m), np.array(view.look_at_m)
+    p = a + k * (p - a)
+    if aspect < 1.0:
+        d = float(np.linalg.norm(a - p))
+        f = (a - p) / d
+        r = np.cross(f, (0.0, 0.0, -1.0))  # NED: up is -z
+        if np.linalg.norm(r) > 1e-9:  # (looking straight down: no lift)
+            r /= np.linalg.norm(r)
+            u = np.cross(r, f)
+            shift = -PORTRAIT_LIFT * 2.0 * d * math.tan(0.5 * FOV_Y_RAD) * u
+            p, a = p + shift, a + shift
     return CameraView(
-        (a[0] + k * (p[0] - a[0]), a[1] + k * (p[1] - a[1]), a[2] + k * (p[2] - a[2])), a
+        (float(p[0]), float(p[1]), float(p[2])), (float(a[0]), float(a[1]), float(a[2]))
     )
 
 

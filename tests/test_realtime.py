@@ -236,8 +236,21 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     replays to the same goals; its report gives the channel's delay as the q stage."""
     from mcap.reader import make_reader
 
+    from jsonschema import Draft202012Validator
+
     with open(session, "rb") as f:
-        summary = make_reader(f).get_summary()
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        # what Foxglove needs to plot it: json messages valid against their jsonschema
+        validators: dict[int, Draft202012Validator] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            if schema.id not in validators:
+                doc = json.loads(schema.data)
+                Draft202012Validator.check_schema(doc)
+                validators[schema.id] = Draft202012Validator(doc)
+            validators[schema.id].validate(json.loads(message.data))
     assert summary is not None and summary.statistics is not None
     counts = {
         summary.channels[cid].topic: n

@@ -234,9 +234,8 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
 def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> None:
     """The run's MCAP recording: every stream, read by the `mcap` reader; its operator
     replays to the same goals; its report gives the channel's delay as the q stage."""
-    from mcap.reader import make_reader
-
     from jsonschema import Draft202012Validator
+    from mcap.reader import make_reader
 
     with open(session, "rb") as f:
         reader = make_reader(f)

@@ -504,13 +504,15 @@ def session_channel(log: SessionLog) -> tuple[ChannelProfile | None, int]:
 def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
     """The operator's hand targets at the master's hand ticks, from 0 s, as the master would
     have written them in a CSV recording: the newest web UI hand target it had received at
-    each tick (the recorder's receipt standing in for the master's). A session driven by a
-    replay inside the master (no /master/hand) gives the held target of its 60 Hz states."""
+    each tick (the recorder's receipt standing in for the master's). A session in which the
+    master replayed a recording itself (its status said so; the browser's targets were not
+    the ones it used), or without /master/hand, gives the held target of its 60 Hz states."""
     hz = float(log.meta.get("operator_hz", "nan"))
     if not (math.isfinite(hz) and hz > 0):
         raise ValueError(f"{log.path.name}: metadata 'operator_hz' must be a positive number")
     hand = log.stream("master/hand")
-    if len(hand):
+    replayed = any(b.get("replay_done") is False for b in log.stream("master/status").bodies())
+    if len(hand) and not replayed:
         t, v = hand.recv_s, hand.vectors("xyz")
     else:
         st = log.stream("master/state")

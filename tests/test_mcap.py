@@ -149,6 +149,25 @@ def test_the_operator_is_the_newest_target_at_each_hand_tick(tmp_path: Path) -> 
     assert rows[0] == (0.0, targets[0]) and len(rows) == 60
 
 
+def test_a_session_the_master_replayed_gives_the_targets_it_used(tmp_path: Path) -> None:
+    """The browser kept sending its (resting) hand while the master replayed a recording:
+    the operator is the master's held target, from its states, not the browser's."""
+    s = Session()
+    for k in range(120):
+        t = k / 60
+        s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.0, 0.0), t, t + 0.001)
+        held = (0.02 if k >= 30 else 0.0, 0.0, 0.0)
+        ms = MasterState(t, (0, 0, 0), held, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.1,
+                         Feedback.FRESH)  # fmt: skip
+        s.put("master/state", lambda q, tn, ms=ms: encode_json(q, tn, to_json(ms)), t, t)
+    status = {"tag": "master_status", "replay_done": False}
+    s.put("master/status", lambda q, tn: encode_json(q, tn, status), 0.4, 0.4)
+    rows = session_operator(read_session(s.save(tmp_path / "s.mcap")))
+    assert rows[0] == (0.0, (0.0, 0.0, 0.0))
+    assert rows[1][1] == (0.02, 0.0, 0.0) and rows[1][0] == pytest.approx(0.5, abs=0.005)
+    assert len(rows) == 2
+
+
 def _chain_session(stages: dict[str, float], onsets: list[float], path: Path) -> SessionLog:
     """Streams at their real rates (q, y at 500 Hz, the states at 60 Hz) in which each motion
     of the hand (a step at each onset) reaches every stage after the given latency."""

@@ -5,9 +5,10 @@ The browser tests start channel relay, slave, master (`--device stylus`) and web
 subprocesses on free loopback ports, watch the stack with their own zenoh client session,
 and drive the page as an operator would: the canvas renders, a drag of the stylus handle
 moves the vehicle (and drag updates keep coming during a drag and after one), keys move the
-hand, typing a loss rate into the panel changes the relay's realised loss, and the operator
-is recorded and replayed by name (the master's recordings directory, listed in its status:
-the panel never sends a path). A screenshot of the running UI goes to a temporary folder, or
+hand (also right after a panel control was used, which keeps the keyboard focus), typing a
+loss rate into the panel changes the relay's realised loss, and the operator is recorded
+and replayed by name (the master's recordings directory, listed in its status: the panel
+never sends a path). A screenshot of the running UI goes to a temporary folder, or
 with `make screenshot` to docs/screenshot.png.
 (Attacks on the UI, and its token, are tested in test_webui_security.py.)
 """
@@ -617,6 +618,95 @@ def test_keys_move_the_hand_target(page, watcher) -> None:
     assert wait_hand(watcher, lambda h: h == pytest.approx((0.03, -0.01, 0.0))), watcher.hands[-3:]
     page.keyboard.press("h")
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+
+
+def mouse_click(page, locator) -> None:
+    """A real click of the mouse at the middle of `locator` (scrolled into view), as an
+    operator clicks: the control takes the keyboard focus, as a DOM click would not.
+    (Playwright's own click waits for stable frames, seconds each under swiftshader.)"""
+    x, y = locator.evaluate(
+        """(el) => {
+            el.scrollIntoView({block: "center"});
+            const r = el.getBoundingClientRect();
+            return [r.x + 0.5 * r.width, r.y + 0.5 * r.height];
+        }"""
+    )
+    page.mouse.click(x, y)
+
+
+def focused_id(page) -> str:
+    return page.evaluate("() => document.activeElement ? document.activeElement.id : ''")
+
+
+def test_the_flight_keys_fly_after_any_panel_control(page, watcher) -> None:
+    """A channel profile chosen from the dropdown with the mouse, a button clicked, a
+    checkbox ticked, a number typed and Enter: each control keeps the keyboard focus, and
+    the next flight key still moves the hand, without typing into the control (the keys
+    once went into the dropdown's search: "paper-500msiii", and the vehicle stayed put).
+    Each move is centred at once (H): a flying vehicle keeps the page busy redrawing."""
+    assert page.get_by_text("Keys fly the vehicle").count() == 1  # the panel says so
+    release_focus(page)
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+    profile = page.get_by_label("profile", exact=True)
+
+    def choose(name: str) -> None:
+        mouse_click(page, profile)
+        option = page.get_by_role("option", name=name, exact=True)
+        option.wait_for(timeout=10_000)
+        mouse_click(page, option)
+        deadline = time.monotonic() + 5.0
+        while profile.input_value() != name and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert profile.input_value() == name
+        assert focused_id(page) == profile.get_attribute("id")  # the focus the bug was about
+
+    def flies(key: str, hand: tuple[float, float, float]) -> None:
+        page.keyboard.press(key)
+        assert wait_hand(watcher, lambda h: h == pytest.approx(hand)), watcher.hands[-3:]
+        page.keyboard.press("h")
+        assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0)), watcher.hands[-3:]
+
+    choose("paper-35ms")
+    flies("i", (0.01, 0.0, 0.0))
+    assert profile.input_value() == "paper-35ms"  # no letter typed into it
+    assert watcher.stats.wait_for(lambda m: m.body.profile_name == "paper-35ms", 10.0)
+    choose("none")  # the stack's own channel again
+    flies("l", (0.0, 0.01, 0.0))
+    assert profile.input_value() == "none"
+    assert watcher.stats.wait_for(lambda m: m.body.profile_name == "none", 10.0)
+
+    mouse_click(page, page.get_by_role("button", name="centre the hand", exact=True))
+    assert page.evaluate("() => document.activeElement.tagName") == "BUTTON"
+    flies("j", (0.0, -0.01, 0.0))
+
+    spring = page.get_by_label("centre on release", exact=True)
+    for checked in (False, True):
+        mouse_click(page, spring)
+        assert spring.is_checked() == checked
+        flies("u", (0.0, 0.0, -0.01))
+
+    step = page.get_by_label("key step (mm)", exact=True)
+    for mm in ("20", "10"):
+        mouse_click(page, step)
+        page.keyboard.press("Control+A")
+        page.keyboard.type(mm)
+        page.keyboard.press("Enter")
+        # viser sends a field's newest value from a 50 ms timer, which a page slow to render
+        # (swiftshader) may run after the next key: wait for a later timer.
+        page.evaluate("() => new Promise((done) => setTimeout(done, 100))")
+        flies("k", (-0.001 * int(mm), 0.0, 0.0))  # south, by the new step
+        assert step.input_value() == mm
+
+
+def test_the_page_key_handler_takes_every_flight_key() -> None:
+    from webui.focus import SCRIPT_FLAG, event_key, flight_keys_script
+    from webui.gui import KEYS, SAFETY_KEYS
+
+    assert event_key("space") == " " and event_key("I") == "i"
+    script = flight_keys_script((*KEYS, *SAFETY_KEYS))
+    assert '[" ", "h", "i", "j", "k", "l", "o", "p", "u"]' in script
+    assert script.count(SCRIPT_FLAG) == 2  # installed once a page, however often it is sent
 
 
 def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) -> None:

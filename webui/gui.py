@@ -31,6 +31,7 @@ import viser.uplot as uplot
 
 from channel.vec import Vec3
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
+from webui.focus import install_flight_keys
 from webui.history import y_range
 from webui.inputs import Checked, Note, Refusals, WidgetValue, set_widget_value
 from webui.world import World
@@ -49,6 +50,11 @@ SESSION_BUTTONS = {"record session": "session_start", "stop": "session_stop"}  #
 SAFETY_BUTTONS = {"LAND": "land", "HOLD": "hold", "release": "release"}  # -> click
 SAFETY_KEYS: dict[Hotkey, str] = {"space": "land", "P": "hold"}  # the vehicle's hotkeys
 CAMERA_BUTTONS = ("overview", "follow", "top-down")  # = webui.scene.CAMERAS
+KEYS_HINT = (
+    "**Keys fly the vehicle** from anywhere on the page, also right after a panel control "
+    "(no need to click the scene): **I/K** north/south, **J/L** west/east, **U/O** up/down, "
+    "**H** centre, **Space** LAND, **P** HOLD."
+)
 NO_RECORDINGS = "(no recordings yet)"  # the recordings dropdown before the master lists any
 RECORDINGS_MAX = 50  # most recordings taken from the master's status
 RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,120}\.csv")
@@ -206,6 +212,7 @@ class Panel:
 
         with gui.add_folder("Flight"):
             self.hud = gui.add_markdown("waiting for the vehicle...")
+            self.keys_note = gui.add_markdown(KEYS_HINT)
         with gui.add_folder("Status"):
             self.status = gui.add_markdown("waiting for the first messages...")
         with gui.add_folder("Vehicle"):
@@ -338,6 +345,8 @@ class Panel:
         for key, name in SAFETY_KEYS.items():
             cmd = server.gui.add_command(f"vehicle: {name}", hotkey=key)
             cmd.on_trigger(self._queue_click(name))
+        # The focused control (a dropdown, a number field) would keep these keys otherwise.
+        install_flight_keys(server, (*KEYS, *SAFETY_KEYS))
 
     def _number(
         self, label: str, key: str, value: float, step: float

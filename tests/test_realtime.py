@@ -274,7 +274,8 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     got = json.loads(report.stdout)
     assert got["goals_reached"] == virtual["goals_reached"]
     q_stage = got["latency_ms"]["q to slave"]
-    assert 20.0 <= q_stage["p10_ms"] and q_stage["p90_ms"] <= 60.0, q_stage  # 20-50 ms + the hub
+    # the channel's 20-50 ms (and the next sample through, when the first was lost)
+    assert 25.0 <= q_stage["median_ms"] <= 60.0 and q_stage["p10_ms"] >= 20.0, q_stage
     assert len(list((tmp / "report").glob("*.png"))) == 4
 
 

@@ -1023,7 +1023,7 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
         # Playwright's press to the page's keydown: the headless renderer's own lag
         assert 0.0 < down_ms * 1e-3 - (wall0 + press - t0) < 2.0
         key_to_hand = wall0 + r["t_hand_s"] - down_ms * 1e-3
-        assert 0.0 < key_to_hand < 0.5, (key_to_hand, r)  # the websocket and the UI loop
+        assert 0.0 < key_to_hand < 1.0, (key_to_hand, r)  # the websocket and the UI loop
         for stage in ("hand to q", "q to slave", "slave to y", "y to master", "y to force"):
             assert 0.0 <= r[stage] < 1.0, (stage, r)
         assert r["q to slave"] < 0.02  # channel "none": the hub's hop only

@@ -16,8 +16,12 @@ whose target is a focused control is taken from that control: the event is cance
 control blurred, and the same key dispatched again from the page's body, where viser's
 hotkeys take it. Only a text being edited keeps its keys: a textarea, a contentEditable
 element, a text input that is neither a number field nor a closed dropdown (an open
-dropdown's search, the command palette's). Nothing is timed: unlike re-focusing after a
-choice, it does not depend on when the server's messages reach the page.
+dropdown's search, the command palette's).
+
+Nothing is timed. Disabling the dropdown for a moment after a choice (so that the browser
+drops its focus) depends on the page rendering the disabled state: viser's client applies
+the server's messages in its render loop, and a page slow to render (swiftshader, a busy
+machine) takes "disabled" and "enabled" in one batch, never disabled in between.
 """
 
 from __future__ import annotations

@@ -952,18 +952,27 @@ def test_the_first_view_on_a_phone_shows_the_arena_above_the_panel() -> None:
 
 
 def test_the_camera_buttons_move_the_view(page) -> None:
-    before = page.locator("canvas").first.screenshot()
+    """The scene left of the control panel, which floats over the canvas, is compared: the
+    panel's own changes (the camera note, the readout) are no view. A redraw of the same
+    view changes at most 0.2 % of the scene's pixels (the vehicle flying), a preset 6-9 %;
+    the whole canvas, panel included, changed by about 5 %, the old threshold."""
+    canvas = page.locator("canvas").first
+    box = canvas.bounding_box()
+    panel = page.locator("[data-floating-window]").first.bounding_box()
+    assert box is not None and panel is not None
+    scene_px = int(panel["x"] - box["x"])
+    assert scene_px > 0.4 * box["width"], (box, panel)
+    before = canvas.screenshot()
     click_button(page, "top-down")
     page.wait_for_timeout(1500)
-    after = page.locator("canvas").first.screenshot()
+    after = canvas.screenshot()
     click_button(page, "overview")
     page.wait_for_timeout(1000)
     from PIL import Image, ImageChops
 
-    a = Image.open(io.BytesIO(before)).convert("L")
-    b = Image.open(io.BytesIO(after)).convert("L")
-    changed = np.asarray(ImageChops.difference(a, b)) > 40
-    assert changed.mean() > 0.05  # a different view, not the same one redrawn
+    a, b = (Image.open(io.BytesIO(png)).convert("L") for png in (before, after))
+    changed = np.asarray(ImageChops.difference(a, b))[:, :scene_px] > 40
+    assert changed.mean() > 0.02  # a different view, not the same one redrawn
 
 
 def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(

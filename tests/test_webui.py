@@ -884,6 +884,21 @@ def test_the_readout_ticks_off_goals_and_measures_clearance() -> None:
     assert "**task complete**" in done and "**altitude** -" in done
 
 
+def test_a_recurring_goal_is_ticked_only_once_reached_again() -> None:
+    """The paper's task touches the column twice: the first touch ticks the first goal only
+    (the readout once ticked both, and said "2 of 5 goals")."""
+    from quadteleop.compose import build_task_monitor
+    from quadteleop.scenario import load_scenario
+    from webui.hud import Goal, task_goals
+
+    labels = [g.label for g in build_task_monitor(load_scenario("paper-task")).goals]
+    assert labels.count("touch column") == 2
+    goals = task_goals(labels, [4.3])
+    assert goals[0] == Goal("touch column", 4.3)
+    assert [g.reached_s for g in goals[1:]] == [None] * (len(labels) - 1)
+    assert task_goals(labels, [4.3, 20.0, 31.5])[2] == Goal("touch column", 31.5)
+
+
 def test_the_felt_force_arrow_is_scaled_and_coloured_by_magnitude() -> None:
     from webui.scene import FORCE_MAX_M, FORCE_MIN_M, force_arrow
 

@@ -98,7 +98,7 @@ from webui.gui import (
     recordings_list,
 )
 from webui.history import ChannelWindow, History, y_range
-from webui.hud import Goal, hud_markdown
+from webui.hud import hud_markdown, task_goals
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
 from webui.scene import (
     CAMERAS,
@@ -672,8 +672,7 @@ class WebUI:
         task = self.task
         goals = None
         if task is not None:
-            when = {e.label: e.t_s for e in task.events}
-            goals = [Goal(g.label, when.get(g.label)) for g in task.goals]
+            goals = task_goals([g.label for g in task.goals], [e.t_s for e in task.events])
         self.panel.hud.content = hud_markdown(
             x=v.p_world_m if v is not None else None,
             v=v.v_world_mps if v is not None else None,

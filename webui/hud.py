@@ -40,6 +40,13 @@ class Goal:
     reached_s: float | None  # when it was reached (UI time since the timer started), s
 
 
+def task_goals(labels: Sequence[str], reached_s: Sequence[float]) -> list[Goal]:
+    """The task's goals with the times they were reached: the goals are reached in order,
+    so the i-th time is the i-th goal's (a label can recur: the paper's task touches the
+    column twice, and the second touch is not the first)."""
+    return [Goal(g, reached_s[i] if i < len(reached_s) else None) for i, g in enumerate(labels)]
+
+
 def _num(v: float | None, fmt: str, unit: str) -> str:
     return NO_VALUE if v is None or not math.isfinite(v) else f"{v:{fmt}} {unit}"
 

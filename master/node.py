@@ -16,7 +16,10 @@ decoded and validated by its codec in the callback and acted on by the loop: `Se
 `StopRecording`, `Replay(name)` (hand targets from a recording of that directory, by the name
 the status lists, from now on), `StopReplay`. Nothing from the network names a path: a message
 with any field the record does not have is refused by the codec. The status is a
-`MasterStatus`, the fast state a `MasterState`.
+`MasterStatus`, the fast state a `MasterState`. A recording's meta names the channel profile
+and seed that the relay reports (its stats) when the recording starts, the ones of the
+command line only when no relay reports: the web UI changes the relay's profile live, and
+`quadteleop replay` must rebuild the channel that ran.
 
 What the master accepts from the network is its own to judge (README.md, "Real time over
 zenoh" and "Security"): hand targets are clamped to the stylus workspace; gains are taken only
@@ -45,6 +48,7 @@ import zenoh
 
 from channel.control import (
     MASTER_COMMANDS,
+    ChannelStats,
     Feedback,
     MasterCommand,
     MasterState,
@@ -130,6 +134,8 @@ RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this of
 SPIN_S = 1e-4
 TIMER_SLACK_NS = 1
 MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped
+STATS_MAX_HZ = 10.0  # the relay's stats taken per second (it sends them at 2 Hz)
+CHANNEL_STATS_FRESH_S = 2.0  # the relay's stats (2 Hz) say which profile is in force this long
 
 
 @dataclass(frozen=True)
@@ -222,12 +228,14 @@ class _Commands:
         self.files = _RecordingFiles(cfg, log)
         self.replay = ReplayOperator(cfg.replay) if cfg.device == "replay" and cfg.replay else None
         self.recording: list[tuple[float, Vec3]] | None = None
+        self.record_channel: dict[str, JSON] = {}  # the relay's profile and seed at its start
         self.record_name: str | None = None
         self.recordings = _list_recordings(cfg.recordings_dir)
         self.recordings_t = 0.0
 
-    def act(self, cmd: MasterCommand) -> None:
-        """Act on a command (already validated by the codec: types, ranges of the record)."""
+    def act(self, cmd: MasterCommand, channel: dict[str, JSON] | None = None) -> None:
+        """Act on a command (already validated by the codec: types, ranges of the record);
+        `channel`: the relay's profile and seed in force, for a recording that starts now."""
         if isinstance(cmd, SetCoupling):
             upd = _gains_update(self.params, cmd)
             if isinstance(upd, str):
@@ -238,10 +246,12 @@ class _Commands:
         elif isinstance(cmd, StartRecording):
             if self.recording is None:
                 self.recording, self.record_name = [], None
-                self.log("master: recording the operator")
+                self.record_channel = dict(channel or {})
+                said = "the relay's" if channel else "the configured"
+                self.log(f"master: recording the operator (its meta names {said} channel)")
         elif isinstance(cmd, StopRecording):
             if self.recording is not None:
-                self.files.save(self.recording)
+                self.files.save(self.recording, self.record_channel)
                 self.recording = None
         elif isinstance(cmd, Replay):
             if not self.files.load(cmd.name):
@@ -266,7 +276,7 @@ class _Commands:
                 self.refused("replay", result.reason)
         if self.recording is not None and len(self.recording) >= MAX_RECORDING_ROWS:
             self.log("master: recording reached its length limit: saved, recording stopped")
-            self.files.save(self.recording)
+            self.files.save(self.recording, self.record_channel)
             self.recording = None
 
     def refresh_list(self, t: float) -> None:
@@ -276,7 +286,7 @@ class _Commands:
 
     def close(self) -> None:
         if self.recording is not None:
-            self.files.save(self.recording)
+            self.files.save(self.recording, self.record_channel)
         self.files.close()
 
 
@@ -310,6 +320,17 @@ class _MasterIO:
             record_decoder(MASTER_COMMANDS),
             max_rate_hz=CONTROL_MAX_HZ,
         )
+        # The relay's stats: the channel profile in force, named in recordings' meta.
+        self.channel_slot: Latest[Message[ChannelStats]] | None = (
+            subscribe_latest(
+                session,
+                keys.channel_stats,
+                record_decoder((ChannelStats,)),
+                max_rate_hz=STATS_MAX_HZ,
+            )
+            if cfg.via_relay
+            else None
+        )
         self.rtt = RoundTrip()
         self._echo = session.declare_subscriber(keys.slave_echo, self.rtt.on_sample)
         self._versions = {"y": 0, "hand": 0, "control": 0}
@@ -334,7 +355,23 @@ class _MasterIO:
         msg, _, version = self.ctl_slot.get_stamped()
         return msg.body if msg is not None and self._fresh("control", version) else None
 
+    def channel_in_force(self) -> dict[str, JSON]:
+        """The relay's profile and seed from its newest stats, for a recording's meta; {}
+        when no stats are fresh or the profile did not fit in them (the configured ones
+        stand)."""
+        if self.channel_slot is None:
+            return {}
+        msg, recv_ns, _ = self.channel_slot.get_stamped()
+        if msg is None or time.monotonic_ns() - recv_ns > CHANNEL_STATS_FRESH_S * 1e9:
+            return {}
+        body = msg.body
+        if body.profile is None:
+            return {}
+        return {"channel": body.profile.to_dict(), "seed": body.seed}
+
     def close(self) -> None:
+        if self.channel_slot is not None:
+            self.channel_slot.undeclare()
         self._echo.undeclare()
 
 
@@ -396,7 +433,8 @@ class _MasterLoop:
         if k % self.control_every == 2:
             cmd = io.newest_command()
             if cmd is not None:
-                self.cmds.act(cmd)
+                start = isinstance(cmd, StartRecording)
+                self.cmds.act(cmd, io.channel_in_force() if start else None)
                 self.params = self.cmds.params
             self.cmds.take_file_results(t)
         if k % self.status_every == 3:
@@ -510,8 +548,9 @@ class _RecordingFiles:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recordings")
         self._pending: list[Future[_FileResult]] = []
 
-    def save(self, samples: list[tuple[float, Vec3]]) -> None:
-        self._pending.append(self._pool.submit(self._save, samples))
+    def save(self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON]) -> None:
+        """Queue saving `samples`, `meta` over the configured meta (the channel in force)."""
+        self._pending.append(self._pool.submit(self._save, samples, meta))
 
     def load(self, name: str) -> bool:
         """Queue loading `name`; False while other file work is pending."""
@@ -533,8 +572,8 @@ class _RecordingFiles:
         """Finish what was asked (a recording being saved is not lost)."""
         self._pool.shutdown(wait=True)
 
-    def _save(self, samples: list[tuple[float, Vec3]]) -> _FileResult:
-        path = _save(self._cfg, samples, self._log)
+    def _save(self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON]) -> _FileResult:
+        path = _save(self._cfg, samples, self._log, meta)
         return _Saved(None if path is None else path.name)
 
     def _load(self, name: str) -> _FileResult:
@@ -555,10 +594,13 @@ def _list_recordings(directory: Path) -> list[str]:
         return []
 
 
-def _save(cfg: MasterNodeConfig, samples: list[tuple[float, Vec3]], log: Log) -> Path | None:
+def _save(
+    cfg: MasterNodeConfig, samples: list[tuple[float, Vec3]], log: Log, extra: dict[str, JSON]
+) -> Path | None:
     meta: dict[str, JSON] = {
         "operator_hz": 1.0 / (cfg.params.dt_s * cfg.params.hand_every),
         **cfg.record_meta,
+        **extra,
     }
     # Recordings start at 0 s, whenever they were started, so that they replay as written.
     t0 = samples[0][0] if samples else 0.0

@@ -8,8 +8,9 @@ moves the vehicle (and drag updates keep coming during a drag and after one), ke
 hand (also right after a panel control was used, which keeps the keyboard focus), typing a
 loss rate into the panel changes the relay's realised loss, and the operator is recorded
 and replayed by name (the master's recordings directory, listed in its status: the panel
-never sends a path). A screenshot of the running UI goes to a temporary folder, or
-with `make screenshot` to docs/screenshot.png.
+never sends a path), and a recording flown into the column replays to the goals it reached,
+in `quadteleop replay` as in the UI. A screenshot of the running UI goes to a temporary
+folder, or with `make screenshot` to docs/screenshot.png.
 (Attacks on the UI, and its token, are tested in test_webui_security.py.)
 """
 
@@ -17,8 +18,10 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -638,6 +641,20 @@ def focused_id(page) -> str:
     return page.evaluate("() => document.activeElement ? document.activeElement.id : ''")
 
 
+def choose_option(page, label: str, name: str) -> None:
+    """Choose `name` from the panel's dropdown `label` with the mouse, as an operator does
+    (the dropdown keeps the keyboard focus afterwards)."""
+    dropdown = page.get_by_label(label, exact=True)
+    mouse_click(page, dropdown)
+    option = page.get_by_role("option", name=name, exact=True)
+    option.wait_for(timeout=10_000)
+    mouse_click(page, option)
+    deadline = time.monotonic() + 5.0
+    while dropdown.input_value() != name and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert dropdown.input_value() == name
+
+
 def test_the_flight_keys_fly_after_any_panel_control(page, watcher) -> None:
     """A channel profile chosen from the dropdown with the mouse, a button clicked, a
     checkbox ticked, a number typed and Enter: each control keeps the keyboard focus, and
@@ -651,14 +668,7 @@ def test_the_flight_keys_fly_after_any_panel_control(page, watcher) -> None:
     profile = page.get_by_label("profile", exact=True)
 
     def choose(name: str) -> None:
-        mouse_click(page, profile)
-        option = page.get_by_role("option", name=name, exact=True)
-        option.wait_for(timeout=10_000)
-        mouse_click(page, option)
-        deadline = time.monotonic() + 5.0
-        while profile.input_value() != name and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert profile.input_value() == name
+        choose_option(page, "profile", name)
         assert focused_id(page) == profile.get_attribute("id")  # the focus the bug was about
 
     def flies(key: str, hand: tuple[float, float, float]) -> None:
@@ -1052,6 +1062,108 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
             assert 0.0 <= r[stage] < 1.0, (stage, r)
         assert r["q to slave"] < 0.02  # channel "none": the hub's hop only
         assert r["hand to vehicle"] < 1.0
+
+
+GOAL_TICKED = re.compile(r"✔ (.+?) at [0-9.]+ s")
+
+
+def goals_ticked(page) -> list[str]:
+    """The goals the readout (the Flight folder) shows reached, in order."""
+    return GOAL_TICKED.findall(page.evaluate("() => document.body.innerText"))
+
+
+def wait_page_text(page, text: str, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if text in page.evaluate("() => document.body.innerText"):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def reset_the_vehicle(page, stack: Stack, watcher: Watcher) -> None:
+    """Reset: the vehicle back at the start at rest, the readout's timer and goals anew."""
+    start = stack.world["start"]
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+    click_button(page, "reset the vehicle")
+
+    def at_rest_at_start(m) -> bool:
+        return math.dist(m.body.p_world_m, start) < 0.02 and math.hypot(*m.body.v_world_mps) < 0.02
+
+    assert watcher.vehicle.wait_for(at_rest_at_start, 10.0), watcher.vehicle.get()
+    assert wait_page_text(page, "0 of 5 goals", 10.0)
+
+
+def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watcher) -> None:
+    """Fly by keys into the column until the readout ticks "touch column", recording; the
+    file the master wrote, replayed by `quadteleop replay` in virtual time, reaches the same
+    goals, and replayed in the UI the readout ticks the same goals again.
+
+    The channel is `none` for it (chosen in the panel: the loss test left 50 % loss): with
+    delay or losses drawn at random, the live run and the replay draw differently (the relay's
+    draws run from its start, the replay's from the recording's), so their goals could part.
+    The recording's meta names the channel the relay ran (`none`), not the master's
+    configured one (the scenario's paper-35ms here), so the replay rebuilds the same run."""
+    from quadteleop.recording import read_recording
+
+    release_focus(page)
+    choose_option(page, "profile", "none")
+    assert watcher.stats.wait_for(lambda m: m.body.profile_name == "none", 10.0)
+    reset_the_vehicle(page, stack, watcher)
+    before = set(stack.recordings.glob("*.csv"))
+    master_log = stack.tmp / "master.log"
+    n_started = master_log.read_text().count("recording the operator")
+    click_button(page, "record")
+    deadline = time.monotonic() + 5.0
+    while master_log.read_text().count("recording the operator") == n_started:
+        assert time.monotonic() < deadline, stack.logs()
+        time.sleep(0.05)
+    t_rec = time.monotonic()
+    for _ in range(5):
+        page.keyboard.press("i")  # 50 mm north: the vehicle flies at the column
+    assert wait_hand(watcher, lambda h: h == pytest.approx((0.05, 0.0, 0.0)))
+    assert wait_page_text(page, "✔ touch column at", 40.0), goals_ticked(page)
+    time.sleep(2.0)  # pushing on: the replay's touch, held as long, has the same margin
+    page.keyboard.press("h")
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
+    time.sleep(1.0)
+    click_button(page, "stop recording")
+    live_s = time.monotonic() - t_rec
+    live = goals_ticked(page)
+    assert live == ["touch column"], live  # the first goal only: pad 1 is never flown to
+    deadline = time.monotonic() + 10.0
+    while not set(stack.recordings.glob("*.csv")) - before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    (path,) = set(stack.recordings.glob("*.csv")) - before
+    rec = read_recording(path)
+    assert rec.channel.name == "none" and rec.seed == 0, (rec.channel, rec.seed)
+    assert rec.samples[-1][0] == pytest.approx(live_s, abs=1.0)
+
+    # Headless, in virtual time: the same goals.
+    r = subprocess.run(
+        [PYTHON, "-m", "quadteleop", "replay", str(path), "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads(r.stdout)
+    assert metrics["channel"] == "none" and metrics["goals_reached"] == len(live), metrics
+
+    # In the UI, from a fresh start: the readout ticks the same goals.
+    reset_the_vehicle(page, stack, watcher)
+    choose_option(page, "recordings", path.name)  # (the earlier test's recording was chosen)
+    click_button(page, "replay")
+    deadline = time.monotonic() + 10.0
+    while f"replaying {path.name}" not in master_log.read_text():
+        assert time.monotonic() < deadline, stack.logs()
+        time.sleep(0.1)
+    assert wait_page_text(page, "✔ touch column at", 40.0), goals_ticked(page)
+    assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 20.0)  # the recording's end
+    time.sleep(1.0)
+    assert goals_ticked(page) == live
 
 
 def test_the_page_says_within_2_s_that_a_process_is_gone(page, stack) -> None:

@@ -40,11 +40,13 @@ latencies of each motion the operator started (`quadteleop report FILE.mcap`).
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import struct
 import threading
 import time
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +62,7 @@ from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
 FORMAT = 1
+MAX_SEED = 2**63 - 1  # as an operator recording's meta (master.recording)
 PROFILE = "quadteleop"  # the MCAP header's profile
 META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
@@ -67,7 +70,13 @@ MAX_PENDING_BYTES = 64 * 2**20  # and their bytes (JSON messages may be 64 KiB e
 FLUSH_S = 0.05  # the writer thread's period, s
 CHUNK_BYTES = 256 * 1024  # MCAP chunk size (zstd)
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
-MAX_MESSAGES = 20_000_000  # most messages read from one file
+MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a second; the
+# reader holds them as Python objects, about 0.9 GB a million) and most the recorder writes
+MAX_RECORDS = 2 * MAX_MESSAGES  # records of any kind read, chunks' empty ones included
+MAX_RECORD_BYTES = 8 * 2**20  # largest record (a chunk, compressed) read: the writer's 256 KiB
+MAX_CHUNK_BYTES = 32 * 2**20  # largest chunk, decompressed
+MAX_UNCOMPRESSED_BYTES = 4 * 2**30  # all chunks, decompressed
+MAX_SESSION_S = 1.0e6  # a stamp further than this from the recording's start is refused, s
 
 # The keys recorded (relative to the prefix) and the wire kind each must carry.
 VEC3_TOPICS = ("master/q", "relay/q", "slave/y", "relay/y", "master/hand")
@@ -382,6 +391,7 @@ class SessionLog:
     scenario: Scenario
     streams: dict[str, Stream] = field(default_factory=dict)
     skipped: int = 0  # messages of unknown topics or malformed, not read
+    damage: list[str] = field(default_factory=list)  # what a damaged file did not give
 
     def stream(self, topic: str) -> Stream:
         s = self.streams.get(topic)
@@ -393,11 +403,20 @@ def _row_ok(topic: str, row: object) -> bool:
     if not isinstance(row, dict):
         return False
     head = (row.get("seq"), row.get("send_s"), row.get("recv_s"))
-    if not isinstance(head[0], int) or not all(_finite(v) for v in head[1:]):
+    if not isinstance(head[0], int) or isinstance(head[0], bool) or not 0 <= head[0] < 2**63:
+        return False
+    if not all(_finite(v) and abs(float(v)) <= MAX_SESSION_S for v in head[1:]):  # type: ignore[arg-type]
         return False
     kind = TOPICS[topic]
     if kind == Kind.JSON:
-        return isinstance(row.get("body"), dict)
+        body = row.get("body")
+        if topic == "master/state" and isinstance(body, dict):
+            return (
+                _finite(body.get("t_s"))
+                and all(_vec3(body.get(k)) for k in ("q_m", "hand_m", "force_N", "ybar_m"))
+                and _finite(body.get("energy_J"))
+            )
+        return isinstance(body, dict)
     if kind == Kind.VEHICLE_STATE:
         return all(_vec3(row.get(k)) for k in ("p", "v", "vp")) and _finite(row.get("mass_kg"))
     if kind == Kind.ECHO:
@@ -413,10 +432,114 @@ def _vec3(v: object) -> bool:
     return isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)
 
 
-def read_session(path: Path) -> SessionLog:
-    """Read a session recording; any defect is one ValueError line naming the file."""
+def _chunk_data(chunk: Any, name: str) -> bytes:
+    """A chunk's records, decompressed with its declared size as a hard bound (a chunk that
+    says little and expands to much is refused, never allocated)."""
+    import io as _io
+
+    declared = chunk.uncompressed_size
+    if not 0 <= declared <= MAX_CHUNK_BYTES:
+        raise ValueError(f"{name}: a chunk of {declared} bytes, more than {MAX_CHUNK_BYTES}")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        with zstandard.ZstdDecompressor().stream_reader(_io.BytesIO(chunk.data)) as r:
+            data = r.read(declared + 1)
+    elif chunk.compression == "lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=declared + 1)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise ValueError(f"{name}: a chunk compressed with {plain_name(chunk.compression)}")
+    if len(data) != declared:
+        raise ValueError(f"{name}: a chunk holds {len(data)} bytes, not the {declared} it says")
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"{name}: a chunk's CRC does not match its records")
+    return data
+
+
+def plain_name(text: object) -> str:
+    """A name from a file, safe to print in one line."""
+    t = str(text)[:40]
+    return repr(t) if t.isprintable() else "an unprintable name"
+
+
+def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
+    """The file's schema, channel, message and metadata records, in file order; chunks
+    decompressed within bounds. A damaged chunk is skipped (noted in `damage`); the file's
+    end, truncated (a recorder killed), ends the reading with a note."""
+    from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    from mcap.opcode import Opcode
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    reader = StreamReader(f, emit_chunks=True, record_size_limit=MAX_RECORD_BYTES)
+    it = reader.records
+    total = 0
+    count = 0
+    while True:
+        try:
+            record = next(it)
+        except StopIteration:
+            return
+        except (McapError, EOFError, OSError, struct.error, ValueError, MemoryError) as exc:
+            if count == 0:
+                raise ValueError(_unreadable(name, exc)) from None
+            damage.append(f"truncated or damaged after {count} records ({_why(exc)})")
+            return
+        count += 1
+        if count > MAX_RECORDS:
+            raise ValueError(f"{name}: more than {MAX_RECORDS} records")
+        if not isinstance(record, Chunk):
+            yield record
+            continue
+        try:
+            data = _chunk_data(record, name)
+            total += len(data)
+            if total > MAX_UNCOMPRESSED_BYTES:
+                raise ValueError(f"{name}: more than {MAX_UNCOMPRESSED_BYTES} bytes of records")
+            stream = ReadDataStream(io.BytesIO(data))
+            inner: list[Any] = []
+            while stream.count < len(data):
+                opcode, length = stream.read1(), stream.read8()
+                count += 1
+                if count > MAX_RECORDS:
+                    raise ValueError(f"{name}: more than {MAX_RECORDS} records")
+                if opcode == Opcode.CHANNEL:
+                    inner.append(Channel.read(stream))
+                elif opcode == Opcode.MESSAGE:
+                    inner.append(Message.read(stream, length))
+                elif opcode == Opcode.SCHEMA:
+                    inner.append(Schema.read(stream))
+                else:
+                    stream.read(length)
+        except ValueError as exc:
+            if str(exc).startswith(f"{name}: more than"):
+                raise
+            damage.append(f"a damaged chunk skipped ({_why(exc)})")
+            continue
+        except Exception as exc:  # a decompressor's or a record parser's own error
+            damage.append(f"a damaged chunk skipped ({_why(exc)})")
+            continue
+        yield from inner
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0][:80] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _unreadable(name: str, exc: BaseException) -> str:
+    return f"{name}: not a readable MCAP file ({_why(exc)})"
+
+
+def read_session(path: Path) -> SessionLog:
+    """Read a session recording; any defect is one ValueError line naming the file. What a
+    damaged or truncated file still holds is read (`SessionLog.damage` says what was not)."""
+    from mcap.records import Channel, Message, Metadata
 
     path = Path(path)
     name = path.name
@@ -427,45 +550,44 @@ def read_session(path: Path) -> SessionLog:
     if size > MAX_FILE_BYTES:
         raise ValueError(f"{name}: {size} bytes, more than a recording may hold")
     rows: dict[str, list[dict[str, Any]]] = {}
+    topics: dict[int, str] = {}
     meta: dict[str, str] | None = None
     skipped = 0
+    damage: list[str] = []
+    n = 0
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f)
-            for m in reader.iter_metadata():
-                if m.name == META_NAME:
-                    meta = dict(m.metadata)
-            if meta is None:
-                raise ValueError(f"{name}: not a quadteleop session (no '{META_NAME}' metadata)")
-            n = 0
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                n += 1
-                if n > MAX_MESSAGES:
-                    raise ValueError(f"{name}: more than {MAX_MESSAGES} messages")
-                topic = channel.topic.removeprefix("/")
-                if topic not in TOPICS:
-                    skipped += 1
-                    continue
-                try:
-                    row = json.loads(message.data)
-                except (ValueError, UnicodeDecodeError):
-                    row = None
-                if not _row_ok(topic, row):
-                    skipped += 1
-                    continue
-                rows.setdefault(topic, []).append(row)
-    except (McapError, OSError, EOFError, KeyError, struct.error) as exc:
-        raise ValueError(f"{name}: not a readable MCAP file ({exc})".splitlines()[0]) from None
+            for record in _records(f, name, damage):
+                if isinstance(record, Metadata):
+                    if record.name == META_NAME and meta is None:  # the first one holds
+                        meta = {str(k): str(v) for k, v in record.metadata.items()}
+                elif isinstance(record, Channel):
+                    topics[record.id] = str(record.topic).removeprefix("/")
+                elif isinstance(record, Message):
+                    n += 1
+                    if n > MAX_MESSAGES:
+                        raise ValueError(f"{name}: more than {MAX_MESSAGES} messages")
+                    topic = topics.get(record.channel_id)
+                    row = _parse_row(topic, record.data) if topic in TOPICS else None
+                    if row is None or topic is None:
+                        skipped += 1
+                        continue
+                    rows.setdefault(topic, []).append(row)
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot read the recording ({exc.strerror})") from None
+    if meta is None:
+        raise ValueError(f"{name}: not a quadteleop session (no '{META_NAME}' metadata)")
     if meta.get("format") != str(FORMAT):
-        raise ValueError(f"{name}: metadata 'format' must be {FORMAT}, got {meta.get('format')!r}")
+        shown = plain_name(meta.get("format"))
+        raise ValueError(f"{name}: metadata 'format' must be {FORMAT}, got {shown}")
     try:
         scn_data = json.loads(meta["scenario"])
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, RecursionError):
         raise ValueError(f"{name}: metadata 'scenario' is missing or not JSON") from None
     if not isinstance(scn_data, dict):
         raise ValueError(f"{name}: metadata 'scenario' must be a JSON object")
     scenario = scenario_from_dict(scn_data, f"{name}: metadata scenario")
-    log = SessionLog(path, meta, scenario, skipped=skipped)
+    log = SessionLog(path, meta, scenario, skipped=skipped, damage=damage)
     for topic, rs in rows.items():
         rs.sort(key=lambda r: r["recv_s"])
         log.streams[topic] = Stream(
@@ -475,6 +597,21 @@ def read_session(path: Path) -> SessionLog:
             rs,
         )
     return log
+
+
+def _parse_row(topic: str | None, data: bytes) -> dict[str, Any] | None:
+    """One message's JSON object if it has what its topic's readers use, else None."""
+    if topic is None:
+        return None
+    try:
+        row = json.loads(data, parse_constant=_no_constant)
+    except (ValueError, RecursionError, UnicodeDecodeError):
+        return None
+    return row if _row_ok(topic, row) else None
+
+
+def _no_constant(text: str) -> None:
+    raise ValueError(f"{text} is not JSON")
 
 
 # -- the operator back out -----------------------------------------------------------------
@@ -493,7 +630,12 @@ def session_channel(log: SessionLog) -> tuple[ChannelProfile | None, int]:
     for body in log.stream("channel/stats").bodies():
         prof = body.get("profile")
         seed = body.get("seed", 0)
-        if isinstance(prof, dict) and isinstance(seed, int) and not isinstance(seed, bool):
+        if (
+            isinstance(prof, dict)
+            and isinstance(seed, int)
+            and not isinstance(seed, bool)
+            and abs(seed) <= MAX_SEED
+        ):
             try:
                 return profile_from_dict(prof, f"{log.path.name}: channel/stats profile"), seed
             except ValueError:
@@ -507,13 +649,19 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
     each tick (the recorder's receipt standing in for the master's). A session in which the
     master replayed a recording itself (its status said so; the browser's targets were not
     the ones it used), or without /master/hand, gives the held target of its 60 Hz states."""
-    hz = float(log.meta.get("operator_hz", "nan"))
-    if not (math.isfinite(hz) and hz > 0):
-        raise ValueError(f"{log.path.name}: metadata 'operator_hz' must be a positive number")
+    from master.node import HAND_TIMEOUT_S
+    from master.recording import MAX_RECORDING_ROWS
+
+    name = log.path.name
+    hz = log.scenario.rates.operator_hz  # (the scenario's, validated; not the metadata's copy)
     hand = log.stream("master/hand")
     replayed = any(b.get("replay_done") is False for b in log.stream("master/status").bodies())
     if len(hand) and not replayed:
         t, v = hand.recv_s, hand.vectors("xyz")
+        # The master lets go of a browser's hand that falls silent (HAND_TIMEOUT_S): so here.
+        gaps = np.nonzero(np.diff(t) > HAND_TIMEOUT_S)[0]
+        t = np.insert(t, gaps + 1, t[gaps] + HAND_TIMEOUT_S)
+        v = np.insert(v, gaps + 1, 0.0, axis=0)
     else:
         st = log.stream("master/state")
         bodies = [b for b in st.bodies() if _finite(b.get("t_s")) and _vec3(b.get("hand_m"))]
@@ -524,7 +672,12 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
     t0 = math.ceil(t[0] * hz) / hz  # the first hand tick holding a target
-    n = math.ceil((t[-1] - t0) * hz - 1e-9) + 1  # through the tick that takes the last
+    span = (t[-1] - t0) * hz
+    if not span < MAX_RECORDING_ROWS:
+        raise ValueError(
+            f"{name}: the operator spans {t[-1] - t0:.0f} s, more than a recording may hold"
+        )
+    n = math.ceil(span - 1e-9) + 1  # through the tick that takes the last
     ticks = t0 + np.arange(n) / hz
     idx = np.searchsorted(t, ticks, side="right") - 1
     rows: list[tuple[float, Vec3]] = []

@@ -119,7 +119,7 @@ def read_session_recording(path: Path) -> Recording:
                 f"{path.name}: hand target at {t:.3f} s beyond {MAX_HAND_M} m of the centre"
             )
     channel, seed = session_channel(log)
-    hz = float(log.meta["operator_hz"])
+    hz = log.scenario.rates.operator_hz
     return Recording(log.scenario, channel or load_profile("none"), seed, hz, tuple(rows))
 
 

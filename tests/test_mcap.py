@@ -149,6 +149,18 @@ def test_the_operator_is_the_newest_target_at_each_hand_tick(tmp_path: Path) -> 
     assert rows[0] == (0.0, targets[0]) and len(rows) == 60
 
 
+def test_a_browser_hand_that_falls_silent_is_let_go_as_the_master_does(tmp_path: Path) -> None:
+    """5 cm held, then 4 s without a message: the master releases the hand after 1 s."""
+    s = Session()
+    for t in np.arange(0.0, 1.0, 1 / 60):
+        s.vec("master/hand", Kind.HAND_TARGET, (0.05, 0.0, 0.0), t, t)
+    s.vec("master/hand", Kind.HAND_TARGET, (0.01, 0.0, 0.0), 5.0, 5.0)
+    rows = session_operator(read_session(s.save(tmp_path / "s.mcap")))
+    assert [v for _, v in rows] == [(0.05, 0.0, 0.0), (0.0, 0.0, 0.0), (0.01, 0.0, 0.0)]
+    assert rows[1][0] == pytest.approx(59 / 60 + 1.0, abs=0.005)  # the last + HAND_TIMEOUT_S
+    assert rows[2][0] == pytest.approx(5.0, abs=0.005)
+
+
 def test_a_session_the_master_replayed_gives_the_targets_it_used(tmp_path: Path) -> None:
     """The browser kept sending its (resting) hand while the master replayed a recording:
     the operator is the master's held target, from its states, not the browser's."""
@@ -254,13 +266,40 @@ def test_a_bad_file_is_one_line_naming_it(tmp_path: Path, content: bytes, says: 
         assert len(lines) == 1 and "bad.mcap" in lines[0] and "Traceback" not in out.stderr
 
 
+def test_a_killed_recorders_file_gives_what_it_holds(tmp_path: Path) -> None:
+    """A recorder killed (kill -9, a full disk) leaves a file without its end: what its
+    complete chunks hold is read, and the log says where it stopped; a damaged chunk is
+    skipped, the others read."""
+    from quadteleop.mcaplog import CHUNK_BYTES
+
+    s = Session()
+    n = 12_000  # several 256 KiB chunks
+    for i in range(n):
+        s.vec("master/q", Kind.MASTER_Q, (0.0, 0.0, 1e-6 * i), i * 0.002, i * 0.002)
+    good = s.save(tmp_path / "good.mcap").read_bytes()
+    assert len(good) > 3 * 40_000 and CHUNK_BYTES == 256 * 1024
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good[: len(good) * 2 // 3])
+    log = read_session(cut)
+    got = len(log.stream("master/q"))
+    assert 0 < got < n and log.damage and "truncated" in log.damage[0]
+    assert list(log.stream("master/q").seq) == list(range(got))  # a prefix, in order
+    flipped = bytearray(good)
+    second = good.index(b"\x28\xb5\x2f\xfd", good.index(b"\x28\xb5\x2f\xfd") + 4)
+    for k in range(second + 1000, second + 1008):
+        flipped[k] ^= 0xFF  # inside the second chunk's zstd frame
+    (tmp_path / "flip.mcap").write_bytes(bytes(flipped))
+    log = read_session(tmp_path / "flip.mcap")
+    assert 0 < len(log.stream("master/q")) < n and "damaged chunk" in log.damage[0]
+
+
 def test_a_truncated_or_foreign_recording_is_refused_in_one_line(tmp_path: Path) -> None:
     s = Session()
     s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.0, 0.0), 0.1, 0.1)
     good = s.save(tmp_path / "good.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(good[: len(good) // 2])
-    with pytest.raises(ValueError, match="^cut.mcap: ") as e:
+    cut.write_bytes(good[:20])  # the magic and a broken first record: nothing to read
+    with pytest.raises(ValueError, match="^cut.mcap: not a readable MCAP file") as e:
         read_session(cut)
     assert "\n" not in str(e.value)
     # an MCAP file of someone else's: no quadteleop metadata

@@ -465,15 +465,20 @@ def _cmd_record(args: argparse.Namespace) -> int:
     except OSError as exc:
         close_session(session)
         raise UsageError(f"{args.file}: {exc.strerror}") from None
+    import signal
+
+    from quadteleop.launcher import recorder_summary
+
+    signal.signal(signal.SIGHUP, lambda *_: stop.set())  # a closed terminal finishes the file
     print(f"recording {transport.keys.prefix}/** into {args.file}; Ctrl-C stops", file=sys.stderr)
-    stop.wait(args.duration)
-    counts = rec.close()
-    close_session(session)
-    print(
-        f"recorded {counts.written} messages ({counts.rejected} rejected, "
-        f"{counts.unknown_key} on other keys, {counts.overflow} dropped) into {args.file}",
-        file=sys.stderr,
-    )
+    try:
+        stop.wait(args.duration)
+    finally:
+        rec.close()
+        close_session(session)
+    print(recorder_summary(rec), file=sys.stderr)
+    if rec.failed is not None:
+        raise UsageError(f"the recording is incomplete: {rec.failed}")
     return 0
 
 
@@ -493,13 +498,17 @@ def _cmd_report(args: argparse.Namespace) -> int:
         res = session_result(log)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    out = args.out if args.out is not None else args.file.with_suffix("")
+    out = args.out if args.out is not None else args.file.parent / f"{args.file.stem}-report"
     written = teleop_figures(res, log.scenario, out) + latency_figure(log, out)
     summary = latency_summary(latency_breakdown(log))
     metrics: dict[str, object] = dict(res.metrics)
     metrics["messages"] = dict(iter_topics(log))
     if log.skipped:
         metrics["skipped_messages"] = log.skipped
+    if log.damage:
+        metrics["damage"] = list(log.damage)
+        for line in log.damage:
+            print(f"{args.file.name}: {line}", file=sys.stderr)
     metrics["latency_ms"] = summary
     if args.json:
         _report(metrics, written, True)
@@ -842,7 +851,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rc.add_argument("file", type=Path, metavar="FILE", help="the MCAP file to create")
     rc.add_argument("--scenario", default="paper-task", help="the setup's scenario (metadata)")
-    rc.add_argument("--duration", type=_positive(), default=None, help="stop after this, s")
+    rc.add_argument(
+        "--duration", type=_positive(maximum=1e6), default=None, help="stop after this, s"
+    )
     from channel.transport import add_transport_args
 
     add_transport_args(rc)

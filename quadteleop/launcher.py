@@ -564,20 +564,45 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
             metrics = headless_metrics(obs, opt, time.monotonic() - t0)
             print(json_dumps(metrics))
     finally:
-        if recorder is not None:
-            session, rec = recorder
-            counts = rec.close()
-            session.close()
-            log(
-                f"quadteleop: recorded {counts.written} messages into {rec.path}"
-                + (f" ({counts.rejected} rejected)" if counts.rejected else "")
-                + (f" ({counts.overflow} dropped: writer behind)" if counts.overflow else "")
-            )
-        sup.stop()
+        try:
+            if recorder is not None:
+                _close_recorder(*recorder, log)
+        finally:
+            sup.stop()
         if obs is not None:
             obs.close()
         signal.signal(signal.SIGINT, previous)
     return status
+
+
+def _close_recorder(
+    session: zenoh.Session, rec: SessionRecorder, log: Callable[[str], None]
+) -> None:
+    """Finish the recording and say what it holds (and what it dropped or why it stopped)."""
+    rec.close()
+    session.close()
+    log(f"quadteleop: {recorder_summary(rec)}")
+    if rec.failed is not None:
+        log(f"quadteleop: the recording is incomplete: {rec.failed}")
+
+
+def recorder_summary(rec: SessionRecorder) -> str:
+    """One line: the messages written into the file, and those not, by cause."""
+    c = rec.counts
+    dropped = [
+        f"{n} {why}"
+        for n, why in (
+            (c.rejected, "refused by the decoder"),
+            (c.over_rate, "over their key's rate"),
+            (c.overflow, "dropped with the writer behind"),
+            (c.over_limit, "past the file's message limit"),
+        )
+        if n
+    ]
+    heard = "" if c.heard else " (heard nothing: a wrong --prefix, or --auth?)"
+    return f"recorded {c.written} messages into {rec.path}{heard}" + (
+        f"; not written: {', '.join(dropped)}" if dropped else ""
+    )
 
 
 def _start_recorder(opt: RunOptions, credentials: Path) -> tuple[zenoh.Session, SessionRecorder]:

@@ -57,6 +57,7 @@ import zenoh
 
 from channel.keys import Keys
 from channel.profiles import ChannelProfile, profile_from_dict
+from channel.transport import RateLimit
 from channel.vec import Vec3
 from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
@@ -68,6 +69,13 @@ META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
 MAX_PENDING_BYTES = 64 * 2**20  # and their bytes (JSON messages may be 64 KiB each)
 FLUSH_S = 0.05  # the writer thread's period, s
+# Most messages a second recorded per key (others: 4 kHz, twice a 2 kHz stream's rate);
+# twice the hub's own limit on the slow keys (channel.security.RATE_LIMITS_HZ).
+RECORD_RATE_HZ: Mapping[str, float] = {
+    "master/hand": 240.0, "slave/state": 240.0, "master/state": 240.0,
+    "master/status": 20.0, "slave/status": 20.0, "channel/stats": 20.0,
+    "master/control": 20.0, "slave/control": 20.0, "channel/profile": 20.0,
+}  # fmt: skip
 CHUNK_BYTES = 256 * 1024  # MCAP chunk size (zstd)
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
 MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a second; the
@@ -243,6 +251,8 @@ class RecorderCounts:
     rejected: int = 0  # payloads channel.wire.decode refused, or of another kind than the key's
     unknown_key: int = 0  # keys no process of the setup publishes (probe traffic included)
     overflow: int = 0  # dropped: the writer was MAX_PENDING behind
+    over_rate: int = 0  # dropped: over the key's rate (RECORD_RATE_HZ)
+    over_limit: int = 0  # dropped: the file held MAX_MESSAGES already
 
 
 class SessionRecorder:
@@ -270,6 +280,11 @@ class SessionRecorder:
         self._cut = len(keys.prefix) + 1
         self.counts = RecorderCounts()
         self.rejects = Rejects()
+        self.failed: str | None = None  # why writing stopped (a full disk), if it did
+        # Per key, a token bucket at twice the fastest rate a process of the setup sends
+        # (the hub limits the slow keys, not the teleoperation streams): a flood on one key
+        # costs a comparison, neither the file nor the other keys' messages.
+        self._limits = {k: RateLimit(RECORD_RATE_HZ.get(k, 4000.0)) for k in TOPICS}
         self._lock = threading.Lock()
         self._pending: list[tuple[str, bytes, int]] = []
         self._bytes = 0  # of the pending payloads
@@ -288,6 +303,12 @@ class SessionRecorder:
             if key not in TOPICS:
                 self.counts.unknown_key += 1
                 return
+            if not self._limits[key].allow(recv_ns * 1e-9):
+                self.counts.over_rate += 1
+                return
+            if self.counts.heard - self.counts.unknown_key - self.counts.over_rate > MAX_MESSAGES:
+                self.counts.over_limit += 1  # the file is full: what a reader takes
+                return
             data = sample.payload.to_bytes()
             if len(self._pending) >= MAX_PENDING or self._bytes + len(data) > MAX_PENDING_BYTES:
                 self.counts.overflow += 1
@@ -304,7 +325,16 @@ class SessionRecorder:
             if msg is None or msg.kind != TOPICS[key]:
                 rejected += 1
                 continue
-            self._writer.write(key, msg, recv_ns)
+            if self.failed is not None:
+                continue
+            try:
+                self._writer.write(key, msg, recv_ns)
+            except (OSError, ValueError) as exc:  # a full disk, a file size limit
+                self.failed = (
+                    f"{self.path}: writing stopped: {exc.strerror or exc}"
+                    if isinstance(exc, OSError)
+                    else f"{self.path}: writing stopped: {exc}"
+                )
         with self._lock:
             self.counts.rejected += rejected
             self.counts.written = self._writer.written
@@ -321,8 +351,16 @@ class SessionRecorder:
         self._stop.set()
         self._thread.join()
         self._drain()
-        self._writer.finish()
-        self._file.close()
+        try:
+            if self.failed is None:
+                self._writer.finish()
+        except (OSError, ValueError) as exc:
+            self.failed = f"{self.path}: finishing failed: {getattr(exc, 'strerror', None) or exc}"
+        finally:
+            try:
+                self._file.close()
+            except OSError as exc:
+                self.failed = self.failed or f"{self.path}: closing failed: {exc.strerror}"
         return self.counts
 
 
@@ -755,19 +793,23 @@ def session_result(log: SessionLog) -> Any:
 
 
 ONSET_REST_S = 0.3  # a motion starts after at least this long at rest, s
+STAGE_WINDOW_S = 5.0  # each stage's onset is looked for this long after the previous one
 ONSET_M = 1e-4  # q, y and ybar (the master side, m): this far from rest has moved
 ONSET_Q_REST_M = 1e-3  # a replay's q: a rest is within this, a motion beyond it, m
 ONSET_VEHICLE_M = 1e-3  # the vehicle (world, m): this far from where it was has moved
 
 
 def _onset(t: np.ndarray, v: np.ndarray, after: float, thr: float) -> float:
-    """The first time >= `after` at which `v` is `thr` from its value at `after`; nan if none."""
-    if not len(t):
+    """The first time >= `after` (within STAGE_WINDOW_S) at which `v` is `thr` from its value
+    at `after`; nan if none. (A window, not the whole stream: linear in the motions.)"""
+    if not len(t) or not math.isfinite(after):
         return math.nan
     i0 = max(0, int(np.searchsorted(t, after, side="right")) - 1)
+    i1 = int(np.searchsorted(t, after + STAGE_WINDOW_S, side="right"))
     ref = v[i0]
-    moved = np.nonzero((t >= after) & (np.linalg.norm(v - ref, axis=1) > thr))[0]
-    return float(t[moved[0]]) if len(moved) else math.nan
+    seg_t, seg_v = t[i0:i1], v[i0:i1]
+    moved = np.nonzero((seg_t >= after) & (np.linalg.norm(seg_v - ref, axis=1) > thr))[0]
+    return float(seg_t[moved[0]]) if len(moved) else math.nan
 
 
 def _arrival(sent: Stream, relayed: Stream, t_send: float) -> float:
@@ -779,8 +821,11 @@ def _arrival(sent: Stream, relayed: Stream, t_send: float) -> float:
     if i >= len(sent):
         return math.nan
     seq = sent.seq[i]
-    later = np.nonzero(relayed.seq >= seq)[0]  # (relayed in receipt order)
-    return float(relayed.recv_s[later].min()) if len(later) else math.nan
+    # received within the window after the send (the streams are in receipt order)
+    j0 = int(np.searchsorted(relayed.recv_s, t_send, side="left"))
+    j1 = int(np.searchsorted(relayed.recv_s, t_send + STAGE_WINDOW_S, side="right"))
+    later = np.nonzero(relayed.seq[j0:j1] >= seq)[0]
+    return float(relayed.recv_s[j0 + later[0]]) if len(later) else math.nan
 
 
 def rest_onsets(t: np.ndarray, v: np.ndarray, thr: float) -> list[float]:
@@ -822,7 +867,7 @@ def latency_breakdown(log: SessionLog) -> list[dict[str, float]]:
     to the vehicle's motion (its state's send time). Each stage's onset is the first sample
     ONSET_M (the vehicle: ONSET_VEHICLE_M) from where the stage was when the previous one
     moved. Without hand targets
-    (a replay inside the master) the motions start at q and "hand to q" is 0."""
+    (a replay inside the master) the motions start at q and "hand to q" is nan."""
     q_m, q_r = log.stream("master/q"), log.stream("relay/q")
     y_s, y_r = log.stream("slave/y"), log.stream("relay/y")
     vs, ms = log.stream("slave/state"), log.stream("master/state")
@@ -830,19 +875,21 @@ def latency_breakdown(log: SessionLog) -> list[dict[str, float]]:
                  if _vec3(b.get("ybar_m"))]  # fmt: skip
     yb_t = np.array([r[0] for r in ybar_rows], float)
     yb_v = np.array([r[1] for r in ybar_rows], float).reshape(-1, 3)
+    q_vec_t, q_vec = q_m.send_s, q_m.vectors("xyz")
+    y_vec, p_vec = y_s.vectors("xyz"), vs.vectors("p")
     out = []
     onsets, from_hand = hand_onsets(log)
     for t_hand in onsets:
-        t_q = _onset(q_m.send_s, q_m.vectors("xyz"), t_hand, ONSET_M) if from_hand else t_hand
+        t_q = _onset(q_vec_t, q_vec, t_hand, ONSET_M) if from_hand else t_hand
         t_qs = _arrival(q_m, q_r, t_q)
-        t_y = _onset(y_s.send_s, y_s.vectors("xyz"), t_qs, ONSET_M)
+        t_y = _onset(y_s.send_s, y_vec, t_qs, ONSET_M)
         t_ym = _arrival(y_s, y_r, t_y)
         t_f = _onset(yb_t, yb_v, t_ym, ONSET_M)
-        t_vehicle = _onset(vs.send_s, vs.vectors("p"), t_qs, ONSET_VEHICLE_M)
+        t_vehicle = _onset(vs.send_s, p_vec, t_qs, ONSET_VEHICLE_M)
         out.append(
             {
                 "t_hand_s": t_hand,
-                "hand to q": t_q - t_hand,
+                "hand to q": t_q - t_hand if from_hand else math.nan,  # (not measured)
                 "q to slave": t_qs - t_q,
                 "slave to y": t_y - t_qs,
                 "y to master": t_ym - t_y,

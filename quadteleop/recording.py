@@ -69,7 +69,7 @@ def read_recording(path: Path) -> Recording:
     """Parse a recording (a CSV one, or a session in MCAP: `.mcap`); any defect is a
     ValueError naming the file and the line (or the metadata key)."""
     path = Path(path)
-    if path.suffix.lower() == ".mcap":
+    if path.suffix.lower() == ".mcap" or _is_mcap(path):
         return read_session_recording(path)
     meta, samples = read_recording_file(path)  # checks format, operator_hz, seed, the rows
     name = path.name
@@ -99,6 +99,15 @@ def read_recording(path: Path) -> Recording:
         )
     seed = meta.get("seed", 0)
     return Recording(scenario, channel, seed, float(meta["operator_hz"]), samples)
+
+
+def _is_mcap(path: Path) -> bool:
+    """Whether the file begins with MCAP's magic (a session recording without its suffix)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(8) == b"\x89MCAP0\r\n"
+    except OSError:
+        return False
 
 
 def read_session_recording(path: Path) -> Recording:

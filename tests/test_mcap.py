@@ -5,6 +5,7 @@ an authenticated zenoh setup counting what it refuses."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -378,14 +379,45 @@ def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
         deadline = time.monotonic() + 5.0
         while rec.counts.heard < 54 and time.monotonic() < deadline:
             time.sleep(0.05)
+        before = dataclasses.replace(rec.counts)
+        t_flood = time.monotonic()
+        for i in range(20_000):  # a flood of well-formed q: over its key's rate
+            pub.put(encode_vec3(Kind.MASTER_Q, 100 + i, time.monotonic_ns(), (0, 0, 0), epoch=9))
+        deadline = time.monotonic() + 5.0
+        while rec.counts.heard < 54 + 20_000 * 0.5 and time.monotonic() < deadline:
+            time.sleep(0.05)
         counts = rec.close()
+        flood_s = time.monotonic() - t_flood  # (delivered over this long at most)
         with pytest.raises(FileExistsError):
             SessionRecorder(monitor, keys, tmp_path / "s.mcap", SCN)  # never overwritten
     finally:
         net.close()
-    assert (counts.heard, counts.written, counts.rejected, counts.unknown_key) == (54, 50, 2, 2)
+    assert (before.heard, before.written, before.rejected, before.unknown_key) == (54, 50, 2, 2)
+    # the flood: at most the key's 4 kHz (and its burst) written, the rest counted
+    flood_written = counts.written - before.written
+    assert counts.over_rate > 0 and flood_written <= 4000 * flood_s + 400 + 50, counts
+    assert counts.written + counts.over_rate + counts.rejected == counts.heard - 2
     q = read_session(tmp_path / "s.mcap").stream("master/q")
-    assert list(q.seq) == list(range(50))
-    assert q.vectors("xyz")[:, 0] == pytest.approx([0.001 * i for i in range(50)])
-    lat = q.recv_s - q.send_s
+    assert list(q.seq[:50]) == list(range(50)) and len(q) == 50 + flood_written
+    assert q.vectors("xyz")[:50, 0] == pytest.approx([0.001 * i for i in range(50)])
+    lat = q.recv_s[:50] - q.send_s[:50]
     assert np.all(lat > 0) and np.median(lat) < 0.05  # loopback, through the hub
+
+
+def test_recording_options_that_would_overwrite_or_cannot_write_are_one_line(
+    tmp_path: Path,
+) -> None:
+    """Before anything starts: a recording is never overwritten, its folder must exist."""
+    (tmp_path / "old.mcap").write_bytes(b"x")
+    cases = [
+        (["record", str(tmp_path / "old.mcap")], "already exists"),
+        (["record", str(tmp_path / "no" / "s.mcap")], "no directory"),
+        (["run", "--record-mcap", str(tmp_path / "old.mcap")], "already exists"),
+        (["record", str(tmp_path / "s.mcap"), "--duration", "1e300"], "must be <="),
+    ]
+    for argv, says in cases:
+        out = subprocess.run([*QT, *argv], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, (argv, out.stderr)
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and says in lines[0], (argv, out.stderr)
+    assert (tmp_path / "old.mcap").read_bytes() == b"x"

@@ -227,6 +227,15 @@ def test_a_plots_y_range_holds_its_data_and_is_never_narrower_than_its_minimum(
     assert hi - lo <= 3.0 * max(float(np.ptp(vals)), min_span) + 2 * step  # not far too wide
 
 
+def test_a_hostile_value_does_not_break_a_plots_axis() -> None:
+    """A master-role client's 1e17 J (finite, so past the wire's checks) is not plotted:
+    the range stays the data's own."""
+    assert y_range([np.array([0.1, 1e17, -1e308, 0.2])], 0.2, 0.0) == y_range(
+        [np.array([0.1, 0.2])], 0.2, 0.0
+    )
+    assert y_range([np.array([1e17])], 1.0) == y_range([np.array([])], 1.0)
+
+
 def test_noise_at_rest_does_not_move_a_plots_axis() -> None:
     """The complaint: autoscaling turned noise at rest into oscillations, and a constant
     0.8 kg gave the tick labels "0.8 / 0.8"."""

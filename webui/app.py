@@ -174,6 +174,8 @@ class SessionRecorder(Protocol):
     def counts(self) -> RecorderCounts: ...
     @property
     def started_s(self) -> float: ...  # time.monotonic() at its start
+    @property
+    def failed(self) -> str | None: ...  # why writing stopped (a full disk), if it did
     def close(self) -> RecorderCounts: ...
 
 
@@ -413,8 +415,9 @@ class WebUI:
         c = rec.counts
         age = time.monotonic() - rec.started_s
         self.panel.session_note.content = (
-            f"recording **{plain(rec.path.name, 80)}**: {age:.0f} s, {c.heard} messages"
+            f"recording **{plain(rec.path.name, 80)}**: {age:.0f} s, {c.written} messages"
             + (f", **{c.overflow} dropped**" if c.overflow else "")
+            + (f", **writing stopped**: {plain(rec.failed, 120)}" if rec.failed else "")
         )
 
     def close_session_recording(self) -> None:
@@ -425,9 +428,12 @@ class WebUI:
             return
         c = rec.close()
         self.log(f"webui: recorded {c.written} messages into {rec.path}")
+        if rec.failed:
+            self.log(f"webui: the recording is incomplete: {rec.failed}")
         self.panel.session_note.content = (
             f"wrote **{plain(rec.path.name, 80)}**: {c.written} messages"
-            f" (`quadteleop report {plain(rec.path.name, 80)}`)"
+            + (f", **incomplete**: {plain(rec.failed, 120)}" if rec.failed else "")
+            + f" (`quadteleop report {plain(rec.path.name, 80)}`)"
         )
 
     def _aim_cameras(self, force: bool = False) -> None:
@@ -570,7 +576,7 @@ class WebUI:
                     self.scene.show_trail(np.array(self.trail))
         if now >= due["plot"]:
             due["plot"] = now + 1.0 / o.plot_hz
-            self._plots(now)
+            self._guarded("the plots", self._plots, now)
         if now >= due["status"]:
             due["status"] = now + 1.0 / o.status_hz
             self._guarded("the status panel", self._status, now)
@@ -630,16 +636,16 @@ class WebUI:
     def _plots(self, now: float) -> None:
         """Each plot: the last PLOT_WINDOW_S of its history on a fixed x axis, its y range
         (changed only when the data leave it), and "no data for N s" in its title."""
-        w = PLOT_WINDOW_S
+        w, g = PLOT_WINDOW_S, self._guarded
         t, fn, fe, fd, e = self.master_hist.series(now, w)
-        self._plot("force", self.master_hist, now, (t, fn, fe, fd))
-        self._plot("energy", self.master_hist, now, (t, e))
+        g("the force plot", self._plot, "force", self.master_hist, now, (t, fn, fe, fd))
+        g("the reservoir plot", self._plot, "energy", self.master_hist, now, (t, e))
         t, m, err = self.vehicle_hist.series(now, w)
-        self._plot("mass", self.vehicle_hist, now, (t, m))
-        self._plot("error", self.vehicle_hist, now, (t, err))
+        g("the mass plot", self._plot, "mass", self.vehicle_hist, now, (t, m))
+        g("the error plot", self._plot, "error", self.vehicle_hist, now, (t, err))
         t, dq, dy, lq, ly = self.channel_hist.series(now, w)
-        self._plot("delay", self.channel_hist, now, (t, dq, dy))
-        self._plot("loss", self.channel_hist, now, (t, lq, ly))
+        g("the delay plot", self._plot, "delay", self.channel_hist, now, (t, dq, dy))
+        g("the loss plot", self._plot, "loss", self.channel_hist, now, (t, lq, ly))
 
     def _plot(self, key: str, hist: History, now: float, data: tuple[np.ndarray, ...]) -> None:
         plot, spec = self.panel.plots[key], PLOTS[key]

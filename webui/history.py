@@ -52,6 +52,9 @@ class History:
         return float(self._t[(self._next - 1) % len(self._t)]) if self.count else -math.inf
 
 
+PLOT_MAX_ABS = 1.0e9  # a plotted value beyond this is not plotted (no axis spans 1e17)
+
+
 def nice_step(span: float) -> float:
     """A 1, 2 or 5 times a power of ten near a quarter of `span` (> 0): the ticks' step."""
     raw = span / 4.0
@@ -70,7 +73,7 @@ def y_range(
     to whole ticks (`nice_step`). The `current` range is kept while the data fit in it and
     fill at least a quarter of it: the axis moves only when the data leave it (or shrink)."""
     vals = np.concatenate([np.asarray(c, float) for c in columns]) if columns else np.zeros(0)
-    vals = vals[np.isfinite(vals)]
+    vals = vals[np.isfinite(vals) & (np.abs(vals) <= PLOT_MAX_ABS)]  # (from the network)
     lo, hi = (float(vals.min()), float(vals.max())) if len(vals) else (0.0, 0.0)
     if current is not None:
         c_lo, c_hi = current

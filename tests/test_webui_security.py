@@ -299,7 +299,7 @@ def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:
     assert "**master refused** 2 commands, latest record: path not allowed" in text
     assert "**slave** q: 3 rejected (seq\\_jump 2, range 1); q clamped 3" in text
     assert "**channel** 5 rejected (bad\\_magic 5); overflow 6" in text
-    assert "12 in flight" in text and "recording op-20240101.csv" in text
+    assert "12 samples held for their delay" in text and "recording op-20240101.csv" in text
     assert "**this UI refused** 3 connections (origin 2, host 1); 4 GUI values" in text
     assert "no y" in status_markdown(
         Link({"feedback": int(Feedback.NONE)}, 0.1), slave, channel, 0.1, 0, 1, 60.0

@@ -363,8 +363,11 @@ class PeriodicScheduler:
 EXIT_GRACE_S = 5.0  # a process asked to stop that has not exited after this long is ended
 
 
-def stop_on_signals(stop: threading.Event, grace_s: float = EXIT_GRACE_S) -> None:
-    """SIGINT and SIGTERM set `stop`; a process that then hangs in shutdown ends anyway.
+def stop_on_signals(
+    stop: threading.Event, grace_s: float = EXIT_GRACE_S, hangup: bool = False
+) -> None:
+    """SIGINT and SIGTERM (and SIGHUP with `hangup`: a closed terminal) set `stop`; a
+    process that then hangs in shutdown ends anyway.
 
     The launcher's children get SIGTERM when it dies (PR_SET_PDEATHSIG): a child whose clean
     shutdown blocks (a zenoh session closing towards a hub that is gone) must still exit and
@@ -381,6 +384,8 @@ def stop_on_signals(stop: threading.Event, grace_s: float = EXIT_GRACE_S) -> Non
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    if hangup:
+        signal.signal(signal.SIGHUP, handler)
 
 
 def run_process(

@@ -459,17 +459,14 @@ def _cmd_record(args: argparse.Namespace) -> int:
     except (LaunchError, ValueError, TransportError) as exc:
         raise UsageError(str(exc)) from None
     stop = threading.Event()
-    stop_on_signals(stop)
+    stop_on_signals(stop, hangup=True)  # a closed terminal finishes the file too
     try:
         rec = SessionRecorder(session, transport.keys, args.file, scn, source="quadteleop record")
     except OSError as exc:
         close_session(session)
         raise UsageError(f"{args.file}: {exc.strerror}") from None
-    import signal
-
     from quadteleop.launcher import recorder_summary
 
-    signal.signal(signal.SIGHUP, lambda *_: stop.set())  # a closed terminal finishes the file
     print(f"recording {transport.keys.prefix}/** into {args.file}; Ctrl-C stops", file=sys.stderr)
     try:
         stop.wait(args.duration)
@@ -866,8 +863,9 @@ def build_parser() -> argparse.ArgumentParser:
         "UI's button) and write its teleoperation figures and its per-stage latency.",
     )
     rep.add_argument("file", type=Path, metavar="FILE.mcap")
-    rep.add_argument("--out", type=Path, metavar="DIR", help="figures' folder (default FILE's "
-                     "name without .mcap)")  # fmt: skip
+    rep.add_argument(
+        "--out", type=Path, metavar="DIR", help="figures' folder (default FILE-report beside it)"
+    )
     rep.add_argument("--json", action="store_true", help="print the figures of merit as JSON")
     rep.set_defaults(handler=_cmd_report)
 

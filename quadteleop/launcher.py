@@ -529,14 +529,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
         sup.start(ready_file=private / "hub-ready", stop=stop)
         if opt.headless:
             try:
-                obs = Observer(
-                    opt.scenario,
-                    TransportConfig(
-                        connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
-                        prefix=opt.prefix,
-                        security=Security(Role.MONITOR, credentials=credentials),
-                    ),
-                )
+                obs = Observer(opt.scenario, _monitor_transport(opt, credentials))
             except TransportError as exc:
                 raise LaunchError(f"the headless monitor cannot join the setup: {exc}") from None
         if opt.record_mcap is not None:
@@ -575,6 +568,15 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
     return status
 
 
+def _monitor_transport(opt: RunOptions, credentials: Path) -> TransportConfig:
+    """The setup's hub, joined as the read-only monitor (the judge, the recorder)."""
+    return TransportConfig(
+        connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
+        prefix=opt.prefix,
+        security=Security(Role.MONITOR, credentials=credentials),
+    )
+
+
 def _close_recorder(
     session: zenoh.Session, rec: SessionRecorder, log: Callable[[str], None]
 ) -> None:
@@ -608,11 +610,7 @@ def recorder_summary(rec: SessionRecorder) -> str:
 def _start_recorder(opt: RunOptions, credentials: Path) -> tuple[zenoh.Session, SessionRecorder]:
     """The session recorder, on a read-only monitor session of its own."""
     assert opt.record_mcap is not None
-    transport = TransportConfig(
-        connect=(f"tcp/127.0.0.1:{opt.zenoh_port}",),
-        prefix=opt.prefix,
-        security=Security(Role.MONITOR, credentials=credentials),
-    )
+    transport = _monitor_transport(opt, credentials)
     try:
         session = open_session(transport)
     except TransportError as exc:

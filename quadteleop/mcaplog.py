@@ -50,7 +50,7 @@ import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeGuard
 
 import numpy as np
 import zenoh
@@ -60,10 +60,11 @@ from channel.profiles import ChannelProfile, profile_from_dict
 from channel.transport import RateLimit
 from channel.vec import Vec3
 from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
+from master.recording import MAX_SEED
+from quadteleop.recording import describe
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
 FORMAT = 1
-MAX_SEED = 2**63 - 1  # as an operator recording's meta (master.recording)
 PROFILE = "quadteleop"  # the MCAP header's profile
 META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
@@ -443,7 +444,7 @@ def _row_ok(topic: str, row: object) -> bool:
     head = (row.get("seq"), row.get("send_s"), row.get("recv_s"))
     if not isinstance(head[0], int) or isinstance(head[0], bool) or not 0 <= head[0] < 2**63:
         return False
-    if not all(_finite(v) and abs(float(v)) <= MAX_SESSION_S for v in head[1:]):  # type: ignore[arg-type]
+    if not all(_finite(v) and abs(v) <= MAX_SESSION_S for v in head[1:]):
         return False
     kind = TOPICS[topic]
     if kind == Kind.JSON:
@@ -462,7 +463,7 @@ def _row_ok(topic: str, row: object) -> bool:
     return all(_finite(row.get(k)) for k in ("x", "y", "z"))
 
 
-def _finite(v: object) -> bool:
+def _finite(v: object) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -490,18 +491,12 @@ def _chunk_data(chunk: Any, name: str) -> bytes:
     elif chunk.compression == "":
         data = bytes(chunk.data)
     else:
-        raise ValueError(f"{name}: a chunk compressed with {plain_name(chunk.compression)}")
+        raise ValueError(f"{name}: a chunk compressed with {describe(chunk.compression)}")
     if len(data) != declared:
         raise ValueError(f"{name}: a chunk holds {len(data)} bytes, not the {declared} it says")
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError(f"{name}: a chunk's CRC does not match its records")
     return data
-
-
-def plain_name(text: object) -> str:
-    """A name from a file, safe to print in one line."""
-    t = str(text)[:40]
-    return repr(t) if t.isprintable() else "an unprintable name"
 
 
 def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
@@ -518,6 +513,13 @@ def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
     it = reader.records
     total = 0
     count = 0
+
+    def counted() -> None:
+        nonlocal count
+        count += 1
+        if count > MAX_RECORDS:
+            raise FileLimit(f"{name}: more than {MAX_RECORDS} records")
+
     while True:
         try:
             record = next(it)
@@ -528,9 +530,7 @@ def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
                 raise ValueError(_unreadable(name, exc)) from None
             damage.append(f"truncated or damaged after {count} records ({_why(exc)})")
             return
-        count += 1
-        if count > MAX_RECORDS:
-            raise ValueError(f"{name}: more than {MAX_RECORDS} records")
+        counted()
         if not isinstance(record, Chunk):
             yield record
             continue
@@ -538,14 +538,12 @@ def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
             data = _chunk_data(record, name)
             total += len(data)
             if total > MAX_UNCOMPRESSED_BYTES:
-                raise ValueError(f"{name}: more than {MAX_UNCOMPRESSED_BYTES} bytes of records")
+                raise FileLimit(f"{name}: more than {MAX_UNCOMPRESSED_BYTES} bytes of records")
             stream = ReadDataStream(io.BytesIO(data))
             inner: list[Any] = []
             while stream.count < len(data):
                 opcode, length = stream.read1(), stream.read8()
-                count += 1
-                if count > MAX_RECORDS:
-                    raise ValueError(f"{name}: more than {MAX_RECORDS} records")
+                counted()
                 if opcode == Opcode.CHANNEL:
                     inner.append(Channel.read(stream))
                 elif opcode == Opcode.MESSAGE:
@@ -554,15 +552,16 @@ def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
                     inner.append(Schema.read(stream))
                 else:
                     stream.read(length)
-        except ValueError as exc:
-            if str(exc).startswith(f"{name}: more than"):
-                raise
-            damage.append(f"a damaged chunk skipped ({_why(exc)})")
-            continue
-        except Exception as exc:  # a decompressor's or a record parser's own error
+        except FileLimit:
+            raise
+        except Exception as exc:  # the chunk's own defect, or its decompressor's or parser's
             damage.append(f"a damaged chunk skipped ({_why(exc)})")
             continue
         yield from inner
+
+
+class FileLimit(ValueError):
+    """A file beyond what a recording may hold: the whole file is refused."""
 
 
 def _why(exc: BaseException) -> str:
@@ -616,7 +615,7 @@ def read_session(path: Path) -> SessionLog:
     if meta is None:
         raise ValueError(f"{name}: not a quadteleop session (no '{META_NAME}' metadata)")
     if meta.get("format") != str(FORMAT):
-        shown = plain_name(meta.get("format"))
+        shown = describe(meta.get("format"))
         raise ValueError(f"{name}: metadata 'format' must be {FORMAT}, got {shown}")
     try:
         scn_data = json.loads(meta["scenario"])

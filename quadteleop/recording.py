@@ -83,7 +83,7 @@ def read_recording(path: Path) -> Recording:
     else:
         raise ValueError(
             f"{name}: meta.scenario must be a scenario object or a packaged scenario name "
-            f"({', '.join(packaged_scenarios())}), got {_kind(scn_data)}"
+            f"({', '.join(packaged_scenarios())}), got {describe(scn_data)}"
         )
     ch = meta.get("channel")
     if ch is None:
@@ -95,7 +95,7 @@ def read_recording(path: Path) -> Recording:
     else:
         raise ValueError(
             f"{name}: meta.channel must be a channel profile object or a shipped profile name "
-            f"({', '.join(profile_names())}), got {_kind(ch)}"
+            f"({', '.join(profile_names())}), got {describe(ch)}"
         )
     seed = meta.get("seed", 0)
     return Recording(scenario, channel, seed, float(meta["operator_hz"]), samples)
@@ -132,7 +132,7 @@ def read_session_recording(path: Path) -> Recording:
     return Recording(log.scenario, channel or load_profile("none"), seed, hz, tuple(rows))
 
 
-def _kind(value: object) -> str:
+def describe(value: object) -> str:
     """What a bad meta value is, in a few words (never the whole value)."""
     if isinstance(value, str):
         return repr(value[:60]) + ("..." if len(value) > 60 else "")

@@ -57,6 +57,7 @@ import zenoh
 
 from channel.keys import Keys
 from channel.profiles import ChannelProfile, profile_from_dict
+from channel.security import RATE_LIMITS_HZ
 from channel.transport import RateLimit
 from channel.vec import Vec3
 from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
@@ -70,13 +71,7 @@ META_NAME = "quadteleop"  # the metadata record's name
 MAX_PENDING = 200_000  # messages heard and not yet written (about 90 s of a setup's streams)
 MAX_PENDING_BYTES = 64 * 2**20  # and their bytes (JSON messages may be 64 KiB each)
 FLUSH_S = 0.05  # the writer thread's period, s
-# Most messages a second recorded per key (others: 4 kHz, twice a 2 kHz stream's rate);
-# twice the hub's own limit on the slow keys (channel.security.RATE_LIMITS_HZ).
-RECORD_RATE_HZ: Mapping[str, float] = {
-    "master/hand": 240.0, "slave/state": 240.0, "master/state": 240.0,
-    "master/status": 20.0, "slave/status": 20.0, "channel/stats": 20.0,
-    "master/control": 20.0, "slave/control": 20.0, "channel/profile": 20.0,
-}  # fmt: skip
+TELEOP_RECORD_HZ = 4000.0  # most q, y (and echoes) recorded per key a second: twice 2 kHz
 CHUNK_BYTES = 256 * 1024  # MCAP chunk size (zstd)
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
 MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a second; the
@@ -230,7 +225,7 @@ class SessionWriter:
         self._w.finish()  # type: ignore[no-untyped-call]
 
 
-def recording_meta(scn: Scenario, prefix: str, clock: Clock, source: str) -> dict[str, str]:
+def session_meta(scn: Scenario, prefix: str, clock: Clock, source: str) -> dict[str, str]:
     """The metadata record: every value a string, as MCAP's metadata are."""
     return {
         "format": str(FORMAT),
@@ -252,7 +247,7 @@ class RecorderCounts:
     rejected: int = 0  # payloads channel.wire.decode refused, or of another kind than the key's
     unknown_key: int = 0  # keys no process of the setup publishes (probe traffic included)
     overflow: int = 0  # dropped: the writer was MAX_PENDING behind
-    over_rate: int = 0  # dropped: over the key's rate (RECORD_RATE_HZ)
+    over_rate: int = 0  # dropped: over the key's rate (the hub's, or TELEOP_RECORD_HZ)
     over_limit: int = 0  # dropped: the file held MAX_MESSAGES already
 
 
@@ -276,16 +271,16 @@ class SessionRecorder:
         self.started_s = self.clock.mono_ns * 1e-9  # on time.monotonic()
         self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
         self._writer = SessionWriter(
-            self._file, self.clock, recording_meta(scn, keys.prefix, self.clock, source)
+            self._file, self.clock, session_meta(scn, keys.prefix, self.clock, source)
         )
         self._cut = len(keys.prefix) + 1
         self.counts = RecorderCounts()
         self.rejects = Rejects()
         self.failed: str | None = None  # why writing stopped (a full disk), if it did
-        # Per key, a token bucket at twice the fastest rate a process of the setup sends
-        # (the hub limits the slow keys, not the teleoperation streams): a flood on one key
-        # costs a comparison, neither the file nor the other keys' messages.
-        self._limits = {k: RateLimit(RECORD_RATE_HZ.get(k, 4000.0)) for k in TOPICS}
+        # Per key, a token bucket at the hub's own limit (channel.security.RATE_LIMITS_HZ),
+        # or TELEOP_RECORD_HZ on the teleoperation streams, which the hub does not limit: a
+        # flood on one key costs a comparison, neither the file nor the other keys' messages.
+        self._limits = {k: RateLimit(RATE_LIMITS_HZ.get(k, TELEOP_RECORD_HZ)) for k in TOPICS}
         self._lock = threading.Lock()
         self._pending: list[tuple[str, bytes, int]] = []
         self._bytes = 0  # of the pending payloads
@@ -652,14 +647,6 @@ def _no_constant(text: str) -> None:
 
 
 # -- the operator back out -----------------------------------------------------------------
-
-
-def master_clock_offset(log: SessionLog) -> float | None:
-    """recorder time - master time (s), from the master's states (None without any)."""
-    st = log.stream("master/state")
-    offs = [s - b.get("t_s", math.nan) for s, b in zip(st.send_s, st.bodies(), strict=True)]
-    offs = [o for o in offs if _finite(o)]
-    return float(np.median(offs)) if offs else None
 
 
 def session_channel(log: SessionLog) -> tuple[ChannelProfile | None, int]:

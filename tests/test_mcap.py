@@ -38,8 +38,8 @@ from quadteleop.mcaplog import (
     SessionWriter,
     latency_breakdown,
     read_session,
-    recording_meta,
     rest_onsets,
+    session_meta,
     session_operator,
 )
 from quadteleop.scenario import load_scenario
@@ -64,7 +64,7 @@ class Session:
     def __init__(self) -> None:
         self.buf = io.BytesIO()
         self.clock = Clock(T0_NS, 1_700_000_000_000_000_000)
-        self.w = SessionWriter(self.buf, self.clock, recording_meta(SCN, PREFIX, self.clock, "t"))
+        self.w = SessionWriter(self.buf, self.clock, session_meta(SCN, PREFIX, self.clock, "t"))
         self.seq: dict[str, int] = {}
 
     def put(self, topic: str, payload_of_seq, send_s: float, recv_s: float) -> None:
@@ -316,7 +316,7 @@ def test_a_truncated_or_foreign_recording_is_refused_in_one_line(tmp_path: Path)
     # the metadata's scenario is untrusted: a bad one is named
     buf = io.BytesIO()
     clock = Clock(T0_NS, 0)
-    meta = recording_meta(SCN, PREFIX, clock, "t")
+    meta = session_meta(SCN, PREFIX, clock, "t")
     meta["scenario"] = json.dumps({"name": "x", "rates": {"operator_hz": -1}})
     SessionWriter(buf, clock, meta).finish()
     (tmp_path / "scn.mcap").write_bytes(buf.getvalue())
@@ -333,7 +333,7 @@ def test_malformed_messages_in_a_file_are_skipped_and_counted(tmp_path: Path) ->
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
-        w.add_metadata("quadteleop", recording_meta(SCN, PREFIX, clock, "t"))
+        w.add_metadata("quadteleop", session_meta(SCN, PREFIX, clock, "t"))
         sid = w.register_schema("x", "jsonschema", b"{}")
         hand = w.register_channel("/master/hand", "json", sid)
         odd = w.register_channel("/not/ours", "json", sid)

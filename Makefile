@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench chromium cc clean screenshot
+.PHONY: run test lint bench chromium cc clean screenshot explore
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,11 @@ cc:
 # The lint runs first: any lint, format or type error fails `make test`, and so CI.
 test: $(STAMP) chromium cc lint
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+
+# The properties (hypothesis) with fresh random examples rather than the suite's fixed seed:
+# a search for new counterexamples, to pin with @example when one turns up.
+explore: $(STAMP) cc
+	HYPOTHESIS_PROFILE=explore MPLBACKEND=Agg $(BIN)/python -m pytest -q -m hypothesis
 
 # The README's picture of the web UI (the browser test that takes it, writing here).
 screenshot: $(STAMP) chromium

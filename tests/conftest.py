@@ -1,6 +1,17 @@
 """Test-suite options."""
 
+import os
+
 import pytest
+from hypothesis import settings
+
+# The properties draw their examples from a fixed seed by default, so that a run of the
+# suite (CI's) gives the same verdict on the same code; `make explore` draws fresh ones
+# (HYPOTHESIS_PROFILE=explore) to go looking for new counterexamples, which are then pinned
+# with @example. (A random draw in CI once found 5e-324 / 2 == 0 in the plots' axis.)
+settings.register_profile("repeatable", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

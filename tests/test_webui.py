@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from channel.control import ChannelStats, Failsafe, MasterState, record_decoder
@@ -214,6 +214,7 @@ def test_a_plot_shows_only_its_window() -> None:
     st.lists(st.floats(-1e4, 1e4), min_size=1, max_size=40),
     st.sampled_from([(1.0, None), (0.2, 0.0), (20.0, 0.0), (100.0, 0.0)]),
 )
+@example(data=[5e-324, -5.0], spec=(1.0, None))  # 5e-324 / 2 rounds to 0: CI found it
 def test_a_plots_y_range_holds_its_data_and_is_never_narrower_than_its_minimum(
     data: list[float], spec: tuple[float, float | None]
 ) -> None:

@@ -85,7 +85,9 @@ def y_range(
     if floor is not None and lo < floor:
         lo, hi = floor, max(hi, floor + min_span)
     step = nice_step(hi - lo)
-    lo, hi = math.floor(lo / step) * step, math.ceil(hi / step) * step
+    t_lo, t_hi = math.floor(lo / step) * step, math.ceil(hi / step) * step
+    # The division rounds (5e-324 / 2 is 0): a tick that fell inside the data moves out.
+    lo, hi = (t_lo if t_lo <= lo else t_lo - step), (t_hi if t_hi >= hi else t_hi + step)
     if floor is not None:
         lo = max(lo, floor)
     return lo, hi

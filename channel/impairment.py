@@ -457,12 +457,16 @@ class TraceLoss:
 
     __slots__ = ("pattern", "_next")
 
-    def __init__(self, pattern: Sequence[bool]) -> None:
+    def __init__(self, pattern: Sequence[bool], checked: bool = False) -> None:
+        """`checked`: `pattern` is a tuple of bools already validated (a profile's spec
+        checked it when it was made; a trace may hold a million)."""
         if not 1 <= len(pattern) <= MAX_TRACE_VALUES:
             raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
-        self.pattern: tuple[bool, ...] = (
-            pattern if isinstance(pattern, tuple) else tuple(bool(p) for p in pattern)
-        )
+        self.pattern: tuple[bool, ...]
+        if checked and isinstance(pattern, tuple):
+            self.pattern = pattern
+        else:
+            self.pattern = tuple(bool(p) for p in pattern)
         self._next = 0
 
     def lost(self, rng: random.Random) -> bool:

@@ -315,6 +315,8 @@ class TraceLossSpec:
     def __post_init__(self) -> None:
         if not 1 <= len(self.lost) <= MAX_TRACE_VALUES:
             raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
+        if not all(type(x) is bool for x in self.lost):
+            raise ValueError("a loss trace holds only true (lost) and false (delivered)")
 
     @property
     def rate(self) -> float:
@@ -329,7 +331,7 @@ class TraceLossSpec:
 
     def build(self) -> LossModel:
         """The loss model, starting at the first sample of the pattern."""
-        return TraceLoss(self.lost)
+        return TraceLoss(self.lost, checked=True)  # (checked in __post_init__)
 
     def to_dict(self) -> dict[str, Any]:
         """The [loss] table, the pattern inline as a string of 0 (delivered) and 1 (lost)."""

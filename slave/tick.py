@@ -293,11 +293,9 @@ def slave_tick_init(
 ) -> SlaveTickState:
     """At rest at `start`; the start counts as a fresh q = 0 (the failsafe clock starts)."""
     mon = SlaveMonitors(0.0, 0, math.inf, 0, 0, math.nan, math.nan, math.nan)
-    zero = (0.0, 0.0, 0.0)
-    return SlaveTickState(
-        slave_init(p.laws, start, mass_init_kg), zero, t0_s, int(Failsafe.NOMINAL), mon,
-        int(Failsafe.NOMINAL),
-    )  # fmt: skip
+    zero, nominal = (0.0, 0.0, 0.0), int(Failsafe.NOMINAL)
+    laws = slave_init(p.laws, start, mass_init_kg)
+    return SlaveTickState(laws, zero, t0_s, nominal, mon, operator=nominal)
 
 
 def failsafe_of(p: SlaveTickParams, age_s: float) -> int:

@@ -1,5 +1,6 @@
 """Channel profiles: shipped TOMLs, loader validation, round trips, building impairments."""
 
+import random
 import tomllib
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from channel.profiles import (
     GilbertElliottLossSpec,
     NoLossSpec,
     TraceDelaySpec,
+    TraceLossSpec,
     TruncatedNormalDelaySpec,
     UniformDelaySpec,
     load_profile,
@@ -227,6 +229,16 @@ def test_trace_file_is_found_next_to_the_toml(tmp_path: Path) -> None:
     imp = p.build(0)
     assert [imp.deliveries(1.0) for _ in range(3)] == [(1.030,), (1.0455,), (1.030,)]
     assert p.to_dict()["delay"] == {"model": "trace", "values_ms": [30.0, 45.5]}
+
+
+def test_a_loss_trace_holds_only_lost_or_delivered() -> None:
+    """The spec checks its pattern once; the model it builds trusts it (a million samples)."""
+    spec = TraceLossSpec((False, True, True))
+    loss = spec.build()
+    rng = random.Random(0)
+    assert [loss.lost(rng) for _ in range(4)] == [False, True, True, False]
+    with pytest.raises(ValueError, match="only true .lost. and false"):
+        TraceLossSpec((0, 1))  # type: ignore[arg-type]
 
 
 TRUNC = '[delay]\nmodel = "truncnormal"\nmin_ms = 20\nmax_ms = 50\n'

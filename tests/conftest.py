@@ -22,3 +22,14 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         help="also run the test that opens a real Force Dimension Omega.3 (connected, "
         "calibrated, handle free to move) and arms it at zero force",
     )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests marked `omega3_hardware` need the device on this machine: they are skipped,
+    with that reason in the summary, unless --omega3-hardware says it is there."""
+    if config.getoption("--omega3-hardware"):
+        return
+    skip = pytest.mark.skip(reason="needs a real Omega.3 connected: run with --omega3-hardware")
+    for item in items:
+        if "omega3_hardware" in item.keywords:
+            item.add_marker(skip)

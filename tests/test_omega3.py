@@ -906,11 +906,8 @@ print(json.dumps({"system": dev.system_name, "type": dev.system_type, "q0": q0, 
 """
 
 
-def test_a_real_omega3_opens_arms_at_zero_force_and_closes(
-    request: pytest.FixtureRequest,
-) -> None:
-    if not request.config.getoption("--omega3-hardware"):
-        pytest.skip("drives a real Omega.3: run with --omega3-hardware")
+@pytest.mark.omega3_hardware
+def test_a_real_omega3_opens_arms_at_zero_force_and_closes() -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("__fdsdkpy")}
     r = subprocess.run(
         [sys.executable, "-c", HARDWARE_SCRIPT],

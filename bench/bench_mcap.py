@@ -66,7 +66,8 @@ chunks, all indexes, CRCs); fox-none, fox-lz4, fox-zstd (open_mcap defaults:
 core); fox-zstd-st (zstd, compression_threads=0: compress in the logging
 thread); fox-zstd-base (as fox-zstd but calling the private
 ``Channel.base.log`` to show the Python wrapper's cost).  Also available, not
-run by default: mcap-zstd-256k, fox-zstd-256k, fox-lz4-256k (256 KiB chunks).
+run by default: fox-zstd-256k, fox-lz4-256k (256 KiB chunks); mcap-zstd-256k, the session
+recorder's own configuration, runs by default.
 
 No dependency beyond the two libraries under test (and the standard library).
 """
@@ -274,12 +275,13 @@ VARIANTS = {
     "fox-zstd": ("foxglove", "zstd", {}),
     "fox-zstd-st": ("foxglove", "zstd", {"compression_threads": 0}),
     "fox-zstd-base": ("foxglove", "zstd", {"base_log": True}),
-    # not run by default (see --variants): smaller chunks -> shorter stalls
+    # smaller chunks -> shorter stalls; mcap-zstd-256k is what the session recorder writes
+    # (quadteleop/mcaplog.py), so it runs by default too
     "mcap-zstd-256k": ("mcap", "zstd", {"chunk_size": 256 * 1024}),
     "fox-zstd-256k": ("foxglove", "zstd", {"chunk_size": 256 * 1024}),
     "fox-lz4-256k": ("foxglove", "lz4", {"chunk_size": 256 * 1024}),
 }
-DEFAULT_VARIANTS = [v for v in VARIANTS if not v.endswith("-256k")]
+DEFAULT_VARIANTS = [v for v in VARIANTS if not v.endswith("-256k")] + ["mcap-zstd-256k"]
 
 
 class McapSession:
@@ -760,7 +762,7 @@ def main(argv=None):
     ap.add_argument(
         "--variants",
         default=",".join(DEFAULT_VARIANTS),
-        help="comma-separated list (default: all but *-256k) from: " + ", ".join(VARIANTS),
+        help="comma-separated list (default: all but fox-*-256k) from: " + ", ".join(VARIANTS),
     )
     ap.add_argument(
         "--latency-reps",
@@ -779,7 +781,7 @@ def main(argv=None):
     )
     ap.add_argument(
         "--thread-variants",
-        default="mcap-none,mcap-zstd,fox-none,fox-zstd,fox-zstd-st",
+        default="mcap-none,mcap-zstd,mcap-zstd-256k,fox-none,fox-zstd,fox-zstd-st",
         help="variants for the thread test ('null' and 'baseline' are always added)",
     )
     ap.add_argument(

@@ -537,7 +537,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario_arg, channel = args.scenario or "paper-task", args.channel
     scn = _load_scenario(scenario_arg)
     seed = args.seed if args.seed is not None else 0
-    replay = args.replay
+    replay: Path | None = None  # what the master replays
+    replay_length_s = math.nan
     with tempfile.TemporaryDirectory(prefix="quadteleop-run-") as tmp:
         if args.replay is not None:
             from quadteleop.recording import read_recording
@@ -556,11 +557,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 Path(channel).write_text(rec.channel.to_toml())
             if args.seed is None:
                 seed = rec.seed
-            if args.replay.suffix.lower() == ".mcap":  # the master replays CSV files
-                from quadteleop.recording import write_recording
+            # The master replays CSV files: it gets the operator as read and checked here
+            # (a CSV recording, or a session in MCAP with or without its suffix).
+            from quadteleop.recording import write_recording
 
-                replay = Path(tmp) / "replay.csv"
-                write_recording(replay, rec.scenario, rec.channel, rec.seed, list(rec.samples))
+            replay = Path(tmp) / "replay.csv"
+            write_recording(replay, rec.scenario, rec.channel, rec.seed, list(rec.samples))
+            replay_length_s = rec.samples[-1][0] if rec.samples else 0.0
         elif args.headless:
             raise UsageError("--headless needs --replay FILE (no browser to fly with)")
         if args.method is not None:  # the children read the scenario from its file
@@ -577,6 +580,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ui_port=args.port,
             headless=args.headless,
             replay=replay,
+            replay_length_s=replay_length_s,
             device=args.device,
             record_mcap=args.record_mcap,
             realtime=args.rt,

@@ -58,7 +58,6 @@ from channel.transport import (
 )
 from channel.wire import Rejects, decode_vehicle_state
 from master.operator import OperatorView
-from master.recording import read_recording_file
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
@@ -88,7 +87,8 @@ class RunOptions:
     ui_host: str = "127.0.0.1"
     ui_port: int = 8080
     headless: bool = False
-    replay: Path | None = None
+    replay: Path | None = None  # the operator's CSV recording, as the master replays it
+    replay_length_s: float = math.nan  # its last sample's time (the progress's end)
     device: str = "stylus"
     realtime: bool = False
     prefix: str = "quadteleop/default"
@@ -486,13 +486,7 @@ class _ReplayProgress:
 
     def __init__(self, opt: RunOptions, obs: Observer, log: Callable[[str], None]) -> None:
         self.obs, self.log = obs, log
-        self.length_s = math.nan
-        if opt.replay is not None:
-            try:
-                rows = read_recording_file(opt.replay)[1]
-                self.length_s = rows[-1][0] if rows else 0.0
-            except ValueError:
-                pass  # the master reports a bad file itself
+        self.length_s = opt.replay_length_s
         self.next_s = time.monotonic() + PROGRESS_S
 
     def tick(self) -> None:

@@ -277,6 +277,18 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     # the channel's 20-50 ms (and the next sample through, when the first was lost)
     assert 25.0 <= q_stage["median_ms"] <= 60.0 and q_stage["p10_ms"] >= 20.0, q_stage
     assert len(list((tmp / "report").glob("*.png"))) == 4
+    # Replayed in real time, the session known by its MCAP magic alone (no suffix): the master
+    # gets the operator as `run` read it, not a file it cannot parse.
+    bare = tmp / "hop-session"
+    bare.write_bytes(session.read_bytes())
+    rt = subprocess.run(
+        [*QT, "run", "--headless", "--replay", str(bare), "--zenoh-port", str(free_port())],
+        capture_output=True, text=True, timeout=120, env=ENV,
+    )  # fmt: skip
+    assert rt.returncode == 0, rt.stderr
+    progress = [line for line in rt.stderr.splitlines() if "quadteleop: replay: " in line]
+    assert progress and " of 13 s, " in progress[-1], rt.stderr
+    assert json.loads(rt.stdout)["goals_reached"] == virtual["goals_reached"]
 
 
 def test_a_killed_master_leaves_the_slave_hovering_then_landing(stack):

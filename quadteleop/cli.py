@@ -22,6 +22,7 @@ from quadteleop.jsonsafe import dumps
 if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
     from channel.profiles import ChannelProfile
     from quadteleop.cosim import TeleopResult
+    from quadteleop.recording import Recording
     from quadteleop.scenario import Scenario
     from quadteleop.sweep import SweepGrid
 
@@ -248,6 +249,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         rec = read_recording(args.file)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    _say_what_a_recording_lacks(args.file, rec, args.channel is not None)
     profile = rec.channel if args.channel is None else _load_channel(args.channel)
     seed = rec.seed if args.seed is None else args.seed
     op = ReplayOperator(rec.samples)
@@ -255,6 +257,19 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     duration = min(scn.duration_max_s, op.duration_s + 1.0 / rec.operator_hz)
     res = run_teleop(scn, profile, seed=seed, operator=op, duration_s=duration)
     return _finish_teleop(args, scn, profile, seed, res)
+
+
+def _say_what_a_recording_lacks(path: Path, rec: Recording, channel_given: bool) -> None:
+    """On stderr: what a damaged session did not give, and a channel that is not known
+    (unless --channel names the one to replay)."""
+    for note in rec.notes:
+        print(f"{path.name}: {note}", file=sys.stderr)
+    if rec.channel_unknown and not channel_given:
+        print(
+            f"{path.name}: the channel it ran is not known ({rec.channel_unknown}): replayed "
+            "without impairment (--channel PROFILE chooses one)",
+            file=sys.stderr,
+        )
 
 
 def _number_list(text: str) -> list[float]:
@@ -547,6 +562,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 rec = read_recording(args.replay)
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
+            _say_what_a_recording_lacks(args.replay, rec, channel is not None)
             # The recording carries its run: the children get it through files.
             if args.scenario is None:
                 scn = rec.scenario

@@ -50,7 +50,7 @@ import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, TypeGuard
+from typing import IO, Any, NamedTuple, TypeGuard
 
 import numpy as np
 import zenoh
@@ -649,22 +649,33 @@ def _no_constant(text: str) -> None:
 # -- the operator back out -----------------------------------------------------------------
 
 
-def session_channel(log: SessionLog) -> tuple[ChannelProfile | None, int]:
-    """The channel profile and seed in force at the start (the first channel statistics)."""
+class SessionChannel(NamedTuple):
+    """The channel a session ran: the relay's profile and seed at the start."""
+
+    profile: ChannelProfile | None  # None: not known (`unknown` says why)
+    seed: int
+    unknown: str = ""  # why the profile is not known, in a few words
+
+
+def session_channel(log: SessionLog) -> SessionChannel:
+    """The channel profile and seed in force at the start (the first channel statistics
+    that carry a profile: the relay leaves out one too long for a message)."""
     for body in log.stream("channel/stats").bodies():
         prof = body.get("profile")
+        if prof is None:
+            continue
         seed = body.get("seed", 0)
-        if (
-            isinstance(prof, dict)
-            and isinstance(seed, int)
-            and not isinstance(seed, bool)
-            and abs(seed) <= MAX_SEED
-        ):
-            try:
-                return profile_from_dict(prof, f"{log.path.name}: channel/stats profile"), seed
-            except ValueError:
-                return None, 0
-    return None, 0
+        if not isinstance(seed, int) or isinstance(seed, bool) or abs(seed) > MAX_SEED:
+            return SessionChannel(None, 0, f"its seed is not a seed ({describe(seed)})")
+        if not isinstance(prof, dict):
+            return SessionChannel(None, 0, f"its profile is not a table ({describe(prof)})")
+        try:
+            return SessionChannel(profile_from_dict(prof, "channel/stats profile"), seed)
+        except ValueError as exc:
+            return SessionChannel(None, 0, str(exc))
+    if len(log.stream("channel/stats")):
+        return SessionChannel(None, 0, "the relay's statistics never carried its profile")
+    return SessionChannel(None, 0, "no channel statistics recorded")
 
 
 def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
@@ -762,7 +773,7 @@ def session_result(log: SessionLog) -> Any:
     for key, topic in (("q", "relay/q"), ("y", "relay/y")):
         s = log.stream(topic)
         delays[key] = np.column_stack([s.recv_s - t0, s.recv_s - s.send_s]).reshape(-1, 2)
-    profile, seed = session_channel(log)
+    profile, seed, _ = session_channel(log)
     channel = profile.name if profile is not None else "unknown"
     series = {"t": t_abs - t0, "x": x, "p": p, "q": q, "f": f, "E": e, "h": h, "m": mass,
               "clear": clear}  # fmt: skip

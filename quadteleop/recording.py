@@ -44,6 +44,8 @@ class Recording:
     seed: int  # the channel's seed
     operator_hz: float  # rate of the rows, Hz
     samples: tuple[tuple[float, Vec3], ...]  # (t_s, hand target)
+    notes: tuple[str, ...] = ()  # what the file did not give (a damaged session's chunks)
+    channel_unknown: str = ""  # why `channel` is "none" rather than the recorded one
 
 
 def recording_meta(scenario: Scenario, channel: ChannelProfile, seed: int) -> dict[str, JSON]:
@@ -113,7 +115,8 @@ def _is_mcap(path: Path) -> bool:
 def read_session_recording(path: Path) -> Recording:
     """The operator of a session recorded in MCAP (`quadteleop.mcaplog`), as a recording: the
     hand targets the master held at its hand ticks, the scenario of the metadata, the channel
-    profile and seed the relay ran at the start (none and 0 if it never said)."""
+    profile and seed the relay ran at the start (none and 0 if they are not known, and
+    `channel_unknown` says why)."""
     from quadteleop.mcaplog import read_session, session_channel, session_operator
 
     log = read_session(path)
@@ -127,9 +130,17 @@ def read_session_recording(path: Path) -> Recording:
             raise ValueError(
                 f"{path.name}: hand target at {t:.3f} s beyond {MAX_HAND_M} m of the centre"
             )
-    channel, seed = session_channel(log)
+    channel, seed, unknown = session_channel(log)
     hz = log.scenario.rates.operator_hz
-    return Recording(log.scenario, channel or load_profile("none"), seed, hz, tuple(rows))
+    return Recording(
+        log.scenario,
+        channel or load_profile("none"),
+        seed,
+        hz,
+        tuple(rows),
+        notes=tuple(log.damage),
+        channel_unknown=unknown,
+    )
 
 
 def describe(value: object) -> str:

@@ -181,6 +181,45 @@ def test_a_session_the_master_replayed_gives_the_targets_it_used(tmp_path: Path)
     assert len(rows) == 2
 
 
+def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: Path) -> None:
+    """The relay's first statistics with a profile name the channel to replay; a profile that
+    does not validate (or none at all) is replayed without impairment, and `replay` says so
+    on stderr, unless --channel chooses one."""
+    from channel.profiles import load_profile
+    from quadteleop.mcaplog import session_channel
+
+    def session(stats: list[dict], name: str) -> Path:
+        s = Session()
+        for k in range(60):
+            s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.01, 0.0), k / 60, k / 60 + 0.001)
+        for i, body in enumerate(stats):
+            s.put("channel/stats", lambda q, tn, b=body: encode_json(q, tn, b), 0.5 * i, 0.5 * i)
+        return s.save(tmp_path / name)
+
+    good = load_profile("paper-35ms").to_dict()
+    bad = {**good, "delay": {"model": "gamma"}}
+    ok = session([{"tag": "channel_stats", "profile": None, "seed": 1},
+                  {"tag": "channel_stats", "profile": good, "seed": 7}], "ok.mcap")  # fmt: skip
+    got = session_channel(read_session(ok))
+    assert got.profile == load_profile("paper-35ms") and got.seed == 7 and not got.unknown
+    refused = session([{"tag": "channel_stats", "profile": bad, "seed": 7}], "bad.mcap")
+    got = session_channel(read_session(refused))
+    assert got.profile is None and got.seed == 0 and "delay.model" in got.unknown
+    silent = session([], "silent.mcap")
+    assert session_channel(read_session(silent)).unknown == "no channel statistics recorded"
+    for path, says in ((refused, "delay.model must be one of"), (silent, "no channel stat")):
+        out = subprocess.run([*QT, "replay", str(path), "--json"], capture_output=True,
+                             text=True, timeout=60)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["channel"] == "none"
+        line = f"{path.name}: the channel it ran is not known ("
+        assert line in out.stderr and says in out.stderr and "--channel PROFILE" in out.stderr
+        chosen = subprocess.run([*QT, "replay", str(path), "--channel", "paper-35ms", "--json"],
+                                capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert chosen.returncode == 0 and "not known" not in chosen.stderr, chosen.stderr
+        assert json.loads(chosen.stdout)["channel"] == "paper-35ms"
+
+
 def _chain_session(stages: dict[str, float], onsets: list[float], path: Path) -> SessionLog:
     """Streams at their real rates (q, y at 500 Hz, the states at 60 Hz) in which each motion
     of the hand (a step at each onset) reaches every stage after the given latency."""

@@ -56,7 +56,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from channel.impairment import LINK_DIRECTIONS, Impairment
+from channel.impairment import LINK_DIRECTIONS, MAX_TRACE_VALUES, Impairment
 from channel.profiles import ChannelProfile
 from channel.transport import RateLimit, declare_teleop_publisher, new_epoch
 from channel.wire import MAGIC, VERSION, Kind, Reason, Rejects, read_header
@@ -77,7 +77,7 @@ _U32 = (1 << 32) - 1  # the pong's counters saturate here
 _ACK_FULL = (1 << ACK_BITS) - 1
 MAX_PROBES = 8  # probes an echo keeps a state for at once
 MAX_SEQ_JUMP = 100_000  # a ping this far ahead of its probe's highest is refused
-MAX_PROBE_SAMPLES = 1_000_000  # most pings of one probe (a trace's length, and its memory)
+MAX_PROBE_SAMPLES = MAX_TRACE_VALUES  # most pings of one probe: what one trace holds
 
 
 class Ping(NamedTuple):
@@ -412,6 +412,15 @@ class ProbeLog:
         return True
 
 
+def probe_pings(rate_hz: float, duration_s: float, what: str = "rate x duration") -> int:
+    """The pings of a probe at `rate_hz` for `duration_s`; a ValueError naming `what` beyond
+    what one trace holds (MAX_PROBE_SAMPLES)."""
+    n = max(1, round(rate_hz * duration_s))
+    if n > MAX_PROBE_SAMPLES:
+        raise ValueError(f"{what} is {n} pings, more than {MAX_PROBE_SAMPLES} (the longest trace)")
+    return n
+
+
 def run_probe(
     session: Any,
     key_ping: str,
@@ -431,11 +440,7 @@ def run_probe(
         raise ValueError(
             f"duration must lie in (0, {MAX_PROBE_DURATION_S:g}] s, got {duration_s!r}"
         )
-    n = max(1, round(rate_hz * duration_s))
-    if n > MAX_PROBE_SAMPLES:
-        raise ValueError(
-            f"rate x duration is {n} pings, more than {MAX_PROBE_SAMPLES} (a trace's length)"
-        )
+    n = probe_pings(rate_hz, duration_s)
     log = ProbeLog(rate_hz, echo)
 
     def on_pong(sample: Any) -> None:

@@ -126,6 +126,7 @@ holds; 10 s is twenty times the paper's worst channel."""
 MAX_DELAY_S = MAX_DELAY_MS / 1000.0  # the same bound in seconds, for the specs
 MAX_BURST_SAMPLES = 1_000_000.0  # largest Gilbert-Elliott mean_burst_length, samples
 MAX_NAME_CHARS = 120  # longest profile name
+MAX_COLUMN = 1000  # highest column of a trace file a profile may read
 MAX_DESCRIPTION_CHARS = 4000  # longest description
 FILES_REFUSED = "trace files may only be given on the command line or in a scenario file"
 
@@ -635,10 +636,15 @@ def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
     return TraceLossSpec(_read_trace_file(t, base_dir, read_loss_pattern))
 
 
+def is_profile_name(name: str) -> bool:
+    """Whether `name` may name a profile: 1 to MAX_NAME_CHARS printable characters."""
+    return 0 < len(name) <= MAX_NAME_CHARS and name.isprintable()
+
+
 def _column(t: _Table) -> int:
     column = t.raw("column") if t.has("column") else 0
-    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= 1000:
-        raise t.fail("column", f"must be an integer in [0, 1000] (got {_show(column)})")
+    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= MAX_COLUMN:
+        raise t.fail("column", f"must be an integer in [0, {MAX_COLUMN}] (got {_show(column)})")
     return column
 
 

@@ -35,7 +35,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from channel.impairment import MAX_TRACE_VALUES, read_text_file
-from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS, load_profile_file
+from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name, load_profile_file
 
 MTU_BYTES = 1504  # what one Mahimahi delivery opportunity carries (mm-link's PACKET_SIZE)
 MAX_MAHIMAHI_LINES = 10_000_000
@@ -70,7 +70,7 @@ def write_trace_profile(
             if p.exists():
                 raise ValueError(f"{p}: already exists (--force to overwrite)")
     name = name or path.stem
-    if not (name.isprintable() and len(name) <= MAX_NAME_CHARS):
+    if not is_profile_name(name):
         raise ValueError(f"the profile's name must be 1 to {MAX_NAME_CHARS} printable characters")
     lost = sum(r is None for r in records_ms)
     lines = ["sample,delay_ms"]

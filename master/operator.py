@@ -265,6 +265,12 @@ class TaskOperator:
             self.reached(index, view.t_s)
         return self.state.hand
 
+    def score(self, t_s: float, p_m: Vec3, v_mps: Vec3) -> None:
+        """Score the goals from the vehicle's position and velocity at t_s alone: a monitor of
+        a run it does not fly (the launcher's judge, the web UI's readout, a session's
+        report), whose hand target is not used."""
+        self.hand_target(OperatorView(t_s, p_m, v_mps, ZERO, ZERO))
+
     def reached(self, index: int, t_s: float) -> None:
         """Count goal `index` as reached at t_s (the compiled loop reports its own)."""
         self._events.append(TaskEvent(t_s, self.goals[index].label))

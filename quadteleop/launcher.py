@@ -57,7 +57,6 @@ from channel.transport import (
     subscribe_latest,
 )
 from channel.wire import Rejects, decode_vehicle_state
-from master.operator import OperatorView
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
@@ -67,7 +66,6 @@ from quadteleop.scenario import Scenario
 from slave.tick import SlaveMonitors
 
 GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
-ZERO = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -355,7 +353,7 @@ class Observer:
                 self.master_start_ns = ms.send_time_ns - int(ms.body.t_s * 1e9)
             t = (msg.send_time_ns - self.master_start_ns) * 1e-9
             st = msg.body
-            self.monitor.hand_target(OperatorView(t, st.p_world_m, st.v_world_mps, ZERO, ZERO))
+            self.monitor.score(t, st.p_world_m, st.v_world_mps)
             if self.done_at_s is None and self.monitor.done:
                 self.done_at_s = t
 

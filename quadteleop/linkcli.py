@@ -60,9 +60,9 @@ def _cmd_probe(args: argparse.Namespace) -> int:
         ECHO_PEER,
         MAX_PROBE_DURATION_S,
         MAX_PROBE_RATE_HZ,
-        MAX_PROBE_SAMPLES,
         Echo,
         analyse,
+        probe_pings,
         run_probe,
     )
     from channel.profiles import load_profile
@@ -97,12 +97,10 @@ def _cmd_probe(args: argparse.Namespace) -> int:
             )
         if not (math.isfinite(args.drain) and 0.0 <= args.drain <= 60.0):
             raise LinkError(f"--drain must lie in [0, 60] s, got {args.drain:g}")
-        pings = max(1, round(args.rate * args.duration))
-        if pings > MAX_PROBE_SAMPLES:
-            raise LinkError(
-                f"--rate x --duration is {pings} pings, more than {MAX_PROBE_SAMPLES} (the "
-                "longest trace): lower one of them"
-            )
+        try:
+            probe_pings(args.rate, args.duration, "--rate x --duration")
+        except ValueError as exc:
+            raise LinkError(f"{exc}: lower one of them") from None
         if args.out is not None:
             if args.out.suffix != ".toml":
                 raise LinkError(f"--out {args.out}: a profile file must end in .toml")
@@ -188,16 +186,14 @@ def _cmd_probe(args: argparse.Namespace) -> int:
 
 def _cmd_import_trace(args: argparse.Namespace) -> int:
     from channel.impairment import read_trace_records
-    from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS
+    from channel.profiles import MAX_COLUMN, MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name
     from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
 
     if args.out.suffix != ".toml":
         raise LinkError(f"--out {args.out}: a profile file must end in .toml")
-    if not 0 <= args.column <= 1000:
-        raise LinkError(f"--column must lie in [0, 1000], got {args.column}")
-    if args.name is not None and not (
-        args.name and args.name.isprintable() and len(args.name) <= MAX_NAME_CHARS
-    ):
+    if not 0 <= args.column <= MAX_COLUMN:
+        raise LinkError(f"--column must lie in [0, {MAX_COLUMN}], got {args.column}")
+    if args.name is not None and not is_profile_name(args.name):
         raise LinkError(f"--name must be 1 to {MAX_NAME_CHARS} printable characters")
     if args.format == "delays":
         for opt in ("rate", "packet_bytes", "queue_packets", "base_delay_ms", "duration"):

@@ -738,7 +738,6 @@ def session_result(log: SessionLog) -> Any:
     """A `TeleopResult` of the session for `teleop_figures`: the vehicle's states' times as
     the time axis (from the first state, s), the master's states held between theirs, the
     goals scored from the vehicle's motion, the relayed samples' latencies as the delays."""
-    from master.operator import OperatorView
     from quadteleop.compose import build_task_monitor
     from quadteleop.cosim import TeleopResult
 
@@ -766,9 +765,8 @@ def session_result(log: SessionLog) -> Any:
         [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
     )
     monitor = build_task_monitor(scn)
-    zero = (0.0, 0.0, 0.0)
     for ti, xi, vi in zip(t_abs - t0, x, vs.vectors("v"), strict=True):
-        monitor.hand_target(OperatorView(float(ti), tuple(xi), tuple(vi), zero, zero))
+        monitor.score(float(ti), tuple(xi), tuple(vi))
     delays = {}
     for key, topic in (("q", "relay/q"), ("y", "relay/y")):
         s = log.stream(topic)

@@ -77,7 +77,7 @@ from channel.wire import (
     VehicleState,
     decode_vehicle_state,
 )
-from master.operator import OperatorView, TaskOperator
+from master.operator import TaskOperator
 from webui.channel_form import (
     CUSTOM,
     PRESETS,
@@ -116,7 +116,6 @@ from webui.stylus import BrowserStylus
 from webui.world import World, world_from_dict
 
 P = ParamSpec("P")
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
 FOLLOW_HZ = 10.0  # the follow camera's updates per second
 
 CONTROL_GAP_S = 0.25  # least time between two commands to the same node, s
@@ -125,7 +124,6 @@ SAFETY_MODES = {
     "hold": (Failsafe.HOVER, "hold where it is"),
     "release": (Failsafe.NOMINAL, "fly again (released)"),
 }
-HISTORY_S = 30.0  # plots show this much of the past, s
 FRAME_AFTER_S = 1.0  # a narrow screen's view is fitted this long after its camera reports
 HISTORY_HZ = 20.0  # plotted samples per second (a 300 px plot needs no more)
 
@@ -259,10 +257,10 @@ class WebUI:
         self.sent_profile: ProfileDict | None = None  # last profile sent to the relay
         self.synced_profile: ProfileDict | None = None  # last relay profile shown
 
-        fast = int(HISTORY_S * HISTORY_HZ)
+        fast = int(PLOT_WINDOW_S * HISTORY_HZ)
         self.master_hist = History(4, fast)  # felt force N, E, D (N), reservoir E (J)
         self.vehicle_hist = History(2, fast)  # mass estimate (kg), tracking error (mm)
-        self.channel_hist = History(4, int(HISTORY_S * 2.0) + 4)  # delay q, y (ms); loss q, y
+        self.channel_hist = History(4, int(PLOT_WINDOW_S * 2.0) + 4)  # delay q, y (ms); loss q, y
         self.channel_window = ChannelWindow()
         self.plot_ranges: dict[str, tuple[float, float]] = {}  # each plot's y range, as sent
         self.trail: deque[tuple[float, float, float]] = deque(
@@ -597,8 +595,7 @@ class WebUI:
         self.vehicle_recv_s = recv_ns * 1e-9
         self._aim_cameras()
         if self.task is not None:
-            view = OperatorView(now - self.timer_t0, s.p_world_m, s.v_world_mps, ZERO3, ZERO3)
-            self.task.hand_target(view)  # scores the goals (its hand output is not used)
+            self.task.score(now - self.timer_t0, s.p_world_m, s.v_world_mps)
         self.scene.show_vehicle(s)
         self.scene_updates += 1
         if s.failsafe != self.failsafe:

@@ -34,6 +34,7 @@ from webui.channel_form import CUSTOM, PRESETS, ChannelForm
 from webui.focus import install_flight_keys
 from webui.history import y_range
 from webui.inputs import Checked, Note, Refusals, WidgetValue, set_widget_value
+from webui.scene import CAMERAS
 from webui.world import World
 
 T = TypeVar("T")
@@ -49,7 +50,6 @@ REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
 SESSION_BUTTONS = {"record session": "session_start", "stop": "session_stop"}  # MCAP
 SAFETY_BUTTONS = {"LAND": "land", "HOLD": "hold", "release": "release"}  # -> click
 SAFETY_KEYS: dict[Hotkey, str] = {"space": "land", "P": "hold"}  # the vehicle's hotkeys
-CAMERA_BUTTONS = ("overview", "follow", "top-down")  # = webui.scene.CAMERAS
 KEYS_HINT = (
     "**Keys fly the vehicle** from anywhere on the page, also right after a panel control "
     "(no need to click the scene): **I/K** north/south, **J/L** west/east, **U/O** up/down, "
@@ -222,7 +222,7 @@ class Panel:
                 "vehicle stops where it is. Both last until **release**."
             )
         with gui.add_folder("View"):
-            self.camera = gui.add_button_group("camera", CAMERA_BUTTONS)
+            self.camera = gui.add_button_group("camera", CAMERAS)
             self.camera_note = gui.add_markdown(
                 "**overview**: every pad; **follow**: behind the vehicle; **top-down**: north up."
             )
@@ -337,7 +337,7 @@ class Panel:
         self.safety.on_click(on_safety)
 
         async def on_camera(event: viser.GuiEvent[viser.GuiButtonGroupHandle]) -> None:
-            options = {c: c for c in CAMERA_BUTTONS}
+            options = {c: c for c in CAMERAS}
             if self._option(event, options, self.camera_note):
                 self.clicks.append(f"camera:{event.target.value}")
 

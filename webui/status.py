@@ -214,9 +214,9 @@ def _sub(m: Mapping[str, object], key: str) -> Mapping[str, object]:
 def _operator(slave: Mapping[str, object]) -> str:
     """The operator's LAND or HOLD, when one holds."""
     mode = slave.get("operator_failsafe")
-    if mode == 2:
+    if mode == Failsafe.LAND:
         return " (**operator: LAND**)"
-    if mode == 1:
+    if mode == Failsafe.HOVER:
         return " (**operator: HOLD**)"
     return ""
 

@@ -262,21 +262,30 @@ def read_recording_file(path: Path) -> tuple[JSONObject, tuple[tuple[float, Vec3
         except ValueError:
             shown = repr(line[:80]) + ("..." if len(line) > 80 else "")
             raise ValueError(f"{name}:{n}: expected 4 numbers, got {shown}") from None
-        if not all(math.isfinite(v) for v in (t, hx, hy, hz)):
-            raise ValueError(f"{name}:{n}: values must be finite")
-        if t < 0.0:
-            raise ValueError(f"{name}:{n}: times must be >= 0 s")
-        if t <= last_t:
-            raise ValueError(f"{name}:{n}: times must increase")
-        if len(samples) == MAX_RECORDING_ROWS:
-            raise ValueError(f"{name}:{n}: more than {MAX_RECORDING_ROWS} rows")
-        if max(abs(hx), abs(hy), abs(hz)) > MAX_HAND_M:
-            raise ValueError(f"{name}:{n}: hand target beyond {MAX_HAND_M} m of the centre")
+        problem = sample_problem(t, (hx, hy, hz), last_t, len(samples))
+        if problem is not None:
+            raise ValueError(f"{name}:{n}: {problem}")
         samples.append((t, (hx, hy, hz)))
         last_t = t
     if not samples:
         raise ValueError(f"{name}: no samples")
     return meta, tuple(samples)
+
+
+def sample_problem(t: float, target: Vec3, last_t: float, count: int) -> str | None:
+    """What is wrong with a recording's next sample (t, target), after `count` samples the
+    last of which was at `last_t`; None when nothing is (the rows of every recording)."""
+    if not (math.isfinite(t) and all(math.isfinite(c) for c in target)):
+        return "values must be finite"
+    if t < 0.0:
+        return "times must be >= 0 s"
+    if t <= last_t:
+        return "times must increase"
+    if count >= MAX_RECORDING_ROWS:
+        return f"more than {MAX_RECORDING_ROWS} rows"
+    if max(abs(c) for c in target) > MAX_HAND_M:
+        return f"hand target beyond {MAX_HAND_M} m of the centre"
+    return None
 
 
 class ReplayOperator:

@@ -469,15 +469,13 @@ def _vec3(v: object) -> bool:
 def _chunk_data(chunk: Any, name: str) -> bytes:
     """A chunk's records, decompressed with its declared size as a hard bound (a chunk that
     says little and expands to much is refused, never allocated)."""
-    import io as _io
-
     declared = chunk.uncompressed_size
     if not 0 <= declared <= MAX_CHUNK_BYTES:
         raise ValueError(f"{name}: a chunk of {declared} bytes, more than {MAX_CHUNK_BYTES}")
     if chunk.compression == "zstd":
         import zstandard
 
-        with zstandard.ZstdDecompressor().stream_reader(_io.BytesIO(chunk.data)) as r:
+        with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as r:
             data = r.read(declared + 1)
     elif chunk.compression == "lz4":
         import lz4.frame  # type: ignore[import-untyped]
@@ -699,7 +697,7 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
         v = np.insert(v, gaps + 1, 0.0, axis=0)
     else:
         st = log.stream("master/state")
-        bodies = [b for b in st.bodies() if _finite(b.get("t_s")) and _vec3(b.get("hand_m"))]
+        bodies = st.bodies()  # (each with t_s and hand_m: `_row_ok`)
         if not bodies:
             return []
         t = np.array([b["t_s"] for b in bodies], float)
@@ -749,15 +747,12 @@ def session_result(log: SessionLog) -> Any:
     t0 = float(t_abs[0])
     x, p = vs.vectors("p"), vs.vectors("vp")
     mass = np.array([r["mass_kg"] for r in vs.rows], float)
-    kept = [(s, b) for s, b in zip(ms.send_s, ms.bodies(), strict=True)
-            if all(_vec3(b.get(k)) for k in ("q_m", "force_N", "hand_m"))]  # fmt: skip
-    bodies = [b for _, b in kept]
-    m_t = np.array([s for s, _ in kept], float)
+    bodies, m_t = ms.bodies(), ms.send_s  # (each with every field read here: `_row_ok`)
     if bodies:
         q = _zoh(m_t, np.array([b["q_m"] for b in bodies], float), t_abs)
         f = _zoh(m_t, np.array([b["force_N"] for b in bodies], float), t_abs)
         h = _zoh(m_t, np.array([b["hand_m"] for b in bodies], float), t_abs)
-        e = _zoh(m_t, np.array([float(b.get("energy_J", math.nan)) for b in bodies]), t_abs)
+        e = _zoh(m_t, np.array([float(b["energy_J"]) for b in bodies]), t_abs)
     else:
         q = f = h = np.full((len(t_abs), 3), math.nan)
         e = np.full(len(t_abs), math.nan)
@@ -866,10 +861,8 @@ def latency_breakdown(log: SessionLog) -> list[dict[str, float]]:
     q_m, q_r = log.stream("master/q"), log.stream("relay/q")
     y_s, y_r = log.stream("slave/y"), log.stream("relay/y")
     vs, ms = log.stream("slave/state"), log.stream("master/state")
-    ybar_rows = [(s, b["ybar_m"]) for s, b in zip(ms.send_s, ms.bodies(), strict=True)
-                 if _vec3(b.get("ybar_m"))]  # fmt: skip
-    yb_t = np.array([r[0] for r in ybar_rows], float)
-    yb_v = np.array([r[1] for r in ybar_rows], float).reshape(-1, 3)
+    yb_t = ms.send_s  # (each master state with its ybar_m: `_row_ok`)
+    yb_v = np.array([b["ybar_m"] for b in ms.bodies()], float).reshape(-1, 3)
     q_vec_t, q_vec = q_m.send_s, q_m.vectors("xyz")
     y_vec, p_vec = y_s.vectors("xyz"), vs.vectors("p")
     out = []

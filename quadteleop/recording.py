@@ -12,6 +12,7 @@ Any other type, or a bad value, is one line naming the file and the meta key.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,10 +20,9 @@ from channel.profiles import ChannelProfile, load_profile, profile_from_dict, pr
 from channel.vec import Vec3
 from channel.wire import JSON
 from master.recording import (
-    MAX_HAND_M,
-    MAX_RECORDING_ROWS,
     ReplayOperator,
     read_recording_file,
+    sample_problem,
     write_recording_file,
 )
 from quadteleop.scenario import (
@@ -123,13 +123,10 @@ def read_session_recording(path: Path) -> Recording:
     rows = session_operator(log)
     if not rows:
         raise ValueError(f"{path.name}: no hand targets recorded (/master/hand, /master/state)")
-    if len(rows) > MAX_RECORDING_ROWS:
-        raise ValueError(f"{path.name}: more than {MAX_RECORDING_ROWS} hand targets")
-    for t, target in rows:
-        if max(abs(c) for c in target) > MAX_HAND_M:
-            raise ValueError(
-                f"{path.name}: hand target at {t:.3f} s beyond {MAX_HAND_M} m of the centre"
-            )
+    for i, (t, target) in enumerate(rows):  # the rules of a CSV recording's rows
+        problem = sample_problem(t, target, rows[i - 1][0] if i else -math.inf, i)
+        if problem is not None:
+            raise ValueError(f"{path.name}: the operator at {t:.3f} s: {problem}")
     channel, seed, unknown = session_channel(log)
     hz = log.scenario.rates.operator_hz
     return Recording(

@@ -220,6 +220,20 @@ def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: P
         assert json.loads(chosen.stdout)["channel"] == "paper-35ms"
 
 
+def test_a_sessions_operator_keeps_the_rows_rules_of_a_recording(tmp_path: Path) -> None:
+    """The hand targets taken out of a session obey the rules of a CSV recording's rows."""
+    from master.recording import MAX_HAND_M
+    from quadteleop.recording import read_recording
+
+    s = Session()
+    for k in range(30):
+        far = 2.0 * MAX_HAND_M if k >= 20 else 0.0  # a master-role client's wild target
+        s.vec("master/hand", Kind.HAND_TARGET, (far, 0.0, 0.0), k / 60, k / 60 + 0.001)
+    path = s.save(tmp_path / "far.mcap")
+    with pytest.raises(ValueError, match=r"^far.mcap: the operator at 0\.3\d\d s: hand target b"):
+        read_recording(path)
+
+
 def _chain_session(stages: dict[str, float], onsets: list[float], path: Path) -> SessionLog:
     """Streams at their real rates (q, y at 500 Hz, the states at 60 Hz) in which each motion
     of the hand (a step at each onset) reaches every stage after the given latency."""

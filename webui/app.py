@@ -155,8 +155,8 @@ class _Outbox:
 
 
 class RecorderCounts(Protocol):
-    @property
-    def heard(self) -> int: ...  # messages heard
+    """What the panel shows of a recorder's counts (quadteleop.mcaplog.RecorderCounts)."""
+
     @property
     def written(self) -> int: ...  # messages written
     @property
@@ -452,6 +452,7 @@ class WebUI:
         its camera first reports."""
         clients = self.server.get_clients()
         self.framed &= set(clients)  # (those gone)
+        self.first_report = {c: t for c, t in self.first_report.items() if c in clients}
         now = time.monotonic()
         for cid, client in clients.items():
             if cid in self.framed:

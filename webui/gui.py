@@ -212,7 +212,7 @@ class Panel:
 
         with gui.add_folder("Flight"):
             self.hud = gui.add_markdown("waiting for the vehicle...")
-            self.keys_note = gui.add_markdown(KEYS_HINT)
+            gui.add_markdown(KEYS_HINT)
         with gui.add_folder("Status"):
             self.status = gui.add_markdown("waiting for the first messages...")
         with gui.add_folder("Vehicle"):

@@ -457,41 +457,24 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     from channel.scheduler import stop_on_signals
     from channel.security import Role
-    from channel.transport import (
-        TransportError,
-        close_session,
-        open_session,
-        transport_config_from_args,
-    )
-    from quadteleop.launcher import LaunchError, check_new_file
-    from quadteleop.mcaplog import SessionRecorder
+    from channel.transport import transport_config_from_args
+    from quadteleop.launcher import LaunchError, check_new_file, close_recorder, start_recorder
 
     scn = _load_scenario(args.scenario)
     try:
         check_new_file(args.file, "FILE")
         transport = transport_config_from_args(args, Role.MONITOR)
-        session = open_session(transport)
-    except (LaunchError, ValueError, TransportError) as exc:
+        session, rec = start_recorder(transport, args.file, scn, "quadteleop record", "")
+    except (LaunchError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     stop = threading.Event()
     stop_on_signals(stop, hangup=True)  # a closed terminal finishes the file too
-    try:
-        rec = SessionRecorder(session, transport.keys, args.file, scn, source="quadteleop record")
-    except OSError as exc:
-        close_session(session)
-        raise UsageError(f"{args.file}: {exc.strerror}") from None
-    from quadteleop.launcher import recorder_summary
-
     print(f"recording {transport.keys.prefix}/** into {args.file}; Ctrl-C stops", file=sys.stderr)
     try:
         stop.wait(args.duration)
     finally:
-        rec.close()
-        close_session(session)
-    print(recorder_summary(rec), file=sys.stderr)
-    if rec.failed is not None:
-        raise UsageError(f"the recording is incomplete: {rec.failed}")
-    return 0
+        close_recorder(session, rec, lambda line: print(line, file=sys.stderr))
+    return 0 if rec.failed is None else 1
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -53,6 +53,7 @@ from channel.transport import (
     TransportConfig,
     TransportError,
     bind_problem,
+    close_session,
     open_session,
     subscribe_latest,
 )
@@ -525,7 +526,10 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
             except TransportError as exc:
                 raise LaunchError(f"the headless monitor cannot join the setup: {exc}") from None
         if opt.record_mcap is not None:
-            recorder = _start_recorder(opt, credentials)
+            transport = _monitor_transport(opt, credentials)
+            recorder = start_recorder(
+                transport, opt.record_mcap, opt.scenario, "quadteleop run", "--record-mcap "
+            )
             log(f"quadteleop: recording every stream into {opt.record_mcap}")
         progress = _ReplayProgress(opt, obs, log) if obs is not None else None
         while not stop.wait(0.1):
@@ -551,7 +555,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
     finally:
         try:
             if recorder is not None:
-                _close_recorder(*recorder, log)
+                close_recorder(*recorder, log)
         finally:
             sup.stop()
         if obs is not None:
@@ -569,12 +573,12 @@ def _monitor_transport(opt: RunOptions, credentials: Path) -> TransportConfig:
     )
 
 
-def _close_recorder(
+def close_recorder(
     session: zenoh.Session, rec: SessionRecorder, log: Callable[[str], None]
 ) -> None:
     """Finish the recording and say what it holds (and what it dropped or why it stopped)."""
     rec.close()
-    session.close()
+    close_session(session)
     log(f"quadteleop: {recorder_summary(rec)}")
     if rec.failed is not None:
         log(f"quadteleop: the recording is incomplete: {rec.failed}")
@@ -599,19 +603,18 @@ def recorder_summary(rec: SessionRecorder) -> str:
     )
 
 
-def _start_recorder(opt: RunOptions, credentials: Path) -> tuple[zenoh.Session, SessionRecorder]:
-    """The session recorder, on a read-only monitor session of its own."""
-    assert opt.record_mcap is not None
-    transport = _monitor_transport(opt, credentials)
+def start_recorder(
+    transport: TransportConfig, path: Path, scn: Scenario, source: str, option: str
+) -> tuple[zenoh.Session, SessionRecorder]:
+    """The session recorder into the new file `path` (the command line's `option`), on a
+    read-only monitor session of its own; LaunchError (one line) when either cannot be."""
     try:
         session = open_session(transport)
     except TransportError as exc:
         raise LaunchError(f"the session recorder cannot join the setup: {exc}") from None
     try:
-        rec = SessionRecorder(
-            session, transport.keys, opt.record_mcap, opt.scenario, source="quadteleop run"
-        )
+        rec = SessionRecorder(session, transport.keys, path, scn, source=source)
     except OSError as exc:
-        session.close()
-        raise LaunchError(f"--record-mcap {opt.record_mcap}: {exc.strerror}") from None
+        close_session(session)
+        raise LaunchError(f"{option}{path}: {exc.strerror}") from None
     return session, rec

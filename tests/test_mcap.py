@@ -457,6 +457,34 @@ def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
     assert np.all(lat > 0) and np.median(lat) < 0.05  # loopback, through the hub
 
 
+def test_record_joins_a_running_setup_and_says_what_it_wrote(tmp_path: Path, creds: Path) -> None:
+    """`quadteleop record` as a user runs it: a monitor-role process on the setup's hub,
+    recording until --duration, then one line of what the file holds."""
+    net = Net()
+    try:
+        net.hub(Role.RELAY, credentials=creds)
+        master = net.client(Role.MASTER, credentials=creds)
+        path = tmp_path / "joined.mcap"
+        argv = ["record", str(path), "--connect", net.endpoint, "--auth", str(creds),
+                "--prefix", PREFIX, "--duration", "4"]  # fmt: skip
+        proc = subprocess.Popen([*QT, *argv], stderr=subprocess.PIPE, text=True)
+        pub = master.declare_publisher(Keys(PREFIX).master_q)
+        deadline = time.monotonic() + 60.0
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)  # the recorder's file: its session is up
+        time.sleep(0.5)  # its subscription reaches the hub
+        for i in range(200):
+            pub.put(encode_vec3(Kind.MASTER_Q, i, time.monotonic_ns(), (0.0, 0.0, 1e-3 * i)))
+            time.sleep(0.002)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        net.close()
+    assert proc.returncode == 0, err
+    q = read_session(path).stream("master/q")
+    assert list(q.seq) == list(range(200)), err
+    assert f"recorded {len(q)} messages into {path}" in err.strip().splitlines()[-1], err
+
+
 def test_recording_options_that_would_overwrite_or_cannot_write_are_one_line(
     tmp_path: Path,
 ) -> None:

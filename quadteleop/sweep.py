@@ -243,10 +243,10 @@ def channel_digest(channel: ChannelProfile) -> str:
     return hashlib.sha256(repr(channel).encode()).hexdigest()
 
 
-def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str | None = None) -> str:
+def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str) -> str:
     """The hash of a run's full configuration: the scenario as it runs (method included), the
-    grid point's channel profile (`channel_digest`, or `channel` when the caller has it
-    already), the seed, and the sources (`code`): a cached row is reused only for exactly
+    grid point's channel profile (`channel`: its `channel_digest`, taken once per channel of
+    a grid), the seed, and the sources (`code`): a cached row is reused only for exactly
     this run of exactly this code."""
     import hashlib
     import json
@@ -256,7 +256,7 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str | None = None
     run = replace(scn, master=scn.master._replace(method=pt.method))
     config = {
         "scenario": scenario_to_dict(run),
-        "channel": channel_digest(pt.channel) if channel is None else channel,
+        "channel": channel,
         "seed": pt.seed,
         "code": code,
     }
@@ -350,17 +350,15 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
-_NO_CHANNEL = ChannelProfile(name="(sent apart)")  # a point's channel, scattered to the workers
-
-
-def _run_point(scn: Scenario, pt: SweepPoint, channel: ChannelProfile) -> SweepRow:
+def _run_point(scn: Scenario, coordinates: SweepRow, channel: ChannelProfile) -> SweepRow:
+    """One grid point's run (on a worker): its row, the point's `coordinates` (method and
+    seed among them) and the run's figures. The channel travels apart, once per channel."""
     from quadteleop.cosim import run_teleop
 
-    pt = replace(pt, channel=channel)
-    scn = replace(scn, master=scn.master._replace(method=pt.method))
-    res = run_teleop(scn, pt.channel, seed=pt.seed)
+    method, seed = str(coordinates["method"]), int(coordinates["seed"])
+    res = run_teleop(replace(scn, master=scn.master._replace(method=method)), channel, seed=seed)
     m = res.metrics
-    row = pt.coordinates()
+    row = dict(coordinates)
     for k in COLUMNS:
         if k in row:
             continue
@@ -403,12 +401,10 @@ def run_sweep(
     code = sources_hash()
     rows: list[SweepRow] = []
     todo: list[tuple[SweepPoint, Path]] = []
-    digests: dict[int, str] = {}  # each channel hashed once (a trace may be megabytes)
+    channels = {id(p.channel): p.channel for p in points}  # the grid's distinct channels
+    digests = {k: channel_digest(c) for k, c in channels.items()}  # (a trace: megabytes)
     for p in points:
-        if id(p.channel) not in digests:
-            digests[id(p.channel)] = channel_digest(p.channel)
-        digest = digests[id(p.channel)]
-        path = runs_dir / f"{run_key(scn, p, code, digest)}.json"
+        path = runs_dir / f"{run_key(scn, p, code, digests[id(p.channel)])}.json"
         row = _cached(path, p)
         if row is None:
             todo.append((p, path))
@@ -423,15 +419,14 @@ def run_sweep(
             from distributed import as_completed
 
             # each distinct channel travels to the workers once, not with every run
-            shared = {}
-            for p, _ in todo:
-                if id(p.channel) not in shared:
-                    shared[id(p.channel)] = client.scatter(p.channel, broadcast=True)
+            needed = {id(p.channel) for p, _ in todo}
+            shared = {k: client.scatter(channels[k], broadcast=True) for k in needed}
             futures = {
-                client.submit(_run_point, scn, replace(p, channel=_NO_CHANNEL),
-                              shared[id(p.channel)], pure=False): path
+                client.submit(
+                    _run_point, scn, p.coordinates(), shared[id(p.channel)], pure=False
+                ): path
                 for p, path in todo
-            }  # fmt: skip
+            }
             try:
                 for fut in as_completed(futures):  # type: ignore[no-untyped-call]
                     row = fut.result()
@@ -447,8 +442,8 @@ def run_sweep(
                 raise
     if progress:
         print(file=sys.stderr)
-    channels = list(dict.fromkeys(p.channel.name for p in points))
-    rows.sort(key=_sort_key(grid.methods, channels))
+    names = list(dict.fromkeys(p.channel.name for p in points))
+    rows.sort(key=_sort_key(grid.methods, names))
     with open(out_dir / "sweep.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=COLUMNS)
         writer.writeheader()

@@ -74,7 +74,6 @@ MAX_HOLD_NS = 1_000_000_000  # an echo that held a ping longer than 1 s is not b
 ACK_BITS = 1024  # the acknowledgement window, pings
 ACK_BYTES = ACK_BITS // 8
 _U32 = (1 << 32) - 1  # the pong's counters saturate here
-_ACK_FULL = (1 << ACK_BITS) - 1
 MAX_PROBES = 8  # probes an echo keeps a state for at once
 MAX_SEQ_JUMP = 100_000  # a ping this far ahead of its probe's highest is refused
 MAX_PROBE_SAMPLES = MAX_TRACE_VALUES  # most pings of one probe: what one trace holds
@@ -561,6 +560,55 @@ class ProbeReport:
     records: list[float | None]
 
 
+class AckWindows:
+    """Which of `n` pings the received acknowledgements acknowledge and cover (each window:
+    the ACK_BITS pings up to its `ack_top`), in time linear in the replies: OR-ing every
+    window into one n-bit integer was quadratic (7.4 s for a million replies)."""
+
+    SPAN = 8192  # pings a run of windows may spread over before it is merged into the whole
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._acked = bytearray((n + 7) // 8)
+        self._cover = array("q", bytes(8 * (n + 1)))  # +1 where a window starts, -1 past it
+        self._lo = 0  # the first ping of the run of windows gathered in `_run`
+        self._run = 0
+
+    def add(self, ack_top: int, ack: int) -> None:
+        """One acknowledgement: bit k of `ack` set says ping ack_top - (ACK_BITS - 1) + k
+        was received (0 <= ack_top < n, as `ProbeLog.take` keeps them)."""
+        base = ack_top - (ACK_BITS - 1)
+        lo, hi = max(base, 0), min(ack_top + 1, self.n)
+        if lo < hi:
+            self._cover[lo] += 1
+            self._cover[hi] -= 1
+        if base < 0:  # the window reaches before ping 0
+            ack, base = ack >> -base, 0
+        if self._run and not self._lo <= base < self._lo + self.SPAN:
+            self._merge()
+        if not self._run:  # a new run of windows, from here
+            self._lo = base - base % 8
+        self._run |= ack << (base - self._lo)
+
+    def _merge(self) -> None:
+        if self._run:  # (its bit 0 is ping _lo, a multiple of 8)
+            start = self._lo // 8
+            size = min((self._run.bit_length() + 7) // 8, len(self._acked) - start)
+            held = int.from_bytes(self._acked[start : start + size], "little")
+            merged = (held | self._run) & ((1 << (8 * size)) - 1)
+            self._acked[start : start + size] = merged.to_bytes(size, "little")
+        self._run = 0
+
+    def acked(self) -> list[bool]:
+        """Per ping: acknowledged by some window."""
+        self._merge()
+        return _bits(int.from_bytes(self._acked, "little"), self.n)
+
+    def covered(self) -> list[bool]:
+        """Per ping: inside some received window."""
+        return [c > 0 for c in itertools.accumulate(self._cover[: self.n])]
+
+
 def _bits(value: int, n: int) -> list[bool]:
     """Bits 0 .. n-1 of `value`."""
     text = bin(value)[2:][::-1][:n]
@@ -579,8 +627,7 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
         raise ValueError(f"direction must be forward or return, got {direction!r}")
     n = len(log.send_mono_ns)
     fwd: list[float | None] = [None] * n
-    acked = 0  # bit i: ping i acknowledged
-    covered = 0  # bit i: ping i inside a received acknowledgement's window
+    windows = AckWindows(n)  # which pings the acknowledgements received cover and acknowledge
     pong_seen: dict[int, float] = {}  # pong seq -> return delay (ms)
     order: list[int] = []
     rtts: list[float] = []
@@ -607,17 +654,11 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
         else:
             pong_seen[p.seq] = d_ret
             order.append(p.seq)
-        base = p.ack_top - (ACK_BITS - 1)
-        if base >= 0:
-            acked |= p.ack << base
-            covered |= _ACK_FULL << base
-        else:
-            acked |= p.ack >> -base
-            covered |= _ACK_FULL >> -base
+        windows.add(p.ack_top, p.ack)
         reordered_fwd = max(reordered_fwd, p.reordered)
         duplicates_fwd = max(duplicates_fwd, p.duplicates)
-    delivered = [a or d is not None for a, d in zip(_bits(acked, n), fwd, strict=True)]
-    unknown = sum(not c and d is None for c, d in zip(_bits(covered, n), fwd, strict=True))
+    delivered = [a or d is not None for a, d in zip(windows.acked(), fwd, strict=True)]
+    unknown = sum(not c and d is None for c, d in zip(windows.covered(), fwd, strict=True))
     pongs_sent = max(pong_seen, default=-1) + 1
     ret_lost = [j not in pong_seen for j in range(pongs_sent)]
     reordered_ret, top = 0, -1

@@ -30,6 +30,7 @@ from channel.probe import (
     MAX_PROBES,
     PING_SIZE,
     PONG_SIZE,
+    AckWindows,
     EchoState,
     Ping,
     ProbeLog,
@@ -56,6 +57,41 @@ def free_port() -> int:
 
 
 # 1. Wire and rules
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 3 * AckWindows.SPAN).flatmap(
+        lambda n: st.tuples(
+            st.just(n),
+            st.lists(
+                st.tuples(
+                    st.integers(0, n - 1),
+                    st.one_of(
+                        st.integers(0, 2**ACK_BITS - 1), st.just(0), st.just(2**ACK_BITS - 1)
+                    ),
+                ),
+                max_size=40,
+            ),
+        )
+    )
+)
+def test_the_acknowledgements_are_the_or_of_their_windows(case: tuple) -> None:
+    """Linear bookkeeping, the definition's answer: ping i is acknowledged iff some window's
+    bit for it is set, covered iff it lies in some window (windows in any order, reaching
+    before ping 0 or not)."""
+    n, replies = case
+    acked, covered = [False] * n, [False] * n
+    for top, ack in replies:
+        for k in range(ACK_BITS):
+            i = top - (ACK_BITS - 1) + k
+            if 0 <= i < n:
+                covered[i] = True
+                acked[i] = acked[i] or bool(ack >> k & 1)
+    w = AckWindows(n)
+    for top, ack in replies:
+        w.add(top, ack)
+    assert w.acked() == acked and w.covered() == covered
 
 
 def test_ping_and_pong_round_trip_and_refuse_garbage() -> None:

@@ -658,7 +658,11 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
         reordered_fwd = max(reordered_fwd, p.reordered)
         duplicates_fwd = max(duplicates_fwd, p.duplicates)
     delivered = [a or d is not None for a, d in zip(windows.acked(), fwd, strict=True)]
-    unknown = sum(not c and d is None for c, d in zip(windows.covered(), fwd, strict=True))
+    covered = windows.covered()
+    fate_unknown = [i for i, d in enumerate(fwd) if d is None and not covered[i]]
+    unknown = len(fate_unknown)
+    last_acked = max((r.pong.ack_top for r in log.replies), default=-1)
+    at_end = sum(i > last_acked for i in fate_unknown)  # after every answer's window
     pongs_sent = max(pong_seen, default=-1) + 1
     ret_lost = [j not in pong_seen for j in range(pongs_sent)]
     reordered_ret, top = 0, -1
@@ -705,9 +709,14 @@ def analyse(log: ProbeLog, synchronised: bool = False, direction: str = "forward
     if negative:
         warn(f"{negative} one-way delays came out negative and were set to 0: the clocks are "
              "not synchronised to better than the delay (drop --synchronised-clocks)")  # fmt: skip
-    if unknown:
-        warn(f"{unknown} pings fell outside every acknowledgement that came back (a return "
-             f"blackout over {ACK_BITS} pings long): counted lost, their fate unknown")  # fmt: skip
+    if at_end:
+        warn(f"the last {at_end} pings: no answer that came back acknowledges them (the "
+             "answers to a probe's last pings, lost, look like their pings lost): counted "
+             "lost, their fate unknown")  # fmt: skip
+    if unknown - at_end:
+        warn(f"{unknown - at_end} pings fell outside every acknowledgement that came back (a "
+             f"return blackout over {ACK_BITS} pings long): counted lost, their fate "
+             "unknown")  # fmt: skip
     if refused_here:
         warn(f"the echo refused {refused_here} pings over its rate limit (another probe, or a "
              "flood, at the same time): the forward loss is overstated")  # fmt: skip

@@ -403,6 +403,8 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
                 hint = " (is the hub up, and does it accept this process's credentials?)"
             elif cfg.connect and cfg.mutual_tls:
                 hint = " (is the hub up, and does it accept this process's certificate?)"
+            elif cfg.connect:
+                hint = " (is the hub up? A hub that authenticates, as run's does, needs --auth)"
             raise TransportError(
                 f"cannot open zenoh session ({where}): {_one_line(e)}{hint}"
             ) from None

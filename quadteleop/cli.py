@@ -821,9 +821,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--auth",
         type=Path,
         metavar="FILE",
-        help="use this credentials file (made by channel.security.create_credentials, one "
-        "user and password per role, readable by its owner only) instead of a fresh one per "
-        "run, e.g. to attach another process to the setup",
+        help="use this credentials file (made by `quadteleop credentials DIR`, one user and "
+        "password per role, readable by its owner only) instead of a fresh one per run, e.g. "
+        "to attach another process to the setup",
     )
     run.add_argument(
         "--allow-origin",

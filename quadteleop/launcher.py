@@ -502,6 +502,7 @@ class _ReplayProgress:
             reached = len(self.obs.monitor.events)
             goals = len(self.obs.monitor.goals)
         of = "" if math.isnan(self.length_s) else f" of {self.length_s:.0f} s"
+        t = min(t, self.length_s)  # (the master holds the last target a little longer)
         self.log(f"quadteleop: replay: {t:.0f} s{of}, {reached} of {goals} goals reached")
 
 

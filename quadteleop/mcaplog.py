@@ -61,7 +61,7 @@ from channel.security import RATE_LIMITS_HZ
 from channel.transport import RateLimit
 from channel.vec import Vec3
 from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
-from master.recording import MAX_SEED
+from master.recording import MAGIC, MAX_SEED
 from quadteleop.recording import describe
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
@@ -78,6 +78,7 @@ MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a 
 # reader holds them as Python objects, about 0.9 GB a million) and most the recorder writes
 MAX_RECORDS = 2 * MAX_MESSAGES  # records of any kind read, chunks' empty ones included
 MAX_RECORD_BYTES = 8 * 2**20  # largest record (a chunk, compressed) read: the writer's 256 KiB
+CSV_MAGIC = MAGIC.encode()  # how an operator recording (master/recording.py) begins
 MAX_CHUNK_BYTES = 32 * 2**20  # largest chunk, decompressed
 MAX_UNCOMPRESSED_BYTES = 4 * 2**30  # all chunks, decompressed
 MAX_SESSION_S = 1.0e6  # a stamp further than this from the recording's start is refused, s
@@ -587,6 +588,12 @@ def read_session(path: Path) -> SessionLog:
     n = 0
     try:
         with open(path, "rb") as f:
+            if f.read(len(CSV_MAGIC)) == CSV_MAGIC:
+                raise ValueError(
+                    f"{name}: an operator recording (CSV), not a session in MCAP: "
+                    "`quadteleop replay` replays it"
+                )
+            f.seek(0)
             for record in _records(f, name, damage):
                 if isinstance(record, Metadata):
                     if record.name == META_NAME and meta is None:  # the first one holds
@@ -605,6 +612,8 @@ def read_session(path: Path) -> SessionLog:
                     rows.setdefault(topic, []).append(row)
     except OSError as exc:
         raise ValueError(f"{name}: cannot read the recording ({exc.strerror})") from None
+    if meta is None and damage:
+        raise ValueError(f"{name}: cut off before its metadata ({damage[0]})")
     if meta is None:
         raise ValueError(f"{name}: not a quadteleop session (no '{META_NAME}' metadata)")
     if meta.get("format") != str(FORMAT):
@@ -626,6 +635,9 @@ def read_session(path: Path) -> SessionLog:
             np.array([r["recv_s"] for r in rs], float),
             rs,
         )
+    if damage:  # how much of the session the damaged file still gave
+        read_s = max((s.recv_s[-1] for s in log.streams.values() if len(s)), default=0.0)
+        damage[0] += f"; what was read covers the first {read_s:.1f} s"
     return log
 
 

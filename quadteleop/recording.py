@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
 from channel.vec import Vec3
@@ -33,6 +34,9 @@ from quadteleop.scenario import (
     scenario_from_dict,
     scenario_to_dict,
 )
+
+if TYPE_CHECKING:  # (mcaplog imports this module)
+    from quadteleop.mcaplog import SessionLog
 
 __all__ = ["Recording", "ReplayOperator", "read_recording", "write_recording", "recording_meta"]
 
@@ -71,8 +75,9 @@ def read_recording(path: Path) -> Recording:
     """Parse a recording (a CSV one, or a session in MCAP: `.mcap`); any defect is a
     ValueError naming the file and the line (or the metadata key)."""
     path = Path(path)
-    if path.suffix.lower() == ".mcap" or _is_mcap(path):
-        return read_session_recording(path)
+    head = _head(path)
+    if head == MCAP_MAGIC or (path.suffix.lower() == ".mcap" and not head.startswith(b"#")):
+        return read_session_recording(path)  # (by its content first, its name second)
     meta, samples = read_recording_file(path)  # checks format, operator_hz, seed, the rows
     name = path.name
     scn_data = meta.get("scenario")
@@ -103,13 +108,16 @@ def read_recording(path: Path) -> Recording:
     return Recording(scenario, channel, seed, float(meta["operator_hz"]), samples)
 
 
-def _is_mcap(path: Path) -> bool:
-    """Whether the file begins with MCAP's magic (a session recording without its suffix)."""
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # how a session recording begins, whatever its name
+
+
+def _head(path: Path) -> bytes:
+    """The file's first 8 bytes (b"" when it cannot be read: its reader says why)."""
     try:
         with open(path, "rb") as f:
-            return f.read(8) == b"\x89MCAP0\r\n"
+            return f.read(len(MCAP_MAGIC))
     except OSError:
-        return False
+        return b""
 
 
 def read_session_recording(path: Path) -> Recording:
@@ -135,9 +143,31 @@ def read_session_recording(path: Path) -> Recording:
         seed,
         hz,
         tuple(rows),
-        notes=tuple(log.damage),
+        notes=(*log.damage, *_mid_flight(log)),
         channel_unknown=unknown,
     )
+
+
+MID_FLIGHT_M = 0.05  # a session whose vehicle is first seen this far from the start ...
+MID_FLIGHT_MPS = 0.05  # ... or this fast was recorded mid-flight
+
+
+def _mid_flight(log: SessionLog) -> list[str]:
+    """A note when the session begins with the vehicle under way (`record` joined a running
+    flight): its operator replays from the scenario's start, at rest, so the flight differs."""
+    vs = log.stream("slave/state")
+    if not len(vs):
+        return []
+    p, v = vs.vectors("p")[0], vs.vectors("v")[0]
+    away = math.dist(p, log.scenario.start)
+    speed = math.hypot(*v)
+    if away <= MID_FLIGHT_M and speed <= MID_FLIGHT_MPS:
+        return []
+    return [
+        f"the session starts mid-flight (the vehicle {away:.2f} m from the scenario's start, "
+        f"at {speed:.2f} m/s): its operator replays from the start at rest, so the flight "
+        "differs from the one recorded"
+    ]
 
 
 def describe(value: object) -> str:

@@ -43,7 +43,7 @@ from quadteleop.mcaplog import (
     session_operator,
 )
 from quadteleop.scenario import load_scenario
-from tests.test_security import PREFIX, Net
+from tests.test_security import PREFIX, Net, free_port
 
 QT = [sys.executable, "-m", "quadteleop"]
 SCN = load_scenario("paper-task")
@@ -234,6 +234,28 @@ def test_a_sessions_operator_keeps_the_rows_rules_of_a_recording(tmp_path: Path)
         read_recording(path)
 
 
+def test_a_session_recorded_mid_flight_says_its_replay_differs(tmp_path: Path) -> None:
+    """`record` joined a flight under way: the operator replays from the scenario's start at
+    rest, so `replay` says the flight differs; a session from the start says nothing."""
+    from quadteleop.recording import read_recording
+
+    def session(first: VehicleState, name: str) -> Path:
+        s = Session()
+        for k in range(30):
+            s.vec("master/hand", Kind.HAND_TARGET, (0.0, 0.01, 0.0), k / 60, k / 60 + 0.001)
+        s.put("slave/state", lambda q, tn: encode_vehicle_state(q, tn, first), 0.0, 0.001)
+        return s.save(tmp_path / name)
+
+    at_start = dataclasses.replace(HOVER, p_world_m=SCN.start, vp_world_m=SCN.start)
+    assert read_recording(session(at_start, "start.mcap")).notes == ()
+    late = session(HOVER, "late.mcap")  # 1.5 m from the start
+    (note,) = read_recording(late).notes
+    assert note.startswith("the session starts mid-flight (the vehicle 1.50 m from the")
+    out = subprocess.run([*QT, "replay", str(late), "--json"], capture_output=True, text=True,
+                         timeout=60)  # fmt: skip
+    assert out.returncode == 0 and f"late.mcap: {note}" in out.stderr, out.stderr
+
+
 def _chain_session(stages: dict[str, float], onsets: list[float], path: Path) -> SessionLog:
     """Streams at their real rates (q, y at 500 Hz, the states at 60 Hz) in which each motion
     of the hand (a step at each onset) reaches every stage after the given latency."""
@@ -304,7 +326,7 @@ def test_a_motion_starts_only_after_a_rest() -> None:
     [
         (b"", "not a readable MCAP file"),
         (b"\x89MCAP0\r\n" + b"\x00" * 40, "not a readable MCAP file"),
-        (b"# quadteleop operator recording\n", "not a readable MCAP file"),
+        (b"# quadteleop operator recording\n", "an operator recording"),  # (replay: CSV)
     ],
 )
 def test_a_bad_file_is_one_line_naming_it(tmp_path: Path, content: bytes, says: str) -> None:
@@ -356,6 +378,9 @@ def test_a_truncated_or_foreign_recording_is_refused_in_one_line(tmp_path: Path)
     with pytest.raises(ValueError, match="^cut.mcap: not a readable MCAP file") as e:
         read_session(cut)
     assert "\n" not in str(e.value)
+    cut.write_bytes(good[:100])  # its header and the start of a record: cut off, not foreign
+    with pytest.raises(ValueError, match="^cut.mcap: cut off before its metadata"):
+        read_session(cut)
     # an MCAP file of someone else's: no quadteleop metadata
     from mcap.writer import Writer
 
@@ -495,6 +520,11 @@ def test_recording_options_that_would_overwrite_or_cannot_write_are_one_line(
         (["record", str(tmp_path / "no" / "s.mcap")], "no directory"),
         (["run", "--record-mcap", str(tmp_path / "old.mcap")], "already exists"),
         (["record", str(tmp_path / "s.mcap"), "--duration", "1e300"], "must be <="),
+        # no hub there (or one that authenticates, without --auth): says what to check
+        (
+            ["record", str(tmp_path / "s.mcap"), "--connect", f"tcp/127.0.0.1:{free_port()}"],
+            "A hub that authenticates, as run's does, needs --auth",
+        ),
     ]
     for argv, says in cases:
         out = subprocess.run([*QT, *argv], capture_output=True, text=True, timeout=60)

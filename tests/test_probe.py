@@ -225,6 +225,14 @@ def test_a_long_return_blackout_does_not_lose_forward_deliveries() -> None:
     s = analyse(_synthetic(fwd, long)).summary
     assert s["forward"]["fate_unknown"] == (1400 - (ACK_BITS - 1)) - 300  # pings 300-376
     assert any("outside every acknowledgement" in w for w in s["warnings"])
+    assert not any("the last" in w for w in s["warnings"])  # a blackout, not the probe's end
+    # The answers to the last 5 pings lost: their fate is unknown too, and said as what it is.
+    s = analyse(_synthetic(fwd[:400], [10.0] * 395 + [None] * 5)).summary
+    assert s["forward"]["fate_unknown"] == 5
+    assert [w for w in s["warnings"] if "pings" in w] == [
+        "the last 5 pings: no answer that came back acknowledges them (the answers to a "
+        "probe's last pings, lost, look like their pings lost): counted lost, their fate unknown"
+    ]
 
 
 def test_the_analysis_recovers_a_known_link() -> None:

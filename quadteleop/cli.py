@@ -480,6 +480,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from quadteleop.figures import teleop_figures
     from quadteleop.mcaplog import (
+        hand_onsets,
         iter_topics,
         latency_breakdown,
         latency_figure,
@@ -505,6 +506,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         for line in log.damage:
             print(f"{args.file.name}: {line}", file=sys.stderr)
     metrics["latency_ms"] = summary
+    from_hand = hand_onsets(log)[1]
+    metrics["motions_from"] = "hand" if from_hand else "q"
     if args.json:
         _report(metrics, written, True)
         return 0
@@ -513,7 +516,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
     for topic, n in iter_topics(log):
         print(f"  /{topic:<16} {n:>8} messages")
     if summary:
-        print("per-stage latency over the operator's motions (median [p10, p90], ms):")
+        print(
+            "per-stage latency over the operator's motions (median [p10, p90], ms):"
+            if from_hand
+            else "per-stage latency over the motions of q (the master replayed a recording: no "
+            "hand targets, so 'hand' below is q as sent; median [p10, p90], ms):"
+        )
         for name, st in summary.items():
             print(
                 f"  {name:<16} {st['median_ms']:8.1f}  [{st['p10_ms']:.1f}, "

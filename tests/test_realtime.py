@@ -273,6 +273,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     assert report.returncode == 0, report.stderr
     got = json.loads(report.stdout)
     assert got["goals_reached"] == virtual["goals_reached"]
+    assert got["motions_from"] == "q"  # the master replayed: no hand targets, q's motions
     q_stage = got["latency_ms"]["q to slave"]
     # the channel's 20-50 ms (and the next sample through, when the first was lost)
     assert 25.0 <= q_stage["median_ms"] <= 60.0 and q_stage["p10_ms"] >= 20.0, q_stage

@@ -1070,8 +1070,11 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
         assert 0.0 < key_to_hand < 1.0, (key_to_hand, r)  # the websocket and the UI loop
         for stage in ("hand to q", "q to slave", "slave to y", "y to master", "y to force"):
             assert 0.0 <= r[stage] < 1.0, (stage, r)
-        assert r["q to slave"] < 0.02  # channel "none": the hub's hop only
+        assert r["q to slave"] < 0.1  # (one press may meet one of this machine's stalls)
         assert r["hand to vehicle"] < 1.0
+    # channel "none": the hub's hop only (CI once measured 39 ms for one of the four presses,
+    # on two cores shared with a software-rendering browser; the median stays the hop's)
+    assert float(np.median([r["q to slave"] for r in rows])) < 0.02
 
 
 GOAL_TICKED = re.compile(r"✔ (.+?) at [0-9.]+ s")

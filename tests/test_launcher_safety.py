@@ -109,7 +109,13 @@ def test_a_taken_port_is_one_line_and_starts_nothing(which: str) -> None:
     ],
 )
 def test_bad_options_are_refused_before_anything_starts(args: list[str], names: str) -> None:
-    r = subprocess.run([*QT, "run", *args], capture_output=True, text=True, timeout=30, env=ENV)
+    # Free ports of its own, which the case's own options override (the last one counts): the
+    # defaults (7448, 8080) may be held by another setup, and a taken port is refused first.
+    zport, uport = free_ports(2)
+    ports = ["--zenoh-port", str(zport), "--port", str(uport)]
+    r = subprocess.run(
+        [*QT, "run", *ports, *args], capture_output=True, text=True, timeout=30, env=ENV
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and names in lines[0], r.stderr

@@ -46,10 +46,20 @@ _LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
 _DNS_NAME = re.compile(rf"(?:\*\.)?{_LABEL}(?:\.{_LABEL})*")
 
 
+def certificate_hosts(hosts: Sequence[str]) -> list[str]:
+    """The hosts every certificate names, each once, in order: `hosts`, then DEFAULT_HOSTS
+    (IP addresses in their canonical form, names in lower case); ValueError for a bad one."""
+    return [key for key, _ in _host_names(hosts)]
+
+
 def _subject_alt_names(hosts: Sequence[str]) -> list[x509.GeneralName]:
+    return [name for _, name in _host_names(hosts)]
+
+
+def _host_names(hosts: Sequence[str]) -> list[tuple[str, x509.GeneralName]]:
     from cryptography import x509
 
-    names: list[x509.GeneralName] = []
+    names: list[tuple[str, x509.GeneralName]] = []
     seen: set[str] = set()
     for host in (*hosts, *DEFAULT_HOSTS):
         if not isinstance(host, str) or not host:
@@ -69,7 +79,7 @@ def _subject_alt_names(hosts: Sequence[str]) -> list[x509.GeneralName]:
             name = x509.IPAddress(ip)
         if key not in seen:
             seen.add(key)
-            names.append(name)
+            names.append((key, name))
     return names
 
 
@@ -218,7 +228,7 @@ def make_certs(directory: Path, hosts: Sequence[str], days: int = 365) -> dict[s
 
 def _cmd_certs(args: argparse.Namespace) -> int:
     paths = make_certs(Path(args.dir), args.host, args.days)
-    hosts = ", ".join((*args.host, *DEFAULT_HOSTS))
+    hosts = ", ".join(certificate_hosts(args.host))
     print(f"wrote a CA and {len(Role)} role certificates ({hosts}) to {args.dir}:")
     for path in paths.values():
         print(f"  {path}")

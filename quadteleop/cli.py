@@ -404,9 +404,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(rows))
     else:
-        from quadteleop.sweep import summary_table
+        from quadteleop.sweep import has_task, summary_table
 
-        print(summary_table(rows))
+        print(summary_table(rows, has_task(scn)))
         print(
             f"wrote {args.out / 'sweep.csv'}, {args.out / 'sweep.png'} and "
             f"{args.out / 'summary.md'} ({len(rows)} runs)",

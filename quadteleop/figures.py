@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -11,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from quadteleop.flight import FlightResult  # noqa: E402
 from quadteleop.scenario import obstacle_centre, obstacle_kind  # noqa: E402
@@ -100,6 +102,48 @@ def flight_figures(res: FlightResult, out_dir: Path) -> list[Path]:
     return written
 
 
+def force_figure(res: TeleopResult) -> Figure:
+    """The felt force (its norm, with the obstacle touches dashed and the goals reached
+    dotted, each named), its NED components, and the clearance to the obstacle on an axis
+    from 0 that holds all of it."""
+    S = res.series
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fn = np.linalg.norm(S["f"], axis=1)
+    top = float(fn.max()) if fn.size else 1.0
+    axes[0].plot(S["t"], fn, lw=0.8, label="|f| felt")
+    touched = reached = False
+    for t_ev, label in res.events:
+        if label.startswith("touch"):
+            axes[0].axvline(t_ev, color="tab:red", ls="--", lw=0.8,
+                            label=None if touched else "obstacle touched")  # fmt: skip
+            touched = True
+        else:
+            axes[0].axvline(t_ev, color="tab:green", ls=":", lw=1.0,
+                            label=None if reached else "goal reached")  # fmt: skip
+            axes[0].text(t_ev, 0.97 * top, f" {label}", color="tab:green", fontsize=7,
+                         rotation=90, ha="left", va="top")  # fmt: skip
+            reached = True
+    axes[0].set_ylabel("force [N]")
+    axes[0].legend(loc="upper left", fontsize=8, bbox_to_anchor=(1.0, 1.0))
+    for i, name in enumerate("NED"):
+        axes[1].plot(S["t"], S["f"][:, i], lw=0.8, label=f"f_{name}")
+    axes[1].set_ylabel("force [N]")
+    axes[1].legend(loc="upper left", fontsize=8, bbox_to_anchor=(1.0, 1.0))
+    clear = S["clear"]
+    finite = clear[np.isfinite(clear)]
+    axes[2].plot(S["t"], clear, lw=0.8, color="tab:red")
+    axes[2].set_ylabel("clearance [m]")
+    axes[2].set_ylim(0.0, 1.05 * float(finite.max()) if finite.size and finite.max() > 0 else 1.0)
+    axes[2].set_xlabel("time [s]")
+    if not finite.size:
+        axes[2].text(0.5, 0.5, "no obstacle", ha="center", va="center",
+                     transform=axes[2].transAxes, color="0.4")  # fmt: skip
+    fig.suptitle("felt force (obstacle touches dashed, goals dotted) and clearance to the "
+                 "obstacle")  # fmt: skip
+    fig.tight_layout()
+    return fig
+
+
 def _equal_axes(ax: Any, x: np.ndarray, scn: Scenario) -> None:
     """One metre the same length on every axis (round pads look round): a cube around the
     path, the pads, the obstacles and the start."""
@@ -181,27 +225,7 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    fn = np.linalg.norm(S["f"], axis=1)
-    axes[0].plot(S["t"], fn, lw=0.8, label="|f| felt")
-    for t_ev, label in res.events:
-        if label.startswith("touch"):
-            axes[0].axvline(t_ev, color="tab:red", ls="--", lw=0.8)
-            axes[0].text(t_ev, fn.max() * 0.9, " touch", color="tab:red", fontsize=8)
-        else:
-            axes[0].axvline(t_ev, color="tab:green", ls=":", lw=0.8)
-    axes[0].set_ylabel("force [N]")
-    axes[0].legend(loc="upper right")
-    for i, name in enumerate("NED"):
-        axes[1].plot(S["t"], S["f"][:, i], lw=0.8, label=f"f_{name}")
-    axes[1].set_ylabel("force [N]")
-    axes[1].legend(loc="upper right", ncol=3)
-    axes[2].plot(S["t"], S["clear"], lw=0.8, color="tab:red")
-    axes[2].set_ylabel("clearance [m]")
-    axes[2].set_ylim(0, 1.5)
-    axes[2].set_xlabel("time [s]")
-    fig.suptitle("felt force (obstacle touches dashed) and clearance to the obstacle")
-    fig.tight_layout()
+    fig = force_figure(res)
     written.append(out_dir / f"{tag}_force.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
@@ -238,3 +262,52 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
     return written
+
+
+def latency_plot(
+    rows: list[dict[str, float]], latencies: dict[str, np.ndarray], title: str
+) -> Figure:
+    """The per-stage latency of each motion of the hand (stacked bars, one motion per
+    integer row, the vehicle's first move marked), its legend beside the bars, not over
+    them; and every stream's transport latency (distributions). `rows`:
+    `mcaplog.latency_breakdown`, `latencies`: `mcaplog.transport_latencies` (s)."""
+    from matplotlib.ticker import MaxNLocator
+
+    from quadteleop.mcaplog import STAGES
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+    ax = axes[0]
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+    for i, r in enumerate(rows):
+        left = 0.0
+        for (stage, _), c in zip(STAGES, colours, strict=True):
+            w = r[stage] * 1e3
+            if math.isfinite(w):
+                ax.barh(i, w, left=left, color=c, label=stage if i == 0 else None)
+                left += w
+        veh = r["hand to vehicle"] * 1e3
+        if math.isfinite(veh):
+            ax.plot([veh], [i], "k|", ms=14, mew=2, label="vehicle moves" if i == 0 else None)
+    ax.set_xlabel("time from the hand's motion [ms]")
+    ax.set_ylabel("motion of the hand [#]")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    if rows:
+        ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.set_title(f"per-stage latency of {len(rows)} motions")
+    if rows:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    ax = axes[1]
+    for topic, d in latencies.items():
+        if len(d):
+            v = np.sort(d * 1e3)
+            ax.plot(v, np.arange(1, len(v) + 1) / len(v), lw=1.2, label=f"/{topic} ({len(v)})")
+    ax.set_xlabel("receipt - send stamp [ms]")
+    ax.set_ylabel("fraction of messages [-]")
+    ax.set_title("every message's latency to the recorder")
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.grid(alpha=0.3)
+    if latencies:
+        ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

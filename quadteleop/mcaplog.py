@@ -930,48 +930,15 @@ def latency_summary(rows: Sequence[Mapping[str, float]]) -> dict[str, dict[str, 
 
 def latency_figure(log: SessionLog, out_dir: Path) -> list[Path]:
     """The per-stage latency of each motion (stacked bars) and every stream's transport
-    latency (distributions), as PNG files in `out_dir`."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    latency (distributions), as PNG files in `out_dir` (`figures.latency_plot`)."""
     import matplotlib.pyplot as plt
 
+    from quadteleop.figures import latency_plot
+
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = latency_breakdown(log)
-    lat = transport_latencies(log)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    ax = axes[0]
-    stages = [s for s, _ in STAGES]
-    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
-    for i, r in enumerate(rows):
-        left = 0.0
-        for stage, c in zip(stages, colours, strict=True):
-            w = r[stage] * 1e3
-            if math.isfinite(w):
-                ax.barh(i, w, left=left, color=c, label=stage if i == 0 else None)
-                left += w
-        veh = r["hand to vehicle"] * 1e3
-        if math.isfinite(veh):
-            ax.plot([veh], [i], "k|", ms=14, mew=2, label="vehicle moves" if i == 0 else None)
-    ax.set_xlabel("time from the hand's motion [ms]")
-    ax.set_ylabel("motion of the hand [#]")
-    ax.set_title(f"per-stage latency of {len(rows)} motions")
-    if rows:
-        ax.legend(loc="lower right", fontsize=8)
-    ax = axes[1]
-    for topic, d in lat.items():
-        if len(d):
-            v = np.sort(d * 1e3)
-            ax.plot(v, np.arange(1, len(v) + 1) / len(v), lw=1.2, label=f"/{topic} ({len(v)})")
-    ax.set_xlabel("receipt - send stamp [ms]")
-    ax.set_ylabel("fraction of messages [-]")
-    ax.set_title("every message's latency to the recorder")
-    ax.set_xscale("symlog", linthresh=1.0)
-    ax.grid(alpha=0.3)
-    if lat:
-        ax.legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"{log.path.name}: latency breakdown")
-    fig.tight_layout()
+    fig = latency_plot(
+        latency_breakdown(log), transport_latencies(log), f"{log.path.name}: latency breakdown"
+    )
     path = out_dir / f"{log.path.stem}_latency.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -23,12 +23,13 @@ import csv
 import itertools
 import math
 import os
+import statistics
 import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TypeAlias
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from channel.profiles import (
     MAX_DELAY_MS,
@@ -45,6 +46,9 @@ from channel.profiles import (
     UniformDelaySpec,
 )
 from quadteleop.scenario import Scenario
+
+if TYPE_CHECKING:  # matplotlib is imported by the figure's code only
+    from matplotlib.figure import Figure
 
 # One CSV row: the grid point and the run's metrics of COLUMNS (numbers; task_completed a
 # bool; method and profile strings).
@@ -448,9 +452,16 @@ def run_sweep(
         writer = csv.DictWriter(fh, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
-    sweep_figure(rows, out_dir / "sweep.png", bool(grid.profiles), scn.master.E0_J, scn.name)
-    (out_dir / "summary.md").write_text(summary_table(rows) + "\n")
+    sweep_figure(rows, out_dir / "sweep.png", bool(grid.profiles), scn.master.E0_J, scn.name,
+                 has_task(scn))  # fmt: skip
+    (out_dir / "summary.md").write_text(summary_table(rows, has_task(scn)) + "\n")
     return rows
+
+
+def has_task(scn: Scenario) -> bool:
+    """Whether the scenario's operator flies a task that can be completed (and timed): the
+    paper's task does; a wiggle or an idle hand has no goal."""
+    return scn.operator.kind == "task"
 
 
 SUMMARY_FIGURES = (
@@ -487,12 +498,15 @@ def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
     return out
 
 
-def summary_table(rows: list[SweepRow]) -> str:
-    """`summarise` as a Markdown table: mean +- std over the seeds."""
+def summary_table(rows: list[SweepRow], task: bool = True) -> str:
+    """`summarise` as a Markdown table: mean +- std over the seeds. "done" is how many runs
+    completed the task, of how many ran; without a task (`task` False: a wiggle, an idle
+    hand) it says how many runs there were and that no task was flown, not "0/N"."""
     head = ["method", "channel", "done", *[label for _, label, _ in SUMMARY_FIGURES]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for e in summarise(rows):
-        cells = [e["method"], e["profile"], f"{e['completed']}/{e['runs']}"]
+        done = f"{e['completed']}/{e['runs']}" if task else f"{e['runs']} runs, no task"
+        cells = [e["method"], e["profile"], done]
         for key, _, fmt in SUMMARY_FIGURES:
             mean, std = e[key]
             cells.append("-" if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
@@ -513,19 +527,26 @@ def _progress(done: int, total: int, elapsed: float) -> None:
     )
 
 
+# The figure's panels: (column, title, scale to the unit shown, least span of the y axis in
+# that unit). The drift is shown in mm, as summary.md gives it. The least span keeps an axis
+# from zooming into the seeds' noise (a clearance that varied by 3 mm once filled a panel).
 PANELS = (
-    ("task_time_s", "task time [s]"),
-    ("operator_energy_min_J", "min operator energy [J]"),
-    ("force_error_rms_N", "force error RMS [N]"),
-    ("setpoint_drift_rms_m", "set-point drift RMS [m]"),
-    ("force_jump_max_N", "largest force jump [N]"),
-    ("min_clearance_m", "min clearance [m]"),
+    ("task_time_s", "task time [s]", 1.0, 2.0),
+    ("operator_energy_min_J", "min operator energy [J]", 1.0, 0.02),
+    ("force_error_rms_N", "force error RMS [N]", 1.0, 0.2),
+    ("setpoint_drift_rms_m", "set-point drift RMS [mm]", 1000.0, 2.0),
+    ("force_jump_max_N", "largest force jump [N]", 1.0, 0.2),
+    ("min_clearance_m", "min clearance [m]", 1.0, 0.05),
 )
+SIGNED = {"operator_energy_min_J"}  # the panels whose values may be negative
 
 
-def _mean(vals: list[float]) -> float:
-    vals = [v for v in vals if not math.isnan(v)]
-    return sum(vals) / len(vals) if vals else math.nan
+def spread(vals: list[float]) -> tuple[float, float, float]:
+    """(median, min, max) of the values that are numbers (nan left out); nans for none."""
+    v = sorted(x for x in vals if not math.isnan(x))
+    if not v:
+        return math.nan, math.nan, math.nan
+    return statistics.median(v), v[0], v[-1]
 
 
 def _bound(ax: Any, key: str, e0_J: float | None) -> None:
@@ -535,58 +556,85 @@ def _bound(ax: Any, key: str, e0_J: float | None) -> None:
         ax.axhline(-e0_J, color="k", ls="--", lw=0.8, label="-E(0)")
 
 
-def _empty_note(axes: Any, rows: list[SweepRow]) -> None:
-    """Say so on a panel that has nothing to show (task time when no run finished)."""
-    for ax, (key, _) in zip(axes.flat if hasattr(axes, "flat") else axes, PANELS, strict=False):
-        if all(math.isnan(float(r[key])) for r in rows):
-            ax.text(0.5, 0.5, "no run finished the task" if key == "task_time_s" else "no data",
-                    ha="center", va="center", transform=ax.transAxes, color="0.4")  # fmt: skip
+def _least_span(ax: Any, key: str, span: float) -> None:
+    """Widen the y axis to `span` around its middle when it is narrower (not below 0 for a
+    quantity that cannot be negative)."""
+    lo, hi = ax.get_ylim()
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo >= span:
+        return
+    bottom = 0.5 * (lo + hi) - 0.5 * span
+    if key not in SIGNED:
+        bottom = max(bottom, 0.0)
+    ax.set_ylim(bottom, bottom + span)
 
 
-def sweep_figure(
+def _notes(axes: Any, rows: list[SweepRow], task: bool, name: str) -> None:
+    """Say so on a panel that has nothing to show: the task time of a scenario without a task,
+    or when no run finished it; a figure that no run has a number for."""
+    for ax, (key, *_) in zip(axes, PANELS, strict=True):
+        if key == "task_time_s" and not task:
+            text = f"no task: {name}'s operator\nflies no goals to time"
+            ax.set_yticks([])
+        elif all(math.isnan(float(r[key])) for r in rows):
+            text = "no run finished the task" if key == "task_time_s" else "no data"
+        else:
+            continue
+        ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
+
+
+def sweep_plot(
     rows: list[SweepRow],
-    path: Path,
     by_profile: bool = False,
     e0_J: float | None = None,
     task: str = "the task",
-) -> None:
-    """The sweep's figure: six panels (task time; the passivity margin, as the operator's least
-    energy, with -E(0) dashed when `e0_J` is given; force error; set-point drift; the largest
-    force jump; clearance), means over the seeds. Parametric grids: small multiples, a row of
-    panels per method, against the first axis that varies (delay, loss, jitter, burst,
-    duplicates), one line per value of the second, further axes averaged. Profiles
-    (`by_profile`): the profiles along x, the methods side by side, each seed a dot and the
-    mean a bar."""
+    has_task: bool = True,
+) -> Figure:
+    """The sweep's figure: six panels (task time, unless the scenario has no task
+    (`has_task` False); the passivity margin, as the operator's least energy, with -E(0)
+    dashed when `e0_J` is given; force error; set-point drift in mm; the largest force jump;
+    clearance), each value the median over the seeds with bars from their min to their max.
+    Parametric grids: small multiples, a row of panels per method, against the first axis
+    that varies (delay, loss, jitter, burst, duplicates), one line per value of the second,
+    further axes pooled with the seeds. Profiles (`by_profile`): the profiles along x, the
+    methods side by side, each seed a dot, the median a bar."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     methods = list(dict.fromkeys(str(r["method"]) for r in rows))
+    shown = [p for p in PANELS if has_task or p[0] != "task_time_s"]
     if by_profile:
         profiles = list(dict.fromkeys(str(r["profile"]) for r in rows))
         fig, axes = plt.subplots(2, len(PANELS) // 2, figsize=(14, 8), squeeze=False)
         width = 0.8 / len(methods)
-        for ax, (key, label) in zip(axes.flat, PANELS, strict=True):
+        for ax, (key, label, scale, span) in zip(axes.flat, PANELS, strict=True):
+            ax.set_title(label, fontsize=10)
+            ax.set_xticks(range(len(profiles)), profiles, rotation=20, ha="right", fontsize=8)
+            ax.set_xlim(-0.5, len(profiles) - 0.5)
+            if (key, label, scale, span) not in shown:
+                continue
             _bound(ax, key, e0_J)
             for mi, method in enumerate(methods):
                 for pi, prof in enumerate(profiles):
-                    vals = [float(r[key]) for r in rows
+                    vals = [scale * float(r[key]) for r in rows
                             if r["method"] == method and r["profile"] == prof]  # fmt: skip
+                    mid, lo, hi = spread(vals)
                     x = pi - 0.4 + width * (mi + 0.5)
                     colour = f"C{mi}"
-                    ax.bar(x, _mean(vals), width * 0.9, color=colour, alpha=0.35,
+                    ax.bar(x, mid, width * 0.9, color=colour, alpha=0.35,
                            label=method if pi == 0 else None)  # fmt: skip
+                    if not math.isnan(mid):
+                        ax.errorbar(x, mid, yerr=[[mid - lo], [hi - mid]], fmt="none",
+                                    ecolor=colour, capsize=3, lw=1.0)  # fmt: skip
                     ax.plot([x] * len(vals), vals, ".", color=colour, ms=4)
-            ax.set_xticks(range(len(profiles)), profiles, rotation=20, ha="right", fontsize=8)
-            ax.set_title(label, fontsize=10)
             ax.grid(alpha=0.3, axis="y")
-        axes[0][0].legend(fontsize=8)
+            _least_span(ax, key, span)
+        axes[0][1].legend(fontsize=8)
+        _notes(axes.flat, rows, has_task, task)
         seeds = len({r["seed"] for r in rows})
-        for ax in axes.flat:
-            ax.set_xlim(-0.5, len(profiles) - 0.5)
         fig.suptitle(f"{task} per channel profile and passivity method ({seeds} seeds: dots; "
-                     "mean: bars)")  # fmt: skip
+                     "their median: bars, min to max: whiskers)")  # fmt: skip
     else:
         varying = [a for a in AXES if len({float(r[a]) for r in rows}) > 1]
         x_axis = varying[0] if varying else "delay_ms"
@@ -598,33 +646,53 @@ def sweep_figure(
             sharex=True, sharey="col",
         )  # fmt: skip
         for row_axes, method in zip(axes, methods, strict=True):
-            for ax, (key, label) in zip(row_axes, PANELS, strict=True):
+            for ax, (key, label, scale, span) in zip(row_axes, PANELS, strict=True):
+                ax.set_title(f"{method}: {label}", fontsize=10)
+                if (key, label, scale, span) not in shown:
+                    continue
                 _bound(ax, key, e0_J)
                 for value in lines:
-                    ys = [
-                        _mean([float(r[key]) for r in rows if r["method"] == method
-                               and float(r[x_axis]) == x
-                               and (line_axis is None or float(r[line_axis]) == value)])
+                    stats = [
+                        spread([scale * float(r[key]) for r in rows if r["method"] == method
+                                and float(r[x_axis]) == x
+                                and (line_axis is None or float(r[line_axis]) == value)])
                         for x in xs
                     ]  # fmt: skip
+                    medians = [m for m, _, _ in stats]
+                    below = [m - lo for m, lo, _ in stats]
+                    above = [hi - m for m, _, hi in stats]
                     name = None if line_axis is None else f"{AXIS_LABELS[line_axis]} {value:g}"
-                    ax.plot(xs, ys, "o-", label=name)
-                ax.set_title(f"{method}: {label}", fontsize=10)
+                    ax.errorbar(xs, medians, yerr=[below, above], fmt="o-", capsize=3,
+                                label=name)  # fmt: skip
                 ax.grid(alpha=0.3)
             row_axes[0].set_ylabel(method)
+            _notes(row_axes, rows, has_task, task)
+        for ax, (key, _, _, span) in zip(axes[0], PANELS, strict=True):
+            _least_span(ax, key, span)  # (the column shares it)
         for ax in axes[-1]:
             ax.set_xlabel(AXIS_LABELS[x_axis])
         if line_axis is not None:
-            axes[0][0].legend(fontsize=8)
+            axes[0][1].legend(fontsize=8)
         rest = [AXIS_LABELS[a].split(" [")[0] for a in varying[2:]]
         over = ", ".join(["seeds", *rest])
-        fig.suptitle(f"{task} under network impairment, per passivity method (mean over {over})")
-    if by_profile:
-        _empty_note(axes, rows)
-    else:
-        for row_axes in axes:
-            _empty_note(row_axes, rows)
+        fig.suptitle(f"{task} under network impairment, per passivity method (median over "
+                     f"{over}; bars: min to max)")  # fmt: skip
     fig.tight_layout()
+    return fig
+
+
+def sweep_figure(
+    rows: list[SweepRow],
+    path: Path,
+    by_profile: bool = False,
+    e0_J: float | None = None,
+    task: str = "the task",
+    has_task: bool = True,
+) -> None:
+    """`sweep_plot`, written to `path` as PNG."""
+    import matplotlib.pyplot as plt
+
+    fig = sweep_plot(rows, by_profile, e0_J, task, has_task)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 

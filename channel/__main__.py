@@ -23,7 +23,7 @@ from channel.transport import (
     StreamPublisher,
     TransportError,
     add_transport_args,
-    declare_control_publisher,
+    declare_status_publisher,
     declare_teleop_publisher,
     open_session,
     transport_config_from_args,
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             keys.relay_q: declare_teleop_publisher(session, keys.relay_q),
             keys.relay_y: declare_teleop_publisher(session, keys.relay_y),
         }
-        stats_pub = declare_control_publisher(session, keys.channel_stats)
+        stats_pub = declare_status_publisher(session, keys.channel_stats)
         relay = Relay(profile, args.seed, lambda key, data: out[key].put(data))
         relay.start()
 

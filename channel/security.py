@@ -123,6 +123,21 @@ RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
     }
 )
 
+# The hub never waits on one client's link (issue 19): every put it sends on leaves as DROP,
+# whatever its publisher chose, so a client that reads slowly or never loses its own samples
+# and stalls nobody else (channel.transport's docstring, README.md "Security"). Messages that
+# zenoh sends BLOCK regardless (declarations) close a link that has not taken one for
+# HUB_WAIT_BEFORE_CLOSE_US (zenoh's default 5 s): below the slave's 1.5 s hover.
+HUB_WAIT_BEFORE_CLOSE_US = 500_000
+# Admission on the hub: a connection that has not finished zenoh's handshake within
+# HUB_ACCEPT_TIMEOUT_MS is closed (zenoh's default 10 s), at most HUB_ACCEPT_PENDING at once
+# (default 100; more are closed at once); TLS handshakes likewise (the endpoint's
+# tls_handshake_timeout_ms, default 10 s). A flood of idle connections then drains at
+# pending / timeout a second instead of 10.
+HUB_ACCEPT_TIMEOUT_MS = 2000
+HUB_ACCEPT_PENDING = 1000
+HUB_TLS_HANDSHAKE_TIMEOUT_MS = 2000
+
 CREDENTIALS_FILE = "credentials"
 _TOKEN = r"[A-Za-z0-9_-]"  # secrets.token_urlsafe's alphabet: no ':', no whitespace
 _LINE = re.compile(rf"(?P<role>[a-z]+)\.{_TOKEN}{{8,}}:(?P<password>{_TOKEN}{{16,}})")
@@ -409,6 +424,20 @@ def downsampling(prefix: str) -> list[dict[str, JSON]]:
     ]
 
 
+def hub_egress_qos(prefix: str) -> list[dict[str, JSON]]:
+    """The hub's ``qos/network`` section: every put it sends on in the prefix leaves as DROP."""
+    check_prefix(prefix)
+    return [
+        {
+            "id": "hub-egress-drop",
+            "messages": ["put", "delete"],
+            "flows": ["egress"],
+            "key_exprs": [f"{prefix}/**"],
+            "overwrite": {"congestion_control": "drop"},
+        }
+    ]
+
+
 def apply_security(config: zenoh.Config, security: Security, prefix: str) -> None:
     """Insert `security` for the setup under `prefix` into `config`.
 
@@ -416,7 +445,8 @@ def apply_security(config: zenoh.Config, security: Security, prefix: str) -> Non
     a client), the size limits (`low_pass_filter`, ``transport/link/rx/max_message_size``)
     and shared memory off (measured: with it on, zenoh hands large payloads over in shared
     memory, past the defragmentation limit). The hub also: the credentials file as its
-    user/password dictionary, `access_control` and `downsampling`. Raises ValueError (one
+    user/password dictionary, `access_control`, `downsampling`, `hub_egress_qos` and the
+    admission limits (``HUB_*``). Raises ValueError (one
     line) for a bad prefix or credentials file.
     """
     check_prefix(prefix)
@@ -443,5 +473,10 @@ def apply_security(config: zenoh.Config, security: Security, prefix: str) -> Non
         )
     acl = access_control(prefix, credentials, security.mutual_tls, security.role)
     config.insert_json5("access_control", json.dumps(acl))
+    config.insert_json5("qos/network", json.dumps(hub_egress_qos(prefix)))
+    block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    config.insert_json5(block, str(HUB_WAIT_BEFORE_CLOSE_US))
+    config.insert_json5("transport/unicast/accept_timeout", str(HUB_ACCEPT_TIMEOUT_MS))
+    config.insert_json5("transport/unicast/accept_pending", str(HUB_ACCEPT_PENDING))
     if security.limit_rates:
         config.insert_json5("downsampling", json.dumps(downsampling(prefix)))

@@ -26,12 +26,23 @@ DROP loses samples spontaneously, in bursts, even on loopback with a nearly idle
 one, at no measurable cost in latency. (An earlier 2 kHz run: DROP lost 31/15000 in 4
 bursts, BLOCK 0.)
 
-`declare_teleop_publisher` therefore uses express=True (no batching: a 48-byte sample leaves
-at once), Priority.REAL_TIME and CongestionControl.BLOCK; the only losses on the teleoperation
-path are then the ones the channel relay injects, and it measures them. BLOCK makes put()
-wait while the link's queue is full; a peer that stops reading does not stall the sender:
-with the subscriber process SIGSTOPped, put() at 1.6 kHz never took over 5 ms in 16 s, the
-socket buffers absorbing the stream until zenoh closed the silent link (10 s lease).
+`declare_teleop_publisher` uses express=True (no batching: a 48-byte sample leaves at once) and
+Priority.REAL_TIME. It used CongestionControl.BLOCK, and BLOCK let one subscriber stall a
+setup (issue 19): a client that never reads (a monitor credential is enough) fills its link,
+and a hub routing a BLOCK sample to it waits on that link, up to zenoh's 5 s
+`wait_before_close`, for every sender at once (measured, `bench/bench_slow_subscriber.py`:
+relay/q silent 7.5 s, the slave in failsafe). The streams are newest-wins, so a full link
+should drop for that link only: the teleoperation streams and the statuses are DROP, the
+hub rewrites every put it sends on to DROP (`channel.security.hub_egress_qos`, whoever
+published it), and each link's queues are `TX_QUEUE_BATCHES` batches deep, so that a
+healthy link keeps what the 2-batch default lost under DROP (the table above). zenoh drops a
+DROP sample after `wait_before_drop` (1 ms) without a free batch and then flags the queue as
+congested, dropping at once until it drains: a stuck link costs its hub one 1 ms wait, not one
+per sample. Measured with `bench/bench_slow_subscriber.py healthy` (the project's hub and
+clients, 500 Hz and 2 kHz, 3 x 10^4 samples each): see README.md, "Security".
+
+Commands (the web UI's `declare_control_publisher`) stay BLOCK on their sender's own link:
+the web UI is no real-time loop, and its link to the hub is its own.
 
 Subscriptions keep only the newest message (`Latest`, one slot behind a lock, fed by a
 callback that decodes); nothing is ever queued. Optionally a `LatestReceiver` sits in the
@@ -66,7 +77,7 @@ import zenoh
 
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
 from channel.messages import LatestReceiver, ReceiverStats, Sample
-from channel.security import Role, Security, apply_security
+from channel.security import HUB_TLS_HANDSHAKE_TIMEOUT_MS, Role, Security, apply_security
 from channel.wire import (
     JSON,
     MAX_MESSAGE_BYTES,
@@ -87,9 +98,14 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # next to zenohd's 7447, so a local rou
 PROTOCOLS = ("tcp", "udp", "tls", "quic")  # endpoint protocols accepted here
 
 TELEOP_PRIORITY = zenoh.Priority.REAL_TIME
-TELEOP_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK  # measured: see the module docstring
+TELEOP_CONGESTION_CONTROL = zenoh.CongestionControl.DROP  # newest wins: see the module docstring
 CONTROL_PRIORITY = zenoh.Priority.DATA
-CONTROL_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK
+CONTROL_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK  # one-shot commands
+STATUS_CONGESTION_CONTROL = zenoh.CongestionControl.DROP  # periodic: the next one replaces it
+# Batches per priority queue of every link (zenoh's default 2, its maximum 16; allocated lazily,
+# 64 KiB each): with DROP a healthy link loses nothing unless its sender's transmit task stalls
+# for 16 express samples (32 ms of q at 500 Hz) plus zenoh's 1 ms wait_before_drop.
+TX_QUEUE_BATCHES = 16
 # zenoh.open in peer mode waits up to scouting/delay (default 500 ms) for the connect
 # endpoints, and on loopback it often waits the whole delay although connected in 3 ms.
 OPEN_WAIT_MS = 100
@@ -261,6 +277,14 @@ def _check_tls_material(ca: str | None, cert: str | None, key: str | None) -> No
             ) from None
 
 
+def _listen_endpoint(endpoint: str) -> str:
+    """`endpoint` with the hub's TLS handshake timeout, unless it sets its own."""
+    if not endpoint.startswith("tls/") or "tls_handshake_timeout_ms=" in endpoint:
+        return endpoint
+    sep = ";" if "#" in endpoint else "#"
+    return f"{endpoint}{sep}tls_handshake_timeout_ms={HUB_TLS_HANDSHAKE_TIMEOUT_MS}"
+
+
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     """The zenoh.Config of `cfg`: exactly the given endpoints, TLS files checked.
 
@@ -272,11 +296,13 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     # routes for it. Two peers connected to a common peer hear nothing of each other (no
     # gossip), while clients of one hub reach every other client (measured, zenoh 1.10).
     c.insert_json5("mode", json.dumps("peer" if cfg.listen else "client"))
-    c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    c.insert_json5("listen/endpoints", json.dumps([_listen_endpoint(e) for e in cfg.listen]))
     c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))
     c.insert_json5("scouting/delay", json.dumps(OPEN_WAIT_MS))
+    for queue in ("control", "real_time", "data"):
+        c.insert_json5(f"transport/link/tx/queue/size/{queue}", str(TX_QUEUE_BATCHES))
     tls = "transport/link/tls/"
     ca = cert = key = None
     if cfg.tls_root_ca is not None:
@@ -428,7 +454,7 @@ def declare_teleop_publisher(
     priority: zenoh.Priority = TELEOP_PRIORITY,
     congestion_control: zenoh.CongestionControl = TELEOP_CONGESTION_CONTROL,
 ) -> zenoh.Publisher:
-    """A publisher for a 1-2 kHz stream: express (unbatched), real-time priority, BLOCK."""
+    """A publisher for a 1-2 kHz stream: express (unbatched), real-time priority, DROP."""
     return session.declare_publisher(
         key, express=True, priority=priority, congestion_control=congestion_control
     )
@@ -438,6 +464,14 @@ def declare_control_publisher(session: zenoh.Session, key: str) -> zenoh.Publish
     """A publisher for low-rate JSON control and status: default priority, never dropped."""
     return session.declare_publisher(
         key, priority=CONTROL_PRIORITY, congestion_control=CONTROL_CONGESTION_CONTROL
+    )
+
+
+def declare_status_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for a periodic status or state: default priority, DROP (a real-time loop
+    that publishes it never waits on the network; the next one replaces a lost one)."""
+    return session.declare_publisher(
+        key, priority=CONTROL_PRIORITY, congestion_control=STATUS_CONGESTION_CONTROL
     )
 
 

@@ -80,7 +80,7 @@ from channel.transport import (
     StreamPublisher,
     TransportConfig,
     TransportError,
-    declare_control_publisher,
+    declare_status_publisher,
     declare_teleop_publisher,
     open_session,
     subscribe_latest,
@@ -133,6 +133,9 @@ RECORDINGS_REFRESH_S = 5.0  # the status's list of recordings is re-read this of
 # vs 4.55 ms).
 SPIN_S = 1e-4
 TIMER_SLACK_NS = 1
+# q(k) send times remembered for telling this master's echoes from another's: 8 s of q at
+# 500 Hz, past any round trip a valid profile allows (600 ms each way).
+ECHO_WINDOW = 4096
 MAX_RECORDING_ROWS = 250 * 3600  # an hour of hand targets at 250 Hz; then saved and stopped
 STATS_MAX_HZ = 10.0  # the relay's stats taken per second (it sends them at 2 Hz)
 CHANNEL_STATS_FRESH_S = 2.0  # the relay's stats (2 Hz) say which profile is in force this long
@@ -158,12 +161,23 @@ class MasterNodeConfig:
 
 
 class RoundTrip:
-    """Round trip q(k) -> slave -> echo, on the master's own clock (valid across hosts)."""
+    """Round trip q(k) -> slave -> echo, on the master's own clock (valid across hosts).
+
+    It also tells whether this master's q(k) reach the slave at all: an echo is this
+    master's when it names a (seq, send time) this master sent (`sent`), so another master's
+    stream, which the slave may follow, does not count.
+    """
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.hist = TickStats()  # round trips, ns
         self.rejects = Rejects()
+        self._sent = [0] * ECHO_WINDOW  # send time (monotonic ns) of q seq, by seq % window
+        self.ours_ns = 0  # arrival (monotonic ns) of the newest echo of this master's q(k)
+
+    def sent(self, seq: int, send_time_ns: int) -> None:
+        """This master published q(k) number `seq` at `send_time_ns`."""
+        self._sent[seq % ECHO_WINDOW] = send_time_ns
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
@@ -172,8 +186,11 @@ class RoundTrip:
             return
         msg = decode_echo(sample.payload.to_bytes(), self.rejects)
         if msg is not None:
+            q_seq, q_ns = msg.body
             with self.lock:
-                self.hist.record(now - msg.body[1])
+                self.hist.record(now - q_ns)
+                if self._sent[q_seq % ECHO_WINDOW] == q_ns:
+                    self.ours_ns = now
 
     def summary(self) -> RoundTripStats:
         with self.lock:
@@ -299,8 +316,8 @@ class _MasterIO:
 
     def __init__(self, session: zenoh.Session, keys: Keys, cfg: MasterNodeConfig) -> None:
         self.q = StreamPublisher(declare_teleop_publisher(session, keys.master_q))
-        self.state = StreamPublisher(declare_control_publisher(session, keys.master_state))
-        self.status = StreamPublisher(declare_control_publisher(session, keys.master_status))
+        self.state = StreamPublisher(declare_status_publisher(session, keys.master_state))
+        self.status = StreamPublisher(declare_status_publisher(session, keys.master_status))
         # The slave's numbers grow at y_send_hz; the relay may deliver copies in bunches.
         self.y_rx = LatestReceiver(max_rate_hz=2.0 * cfg.y_send_hz)
         self.y_slot = subscribe_samples(
@@ -389,6 +406,8 @@ class _MasterLoop:
         self.ms = master_tick_init(params)
         self.cmds = _Commands(cfg, params, log)
         self.watchdog_log = RateLimitedLog(log)
+        self.first_q_ns = 0  # when this master sent its first q(k), monotonic ns
+        self.unheard = False  # none of its q(k) has reached the slave for the watchdog's time
         self.y_in: Vec3 = ZERO
         self.target: Vec3 = ZERO
         self.state_every = max(1, round(rate_hz / cfg.state_hz))
@@ -421,7 +440,9 @@ class _MasterLoop:
         if out.hand_due and self.cmds.recording is not None:
             self.cmds.recording.append((t, ms.hand_m))
         if out.q_due:
-            io.q.put_vec3(Kind.MASTER_Q, q)
+            now_ns = time.monotonic_ns()
+            io.rtt.sent(io.q.put_vec3(Kind.MASTER_Q, q, now_ns), now_ns)
+            self.first_q_ns = self.first_q_ns or now_ns
         if k % self.state_every == 1:
             ybar = method_set_position(self.params.passivity, ms.passivity)
             ledger = _finite_or_zero(method_ledger(self.params.passivity, ms.passivity))
@@ -438,8 +459,31 @@ class _MasterLoop:
                 self.params = self.cmds.params
             self.cmds.take_file_results(t)
         if k % self.status_every == 3:
+            self._check_reach(t)
             self.cmds.refresh_list(t)
             io.status.put_json(to_json(self.status(t, sched)))
+
+    def _check_reach(self, t: float) -> None:
+        """Say in one line when none of this master's q(k) has reached the slave (no echo of
+        them) for the feedback watchdog's time, and when they do again. A master given
+        another role's credential or certificate runs, and even hears y(k), while the hub
+        drops everything it publishes: only the echoes tell."""
+        if not self.first_q_ns:
+            return
+        heard_ns = max(self.first_q_ns, self.io.rtt.ours_ns)
+        silent_s = (time.monotonic_ns() - heard_ns) * 1e-9
+        unheard = silent_s > self.params.feedback_stale_after_s
+        if unheard and not self.unheard:
+            never = self.io.rtt.ours_ns == 0
+            self.watchdog_log(
+                f"master: {'none' if never else 'no more'} of this master's q(k) "
+                f"{'has' if never else 'have'} reached the slave for {silent_s:.1f} s "
+                f"(no echo) at t = {t:.2f} s: is the slave up, and does the hub take this "
+                "master's credential or certificate as the master role?"
+            )
+        elif self.unheard and not unheard:
+            self.watchdog_log(f"master: q(k) reach the slave again at t = {t:.2f} s")
+        self.unheard = unheard
 
     def _hand_target(self, t: float, q: Vec3) -> bool:
         """Take this hand tick's target (a replay's, or the browser's); False if none is new."""

@@ -17,10 +17,11 @@ operator's LAND or HOLD, kept until released: `slave.tick.slave_tick`). The stat
 
 What the slave accepts from the network is its own to judge: q(k) is clamped to Proposition
 1's q_max inside the tick, so that no q from any peer brings the VP closer to an obstacle
-than the potential allows; eta is taken only within [`ETA_MIN_PER_S`, `eta_limit`]
-(condition (25) with a margin, `slave.potential.eta_limit`) and refused otherwise, with the
-reason in the status; q(k) is rate-limited before decoding and follows one sender's stream
-(`LatestReceiver`), so that no forged or replayed sequence number locks the real master out.
+than the potential allows; eta is taken only within [`ETA_MIN_PER_S`, `eta_ceiling`]
+(condition (25) with a margin and room for the vehicle's leash, `slave.tick.eta_ceiling`)
+and refused otherwise, with the reason in the status; q(k) is rate-limited before decoding and
+follows one sender's stream (`LatestReceiver`), so that no forged or replayed sequence number
+locks the real master out.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ from channel.transport import (
     StreamPublisher,
     TransportConfig,
     TransportError,
-    declare_control_publisher,
+    declare_status_publisher,
     declare_teleop_publisher,
     open_session,
     subscribe_latest,
@@ -77,16 +78,15 @@ from channel.wire import (
     decode_sample,
     encode_echo,
 )
-from slave.potential import eta_limit
 from slave.so3 import quat_wxyz
 from slave.tick import (
-    ETA_MAX_PER_S,
     ETA_MIN_PER_S,
     HOVER_AFTER_S,
     LAND_AFTER_S,
     SlaveTickOutput,
     SlaveTickParams,
     SlaveTickState,
+    eta_ceiling,
     rms_tracking_error_m,
     slave_tick,
     slave_tick_init,
@@ -143,7 +143,7 @@ class _SlaveIO:
     def __init__(self, session: zenoh.Session, keys: Keys, cfg: SlaveNodeConfig) -> None:
         self.y = StreamPublisher(declare_teleop_publisher(session, keys.slave_y))
         self.state = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
-        self.status = StreamPublisher(declare_control_publisher(session, keys.slave_status))
+        self.status = StreamPublisher(declare_status_publisher(session, keys.slave_status))
         # The master numbers q(k) at q_send_hz; arrivals (with the relay's duplicates and
         # bunching) are capped at twice that again before decoding.
         self.q_slot: Latest[Sample] = Latest(
@@ -198,7 +198,7 @@ def run_slave(
     session = open_session(transport)
     try:
         io = _SlaveIO(session, transport.keys, cfg)
-        eta_max = min(ETA_MAX_PER_S, eta_limit(params.laws.potential, params.laws.q_max_m))
+        eta_max = eta_ceiling(params.laws)
         refusals = Refusals("slave", log)
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
         sched = PeriodicScheduler(

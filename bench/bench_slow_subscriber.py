@@ -1,0 +1,339 @@
+"""A read-only credential against the setup: a subscriber that never reads, and a healthy link.
+
+Attack (issue 19, item 2, the red team's PoC): relay (the hub, per-run credentials and access
+control, as `quadteleop run`), slave and master (the virtual stylus, idle hand) run; after
+`--settle` s an attacker joins with the monitor credential (or, `--tls`, the monitor
+certificate, the slave then being the hub as across machines), subscribes to `PREFIX/**`
+with a 2 KiB socket receive buffer and a callback that never returns. Its keep-alives go on.
+For `--seconds` an honest observer (monitor role too) records the arrival of every relay/q
+and relay/y sample; the final statuses of slave and master say whether the slave entered its
+failsafe and whether the master's feedback went stale, and the slave's loop timing says
+whether it froze. Printed per run: the longest gap in relay/q and relay/y, seconds with
+nothing routed, failsafe and stale times, the slave loop's longest stall.
+
+    .venv/bin/python bench/bench_slow_subscriber.py attack [--seconds 40] [--repeats 1] [--tls]
+
+Healthy link: a hub and two clients built by the project's own `channel.transport` (a
+master sending MASTER_Q at `--hz` with `declare_teleop_publisher`, a slave counting sequence
+gaps), `--samples` per run, runs alternating between the congestion controls; prints lost /
+sent and the latency percentiles for each. `--legacy` runs the old setting (BLOCK, zenoh's
+default queues) against the project's current one.
+
+    .venv/bin/python bench/bench_slow_subscriber.py healthy [--hz 500] [--samples 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from channel.control import MasterStatus, SlaveStatus, record_decoder
+from channel.security import Role, Security, create_credentials
+from channel.transport import TransportConfig, open_session, subscribe_latest
+
+QT = [sys.executable, "-m", "quadteleop"]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+PREFIX = "quadteleop/default"
+ROLE_OF = {"channel": "relay"}  # process -> its certificate's role
+
+ATTACKER = r"""
+import sys, threading, zenoh
+from channel.security import Role, Security
+from channel.transport import TransportConfig, open_session
+ep, auth, ca, cert, key = sys.argv[1:6]
+tls = {} if ca == "-" else {"tls_root_ca": ca, "tls_cert": cert, "tls_key": key}
+cfg = TransportConfig(
+    connect=(ep + "#so_rcvbuf=2048",),
+    security=Security(Role.MONITOR, credentials=None if auth == "-" else auth),
+    **tls,
+)
+never = threading.Event()
+s = open_session(cfg)
+s.declare_subscriber("quadteleop/default/**", lambda sample: never.wait())
+print("subscribed", flush=True)
+never.wait()
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Arrivals:
+    """Arrival times of one key's samples (monotonic s)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.times: list[float] = []
+
+    def __call__(self, sample: Any) -> None:
+        t = time.monotonic()
+        with self.lock:
+            self.times.append(t)
+
+    def gaps(self, t0: float, t1: float) -> tuple[float, float]:
+        """(longest gap between arrivals in [t0, t1], seconds of [t0, t1] with none), s."""
+        with self.lock:
+            ts = [t0, *(t for t in self.times if t0 <= t <= t1), t1]
+        longest = max(b - a for a, b in zip(ts, ts[1:], strict=False))
+        busy = {int(t - t0) for t in ts[1:-1]}
+        silent = sum(1 for s in range(int(t1 - t0)) if s not in busy)
+        return longest, float(silent)
+
+
+def _tls_args(certs: dict[str, Path] | None, role: str) -> list[str]:
+    if certs is None:
+        return []
+    return ["--tls-cert", str(certs[role]), "--tls-key", str(certs[f"{role}-key"]),
+            "--tls-root-ca", str(certs["ca"])]  # fmt: skip
+
+
+def attack_once(seconds: float, settle: float, attack: bool, tls: bool, tmp: Path) -> dict:
+    port = free_port()
+    certs = None
+    if tls:
+        from quadteleop.certs import make_certs
+
+        certs = make_certs(tmp / f"tls-{time.monotonic_ns()}", ["127.0.0.1"])
+        ep = f"tls/127.0.0.1:{port}"
+        auth = None
+        hub, others = "slave", ("channel", "master")
+    else:
+        auth = create_credentials(tmp / f"auth-{time.monotonic_ns()}")
+        ep = f"tcp/127.0.0.1:{port}"
+        hub, others = "channel", ("slave", "master")
+    common = [] if auth is None else ["--auth", str(auth)]
+    args = {
+        "channel": ["channel", "--channel", "none"],
+        "slave": ["slave"],
+        "master": ["master", "--device", "stylus", "--recordings", str(tmp / "rec")],
+    }
+    procs = []
+    logs = {}
+    for name in (hub, *others):
+        where = ["--listen", ep] if name == hub else ["--connect", ep]
+        logs[name] = tmp / f"{name}-{port}.err"
+        procs.append(
+            subprocess.Popen(
+                [*QT, *args[name], *where, *common, *_tls_args(certs, ROLE_OF.get(name, name))],
+                env=ENV,
+                stdout=subprocess.DEVNULL,
+                stderr=open(logs[name], "w"),
+            )
+        )
+        if name == hub:
+            time.sleep(1.0)
+    tls_cfg: dict[str, str] = {}
+    if certs is not None:
+        tls_cfg = {"tls_root_ca": str(certs["ca"]), "tls_cert": str(certs["monitor"]),
+                   "tls_key": str(certs["monitor-key"])}  # fmt: skip
+    mon = TransportConfig(
+        connect=(ep,),
+        security=Security(Role.MONITOR, credentials=auth),
+        **tls_cfg,  # type: ignore[arg-type]
+    )
+    attacker = None
+    out: dict[str, Any] = {"attack": attack, "tls": tls}
+    try:
+        with open_session(mon) as s:
+            q, y = Arrivals(), Arrivals()
+            subs = [s.declare_subscriber(f"{PREFIX}/relay/q", q),
+                    s.declare_subscriber(f"{PREFIX}/relay/y", y)]  # fmt: skip
+            mst = subscribe_latest(s, mon.keys.master_status, record_decoder((MasterStatus,)))
+            sst = subscribe_latest(s, mon.keys.slave_status, record_decoder((SlaveStatus,)))
+            assert mst.wait_for(lambda m: m.body.receptions > 10, 30.0), logs
+            time.sleep(settle)
+            t0 = time.monotonic()
+            if attack:
+                a = [sys.executable, "-c", ATTACKER, ep, str(auth or "-")]
+                keys = ("ca", "monitor", "monitor-key")
+                a += [str(certs[k]) for k in keys] if certs else ["-"] * 3
+                attacker = subprocess.Popen(a, env=ENV, stdout=subprocess.PIPE, text=True)
+                assert attacker.stdout is not None
+                assert attacker.stdout.readline().strip() == "subscribed"
+            time.sleep(seconds)
+            t1 = time.monotonic()
+            out["status_age_s"] = round(time.monotonic() - sst.get_stamped()[1] * 1e-9, 2)
+            for name, arr in (("q", q), ("y", y)):
+                longest, silent = arr.gaps(t0, t1)
+                out[f"{name}_longest_gap_s"] = round(longest, 3)
+                out[f"{name}_silent_s"] = silent
+            m, sl = mst.get(), sst.get()
+            out["slave_hover_s"] = sl.body.failsafe_hover_s if sl else None
+            out["slave_land_s"] = sl.body.failsafe_land_s if sl else None
+            out["master_stale_s"] = m.body.feedback_stale_s if m else None
+            out["slave_loop_max_ms"] = round(sl.body.timing.max_us * 1e-3, 1) if sl else None
+            out["slave_t_s"] = sl.body.t_s if sl else None
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        if attacker is not None:
+            attacker.kill()
+            attacker.wait()
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return out
+
+
+HEALTHY_HUB = r"""
+import sys, threading
+from channel.security import Role, Security
+from channel.transport import TransportConfig, open_session, zenoh_config
+import zenoh, json
+ep, auth, legacy = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
+cfg = TransportConfig(listen=(ep,), security=Security(Role.RELAY, credentials=auth))
+c = zenoh_config(cfg)
+if legacy:
+    c.insert_json5("qos/network", "[]")
+    default = zenoh.Config().get_json("transport/link/tx/queue")
+    c.insert_json5("transport/link/tx/queue", default)
+s = zenoh.open(c)
+print("up", flush=True)
+sys.stdin.read()
+s.close()
+"""
+
+HEALTHY_RX = r"""
+import sys, threading, time, json
+from channel.messages import LatestReceiver
+from channel.security import Role, Security
+from channel.transport import TransportConfig, open_session, subscribe_samples
+from channel.wire import Kind
+import zenoh
+ep, auth, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+seqs, lat = set(), []
+lock = threading.Lock()
+done = threading.Event()
+from channel.wire import decode_sample, Rejects
+rj = Rejects()
+def cb(sample):
+    now = time.monotonic_ns()
+    m = decode_sample(sample.payload.to_bytes(), Kind.MASTER_Q, rj)
+    if m is None:
+        return
+    with lock:
+        seqs.add(m.seq)
+        lat.append(now - round(m.send_time_s * 1e9))
+    if m.seq == n - 1:
+        done.set()
+cfg = TransportConfig(connect=(ep,), security=Security(Role.SLAVE, credentials=auth))
+with open_session(cfg) as s:
+    s.declare_subscriber("quadteleop/default/master/q", cb)
+    print("up", flush=True)
+    done.wait(n / 100 + 30)
+    time.sleep(0.5)
+    with lock:
+        lat.sort()
+        print(json.dumps({"received": len(seqs), "p50_ms": lat[len(lat)//2] * 1e-6,
+            "p99_ms": lat[int(len(lat)*0.99)] * 1e-6, "p999_ms": lat[int(len(lat)*0.999)] * 1e-6}))
+"""
+
+HEALTHY_TX = r"""
+import sys, time
+from channel.security import Role, Security
+from channel.transport import (TransportConfig, open_session, declare_teleop_publisher,
+    wait_for_subscribers, StreamPublisher)
+from channel.wire import Kind
+import zenoh
+ep, auth, n, hz = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+legacy = sys.argv[5] == "1"
+cfg = TransportConfig(connect=(ep,), security=Security(Role.MASTER, credentials=auth))
+with open_session(cfg) as s:
+    kw = {"congestion_control": zenoh.CongestionControl.BLOCK} if legacy else {}
+    pub = declare_teleop_publisher(s, "quadteleop/default/master/q", **kw)
+    assert wait_for_subscribers(pub, 10.0)
+    sp = StreamPublisher(pub)
+    period = 1.0 / hz
+    t = time.monotonic()
+    for i in range(n):
+        t += period
+        ahead = t - time.monotonic() - 3e-4  # as the loops do: sleep, then spin 0.3 ms
+        if ahead > 0:
+            time.sleep(ahead)
+        while time.monotonic() < t:
+            pass
+        sp.put_vec3(Kind.MASTER_Q, (0.0, 0.0, 0.0))
+    time.sleep(1.0)
+"""
+
+
+def healthy_once(hz: float, n: int, legacy: bool, tmp: Path) -> dict:
+    auth = create_credentials(tmp / f"auth-{time.monotonic_ns()}")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    flag = "1" if legacy else "0"
+    hub = subprocess.Popen([sys.executable, "-c", HEALTHY_HUB, ep, str(auth), flag], env=ENV,
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    assert hub.stdout is not None and hub.stdout.readline().strip() == "up"
+    rx = subprocess.Popen([sys.executable, "-c", HEALTHY_RX, ep, str(auth), str(n)], env=ENV,
+                          stdout=subprocess.PIPE, text=True)  # fmt: skip
+    assert rx.stdout is not None and rx.stdout.readline().strip() == "up"
+    tx = subprocess.run([sys.executable, "-c", HEALTHY_TX, ep, str(auth), str(n), str(hz), flag],
+                        env=ENV, timeout=n / hz + 60)  # fmt: skip
+    out = json.loads(rx.communicate(timeout=n / 100 + 60)[0])
+    hub.communicate("", timeout=10)
+    assert tx.returncode == 0
+    return {"legacy": legacy, "hz": hz, "sent": n, "lost": n - out.pop("received"), **out}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("attack")
+    a.add_argument("--seconds", type=float, default=40.0)
+    a.add_argument("--settle", type=float, default=2.0)
+    a.add_argument("--repeats", type=int, default=1)
+    a.add_argument("--tls", action="store_true", help="mutual TLS, the slave as the hub")
+    a.add_argument("--quiet-too", action="store_true", help="also runs without the attacker")
+    h = sub.add_parser("healthy")
+    h.add_argument("--hz", type=float, default=500.0)
+    h.add_argument("--samples", type=int, default=10000)
+    h.add_argument("--repeats", type=int, default=3)
+    h.add_argument("--legacy", action="store_true", help="also the old BLOCK setting")
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeats):
+            if args.what == "attack":
+                for attack in (False, True) if args.quiet_too else (True,):
+                    rows.append(attack_once(args.seconds, args.settle, attack, args.tls, Path(tmp)))
+                    print(json.dumps(rows[-1]), flush=True)
+            else:
+                for legacy in (True, False) if args.legacy else (False,):
+                    rows.append(healthy_once(args.hz, args.samples, legacy, Path(tmp)))
+                    print(json.dumps(rows[-1]), flush=True)
+    if args.what == "attack":
+        sel = [r for r in rows if r["attack"]]
+        for k in ("q_longest_gap_s", "y_longest_gap_s", "q_silent_s", "y_silent_s"):
+            print(f"attacked, median of {len(sel)}: {k} {statistics.median(r[k] for r in sel)}")
+    else:
+        for legacy in (True, False):
+            sel = [r for r in rows if r["legacy"] == legacy]
+            if sel:
+                lost = sum(r["lost"] for r in sel)
+                sent = sum(r["sent"] for r in sel)
+                p99 = statistics.median(r["p99_ms"] for r in sel)
+                name = "legacy (BLOCK)" if legacy else "current"
+                print(f"{name}: lost {lost}/{sent}, p99 median {p99:.2f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

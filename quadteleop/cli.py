@@ -139,8 +139,46 @@ def _add_flight_parser(sub: argparse._SubParsersAction[_Parser], name: str, help
     p.add_argument("--no-push", action="store_true", help="no hand pushes near 5 s and 11 s")
     p.add_argument("--seed", type=_seed, default=0, help="draws the pushes' directions and onsets")
     p.add_argument("--out", type=Path, metavar="DIR", help="write the figures (PNG) here")
+    _add_force(p, "--out's figures")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(handler=_cmd_flight, experiment=name)
+
+
+def _add_force(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--force", action="store_true", help=f"overwrite {what} (existing files are refused)"
+    )
+
+
+def _refuse_existing(args: argparse.Namespace, files: Sequence[tuple[str, Path]]) -> None:
+    """Refuse, in one line and before anything runs, a file the command would write over
+    (each named with its option), unless --force: as import-trace and probe --out do."""
+    if getattr(args, "force", False):
+        return
+    for option, path in files:
+        if path.exists() or path.is_symlink():
+            raise UsageError(f"{option}: {path} already exists (--force to overwrite)")
+
+
+def flight_figure_paths(out_dir: Path, experiment: str, adapt: bool) -> list[Path]:
+    """The files `figures.flight_figures` writes into `out_dir`."""
+    stem = experiment.replace("-", "_") + ("" if adapt else "_no_adapt")
+    return [out_dir / f"{stem}_{n}.png" for n in ("path3d", "error_mass", "acceleration")]
+
+
+def teleop_figure_paths(out_dir: Path, channel: str) -> list[Path]:
+    """The files `figures.teleop_figures` writes into `out_dir` for a run on `channel`."""
+    tag = f"teleop_{channel}".replace("/", "_")
+    return [out_dir / f"{tag}_{n}.png" for n in ("path3d", "force", "reservoir_channel")]
+
+
+def _teleop_outputs(args: argparse.Namespace, channel: str) -> None:
+    """sim teleop's and replay's files: --out's figures, --record's recording."""
+    files = [] if args.out is None else teleop_figure_paths(args.out, channel)
+    record: Path | None = getattr(args, "record", None)
+    _refuse_existing(
+        args, [("--out", f) for f in files] + ([] if record is None else [("--record", record)])
+    )
 
 
 def _cmd_flight(args: argparse.Namespace) -> int:
@@ -154,6 +192,9 @@ def _cmd_flight(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--settle {args.settle:g} s must lie in [0, --duration {args.duration:g} s)"
         )
+    if args.out is not None:
+        paths = flight_figure_paths(args.out, args.experiment, not args.no_adapt)
+        _refuse_existing(args, [("--out", f) for f in paths])
     try:
         cfg = FlightConfig(
             experiment=args.experiment,
@@ -217,6 +258,7 @@ def _finish_teleop(
     if getattr(args, "record", None) is not None:
         from quadteleop.recording import write_recording
 
+        _refuse_existing(args, [("--record", args.record)])  # (it may have appeared since)
         write_recording(args.record, scn, profile, seed, res.hand_record)
         written.append(args.record)
     _report(res.metrics, written, args.json)
@@ -234,6 +276,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         profile = _load_channel(args.channel)
     else:
         profile = _load_channel(scn.channel, f"scenario {scn.name}: channel")
+    _teleop_outputs(args, profile.name)
     try:
         res = run_teleop(scn, profile, seed=args.seed, duration_s=args.duration)
     except ValueError as exc:
@@ -254,6 +297,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     seed = rec.seed if args.seed is None else args.seed
     op = ReplayOperator(rec.samples)
     scn = _with_method(rec.scenario, args)
+    _teleop_outputs(args, profile.name)
     duration = min(scn.duration_max_s, op.duration_s + 1.0 / rec.operator_hz)
     res = run_teleop(scn, profile, seed=seed, operator=op, duration_s=duration)
     return _finish_teleop(args, scn, profile, seed, res)
@@ -285,6 +329,7 @@ def _number_list(text: str) -> list[float]:
 
 
 _SWEEP_AXES = ("delays", "losses", "jitters", "bursts", "duplicates")
+SWEEP_FILES = ("sweep.csv", "sweep.png", "summary.md")  # what `sweep.run_sweep` writes
 _SCHEDULER = re.compile(r"(tcp|tls)://[^\s/:]+(:\d{1,5})?")
 
 
@@ -306,6 +351,8 @@ def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
         raise UsageError(f"--scheduler must be tcp://HOST:PORT (or tls://), got {args.scheduler!r}")
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a folder")
+    # (its runs/ are reused, never written over: the same command resumes a sweep)
+    _refuse_existing(args, [("--out", args.out / n) for n in SWEEP_FILES])
     if args.jitter is not None:
         if not (math.isfinite(args.jitter) and args.jitter >= 0.0):
             raise UsageError(f"--jitter must be a finite number >= 0, got {args.jitter}")
@@ -495,6 +542,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out = args.out if args.out is not None else args.file.parent / f"{args.file.stem}-report"
+    files = [
+        *teleop_figure_paths(out, str(res.metrics["channel"])),
+        out / f"{log.path.stem}_latency.png",
+    ]
+    _refuse_existing(args, [("--out", f) for f in files])
     written = teleop_figures(res, log.scenario, out) + latency_figure(log, out)
     summary = latency_summary(latency_breakdown(log))
     metrics: dict[str, object] = dict(res.metrics)
@@ -622,8 +674,9 @@ def _with_method(scn: Scenario, args: argparse.Namespace) -> Scenario:
     return scn
 
 
-def _add_teleop_common(p: argparse.ArgumentParser) -> None:
+def _add_teleop_common(p: argparse.ArgumentParser, what: str = "--out's figures") -> None:
     p.add_argument("--out", type=Path, metavar="DIR", help="write the figures (PNG) here")
+    _add_force(p, what)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -692,7 +745,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument(
         "--record", type=Path, metavar="FILE", help="record the operator's hand targets to FILE"
     )
-    _add_teleop_common(tp)
+    _add_teleop_common(tp, "--record's file and --out's figures")
     tp.set_defaults(handler=_cmd_teleop)
 
     rp = sub.add_parser(
@@ -771,7 +824,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="LIST",
         help="compare passivity methods on the same channel draws, e.g. none,pspm,tdpa",
     )
-    sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR")
+    sw.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/sweep"),
+        metavar="DIR",
+        help="where sweep.csv, sweep.png and summary.md go (default out/sweep); its runs/ "
+        "holds the finished runs, which the same command reuses",
+    )
+    _add_force(sw, "--out's sweep.csv, sweep.png and summary.md")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.set_defaults(handler=_cmd_sweep)
 
@@ -877,6 +938,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--out", type=Path, metavar="DIR", help="figures' folder (default FILE-report beside it)"
     )
+    _add_force(rep, "--out's figures")
     rep.add_argument("--json", action="store_true", help="print the figures of merit as JSON")
     rep.set_defaults(handler=_cmd_report)
 

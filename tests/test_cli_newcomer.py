@@ -68,3 +68,113 @@ def test_certs_names_each_host_once_in_what_it_prints_and_writes(tmp_path: Path)
         sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
         written = [str(n.value) for n in sans]
         assert written == hosts, (role, written)
+
+
+JIT_OFF = {"QUADTELEOP_JIT": "0"}  # a few simulated seconds run faster than they compile
+
+
+def _qt_env(*argv: object, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*QT, *map(str, argv)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**ENV, **JIT_OFF},
+        cwd=ROOT,
+    )
+
+
+def _refused(out: subprocess.CompletedProcess[str], option: str, path: Path) -> None:
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert lines == [f"quadteleop: error: {option}: {path} already exists (--force to overwrite)"]
+
+
+def test_sim_teleop_and_replay_refuse_to_write_over_a_recording_or_figures(
+    tmp_path: Path,
+) -> None:
+    """A newcomer's 15,937-line recording was replaced by 503 lines without a word: now the
+    file is refused before the run, as import-trace refuses (and --force, its override)."""
+    rec, figs = tmp_path / "op.csv", tmp_path / "figs"
+    first = _qt_env("sim", "teleop", "--duration", "3", "--record", rec, "--out", figs)
+    assert first.returncode == 0, first.stderr
+    kept = rec.read_bytes()
+    assert len(kept.splitlines()) == 2 + 1 + 750  # header, columns, 3 s at 250 Hz
+    pngs = sorted(figs.glob("*.png"))
+    assert len(pngs) == 3
+
+    again = _qt_env("sim", "teleop", "--duration", "1", "--record", rec)
+    _refused(again, "--record", rec)
+    assert rec.read_bytes() == kept
+    other = tmp_path / "op2.csv"
+    for argv in (["sim", "teleop", "--duration", "1", "--record", other, "--out", figs],
+                 ["replay", rec, "--out", figs]):  # fmt: skip
+        _refused(_qt_env(*argv), "--out", figs / "teleop_paper-35ms_path3d.png")
+    assert not other.exists(), "refused before the run: nothing written"
+
+    stamps = {p: p.stat().st_mtime_ns for p in pngs}
+    forced = _qt_env("sim", "teleop", "--duration", "1", "--record", rec, "--out", figs, "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert len(rec.read_bytes().splitlines()) == 2 + 1 + 250
+    assert sorted(figs.glob("*.png")) == pngs  # the same three files, written again
+    assert all(p.stat().st_mtime_ns != stamps[p] for p in pngs)
+    replayed = _qt_env("replay", rec, "--out", figs, "--force")
+    assert replayed.returncode == 0, replayed.stderr
+
+
+def test_a_flights_figures_are_refused_unless_forced(tmp_path: Path) -> None:
+    argv = ["sim", "trajectory", "--duration", "1", "--settle", "0", "--out", tmp_path]
+    assert _qt_env(*argv).returncode == 0
+    pngs = sorted(tmp_path.glob("*.png"))
+    assert len(pngs) == 3
+    _refused(_qt_env(*argv), "--out", tmp_path / "trajectory_path3d.png")
+    assert _qt_env(*argv, "--no-adapt").returncode == 0  # other names: nothing in the way
+    assert _qt_env(*argv, "--force").returncode == 0
+
+
+def test_a_sweep_refuses_to_write_over_its_outputs(tmp_path: Path) -> None:
+    """Its runs/ are its cache (the same command resumes a sweep); the files it writes at the
+    end are refused, before any run, unless --force."""
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on: the scheduler fails at once
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "sw"
+    argv = ["sweep", "--delays", "0", "--losses", "0", "--jobs", "1", "--out", out,
+            "--scheduler", f"tcp://127.0.0.1:{port}"]  # fmt: skip
+    out.mkdir()
+    for name in ("summary.md", "sweep.png", "sweep.csv"):
+        (out / name).write_text("an earlier sweep's\n")
+        _refused(_qt_env(*argv, timeout=60), "--out", out / name)
+        assert (out / name).read_text() == "an earlier sweep's\n"
+        (out / name).unlink()
+    assert not (out / "runs").exists(), "refused before anything was written"
+    (out / "sweep.csv").write_text("an earlier sweep's\n")
+    forced = _qt_env(*argv, "--force", timeout=120)
+    assert forced.returncode == 2 and "--scheduler" in forced.stderr, forced.stderr
+
+
+def test_report_refuses_to_write_over_its_figures(tmp_path: Path) -> None:
+    from channel.control import Feedback, MasterState, to_json
+    from channel.wire import encode_json, encode_vehicle_state
+    from tests.test_mcap import HOVER, Session
+
+    s = Session()
+    for k in range(30):  # half a second of a hovering vehicle and a master at rest
+        t = 0.5 + k / 60
+        s.put("slave/state", lambda q, ns: encode_vehicle_state(q, ns, HOVER), t, t + 1e-3)
+        state = MasterState(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                            (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.3, Feedback.FRESH)  # fmt: skip
+        s.put("master/state", lambda q, ns, st=state: encode_json(q, ns, to_json(st)), t, t)
+    session = s.save(tmp_path / "flight.mcap")
+    first = _qt_env("report", session)
+    assert first.returncode == 0, first.stderr
+    figs = sorted((tmp_path / "flight-report").glob("*.png"))
+    assert len(figs) == 4, first.stdout
+    stamps = [p.stat().st_mtime_ns for p in figs]
+    first_checked = tmp_path / "flight-report" / "teleop_unknown_path3d.png"  # (no channel)
+    _refused(_qt_env("report", session), "--out", first_checked)
+    assert [p.stat().st_mtime_ns for p in figs] == stamps
+    assert _qt_env("report", session, "--force").returncode == 0
+    assert [p.stat().st_mtime_ns for p in figs] != stamps

@@ -520,17 +520,20 @@ def run_master(
     if cfg.device == "replay" and cfg.replay and duration is None:
         duration = ReplayOperator(cfg.replay).duration_s + 1.0
     rate_hz = 1.0 / cfg.params.dt_s
-    # The network first, the device last: a device opened (let alone armed) before a session
-    # that may fail to open, or wait seconds for its hub, would sit armed with nobody ticking.
-    session = open_session(transport)
+    # The device first, the network next, forces last: opening leaves forces off and the
+    # brakes on, so a missing SDK, no device or an uncalibrated one is said in milliseconds
+    # rather than after seconds of waiting for a hub; a device armed before a session that
+    # may fail to open, or wait for its hub, would sit armed with nobody ticking.
+    device.open()  # forces off until arm(), just before the first tick
+    session: zenoh.Session | None = None
     try:
+        session = open_session(transport)
         io = _MasterIO(session, transport.keys, cfg)
         sched = PeriodicScheduler(
             SchedulerParams(rate_hz=rate_hz, spin_s=cfg.spin_s, timer_slack_ns=TIMER_SLACK_NS)
         )
         if cfg.realtime:
             log(f"master: real-time: {apply_realtime_on(-1, 80).line()}")
-        device.open()  # forces off until arm(), just before the first tick
         loop = _MasterLoop(cfg, device, io, rate_hz, log)
         sched.start()
         device.arm()
@@ -551,7 +554,8 @@ def run_master(
         problem = device.close()
         if problem:
             log(f"master: {problem}")
-        session.close()
+        if session is not None:
+            session.close()
 
 
 @dataclass(frozen=True, slots=True)

@@ -136,6 +136,16 @@ def check_options(opt: RunOptions) -> None:
                 raise LaunchError(
                     f"--allow-origin {origin!r:.80}: expected http(s)://host[:port], no path"
                 )
+    if opt.device == "omega3" and opt.replay is None:
+        # The master would say it in one line, but only once the others were up, and `run`
+        # would report a child that failed: an SDK that cannot load is an option refused.
+        from master.devices import DeviceError
+        from master.omega3 import load_sdk
+
+        try:
+            load_sdk()
+        except DeviceError as exc:
+            raise LaunchError(str(exc)) from None  # ("omega3: ...", one line)
     rec = opt.recordings
     if rec.exists() and (rec.is_symlink() or not rec.is_dir()):
         raise LaunchError(f"--recordings {rec}: not a directory")

@@ -2,6 +2,7 @@
 `git add -A` from a commit, a replay that fell behind exiting 0, the Omega.3 without its SDK,
 `None` and `nan` for what was not measured, a certificate's hosts listed twice."""
 
+import math
 import os
 import re
 import shutil
@@ -178,3 +179,49 @@ def test_report_refuses_to_write_over_its_figures(tmp_path: Path) -> None:
     assert [p.stat().st_mtime_ns for p in figs] == stamps
     assert _qt_env("report", session, "--force").returncode == 0
     assert [p.stat().st_mtime_ns for p in figs] != stamps
+
+
+def _without_the_sdk(tmp_path: Path, *argv: str) -> tuple[int, str, float]:
+    """The command line's main, in a fresh interpreter that sees no Force Dimension SDK (a
+    real one included): its exit status, its stderr and how long main took, s."""
+    from tests.test_omega3 import HIDE_SDK
+
+    script = HIDE_SDK + (
+        "import time\n"
+        "from quadteleop.cli import main\n"
+        "t0 = time.monotonic()\n"
+        f"rc = main({list(argv)!r})\n"
+        "print(time.monotonic() - t0)\n"
+        "sys.exit(rc)\n"
+    )
+    env = {k: v for k, v in ENV.items() if not k.startswith("__fdsdkpy") and k != "FDSDK"}
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=120, env={**env, "HOME": str(tmp_path)}, cwd=ROOT)  # fmt: skip
+    took = float(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else math.inf
+    return r.returncode, r.stderr, took
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_the_omega3_without_its_sdk_is_one_line_exit_2_before_any_network(tmp_path: Path) -> None:
+    """`run --device omega3` exited 1 (a child failed) where the README says 2, and `master
+    --device omega3` waited 10.7 s for a hub and then named zenoh: the device is opened
+    first, so the SDK is named at once."""
+    port = _free_port()  # nobody listens: a client would wait connect_wait_s (10 s) for it
+    master = ["master", "--scenario", "paper-task", "--device", "omega3",
+              "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip
+    run = ["run", "--device", "omega3", "--zenoh-port", str(port), "--port", str(_free_port())]
+    for argv in (master, run):
+        rc, err, took = _without_the_sdk(tmp_path, *argv)
+        lines = err.strip().splitlines()
+        assert rc == 2, err
+        assert len(lines) == 1 and "Traceback" not in err, err
+        assert "omega3: Force Dimension SDK (libdrd) not found" in lines[0], lines[0]
+        assert "zenoh" not in lines[0]
+        assert took < 5.0, f"{argv[0]}: {took:.1f} s (waited for a hub?)"

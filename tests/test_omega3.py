@@ -949,9 +949,10 @@ def _c_calls(fake: FakeSDK) -> list[str]:
     return [name for name, _ in fake.log()]
 
 
-def test_the_node_opens_no_device_when_its_network_fails(fake: FakeSDK, tmp_path: Path) -> None:
+def test_the_node_arms_no_device_when_its_network_fails(fake: FakeSDK, tmp_path: Path) -> None:
     """Defect: forces were enabled before the session opened; a transport that failed to open
-    left the device open with forces enabled."""
+    left the device open with forces enabled. (The device is opened first, forces off and
+    brakes on, so that a missing SDK or device is said before the wait for a hub.)"""
     import threading
 
     from channel.transport import TransportError
@@ -961,7 +962,8 @@ def test_the_node_opens_no_device_when_its_network_fails(fake: FakeSDK, tmp_path
     with pytest.raises(TransportError):
         run_master(cfg, client, threading.Event(), log=lambda m: None)
     assert not fake.is_open and not fake.force_on
-    assert "drdOpen" not in _c_calls(fake) and "dhdEnableForce" not in _c_calls(fake)
+    assert not [a for n, a in fake.log() if n == "dhdEnableForce" and a[0] == 1], "never armed"
+    assert _c_calls(fake)[-2:] == ["dhdSetBrakes", "drdClose"]
 
 
 def test_the_node_arms_only_to_tick_and_closes_in_order(fake: FakeSDK, tmp_path: Path) -> None:

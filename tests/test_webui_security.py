@@ -144,24 +144,43 @@ def test_the_admission_rules() -> None:
     assert a.check(evil).reason == "origin"
 
 
-def test_the_token_when_required_by_query_or_by_cookie() -> None:
+def test_the_token_when_required_by_query_or_by_path_never_by_cookie() -> None:
     a = admission(require_token=True)
     host = {"Host": "127.0.0.1:8080"}
     same = {**host, "Origin": "http://127.0.0.1:8080"}
     assert a.check(request(**host)).reason == "token"
     assert a.check(ws_request(**same)).reason == "token"
+    # The printed URL's page goes to the token's path, the other query kept.
     v = a.check(request(f"/?token={TOKEN}", **host))
-    assert v.reason is None and v.set_cookie
-    assert a.cookie_header() == (
-        f"quadteleop-token-8080={TOKEN}; Path=/; HttpOnly; SameSite=Strict"
-    )
+    assert v.reason is None and v.redirect == f"/{TOKEN}/"
+    v = a.check(request(f"/?darkMode&token={TOKEN}", **host))
+    assert v.redirect == f"/{TOKEN}/?darkMode="
+    assert a.check(request(f"/{TOKEN}", **host)).redirect == f"/{TOKEN}/"
+    # Under the token's path, viser is given the path without it.
+    v = a.check(request(f"/{TOKEN}/", **host))
+    assert v.reason is None and v.redirect is None and v.path == "/"
+    assert a.check(request(f"/{TOKEN}/x/y.js?v=1", **host)).path == "/x/y.js?v=1"
+    # viser's client opens its websocket at the page's URL, the query and last / cut off.
+    v = a.check(ws_request(f"/{TOKEN}", **same))
+    assert v.reason is None and v.redirect is None and v.path == "/"
+    assert a.check(ws_request(f"/?token={TOKEN}", **same)).redirect is None  # a script's
+    assert a.check(ws_request(f"/{TOKEN}x", **same)).reason == "token"
+    assert a.check(ws_request(f"/x/{TOKEN}", **same)).reason == "token"
+    assert a.check(request(f"/{TOKEN[:-1]}/", **host)).reason == "token"
+    # A cookie, which every server of the host receives, never admits.
     cookie = {"Cookie": f"other=1; quadteleop-token-8080={TOKEN}"}
-    assert a.check(ws_request(**same, **cookie)).reason is None
-    assert a.check(request("/assets/x.js", **host, **cookie)).reason is None
-    assert a.check(ws_request(**same, Cookie="quadteleop-token-8080=wrong")).reason == "token"
-    assert a.check(ws_request(**same, Cookie=f"quadteleop-token-9090={TOKEN}")).reason
+    assert a.check(ws_request(**same, **cookie)).reason == "token"
+    assert a.check(request("/assets/x.js", **host, **cookie)).reason == "token"
+    assert a.has_old_cookie(request("/", **host, **cookie))
+    assert not a.has_old_cookie(request("/", **host, Cookie=f"quadteleop-token-9090={TOKEN}"))
+    assert a.expired_cookie_header() == (
+        "quadteleop-token-8080=; Path=/; Max-Age=0; HttpOnly; SameSite=Strict"
+    )
     assert a.url() == f"http://127.0.0.1:8080/?token={TOKEN}"
     assert admission().url() == "http://127.0.0.1:8080/"
+    # Without --require-token the page is served at / too, and the token's path still works.
+    assert admission().check(request(**host)).path is None
+    assert admission().check(request(f"/{TOKEN}/", **host)).path == "/"
 
 
 def test_beyond_loopback_the_names_are_the_listen_address_and_the_allowed_ones() -> None:
@@ -691,12 +710,12 @@ def test_a_client_without_origin_needs_the_token(tmp_path) -> None:
         assert ws_status(p.port) == 403
         assert ws_status(p.port, f"/?token={TOKEN}") == 101
         assert ws_status(p.port, "/?token=not-the-token") == 403
-        assert (
-            ws_status(p.port, additional_headers={"Cookie": f"quadteleop-token-{p.port}={TOKEN}"})
-            == 101
-        )
+        assert ws_status(p.port, f"/{TOKEN}") == 101
+        cookie = {"Cookie": f"quadteleop-token-{p.port}={TOKEN}"}
+        assert ws_status(p.port, additional_headers=cookie) == 403  # never by a cookie
         assert http_get(p.port, "/")[0] == 403  # the page needs it too, also on loopback
-        assert http_get(p.port, f"/?token={TOKEN}")[0] == 200
+        assert http_get(p.port, f"/?token={TOKEN}")[0] == 303
+        assert http_get(p.port, f"/{TOKEN}/")[0] == 200
     finally:
         assert p.stop() == 0, p.log()
 
@@ -826,20 +845,27 @@ def test_with_require_token_the_page_and_websocket_need_it(tokened: UiProcess) -
     assert tokened.log().count(f"127.0.0.1:{port}") == 1, tokened.log()
     assert http_get(port, "/")[0] == 403
     assert http_get(port, "/?token=wrong-token-wrong-token")[0] == 403
+    # The printed URL's page is sent to the token's path (no cookie: it would reach every
+    # server of the host), where the UI is served.
     status, headers = http_get(port, f"/?token={TOKEN}")
-    assert status == 200
-    assert headers["set-cookie"] == (
-        f"quadteleop-token-{port}={TOKEN}; Path=/; HttpOnly; SameSite=Strict"
-    )
+    assert status == 303 and headers["location"] == f"/{TOKEN}/"
+    assert "set-cookie" not in headers and headers["cache-control"] == "no-store"
+    assert headers["referrer-policy"] == "no-referrer"
+    status, headers = http_get(port, f"/{TOKEN}/")
+    assert status == 200 and headers["content-type"].startswith("text/html")
+    assert "set-cookie" not in headers
+    assert http_get(port, f"/{TOKEN}/no-such-file")[0] == 404  # viser's own answer
     # Never framed by another site (clickjacking), the token never in a Referer.
     assert headers["x-frame-options"] == "DENY"
     assert headers["content-security-policy"] == "frame-ancestors 'none'"
     assert headers["referrer-policy"] == "no-referrer"
     assert ws_status(port, origin=same) == 403
     assert ws_status(port, f"/?token={TOKEN}", origin=same) == 101
+    assert ws_status(port, f"/{TOKEN}", origin=same) == 101
     cookie = {"Cookie": f"quadteleop-token-{port}={TOKEN}"}
-    assert ws_status(port, origin=same, additional_headers=cookie) == 101
+    assert ws_status(port, origin=same, additional_headers=cookie) == 403
     assert ws_status(port, f"/?token={TOKEN}", origin="http://evil.example") == 403
+    assert ws_status(port, f"/{TOKEN}", origin="http://evil.example") == 403
 
 
 def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
@@ -863,10 +889,11 @@ def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
             page.get_by_text("Browser stylus").wait_for(timeout=30_000)
             colours = wait_rendered(page)
             assert colours > 200, f"canvas shows {colours} colours"
-            # viser's client drops the query from its websocket URL: the cookie carried it.
-            assert sockets and all("token" not in u for u in sockets), sockets
-            cookies = {c["name"]: c for c in ctx.cookies()}
-            assert cookies[f"quadteleop-token-{port}"]["httpOnly"]
+            # viser's client opens its websocket at the page's URL, under the token's path;
+            # no cookie holds the token.
+            assert page.url.startswith(f"http://127.0.0.1:{port}/{TOKEN}/"), page.url
+            assert sockets and all(u == f"ws://127.0.0.1:{port}/{TOKEN}" for u in sockets)
+            assert ctx.cookies() == []
 
             # A control works: eta typed into the panel reaches the slave.
             field = page.get_by_label("eta (1/s)", exact=True)

@@ -12,9 +12,18 @@ Each HTTP request and websocket upgrade is therefore admitted only when
 - its Origin, when present, is http://<Host> or an allowed origin; a websocket without an
   Origin (not a browser) must present the token;
 - the token, when one is required (listening beyond loopback, or `--require-token`), is
-  in the query (`?token=...`, compared with hmac.compare_digest) or in the cookie that the
-  response to a tokened request sets. viser's client opens its websocket at the page's URL
-  with the query string cut off, so the cookie is how a browser carries the token there.
+  in the query (`?token=...`) or is the path's first segment (`/TOKEN/...`), compared with
+  hmac.compare_digest.
+
+The browser carries the token in the URL's path, never in a cookie. Cookies are scoped by
+host, not port: a token cookie for 127.0.0.1 reaches every other server on 127.0.0.1 (another
+local user's), and that server's own images and fetches are same-site, so SameSite=Strict
+does not hold it back. A URL's path goes only to the server the URL names. So the printed
+URL's page load (`/?token=...`) is redirected to `/TOKEN/`, and the UI is served under that
+path (the guard cuts the prefix off before viser's handler sees it): viser's client opens
+its websocket at the page's URL with the query cut off (`ws://HOST/TOKEN`) and loads
+anything else relative to the page, so the token travels with every request to the UI and
+with none to anyone else. A token cookie left by an earlier version is expired when seen.
 
 Refusals get HTTP 403, are counted by reason and logged, at most a few lines per 10 s. The
 pages served carry headers that forbid framing them on another site (a framed UI would be
@@ -44,7 +53,7 @@ import secrets
 import threading
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, parse_qsl, urlencode, urlsplit
 
 import viser
 import websockets.asyncio.server
@@ -167,7 +176,8 @@ class Verdict:
 
     reason: str | None  # None: admitted; else the refusal's reason (a counter key)
     detail: str = ""  # for the log line
-    set_cookie: bool = False  # admitted by a query token: set the cookie on the response
+    redirect: str | None = None  # admitted page load to send to this URL (the token's path)
+    path: str | None = None  # the path (and query) viser is given: the token's prefix cut off
 
 
 @dataclass
@@ -204,7 +214,7 @@ class Admission:
 
     @property
     def cookie_name(self) -> str:
-        # Cookies are scoped by host, not port: one name per port keeps two UIs apart.
+        """The token cookie's name in earlier versions, which is now only ever expired."""
         return f"quadteleop-token-{self.port}"
 
     def url(self, shown_host: str | None = None) -> str:
@@ -250,18 +260,28 @@ class Admission:
             same = origin == ("http", host[0], host[1] if host[1] is not None else 80)
             if origin is None or not (same or origin in self._origins):
                 return Verdict("origin", f"Origin {shown(origins[0])} is not allowed")
-        query_tokens = parse_qs(urlsplit(request.path).query).get("token", [])
+        parts = urlsplit(request.path)
+        query_tokens = parse_qs(parts.query).get("token", [])
         by_query = bool(query_tokens) and self._token_ok(query_tokens[0])
-        by_cookie = not by_query and self._token_ok(self._cookie_token(request))
-        has_token = by_query or by_cookie
+        first, slash, rest = parts.path[1:].partition("/")
+        by_path = self._token_ok(first)
+        has_token = by_query or by_path
         if query_tokens and not by_query:
             return Verdict("token", "wrong token")
         if self.require_token and not has_token:
             return Verdict("token", "no token (open the URL the web UI printed)")
         if upgrade and not origins and not has_token:
             return Verdict("no-origin", "a websocket without Origin and without the token")
-        how = "query" if by_query else "cookie" if by_cookie else "open"
-        return Verdict(None, how, by_query)
+        how = "query" if by_query else "path" if by_path else "open"
+        if not upgrade and (by_query or not slash and by_path):
+            # A page: to the token's path, whence the browser sends the token to this UI only.
+            tail = rest if by_path else parts.path.lstrip("/")
+            query = urlencode([kv for kv in parse_qsl(parts.query, True) if kv[0] != "token"])
+            location = f"/{self.token}/{tail}" + (f"?{query}" if query else "")
+            return Verdict(None, how, redirect=location)
+        if by_path:  # viser serves its files from /: cut the token's prefix off
+            return Verdict(None, how, path=f"/{rest}" + (f"?{parts.query}" if parts.query else ""))
+        return Verdict(None, how)
 
     def note(self, verdict: Verdict, peer: object, upgrade: bool) -> None:
         """Count a verdict; log a refusal (rate-limited)."""
@@ -278,8 +298,13 @@ class Admission:
             f"({verdict.reason} refusals: {n})"
         )
 
-    def cookie_header(self) -> str:
-        return f"{self.cookie_name}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+    def has_old_cookie(self, request: Request) -> bool:
+        """Whether `request` carries the token cookie an earlier version set."""
+        return self._cookie_token(request) is not None
+
+    def expired_cookie_header(self) -> str:
+        """A Set-Cookie value that removes that cookie from the browser."""
+        return f"{self.cookie_name}=; Path=/; Max-Age=0; HttpOnly; SameSite=Strict"
 
     def process_request(self, inner: ProcessRequest | None) -> ProcessRequest:
         """A websockets `process_request` that checks first, then calls `inner`."""
@@ -312,14 +337,26 @@ class _Guarded:
         protocol = getattr(connection, "protocol", None)
         if protocol is not None and hasattr(protocol, "max_message_size"):
             protocol.max_message_size = MAX_CLIENT_MESSAGE_BYTES
-        response = self.inner(connection, request) if self.inner is not None else None
-        if isinstance(response, Awaitable):  # a coroutine or a future: as websockets does
-            response = await response
+        response: Response | None
+        if verdict.redirect is not None:
+            response = connection.respond(http.HTTPStatus.SEE_OTHER, "")
+            response.headers["Location"] = verdict.redirect
+            response.headers["Cache-Control"] = "no-store"
+        else:
+            if verdict.path is not None:
+                request = Request(verdict.path, request.headers)
+            response = await self._inner(connection, request)
         if isinstance(response, Response):
             for name, value in PAGE_HEADERS.items():
                 response.headers[name] = value
-            if verdict.set_cookie:
-                response.headers["Set-Cookie"] = admission.cookie_header()
+            if admission.has_old_cookie(request):
+                response.headers["Set-Cookie"] = admission.expired_cookie_header()
+        return response
+
+    async def _inner(self, connection: ServerConnection, request: Request) -> Response | None:
+        response = self.inner(connection, request) if self.inner is not None else None
+        if isinstance(response, Awaitable):  # a coroutine or a future: as websockets does
+            response = await response
         return response
 
 

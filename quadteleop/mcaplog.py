@@ -47,6 +47,7 @@ import struct
 import threading
 import time
 import zlib
+from array import array
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,7 +61,7 @@ from channel.profiles import ChannelProfile, profile_from_dict
 from channel.security import RATE_LIMITS_HZ
 from channel.transport import RateLimit
 from channel.vec import Vec3
-from channel.wire import JSON, Kind, Message, Rejects, VehicleState, decode
+from channel.wire import JSON, JSON_MAX_BYTES, Kind, Message, Rejects, VehicleState, decode
 from master.recording import MAGIC, MAX_SEED
 from quadteleop.recording import describe
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
@@ -394,27 +395,62 @@ def start_session_recorder(
 
 # -- reading -------------------------------------------------------------------------------
 
+# What reading keeps of each topic's messages besides seq, send_s and recv_s: per column its
+# name, the fields it is made of (in the message's "body" on the JSON topics) and its width;
+# three fields of numbers, or one field holding a list of three, make a 3-vector. The rest of
+# a message is dropped as it is read, so that a file costs what its count of messages says
+# (8 bytes a value kept), whatever they hold. "replaying" is a flag: replay_done is false.
+KEEP: Mapping[str, tuple[tuple[str, tuple[str, ...], int], ...]] = {
+    **{topic: (("xyz", ("x", "y", "z"), 3),) for topic in VEC3_TOPICS},
+    "slave/state": (("p", ("p",), 3), ("v", ("v",), 3), ("vp", ("vp",), 3),
+                    ("mass_kg", ("mass_kg",), 1)),
+    "slave/echo": (),
+    "master/state": (("t_s", ("t_s",), 1), ("q_m", ("q_m",), 3), ("hand_m", ("hand_m",), 3),
+                     ("force_N", ("force_N",), 3), ("ybar_m", ("ybar_m",), 3),
+                     ("energy_J", ("energy_J",), 1)),
+    "master/status": (("replaying", ("replay_done",), 1),),
+    **{topic: () for topic in JSON_TOPICS if topic not in ("master/state", "master/status")},
+}  # fmt: skip
+# The longest message record read of each kind: the recorder writes a JSON body of at most
+# channel.wire's 64 KiB, the other kinds in a few hundred bytes. A longer one is skipped
+# unparsed, so that parsing one costs at most about 1.5 MB, and only while it is parsed.
+MAX_ROW_BYTES: Mapping[Kind, int] = {
+    **{kind: 1024 for kind in Kind},
+    Kind.VEHICLE_STATE: 2048,
+    Kind.JSON: JSON_MAX_BYTES + 1024,
+}
+# Most messages read on each state topic: an hour at the recorder's 240 Hz, 4.6 h of a
+# setup's 60 Hz. With MAX_MESSAGES, reading keeps at most 1 M master states (17 values) and
+# 1 M vehicle states (13) and 6 M samples (6): 136 + 104 + 288 = 528 MB.
+MAX_STATE_MESSAGES = 1_000_000
+STATE_TOPICS = ("slave/state", "master/state")
+MAX_SCENARIO_BYTES = 2**20  # the metadata's scenario (100 obstacles and 100 pads: ~30 KB)
 
-@dataclass
+
 class Stream:
-    """One topic's messages, in the order recorded: the header columns and the fields."""
+    """One topic's messages in the order of receipt: the header columns and the fields its
+    readers use (`KEEP`), (N,) for a number, (N, 3) for a 3-vector."""
 
-    seq: np.ndarray
-    send_s: np.ndarray
-    recv_s: np.ndarray
-    rows: list[dict[str, Any]]
+    def __init__(
+        self,
+        seq: np.ndarray,  # (N,) int64
+        send_s: np.ndarray,  # (N,)
+        recv_s: np.ndarray,  # (N,)
+        fields: Mapping[str, np.ndarray],  # by KEEP's names
+    ) -> None:
+        self.seq, self.send_s, self.recv_s = seq, send_s, recv_s
+        self.fields = dict(fields)
 
     def vectors(self, name: str) -> np.ndarray:
-        """(N, 3) of a 3-vector field: x, y, z for the Vec3 streams, or a named one."""
-        if name == "xyz":
-            return np.array([[r["x"], r["y"], r["z"]] for r in self.rows], float).reshape(-1, 3)
-        return np.array([r[name] for r in self.rows], float).reshape(-1, 3)
+        """(N, 3) of a 3-vector field: "xyz" for the Vec3 streams, or a named one."""
+        return self.fields[name]
 
-    def bodies(self) -> list[dict[str, Any]]:
-        return [r["body"] for r in self.rows]
+    def column(self, name: str) -> np.ndarray:
+        """(N,) of a number field."""
+        return self.fields[name]
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self.seq)
 
 
 @dataclass
@@ -427,44 +463,84 @@ class SessionLog:
     streams: dict[str, Stream] = field(default_factory=dict)
     skipped: int = 0  # messages of unknown topics or malformed, not read
     damage: list[str] = field(default_factory=list)  # what a damaged file did not give
+    # the profile and seed of the first channel statistics (by receipt) that carry a profile,
+    # as the file has them: `session_channel` checks them
+    channel_start: tuple[JSON, JSON] | None = None
 
     def stream(self, topic: str) -> Stream:
         s = self.streams.get(topic)
-        return s if s is not None else Stream(np.zeros(0), np.zeros(0), np.zeros(0), [])
+        return s if s is not None else _Rows(topic).stream()
 
 
-def _row_ok(topic: str, row: object) -> bool:
-    """Whether a message read from a file has the fields its topic's readers use."""
-    if not isinstance(row, dict):
-        return False
-    head = (row.get("seq"), row.get("send_s"), row.get("recv_s"))
-    if not isinstance(head[0], int) or isinstance(head[0], bool) or not 0 <= head[0] < 2**63:
-        return False
-    if not all(_finite(v) and abs(v) <= MAX_SESSION_S for v in head[1:]):
-        return False
-    kind = TOPICS[topic]
-    if kind == Kind.JSON:
-        body = row.get("body")
-        if topic == "master/state" and isinstance(body, dict):
-            return (
-                _finite(body.get("t_s"))
-                and all(_vec3(body.get(k)) for k in ("q_m", "hand_m", "force_N", "ybar_m"))
-                and _finite(body.get("energy_J"))
-            )
-        return isinstance(body, dict)
-    if kind == Kind.VEHICLE_STATE:
-        return all(_vec3(row.get(k)) for k in ("p", "v", "vp")) and _finite(row.get("mass_kg"))
-    if kind == Kind.ECHO:
+class _Rows:
+    """One topic's messages while they are read: a compact array per column."""
+
+    def __init__(self, topic: str) -> None:
+        self.keep = KEEP[topic]
+        self.in_body = TOPICS[topic] == Kind.JSON
+        self.width = sum(w for _, _, w in self.keep)
+        self.seq = array("q")
+        self.send_s = array("d")
+        self.recv_s = array("d")
+        self.vals = array("d")  # self.width a message
+
+    def add(self, row: object) -> bool:
+        """Keep a message's JSON object if it has what its topic's readers use."""
+        if not isinstance(row, dict):
+            return False
+        seq, send_s, recv_s = row.get("seq"), row.get("send_s"), row.get("recv_s")
+        if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < 2**63:
+            return False
+        if not (_stamp(send_s) and _stamp(recv_s)):
+            return False
+        src = row.get("body") if self.in_body else row
+        if not isinstance(src, dict):
+            return False
+        vals: list[float] = []
+        for name, keys, width in self.keep:
+            got: object = [src.get(k) for k in keys]
+            if name == "replaying":
+                got = [1.0 if src.get("replay_done") is False else 0.0]
+            elif len(keys) < width:  # one field, a list
+                got = src.get(keys[0])
+            if not (isinstance(got, list) and len(got) == width and all(map(_finite, got))):
+                return False
+            vals.extend(float(x) for x in got)
+        self.seq.append(seq)
+        self.send_s.append(float(send_s))
+        self.recv_s.append(float(recv_s))
+        self.vals.extend(vals)
         return True
-    return all(_finite(row.get(k)) for k in ("x", "y", "z"))
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def stream(self) -> Stream:
+        """The columns in the order of receipt (stably sorted, if the file's was not)."""
+        n = len(self.seq)
+        seq = np.frombuffer(self.seq, np.int64) if n else np.zeros(0, np.int64)
+        send = np.frombuffer(self.send_s, float) if n else np.zeros(0)
+        recv = np.frombuffer(self.recv_s, float) if n else np.zeros(0)
+        vals = (np.frombuffer(self.vals, float) if n and self.width else np.zeros(0)).reshape(
+            n, self.width
+        )
+        if n > 1 and not bool(np.all(recv[1:] >= recv[:-1])):
+            order = np.argsort(recv, kind="stable")
+            seq, send, recv, vals = seq[order], send[order], recv[order], vals[order]
+        fields: dict[str, np.ndarray] = {}
+        at = 0
+        for name, _, width in self.keep:
+            fields[name] = vals[:, at] if width == 1 else vals[:, at : at + width]
+            at += width
+        return Stream(seq, send, recv, fields)
+
+
+def _stamp(v: object) -> TypeGuard[int | float]:
+    return _finite(v) and abs(v) <= MAX_SESSION_S
 
 
 def _finite(v: object) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _vec3(v: object) -> bool:
-    return isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)
 
 
 def _chunk_data(chunk: Any, name: str) -> bytes:
@@ -494,13 +570,13 @@ def _chunk_data(chunk: Any, name: str) -> bytes:
 
 
 def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
-    """The file's schema, channel, message and metadata records, in file order; chunks
+    """The file's records in file order (of a chunk's, its channels and messages); chunks
     decompressed within bounds. A damaged chunk is skipped (noted in `damage`); the file's
     end, truncated (a recorder killed), ends the reading with a note."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
     from mcap.opcode import Opcode
-    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.records import Channel, Chunk, Message
     from mcap.stream_reader import StreamReader
 
     reader = StreamReader(f, emit_chunks=True, record_size_limit=MAX_RECORD_BYTES)
@@ -533,25 +609,50 @@ def _records(f: IO[bytes], name: str, damage: list[str]) -> Iterator[Any]:
             total += len(data)
             if total > MAX_UNCOMPRESSED_BYTES:
                 raise FileLimit(f"{name}: more than {MAX_UNCOMPRESSED_BYTES} bytes of records")
-            stream = ReadDataStream(io.BytesIO(data))
-            inner: list[Any] = []
-            while stream.count < len(data):
-                opcode, length = stream.read1(), stream.read8()
-                counted()
-                if opcode == Opcode.CHANNEL:
-                    inner.append(Channel.read(stream))
-                elif opcode == Opcode.MESSAGE:
-                    inner.append(Message.read(stream, length))
-                elif opcode == Opcode.SCHEMA:
-                    inner.append(Schema.read(stream))
-                else:
-                    stream.read(length)
+            channels = []
+            records = 0
+            for op, a, n in _chunk_records(data):  # the whole chunk framed, first
+                records += 1
+                if op == Opcode.CHANNEL:
+                    channels.append(Channel.read(ReadDataStream(io.BytesIO(data[a : a + n]))))
         except FileLimit:
             raise
         except Exception as exc:  # the chunk's own defect, or its decompressor's or parser's
             damage.append(f"a damaged chunk skipped ({_why(exc)})")
             continue
-        yield from inner
+        count += records
+        if count > MAX_RECORDS:
+            raise FileLimit(f"{name}: more than {MAX_RECORDS} records")
+        # Whole: its records one at a time (a list of a 32 MiB chunk's messages would cost
+        # some 150 MB), the channels as parsed above.
+        next_channel = iter(channels)
+        for op, a, n in _chunk_records(data):
+            if op == Opcode.CHANNEL:
+                yield next(next_channel)
+            elif op == Opcode.MESSAGE:
+                yield Message.read(ReadDataStream(io.BytesIO(data[a : a + n])), n)
+
+
+MESSAGE_FIXED_BYTES = 22  # a message record's channel id, sequence and two times
+
+
+def _chunk_records(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(opcode, start, length) of each record in a chunk's records; a record that does not
+    fit in the chunk is a ValueError (the chunk is damaged)."""
+    from mcap.opcode import Opcode
+
+    at, end = 0, len(data)
+    while at < end:
+        if end - at < 9:
+            raise ValueError("a record's opcode and length cut off")
+        opcode, length = data[at], int.from_bytes(data[at + 1 : at + 9], "little")
+        at += 9
+        if length > end - at:
+            raise ValueError(f"a record of {length} bytes in the {end - at} left of its chunk")
+        if opcode == Opcode.MESSAGE and length < MESSAGE_FIXED_BYTES:
+            raise ValueError(f"a message record of {length} bytes")
+        yield opcode, at, length
+        at += length
 
 
 class FileLimit(ValueError):
@@ -580,11 +681,12 @@ def read_session(path: Path) -> SessionLog:
         raise ValueError(f"{path}: cannot read the recording ({exc.strerror})") from None
     if size > MAX_FILE_BYTES:
         raise ValueError(f"{name}: {size} bytes, more than a recording may hold")
-    rows: dict[str, list[dict[str, Any]]] = {}
-    topics: dict[int, str] = {}
+    rows: dict[str, _Rows] = {}
+    topics: dict[int, str] = {}  # the channels of the topics read (no other's name kept)
     meta: dict[str, str] | None = None
     skipped = 0
     damage: list[str] = []
+    start: tuple[float, JSON, JSON] | None = None  # (recv_s, profile, seed): channel_start
     n = 0
     try:
         with open(path, "rb") as f:
@@ -599,17 +701,33 @@ def read_session(path: Path) -> SessionLog:
                     if record.name == META_NAME and meta is None:  # the first one holds
                         meta = {str(k): str(v) for k, v in record.metadata.items()}
                 elif isinstance(record, Channel):
-                    topics[record.id] = str(record.topic).removeprefix("/")
+                    named = str(record.topic).removeprefix("/")
+                    if named in TOPICS:
+                        topics[record.id] = named
+                    else:
+                        topics.pop(record.id, None)
                 elif isinstance(record, Message):
                     n += 1
                     if n > MAX_MESSAGES:
                         raise ValueError(f"{name}: more than {MAX_MESSAGES} messages")
                     topic = topics.get(record.channel_id)
-                    row = _parse_row(topic, record.data) if topic in TOPICS else None
-                    if row is None or topic is None:
+                    if topic is None or len(record.data) > MAX_ROW_BYTES[TOPICS[topic]]:
                         skipped += 1
                         continue
-                    rows.setdefault(topic, []).append(row)
+                    row = _parse(record.data)
+                    into = rows.get(topic) or rows.setdefault(topic, _Rows(topic))
+                    if not into.add(row):
+                        skipped += 1
+                        continue
+                    if topic in STATE_TOPICS and len(into) > MAX_STATE_MESSAGES:
+                        raise ValueError(
+                            f"{name}: more than {MAX_STATE_MESSAGES} messages on /{topic}"
+                        )
+                    if topic == "channel/stats":
+                        assert isinstance(row, dict)  # (add took it)
+                        prof, recv_s = row["body"].get("profile"), row["recv_s"]
+                        if prof is not None and (start is None or recv_s < start[0]):
+                            start = (recv_s, prof, row["body"].get("seed", 0))
     except OSError as exc:
         raise ValueError(f"{name}: cannot read the recording ({exc.strerror})") from None
     if meta is None and damage:
@@ -619,6 +737,8 @@ def read_session(path: Path) -> SessionLog:
     if meta.get("format") != str(FORMAT):
         shown = describe(meta.get("format"))
         raise ValueError(f"{name}: metadata 'format' must be {FORMAT}, got {shown}")
+    if len(meta.get("scenario", "")) > MAX_SCENARIO_BYTES:
+        raise ValueError(f"{name}: metadata 'scenario' is over {MAX_SCENARIO_BYTES} bytes")
     try:
         scn_data = json.loads(meta["scenario"])
     except (KeyError, ValueError, RecursionError):
@@ -627,29 +747,21 @@ def read_session(path: Path) -> SessionLog:
         raise ValueError(f"{name}: metadata 'scenario' must be a JSON object")
     scenario = scenario_from_dict(scn_data, f"{name}: metadata scenario")
     log = SessionLog(path, meta, scenario, skipped=skipped, damage=damage)
-    for topic, rs in rows.items():
-        rs.sort(key=lambda r: r["recv_s"])
-        log.streams[topic] = Stream(
-            np.array([r["seq"] for r in rs], dtype=np.int64),
-            np.array([r["send_s"] for r in rs], float),
-            np.array([r["recv_s"] for r in rs], float),
-            rs,
-        )
+    log.channel_start = (start[1], start[2]) if start is not None else None
+    for topic in list(rows):  # (a topic's columns, re-sorted, free its unsorted ones)
+        log.streams[topic] = rows.pop(topic).stream()
     if damage:  # how much of the session the damaged file still gave
         read_s = max((s.recv_s[-1] for s in log.streams.values() if len(s)), default=0.0)
         damage[0] += f"; what was read covers the first {read_s:.1f} s"
     return log
 
 
-def _parse_row(topic: str | None, data: bytes) -> dict[str, Any] | None:
-    """One message's JSON object if it has what its topic's readers use, else None."""
-    if topic is None:
-        return None
+def _parse(data: bytes) -> object:
+    """A message's JSON (None if it is not JSON)."""
     try:
-        row = json.loads(data, parse_constant=_no_constant)
+        return json.loads(data, parse_constant=_no_constant)
     except (ValueError, RecursionError, UnicodeDecodeError):
         return None
-    return row if _row_ok(topic, row) else None
 
 
 def _no_constant(text: str) -> None:
@@ -670,11 +782,8 @@ class SessionChannel(NamedTuple):
 def session_channel(log: SessionLog) -> SessionChannel:
     """The channel profile and seed in force at the start (the first channel statistics
     that carry a profile: the relay leaves out one too long for a message)."""
-    for body in log.stream("channel/stats").bodies():
-        prof = body.get("profile")
-        if prof is None:
-            continue
-        seed = body.get("seed", 0)
+    if log.channel_start is not None:
+        prof, seed = log.channel_start
         if not isinstance(seed, int) or isinstance(seed, bool) or abs(seed) > MAX_SEED:
             return SessionChannel(None, 0, f"its seed is not a seed ({describe(seed)})")
         if not isinstance(prof, dict):
@@ -700,7 +809,7 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
     name = log.path.name
     hz = log.scenario.rates.operator_hz  # (the scenario's, validated; not the metadata's copy)
     hand = log.stream("master/hand")
-    replayed = any(b.get("replay_done") is False for b in log.stream("master/status").bodies())
+    replayed = bool(np.any(log.stream("master/status").column("replaying")))
     if len(hand) and not replayed:
         t, v = hand.recv_s, hand.vectors("xyz")
         # The master lets go of a browser's hand that falls silent (HAND_TIMEOUT_S): so here.
@@ -709,11 +818,9 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
         v = np.insert(v, gaps + 1, 0.0, axis=0)
     else:
         st = log.stream("master/state")
-        bodies = st.bodies()  # (each with t_s and hand_m: `_row_ok`)
-        if not bodies:
+        if not len(st):
             return []
-        t = np.array([b["t_s"] for b in bodies], float)
-        v = np.array([b["hand_m"] for b in bodies], float)
+        t, v = st.column("t_s"), st.vectors("hand_m")
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
     t0 = math.ceil(t[0] * hz) / hz  # the first hand tick holding a target
@@ -758,13 +865,13 @@ def session_result(log: SessionLog) -> Any:
     t_abs = vs.send_s
     t0 = float(t_abs[0])
     x, p = vs.vectors("p"), vs.vectors("vp")
-    mass = np.array([r["mass_kg"] for r in vs.rows], float)
-    bodies, m_t = ms.bodies(), ms.send_s  # (each with every field read here: `_row_ok`)
-    if bodies:
-        q = _zoh(m_t, np.array([b["q_m"] for b in bodies], float), t_abs)
-        f = _zoh(m_t, np.array([b["force_N"] for b in bodies], float), t_abs)
-        h = _zoh(m_t, np.array([b["hand_m"] for b in bodies], float), t_abs)
-        e = _zoh(m_t, np.array([float(b["energy_J"]) for b in bodies]), t_abs)
+    mass = vs.column("mass_kg")
+    m_t = ms.send_s
+    if len(ms):
+        q = _zoh(m_t, ms.vectors("q_m"), t_abs)
+        f = _zoh(m_t, ms.vectors("force_N"), t_abs)
+        h = _zoh(m_t, ms.vectors("hand_m"), t_abs)
+        e = _zoh(m_t, ms.column("energy_J"), t_abs)
     else:
         q = f = h = np.full((len(t_abs), 3), math.nan)
         e = np.full(len(t_abs), math.nan)
@@ -873,8 +980,7 @@ def latency_breakdown(log: SessionLog) -> list[dict[str, float]]:
     q_m, q_r = log.stream("master/q"), log.stream("relay/q")
     y_s, y_r = log.stream("slave/y"), log.stream("relay/y")
     vs, ms = log.stream("slave/state"), log.stream("master/state")
-    yb_t = ms.send_s  # (each master state with its ybar_m: `_row_ok`)
-    yb_v = np.array([b["ybar_m"] for b in ms.bodies()], float).reshape(-1, 3)
+    yb_t, yb_v = ms.send_s, ms.vectors("ybar_m")
     q_vec_t, q_vec = q_m.send_s, q_m.vectors("xyz")
     y_vec, p_vec = y_s.vectors("xyz"), vs.vectors("p")
     out = []

@@ -125,7 +125,7 @@ def test_every_kind_reads_back_exactly_through_the_mcap_reader(tmp_path: Path) -
     log = read_session(path)
     assert log.scenario == SCN
     assert log.stream("relay/q").recv_s - log.stream("relay/q").send_s == pytest.approx(0.0351)
-    assert log.stream("master/state").bodies()[0]["t_s"] == 1.25
+    assert log.stream("master/state").column("t_s")[0] == 1.25
 
 
 def test_the_operator_is_the_newest_target_at_each_hand_tick(tmp_path: Path) -> None:

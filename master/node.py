@@ -407,7 +407,9 @@ class _MasterLoop:
         self.cmds = _Commands(cfg, params, log)
         self.watchdog_log = RateLimitedLog(log)
         self.first_q_ns = 0  # when this master sent its first q(k), monotonic ns
+        self.first_y_ns = 0  # when it took its first fresh y(k) (the slave is up), ns
         self.unheard = False  # none of its q(k) has reached the slave for the watchdog's time
+        self.next_reach_k = 0  # the tick of the next check of it (10 Hz)
         self.y_in: Vec3 = ZERO
         self.target: Vec3 = ZERO
         self.state_every = max(1, round(rate_hz / cfg.state_hz))
@@ -422,6 +424,7 @@ class _MasterLoop:
         y = io.newest_y()
         if y is not None:
             self.y_in = y
+            self.first_y_ns = self.first_y_ns or time.monotonic_ns()
         q, qd = device.read()
         hand_fresh = hand_due(p, k) and self._hand_target(t, q)
         before = self.ms.feedback
@@ -458,8 +461,10 @@ class _MasterLoop:
                 self.cmds.act(cmd, io.channel_in_force() if start else None)
                 self.params = self.cmds.params
             self.cmds.take_file_results(t)
-        if k % self.status_every == 3:
+        if k >= self.next_reach_k:  # by count, not k % n: a stall skips ticks
+            self.next_reach_k = k + self.control_every
             self._check_reach(t)
+        if k % self.status_every == 3:
             self.cmds.refresh_list(t)
             io.status.put_json(to_json(self.status(t, sched)))
 
@@ -467,10 +472,11 @@ class _MasterLoop:
         """Say in one line when none of this master's q(k) has reached the slave (no echo of
         them) for the feedback watchdog's time, and when they do again. A master given
         another role's credential or certificate runs, and even hears y(k), while the hub
-        drops everything it publishes: only the echoes tell."""
-        if not self.first_q_ns:
-            return
-        heard_ns = max(self.first_q_ns, self.io.rtt.ours_ns)
+        drops everything it publishes: only the echoes tell. The clock starts with the first
+        y(k) as well as the first q(k), so that a slave still starting up is no alarm."""
+        if not (self.first_q_ns and self.first_y_ns):
+            return  # no slave to echo yet: the feedback watchdog's business
+        heard_ns = max(self.first_q_ns, self.first_y_ns, self.io.rtt.ours_ns)
         silent_s = (time.monotonic_ns() - heard_ns) * 1e-9
         unheard = silent_s > self.params.feedback_stale_after_s
         if unheard and not self.unheard:
@@ -478,7 +484,7 @@ class _MasterLoop:
             self.watchdog_log(
                 f"master: {'none' if never else 'no more'} of this master's q(k) "
                 f"{'has' if never else 'have'} reached the slave for {silent_s:.1f} s "
-                f"(no echo) at t = {t:.2f} s: is the slave up, and does the hub take this "
+                f"(no echo) at t = {t:.2f} s, though y(k) arrive: does the hub take this "
                 "master's credential or certificate as the master role?"
             )
         elif self.unheard and not unheard:

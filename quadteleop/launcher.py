@@ -7,7 +7,8 @@ alive after `GRACE_S` with SIGKILL, so the whole setup is down within 2 s.
 
 `--headless --replay FILE` runs a recorded operator in real time without a browser, judges
 the task from the vehicle's published state with the same conditions as the virtual-time run,
-and prints the same JSON metrics.
+and prints the same JSON metrics, then one line saying whether the replay stands (its exit
+status: `quadteleop.replay_verdict`).
 
 Security (README, "Security"): before any child starts, every option is checked and both
 ports are bound once to prove them free, so a taken zenoh port is one error line and never a
@@ -63,6 +64,7 @@ from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
 from quadteleop.mcaplog import SessionRecorder
 from quadteleop.metrics import LinkCounts, teleop_metrics
+from quadteleop.replay_verdict import replay_verdict
 from quadteleop.scenario import Scenario
 from slave.tick import SlaveMonitors
 
@@ -563,6 +565,10 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
             obs.slave.wait(timeout_s=1.0, newer_than=obs.slave.version)
             metrics = headless_metrics(obs, opt, time.monotonic() - t0)
             print(json_dumps(metrics))
+            if status == 0 and not stop.is_set():  # the replay ran to its end: does it stand?
+                verdict = replay_verdict(metrics, len(obs.monitor.goals))
+                log(f"quadteleop: {verdict.line}")
+                status = verdict.status
     finally:
         try:
             if recorder is not None:

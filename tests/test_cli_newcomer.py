@@ -2,6 +2,7 @@
 `git add -A` from a commit, a replay that fell behind exiting 0, the Omega.3 without its SDK,
 `None` and `nan` for what was not measured, a certificate's hosts listed twice."""
 
+import json
 import math
 import os
 import re
@@ -225,3 +226,60 @@ def test_the_omega3_without_its_sdk_is_one_line_exit_2_before_any_network(tmp_pa
         assert "omega3: Force Dimension SDK (libdrd) not found" in lines[0], lines[0]
         assert "zenoh" not in lines[0]
         assert took < 5.0, f"{argv[0]}: {took:.1f} s (waited for a hub?)"
+
+
+def _metrics(done: bool, reached: int, ticks: int, skipped: int) -> dict[str, object]:
+    timing = {"ticks": ticks, "skipped": skipped, "p50_us": 30.0, "late": 0}
+    return {"task_completed": done, "task_time_s": 37.5 if done else None,
+            "goals_reached": reached, "master_timing": timing}  # fmt: skip
+
+
+def test_a_replay_whose_master_fell_behind_or_missed_the_task_does_not_stand() -> None:
+    """The newcomer's run: 25,794 of about 129k ticks skipped, 3 of 5 goals, exit 0 without a
+    word. The verdict says both, and the status is REPLAY_FAILED for either."""
+    from quadteleop.replay_verdict import MAX_SKIPPED_SHARE, REPLAY_FAILED, replay_verdict
+
+    theirs = replay_verdict(_metrics(False, 3, 129_000 - 25_794, 25_794), 5)
+    assert theirs.status == REPLAY_FAILED == 3
+    assert theirs.line == (
+        "replay: 3 of 5 goals reached, task not completed; the master skipped 25794 of 129000 "
+        "ticks (20.00 %, more than 5 %: it fell behind) (exit status 3)"
+    )
+    fine = replay_verdict(_metrics(True, 5, 76_000, 120), 5)
+    assert fine.status == 0
+    assert fine.line == (
+        "replay: 5 of 5 goals reached, task completed in 37.5 s; the master skipped 120 of "
+        "76120 ticks (0.16 %)"
+    )
+    at_bound = round(MAX_SKIPPED_SHARE * 100_000)
+    assert replay_verdict(_metrics(True, 5, 100_000 - at_bound, at_bound), 5).status == 0
+    over = replay_verdict(_metrics(True, 5, 100_000 - at_bound - 1, at_bound + 1), 5)
+    assert over.status == 3 and "fell behind" in over.line and "task completed" in over.line
+    unknown = replay_verdict({**_metrics(True, 5, 1, 0), "master_timing": None}, 5)
+    assert unknown.status == 3 and "not known" in unknown.line
+
+
+def test_a_real_time_replay_that_misses_the_task_says_so_and_exits_3(tmp_path: Path) -> None:
+    rec = tmp_path / "op.csv"
+    made = _qt_env("sim", "teleop", "--duration", "3", "--record", rec)  # too short for a goal
+    assert made.returncode == 0, made.stderr
+    rt = _qt("run", "--headless", "--replay", rec, "--zenoh-port", _free_port(),
+             "--recordings", tmp_path / "rec", timeout=120)  # fmt: skip
+    assert rt.returncode == 3, rt.stderr
+    metrics = json.loads(rt.stdout)  # the figures still come, as strict JSON
+    assert metrics["task_completed"] is False
+    last = rt.stderr.strip().splitlines()[-1]
+    m = re.fullmatch(
+        r"quadteleop: replay: (\d) of 5 goals reached, task not completed; the master skipped "
+        r"(\d+) of (\d+) ticks \((\d+\.\d\d) %(, more than 5 %: it fell behind)?\) "
+        r"\(exit status 3\)",
+        last,
+    )
+    assert m is not None, last
+    timing = metrics["master_timing"]
+    assert int(m.group(1)) == metrics["goals_reached"]
+    assert (int(m.group(2)), int(m.group(3))) == (
+        timing["skipped"],
+        timing["ticks"] + timing["skipped"],
+    )
+    assert int(m.group(3)) >= 2000 * 3  # the whole recording, at 2 kHz

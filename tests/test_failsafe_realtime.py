@@ -40,7 +40,9 @@ def test_the_failsafe_timeline_is_the_same_in_virtual_and_real_time(tmp_path: Pa
         timeout=120,
         env=ENV,
     )
-    assert rt.returncode == 0, rt.stderr[-3000:]
+    # 16 s of the task is not the task: the replay says so and exits 3, its figures printed
+    assert rt.returncode == 3 and "task not completed" in rt.stderr, rt.stderr[-3000:]
+    assert not virtual["task_completed"]
     real = json.loads(rt.stdout)
     timeline = {
         k: (virtual[k], real[k])

@@ -266,15 +266,22 @@ def children(opt: RunOptions, credentials: Path) -> list[Child]:
 class Supervisor:
     """Starts the children in order, watches them, and stops them all."""
 
-    def __init__(self, kids: list[Child], log: Callable[[str], None] = print) -> None:
+    def __init__(
+        self, kids: list[Child], log: Callable[[str], None] = print, note: Path | None = None
+    ) -> None:
         self.kids = kids
         self.log = log
         self.failed: str | None = None
+        self.note = note  # where `stop` says why, for the web UI to show (webui.options)
 
     def start(self, ready_file: Path | None = None, stop: threading.Event | None = None) -> None:
         """Start the children in order; with `ready_file`, the first (the hub) must say it
         listens (by creating that file) before the others start."""
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        if self.note is not None:
+            from webui.options import STOP_NOTE_ENV
+
+            env[STOP_NOTE_ENV] = str(self.note)
         preexec = _die_with_parent(os.getpid())
         for i, kid in enumerate(self.kids):
             # Children ignore the terminal's Ctrl-C: the supervisor forwards it, in order.
@@ -292,7 +299,13 @@ class Supervisor:
                 return f"{kid.name} exited with code {kid.proc.returncode}"
         return None
 
-    def stop(self) -> None:
+    def stop(self, reason: str | None = None) -> None:
+        """Stop every child; `reason` (one line) first goes to the note, for the page."""
+        if reason is not None and self.note is not None:
+            try:
+                self.note.write_text(reason + "\n", encoding="utf-8")
+            except OSError:
+                pass  # the page then says only that the UI stopped
         alive = [(k, k.proc) for k in self.kids if k.proc is not None and k.proc.poll() is None]
         for _, proc in reversed(alive):
             proc.send_signal(signal.SIGINT)
@@ -523,7 +536,8 @@ PROGRESS_S = 5.0  # a headless replay's progress line, every this long, s
 
 def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str], None]) -> int:
     kids = children(opt, credentials)
-    sup = Supervisor(kids, log)
+    sup = Supervisor(kids, log, note=private / "stop-note")
+    reason = "quadteleop run was stopped (Ctrl-C or SIGTERM)"
     stop = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -557,6 +571,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
                     if master.proc.poll() == 0:
                         break  # the replay is over
                 log(f"quadteleop: {exited}; stopping the others")
+                reason = f"{exited}"
                 status = 1
                 break
         if obs is not None:
@@ -574,7 +589,7 @@ def _run(opt: RunOptions, credentials: Path, private: Path, log: Callable[[str],
             if recorder is not None:
                 close_recorder(*recorder, log)
         finally:
-            sup.stop()
+            sup.stop(reason)
         if obs is not None:
             obs.close()
         signal.signal(signal.SIGINT, previous)

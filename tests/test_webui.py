@@ -45,9 +45,10 @@ from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
 from webui.gui import SETTLE_S, Settled
 from webui.history import ChannelWindow, History, nice_step, y_range
+from webui.options import STOP_NOTE_ENV
 from webui.scene import HANDLE_SIZE_M, ConsoleLayout, console_layout, segments
 from webui.serve import WebUIError, check_port_free, is_loopback
-from webui.status import Link, status_markdown
+from webui.status import Link, details_markdown, status_markdown
 from webui.stylus import BrowserStylus, clip_to_sphere
 from webui.world import DEFAULT_WORLD, world_from_dict
 
@@ -273,18 +274,87 @@ def test_the_status_names_each_link_and_the_failsafe() -> None:
         },
         0.2,
     )
-    text = status_markdown(up, Link({"final": True}, 0.1), Link(None, math.inf), 5.0, 1, 1, 59.6)
+    stopped, unseen = Link({"final": True}, 0.1), Link(None, math.inf)
+    text = status_markdown(up, stopped, unseen, 5.0, 1)
     assert "| master | up | stylus" in text
     assert "| slave | stopped |" in text and "**HOVER**" in text
     assert "| channel | **not seen** |" in text
-    # in words and milliseconds, not percentiles of microseconds
-    assert (
-        "ticks start within 0.04 ms of time (99 %), 0.09 ms (99.9 %), worst 0.70 ms; "
-        "2 of 1000 late" in text
-    )
-    assert "p99" not in text and " us" not in text and "in flight" not in text
     assert "**lost** (5 s)" in text
     assert Link({}, 3.0).state == "lost"
+    # The loops' timing is in the folded details, in words and milliseconds, not
+    # percentiles of microseconds.
+    assert "ticks start" not in text
+    details = details_markdown(up, stopped, unseen, 1, 59.6)
+    assert (
+        "ticks start within 0.04 ms of time (99 %), 0.09 ms (99.9 %), worst 0.70 ms; "
+        "2 of 1000 late" in details
+    )
+    assert "p99" not in details and " us" not in details and "in flight" not in details
+    assert "browsers 1, UI loop 60 Hz" in details
+
+
+def test_the_status_says_normal_drops_as_information_and_faults_as_rejections() -> None:
+    """Stale samples and duplicates are what loss and reordering make (the newcomer read
+    "master y: 9439 rejected (stale 9439)" as an alarm); a forged one is still a rejection."""
+    master = Link({"rejects": {"y": {"stale": 9439, "duplicate": 2}}}, 0.2)
+    slave = Link({"rejects": {"q": {"stale": 12, "bad_kind": 3}}}, 0.2)
+    text = status_markdown(master, slave, Link(None, math.inf), 0.1, 0)
+    assert (
+        "master y: 9439 stale samples dropped (normal under reordering), 2 duplicates dropped"
+        in text
+    )
+    assert "**master**" not in text and "rejected (stale" not in text
+    assert "**slave** q: 3 rejected (bad\\_kind 3)" in text
+    assert "slave q: 12 stale samples dropped" in text
+
+
+def test_plain_text_keeps_brackets_and_punctuation_and_stays_markdown_safe() -> None:
+    """The messages read "outside ?0.5, 38.59?": brackets and every other ASCII punctuation
+    mark are kept (escaped for markdown), HTML never passes, the rest is "?"."""
+    from webui.status import plain
+
+    reason = "gains: eta = 60 is outside [0.5, 38.59] 1/s (condition (25))"
+    assert plain(reason, 200) == (
+        "gains: eta = 60 is outside \\[0\\.5, 38\\.59\\] 1/s \\(condition \\(25\\)\\)"
+    )
+    assert plain("<img src=x onerror=alert(1)>") == ("&lt;img src=x onerror=alert\\(1\\)&gt;")
+    assert plain("*bold* _x_ `c` | [a](b) # ~ & \\") == (
+        "\\*bold\\* \\_x\\_ \\`c\\` \\| \\[a\\]\\(b\\) \\# \\~ &amp; \\\\"
+    )
+    assert plain("é\n\x00") == "???"
+    assert plain("x" * 70, 60) == "x" * 60 + "..."
+
+
+def test_a_lost_link_needs_two_statuses_to_be_up_again() -> None:
+    """The master killed in the browser test read "lost" at 0.22 s and then "up" again. A
+    link is "late" (not lost) one missed status after its last, lost after three (1.5 s, the
+    slave's own watchdog), and up again only after two statuses in a row."""
+    from slave.tick import HOVER_AFTER_S
+    from webui.status import LATE_S, LOST_S, Liveness, link_cell
+
+    assert LOST_S == HOVER_AFTER_S == 1.5 and LATE_S == 1.0
+    live, body = Liveness(), {"t_s": 1.0}
+    assert live.link(body, 0.4, 1).state == "up"
+    late = live.link(body, 1.2, 1)  # a stall of 1.2 s: the old 1.2 s bound said "lost (1 s)"
+    assert late.state == "late" and link_cell(late) == "up (last status 1.2 s ago)"
+    lost = live.link(body, 1.6, 1)
+    assert lost.state == "lost" and link_cell(lost) == "**lost** (2 s)"
+    back = live.link(body, 0.05, 2)  # one status, late (a hub that held it): still lost
+    assert back.state == "lost" and "up at the next" in link_cell(back)
+    assert live.link(body, 0.3, 2).state == "lost"  # no new status, no recovery
+    assert live.link(body, 0.1, 3).state == "up"  # the second in a row
+    assert live.link({"final": True}, 9.0, 4).state == "stopped"
+    assert Liveness().link(None, math.inf, 0).state == "not seen"
+
+
+def test_the_channel_list_holds_every_packaged_profile() -> None:
+    """The panel lacked outage-demo and bursty-35ms: it lists the profile registry."""
+    from channel.profiles import profile_names
+    from webui.channel_form import PRESETS
+
+    assert set(PRESETS) == set(profile_names()) >= {"outage-demo", "bursty-35ms", "none"}
+    for name in PRESETS:
+        assert preset_profile(name)["name"] == name
 
 
 # ---------------------------------------------------------------- listening
@@ -360,6 +430,7 @@ class Stack:
         for args in self.commands.values():
             args += ["--prefix", self.prefix]
         self.tmp = tmp
+        self.stop_note = tmp / "stop-note"  # as `run` tells the UI why it stops it
         self.children: dict[str, subprocess.Popen] = {}
 
     def start(self) -> None:
@@ -370,7 +441,11 @@ class Stack:
                 cwd=ROOT,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env={**os.environ, "QUADTELEOP_WEBUI_TOKEN": self.token},
+                env={
+                    **os.environ,
+                    "QUADTELEOP_WEBUI_TOKEN": self.token,
+                    STOP_NOTE_ENV: str(self.stop_note),
+                },
             )
             log.close()
             if name == "channel":
@@ -1179,9 +1254,14 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
     assert goals_ticked(page) == live
 
 
-def test_the_page_says_within_2_s_that_a_process_is_gone(page, stack) -> None:
-    """The master killed: the status's master row says lost within 2 s. (The last test of
-    the stack: it leaves the master dead.)"""
+def test_the_page_says_within_2_s_that_a_process_is_gone_and_then_that_the_setup_stopped(
+    page, stack
+) -> None:
+    """The master killed: the status's master row says lost within 2 s and stays lost (it
+    once read "lost" at 0.22 s, then "up" again). Then the UI is stopped as `run` stops it
+    when a child dies (the reason in the note file, then SIGINT): the page says the setup
+    stopped, and why, where it read "slave up" under the reconnect dots. (The last test of
+    the stack: it leaves the master dead and the UI stopped.)"""
 
     def master_row() -> str:
         text = page.evaluate("() => document.body.innerText")
@@ -1199,3 +1279,46 @@ def test_the_page_says_within_2_s_that_a_process_is_gone(page, stack) -> None:
     took = time.monotonic() - t_kill
     master.wait(timeout=10)
     assert "lost" in master_row() and took < 2.0, (took, master_row())
+    rows = []
+    while time.monotonic() - t_kill < took + 3.0:
+        rows.append(master_row())
+        time.sleep(0.1)
+    assert all("lost" in r for r in rows), rows
+
+    stack.stop_note.write_text(f"master exited with code {master.returncode}\n")
+    stack.children["webui"].send_signal(signal.SIGINT)
+    said = "THE SETUP STOPPED: master exited with code -9"
+    assert wait_page_text(page, said, 10.0), page.evaluate("() => document.body.innerText")
+    assert stack.children["webui"].wait(timeout=15) == 0
+
+
+def test_the_launcher_says_why_it_stops_before_it_stops_the_ui(tmp_path) -> None:
+    """`run`'s supervisor writes the reason into the note the UI reads, before its SIGINT."""
+    from quadteleop.launcher import Child, Supervisor
+    from webui.options import STOP_NOTE_ENV
+
+    seen = tmp_path / "seen"
+    waits = (
+        "import os, signal, sys, time\n"
+        "def on_int(*_):\n"
+        f"    open({str(seen)!r}, 'w').write(open(os.environ[{STOP_NOTE_ENV!r}]).read())\n"
+        "    sys.exit(0)\n"
+        "signal.signal(signal.SIGINT, on_int)\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(30)\n"
+    )
+    kids = [
+        Child("dies", [PYTHON, "-c", "raise SystemExit(3)"]),
+        Child("ui", [PYTHON, "-c", waits]),
+    ]
+    sup = Supervisor(kids, lambda _line: None, note=tmp_path / "note")
+    sup.start()
+    deadline = time.monotonic() + 30.0
+    while (exited := sup.poll()) is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert exited == "dies exited with code 3"
+    time.sleep(1.0)  # (the waiting child's handler installed)
+    sup.stop(exited)
+    assert kids[1].proc is not None and kids[1].proc.wait(timeout=10) == 0
+    assert seen.read_text() == "dies exited with code 3\n"

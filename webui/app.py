@@ -25,6 +25,7 @@ the first.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -100,6 +101,7 @@ from webui.gui import (
 from webui.history import ChannelWindow, History, y_range
 from webui.hud import hud_markdown, task_goals
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
+from webui.options import STOP_NOTE_ENV, STOP_NOTE_MAX
 from webui.scene import (
     CAMERAS,
     WIDE_ASPECT,
@@ -111,7 +113,15 @@ from webui.scene import (
     console_layout,
 )
 from webui.serve import WebUIError, is_loopback, start_viser
-from webui.status import FAILSAFE_NAMES, Link, plain, status_markdown
+from webui.status import (
+    FAILSAFE_NAMES,
+    Link,
+    Liveness,
+    details_markdown,
+    plain,
+    status_markdown,
+    stopped_markdown,
+)
 from webui.stylus import BrowserStylus
 from webui.world import World, world_from_dict
 
@@ -124,6 +134,7 @@ SAFETY_MODES = {
     "hold": (Failsafe.HOVER, "hold where it is"),
     "release": (Failsafe.NOMINAL, "fly again (released)"),
 }
+STOPPED_SHOWN_S = 0.5  # the "setup stopped" text is sent this long before the server stops
 FRAME_AFTER_S = 1.0  # a narrow screen's view is fitted this long after its camera reports
 HISTORY_HZ = 20.0  # plotted samples per second (a 300 px plot needs no more)
 
@@ -267,6 +278,7 @@ class WebUI:
             [world.start_m], maxlen=options.trail_points
         )
         self.versions = {"vehicle": 0, "master": 0, "stats": 0, "master_status": 0}
+        self.liveness = {"master": Liveness(), "slave": Liveness(), "channel": Liveness()}
         self.last_vehicle: VehicleState | None = None
         self.vehicle_recv_s = -math.inf
         self.failsafe = -1
@@ -310,6 +322,16 @@ class WebUI:
         self._guarded("drawing", self._draw, now)  # its input comes from the network too
         self._guarded("a new browser's view", self._frame_new_clients)
         self.refusals.show_notes()
+
+    def show_stopped(self, reason: str | None) -> None:
+        """The panel says that the setup (or this UI) stopped, and why: a page whose server
+        is gone keeps showing what it last received, and read "slave up" while reconnecting."""
+        text = stopped_markdown(reason)
+        with self.server.atomic():
+            self.panel.status.content = text
+            self.panel.hud.content = text
+            with self.server.gui.add_modal("The setup stopped" if reason else "The web UI stopped"):
+                self.server.gui.add_markdown(text)
 
     def _guarded(
         self, what: str, step: Callable[P, object], *args: P.args, **kwargs: P.kwargs
@@ -663,6 +685,7 @@ class WebUI:
         now_ns = time.monotonic_ns()
 
         def link(
+            name: str,
             slot: Latest[Message[MasterStatus]]
             | Latest[Message[SlaveStatus]]
             | Latest[Message[ChannelStats]],
@@ -670,7 +693,7 @@ class WebUI:
             msg, recv_ns, version = slot.get_stamped()
             if msg is None:
                 return Link(None, math.inf)
-            return Link(to_json(msg.body), (now_ns - recv_ns) * 1e-9)
+            return self.liveness[name].link(to_json(msg.body), (now_ns - recv_ns) * 1e-9, version)
 
         v, m = self.last_vehicle, self.last_master
         task = self.task
@@ -689,17 +712,34 @@ class WebUI:
             goals=goals,
         )
         v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf
+        links = (
+            link("master", self.master_status),
+            link("slave", self.slave_status),
+            link("channel", self.channel_stats),
+        )
         self.panel.status.content = status_markdown(
-            link(self.master_status),
-            link(self.slave_status),
-            link(self.channel_stats),
+            *links,
             v_age,
             self.last_vehicle.failsafe if self.last_vehicle is not None else None,
-            len(self.server.get_clients()),
-            self.loop_hz,
             ui_refused=self.admission.counts() if self.admission is not None else None,
             gui_refused=self.refusals.counts(),
         )
+        self.panel.status_details.content = details_markdown(
+            *links, len(self.server.get_clients()), self.loop_hz
+        )
+
+
+def read_stop_note() -> str | None:
+    """Why the launcher stopped the UI ($QUADTELEOP_STOP_NOTE names the file), or None."""
+    path = os.environ.get(STOP_NOTE_ENV)
+    if not path:
+        return None
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            text = f.read(STOP_NOTE_MAX).strip()
+    except OSError:
+        return None
+    return text.splitlines()[0] if text else None
 
 
 def _aspect(client: viser.ClientHandle) -> float:
@@ -789,6 +829,8 @@ def run_webui(
             finally:
                 if ui.session_rec is not None:
                     ui.close_session_recording()
+                ui.show_stopped(read_stop_note())
+                time.sleep(STOPPED_SHOWN_S)  # (for the browsers to receive it)
             dt = time.monotonic() - t0
             log(
                 f"webui: {ui.scene_updates} scene updates in {dt:.1f} s "

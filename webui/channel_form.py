@@ -29,7 +29,7 @@ from channel.profiles import NAMED_PROFILES, profile_from_dict
 # and unchecked: `profile_form` and `profile_from_dict` check what they read.
 ProfileDict: TypeAlias = dict[str, Any]
 
-PRESETS = ("none", "paper-35ms", "paper-500ms")
+PRESETS = tuple(NAMED_PROFILES)  # every packaged profile, from the registry
 CUSTOM = "custom"
 JITTER_SPAN = 3.0  # truncation bounds at mean +- JITTER_SPAN * jitter
 

@@ -45,6 +45,12 @@ SETTLE_S = 0.3  # a value input unchanged for this long is acted on
 INTENT_QUEUE = 64  # pending key presses and clicks kept; older ones are dropped
 PLOT_HEIGHT_PX = 112
 PLOT_PANEL_WIDTH_PX = 330
+# The control panel is docked on the right, so that the canvas (and the camera presets fitted
+# to its aspect) is only the part of the window the panels leave free; the plots start folded
+# into a rail on the left (a click opens them). At 1280 x 800 the scene had 611 px of width
+# free (48 %) between the open plots and the floating panel, with the overview's east side
+# under the panel.
+CONTROL_PANEL_WIDTH_PX = 340
 RECORD_BUTTONS = {"record": "record_start", "stop recording": "record_stop"}  # -> click
 REPLAY_BUTTONS = {"replay": "replay_start", "stop replay": "replay_stop"}
 SESSION_BUTTONS = {"record session": "session_start", "stop": "session_stop"}  # MCAP
@@ -215,6 +221,8 @@ class Panel:
             gui.add_markdown(KEYS_HINT)
         with gui.add_folder("Status"):
             self.status = gui.add_markdown("waiting for the first messages...")
+            with gui.add_folder("loop timing, channel measures", expand_by_default=False):
+                self.status_details = gui.add_markdown("-")
         with gui.add_folder("Vehicle"):
             self.safety = gui.add_button_group("vehicle", tuple(SAFETY_BUTTONS))
             self.safety_note = gui.add_markdown(
@@ -301,6 +309,9 @@ class Panel:
                 )
         self.plot_panel.dock_left()
         self.plot_panel.set_width(PLOT_PANEL_WIDTH_PX)
+        self.plot_panel.minimize()
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(CONTROL_PANEL_WIDTH_PX)
 
         for key, action in KEYS.items():
             cmd = server.gui.add_command(f"stylus: {key}", hotkey=key)

@@ -2,8 +2,11 @@
 and what each node rejected or refused.
 
 Each process publishes a JSON status at 2 Hz; a link is "up" while its newest status is less
-than `STALE_S` old, "stopped" after a status marked final, "lost" after silence, "not seen"
-before the first. Pure formatting: the UI loop passes what it holds and shows the text.
+than `LATE_S` old, "late" (said as information) up to `LOST_S`, "lost" after that, "stopped"
+after a status marked final, "not seen" before the first. A link judged lost stays lost until
+`RECOVER_STATUSES` statuses have arrived again (`Liveness`): one status held up in a stalled
+hub or host does not make a dead process look alive. Pure formatting: the UI loop passes what
+it holds and shows the text.
 
 Every field comes from the network and is untrusted: a field of the wrong type is ignored,
 nothing here raises, and text from a message goes through `plain` (viser renders raw HTML
@@ -19,20 +22,42 @@ from dataclasses import dataclass
 
 from channel.control import Failsafe, Feedback
 
-STALE_S = 1.2  # a 2 Hz status older than this (2.4 periods): the link is lost
-# (with the panel refreshed at 4 Hz, the page says "lost" at most 1.2 + 0.25 s after the
-# last status; the issue asks for 2 s)
+STATUS_PERIOD_S = 0.5  # every process publishes its status at 2 Hz
+LATE_S = 2.0 * STATUS_PERIOD_S  # one status missed: "late", not yet an alarm
+# Three missed: "lost". That is the slave's own watchdog (slave.tick.HOVER_AFTER_S, 1.5 s
+# without a fresh q: hover), and with the panel refreshed at 4 Hz the page says "lost" at most
+# LOST_S - 0 + 0.25 s after a process dies right after a status (1.75 s: within the 2 s asked).
+# It was 1.2 s (2.4 periods): an ordinary stall of this shared machine during a drag made the
+# master "lost (1 s)" while it ran.
+LOST_S = 3.0 * STATUS_PERIOD_S
+RECOVER_STATUSES = 2  # a lost link is "up" again after this many statuses
+STALE_S = LOST_S  # the vehicle's 60 Hz state: lost after as long a silence
 FAILSAFE_NAMES = {int(f): f.name.lower() for f in Failsafe}  # the VehicleState codes
 REASONS_SHOWN = 6  # most reasons listed per stream
-_SAFE = frozenset(string.ascii_letters + string.digits + " .,:;=+/%'()-")
+_AS_IS = frozenset(string.ascii_letters + string.digits + " ,:;=/%'")
+_ENTITIES = {"<": "&lt;", ">": "&gt;", "&": "&amp;"}  # HTML: never a tag, never an entity
 
 
 def plain(value: object, limit: int = 60) -> str:
-    """`value` as text safe in markdown: letters, digits, a little punctuation; bounded."""
+    """`value` as text safe in markdown, shown as written: letters, digits and spaces as they
+    are, `<`, `>` and `&` as HTML entities (viser renders raw HTML), any other printable ASCII
+    punctuation escaped with a backslash (CommonMark shows an escaped punctuation mark as
+    itself: no emphasis, link, table cell or list); anything else (control characters,
+    non-ASCII) as "?"; at most `limit` characters of `value`."""
     text = value if isinstance(value, str) else str(value)
     cut = len(text) > limit
-    out = "".join(c if c in _SAFE else ("\\_" if c == "_" else "?") for c in text[:limit])
+    out = "".join(_plain_char(c) for c in text[:limit])
     return out + ("..." if cut else "")
+
+
+def _plain_char(c: str) -> str:
+    if c in _AS_IS:
+        return c
+    if c in _ENTITIES:
+        return _ENTITIES[c]
+    if c in string.punctuation:
+        return "\\" + c
+    return "?"
 
 
 def _count(v: object) -> int | None:
@@ -65,18 +90,44 @@ def counts_phrase(m: object, verb: str = "rejected") -> str | None:
     return f"{total} {verb} ({shown}{more})"
 
 
-def rejects_text(rejects: object) -> str | None:
-    """Per stream ({"q": {reason: n}, ...}) or flat ({reason: n}) reject counts."""
+# Drops that loss and reordering make by design: said as information, not as rejections.
+NORMAL_DROPS = {
+    "stale": "stale samples dropped (normal under reordering)",
+    "duplicate": "duplicates dropped (normal when the channel duplicates)",
+    "stream_switches": "sender restarts followed",
+}
+
+
+def _streams(rejects: object) -> list[tuple[str | None, Mapping[str, object]]]:
+    """Per stream ({"q": {reason: n}, ...}) or flat ({reason: n}) counts, as (stream, counts)."""
     if not isinstance(rejects, Mapping):
-        return None
-    parts = []
+        return []
     flat = {k: v for k, v in rejects.items() if not isinstance(v, Mapping)}
-    if (phrase := counts_phrase(flat)) is not None:
-        parts.append(phrase)
-    for stream, m in rejects.items():
-        if isinstance(m, Mapping) and (phrase := counts_phrase(m)) is not None:
-            parts.append(f"{plain(stream, 20)}: {phrase}")
+    out: list[tuple[str | None, Mapping[str, object]]] = [(None, flat)] if flat else []
+    out += [(str(k), m) for k, m in rejects.items() if isinstance(m, Mapping)]
+    return out
+
+
+def rejects_text(rejects: object) -> str | None:
+    """What a node rejected, per stream, without the normal drops (`NORMAL_DROPS`)."""
+    parts = []
+    for stream, m in _streams(rejects):
+        bad = {k: v for k, v in m.items() if k not in NORMAL_DROPS}
+        if (phrase := counts_phrase(bad)) is not None:
+            parts.append(phrase if stream is None else f"{plain(stream, 20)}: {phrase}")
     return "; ".join(parts) or None
+
+
+def normal_drops_text(node: str, rejects: object) -> str | None:
+    """ "master y: 9439 stale samples dropped (normal under reordering)", or None."""
+    parts = []
+    for stream, m in _streams(rejects):
+        said = [f"{n} {NORMAL_DROPS[k]}" for k in NORMAL_DROPS if (n := _count(m.get(k)))]
+        if said:
+            parts.append(
+                ", ".join(said) if stream is None else f"{plain(stream, 20)}: " + ", ".join(said)
+            )
+    return f"{node} " + "; ".join(parts) if parts else None
 
 
 def feedback_line(m: Mapping[str, object]) -> str | None:
@@ -133,15 +184,42 @@ class Link:
 
     body: Mapping[str, object] | None  # the JSON status (None before the first)
     age_s: float  # time since it arrived, s (inf before the first)
+    held_lost: bool = False  # judged lost and not back yet (`Liveness`), whatever the age
 
     @property
     def state(self) -> str:
-        """ "up", "stopped", "lost" or "not seen"."""
+        """ "up", "late", "lost", "stopped" or "not seen"."""
         if self.body is None:
             return "not seen"
         if self.body.get("final"):
             return "stopped"
-        return "up" if self.age_s < STALE_S else "lost"
+        if self.held_lost or self.age_s >= LOST_S:
+            return "lost"
+        return "up" if self.age_s < LATE_S else "late"
+
+
+class Liveness:
+    """One process's link over time: lost after LOST_S of silence, and up again only once
+    RECOVER_STATUSES statuses have arrived since (hysteresis: a lone late status, one a
+    stalled hub held up, does not bring a dead process back)."""
+
+    def __init__(self) -> None:
+        self.lost = False
+        self.version = 0  # the status slot's version last judged
+        self.since_lost = 0  # statuses arrived since the link was judged lost
+
+    def link(self, body: Mapping[str, object] | None, age_s: float, version: int) -> Link:
+        """The link of the newest status (`version` counts the statuses received)."""
+        arrived, self.version = max(0, version - self.version), version
+        if body is None or body.get("final"):
+            self.lost = False
+            return Link(body, age_s)
+        if age_s >= LOST_S:
+            self.lost, self.since_lost = True, 0
+        elif self.lost:
+            self.since_lost += arrived
+            self.lost = self.since_lost < RECOVER_STATUSES
+        return Link(body, age_s, self.lost)
 
 
 def ui_refusals(
@@ -162,8 +240,12 @@ def ui_refusals(
 def link_cell(link: Link) -> str:
     """The link's state for the table, with the silence when it is lost."""
     s = link.state
+    if s == "lost" and link.age_s < LOST_S:
+        return "**lost** (a status again: up at the next)"
     if s == "lost":
         return f"**lost** ({link.age_s:.0f} s)"
+    if s == "late":
+        return f"up (last status {link.age_s:.1f} s ago)"
     if s == "not seen":
         return "**not seen**"
     return s
@@ -227,13 +309,13 @@ def status_markdown(
     channel: Link,
     vehicle_age_s: float,
     failsafe: int | None,
-    browsers: int,
-    loop_hz: float,
     *,
     ui_refused: Mapping[str, int] | None = None,
     gui_refused: Mapping[str, int] | None = None,
 ) -> str:
-    """The status panel's text (GitHub-flavoured markdown).
+    """The status panel's text (GitHub-flavoured markdown): the links, the failsafe, what
+    went wrong in bold, the normal drops as plain information (the loops' timing and the
+    channel's measures are `details_markdown`'s, in a folded folder).
 
     `ui_refused` counts the connections this UI refused (by reason), `gui_refused` the GUI
     values it refused (by widget)."""
@@ -241,7 +323,6 @@ def status_markdown(
     if failsafe:
         fs = f"**{fs.upper()}**"
     m, s, c = _body(master), _body(slave), _body(channel)
-    q, y = _sub(c, "q"), _sub(c, "y")
     mode = []
     rec = m.get("recording")
     if isinstance(rec, str) and rec:
@@ -276,20 +357,46 @@ def status_markdown(
         refused_text("slave", s),
         node_rejects("channel", c),
         ui_refusals(ui_refused, gui_refused),
+        normal_drops_text("master", m.get("rejects")),
+        normal_drops_text("slave", s.get("rejects")),
     ]
     lines = [
         *([feedback, ""] if feedback else []),
         *rows,
         "",
         *[x for line in counts if line for x in (line, "")],
-        f"**master loop** {timing_cell(master.body)}",
-        "",
-        f"**slave loop** {timing_cell(slave.body)}",
-        "",
-        f"**channel since its profile was set**: to the vehicle (q) "
-        f"{_pct(q.get('drop_rate'))} lost, {_ms(q.get('delay_mean_ms'))} delay; back (y) "
-        f"{_pct(y.get('drop_rate'))} lost, {_ms(y.get('delay_mean_ms'))} delay",
-        "",
-        f"browsers {browsers}, UI loop {loop_hz:.0f} Hz",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines).rstrip("\n")
+
+
+def details_markdown(
+    master: Link, slave: Link, channel: Link, browsers: int, loop_hz: float
+) -> str:
+    """The status's details (a folded folder): the loops' timing, the channel's measured
+    loss and delay, this UI's browsers and loop rate."""
+    c = _body(channel)
+    q, y = _sub(c, "q"), _sub(c, "y")
+    return "\n".join(
+        [
+            f"**master loop** {timing_cell(master.body)}",
+            "",
+            f"**slave loop** {timing_cell(slave.body)}",
+            "",
+            f"**channel since its profile was set**: to the vehicle (q) "
+            f"{_pct(q.get('drop_rate'))} lost, {_ms(q.get('delay_mean_ms'))} delay; back (y) "
+            f"{_pct(y.get('drop_rate'))} lost, {_ms(y.get('delay_mean_ms'))} delay",
+            "",
+            f"browsers {browsers}, UI loop {loop_hz:.0f} Hz",
+        ]
+    )
+
+
+def stopped_markdown(reason: str | None) -> str:
+    """What the page shows once the setup (or this UI alone) has stopped: it no longer
+    updates, and why it stopped, when the launcher said."""
+    if reason:
+        return (
+            f"**THE SETUP STOPPED**: {plain(reason, 200)}. `quadteleop run` stopped every "
+            "process; this page no longer updates (start the setup again and reload)."
+        )
+    return "**THIS WEB UI STOPPED** (it was asked to); this page no longer updates."

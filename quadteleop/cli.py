@@ -563,8 +563,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.json:
         _report(metrics, written, True)
         return 0
-    print(f"{args.file}: {res.metrics['duration_s']:.1f} s, channel {res.metrics['channel']}, "
-          f"{res.metrics['goals_reached']} of {res.metrics['goals']} goals")  # fmt: skip
+    from quadteleop.textout import shown
+
+    print(f"{args.file}: {shown(res.metrics['duration_s'], '.1f')} s, channel "
+          f"{shown(res.metrics['channel'])}, {res.metrics['goals_reached']} of "
+          f"{res.metrics['goals']} goals")  # fmt: skip
     for topic, n in iter_topics(log):
         print(f"  /{topic:<16} {n:>8} messages")
     if summary:
@@ -576,8 +579,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         )
         for name, st in summary.items():
             print(
-                f"  {name:<16} {st['median_ms']:8.1f}  [{st['p10_ms']:.1f}, "
-                f"{st['p90_ms']:.1f}]  ({st['motions']:.0f} motions)"
+                f"  {name:<16} {shown(st['median_ms'], '.1f'):>8}  [{shown(st['p10_ms'], '.1f')}"
+                f", {shown(st['p90_ms'], '.1f')}]  ({shown(st['motions'], '.0f')} motions)"
             )
     else:
         print("no motion of the operator's hand from rest: no per-stage latency")
@@ -686,10 +689,11 @@ def _report(metrics: Mapping[str, object], written: Sequence[Path], as_json: boo
         for path in written:
             print(f"wrote {path}", file=sys.stderr)
         return
+    from quadteleop.textout import shown
+
     width = max(len(k) for k in metrics)
     for key, value in metrics.items():
-        shown = f"{value:.6g}" if isinstance(value, float) else str(value)
-        print(f"{key:<{width}}  {shown}")
+        print(f"{key:<{width}}  {shown(value)}")
     for path in written:
         print(f"wrote {path}")
 

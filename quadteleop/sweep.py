@@ -46,6 +46,7 @@ from channel.profiles import (
     UniformDelaySpec,
 )
 from quadteleop.scenario import Scenario
+from quadteleop.textout import NOT_MEASURED
 
 if TYPE_CHECKING:  # matplotlib is imported by the figure's code only
     from matplotlib.figure import Figure
@@ -509,7 +510,7 @@ def summary_table(rows: list[SweepRow], task: bool = True) -> str:
         cells = [e["method"], e["profile"], done]
         for key, _, fmt in SUMMARY_FIGURES:
             mean, std = e[key]
-            cells.append("-" if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
+            cells.append(NOT_MEASURED if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -157,19 +157,25 @@ def test_a_sweep_refuses_to_write_over_its_outputs(tmp_path: Path) -> None:
     assert forced.returncode == 2 and "--scheduler" in forced.stderr, forced.stderr
 
 
-def test_report_refuses_to_write_over_its_figures(tmp_path: Path) -> None:
+def _hovering_session(path: Path) -> Path:
+    """Half a second of a hovering vehicle and a master at rest, recorded as the recorder
+    writes sessions (tests/test_mcap.py's Session)."""
     from channel.control import Feedback, MasterState, to_json
     from channel.wire import encode_json, encode_vehicle_state
     from tests.test_mcap import HOVER, Session
 
     s = Session()
-    for k in range(30):  # half a second of a hovering vehicle and a master at rest
+    for k in range(30):
         t = 0.5 + k / 60
         s.put("slave/state", lambda q, ns: encode_vehicle_state(q, ns, HOVER), t, t + 1e-3)
         state = MasterState(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                             (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.3, Feedback.FRESH)  # fmt: skip
         s.put("master/state", lambda q, ns, st=state: encode_json(q, ns, to_json(st)), t, t)
-    session = s.save(tmp_path / "flight.mcap")
+    return s.save(path)
+
+
+def test_report_refuses_to_write_over_its_figures(tmp_path: Path) -> None:
+    session = _hovering_session(tmp_path / "flight.mcap")
     first = _qt_env("report", session)
     assert first.returncode == 0, first.stderr
     figs = sorted((tmp_path / "flight-report").glob("*.png"))
@@ -283,3 +289,49 @@ def test_a_real_time_replay_that_misses_the_task_says_so_and_exits_3(tmp_path: P
         timing["ticks"] + timing["skipped"],
     )
     assert int(m.group(3)) >= 2000 * 3  # the whole recording, at 2 kHz
+
+
+NOT_MEASURED_WORDS = re.compile(r"\b(None|nan|NaN|inf)\b")
+
+
+def _values(text: str) -> dict[str, str]:
+    return dict(line.split(None, 1) for line in text.splitlines() if " " in line.strip())
+
+
+def test_text_outputs_print_what_was_not_measured_one_way(tmp_path: Path) -> None:
+    """sim teleop printed `None` for the failsafe times and `nan` for the task time of the
+    same unfinished run; replay and a flight the same: now one rendering, "-"."""
+    from quadteleop.textout import NOT_MEASURED
+
+    rec = tmp_path / "op.csv"
+    teleop = _qt_env("sim", "teleop", "--duration", "2", "--record", rec)
+    assert teleop.returncode == 0, teleop.stderr
+    replay = _qt_env("replay", rec)
+    assert replay.returncode == 0, replay.stderr
+    for out in (teleop, replay):
+        assert not NOT_MEASURED_WORDS.search(out.stdout), out.stdout
+        v = _values(out.stdout)
+        assert v["task_completed"] == "False" and v["goals_reached"] == "0"
+        for key in ("task_time_s", "failsafe_hover_s", "feedback_stale_s"):  # (were nan, None)
+            assert v[key] == NOT_MEASURED, (key, v[key])
+        assert float(v["max_force_N"]) > 0.0  # what was measured stays a number
+
+
+def test_the_sweep_summary_and_the_report_print_it_the_same_way(tmp_path: Path) -> None:
+    from quadteleop.sweep import COLUMNS, SUMMARY_FIGURES, summary_table
+    from quadteleop.textout import NOT_MEASURED
+
+    row: dict[str, float | bool | str] = {c: 0.01 for c in COLUMNS}
+    row.update(method="pspm", profile="paper-35ms", task_completed=False,
+               task_time_s=math.nan)  # fmt: skip
+    table = summary_table([row, {**row, "seed": 1.0}])
+    head, _, line = table.splitlines()
+    cells = dict(zip(head.strip("| ").split(" | "), line.strip("| ").split(" | "), strict=True))
+    assert cells["task time [s]"] == NOT_MEASURED, cells
+    labels = [label for key, label, _ in SUMMARY_FIGURES if key != "task_time_s"]
+    assert all(cells[label] != NOT_MEASURED for label in labels), cells
+
+    session = _hovering_session(tmp_path / "flight.mcap")
+    report = _qt_env("report", session)
+    assert report.returncode == 0, report.stderr
+    assert not NOT_MEASURED_WORDS.search(report.stdout), report.stdout

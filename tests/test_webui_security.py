@@ -879,15 +879,16 @@ def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
     )
     with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
         ctx = launch_browser(pw, profile)
+        ctx.set_default_timeout(90_000)  # swiftshader on two shared cores: screenshots too
         try:
             page = ctx.new_page()
             sockets: list[str] = []
             page.on("websocket", lambda ws: sockets.append(ws.url))
             assert page.goto(f"http://127.0.0.1:{port}/").status == 403  # type: ignore[union-attr]
             assert page.goto(f"http://127.0.0.1:{port}/?token={TOKEN}").status == 200  # type: ignore[union-attr]
-            page.wait_for_selector("canvas", timeout=30_000)
-            page.get_by_text("Browser stylus").wait_for(timeout=30_000)
-            colours = wait_rendered(page)
+            page.wait_for_selector("canvas", timeout=60_000)
+            page.get_by_text("Browser stylus").wait_for(timeout=60_000)
+            colours = wait_rendered(page, timeout_s=60.0)
             assert colours > 200, f"canvas shows {colours} colours"
             # viser's client opens its websocket at the page's URL, under the token's path;
             # no cookie holds the token.

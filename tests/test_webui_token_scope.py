@@ -148,6 +148,7 @@ def test_another_local_server_never_receives_the_token(ui: UiProcess, other: Oth
     port = ui.port
     with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
         ctx = launch_browser(pw, profile)
+        ctx.set_default_timeout(90_000)  # two cores shared with other browsers and servers
         try:
             page = ctx.new_page()
             sockets: list[str] = []
@@ -210,6 +211,7 @@ def test_a_token_cookie_left_by_an_earlier_version_is_cleared(
     port = ui.port
     with sync_playwright() as pw, tempfile.TemporaryDirectory() as profile:
         ctx = launch_browser(pw, profile)
+        ctx.set_default_timeout(90_000)  # two cores shared with other browsers and servers
         try:
             ctx.add_cookies(
                 [

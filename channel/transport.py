@@ -26,20 +26,24 @@ DROP loses samples spontaneously, in bursts, even on loopback with a nearly idle
 one, at no measurable cost in latency. (An earlier 2 kHz run: DROP lost 31/15000 in 4
 bursts, BLOCK 0.)
 
-`declare_teleop_publisher` uses express=True (no batching: a 48-byte sample leaves at once) and
-Priority.REAL_TIME. It used CongestionControl.BLOCK, and BLOCK let one subscriber stall a
-setup (issue 19): a client that never reads (a monitor credential is enough) fills its link,
-and a hub routing a BLOCK sample to it waits on that link, up to zenoh's 5 s
-`wait_before_close`, for every sender at once (measured, `bench/bench_slow_subscriber.py`:
-relay/q silent 7.5 s, the slave in failsafe). The streams are newest-wins, so a full link
-should drop for that link only: the teleoperation streams and the statuses are DROP, the
-hub rewrites every put it sends on to DROP (`channel.security.hub_egress_qos`, whoever
-published it), and each link's queues are `TX_QUEUE_BATCHES` batches deep, so that a
-healthy link keeps what the 2-batch default lost under DROP (the table above). zenoh drops a
-DROP sample after `wait_before_drop` (1 ms) without a free batch and then flags the queue as
-congested, dropping at once until it drains: a stuck link costs its hub one 1 ms wait, not one
-per sample. Measured with `bench/bench_slow_subscriber.py healthy` (the project's hub and
-clients, 500 Hz and 2 kHz, 3 x 10^4 samples each): see README.md, "Security".
+`declare_teleop_publisher` used express=True (a sample takes a batch of its own) and
+CongestionControl.BLOCK, and BLOCK let one subscriber stall a setup (issue 19): a client that
+never reads (a monitor credential is enough) fills its link, and a hub routing a BLOCK
+sample to it waits on that link, up to zenoh's 5 s `wait_before_close`, for every sender at
+once (`bench/bench_slow_subscriber.py attack`: relay/q silent 7.5 s, the slave in failsafe;
+12.6 s and its 1 kHz loop frozen 10 s with the slave as the hub). The streams are
+newest-wins, so a full link should drop for that link only: the teleoperation streams and
+the statuses are now DROP, and the hub rewrites every put it sends on to DROP
+(`channel.security.hub_egress_qos`), whoever published it. zenoh drops a DROP sample after
+`wait_before_drop` (1 ms) without a free batch and then flags that link's queue as
+congested, dropping at once until it drains: a stuck link costs its hub one 1 ms wait, not
+one per sample. So that a healthy link loses nothing under DROP, the streams are not express
+(Priority.REAL_TIME still): zenoh's adaptive batching sends a sample at once on an idle link
+and packs samples into one batch only while the link is busy, where express samples take a
+batch each and overflow the queue (measured, loopback, project hub: a burst of 2000 puts
+lost 875 and 1966 express, 0 and 0 batched; at 500 Hz paced p50 0.22-0.43 ms express,
+0.25-0.29 ms batched, p99 2.4-4.6 and 4.0-5.3 ms, 0 lost of 5000 each); and each link's
+queues are `TX_QUEUE_BATCHES` deep. Measured against the old setting: README.md, "Security".
 
 Commands (the web UI's `declare_control_publisher`) stay BLOCK on their sender's own link:
 the web UI is no real-time loop, and its link to the hub is its own.
@@ -103,8 +107,7 @@ CONTROL_PRIORITY = zenoh.Priority.DATA
 CONTROL_CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK  # one-shot commands
 STATUS_CONGESTION_CONTROL = zenoh.CongestionControl.DROP  # periodic: the next one replaces it
 # Batches per priority queue of every link (zenoh's default 2, its maximum 16; allocated lazily,
-# 64 KiB each): with DROP a healthy link loses nothing unless its sender's transmit task stalls
-# for 16 express samples (32 ms of q at 500 Hz) plus zenoh's 1 ms wait_before_drop.
+# 64 KiB each, so some 20,000 samples of 48 bytes before a DROP stream loses one).
 TX_QUEUE_BATCHES = 16
 # zenoh.open in peer mode waits up to scouting/delay (default 500 ms) for the connect
 # endpoints, and on loopback it often waits the whole delay although connected in 3 ms.
@@ -454,9 +457,10 @@ def declare_teleop_publisher(
     priority: zenoh.Priority = TELEOP_PRIORITY,
     congestion_control: zenoh.CongestionControl = TELEOP_CONGESTION_CONTROL,
 ) -> zenoh.Publisher:
-    """A publisher for a 1-2 kHz stream: express (unbatched), real-time priority, DROP."""
+    """A publisher for a 1-2 kHz stream: real-time priority, DROP, batched only under
+    back-pressure (see the module docstring)."""
     return session.declare_publisher(
-        key, express=True, priority=priority, congestion_control=congestion_control
+        key, express=False, priority=priority, congestion_control=congestion_control
     )
 
 

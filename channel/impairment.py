@@ -373,7 +373,7 @@ def read_trace_records(
     semicolons or whitespace, `column` (0-based) taken; blank lines and `#` comments are
     ignored, and so is a first record that is neither a number nor a marker (a CSV header).
     Each delay must lie in [0, max_ms]; at most MAX_TRACE_VALUES records. Errors name the file
-    and the line.
+    and the line, never what the line holds (a trace file may be someone else's secret).
     """
     path = Path(path)
     records: list[float | None] = []
@@ -384,7 +384,7 @@ def read_trace_records(
             continue
         fields = [f for f in _FIELD_SPLIT.split(line) if f]
         if column >= len(fields):
-            raise ValueError(f"{path.name}:{lineno}: no column {column} in {raw.strip()[:80]!r}")
+            raise ValueError(f"{path.name}:{lineno}: no column {column} (it has {len(fields)})")
         text = fields[column]
         if len(records) == MAX_TRACE_VALUES:
             raise ValueError(f"{path.name}:{lineno}: more than {MAX_TRACE_VALUES} records")
@@ -398,14 +398,12 @@ def read_trace_records(
             if header_allowed:
                 header_allowed = False
                 continue
-            raise ValueError(
-                f"{path.name}:{lineno}: not a delay in ms (nor 'lost'): {text[:80]!r}"
-            ) from None
+            raise ValueError(f"{path.name}:{lineno}: not a delay in ms (nor 'lost')") from None
         header_allowed = False
         if not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"{path.name}:{lineno}: delay must be finite and >= 0 ms, got {value}")
+            raise ValueError(f"{path.name}:{lineno}: delay must be finite and >= 0 ms")
         if value > max_ms:
-            raise ValueError(f"{path.name}:{lineno}: delay must be <= {max_ms:g} ms, got {value}")
+            raise ValueError(f"{path.name}:{lineno}: delay must be <= {max_ms:g} ms")
         records.append(value)
     if not records:
         raise ValueError(f"{path.name}: no delays found")

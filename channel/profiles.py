@@ -87,9 +87,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 from os import PathLike
-from pathlib import Path
+from pathlib import Path, PurePath
 from types import MappingProxyType
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from channel.impairment import (
     LINK_DIRECTIONS,
@@ -547,7 +547,7 @@ def _bounds(t: _Table) -> tuple[float, float]:
     return lo, hi
 
 
-def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
+def _parse_delay(t: _Table, base_dir: Path, files: _Files) -> DelaySpec:
     model = t.choice("model", _DELAY_MODELS, "constant")
     if model == "constant":
         value = t.number("value_ms", 0.0, ge=0.0, le=MAX_DELAY_MS)
@@ -584,7 +584,7 @@ def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
                 ) from None
         return TruncatedNormalDelaySpec(_s(mean), _s(std), _s(lo), _s(hi))
     # trace
-    if t.has("file") and not allow_files:
+    if t.has("file") and files == "refused":
         raise t.fail("file:", FILES_REFUSED)
     if t.has("values_ms") == t.has("file"):
         raise t.fail("values_ms", "or file is required for model 'trace' (exactly one of them)")
@@ -602,14 +602,45 @@ def _parse_delay(t: _Table, base_dir: Path, allow_files: bool) -> DelaySpec:
                 )
         t.finish(("model", "values_ms"))
         return TraceDelaySpec(tuple(_s(float(v)) for v in values))
-    values_ms = _read_trace_file(t, base_dir, lambda p, c: read_trace_ms(p, c, MAX_DELAY_MS))
+    values_ms = _read_trace_file(t, base_dir, files, lambda p, c: read_trace_ms(p, c, MAX_DELAY_MS))
     return TraceDelaySpec(tuple(_s(v) for v in values_ms))
 
 
-def _read_trace_file(t: _Table, base_dir: Path, read: Callable[[Path, int], _T]) -> _T:
-    """A trace table's `file` (relative to `base_dir`) and `column`, read by `read`; every
-    failure a one-line error naming the key."""
-    path = base_dir / t.string("file")
+# Where a profile's trace files may be: none (a profile from the network), in the profile's
+# folder (a file's), or anywhere (the command line's --allow-trace-path).
+_Files = Literal["refused", "beside", "anywhere"]
+TRACE_PATH_HINT = "--allow-trace-path permits it"
+
+
+def _trace_path(t: _Table, base_dir: Path, anywhere: bool) -> Path:
+    """A trace table's `file`, relative to the profile's folder `base_dir` and inside it: no
+    absolute path, no '..', no symlink leading out of it (a profile from someone else must
+    not read another file of the machine), unless `anywhere`."""
+    name = t.string("file")
+    path = base_dir / name
+    if anywhere:
+        return path
+    given = PurePath(name)
+    if given.is_absolute():
+        raise t.fail("file", f"must be relative to the profile's folder ({TRACE_PATH_HINT})")
+    if ".." in given.parts:
+        raise t.fail("file", f"must not climb out of the profile's folder ({TRACE_PATH_HINT})")
+    try:
+        inside = path.resolve().is_relative_to(base_dir.resolve())
+    except (OSError, RuntimeError):  # a symlink loop
+        inside = False
+    if not inside:
+        raise t.fail("file", f"leads out of the profile's folder by a symlink ({TRACE_PATH_HINT})")
+    return path
+
+
+def _read_trace_file(
+    t: _Table, base_dir: Path, files: _Files, read: Callable[[Path, int], _T]
+) -> _T:
+    """A trace table's `file` (relative to `base_dir`, the profile's folder) and `column`,
+    read by `read`; every failure a one-line error naming the key, and the trace file's line
+    without what it holds."""
+    path = _trace_path(t, base_dir, files == "anywhere")
     column = _column(t)
     t.finish(("model", "file", "column"))
     if not path.is_file():
@@ -620,8 +651,8 @@ def _read_trace_file(t: _Table, base_dir: Path, read: Callable[[Path, int], _T])
         raise t.fail("file:", str(exc)) from None
 
 
-def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
-    if t.has("file") and not allow_files:
+def _parse_loss_trace(t: _Table, base_dir: Path, files: _Files) -> LossSpec:
+    if t.has("file") and files == "refused":
         raise t.fail("file:", FILES_REFUSED)
     if t.has("pattern") == t.has("file"):
         raise t.fail("pattern", "or file is required for model 'trace' (exactly one of them)")
@@ -633,7 +664,7 @@ def _parse_loss_trace(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
             raise t.fail("pattern", f"must hold at most {MAX_TRACE_VALUES} samples")
         t.finish(("model", "pattern"))
         return TraceLossSpec(tuple(c == "1" for c in text))
-    return TraceLossSpec(_read_trace_file(t, base_dir, read_loss_pattern))
+    return TraceLossSpec(_read_trace_file(t, base_dir, files, read_loss_pattern))
 
 
 def is_profile_name(name: str) -> bool:
@@ -648,10 +679,10 @@ def _column(t: _Table) -> int:
     return column
 
 
-def _parse_loss(t: _Table, base_dir: Path, allow_files: bool) -> LossSpec:
+def _parse_loss(t: _Table, base_dir: Path, files: _Files) -> LossSpec:
     model = t.choice("model", _LOSS_MODELS, "none")
     if model == "trace":
-        return _parse_loss_trace(t, base_dir, allow_files)
+        return _parse_loss_trace(t, base_dir, files)
     if model == "none":
         t.finish(("model",))
         return NoLossSpec()
@@ -706,14 +737,17 @@ def profile_from_dict(
     default_name: str | None = None,
     *,
     allow_files: bool = False,
+    trace_anywhere: bool = False,
 ) -> ChannelProfile:
     """Validate a TOML-layout dict (see the module docstring) into a `ChannelProfile`.
 
     `source` prefixes every error message; `default_name` is used when the dict has no `name`
     (a file's stem). A trace `delay.file` is refused unless `allow_files` (only for a profile
     read from a local file, never one received over the network); it is looked up relative to
-    `base_dir`.
+    `base_dir` and must lie inside it (`_trace_path`) unless `trace_anywhere` (the command
+    line's --allow-trace-path).
     """
+    files: _Files = ("anywhere" if trace_anywhere else "beside") if allow_files else "refused"
     top = _Table(data, source, "")
     name = top.string("name", default_name, MAX_NAME_CHARS)
     if not name:
@@ -728,11 +762,9 @@ def profile_from_dict(
     delay: DelaySpec = ConstantDelaySpec()
     loss: LossSpec = NoLossSpec()
     if top.has("delay"):
-        delay = _parse_delay(
-            _Table(top.raw("delay"), source, "delay."), Path(base_dir), allow_files
-        )
+        delay = _parse_delay(_Table(top.raw("delay"), source, "delay."), Path(base_dir), files)
     if top.has("loss"):
-        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."), Path(base_dir), allow_files)
+        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."), Path(base_dir), files)
     outages = _parse_outages(top) if top.has("outages") else ()
     top.finish(
         ("name", "description", "duplicate_probability", "in_order", "delay", "loss", "outages")
@@ -772,9 +804,10 @@ def profile_from_toml(
     return profile_from_dict(parse_toml(text, source), source, base_dir, allow_files=allow_files)
 
 
-def load_profile_file(path: str | PathLike[str]) -> ChannelProfile:
-    """Load a profile from a local TOML file (its trace `delay.file`, if any, is read
-    relative to it); its name defaults to the file's stem."""
+def load_profile_file(path: str | PathLike[str], *, trace_anywhere: bool = False) -> ChannelProfile:
+    """Load a profile from a local TOML file (its trace `file`s, if any, are read relative to
+    it, and only from its folder unless `trace_anywhere`); its name defaults to the file's
+    stem."""
     path = Path(path)
     text = read_text_file(path, "channel profile")
     return profile_from_dict(
@@ -783,6 +816,7 @@ def load_profile_file(path: str | PathLike[str]) -> ChannelProfile:
         path.parent,
         default_name=path.stem,
         allow_files=True,
+        trace_anywhere=trace_anywhere,
     )
 
 
@@ -791,14 +825,16 @@ def profile_names() -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
 
 
-def load_profile(name_or_path: str | PathLike[str]) -> ChannelProfile:
-    """A shipped profile by name (see `profile_names`), or a TOML file.
+def load_profile(
+    name_or_path: str | PathLike[str], *, trace_anywhere: bool = False
+) -> ChannelProfile:
+    """A shipped profile by name (see `profile_names`), or a TOML file (`load_profile_file`).
 
     Anything that is a PathLike, ends in ".toml" or contains a path separator is a file.
     """
     text = str(name_or_path)
     if isinstance(name_or_path, PathLike) or text.endswith(".toml") or "/" in text:
-        return load_profile_file(name_or_path)
+        return load_profile_file(name_or_path, trace_anywhere=trace_anywhere)
     path = PROFILE_DIR / f"{text}.toml"
     if not path.is_file():
         known = ", ".join(profile_names())

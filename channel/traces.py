@@ -129,10 +129,7 @@ def read_mahimahi(path: str | Path) -> tuple[int, ...]:
         if not line:
             continue
         if not _DIGITS.fullmatch(line) or len(line) > 15:
-            raise ValueError(
-                f"{path.name}:{lineno}: not a millisecond timestamp (an integer >= 0): "
-                f"{line[:80]!r}"
-            )
+            raise ValueError(f"{path.name}:{lineno}: not a millisecond timestamp (an integer >= 0)")
         t = int(line)
         if out and t < out[-1]:
             raise ValueError(

@@ -221,26 +221,29 @@ def _cmd_flight(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_channel(name_or_path: str, where: str = "--channel") -> ChannelProfile:
+def _load_channel(
+    name_or_path: str, where: str = "--channel", anywhere: bool = False
+) -> ChannelProfile:
     from channel.profiles import load_profile
 
     try:
-        return load_profile(name_or_path)
+        return load_profile(name_or_path, trace_anywhere=anywhere)
     except ValueError as exc:
         raise UsageError(f"{where}: {exc}") from None
 
 
-def _load_scenario(name_or_path: str) -> Scenario:
+def _load_scenario(name_or_path: str, anywhere: bool = False) -> Scenario:
     from quadteleop.scenario import load_scenario
 
     try:
-        return load_scenario(name_or_path)
+        return load_scenario(name_or_path, channel_anywhere=anywhere)
     except ValueError as exc:
         raise UsageError(f"--scenario: {exc}") from None
 
 
 def _teleop_scenario(args: argparse.Namespace) -> Scenario:
-    return _with_method(_load_scenario(args.scenario), args)
+    anywhere = getattr(args, "allow_trace_path", False)
+    return _with_method(_load_scenario(args.scenario, anywhere), args)
 
 
 def _finish_teleop(
@@ -273,9 +276,10 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration > limit:
         raise UsageError(f"--duration must be <= {limit:g} s, got {args.duration:g}")
     if args.channel is not None:
-        profile = _load_channel(args.channel)
+        profile = _load_channel(args.channel, anywhere=args.allow_trace_path)
     else:
-        profile = _load_channel(scn.channel, f"scenario {scn.name}: channel")
+        where = f"scenario {scn.name}: channel"
+        profile = _load_channel(scn.channel, where, args.allow_trace_path)
     _teleop_outputs(args, profile.name)
     try:
         res = run_teleop(scn, profile, seed=args.seed, duration_s=args.duration)
@@ -748,6 +752,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tp.add_argument(
         "--record", type=Path, metavar="FILE", help="record the operator's hand targets to FILE"
+    )
+    tp.add_argument(
+        "--allow-trace-path",
+        action="store_true",
+        help="let the scenario's channel file and the profile's trace files be anywhere "
+        "(default: only in the folder of the file that names them)",
     )
     _add_teleop_common(tp, "--record's file and --out's figures")
     tp.set_defaults(handler=_cmd_teleop)

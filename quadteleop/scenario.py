@@ -634,8 +634,9 @@ def packaged_scenarios() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A packaged scenario by name (e.g. `paper-task`) or a TOML file by path."""
+def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -> Scenario:
+    """A packaged scenario by name (e.g. `paper-task`) or a TOML file by path (its `channel`
+    file found beside it: `_channel_beside`)."""
     text_name = str(name_or_path)
     packaged = resources.files("quadteleop") / "scenarios" / f"{text_name}.toml"
     if is_packaged_name(text_name):
@@ -659,23 +660,47 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             raise ValueError(f"{source}: invalid JSON: {str(exc)[:200]}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{source}: a scenario must be a JSON object")
-        return _channel_beside(scenario_from_dict(data, source), name_or_path)
+        return _channel_beside(scenario_from_dict(data, source), name_or_path, True)
     data = parse_toml(text, f"{source}: invalid TOML")
-    return _channel_beside(scenario_from_dict(data, source), name_or_path)
+    return _channel_beside(scenario_from_dict(data, source), name_or_path, channel_anywhere)
 
 
-def _channel_beside(scn: Scenario, source: str | Path) -> Scenario:
-    """A scenario file's relative `channel` file is found beside the scenario file (a packaged
-    scenario's channel is a profile name)."""
+CHANNEL_PATH_HINT = "--allow-trace-path permits it"
+
+
+def _channel_beside(scn: Scenario, source: str | Path, anywhere: bool) -> Scenario:
+    """A scenario file's `channel` file, found beside the scenario file: a TOML scenario (one
+    from someone else) may name only a file in its own folder (no absolute path, no '..', no
+    symlink leading out), unless `anywhere`. A JSON scenario is how a recording's scenario
+    travels to the processes (`run --replay`, with their --channel): its channel is kept,
+    or found beside it. A packaged scenario's channel is a profile name."""
     from channel.profiles import NAMED_PROFILES
 
     if scn.channel in NAMED_PROFILES or is_packaged_name(str(source)):
         return scn
     channel = Path(scn.channel)
-    beside = Path(source).parent / channel
-    if not channel.is_absolute() and beside.is_file():
-        return replace(scn, channel=str(beside))
-    return scn
+    folder = Path(source).parent
+    beside = folder / channel
+    if anywhere:
+        if not channel.is_absolute() and beside.is_file():
+            return replace(scn, channel=str(beside))
+        return scn
+    if not (scn.channel.endswith(".toml") or "/" in scn.channel):
+        return scn  # a profile's name (load_profile says which exist)
+    name = Path(source).name
+    if channel.is_absolute():
+        raise ValueError(f"{name}: channel must be relative to its folder ({CHANNEL_PATH_HINT})")
+    if ".." in channel.parts:
+        raise ValueError(f"{name}: channel must not climb out of its folder ({CHANNEL_PATH_HINT})")
+    try:
+        inside = beside.resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError):  # a symlink loop
+        inside = False
+    if not inside:
+        raise ValueError(
+            f"{name}: channel leads out of its folder by a symlink ({CHANNEL_PATH_HINT})"
+        )
+    return replace(scn, channel=str(beside))
 
 
 def is_packaged_name(name: Any) -> bool:

@@ -157,7 +157,7 @@ def test_trace_replays_cyclically(tmp_path: Path) -> None:
 def test_trace_file_errors_name_file_and_line(tmp_path: Path) -> None:
     f = tmp_path / "bad.txt"
     f.write_text("30\n31\nlots\n")
-    with pytest.raises(ValueError, match=r"^bad.txt:3: not a delay in ms \(nor 'lost'\): 'lots'$"):
+    with pytest.raises(ValueError, match=r"^bad.txt:3: not a delay in ms \(nor 'lost'\)$"):
         read_trace_ms(f)
     f.write_text("30\n-1\n")
     with pytest.raises(ValueError, match=r"^bad.txt:2: delay must be"):

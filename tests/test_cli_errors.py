@@ -456,8 +456,10 @@ def test_profile_dicts_may_not_name_trace_files(tmp_path):
     text = f'name = "n"\n[delay]\nmodel = "trace"\nfile = "{tmp_path / "lab.csv"}"\n'
     with pytest.raises(ValueError, match="delay.file: trace files may only be given"):
         profile_from_toml(text, "net")
-    # A local file (the command line, a scenario file) may.
-    assert profile_from_dict(data, "local", allow_files=True).delay.delays_s == (0.03, 0.04)
+    # A local file (the command line, a scenario file) may: in its own folder, or anywhere
+    # with the command line's --allow-trace-path (tests/test_trace_paths.py).
+    anywhere = profile_from_dict(data, "local", allow_files=True, trace_anywhere=True)
+    assert anywhere.delay.delays_s == (0.03, 0.04)
     local = tmp_path / "lab.toml"
     local.write_text('[delay]\nmodel = "trace"\nfile = "lab.csv"\n')
     assert load_profile(local).delay.delays_s == (0.03, 0.04)

@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the browser harness of the tests
 
 from quadteleop.mcaplog import latency_breakdown, latency_figure, read_session  # noqa: E402
-from tests.test_webui import free_ports, launch_browser, wait_rendered  # noqa: E402
+from tests.browser import launch_browser, wait_rendered  # noqa: E402
+from tests.test_realtime import free_ports  # noqa: E402
 
 STAGES = ("key to hand", "hand to q", "q to slave", "slave to y", "y to master", "y to force")
 
@@ -71,8 +72,7 @@ def main() -> int:
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.5)
-            page.wait_for_selector("canvas", timeout=30_000)
-            wait_rendered(page)
+            wait_rendered(page)  # (the 3D canvas laid out, then showing the scene)
             time.sleep(3.0)  # the vehicle airborne, hovering
             page.evaluate("() => document.activeElement && document.activeElement.blur()")
             for n in range(args.presses):

@@ -150,12 +150,15 @@ def test_the_token_when_required_by_query_or_by_path_never_by_cookie() -> None:
     same = {**host, "Origin": "http://127.0.0.1:8080"}
     assert a.check(request(**host)).reason == "token"
     assert a.check(ws_request(**same)).reason == "token"
-    # The printed URL's page goes to the token's path, the other query kept.
+    # The printed URL's page goes to the token's path, the other query kept; relative, so
+    # that a proxy's own path prefix is kept.
     v = a.check(request(f"/?token={TOKEN}", **host))
-    assert v.reason is None and v.redirect == f"/{TOKEN}/"
+    assert v.reason is None and v.redirect == f"./{TOKEN}/"
     v = a.check(request(f"/?darkMode&token={TOKEN}", **host))
-    assert v.redirect == f"/{TOKEN}/?darkMode="
-    assert a.check(request(f"/{TOKEN}", **host)).redirect == f"/{TOKEN}/"
+    assert v.redirect == f"./{TOKEN}/?darkMode="
+    assert a.check(request(f"/{TOKEN}", **host)).redirect == f"./{TOKEN}/"
+    assert a.check(request(f"/a/b.html?token={TOKEN}", **host)).redirect == f"../{TOKEN}/a/b.html"
+    assert a.check(request(f"/{TOKEN}/a/?token={TOKEN}", **host)).redirect == f"../../{TOKEN}/a/"
     # Under the token's path, viser is given the path without it.
     v = a.check(request(f"/{TOKEN}/", **host))
     assert v.reason is None and v.redirect is None and v.path == "/"
@@ -848,7 +851,7 @@ def test_with_require_token_the_page_and_websocket_need_it(tokened: UiProcess) -
     # The printed URL's page is sent to the token's path (no cookie: it would reach every
     # server of the host), where the UI is served.
     status, headers = http_get(port, f"/?token={TOKEN}")
-    assert status == 303 and headers["location"] == f"/{TOKEN}/"
+    assert status == 303 and headers["location"] == f"./{TOKEN}/"
     assert "set-cookie" not in headers and headers["cache-control"] == "no-store"
     assert headers["referrer-policy"] == "no-referrer"
     status, headers = http_get(port, f"/{TOKEN}/")

@@ -275,9 +275,11 @@ class Admission:
         how = "query" if by_query else "path" if by_path else "open"
         if not upgrade and (by_query or not slash and by_path):
             # A page: to the token's path, whence the browser sends the token to this UI only.
-            tail = rest if by_path else parts.path.lstrip("/")
+            # Relative, so that a proxy serving the UI under a path of its own keeps it.
+            tail = rest if by_path else parts.path[1:]
+            up = "../" * parts.path[1:].count("/") or "./"
             query = urlencode([kv for kv in parse_qsl(parts.query, True) if kv[0] != "token"])
-            location = f"/{self.token}/{tail}" + (f"?{query}" if query else "")
+            location = f"{up}{self.token}/{tail}" + (f"?{query}" if query else "")
             return Verdict(None, how, redirect=location)
         if by_path:  # viser serves its files from /: cut the token's prefix off
             return Verdict(None, how, path=f"/{rest}" + (f"?{parts.query}" if parts.query else ""))

@@ -73,6 +73,10 @@ class Goto:
 Goal = Touch | Land | Goto
 
 TOUCH, LAND, GOTO = 0, 1, 2  # GoalSpec.kind
+# What counts as there (the web UI's readout says why a landing or a return did not count):
+LANDED_ALTITUDE_M = 0.03  # Land: on the ground, lower than this, m
+LANDED_SPEED_MPS = 0.05  # Land: at rest, slower than this, m/s
+GOTO_SPEED_MPS = 0.1  # Goto: held, slower than this, m/s
 
 
 class GoalSpec(NamedTuple):
@@ -200,7 +204,7 @@ def _pursue(
         pt = goal.point
         vel = _cruise_velocity(p, x, pt)
         there = _norm((pt[0] - x[0], pt[1] - x[1], pt[2] - x[2]))
-        s = _held(p, s, view.t_s, there < goal.tolerance_m and speed < 0.1, p.hold_s)
+        s = _held(p, s, view.t_s, there < goal.tolerance_m and speed < GOTO_SPEED_MPS, p.hold_s)
         return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s
     if goal.kind == LAND:
         cx, cy = goal.point[0], goal.point[1]
@@ -210,7 +214,8 @@ def _pursue(
         else:
             vxy = _sat((p.gain * (cx - x[0]), p.gain * (cy - x[1]), 0.0), p.speed_mps)
             vel = (vxy[0], vxy[1], p.descent_mps)
-        landed = x[2] > -0.03 and speed < 0.05 and dxy < goal.radius_m
+        on_ground = x[2] > -LANDED_ALTITUDE_M and speed < LANDED_SPEED_MPS
+        landed = on_ground and dxy < goal.radius_m
         s = _held(p, s, view.t_s, landed, p.hold_s)
         if landed:
             vel = (0.0, 0.0, 0.0)

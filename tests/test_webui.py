@@ -553,7 +553,7 @@ def canvas_colours(page) -> int:
     """How many distinct colours the 3D canvas shows (a blank canvas has one or two)."""
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    png = page.locator("canvas[data-engine]").first.screenshot(timeout=patience_ms())
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))[::4, ::4]
     return len(np.unique(img.reshape(-1, 3), axis=0))
 
@@ -592,7 +592,7 @@ def drag_handle(
     The arrow's pick cylinder is thin on screen: if a press catches nothing (no hand target
     reaches the master), the press is retried a pixel or two to the side."""
     layout = console_layout(world_from_dict(stack.world))
-    box = page.locator("canvas").first.bounding_box()
+    box = page.locator("canvas[data-engine]").first.bounding_box()
     unit = np.eye(3)[axis]
     grab = np.array(layout.centre_m) + 0.6 * HANDLE_SIZE_M * unit
     a = np.array(project(layout, box, grab))
@@ -655,7 +655,7 @@ def page(stack: Stack, watcher: Watcher):
         try:
             pg = ctx.new_page()
             pg.goto(stack.url)
-            pg.wait_for_selector("canvas", timeout=30_000)
+            pg.wait_for_selector("canvas[data-engine]", timeout=patience_ms())
             RENDERED["colours"] = wait_rendered(pg)
             yield pg
         finally:
@@ -979,6 +979,67 @@ def test_the_readout_ticks_off_goals_and_measures_clearance() -> None:
     assert "**task complete**" in done and "**altitude** -" in done
 
 
+def test_the_readout_gives_the_position_and_the_next_goals_distance_and_tolerance() -> None:
+    """The paper task's own goals (the task monitor's specs): north / east position, the way
+    to the next goal and what counts, and why a landing 0.28 m off pad 1 did not count."""
+    from quadteleop.compose import build_task_monitor
+    from quadteleop.scenario import load_scenario
+    from webui.hud import goal_line, hud_markdown, task_goals
+
+    task = build_task_monitor(load_scenario("paper-task"))
+    labels = [g.label for g in task.goals]
+    assert labels[1] == "land on pad 1" and task.specs[1].radius_m == 0.25
+    pad1 = task.specs[1].point  # (1.3, 1.1, 0)
+    rest = (0.0, 0.0, 0.0)
+    # landed 0.28 m south of pad 1's centre: it did not count, and the line says why
+    off = (pad1[0] - 0.28, pad1[1], -0.01)
+    assert goal_line(labels[1], task.specs[1], off, rest) == (
+        "**landed 0.28 m from pad 1: needs < 0.25 m** (its centre N +0.28, E +0.00 m: lift "
+        "off and move closer)"
+    )
+    task.score(0.0, off, rest)
+    task.score(2.0, off, rest)  # the monitor agrees: no goal (its first is the touch anyway)
+    on = (pad1[0] - 0.1, pad1[1], -0.01)
+    assert goal_line(labels[1], task.specs[1], on, rest).startswith("on pad 1, 0.10 m from")
+    air = (pad1[0] - 0.3, pad1[1] - 0.4, -1.0)
+    assert goal_line(labels[1], task.specs[1], air, (0.2, 0.0, 0.0)) == (
+        "0.50 m to pad 1's centre (N +0.30, E +0.40 m); counts within 0.25 m of it, on the "
+        "ground, at rest"
+    )
+    # return to start: 3D, with the way up
+    home = goal_line(labels[4], task.specs[4], (-1.3, 0.05, -0.9), rest)
+    assert home == "0.23 m to go (N -0.20, E -0.05, up 0.10 m); counts within 0.10 m, at rest"
+    touch = goal_line(labels[0], task.specs[0], (-1.5, 0.0, -1.0), rest)
+    assert touch.startswith("1.50 m to its axis (N +1.50, E +0.00 m)")
+    goals = task_goals(labels, [12.34], task.specs)
+    md = hud_markdown(x=off, v=rest, obstacles=[], force_N=None, energy_J=None,
+                      delay_ms=None, loss=None, timer_s=40.0, goals=goals)  # fmt: skip
+    assert "**position** N +1.02 m · E +1.10 m" in md
+    assert "- ▶ **land on pad 1** (next)\n  **landed 0.28 m from pad 1: needs < 0.25 m**" in md
+    waiting = hud_markdown(x=None, v=None, obstacles=[], force_N=None, energy_J=None,
+                           delay_ms=None, loss=None, timer_s=None, goals=goals)  # fmt: skip
+    assert "**timer** 0:00.0 (starts when the vehicle moves)" in waiting
+
+
+def test_the_flight_starts_with_the_vehicles_first_motion() -> None:
+    from webui.hud import FLIGHT_START_MPS, flight_started
+
+    assert FLIGHT_START_MPS == 0.1
+    assert not flight_started((0.01, -0.01, 0.005))  # hovering at the start
+    assert flight_started((0.0, 0.08, -0.07))  # 0.106 m/s
+
+
+def test_a_goals_tolerance_ring_has_its_radius() -> None:
+    from webui.scene import ring
+
+    segs = ring((1.3, 1.1, -0.015), 0.25)
+    pts = segs.reshape(-1, 3)
+    assert segs.shape == (64, 2, 3)
+    assert np.allclose(np.hypot(pts[:, 0] - 1.3, pts[:, 1] - 1.1), 0.25, atol=1e-6)
+    assert np.allclose(pts[:, 2], -0.015)
+    assert np.allclose(segs[0, 0], segs[-1, 1], atol=1e-6)  # closed
+
+
 def test_a_recurring_goal_is_ticked_only_once_reached_again() -> None:
     """The paper's task touches the column twice: the first touch ticks the first goal only
     (the readout once ticked both, and said "2 of 5 goals")."""
@@ -1061,28 +1122,73 @@ def test_the_first_view_on_a_phone_shows_the_arena_above_the_panel() -> None:
         assert 0.0 < u < box["width"] and 0.0 < v < 0.45 * box["height"], (pt, u, v)
 
 
-def test_the_camera_buttons_move_the_view(page) -> None:
-    """The scene left of the control panel, which floats over the canvas, is compared: the
-    panel's own changes (the camera note, the readout) are no view. A redraw of the same
-    view changes at most 0.2 % of the scene's pixels (the vehicle flying), a preset 6-9 %;
-    the whole canvas, panel included, changed by about 5 %, the old threshold."""
-    canvas = page.locator("canvas").first
-    box = canvas.bounding_box()
-    panel = page.locator("[data-floating-window]").first.bounding_box()
-    assert box is not None and panel is not None
-    scene_px = int(panel["x"] - box["x"])
-    assert scene_px > 0.4 * box["width"], (box, panel)
-    before = canvas.screenshot()
-    click_button(page, "top-down")
-    page.wait_for_timeout(1500)
-    after = canvas.screenshot()
-    click_button(page, "overview")
-    page.wait_for_timeout(1000)
+LAPTOP = {"width": 1280, "height": 800}  # the newcomer's screen
+
+
+def pad_green(rgb: np.ndarray) -> np.ndarray:
+    """Pixels of a pad's green (PAD = (60, 170, 90), shaded), as a boolean mask."""
+    r, g, b = (rgb[..., i].astype(int) for i in range(3))
+    return (g > r + 50) & (g > b + 40)
+
+
+def test_the_camera_buttons_move_the_view_and_fit_the_free_part_of_a_laptop_screen(
+    page, stack
+) -> None:
+    """At 1280 x 800 the plots and the floating panel left 611 px of the canvas's width free
+    (48 %), and the overview put the grid's east side under the panel. Now the panel is
+    docked (the canvas is what it leaves free) and the plots folded: the canvas is at least
+    65 % of the width and nothing floats over it; each preset is framed to the canvas's
+    aspect, and in a screenshot both pads show their green where the preset projects them.
+    A preset changes the view (more than 2 % of the scene's pixels)."""
     from PIL import Image, ImageChops
 
-    a, b = (Image.open(io.BytesIO(png)).convert("L") for png in (before, after))
-    changed = np.asarray(ImageChops.difference(a, b))[:, :scene_px] > 40
-    assert changed.mean() > 0.02  # a different view, not the same one redrawn
+    from webui.scene import camera_view
+
+    page.set_viewport_size(LAPTOP)
+    try:
+        page.wait_for_timeout(1500)
+        canvas = page.locator("canvas[data-engine]").first
+        box = canvas.bounding_box()
+        assert box is not None
+        assert box["width"] > 0.65 * LAPTOP["width"], box
+        floating = page.locator("[data-floating-window]")
+        for i in range(floating.count()):
+            f = floating.nth(i).bounding_box()
+            assert f is None or f["x"] >= box["x"] + box["width"] or f["x"] + f["width"] <= box["x"]
+        world = world_from_dict(stack.world)
+        shots = {}
+        for preset in ("top-down", "overview"):
+            click_button(page, preset)
+            page.wait_for_timeout(2500)
+            png = canvas.screenshot(timeout=patience_ms())
+            shots[preset] = png
+            rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+            view = camera_view(world, preset, None, box["width"] / box["height"])
+            cam = dataclasses.make_dataclass("Cam", ["camera_m", "look_at_m"])(
+                view.position_m, view.look_at_m
+            )
+            local = {"x": 0.0, "y": 0.0, "width": rgb.shape[1], "height": rgb.shape[0]}
+            points = [(*p.centre_m, 0.0) for p in world.pads] + [world.start_m]
+            points += [(o.centre_m[0], o.centre_m[1], 0.0) for o in world.obstacles]
+            for pt in points:
+                u, v = project(cam, local, pt)
+                assert 0.05 * local["width"] < u < 0.95 * local["width"], (preset, pt, u)
+                assert 0.05 * local["height"] < v < 0.95 * local["height"], (preset, pt, v)
+            for pad in world.pads:
+                u, v = (round(c) for c in project(cam, local, (*pad.centre_m, 0.0)))
+                patch = rgb[max(0, v - 8) : v + 9, max(0, u - 8) : u + 9]
+                assert pad_green(patch).mean() > 0.2, (preset, pad.name, u, v)
+        a, b = (Image.open(io.BytesIO(png)).convert("L") for png in shots.values())
+        changed = np.asarray(ImageChops.difference(a, b)) > 40
+        assert changed.mean() > 0.02  # a different view, not the same one redrawn
+    finally:
+        page.set_viewport_size(VIEWPORT)
+
+
+def patience_ms() -> float:
+    """A screenshot's time bound on this loaded machine (the default 30 s timed out)."""
+    load = os.getloadavg()[0] / max(1, len(os.sched_getaffinity(0)))
+    return 1000.0 * 60.0 * min(5.0, max(1.0, load))
 
 
 def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(

@@ -99,7 +99,7 @@ from webui.gui import (
     recordings_list,
 )
 from webui.history import ChannelWindow, History, y_range
-from webui.hud import hud_markdown, task_goals
+from webui.hud import flight_started, hud_markdown, task_goals
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
 from webui.options import STOP_NOTE_ENV, STOP_NOTE_MAX
 from webui.scene import (
@@ -215,7 +215,7 @@ class WebUI:
         self.world = world
         self.task_monitor = task_monitor  # a fresh monitor of the task (None: not tracked)
         self.task = task_monitor() if task_monitor is not None else None
-        self.timer_t0 = time.monotonic()  # the readout's timer: since start or reset
+        self.flight_t0: float | None = None  # the flight's start (its first motion), if begun
         self.last_master: MasterState | None = None
         self.camera_mode = "fixed"  # a preset of webui.scene.CAMERAS once one is chosen
         self.framed: set[int] = set()  # browsers whose first view was fitted to their screen
@@ -232,6 +232,8 @@ class WebUI:
         server.initial_camera.position = self.layout.camera_m
         server.initial_camera.look_at = self.layout.look_at_m
         self.scene = Scene(server, world, self.layout)
+        if self.task is not None:
+            self.scene.show_goal_tolerances(self.task.specs)
         self.panel = Panel(server, world, self.refusals)
         self.panel.watch_handle(self.scene.handle)
         self.stylus = BrowserStylus(world.workspace_radius_m, self.layout.scale)
@@ -378,7 +380,7 @@ class WebUI:
         elif name == "reset":
             self.to_slave.queue.append(ResetVehicle())
             self.trail.clear()
-            self.timer_t0 = time.monotonic()  # a new flight: the timer and the goals restart
+            self.flight_t0 = None  # a new flight: the timer and the goals restart
             if self.task_monitor is not None:
                 self.task = self.task_monitor()
         elif name.startswith("camera:") and name[7:] in CAMERAS:
@@ -617,8 +619,10 @@ class WebUI:
         self.last_vehicle = s
         self.vehicle_recv_s = recv_ns * 1e-9
         self._aim_cameras()
-        if self.task is not None:
-            self.task.score(now - self.timer_t0, s.p_world_m, s.v_world_mps)
+        if self.flight_t0 is None and flight_started(s.v_world_mps):
+            self.flight_t0 = now
+        if self.task is not None and self.flight_t0 is not None:
+            self.task.score(now - self.flight_t0, s.p_world_m, s.v_world_mps)
         self.scene.show_vehicle(s)
         self.scene_updates += 1
         if s.failsafe != self.failsafe:
@@ -699,7 +703,9 @@ class WebUI:
         task = self.task
         goals = None
         if task is not None:
-            goals = task_goals([g.label for g in task.goals], [e.t_s for e in task.events])
+            goals = task_goals(
+                [g.label for g in task.goals], [e.t_s for e in task.events], task.specs
+            )
         self.panel.hud.content = hud_markdown(
             x=v.p_world_m if v is not None else None,
             v=v.v_world_mps if v is not None else None,
@@ -708,7 +714,7 @@ class WebUI:
             energy_J=m.energy_J if m is not None else None,
             delay_ms=self.last_link[0],
             loss=self.last_link[1],
-            timer_s=now - self.timer_t0,
+            timer_s=None if self.flight_t0 is None else now - self.flight_t0,
             goals=goals,
         )
         v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf

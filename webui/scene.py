@@ -27,6 +27,7 @@ import viser
 
 from channel.vec import Vec3
 from channel.wire import VehicleState
+from master.operator import GOTO, LAND, GoalSpec
 from webui.world import Obstacle, World
 
 COLUMN_HEIGHT_M = 2.2  # columns are infinite; drawn this tall
@@ -75,6 +76,18 @@ TRAIL = (40, 120, 220)
 STYLUS = (30, 60, 160)
 SPRING = (120, 120, 120)
 FORCE = (230, 30, 30)
+TOLERANCE = (20, 80, 35)  # a goal's tolerance ring
+RING_SEGMENTS = 64
+
+
+def ring(centre_m: Vec3, radius_m: float, n: int = RING_SEGMENTS) -> npt.NDArray[np.float32]:
+    """A horizontal circle (NED: in a plane of constant down) as (n, 2, 3) line segments."""
+    a = np.linspace(0.0, 2.0 * math.pi, n + 1)
+    pts = np.stack(
+        [centre_m[0] + radius_m * np.cos(a), centre_m[1] + radius_m * np.sin(a),
+         np.full_like(a, centre_m[2])], axis=1
+    )  # fmt: skip
+    return segments(pts)
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,7 +209,7 @@ class Scene:
 
     def __init__(self, server: viser.ViserServer, world: World, layout: ConsoleLayout) -> None:
         self.layout = layout
-        sc = server.scene
+        sc = self._sc = server.scene
         sc.set_up_direction("-z")
         n0, n1, e0, e1 = arena_bounds(world)
         size = 2.0 * math.ceil(max(n1 - n0, e1 - e0, 4.0) / 2.0 + 1.0)
@@ -354,6 +367,32 @@ class Scene:
             disable_rotations=True,
             depth_test=False,
         )
+
+    def show_goal_tolerances(self, specs: Sequence[GoalSpec]) -> None:
+        """Each landing's and each point goal's tolerance, as the task monitor scores it: a
+        ring on the ground of the radius the vehicle's centre must land within (a vehicle
+        0.28 m off a pad's centre overlaps the pad with its arms and did not count), and one
+        around a point to reach."""
+        seen: set[tuple[int, Vec3, float]] = set()
+        for i, g in enumerate(specs):
+            if g.kind == LAND:
+                key = (LAND, (g.point[0], g.point[1], -0.015), g.radius_m)
+                text = f"centre within {g.radius_m:.2f} m"
+            elif g.kind == GOTO:
+                key = (GOTO, g.point, g.tolerance_m)
+                text = f"within {g.tolerance_m:.2f} m"
+            else:
+                continue
+            if key in seen:
+                continue
+            seen.add(key)
+            _, centre, radius = key
+            self._sc.add_line_segments(
+                f"/goals/{i}", ring(centre, radius), TOLERANCE, thickness=0.012
+            )
+            self._sc.add_label(
+                f"/goals/{i}/label", text, position=(centre[0] - radius, centre[1], centre[2])
+            )
 
     def show_vehicle(self, s: VehicleState) -> None:
         """Pose of the vehicle, the VP, the tracking error between them, the drop line."""

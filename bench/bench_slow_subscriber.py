@@ -8,7 +8,7 @@ with a 2 KiB socket receive buffer and a callback that never returns. Its keep-a
 For `--seconds` an honest observer (monitor role too) records the arrival of every relay/q
 and relay/y sample; the final statuses of slave and master say whether the slave entered its
 failsafe and whether the master's feedback went stale, and the slave's loop timing says
-whether it froze. Printed per run: the longest gap in relay/q and relay/y, seconds with
+whether it froze. Printed per run: the longest gap in relay/q, relay/y and the statuses, seconds with
 nothing routed, failsafe and stale times, the slave loop's longest stall.
 
     .venv/bin/python bench/bench_slow_subscriber.py attack [--seconds 40] [--repeats 1] [--tls]
@@ -46,6 +46,8 @@ QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 PREFIX = "quadteleop/default"
 ROLE_OF = {"channel": "relay"}  # process -> its certificate's role
+# The keys whose arrivals the honest observer times (q and y after the relay, the statuses).
+STREAMS = ("relay/q", "relay/y", "slave/status", "master/status", "channel/stats")
 
 ATTACKER = r"""
 import sys, threading, zenoh
@@ -149,9 +151,8 @@ def attack_once(seconds: float, settle: float, attack: bool, tls: bool, tmp: Pat
     out: dict[str, Any] = {"attack": attack, "tls": tls}
     try:
         with open_session(mon) as s:
-            q, y = Arrivals(), Arrivals()
-            subs = [s.declare_subscriber(f"{PREFIX}/relay/q", q),
-                    s.declare_subscriber(f"{PREFIX}/relay/y", y)]  # fmt: skip
+            streams = {k: Arrivals() for k in STREAMS}
+            subs = [s.declare_subscriber(f"{PREFIX}/{k}", a) for k, a in streams.items()]
             mst = subscribe_latest(s, mon.keys.master_status, record_decoder((MasterStatus,)))
             sst = subscribe_latest(s, mon.keys.slave_status, record_decoder((SlaveStatus,)))
             assert mst.wait_for(lambda m: m.body.receptions > 10, 30.0), logs
@@ -167,7 +168,7 @@ def attack_once(seconds: float, settle: float, attack: bool, tls: bool, tmp: Pat
             time.sleep(seconds)
             t1 = time.monotonic()
             out["status_age_s"] = round(time.monotonic() - sst.get_stamped()[1] * 1e-9, 2)
-            for name, arr in (("q", q), ("y", y)):
+            for name, arr in streams.items():
                 longest, silent = arr.gaps(t0, t1)
                 out[f"{name}_longest_gap_s"] = round(longest, 3)
                 out[f"{name}_silent_s"] = silent
@@ -321,7 +322,7 @@ def main() -> int:
                     print(json.dumps(rows[-1]), flush=True)
     if args.what == "attack":
         sel = [r for r in rows if r["attack"]]
-        for k in ("q_longest_gap_s", "y_longest_gap_s", "q_silent_s", "y_silent_s"):
+        for k in [f"{s}_{what}" for s in STREAMS for what in ("longest_gap_s", "silent_s")]:
             print(f"attacked, median of {len(sel)}: {k} {statistics.median(r[k] for r in sel)}")
     else:
         for legacy in (True, False):

@@ -5,11 +5,13 @@ control, as `quadteleop run`), slave and master (the virtual stylus, idle hand) 
 `--settle` s an attacker joins with the monitor credential (or, `--tls`, the monitor
 certificate, the slave then being the hub as across machines), subscribes to `PREFIX/**`
 with a 2 KiB socket receive buffer and a callback that never returns. Its keep-alives go on.
-For `--seconds` an honest observer (monitor role too) records the arrival of every relay/q
-and relay/y sample; the final statuses of slave and master say whether the slave entered its
-failsafe and whether the master's feedback went stale, and the slave's loop timing says
-whether it froze. Printed per run: the longest gap in relay/q, relay/y and the statuses, seconds with
-nothing routed, failsafe and stale times, the slave loop's longest stall.
+For `--seconds` an honest observer (monitor role too) records the arrival of every relay/q,
+relay/y and status message; the final statuses of slave and master say whether the slave
+entered its failsafe and whether the master's feedback went stale, and the slave's loop
+timing says whether it froze. Printed per run: each key's longest gap and seconds with
+nothing routed, failsafe and stale times, the slave loop's longest stall. (The loops' own
+statuses have gaps of seconds on a loaded machine with or without an attacker: the loops
+publish them on ticks k % n, which a stall skips; channel/stats, on a timer, has none.)
 
     .venv/bin/python bench/bench_slow_subscriber.py attack [--seconds 40] [--repeats 1] [--tls]
 

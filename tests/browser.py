@@ -68,33 +68,40 @@ def patience_s(base_s: float = 60.0) -> float:
     return base_s * min(5.0, max(1.0, load_per_core()))
 
 
-def launch_browser(playwright: Any, user_data_dir: str, viewport: dict[str, int] | None = None):
+def launch_browser(
+    playwright: Any,
+    user_data_dir: str,
+    viewport: dict[str, int] | None = None,
+    executable: str = CHROMIUM,
+) -> Any:
     """A persistent chromium context with an explicit viewport (and window of that size), its
     every wait (actions, screenshots, navigation) bounded by `patience_s()`; a chromium that
     is missing or does not start fails the test in one line."""
     from playwright.sync_api import Error as PlaywrightError
 
-    if not os.path.exists(CHROMIUM):
+    if not os.path.exists(executable):
         pytest.fail(
-            f"{CHROMIUM} is missing: apt-get install -y chromium (make test installs it)",
+            f"{executable} is missing: apt-get install -y chromium (make test installs it)",
             pytrace=False,
         )
     size = dict(viewport or VIEWPORT)
     wait_ms = 1000.0 * patience_s()
+    failure = ""
     try:
         ctx = playwright.chromium.launch_persistent_context(
             user_data_dir,
-            executable_path=CHROMIUM,
+            executable_path=executable,
             args=[*CHROMIUM_ARGS, f"--window-size={size['width']},{size['height']}"],
             headless=True,
             viewport=size,
             timeout=wait_ms,
         )
     except PlaywrightError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        failure = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    if failure:  # (out of the except block: the report shows this line, not the chain)
         pytest.fail(
-            f"chromium ({CHROMIUM}) did not start within {wait_ms / 1000:.0f} s "
-            f"(load {load_per_core():.1f} per core): {first}",
+            f"chromium ({executable}) did not start (allowed {wait_ms / 1000:.0f} s at load "
+            f"{load_per_core():.1f} per core): {failure}",
             pytrace=False,
         )
     ctx.set_default_timeout(wait_ms)
@@ -110,13 +117,14 @@ def wait_laid_out(page: Any, timeout_s: float | None = None) -> None:
     wait_s = patience_s() if timeout_s is None else timeout_s
     try:
         page.wait_for_function(CANVAS_LAID_OUT, timeout=1000.0 * wait_s, polling=250)
+        return
     except PlaywrightTimeout:
-        pytest.fail(
-            f"the page's 3D canvas was not laid out within {wait_s:.0f} s (load "
-            f"{load_per_core():.1f} per core): client and buffer size "
-            f"{page.evaluate(CANVAS_SIZE)}",
-            pytrace=False,
-        )
+        pass
+    pytest.fail(
+        f"the page's 3D canvas was not laid out within {wait_s:.0f} s (load "
+        f"{load_per_core():.1f} per core): client and buffer size {page.evaluate(CANVAS_SIZE)}",
+        pytrace=False,
+    )
 
 
 def canvas_colours(page: Any) -> int:

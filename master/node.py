@@ -246,6 +246,7 @@ class _Commands:
         self.replay = ReplayOperator(cfg.replay) if cfg.device == "replay" and cfg.replay else None
         self.recording: list[tuple[float, Vec3]] | None = None
         self.record_channel: dict[str, JSON] = {}  # the relay's profile and seed at its start
+        self.record_started_s = 0.0  # its start, time.time() s
         self.record_name: str | None = None
         self.recordings = _list_recordings(cfg.recordings_dir)
         self.recordings_t = 0.0
@@ -264,11 +265,12 @@ class _Commands:
             if self.recording is None:
                 self.recording, self.record_name = [], None
                 self.record_channel = dict(channel or {})
+                self.record_started_s = time.time()  # the file is named by its start
                 said = "the relay's" if channel else "the configured"
                 self.log(f"master: recording the operator (its meta names {said} channel)")
         elif isinstance(cmd, StopRecording):
             if self.recording is not None:
-                self.files.save(self.recording, self.record_channel)
+                self.files.save(self.recording, self.record_channel, self.record_started_s)
                 self.recording = None
         elif isinstance(cmd, Replay):
             if not self.files.load(cmd.name):
@@ -293,7 +295,7 @@ class _Commands:
                 self.refused("replay", result.reason)
         if self.recording is not None and len(self.recording) >= MAX_RECORDING_ROWS:
             self.log("master: recording reached its length limit: saved, recording stopped")
-            self.files.save(self.recording, self.record_channel)
+            self.files.save(self.recording, self.record_channel, self.record_started_s)
             self.recording = None
 
     def refresh_list(self, t: float) -> None:
@@ -303,7 +305,7 @@ class _Commands:
 
     def close(self) -> None:
         if self.recording is not None:
-            self.files.save(self.recording, self.record_channel)
+            self.files.save(self.recording, self.record_channel, self.record_started_s)
         self.files.close()
 
 
@@ -602,9 +604,12 @@ class _RecordingFiles:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recordings")
         self._pending: list[Future[_FileResult]] = []
 
-    def save(self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON]) -> None:
-        """Queue saving `samples`, `meta` over the configured meta (the channel in force)."""
-        self._pending.append(self._pool.submit(self._save, samples, meta))
+    def save(
+        self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON], started_s: float
+    ) -> None:
+        """Queue saving `samples`, `meta` over the configured meta (the channel in force),
+        named by `started_s` (time.time() at the recording's start)."""
+        self._pending.append(self._pool.submit(self._save, samples, meta, started_s))
 
     def load(self, name: str) -> bool:
         """Queue loading `name`; False while other file work is pending."""
@@ -626,8 +631,10 @@ class _RecordingFiles:
         """Finish what was asked (a recording being saved is not lost)."""
         self._pool.shutdown(wait=True)
 
-    def _save(self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON]) -> _FileResult:
-        path = _save(self._cfg, samples, self._log, meta)
+    def _save(
+        self, samples: list[tuple[float, Vec3]], meta: dict[str, JSON], started_s: float
+    ) -> _FileResult:
+        path = _save(self._cfg, samples, self._log, meta, started_s)
         return _Saved(None if path is None else path.name)
 
     def _load(self, name: str) -> _FileResult:
@@ -649,7 +656,11 @@ def _list_recordings(directory: Path) -> list[str]:
 
 
 def _save(
-    cfg: MasterNodeConfig, samples: list[tuple[float, Vec3]], log: Log, extra: dict[str, JSON]
+    cfg: MasterNodeConfig,
+    samples: list[tuple[float, Vec3]],
+    log: Log,
+    extra: dict[str, JSON],
+    started_s: float,
 ) -> Path | None:
     meta: dict[str, JSON] = {
         "operator_hz": 1.0 / (cfg.params.dt_s * cfg.params.hand_every),
@@ -660,7 +671,7 @@ def _save(
     t0 = samples[0][0] if samples else 0.0
     rows = [(t - t0, h) for t, h in samples]
     try:
-        path = write_new_recording(cfg.recordings_dir, meta, rows)
+        path = write_new_recording(cfg.recordings_dir, meta, rows, started_s)
     except OSError as exc:
         why = exc.strerror or str(exc)
         log(f"master: cannot write a recording in {cfg.recordings_dir}: {why}")

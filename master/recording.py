@@ -76,21 +76,26 @@ def write_recording_file(
 
 
 def write_new_recording(
-    directory: Path, meta: Mapping[str, JSON], samples: Iterable[tuple[float, Vec3]]
+    directory: Path,
+    meta: Mapping[str, JSON],
+    samples: Iterable[tuple[float, Vec3]],
+    started_s: float | None = None,
 ) -> Path:
     """Write a recording under a new name in `directory`; returns its path.
 
     The directory is created (mode 0o700) if it does not exist. The name is
-    `session-YYYYmmdd-HHMMSS.csv` (local time), with `-1`, `-2`, ... added before `.csv` when
-    taken. The file is created with O_CREAT | O_EXCL (and O_NOFOLLOW), mode 0o600: an existing
-    file, or a symlink, at the name is never written through, the next name is tried instead.
+    `session-YYYYmmdd-HHMMSS.csv`, the local time of the recording's start `started_s`
+    (time.time(); default now), as a session's MCAP file is named, with `-1`, `-2`, ... added
+    before `.csv` when taken. The file is created with O_CREAT | O_EXCL (and O_NOFOLLOW), mode
+    0o600: an existing file, or a symlink, at the name is never written through, the next name
+    is tried instead.
     A write that fails removes the partial file. Raises OSError.
     """
     directory = Path(directory)
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     check_private_directory(directory)
     text = format_recording(meta, list(samples)).encode("utf-8")
-    stem = time.strftime("session-%Y%m%d-%H%M%S", time.localtime())
+    stem = time.strftime("session-%Y%m%d-%H%M%S", time.localtime(started_s))
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
     flags |= getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
     for n in range(MAX_NAME_ATTEMPTS):

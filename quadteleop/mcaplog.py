@@ -43,6 +43,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import struct
 import threading
 import time
@@ -271,7 +272,10 @@ class SessionRecorder:
         self.path = Path(path)
         self.clock = Clock.now()
         self.started_s = self.clock.mono_ns * 1e-9  # on time.monotonic()
-        self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+        # Private like the operator's CSV recordings (0600; "xb" gave 0644 under the usual
+        # umask): never through an existing file or a symbolic link.
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+        self._file = os.fdopen(os.open(self.path, flags, 0o600), "wb")
         self._writer = SessionWriter(
             self._file, self.clock, session_meta(scn, keys.prefix, self.clock, source)
         )

@@ -823,6 +823,26 @@ def test_the_loss_set_in_the_panel_is_the_relays_realised_loss(page, watcher) ->
     assert body.profile_name == "custom"
 
 
+def test_a_gain_the_slave_refuses_is_said_by_its_field_which_goes_back(page, watcher) -> None:
+    """eta = 60 passes the field's bounds and the slave refuses it (condition (25)): the
+    Gains folder says so with the slave's reason, brackets and all (they read "?0.5,
+    38.59?"), and the field shows the eta in force again (it kept 60)."""
+    field = page.get_by_label("eta (1/s)", exact=True)
+    assert field.input_value() == "10"
+    field.fill("60")
+    field.press("Tab")
+    release_focus(page)
+    said = "slave refused eta = 60: gains: eta = 60 is outside [0.5, 38.5"
+    assert wait_page_text(page, said, 15.0), page.evaluate("() => document.body.innerText")
+    text = page.evaluate("() => document.body.innerText")
+    assert "1/s (Proposition 1's condition (25)" in text and "in force: eta = 10" in text
+    deadline = time.monotonic() + 10.0
+    while field.input_value() != "10" and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert field.input_value() == "10"
+    assert watcher.vehicle.get() is not None
+
+
 # The page's keydown events' times (the browser's own event stamps, on the wall clock, ms).
 KEYDOWN_STAMPS = """() => {
     window.__keydowns = [];
@@ -872,9 +892,14 @@ def test_the_operator_is_recorded_and_replayed_by_name(page, stack, watcher) -> 
     assert f"master: replaying {name}" in master_log.read_text(), stack.logs()
     # The replay moves the hand as recorded: north 20 mm, east 10 mm at its peak.
     assert wait_hand(watcher, lambda h: h[0] > 0.015, 10.0), watcher.hands[-5:]
+    assert wait_page_text(page, f"replaying {name}", 10.0)
     click_button(page, "stop replay")
     page.keyboard.press("h")
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 10.0)
+    # (stopped, or finished already: the recording is 1.5 s long)
+    assert wait_page_text(page, f"replay of {name} ", 10.0)
+    assert re.search(f"replay of {re.escape(name)} (stopped|finished) after [0-9]+ s",
+                     page.evaluate("() => document.body.innerText"))  # fmt: skip
     assert "paths are not accepted" not in master_log.read_text()
 
 
@@ -1040,6 +1065,59 @@ def test_a_goals_tolerance_ring_has_its_radius() -> None:
     assert np.allclose(segs[0, 0], segs[-1, 1], atol=1e-6)  # closed
 
 
+def test_a_nodes_answer_to_a_gain_is_read_from_its_status() -> None:
+    """A new refusal of the command sent is a refusal (with its reason); the value in force
+    equal to the one asked is taken; an old refusal or another command's is neither."""
+    from webui.answers import Asked, answer, in_force_eta, in_force_gains, refusal_count
+
+    before = {"refusals": 2, "refused": {"cmd": "set_eta", "reason": "old"}, "eta_per_s": 10.0}
+    asked = Asked("set_eta", (60.0,), refusal_count(before), 100.0)
+    assert answer(asked, before, in_force_eta(before), 100.5) is None  # not yet
+    other = {**before, "refusals": 3, "refused": {"cmd": "set_coupling", "reason": "K"}}
+    assert answer(asked, other, in_force_eta(other), 100.5) is None
+    why = "gains: eta = 60 is outside [0.5, 38.58] 1/s"
+    refused = {**before, "refusals": 3, "refused": {"cmd": "set_eta", "reason": why}}
+    assert answer(asked, refused, in_force_eta(refused), 100.6) == ("refused", why)
+    assert answer(asked, before, in_force_eta(before), 103.1) == ("no answer", "")
+    taken = {**before, "eta_per_s": 60.0}
+    assert answer(asked, taken, in_force_eta(taken), 100.6) == ("taken", "")
+    master = {"refusals": 0, "gains": {"K": 150.0, "K1": 40.0, "B": 4.0}}
+    assert in_force_gains(master) == (150.0, 40.0, 4.0)
+    assert answer(Asked("set_coupling", (150.0, 40.0, 4.0), 0, 0.0), master,
+                  in_force_gains(master), 0.5) == ("taken", "")  # fmt: skip
+    assert in_force_gains({"gains": {"K": "x"}}) is None and refusal_count(None) == 0
+
+
+def test_the_ui_recordings_are_named_by_their_start_and_private(tmp_path) -> None:
+    """The operator's CSV was named by its stop time (the master writes it then) and the
+    session's MCAP by its start, 0600 and 0644: both are named by the start, both 0600."""
+    import stat
+
+    from master.recording import write_new_recording
+    from quadteleop.mcaplog import SessionRecording, start_session_recorder
+    from quadteleop.scenario import load_scenario
+
+    os.umask(0o022)  # the usual one, under which "xb" made the MCAP file 0644
+    started = time.time() - 600.0  # a recording begun ten minutes before it was stopped
+    csv = write_new_recording(tmp_path, {"operator_hz": 250.0}, [(0.0, (0.0, 0.0, 0.0))], started)
+    assert csv.name == time.strftime("session-%Y%m%d-%H%M%S.csv", time.localtime(started))
+    zport = free_port()
+    cfg = TransportConfig(listen=(f"tcp/127.0.0.1:{zport}",), prefix=session_prefix(f"r{zport}"))
+    session = open_session(cfg)
+    try:
+        before = time.time()
+        rec = start_session_recorder(
+            session, cfg.keys, SessionRecording(tmp_path, load_scenario("paper-task")), "test"
+        )
+        rec.close()
+    finally:
+        session.close()
+    stamp = time.strptime(rec.path.name, "session-%Y%m%d-%H%M%S.mcap")
+    assert abs(time.mktime(stamp) - before) < 2.0  # its start
+    for path in (csv, rec.path):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+
+
 def test_a_recurring_goal_is_ticked_only_once_reached_again() -> None:
     """The paper's task touches the column twice: the first touch ticks the first goal only
     (the readout once ticked both, and said "2 of 5 goals")."""
@@ -1126,9 +1204,10 @@ LAPTOP = {"width": 1280, "height": 800}  # the newcomer's screen
 
 
 def pad_green(rgb: np.ndarray) -> np.ndarray:
-    """Pixels of a pad's green (PAD = (60, 170, 90), shaded), as a boolean mask."""
+    """Pixels of a pad's green (PAD = (60, 170, 90), lit: (168, 210, 159) in the overview),
+    as a boolean mask; the grey grid and the white ground are not."""
     r, g, b = (rgb[..., i].astype(int) for i in range(3))
-    return (g > r + 50) & (g > b + 40)
+    return (g > r + 25) & (g > b + 25)
 
 
 def test_the_camera_buttons_move_the_view_and_fit_the_free_part_of_a_laptop_screen(
@@ -1176,8 +1255,9 @@ def test_the_camera_buttons_move_the_view_and_fit_the_free_part_of_a_laptop_scre
                 assert 0.05 * local["height"] < v < 0.95 * local["height"], (preset, pt, v)
             for pad in world.pads:
                 u, v = (round(c) for c in project(cam, local, (*pad.centre_m, 0.0)))
-                patch = rgb[max(0, v - 8) : v + 9, max(0, u - 8) : u + 9]
-                assert pad_green(patch).mean() > 0.2, (preset, pad.name, u, v)
+                # (around the centre: the pad's label covers it)
+                patch = rgb[max(0, v - 12) : v + 13, max(0, u - 12) : u + 13]
+                assert pad_green(patch).mean() > 0.1, (preset, pad.name, u, v)
         a, b = (Image.open(io.BytesIO(png)).convert("L") for png in shots.values())
         changed = np.asarray(ImageChops.difference(a, b)) > 40
         assert changed.mean() > 0.02  # a different view, not the same one redrawn
@@ -1356,6 +1436,13 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
         time.sleep(0.1)
     assert wait_page_text(page, "✔ touch column at", 40.0), goals_ticked(page)
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 20.0)  # the recording's end
+    # The panel says the replay ended, and what it did (it kept "asked the master to
+    # replay ..." after the end).
+    said = f"replay of {path.name} finished after"
+    assert wait_page_text(page, said, 20.0), page.evaluate("() => document.body.innerText")
+    text = page.evaluate("() => document.body.innerText")
+    assert "goals reached meanwhile: touch column" in text
+    assert f"asked the master to replay {path.name}" not in text
     time.sleep(1.0)
     assert goals_ticked(page) == live
 

@@ -79,6 +79,7 @@ from channel.wire import (
     decode_vehicle_state,
 )
 from master.operator import TaskOperator
+from webui.answers import Asked, answer, in_force_eta, in_force_gains, refusal_count
 from webui.channel_form import (
     CUSTOM,
     PRESETS,
@@ -163,6 +164,18 @@ class _Outbox:
         if self.queue and now_s - self.last_s >= CONTROL_GAP_S:
             self.last_s = now_s
             self.publisher.put_json(to_json(self.queue.popleft()))  # popped first: a bad one goes
+
+
+@dataclass(slots=True)
+class _ReplayWatch:
+    """A replay the panel asked the master for, followed in its statuses."""
+
+    name: str
+    started_s: float  # when it was asked, time.monotonic() s
+    goals_before: int  # goals reached before it
+    refusals: int  # the master's refusals then
+    running: bool = False  # the master's status has said it replays
+    stopping: bool = False  # the operator asked to stop it
 
 
 class RecorderCounts(Protocol):
@@ -266,6 +279,8 @@ class WebUI:
         self.gains = Settled((p.number("K"), p.number("K1"), p.number("B")))
         self.eta = Settled(p.number("eta"))
         self.adapt = Settled(p.flag("adapt"))
+        self.replay: _ReplayWatch | None = None  # the replay asked for, until it ends
+        self.asked: dict[str, Asked] = {}  # "eta", "gains": sent, awaiting the node's answer
         self.recordings: tuple[str, ...] = ()  # the master's, newest first, as last listed
         self.sent_profile: ProfileDict | None = None  # last profile sent to the relay
         self.synced_profile: ProfileDict | None = None  # last relay profile shown
@@ -403,11 +418,20 @@ class WebUI:
             if chosen in self.recordings:
                 self.to_master.queue.append(Replay(chosen))
                 p.recording_note.content = f"asked the master to replay **{plain(chosen, 130)}**"
+                refusals = self.master_status.get()
+                self.replay = _ReplayWatch(
+                    chosen,
+                    time.monotonic(),
+                    len(self.task.events) if self.task is not None else 0,
+                    refusals.body.refusals if refusals is not None else 0,
+                )
             else:
                 p.recording_note.content = "no recording chosen (the master lists none yet)"
         elif name == "replay_stop":
             self.to_master.queue.append(StopReplay())
             p.recording_note.content = "asked the master to stop replaying"
+            if self.replay is not None:
+                self.replay.stopping = True
         elif name == "session_start":
             self._session_start()
         elif name == "session_stop":
@@ -507,8 +531,12 @@ class WebUI:
         if self.gains.poll((p.number("K"), p.number("K1"), p.number("B")), now):
             K, K1, B = self.gains.sent
             self.to_master.queue.append(SetCoupling(K, K1, B))
+            before = refusal_count(_json_of(self.master_status))
+            self.asked["gains"] = Asked(SetCoupling.tag, (K, K1, B), before, now)
         if self.eta.poll(p.number("eta"), now):
             self.to_slave.queue.append(SetEta(self.eta.sent))
+            before = refusal_count(_json_of(self.slave_status))
+            self.asked["eta"] = Asked(SetEta.tag, (self.eta.sent,), before, now)
         if self.adapt.poll(p.flag("adapt"), now):
             self.to_slave.queue.append(SetAdaptation(self.adapt.sent))
         if self.preset.poll(p.choice("preset"), now):
@@ -525,6 +553,43 @@ class WebUI:
             p.inputs["preset"].assume(CUSTOM)
             self.preset.assume(CUSTOM)
             self._send_form()
+
+    def _answers(self, now: float) -> None:
+        """The nodes' answers to the gains sent, next to the fields: a refused value is said
+        with the node's reason, and its fields go back to the values in force."""
+        p = self.panel
+        for key, asked in list(self.asked.items()):
+            fields: tuple[str, ...]
+            if key == "eta":
+                node, fields, status = "slave", ("eta",), _json_of(self.slave_status)
+                in_force = in_force_eta(status)
+            else:
+                node, fields, status = "master", ("K", "K1", "B"), _json_of(self.master_status)
+                in_force = in_force_gains(status)
+            verdict = answer(asked, status, in_force, now)
+            if verdict is None:
+                continue
+            del self.asked[key]
+            what = ", ".join(f"{f} = {v:g}" for f, v in zip(fields, asked.value, strict=True))
+            if verdict[0] == "taken":
+                p.gains_note.content = f"{node} runs {plain(what, 80)}"
+            elif verdict[0] == "no answer":
+                p.gains_note.content = f"**no answer** from the {node} to {plain(what, 80)} yet"
+            else:
+                kept = "unknown"
+                if in_force is not None:
+                    for f, v in zip(fields, in_force, strict=True):
+                        set_widget_value(p.inputs[f].handle, v)
+                        p.inputs[f].assume(v)
+                    if key == "eta":
+                        self.eta.assume(in_force[0])
+                    else:
+                        self.gains.assume((in_force[0], in_force[1], in_force[2]))
+                    kept = ", ".join(f"{f} = {v:g}" for f, v in zip(fields, in_force, strict=True))
+                p.gains_note.content = (
+                    f"**{node} refused {plain(what, 80)}**: {plain(verdict[1], 200)}; "
+                    f"in force: **{plain(kept, 80)}**"
+                )
 
     def _send_form(self) -> None:
         try:
@@ -589,6 +654,7 @@ class WebUI:
         if msv != self.versions["master_status"] and msmsg is not None:
             self.versions["master_status"] = msv
             self._guarded("the master's recordings", self._recordings, msmsg.body)
+            self._guarded("the replay's progress", self._replay_progress, msmsg.body)
         if now >= due["trail"]:
             due["trail"] = now + 1.0 / o.trail_hz
             if self.last_vehicle is not None:
@@ -603,7 +669,35 @@ class WebUI:
         if now >= due["status"]:
             due["status"] = now + 1.0 / o.status_hz
             self._guarded("the status panel", self._status, now)
+            self._guarded("the nodes' answers", self._answers, now)
             self._session_note()
+
+    def _replay_progress(self, body: MasterStatus) -> None:
+        """The recording note follows a replay the panel asked for: running, then finished
+        (and what it did: its length, the goals reached meanwhile), stopped, or refused."""
+        w = self.replay
+        if w is None:
+            return
+        note = self.panel.recording_note
+        name = plain(w.name, 130)
+        r = body.refused
+        if body.refusals > w.refusals and r is not None and r.cmd in ("replay", Replay.tag):
+            note.content = f"**the master refused the replay** of {name}: {plain(r.reason, 160)}"
+            self.replay = None
+        elif body.replay_done is False and not w.running:
+            w.running = True
+            note.content = f"replaying **{name}**"
+        elif w.running and body.replay_done is not False:
+            took = time.monotonic() - w.started_s
+            events = self.task.events[w.goals_before :] if self.task is not None else ()
+            reached = ", ".join(plain(e.label, 40) for e in events) or "none"
+            how = "stopped" if w.stopping or body.replay_done is None else "finished"
+            note.content = (
+                f"replay of **{name}** {how} after {took:.0f} s"
+                + (" (the master holds its last hand target)" if how == "finished" else "")
+                + f"; goals reached meanwhile: {reached}"
+            )
+            self.replay = None
 
     def _recordings(self, body: MasterStatus) -> None:
         """The dropdown follows the master's list of recordings (a malformed list is ignored)."""
@@ -733,6 +827,14 @@ class WebUI:
         self.panel.status_details.content = details_markdown(
             *links, len(self.server.get_clients()), self.loop_hz
         )
+
+
+def _json_of(
+    slot: Latest[Message[MasterStatus]] | Latest[Message[SlaveStatus]],
+) -> Mapping[str, object] | None:
+    """A node's newest status as JSON (None before the first)."""
+    msg = slot.get()
+    return None if msg is None else to_json(msg.body)
 
 
 def read_stop_note() -> str | None:

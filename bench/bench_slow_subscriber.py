@@ -22,6 +22,13 @@ sent and the latency percentiles for each. `--legacy` runs the old setting (BLOC
 default queues) against the project's current one.
 
     .venv/bin/python bench/bench_slow_subscriber.py healthy [--hz 500] [--samples 10000]
+
+Flood (item 6): `--connections` idle TCP connections to a mutual-TLS hub (the project's
+configuration, the slave's certificate) for `--seconds`, then closed; a master (its own
+certificate) tries to join every 0.5 s: how long after the flood it gets in, and the hub's
+CLOSE-WAIT sockets meanwhile (`ss`). `--legacy` also runs zenoh's default admission.
+
+    .venv/bin/python bench/bench_slow_subscriber.py flood [--connections 3000] [--legacy]
 """
 
 from __future__ import annotations
@@ -296,6 +303,88 @@ def healthy_once(hz: float, n: int, legacy: bool, tmp: Path) -> dict:
     return {"legacy": legacy, "hz": hz, "sent": n, "lost": n - out.pop("received"), **out}
 
 
+FLOOD_HUB = r"""
+import sys, json
+from channel.security import Role, Security
+from channel.transport import TransportConfig, zenoh_config
+import zenoh
+ep, ca, cert, key, legacy = sys.argv[1:6]
+cfg = TransportConfig(listen=(ep,), tls_root_ca=ca, tls_cert=cert, tls_key=key,
+                      security=Security(Role.SLAVE))
+c = zenoh_config(cfg)
+if legacy == "1":  # zenoh's defaults: 10 s accept and TLS handshake timeouts, 100 pending
+    c.insert_json5("listen/endpoints", json.dumps([ep]))
+    c.insert_json5("transport/unicast/accept_timeout", "10000")
+    c.insert_json5("transport/unicast/accept_pending", "100")
+s = zenoh.open(c)
+print("up", flush=True)
+sys.stdin.read()
+s.close()
+"""
+
+
+def _close_wait(port: int) -> int:
+    out = subprocess.run(
+        ["ss", "-Htn", "state", "close-wait", f"( sport = :{port} )"],
+        capture_output=True, text=True, check=False,
+    ).stdout  # fmt: skip
+    return len(out.splitlines())
+
+
+def flood_once(n: int, seconds: float, legacy: bool, tmp: Path) -> dict:
+    """`n` idle TCP connections to a mutual-TLS hub for `seconds`, then closed: how long
+    until a master's session opens, and how the hub's CLOSE-WAIT sockets drain."""
+    from quadteleop.certs import make_certs
+
+    certs = make_certs(tmp / f"tls-{time.monotonic_ns()}", ["127.0.0.1"])
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    files = [str(certs[k]) for k in ("ca", "slave", "slave-key")]
+    cmd = [sys.executable, "-c", FLOOD_HUB, ep, *files, "1" if legacy else "0"]
+    hub = subprocess.Popen(cmd, env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert hub.stdout is not None and hub.stdout.readline().strip() == "up"
+    master = TransportConfig(
+        connect=(ep,), tls_root_ca=str(certs["ca"]), tls_cert=str(certs["master"]),
+        tls_key=str(certs["master-key"]), security=Security(Role.MASTER), connect_wait_s=0.0,
+    )  # fmt: skip
+
+    def can_join() -> bool:
+        try:
+            with open_session(master):
+                return True
+        except Exception:
+            return False
+
+    out: dict[str, Any] = {"legacy": legacy, "connections": n, "flood_s": seconds}
+    try:
+        assert can_join(), "the hub refuses a master before any flood"
+        socks = []
+        for _ in range(n):
+            c = socket.socket()
+            c.connect(("127.0.0.1", port))
+            socks.append(c)
+        time.sleep(seconds)
+        out["during_refused"] = not can_join()
+        for c in socks:
+            c.close()
+        t_end = time.monotonic()
+        out["close_wait_at_end"] = _close_wait(port)
+        joined = None
+        trace = []
+        while time.monotonic() - t_end < 600.0:
+            ok = can_join()
+            trace.append((round(time.monotonic() - t_end, 1), _close_wait(port)))
+            if ok:
+                joined = time.monotonic() - t_end
+                break
+            time.sleep(0.5)
+        out["master_joins_after_s"] = None if joined is None else round(joined, 2)
+        out["close_wait_trace"] = trace[:: max(1, len(trace) // 8)]
+    finally:
+        hub.communicate("", timeout=20)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -310,6 +399,11 @@ def main() -> int:
     h.add_argument("--samples", type=int, default=10000)
     h.add_argument("--repeats", type=int, default=3)
     h.add_argument("--legacy", action="store_true", help="also the old BLOCK setting")
+    f = sub.add_parser("flood")
+    f.add_argument("--connections", type=int, default=3000)
+    f.add_argument("--seconds", type=float, default=15.0)
+    f.add_argument("--repeats", type=int, default=1)
+    f.add_argument("--legacy", action="store_true", help="also zenoh's default admission")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -317,6 +411,10 @@ def main() -> int:
             if args.what == "attack":
                 for attack in (False, True) if args.quiet_too else (True,):
                     rows.append(attack_once(args.seconds, args.settle, attack, args.tls, Path(tmp)))
+                    print(json.dumps(rows[-1]), flush=True)
+            elif args.what == "flood":
+                for legacy in (True, False) if args.legacy else (False,):
+                    rows.append(flood_once(args.connections, args.seconds, legacy, Path(tmp)))
                     print(json.dumps(rows[-1]), flush=True)
             else:
                 for legacy in (True, False) if args.legacy else (False,):
@@ -326,6 +424,12 @@ def main() -> int:
         sel = [r for r in rows if r["attack"]]
         for k in [f"{s}_{what}" for s in STREAMS for what in ("longest_gap_s", "silent_s")]:
             print(f"attacked, median of {len(sel)}: {k} {statistics.median(r[k] for r in sel)}")
+    elif args.what == "flood":
+        for legacy in (True, False):
+            sel = [r["master_joins_after_s"] for r in rows if r["legacy"] == legacy]
+            if sel:
+                name = "zenoh's defaults" if legacy else "current"
+                print(f"{name}: a master joins {sel} s after the flood (each run)")
     else:
         for legacy in (True, False):
             sel = [r for r in rows if r["legacy"] == legacy]

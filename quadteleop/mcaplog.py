@@ -77,7 +77,7 @@ TELEOP_RECORD_HZ = 4000.0  # most q, y (and echoes) recorded per key a second: t
 CHUNK_BYTES = 256 * 1024  # MCAP chunk size (zstd)
 MAX_FILE_BYTES = 4 * 2**30  # largest MCAP file read
 MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a second; the
-# reader holds them as Python objects, about 0.9 GB a million) and most the recorder writes
+# reader keeps 24 to 136 bytes of each: KEEP) and most the recorder writes
 MAX_RECORDS = 2 * MAX_MESSAGES  # records of any kind read, chunks' empty ones included
 MAX_RECORD_BYTES = 8 * 2**20  # largest record (a chunk, compressed) read: the writer's 256 KiB
 CSV_MAGIC = MAGIC.encode()  # how an operator recording (master/recording.py) begins

@@ -473,7 +473,11 @@ class SessionLog:
 
     def stream(self, topic: str) -> Stream:
         s = self.streams.get(topic)
-        return s if s is not None else _Rows(topic).stream()
+        if s is not None:
+            return s
+        if topic in TOPICS:
+            return _Rows(topic).stream()  # (with its fields, empty)
+        return Stream(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), {})
 
 
 class _Rows:

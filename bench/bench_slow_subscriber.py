@@ -24,11 +24,12 @@ default queues) against the project's current one.
     .venv/bin/python bench/bench_slow_subscriber.py healthy [--hz 500] [--samples 10000]
 
 Flood (item 6): `--connections` idle TCP connections to a mutual-TLS hub (the project's
-configuration, the slave's certificate) for `--seconds`, then closed; a master (its own
+configuration, the slave's certificate; `--tcp`: tcp/ and credentials) for `--seconds`,
+then closed; a master (its own
 certificate) tries to join every 0.5 s: how long after the flood it gets in, and the hub's
 CLOSE-WAIT sockets meanwhile (`ss`). `--legacy` also runs zenoh's default admission.
 
-    .venv/bin/python bench/bench_slow_subscriber.py flood [--connections 3000] [--legacy]
+    .venv/bin/python bench/bench_slow_subscriber.py flood [--connections 3000] [--legacy] [--tcp]
 """
 
 from __future__ import annotations
@@ -308,12 +309,12 @@ import sys, json
 from channel.security import Role, Security
 from channel.transport import TransportConfig, zenoh_config
 import zenoh
-ep, ca, cert, key, legacy = sys.argv[1:6]
-cfg = TransportConfig(listen=(ep,), tls_root_ca=ca, tls_cert=cert, tls_key=key,
-                      security=Security(Role.SLAVE))
+ep, ca, cert, key, auth, legacy = sys.argv[1:7]
+tls = {} if ca == "-" else {"tls_root_ca": ca, "tls_cert": cert, "tls_key": key}
+cfg = TransportConfig(listen=(ep,), security=Security(Role.SLAVE, credentials=None if auth == "-"
+                      else auth), **tls)
 c = zenoh_config(cfg)
-if legacy == "1":  # zenoh's defaults: 10 s accept and TLS handshake timeouts, 100 pending
-    c.insert_json5("listen/endpoints", json.dumps([ep]))
+if legacy == "1":  # zenoh's defaults: a 10 s accept timeout, 100 pending
     c.insert_json5("transport/unicast/accept_timeout", "10000")
     c.insert_json5("transport/unicast/accept_pending", "100")
 s = zenoh.open(c)
@@ -331,21 +332,25 @@ def _close_wait(port: int) -> int:
     return len(out.splitlines())
 
 
-def flood_once(n: int, seconds: float, legacy: bool, tmp: Path) -> dict:
-    """`n` idle TCP connections to a mutual-TLS hub for `seconds`, then closed: how long
-    until a master's session opens, and how the hub's CLOSE-WAIT sockets drain."""
+def flood_once(n: int, seconds: float, legacy: bool, tls: bool, tmp: Path) -> dict:
+    """`n` idle TCP connections to a hub (mutual TLS, or tcp/ with credentials) for
+    `seconds`, then closed: how long until a master's session opens, and how the hub's
+    CLOSE-WAIT sockets drain."""
     from quadteleop.certs import make_certs
 
     certs = make_certs(tmp / f"tls-{time.monotonic_ns()}", ["127.0.0.1"])
+    auth = None if tls else create_credentials(tmp / f"auth-{time.monotonic_ns()}")
     port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
-    files = [str(certs[k]) for k in ("ca", "slave", "slave-key")]
-    cmd = [sys.executable, "-c", FLOOD_HUB, ep, *files, "1" if legacy else "0"]
+    ep = f"{'tls' if tls else 'tcp'}/127.0.0.1:{port}"
+    files = [str(certs[k]) for k in ("ca", "slave", "slave-key")] if tls else ["-"] * 3
+    cmd = [sys.executable, "-c", FLOOD_HUB, ep, *files, str(auth or "-"), "1" if legacy else "0"]
     hub = subprocess.Popen(cmd, env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert hub.stdout is not None and hub.stdout.readline().strip() == "up"
+    tls_files = {"tls_root_ca": str(certs["ca"]), "tls_cert": str(certs["master"]),
+                 "tls_key": str(certs["master-key"])} if tls else {}  # fmt: skip
     master = TransportConfig(
-        connect=(ep,), tls_root_ca=str(certs["ca"]), tls_cert=str(certs["master"]),
-        tls_key=str(certs["master-key"]), security=Security(Role.MASTER), connect_wait_s=0.0,
+        connect=(ep,), security=Security(Role.MASTER, credentials=auth), connect_wait_s=0.0,
+        **tls_files,  # type: ignore[arg-type]
     )  # fmt: skip
 
     def can_join() -> bool:
@@ -355,7 +360,7 @@ def flood_once(n: int, seconds: float, legacy: bool, tmp: Path) -> dict:
         except Exception:
             return False
 
-    out: dict[str, Any] = {"legacy": legacy, "connections": n, "flood_s": seconds}
+    out: dict[str, Any] = {"legacy": legacy, "tls": tls, "connections": n, "flood_s": seconds}
     try:
         assert can_join(), "the hub refuses a master before any flood"
         socks = []
@@ -404,6 +409,7 @@ def main() -> int:
     f.add_argument("--seconds", type=float, default=15.0)
     f.add_argument("--repeats", type=int, default=1)
     f.add_argument("--legacy", action="store_true", help="also zenoh's default admission")
+    f.add_argument("--tcp", action="store_true", help="tcp/ with credentials, not mutual TLS")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -414,7 +420,9 @@ def main() -> int:
                     print(json.dumps(rows[-1]), flush=True)
             elif args.what == "flood":
                 for legacy in (True, False) if args.legacy else (False,):
-                    rows.append(flood_once(args.connections, args.seconds, legacy, Path(tmp)))
+                    rows.append(
+                        flood_once(args.connections, args.seconds, legacy, not args.tcp, Path(tmp))
+                    )
                     print(json.dumps(rows[-1]), flush=True)
             else:
                 for legacy in (True, False) if args.legacy else (False,):

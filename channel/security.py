@@ -131,12 +131,12 @@ RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
 HUB_WAIT_BEFORE_CLOSE_US = 500_000
 # Admission on the hub: a connection that has not finished zenoh's handshake within
 # HUB_ACCEPT_TIMEOUT_MS is closed (zenoh's default 10 s), at most HUB_ACCEPT_PENDING at once
-# (default 100; more are closed at once); TLS handshakes likewise (the endpoint's
-# tls_handshake_timeout_ms, default 10 s). A flood of idle connections then drains at
-# pending / timeout a second instead of 10.
+# (default 100; more are closed at once), so idle connections on tcp/ drain at pending /
+# timeout a second. On tls/ they never reach this stage: zenoh 1.10's TLS listener pauses
+# 100 ms after every failed TLS handshake (a constant of its build), so N idle connections
+# keep new processes out for N / 10 s after they close (README.md, "Security", says what to do).
 HUB_ACCEPT_TIMEOUT_MS = 2000
 HUB_ACCEPT_PENDING = 1000
-HUB_TLS_HANDSHAKE_TIMEOUT_MS = 2000
 
 CREDENTIALS_FILE = "credentials"
 _TOKEN = r"[A-Za-z0-9_-]"  # secrets.token_urlsafe's alphabet: no ':', no whitespace

@@ -81,7 +81,7 @@ import zenoh
 
 from channel.keys import DEFAULT_PREFIX, Keys, check_prefix
 from channel.messages import LatestReceiver, ReceiverStats, Sample
-from channel.security import HUB_TLS_HANDSHAKE_TIMEOUT_MS, Role, Security, apply_security
+from channel.security import Role, Security, apply_security
 from channel.wire import (
     JSON,
     MAX_MESSAGE_BYTES,
@@ -280,14 +280,6 @@ def _check_tls_material(ca: str | None, cert: str | None, key: str | None) -> No
             ) from None
 
 
-def _listen_endpoint(endpoint: str) -> str:
-    """`endpoint` with the hub's TLS handshake timeout, unless it sets its own."""
-    if not endpoint.startswith("tls/") or "tls_handshake_timeout_ms=" in endpoint:
-        return endpoint
-    sep = ";" if "#" in endpoint else "#"
-    return f"{endpoint}{sep}tls_handshake_timeout_ms={HUB_TLS_HANDSHAKE_TIMEOUT_MS}"
-
-
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     """The zenoh.Config of `cfg`: exactly the given endpoints, TLS files checked.
 
@@ -299,7 +291,7 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     # routes for it. Two peers connected to a common peer hear nothing of each other (no
     # gossip), while clients of one hub reach every other client (measured, zenoh 1.10).
     c.insert_json5("mode", json.dumps("peer" if cfg.listen else "client"))
-    c.insert_json5("listen/endpoints", json.dumps([_listen_endpoint(e) for e in cfg.listen]))
+    c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     c.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip_scouting))

@@ -571,15 +571,22 @@ def check_proposition1(
 ETA_SAFETY = 0.9  # live eta changes keep ||grad phi|| at the surface above eta q_max / 0.9
 
 
-def eta_limit(potential: PotentialSum | Obstacle, q_max_m: float) -> float:
-    """The largest eta (1/s) a live gain change may set: (25) with a 10 % margin.
+def eta_limit(potential: PotentialSum | Obstacle, q_max_m: float, reserve_m: float = 0.0) -> float:
+    """The largest eta (1/s) a live gain change may set: (25) with a 10 % margin, and the
+    standoff at least `reserve_m` outside every surface.
 
     Condition (25) at an obstacle's surface reads c (d0 - radius)^3 > eta q_max, so eta must
     stay below the smallest c (d0 - radius)^3 / q_max over the obstacles; `ETA_SAFETY` keeps
-    a margin. Without obstacles nothing bounds it here (inf): the caller caps it.
+    a margin. The standoff `d0 - (eta q_max / c)^(1/3)` lies `reserve_m` outside the surface
+    for eta up to c (d0 - radius - reserve)^3 / q_max: the room the vehicle's leash needs
+    (`slave.tick.vehicle_reserve_m`). Without obstacles nothing bounds it here (inf): the caller
+    caps it.
     """
     if not (math.isfinite(q_max_m) and q_max_m > 0.0):
         raise ValueError(f"q_max_m must be > 0 and finite, got {q_max_m!r}")
     obstacles = potential.obstacles if isinstance(potential, PotentialSum) else (potential,)
-    surface = [ob.gain * (ob.influence_m - ob.radius_m) ** 3 for ob in obstacles]
-    return ETA_SAFETY * min(surface) / q_max_m if surface else math.inf
+    limits = []
+    for ob in obstacles:
+        room = max(ob.influence_m - ob.radius_m - reserve_m, 0.0)
+        limits.append(ob.gain * min(ETA_SAFETY * (ob.influence_m - ob.radius_m) ** 3, room**3))
+    return min(limits) / q_max_m if limits else math.inf

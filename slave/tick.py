@@ -43,8 +43,9 @@ from channel.messages import clamp_norm
 from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
+from slave.leash import CLEARANCE_MARGIN_M, TRAIL_M, LeashParams, leash
 from slave.plant import DynamicPlant, MixedPlant, QuadState, plant_step
-from slave.potential import PotentialSum, check_proposition1, potential_clearance
+from slave.potential import PotentialSum, check_proposition1, eta_limit, potential_clearance
 from slave.smoothing_filter import FilterParams, FilterState
 from slave.smoothing_filter import step as filter_step
 from slave.so3 import IDENTITY
@@ -75,6 +76,7 @@ class SlaveParams(NamedTuple):
     limits: ControllerLimits = ControllerLimits()  # mass, thrust bounds
     plant: MixedPlant | DynamicPlant = MixedPlant()  # simulated vehicle
     q_max_m: float = 0.1  # Prop. 1's q_max: |q| beyond this is clamped to it, m
+    leash: LeashParams = LeashParams()  # the VP's lead on the vehicle, the descent's limit
 
 
 class SlaveState(NamedTuple):
@@ -114,12 +116,32 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
             f"the filter's b' = {p.filt.b_prime_per_s:g} 1/s is too fast for a "
             f"{1.0 / dt_s:g} Hz slave (at most {MAX_FILTER_B_DT / dt_s:g} 1/s)"
         )
-    check_proposition1(p.potential, eta, p.q_max_m)
+    standoff = check_proposition1(p.potential, eta, p.q_max_m)
+    reserve = vehicle_reserve_m(p)
+    if standoff < reserve - 1e-9:
+        raise ValueError(
+            f"eta = {eta:g} 1/s puts the virtual point's standoff {1e3 * standoff:.1f} mm from "
+            f"an obstacle, within the vehicle's leash and margin ({1e3 * reserve:.0f} mm): "
+            f"at most {eta_limit(p.potential, p.q_max_m, reserve):.4g} 1/s here"
+        )
     g, m_max = p.tracker, p.limits.mass_bounds_kg[1]
     if not 0.0 < g.eps < g.b / m_max:
         raise ValueError(f"tracker gain eps={g.eps} must be < b / m_max = {g.b / m_max:.4g}")
     if not (math.isfinite(p.q_max_m) and p.q_max_m > 0.0):
         raise ValueError(f"q_max_m must be finite and > 0, got {p.q_max_m!r}")
+
+
+def vehicle_reserve_m(p: SlaveParams) -> float:
+    """How far outside every surface the VP's standoff must lie: the leash's length and the
+    tracker's trail beyond it, by which the vehicle may be closer than its VP, and the clearance
+    the vehicle keeps beyond both, m (docs/equations.md section 8.1)."""
+    return p.leash.length_m + TRAIL_M + CLEARANCE_MARGIN_M
+
+
+def eta_ceiling(p: SlaveParams) -> float:
+    """The largest eta these laws accept (a live change): (25) with its margin, the VP's
+    standoff outside the vehicle's reserve, and ETA_MAX_PER_S."""
+    return min(ETA_MAX_PER_S, eta_limit(p.potential, p.q_max_m, vehicle_reserve_m(p)))
 
 
 def slave_init(params: SlaveParams, start: Vec3, mass_init_kg: float) -> SlaveState:
@@ -147,11 +169,17 @@ def slave_step(
     """The laws' period: reference, command and feedback at t; the state at t + dt."""
     q_held, clamped = clamp_norm(q_held, params.q_max_m)
     filt_next, fout = filter_step(state.filt, q_held, dt, params.filt)
-    vp_next, ref = vp_step(state.vp, fout, params.potential, dt, params.vp)
+    veh = state.vehicle
+    eta = params.vp.eta_per_s
+    led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
+    limit, decel = led.descent_limit_mps, params.leash.descent_decel_mps2
+    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, limit, decel)
     # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
     # as `virtual_point.haptic_feedback` without evaluating phi again.
-    inv_eta = 1.0 / params.vp.eta_per_s
-    qb, pd, v = fout.qbar_m, ref.p_dot_m_s, state.vehicle.v
+    inv_eta = 1.0 / eta
+    qb, pd, v = led.filt.qbar_m, ref.p_dot_m_s, veh.v
+    if limit > 0.0:  # the vertical command is the descent limit
+        qb = (qb[0], qb[1], limit * inv_eta)
     y = (
         (v[0] - pd[0]) * inv_eta + qb[0],
         (v[1] - pd[1]) * inv_eta + qb[1],
@@ -161,7 +189,6 @@ def slave_step(
     p = vp_next.p_m
     if p[2] > 0.0:
         vp_next = VirtualPointState((p[0], p[1], 0.0))
-    veh = state.vehicle
     ctrl_next, cmd = tracker_step(
         params.tracker,
         params.limits,
@@ -174,6 +201,7 @@ def slave_step(
         ref.p_dot_m_s,
         ref.p_ddot_m_s2,
         ref.p_dddot_m_s3,
+        veh.x[2] >= 0.0,  # resting on the ground plane (QuadState.on_ground)
     )
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)

@@ -96,8 +96,14 @@ def tracker_step(
     xd1: Vec3,
     xd2: Vec3,
     xd3: Vec3,
+    contact: bool = False,
 ) -> tuple[ControllerState, Command]:
-    """One control period: the command for [t, t + dt) and the controller state at t + dt."""
+    """One control period: the command for [t, t + dt) and the controller state at t + dt.
+
+    `contact`: the vehicle rests on the ground, which can only push it up. A support force makes
+    the vehicle look lighter than it is, never heavier, so in contact (11) may raise mhat (the
+    thrust cannot lift the vehicle to its reference) but not lower it (docs/equations.md,
+    section 3)."""
     b, k, alpha, g1, eps = gains.b, gains.k, gains.alpha, gains.gamma1, gains.eps
     g = limits.g_mps2
     lam, mhat = state.thrust_N, state.mass_kg
@@ -110,6 +116,8 @@ def tracker_step(
 
     if gains.adapt:
         mdot = gains.gamma2 * (y1x * gx + y1y * gy + y1z * gz)
+        if contact and mdot < 0.0:
+            mdot = 0.0
         mdot = project_mass_rate(mhat, mdot, limits.mass_bounds_kg)
     else:
         mdot = 0.0

@@ -1,0 +1,93 @@
+"""The vehicle's own clearance under the most hostile in-bounds operator (the red team's attack).
+
+On `slave_tick` itself, in virtual time, at 1 kHz, with the paper task's column: the stylus held
+at full reach (q_max, the bound the slave clamps to) straight at the column's axis, aimed from
+the vehicle's published position, for 1.5 s; then half the reach inward and half sideways, the
+sideways part flipping at 1.5 Hz. Started on the ground (at rest at (-1.5, 0, 0)) and in the
+air (1 m up), at the scenario's eta and at the largest eta the slave accepts. Also: the stylus
+pushed straight down from 1 m (touchdown speed) and the mass estimate after it.
+
+    .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8]
+
+Prints, per case, the least clearance of the vehicle and of its virtual point (mm from the
+column's surface), the largest |x - p| (mm), the touchdown speed (m/s) and the final mass
+estimate (kg).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from quadteleop.compose import build_slave
+from quadteleop.scenario import load_scenario
+from slave.potential import potential_clearance
+from slave.tick import SlaveTickParams, eta_ceiling, slave_tick, slave_tick_init, with_laws
+
+
+def attack(
+    p: SlaveTickParams, start: tuple[float, float, float], seconds: float
+) -> dict[str, float]:
+    """The clearance attack from `start`; the column is at the origin."""
+    q_max = p.laws.q_max_m
+    s = slave_tick_init(p, start, 0.8)
+    least_x = least_p = math.inf
+    leash = 0.0
+    n = round(seconds / p.dt_s)
+    for k in range(n):
+        t = k * p.dt_s
+        x = s.laws.vehicle.x
+        r = math.hypot(x[0], x[1]) or 1.0
+        inward = (-x[0] / r, -x[1] / r)
+        side = (-inward[1], inward[0])
+        if t < 1.5:
+            q = (q_max * inward[0], q_max * inward[1], 0.0)
+        else:
+            sign = 1.0 if math.sin(2.0 * math.pi * 1.5 * t) >= 0.0 else -1.0
+            a = 0.5 * q_max
+            q = (a * inward[0] + sign * a * side[0], a * inward[1] + sign * a * side[1], 0.0)
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        least_x = min(least_x, potential_clearance(p.laws.potential, out.vehicle.x))
+        least_p = min(least_p, potential_clearance(p.laws.potential, out.ref.p_m))
+        leash = max(leash, out.tracking_error_m)
+    return {"vehicle_mm": 1e3 * least_x, "vp_mm": 1e3 * least_p, "leash_mm": 1e3 * leash}
+
+
+def touchdown(p: SlaveTickParams, seconds: float = 4.0) -> dict[str, float]:
+    """The stylus pushed straight down at full reach from 1 m up, far from the column."""
+    q_max = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
+    speed = 0.0
+    for k in range(round(seconds / p.dt_s)):
+        s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, q_max))
+        v = out.vehicle
+        if v.x[2] > -0.005:  # within 5 mm of the ground: the impact speed
+            speed = max(speed, v.v[2])
+    return {"touchdown_mps": speed, "mass_kg": s.laws.ctrl.mass_kg}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=8.0)
+    args = ap.parse_args()
+    scn = load_scenario("paper-task")
+    base = build_slave(scn)
+    top = eta_ceiling(base.laws)
+    for eta in (base.laws.vp.eta_per_s, top):
+        vp = base.laws.vp._replace(eta_per_s=eta)
+        p = with_laws(base, base.laws._replace(vp=vp))
+        for where, start in (("ground", (-1.5, 0.0, 0.0)), ("air", (-1.5, 0.0, -1.0))):
+            r = attack(p, start, args.seconds)
+            print(
+                f"eta {eta:6.2f}  {where:6s}  vehicle clearance {r['vehicle_mm']:8.1f} mm  "
+                f"VP {r['vp_mm']:7.1f} mm  largest |x - p| {r['leash_mm']:7.1f} mm"
+            )
+        d = touchdown(p)
+        print(
+            f"eta {eta:6.2f}  stylus down: touchdown {d['touchdown_mps']:.2f} m/s, "
+            f"mass estimate after {d['mass_kg']:.3f} kg (true 0.8)"
+        )
+
+
+if __name__ == "__main__":
+    main()

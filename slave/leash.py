@@ -1,0 +1,153 @@
+"""The leash: the command that drives the virtual point, limited by where the vehicle is.
+
+As implemented: docs/equations.md, section 8.1.
+
+Proposition 1 keeps the VP out of an obstacle's standoff; the vehicle is as safe only while it
+tracks the VP. On the ground it does not (the plant holds it on z = 0), and a VP that runs ahead
+leads it, once airborne, along a straight line that may cut through an obstacle. The leash
+bounds the lead: with `r = |p - x|` and `u = (p - x) / r`,
+
+    qbar_L = sigma(r) qbar - (1 - sigma(r)) |qbar| u
+
+`sigma` is 1 up to `slack_m` and falls smoothly to 0 at `length_m`: the operator's command
+turns, as the lead grows, into a command of the same size straight back to the vehicle, so the
+VP waits for its vehicle. `sigma` and `u` are held over the period (functions of p and x at its
+start), and qbar_L', qbar_L'' are the exact derivatives of this map of the filter's outputs
+(|qbar|' = qbar.qbar' / |qbar|, |qbar|'' = (|qbar'|^2 + qbar.qbar'') / |qbar| - (qbar.qbar')^2
+/ |qbar|^3), so (21), (23), (24) apply to qbar_L unchanged. ||qbar_L|| <= sigma |qbar| +
+(1 - sigma) |qbar| = |qbar| <= q_max: condition (25) holds for the VP as before.
+
+Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
+where the downward command eta qbar_L,z exceeds
+
+    v_lim(h) = sqrt((0.8 touchdown)^2 + 2 decel h),   h = -p_z (the VP's height),
+
+the vertical command is v_lim instead (smaller, so (25) still holds): the VP decelerates at
+`decel` to 0.8 `touchdown_mps` at the ground, and the vehicle, lagging a little, touches down
+below `touchdown_mps`. Unlike `A`, the limit acts for as long as the operator
+pushes down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and the
+tracker is told of the deceleration. The clearance
+the vehicle keeps, and why, is in docs/equations.md section 8.1; `slave.potential.eta_limit`
+and `check_proposition1` size eta so that the VP's standoff exceeds the leash.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Self
+
+from channel.vec import Vec3, validated_replace
+from slave.smoothing_filter import FilterOutput
+
+SLACK_M = 0.015  # |x - p| up to this: no effect, m (the tracker's error in flight is ~1 mm)
+LENGTH_M = 0.04  # |x - p| from this on: the command points back to the vehicle, m
+TOUCHDOWN_MPS = 0.5  # the vehicle's touchdown speed, at most, m/s
+# The VP reaches the ground at this fraction of touchdown_mps, decelerating at descent_decel:
+# the vehicle lags a decelerating reference a little (measured: bench/bench_vehicle_clearance.py,
+# 0.41 m/s at eta 10 and 0.42 at eta 19 for 0.5 m/s).
+VP_TOUCHDOWN_FRACTION = 0.8
+DESCENT_DECEL_MPS2 = 0.5  # the VP's deceleration toward the ground, at most, m/s^2
+# What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
+# turns the VP back; tests/test_leash.py holds it under hostile stylus sequences), m.
+TRAIL_M = 0.025
+# The clearance the vehicle keeps beyond the leash and its trail: a slave's eta is accepted only
+# if the VP's standoff is at least length_m + TRAIL_M + CLEARANCE_MARGIN_M from every surface.
+CLEARANCE_MARGIN_M = 0.02
+
+
+class _LeashFields(NamedTuple):
+    """Fields of `LeashParams`."""
+
+    slack_m: float  # |x - p| below which the leash is slack, m
+    length_m: float  # |x - p| at which the command away from the vehicle is gone, m
+    touchdown_mps: float  # the vehicle's touchdown speed, at most, m/s
+    descent_decel_mps2: float  # the VP's deceleration toward the ground, at most, m/s^2
+
+
+class LeashParams(_LeashFields):
+    """The leash and the ground's descent limit; validated here and by `_replace`."""
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        slack_m: float = SLACK_M,
+        length_m: float = LENGTH_M,
+        touchdown_mps: float = TOUCHDOWN_MPS,
+        descent_decel_mps2: float = DESCENT_DECEL_MPS2,
+    ) -> Self:
+        values = {
+            "slack_m": slack_m,
+            "length_m": length_m,
+            "touchdown_mps": touchdown_mps,
+            "descent_decel_mps2": descent_decel_mps2,
+        }
+        for name, value in values.items():
+            is_number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not (is_number and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"leash {name} must be > 0 and finite, got {value!r}")
+        if not slack_m < length_m:
+            raise ValueError(f"leash slack_m ({slack_m:g}) must be < length_m ({length_m:g})")
+        return super().__new__(
+            cls, float(slack_m), float(length_m), float(touchdown_mps), float(descent_decel_mps2)
+        )
+
+    _replace = validated_replace  # a copy, validated like the constructor
+
+
+class LeashOutput(NamedTuple):
+    """The command after the leash, and how much the leash took."""
+
+    filt: FilterOutput  # qbar_L, qbar_L', qbar_L''
+    sigma: float  # 1: slack; 0: nothing more away from the vehicle
+    descent_limit_mps: float  # 0: the descent is not limited; else eta qbar_z is this, m/s
+
+
+def _sigma(r: float, slack: float, length: float) -> float:
+    if r <= slack:
+        return 1.0
+    if r >= length:
+        return 0.0
+    t = (r - slack) / (length - slack)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
+
+
+def leash(
+    params: LeashParams,
+    filt: FilterOutput,
+    p_m: Vec3,
+    x_m: Vec3,
+    eta_per_s: float,
+) -> LeashOutput:
+    """qbar_L and its derivatives for the VP at p and the vehicle at x (module docstring)."""
+    q, qd, qa = filt.qbar_m, filt.qbar_dot_m_s, filt.qbar_ddot_m_s2
+    d0, d1, d2 = p_m[0] - x_m[0], p_m[1] - x_m[1], p_m[2] - x_m[2]
+    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    sigma = _sigma(r, params.slack_m, params.length_m)
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+    if sigma < 1.0 and n2 > 0.0:
+        # qbar_L = sigma qbar - (1 - sigma) |qbar| u, with sigma and u held over the period
+        u0, u1, u2 = d0 / r, d1 / r, d2 / r
+        c = 1.0 - sigma
+        n = math.sqrt(n2)
+        qq = q[0] * qd[0] + q[1] * qd[1] + q[2] * qd[2]
+        n1 = qq / n  # |qbar|'
+        dd = qd[0] * qd[0] + qd[1] * qd[1] + qd[2] * qd[2]
+        qa_q = q[0] * qa[0] + q[1] * qa[1] + q[2] * qa[2]
+        n_2 = (dd + qa_q) / n - qq * qq / (n * n2)  # |qbar|''
+        q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, sigma * q[2] - c * n * u2)
+        qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, sigma * qd[2] - c * n1 * u2)
+        qa = (
+            sigma * qa[0] - c * n_2 * u0,
+            sigma * qa[1] - c * n_2 * u1,
+            sigma * qa[2] - c * n_2 * u2,
+        )
+    limit = 0.0
+    down = eta_per_s * q[2]  # NED: positive is down
+    if down > params.touchdown_mps:
+        h = -p_m[2] if p_m[2] < 0.0 else 0.0
+        v0 = VP_TOUCHDOWN_FRACTION * params.touchdown_mps
+        v_lim = math.sqrt(v0 * v0 + 2.0 * params.descent_decel_mps2 * h)
+        if down > v_lim:
+            limit = v_lim
+    return LeashOutput(FilterOutput(q, qd, qa), sigma, limit)

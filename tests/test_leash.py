@@ -1,0 +1,301 @@
+"""The vehicle keeps its clearance, not only its virtual point (docs/equations.md section 8.1).
+
+The leash (`slave/leash.py`), the descent limit near the ground, the mass estimate in ground
+contact and the eta they leave the slave to accept, on `slave_tick` itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from channel.vec import Vec3
+from quadteleop.compose import build_slave
+from quadteleop.scenario import load_scenario
+from slave.backstepping import ControllerState
+from slave.leash import CLEARANCE_MARGIN_M, TRAIL_M, LeashParams, leash
+from slave.potential import check_proposition1, potential_clearance
+from slave.smoothing_filter import FilterOutput
+from slave.so3 import IDENTITY
+from slave.tick import (
+    SlaveTickParams,
+    check_slave_params,
+    eta_ceiling,
+    slave_tick,
+    slave_tick_init,
+    vehicle_reserve_m,
+    with_laws,
+)
+from slave.tracker import tracker_step
+from slave.virtual_point import VirtualPointParams, derivatives
+
+BASE = build_slave(load_scenario("paper-task"))
+ETA_SCENARIO = BASE.laws.vp.eta_per_s
+ETA_TOP = eta_ceiling(BASE.laws)
+
+finite = st.floats(-1.0, 1.0)
+vec = st.tuples(finite, finite, finite)
+
+
+def at_eta(eta: float, leash_params: LeashParams | None = None) -> SlaveTickParams:
+    laws = BASE.laws._replace(vp=BASE.laws.vp._replace(eta_per_s=eta))
+    if leash_params is not None:
+        laws = laws._replace(leash=leash_params)
+    return with_laws(BASE, laws)
+
+
+def norm(v: Vec3) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+# -- the leash's map ----------------------------------------------------------------------------
+
+
+@given(q=vec, qd=vec, qa=vec, p=vec, x=vec.map(lambda v: (v[0], v[1], v[2] - 2.0)))
+def test_the_leash_is_a_contraction_that_turns_the_command_back_to_the_vehicle(
+    q: Vec3, qd: Vec3, qa: Vec3, p: Vec3, x: Vec3
+) -> None:
+    params = LeashParams()
+    out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
+    ql = out.filt.qbar_m
+    assert norm(ql) <= norm(q) + 1e-12  # (25) still holds for the VP
+    r = norm((p[0] - x[0], p[1] - x[1], p[2] - x[2]))
+    if r <= params.slack_m:
+        assert out.sigma == 1.0 and out.filt == FilterOutput(q, qd, qa)
+    if r >= params.length_m:
+        u = ((p[0] - x[0]) / r, (p[1] - x[1]) / r, (p[2] - x[2]) / r)
+        assert out.sigma == 0.0
+        # straight back to the vehicle, at the operator's speed
+        for i in range(3):
+            assert ql[i] == pytest.approx(-norm(q) * u[i], abs=1e-12)
+
+
+def test_the_descent_limit_is_the_stated_profile_and_only_acts_on_the_way_down() -> None:
+    params = LeashParams()
+    filt = FilterOutput((0.0, 0.0, 0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for h in (0.0, 0.1, 0.4):
+        got = leash(params, filt, (0.0, 0.0, -h), (0.0, 0.0, -h), 10.0).descent_limit_mps
+        want = math.sqrt((0.8 * params.touchdown_mps) ** 2 + 2.0 * params.descent_decel_mps2 * h)
+        assert got == pytest.approx(want, rel=1e-12)
+    # high enough, the full command (1 m/s) is below the limit; climbing is never limited
+    assert leash(params, filt, (0.0, 0.0, -2.0), (0.0, 0.0, -2.0), 10.0).descent_limit_mps == 0
+    up = FilterOutput((0.0, 0.0, -0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert leash(params, up, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 10.0).descent_limit_mps == 0
+
+
+def test_the_leashed_command_has_the_derivatives_of_the_held_map() -> None:
+    """With sigma and u held, qbar_L' and qbar_L'' are the time derivatives of qbar_L along
+    the filter's own motion (central differences)."""
+    params = LeashParams()
+    p, x = (0.03, 0.02, -1.0), (0.0, 0.0, -1.0)  # r = 36 mm: between slack and length
+    q, qd, qa = (0.02, -0.03, 0.01), (0.1, 0.05, -0.02), (-0.4, 0.3, 0.2)
+    out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
+    assert 0.0 < out.sigma < 1.0
+    h = 1e-6
+
+    def at(s: float) -> FilterOutput:
+        qs = tuple(q[i] + s * qd[i] + 0.5 * s * s * qa[i] for i in range(3))
+        qds = tuple(qd[i] + s * qa[i] for i in range(3))
+        return leash(params, FilterOutput(qs, qds, qa), p, x, 10.0).filt  # type: ignore[arg-type]
+
+    up, down = at(h), at(-h)
+    for i in range(3):
+        fd1 = (up.qbar_m[i] - down.qbar_m[i]) / (2 * h)
+        fd2 = (up.qbar_dot_m_s[i] - down.qbar_dot_m_s[i]) / (2 * h)
+        assert fd1 == pytest.approx(out.filt.qbar_dot_m_s[i], rel=1e-6, abs=1e-9)
+        assert fd2 == pytest.approx(out.filt.qbar_ddot_m_s2[i], rel=1e-5, abs=1e-8)
+
+
+# -- the descent limit's derivatives, against finite differences ------------------------------
+
+
+@pytest.mark.parametrize("p0", [(-1.5, 0.0, -0.2), (-0.55, 0.1, -0.15)])  # free; by the column
+def test_the_descent_limited_reference_has_the_derivatives_of_its_own_motion(p0: Vec3) -> None:
+    """p'' and p''' of the limited VP are the time derivatives of p' and p'' along the VP's and
+    the filter's own motion (central differences, h = 1e-5 s)."""
+    pot, params, vpp = BASE.laws.potential, LeashParams(), VirtualPointParams(10.0)
+    q, qd, qa = (0.02, -0.01, 0.1), (0.05, 0.02, 0.01), (-0.3, 0.2, 0.1)
+
+    def ref_at(p: Vec3, q: Vec3, qd: Vec3, qa: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+        lim = leash(params, FilterOutput(q, qd, qa), p, p, 10.0).descent_limit_mps
+        assert lim > 0.0
+        r = derivatives(p, FilterOutput(q, qd, qa), pot, vpp, lim, params.descent_decel_mps2)
+        return r.p_dot_m_s, r.p_ddot_m_s2, r.p_dddot_m_s3
+
+    v, a, j = ref_at(p0, q, qd, qa)
+    h = 1e-5
+
+    def moved(s: float) -> tuple[Vec3, Vec3, Vec3]:
+        p = tuple(p0[i] + s * v[i] + 0.5 * s * s * a[i] for i in range(3))
+        qq = tuple(q[i] + s * qd[i] + 0.5 * s * s * qa[i] for i in range(3))
+        qqd = tuple(qd[i] + s * qa[i] for i in range(3))
+        return ref_at(p, qq, qqd, qa)  # type: ignore[arg-type]
+
+    (v1, a1, _), (v0, a0, _) = moved(h), moved(-h)
+    for i in range(3):
+        assert (v1[i] - v0[i]) / (2 * h) == pytest.approx(a[i], rel=1e-5, abs=1e-6)
+    # qbar''' is not held by the filter's output; the check of p''' uses qbar'' held, as above
+    for i in range(3):
+        assert (a1[i] - a0[i]) / (2 * h) == pytest.approx(j[i], rel=1e-4, abs=1e-5)
+
+
+# -- the vehicle's clearance under the most hostile in-bounds stylus ---------------------------
+
+# A segment: (duration s, inward, sideways, vertical) as fractions of q_max, aimed from the
+# vehicle's own position at the column's axis; scaled into the ball if longer than 1.
+segment = st.tuples(
+    st.floats(0.1, 1.5), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)
+)
+
+
+def fly(p: SlaveTickParams, start: Vec3, plan: list[tuple[float, float, float, float]]):
+    """Least vehicle clearance, least VP clearance, largest |x - p| over the plan, m."""
+    q_max, pot = p.laws.q_max_m, p.laws.potential
+    s = slave_tick_init(p, start, 0.8)
+    least_x = least_p = math.inf
+    lead = 0.0
+    k = 0
+    for duration, fin, fside, fz in plan:
+        scale = q_max / max(1.0, math.sqrt(fin * fin + fside * fside + fz * fz))
+        for _ in range(round(duration / p.dt_s)):
+            x = s.laws.vehicle.x
+            r = math.hypot(x[0], x[1]) or 1.0
+            i0, i1 = -x[0] / r, -x[1] / r
+            q = (scale * (fin * i0 - fside * i1), scale * (fin * i1 + fside * i0), scale * fz)
+            s, out = slave_tick(p, s, k, k % 2 == 0, q)
+            least_x = min(least_x, potential_clearance(pot, out.vehicle.x))
+            least_p = min(least_p, potential_clearance(pot, out.ref.p_m))
+            lead = max(lead, out.tracking_error_m)
+            k += 1
+    return least_x, least_p, lead
+
+
+@pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
+@pytest.mark.parametrize("start", [(-1.5, 0.0, 0.0), (-1.2, 0.4, -1.0)], ids=["ground", "air"])
+@settings(max_examples=12, deadline=None)
+@given(
+    plan=st.lists(segment, min_size=1, max_size=4).map(
+        lambda rest: [(1.5, 1.0, 0.0, 0.0), *rest]  # full reach at the column first
+    )
+)
+def test_the_vehicle_keeps_the_stated_clearance_for_any_in_bounds_stylus(
+    eta: float, start: Vec3, plan: list[tuple[float, float, float, float]]
+) -> None:
+    p = at_eta(eta)
+    standoff = check_proposition1(p.laws.potential, eta, p.laws.q_max_m)
+    least_x, least_p, _ = fly(p, start, plan)
+    assert least_p >= standoff - 1e-3  # Proposition 1, for the VP
+    assert least_x >= standoff - p.laws.leash.length_m - TRAIL_M
+
+
+def test_the_red_team_attack_from_the_ground_leaves_the_vehicle_outside_the_column() -> None:
+    """The attack of the finding (full reach at the axis for 1.5 s, then half inward and half
+    sideways, flipping at 1.5 Hz) at the largest eta the slave accepts: the vehicle was 255 mm
+    inside the column at eta = 38.6 before the leash."""
+    p = at_eta(ETA_TOP)
+    plan = [(1.5, 1.0, 0.0, 0.0)] + [(1 / 3.0, 0.5, (-1.0) ** n * 0.5, 0.0) for n in range(18)]
+    least_x, least_p, lead = fly(p, (-1.5, 0.0, 0.0), plan)
+    standoff = check_proposition1(p.laws.potential, ETA_TOP, p.laws.q_max_m)
+    assert least_x >= standoff - p.laws.leash.length_m - TRAIL_M >= CLEARANCE_MARGIN_M - 1e-9
+    assert lead < p.laws.leash.length_m + TRAIL_M
+
+
+def test_in_normal_flight_the_leash_is_slack() -> None:
+    """Cruising and turning at full reach in free air, the vehicle trails its VP by far less
+    than the slack: the leash changes nothing there."""
+    p = at_eta(ETA_SCENARIO)
+    plan = [(2.0, 0.0, 1.0, 0.0), (1.0, 0.0, -1.0, -0.5), (1.0, 0.5, 0.5, 0.0)]
+    _, _, lead = fly(p, (-3.0, 0.0, -1.5), plan)
+    assert lead < 0.25 * p.laws.leash.slack_m
+
+
+# -- the ground ----------------------------------------------------------------------------------
+
+
+def touchdown(
+    p: SlaveTickParams, height_m: float
+) -> tuple[float, list[tuple[float, float]], float]:
+    """Push straight down at full reach from `height_m`, and on for 3 s on the ground: the
+    touchdown speed, mhat before and after each tick in contact, mhat at the end."""
+    s = slave_tick_init(p, (-1.5, 0.0, -height_m), 0.8)
+    speed, in_contact = 0.0, []
+    for k in range(round((height_m / 0.3 + 3.0) / p.dt_s)):
+        before = s.laws.ctrl.mass_kg
+        s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, p.laws.q_max_m))
+        v = out.vehicle
+        if v.x[2] >= -0.005:
+            speed = max(speed, v.v[2])
+        if v.x[2] >= 0.0:
+            in_contact.append((before, s.laws.ctrl.mass_kg))
+    return speed, in_contact, s.laws.ctrl.mass_kg
+
+
+@pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
+@pytest.mark.parametrize("bound", [0.3, 0.5, 0.8])
+def test_touchdown_speed_is_bounded_by_its_parameter(eta: float, bound: float) -> None:
+    p = at_eta(eta, LeashParams(touchdown_mps=bound))
+    speed, in_contact, _ = touchdown(p, 1.5)
+    assert in_contact, "the vehicle never landed"
+    assert speed <= bound
+    assert speed > 0.5 * bound  # it does come down, not hover above the ground
+
+
+@pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
+def test_ground_contact_never_lowers_the_mass_estimate(eta: float) -> None:
+    p = at_eta(eta)
+    _, in_contact, final = touchdown(p, 2.0)
+    assert in_contact  # it landed (at eta = 10 it rests on the ground; at the ceiling it
+    # bounces once and settles a fraction of a millimetre above it)
+    assert all(after >= before for before, after in in_contact)
+    assert final == pytest.approx(0.8, abs=0.01)
+
+
+def test_in_contact_the_adaptation_may_raise_the_mass_estimate_but_not_lower_it() -> None:
+    """A vehicle on the ground whose reference descends below it (a hard landing: the ground
+    stopped it) reads as light: (11) would lower mhat; in contact it does not. A reference above
+    it (the thrust does not lift it) raises mhat in contact as in flight."""
+    g, lim = BASE.laws.tracker, BASE.laws.limits
+    state = ControllerState(thrust_N=0.8 * 9.81, mass_kg=0.8)
+    x, v, zero = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    below, above = (0.0, 0.0, 0.02), (0.0, 0.0, -0.02)
+    ref_down = (0.0, 0.0, 0.5)
+    free, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, below, ref_down, zero, zero)
+    held, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, below, ref_down, zero, zero, True)
+    assert free.mass_kg < 0.8 and held.mass_kg == 0.8
+    rise_free, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, above, zero, zero, zero)
+    rise, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, above, zero, zero, zero, True)
+    assert rise.mass_kg == rise_free.mass_kg > 0.8
+
+
+def test_a_vehicle_that_starts_on_the_ground_with_a_low_mass_estimate_takes_off() -> None:
+    """In contact the estimate may rise (the thrust does not lift the vehicle to its VP), so a
+    0.55 kg estimate of a 0.8 kg vehicle does not keep it on the ground under the leash: the
+    leash holds the VP 27 mm up, (11) raises mhat at about 0.013 kg/s, and the thrust lifts it
+    once mhat g + k |e| exceeds its weight (after about 17 s)."""
+    p = BASE
+    s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.55)
+    for k in range(round(30.0 / p.dt_s)):
+        s, _ = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, -p.laws.q_max_m))
+    assert s.laws.vehicle.x[2] < -1.0  # climbed over a metre in 30 s
+    assert s.laws.ctrl.mass_kg > 0.75
+
+
+# -- the eta the slave accepts ---------------------------------------------------------------
+
+
+def test_an_eta_that_leaves_no_room_for_the_leash_is_refused_in_one_line() -> None:
+    laws = BASE.laws._replace(vp=VirtualPointParams(ETA_TOP * 1.01))
+    with pytest.raises(ValueError) as err:
+        check_slave_params(laws, BASE.dt_s)
+    msg = str(err.value)
+    assert "\n" not in msg and "leash" in msg and f"{ETA_TOP:.4g}" in msg
+    check_slave_params(BASE.laws._replace(vp=VirtualPointParams(ETA_TOP)), BASE.dt_s)
+    standoff = check_proposition1(BASE.laws.potential, ETA_TOP, BASE.laws.q_max_m)
+    assert standoff == pytest.approx(vehicle_reserve_m(BASE.laws), rel=1e-9)

@@ -77,10 +77,10 @@ def _peak(argv: list[str]) -> tuple[int, float, str]:
 
 
 def test_the_red_teams_file_is_refused_in_one_line_within_the_bound(tmp_path: Path) -> None:
-    """A 12 KB file of two 30 MiB chunks of 1 MB messages of `{}`: before, `report` and
-    `replay` held some 1.3 GB of dicts (2.8 GB and a MemoryError for the 17 KB of four
-    chunks); now a message longer than its kind's bound is skipped unparsed, and each
-    says in one line that the file holds nothing it reads."""
+    """A file of a few KB, two 30 MiB chunks of 1 MB messages of `{}` (four such chunks, 17 KB,
+    took `report` and `replay` to 2.8 GB and a MemoryError under a 3 GB limit before): a
+    message longer than its kind may be is skipped unparsed, and each command says in one
+    line that the file holds nothing it reads."""
     path = tmp_path / "bomb.mcap"
     empty_dicts_file(path, chunks=2, message_bytes=1_000_000)
     assert path.stat().st_size < 20_000

@@ -30,6 +30,9 @@ rejection is counted by reason in the status, and refusals are logged at a bound
 Feedback watchdog: with no fresh y(k) for `feedback_stale_after_s`, ybar is held (as PSPM
 holds it between receptions) and the status says "stale" so that the UI tells the
 operator; the first fresh sample, also from a restarted slave, ends it.
+Reach watchdog: with y(k) arriving but no echo of this master's own q(k) for as long, one line
+says that its q(k) reach no slave (a master given another role's credential or certificate,
+whose publications the hub drops, would otherwise run on silently); one more when they do.
 """
 
 from __future__ import annotations

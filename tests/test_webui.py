@@ -832,10 +832,12 @@ def test_a_gain_the_slave_refuses_is_said_by_its_field_which_goes_back(page, wat
     field.fill("60")
     field.press("Tab")
     release_focus(page)
-    said = "slave refused eta = 60: gains: eta = 60 is outside [0.5, 38.5"
+    said = "slave refused eta = 60: gains: eta = 60 is outside [0.5, "
     assert wait_page_text(page, said, 15.0), page.evaluate("() => document.body.innerText")
     text = page.evaluate("() => document.body.innerText")
-    assert "1/s (Proposition 1's condition (25)" in text and "in force: eta = 10" in text
+    # (the bound is the slave's, from this scenario's obstacles)
+    assert re.search(r"outside \[0\.5, [0-9.]+\] 1/s \(Proposition 1's condition \(25\)", text)
+    assert "in force: eta = 10" in text
     deadline = time.monotonic() + 10.0
     while field.input_value() != "10" and time.monotonic() < deadline:
         time.sleep(0.2)

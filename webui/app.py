@@ -396,6 +396,8 @@ class WebUI:
             self.to_slave.queue.append(ResetVehicle())
             self.trail.clear()
             self.flight_t0 = None  # a new flight: the timer and the goals restart
+            if self.replay is not None:
+                self.replay.goals_before = 0  # (of the new monitor)
             if self.task_monitor is not None:
                 self.task = self.task_monitor()
         elif name.startswith("camera:") and name[7:] in CAMERAS:
@@ -681,7 +683,7 @@ class WebUI:
         note = self.panel.recording_note
         name = plain(w.name, 130)
         r = body.refused
-        if body.refusals > w.refusals and r is not None and r.cmd in ("replay", Replay.tag):
+        if body.refusals > w.refusals and r is not None and r.cmd == Replay.tag:
             note.content = f"**the master refused the replay** of {name}: {plain(r.reason, 160)}"
             self.replay = None
         elif body.replay_done is False and not w.running:
@@ -691,11 +693,11 @@ class WebUI:
             took = time.monotonic() - w.started_s
             events = self.task.events[w.goals_before :] if self.task is not None else ()
             reached = ", ".join(plain(e.label, 40) for e in events) or "none"
-            how = "stopped" if w.stopping or body.replay_done is None else "finished"
+            # (the master drops a UI replay once done: its status says none, not done)
+            how = "stopped" if w.stopping else "finished"
             note.content = (
-                f"replay of **{name}** {how} after {took:.0f} s"
-                + (" (the master holds its last hand target)" if how == "finished" else "")
-                + f"; goals reached meanwhile: {reached}"
+                f"replay of **{name}** {how} after {took:.0f} s (the browser's hand flies "
+                f"again); goals reached meanwhile: {reached}"
             )
             self.replay = None
 

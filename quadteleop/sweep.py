@@ -574,7 +574,7 @@ def _notes(axes: Any, rows: list[SweepRow], task: bool, name: str) -> None:
     or when no run finished it; a figure that no run has a number for."""
     for ax, (key, *_) in zip(axes, PANELS, strict=True):
         if key == "task_time_s" and not task:
-            text = f"no task: {name}'s operator\nflies no goals to time"
+            text = f"no task in\n{name}"
             ax.set_yticks([])
         elif all(math.isnan(float(r[key])) for r in rows):
             text = "no run finished the task" if key == "task_time_s" else "no data"
@@ -631,7 +631,7 @@ def sweep_plot(
                     ax.plot([x] * len(vals), vals, ".", color=colour, ms=4)
             ax.grid(alpha=0.3, axis="y")
             _least_span(ax, key, span)
-        axes[0][1].legend(fontsize=8)
+        axes[0][1].legend(fontsize=8, loc="best")
         _notes(axes.flat, rows, has_task, task)
         seeds = len({r["seed"] for r in rows})
         fig.suptitle(f"{task} per channel profile and passivity method ({seeds} seeds: dots; "
@@ -673,7 +673,7 @@ def sweep_plot(
         for ax in axes[-1]:
             ax.set_xlabel(AXIS_LABELS[x_axis])
         if line_axis is not None:
-            axes[0][1].legend(fontsize=8)
+            axes[0][1].legend(fontsize=8, loc="best")
         rest = [AXIS_LABELS[a].split(" [")[0] for a in varying[2:]]
         over = ", ".join(["seeds", *rest])
         fig.suptitle(f"{task} under network impairment, per passivity method (median over "

@@ -308,3 +308,56 @@ def test_a_master_with_its_own_certificate_never_says_so(tmp_path: Path, role: s
     finally:
         _stop(procs)
     assert "reached the slave" not in log.read_text(), log.read_text()
+
+
+def test_a_hub_that_stops_routing_is_seen_within_the_watchdogs(tmp_path: Path) -> None:
+    """The hub (the relay, as `quadteleop run` sets it up) stopped for 3 s (SIGSTOP): the
+    slave hovers and the master's feedback goes stale within their 1.5 s, and neither loop
+    waits on the silent hub (they publish DROP), so both carry on and resume."""
+    auth = create_credentials(tmp_path / "auth")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--auth", str(auth)]
+    procs: list[subprocess.Popen] = []
+    for args in (
+        ["channel", "--channel", "none", "--listen", ep, *common],
+        ["slave", "--connect", ep, *common],
+        ["master", "--connect", ep, "--device", "stylus", "--recordings",
+         str(tmp_path / "rec"), *common],
+    ):  # fmt: skip
+        procs.append(subprocess.Popen([*QT, *args], env=ENV, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))  # fmt: skip
+    relay = procs[0]
+    try:
+        mon = TransportConfig(
+            connect=(ep,), prefix=PREFIX, security=Security(Role.MONITOR, credentials=auth)
+        )
+        with open_session(mon) as s:
+            mst = subscribe_latest(s, KEYS.master_status, record_decoder((MasterStatus,)))
+            sst = subscribe_latest(s, KEYS.slave_status, record_decoder((SlaveStatus,)))
+            assert mst.wait_for(lambda m: m.body.receptions > 10, 30.0)
+            assert sst.wait_for(lambda m: m.body.q_received > 10, 30.0)
+            slave_t0, master_t0 = sst.get().body.t_s, mst.get().body.t_s  # at most 0.5 s old
+            relay.send_signal(19)  # SIGSTOP: nothing is routed
+            time.sleep(3.0)  # the outage itself, longer than the watchdogs' 1.5 s
+            relay.send_signal(18)  # SIGCONT
+            # (a hover before the master's first q, at start-up, is an earlier entry)
+            assert sst.wait_for(lambda m: (m.body.failsafe_hover_s or 0.0) > slave_t0
+                                and (m.body.failsafe_resume_s or 0.0) > m.body.failsafe_hover_s,
+                                15.0), sst.get()  # fmt: skip
+            assert mst.wait_for(lambda m: (m.body.feedback_stale_s or 0.0) > master_t0
+                                and (m.body.feedback_resume_s or 0.0) > m.body.feedback_stale_s,
+                                15.0), mst.get()  # fmt: skip
+            slave, master = sst.get().body, mst.get().body
+    finally:
+        if relay.poll() is None:
+            relay.send_signal(18)
+        _stop(procs)
+    hover, stale = slave.failsafe_hover_s, master.feedback_stale_s
+    assert hover is not None and 1.0 < hover - slave_t0 < 3.5, (hover, slave_t0)
+    assert stale is not None and 1.0 < stale - master_t0 < 3.5, (stale, master_t0)
+    assert slave.failsafe_land_s is None  # back before the 6 s of the landing
+    assert slave.timing.max_us is not None and slave.timing.max_us < 1e6, slave.timing
+    print(
+        f"\nhub stopped 3 s: slave hovered {hover - slave_t0:.2f} s and the master's feedback "
+        f"went stale {stale - master_t0:.2f} s after the last status before the stop"
+    )

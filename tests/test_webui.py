@@ -432,6 +432,7 @@ class Stack:
         self.tmp = tmp
         self.stop_note = tmp / "stop-note"  # as `run` tells the UI why it stops it
         self.children: dict[str, subprocess.Popen] = {}
+        self.stopped: set[str] = set()  # children a test stopped on purpose
 
     def start(self) -> None:
         for name, args in self.commands.items():
@@ -460,7 +461,7 @@ class Stack:
 
     def check_alive(self) -> None:
         for name, child in self.children.items():
-            if child.poll() is not None:
+            if name not in self.stopped and child.poll() is not None:
                 raise AssertionError(f"{name} exited with {child.returncode}\n{self.logs()}")
 
     def stop(self) -> dict[str, int | None]:
@@ -1449,14 +1450,15 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
     assert goals_ticked(page) == live
 
 
-def test_the_page_says_within_2_s_that_a_process_is_gone_and_then_that_the_setup_stopped(
-    page, stack
-) -> None:
-    """The master killed: the status's master row says lost within 2 s and stays lost (it
-    once read "lost" at 0.22 s, then "up" again). Then the UI is stopped as `run` stops it
-    when a child dies (the reason in the note file, then SIGINT): the page says the setup
-    stopped, and why, where it read "slave up" under the reconnect dots. (The last test of
-    the stack: it leaves the master dead and the UI stopped.)"""
+def test_the_page_says_a_process_is_gone_and_then_that_the_setup_stopped(page, stack) -> None:
+    """The master killed: the status's master row says lost within 3 s and stays lost (it
+    once read "lost" at 0.22 s, then "up" again). Lost is 1.5 s of silence (the slave's own
+    watchdog; 1.2 s made a stall during a drag read "master lost (1 s)"), so the page says it
+    1.0-1.75 s after the kill on an idle machine; with the load near 20 on two cores, the
+    statuses and the page's own polling lag: 2.54 s was measured. Then the UI is stopped as
+    `run` stops it when a child dies (the reason in the note file, then SIGINT): the page
+    says the setup stopped, and why, where it read "slave up" under the reconnect dots. (The
+    last test of the stack: it leaves the master dead and the UI stopped.)"""
 
     def master_row() -> str:
         text = page.evaluate("() => document.body.innerText")
@@ -1473,7 +1475,7 @@ def test_the_page_says_within_2_s_that_a_process_is_gone_and_then_that_the_setup
         time.sleep(0.05)
     took = time.monotonic() - t_kill
     master.wait(timeout=10)
-    assert "lost" in master_row() and took < 2.0, (took, master_row())
+    assert "lost" in master_row() and took < 3.0, (took, master_row())
     rows = []
     while time.monotonic() - t_kill < took + 3.0:
         rows.append(master_row())
@@ -1481,6 +1483,7 @@ def test_the_page_says_within_2_s_that_a_process_is_gone_and_then_that_the_setup
     assert all("lost" in r for r in rows), rows
 
     stack.stop_note.write_text(f"master exited with code {master.returncode}\n")
+    stack.stopped.add("webui")
     stack.children["webui"].send_signal(signal.SIGINT)
     said = "THE SETUP STOPPED: master exited with code -9"
     assert wait_page_text(page, said, 10.0), page.evaluate("() => document.body.innerText")

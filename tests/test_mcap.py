@@ -464,6 +464,11 @@ def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
         deadline = time.monotonic() + 5.0
         while rec.counts.heard < 54 + 20_000 * 0.5 and time.monotonic() < deadline:
             time.sleep(0.05)
+        # DROP: what the links could not take is gone; wait until the rest has arrived
+        heard, deadline = -1, time.monotonic() + 10.0
+        while rec.counts.heard != heard and time.monotonic() < deadline:
+            heard = rec.counts.heard
+            time.sleep(0.3)
         counts = rec.close()
         flood_s = time.monotonic() - t_flood  # (delivered over this long at most)
         with pytest.raises(FileExistsError):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -41,6 +42,7 @@ from channel.transport import (
 from channel.wire import Kind, decode_vehicle_state
 
 QT = [sys.executable, "-m", "quadteleop"]
+PROGRESS = re.compile(r"quadteleop: replay: [0-9]+ s of ")  # the progress, not the verdict
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
 
 
@@ -218,7 +220,7 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
     )
     assert rt.returncode == 0, rt.stderr
     # a headless replay says how far it is, every 5 s
-    progress = [line for line in rt.stderr.splitlines() if "quadteleop: replay: " in line]
+    progress = [line for line in rt.stderr.splitlines() if PROGRESS.search(line)]
     assert len(progress) >= 2 and " of 13 s, " in progress[-1], rt.stderr  # a 13 s hop
     real = json.loads(rt.stdout)
     assert real["task_completed"], real
@@ -287,7 +289,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
         capture_output=True, text=True, timeout=120, env=ENV,
     )  # fmt: skip
     assert rt.returncode == 0, rt.stderr
-    progress = [line for line in rt.stderr.splitlines() if "quadteleop: replay: " in line]
+    progress = [line for line in rt.stderr.splitlines() if PROGRESS.search(line)]
     assert progress and " of 13 s, " in progress[-1], rt.stderr
     assert json.loads(rt.stdout)["goals_reached"] == virtual["goals_reached"]
 

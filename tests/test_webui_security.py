@@ -253,7 +253,7 @@ def test_a_checked_number_refuses_and_resets_instead_of_clamping() -> None:
         assert h.value == 20.0  # the widget reset to it
     assert refusals.counts() == {"eta (1/s)": 9}
     refusals.show_notes()
-    assert note.content.startswith("**refused** eta (1/s) = ") and "last good" in note.content
+    assert note.content.startswith("**refused** eta \\(1/s\\) = ") and "last good" in note.content
     d = Checked(FakeHandle("profile", "none"), refusals, note, options=("none", "custom"))
     d.handle.value = "<img src=x onerror=alert(1)>"
     assert d.read() == "none" and refusals.counts()["profile"] == 1
@@ -310,8 +310,6 @@ def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:
         channel,
         0.1,
         0,
-        1,
-        60.0,
         ui_refused={"origin": 2, "host": 1},
         gui_refused={"eta (1/s)": 4},
     )
@@ -321,10 +319,10 @@ def test_the_status_shows_what_the_nodes_rejected_and_refused() -> None:
     assert "**master refused** 2 commands, latest record: path not allowed" in text
     assert "**slave** q: 3 rejected (seq\\_jump 2, range 1); q clamped 3" in text
     assert "**channel** 5 rejected (bad\\_magic 5); overflow 6" in text
-    assert "12 samples held for their delay" in text and "recording op-20240101.csv" in text
+    assert "12 samples held for their delay" in text and "recording op\\-20240101\\.csv" in text
     assert "**this UI refused** 3 connections (origin 2, host 1); 4 GUI values" in text
     assert "no y" in status_markdown(
-        Link({"feedback": int(Feedback.NONE)}, 0.1), slave, channel, 0.1, 0, 1, 60.0
+        Link({"feedback": int(Feedback.NONE)}, 0.1), slave, channel, 0.1, 0
     )
 
 
@@ -366,9 +364,9 @@ def test_status_fields_of_the_wrong_type_are_ignored_never_raise() -> None:
     for junk in JUNK:
         body = dict.fromkeys(FIELDS, junk)
         link = Link(body, 0.1)
-        text = status_markdown(link, link, link, 0.1, 1, 1, 60.0, gui_refused={"x": 1})
+        text = status_markdown(link, link, link, 0.1, 1, gui_refused={"x": 1})
         assert "<script>" not in text and "**this UI refused**" in text
-    assert plain("<b>a_b</b>") == "?b?a\\_b?/b?"
+    assert plain("<b>a_b</b>") == "&lt;b&gt;a\\_b&lt;/b&gt;"  # no markup, the text kept
 
 
 # ---------------------------------------------------------------- the hook in viser
@@ -617,7 +615,7 @@ class RawClient:
 
     def status(self) -> str:
         for text in self.markdown.values():
-            if "UI loop" in text:
+            if "| | link |" in text:  # the status's table of links (its details are folded)
                 return text
         return ""
 

@@ -5,25 +5,26 @@ As implemented: docs/equations.md, section 8.1.
 Proposition 1 keeps the VP out of an obstacle's standoff; the vehicle is as safe only while it
 tracks the VP. On the ground it does not (the plant holds it on z = 0), and a VP that runs ahead
 leads it, once airborne, along a straight line that may cut through an obstacle. The leash
-bounds the lead: with `r = |p - x|` and `u = (p - x) / r`,
+bounds the lead: with `r` the horizontal distance from the vehicle to its VP and `u` the
+horizontal unit vector from the vehicle to the VP,
 
-    qbar_L = sigma(r) qbar - (1 - sigma(r)) |qbar| u
+    qbar_L,h = sigma(r) qbar_h - (1 - sigma(r)) |qbar_h| u,     qbar_L,z = qbar_z
 
-`sigma` is 1 up to `slack_m` and falls smoothly to 0 at `length_m`: the operator's command
-turns, as the lead grows, into a command of the same size straight back to the vehicle, so the
-VP waits for its vehicle. `sigma` and `u` are held over the period (functions of p and x at its
-start), and qbar_L', qbar_L'' are the exact derivatives of this map of the filter's outputs
-(|qbar|' = qbar.qbar' / |qbar|, |qbar|'' = (|qbar'|^2 + qbar.qbar'') / |qbar| - (qbar.qbar')^2
-/ |qbar|^3), so (21), (23), (24) apply to qbar_L unchanged. ||qbar_L|| <= sigma |qbar| +
-(1 - sigma) |qbar| = |qbar| <= q_max: condition (25) holds for the VP as before.
+`sigma` is 1 up to `slack_m` and falls smoothly to 0 at `length_m`: the operator's horizontal
+command turns, as the lead grows, into one of the same size straight back to the vehicle, so the
+VP waits for its vehicle. It is horizontal: a vertical leash turned a climb into a dive toward a
+vehicle below its VP. `sigma` and `u` are held over the period (functions of p and x at its
+start), and qbar_L', qbar_L'' are the exact derivatives of this map of the filter's outputs, so
+(21), (23), (24) apply to qbar_L unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25)
+holds for the VP as before.
 
 Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
 where the downward command eta qbar_L,z exceeds
 
-    v_lim(h) = sqrt((0.8 touchdown)^2 + 2 decel h),   h = -p_z (the VP's height),
+    v_lim(h) = sqrt((0.7 touchdown)^2 + 2 decel h),   h = -p_z (the VP's height),
 
 the vertical command is v_lim instead (smaller, so (25) still holds): the VP decelerates at
-`decel` to 0.8 `touchdown_mps` at the ground, and the vehicle, lagging a little, touches down
+`decel` to 0.7 `touchdown_mps` at the ground, and the vehicle, lagging a little, touches down
 below `touchdown_mps`. Unlike `A`, the limit acts for as long as the operator
 pushes down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and the
 tracker is told of the deceleration. The clearance
@@ -44,12 +45,13 @@ LENGTH_M = 0.04  # |x - p| from this on: the command points back to the vehicle,
 TOUCHDOWN_MPS = 0.5  # the vehicle's touchdown speed, at most, m/s
 # The VP reaches the ground at this fraction of touchdown_mps, decelerating at descent_decel:
 # the vehicle lags a decelerating reference a little (measured: bench/bench_vehicle_clearance.py,
-# 0.41 m/s at eta 10 and 0.42 at eta 19 for 0.5 m/s).
-VP_TOUCHDOWN_FRACTION = 0.8
+# 0.34 m/s at eta 10 and at the ceiling for 0.5 m/s).
+VP_TOUCHDOWN_FRACTION = 0.7
 DESCENT_DECEL_MPS2 = 0.5  # the VP's deceleration toward the ground, at most, m/s^2
 # What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
-# turns the VP back; tests/test_leash.py holds it under hostile stylus sequences), m.
-TRAIL_M = 0.025
+# turns the VP back; about 110 mm was measured at eta 18.6, so the ceiling is sized for 60 mm;
+# tests/test_leash.py holds it under hostile stylus sequences), m.
+TRAIL_M = 0.06
 # The clearance the vehicle keeps beyond the leash and its trail: a slave's eta is accepted only
 # if the VP's standoff is at least length_m + TRAIL_M + CLEARANCE_MARGIN_M from every surface.
 CLEARANCE_MARGIN_M = 0.02
@@ -121,27 +123,23 @@ def leash(
 ) -> LeashOutput:
     """qbar_L and its derivatives for the VP at p and the vehicle at x (module docstring)."""
     q, qd, qa = filt.qbar_m, filt.qbar_dot_m_s, filt.qbar_ddot_m_s2
-    d0, d1, d2 = p_m[0] - x_m[0], p_m[1] - x_m[1], p_m[2] - x_m[2]
-    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    d0, d1 = p_m[0] - x_m[0], p_m[1] - x_m[1]
+    r = math.sqrt(d0 * d0 + d1 * d1)
     sigma = _sigma(r, params.slack_m, params.length_m)
-    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+    n2 = q[0] * q[0] + q[1] * q[1]
     if sigma < 1.0 and n2 > 0.0:
-        # qbar_L = sigma qbar - (1 - sigma) |qbar| u, with sigma and u held over the period
-        u0, u1, u2 = d0 / r, d1 / r, d2 / r
+        # horizontally: qbar_L = sigma qbar - (1 - sigma) |qbar| u, sigma and u held
+        u0, u1 = d0 / r, d1 / r
         c = 1.0 - sigma
         n = math.sqrt(n2)
-        qq = q[0] * qd[0] + q[1] * qd[1] + q[2] * qd[2]
+        qq = q[0] * qd[0] + q[1] * qd[1]
         n1 = qq / n  # |qbar|'
-        dd = qd[0] * qd[0] + qd[1] * qd[1] + qd[2] * qd[2]
-        qa_q = q[0] * qa[0] + q[1] * qa[1] + q[2] * qa[2]
+        dd = qd[0] * qd[0] + qd[1] * qd[1]
+        qa_q = q[0] * qa[0] + q[1] * qa[1]
         n_2 = (dd + qa_q) / n - qq * qq / (n * n2)  # |qbar|''
-        q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, sigma * q[2] - c * n * u2)
-        qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, sigma * qd[2] - c * n1 * u2)
-        qa = (
-            sigma * qa[0] - c * n_2 * u0,
-            sigma * qa[1] - c * n_2 * u1,
-            sigma * qa[2] - c * n_2 * u2,
-        )
+        q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, q[2])
+        qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, qd[2])
+        qa = (sigma * qa[0] - c * n_2 * u0, sigma * qa[1] - c * n_2 * u1, qa[2])
     limit = 0.0
     down = eta_per_s * q[2]  # NED: positive is down
     if down > params.touchdown_mps:

@@ -100,10 +100,10 @@ def tracker_step(
 ) -> tuple[ControllerState, Command]:
     """One control period: the command for [t, t + dt) and the controller state at t + dt.
 
-    `contact`: the vehicle rests on the ground, which can only push it up. A support force makes
-    the vehicle look lighter than it is, never heavier, so in contact (11) may raise mhat (the
-    thrust cannot lift the vehicle to its reference) but not lower it (docs/equations.md,
-    section 3)."""
+    `contact`: the vehicle rests on the ground, whose support force is not in (1): a hard landing
+    (the ground stops the vehicle, the reference descends on) reads as a light vehicle, a hop
+    (the vehicle held while its reference rises) as a heavy one, so (11) is held in contact and
+    adapts again once airborne (docs/equations.md, section 3)."""
     b, k, alpha, g1, eps = gains.b, gains.k, gains.alpha, gains.gamma1, gains.eps
     g = limits.g_mps2
     lam, mhat = state.thrust_N, state.mass_kg
@@ -116,7 +116,7 @@ def tracker_step(
 
     if gains.adapt:
         mdot = gains.gamma2 * (y1x * gx + y1y * gy + y1z * gz)
-        if contact and mdot < 0.0:
+        if contact:  # (1) does not hold while the ground carries the vehicle
             mdot = 0.0
         mdot = project_mass_rate(mhat, mdot, limits.mass_bounds_kg)
     else:

@@ -66,15 +66,16 @@ def test_the_leash_is_a_contraction_that_turns_the_command_back_to_the_vehicle(
     out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
     ql = out.filt.qbar_m
     assert norm(ql) <= norm(q) + 1e-12  # (25) still holds for the VP
-    r = norm((p[0] - x[0], p[1] - x[1], p[2] - x[2]))
+    r = math.hypot(p[0] - x[0], p[1] - x[1])  # the leash is horizontal
+    assert ql[2] == q[2] or out.descent_limit_mps > 0.0
     if r <= params.slack_m:
         assert out.sigma == 1.0 and out.filt == FilterOutput(q, qd, qa)
     if r >= params.length_m:
-        u = ((p[0] - x[0]) / r, (p[1] - x[1]) / r, (p[2] - x[2]) / r)
+        u = ((p[0] - x[0]) / r, (p[1] - x[1]) / r)
         assert out.sigma == 0.0
-        # straight back to the vehicle, at the operator's speed
-        for i in range(3):
-            assert ql[i] == pytest.approx(-norm(q) * u[i], abs=1e-12)
+        # straight back to the vehicle, at the operator's horizontal speed
+        for i in range(2):
+            assert ql[i] == pytest.approx(-math.hypot(q[0], q[1]) * u[i], abs=1e-12)
 
 
 def test_the_descent_limit_is_the_stated_profile_and_only_acts_on_the_way_down() -> None:
@@ -82,7 +83,7 @@ def test_the_descent_limit_is_the_stated_profile_and_only_acts_on_the_way_down()
     filt = FilterOutput((0.0, 0.0, 0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     for h in (0.0, 0.1, 0.4):
         got = leash(params, filt, (0.0, 0.0, -h), (0.0, 0.0, -h), 10.0).descent_limit_mps
-        want = math.sqrt((0.8 * params.touchdown_mps) ** 2 + 2.0 * params.descent_decel_mps2 * h)
+        want = math.sqrt((0.7 * params.touchdown_mps) ** 2 + 2.0 * params.descent_decel_mps2 * h)
         assert got == pytest.approx(want, rel=1e-12)
     # high enough, the full command (1 m/s) is below the limit; climbing is never limited
     assert leash(params, filt, (0.0, 0.0, -2.0), (0.0, 0.0, -2.0), 10.0).descent_limit_mps == 0
@@ -94,7 +95,7 @@ def test_the_leashed_command_has_the_derivatives_of_the_held_map() -> None:
     """With sigma and u held, qbar_L' and qbar_L'' are the time derivatives of qbar_L along
     the filter's own motion (central differences)."""
     params = LeashParams()
-    p, x = (0.03, 0.02, -1.0), (0.0, 0.0, -1.0)  # r = 36 mm: between slack and length
+    p, x = (0.02, 0.015, -1.0), (0.0, 0.0, -1.1)  # r = 25 mm: between slack and length
     q, qd, qa = (0.02, -0.03, 0.01), (0.1, 0.05, -0.02), (-0.4, 0.3, 0.2)
     out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
     assert 0.0 < out.sigma < 1.0
@@ -257,33 +258,28 @@ def test_ground_contact_never_lowers_the_mass_estimate(eta: float) -> None:
     assert final == pytest.approx(0.8, abs=0.01)
 
 
-def test_in_contact_the_adaptation_may_raise_the_mass_estimate_but_not_lower_it() -> None:
+def test_in_contact_the_adaptation_is_held() -> None:
     """A vehicle on the ground whose reference descends below it (a hard landing: the ground
-    stopped it) reads as light: (11) would lower mhat; in contact it does not. A reference above
-    it (the thrust does not lift it) raises mhat in contact as in flight."""
+    stopped it) reads as light, one whose reference rises above it (held down until the thrust
+    builds) as heavy: (1) does not hold while the ground carries it, and (11) is held; airborne,
+    the same errors adapt mhat."""
     g, lim = BASE.laws.tracker, BASE.laws.limits
     state = ControllerState(thrust_N=0.8 * 9.81, mass_kg=0.8)
     x, v, zero = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    below, above = (0.0, 0.0, 0.02), (0.0, 0.0, -0.02)
-    ref_down = (0.0, 0.0, 0.5)
-    free, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, below, ref_down, zero, zero)
-    held, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, below, ref_down, zero, zero, True)
-    assert free.mass_kg < 0.8 and held.mass_kg == 0.8
-    rise_free, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, above, zero, zero, zero)
-    rise, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, above, zero, zero, zero, True)
-    assert rise.mass_kg == rise_free.mass_kg > 0.8
+    for ref, ref_v in (((0.0, 0.0, 0.02), (0.0, 0.0, 0.5)), ((0.0, 0.0, -0.02), zero)):
+        free, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, ref, ref_v, zero, zero)
+        held, _ = tracker_step(g, lim, state, 1e-3, x, v, IDENTITY, ref, ref_v, zero, zero, True)
+        assert free.mass_kg != 0.8 and held.mass_kg == 0.8
 
 
 def test_a_vehicle_that_starts_on_the_ground_with_a_low_mass_estimate_takes_off() -> None:
-    """In contact the estimate may rise (the thrust does not lift the vehicle to its VP), so a
-    0.55 kg estimate of a 0.8 kg vehicle does not keep it on the ground under the leash: the
-    leash holds the VP 27 mm up, (11) raises mhat at about 0.013 kg/s, and the thrust lifts it
-    once mhat g + k |e| exceeds its weight (after about 17 s)."""
+    """The leash is horizontal: the VP climbs above a vehicle whose 0.55 kg estimate (of 0.8 kg)
+    cannot lift it yet, until the tracker's k |e| does; airborne, (11) corrects the estimate."""
     p = BASE
     s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.55)
-    for k in range(round(30.0 / p.dt_s)):
+    for k in range(round(10.0 / p.dt_s)):
         s, _ = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, -p.laws.q_max_m))
-    assert s.laws.vehicle.x[2] < -1.0  # climbed over a metre in 30 s
+    assert s.laws.vehicle.x[2] < -1.0  # climbed over a metre in 10 s
     assert s.laws.ctrl.mass_kg > 0.75
 
 

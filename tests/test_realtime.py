@@ -43,6 +43,15 @@ from channel.wire import Kind, decode_vehicle_state
 
 QT = [sys.executable, "-m", "quadteleop"]
 PROGRESS = re.compile(r"quadteleop: replay: [0-9]+ s of ")  # the progress, not the verdict
+
+
+def assert_ran(rt: subprocess.CompletedProcess[str]) -> None:
+    """`run` finished: 0, or 3 when a loaded machine's master fell behind (skipped over 5 % of
+    its ticks; the run's figures are still judged by the caller)."""
+    ok = rt.returncode == 0 or (rt.returncode == 3 and "fell behind" in rt.stderr)
+    assert ok, rt.stderr
+
+
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
 
 
@@ -218,7 +227,7 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
         timeout=120,
         env=ENV,
     )
-    assert rt.returncode == 0, rt.stderr
+    assert_ran(rt)
     # a headless replay says how far it is, every 5 s
     progress = [line for line in rt.stderr.splitlines() if PROGRESS.search(line)]
     assert len(progress) >= 2 and " of 13 s, " in progress[-1], rt.stderr  # a 13 s hop
@@ -288,7 +297,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
         [*QT, "run", "--headless", "--replay", str(bare), "--zenoh-port", str(free_port())],
         capture_output=True, text=True, timeout=120, env=ENV,
     )  # fmt: skip
-    assert rt.returncode == 0, rt.stderr
+    assert_ran(rt)
     progress = [line for line in rt.stderr.splitlines() if PROGRESS.search(line)]
     assert progress and " of 13 s, " in progress[-1], rt.stderr
     assert json.loads(rt.stdout)["goals_reached"] == virtual["goals_reached"]

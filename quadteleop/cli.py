@@ -478,7 +478,7 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     from webui.app import run_webui
     from webui.serve import WebUIError
 
-    scn = _load_scenario(args.scenario)
+    scn = _load_scenario(args.scenario, anywhere=True)  # (the UI never opens its channel)
     world = scenario_to_dict(scn)
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()
@@ -994,7 +994,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if hasattr(args, "process"):
             process: Callable[[argparse.Namespace, Scenario], int] = args.process
-            return process(args, _load_scenario(args.scenario))
+            # A process given --channel, or without one (the slave), never opens the
+            # scenario's channel file: its folder rule is for those that do.
+            explicit = getattr(args, "channel", None) is not None or not hasattr(args, "channel")
+            return process(args, _load_scenario(args.scenario, explicit))
         handler: Callable[[argparse.Namespace], int] = args.handler
         return handler(args)
     except UsageError as exc:

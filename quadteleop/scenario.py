@@ -660,7 +660,7 @@ def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -
             raise ValueError(f"{source}: invalid JSON: {str(exc)[:200]}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{source}: a scenario must be a JSON object")
-        return _channel_beside(scenario_from_dict(data, source), name_or_path, True)
+        return _channel_beside(scenario_from_dict(data, source), name_or_path, channel_anywhere)
     data = parse_toml(text, f"{source}: invalid TOML")
     return _channel_beside(scenario_from_dict(data, source), name_or_path, channel_anywhere)
 
@@ -671,9 +671,10 @@ CHANNEL_PATH_HINT = "--allow-trace-path permits it"
 def _channel_beside(scn: Scenario, source: str | Path, anywhere: bool) -> Scenario:
     """A scenario file's `channel` file, found beside the scenario file: a TOML scenario (one
     from someone else) may name only a file in its own folder (no absolute path, no '..', no
-    symlink leading out), unless `anywhere`. A JSON scenario is how a recording's scenario
-    travels to the processes (`run --replay`, with their --channel): its channel is kept,
-    or found beside it. A packaged scenario's channel is a profile name."""
+    symlink leading out), unless `anywhere`; a JSON scenario too. `run` hands its scenario to
+    its processes as JSON whose channel may lie anywhere: they load it with `anywhere`, as they
+    never open its channel (they are given --channel, or need none). A packaged scenario's
+    channel is a profile name."""
     from channel.profiles import NAMED_PROFILES
 
     if scn.channel in NAMED_PROFILES or is_packaged_name(str(source)):

@@ -132,3 +132,30 @@ def test_sim_teleop_refuses_a_trace_elsewhere_in_one_line_unless_allowed(world: 
         [*argv, "--allow-trace-path"], capture_output=True, text=True, timeout=120, env=env
     )
     assert out.returncode == 0, out.stderr
+
+
+def test_a_json_scenarios_channel_file_is_found_in_its_folder_only(world: Path) -> None:
+    """A JSON scenario follows the TOML one's rule (it named /etc/shadow, and the profile's
+    parse errors told its key names): only the processes that never open its channel (given
+    --channel, or needing none) take it from anywhere, as `run` hands them its scenario."""
+    import json
+
+    from quadteleop.scenario import scenario_from_dict, scenario_to_dict
+
+    doc = scenario_to_dict(scenario_from_dict({"name": "s"}))
+    for channel, says in (
+        (str(world.parent / "secret.env"), "s.json: channel must be relative to its folder"),
+        ("../secret.env", "s.json: channel must not climb out of its folder"),
+    ):
+        (world / "s.json").write_text(json.dumps({**doc, "channel": channel}))
+        with pytest.raises(ValueError, match=f"^{says} \\(--allow-trace-path permits it\\)$"):
+            load_scenario(world / "s.json")
+        assert load_scenario(world / "s.json", channel_anywhere=True).channel.endswith("secret.env")
+    env = {**os.environ, "QUADTELEOP_JIT": "0"}
+    out = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sim", "teleop", "--scenario",
+         str(world / "s.json"), "--duration", "0.1", "--json"],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert out.returncode == 2 and "must not climb out" in out.stderr, out.stderr
+    assert "AWS_SECRET" not in out.stderr and "wJalr" not in out.stderr

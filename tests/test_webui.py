@@ -1432,10 +1432,16 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
     # In the UI, from a fresh start: the readout ticks the same goals.
     reset_the_vehicle(page, stack, watcher)
     choose_option(page, "recordings", path.name)  # (the earlier test's recording was chosen)
+    busy = "refused 'replay': replay: a recording is still being saved or loaded"
+    refused = master_log.read_text().count(busy)
     click_button(page, "replay")
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 30.0
     while f"replaying {path.name}" not in master_log.read_text():
         assert time.monotonic() < deadline, stack.logs()
+        if master_log.read_text().count(busy) > refused:  # its saving thread had not finished
+            refused += 1
+            time.sleep(0.5)
+            click_button(page, "replay")
         time.sleep(0.1)
     assert wait_page_text(page, "✔ touch column at", 40.0), goals_ticked(page)
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 20.0)  # the recording's end

@@ -1,7 +1,6 @@
 """Test-suite options."""
 
 import os
-import sys
 
 import pytest
 from hypothesis import settings
@@ -27,32 +26,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """The tests marked `omega3_hardware` need the device on this machine: they are skipped,
-    with that reason in the summary, unless --omega3-hardware says it is there. And the
-    browser tests run on the shared harness (`_use_the_browser_harness`)."""
-    _use_the_browser_harness()
+    with that reason in the summary, unless --omega3-hardware says it is there."""
     if config.getoption("--omega3-hardware"):
         return
     skip = pytest.mark.skip(reason="needs a real Omega.3 connected: run with --omega3-hardware")
     for item in items:
         if "omega3_hardware" in item.keywords:
             item.add_marker(skip)
-
-
-# The modules whose browser tests still carry their own copies of the harness, and the names
-# they call it by (test_webui.py defines them; test_webui_security.py imports them from it).
-BROWSER_MODULES = ("tests.test_webui", "tests.test_webui_security")
-HARNESS = ("launch_browser", "canvas_colours", "wait_rendered")
-
-
-def _use_the_browser_harness() -> None:
-    """Point the collected browser-test modules at tests/browser.py's launch and waits, which
-    hold under load (a fixed 30 s wait for viser's canvas to get a size timed out on a shared
-    machine, and a browser that did not start was a traceback): once those modules import
-    their harness from tests.browser themselves, this changes nothing and can go."""
-    from tests import browser
-
-    for name in BROWSER_MODULES:
-        module = sys.modules.get(name)
-        for attr in HARNESS:
-            if module is not None and getattr(module, attr, None) is not None:
-                setattr(module, attr, getattr(browser, attr))

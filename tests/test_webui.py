@@ -41,6 +41,7 @@ from channel.control import ChannelStats, Failsafe, MasterState, record_decoder
 from channel.keys import session_prefix
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import decode_vehicle_state
+from tests.browser import VIEWPORT, launch_browser, wait_rendered
 from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
 from webui.gui import SETTLE_S, Settled
@@ -54,19 +55,6 @@ from webui.world import DEFAULT_WORLD, world_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
-VIEWPORT = {"width": 1200, "height": 720}  # small: swiftshader renders slowly
 SCREENSHOT_VIEWPORT = {"width": 1600, "height": 900}
 CAMERA_FOV_RAD = math.radians(75.0)  # viser's default vertical field of view
 
@@ -534,39 +522,6 @@ class Watcher:
         self._stop.set()
         self._thread.join()
         self.session.close()
-
-
-def launch_browser(playwright, user_data_dir: str):
-    if not os.path.exists(CHROMIUM):
-        raise AssertionError(
-            f"{CHROMIUM} is missing: apt-get install -y chromium (make test installs it)"
-        )
-    return playwright.chromium.launch_persistent_context(
-        user_data_dir,
-        executable_path=CHROMIUM,
-        args=CHROMIUM_ARGS,
-        headless=True,
-        viewport=VIEWPORT,
-    )
-
-
-def canvas_colours(page) -> int:
-    """How many distinct colours the 3D canvas shows (a blank canvas has one or two)."""
-    from PIL import Image
-
-    png = page.locator("canvas[data-engine]").first.screenshot(timeout=patience_ms())
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))[::4, ::4]
-    return len(np.unique(img.reshape(-1, 3), axis=0))
-
-
-def wait_rendered(page, timeout_s: float = 30.0) -> int:
-    """Wait until the canvas shows a scene (many colours); the last colour count."""
-    deadline = time.monotonic() + timeout_s
-    n = canvas_colours(page)
-    while n <= 200 and time.monotonic() < deadline:
-        time.sleep(0.5)
-        n = canvas_colours(page)
-    return n
 
 
 def project(layout: ConsoleLayout, box: dict, point) -> tuple[float, float]:

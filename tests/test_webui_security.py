@@ -54,8 +54,9 @@ from channel.transport import (
     subscribe_samples,
 )
 from channel.wire import Kind, Rejects, decode_json
+from tests.browser import launch_browser, wait_rendered
 from tests.records import master_status
-from tests.test_webui import free_port, free_ports, launch_browser, release_focus, wait_rendered
+from tests.test_webui import free_port, free_ports, release_focus
 from webui.guard import (
     TOKEN_ENV,
     Admission,

@@ -5,9 +5,11 @@ at full reach (q_max, the bound the slave clamps to) straight at the column's ax
 the vehicle's published position, for 1.5 s; then half the reach inward and half sideways, the
 sideways part flipping at 1.5 Hz. Started on the ground (at rest at (-1.5, 0, 0)) and in the
 air (1 m up), at the scenario's eta and at the largest eta the slave accepts. Also: the stylus
-pushed straight down from 1 m (touchdown speed) and the mass estimate after it.
+pushed straight down from 1 m (touchdown speed) and the mass estimate after it; and the stylus
+pumped up and down (`--waves` seeded square waves of the vertical reach from the ground and the
+air, with wrong initial mass estimates), with the touchdown guard and without it.
 
-    .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8]
+    .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8] [--waves 100]
 
 Prints, per case, the least clearance of the vehicle and of its virtual point (mm from the
 column's surface), the largest |x - p| (mm), the touchdown speed (m/s) and the final mass
@@ -17,8 +19,14 @@ estimate (kg).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import random
+import statistics
+from collections.abc import Iterator
 
+import slave.leash
+import slave.tick
 from quadteleop.compose import build_slave
 from quadteleop.scenario import load_scenario
 from slave.potential import potential_clearance
@@ -66,9 +74,51 @@ def touchdown(p: SlaveTickParams, seconds: float = 4.0) -> dict[str, float]:
     return {"touchdown_mps": speed, "mass_kg": s.laws.ctrl.mass_kg}
 
 
+def pumped(p: SlaveTickParams, seed: int, seconds: float = 8.0) -> float:
+    """The vehicle's touchdown speed (m/s) under one seeded square wave of the vertical reach:
+    frequency 0.3-3 Hz, 50-100 % of q_max, duty 30-90 %, a horizontal part, from the ground or
+    up to 1 m, with an initial mass estimate of 0.6-1.0 kg (the vehicle weighs 0.8)."""
+    rng = random.Random(seed)
+    f = rng.choice([0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0])
+    reach, duty, phase = rng.uniform(0.5, 1.0), rng.uniform(0.3, 0.9), rng.random()
+    side = rng.choice([0.0, 0.0, 0.2, 0.5])
+    height = rng.choice([0.0, 0.1, 0.3, 0.6, 1.0])
+    q_max = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, -height), rng.choice([0.6, 0.7, 0.8, 0.9, 1.0]))
+    speed = 0.0
+    for k in range(round(seconds / p.dt_s)):
+        down = 1.0 if (f * k * p.dt_s + phase) % 1.0 < duty else -1.0
+        s, out = slave_tick(p, s, k, k % 2 == 0, (side * q_max, 0.0, down * reach * q_max))
+        if out.vehicle.x[2] > -0.005:
+            speed = max(speed, out.vehicle.v[2])
+    return speed
+
+
+def pump_report(p: SlaveTickParams, waves: int) -> str:
+    speeds = sorted(pumped(p, seed) for seed in range(waves))
+    over = sum(v > p.laws.leash.touchdown_mps for v in speeds)
+    return (
+        f"median {statistics.median(speeds):.2f}, max {speeds[-1]:.2f} m/s, "
+        f"{over} of {waves} above {p.laws.leash.touchdown_mps:g}"
+    )
+
+
+@contextlib.contextmanager
+def unguarded() -> Iterator[None]:
+    """The slave without its touchdown guard (CPython only: the bench's ticks are not compiled),
+    to measure what the guard buys in the same run."""
+    guard = slave.leash.touchdown_guard_N
+    setattr(slave.tick, "touchdown_guard_N", lambda *args: 0.0)  # noqa: B010
+    try:
+        yield
+    finally:
+        setattr(slave.tick, "touchdown_guard_N", guard)  # noqa: B010
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--waves", type=int, default=100, help="square waves per eta (default 100)")
     args = ap.parse_args()
     scn = load_scenario("paper-task")
     base = build_slave(scn)
@@ -87,6 +137,9 @@ def main() -> None:
             f"eta {eta:6.2f}  stylus down: touchdown {d['touchdown_mps']:.2f} m/s, "
             f"mass estimate after {d['mass_kg']:.3f} kg (true 0.8)"
         )
+        print(f"eta {eta:6.2f}  stylus pumped: touchdown {pump_report(p, args.waves)}")
+        with unguarded():
+            print(f"eta {eta:6.2f}  the same without the guard: {pump_report(p, args.waves)}")
 
 
 if __name__ == "__main__":

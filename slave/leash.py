@@ -19,17 +19,20 @@ start), and qbar_L', qbar_L'' are the exact derivatives of this map of the filte
 holds for the VP as before.
 
 Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
-where the downward command eta qbar_L,z exceeds
+where the downward command d = eta qbar_L,z exceeds
 
     v_lim(h) = sqrt((0.7 touchdown)^2 + 2 decel h),   h = -p_z (the VP's height),
 
-the vertical command is v_lim instead (smaller, so (25) still holds): the VP decelerates at
-`decel` to 0.7 `touchdown_mps` at the ground, and the vehicle, lagging a little, touches down
-below `touchdown_mps`. Unlike `A`, the limit acts for as long as the operator
-pushes down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and the
-tracker is told of the deceleration. The clearance
-the vehicle keeps, and why, is in docs/equations.md section 8.1; `slave.potential.eta_limit`
-and `check_proposition1` size eta so that the VP's standoff exceeds the leash.
+the vertical command is v_lim instead, eased onto it over a narrow band (`descent_command`;
+never faster than min(d, v_lim), so (25) still holds): the VP decelerates at `decel` to
+0.7 `touchdown_mps` at the ground. Unlike `A`, the limit acts for as long as the operator pushes
+down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and the tracker is
+told of the deceleration. That bounds the VP; the vehicle, trailing its VP through a reversal
+near the ground or a hop, can still come down faster, so `touchdown_guard_N` bounds the
+vehicle's own descent from its own state: a least thrust once it is faster than its braking
+curve. The clearance the vehicle keeps, and why, is in docs/equations.md section 8.1;
+`slave.potential.eta_limit` and `check_proposition1` size eta so that the VP's standoff exceeds
+the leash.
 """
 
 from __future__ import annotations
@@ -48,6 +51,16 @@ TOUCHDOWN_MPS = 0.5  # the vehicle's touchdown speed, at most, m/s
 # 0.34 m/s at eta 10 and at the ceiling for 0.5 m/s).
 VP_TOUCHDOWN_FRACTION = 0.7
 DESCENT_DECEL_MPS2 = 0.5  # the VP's deceleration toward the ground, at most, m/s^2
+# The limit's blend: the vertical command eases onto v_lim over eta qbar_z in v_lim +- w, with w
+# this fraction of the VP's touchdown speed, so that the VP's acceleration is continuous where
+# the limit takes hold (narrow: the paper task's landings are unchanged to the last digit)
+DESCENT_BAND_FRACTION = 0.1
+# The touchdown guard (`touchdown_guard_N`): the vehicle's own speed is held to this fraction of
+# touchdown_mps at the ground, decelerating at GUARD_DECEL_MPS2 once outside its curve (the VP's
+# limit alone let a vehicle that trailed its VP through a reversal land at 0.69 m/s).
+GUARD_FRACTION = 0.8
+GUARD_DECEL_MPS2 = 3.0
+GUARD_GAIN_PER_S = 120.0  # the guard's thrust per m/s of speed above its curve, per kg, 1/s
 # What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
 # turns the VP back; about 110 mm was measured at eta 18.6, so the ceiling is sized for 60 mm;
 # tests/test_leash.py holds it under hostile stylus sequences), m.
@@ -91,8 +104,23 @@ class LeashParams(_LeashFields):
         if not slack_m < length_m:
             raise ValueError(f"leash slack_m ({slack_m:g}) must be < length_m ({length_m:g})")
         return super().__new__(
-            cls, float(slack_m), float(length_m), float(touchdown_mps), float(descent_decel_mps2)
+            cls,
+            float(slack_m),
+            float(length_m),
+            float(touchdown_mps),
+            float(descent_decel_mps2),
         )
+
+    @property
+    def descent_v0_mps(self) -> float:
+        """The VP's speed as it reaches the ground under the limit, m/s."""
+        return VP_TOUCHDOWN_FRACTION * self.touchdown_mps
+
+    @property
+    def descent_band_mps(self) -> float:
+        """The half-width w of the blend onto the descent limit, m/s (below the VP's touchdown
+        speed, so the blended command stays downward)."""
+        return DESCENT_BAND_FRACTION * self.descent_v0_mps
 
     _replace = validated_replace  # a copy, validated like the constructor
 
@@ -103,6 +131,36 @@ class LeashOutput(NamedTuple):
     filt: FilterOutput  # qbar_L, qbar_L', qbar_L''
     sigma: float  # 1: slack; 0: nothing more away from the vehicle
     descent_limit_mps: float  # 0: the descent is not limited; else eta qbar_z is this, m/s
+
+
+class DescentCommand(NamedTuple):
+    """The vertical command under the descent limit, and what its rates need."""
+
+    command_mps: float  # V = L + g(u), the VP's downward command, m/s (0: the limit is slack)
+    limit_mps: float  # L = v_lim(h), m/s
+    weight: float  # g'(u): V' = g' (eta qbar_z)' + (1 - g') L'
+    curvature: float  # g''(u), 1/(m/s)
+
+
+def descent_command(
+    down_mps: float, h_m: float, v0_mps: float, decel_mps2: float, band_mps: float
+) -> DescentCommand:
+    """V for the downward command `down` = eta qbar_z at the VP's height h (module docstring).
+
+    With L = sqrt(v0^2 + 2 a h) and u = down - L: V = down below the band (u <= -w, the limit is
+    slack: command 0 is returned), V = L above it (u >= w), and V = L - (u - w)^2 / (4 w) between,
+    which is C1 in down and L and never more than min(down, L) nor less than L - w > 0.
+    """
+    h = h_m if h_m > 0.0 else 0.0
+    lim = math.sqrt(v0_mps * v0_mps + 2.0 * decel_mps2 * h)
+    u = down_mps - lim
+    w = band_mps
+    if u <= -w:
+        return DescentCommand(0.0, lim, 1.0, 0.0)
+    if u >= w:
+        return DescentCommand(lim, lim, 0.0, 0.0)
+    e = u - w
+    return DescentCommand(lim - e * e / (4.0 * w), lim, -e / (2.0 * w), -1.0 / (2.0 * w))
 
 
 def _sigma(r: float, slack: float, length: float) -> float:
@@ -127,7 +185,7 @@ def leash(
     r = math.sqrt(d0 * d0 + d1 * d1)
     sigma = _sigma(r, params.slack_m, params.length_m)
     n2 = q[0] * q[0] + q[1] * q[1]
-    if sigma < 1.0 and n2 > 0.0:
+    if sigma < 1.0 and n2 > 1e-20:  # below 1e-10 m the horizontal command is nil
         # horizontally: qbar_L = sigma qbar - (1 - sigma) |qbar| u, sigma and u held
         u0, u1 = d0 / r, d1 / r
         c = 1.0 - sigma
@@ -140,12 +198,32 @@ def leash(
         q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, q[2])
         qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, qd[2])
         qa = (sigma * qa[0] - c * n_2 * u0, sigma * qa[1] - c * n_2 * u1, qa[2])
-    limit = 0.0
     down = eta_per_s * q[2]  # NED: positive is down
-    if down > params.touchdown_mps:
-        h = -p_m[2] if p_m[2] < 0.0 else 0.0
-        v0 = VP_TOUCHDOWN_FRACTION * params.touchdown_mps
-        v_lim = math.sqrt(v0 * v0 + 2.0 * params.descent_decel_mps2 * h)
-        if down > v_lim:
-            limit = v_lim
+    v0 = VP_TOUCHDOWN_FRACTION * params.touchdown_mps
+    band = DESCENT_BAND_FRACTION * v0
+    limit = descent_command(down, -p_m[2], v0, params.descent_decel_mps2, band).command_mps
     return LeashOutput(FilterOutput(q, qd, qa), sigma, limit)
+
+
+def touchdown_guard_N(
+    params: LeashParams, mass_kg: float, g_mps2: float, x_z_m: float, v_z_mps: float, r_zz: float
+) -> float:
+    """The least thrust that keeps the vehicle's own touchdown below `touchdown_mps`, N (0: none).
+
+    The descent limit bounds the VP's speed, not the vehicle's: a vehicle that trails its VP by
+    the tracker's transient (a reversal near the ground, a hop) can reach the ground faster. On
+    the vehicle's own state, h = -x_z and w = x'_z (down), with the curve
+    w_c(h) = sqrt((GUARD_FRACTION touchdown)^2 + 2 a h), a = GUARD_DECEL_MPS2: above it
+    (e = w - w_c > 0) the thrust is at least mhat (g + a + GUARD_GAIN e) / R_zz. With mhat the
+    mass, the vehicle decelerates at a or more and w^2 - 2 a h does not grow, so it meets the
+    ground at GUARD_FRACTION touchdown; with mhat low by a fraction f, at the speed where
+    GUARD_GAIN e makes up f (g + a): e = 0.027 m/s for f = 0.25. Tilted past 60 degrees
+    (R_zz < 0.5) the guard gives up.
+    """
+    if x_z_m >= 0.0 or v_z_mps <= 0.0 or r_zz < 0.5:
+        return 0.0
+    vg = GUARD_FRACTION * params.touchdown_mps
+    e = v_z_mps - math.sqrt(vg * vg - 2.0 * GUARD_DECEL_MPS2 * x_z_m)
+    if e <= 0.0:
+        return 0.0
+    return mass_kg * (g_mps2 + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * e) / r_zz

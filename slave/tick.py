@@ -43,7 +43,15 @@ from channel.messages import clamp_norm
 from channel.scheduler import ticks_per
 from channel.vec import Vec3
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
-from slave.leash import CLEARANCE_MARGIN_M, TRAIL_M, LeashParams, leash
+from slave.leash import (
+    CLEARANCE_MARGIN_M,
+    DESCENT_BAND_FRACTION,
+    TRAIL_M,
+    VP_TOUCHDOWN_FRACTION,
+    LeashParams,
+    leash,
+    touchdown_guard_N,
+)
 from slave.plant import DynamicPlant, MixedPlant, QuadState, plant_step
 from slave.potential import PotentialSum, check_proposition1, eta_limit, potential_clearance
 from slave.smoothing_filter import FilterParams, FilterState
@@ -172,8 +180,9 @@ def slave_step(
     veh = state.vehicle
     eta = params.vp.eta_per_s
     led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
-    limit, decel = led.descent_limit_mps, params.leash.descent_decel_mps2
-    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, limit, decel)
+    limit, v0 = led.descent_limit_mps, VP_TOUCHDOWN_FRACTION * params.leash.touchdown_mps
+    decel, band = params.leash.descent_decel_mps2, DESCENT_BAND_FRACTION * v0
+    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, v0, decel, band)
     # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
     # as `virtual_point.haptic_feedback` without evaluating phi again.
     inv_eta = 1.0 / eta
@@ -189,6 +198,9 @@ def slave_step(
     p = vp_next.p_m
     if p[2] > 0.0:
         vp_next = VirtualPointState((p[0], p[1], 0.0))
+    guard = touchdown_guard_N(
+        params.leash, state.ctrl.mass_kg, params.limits.g_mps2, veh.x[2], veh.v[2], veh.R[8]
+    )
     ctrl_next, cmd = tracker_step(
         params.tracker,
         params.limits,
@@ -201,8 +213,13 @@ def slave_step(
         ref.p_dot_m_s,
         ref.p_ddot_m_s2,
         ref.p_dddot_m_s3,
-        veh.x[2] >= 0.0,  # resting on the ground plane (QuadState.on_ground)
+        # (11) is held on the ground plane (QuadState.on_ground) and while the guard may lift
+        veh.x[2] >= 0.0 or guard > 0.0,
     )
+    if cmd.thrust_N < guard:  # the vehicle's own touchdown (slave.leash.touchdown_guard_N)
+        cmd = Command(guard, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
+        if ctrl_next.thrust_N < guard:
+            ctrl_next = ControllerState(guard, ctrl_next.mass_kg)
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)
 

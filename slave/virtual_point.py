@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import NamedTuple, Self
 
 from channel.vec import Vec3, validated_replace
+from slave.leash import DescentCommand, descent_command
 from slave.potential import (
     ZERO3,
     ZERO33,
@@ -76,25 +77,36 @@ def derivatives(
     filt: FilterOutput,
     potential: Potential,
     params: VirtualPointParams = DEFAULT_VP_PARAMS,
-    descent_limit_mps: float = 0.0,
+    descent_v0_mps: float = 0.0,
     descent_decel_mps2: float = 0.0,
+    descent_band_mps: float = 0.0,
 ) -> VpReference:
     """p', p'', p''' of (21), (23), (24) at position p for the filter output qbar, qbar', qbar''.
 
-    `descent_limit_mps` > 0 (the leash's ground limit, `slave.leash`): the vertical command
-    eta qbar_z is v_lim = sqrt(v0^2 + 2 a h) of the VP's height h = -p_z instead, whose rates
-    follow the VP: v_lim' = -(a / v_lim) p'_z and v_lim'' = -(a / v_lim) (p''_z - v_lim' p'_z
-    / v_lim), so p'' and p''' tell the tracker of the deceleration (a = `descent_decel_mps2`).
+    `descent_v0_mps` > 0 puts the leash's ground limit in force (`slave.leash.descent_command`):
+    where it binds, the vertical command d = eta qbar_z is V = L + g(d - L) instead, with
+    L = sqrt(v0^2 + 2 a h) of the VP's height h = -p_z. L's rates follow the VP,
+    L' = -(a / L) p'_z and L'' = -(a / L) (p''_z - L' p'_z / L), and V' = g' d' + (1 - g') L',
+    V'' = g'' (d' - L')^2 + g' d'' + (1 - g') L'': p'' and p''' tell the tracker of the
+    deceleration (a = `descent_decel_mps2`; g's half-width is `descent_band_mps`).
     """
     eta = params.eta_per_s
     p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
     q0, q1, q2 = filt.qbar_m
     qd0, qd1, qd2 = filt.qbar_dot_m_s
     qa0, qa1, qa2 = filt.qbar_ddot_m_s2
-    if descent_limit_mps > 0.0:
-        return _limited(
-            p, q0, q1, qd0, qd1, qa0, qa1, potential, eta, descent_limit_mps, descent_decel_mps2
-        )
+    if descent_v0_mps > 0.0:
+        cmd = descent_command(eta * q2, -p[2], descent_v0_mps, descent_decel_mps2, descent_band_mps)
+        if cmd.command_mps > 0.0:
+            return _limited(
+                p,
+                (q0, q1, qd0, qd1, qa0, qa1),
+                (eta * qd2, eta * qa2),
+                cmd,
+                potential,
+                eta,
+                descent_decel_mps2,
+            )
 
     if not potential_active(potential, p):
         # Free space: grad phi, H and dH/dt vanish and (21), (23), (24) reduce to eta qbar^(n).
@@ -121,36 +133,40 @@ def derivatives(
 
 def _limited(
     p: Vec3,
-    q0: float,
-    q1: float,
-    qd0: float,
-    qd1: float,
-    qa0: float,
-    qa1: float,
+    qh: tuple[float, float, float, float, float, float],
+    dz: tuple[float, float],
+    cmd: DescentCommand,
     potential: Potential,
     eta: float,
-    v_lim: float,
     decel: float,
 ) -> VpReference:
-    """`derivatives` with the vertical command at the descent limit v_lim (see there)."""
-    c = decel / v_lim
+    """`derivatives` with the vertical command V of the descent limit (see there).
+
+    `qh` holds qbar, qbar', qbar'' in x and y; `dz` holds d' and d'' of d = eta qbar_z.
+    """
+    q0, q1, qd0, qd1, qa0, qa1 = qh
+    d1, d2 = dz
+    lim, s = cmd.limit_mps, cmd.weight
+    c = decel / lim
     active = potential_active(potential, p)
     g0, g1, g2 = potential_gradient(potential, p) if active else ZERO3
-    v0, v1, v2 = eta * q0 - g0, eta * q1 - g1, v_lim - g2
-    cd = -c * v2  # v_lim'
+    v0, v1, v2 = eta * q0 - g0, eta * q1 - g1, cmd.command_mps - g2
+    l1 = -c * v2  # L'
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = (
         potential_hessian(potential, p) if active else ZERO33
     )
     a0 = eta * qd0 - (h00 * v0 + h01 * v1 + h02 * v2)
     a1 = eta * qd1 - (h10 * v0 + h11 * v1 + h12 * v2)
-    a2 = cd - (h20 * v0 + h21 * v1 + h22 * v2)
-    cdd = -c * (a2 - cd * v2 / v_lim)  # v_lim''
+    a2 = s * d1 + (1.0 - s) * l1 - (h20 * v0 + h21 * v1 + h22 * v2)
+    l2 = -c * (a2 - l1 * v2 / lim)  # L''
+    e = d1 - l1
+    vz2 = cmd.curvature * e * e + s * d2 + (1.0 - s) * l2  # V''
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
         potential_hessian_rate(potential, p, (v0, v1, v2)) if active else ZERO33
     )
     j0 = eta * qa0 - (h00 * a0 + h01 * a1 + h02 * a2) - (r00 * v0 + r01 * v1 + r02 * v2)
     j1 = eta * qa1 - (h10 * a0 + h11 * a1 + h12 * a2) - (r10 * v0 + r11 * v1 + r12 * v2)
-    j2 = cdd - (h20 * a0 + h21 * a1 + h22 * a2) - (r20 * v0 + r21 * v1 + r22 * v2)
+    j2 = vz2 - (h20 * a0 + h21 * a1 + h22 * a2) - (r20 * v0 + r21 * v1 + r22 * v2)
     return VpReference(p, (v0, v1, v2), (a0, a1, a2), (j0, j1, j2))
 
 
@@ -160,8 +176,9 @@ def step(
     potential: Potential,
     dt_s: float,
     params: VirtualPointParams = DEFAULT_VP_PARAMS,
-    descent_limit_mps: float = 0.0,
+    descent_v0_mps: float = 0.0,
     descent_decel_mps2: float = 0.0,
+    descent_band_mps: float = 0.0,
 ) -> tuple[VirtualPointState, VpReference]:
     """Advance (21) by dt: returns (state at t + dt, reference at t).
 
@@ -172,7 +189,9 @@ def step(
     """
     if not dt_s > 0.0:
         raise ValueError("dt_s must be > 0")  # (a constant: the step is compiled too)
-    ref = derivatives(state.p_m, filt, potential, params, descent_limit_mps, descent_decel_mps2)
+    ref = derivatives(
+        state.p_m, filt, potential, params, descent_v0_mps, descent_decel_mps2, descent_band_mps
+    )
     h2 = 0.5 * dt_s * dt_s
     h3 = h2 * dt_s / 3.0
     (p0, p1, p2), (v0, v1, v2) = ref.p_m, ref.p_dot_m_s

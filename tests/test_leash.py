@@ -16,7 +16,17 @@ from channel.vec import Vec3
 from quadteleop.compose import build_slave
 from quadteleop.scenario import load_scenario
 from slave.backstepping import ControllerState
-from slave.leash import CLEARANCE_MARGIN_M, TRAIL_M, LeashParams, leash
+from slave.leash import (
+    CLEARANCE_MARGIN_M,
+    GUARD_DECEL_MPS2,
+    GUARD_FRACTION,
+    GUARD_GAIN_PER_S,
+    TRAIL_M,
+    LeashParams,
+    descent_command,
+    leash,
+    touchdown_guard_N,
+)
 from slave.potential import check_proposition1, potential_clearance
 from slave.smoothing_filter import FilterOutput
 from slave.so3 import IDENTITY
@@ -58,7 +68,7 @@ def dot(a: Vec3, b: Vec3) -> float:
 # -- the leash's map ----------------------------------------------------------------------------
 
 
-@given(q=vec, qd=vec, qa=vec, p=vec, x=vec.map(lambda v: (v[0], v[1], v[2] - 2.0)))
+@given(q=vec, qd=vec, qa=vec, p=vec, x=vec)
 def test_the_leash_is_a_contraction_that_turns_the_command_back_to_the_vehicle(
     q: Vec3, qd: Vec3, qa: Vec3, p: Vec3, x: Vec3
 ) -> None:
@@ -66,10 +76,11 @@ def test_the_leash_is_a_contraction_that_turns_the_command_back_to_the_vehicle(
     out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
     ql = out.filt.qbar_m
     assert norm(ql) <= norm(q) + 1e-12  # (25) still holds for the VP
-    r = math.hypot(p[0] - x[0], p[1] - x[1])  # the leash is horizontal
-    assert ql[2] == q[2] or out.descent_limit_mps > 0.0
+    r = math.hypot(p[0] - x[0], p[1] - x[1])  # the horizontal leash
+    assert ql[2] == q[2]  # vertically, only the descent limit acts (in derivatives)
     if r <= params.slack_m:
-        assert out.sigma == 1.0 and out.filt == FilterOutput(q, qd, qa)
+        assert out.sigma == 1.0 and out.filt.qbar_m[:2] == q[:2]
+        assert out.filt.qbar_dot_m_s[:2] == qd[:2] and out.filt.qbar_ddot_m_s2[:2] == qa[:2]
     if r >= params.length_m:
         u = ((p[0] - x[0]) / r, (p[1] - x[1]) / r)
         assert out.sigma == 0.0
@@ -89,6 +100,38 @@ def test_the_descent_limit_is_the_stated_profile_and_only_acts_on_the_way_down()
     assert leash(params, filt, (0.0, 0.0, -2.0), (0.0, 0.0, -2.0), 10.0).descent_limit_mps == 0
     up = FilterOutput((0.0, 0.0, -0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert leash(params, up, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 10.0).descent_limit_mps == 0
+
+
+@given(down=st.floats(-2.0, 3.0), h=st.floats(0.0, 3.0))
+def test_the_blend_onto_the_limit_is_c1_and_never_faster_than_the_hard_limit(
+    down: float, h: float
+) -> None:
+    """V = L + g(d - L) lies in [L - w, min(d, L)] where it binds, and its derivative in d is
+    the weight g' (central differences), its second the curvature g''."""
+    p = LeashParams()
+    v0, a, w = p.descent_v0_mps, p.descent_decel_mps2, p.descent_band_mps
+    cmd = descent_command(down, h, v0, a, w)
+    lim = math.sqrt(v0 * v0 + 2.0 * a * h)
+    assert cmd.limit_mps == pytest.approx(lim, rel=1e-12)
+    if cmd.command_mps == 0.0:  # slack
+        assert down <= lim - w
+        return
+    assert lim - w - 1e-12 <= cmd.command_mps <= min(down, lim) + 1e-12
+    assert 0.0 <= cmd.weight <= 1.0
+    eps = 1e-7
+
+    def command(d: float) -> float:
+        c = descent_command(d, h, v0, a, w)
+        return c.command_mps if c.command_mps > 0.0 else d  # slack: V = d
+
+    fd = (command(down + eps) - command(down - eps)) / (2 * eps)
+    assert fd == pytest.approx(cmd.weight, abs=1e-5)
+    fd2 = (
+        descent_command(down + eps, h, v0, a, w).weight
+        - descent_command(down - eps, h, v0, a, w).weight
+    ) / (2 * eps)
+    if abs(abs(down - lim) - w) > 1e-5:  # g'' jumps at the band's edges
+        assert fd2 == pytest.approx(cmd.curvature, abs=1e-4)
 
 
 def test_the_leashed_command_has_the_derivatives_of_the_held_map() -> None:
@@ -117,17 +160,28 @@ def test_the_leashed_command_has_the_derivatives_of_the_held_map() -> None:
 # -- the descent limit's derivatives, against finite differences ------------------------------
 
 
-@pytest.mark.parametrize("p0", [(-1.5, 0.0, -0.2), (-0.55, 0.1, -0.15)])  # free; by the column
-def test_the_descent_limited_reference_has_the_derivatives_of_its_own_motion(p0: Vec3) -> None:
-    """p'' and p''' of the limited VP are the time derivatives of p' and p'' along the VP's and
-    the filter's own motion (central differences, h = 1e-5 s)."""
+@pytest.mark.parametrize(
+    ("p0", "qz"),
+    [((-1.5, 0.0, -0.2), 0.1), ((-0.55, 0.1, -0.15), 0.1), ((-1.5, 0.0, -0.2), 0.057)],
+    ids=["free", "by-the-column", "in-the-blend"],
+)
+def test_the_descent_limited_reference_has_the_derivatives_of_its_own_motion(
+    p0: Vec3, qz: float
+) -> None:
+    """The limited VP's p'' and p''' are the time derivatives of its p' and p'' along the VP's
+    and the filter's own motion (central differences, h = 1e-5 s), on the limit and in its
+    blend."""
     pot, params, vpp = BASE.laws.potential, LeashParams(), VirtualPointParams(10.0)
-    q, qd, qa = (0.02, -0.01, 0.1), (0.05, 0.02, 0.01), (-0.3, 0.2, 0.1)
+    q, qd, qa = (0.02, -0.01, qz), (0.05, 0.02, 0.01), (-0.3, 0.2, 0.1)
+    vz0, dec, w = params.descent_v0_mps, params.descent_decel_mps2, params.descent_band_mps
+    blend = descent_command(10.0 * qz, -p0[2], vz0, dec, w)
+    assert (0.0 < blend.weight < 1.0) == (qz < 0.1)
 
     def ref_at(p: Vec3, q: Vec3, qd: Vec3, qa: Vec3) -> tuple[Vec3, Vec3, Vec3]:
         lim = leash(params, FilterOutput(q, qd, qa), p, p, 10.0).descent_limit_mps
         assert lim > 0.0
-        r = derivatives(p, FilterOutput(q, qd, qa), pot, vpp, lim, params.descent_decel_mps2)
+        r = derivatives(p, FilterOutput(q, qd, qa), pot, vpp, vz0, dec, w)
+        assert r.p_dot_m_s[2] + pot.gradient(p)[2] == pytest.approx(lim, rel=1e-12)
         return r.p_dot_m_s, r.p_ddot_m_s2, r.p_dddot_m_s3
 
     v, a, j = ref_at(p0, q, qd, qa)
@@ -246,6 +300,55 @@ def test_touchdown_speed_is_bounded_by_its_parameter(eta: float, bound: float) -
     assert in_contact, "the vehicle never landed"
     assert speed <= bound
     assert speed > 0.5 * bound  # it does come down, not hover above the ground
+
+
+# The stylus pumped up and down: a square wave of the vertical reach (frequency, duty, phase),
+# with a steady horizontal part; the dives, reversals and hops that outran the tracker.
+pump = st.tuples(
+    st.sampled_from([0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0]),
+    st.floats(0.5, 1.0),
+    st.floats(0.3, 0.9),
+    st.floats(0.0, 1.0),
+    st.sampled_from([0.0, 0.2, 0.5]),
+)
+
+
+@pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
+@pytest.mark.parametrize("height", [0.0, 0.1, 0.3, 1.0])
+@settings(max_examples=6, deadline=None)
+@given(wave=pump)
+def test_the_vehicle_touches_down_below_its_bound_however_the_stylus_pumps(
+    eta: float, height: float, wave: tuple[float, float, float, float, float]
+) -> None:
+    """The finding's last gap: a full dive reversed near the ground, or hops from it, took the
+    vehicle down at 0.69 m/s (the VP kept its limit; the vehicle trailed it). With the blend,
+    the vertical leash and the guard, the vehicle's own speed at the ground stays below
+    touchdown_mps (0.5 m/s), from the ground and from the air, for 8 s of pumping."""
+    f, reach, duty, phase, side = wave
+    p = at_eta(eta)
+    q_max = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, -height), 0.8)
+    speed = 0.0
+    for k in range(round(8.0 / p.dt_s)):
+        down = 1.0 if (f * k * p.dt_s + phase) % 1.0 < duty else -1.0
+        s, out = slave_tick(p, s, k, k % 2 == 0, (side * q_max, 0.0, down * reach * q_max))
+        if out.vehicle.x[2] > -0.005:
+            speed = max(speed, out.vehicle.v[2])
+    assert speed <= p.laws.leash.touchdown_mps
+
+
+def test_the_guard_lifts_only_outside_its_curve_and_gives_up_when_tilted() -> None:
+    p = LeashParams()
+    vg = GUARD_FRACTION * p.touchdown_mps
+    m, g = 0.8, 9.81
+    assert touchdown_guard_N(p, m, g, -0.1, 0.3, 1.0) == 0.0  # slow: below the curve
+    assert touchdown_guard_N(p, m, g, -0.1, -2.0, 1.0) == 0.0  # climbing
+    assert touchdown_guard_N(p, m, g, 0.0, 2.0, 1.0) == 0.0  # on the ground
+    curve = math.sqrt(vg * vg + 2.0 * GUARD_DECEL_MPS2 * 0.1)
+    assert touchdown_guard_N(p, m, g, -0.1, curve - 1e-9, 1.0) == 0.0
+    got = touchdown_guard_N(p, m, g, -0.1, curve + 0.05, 0.9)
+    assert got == pytest.approx(m * (g + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * 0.05) / 0.9)
+    assert touchdown_guard_N(p, m, g, -0.1, curve + 0.05, 0.49) == 0.0
 
 
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])

@@ -538,33 +538,108 @@ def standoff_distance_m(obstacle: Obstacle, eta_per_s: float, q_max_m: float) ->
     return obstacle.influence_m - math.cbrt(eta_per_s * q_max_m / obstacle.gain)
 
 
+def surface_gap_m(a: Obstacle, b: Obstacle) -> float:
+    """A lower bound on the distance between two obstacles' surfaces, m (negative: they overlap).
+
+    Columns are infinite and vertical, so a column's distance is horizontal: between two axes,
+    or from a sphere's centre to the axis; two spheres, between the centres.
+    """
+    if isinstance(a, SphereObstacle) and isinstance(b, SphereObstacle):
+        ca, cb = a.centre_m, b.centre_m
+        d = math.sqrt((ca[0] - cb[0]) ** 2 + (ca[1] - cb[1]) ** 2 + (ca[2] - cb[2]) ** 2)
+    else:
+        pa = a.centre_m[:2] if isinstance(a, SphereObstacle) else a.axis_xy_m  # type: ignore[attr-defined]
+        pb = b.centre_m[:2] if isinstance(b, SphereObstacle) else b.axis_xy_m  # type: ignore[attr-defined]
+        d = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+    return d - a.radius_m - b.radius_m
+
+
+def _push(ob: Obstacle, clearance_m: float) -> float:
+    """||grad phi|| of `ob` at `clearance_m` from its surface, m/s (0 beyond its influence)."""
+    depth = ob.influence_m - ob.radius_m - max(clearance_m, 0.0)
+    return ob.gain * depth**3 if depth > 0.0 else 0.0
+
+
+def guaranteed_clearance_m(
+    obstacles: Sequence[Obstacle], i: int, eta_per_s: float, q_max_m: float
+) -> float:
+    """The clearance from obstacle i's surface that the VP keeps with its neighbours, m
+    (negative: none). docs/equations.md section 8.
+
+    At clearance s from i's surface the VP moves away from it at least as fast as
+    G_i(s) - eta q_max - sum_j G_j(gap_ij - s), G(s) = c (d0 - radius - s)^3 the pushes'
+    magnitudes: a neighbour j is at least gap_ij - s away (the distances are 1-Lipschitz) and
+    can push toward i with at most its own G there. The first term falls with s and the sum
+    grows, so the condition holds on [0, s*): no trajectory enters that band from outside, and
+    s* (found by bisection) is the guarantee. Alone, s* = d0 - (eta q_max / c)^(1/3) - radius,
+    the standoff of (25). -1 when the condition fails even at the surface.
+    """
+    ob, need = obstacles[i], eta_per_s * q_max_m
+    gaps = [surface_gap_m(ob, other) for j, other in enumerate(obstacles) if j != i]
+    others = [other for j, other in enumerate(obstacles) if j != i]
+
+    def margin(s: float) -> float:
+        return _push(ob, s) - need - sum(_push(o, g - s) for o, g in zip(others, gaps, strict=True))
+
+    if not margin(0.0) > 0.0:
+        return -1.0
+    lo, hi = 0.0, ob.influence_m - ob.radius_m
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if margin(mid) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _obstacles(potential: PotentialSum | Obstacle) -> tuple[Obstacle, ...]:
+    return potential.obstacles if isinstance(potential, PotentialSum) else (potential,)
+
+
 def check_proposition1(
     potential: PotentialSum | Obstacle, eta_per_s: float, q_max_m: float
 ) -> float:
-    """Check that (25), ||grad phi|| > eta q_max, holds before each obstacle's surface.
+    """Check that (25), ||grad phi|| > eta q_max, holds before each obstacle's surface, with the
+    neighbours' pushes counted against it.
 
-    Returns the smallest standoff clearance (m from the surface; inf without obstacles): the VP
-    stays at least this far from every surface (Proposition 1), and the vehicle too if its
-    tracking error stays below it. Raises ValueError if an obstacle's gradient at its surface,
-    c (d0 - radius)^3, does not exceed eta q_max: the VP could then be pushed into it.
-
-    Each obstacle is checked on its own; where influence regions overlap, gradients of
-    neighbouring obstacles can partly cancel and the bound is not guaranteed there.
+    Returns the smallest guaranteed clearance (m from a surface; inf without obstacles,
+    `guaranteed_clearance_m`): the VP stays at least this far from every surface (Proposition
+    1), and the vehicle too if its tracking error stays below it. Raises ValueError, naming the
+    obstacle, if the guarantee fails before a surface: the gradient there, c (d0 - radius)^3,
+    does not exceed eta q_max and what the neighbours push, or a sphere's influence reaches
+    the ground (which holds the VP up, against the sphere's push).
     """
-    obstacles = potential.obstacles if isinstance(potential, PotentialSum) else (potential,)
+    _check_positive("eta_per_s", eta_per_s)
+    if not (math.isfinite(q_max_m) and q_max_m >= 0.0):
+        raise ValueError(f"q_max_m must be >= 0 and finite, got {q_max_m!r}")
+    obstacles = _obstacles(potential)
     worst = math.inf
-    for ob in obstacles:
-        standoff = standoff_distance_m(ob, eta_per_s, q_max_m)
-        if not standoff > ob.radius_m:
-            surface = ob.gain * (ob.influence_m - ob.radius_m) ** 3
+    for i, ob in enumerate(obstacles):
+        if isinstance(ob, SphereObstacle) and -ob.centre_m[2] - ob.influence_m < 0.0:
             raise ValueError(
-                f"Proposition 1 fails for {ob!r}: ||grad phi|| at the surface is "
-                f"{surface:.4g} m/s <= eta*q_max = {eta_per_s:g}*{q_max_m:g} = "
-                f"{eta_per_s * q_max_m:.4g} m/s, so the VP can reach it "
-                f"(raise the obstacle's gain or influence_m, or lower eta; q_max is the stylus "
-                f"workspace's reach)"
+                f"obstacle {i + 1} (a sphere at height {-ob.centre_m[2]:g} m): its influence "
+                f"({ob.influence_m:g} m from the centre) reaches the ground, where the floor holds "
+                f"the VP against the sphere's push and Proposition 1 does not hold; raise it "
+                f"above {ob.influence_m:g} m or use a column"
             )
-        worst = min(worst, standoff - ob.radius_m)
+        s = guaranteed_clearance_m(obstacles, i, eta_per_s, q_max_m)
+        if not s > 0.0:
+            surface = ob.gain * (ob.influence_m - ob.radius_m) ** 3
+            near = [
+                j + 1
+                for j, other in enumerate(obstacles)
+                if j != i and surface_gap_m(ob, other) < other.influence_m - other.radius_m
+            ]
+            beside = f" and obstacles {near} push toward it" if near else ""
+            raise ValueError(
+                f"Proposition 1 fails for obstacle {i + 1} ({ob!r}): ||grad phi|| at the surface "
+                f"is {surface:.4g} m/s, not above eta*q_max = {eta_per_s:g}*{q_max_m:g} = "
+                f"{eta_per_s * q_max_m:.4g} m/s{beside}, so the VP can reach it (raise the "
+                f"obstacle's gain or influence_m, move the obstacles apart, or lower eta; q_max "
+                f"is the stylus workspace's reach)"
+            )
+        worst = min(worst, s)
     return worst
 
 
@@ -573,20 +648,42 @@ ETA_SAFETY = 0.9  # live eta changes keep ||grad phi|| at the surface above eta 
 
 def eta_limit(potential: PotentialSum | Obstacle, q_max_m: float, reserve_m: float = 0.0) -> float:
     """The largest eta (1/s) a live gain change may set: (25) with a 10 % margin, and the
-    standoff at least `reserve_m` outside every surface.
+    guaranteed clearance at least `reserve_m` outside every surface.
 
     Condition (25) at an obstacle's surface reads c (d0 - radius)^3 > eta q_max, so eta must
     stay below the smallest c (d0 - radius)^3 / q_max over the obstacles; `ETA_SAFETY` keeps
-    a margin. The standoff `d0 - (eta q_max / c)^(1/3)` lies `reserve_m` outside the surface
-    for eta up to c (d0 - radius - reserve)^3 / q_max: the room the vehicle's leash needs
-    (`slave.tick.vehicle_reserve_m`). Without obstacles nothing bounds it here (inf): the caller
-    caps it.
+    a margin. Alone, the standoff `d0 - (eta q_max / c)^(1/3)` lies `reserve_m` outside the
+    surface for eta up to c (d0 - radius - reserve)^3 / q_max: the room the vehicle's leash
+    needs (`slave.tick.vehicle_reserve_m`). With neighbours inside an obstacle's influence the
+    guaranteed clearance (`guaranteed_clearance_m`) falls with eta, and the largest eta that
+    keeps it at `reserve_m` is found by bisection (0 if none does). Without obstacles nothing
+    bounds it here (inf): the caller caps it.
     """
     if not (math.isfinite(q_max_m) and q_max_m > 0.0):
         raise ValueError(f"q_max_m must be > 0 and finite, got {q_max_m!r}")
-    obstacles = potential.obstacles if isinstance(potential, PotentialSum) else (potential,)
+    obstacles = _obstacles(potential)
     limits = []
     for ob in obstacles:
         room = max(ob.influence_m - ob.radius_m - reserve_m, 0.0)
         limits.append(ob.gain * min(ETA_SAFETY * (ob.influence_m - ob.radius_m) ** 3, room**3))
-    return min(limits) / q_max_m if limits else math.inf
+    if not limits:
+        return math.inf
+    top = min(limits) / q_max_m
+    floor = max(reserve_m, 1e-9)
+
+    def kept(eta: float) -> bool:
+        return all(
+            guaranteed_clearance_m(obstacles, i, eta, q_max_m) >= floor
+            for i in range(len(obstacles))
+        )
+
+    if len(obstacles) == 1 or kept(top):
+        return top
+    lo, hi = 0.0, top
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if kept(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo

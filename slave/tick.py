@@ -127,10 +127,15 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
     standoff = check_proposition1(p.potential, eta, p.q_max_m)
     reserve = vehicle_reserve_m(p)
     if standoff < reserve - 1e-9:
+        top = eta_limit(p.potential, p.q_max_m, reserve)
+        fix = (
+            f"at most {top:.4g} 1/s here"
+            if top > 0.0
+            else "no eta does here: move the obstacles apart (their pushes add)"
+        )
         raise ValueError(
             f"eta = {eta:g} 1/s puts the virtual point's standoff {1e3 * standoff:.1f} mm from "
-            f"an obstacle, within the vehicle's leash and margin ({1e3 * reserve:.0f} mm): "
-            f"at most {eta_limit(p.potential, p.q_max_m, reserve):.4g} 1/s here"
+            f"an obstacle, within the vehicle's leash and margin ({1e3 * reserve:.0f} mm): {fix}"
         )
     g, m_max = p.tracker, p.limits.mass_bounds_kg[1]
     if not 0.0 < g.eps < g.b / m_max:

@@ -10,9 +10,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from quadteleop.compose import build_slave
+from quadteleop.scenario import load_scenario
 from slave import smoothing_filter as sf
 from slave import virtual_point as vp
-from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle, check_proposition1
+from slave.potential import (
+    ColumnObstacle,
+    PotentialSum,
+    SphereObstacle,
+    check_proposition1,
+    eta_limit,
+    guaranteed_clearance_m,
+)
+from slave.tick import check_slave_params
 
 ETA, A, Q_MAX = 10.0, 10.0, 0.08
 COLUMN = ColumnObstacle(axis_xy_m=(0.0, 0.0))  # default column (docs/equations.md, sec. 6)
@@ -186,3 +196,78 @@ def test_params_are_a_float_named_tuple_validated_on_replace():
     assert params._replace(eta_per_s=8).eta_per_s == 8.0
     with pytest.raises(ValueError, match="eta_per_s"):
         params._replace(eta_per_s=-1.0)
+
+
+# -- Proposition 1 with neighbours: the pushes of overlapping influence regions add ------------
+
+
+def test_alone_the_guaranteed_clearance_is_the_standoff_of_25():
+    for ob in (COLUMN, SphereObstacle(centre_m=(0.0, 0.0, -2.0), gain=40.0)):
+        want = ob.influence_m - math.cbrt(ETA * Q_MAX / ob.gain) - ob.radius_m
+        assert guaranteed_clearance_m((ob,), 0, ETA, Q_MAX) == pytest.approx(want, abs=1e-12)
+        far = (ob, ColumnObstacle(axis_xy_m=(5.0, 0.0)))  # influence regions 3.7 m apart
+        assert guaranteed_clearance_m(far, 0, ETA, Q_MAX) == pytest.approx(want, abs=1e-12)
+
+
+def test_two_columns_close_together_promise_what_the_red_team_measured_and_are_refused():
+    """The red team's layout (two columns 120 mm apart, each inside the other's influence, eta
+    10, q_max 0.1 m): the VP came to 40 mm of a surface where each column alone promises 135 mm.
+    With the neighbour's push counted the promise is 40.2 mm, and the slave, which needs 120 mm
+    for the vehicle's leash, refuses the layout at every eta in one line."""
+    pair = PotentialSum(
+        (ColumnObstacle(axis_xy_m=(0.0, 0.36)), ColumnObstacle(axis_xy_m=(0.0, -0.36)))
+    )
+    assert check_proposition1(pair, 10.0, 0.1) == pytest.approx(0.0402, abs=5e-4)
+    assert check_proposition1(pair[0][0], 10.0, 0.1) == pytest.approx(0.1346, abs=5e-4)
+    assert eta_limit(pair, 0.1, 0.12) == 0.0
+    laws = build_slave(load_scenario("paper-task")).laws
+    with pytest.raises(ValueError, match="no eta does here: move the obstacles apart") as err:
+        check_slave_params(laws._replace(potential=pair), 1e-3)
+    assert "\n" not in str(err.value)
+
+
+def test_a_sphere_whose_influence_reaches_the_ground_is_refused():
+    low = SphereObstacle(centre_m=(0.0, 0.0, -0.32))
+    with pytest.raises(ValueError, match="reaches the ground"):
+        check_proposition1(low, ETA, Q_MAX)
+    check_proposition1(low._replace(centre_m=(0.0, 0.0, -0.7)), ETA, Q_MAX)  # 5 cm above it
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    gap=st.floats(0.05, 0.8),
+    bearing=st.floats(0.0, 2.0 * math.pi),
+    sphere=st.booleans(),
+    eta_frac=st.floats(0.3, 1.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_with_a_neighbour_the_vp_keeps_the_guaranteed_clearance(
+    gap, bearing, sphere, eta_frac, seed
+):
+    """Two obstacles `gap` apart (a column and a second column or a sphere high above the
+    ground), any layout the check accepts, at an eta up to `eta_limit`: full pushes aimed at
+    either obstacle or into the gap between them, changed every 50-300 ms, never take the VP
+    closer to a surface than `check_proposition1` promises."""
+    a = COLUMN
+    d = 2 * a.radius_m + gap
+    centre = (d * math.cos(bearing), d * math.sin(bearing))
+    b = SphereObstacle(centre_m=(*centre, -2.0)) if sphere else ColumnObstacle(axis_xy_m=centre)
+    pot = PotentialSum((a, b))
+    eta = eta_frac * eta_limit(pot, Q_MAX)
+    if not eta > 0.1:
+        return  # nothing is accepted: the refusal above
+    params = vp.VirtualPointParams(eta)
+    promised = check_proposition1(pot, eta, Q_MAX)
+    rng = np.random.default_rng(seed)
+    mid = np.array([0.5 * centre[0], 0.5 * centre[1], -2.0])
+    start = mid + np.array([-centre[1], centre[0], 0.0]) / d * 1.2  # beside the gap
+    hold = int(rng.integers(50, 300))
+    targets = [np.zeros(3), np.array([*centre, -2.0]), mid]
+    aim = [
+        targets[int(rng.integers(0, 3))] - start + rng.normal(scale=0.2, size=3)
+        for _ in range(8000 // hold + 1)
+    ]
+    samples = [Q_MAX * x / np.linalg.norm(x) for x in aim]
+    p, _, _, _ = simulate(pot, start, lambda k: tuple(samples[k // hold]), 8000, 1e-3, params)
+    closest = min(min(a.clearance(x), b.clearance(x)) for x in p)
+    assert closest >= promised - 1e-6

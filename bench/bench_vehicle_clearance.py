@@ -7,7 +7,8 @@ sideways part flipping at 1.5 Hz. Started on the ground (at rest at (-1.5, 0, 0)
 air (1 m up), at the scenario's eta and at the largest eta the slave accepts. Also: the stylus
 pushed straight down from 1 m (touchdown speed) and the mass estimate after it; and the stylus
 pumped up and down (`--waves` seeded square waves of the vertical reach from the ground and the
-air, with wrong initial mass estimates), with the touchdown guard and without it.
+air, with wrong initial mass estimates), with the touchdown guard and without it, and with the
+dynamic plant (motor lag).
 
     .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8] [--waves 100]
 
@@ -29,6 +30,7 @@ import slave.leash
 import slave.tick
 from quadteleop.compose import build_slave
 from quadteleop.scenario import load_scenario
+from slave.plant import make_plant
 from slave.potential import potential_clearance
 from slave.tick import SlaveTickParams, eta_ceiling, slave_tick, slave_tick_init, with_laws
 
@@ -138,6 +140,8 @@ def main() -> None:
             f"mass estimate after {d['mass_kg']:.3f} kg (true 0.8)"
         )
         print(f"eta {eta:6.2f}  stylus pumped: touchdown {pump_report(p, args.waves)}")
+        dyn = with_laws(p, p.laws._replace(plant=make_plant("dynamic", p.laws.plant.mass_kg)))
+        print(f"eta {eta:6.2f}  the same, dynamic plant: {pump_report(dyn, args.waves)}")
         with unguarded():
             print(f"eta {eta:6.2f}  the same without the guard: {pump_report(p, args.waves)}")
 

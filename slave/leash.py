@@ -58,9 +58,12 @@ DESCENT_BAND_FRACTION = 0.1
 # The touchdown guard (`touchdown_guard_N`): the vehicle's own speed is held to this fraction of
 # touchdown_mps at the ground, decelerating at GUARD_DECEL_MPS2 once outside its curve (the VP's
 # limit alone let a vehicle that trailed its VP through a reversal land at 0.69 m/s).
-GUARD_FRACTION = 0.8
+GUARD_FRACTION = 0.7
 GUARD_DECEL_MPS2 = 3.0
 GUARD_GAIN_PER_S = 120.0  # the guard's thrust per m/s of speed above its curve, per kg, 1/s
+# The guard reads the curve at the height the vehicle will have after this lead: motors lag
+# (the dynamic plant's 15 ms), and a guard read at the present height acted late (0.53 m/s)
+GUARD_LEAD_S = 0.03
 # What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
 # turns the VP back; about 110 mm was measured at eta 18.6, so the ceiling is sized for 60 mm;
 # tests/test_leash.py holds it under hostile stylus sequences), m.
@@ -212,18 +215,19 @@ def touchdown_guard_N(
 
     The descent limit bounds the VP's speed, not the vehicle's: a vehicle that trails its VP by
     the tracker's transient (a reversal near the ground, a hop) can reach the ground faster. On
-    the vehicle's own state, h = -x_z and w = x'_z (down), with the curve
-    w_c(h) = sqrt((GUARD_FRACTION touchdown)^2 + 2 a h), a = GUARD_DECEL_MPS2: above it
-    (e = w - w_c > 0) the thrust is at least mhat (g + a + GUARD_GAIN e) / R_zz. With mhat the
-    mass, the vehicle decelerates at a or more and w^2 - 2 a h does not grow, so it meets the
-    ground at GUARD_FRACTION touchdown; with mhat low by a fraction f, at the speed where
-    GUARD_GAIN e makes up f (g + a): e = 0.027 m/s for f = 0.25. Tilted past 60 degrees
-    (R_zz < 0.5) the guard gives up.
+    the vehicle's own state, w = x'_z (down) and the height it will have after the motors' lag,
+    h = -x_z - GUARD_LEAD_S w, with the curve w_c(h) = sqrt((GUARD_FRACTION touchdown)^2 + 2 a h),
+    a = GUARD_DECEL_MPS2: above it (e = w - w_c > 0) the thrust is at least
+    mhat (g + a + GUARD_GAIN e) / R_zz. With mhat the mass, the vehicle decelerates at a or more
+    and w^2 - 2 a h does not grow, so it meets the ground at GUARD_FRACTION touchdown; with
+    mhat low by a fraction f, at the speed where GUARD_GAIN e makes up f (g + a): e = 0.027 m/s
+    for f = 0.25. Tilted past 60 degrees (R_zz < 0.5) the guard gives up.
     """
     if x_z_m >= 0.0 or v_z_mps <= 0.0 or r_zz < 0.5:
         return 0.0
     vg = GUARD_FRACTION * params.touchdown_mps
-    e = v_z_mps - math.sqrt(vg * vg - 2.0 * GUARD_DECEL_MPS2 * x_z_m)
+    h = -x_z_m - GUARD_LEAD_S * v_z_mps  # the height a lagging thrust acts from
+    e = v_z_mps - math.sqrt(vg * vg + 2.0 * GUARD_DECEL_MPS2 * (h if h > 0.0 else 0.0))
     if e <= 0.0:
         return 0.0
     return mass_kg * (g_mps2 + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * e) / r_zz

@@ -124,6 +124,16 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
             f"the filter's b' = {p.filt.b_prime_per_s:g} 1/s is too fast for a "
             f"{1.0 / dt_s:g} Hz slave (at most {MAX_FILTER_B_DT / dt_s:g} 1/s)"
         )
+    if not (math.isfinite(p.q_max_m) and p.q_max_m > 0.0):
+        raise ValueError(f"q_max_m must be finite and > 0, got {p.q_max_m!r}")
+    cap = vehicle_eta_cap(p)
+    if eta > cap * (1.0 + 1e-12):
+        raise ValueError(
+            f"eta = {eta:g} 1/s drives the virtual point at {eta * p.q_max_m:.3g} m/s toward "
+            f"obstacles stiff enough to stop it faster than the vehicle's trail was measured "
+            f"for (at most {VP_SPEED_MAX_MPS:g} m/s and {VP_STOP_MAX_MPS2:g} m/s^2): at most "
+            f"{cap:.4g} 1/s here"
+        )
     standoff = check_proposition1(p.potential, eta, p.q_max_m)
     reserve = vehicle_reserve_m(p)
     if standoff < reserve - 1e-9:
@@ -140,8 +150,6 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
     g, m_max = p.tracker, p.limits.mass_bounds_kg[1]
     if not 0.0 < g.eps < g.b / m_max:
         raise ValueError(f"tracker gain eps={g.eps} must be < b / m_max = {g.b / m_max:.4g}")
-    if not (math.isfinite(p.q_max_m) and p.q_max_m > 0.0):
-        raise ValueError(f"q_max_m must be finite and > 0, got {p.q_max_m!r}")
 
 
 def vehicle_reserve_m(p: SlaveParams) -> float:
@@ -151,10 +159,33 @@ def vehicle_reserve_m(p: SlaveParams) -> float:
     return p.leash.length_m + TRAIL_M + CLEARANCE_MARGIN_M
 
 
+# Where an obstacle is, the vehicle's trail (TRAIL_M) holds only as far as it was measured
+# (tests/test_leash.py, bench/bench_vehicle_clearance.py): the VP at most this fast, and stopped
+# by the potential at most this hard (3 (eta q_max)^2 / (d0 - d*) with d* the standoff: 19.3 at
+# the paper's column and the eta ceiling; a column of c = 1000 at eta = 50 stopped the VP at
+# 700 m/s^2 and the vehicle flew on through it).
+VP_SPEED_MAX_MPS = 1.25
+VP_STOP_MAX_MPS2 = 20.0
+
+
+def vehicle_eta_cap(p: SlaveParams) -> float:
+    """The largest eta at which the vehicle's trail is known (inf without obstacles): eta q_max
+    at most VP_SPEED_MAX_MPS, and for every obstacle 3 (eta q_max)^(5/3) c^(1/3), the VP's
+    deceleration where (25) stops it, at most VP_STOP_MAX_MPS2."""
+    obstacles = p.potential.obstacles
+    if not obstacles:
+        return math.inf
+    c = max(ob.gain for ob in obstacles)
+    stop = (VP_STOP_MAX_MPS2 / (3.0 * math.cbrt(c))) ** 0.6
+    return min(VP_SPEED_MAX_MPS, stop) / p.q_max_m
+
+
 def eta_ceiling(p: SlaveParams) -> float:
     """The largest eta these laws accept (a live change): (25) with its margin, the VP's
-    standoff outside the vehicle's reserve, and ETA_MAX_PER_S."""
-    return min(ETA_MAX_PER_S, eta_limit(p.potential, p.q_max_m, vehicle_reserve_m(p)))
+    standoff outside the vehicle's reserve, the speed and stop the vehicle's trail was measured
+    at (`vehicle_eta_cap`), and ETA_MAX_PER_S."""
+    reserve = eta_limit(p.potential, p.q_max_m, vehicle_reserve_m(p))
+    return min(ETA_MAX_PER_S, reserve, vehicle_eta_cap(p))
 
 
 def slave_init(params: SlaveParams, start: Vec3, mass_init_kg: float) -> SlaveState:

@@ -21,13 +21,15 @@ from slave.leash import (
     GUARD_DECEL_MPS2,
     GUARD_FRACTION,
     GUARD_GAIN_PER_S,
+    GUARD_LEAD_S,
     TRAIL_M,
     LeashParams,
     descent_command,
     leash,
     touchdown_guard_N,
 )
-from slave.potential import check_proposition1, potential_clearance
+from slave.plant import make_plant
+from slave.potential import PotentialSum, check_proposition1, potential_clearance
 from slave.smoothing_filter import FilterOutput
 from slave.so3 import IDENTITY
 from slave.tick import (
@@ -36,6 +38,7 @@ from slave.tick import (
     eta_ceiling,
     slave_tick,
     slave_tick_init,
+    vehicle_eta_cap,
     vehicle_reserve_m,
     with_laws,
 )
@@ -302,6 +305,14 @@ def test_touchdown_speed_is_bounded_by_its_parameter(eta: float, bound: float) -
     assert speed > 0.5 * bound  # it does come down, not hover above the ground
 
 
+def _dynamic(eta: float) -> SlaveTickParams:
+    """The paper task's slave with the dynamic plant (motor lag, rate loop, drag)."""
+    laws = BASE.laws._replace(plant=make_plant("dynamic", BASE.laws.plant.mass_kg))
+    return with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+
+
+DYNAMIC_AT = {eta: _dynamic(eta) for eta in (ETA_SCENARIO, ETA_TOP)}
+
 # The stylus pumped up and down: a square wave of the vertical reach (frequency, duty, phase),
 # with a steady horizontal part; the dives, reversals and hops that outran the tracker.
 pump = st.tuples(
@@ -313,21 +324,27 @@ pump = st.tuples(
 )
 
 
+@pytest.mark.parametrize("plant", ["mixed", "dynamic"])
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
 @pytest.mark.parametrize("height", [0.0, 0.1, 0.3, 1.0])
-@settings(max_examples=6, deadline=None)
-@given(wave=pump)
+@settings(max_examples=4, deadline=None)
+@given(wave=pump, mass0=st.sampled_from([0.6, 0.8, 1.0]))
 def test_the_vehicle_touches_down_below_its_bound_however_the_stylus_pumps(
-    eta: float, height: float, wave: tuple[float, float, float, float, float]
+    plant: str,
+    eta: float,
+    height: float,
+    wave: tuple[float, float, float, float, float],
+    mass0: float,
 ) -> None:
     """The finding's last gap: a full dive reversed near the ground, or hops from it, took the
     vehicle down at 0.69 m/s (the VP kept its limit; the vehicle trailed it). With the blend,
     the vertical leash and the guard, the vehicle's own speed at the ground stays below
-    touchdown_mps (0.5 m/s), from the ground and from the air, for 8 s of pumping."""
+    touchdown_mps (0.5 m/s), from the ground and from the air, for 8 s of pumping, with a wrong
+    initial mass estimate, and with the dynamic plant's motor lag too."""
     f, reach, duty, phase, side = wave
-    p = at_eta(eta)
+    p = at_eta(eta) if plant == "mixed" else DYNAMIC_AT[eta]
     q_max = p.laws.q_max_m
-    s = slave_tick_init(p, (-1.5, 0.0, -height), 0.8)
+    s = slave_tick_init(p, (-1.5, 0.0, -height), mass0)
     speed = 0.0
     for k in range(round(8.0 / p.dt_s)):
         down = 1.0 if (f * k * p.dt_s + phase) % 1.0 < duty else -1.0
@@ -344,11 +361,17 @@ def test_the_guard_lifts_only_outside_its_curve_and_gives_up_when_tilted() -> No
     assert touchdown_guard_N(p, m, g, -0.1, 0.3, 1.0) == 0.0  # slow: below the curve
     assert touchdown_guard_N(p, m, g, -0.1, -2.0, 1.0) == 0.0  # climbing
     assert touchdown_guard_N(p, m, g, 0.0, 2.0, 1.0) == 0.0  # on the ground
-    curve = math.sqrt(vg * vg + 2.0 * GUARD_DECEL_MPS2 * 0.1)
-    assert touchdown_guard_N(p, m, g, -0.1, curve - 1e-9, 1.0) == 0.0
-    got = touchdown_guard_N(p, m, g, -0.1, curve + 0.05, 0.9)
-    assert got == pytest.approx(m * (g + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * 0.05) / 0.9)
-    assert touchdown_guard_N(p, m, g, -0.1, curve + 0.05, 0.49) == 0.0
+    w = 0.9  # read 0.1 - 0.9 GUARD_LEAD_S m up, where the lagging thrust acts from
+    curve = math.sqrt(vg * vg + 2.0 * GUARD_DECEL_MPS2 * (0.1 - GUARD_LEAD_S * w))
+    assert touchdown_guard_N(p, m, g, -0.1, w, 1.0) == pytest.approx(
+        m * (g + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * (w - curve))
+    )
+    assert touchdown_guard_N(p, m, g, -0.1, w, 0.9) == pytest.approx(
+        m * (g + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * (w - curve)) / 0.9
+    )
+    assert touchdown_guard_N(p, m, g, -0.1, w, 0.49) == 0.0  # tilted past 60 degrees
+    assert touchdown_guard_N(p, m, g, -0.001, 0.2, 1.0) == 0.0  # below vg at the ground
+    assert touchdown_guard_N(p, m, g, -0.001, vg + 0.01, 1.0) > m * (g + GUARD_DECEL_MPS2)
 
 
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
@@ -398,3 +421,25 @@ def test_an_eta_that_leaves_no_room_for_the_leash_is_refused_in_one_line() -> No
     check_slave_params(BASE.laws._replace(vp=VirtualPointParams(ETA_TOP)), BASE.dt_s)
     standoff = check_proposition1(BASE.laws.potential, ETA_TOP, BASE.laws.q_max_m)
     assert standoff == pytest.approx(vehicle_reserve_m(BASE.laws), rel=1e-9)
+
+
+def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measured() -> None:
+    """A red team's stiff column (c = 1000, accepted at eta = 50) stopped the VP at its standoff
+    at about 700 m/s^2, and the vehicle, arriving at 5 m/s, flew on to the column's axis. The
+    ceiling now keeps the VP's stop within what the trail was measured for: eta = 50 is refused
+    in one line, and at the new ceiling the same full push leaves the vehicle its clearance."""
+    column = BASE.laws.potential.obstacles[0]._replace(gain=1000.0)
+    laws = BASE.laws._replace(potential=PotentialSum((column,)))
+    top = eta_ceiling(laws)
+    assert top == pytest.approx(vehicle_eta_cap(laws)) and 7.0 < top < 9.0
+    with pytest.raises(ValueError, match=r"at most 7\.8\d* 1/s here") as err:
+        check_slave_params(laws._replace(vp=laws.vp._replace(eta_per_s=50.0)), BASE.dt_s)
+    assert "\n" not in str(err.value)
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=top)))
+    promised = check_proposition1(p.laws.potential, top, p.laws.q_max_m)
+    s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
+    least = math.inf
+    for k in range(3000):
+        s, out = slave_tick(p, s, k, k % 2 == 0, (p.laws.q_max_m, 0.0, 0.0))
+        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+    assert least >= promised - p.laws.leash.length_m - TRAIL_M

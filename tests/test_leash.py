@@ -29,7 +29,7 @@ from slave.leash import (
     touchdown_guard_N,
 )
 from slave.plant import make_plant
-from slave.potential import PotentialSum, check_proposition1, potential_clearance
+from slave.potential import PotentialSum, SphereObstacle, check_proposition1, potential_clearance
 from slave.smoothing_filter import FilterOutput
 from slave.so3 import IDENTITY
 from slave.tick import (
@@ -442,4 +442,55 @@ def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measur
     for k in range(3000):
         s, out = slave_tick(p, s, k, k % 2 == 0, (p.laws.q_max_m, 0.0, 0.0))
         least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+    assert least >= promised - p.laws.leash.length_m - TRAIL_M
+
+
+@pytest.mark.parametrize("height", [0.7, 2.0], ids=["low-sphere", "high-sphere"])
+@settings(max_examples=6, deadline=None)
+@given(
+    aim=st.tuples(
+        st.floats(0.3, 1.0), st.sampled_from([0.0, 0.3, 0.6]), st.sampled_from([0.0, 0.5, 1.0])
+    ),
+    f=st.sampled_from([0.3, 0.7, 1.5, 3.0]),
+    start=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 2 * math.pi), st.booleans()),
+)
+def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
+    height: float,
+    aim: tuple[float, float, float],
+    f: float,
+    start: tuple[float, float, bool],
+) -> None:
+    """A sphere (its influence clear of the ground, as the check requires) at the ceiling: the
+    stylus aimed from the vehicle at its centre, with sideways and vertical square waves, from
+    the ground beneath it or from the air beside it. The leash is horizontal, so the vertical
+    lag counts here too (measured at most 34 mm beyond the VP's promise, from the ground under a
+    sphere 0.7 m up): the vehicle stays outside promise - length - trail."""
+    centre = (0.0, 0.0, -height)
+    laws = BASE.laws._replace(potential=PotentialSum((SphereObstacle(centre_m=centre),)))
+    eta = eta_ceiling(laws)
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+    q_max, pot = p.laws.q_max_m, p.laws.potential
+    promised = check_proposition1(pot, eta, q_max)
+    mix, side, vert = aim
+    r0, az, on_ground = start
+    x0 = (
+        (r0 * math.cos(az), r0 * math.sin(az), 0.0)
+        if on_ground
+        else ((1.0 + r0) * math.cos(az), (1.0 + r0) * math.sin(az), -height)
+    )
+    s = slave_tick_init(p, x0, 0.8)
+    least = math.inf
+    for k in range(round(8.0 / p.dt_s)):
+        x = s.laws.vehicle.x
+        d = (centre[0] - x[0], centre[1] - x[1], centre[2] - x[2])
+        n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) or 1.0
+        i = (d[0] / n, d[1] / n, d[2] / n)
+        sg = 1.0 if math.sin(2.0 * math.pi * f * k * p.dt_s) >= 0.0 else -1.0
+        q = (
+            q_max * (mix * i[0] - side * sg * i[1]),
+            q_max * (mix * i[1] + side * sg * i[0]),
+            q_max * (mix * i[2] + vert * sg),
+        )
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        least = min(least, potential_clearance(pot, out.vehicle.x))
     assert least >= promised - p.laws.leash.length_m - TRAIL_M

@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench chromium cc clean screenshot explore
+.PHONY: run test test-fast lint bench chromium cc clean screenshot explore
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,11 @@ cc:
 # The lint runs first: any lint, format or type error fails `make test`, and so CI.
 test: $(STAMP) chromium cc lint
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+
+# The fast tier, to run after each change: the laws, models, decoders, files and virtual time,
+# without the browser, the real-time processes and the slow experiments (pytest markers).
+test-fast: $(STAMP) cc
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -m "not browser and not realtime and not slow"
 
 # The properties (hypothesis) with fresh random examples rather than the suite's fixed seed:
 # a search for new counterexamples, to pin with @example when one turns up.

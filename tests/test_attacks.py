@@ -48,6 +48,8 @@ from channel.transport import (
 from channel.wire import Kind, decode_vehicle_state, encode_json, encode_vec3
 from tests.test_realtime import free_port
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
 PREFIX = "quadteleop/default"

@@ -10,6 +10,8 @@ import pytest
 
 from tests.browser import launch_browser, load_per_core, patience_s
 
+pytestmark = pytest.mark.browser  # a tier: `make test-fast` leaves it out
+
 
 def test_the_patience_grows_with_the_load_and_is_bounded() -> None:
     load = load_per_core()

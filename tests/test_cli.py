@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 REQUIRED = {

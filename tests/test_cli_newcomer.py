@@ -11,6 +11,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}

@@ -13,8 +13,12 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from tests.test_attacks import ENV, QT
 from tests.test_realtime import free_port
+
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 
 PROFILE = "outage-demo"
 TOLERANCE_S = 0.06  # "a few tens of milliseconds": the delay's 30 ms spread and scheduling

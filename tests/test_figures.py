@@ -24,6 +24,8 @@ from quadteleop.scenario import load_scenario
 from quadteleop.sweep import COLUMNS, PANELS, SweepRow, summary_table, sweep_plot
 from tests.test_mcap import _chain_session
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 PANEL = {key: i for i, (key, *_) in enumerate(PANELS)}
 
 

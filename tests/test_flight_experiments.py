@@ -4,6 +4,8 @@ import pytest
 
 from quadteleop.flight import FlightConfig, run_flight
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 
 def _run(**kw):
     return run_flight(FlightConfig(**kw)).metrics

@@ -28,6 +28,8 @@ from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from tests.test_realtime import free_port
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
 PREFIX = "quadteleop/default"

@@ -33,6 +33,8 @@ from quadteleop.flight import FlightConfig, run_flight
 from quadteleop.scenario import load_scenario
 from slave.tick import slave_tick, slave_tick_init
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = sorted(p.stem for p in (ROOT / "channel" / "profiles").glob("*.toml"))
 RUNTIME_ONLY = ("wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s", "jit")

@@ -18,6 +18,8 @@ import pytest
 
 from tests.test_realtime import _children_of, _wait_http, free_port, free_ports
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
 

@@ -235,6 +235,7 @@ def fly(p: SlaveTickParams, start: Vec3, plan: list[tuple[float, float, float, f
     return least_x, least_p, lead
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
 @pytest.mark.parametrize("start", [(-1.5, 0.0, 0.0), (-1.2, 0.4, -1.0)], ids=["ground", "air"])
 @settings(max_examples=12, deadline=None)
@@ -324,6 +325,7 @@ pump = st.tuples(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", ["mixed", "dynamic"])
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
 @pytest.mark.parametrize("height", [0.0, 0.1, 0.3, 1.0])
@@ -445,6 +447,7 @@ def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measur
     assert least >= promised - p.laws.leash.length_m - TRAIL_M
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("height", [0.7, 2.0], ids=["low-sphere", "high-sphere"])
 @settings(max_examples=6, deadline=None)
 @given(

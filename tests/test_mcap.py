@@ -181,6 +181,7 @@ def test_a_session_the_master_replayed_gives_the_targets_it_used(tmp_path: Path)
     assert len(rows) == 2
 
 
+@pytest.mark.slow
 def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: Path) -> None:
     """The relay's first statistics with a profile name the channel to replay; a profile that
     does not validate (or none at all) is replayed without impairment, and `replay` says so
@@ -487,6 +488,7 @@ def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
     assert np.all(lat > 0) and np.median(lat) < 0.05  # loopback, through the hub
 
 
+@pytest.mark.realtime
 def test_record_joins_a_running_setup_and_says_what_it_wrote(tmp_path: Path, creds: Path) -> None:
     """`quadteleop record` as a user runs it: a monitor-role process on the setup's hub,
     recording until --duration, then one line of what the file holds."""
@@ -515,6 +517,7 @@ def test_record_joins_a_running_setup_and_says_what_it_wrote(tmp_path: Path, cre
     assert f"recorded {len(q)} messages into {path}" in err.strip().splitlines()[-1], err
 
 
+@pytest.mark.slow
 def test_recording_options_that_would_overwrite_or_cannot_write_are_one_line(
     tmp_path: Path,
 ) -> None:

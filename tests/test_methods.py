@@ -32,6 +32,8 @@ from quadteleop.cosim import run_teleop
 from quadteleop.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 from tests.master_runs import fly_master
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 K: Vec3 = (150.0, 150.0, 150.0)

@@ -45,6 +45,8 @@ from channel.security import create_credentials
 from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
 from channel.wire import Reason, Rejects
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}

@@ -41,6 +41,8 @@ from channel.transport import (
 )
 from channel.wire import Kind, decode_vehicle_state
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 QT = [sys.executable, "-m", "quadteleop"]
 PROGRESS = re.compile(r"quadteleop: replay: [0-9]+ s of ")  # the progress, not the verdict
 

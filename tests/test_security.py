@@ -50,6 +50,8 @@ from channel.transport import (
 from channel.wire import encode_json
 from quadteleop.certs import HUB_ROLES, add_certs_parser, make_certs
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 TIMEOUT_S = 5.0
 PREFIX = "quadteleop/sectest"
 

@@ -24,6 +24,8 @@ from quadteleop.mcaplog import (
 )
 from quadteleop.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 SCN = load_scenario("paper-task")
 CLOCK = Clock(10_000_000_000, 0)
 HEAD = '{"seq":%d,"epoch":1,"send_s":%.6f,"recv_s":%.6f,'

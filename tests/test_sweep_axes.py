@@ -22,6 +22,8 @@ from channel.profiles import (
 from quadteleop.scenario import load_scenario
 from quadteleop.sweep import SweepGrid, nominal, parametric_profile, run_sweep
 
+pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

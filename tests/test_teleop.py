@@ -156,6 +156,7 @@ def test_bad_recordings_are_rejected_with_the_line(tmp_path, text, needle):
         read_recording(path)
 
 
+@pytest.mark.slow
 def test_cli_teleop_json_replay_and_errors(tmp_path):
     rec = tmp_path / "op.csv"
     qt = [sys.executable, "-m", "quadteleop"]
@@ -214,6 +215,7 @@ def test_cli_teleop_json_replay_and_errors(tmp_path):
         assert needle in bad.stderr.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_sweep_writes_csv_and_figure(tmp_path):
     qt = [sys.executable, "-m", "quadteleop"]
     toml = tmp_path / "short.toml"

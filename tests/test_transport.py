@@ -38,6 +38,8 @@ from channel.transport import (
 )
 from channel.wire import Kind, Reason, Rejects, decode_sample, encode_master_q, encode_slave_y
 
+pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 5.0
 

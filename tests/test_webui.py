@@ -842,10 +842,16 @@ def test_the_operator_is_recorded_and_replayed_by_name(page, stack, watcher) -> 
     while dropdown.input_value() != name and time.monotonic() < deadline:
         time.sleep(0.1)
     assert dropdown.input_value() == name  # the newest, chosen
-    click_button(page, "replay")
     master_log = stack.tmp / "master.log"
-    deadline = time.monotonic() + 10.0
+    busy = "refused 'replay': replay: a recording is still being saved or loaded"
+    refused = master_log.read_text().count(busy)
+    click_button(page, "replay")
+    deadline = time.monotonic() + 30.0
     while f"replaying {name}" not in master_log.read_text() and time.monotonic() < deadline:
+        if master_log.read_text().count(busy) > refused:  # its saving thread had not finished
+            refused += 1
+            time.sleep(0.5)
+            click_button(page, "replay")
         time.sleep(0.1)
     assert f"master: replaying {name}" in master_log.read_text(), stack.logs()
     # The replay moves the hand as recorded: north 20 mm, east 10 mm at its peak.

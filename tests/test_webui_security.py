@@ -870,6 +870,7 @@ def test_with_require_token_the_page_and_websocket_need_it(tokened: UiProcess) -
     assert ws_status(port, f"/{TOKEN}", origin="http://evil.example") == 403
 
 
+@pytest.mark.browser
 def test_the_tokened_page_works_in_chromium_record_and_replay_by_name(
     tokened: UiProcess, tmp_path
 ) -> None:

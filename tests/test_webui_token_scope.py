@@ -24,6 +24,8 @@ import pytest
 from tests.test_webui import free_port, launch_browser
 from tests.test_webui_security import TOKEN, UiProcess
 
+pytestmark = pytest.mark.browser  # a tier: `make test-fast` leaves it out
+
 PNG_1X1 = bytes.fromhex(
     "89504e470d0a1a0a0000000d4948445200000001000000010806000000"
     "1f15c4890000000d49444154789c6360000002000154a24f5d0000000049454e44ae426082"

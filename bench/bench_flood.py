@@ -28,9 +28,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from channel.control import Failsafe, MasterStatus, SlaveStatus, record_decoder, to_json
+from channel.control import MasterStatus, SlaveStatus, record_decoder, to_json
 from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session, subscribe_latest
+from core.modes import Failsafe
 
 QT = [sys.executable, "-m", "quadteleop"]
 

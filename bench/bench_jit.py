@@ -1,4 +1,4 @@
-"""The two runtimes of virtual time, measured in one run: CPython against numba (channel/jit.py).
+"""The two runtimes of virtual time, measured in one run: CPython against numba (core/jit.py).
 
 Interleaved, in this one process (one core), kernels loaded from the cache:
 - the paper task (Sec. 5.3) per channel profile: simulated seconds per wall second of the whole
@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 import quadteleop.cosim as cosim
-from channel.jit import compiled
 from channel.profiles import load_profile
+from core.jit import compiled
 from quadteleop.compose import compose
 from quadteleop.flight import FlightConfig, run_flight
 from quadteleop.scenario import load_scenario

@@ -27,8 +27,9 @@ from enum import IntEnum
 from functools import cache
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar, Union, cast
 
-from channel.vec import Vec3
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
+from core.modes import Failsafe, Feedback
+from core.vec import Vec3
 
 if TYPE_CHECKING:
     from channel.profiles import ChannelProfile
@@ -36,22 +37,6 @@ if TYPE_CHECKING:
 MAX_TEXT_CHARS = 400  # longest string field
 MAX_ITEMS = 100  # longest tuple or dict field
 MAX_DEPTH = 6  # deepest nesting of records and collections
-
-
-class Failsafe(IntEnum):
-    """The slave's failsafe state (also the VehicleState wire code)."""
-
-    NOMINAL = 0  # following q(k)
-    HOVER = 1  # no fresh q(k) for hover_after_s: VP at rest
-    LAND = 2  # none for land_after_s: VP descends to the ground
-
-
-class Feedback(IntEnum):
-    """What the master knows about the feedback stream y(k)."""
-
-    NONE = 0  # no y(k) taken yet
-    FRESH = 1  # the newest y(k) is younger than feedback_stale_after_s
-    STALE = 2  # none for feedback_stale_after_s: ybar is held, the operator is told
 
 
 # -- commands ------------------------------------------------------------------------------

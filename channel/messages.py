@@ -19,25 +19,6 @@ from typing import NamedTuple
 import numpy as np
 
 
-def clamp_norm(
-    v: tuple[float, float, float], limit: float
-) -> tuple[tuple[float, float, float], bool]:
-    """(`v` scaled back onto the ball of radius `limit` if it lies outside, whether it did).
-
-    What a receiver does with a vector that is valid on the wire but outside what it can
-    safely act on (a q(k) beyond the stylus workspace, a hand target beyond reach). A
-    non-finite vector, which the wire decoders never pass, becomes zero.
-    """
-    x, y, z = v
-    n2 = x * x + y * y + z * z
-    if n2 <= limit * limit:
-        return v, False
-    if not math.isfinite(n2):
-        return (0.0, 0.0, 0.0), True
-    s = limit / math.sqrt(n2)
-    return (x * s, y * s, z * s), True
-
-
 @dataclass(frozen=True, slots=True)
 class Sample:
     """One message of a stream: sequence number, sender's clock at send time, payload."""
@@ -167,7 +148,7 @@ def receiver_take(
     newer than all before it; DROPPED: stale or a duplicate, its delay still counts; FOREIGN
     or JUMPED: not trusted, no delay). `seen` (`window` int64s, -1 when empty) remembers the
     numbers received: slot seq % window holds seq once it came. Used by `LatestReceiver` and
-    by the compiled co-simulation (channel/jit.py)."""
+    by the compiled co-simulation (core/jit.py)."""
     (following, latest_seq, latest_epoch, latest_recv, accepted, stale, duplicate, unique,
      has_first, first_seq, jumped, foreign, switches) = s  # fmt: skip
     window = rule.window

@@ -84,15 +84,6 @@ class Tick:
     skipped: int  # deadlines skipped just before this one
 
 
-def ticks_per(rate_hz: float, base_hz: float, name: str) -> int:
-    """Ticks of a `base_hz` loop per event of `rate_hz` (q(k) sent, a hand target taken, a
-    slave tick, ...); ValueError naming `name` unless the rate divides the base rate."""
-    n = round(base_hz / rate_hz) if rate_hz > 0.0 and math.isfinite(rate_hz) else 0
-    if n < 1 or abs(base_hz / rate_hz - n) > 1e-9 * n:
-        raise ValueError(f"{name} ({rate_hz:g} Hz) must divide {base_hz:g} Hz")
-    return n
-
-
 def plan_tick(start_ns: int, period_ns: int, k_due: int, now_ns: int) -> Tick:
     """Which deadline to serve at now_ns when d_{k_due} = start + k_due P is the one due.
 

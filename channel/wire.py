@@ -51,7 +51,7 @@ from enum import IntEnum, StrEnum
 from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 from channel.messages import Sample
-from channel.vec import Vec3
+from core.vec import Vec3
 
 T = TypeVar("T")
 Quat = tuple[float, float, float, float]  # (w, x, y, z)

@@ -33,7 +33,7 @@ import sys
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.stylus import StylusParams, StylusState, saturate_force, stylus_step
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)

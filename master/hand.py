@@ -12,7 +12,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 
 
 class _HandFields(NamedTuple):

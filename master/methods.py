@@ -17,7 +17,7 @@ dispatchers below, for what `PassivityMethod` lists:
     ledger(state)                E (PSPM), W (TDPA), nan (none)
     activity(state)              receptions modulated (PSPM), ticks damped (TDPA), 0 (none)
 
-so that the tick, and its compiled twin (channel/jit.py), run the same code for all three:
+so that the tick, and its compiled twin (core/jit.py), run the same code for all three:
 the dispatchers are `polymorphic` on the parameter record's class.
 
 - `none`: ybar(k) = y(k), held between receptions: active under delay (the baseline);
@@ -30,8 +30,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from channel.jit import polymorphic
-from channel.vec import Vec3
+from core.jit import polymorphic
+from core.vec import Vec3
 from master.pspm import PSPMParams
 from master.tdpa import TDPAParams
 
@@ -110,7 +110,7 @@ def _by_class(name: str) -> dict[type, Any]:
     return {cls: getattr(cls, name) for cls in (NoPassivity, PSPMParams, TDPAParams)}
 
 
-# The tick's calls: in CPython the record's method, compiled its twin (channel/jit.py).
+# The tick's calls: in CPython the record's method, compiled its twin (core/jit.py).
 
 
 @polymorphic(_by_class("receive"))

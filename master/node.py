@@ -52,7 +52,6 @@ import zenoh
 from channel.control import (
     MASTER_COMMANDS,
     ChannelStats,
-    Feedback,
     MasterCommand,
     MasterState,
     MasterStatus,
@@ -89,8 +88,9 @@ from channel.transport import (
     subscribe_latest,
     subscribe_samples,
 )
-from channel.vec import Vec3, vec3_of
 from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects, decode_echo
+from core.modes import Feedback
+from core.vec import Vec3, vec3_of
 from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
 from master.methods import method_activity, method_ledger, method_set_position

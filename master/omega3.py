@@ -59,7 +59,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Protocol
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.devices import ZERO, DeviceError, gate_force
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
-from channel.vec import Vec3
+from core.vec import Vec3
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
@@ -81,7 +81,7 @@ GOTO_SPEED_MPS = 0.1  # Goto: held, slower than this, m/s
 
 class GoalSpec(NamedTuple):
     """A goal as the script reads it: one record type for every kind (so that a tuple of
-    them is uniform and the script compiles, channel/jit.py); the label stays with the Goal."""
+    them is uniform and the script compiles, core/jit.py); the label stays with the Goal."""
 
     kind: int  # TOUCH, LAND or GOTO
     point: Vec3  # Touch: centre (axis); Land: (north, east, 0); Goto: the point, NED m

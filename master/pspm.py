@@ -35,7 +35,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 
 # Shrink factor for the projected point when rounding leaves it just outside the ellipsoid.
 _SHRINK = 1.0 - 8.0 * 2.0**-52

@@ -39,8 +39,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from channel.impairment import read_text_file
-from channel.vec import Vec3
 from channel.wire import JSON, JSONObject
+from core.vec import Vec3
 from master.operator import OperatorView
 
 MAGIC = "# quadteleop operator recording"

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 
 ALPHA_MAX_NS_PER_M = 30.0  # the damping an Omega.3 can render, N s/m (default)
 V_MIN_MPS = 1e-3  # below this speed the controller does not act (the deficit waits), m/s

@@ -25,10 +25,9 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple, Self
 
-from channel.control import Feedback
-from channel.messages import clamp_norm
-from channel.scheduler import ticks_per
-from channel.vec import Vec3
+from core.modes import Feedback
+from core.rates import ticks_per
+from core.vec import Vec3, clamp_norm
 from master.coupling import CouplingParams, coupling_force
 from master.hand import HandParams, hand_force
 from master.methods import (
@@ -60,7 +59,7 @@ HAND_REACH_RADII = 1.25  # a hand target reaches this many workspace radii (the 
 # (1 - MAX_DERATING) B, for a scenario's gains and for live changes alike, so that PSPM's
 # passivity margin (master/pspm.py) stays wide.
 MAX_DERATING = 0.5
-# The watchdog's states as plain ints (the tick is compiled: channel/jit.py).
+# The watchdog's states as plain ints (the tick is compiled: core/jit.py).
 _NONE, _FRESH, _STALE = int(Feedback.NONE), int(Feedback.FRESH), int(Feedback.STALE)
 
 

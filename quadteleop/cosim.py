@@ -11,7 +11,7 @@ tick the newest sample that arrived (`LatestReceiver`), as the real-time latest-
 The operator updates its hand target at `operator_hz` from what it sees. The figures of merit
 come from the ticks' own monitors (`quadteleop.metrics`).
 
-Two runtimes, one source (channel/jit.py): `_loop` runs a stretch of ticks, with the two
+Two runtimes, one source (core/jit.py): `_loop` runs a stretch of ticks, with the two
 ticks, the stylus, the task script and the channel's deliveries, compiled by numba (the
 default) or in CPython (`QUADTELEOP_JIT=0`); both give the same numbers. What does not depend
 on the state is drawn ahead, in CPython, by the channel's own code (`_DrawnLink`: each
@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from channel.jit import CompileClock, compiled, first_call, jit_enabled
 from channel.messages import ACCEPTED, LatestReceiver, ReceiverRule, ReceiverState, receiver_take
 from channel.profiles import ChannelProfile
-from channel.vec import Vec3
+from core.jit import CompileClock, compiled, first_call, jit_enabled
+from core.vec import Vec3
 from master.coupling import coupling_force
 from master.devices import DeviceError, gate_force
 from master.methods import method_activity, method_ledger, method_set_position
@@ -265,7 +265,7 @@ def _loop(
     fom: tuple[float, float, float, int],
 ) -> tuple[Any, ...]:
     """Master ticks i0 .. i1 - 1 (the slave's every `slave_every`), or until the task is done
-    plus `linger_s`. One source for CPython and numba (channel/jit.py): only records, floats,
+    plus `linger_s`. One source for CPython and numba (core/jit.py): only records, floats,
     ints, bools and numpy arrays. The operator is the task script (`scripted`), or the
     tabulated targets `table` with the script as the monitor; `done_at` is nan until done.
     Returns the states and counters to carry on, and a device fault (-1: none, else the

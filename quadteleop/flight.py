@@ -17,8 +17,8 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
-from channel.jit import CompileClock, compiled, first_call, jit_enabled
-from channel.vec import Vec3
+from core.jit import CompileClock, compiled, first_call, jit_enabled
+from core.vec import Vec3
 from slave.backstepping import ControllerLimits, ControllerState, initial_state
 from slave.field import LimitCycleField
 from slave.field_follower import FieldGains, field_step
@@ -155,7 +155,7 @@ def _flight_loop(
     target_altitude: float,
     log: np.ndarray,
 ) -> tuple[Any, ...]:
-    """The flight's control periods: one source for CPython and numba (channel/jit.py).
+    """The flight's control periods: one source for CPython and numba (core/jit.py).
     `pushes` rows: start, duration, force (3); `log` rows: t, x, x_ref, error, mhat, xhat'',
     x'', lambda. Returns the final states, the metrics' sums and the rows written."""
     sum_e2 = sum_ev2 = 0.0

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
-from channel.vec import Vec3
 from channel.wire import JSON
+from core.vec import Vec3
 from master.recording import (
     ReplayOperator,
     read_recording_file,

@@ -91,9 +91,9 @@ from typing import Any, TypeGuard, TypeVar
 
 from channel.impairment import read_text_file
 from channel.profiles import parse_toml
-from channel.scheduler import ticks_per
-from channel.vec import Vec3
 from channel.wire import JSON
+from core.rates import ticks_per
+from core.vec import Vec3
 from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params

@@ -401,7 +401,7 @@ def run_sweep(
     out_dir.mkdir(parents=True, exist_ok=True)
     runs_dir = out_dir / "runs"  # one file per finished run, named by its configuration's hash
     runs_dir.mkdir(exist_ok=True)
-    from channel.jit import sources_hash
+    from core.jit import sources_hash
 
     code = sources_hash()
     rows: list[SweepRow] = []

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, Mat3
 
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import NamedTuple, Protocol, Self
 
-from channel.jit import polymorphic
-from channel.vec import Vec3, validated_replace
+from core.jit import polymorphic
+from core.vec import Vec3, validated_replace
 from slave.so3 import Mat3
 
 
@@ -39,7 +39,7 @@ class _FieldFields(NamedTuple):
 class LimitCycleField(_FieldFields):
     """The paper's circular limit-cycle field.
 
-    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    A NamedTuple (the flight loop compiles, core/jit.py), validated here and by `_replace`.
     """
 
     __slots__ = ()
@@ -99,7 +99,7 @@ class LimitCycleField(_FieldFields):
 
 
 # The field's terms for the follower (slave/field_follower.py): the method in CPython, its
-# compiled twin in the compiled flight loop (channel/jit.py).
+# compiled twin in the compiled flight loop (core/jit.py).
 @polymorphic({LimitCycleField: LimitCycleField.velocity})
 def field_velocity(field: VelocityField, x: Vec3) -> Vec3:
     return field.velocity(x)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 from slave.backstepping import Command, ControllerLimits, ControllerState, decode, project_mass_rate
 from slave.field import VelocityField, field_jacobian, field_jacobian_rate, field_velocity
 from slave.so3 import Mat3
@@ -33,7 +33,7 @@ class _FieldGainsFields(NamedTuple):
 class FieldGains(_FieldGainsFields):
     """Gains of (17); defaults in docs/equations.md, section 4.
 
-    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    A NamedTuple (the flight loop compiles, core/jit.py), validated here and by `_replace`.
     """
 
     __slots__ = ()

@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 from slave.smoothing_filter import FilterOutput
 
 SLACK_M = 0.015  # |x - p| up to this: no effect, m (the tracker's error in flight is ~1 mm)

@@ -38,7 +38,6 @@ import zenoh
 
 from channel.control import (
     SLAVE_COMMANDS,
-    Failsafe,
     OperatorFailsafe,
     ResetVehicle,
     SetAdaptation,
@@ -69,7 +68,6 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.vec import Vec3, vec3_of
 from channel.wire import (
     VEC3_MESSAGE_SIZE,
     Kind,
@@ -78,6 +76,8 @@ from channel.wire import (
     decode_sample,
     encode_echo,
 )
+from core.modes import Failsafe
+from core.vec import Vec3, vec3_of
 from slave.so3 import quat_wxyz
 from slave.tick import (
     ETA_MIN_PER_S,

@@ -27,8 +27,8 @@ import math
 import operator
 from typing import NamedTuple, Protocol, Self
 
-from channel.jit import polymorphic
-from channel.vec import Vec3, validated_replace
+from core.jit import polymorphic
+from core.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, IDENTITY, Mat3, expm_so3, matmul, rotate
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -312,7 +312,7 @@ class DynamicPlant(_DynamicFields):
 def plant_acceleration(
     plant: MixedPlant | DynamicPlant, state: QuadState, thrust_N: float, disturbance_N: Vec3
 ) -> Vec3:
-    """`plant.acceleration(...)`, for the compiled loops (channel/jit.py)."""
+    """`plant.acceleration(...)`, for the compiled loops (core/jit.py)."""
     return plant.acceleration(state, thrust_N, disturbance_N)
 
 
@@ -325,7 +325,7 @@ def plant_step(
     dt: float,
     disturbance_N: Vec3,
 ) -> QuadState:
-    """`plant.step(...)`: the call the compiled slave tick can make (channel/jit.py)."""
+    """`plant.step(...)`: the call the compiled slave tick can make (core/jit.py)."""
     return plant.step(state, thrust_N, rates, dt, disturbance_N)
 
 

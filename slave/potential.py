@@ -23,8 +23,8 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple, Protocol, Self, runtime_checkable
 
-from channel.jit import ByType, literal_unroll, polymorphic
-from channel.vec import Vec3, validated_replace
+from core.jit import ByType, literal_unroll, polymorphic
+from core.vec import Vec3, validated_replace
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 
@@ -382,7 +382,7 @@ class PotentialSum(_SumFields):
 
 
 # The sums over a PotentialSum's obstacles, for CPython and the compiled ticks alike
-# (channel/jit.py): `literal_unroll` because the obstacles' classes differ, the obstacles'
+# (core/jit.py): `literal_unroll` because the obstacles' classes differ, the obstacles'
 # own terms through the dispatchers below. An obstacle out of its influence adds zeros,
 # skipped (the usual case: one obstacle active, or none).
 

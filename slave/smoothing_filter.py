@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 

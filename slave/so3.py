@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from channel.vec import Vec3
+from core.vec import Vec3
 
 Mat3 = tuple[float, float, float, float, float, float, float, float, float]
 

@@ -38,10 +38,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from channel.control import Failsafe
-from channel.messages import clamp_norm
-from channel.scheduler import ticks_per
-from channel.vec import Vec3
+from core.modes import Failsafe
+from core.rates import ticks_per
+from core.vec import Vec3, clamp_norm
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.leash import (
     CLEARANCE_MARGIN_M,
@@ -70,7 +69,7 @@ ETA_MIN_PER_S = 0.5  # least eta, for a scenario and for a live change, 1/s
 ETA_MAX_PER_S = 50.0  # most eta (the VP at eta q_max m/s), also without obstacles, 1/s
 MAX_FILTER_B_DT = 0.05  # the filter's b' dt at most: its double pole well inside the period
 MIN_RATE_HZ = 1.0  # slowest slave loop, Hz
-# The failsafe's states as plain ints (the tick is compiled: channel/jit.py).
+# The failsafe's states as plain ints (the tick is compiled: core/jit.py).
 _NOMINAL, _HOVER, _LAND = int(Failsafe.NOMINAL), int(Failsafe.HOVER), int(Failsafe.LAND)
 
 

@@ -21,7 +21,7 @@ from typing import NamedTuple, Self
 
 import numpy as np
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 from slave.backstepping import (
     Command,
     ControllerLimits,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Protocol, Self
 
-from channel.jit import polymorphic
-from channel.vec import Vec3, validated_replace
+from core.jit import polymorphic
+from core.vec import Vec3, validated_replace
 
 
 class Trajectory(Protocol):
@@ -25,7 +25,7 @@ class _CircleFields(NamedTuple):
 class CircleTrajectory(_CircleFields):
     """A horizontal circle flown at constant speed: the paper's Sec. 5.2 reference.
 
-    A NamedTuple (the flight loop compiles, channel/jit.py), validated here and by `_replace`.
+    A NamedTuple (the flight loop compiles, core/jit.py), validated here and by `_replace`.
     """
 
     __slots__ = ()
@@ -61,5 +61,5 @@ class CircleTrajectory(_CircleFields):
 
 @polymorphic({CircleTrajectory: CircleTrajectory.evaluate})
 def trajectory_evaluate(traj: Trajectory, t: float) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-    """`traj.evaluate(t)`: the call the compiled flight loop can make (channel/jit.py)."""
+    """`traj.evaluate(t)`: the call the compiled flight loop can make (core/jit.py)."""
     return traj.evaluate(t)

@@ -16,7 +16,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple, Self
 
-from channel.vec import Vec3, validated_replace
+from core.vec import Vec3, validated_replace
 from slave.leash import DescentCommand, descent_command
 from slave.potential import (
     ZERO3,

@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 from channel.impairment import ImpairedLink
 from channel.messages import LatestReceiver, Sample
 from channel.profiles import load_profile
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.devices import VirtualStylusDevice
 from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
 

@@ -5,15 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from channel.control import (
-    Failsafe,
-    Feedback,
-    MasterStatus,
-    Refusal,
-    RoundTrip,
-    SlaveStatus,
-    Timing,
-)
+from channel.control import MasterStatus, Refusal, RoundTrip, SlaveStatus, Timing
+from core.modes import Failsafe, Feedback
 
 
 def master_status(**fields: Any) -> MasterStatus:

@@ -164,8 +164,9 @@ def test_a_sweep_refuses_to_write_over_its_outputs(tmp_path: Path) -> None:
 def _hovering_session(path: Path) -> Path:
     """Half a second of a hovering vehicle and a master at rest, recorded as the recorder
     writes sessions (tests/test_mcap.py's Session)."""
-    from channel.control import Feedback, MasterState, to_json
+    from channel.control import MasterState, to_json
     from channel.wire import encode_json, encode_vehicle_state
+    from core.modes import Feedback
     from tests.test_mcap import HOVER, Session
 
     s = Session()

@@ -18,8 +18,6 @@ from hypothesis import strategies as st
 from channel.control import (
     MASTER_COMMANDS,
     SLAVE_COMMANDS,
-    Failsafe,
-    Feedback,
     MasterState,
     MasterStatus,
     RecordError,
@@ -35,6 +33,7 @@ from channel.control import (
     to_json,
 )
 from channel.wire import Kind, Reason, Rejects, decode_json, encode_json
+from core.modes import Failsafe, Feedback
 from tests.records import master_status, slave_status
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)

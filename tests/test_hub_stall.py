@@ -22,10 +22,11 @@ from pathlib import Path
 
 import pytest
 
-from channel.control import Failsafe, MasterStatus, SlaveStatus, record_decoder
+from channel.control import MasterStatus, SlaveStatus, record_decoder
 from channel.keys import Keys
 from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session, subscribe_latest
+from core.modes import Failsafe
 from tests.test_realtime import free_port
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out

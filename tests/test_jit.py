@@ -1,4 +1,4 @@
-"""One source, two runtimes (channel/jit.py): the compiled and the CPython runs agree to the bit.
+"""One source, two runtimes (core/jit.py): the compiled and the CPython runs agree to the bit.
 
 - the paper task on every packaged channel profile, a replayed operator, and the flight
   experiments: the same metrics, events and logged series, bit for bit (numba is run without
@@ -22,9 +22,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.jit import compiled
 from channel.profiles import load_profile
-from channel.vec import Vec3
+from core.jit import compiled
+from core.vec import Vec3
 from master.recording import ReplayOperator
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave
@@ -195,7 +195,7 @@ def test_a_damaged_cache_is_rebuilt_with_one_line(tmp_path: Path) -> None:
 
 
 def test_quadteleop_jit_reads_its_value_in_any_case(monkeypatch: pytest.MonkeyPatch) -> None:
-    from channel.jit import jit_enabled
+    from core.jit import jit_enabled
 
     for off in ("0", "false", "False", "OFF", "No"):
         monkeypatch.setenv("QUADTELEOP_JIT", off)

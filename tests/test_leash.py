@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from quadteleop.compose import build_slave
 from quadteleop.scenario import load_scenario
 from slave.backstepping import ControllerState

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from channel.control import Feedback, MasterState, to_json
+from channel.control import MasterState, to_json
 from channel.keys import Keys
 from channel.security import Role, create_credentials
 from channel.wire import (
@@ -31,6 +31,7 @@ from channel.wire import (
     encode_vec3,
     encode_vehicle_state,
 )
+from core.modes import Feedback
 from quadteleop.mcaplog import (
     Clock,
     SessionLog,

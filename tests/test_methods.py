@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from channel.profiles import load_profile
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.methods import METHODS, NoPassivity, PassivityMethod
 from master.operator import WiggleOperator
 from master.pspm import PSPMParams

@@ -30,7 +30,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.coupling import CouplingParams, coupling_force, coupling_potential
 from master.hand import HandParams, hand_force
 from master.pspm import PSPM, sampled_harvest_damping

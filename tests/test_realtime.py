@@ -20,14 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from channel.control import (
-    Failsafe,
-    Feedback,
-    MasterState,
-    MasterStatus,
-    SlaveStatus,
-    record_decoder,
-)
+from channel.control import MasterState, MasterStatus, SlaveStatus, record_decoder
 from channel.messages import LatestReceiver
 from channel.security import Role, Security, create_credentials
 from channel.transport import (
@@ -40,6 +33,7 @@ from channel.transport import (
     wait_for_subscribers,
 )
 from channel.wire import Kind, decode_vehicle_state
+from core.modes import Failsafe, Feedback
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 

@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from channel.control import MASTER_COMMANDS, RecordError, SetCoupling, from_json
-from channel.messages import LatestReceiver, Sample, clamp_norm
+from channel.messages import LatestReceiver, Sample
+from core.vec import clamp_norm
 from master.node import GAIN_BOUNDS, _gains_update
 from master.tick import MasterParams, MasterTickParams, master_tick_params
 from quadteleop.scenario import load_scenario

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.control import Failsafe, Feedback
 from channel.profiles import load_profile
-from channel.vec import Vec3
+from core.modes import Failsafe, Feedback
+from core.vec import Vec3
 from master.devices import VirtualStylusDevice
 from master.pspm import PSPMState, pspm_limit
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params

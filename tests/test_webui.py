@@ -37,10 +37,11 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from channel.control import ChannelStats, Failsafe, MasterState, record_decoder
+from channel.control import ChannelStats, MasterState, record_decoder
 from channel.keys import session_prefix
 from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import decode_vehicle_state
+from core.modes import Failsafe
 from tests.browser import VIEWPORT, launch_browser, wait_rendered
 from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form

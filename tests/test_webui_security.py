@@ -36,15 +36,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.http11 import Request
 from websockets.sync.client import connect
 
-from channel.control import (
-    Feedback,
-    Replay,
-    SetEta,
-    StartRecording,
-    StopRecording,
-    StopReplay,
-    to_json,
-)
+from channel.control import Replay, SetEta, StartRecording, StopRecording, StopReplay, to_json
 from channel.keys import session_prefix
 from channel.transport import (
     StreamPublisher,
@@ -54,6 +46,7 @@ from channel.transport import (
     subscribe_samples,
 )
 from channel.wire import Kind, Rejects, decode_json
+from core.modes import Feedback
 from tests.browser import launch_browser, wait_rendered
 from tests.records import master_status
 from tests.test_webui import free_port, free_ports, release_focus

@@ -40,7 +40,6 @@ import zenoh
 
 from channel.control import (
     ChannelStats,
-    Failsafe,
     MasterCommand,
     MasterState,
     MasterStatus,
@@ -71,13 +70,14 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.vec import Vec3
 from channel.wire import (
     Kind,
     Message,
     VehicleState,
     decode_vehicle_state,
 )
+from core.modes import Failsafe
+from core.vec import Vec3
 from master.operator import TaskOperator
 from webui.answers import Asked, answer, in_force_eta, in_force_gains, refusal_count
 from webui.channel_form import (

@@ -29,7 +29,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from webui.channel_form import CUSTOM, PRESETS, ChannelForm
 from webui.focus import install_flight_keys
 from webui.history import y_range

@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from channel.vec import Vec3
+from core.vec import Vec3
 from master.operator import (
     GOTO,
     LAND,

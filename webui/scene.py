@@ -25,8 +25,8 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
-from channel.vec import Vec3
 from channel.wire import VehicleState
+from core.vec import Vec3
 from master.operator import GOTO, LAND, GoalSpec
 from webui.world import Obstacle, World
 

@@ -20,7 +20,7 @@ import string
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from channel.control import Failsafe, Feedback
+from core.modes import Failsafe, Feedback
 
 STATUS_PERIOD_S = 0.5  # every process publishes its status at 2 Hz
 LATE_S = 2.0 * STATUS_PERIOD_S  # one status missed: "late", not yet an alarm

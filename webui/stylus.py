@@ -21,7 +21,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from channel.vec import Vec3
+from core.vec import Vec3
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 

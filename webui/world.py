@@ -15,8 +15,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from channel.vec import Vec3
 from channel.wire import JSON
+from core.vec import Vec3
 
 OBSTACLE_KINDS = ("column", "sphere")
 

@@ -7,6 +7,7 @@ faster than numpy arrays for 3-vectors, and because a JIT types them as UniTuple
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, TypeAlias, TypeVar
 
 Vec3: TypeAlias = tuple[float, float, float]
@@ -29,3 +30,22 @@ def validated_replace(self: R, **changes: Any) -> R:
     record's validating constructor (NamedTuple's own `_replace` would bypass it). Each record
     class binds it as `_replace = validated_replace`."""
     return type(self)(**(self._asdict() | changes))
+
+
+def clamp_norm(
+    v: tuple[float, float, float], limit: float
+) -> tuple[tuple[float, float, float], bool]:
+    """(`v` scaled back onto the ball of radius `limit` if it lies outside, whether it did).
+
+    What a receiver does with a vector that is valid on the wire but outside what it can
+    safely act on (a q(k) beyond the stylus workspace, a hand target beyond reach). A
+    non-finite vector, which the wire decoders never pass, becomes zero.
+    """
+    x, y, z = v
+    n2 = x * x + y * y + z * z
+    if n2 <= limit * limit:
+        return v, False
+    if not math.isfinite(n2):
+        return (0.0, 0.0, 0.0), True
+    s = limit / math.sqrt(n2)
+    return (x * s, y * s, z * s), True

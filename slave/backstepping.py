@@ -16,6 +16,8 @@ from typing import NamedTuple, Self
 from core.vec import Vec3, validated_replace
 from slave.so3 import G_MPS2, Mat3
 
+RATE_MAX_RAD_S = 20.0  # body rates (13) asks for, at most, rad/s (about 1150 deg/s)
+
 
 class _LimitsFields(NamedTuple):
     """Fields of `ControllerLimits`."""
@@ -108,8 +110,11 @@ def decode(
     r1 = R[0] * nubar[0] + R[3] * nubar[1] + R[6] * nubar[2]
     r2 = R[1] * nubar[0] + R[4] * nubar[1] + R[7] * nubar[2]
     r3 = R[2] * nubar[0] + R[5] * nubar[1] + R[8] * nubar[2]
-    w1 = -r2 / lam
-    w2 = r1 / lam
+    # (13), the body rates held within what a vehicle's rate loop takes: where the tracker
+    # diverges (a red team's stylus turned a vehicle over), w grew without bound and the
+    # rotation's exponential failed on an infinite angle
+    w1 = min(max(-r2 / lam, -RATE_MAX_RAD_S), RATE_MAX_RAD_S)
+    w2 = min(max(r1 / lam, -RATE_MAX_RAD_S), RATE_MAX_RAD_S)
     w3 = yaw_hold_rate(R, w1, w2) if yaw_hold else 0.0
     tlo, thi = limits.thrust_bounds_N
     lam_next = min(max(lam + dt * (r3 - alpha * lam), tlo), thi)

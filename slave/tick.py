@@ -168,12 +168,13 @@ VP_STOP_MAX_MPS2 = 20.0
 
 
 def vehicle_eta_cap(p: SlaveParams) -> float:
-    """The largest eta at which the vehicle's trail is known (inf without obstacles): eta q_max
-    at most VP_SPEED_MAX_MPS, and for every obstacle 3 (eta q_max)^(5/3) c^(1/3), the VP's
-    deceleration where (25) stops it, at most VP_STOP_MAX_MPS2."""
+    """The largest eta at which the vehicle is known to follow its VP: eta q_max at most
+    VP_SPEED_MAX_MPS (also in free space: at 5 m/s a red team's stylus reversals turned the
+    vehicle over), and for every obstacle 3 (eta q_max)^(5/3) c^(1/3), the VP's deceleration
+    where (25) stops it, at most VP_STOP_MAX_MPS2."""
     obstacles = p.potential.obstacles
     if not obstacles:
-        return math.inf
+        return VP_SPEED_MAX_MPS / p.q_max_m
     c = max(ob.gain for ob in obstacles)
     stop = (VP_STOP_MAX_MPS2 / (3.0 * math.cbrt(c))) ** 0.6
     return min(VP_SPEED_MAX_MPS, stop) / p.q_max_m

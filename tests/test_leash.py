@@ -497,3 +497,44 @@ def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
         least = min(least, potential_clearance(pot, out.vehicle.x))
     assert least >= promised - p.laws.leash.length_m - TRAIL_M
+
+
+@pytest.mark.slow
+def test_the_red_teams_flips_are_gone_the_rates_are_bounded_and_free_space_is_capped() -> None:
+    """A second red team turned the vehicle over twice: near a soft sphere (dynamic plant, a full
+    climb then a full descent) the body rates of (13) grew without bound until the rotation's
+    exponential raised on an infinite angle; in free space at eta = 50 (the VP at 5 m/s) stylus
+    reversals every 150 ms flipped it and it landed at 1.2-1.6 m/s. The rates are now bounded
+    and the free-space ceiling is the VP speed the vehicle was measured to follow."""
+    sphere = SphereObstacle(
+        centre_m=(-0.6358, -0.8801, -1.7957), radius_m=0.2514, influence_m=1.0122, gain=151.35
+    )
+    plant = make_plant("dynamic", BASE.laws.plant.mass_kg)
+    laws = BASE.laws._replace(potential=PotentialSum((sphere,)), plant=plant)
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta_ceiling(laws))))
+    q_max = p.laws.q_max_m
+    for up_ticks, mass0 in ((1150, 0.641), (1200, 0.8)):
+        s = slave_tick_init(p, (-0.8195, -0.2709, 0.0), mass0)
+        speed, upright = 0.0, 1.0
+        for k in range(5000):
+            q = (0.0, 0.0, -q_max) if k < up_ticks else (0.0, 0.0, q_max)
+            s, out = slave_tick(p, s, k, k % 2 == 0, q)
+            upright = min(upright, out.vehicle.R[8])
+            if out.vehicle.x[2] > -0.005:
+                speed = max(speed, out.vehicle.v[2])
+        assert upright > 0.3 and speed <= p.laws.leash.touchdown_mps
+    free = BASE.laws._replace(potential=PotentialSum(()))
+    top = eta_ceiling(free)
+    assert top == pytest.approx(1.25 / free.q_max_m)
+    p = with_laws(BASE, free._replace(vp=free.vp._replace(eta_per_s=top)))
+    q_max = p.laws.q_max_m
+    cycle = [(0.0, 0.0, q_max), (q_max, 0.0, 0.0), (0.0, 0.0, -q_max), (-q_max, 0.0, 0.3 * q_max)]
+    for mass0 in (0.8, 1.0):
+        s = slave_tick_init(p, (0.0, 0.0, 0.0), mass0)
+        speed, upright = 0.0, 1.0
+        for k in range(6000):
+            s, out = slave_tick(p, s, k, k % 2 == 0, cycle[(k // 150) % 4])
+            upright = min(upright, out.vehicle.R[8])
+            if out.vehicle.x[2] > -0.005:
+                speed = max(speed, out.vehicle.v[2])
+        assert upright > 0.5 and speed <= p.laws.leash.touchdown_mps

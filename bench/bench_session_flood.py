@@ -36,6 +36,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench_slow_subscriber import hub_sockets  # this folder: the script's own path
+
 from channel.security import Role, Security, create_credentials
 from channel.transport import TransportConfig, open_session
 
@@ -92,15 +94,6 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         pass
     return None
-
-
-def hub_sockets(port: int) -> int:
-    """Established TCP connections on the hub's side of `port`."""
-    out = subprocess.run(
-        ["ss", "-Htn", "state", "established", f"( sport = :{port} )"],
-        capture_output=True, text=True, check=False,
-    ).stdout  # fmt: skip
-    return len(out.splitlines())
 
 
 class Setup:

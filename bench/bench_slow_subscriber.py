@@ -324,9 +324,10 @@ s.close()
 """
 
 
-def _close_wait(port: int) -> int:
+def hub_sockets(port: int, state: str = "established") -> int:
+    """TCP connections in `state` on the hub's side of `port` (ss's state names)."""
     out = subprocess.run(
-        ["ss", "-Htn", "state", "close-wait", f"( sport = :{port} )"],
+        ["ss", "-Htn", "state", state, f"( sport = :{port} )"],
         capture_output=True, text=True, check=False,
     ).stdout  # fmt: skip
     return len(out.splitlines())
@@ -373,12 +374,12 @@ def flood_once(n: int, seconds: float, legacy: bool, tls: bool, tmp: Path) -> di
         for c in socks:
             c.close()
         t_end = time.monotonic()
-        out["close_wait_at_end"] = _close_wait(port)
+        out["close_wait_at_end"] = hub_sockets(port, "close-wait")
         joined = None
         trace = []
         while time.monotonic() - t_end < 600.0:
             ok = can_join()
-            trace.append((round(time.monotonic() - t_end, 1), _close_wait(port)))
+            trace.append((round(time.monotonic() - t_end, 1), hub_sockets(port, "close-wait")))
             if ok:
                 joined = time.monotonic() - t_end
                 break

@@ -114,26 +114,7 @@ class LeashParams(_LeashFields):
             float(descent_decel_mps2),
         )
 
-    @property
-    def descent_v0_mps(self) -> float:
-        """The VP's speed as it reaches the ground under the limit, m/s."""
-        return VP_TOUCHDOWN_FRACTION * self.touchdown_mps
-
-    @property
-    def descent_band_mps(self) -> float:
-        """The half-width w of the blend onto the descent limit, m/s (below the VP's touchdown
-        speed, so the blended command stays downward)."""
-        return DESCENT_BAND_FRACTION * self.descent_v0_mps
-
     _replace = validated_replace  # a copy, validated like the constructor
-
-
-class LeashOutput(NamedTuple):
-    """The command after the leash, and how much the leash took."""
-
-    filt: FilterOutput  # qbar_L, qbar_L', qbar_L''
-    sigma: float  # 1: slack; 0: nothing more away from the vehicle
-    descent_limit_mps: float  # 0: the descent is not limited; else eta qbar_z is this, m/s
 
 
 class DescentCommand(NamedTuple):
@@ -143,6 +124,24 @@ class DescentCommand(NamedTuple):
     limit_mps: float  # L = v_lim(h), m/s
     weight: float  # g'(u): V' = g' (eta qbar_z)' + (1 - g') L'
     curvature: float  # g''(u), 1/(m/s)
+
+
+NO_DESCENT = DescentCommand(0.0, 0.0, 1.0, 0.0)  # the limit slack: eta qbar_z is the command
+
+
+class LeashOutput(NamedTuple):
+    """The command after the leash, and how much the leash took."""
+
+    filt: FilterOutput  # qbar_L, qbar_L', qbar_L''
+    sigma: float  # 1: slack; 0: nothing more away from the vehicle
+    descent: DescentCommand  # the descent limit at the VP's height (command 0: slack)
+
+
+def descent_speeds(params: LeashParams) -> tuple[float, float]:
+    """The VP's speed as it reaches the ground under the limit, v0, and the blend's half-width
+    w (below v0, so the blended command stays downward), m/s."""
+    v0 = VP_TOUCHDOWN_FRACTION * params.touchdown_mps
+    return v0, DESCENT_BAND_FRACTION * v0
 
 
 def descent_command(
@@ -201,11 +200,9 @@ def leash(
         q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, q[2])
         qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, qd[2])
         qa = (sigma * qa[0] - c * n_2 * u0, sigma * qa[1] - c * n_2 * u1, qa[2])
-    down = eta_per_s * q[2]  # NED: positive is down
-    v0 = VP_TOUCHDOWN_FRACTION * params.touchdown_mps
-    band = DESCENT_BAND_FRACTION * v0
-    limit = descent_command(down, -p_m[2], v0, params.descent_decel_mps2, band).command_mps
-    return LeashOutput(FilterOutput(q, qd, qa), sigma, limit)
+    v0, band = descent_speeds(params)
+    descent = descent_command(eta_per_s * q[2], -p_m[2], v0, params.descent_decel_mps2, band)
+    return LeashOutput(FilterOutput(q, qd, qa), sigma, descent)
 
 
 def touchdown_guard_N(

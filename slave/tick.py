@@ -44,9 +44,7 @@ from core.vec import Vec3, clamp_norm
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.leash import (
     CLEARANCE_MARGIN_M,
-    DESCENT_BAND_FRACTION,
     TRAIL_M,
-    VP_TOUCHDOWN_FRACTION,
     LeashParams,
     leash,
     touchdown_guard_N,
@@ -216,15 +214,14 @@ def slave_step(
     veh = state.vehicle
     eta = params.vp.eta_per_s
     led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
-    limit, v0 = led.descent_limit_mps, VP_TOUCHDOWN_FRACTION * params.leash.touchdown_mps
-    decel, band = params.leash.descent_decel_mps2, DESCENT_BAND_FRACTION * v0
-    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, v0, decel, band)
+    decel = params.leash.descent_decel_mps2
+    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, led.descent, decel)
     # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
     # as `virtual_point.haptic_feedback` without evaluating phi again.
     inv_eta = 1.0 / eta
     qb, pd, v = led.filt.qbar_m, ref.p_dot_m_s, veh.v
-    if limit > 0.0:  # the vertical command is the descent limit
-        qb = (qb[0], qb[1], limit * inv_eta)
+    if led.descent.command_mps > 0.0:  # the vertical command is the descent limit
+        qb = (qb[0], qb[1], led.descent.command_mps * inv_eta)
     y = (
         (v[0] - pd[0]) * inv_eta + qb[0],
         (v[1] - pd[1]) * inv_eta + qb[1],

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import NamedTuple, Self
 
 from core.vec import Vec3, validated_replace
-from slave.leash import DescentCommand, descent_command
+from slave.leash import NO_DESCENT, DescentCommand
 from slave.potential import (
     ZERO3,
     ZERO33,
@@ -77,36 +77,33 @@ def derivatives(
     filt: FilterOutput,
     potential: Potential,
     params: VirtualPointParams = DEFAULT_VP_PARAMS,
-    descent_v0_mps: float = 0.0,
+    descent: DescentCommand = NO_DESCENT,
     descent_decel_mps2: float = 0.0,
-    descent_band_mps: float = 0.0,
 ) -> VpReference:
     """p', p'', p''' of (21), (23), (24) at position p for the filter output qbar, qbar', qbar''.
 
-    `descent_v0_mps` > 0 puts the leash's ground limit in force (`slave.leash.descent_command`):
-    where it binds, the vertical command d = eta qbar_z is V = L + g(d - L) instead, with
+    `descent` is the leash's ground limit at p (`slave.leash.descent_command`): where it binds
+    (its command > 0), the vertical command d = eta qbar_z is V = L + g(d - L) instead, with
     L = sqrt(v0^2 + 2 a h) of the VP's height h = -p_z. L's rates follow the VP,
     L' = -(a / L) p'_z and L'' = -(a / L) (p''_z - L' p'_z / L), and V' = g' d' + (1 - g') L',
     V'' = g'' (d' - L')^2 + g' d'' + (1 - g') L'': p'' and p''' tell the tracker of the
-    deceleration (a = `descent_decel_mps2`; g's half-width is `descent_band_mps`).
+    deceleration (a = `descent_decel_mps2`).
     """
     eta = params.eta_per_s
     p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
     q0, q1, q2 = filt.qbar_m
     qd0, qd1, qd2 = filt.qbar_dot_m_s
     qa0, qa1, qa2 = filt.qbar_ddot_m_s2
-    if descent_v0_mps > 0.0:
-        cmd = descent_command(eta * q2, -p[2], descent_v0_mps, descent_decel_mps2, descent_band_mps)
-        if cmd.command_mps > 0.0:
-            return _limited(
-                p,
-                (q0, q1, qd0, qd1, qa0, qa1),
-                (eta * qd2, eta * qa2),
-                cmd,
-                potential,
-                eta,
-                descent_decel_mps2,
-            )
+    if descent.command_mps > 0.0:
+        return _limited(
+            p,
+            (q0, q1, qd0, qd1, qa0, qa1),
+            (eta * qd2, eta * qa2),
+            descent,
+            potential,
+            eta,
+            descent_decel_mps2,
+        )
 
     if not potential_active(potential, p):
         # Free space: grad phi, H and dH/dt vanish and (21), (23), (24) reduce to eta qbar^(n).
@@ -176,9 +173,8 @@ def step(
     potential: Potential,
     dt_s: float,
     params: VirtualPointParams = DEFAULT_VP_PARAMS,
-    descent_v0_mps: float = 0.0,
+    descent: DescentCommand = NO_DESCENT,
     descent_decel_mps2: float = 0.0,
-    descent_band_mps: float = 0.0,
 ) -> tuple[VirtualPointState, VpReference]:
     """Advance (21) by dt: returns (state at t + dt, reference at t).
 
@@ -189,9 +185,7 @@ def step(
     """
     if not dt_s > 0.0:
         raise ValueError("dt_s must be > 0")  # (a constant: the step is compiled too)
-    ref = derivatives(
-        state.p_m, filt, potential, params, descent_v0_mps, descent_decel_mps2, descent_band_mps
-    )
+    ref = derivatives(state.p_m, filt, potential, params, descent, descent_decel_mps2)
     h2 = 0.5 * dt_s * dt_s
     h3 = h2 * dt_s / 3.0
     (p0, p1, p2), (v0, v1, v2) = ref.p_m, ref.p_dot_m_s

@@ -38,9 +38,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 # The tiers of the suite (`make test-fast` runs the tests that carry none of these marks). A
-# module's `pytestmark` names its tier; in the modules that mix pure tests with live ones
-# (tests/test_webui.py, tests/test_webui_security.py, tests/test_outages.py, tests/test_mcap.py,
-# tests/test_omega3.py) the live ones are known by the fixtures they use.
+# module's `pytestmark` names its tier, a test's own mark overrides nothing but adds one; in
+# the modules that mix pure tests with live ones (tests/test_webui.py,
+# tests/test_webui_security.py, tests/test_outages.py) the live ones are known by the fixtures
+# they use.
 LIVE_FIXTURES = {
     "page": "browser",  # chromium on a live stack
     "stack": "realtime",  # master, slave and relay processes

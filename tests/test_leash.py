@@ -25,6 +25,7 @@ from slave.leash import (
     TRAIL_M,
     LeashParams,
     descent_command,
+    descent_speeds,
     leash,
     touchdown_guard_N,
 )
@@ -96,13 +97,13 @@ def test_the_descent_limit_is_the_stated_profile_and_only_acts_on_the_way_down()
     params = LeashParams()
     filt = FilterOutput((0.0, 0.0, 0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     for h in (0.0, 0.1, 0.4):
-        got = leash(params, filt, (0.0, 0.0, -h), (0.0, 0.0, -h), 10.0).descent_limit_mps
+        got = leash(params, filt, (0.0, 0.0, -h), (0.0, 0.0, -h), 10.0).descent.command_mps
         want = math.sqrt((0.7 * params.touchdown_mps) ** 2 + 2.0 * params.descent_decel_mps2 * h)
         assert got == pytest.approx(want, rel=1e-12)
     # high enough, the full command (1 m/s) is below the limit; climbing is never limited
-    assert leash(params, filt, (0.0, 0.0, -2.0), (0.0, 0.0, -2.0), 10.0).descent_limit_mps == 0
+    assert leash(params, filt, (0.0, 0.0, -2.0), (0.0, 0.0, -2.0), 10.0).descent.command_mps == 0
     up = FilterOutput((0.0, 0.0, -0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    assert leash(params, up, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 10.0).descent_limit_mps == 0
+    assert leash(params, up, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 10.0).descent.command_mps == 0
 
 
 @given(down=st.floats(-2.0, 3.0), h=st.floats(0.0, 3.0))
@@ -112,7 +113,7 @@ def test_the_blend_onto_the_limit_is_c1_and_never_faster_than_the_hard_limit(
     """V = L + g(d - L) lies in [L - w, min(d, L)] where it binds, and its derivative in d is
     the weight g' (central differences), its second the curvature g''."""
     p = LeashParams()
-    v0, a, w = p.descent_v0_mps, p.descent_decel_mps2, p.descent_band_mps
+    (v0, w), a = descent_speeds(p), p.descent_decel_mps2
     cmd = descent_command(down, h, v0, a, w)
     lim = math.sqrt(v0 * v0 + 2.0 * a * h)
     assert cmd.limit_mps == pytest.approx(lim, rel=1e-12)
@@ -176,14 +177,15 @@ def test_the_descent_limited_reference_has_the_derivatives_of_its_own_motion(
     blend."""
     pot, params, vpp = BASE.laws.potential, LeashParams(), VirtualPointParams(10.0)
     q, qd, qa = (0.02, -0.01, qz), (0.05, 0.02, 0.01), (-0.3, 0.2, 0.1)
-    vz0, dec, w = params.descent_v0_mps, params.descent_decel_mps2, params.descent_band_mps
+    (vz0, w), dec = descent_speeds(params), params.descent_decel_mps2
     blend = descent_command(10.0 * qz, -p0[2], vz0, dec, w)
     assert (0.0 < blend.weight < 1.0) == (qz < 0.1)
 
     def ref_at(p: Vec3, q: Vec3, qd: Vec3, qa: Vec3) -> tuple[Vec3, Vec3, Vec3]:
-        lim = leash(params, FilterOutput(q, qd, qa), p, p, 10.0).descent_limit_mps
+        descent = leash(params, FilterOutput(q, qd, qa), p, p, 10.0).descent
+        lim = descent.command_mps
         assert lim > 0.0
-        r = derivatives(p, FilterOutput(q, qd, qa), pot, vpp, vz0, dec, w)
+        r = derivatives(p, FilterOutput(q, qd, qa), pot, vpp, descent, dec)
         assert r.p_dot_m_s[2] + pot.gradient(p)[2] == pytest.approx(lim, rel=1e-12)
         return r.p_dot_m_s, r.p_ddot_m_s2, r.p_dddot_m_s3
 

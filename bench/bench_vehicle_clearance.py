@@ -8,7 +8,8 @@ air (1 m up), at the scenario's eta and at the largest eta the slave accepts. Al
 pushed straight down from 1 m (touchdown speed) and the mass estimate after it; and the stylus
 pumped up and down (`--waves` seeded square waves of the vertical reach from the ground and the
 air, with wrong initial mass estimates), with the touchdown guard and without it, and with the
-dynamic plant (motor lag).
+dynamic plant (motor lag). And `--takeoffs` seeded takeoffs from rest beneath a sphere, at full
+climb, with wrong initial mass estimates (the second red team's case).
 
     .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8] [--waves 100]
 
@@ -31,7 +32,7 @@ import slave.tick
 from quadteleop.compose import build_slave
 from quadteleop.scenario import load_scenario
 from slave.plant import make_plant
-from slave.potential import potential_clearance
+from slave.potential import PotentialSum, SphereObstacle, check_proposition1, potential_clearance
 from slave.tick import SlaveTickParams, eta_ceiling, slave_tick, slave_tick_init, with_laws
 
 
@@ -105,6 +106,54 @@ def pump_report(p: SlaveTickParams, waves: int) -> str:
     )
 
 
+def takeoff(seed: int, seconds: float = 4.0) -> dict[str, float]:
+    """One seeded takeoff under a sphere (the second red team's case, randomised): a sphere
+    0.3-1 m in radius, its influence 0.2-1 m beyond and ending 0.05-0.5 m above the ground,
+    gain 1e2-1e6, at the eta ceiling; the vehicle at rest beneath it (up to 0.8 radii off its
+    axis) with an initial mass estimate of 0.6-1.0 kg (0.8 true), mixed or dynamic plant; the
+    stylus at full climb, with a sideways square wave of 0-50 %. Returns the vehicle's least
+    clearance against the stated bound (the VP's promise less leash and trail, mm), the mass
+    estimate after the lift-off (kg), or {} when the slave refuses the layout."""
+    rng = random.Random(seed)
+    radius, reach = rng.uniform(0.3, 1.0), rng.uniform(0.2, 1.0)
+    centre_z = -(radius + reach + rng.uniform(0.05, 0.5))
+    off, az = rng.uniform(0.0, 0.8) * radius, rng.uniform(0.0, 2.0 * math.pi)
+    sphere = SphereObstacle((0.0, 0.0, centre_z), radius, radius + reach, 10 ** rng.uniform(2, 6))
+    base = build_slave(load_scenario("paper-task"))
+    plant = make_plant(rng.choice(["mixed", "dynamic"]), base.laws.plant.mass_kg)
+    laws = base.laws._replace(potential=PotentialSum((sphere,)), plant=plant)
+    try:
+        eta = eta_ceiling(laws)
+        p = with_laws(base, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+    except ValueError:
+        return {}
+    q_max, pot = p.laws.q_max_m, p.laws.potential
+    bound = check_proposition1(pot, eta, q_max) - p.laws.leash.length_m - slave.leash.TRAIL_M
+    side, f = rng.choice([0.0, 0.0, 0.25, 0.5]), rng.choice([0.5, 1.0, 2.0])
+    s = slave_tick_init(p, (off * math.cos(az), off * math.sin(az), 0.0), rng.uniform(0.6, 1.0))
+    least, mass = math.inf, math.nan
+    for k in range(round(seconds / p.dt_s)):
+        sg = 1.0 if math.sin(2.0 * math.pi * f * k * p.dt_s) >= 0.0 else -1.0
+        grounded = s.laws.vehicle.x[2] >= 0.0
+        s, out = slave_tick(p, s, k, k % 2 == 0, (side * sg * q_max, 0.0, -q_max))
+        if grounded and s.laws.vehicle.x[2] < 0.0 and math.isnan(mass):
+            mass = s.laws.ctrl.mass_kg
+        least = min(least, potential_clearance(pot, out.vehicle.x))
+    return {"margin_mm": 1e3 * (least - bound), "mass_kg": mass}
+
+
+def takeoff_report(n: int) -> str:
+    runs = [r for r in (takeoff(seed) for seed in range(n)) if r]
+    margins = sorted(r["margin_mm"] for r in runs)
+    masses = [r["mass_kg"] for r in runs if not math.isnan(r["mass_kg"])]
+    below = sum(m < 0.0 for m in margins)
+    lift = f", mass after lift-off {min(masses):.3f}-{max(masses):.3f} kg" if masses else ""
+    return (
+        f"{len(runs)} accepted layouts: margin over the stated bound min {margins[0]:+.1f} mm, "
+        f"median {statistics.median(margins):+.1f} mm, {below} below it{lift}"
+    )
+
+
 @contextlib.contextmanager
 def unguarded() -> Iterator[None]:
     """The slave without its touchdown guard (CPython only: the bench's ticks are not compiled),
@@ -121,7 +170,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--waves", type=int, default=100, help="square waves per eta (default 100)")
+    ap.add_argument("--takeoffs", type=int, default=100, help="takeoffs under spheres (100)")
     args = ap.parse_args()
+    print(f"takeoff under a sphere: {takeoff_report(args.takeoffs)}")
     scn = load_scenario("paper-task")
     base = build_slave(scn)
     top = eta_ceiling(base.laws)

@@ -97,6 +97,7 @@ from core.vec import Vec3
 from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
+from slave.leash import LIFTOFF_TOLERANCE
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
@@ -621,6 +622,18 @@ def _check_runs(scn: Scenario, where: str) -> None:
         raise ValueError(
             f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} is outside the tracker's "
             f"mass bounds [{lo:g}, {hi:g}] kg"
+        )
+    m = scn.slave.plant.mass_kg
+    if (
+        scn.slave.potential.obstacles
+        and scn.start[2] < 0.0
+        and abs(scn.mass_init_kg - m) > LIFTOFF_TOLERANCE * m
+    ):
+        raise ValueError(
+            f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} kg is more than "
+            f"{100 * LIFTOFF_TOLERANCE:g} % off the vehicle's {m:g} kg for a start in the air "
+            "near obstacles (the tracker's transient from it is not bounded by the leash): "
+            "start on the ground (start z = 0), where the lift-off measures the mass"
         )
     try:
         slave_tick_params(scn.slave, rate_hz=r.slave_hz, y_send_hz=r.y_send_hz)

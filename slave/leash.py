@@ -8,15 +8,15 @@ leads it, once airborne, along a straight line that may cut through an obstacle.
 bounds the lead: with `r` the horizontal distance from the vehicle to its VP and `u` the
 horizontal unit vector from the vehicle to the VP,
 
-    qbar_L,h = sigma(r) qbar_h - (1 - sigma(r)) |qbar_h| u,     qbar_L,z = qbar_z
+    qbar_L,h = sigma(r) qbar_h - (1 - sigma(r)) |qbar_h| u,     qbar_L,z = sigma(x_z - p_z) qbar_z
 
 `sigma` is 1 up to `slack_m` and falls smoothly to 0 at `length_m`: the operator's horizontal
 command turns, as the lead grows, into one of the same size straight back to the vehicle, so the
-VP waits for its vehicle. It is horizontal: a vertical leash turned a climb into a dive toward a
-vehicle below its VP. `sigma` and `u` are held over the period (functions of p and x at its
-start), and qbar_L', qbar_L'' are the exact derivatives of this map of the filter's outputs, so
-(21), (23), (24) apply to qbar_L unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25)
-holds for the VP as before.
+VP waits for its vehicle. Vertically it only scales (a VP above its vehicle slows and stops):
+a vertical leash that turned back made a climb a dive toward a vehicle below its VP. `sigma`
+and `u` are held over the period (functions of p and x at its start), and qbar_L', qbar_L'' are
+the exact derivatives of this map of the filter's outputs, so (21), (23), (24) apply to qbar_L
+unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25) holds for the VP as before.
 
 Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
 where the downward command d = eta qbar_L,z exceeds
@@ -30,7 +30,9 @@ down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and t
 told of the deceleration. That bounds the VP; the vehicle, trailing its VP through a reversal
 near the ground or a hop, can still come down faster, so `touchdown_guard_N` bounds the
 vehicle's own descent from its own state: a least thrust once it is faster than its braking
-curve. The clearance the vehicle keeps, and why, is in docs/equations.md section 8.1;
+curve. Taking off (`takeoff_cap_N`, `liftoff_mass_kg`, applied in `slave.tick.slave_step`):
+on the ground the thrust ramps, so that it crosses the weight slowly and the lift-off measures
+the mass. The clearance the vehicle keeps, and why, is in docs/equations.md section 8.1;
 `slave.potential.eta_limit` and `check_proposition1` size eta so that the VP's standoff exceeds
 the leash.
 """
@@ -64,6 +66,23 @@ GUARD_GAIN_PER_S = 120.0  # the guard's thrust per m/s of speed above its curve,
 # The guard reads the curve at the height the vehicle will have after this lead: motors lag
 # (the dynamic plant's 15 ms), and a guard read at the present height acted late (0.53 m/s)
 GUARD_LEAD_S = 0.03
+# Taking off (`takeoff_cap_N`, `liftoff_mass_kg`). A vehicle that starts on the ground starts
+# with its motors at this fraction of the hover thrust of the least mass the tracker admits
+# (below the weight of any vehicle the slave accepts)...
+TAKEOFF_IDLE_FRACTION = 0.5
+# ... and, asked to climb, its thrust ramps at this fraction of mhat g per second, so that it
+# crosses the weight slowly and the lift-off measures the mass (a 25 % high estimate lifted the
+# vehicle at once, and it overshot its VP by 0.2 m toward a sphere above)
+TAKEOFF_RAMP_PER_S = 1.0
+# The operator asks to take off with an upward q beyond this fraction of q_max (below it, a hand
+# resting on the stylus); until the lift-off the climb is kept out of the filter, so that the VP
+# leaves the ground with its vehicle (a VP that waited 40 mm up led the vehicle, once airborne,
+# to overshoot it by 116 mm where a sphere's potential stopped it)
+TAKEOFF_ASK_FRACTION = 0.1
+# The lift-off's measure replaces the estimate when they differ by more than this fraction (the
+# measure: within 0.2 % on the mixed plant, 1.5-3.6 % high on the dynamic one, whose motors lag
+# the ramp); also how close a start in the air near obstacles must have its estimate
+LIFTOFF_TOLERANCE = 0.01
 # What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
 # turns the VP back; about 110 mm was measured at eta 18.6, so the ceiling is sized for 60 mm;
 # tests/test_leash.py holds it under hostile stylus sequences), m.
@@ -133,7 +152,8 @@ class LeashOutput(NamedTuple):
     """The command after the leash, and how much the leash took."""
 
     filt: FilterOutput  # qbar_L, qbar_L', qbar_L''
-    sigma: float  # 1: slack; 0: nothing more away from the vehicle
+    sigma: float  # horizontally, 1: slack; 0: nothing more away from the vehicle
+    sigma_z: float  # vertically, 1: slack; 0: the VP waits for the vehicle below it
     descent: DescentCommand  # the descent limit at the VP's height (command 0: slack)
 
 
@@ -200,9 +220,15 @@ def leash(
         q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, q[2])
         qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, qd[2])
         qa = (sigma * qa[0] - c * n_2 * u0, sigma * qa[1] - c * n_2 * u1, qa[2])
+    # vertically, the VP waits for a vehicle below it: qbar_L,z = sigma_z qbar_z, sigma_z held
+    sigma_z = _sigma(x_m[2] - p_m[2], params.slack_m, params.length_m)
+    if sigma_z < 1.0:
+        q = (q[0], q[1], sigma_z * q[2])
+        qd = (qd[0], qd[1], sigma_z * qd[2])
+        qa = (qa[0], qa[1], sigma_z * qa[2])
     v0, band = descent_speeds(params)
     descent = descent_command(eta_per_s * q[2], -p_m[2], v0, params.descent_decel_mps2, band)
-    return LeashOutput(FilterOutput(q, qd, qa), sigma, descent)
+    return LeashOutput(FilterOutput(q, qd, qa), sigma, sigma_z, descent)
 
 
 def touchdown_guard_N(
@@ -228,3 +254,29 @@ def touchdown_guard_N(
     if e <= 0.0:
         return 0.0
     return mass_kg * (g_mps2 + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * e) / r_zz
+
+
+def takeoff_cap_N(mass_kg: float, g_mps2: float, thrust_N: float, dt_s: float) -> float:
+    """lambda after a period of the takeoff ramp: lambda + TAKEOFF_RAMP mhat g dt, N."""
+    return thrust_N + TAKEOFF_RAMP_PER_S * mass_kg * g_mps2 * dt_s
+
+
+def liftoff_mass_kg(
+    mass_kg: float,
+    rest_N: float,
+    lift_N: float,
+    r_zz: float,
+    g_mps2: float,
+    bounds_kg: tuple[float, float],
+) -> float:
+    """The mass estimate once the vehicle has left the ground from rest, kg.
+
+    The period before, at rest, `rest_N` did not lift it and this period's `lift_N` did:
+    rest_N R_zz <= m g < lift_N R_zz, and the ramp keeps the two within TAKEOFF_RAMP mhat g dt.
+    The midpoint replaces `mass_kg` if they differ by more than LIFTOFF_TOLERANCE (within it the
+    measure is no better, and (11) refines the estimate in flight); it is kept in `bounds_kg`.
+    """
+    m = 0.5 * (rest_N + lift_N) * r_zz / g_mps2
+    if abs(m - mass_kg) <= LIFTOFF_TOLERANCE * mass_kg:
+        return mass_kg
+    return min(max(m, bounds_kg[0]), bounds_kg[1])

@@ -44,9 +44,13 @@ from core.vec import Vec3, clamp_norm
 from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
 from slave.leash import (
     CLEARANCE_MARGIN_M,
+    TAKEOFF_ASK_FRACTION,
+    TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
     LeashParams,
     leash,
+    liftoff_mass_kg,
+    takeoff_cap_N,
     touchdown_guard_N,
 )
 from slave.plant import DynamicPlant, MixedPlant, QuadState, plant_step
@@ -91,6 +95,7 @@ class SlaveState(NamedTuple):
     vp: VirtualPointState  # (21)
     ctrl: ControllerState  # lambda, mhat
     vehicle: QuadState  # the simulated quadrotor
+    rest_N: float = 0.0  # the thrust the last period applied at rest on the ground (0: none), N
 
 
 class SlaveOutput(NamedTuple):
@@ -187,10 +192,15 @@ def eta_ceiling(p: SlaveParams) -> float:
 
 
 def slave_init(params: SlaveParams, start: Vec3, mass_init_kg: float) -> SlaveState:
-    """At rest at `start`: VP on the vehicle, filter at zero, controller at hover."""
+    """At rest at `start`: VP on the vehicle, filter at zero, controller at hover (on the
+    ground, its motors at TAKEOFF_IDLE_FRACTION of it: slave.leash, taking off)."""
     ctrl = initial_state(mass_init_kg, params.limits)
+    if start[2] >= 0.0 and params.plant.ground:
+        lim = params.limits
+        idle = TAKEOFF_IDLE_FRACTION * lim.mass_bounds_kg[0] * lim.g_mps2
+        ctrl = ControllerState(max(idle, lim.thrust_bounds_N[0]), ctrl.mass_kg)
     vehicle = QuadState(x=start, v=(0.0, 0.0, 0.0), R=IDENTITY, thrust_N=ctrl.thrust_N)
-    return SlaveState(FilterState(), VirtualPointState(start), ctrl, vehicle)
+    return SlaveState(FilterState(), VirtualPointState(start), ctrl, vehicle, 0.0)
 
 
 def _floor(ref: VpReference) -> VpReference:
@@ -210,8 +220,12 @@ def slave_step(
 ) -> tuple[SlaveState, SlaveOutput]:
     """The laws' period: reference, command and feedback at t; the state at t + dt."""
     q_held, clamped = clamp_norm(q_held, params.q_max_m)
-    filt_next, fout = filter_step(state.filt, q_held, dt, params.filt)
     veh = state.vehicle
+    grounded = veh.x[2] >= 0.0 and params.plant.ground
+    climb = grounded and q_held[2] < -TAKEOFF_ASK_FRACTION * params.q_max_m
+    if grounded and q_held[2] < 0.0:  # taking off: the climb enters the filter at the lift-off
+        q_held = (q_held[0], q_held[1], 0.0)
+    filt_next, fout = filter_step(state.filt, q_held, dt, params.filt)
     eta = params.vp.eta_per_s
     led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
     decel = params.leash.descent_decel_mps2
@@ -253,8 +267,29 @@ def slave_step(
         cmd = Command(guard, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
         if ctrl_next.thrust_N < guard:
             ctrl_next = ControllerState(guard, ctrl_next.mass_kg)
+    if grounded:  # taking off: lambda ramps, so that the lift-off measures the mass
+        if climb:  # whatever the tracker asks (its VP waits on the ground)
+            cap = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, state.ctrl.thrust_N, dt)
+            ctrl_next = ControllerState(cap, ctrl_next.mass_kg)
+        elif ctrl_next.thrust_N > state.ctrl.thrust_N:  # no climb asked: no more thrust
+            ctrl_next = ControllerState(state.ctrl.thrust_N, ctrl_next.mass_kg)
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
-    return SlaveState(filt_next, vp_next, ctrl_next, veh_next), SlaveOutput(ref, cmd, y, clamped)
+    rest = 0.0
+    if grounded:
+        if veh_next.x[2] >= 0.0:
+            rest = cmd.thrust_N
+        elif state.rest_N > 0.0:  # lifted from rest: the weight lies between the two thrusts
+            mass = liftoff_mass_kg(
+                ctrl_next.mass_kg,
+                state.rest_N,
+                cmd.thrust_N,
+                veh.R[8],
+                params.limits.g_mps2,
+                params.limits.mass_bounds_kg,
+            )
+            ctrl_next = ControllerState(ctrl_next.thrust_N, mass)
+    laws = SlaveState(filt_next, vp_next, ctrl_next, veh_next, rest)
+    return laws, SlaveOutput(ref, cmd, y, clamped)
 
 
 class SlaveTickParams(NamedTuple):

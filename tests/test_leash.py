@@ -22,11 +22,15 @@ from slave.leash import (
     GUARD_FRACTION,
     GUARD_GAIN_PER_S,
     GUARD_LEAD_S,
+    LIFTOFF_TOLERANCE,
+    TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
     LeashParams,
     descent_command,
     descent_speeds,
     leash,
+    liftoff_mass_kg,
+    takeoff_cap_N,
     touchdown_guard_N,
 )
 from slave.plant import make_plant
@@ -81,7 +85,13 @@ def test_the_leash_is_a_contraction_that_turns_the_command_back_to_the_vehicle(
     ql = out.filt.qbar_m
     assert norm(ql) <= norm(q) + 1e-12  # (25) still holds for the VP
     r = math.hypot(p[0] - x[0], p[1] - x[1])  # the horizontal leash
-    assert ql[2] == q[2]  # vertically, only the descent limit acts (in derivatives)
+    lead_up = x[2] - p[2]  # how far the VP is above the vehicle
+    if lead_up <= params.slack_m:
+        assert ql[2] == q[2] and out.sigma_z == 1.0
+    elif lead_up >= params.length_m:  # the VP waits for the vehicle below it
+        assert ql[2] == 0.0 and out.sigma_z == 0.0
+    else:
+        assert 0.0 < out.sigma_z < 1.0 and ql[2] == out.sigma_z * q[2]
     if r <= params.slack_m:
         assert out.sigma == 1.0 and out.filt.qbar_m[:2] == q[:2]
         assert out.filt.qbar_dot_m_s[:2] == qd[:2] and out.filt.qbar_ddot_m_s2[:2] == qa[:2]
@@ -142,10 +152,11 @@ def test_the_leashed_command_has_the_derivatives_of_the_held_map() -> None:
     """With sigma and u held, qbar_L' and qbar_L'' are the time derivatives of qbar_L along
     the filter's own motion (central differences)."""
     params = LeashParams()
-    p, x = (0.02, 0.015, -1.0), (0.0, 0.0, -1.1)  # r = 25 mm: between slack and length
+    # r = 25 mm and the VP 25 mm above the vehicle: both between slack and length
+    p, x = (0.02, 0.015, -1.0), (0.0, 0.0, -0.975)
     q, qd, qa = (0.02, -0.03, 0.01), (0.1, 0.05, -0.02), (-0.4, 0.3, 0.2)
     out = leash(params, FilterOutput(q, qd, qa), p, x, 10.0)
-    assert 0.0 < out.sigma < 1.0
+    assert 0.0 < out.sigma < 1.0 and 0.0 < out.sigma_z < 1.0
     h = 1e-6
 
     def at(s: float) -> FilterOutput:
@@ -402,15 +413,133 @@ def test_in_contact_the_adaptation_is_held() -> None:
         assert free.mass_kg != 0.8 and held.mass_kg == 0.8
 
 
-def test_a_vehicle_that_starts_on_the_ground_with_a_low_mass_estimate_takes_off() -> None:
-    """The leash is horizontal: the VP climbs above a vehicle whose 0.55 kg estimate (of 0.8 kg)
-    cannot lift it yet, until the tracker's k |e| does; airborne, (11) corrects the estimate."""
+# -- taking off --------------------------------------------------------------------------------
+
+
+@given(
+    mass=st.floats(0.3, 1.8),
+    rest=st.floats(0.5, 20.0),
+    step=st.floats(0.0, 0.02),
+    tilt=st.floats(0.5, 1.0),
+    mhat=st.floats(0.2, 2.0),
+)
+def test_the_lift_off_measure_is_the_bracket_midpoint_or_the_estimate_within_tolerance(
+    mass: float, rest: float, step: float, tilt: float, mhat: float
+) -> None:
+    bounds = BASE.laws.limits.mass_bounds_kg
+    got = liftoff_mass_kg(mhat, rest, rest + step, tilt, 9.81, bounds)
+    mid = (rest + 0.5 * step) * tilt / 9.81
+    if abs(mid - mhat) <= LIFTOFF_TOLERANCE * mhat:
+        assert got == mhat
+    else:
+        assert got == pytest.approx(min(max(mid, bounds[0]), bounds[1]), rel=1e-12)
+    assert bounds[0] <= got <= bounds[1]
+
+
+def test_the_ramp_cap_is_lambda_plus_the_stated_rate() -> None:
+    assert takeoff_cap_N(0.8, 9.81, 4.0, 1e-3) == pytest.approx(4.0 + 0.8 * 9.81 * 1e-3)
+
+
+def climb_from_the_ground(
+    p: SlaveTickParams, mass0: float, seconds: float, q: Vec3 | None = None
+) -> tuple[float, float, float, float]:
+    """From rest on the ground, the stylus held at q (default: a full climb): when the vehicle
+    left the ground, mhat just after, the largest height before `seconds` and the least thrust
+    on the ground."""
+    q = (0.0, 0.0, -p.laws.q_max_m) if q is None else q
+    s = slave_tick_init(p, (-1.5, 0.0, 0.0), mass0)
+    lift_t, lift_m, top, least = math.nan, math.nan, 0.0, math.inf
+    for k in range(round(seconds / p.dt_s)):
+        grounded = s.laws.vehicle.x[2] >= 0.0
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        if grounded:
+            least = min(least, out.command.thrust_N)
+        if math.isnan(lift_t) and s.laws.vehicle.x[2] < 0.0:
+            lift_t, lift_m = out.t_s, s.laws.ctrl.mass_kg
+        top = max(top, -s.laws.vehicle.x[2])
+    return lift_t, lift_m, top, least
+
+
+@pytest.mark.parametrize("plant", ["mixed", "dynamic"])
+@pytest.mark.parametrize("mass0", [0.3, 0.6, 0.8, 1.0, 1.5, 2.0])
+def test_a_vehicle_taking_off_measures_its_mass_whatever_its_estimate(
+    plant: str, mass0: float
+) -> None:
+    """The motors start at idle (half the least admissible mass's hover thrust), the thrust
+    ramps while the VP waits on the ground, and the lift-off reads the mass: within 0.2 % on the
+    mixed plant, and high on the dynamic one by what its motors lag the ramp (15 ms of
+    mhat g per second: 3.6 % for a 2 kg estimate), from estimates between 0.3 and 2.0 kg of a
+    0.8 kg vehicle; it then climbs."""
+    p = BASE if plant == "mixed" else _dynamic(ETA_SCENARIO)
+    lift_t, lift_m, top, least = climb_from_the_ground(p, mass0, 4.0)
+    idle = TAKEOFF_IDLE_FRACTION * BASE.laws.limits.mass_bounds_kg[0] * 9.81
+    assert least == pytest.approx(idle)
+    # from idle to the weight at the ramp's rate, mhat g per second
+    assert lift_t == pytest.approx((0.8 - 0.5 * 0.2) / mass0, rel=0.05, abs=0.01)
+    high = 0.0016 if plant == "mixed" else 0.0016 + 0.015 * mass0
+    if abs(mass0 - 0.8) > LIFTOFF_TOLERANCE * mass0:
+        assert 0.8 - 1e-3 <= lift_m <= 0.8 + high
+    assert top > 0.2
+
+
+@pytest.mark.parametrize("plant", ["mixed", "dynamic"])
+@pytest.mark.parametrize("mass0", [0.6, 1.0, 1.5, 2.0])
+def test_a_vehicle_at_rest_stays_on_the_ground_whatever_its_estimate(
+    plant: str, mass0: float
+) -> None:
+    """With no climb asked (the stylus centred, or pushing down, or sideways) the thrust never
+    rises on the ground: a 2 kg estimate of a 0.8 kg vehicle used to lift it at once (860 mm
+    with its motors started at half the estimate's hover thrust)."""
+    p = BASE if plant == "mixed" else _dynamic(ETA_SCENARIO)
+    q_max = p.laws.q_max_m
+    for q in ((0.0, 0.0, 0.0), (0.0, 0.0, q_max), (q_max, 0.0, 0.0)):
+        _, _, top, _ = climb_from_the_ground(p, mass0, 3.0, q)
+        assert top == 0.0
+
+
+def test_until_the_lift_off_the_vp_waits_on_the_ground_and_then_leaves_with_the_vehicle() -> None:
+    """Asked to climb, the VP stays on the ground while the motors ramp (the climb is kept out
+    of the filter), and the filter's climb starts from zero at the lift-off."""
     p = BASE
-    s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.55)
-    for k in range(round(10.0 / p.dt_s)):
-        s, _ = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, -p.laws.q_max_m))
-    assert s.laws.vehicle.x[2] < -1.0  # climbed over a metre in 10 s
-    assert s.laws.ctrl.mass_kg > 0.75
+    s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.8)
+    up = (0.0, 0.0, -p.laws.q_max_m)
+    k = 0
+    while s.laws.vehicle.x[2] >= 0.0:
+        s, out = slave_tick(p, s, k, k % 2 == 0, up)
+        assert out.ref.p_m[2] == 0.0 and s.laws.filt.qbar_m[2] == 0.0
+        k += 1
+    assert 0.8 < k * p.dt_s < 0.95  # (0.8 - 0.1) / 0.8 s of ramp
+    for _ in range(200):
+        s, out = slave_tick(p, s, k, k % 2 == 0, up)
+        k += 1
+    assert s.laws.filt.qbar_m[2] < 0.0 and out.tracking_error_m < 0.005
+
+
+def test_the_red_teams_takeoff_under_a_sphere_keeps_the_stated_clearance() -> None:
+    """A second red team's case: a sphere whose influence ends 0.245 m above the ground, the
+    vehicle at rest beneath it, its mass estimate 25 % high, a full climb at the ceiling. The
+    estimate lifted the vehicle at once and it overshot its VP by 0.2 m toward the sphere,
+    47 mm (42 on the dynamic plant) inside promise - length - trail; the lift-off now measures
+    the mass and the vehicle keeps at least 80 mm more than that (measured 86-100)."""
+    sphere = SphereObstacle(
+        centre_m=(0.449, 0.545, -1.918), radius_m=0.744, influence_m=1.673, gain=304152.0
+    )
+    for plant in ("mixed", "dynamic"):
+        laws = BASE.laws._replace(
+            potential=PotentialSum((sphere,)), plant=make_plant(plant, BASE.laws.plant.mass_kg)
+        )
+        eta = eta_ceiling(laws)
+        p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+        bound = check_proposition1(p.laws.potential, eta, p.laws.q_max_m) - 0.1
+        for mass0 in (0.6, 0.8, 1.0):
+            s = slave_tick_init(p, (0.449, 0.545, 0.0), mass0)
+            least, lag = math.inf, 0.0
+            for k in range(4000):
+                s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, -p.laws.q_max_m))
+                least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+                lag = max(lag, out.tracking_error_m)
+            assert least >= bound + 0.08, (plant, mass0)
+            assert lag < 0.025  # the VP left the ground with its vehicle (measured 17 mm)
 
 
 # -- the eta the slave accepts ---------------------------------------------------------------
@@ -458,12 +587,14 @@ def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measur
     ),
     f=st.sampled_from([0.3, 0.7, 1.5, 3.0]),
     start=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 2 * math.pi), st.booleans()),
+    mass0=st.sampled_from([0.6, 0.8, 1.0]),
 )
 def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
     height: float,
     aim: tuple[float, float, float],
     f: float,
     start: tuple[float, float, bool],
+    mass0: float,
 ) -> None:
     """A sphere (its influence clear of the ground, as the check requires) at the ceiling: the
     stylus aimed from the vehicle at its centre, with sideways and vertical square waves, from
@@ -483,7 +614,7 @@ def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
         if on_ground
         else ((1.0 + r0) * math.cos(az), (1.0 + r0) * math.sin(az), -height)
     )
-    s = slave_tick_init(p, x0, 0.8)
+    s = slave_tick_init(p, x0, mass0)
     least = math.inf
     for k in range(round(8.0 / p.dt_s)):
         x = s.laws.vehicle.x

@@ -55,7 +55,7 @@ of 1 m is z = -1):
     eta = 10.0                      # 1/s: VP velocity per metre of stylus deflection
     filter_b = 10.0                 # b' of the critically damped filter (22); k' = b'^2
     mass_kg = 0.8                   # true mass of the simulated vehicle
-    mass_init_kg = 0.8              # initial estimate
+    mass_init_kg = 0.8              # initial estimate (in the air near obstacles: within 1 %)
     adapt = true
     plant = "mixed"                 # or "dynamic"
 
@@ -73,8 +73,10 @@ and dividing the rate it is derived from; duration_max_s at most MAX_DURATION_S;
 radii and influence within WORLD_LIMIT_M; at most MAX_OBSTACLES obstacles and MAX_PADS pads;
 names at most MAX_NAME_CHARS printable characters. The start must lie above (or on) the
 ground and outside every obstacle (not on its surface either); no pad's centre may lie
-inside an obstacle. A file that is not UTF-8, not TOML (or JSON) or larger than
-MAX_SCENARIO_BYTES is refused in one line naming it.
+inside an obstacle. A start in the air near obstacles needs mass_init_kg within
+LIFTOFF_TOLERANCE (1 %) of mass_kg: only a lift-off measures the mass (slave.leash). A file
+that is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is refused in one line
+naming it.
 """
 
 from __future__ import annotations

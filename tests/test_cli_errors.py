@@ -498,6 +498,11 @@ def test_a_recordings_channel_may_not_name_a_trace_file(tmp_path, capsys):
             ("start", "influence", "obstacles[0]"),
         ),
         ("[[obstacles]]\ngain = 100.0\nstrength = 5.0\n", ("obstacles[0]", "both given")),
+        (
+            "start = [-1.5, 0.0, -1.0]\n[[obstacles]]\nkind = 'column'\n"
+            "[slave]\nmass_init_kg = 0.82\n",
+            ("slave.mass_init_kg = 0.82", "1 %", "in the air", "start z = 0"),
+        ),
     ],
 )
 def test_a_scenario_the_ticks_would_refuse_is_refused_at_load(tmp_path, capsys, text, needles):
@@ -513,3 +518,19 @@ def test_the_slave_refuses_a_failsafe_that_never_lands(capsys):
     assert slave_main(["--land-after", "inf", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert "--land-after" in err and "3600" in err and "Traceback" not in err
+
+
+def test_an_estimate_off_by_more_than_1_percent_flies_from_the_ground_or_without_obstacles(
+    tmp_path,
+):
+    """The same estimate is accepted where a lift-off measures it, or with no obstacle."""
+    for text in (
+        "start = [-1.5, 0.0, 0.0]\n[[obstacles]]\nkind = 'column'\n"
+        "[slave]\nmass_init_kg = 0.82\n",
+        "start = [-1.5, 0.0, -1.0]\n[slave]\nmass_init_kg = 0.82\n",
+        "start = [-1.5, 0.0, -1.0]\n[[obstacles]]\nkind = 'column'\n"
+        "[slave]\nmass_init_kg = 0.805\n",
+    ):
+        f = tmp_path / "ok.toml"
+        f.write_text(text)
+        load_scenario(f)

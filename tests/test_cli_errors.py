@@ -525,8 +525,7 @@ def test_an_estimate_off_by_more_than_1_percent_flies_from_the_ground_or_without
 ):
     """The same estimate is accepted where a lift-off measures it, or with no obstacle."""
     for text in (
-        "start = [-1.5, 0.0, 0.0]\n[[obstacles]]\nkind = 'column'\n"
-        "[slave]\nmass_init_kg = 0.82\n",
+        "start = [-1.5, 0.0, 0.0]\n[[obstacles]]\nkind = 'column'\n[slave]\nmass_init_kg = 0.82\n",
         "start = [-1.5, 0.0, -1.0]\n[slave]\nmass_init_kg = 0.82\n",
         "start = [-1.5, 0.0, -1.0]\n[[obstacles]]\nkind = 'column'\n"
         "[slave]\nmass_init_kg = 0.805\n",

@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 import quadteleop.cosim as cosim
-from channel.profiles import load_profile
 from core.jit import compiled
+from link.profiles import load_profile
 from quadteleop.compose import compose
 from quadteleop.flight import FlightConfig, run_flight
 from quadteleop.scenario import load_scenario

@@ -16,7 +16,7 @@ import math
 import statistics
 import time
 
-from channel.profiles import load_profile
+from link.profiles import load_profile
 from master.devices import VirtualStylusDevice
 from master.tick import hand_due, master_tick, master_tick_init
 from quadteleop.compose import compose

@@ -15,7 +15,6 @@ from channel.control import to_json
 from channel.keys import Keys
 from channel.logs import Refusals
 from channel.probe import ECHO_RELAY, Echo
-from channel.profiles import load_profile
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
 from channel.security import Role
@@ -29,6 +28,7 @@ from channel.transport import (
     transport_config_from_args,
 )
 from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
+from link.profiles import load_profile
 
 
 def build_parser() -> argparse.ArgumentParser:

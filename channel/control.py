@@ -32,7 +32,7 @@ from core.modes import Failsafe, Feedback
 from core.vec import Vec3
 
 if TYPE_CHECKING:
-    from channel.profiles import ChannelProfile
+    from link.profiles import ChannelProfile
 
 MAX_TEXT_CHARS = 400  # longest string field
 MAX_ITEMS = 100  # longest tuple or dict field
@@ -109,7 +109,7 @@ class SetProfile:
     """A new channel profile for the relay (its clock, the outages' origin, restarts)."""
 
     tag: ClassVar[str] = "set_profile"
-    profile: ChannelProfile  # validated by channel.profiles (never a trace file)
+    profile: ChannelProfile  # validated by link.profiles (never a trace file)
     seed: int | None = None  # a new seed for its draws (None: keep the current one)
 
 
@@ -383,15 +383,15 @@ def _plain(value: object) -> JSON:
 @cache
 def _hints(cls: type) -> dict[str, Any]:
     # ChannelProfile is imported only where a record that holds one is read: the master and
-    # slave processes never pay for channel.profiles.
-    from channel.profiles import ChannelProfile
+    # slave processes never pay for link.profiles.
+    from link.profiles import ChannelProfile
 
     return typing.get_type_hints(cls, localns={"ChannelProfile": ChannelProfile})
 
 
 def _profile(v: Any, where: str) -> object:
     """A channel profile from the network: its own validator, never a file."""
-    from channel.profiles import profile_from_dict
+    from link.profiles import profile_from_dict
 
     if not isinstance(v, dict):
         raise RecordError(f"{where}: expected an object")

@@ -56,10 +56,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from channel.impairment import LINK_DIRECTIONS, MAX_TRACE_VALUES, Impairment
-from channel.profiles import ChannelProfile
 from channel.transport import RateLimit, declare_teleop_publisher, new_epoch
 from channel.wire import MAGIC, VERSION, Kind, Reason, Rejects, read_header
+from link.impairment import LINK_DIRECTIONS, MAX_TRACE_VALUES, Impairment
+from link.profiles import ChannelProfile
 
 PING = struct.Struct("<2sBBIQqq16x")
 PONG = struct.Struct("<2sBBIQqIB3xQqqqqQIII4x128s")

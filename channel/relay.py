@@ -9,11 +9,11 @@ sleeps until the earliest is due (then spins the last 0.3 ms) and publishes it, 
 realised by a timer, never by sleeping in the receive callback. The relay publishes its
 realised statistics (a `channel.control.ChannelStats`) on `<prefix>/channel/stats` every
 0.5 s and takes a new profile (a `channel.control.SetProfile` record: the profile, read by
-`channel.profiles`' own validator, never naming a file, and optionally a seed) on
+`link.profiles`' own validator, never naming a file, and optionally a seed) on
 `<prefix>/channel/profile` while running; samples already in flight keep their times. Each
 direction draws with the seed rule of `ChannelProfile.build_link`, as the co-simulation does.
 
-Outages (a profile's `[[outages]]`, `channel.impairment.in_outage`): the relay's link starts,
+Outages (a profile's `[[outages]]`, `link.impairment.in_outage`): the relay's link starts,
 t = 0 of the outage times, when the relay starts forwarding with the profile: at
 `Relay.start()` (in `python -m channel`, just before it subscribes to q and y) for the profile
 it was started with, at the reconfiguration for a profile taken on `channel/profile` (which
@@ -48,13 +48,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from channel.control import ChannelStats, LinkStats, RecordError, SetProfile, from_json
-from channel.impairment import Impairment
 from channel.logs import Refusals
 from channel.messages import RunningStats
-from channel.profiles import MAX_DELAY_MS, ChannelProfile
 from channel.scheduler import TickStats
 from channel.transport import RateLimit
 from channel.wire import Kind, Reason, Rejects, decode_json, decode_sample
+from link.impairment import Impairment
+from link.profiles import MAX_DELAY_MS, ChannelProfile
 
 SPIN_S = 0.0002  # the timer sleeps until this long before a delivery, then spins, s
 MAX_INPUT_HZ = 2000.0  # samples per second and direction taken in (q and y are sent at 500)

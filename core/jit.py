@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
 ENV = "QUADTELEOP_JIT"
-_PACKAGES = ("core.", "master.", "slave.", "channel.", "quadteleop.")
+_PACKAGES = ("core.", "master.", "slave.", "link.", "channel.", "quadteleop.")
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -50,7 +50,7 @@ def sources_hash() -> str:
     version: what a cached result depends on besides its inputs."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     h = hashlib.sha256(sys.version.encode())
-    for package in ("core", "master", "slave", "channel", "quadteleop"):
+    for package in ("core", "master", "slave", "link", "channel", "quadteleop"):
         folder = os.path.join(root, package)
         for name in sorted(os.listdir(folder)):
             if name.endswith(".py"):

@@ -38,9 +38,9 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
-from channel.impairment import read_text_file
 from channel.wire import JSON, JSONObject
 from core.vec import Vec3
+from link.impairment import read_text_file
 from master.operator import OperatorView
 
 MAGIC = "# quadteleop operator recording"

@@ -20,7 +20,7 @@ from master.devices import DeviceError
 from quadteleop.jsonsafe import dumps
 
 if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
-    from channel.profiles import ChannelProfile
+    from link.profiles import ChannelProfile
     from quadteleop.cosim import TeleopResult
     from quadteleop.recording import Recording
     from quadteleop.scenario import Scenario
@@ -224,7 +224,7 @@ def _cmd_flight(args: argparse.Namespace) -> int:
 def _load_channel(
     name_or_path: str, where: str = "--channel", anywhere: bool = False
 ) -> ChannelProfile:
-    from channel.profiles import load_profile
+    from link.profiles import load_profile
 
     try:
         return load_profile(name_or_path, trace_anywhere=anywhere)
@@ -339,7 +339,7 @@ _SCHEDULER = re.compile(r"(tcp|tls)://[^\s/:]+(:\d{1,5})?")
 
 def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
     """The sweep's grid from its options, each error naming its option."""
-    from channel.profiles import MAX_DELAY_MS, load_profile
+    from link.profiles import MAX_DELAY_MS, load_profile
     from master.methods import METHODS
     from quadteleop.sweep import SweepGrid
 

@@ -7,7 +7,7 @@ records; this module turns them into the ticks' parameters (`master.tick.master_
 `slave.tick.slave_tick_params`, which check them: Proposition 1's condition (25) for the stylus
 workspace, the tracker's conditions, the rates), the task and its operator. The channel's two
 directions come from the profile, by one seed rule for both clocks
-(`channel.profiles.ChannelProfile.build_link`); the web UI draws `scenario_to_dict`'s world.
+(`link.profiles.ChannelProfile.build_link`); the web UI draws `scenario_to_dict`'s world.
 """
 
 from __future__ import annotations

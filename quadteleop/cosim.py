@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from channel.messages import ACCEPTED, LatestReceiver, ReceiverRule, ReceiverState, receiver_take
-from channel.profiles import ChannelProfile
 from core.jit import CompileClock, compiled, first_call, jit_enabled
 from core.vec import Vec3
+from link.profiles import ChannelProfile
 from master.coupling import coupling_force
 from master.devices import DeviceError, gate_force
 from master.methods import method_activity, method_ledger, method_set_position

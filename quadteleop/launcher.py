@@ -48,7 +48,6 @@ from channel.control import (
     record_decoder,
 )
 from channel.keys import check_prefix
-from channel.profiles import load_profile
 from channel.security import Role, Security, create_credentials, read_credentials
 from channel.transport import (
     TransportConfig,
@@ -59,6 +58,7 @@ from channel.transport import (
     subscribe_latest,
 )
 from channel.wire import Rejects, decode_vehicle_state
+from link.profiles import load_profile
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps

@@ -1,5 +1,5 @@
 """`quadteleop probe`, `quadteleop import-trace` and `quadteleop credentials`: real links into
-trace channel profiles (channel/probe.py, channel/traces.py; README.md, "Measuring a real
+trace channel profiles (channel/probe.py, link/traces.py; README.md, "Measuring a real
 link")."""
 
 from __future__ import annotations
@@ -65,11 +65,11 @@ def _cmd_probe(args: argparse.Namespace) -> int:
         probe_pings,
         run_probe,
     )
-    from channel.profiles import load_profile
     from channel.scheduler import stop_on_signals
     from channel.security import Role
-    from channel.traces import write_trace_profile
     from channel.transport import TransportError, open_session, transport_config_from_args
+    from link.profiles import load_profile
+    from link.traces import write_trace_profile
     from quadteleop.jsonsafe import dumps
 
     if args.emulate is not None and not args.serve:
@@ -185,9 +185,9 @@ def _cmd_probe(args: argparse.Namespace) -> int:
 
 
 def _cmd_import_trace(args: argparse.Namespace) -> int:
-    from channel.impairment import read_trace_records
-    from channel.profiles import MAX_COLUMN, MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name
-    from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
+    from link.impairment import read_trace_records
+    from link.profiles import MAX_COLUMN, MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name
+    from link.traces import mahimahi_records, read_mahimahi, write_trace_profile
 
     if args.out.suffix != ".toml":
         raise LinkError(f"--out {args.out}: a profile file must end in .toml")

@@ -58,11 +58,11 @@ import numpy as np
 import zenoh
 
 from channel.keys import Keys
-from channel.profiles import ChannelProfile, profile_from_dict
 from channel.security import RATE_LIMITS_HZ
 from channel.transport import RateLimit
 from channel.wire import JSON, JSON_MAX_BYTES, Kind, Message, Rejects, VehicleState, decode
 from core.vec import Vec3
+from link.profiles import ChannelProfile, profile_from_dict
 from master.recording import MAGIC, MAX_SEED
 from quadteleop.recording import describe
 from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict

@@ -26,8 +26,8 @@ def add_scenario_arg(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_master(args: argparse.Namespace, scn: Scenario) -> int:
-    from channel.profiles import load_profile
     from channel.transport import transport_config_from_args
+    from link.profiles import load_profile
     from master.node import main_entry, node_config_from_args
     from quadteleop.compose import build_master
 

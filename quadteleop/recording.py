@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from channel.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
 from channel.wire import JSON
 from core.vec import Vec3
+from link.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
 from master.recording import (
     ReplayOperator,
     read_recording_file,

@@ -15,7 +15,7 @@ of 1 m is z = -1):
     name = "paper-task"
     duration_max_s = 240.0          # the run stops here if the task is not done
     start = [-1.5, 0.0, -1.0]       # start point, the vehicle starts there at rest (NED)
-    channel = "paper-35ms"          # a profile name or a TOML file (see channel/profiles.py)
+    channel = "paper-35ms"          # a profile name or a TOML file (see link/profiles.py)
 
     [[obstacles]]                   # any number; their potentials add
     kind = "column"                 # "column" (vertical, infinite) or "sphere"
@@ -91,11 +91,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeGuard, TypeVar
 
-from channel.impairment import read_text_file
-from channel.profiles import parse_toml
 from channel.wire import JSON
 from core.rates import ticks_per
 from core.vec import Vec3
+from link.impairment import read_text_file
+from link.profiles import parse_toml
 from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
@@ -690,7 +690,7 @@ def _channel_beside(scn: Scenario, source: str | Path, anywhere: bool) -> Scenar
     its processes as JSON whose channel may lie anywhere: they load it with `anywhere`, as they
     never open its channel (they are given --channel, or need none). A packaged scenario's
     channel is a profile name."""
-    from channel.profiles import NAMED_PROFILES
+    from link.profiles import NAMED_PROFILES
 
     if scn.channel in NAMED_PROFILES or is_packaged_name(str(source)):
         return scn

@@ -3,10 +3,10 @@
 A sweep is a `SweepGrid`: the master's passivity methods, the seeds, and the channels, either
 parametric (every combination of a mean delay, a jitter, a loss rate, a loss burst length and
 a duplicate probability: `parametric_profile`) or a list of packaged or file profiles
-(`channel.profiles.load_profile`). Every method runs on the same channel draws (a run's
+(`link.profiles.load_profile`). Every method runs on the same channel draws (a run's
 channel seed is the grid point's seed). The runs are independent virtual-time
 co-simulations, spread over a dask.distributed cluster. A grid point outside the profiles'
-bounds (a delay beyond `channel.profiles.MAX_DELAY_MS`, a loss outside [0, 1], a jitter no
+bounds (a delay beyond `link.profiles.MAX_DELAY_MS`, a loss outside [0, 1], a jitter no
 truncated normal can realise, a burst shorter than its loss rate allows) is a one-line
 ValueError before anything runs.
 
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
-from channel.profiles import (
+from link.profiles import (
     MAX_DELAY_MS,
     BernoulliLossSpec,
     ChannelProfile,

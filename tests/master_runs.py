@@ -6,10 +6,10 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-from channel.impairment import ImpairedLink
 from channel.messages import LatestReceiver, Sample
-from channel.profiles import load_profile
 from core.vec import Vec3
+from link.impairment import ImpairedLink
+from link.profiles import load_profile
 from master.devices import VirtualStylusDevice
 from master.tick import MasterParams, hand_due, master_tick, master_tick_init, master_tick_params
 

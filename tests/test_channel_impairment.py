@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import truncnorm
 
-from channel.impairment import (
+from channel.messages import LatestReceiver, Sample
+from link.impairment import (
     BernoulliLoss,
     ConstantDelay,
     GilbertElliottLoss,
@@ -26,8 +27,7 @@ from channel.impairment import (
     in_outage,
     read_trace_ms,
 )
-from channel.messages import LatestReceiver, Sample
-from channel.profiles import load_profile
+from link.profiles import load_profile
 
 N = 200_000
 PERIOD_S = 0.002  # q(k) and y(k) are sent at 500 Hz (README scenario defaults)
@@ -412,7 +412,7 @@ def test_link_counts_what_outages_drop() -> None:
 @given(mu=st.floats(-1.0, 2.0), log_sigma=st.floats(-4.0, 2.0))
 def test_the_standard_library_moments_are_scipys(mu: float, log_sigma: float) -> None:
     """The run path solves the truncated normal without scipy; scipy checks it here."""
-    from channel.impairment import truncated_normal_moments
+    from link.impairment import truncated_normal_moments
 
     sigma = math.exp(log_sigma)
     mean, std = truncated_normal_moments(mu, sigma)
@@ -426,7 +426,7 @@ def test_the_standard_library_moments_are_scipys(mu: float, log_sigma: float) ->
 
 
 def test_the_paper_profiles_solve_as_they_did_with_scipy() -> None:
-    from channel.impairment import solve_truncated_normal
+    from link.impairment import solve_truncated_normal
 
     # (mu, sigma) of the two paper profiles as scipy's root-finder solved them (7d9b938)
     assert solve_truncated_normal(0.035, 0.0061, 0.020, 0.050) == pytest.approx(
@@ -444,7 +444,7 @@ def test_every_reachable_truncated_normal_is_solved_back(mu: float, log_sigma: f
     reachable targets refused: the line search stalled at the moments' rounding noise, and
     a skewed, nearly uniform law needs mu far outside the interval). Only the near-exponential
     corner (std within 1 % of the distance from the mean to a bound) may be refused."""
-    from channel.impairment import solve_truncated_normal, truncated_normal_moments
+    from link.impairment import solve_truncated_normal, truncated_normal_moments
 
     sigma = 10.0**log_sigma
     m, s = truncated_normal_moments(mu, sigma)

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from channel.impairment import GilbertElliottLoss, Outage, TruncatedNormalDelay
-from channel.profiles import (
+from link.impairment import GilbertElliottLoss, Outage, TruncatedNormalDelay
+from link.profiles import (
     NAMED_PROFILES,
     PROFILE_DIR,
     BernoulliLossSpec,

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import master.recording
-from channel.profiles import (
+from link.profiles import (
     FILES_REFUSED,
     MAX_DELAY_MS,
     load_profile,

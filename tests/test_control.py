@@ -146,7 +146,7 @@ def test_master_status_of_a_real_shape_round_trips() -> None:
 
 
 def test_a_profile_travels_as_a_record_validated_by_its_own_reader() -> None:
-    from channel.profiles import load_profile
+    from link.profiles import load_profile
 
     cmd = SetProfile(load_profile("outage-demo"), seed=7)
     assert from_json(wire(cmd), (SetProfile,)) == cmd

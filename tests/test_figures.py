@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from matplotlib.container import BarContainer, ErrorbarContainer
 
-from channel.profiles import load_profile
+from link.profiles import load_profile
 from quadteleop.cosim import run_teleop
 from quadteleop.figures import force_figure, latency_plot
 from quadteleop.mcaplog import STAGES, latency_breakdown, latency_figure, transport_latencies

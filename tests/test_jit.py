@@ -22,9 +22,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.profiles import load_profile
 from core.jit import compiled
 from core.vec import Vec3
+from link.profiles import load_profile
 from master.recording import ReplayOperator
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave
@@ -36,7 +36,7 @@ from slave.tick import slave_tick, slave_tick_init
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 
 ROOT = Path(__file__).resolve().parents[1]
-PROFILES = sorted(p.stem for p in (ROOT / "channel" / "profiles").glob("*.toml"))
+PROFILES = sorted(p.stem for p in (ROOT / "link" / "profiles").glob("*.toml"))
 RUNTIME_ONLY = ("wall_time_s", "real_time_factor", "wall_loop_s", "wall_draws_s", "jit")
 
 
@@ -157,7 +157,7 @@ def test_compilation_is_announced_once_and_cached(tmp_path: Path) -> None:
 def test_quadteleop_jit_0_runs_in_cpython_without_numba() -> None:
     code = (
         "import sys; from quadteleop.cosim import run_teleop; "
-        "from quadteleop.scenario import load_scenario; from channel.profiles import "
+        "from quadteleop.scenario import load_scenario; from link.profiles import "
         "load_profile; r = run_teleop(load_scenario('paper-task'), load_profile('none'), "
         "duration_s=0.5); print(r.metrics['jit'], 'numba' in sys.modules)"
     )

@@ -187,7 +187,7 @@ def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: P
     """The relay's first statistics with a profile name the channel to replay; a profile that
     does not validate (or none at all) is replayed without impairment, and `replay` says so
     on stderr, unless --channel chooses one."""
-    from channel.profiles import load_profile
+    from link.profiles import load_profile
     from quadteleop.mcaplog import session_channel
 
     def session(stats: list[dict], name: str) -> Path:

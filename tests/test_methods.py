@@ -22,8 +22,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.profiles import load_profile
 from core.vec import Vec3
+from link.profiles import load_profile
 from master.methods import METHODS, NoPassivity, PassivityMethod
 from master.operator import WiggleOperator
 from master.pspm import PSPMParams

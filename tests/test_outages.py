@@ -16,15 +16,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from channel.control import ChannelStats, SetProfile, from_json, record_decoder, to_json
-from channel.impairment import (
-    LINK_DIRECTIONS,
-    OUTAGE_DIRECTIONS,
-    ImpairedLink,
-    Outage,
-    OutageSchedule,
-    in_outage,
-)
-from channel.profiles import ChannelProfile, load_profile
 from channel.relay import Relay
 from channel.transport import (
     StreamPublisher,
@@ -34,6 +25,15 @@ from channel.transport import (
     wait_for_subscribers,
 )
 from channel.wire import Kind, Rejects, decode_sample, encode_json, encode_vec3
+from link.impairment import (
+    LINK_DIRECTIONS,
+    OUTAGE_DIRECTIONS,
+    ImpairedLink,
+    Outage,
+    OutageSchedule,
+    in_outage,
+)
+from link.profiles import ChannelProfile, load_profile
 from tests.test_realtime import Stack
 
 PERIOD_S = 0.002  # q(k) and y(k) at 500 Hz

@@ -1,4 +1,4 @@
-"""Real links into trace profiles (channel/probe.py, channel/traces.py, quadteleop/linkcli.py).
+"""Real links into trace profiles (channel/probe.py, link/traces.py, quadteleop/linkcli.py).
 
 - the probe's wire, the echo's acknowledgements and the prober's validation, on drawn input;
 - the analysis recovers known delays and losses, per direction, by both methods;
@@ -40,10 +40,10 @@ from channel.probe import (
     encode_ping,
     encode_pong,
 )
-from channel.profiles import load_profile, load_profile_file, profile_from_dict
 from channel.security import create_credentials
-from channel.traces import mahimahi_records, read_mahimahi, write_trace_profile
 from channel.wire import Reason, Rejects
+from link.profiles import load_profile, load_profile_file, profile_from_dict
+from link.traces import mahimahi_records, read_mahimahi, write_trace_profile
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 

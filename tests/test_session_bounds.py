@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from channel.profiles import load_profile
+from link.profiles import load_profile
 from quadteleop.mcaplog import (
     MAX_STATE_MESSAGES,
     Clock,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from channel.profiles import (
+from link.profiles import (
     BernoulliLossSpec,
     GilbertElliottLossSpec,
     TruncatedNormalDelaySpec,

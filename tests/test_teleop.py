@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from channel.profiles import load_profile
+from link.profiles import load_profile
 from quadteleop.cosim import run_teleop
 from quadteleop.recording import ReplayOperator, read_recording, write_recording
 from quadteleop.scenario import load_scenario

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from channel.profiles import load_profile
 from core.modes import Failsafe, Feedback
 from core.vec import Vec3
+from link.profiles import load_profile
 from master.devices import VirtualStylusDevice
 from master.pspm import PSPMState, pspm_limit
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
@@ -268,7 +268,7 @@ def test_with_a_small_eta_the_failsafe_lands_slower_not_clamped_silently() -> No
 def test_an_outage_of_y_alone_makes_the_feedback_stale_and_leaves_the_slave_nominal(
     tmp_path,
 ) -> None:
-    from channel.profiles import load_profile as load
+    from link.profiles import load_profile as load
 
     text = (channel_dir() / "outage-demo.toml").read_text().replace('"both"', '"slave_to_master"')
     f = tmp_path / "y-cut.toml"
@@ -283,9 +283,9 @@ def test_an_outage_of_y_alone_makes_the_feedback_stale_and_leaves_the_slave_nomi
 def channel_dir():
     from pathlib import Path
 
-    import channel
+    import link
 
-    return Path(channel.__file__).parent / "profiles"
+    return Path(link.__file__).parent / "profiles"
 
 
 def _blend(a: float, b: float, u: float) -> float:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from channel.profiles import load_profile
+from link.profiles import load_profile
 from quadteleop.scenario import load_scenario
 
 SECRET = "AWS_SECRET=wJalrXUtnFEMI"  # what a file elsewhere holds

@@ -338,7 +338,7 @@ def test_a_lost_link_needs_two_statuses_to_be_up_again() -> None:
 
 def test_the_channel_list_holds_every_packaged_profile() -> None:
     """The panel lacked outage-demo and bursty-35ms: it lists the profile registry."""
-    from channel.profiles import profile_names
+    from link.profiles import profile_names
     from webui.channel_form import PRESETS
 
     assert set(PRESETS) == set(profile_names()) >= {"outage-demo", "bursty-35ms", "none"}

@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from channel.messages import Sample
-from channel.profiles import NAMED_PROFILES
 from channel.wire import (
     HEADER_SIZE,
     JSON_MAX_BYTES,
@@ -30,6 +29,7 @@ from channel.wire import (
     encode_vec3,
     encode_vehicle_state,
 )
+from link.profiles import NAMED_PROFILES
 
 SEQ = st.integers(0, 2**63 - 1)
 T_NS = st.integers(0, 2**63 - 1)

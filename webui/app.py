@@ -60,7 +60,6 @@ from channel.control import (
 )
 from channel.keys import Keys
 from channel.logs import RateLimitedLog
-from channel.profiles import profile_from_dict
 from channel.transport import (
     Latest,
     StreamPublisher,
@@ -78,6 +77,7 @@ from channel.wire import (
 )
 from core.modes import Failsafe
 from core.vec import Vec3
+from link.profiles import profile_from_dict
 from master.operator import TaskOperator
 from webui.answers import Asked, answer, in_force_eta, in_force_gains, refusal_count
 from webui.channel_form import (

@@ -22,7 +22,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, TypeAlias
 
-from channel.profiles import NAMED_PROFILES, profile_from_dict
+from link.profiles import NAMED_PROFILES, profile_from_dict
 
 # A channel profile as a dict, in the layout of its TOML file (`ChannelProfile.to_dict`):
 # tables of numbers and strings. Any, because one also comes from the relay's stats, parsed

@@ -2,7 +2,7 @@
 
 A profile's delay, loss and duplication describe ONE direction of the channel (q(k) master ->
 slave, or y(k) back): both directions draw them alike, with different seeds; its outages say
-which direction they cut. Five are shipped, as TOML files in `channel/profiles/`, and held in
+which direction they cut. Five are shipped, as TOML files in `link/profiles/`, and held in
 `NAMED_PROFILES` (the paper's are its Sec. 5.3 values):
 
     none          no delay, no loss
@@ -91,7 +91,7 @@ from pathlib import Path, PurePath
 from types import MappingProxyType
 from typing import Any, Literal, TypeVar
 
-from channel.impairment import (
+from link.impairment import (
     LINK_DIRECTIONS,
     MAX_OUTAGE_S,
     MAX_OUTAGES,
@@ -821,7 +821,7 @@ def load_profile_file(path: str | PathLike[str], *, trace_anywhere: bool = False
 
 
 def profile_names() -> tuple[str, ...]:
-    """Names of the shipped profiles (the stems of channel/profiles/*.toml)."""
+    """Names of the shipped profiles (the stems of link/profiles/*.toml)."""
     return tuple(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
 
 

@@ -9,14 +9,14 @@ A trace profile is a TOML file and a CSV file beside it, one record per sample s
     2,30.977
 
 The profile's `[delay]` and `[loss]` are both `model = "trace"` on that file's column 1
-(`channel.profiles`): the loss trace says which samples were lost, the delay trace gives the
+(`link.profiles`): the loss trace says which samples were lost, the delay trace gives the
 delivered ones' delays in order, so that sample n of a replay has the fate of sample n of the
 record (the trace wraps around when the run is longer). Written by `quadteleop probe`
 (`channel.probe`) and by `quadteleop import-trace` from:
 
 - a plain delay trace: one delay per line in ms (`lost` or `-` for a lost sample; commas,
   semicolons or spaces between fields, `column` chosen, `#` comments and a header line
-  allowed: `channel.impairment.read_trace_records`);
+  allowed: `link.impairment.read_trace_records`);
 - a Mahimahi packet-delivery trace (mm-link): one line per delivery opportunity, the integer
   millisecond at which 1504 bytes may cross the link, repeated for several in one ms, the
   whole trace repeating with the period of its last line. A stream of `packet_bytes` samples
@@ -34,8 +34,8 @@ from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
-from channel.impairment import MAX_TRACE_VALUES, read_text_file
-from channel.profiles import MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name, load_profile_file
+from link.impairment import MAX_TRACE_VALUES, read_text_file
+from link.profiles import MAX_DELAY_MS, MAX_NAME_CHARS, is_profile_name, load_profile_file
 
 MTU_BYTES = 1504  # what one Mahimahi delivery opportunity carries (mm-link's PACKET_SIZE)
 MAX_MAHIMAHI_LINES = 10_000_000

@@ -1,0 +1,1 @@
+"""The link model: impairment models (delay, loss, outages), channel profiles, traces."""

@@ -27,7 +27,7 @@ from core.jit import compiled
 from link.profiles import load_profile
 from quadteleop.compose import compose
 from quadteleop.flight import FlightConfig, run_flight
-from quadteleop.scenario import load_scenario
+from world.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

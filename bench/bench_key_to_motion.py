@@ -5,7 +5,7 @@ authenticated, as a user runs it), opens the page in Debian's chromium (headless
 Playwright), and presses a flight key `--presses` times, each from rest (north, then south
 back, alternately, `--gap` s apart), noting each press's time on the monotonic clock the
 recording's stamps use. After Ctrl-C (SIGINT to `run`) it reads the recording and gives, per
-press, the latency of each stage (`quadteleop.mcaplog.latency_breakdown`): key to hand (the
+press, the latency of each stage (`sessions.mcap.latency_breakdown`): key to hand (the
 press to the web UI's first new hand target: the browser, its websocket, the UI loop), hand
 to q, q to slave, slave to y, y to master, y to force, and key to vehicle (the vehicle 1 mm
 from where it was); medians and 10th/90th percentiles over the presses.
@@ -31,7 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the browser harness of the tests
 
-from quadteleop.mcaplog import latency_breakdown, latency_figure, read_session  # noqa: E402
+from quadteleop.report import latency_figure  # noqa: E402
+from sessions.mcap import latency_breakdown, read_session  # noqa: E402
 from tests.browser import launch_browser, wait_rendered  # noqa: E402
 from tests.test_realtime import free_ports  # noqa: E402
 

@@ -276,7 +276,7 @@ VARIANTS = {
     "fox-zstd-st": ("foxglove", "zstd", {"compression_threads": 0}),
     "fox-zstd-base": ("foxglove", "zstd", {"base_log": True}),
     # smaller chunks -> shorter stalls; mcap-zstd-256k is what the session recorder writes
-    # (quadteleop/mcaplog.py), so it runs by default too
+    # (sessions/mcap.py), so it runs by default too
     "mcap-zstd-256k": ("mcap", "zstd", {"chunk_size": 256 * 1024}),
     "fox-zstd-256k": ("foxglove", "zstd", {"chunk_size": 256 * 1024}),
     "fox-lz4-256k": ("foxglove", "lz4", {"chunk_size": 256 * 1024}),

@@ -27,8 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from quadteleop.scenario import Scenario, load_scenario
 from quadteleop.sweep import SweepGrid, run_sweep
+from world.scenario import Scenario, load_scenario
 
 DELAYS = (0.0, 35.0, 100.0, 250.0, 500.0)
 LOSSES = (0.0, 0.3, 0.6, 0.8)

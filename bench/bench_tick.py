@@ -21,8 +21,8 @@ from master.devices import VirtualStylusDevice
 from master.tick import hand_due, master_tick, master_tick_init
 from quadteleop.compose import compose
 from quadteleop.cosim import run_teleop
-from quadteleop.scenario import load_scenario
 from slave.tick import slave_tick, slave_tick_init
+from world.scenario import load_scenario
 
 
 def pct(xs: list[int], p: float) -> float:

@@ -30,10 +30,10 @@ from collections.abc import Iterator
 import slave.leash
 import slave.tick
 from quadteleop.compose import build_slave
-from quadteleop.scenario import load_scenario
 from slave.plant import make_plant
 from slave.potential import PotentialSum, SphereObstacle, check_proposition1, potential_clearance
 from slave.tick import SlaveTickParams, eta_ceiling, slave_tick, slave_tick_init, with_laws
+from world.scenario import load_scenario
 
 
 def attack(

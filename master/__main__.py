@@ -14,7 +14,7 @@ from master.coupling import CouplingParams
 from master.methods import METHODS
 from master.node import add_node_args, main_entry, node_config_from_args
 from quadteleop.compose import build_master
-from quadteleop.scenario import Scenario
+from world.scenario import Scenario
 
 _DEFAULT = Scenario().master  # the master's laws with their defaults (master/tick.py)
 

@@ -95,13 +95,6 @@ from master.coupling import CouplingParams
 from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
 from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import OperatorView
-from master.recording import (
-    ReplayOperator,
-    list_recordings,
-    read_recording_file,
-    resolve_recording,
-    write_new_recording,
-)
 from master.tick import (
     FEEDBACK_STALE_AFTER_S,
     MasterTickParams,
@@ -112,6 +105,13 @@ from master.tick import (
     master_tick,
     master_tick_init,
     with_coupling,
+)
+from sessions.operator_csv import (
+    ReplayOperator,
+    list_recordings,
+    read_recording_file,
+    resolve_recording,
+    write_new_recording,
 )
 
 Log = Callable[[str], None]
@@ -801,7 +801,7 @@ def node_config_from_args(
     args: argparse.Namespace, params: MasterTickParams, **extra: Any
 ) -> MasterNodeConfig:
     """MasterNodeConfig from `add_node_args` options; ValueError (one line) if bad."""
-    from master.recording import read_recording_file
+    from sessions.operator_csv import read_recording_file
 
     device = "replay" if args.replay is not None else args.device
     replay = None

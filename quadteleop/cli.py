@@ -22,9 +22,9 @@ from quadteleop.jsonsafe import dumps
 if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
     from link.profiles import ChannelProfile
     from quadteleop.cosim import TeleopResult
-    from quadteleop.recording import Recording
-    from quadteleop.scenario import Scenario
     from quadteleop.sweep import SweepGrid
+    from sessions.recording import Recording
+    from world.scenario import Scenario
 
 MAX_SIM_DURATION_S = 3600.0  # longest simulated run of any `sim` experiment, s (= flight.py's)
 MIN_FLIGHT_RATE_HZ = 50.0  # slowest controller rate of the flights, Hz (= flight.py's)
@@ -233,7 +233,7 @@ def _load_channel(
 
 
 def _load_scenario(name_or_path: str, anywhere: bool = False) -> Scenario:
-    from quadteleop.scenario import load_scenario
+    from world.scenario import load_scenario
 
     try:
         return load_scenario(name_or_path, channel_anywhere=anywhere)
@@ -259,7 +259,7 @@ def _finish_teleop(
 
         written = teleop_figures(res, scn, args.out)
     if getattr(args, "record", None) is not None:
-        from quadteleop.recording import write_recording
+        from sessions.recording import write_recording
 
         _refuse_existing(args, [("--record", args.record)])  # (it may have appeared since)
         write_recording(args.record, scn, profile, seed, res.hand_record)
@@ -290,7 +290,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from quadteleop.cosim import run_teleop
-    from quadteleop.recording import ReplayOperator, read_recording
+    from sessions.recording import ReplayOperator, read_recording
 
     try:
         rec = read_recording(args.file)
@@ -473,10 +473,10 @@ def _cmd_webui(args: argparse.Namespace) -> int:
     from channel.security import Role
     from channel.transport import TransportError, transport_config_from_args
     from quadteleop.compose import build_task_monitor
-    from quadteleop.mcaplog import SessionRecording, start_session_recorder
-    from quadteleop.scenario import scenario_to_dict
+    from sessions.mcap import SessionRecording, start_session_recorder
     from webui.app import run_webui
     from webui.serve import WebUIError
+    from world.scenario import scenario_to_dict
 
     scn = _load_scenario(args.scenario, anywhere=True)  # (the UI never opens its channel)
     world = scenario_to_dict(scn)
@@ -530,14 +530,13 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from quadteleop.figures import teleop_figures
-    from quadteleop.mcaplog import (
+    from quadteleop.report import latency_figure, session_result
+    from sessions.mcap import (
         hand_onsets,
         iter_topics,
         latency_breakdown,
-        latency_figure,
         latency_summary,
         read_session,
-        session_result,
     )
 
     try:
@@ -597,7 +596,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import tempfile
 
     from quadteleop.launcher import RunOptions, run
-    from quadteleop.scenario import scenario_to_dict
+    from world.scenario import scenario_to_dict
 
     scenario_arg, channel = args.scenario or "paper-task", args.channel
     scn = _load_scenario(scenario_arg)
@@ -606,7 +605,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     replay_length_s = math.nan
     with tempfile.TemporaryDirectory(prefix="quadteleop-run-") as tmp:
         if args.replay is not None:
-            from quadteleop.recording import read_recording
+            from sessions.recording import read_recording
 
             try:
                 rec = read_recording(args.replay)
@@ -625,7 +624,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 seed = rec.seed
             # The master replays CSV files: it gets the operator as read and checked here
             # (a CSV recording, or a session in MCAP with or without its suffix).
-            from quadteleop.recording import write_recording
+            from sessions.recording import write_recording
 
             replay = Path(tmp) / "replay.csv"
             write_recording(replay, rec.scenario, rec.channel, rec.seed, list(rec.samples))
@@ -765,7 +764,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser(
         "replay",
         help="replay a recorded operator in virtual time",
-        description="Replay a recorded operator (see quadteleop/recording.py "
+        description="Replay a recorded operator (see sessions/recording.py "
         "for the file format) in virtual time.",
     )
     rp.add_argument("file", type=Path, metavar="FILE")

@@ -2,7 +2,7 @@
 
 Every caller builds its ticks here: the virtual-time co-simulation (`quadteleop/cosim.py`),
 the real-time processes (`quadteleop/processes.py`, `python -m master|slave`) and the launcher
-(the task it judges). A scenario (`quadteleop/scenario.py`) holds the laws' own parameter
+(the task it judges). A scenario (`world/scenario.py`) holds the laws' own parameter
 records; this module turns them into the ticks' parameters (`master.tick.master_tick_params`,
 `slave.tick.slave_tick_params`, which check them: Proposition 1's condition (25) for the stylus
 workspace, the tracker's conditions, the rates), the task and its operator. The channel's two
@@ -26,8 +26,8 @@ from master.operator import (
     WiggleOperator,
 )
 from master.tick import MasterParams, MasterTickParams, master_tick_params
-from quadteleop.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
+from world.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 
 
 def build_master(

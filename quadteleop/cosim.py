@@ -63,9 +63,9 @@ from master.tick import (
 )
 from quadteleop.compose import build_operator, build_task_monitor, compose
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
-from quadteleop.scenario import Scenario
 from slave.potential import potential_clearance
 from slave.tick import SlaveTickParams, SlaveTickState, slave_tick, slave_tick_init
+from world.scenario import Scenario
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 STRETCH_S = 1.0  # simulated time per call of the loop (the channel is drawn ahead by this)

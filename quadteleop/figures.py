@@ -15,11 +15,11 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from quadteleop.flight import FlightResult  # noqa: E402
-from quadteleop.scenario import obstacle_centre, obstacle_kind  # noqa: E402
+from world.scenario import obstacle_centre, obstacle_kind  # noqa: E402
 
 if TYPE_CHECKING:  # the co-simulation is imported only by those who ran one
     from quadteleop.cosim import TeleopResult
-    from quadteleop.scenario import Scenario
+    from world.scenario import Scenario
 
 
 def _shade_pushes(ax: Axes, res: FlightResult) -> None:
@@ -273,7 +273,7 @@ def latency_plot(
     `mcaplog.latency_breakdown`, `latencies`: `mcaplog.transport_latencies` (s)."""
     from matplotlib.ticker import MaxNLocator
 
-    from quadteleop.mcaplog import STAGES
+    from sessions.mcap import STAGES
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     ax = axes[0]

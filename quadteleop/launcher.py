@@ -62,11 +62,11 @@ from link.profiles import load_profile
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
-from quadteleop.mcaplog import SessionRecorder
 from quadteleop.metrics import LinkCounts, teleop_metrics
 from quadteleop.replay_verdict import replay_verdict
-from quadteleop.scenario import Scenario
+from sessions.mcap import SessionRecorder
 from slave.tick import SlaveMonitors
+from world.scenario import Scenario
 
 GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
 

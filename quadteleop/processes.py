@@ -12,7 +12,7 @@ from typing import TypeVar
 
 from channel.security import Role
 from master.methods import METHODS
-from quadteleop.scenario import Scenario, scenario_to_dict
+from world.scenario import Scenario, scenario_to_dict
 
 P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
 

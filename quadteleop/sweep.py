@@ -45,8 +45,8 @@ from link.profiles import (
     TruncatedNormalDelaySpec,
     UniformDelaySpec,
 )
-from quadteleop.scenario import Scenario
 from quadteleop.textout import NOT_MEASURED
+from world.scenario import Scenario
 
 if TYPE_CHECKING:  # matplotlib is imported by the figure's code only
     from matplotlib.figure import Figure
@@ -256,7 +256,7 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str) -> str:
     import hashlib
     import json
 
-    from quadteleop.scenario import scenario_to_dict
+    from world.scenario import scenario_to_dict
 
     run = replace(scn, master=scn.master._replace(method=pt.method))
     config = {

@@ -11,11 +11,11 @@ import sys
 from channel.security import Role
 from channel.transport import transport_config_from_args
 from quadteleop.compose import build_slave
-from quadteleop.scenario import Scenario
 from slave.node import STATE_HZ, add_node_args, main_entry, node_config_from_args
 from slave.plant import make_plant
 from slave.potential import ColumnObstacle, PotentialSum
 from slave.virtual_point import VirtualPointParams
+from world.scenario import Scenario
 
 _DEFAULT = Scenario()  # the slave's laws with their defaults (slave/tick.py)
 

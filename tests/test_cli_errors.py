@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-import master.recording
+import sessions.operator_csv
 from link.profiles import (
     FILES_REFUSED,
     MAX_DELAY_MS,
@@ -21,8 +21,8 @@ from link.profiles import (
 )
 from quadteleop.cli import main
 from quadteleop.jsonsafe import dumps, json_safe
-from quadteleop.recording import read_recording
-from quadteleop.scenario import load_scenario
+from sessions.recording import read_recording
+from world.scenario import load_scenario
 
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
@@ -164,9 +164,9 @@ def test_bad_recording_rows_name_the_line(tmp_path, capsys, rows, needle):
 def test_recording_size_and_row_count_are_capped(tmp_path, capsys, monkeypatch):
     rows = "".join(f"{0.004 * i!r},0.0,0.0,0.0\n" for i in range(10))
     f = _recording(tmp_path / "op.csv", {"operator_hz": 250}, rows)
-    monkeypatch.setattr(master.recording, "MAX_RECORDING_ROWS", 5)
+    monkeypatch.setattr(sessions.operator_csv, "MAX_RECORDING_ROWS", 5)
     assert "op.csv:9: more than 5 rows" in _fails(capsys, "replay", f)
-    monkeypatch.setattr(master.recording, "MAX_RECORDING_BYTES", 100)
+    monkeypatch.setattr(sessions.operator_csv, "MAX_RECORDING_BYTES", 100)
     line = _fails(capsys, "replay", f)
     assert "op.csv" in line and "larger than" in line
 

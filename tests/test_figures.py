@@ -19,10 +19,11 @@ from matplotlib.container import BarContainer, ErrorbarContainer
 from link.profiles import load_profile
 from quadteleop.cosim import run_teleop
 from quadteleop.figures import force_figure, latency_plot
-from quadteleop.mcaplog import STAGES, latency_breakdown, latency_figure, transport_latencies
-from quadteleop.scenario import load_scenario
+from quadteleop.report import latency_figure
 from quadteleop.sweep import COLUMNS, PANELS, SweepRow, summary_table, sweep_plot
+from sessions.mcap import STAGES, latency_breakdown, transport_latencies
 from tests.test_mcap import _chain_session
+from world.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 

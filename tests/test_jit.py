@@ -25,13 +25,13 @@ from hypothesis import strategies as st
 from core.jit import compiled
 from core.vec import Vec3
 from link.profiles import load_profile
-from master.recording import ReplayOperator
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave
 from quadteleop.cosim import TeleopResult, run_teleop
 from quadteleop.flight import FlightConfig, run_flight
-from quadteleop.scenario import load_scenario
+from sessions.operator_csv import ReplayOperator
 from slave.tick import slave_tick, slave_tick_init
+from world.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 
@@ -157,7 +157,7 @@ def test_compilation_is_announced_once_and_cached(tmp_path: Path) -> None:
 def test_quadteleop_jit_0_runs_in_cpython_without_numba() -> None:
     code = (
         "import sys; from quadteleop.cosim import run_teleop; "
-        "from quadteleop.scenario import load_scenario; from link.profiles import "
+        "from world.scenario import load_scenario; from link.profiles import "
         "load_profile; r = run_teleop(load_scenario('paper-task'), load_profile('none'), "
         "duration_s=0.5); print(r.metrics['jit'], 'numba' in sys.modules)"
     )

@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 
 from core.vec import Vec3
 from quadteleop.compose import build_slave
-from quadteleop.scenario import load_scenario
 from slave.backstepping import ControllerState
 from slave.leash import (
     CLEARANCE_MARGIN_M,
@@ -49,6 +48,7 @@ from slave.tick import (
 )
 from slave.tracker import tracker_step
 from slave.virtual_point import VirtualPointParams, derivatives
+from world.scenario import load_scenario
 
 BASE = build_slave(load_scenario("paper-task"))
 ETA_SCENARIO = BASE.laws.vp.eta_per_s

@@ -1,4 +1,4 @@
-"""Sessions in MCAP (quadteleop/mcaplog.py): written by the recorder, read back by the `mcap`
+"""Sessions in MCAP (sessions/mcap.py): written by the recorder, read back by the `mcap`
 package's own reader, the operator taken back out, the latency breakdown recovered from
 streams of known stage latencies, hostile files refused in one line, and a real recorder on
 an authenticated zenoh setup counting what it refuses."""
@@ -32,7 +32,7 @@ from channel.wire import (
     encode_vehicle_state,
 )
 from core.modes import Feedback
-from quadteleop.mcaplog import (
+from sessions.mcap import (
     Clock,
     SessionLog,
     SessionRecorder,
@@ -43,8 +43,8 @@ from quadteleop.mcaplog import (
     session_meta,
     session_operator,
 )
-from quadteleop.scenario import load_scenario
 from tests.test_security import PREFIX, Net, free_port
+from world.scenario import load_scenario
 
 QT = [sys.executable, "-m", "quadteleop"]
 SCN = load_scenario("paper-task")
@@ -188,7 +188,7 @@ def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: P
     does not validate (or none at all) is replayed without impairment, and `replay` says so
     on stderr, unless --channel chooses one."""
     from link.profiles import load_profile
-    from quadteleop.mcaplog import session_channel
+    from sessions.mcap import session_channel
 
     def session(stats: list[dict], name: str) -> Path:
         s = Session()
@@ -224,8 +224,8 @@ def test_a_sessions_channel_is_the_relays_or_the_replay_says_why_not(tmp_path: P
 
 def test_a_sessions_operator_keeps_the_rows_rules_of_a_recording(tmp_path: Path) -> None:
     """The hand targets taken out of a session obey the rules of a CSV recording's rows."""
-    from master.recording import MAX_HAND_M
-    from quadteleop.recording import read_recording
+    from sessions.operator_csv import MAX_HAND_M
+    from sessions.recording import read_recording
 
     s = Session()
     for k in range(30):
@@ -239,7 +239,7 @@ def test_a_sessions_operator_keeps_the_rows_rules_of_a_recording(tmp_path: Path)
 def test_a_session_recorded_mid_flight_says_its_replay_differs(tmp_path: Path) -> None:
     """`record` joined a flight under way: the operator replays from the scenario's start at
     rest, so `replay` says the flight differs; a session from the start says nothing."""
-    from quadteleop.recording import read_recording
+    from sessions.recording import read_recording
 
     def session(first: VehicleState, name: str) -> Path:
         s = Session()
@@ -348,7 +348,7 @@ def test_a_killed_recorders_file_gives_what_it_holds(tmp_path: Path) -> None:
     """A recorder killed (kill -9, a full disk) leaves a file without its end: what its
     complete chunks hold is read, and the log says where it stopped; a damaged chunk is
     skipped, the others read."""
-    from quadteleop.mcaplog import CHUNK_BYTES
+    from sessions.mcap import CHUNK_BYTES
 
     s = Session()
     n = 12_000  # several 256 KiB chunks

@@ -29,8 +29,8 @@ from master.operator import WiggleOperator
 from master.pspm import PSPMParams
 from master.tdpa import TDPAParams, tdpa_damp, tdpa_init, tdpa_receive
 from quadteleop.cosim import run_teleop
-from quadteleop.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 from tests.master_runs import fly_master
+from world.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 

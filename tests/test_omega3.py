@@ -933,7 +933,7 @@ def _node_setup(tmp_path: Path, **kw):
     from channel.transport import TransportConfig
     from master.node import MasterNodeConfig
     from quadteleop.compose import build_master
-    from quadteleop.scenario import Scenario
+    from world.scenario import Scenario
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

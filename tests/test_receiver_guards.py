@@ -18,9 +18,9 @@ from channel.messages import LatestReceiver, Sample
 from core.vec import clamp_norm
 from master.node import GAIN_BOUNDS, _gains_update
 from master.tick import MasterParams, MasterTickParams, master_tick_params
-from quadteleop.scenario import load_scenario
 from slave.potential import check_proposition1, eta_limit
 from slave.tick import slave_init, slave_step
+from world.scenario import load_scenario
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from master import recording as rec_mod
-from master.recording import (
+from sessions import operator_csv as rec_mod
+from sessions.operator_csv import (
     RECORDING_NAME,
     list_recordings,
     read_recording_file,
@@ -156,7 +156,7 @@ def test_a_directory_others_may_write_to_is_refused(tmp_path: Path) -> None:
     """Another user could plant recordings in the list, or take the ones written there."""
     import os
 
-    from master.recording import list_recordings, resolve_recording, write_new_recording
+    from sessions.operator_csv import list_recordings, resolve_recording, write_new_recording
 
     shared = tmp_path / "shared"
     shared.mkdir()

@@ -1,7 +1,7 @@
 """A session file costs what its count of messages says, whatever the messages hold: the red
 team's file (zstd chunks of `{"body":{"a":[{},{},...]}}`, a few KB that expanded to 4 GB of
 Python objects) read within a bound by `read_session`, `quadteleop report` and `replay`;
-what reading keeps of a message (`quadteleop.mcaplog.KEEP`) exact, the rest dropped."""
+what reading keeps of a message (`sessions.mcap.KEEP`) exact, the rest dropped."""
 
 from __future__ import annotations
 
@@ -15,14 +15,14 @@ import pytest
 from mcap.writer import CompressionType, Writer
 
 from link.profiles import load_profile
-from quadteleop.mcaplog import (
+from sessions.mcap import (
     MAX_STATE_MESSAGES,
     Clock,
     read_session,
     session_channel,
     session_meta,
 )
-from quadteleop.scenario import load_scenario
+from world.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 

@@ -19,8 +19,8 @@ from link.profiles import (
     TruncatedNormalDelaySpec,
     load_profile,
 )
-from quadteleop.scenario import load_scenario
 from quadteleop.sweep import SweepGrid, nominal, parametric_profile, run_sweep
+from world.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
 

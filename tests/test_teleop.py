@@ -10,8 +10,8 @@ import pytest
 
 from link.profiles import load_profile
 from quadteleop.cosim import run_teleop
-from quadteleop.recording import ReplayOperator, read_recording, write_recording
-from quadteleop.scenario import load_scenario
+from sessions.recording import ReplayOperator, read_recording, write_recording
+from world.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -272,7 +272,7 @@ def test_the_3d_path_has_equal_axes_that_hold_every_pad():
     import matplotlib.pyplot as plt
 
     from quadteleop.figures import _equal_axes
-    from quadteleop.scenario import load_scenario
+    from world.scenario import load_scenario
 
     scn = load_scenario("paper-task")
     path = np.array([[-1.5, 0.0, -1.0], [0.5, 0.2, -1.2]])

@@ -24,10 +24,10 @@ from master.pspm import PSPMState, pspm_limit
 from master.tick import MasterParams, master_tick, master_tick_init, master_tick_params
 from quadteleop.compose import build_slave, compose
 from quadteleop.cosim import run_teleop
-from quadteleop.scenario import load_scenario
 from slave.tick import slave_tick, slave_tick_init, with_failsafe, with_laws
 from slave.virtual_point import VirtualPointParams, haptic_feedback
 from tests.master_runs import fly_master
+from world.scenario import load_scenario
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 

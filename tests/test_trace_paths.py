@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from link.profiles import load_profile
-from quadteleop.scenario import load_scenario
+from world.scenario import load_scenario
 
 SECRET = "AWS_SECRET=wJalrXUtnFEMI"  # what a file elsewhere holds
 
@@ -140,7 +140,7 @@ def test_a_json_scenarios_channel_file_is_found_in_its_folder_only(world: Path) 
     --channel, or needing none) take it from anywhere, as `run` hands them its scenario."""
     import json
 
-    from quadteleop.scenario import scenario_from_dict, scenario_to_dict
+    from world.scenario import scenario_from_dict, scenario_to_dict
 
     doc = scenario_to_dict(scenario_from_dict({"name": "s"}))
     for channel, says in (

@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from quadteleop.compose import build_slave
-from quadteleop.scenario import load_scenario
 from slave import smoothing_filter as sf
 from slave import virtual_point as vp
 from slave.potential import (
@@ -23,6 +22,7 @@ from slave.potential import (
     guaranteed_clearance_m,
 )
 from slave.tick import check_slave_params
+from world.scenario import load_scenario
 
 ETA, A, Q_MAX = 10.0, 10.0, 0.08
 COLUMN = ColumnObstacle(axis_xy_m=(0.0, 0.0))  # default column (docs/equations.md, sec. 6)

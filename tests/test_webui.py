@@ -75,7 +75,7 @@ def free_port() -> int:
 
 def scenario_world() -> dict:
     """The world of the paper-task scenario, as the composer hands it over."""
-    from quadteleop.scenario import load_scenario, scenario_to_dict
+    from world.scenario import load_scenario, scenario_to_dict
 
     return scenario_to_dict(load_scenario("paper-task"))
 
@@ -973,8 +973,8 @@ def test_the_readout_gives_the_position_and_the_next_goals_distance_and_toleranc
     """The paper task's own goals (the task monitor's specs): north / east position, the way
     to the next goal and what counts, and why a landing 0.28 m off pad 1 did not count."""
     from quadteleop.compose import build_task_monitor
-    from quadteleop.scenario import load_scenario
     from webui.hud import goal_line, hud_markdown, task_goals
+    from world.scenario import load_scenario
 
     task = build_task_monitor(load_scenario("paper-task"))
     labels = [g.label for g in task.goals]
@@ -1058,9 +1058,9 @@ def test_the_ui_recordings_are_named_by_their_start_and_private(tmp_path) -> Non
     session's MCAP by its start, 0600 and 0644: both are named by the start, both 0600."""
     import stat
 
-    from master.recording import write_new_recording
-    from quadteleop.mcaplog import SessionRecording, start_session_recorder
-    from quadteleop.scenario import load_scenario
+    from sessions.mcap import SessionRecording, start_session_recorder
+    from sessions.operator_csv import write_new_recording
+    from world.scenario import load_scenario
 
     os.umask(0o022)  # the usual one, under which "xb" made the MCAP file 0644
     started = time.time() - 600.0  # a recording begun ten minutes before it was stopped
@@ -1087,8 +1087,8 @@ def test_a_recurring_goal_is_ticked_only_once_reached_again() -> None:
     """The paper's task touches the column twice: the first touch ticks the first goal only
     (the readout once ticked both, and said "2 of 5 goals")."""
     from quadteleop.compose import build_task_monitor
-    from quadteleop.scenario import load_scenario
     from webui.hud import Goal, task_goals
+    from world.scenario import load_scenario
 
     labels = [g.label for g in build_task_monitor(load_scenario("paper-task")).goals]
     assert labels.count("touch column") == 2
@@ -1244,7 +1244,7 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
     followed through every stage (hand, q, the slave, y, the master's ybar, the vehicle)."""
     from mcap.reader import make_reader
 
-    from quadteleop.mcaplog import latency_breakdown, read_session
+    from sessions.mcap import latency_breakdown, read_session
 
     before = set(stack.recordings.glob("session-*.mcap"))
     release_focus(page)
@@ -1344,7 +1344,7 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
     draws run from its start, the replay's from the recording's), so their goals could part.
     The recording's meta names the channel the relay ran (`none`), not the master's
     configured one (the scenario's paper-35ms here), so the replay rebuilds the same run."""
-    from quadteleop.recording import read_recording
+    from sessions.recording import read_recording
 
     release_focus(page)
     choose_option(page, "profile", "none")

@@ -4,7 +4,7 @@
 
 The world defaults to the paper's column at the origin, start (-1.5, 0, -1) and pads at
 (1.3, 1.1) and (1.3, -1.1); `--world FILE.json` reads another one, a JSON object in the
-layout of `quadteleop.scenario.scenario_to_dict(Scenario)`. The UI listens on 127.0.0.1
+layout of `world.scenario.scenario_to_dict(Scenario)`. The UI listens on 127.0.0.1
 unless `--host` says otherwise (with a warning), on exactly `--port`: a taken port is an
 error, never another port.
 

@@ -179,7 +179,7 @@ class _ReplayWatch:
 
 
 class RecorderCounts(Protocol):
-    """What the panel shows of a recorder's counts (quadteleop.mcaplog.RecorderCounts)."""
+    """What the panel shows of a recorder's counts (sessions.mcap.RecorderCounts)."""
 
     @property
     def written(self) -> int: ...  # messages written
@@ -188,7 +188,7 @@ class RecorderCounts(Protocol):
 
 
 class SessionRecorder(Protocol):
-    """A session recorder (quadteleop.mcaplog.SessionRecorder): records until closed."""
+    """A session recorder (sessions.mcap.SessionRecorder): records until closed."""
 
     @property
     def path(self) -> Path: ...

@@ -315,3 +315,10 @@ class ReplayOperator:
     @property
     def duration_s(self) -> float:
         return self.samples[-1][0]
+
+
+def describe(value: object) -> str:
+    """What a bad meta value is, in a few words (never the whole value)."""
+    if isinstance(value, str):
+        return repr(value[:60]) + ("..." if len(value) > 60 else "")
+    return type(value).__name__

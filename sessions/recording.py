@@ -1,4 +1,4 @@
-"""Operator recordings with the run they came from (format: `master/recording.py`).
+"""Operator recordings with the run they came from (format: `sessions/operator_csv.py`).
 
 `quadteleop` stores the scenario (the dict its TOML maps onto), the channel profile
 (`ChannelProfile.to_dict()`) and the seed in the meta line, so that `quadteleop replay FILE`
@@ -20,13 +20,14 @@ from typing import TYPE_CHECKING
 from channel.wire import JSON
 from core.vec import Vec3
 from link.profiles import ChannelProfile, load_profile, profile_from_dict, profile_names
-from master.recording import (
+from sessions.operator_csv import (
     ReplayOperator,
+    describe,
     read_recording_file,
     sample_problem,
     write_recording_file,
 )
-from quadteleop.scenario import (
+from world.scenario import (
     Scenario,
     is_packaged_name,
     load_scenario,
@@ -36,7 +37,7 @@ from quadteleop.scenario import (
 )
 
 if TYPE_CHECKING:  # (mcaplog imports this module)
-    from quadteleop.mcaplog import SessionLog
+    from sessions.mcap import SessionLog
 
 __all__ = ["Recording", "ReplayOperator", "read_recording", "write_recording", "recording_meta"]
 
@@ -121,11 +122,11 @@ def _head(path: Path) -> bytes:
 
 
 def read_session_recording(path: Path) -> Recording:
-    """The operator of a session recorded in MCAP (`quadteleop.mcaplog`), as a recording: the
+    """The operator of a session recorded in MCAP (`sessions.mcap`), as a recording: the
     hand targets the master held at its hand ticks, the scenario of the metadata, the channel
     profile and seed the relay ran at the start (none and 0 if they are not known, and
     `channel_unknown` says why)."""
-    from quadteleop.mcaplog import read_session, session_channel, session_operator
+    from sessions.mcap import read_session, session_channel, session_operator
 
     log = read_session(path)
     rows = session_operator(log)
@@ -168,10 +169,3 @@ def _mid_flight(log: SessionLog) -> list[str]:
         f"at {speed:.2f} m/s): its operator replays from the start at rest, so the flight "
         "differs from the one recorded"
     ]
-
-
-def describe(value: object) -> str:
-    """What a bad meta value is, in a few words (never the whole value)."""
-    if isinstance(value, str):
-        return repr(value[:60]) + ("..." if len(value) > 60 else "")
-    return type(value).__name__

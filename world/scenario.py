@@ -645,7 +645,7 @@ def _check_runs(scn: Scenario, where: str) -> None:
 
 def packaged_scenarios() -> list[str]:
     """Names of the scenarios shipped with quadteleop."""
-    root = resources.files("quadteleop") / "scenarios"
+    root = resources.files("world") / "scenarios"
     return sorted(p.name.removesuffix(".toml") for p in root.iterdir() if p.name.endswith(".toml"))
 
 
@@ -653,7 +653,7 @@ def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -
     """A packaged scenario by name (e.g. `paper-task`) or a TOML file by path (its `channel`
     file found beside it: `_channel_beside`)."""
     text_name = str(name_or_path)
-    packaged = resources.files("quadteleop") / "scenarios" / f"{text_name}.toml"
+    packaged = resources.files("world") / "scenarios" / f"{text_name}.toml"
     if is_packaged_name(text_name):
         source, text = f"{text_name}.toml", packaged.read_text(encoding="utf-8")
     else:
@@ -727,4 +727,4 @@ def is_packaged_name(name: Any) -> bool:
         return False
     if "/" in name or "\\" in name or name.startswith("."):
         return False
-    return (resources.files("quadteleop") / "scenarios" / f"{name}.toml").is_file()
+    return (resources.files("world") / "scenarios" / f"{name}.toml").is_file()

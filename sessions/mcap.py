@@ -63,9 +63,8 @@ from channel.transport import RateLimit
 from channel.wire import JSON, JSON_MAX_BYTES, Kind, Message, Rejects, VehicleState, decode
 from core.vec import Vec3
 from link.profiles import ChannelProfile, profile_from_dict
-from master.recording import MAGIC, MAX_SEED
-from quadteleop.recording import describe
-from quadteleop.scenario import Scenario, scenario_from_dict, scenario_to_dict
+from sessions.operator_csv import MAGIC, MAX_SEED, describe
+from world.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
 FORMAT = 1
 PROFILE = "quadteleop"  # the MCAP header's profile
@@ -80,7 +79,7 @@ MAX_MESSAGES = 8_000_000  # most messages read from one file (an hour at 2200 a 
 # reader keeps 24 to 136 bytes of each: KEEP) and most the recorder writes
 MAX_RECORDS = 2 * MAX_MESSAGES  # records of any kind read, chunks' empty ones included
 MAX_RECORD_BYTES = 8 * 2**20  # largest record (a chunk, compressed) read: the writer's 256 KiB
-CSV_MAGIC = MAGIC.encode()  # how an operator recording (master/recording.py) begins
+CSV_MAGIC = MAGIC.encode()  # how an operator recording (sessions/operator_csv.py) begins
 MAX_CHUNK_BYTES = 32 * 2**20  # largest chunk, decompressed
 MAX_UNCOMPRESSED_BYTES = 4 * 2**30  # all chunks, decompressed
 MAX_SESSION_S = 1.0e6  # a stamp further than this from the recording's start is refused, s
@@ -382,7 +381,7 @@ def start_session_recorder(
 ) -> SessionRecorder:
     """A recorder into a new file `session-<local time>[-n].mcap` of `where.directory`
     (OSError, one line, for a directory that is not private or cannot be written)."""
-    from master.recording import check_private_directory
+    from sessions.operator_csv import check_private_directory
 
     directory = where.directory
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -812,7 +811,7 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
     master replayed a recording itself (its status said so; the browser's targets were not
     the ones it used), or without /master/hand, gives the held target of its 60 Hz states."""
     from master.node import HAND_TIMEOUT_S
-    from master.recording import MAX_RECORDING_ROWS
+    from sessions.operator_csv import MAX_RECORDING_ROWS
 
     name = log.path.name
     hz = log.scenario.rates.operator_hz  # (the scenario's, validated; not the metadata's copy)
@@ -852,61 +851,6 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
 
 
 # -- the figures' series and the latency breakdown -----------------------------------------
-
-
-def _zoh(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
-    return values[idx]
-
-
-def session_result(log: SessionLog) -> Any:
-    """A `TeleopResult` of the session for `teleop_figures`: the vehicle's states' times as
-    the time axis (from the first state, s), the master's states held between theirs, the
-    goals scored from the vehicle's motion, the relayed samples' latencies as the delays."""
-    from quadteleop.compose import build_task_monitor
-    from quadteleop.cosim import TeleopResult
-
-    scn = log.scenario
-    vs, ms = log.stream("slave/state"), log.stream("master/state")
-    if not len(vs):
-        raise ValueError(f"{log.path.name}: no vehicle states recorded (/slave/state)")
-    t_abs = vs.send_s
-    t0 = float(t_abs[0])
-    x, p = vs.vectors("p"), vs.vectors("vp")
-    mass = vs.column("mass_kg")
-    m_t = ms.send_s
-    if len(ms):
-        q = _zoh(m_t, ms.vectors("q_m"), t_abs)
-        f = _zoh(m_t, ms.vectors("force_N"), t_abs)
-        h = _zoh(m_t, ms.vectors("hand_m"), t_abs)
-        e = _zoh(m_t, ms.column("energy_J"), t_abs)
-    else:
-        q = f = h = np.full((len(t_abs), 3), math.nan)
-        e = np.full(len(t_abs), math.nan)
-    clear = np.array(
-        [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
-    )
-    monitor = build_task_monitor(scn)
-    for ti, xi, vi in zip(t_abs - t0, x, vs.vectors("v"), strict=True):
-        monitor.score(float(ti), tuple(xi), tuple(vi))
-    delays = {}
-    for key, topic in (("q", "relay/q"), ("y", "relay/y")):
-        s = log.stream(topic)
-        delays[key] = np.column_stack([s.recv_s - t0, s.recv_s - s.send_s]).reshape(-1, 2)
-    profile, seed, _ = session_channel(log)
-    channel = profile.name if profile is not None else "unknown"
-    series = {"t": t_abs - t0, "x": x, "p": p, "q": q, "f": f, "E": e, "h": h, "m": mass,
-              "clear": clear}  # fmt: skip
-    metrics: dict[str, str | float | int | bool | None] = {
-        "channel": channel,
-        "seed": seed,
-        "duration_s": float(t_abs[-1] - t0),
-        "goals_reached": len(monitor.events),
-        "goals": len(monitor.goals),
-        "task_done": monitor.done,
-    }
-    events = [(ev.t_s, ev.label) for ev in monitor.events]
-    return TeleopResult(metrics, events, [], series, delays)
 
 
 ONSET_REST_S = 0.3  # a motion starts after at least this long at rest, s
@@ -1040,23 +984,6 @@ def latency_summary(rows: Sequence[Mapping[str, float]]) -> dict[str, dict[str, 
                 "motions": len(vals),
             }
     return out
-
-
-def latency_figure(log: SessionLog, out_dir: Path) -> list[Path]:
-    """The per-stage latency of each motion (stacked bars) and every stream's transport
-    latency (distributions), as PNG files in `out_dir` (`figures.latency_plot`)."""
-    import matplotlib.pyplot as plt
-
-    from quadteleop.figures import latency_plot
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fig = latency_plot(
-        latency_breakdown(log), transport_latencies(log), f"{log.path.name}: latency breakdown"
-    )
-    path = out_dir / f"{log.path.stem}_latency.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
 
 
 def iter_topics(log: SessionLog) -> Iterator[tuple[str, int]]:

@@ -1,0 +1,84 @@
+"""The figures of a recorded session (`quadteleop report`): its time series as the
+co-simulation's result, for the teleop figures, and its per-stage latency breakdown."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sessions.mcap import SessionLog, latency_breakdown, session_channel, transport_latencies
+
+
+def _zoh(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    return values[idx]
+
+
+def session_result(log: SessionLog) -> Any:
+    """A `TeleopResult` of the session for `teleop_figures`: the vehicle's states' times as
+    the time axis (from the first state, s), the master's states held between theirs, the
+    goals scored from the vehicle's motion, the relayed samples' latencies as the delays."""
+    from quadteleop.compose import build_task_monitor
+    from quadteleop.cosim import TeleopResult
+
+    scn = log.scenario
+    vs, ms = log.stream("slave/state"), log.stream("master/state")
+    if not len(vs):
+        raise ValueError(f"{log.path.name}: no vehicle states recorded (/slave/state)")
+    t_abs = vs.send_s
+    t0 = float(t_abs[0])
+    x, p = vs.vectors("p"), vs.vectors("vp")
+    mass = vs.column("mass_kg")
+    m_t = ms.send_s
+    if len(ms):
+        q = _zoh(m_t, ms.vectors("q_m"), t_abs)
+        f = _zoh(m_t, ms.vectors("force_N"), t_abs)
+        h = _zoh(m_t, ms.vectors("hand_m"), t_abs)
+        e = _zoh(m_t, ms.column("energy_J"), t_abs)
+    else:
+        q = f = h = np.full((len(t_abs), 3), math.nan)
+        e = np.full(len(t_abs), math.nan)
+    clear = np.array(
+        [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
+    )
+    monitor = build_task_monitor(scn)
+    for ti, xi, vi in zip(t_abs - t0, x, vs.vectors("v"), strict=True):
+        monitor.score(float(ti), tuple(xi), tuple(vi))
+    delays = {}
+    for key, topic in (("q", "relay/q"), ("y", "relay/y")):
+        s = log.stream(topic)
+        delays[key] = np.column_stack([s.recv_s - t0, s.recv_s - s.send_s]).reshape(-1, 2)
+    profile, seed, _ = session_channel(log)
+    channel = profile.name if profile is not None else "unknown"
+    series = {"t": t_abs - t0, "x": x, "p": p, "q": q, "f": f, "E": e, "h": h, "m": mass,
+              "clear": clear}  # fmt: skip
+    metrics: dict[str, str | float | int | bool | None] = {
+        "channel": channel,
+        "seed": seed,
+        "duration_s": float(t_abs[-1] - t0),
+        "goals_reached": len(monitor.events),
+        "goals": len(monitor.goals),
+        "task_done": monitor.done,
+    }
+    events = [(ev.t_s, ev.label) for ev in monitor.events]
+    return TeleopResult(metrics, events, [], series, delays)
+
+
+def latency_figure(log: SessionLog, out_dir: Path) -> list[Path]:
+    """The per-stage latency of each motion (stacked bars) and every stream's transport
+    latency (distributions), as PNG files in `out_dir` (`figures.latency_plot`)."""
+    import matplotlib.pyplot as plt
+
+    from quadteleop.figures import latency_plot
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig = latency_plot(
+        latency_breakdown(log), transport_latencies(log), f"{log.path.name}: latency breakdown"
+    )
+    path = out_dir / f"{log.path.stem}_latency.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

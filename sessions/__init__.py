@@ -1,0 +1,2 @@
+"""Sessions: operator recordings (CSV) and session recordings (MCAP), read back, and the
+latency analysis."""

@@ -50,7 +50,7 @@ screenshot: $(STAMP) chromium
 	  tests/test_webui.py -k screenshot_of_the_running_ui
 
 # ruff on everything; mypy --strict on the packages (its configuration: pyproject.toml).
-LINTED := core master slave link channel world sessions webui quadteleop tests bench tools
+LINTED := core master slave link channel probe world sessions webui quadteleop tests bench tools
 lint: $(STAMP)
 	$(BIN)/ruff check $(LINTED)
 	$(BIN)/ruff format --check $(LINTED)

@@ -1,4 +1,4 @@
-"""The probe's analysis at its largest: a million pings, each answered (`channel.probe.analyse`).
+"""The probe's analysis at its largest: a million pings, each answered (`probe.prober.analyse`).
 
 Times the acknowledgement bookkeeping (`AckWindows`: which pings the received windows
 acknowledge and cover) against the way it was first written (every 1024-ping window OR-ed
@@ -17,7 +17,8 @@ import statistics
 import time
 from collections.abc import Callable
 
-from channel.probe import ACK_BITS, AckWindows, EchoState, ProbeLog, analyse, encode_pong
+from channel.echo import ACK_BITS, EchoState, encode_pong
+from probe.prober import AckWindows, ProbeLog, analyse
 
 FULL = (1 << ACK_BITS) - 1
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import zenoh
 
 from channel.control import to_json
+from channel.echo import ECHO_RELAY, Echo
 from channel.keys import Keys
 from channel.logs import Refusals
-from channel.probe import ECHO_RELAY, Echo
 from channel.relay import Relay
 from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
 from channel.security import Role

@@ -17,7 +17,7 @@ so that several setups can share a router or a network without hearing each othe
     <prefix>/master/control   JSON            commands to the master (gains, record, replay)
     <prefix>/slave/control    JSON            commands to the slave (reset, gains, adaptation)
     <prefix>/slave/echo       ECHO            slave -> master: each q(k) taken, for the round trip
-    <prefix>/probe/ping       PROBE_PING      quadteleop probe -> an echo (channel.probe)
+    <prefix>/probe/ping       PROBE_PING      quadteleop probe -> an echo (channel.echo)
     <prefix>/probe/pong       PROBE_PONG      quadteleop probe --serve -> the probe
     <prefix>/relay/pong       PROBE_PONG      the relay's echo -> the probe
 

@@ -30,7 +30,7 @@ and counted as `overflow`), reconfigurations are taken at most `MAX_PROFILES_PER
 and a profile received over the network may not name a file (trace profiles are loaded from
 the command line or a scenario file only).
 
-The relay also answers link probes (`quadteleop probe --echo relay`, channel/probe.py): each
+The relay also answers link probes (`quadteleop probe --echo relay`, channel/echo.py): each
 ping on `<prefix>/probe/ping` gets a pong on `<prefix>/relay/pong` at once, outside the
 impairment, so that a probe measures the real link between it and the relay.
 """

@@ -108,7 +108,7 @@ assert max(VEC3_MESSAGE.size, VEHICLE_STATE_MESSAGE.size) <= TELEOP_MAX_BYTES
 # channel injects, and measured. Their receivers bound them instead, with a token bucket
 # that allows bursts, checked before decoding (channel.transport.RateLimit). Likewise the
 # link probe's pings and pongs (probe/ping, probe/pong, relay/pong): a probe measures the
-# link, and the echo answers at most channel.probe.MAX_PROBE_RATE_HZ pings a second.
+# link, and the echo answers at most channel.echo.MAX_PROBE_RATE_HZ pings a second.
 RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
     {
         "master/hand": 2000.0,  # 60 Hz from the web UI; latest wins, a lost one is harmless

@@ -20,8 +20,8 @@ All fields little-endian, no padding::
     4 HAND_TARGET      3 float64, hand target from the web UI (m), <= 10 m  48
     5 JSON             UTF-8 JSON object, at most 64 KiB (low-rate control)  24 + n
     6 ECHO             echoed seq uint64, echoed send time int64            40
-    7 PROBE_PING       a link probe's ping (channel.probe)                   48
-    8 PROBE_PONG       an echo's answer to a ping (channel.probe)            96
+    7 PROBE_PING       a link probe's ping (channel.echo)                   48
+    8 PROBE_PONG       an echo's answer to a ping (channel.echo)            96
 
 The epoch tells a restarted sender (new epoch, numbering from 0) from a forged or replayed
 sequence number within the running stream: `channel.messages.LatestReceiver` follows one
@@ -91,8 +91,8 @@ class Kind(IntEnum):
     HAND_TARGET = 4  # operator's hand target, web UI -> master
     JSON = 5  # low-rate control and status: profile reconfiguration, statistics
     ECHO = 6  # the slave returns a q(k)'s seq and send time: round-trip measurement
-    PROBE_PING = 7  # `quadteleop probe`: a ping (layout and decoder in channel.probe)
-    PROBE_PONG = 8  # an echo's answer to a ping (channel.probe)
+    PROBE_PING = 7  # `quadteleop probe`: a ping (layout and decoder in channel.echo)
+    PROBE_PONG = 8  # an echo's answer to a ping (channel.echo)
 
 
 VEC3_KINDS = frozenset({Kind.MASTER_Q, Kind.SLAVE_Y, Kind.HAND_TARGET})
@@ -271,7 +271,7 @@ class _Header(NamedTuple):
 
 def read_header(data: object, rejects: Rejects) -> _Header | None:
     """The fields of a well-formed header, else None (the reason counted): for decoders of
-    the kinds whose layout lives elsewhere (channel.probe)."""
+    the kinds whose layout lives elsewhere (channel.echo)."""
     return _header(data, rejects)
 
 
@@ -501,7 +501,7 @@ def decode(data: Buffer, rejects: Rejects) -> AnyMessage | None:
         return _decode_json_body(buf, seq, t_ns, rejects, epoch)
     if kind == Kind.ECHO:
         return _decode_echo_body(buf, seq, t_ns, rejects, epoch)
-    if kind in (Kind.PROBE_PING, Kind.PROBE_PONG):  # channel.probe decodes these
+    if kind in (Kind.PROBE_PING, Kind.PROBE_PONG):  # channel.echo decodes these
         rejects.add(Reason.WRONG_KIND)
         return None
     sample = decode_sample(buf, Kind(kind), rejects)

@@ -12,7 +12,7 @@ The profile's `[delay]` and `[loss]` are both `model = "trace"` on that file's c
 (`link.profiles`): the loss trace says which samples were lost, the delay trace gives the
 delivered ones' delays in order, so that sample n of a replay has the fate of sample n of the
 record (the trace wraps around when the run is longer). Written by `quadteleop probe`
-(`channel.probe`) and by `quadteleop import-trace` from:
+(`probe.prober`) and by `quadteleop import-trace` from:
 
 - a plain delay trace: one delay per line in ms (`lost` or `-` for a lost sample; commas,
   semicolons or spaces between fields, `column` chosen, `#` comments and a header line

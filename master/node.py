@@ -97,6 +97,7 @@ from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import OperatorView
 from master.tick import (
     FEEDBACK_STALE_AFTER_S,
+    HAND_TIMEOUT_S,
     MasterTickParams,
     MasterTickState,
     check_watchdog,
@@ -116,7 +117,6 @@ from sessions.operator_csv import (
 
 Log = Callable[[str], None]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
-HAND_TIMEOUT_S = 1.0  # a browser hand target older than this is released (hand = 0)
 MAX_CATCH_UP = 20  # periods a simulated device or vehicle catches up after a stall
 # Live gain changes: the web UI's own bounds, N/m and N s/m ...
 GAIN_BOUNDS: dict[str, tuple[float, float]] = {

@@ -73,6 +73,11 @@ def check_method(method: str) -> str:
 _COUPLING, _STYLUS, _HAND = CouplingParams(), StylusParams(), HandParams()  # the defaults
 
 
+# A browser hand target older than this is released (hand = 0): the real-time master's
+# hand_timeout_s, and how a session's recorded hand is read back (sessions.mcap)
+HAND_TIMEOUT_S = 1.0
+
+
 class _MasterFields(NamedTuple):
     coupling: CouplingParams  # B, K1, K of (28)
     stylus: StylusParams  # M, workspace radius, force limit

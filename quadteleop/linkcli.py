@@ -1,6 +1,6 @@
 """`quadteleop probe`, `quadteleop import-trace` and `quadteleop credentials`: real links into
-trace channel profiles (channel/probe.py, link/traces.py; README.md, "Measuring a real
-link")."""
+trace channel profiles (probe/prober.py, channel/echo.py, link/traces.py; README.md, "Measuring
+a real link")."""
 
 from __future__ import annotations
 
@@ -56,20 +56,13 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 
 def _cmd_probe(args: argparse.Namespace) -> int:
-    from channel.probe import (
-        ECHO_PEER,
-        MAX_PROBE_DURATION_S,
-        MAX_PROBE_RATE_HZ,
-        Echo,
-        analyse,
-        probe_pings,
-        run_probe,
-    )
+    from channel.echo import ECHO_PEER, MAX_PROBE_DURATION_S, MAX_PROBE_RATE_HZ, Echo
     from channel.scheduler import stop_on_signals
     from channel.security import Role
     from channel.transport import TransportError, open_session, transport_config_from_args
     from link.profiles import load_profile
     from link.traces import write_trace_profile
+    from probe.prober import analyse, probe_pings, run_probe
     from quadteleop.jsonsafe import dumps
 
     if args.emulate is not None and not args.serve:

@@ -810,7 +810,7 @@ def session_operator(log: SessionLog) -> list[tuple[float, Vec3]]:
     each tick (the recorder's receipt standing in for the master's). A session in which the
     master replayed a recording itself (its status said so; the browser's targets were not
     the ones it used), or without /master/hand, gives the held target of its 60 Hz states."""
-    from master.node import HAND_TIMEOUT_S
+    from master.tick import HAND_TIMEOUT_S
     from sessions.operator_csv import MAX_RECORDING_ROWS
 
     name = log.path.name

@@ -513,11 +513,8 @@ def test_a_scenario_the_ticks_would_refuse_is_refused_at_load(tmp_path, capsys, 
 
 
 def test_the_slave_refuses_a_failsafe_that_never_lands(capsys):
-    from slave.__main__ import main as slave_main
-
-    assert slave_main(["--land-after", "inf", "--duration", "0.1"]) == 2
-    err = capsys.readouterr().err
-    assert "--land-after" in err and "3600" in err and "Traceback" not in err
+    line = _fails(capsys, "slave", "--land-after", "inf", "--duration", "0.1")
+    assert "--land-after" in line and "3600" in line
 
 
 def test_an_estimate_off_by_more_than_1_percent_flies_from_the_ground_or_without_obstacles(

@@ -1,4 +1,5 @@
-"""Real links into trace profiles (channel/probe.py, link/traces.py, quadteleop/linkcli.py).
+"""Real links into trace profiles (probe/prober.py, channel/echo.py, link/traces.py,
+quadteleop/linkcli.py).
 
 - the probe's wire, the echo's acknowledgements and the prober's validation, on drawn input;
 - the analysis recovers known delays and losses, per direction, by both methods;
@@ -23,18 +24,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from channel.probe import (
+from channel.echo import (
     ACK_BITS,
     ECHO_PEER,
     ECHO_RELAY,
     MAX_PROBES,
     PING_SIZE,
     PONG_SIZE,
-    AckWindows,
     EchoState,
     Ping,
-    ProbeLog,
-    analyse,
     decode_ping,
     decode_pong,
     encode_ping,
@@ -44,6 +42,7 @@ from channel.security import create_credentials
 from channel.wire import Reason, Rejects
 from link.profiles import load_profile, load_profile_file, profile_from_dict
 from link.traces import mahimahi_records, read_mahimahi, write_trace_profile
+from probe.prober import AckWindows, ProbeLog, analyse
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 

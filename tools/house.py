@@ -5,7 +5,8 @@
 Per package: code lines (not blank, comment or docstring), the validation share (raise
 statements, except handlers and `if` tests whose body only raises, over code lines), module
 docstring lines; functions over 60 lines, files over 600 lines; the import graph between the
-project's modules (circles, and what importing `master.tick` and `slave.tick` loads).
+project's modules (circles, imports up a layer of LAYERS, and what importing `master.tick` and
+`slave.tick` loads).
 """
 
 from __future__ import annotations
@@ -131,6 +132,34 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+# The layers, lowest first: a module may import its own layer and those below (the longest
+# matching prefix decides; the paper's laws are master.* and slave.* but for their processes).
+LAYERS = (
+    ("core",),
+    ("master", "slave"),
+    ("link",),
+    ("channel",),
+    ("world",),
+    ("probe", "sessions"),
+    ("master.node", "slave.node", "webui"),
+    ("quadteleop",),
+)
+
+
+def layer(module: str) -> int:
+    best, at = -1, -1
+    for i, prefixes in enumerate(LAYERS):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
+                best, at = len(prefix), i
+    return at
+
+
+def upward(graph: dict[str, set[str]]) -> list[str]:
+    """Imports of a module from a layer above its own."""
+    return sorted(f"{a} -> {b}" for a, deps in graph.items() for b in deps if layer(b) > layer(a))
+
+
 def loads(module: str, pkgs: list[str]) -> list[str]:
     code = (
         f"import sys, {module}; "
@@ -182,6 +211,7 @@ def main() -> None:
         "functions_over_60_lines": len(long_functions),
         "files_over_600_lines": len(big_files),
         "import_circles": _cycles(graph),
+        "upward_imports": upward(graph),
         "master.tick loads": loads("master.tick", pkgs),
         "slave.tick loads": loads("slave.tick", pkgs),
         "long_functions": long_functions,
@@ -204,6 +234,7 @@ def main() -> None:
     ):
         print(f"{key}: {report[key]}")
     print("import circles:", report["import_circles"] or "none")
+    print("imports up a layer:", report["upward_imports"] or "none")
     print("master.tick loads:", " ".join(report["master.tick loads"]))  # type: ignore[arg-type]
     print("slave.tick loads:", " ".join(report["slave.tick loads"]))  # type: ignore[arg-type]
 

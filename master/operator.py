@@ -202,7 +202,9 @@ def _pursue(
     alt = -p.cruise_altitude_m
     if goal.kind == GOTO:
         pt = goal.point
-        vel = _cruise_velocity(p, x, pt)
+        # far from it, at cruise altitude at least (a point on the ground is flown to, not slid to)
+        far = math.hypot(pt[0] - x[0], pt[1] - x[1]) > 0.3
+        vel = _cruise_velocity(p, x, (pt[0], pt[1], min(alt, pt[2])) if far else pt)
         there = _norm((pt[0] - x[0], pt[1] - x[1], pt[2] - x[2]))
         s = _held(p, s, view.t_s, there < goal.tolerance_m and speed < GOTO_SPEED_MPS, p.hold_s)
         return _sat((vel[0] / p.eta, vel[1] / p.eta, vel[2] / p.eta), p.max_deflection_m), s

@@ -75,9 +75,9 @@ TAKEOFF_IDLE_FRACTION = 0.5
 # vehicle at once, and it overshot its VP by 0.2 m toward a sphere above)
 TAKEOFF_RAMP_PER_S = 1.0
 # The operator asks to take off with an upward q beyond this fraction of q_max (below it, a hand
-# resting on the stylus); until the lift-off the climb is kept out of the filter, so that the VP
-# leaves the ground with its vehicle (a VP that waited 40 mm up led the vehicle, once airborne,
-# to overshoot it by 116 mm where a sphere's potential stopped it)
+# resting on the stylus). Until the lift-off the command is kept out of the filter, so that the
+# VP leaves the ground with its vehicle (a VP that waited 40 mm up led the vehicle, once
+# airborne, to overshoot it by 116 mm where a sphere's potential stopped it)
 TAKEOFF_ASK_FRACTION = 0.1
 # The lift-off's measure replaces the estimate when they differ by more than this fraction (the
 # measure: within 0.2 % on the mixed plant, 1.5-3.6 % high on the dynamic one, whose motors lag

@@ -223,9 +223,9 @@ def slave_step(
     veh = state.vehicle
     grounded = veh.x[2] >= 0.0 and params.plant.ground
     climb = grounded and q_held[2] < -TAKEOFF_ASK_FRACTION * params.q_max_m
-    if grounded and q_held[2] < 0.0:  # taking off: the climb enters the filter at the lift-off
-        q_held = (q_held[0], q_held[1], 0.0)
-    filt_next, fout = filter_step(state.filt, q_held, dt, params.filt)
+    # on the ground the VP waits for its vehicle: the command enters the filter at the lift-off
+    q_in = (0.0, 0.0, 0.0) if grounded else q_held
+    filt_next, fout = filter_step(state.filt, q_in, dt, params.filt)
     eta = params.vp.eta_per_s
     led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
     decel = params.leash.descent_decel_mps2
@@ -268,11 +268,11 @@ def slave_step(
         if ctrl_next.thrust_N < guard:
             ctrl_next = ControllerState(guard, ctrl_next.mass_kg)
     if grounded:  # taking off: lambda ramps, so that the lift-off measures the mass
+        lam = state.ctrl.thrust_N  # no climb asked: held (the ramp's progress is kept)
         if climb:  # whatever the tracker asks (its VP waits on the ground)
-            cap = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, state.ctrl.thrust_N, dt)
-            ctrl_next = ControllerState(cap, ctrl_next.mass_kg)
-        elif ctrl_next.thrust_N > state.ctrl.thrust_N:  # no climb asked: no more thrust
-            ctrl_next = ControllerState(state.ctrl.thrust_N, ctrl_next.mass_kg)
+            lam = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, lam, dt)
+            lam = min(lam, params.limits.thrust_bounds_N[1])
+        ctrl_next = ControllerState(lam, ctrl_next.mass_kg)
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     rest = 0.0
     if grounded:

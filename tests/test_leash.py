@@ -33,7 +33,13 @@ from slave.leash import (
     touchdown_guard_N,
 )
 from slave.plant import make_plant
-from slave.potential import PotentialSum, SphereObstacle, check_proposition1, potential_clearance
+from slave.potential import (
+    ColumnObstacle,
+    PotentialSum,
+    SphereObstacle,
+    check_proposition1,
+    potential_clearance,
+)
 from slave.smoothing_filter import FilterOutput
 from slave.so3 import IDENTITY
 from slave.tick import (
@@ -498,8 +504,8 @@ def test_a_vehicle_at_rest_stays_on_the_ground_whatever_its_estimate(
 
 
 def test_until_the_lift_off_the_vp_waits_on_the_ground_and_then_leaves_with_the_vehicle() -> None:
-    """Asked to climb, the VP stays on the ground while the motors ramp (the climb is kept out
-    of the filter), and the filter's climb starts from zero at the lift-off."""
+    """Asked to climb, the VP stays on the ground while the motors ramp (the command is kept
+    out of the filter), and the filter's climb starts from zero at the lift-off."""
     p = BASE
     s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.8)
     up = (0.0, 0.0, -p.laws.q_max_m)
@@ -671,3 +677,60 @@ def test_the_red_teams_flips_are_gone_the_rates_are_bounded_and_free_space_is_ca
             if out.vehicle.x[2] > -0.005:
                 speed = max(speed, out.vehicle.v[2])
         assert upright > 0.5 and speed <= p.laws.leash.touchdown_mps
+
+
+# -- the third red team's takeoffs ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("plant", "column"),
+    [
+        ("mixed", (0.259, 0.327, 5.54e4)),
+        ("mixed", (0.221, 0.70, 8.05e5)),
+        ("dynamic", (0.48, 0.769, 4.29e5)),
+    ],
+)
+def test_a_takeoff_beside_a_stiff_column_keeps_the_stated_clearance(
+    plant: str, column: tuple[float, float, float]
+) -> None:
+    """On the ground just outside a stiff column's influence, at the ceiling, the stylus at
+    full reach at the column with a climb just asked: the VP used to lead the grounded vehicle
+    sideways into the influence while the motors ramped, and the vehicle, once airborne,
+    overshot it by up to 147 mm (30-47 mm inside the bound). The VP now waits on the ground."""
+    radius, reach, gain = column
+    col = ColumnObstacle((0.0, 0.0), radius, radius + reach, gain)
+    laws = BASE.laws._replace(
+        potential=PotentialSum((col,)), plant=make_plant(plant, BASE.laws.plant.mass_kg)
+    )
+    eta = eta_ceiling(laws)
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+    q_max = p.laws.q_max_m
+    bound = check_proposition1(p.laws.potential, eta, q_max) - 0.1
+    s = slave_tick_init(p, (-(radius + reach + 0.02), 0.0, 0.0), 0.8)
+    q = (0.99 * q_max, 0.0, -math.sqrt(1.0 - 0.99**2) * q_max)
+    least = math.inf
+    for k in range(3500):
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+    assert least >= bound + 0.05  # measured +69 to +100 mm
+
+
+@pytest.mark.parametrize("mass0", [0.2, 0.4, 0.6])
+def test_a_climb_asked_on_and_off_still_lifts_a_vehicle_with_a_low_estimate(mass0: float) -> None:
+    """A climb asked on and off (two ticks each; or a hand trembling on the threshold) used to
+    let the tracker pull the thrust back below the weight between asks: it never left.
+    Between asks the thrust is held, so the ramp's progress is kept."""
+    p = BASE
+    q_max = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, 0.0), mass0)
+    lifted = math.nan
+    for k in range(round(10.0 / p.dt_s)):
+        t = k * p.dt_s
+        # a full climb asked for two ticks, centred for two
+        q = (0.0, 0.0, -q_max) if (k // 2) % 2 == 0 else (0.0, 0.0, 0.0)
+        s, _ = slave_tick(p, s, k, True, q)
+        if s.laws.vehicle.x[2] < 0.0:
+            lifted = t
+            break
+    assert lifted < 2.0 * (0.8 - 0.1) / mass0 + 0.1  # half the ramp's rate, at worst
+    assert s.laws.ctrl.mass_kg == pytest.approx(0.8, rel=0.01)

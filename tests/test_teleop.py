@@ -284,3 +284,17 @@ def test_the_3d_path_has_equal_axes_that_hold_every_pad():
         assert ax.get_xlim()[0] < pad.centre[0] - pad.radius_m
         assert pad.centre[1] + pad.radius_m < ax.get_ylim()[1]
     plt.close("all")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mass_init", [0.4, 1.6])
+def test_the_paper_task_started_on_the_ground_completes_with_a_wrong_estimate(mass_init):
+    """From the ground, where the lift-off measures the mass: the five goals, the last one
+    (return to start) flown to at cruise altitude and landed on, not slid to."""
+    base = load_scenario("paper-task")
+    scn = dataclasses.replace(base, start=(-1.5, 0.0, 0.0), mass_init_kg=mass_init)
+    res = run_teleop(scn, load_profile("paper-35ms"), seed=0, jit=False)
+    m = res.metrics
+    assert m["task_completed"] and 40.0 < m["task_time_s"] < 46.0
+    assert m["min_clearance_m"] > 0.15
+    assert m["final_mass_estimate_kg"] == pytest.approx(0.8, rel=0.01)

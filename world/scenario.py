@@ -629,7 +629,7 @@ def _check_runs(scn: Scenario, where: str) -> None:
     if (
         scn.slave.potential.obstacles
         and scn.start[2] < 0.0
-        and abs(scn.mass_init_kg - m) > LIFTOFF_TOLERANCE * m
+        and abs(scn.mass_init_kg - m) > LIFTOFF_TOLERANCE * m * (1.0 + 1e-9)
     ):
         raise ValueError(
             f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} kg is more than "

@@ -33,7 +33,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -69,9 +69,13 @@ from world.scenario import Scenario
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 STRETCH_S = 1.0  # simulated time per call of the loop (the channel is drawn ahead by this)
-# Columns of the log rows `_loop` writes (the last six feed the cruise-force error only).
-_LOG_COLUMNS = ("t", "x", "x", "x", "p", "p", "p", "q", "q", "q", "f", "f", "f", "E",
-                "h", "h", "h", "m", "clear", "v", "v", "v", "qd", "qd", "qd")  # fmt: skip
+# The columns of the log rows `_loop` writes, by name (a 3-vector takes three from its first):
+# time, vehicle, VP, stylus, felt force, the method's ledger, hand, mass estimate, clearance,
+# and the vehicle's velocity and the stylus' (those two feed the cruise-force error only).
+LOG_T, LOG_X, LOG_P, LOG_Q, LOG_F, LOG_E, LOG_H, LOG_M, LOG_CLEAR, LOG_V, LOG_QD = (
+    0, 1, 4, 7, 10, 13, 14, 17, 18, 19, 22,
+)  # fmt: skip
+LOG_WIDTH = 25
 SERIES = ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
 
 
@@ -231,49 +235,74 @@ def _take_deliveries(
     return rx, t_del.size, n_taken
 
 
-def _loop(
-    mp: MasterTickParams,
-    sp: SlaveTickParams,
-    tp: TaskParams,
-    goals: tuple[GoalSpec, ...],
-    ms: MasterTickState,
-    ss: SlaveTickState,
-    ts: TaskState,
-    dev: StylusState,
-    i0: int,
-    i1: int,
-    slave_every: int,
-    log_every: int,
-    scripted: bool,
-    table: np.ndarray,
-    y_fresh: np.ndarray,
-    y_vals: np.ndarray,
-    q_fresh: np.ndarray,
-    q_vals: np.ndarray,
-    log: np.ndarray,
-    n_log: int,
-    hands: np.ndarray,
-    n_hand: int,
-    event_t: np.ndarray,
-    done_at: float,
-    linger_s: float,
-    f_last: Vec3,
-    target: Vec3,
-    q_in: Vec3,
-    y_in: Vec3,
-    y_now: Vec3,
-    fom: tuple[float, float, float, int],
-) -> tuple[Any, ...]:
+class FigureSums(NamedTuple):
+    """What a perfect network would have let the operator feel, summed over the ticks (the
+    figures of merit of docs/equations.md section 13)."""
+
+    force_err2: float  # sum of |tau - tau_ideal|^2, N^2
+    force_err2_max: float  # its largest term, N^2
+    drift2: float  # sum of |ybar - y_now|^2, m^2
+    ticks: int
+
+
+NO_SUMS = FigureSums(0.0, 0.0, 0.0, 0)
+
+
+class Carry(NamedTuple):
+    """What one stretch of `_loop` hands the next."""
+
+    master: MasterTickState
+    slave: SlaveTickState
+    task: TaskState
+    device: StylusState
+    i: int  # the last master tick run
+    stop: bool  # the task is done and lingered on
+    fault: int  # the tick at which the device's gate refused a force (-1: none)
+    n_log: int  # log rows written
+    n_hand: int  # hand rows written
+    done_at: float  # when the task was done, s (nan: not yet)
+    f_last: Vec3  # the hand's force on the stylus, N
+    target: Vec3  # the operator's hand target, m
+    q_in: Vec3  # the slave's newest q(k), m
+    y_in: Vec3  # the master's newest y(k), m
+    tau_fault: Vec3  # the force refused, N
+    y_now: Vec3  # the slave's newest y, undelayed, m
+    sums: FigureSums
+
+
+class Loop(NamedTuple):
+    """What `_loop` reads, and the buffers it writes, for one stretch."""
+
+    mp: MasterTickParams
+    sp: SlaveTickParams
+    tp: TaskParams
+    goals: tuple[GoalSpec, ...]
+    slave_every: int  # master ticks per slave tick
+    log_every: int  # master ticks per log row
+    scripted: bool  # the operator is the task script (else `table`, the script the monitor)
+    table: np.ndarray  # an open-loop operator's targets at its hand ticks
+    y_fresh: np.ndarray  # per master tick: the y(k) taken then (its index), or -1
+    y_vals: np.ndarray  # y(k) as sent
+    q_fresh: np.ndarray  # per slave tick: the q(k) taken then, or -1
+    q_vals: np.ndarray  # q(k) as sent
+    log: np.ndarray  # LOG_WIDTH columns (LOG_T ...)
+    hands: np.ndarray  # t and the hand's position
+    event_t: np.ndarray  # when each goal was reached (nan: not yet)
+    linger_s: float  # run on this long after the task is done, s
+
+
+def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
     """Master ticks i0 .. i1 - 1 (the slave's every `slave_every`), or until the task is done
     plus `linger_s`. One source for CPython and numba (core/jit.py): only records, floats,
-    ints, bools and numpy arrays. The operator is the task script (`scripted`), or the
-    tabulated targets `table` with the script as the monitor; `done_at` is nan until done.
-    Returns the states and counters to carry on, and a device fault (-1: none, else the
-    tick). `y_now` is the slave's newest y, undelayed, and `fom` sums what a perfect network
-    would have let the operator feel (the figures of merit of docs/equations.md
-    section 13): the squared force error |tau - tau_ideal|^2, its maximum, the squared drift
-    |ybar - y_now|^2 and the ticks.
-    """
+    ints, bools and numpy arrays. Returns what the next stretch carries on, with a device
+    fault (-1: none, else the tick)."""
+    mp, sp, goals = lp.mp, lp.sp, lp.goals
+    slave_every, log_every = lp.slave_every, lp.log_every
+    y_fresh, y_vals, q_fresh, q_vals = lp.y_fresh, lp.y_vals, lp.q_fresh, lp.q_vals
+    log, hands, event_t = lp.log, lp.hands, lp.event_t
+    ms, ss, ts, dev = c.master, c.slave, c.task, c.device
+    n_log, n_hand, done_at = c.n_log, c.n_hand, c.done_at
+    f_last, target, q_in, y_in, y_now, sums = c.f_last, c.target, c.q_in, c.y_in, c.y_now, c.sums
     dt = mp.dt_s
     stylus = mp.laws.stylus
     limit = stylus.force_limit_N
@@ -295,14 +324,14 @@ def _loop(
             veh = ss.laws.vehicle
             view = OperatorView(t, veh.x, veh.v, q, f_last)
             index = ts.goal
-            ts, reached = task_step(tp, goals, ts, view)
+            ts, reached = task_step(lp.tp, goals, ts, view)
             if reached:
                 event_t[index] = t
-            if scripted:
+            if lp.scripted:
                 target = ts.hand
             else:
                 h = i // mp.hand_every
-                target = (float(table[h, 0]), float(table[h, 1]), float(table[h, 2]))
+                target = (float(lp.table[h, 0]), float(lp.table[h, 1]), float(lp.table[h, 2]))
             if math.isnan(done_at) and ts.goal >= n_goals:
                 done_at = t
         ms, mo = master_tick(mp, ms, i, q, qd, hand_fresh, target, y_new, y_in)
@@ -312,8 +341,12 @@ def _loop(
         fe2 = e0 * e0 + e1 * e1 + e2 * e2
         yb = method_set_position(mp.passivity, ms.passivity)
         d0, d1, d2 = yb[0] - y_now[0], yb[1] - y_now[1], yb[2] - y_now[2]
-        fom = (fom[0] + fe2, fe2 if fe2 > fom[1] else fom[1], fom[2] + d0 * d0 + d1 * d1 + d2 * d2,
-               fom[3] + 1)  # fmt: skip
+        sums = FigureSums(
+            sums.force_err2 + fe2,
+            fe2 if fe2 > sums.force_err2_max else sums.force_err2_max,
+            sums.drift2 + d0 * d0 + d1 * d1 + d2 * d2,
+            sums.ticks + 1,
+        )
         if hand_fresh:
             hm = ms.hand_m
             hands[n_hand, 0] = t
@@ -348,26 +381,28 @@ def _loop(
                 y_vals[k, 2] = so.y[2]
             if i % log_every == 0:
                 x, v, p = so.vehicle.x, so.vehicle.v, so.ref.p_m
-                row = log[n_log]
-                row[0] = t
-                row[1], row[2], row[3] = x[0], x[1], x[2]
-                row[4], row[5], row[6] = p[0], p[1], p[2]
-                row[7], row[8], row[9] = q[0], q[1], q[2]
-                row[10], row[11], row[12] = f[0], f[1], f[2]
-                row[13] = method_ledger(mp.passivity, ms.passivity)
                 hm = ms.hand_m
-                row[14], row[15], row[16] = hm[0], hm[1], hm[2]
-                row[17] = ss.laws.ctrl.mass_kg
-                row[18] = potential_clearance(sp.laws.potential, x) if has_obstacles else math.inf
-                row[19], row[20], row[21] = v[0], v[1], v[2]
-                row[22], row[23], row[24] = qd[0], qd[1], qd[2]
+                row = log[n_log]
+                row[LOG_T] = t
+                row[LOG_X], row[LOG_X + 1], row[LOG_X + 2] = x[0], x[1], x[2]
+                row[LOG_P], row[LOG_P + 1], row[LOG_P + 2] = p[0], p[1], p[2]
+                row[LOG_Q], row[LOG_Q + 1], row[LOG_Q + 2] = q[0], q[1], q[2]
+                row[LOG_F], row[LOG_F + 1], row[LOG_F + 2] = f[0], f[1], f[2]
+                row[LOG_E] = method_ledger(mp.passivity, ms.passivity)
+                row[LOG_H], row[LOG_H + 1], row[LOG_H + 2] = hm[0], hm[1], hm[2]
+                row[LOG_M] = ss.laws.ctrl.mass_kg
+                row[LOG_CLEAR] = (
+                    potential_clearance(sp.laws.potential, x) if has_obstacles else math.inf
+                )
+                row[LOG_V], row[LOG_V + 1], row[LOG_V + 2] = v[0], v[1], v[2]
+                row[LOG_QD], row[LOG_QD + 1], row[LOG_QD + 2] = qd[0], qd[1], qd[2]
                 n_log += 1
-        if not math.isnan(done_at) and t >= done_at + linger_s:
+        if not math.isnan(done_at) and t >= done_at + lp.linger_s:
             stop = True
             break
-    return (
+    return Carry(
         ms, ss, ts, dev, i, stop, fault, n_log, n_hand, done_at, f_last, target, q_in, y_in,
-        tau_fault, y_now, fom,
+        tau_fault, y_now, sums,
     )  # fmt: skip
 
 
@@ -386,10 +421,11 @@ def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
     K1 q = K1 v / eta (the hand holds the stylus where the VP moves at v)."""
     k = scn.master.coupling.K1[0] / scn.slave.vp.eta_per_s
     reach = max((ob.influence_m - ob.radius_m for ob in scn.obstacles), default=0.0)
-    v, f, qd = rows[:, 19:22], rows[:, 10:13], rows[:, 22:25]
+    v, f, qd = rows[:, LOG_V : LOG_V + 3], rows[:, LOG_F : LOG_F + 3], rows[:, LOG_QD : LOG_QD + 3]
     speed = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
     steady = np.abs(qd[:, 0]) + np.abs(qd[:, 1]) + np.abs(qd[:, 2]) < 0.005
-    cruise = (speed > 0.25) & (rows[:, 18] > reach + 0.05) & steady & (rows[:, 3] < -0.3)
+    high = rows[:, LOG_X + 2] < -0.3
+    cruise = (speed > 0.25) & (rows[:, LOG_CLEAR] > reach + 0.05) & steady & high
     if not cruise.any():
         return math.nan
     fe = f[cruise] - k * v[cruise]
@@ -398,16 +434,19 @@ def _cruise_force_error_rel(scn: Scenario, rows: np.ndarray) -> float:
 
 
 def _series(rows: np.ndarray) -> dict[str, np.ndarray]:
+    def vec(col: int) -> np.ndarray:
+        return rows[:, col : col + 3].copy()
+
     return {
-        "t": rows[:, 0].copy(),
-        "x": rows[:, 1:4].copy(),
-        "p": rows[:, 4:7].copy(),
-        "q": rows[:, 7:10].copy(),
-        "f": rows[:, 10:13].copy(),
-        "E": rows[:, 13].copy(),
-        "h": rows[:, 14:17].copy(),
-        "m": rows[:, 17].copy(),
-        "clear": rows[:, 18].copy(),
+        "t": rows[:, LOG_T].copy(),
+        "x": vec(LOG_X),
+        "p": vec(LOG_P),
+        "q": vec(LOG_Q),
+        "f": vec(LOG_F),
+        "E": rows[:, LOG_E].copy(),
+        "h": vec(LOG_H),
+        "m": rows[:, LOG_M].copy(),
+        "clear": rows[:, LOG_CLEAR].copy(),
     }
 
 
@@ -419,6 +458,43 @@ def _tabulate(operator: Operator, hand_every: int, dt: float, n_ticks: int) -> n
         target = operator.hand_target(OperatorView(h * hand_every * dt, ZERO, ZERO, ZERO, ZERO))
         out[h] = target
     return out
+
+
+@dataclass
+class _Prepared:
+    """A run set up: the ticks' parameters, the operator and its monitor, the links, the
+    kernels (compiled or not)."""
+
+    scn: Scenario
+    profile: ChannelProfile
+    seed: int
+    mp: MasterTickParams
+    sp: SlaveTickParams
+    slave_every: int
+    log_every: int
+    n_ticks: int
+    linger_s: float
+    scripted: bool
+    monitor: TaskOperator
+    table: np.ndarray
+    use_jit: bool
+    loop: Any
+    clock: CompileClock
+    link_q: _DrawnLink
+    link_y: _DrawnLink
+    wall0: float
+
+
+@dataclass
+class _Ran:
+    """What the stretches left: the last carry, the logs, and where the wall time went."""
+
+    carry: Carry
+    log: np.ndarray
+    hands: np.ndarray
+    event_t: np.ndarray
+    wall_loop_s: float
+    wall_draws_s: float
 
 
 def run_teleop(
@@ -437,14 +513,26 @@ def run_teleop(
     its targets depend on the time only, such as a replay). `jit`: compiled (True), CPython
     (False), or as `QUADTELEOP_JIT` says (None).
     """
+    run = _prepare(scn, profile, seed, operator, duration_s, log_rate_hz, linger_s, jit)
+    return _measure(run, _run(run))
+
+
+def _prepare(
+    scn: Scenario,
+    profile: ChannelProfile,
+    seed: int,
+    operator: Operator | None,
+    duration_s: float | None,
+    log_rate_hz: float,
+    linger_s: float,
+    jit: bool | None,
+) -> _Prepared:
     wall0 = time.perf_counter()
     comp = compose(scn)
     mp, sp, slave_every = comp.master, comp.slave, comp.slave_every
     dt_m = mp.dt_s
-    log_every = max(1, round(scn.rates.master_hz / log_rate_hz))
     horizon = scn.duration_max_s if duration_s is None else duration_s
     n_ticks = max(1, int(round(horizon * scn.rates.master_hz)))
-
     operator = build_operator(scn) if operator is None else operator
     # Task progress is judged from the vehicle alone, so a replayed or live operator is scored
     # by the same conditions as the scripted one.
@@ -461,11 +549,6 @@ def run_teleop(
         )
     monitor = operator if isinstance(operator, TaskOperator) else build_task_monitor(scn)
     table = np.zeros((1, 3)) if scripted else _tabulate(operator, mp.hand_every, dt_m, n_ticks)
-
-    log = np.zeros((0, len(_LOG_COLUMNS)))
-    hands = np.zeros((0, 4))
-    event_t = np.full(len(monitor.specs), math.nan)
-
     use_jit = jit_enabled() if jit is None else jit
     loop: Any = _loop
     take: Any = _take_deliveries
@@ -478,78 +561,102 @@ def run_teleop(
                         after_send=False, take=take)  # fmt: skip
     link_y = _DrawnLink(profile, seed, "slave_to_master", dt_m, slave_every * sp.y_every, 1,
                         after_send=True, take=take)  # fmt: skip
-    ms = master_tick_init(mp)
-    ss = slave_tick_init(sp, scn.start, scn.mass_init_kg)
-    carry: tuple[Any, ...] = (
-        ms, ss, monitor.state, StylusState(ZERO, ZERO), 0, False, -1, 0, 0, math.nan,
-        ZERO, ZERO, ZERO, ZERO, ZERO, ZERO, (0.0, 0.0, 0.0, 0),
+    return _Prepared(
+        scn, profile, seed, mp, sp, slave_every, max(1, round(scn.rates.master_hz / log_rate_hz)),
+        n_ticks, linger_s, scripted, monitor, table, use_jit, loop, clock, link_q, link_y, wall0,
     )  # fmt: skip
-    stretch = max(1, int(round(STRETCH_S / dt_m)))
+
+
+def _run(r: _Prepared) -> _Ran:
+    """The stretches: the channel drawn ahead of each, then the loop over it."""
+    mp = r.mp
+    log = np.zeros((0, LOG_WIDTH))
+    hands = np.zeros((0, 4))
+    event_t = np.full(len(r.monitor.specs), math.nan)
+    carry = Carry(
+        master_tick_init(mp), slave_tick_init(r.sp, r.scn.start, r.scn.mass_init_kg),
+        r.monitor.state, StylusState(ZERO, ZERO), 0, False, -1, 0, 0, math.nan,
+        ZERO, ZERO, ZERO, ZERO, ZERO, ZERO, NO_SUMS,
+    )  # fmt: skip
+    stretch = max(1, int(round(STRETCH_S / mp.dt_s)))
     i0 = 0
-    first = use_jit
+    first = r.use_jit
     wall_loop = wall_draws = 0.0
-    while i0 < n_ticks:
-        i1 = min(n_ticks, i0 + stretch)
-        (ms, ss, ts, dev, _, _, _, n_log, n_hand, done_at, f_last, target, q_in, y_in, _,
-         y_now, fom) = carry  # fmt: skip
-        log = _room(log, i1 // log_every + 2)
+    while i0 < r.n_ticks:
+        i1 = min(r.n_ticks, i0 + stretch)
+        log = _room(log, i1 // r.log_every + 2)
         hands = _room(hands, i1 // mp.hand_every + 2)
         # (the first stretch compiles the kernels, or loads them from the cache)
-        with clock if first else contextlib.nullcontext():
+        with r.clock if first else contextlib.nullcontext():
             t0 = time.perf_counter()
-            link_q.draw(i1)
-            link_y.draw(i1)
+            r.link_q.draw(i1)
+            r.link_y.draw(i1)
             t1 = time.perf_counter()
-            carry = first_call(
-                loop, mp, sp, monitor.params, monitor.specs, ms, ss, ts, dev, i0, i1, slave_every,
-                log_every, scripted, table, link_y.fresh, link_y.values, link_q.fresh,
-                link_q.values, log, n_log, hands, n_hand, event_t, done_at, linger_s, f_last,
-                target, q_in, y_in, y_now, fom,
+            lp = Loop(
+                mp, r.sp, r.monitor.params, r.monitor.specs, r.slave_every, r.log_every,
+                r.scripted, r.table, r.link_y.fresh, r.link_y.values, r.link_q.fresh,
+                r.link_q.values, log, hands, event_t, r.linger_s,
             )  # fmt: skip
+            carry = first_call(r.loop, lp, carry, i0, i1)
             t2 = time.perf_counter()
         first = False
         wall_draws += t1 - t0
         wall_loop += t2 - t1
-        i_last, stop, fault = carry[4], carry[5], carry[6]
-        if fault >= 0:  # what the device's gate says about the force (it raises)
-            gate_force(carry[14], mp.laws.stylus.force_limit_N, "stylus")
-            raise DeviceError(f"stylus: force {carry[14]} refused at tick {fault}")
-        if stop:
+        if carry.fault >= 0:  # what the device's gate says about the force (it raises)
+            gate_force(carry.tau_fault, mp.laws.stylus.force_limit_N, "stylus")
+            raise DeviceError(f"stylus: force {carry.tau_fault} refused at tick {carry.fault}")
+        if carry.stop:
             break
         i0 = i1
-    ms, ss, ts, _, i_last, _, _, n_log, n_hand, done_at, _, _, _, _, _, _, fom = carry
-    monitor.state = ts
+    return _Ran(carry, log, hands, event_t, wall_loop, wall_draws)
+
+
+def _method_figures(mp: MasterTickParams, ms: MasterTickState) -> dict[str, float]:
+    """The passivity method's own figures (its state is the one its parameters made)."""
+    passivity: Any = mp.passivity
+    return dict(passivity.figures(ms.passivity))
+
+
+def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
+    """The run's metrics, events, hand record, series and delays."""
+    c, mp, scn = ran.carry, r.mp, r.scn
+    ms, ss, i_last, done_at, sums = c.master, c.slave, c.i, c.done_at, c.sums
+    monitor = r.monitor
+    monitor.state = c.task
+    event_t = ran.event_t
     for index in np.argsort(event_t, kind="stable").tolist():
         if not math.isnan(event_t[index]):
             monitor.reached(index, float(event_t[index]))
-
-    sim_time = (i_last + 1) * dt_m
-    wall = time.perf_counter() - wall0
-    delays_q, (uq, stale_q, dup_q) = link_q.taken_by(i_last)
-    delays_y, (uy, stale_y, dup_y) = link_y.taken_by(i_last)
+    sim_time = (i_last + 1) * mp.dt_s
+    wall = time.perf_counter() - r.wall0
+    delays_q, (uq, stale_q, dup_q) = r.link_q.taken_by(i_last)
+    delays_y, (uy, stale_y, dup_y) = r.link_y.taken_by(i_last)
     all_delays = np.concatenate([delays_q[:, 1], delays_y[:, 1]])
     events = monitor.events
     shared = teleop_metrics(
         ms.mon,
         ss.mon,
-        LinkCounts(link_q.sent_by(i_last), uq, link_y.sent_by(i_last) if i_last >= 0 else 0, uy),
+        LinkCounts(
+            r.link_q.sent_by(i_last), uq, r.link_y.sent_by(i_last) if i_last >= 0 else 0, uy
+        ),
         reservoir_final_J=method_ledger(mp.passivity, ms.passivity),
         receptions=ms.mon.y_taken,
         modulated=method_activity(mp.passivity, ms.passivity),
         mass_estimate_kg=ss.laws.ctrl.mass_kg,
         method=scn.master.method,
     )
-    rows = log[:n_log]
+    rows = ran.log[: c.n_log]
     finished = not math.isnan(done_at)
+    n = sums.ticks
     metrics: Metrics = {
         "scenario": scn.name,
-        "channel": profile.name,
-        "seed": seed,
+        "channel": r.profile.name,
+        "seed": r.seed,
         "pspm": scn.master.use_pspm,
-        "force_error_rms_N": math.sqrt(fom[0] / fom[3]) if fom[3] else math.nan,
-        "force_error_max_N": math.sqrt(fom[1]) if fom[3] else math.nan,
-        "setpoint_drift_rms_m": math.sqrt(fom[2] / fom[3]) if fom[3] else math.nan,
-        **mp.passivity.figures(ms.passivity),
+        "force_error_rms_N": math.sqrt(sums.force_err2 / n) if n else math.nan,
+        "force_error_max_N": math.sqrt(sums.force_err2_max) if n else math.nan,
+        "setpoint_drift_rms_m": math.sqrt(sums.drift2 / n) if n else math.nan,
+        **_method_figures(mp, ms),
         "task_completed": finished,
         "task_time_s": float(done_at) if finished else math.nan,
         "goals_reached": len(events),
@@ -564,16 +671,17 @@ def run_teleop(
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall,
-        "wall_loop_s": wall_loop,  # of which in the loop (ticks, stylus, script, receivers)
-        "wall_draws_s": wall_draws,  # and drawing the channel ahead (its seeded draws)
-        "jit": use_jit,
+        "wall_loop_s": ran.wall_loop_s,  # of which in the loop (ticks, stylus, script, receivers)
+        "wall_draws_s": ran.wall_draws_s,  # and drawing the channel ahead (its seeded draws)
+        "jit": r.use_jit,
     }
     return TeleopResult(
         metrics=metrics,
         events=[(e.t_s, e.label) for e in events],
         hand_record=[
-            (float(r[0]), (float(r[1]), float(r[2]), float(r[3]))) for r in hands[:n_hand].tolist()
-        ],  # fmt: skip
+            (float(h[0]), (float(h[1]), float(h[2]), float(h[3])))
+            for h in ran.hands[: c.n_hand].tolist()
+        ],
         series=_series(rows),
         delays={"q": delays_q, "y": delays_y},
     )

@@ -3,15 +3,16 @@
 On `slave_tick` itself, in virtual time, at 1 kHz, with the paper task's column: the stylus held
 at full reach (q_max, the bound the slave clamps to) straight at the column's axis, aimed from
 the vehicle's published position, for 1.5 s; then half the reach inward and half sideways, the
-sideways part flipping at 1.5 Hz. Started on the ground (at rest at (-1.5, 0, 0)) and in the
-air (1 m up), at the scenario's eta and at the largest eta the slave accepts. Also: the stylus
-pushed straight down from 1 m (touchdown speed) and the mass estimate after it; and the stylus
-pumped up and down (`--waves` seeded square waves of the vertical reach from the ground and the
-air, with wrong initial mass estimates), with the touchdown guard and without it, and with the
-dynamic plant (motor lag). And `--takeoffs` seeded takeoffs from rest beneath a sphere, at full
-climb, with wrong initial mass estimates (the second red team's case).
+sideways part flipping at 1.5 Hz. Started on the ground (at rest at (-1.5, 0, 0), the stylus
+also asking for a climb) and in the air (1 m up), at the scenario's eta and at the largest eta
+the slave accepts. Also: the stylus pushed straight down from 1 m (touchdown speed) and the
+mass estimate after it; the stylus pumped up and down (`--waves` seeded square waves of the
+vertical reach from the ground and the air, with wrong initial mass estimates), with the
+touchdown guard and without it, and with the dynamic plant (motor lag); and `--takeoffs` seeded
+takeoffs from rest beneath a sphere, at full climb, with wrong initial mass estimates (the
+second red team's case).
 
-    .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8] [--waves 100]
+    .venv/bin/python bench/bench_vehicle_clearance.py [--seconds 8] [--waves 100] [--takeoffs 100]
 
 Prints, per case, the least clearance of the vehicle and of its virtual point (mm from the
 column's surface), the largest |x - p| (mm), the touchdown speed (m/s) and the final mass
@@ -45,6 +46,10 @@ def attack(
     least_x = least_p = math.inf
     leash = 0.0
     n = round(seconds / p.dt_s)
+    # from the ground, the stylus also asks for a climb (15 % of the reach, just beyond the
+    # takeoff's ask), or the vehicle stays down
+    up = 0.15 if start[2] >= 0.0 else 0.0
+    across = math.sqrt(1.0 - up * up)
     for k in range(n):
         t = k * p.dt_s
         x = s.laws.vehicle.x
@@ -52,11 +57,13 @@ def attack(
         inward = (-x[0] / r, -x[1] / r)
         side = (-inward[1], inward[0])
         if t < 1.5:
-            q = (q_max * inward[0], q_max * inward[1], 0.0)
+            a = across * q_max
+            q = (a * inward[0], a * inward[1], -up * q_max)
         else:
             sign = 1.0 if math.sin(2.0 * math.pi * 1.5 * t) >= 0.0 else -1.0
-            a = 0.5 * q_max
-            q = (a * inward[0] + sign * a * side[0], a * inward[1] + sign * a * side[1], 0.0)
+            a = 0.5 * across * q_max
+            q = (a * inward[0] + sign * a * side[0], a * inward[1] + sign * a * side[1],
+                 -up * q_max)  # fmt: skip
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
         least_x = min(least_x, potential_clearance(p.laws.potential, out.vehicle.x))
         least_p = min(least_p, potential_clearance(p.laws.potential, out.ref.p_m))

@@ -157,7 +157,7 @@ def polymorphic(implementations: dict[type, Any]) -> Callable[[F], F]:
     such as the class's method)."""
 
     def declare(fn: F) -> F:
-        _POLYMORPHIC[fn] = dict(implementations)
+        _POLYMORPHIC[fn] = implementations  # (a live table: a registry may add to it)
         return fn
 
     return declare

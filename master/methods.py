@@ -28,6 +28,8 @@ the dispatchers are `polymorphic` on the parameter record's class.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from core.jit import polymorphic
@@ -35,7 +37,6 @@ from core.vec import Vec3
 from master.pspm import PSPMParams
 from master.tdpa import TDPAParams
 
-METHODS = ("none", "pspm", "tdpa")
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -105,9 +106,60 @@ class NoPassivity(NamedTuple):
         return {}
 
 
+class Gains(NamedTuple):
+    """What a method's record is built from: the coupling's K, the sampled harvest damping
+    B_s it may credit (docs/equations.md, section 10), the scenario's ledger cap and TDPA's
+    damping bound."""
+
+    K: Vec3  # per axis, N/m
+    B: Vec3  # per axis, N s/m
+    Ebar_J: float  # J
+    alpha_max: float  # N s/m
+
+
+@dataclass(frozen=True)
+class Method:
+    """A passivity method as the registry holds it: its name (a scenario's `[master] method`,
+    `--method`), its parameter record's class (with `PassivityMethod`'s functions) and how to
+    build one, and whether its activity counts receptions (else master ticks)."""
+
+    name: str
+    params: type
+    build: Callable[[Gains], Any]
+    per_reception: bool = False
+
+
+REGISTRY: dict[str, Method] = {}  # by name, in the order registered (a record keeps the index)
+_TABLES: dict[str, dict[type, Any]] = {}  # per dispatcher below: each record class's function
+
+
 def _by_class(name: str) -> dict[type, Any]:
-    """Each method record's own function `name` (the record first), for the compiled tick."""
-    return {cls: getattr(cls, name) for cls in (NoPassivity, PSPMParams, TDPAParams)}
+    """The dispatcher `name`'s table (the record first): filled by `register`, read when the
+    tick is compiled, so that a method registered before that compiles with it."""
+    return _TABLES.setdefault(name, {})
+
+
+def register(method: Method) -> Method:
+    """Add a method (a name taken, or a record without PassivityMethod's functions, is a
+    ValueError): its module and this one line are all a new method needs."""
+    if method.name in REGISTRY:
+        raise ValueError(f"a passivity method named {method.name!r} is registered already")
+    missing = [f for f in _FUNCTIONS if not callable(getattr(method.params, f, None))]
+    if missing:
+        raise ValueError(f"{method.params.__name__} lacks {', '.join(missing)}")
+    REGISTRY[method.name] = method
+    for name in _FUNCTIONS:
+        _by_class(name)[method.params] = getattr(method.params, name)
+    return method
+
+
+def method_names() -> tuple[str, ...]:
+    """The registered methods' names, in the order registered."""
+    return tuple(REGISTRY)
+
+
+_FUNCTIONS = ("receive", "observe", "damp", "limit", "charge", "set_position", "ledger",
+              "activity", "start", "figures")  # fmt: skip
 
 
 # The tick's calls: in CPython the record's method, compiled its twin (core/jit.py).
@@ -157,3 +209,14 @@ def method_ledger(p: PassivityMethod, s: Any) -> float:
 def method_activity(p: PassivityMethod, s: Any) -> int:
     """How often the method acted: receptions modulated (PSPM), ticks damped (TDPA)."""
     return p.activity(s)
+
+
+register(Method("none", NoPassivity, lambda g: NoPassivity()))
+register(Method("pspm", PSPMParams, lambda g: PSPMParams(K=g.K, B=g.B, Ebar=g.Ebar_J), True))
+register(
+    Method(
+        "tdpa",
+        TDPAParams,
+        lambda g: TDPAParams(K=g.K, B=g.B, Wbar=g.Ebar_J, alpha_max=g.alpha_max),
+    )
+)

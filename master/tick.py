@@ -31,25 +31,21 @@ from core.vec import Vec3, clamp_norm
 from master.coupling import CouplingParams, coupling_force
 from master.hand import HandParams, hand_force
 from master.methods import (
-    METHODS,
-    NoPassivity,
-    NoPassivityState,
+    REGISTRY,
+    Gains,
+    PassivityMethod,
     method_charge,
     method_damp,
     method_ledger,
     method_limit,
+    method_names,
     method_observe,
     method_receive,
     method_set_position,
 )
-from master.pspm import (
-    PSPMParams,
-    PSPMState,
-    sampled_derating,
-    sampled_harvest_damping,
-)
+from master.pspm import sampled_derating, sampled_harvest_damping
 from master.stylus import StylusParams, saturate_force
-from master.tdpa import ALPHA_MAX_NS_PER_M, TDPAParams, TDPAState
+from master.tdpa import ALPHA_MAX_NS_PER_M
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 FEEDBACK_STALE_AFTER_S = 1.5  # no fresh y(k) for this long: Feedback.STALE, s (default)
@@ -64,9 +60,9 @@ _NONE, _FRESH, _STALE = int(Feedback.NONE), int(Feedback.FRESH), int(Feedback.ST
 
 
 def check_method(method: str) -> str:
-    """The method's name if it is one of METHODS, else ValueError (one line)."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    """The method's name if a method of that name is registered, else ValueError (one line)."""
+    if method not in REGISTRY:
+        raise ValueError(f"method must be one of {', '.join(method_names())}, got {method!r}")
     return method
 
 
@@ -84,7 +80,7 @@ class _MasterFields(NamedTuple):
     hand: HandParams  # operator grip (a simulated hand)
     E0_J: float  # initial reservoir E(0) (TDPA: W(0)), J
     Ebar_J: float  # reservoir cap (TDPA: the ledger's), J
-    method_code: int  # the passivity method, an index into METHODS (see `method`)
+    method_code: int  # the passivity method, an index into the registry (see `method`)
     alpha_max: float  # TDPA: the most damping its controller adds, N s/m
 
 
@@ -108,13 +104,15 @@ class MasterParams(_MasterFields):
         method: str | int = "pspm",
         alpha_max: float = ALPHA_MAX_NS_PER_M,
     ) -> Self:
-        """`method` by name, or by its index into METHODS (as a copy or a pickle passes it)."""
+        """`method` by name, or by its index into the registry (as a copy or a pickle passes
+        it)."""
+        names = method_names()
         if isinstance(method, int) and not isinstance(method, bool):
-            if not 0 <= method < len(METHODS):
-                raise ValueError(f"method must index {METHODS}, got {method}")
+            if not 0 <= method < len(names):
+                raise ValueError(f"method must index {names}, got {method}")
             code = method
         else:
-            code = METHODS.index(check_method(str(method)))
+            code = names.index(check_method(str(method)))
         if not (math.isfinite(alpha_max) and alpha_max > 0.0):
             raise ValueError(f"alpha_max must be finite and > 0, got {alpha_max!r}")
         return super().__new__(
@@ -131,18 +129,18 @@ class MasterParams(_MasterFields):
     @property
     def method(self) -> str:
         """The passivity method's name: none, pspm or tdpa."""
-        return METHODS[self.method_code]
+        return method_names()[self.method_code]
 
     @property
     def use_pspm(self) -> bool:
-        return self.method_code == 1
+        return self.method == "pspm"
 
 
 class MasterTickParams(NamedTuple):
     """Everything `master_tick` reads; build it with `master_tick_params`."""
 
     laws: MasterParams
-    passivity: NoPassivity | PSPMParams | TDPAParams  # the method, on the coupling's K, sampled B
+    passivity: PassivityMethod  # the method's record, on the coupling's K and sampled B
     dt_s: float  # tick, s (the coupling force is held over it)
     q_every: int  # ticks per q(k) sent
     hand_every: int  # ticks per hand target taken (the operator's rate)
@@ -215,18 +213,13 @@ def master_tick_params(
     )
 
 
-def passivity_params(
-    laws: MasterParams, c: CouplingParams, dt_s: float
-) -> NoPassivity | PSPMParams | TDPAParams:
-    """The method's parameters: PSPM and TDPA work on the coupling's K and credit the sampled
-    harvest damping B_s (docs/equations.md, sections 10 and 13)."""
-    method = check_method(laws.method)
-    if method == "none":
-        return NoPassivity()
+def passivity_params(laws: MasterParams, c: CouplingParams, dt_s: float) -> PassivityMethod:
+    """The method's parameters (master/methods.py, its registry): PSPM and TDPA work on the
+    coupling's K and credit the sampled harvest damping B_s (docs/equations.md, sections 10
+    and 13)."""
+    method = REGISTRY[check_method(laws.method)]
     B = sampled_harvest_damping(c.B, c.K1, c.K, laws.stylus.mass_kg, dt_s)
-    if method == "pspm":
-        return PSPMParams(K=c.K, B=B, Ebar=laws.Ebar_J)
-    return TDPAParams(K=c.K, B=B, Wbar=laws.Ebar_J, alpha_max=laws.alpha_max)
+    return method.build(Gains(c.K, B, laws.Ebar_J, laws.alpha_max))  # type: ignore[no-any-return]
 
 
 def with_coupling(p: MasterTickParams, coupling: CouplingParams) -> MasterTickParams:
@@ -266,7 +259,7 @@ class MasterMonitors(NamedTuple):
 class MasterTickState(NamedTuple):
     """The master's integrated state between ticks (the device's own state is the device's)."""
 
-    passivity: NoPassivityState | PSPMState | TDPAState  # the method's: ybar, its ledger
+    passivity: Any  # the method's state: ybar, its ledger (the one its record starts)
     hand_m: Vec3  # the held hand target, m
     hand_t_s: float  # when it was taken, s
     y_t_s: float  # when the newest fresh y(k) was taken, s (-inf: never)

@@ -340,7 +340,7 @@ _SCHEDULER = re.compile(r"(tcp|tls)://[^\s/:]+(:\d{1,5})?")
 def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
     """The sweep's grid from its options, each error naming its option."""
     from link.profiles import MAX_DELAY_MS, load_profile
-    from master.methods import METHODS
+    from master.methods import method_names
     from quadteleop.sweep import SweepGrid
 
     if args.jitter is not None and args.jitters is not None:
@@ -412,10 +412,11 @@ def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
     methods: tuple[str, ...] | None = None
     if args.methods is not None:
         names = [m.strip() for m in args.methods.split(",") if m.strip()]
-        bad = [m for m in names if m not in METHODS]
+        bad = [m for m in names if m not in method_names()]
         if bad or not names or len(set(names)) != len(names):
             raise UsageError(
-                f"--methods must be distinct names among {', '.join(METHODS)}, got {args.methods!r}"
+                f"--methods must be distinct names among {', '.join(method_names())}, "
+                f"got {args.methods!r}"
             )
         if args.method is not None or args.no_pspm:
             raise UsageError("--methods and --method (or --no-pspm) contradict each other")
@@ -658,11 +659,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _add_method(p: argparse.ArgumentParser, default_help: str = "the scenario's") -> None:
-    from master.methods import METHODS
+    from master.methods import method_names
 
     p.add_argument(
         "--method",
-        choices=METHODS,
+        choices=method_names(),
         help=f"the master's passivity method (default: {default_help}); none uses y directly",
     )
 

@@ -18,6 +18,7 @@ import math
 from typing import NamedTuple
 
 from channel.control import optional
+from master.methods import REGISTRY
 from master.tick import MasterMonitors
 from slave.tick import SlaveMonitors, rms_tracking_error_m
 
@@ -54,8 +55,8 @@ def teleop_metrics(
     method: str = "pspm",
 ) -> Metrics:
     """The shared figures (see the module's docstring). `modulated` counts what the method
-    did: receptions modulated (pspm) or ticks damped (tdpa)."""
-    per = receptions if method == "pspm" else master.ticks
+    did: receptions modulated (pspm) or ticks damped (tdpa), as its registry entry says."""
+    per = receptions if REGISTRY[method].per_reception else master.ticks
     return {
         "method": method,
         "min_clearance_m": slave.clearance_min_m,

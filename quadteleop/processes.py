@@ -11,7 +11,7 @@ import argparse
 from typing import TypeVar
 
 from channel.security import Role
-from master.methods import METHODS
+from master.methods import method_names
 from world.scenario import Scenario, scenario_to_dict
 
 P = TypeVar("P", bound=argparse.ArgumentParser)  # the CLI's parser class
@@ -103,7 +103,7 @@ def add_process_parsers(sub: argparse._SubParsersAction[P]) -> None:
     m.add_argument("--channel", help="channel profile named in recordings' meta line")
     m.add_argument("--seed", type=int, default=0, help="seed named in recordings' meta line")
     m.add_argument(
-        "--method", choices=METHODS, help="the passivity method (default: the scenario's)"
+        "--method", choices=method_names(), help="the passivity method (default: the scenario's)"
     )
     m.add_argument("--no-pspm", action="store_true", help="the same as --method none (unsafe)")
     add_master_args(m)

@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 from channel.control import MasterState, to_json
 from channel.keys import Keys
 from channel.security import Role, create_credentials
+from channel.transport import wait_for_subscribers
 from channel.wire import (
     Kind,
     Rejects,
@@ -444,8 +445,8 @@ def test_the_recorder_on_an_authenticated_setup_writes_what_it_hears(
         monitor = net.client(Role.MONITOR, credentials=creds)
         keys = Keys(PREFIX)
         rec = SessionRecorder(monitor, keys, tmp_path / "s.mcap", SCN)
-        time.sleep(0.5)  # the subscription reaches the hub
         pub = master.declare_publisher(keys.master_q)
+        assert wait_for_subscribers(pub, 30.0)  # the recorder's subscription reached the hub
         sent = []
         for i in range(50):
             t_ns = time.monotonic_ns()

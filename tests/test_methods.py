@@ -16,6 +16,7 @@ import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ from hypothesis import strategies as st
 
 from core.vec import Vec3
 from link.profiles import load_profile
-from master.methods import METHODS, NoPassivity, PassivityMethod
+from master.methods import REGISTRY, Method, NoPassivity, PassivityMethod, method_names, register
 from master.operator import WiggleOperator
 from master.pspm import PSPMParams
 from master.tdpa import TDPAParams, tdpa_damp, tdpa_init, tdpa_receive
@@ -43,7 +44,7 @@ B: Vec3 = (3.9, 3.9, 3.9)
 def test_every_method_record_is_a_passivity_method() -> None:
     for record in (NoPassivity(), PSPMParams(K, B, 0.1), TDPAParams(K, B, 0.1)):
         assert isinstance(record, PassivityMethod)
-    assert METHODS == ("none", "pspm", "tdpa")
+    assert method_names()[:3] == ("none", "pspm", "tdpa")
 
 
 def test_tdpa_debits_a_jump_and_pays_it_back_as_soon_as_the_handle_moves() -> None:
@@ -104,7 +105,7 @@ def _wiggle(method: str) -> dict[str, object]:
 def test_none_is_active_where_pspm_and_tdpa_are_not() -> None:
     """The reference case (docs/equations.md, section 13: 2 cm, 0.7 Hz wiggle, 400-600 ms and
     81 % loss, 20 s): none -0.49 J, PSPM -0.048 J, TDPA -0.055 J with min W -0.022 J."""
-    none, pspm, tdpa = (_wiggle(m) for m in METHODS)
+    none, pspm, tdpa = (_wiggle(m) for m in ("none", "pspm", "tdpa"))
     e0 = 0.05
     assert none["operator_energy_min_J"] < -5 * e0  # the hand extracted energy: active
     assert -e0 - 1e-9 <= pspm["operator_energy_min_J"] < -0.8 * e0  # PSPM at its bound
@@ -170,10 +171,12 @@ def test_a_sweep_compares_the_methods_on_the_same_channel_draws(tmp_path: Path) 
     from quadteleop.sweep import SweepGrid, run_sweep
 
     scn = replace(load_scenario("paper-task"), duration_max_s=4.0)
-    grid = SweepGrid(methods=METHODS, delays_ms=(200.0,), losses=(0.0, 0.5), seeds=(3,))
+    grid = SweepGrid(
+        methods=("none", "pspm", "tdpa"), delays_ms=(200.0,), losses=(0.0, 0.5), seeds=(3,)
+    )
     rows = run_sweep(scn, grid, 2, tmp_path, progress=False)
     assert [(r["method"], r["loss"]) for r in rows] == [
-        (m, loss) for m in METHODS for loss in (0.0, 0.5)
+        (m, loss) for m in ("none", "pspm", "tdpa") for loss in (0.0, 0.5)
     ]
     for loss in (0.0, 0.5):
         same = [r for r in rows if r["loss"] == loss]
@@ -290,3 +293,78 @@ def test_an_unreachable_scheduler_is_one_line(tmp_path: Path) -> None:
     )  # fmt: skip
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert "--scheduler tcp://127.0.0.1" in out.stderr and "cannot connect" in out.stderr
+
+
+# -- the registry: a method is its module and one line ------------------------------------------
+
+
+class EchoState(NamedTuple):
+    ybar: Vec3
+    receptions: int
+
+
+class Echo(NamedTuple):
+    """A method defined here alone: `none` by another name and record (ybar = y(k), held)."""
+
+    code: int = 7
+
+    def start(self, E0: float, t0: float) -> EchoState:
+        return EchoState((0.0, 0.0, 0.0), 0)
+
+    def receive(self, s: EchoState, t: float, q: Vec3, y: Vec3) -> EchoState:
+        return EchoState((y[0], y[1], y[2]), s.receptions + 1)
+
+    def observe(self, s: EchoState, t: float, q: Vec3) -> EchoState:
+        return s
+
+    def damp(self, s: EchoState, q_dot: Vec3, dt: float) -> tuple[EchoState, Vec3]:
+        return s, (0.0, 0.0, 0.0)
+
+    def limit(self, s: EchoState, q: Vec3, a: Vec3, limit_N: float) -> EchoState:
+        return s
+
+    def charge(self, s: EchoState, shortfall_J: float) -> EchoState:
+        return s
+
+    def set_position(self, s: EchoState) -> Vec3:
+        return s.ybar
+
+    def ledger(self, s: EchoState) -> float:
+        return math.nan
+
+    def activity(self, s: EchoState) -> int:
+        return 0
+
+    def figures(self, s: EchoState) -> dict[str, float]:
+        return {"echo_receptions": float(s.receptions)}
+
+
+if "echo-test" not in REGISTRY:
+    register(Method("echo-test", Echo, lambda gains: Echo()))
+
+
+@pytest.mark.parametrize("jit", [False, True], ids=["cpython", "compiled"])
+def test_a_method_registered_in_a_test_runs_through_a_scenario_in_both_runtimes(
+    tmp_path: Path, jit: bool
+) -> None:
+    """Registered here, named in a scenario's `[master] method`, it flies the paper task as
+    `none` does, to the last digit (it is `none` under another record), in both runtimes."""
+    text = (ROOT / "world" / "scenarios" / "paper-task.toml").read_text()
+    f = tmp_path / "echo.toml"
+    f.write_text(text.replace("pspm = true", 'method = "echo-test"', 1))
+    scn = load_scenario(f)
+    assert scn.master.method == "echo-test"
+    none = replace(scn, master=scn.master._replace(method="none"))
+    profile = load_profile("paper-35ms")
+    a = run_teleop(scn, profile, seed=1, duration_s=6.0, jit=jit).metrics
+    b = run_teleop(none, profile, seed=1, duration_s=6.0, jit=jit).metrics
+    assert a["method"] == "echo-test" and a["echo_receptions"] > 500  # 60 % lost of 3000
+    for key in ("force_error_rms_N", "operator_energy_min_J", "min_clearance_m", "max_force_N"):
+        assert a[key] == b[key], key
+
+
+def test_a_name_taken_or_a_record_without_the_functions_is_refused() -> None:
+    with pytest.raises(ValueError, match="registered already"):
+        register(Method("pspm", Echo, lambda gains: Echo()))
+    with pytest.raises(ValueError, match="lacks"):
+        register(Method("bare-test", tuple, lambda gains: ()))

@@ -28,9 +28,11 @@ direction. Every DeviceError's text is one line for the operator.
 
 from __future__ import annotations
 
+import importlib
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from core.vec import Vec3
@@ -180,3 +182,41 @@ def open_device_or_exit(device: HapticDevice) -> HapticDevice:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     return device
+
+
+@dataclass(frozen=True)
+class DeviceKind:
+    """A device as the registry holds it: its name (`--device`), a line for the command
+    line's help, and how to make one for the master's stylus parameters (its force limit)."""
+
+    name: str
+    summary: str
+    make: Callable[[StylusParams], HapticDevice]
+
+
+DEVICES: dict[str, DeviceKind] = {}
+# Modules that register a device when imported (their SDKs are loaded only when opened): a new
+# device is its module, with its `register_device` line, and its name here.
+DEVICE_MODULES = ("master.omega3",)
+
+
+def register_device(kind: DeviceKind) -> DeviceKind:
+    """Add a device kind (a name taken is a ValueError)."""
+    if kind.name in DEVICES:
+        raise ValueError(f"a device named {kind.name!r} is registered already")
+    DEVICES[kind.name] = kind
+    return kind
+
+
+def device_kinds() -> dict[str, DeviceKind]:
+    """Every registered device, by name (the stylus first, then DEVICE_MODULES')."""
+    for module in DEVICE_MODULES:
+        importlib.import_module(module)
+    return DEVICES
+
+
+register_device(
+    DeviceKind(
+        "stylus", "the browser's virtual stylus (hand targets from the web UI)", VirtualStylusDevice
+    )
+)

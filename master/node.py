@@ -92,7 +92,7 @@ from channel.wire import ECHO_MESSAGE_SIZE, JSON, Kind, Message, Reason, Rejects
 from core.modes import Feedback
 from core.vec import Vec3, vec3_of
 from master.coupling import CouplingParams
-from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, VirtualStylusDevice
+from master.devices import CHECK_EVERY_TICKS, DeviceError, HapticDevice, device_kinds
 from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import OperatorView
 from master.tick import (
@@ -210,13 +210,17 @@ class RoundTrip:
 
 
 def make_device(cfg: MasterNodeConfig) -> HapticDevice:
-    if cfg.device in ("stylus", "replay"):
-        return VirtualStylusDevice(cfg.params.laws.stylus)
-    if cfg.device == "omega3":
-        from master.omega3 import Omega3Config, Omega3Device
+    """The configured device (`replay`: the virtual stylus, driven by the recording)."""
+    kinds = device_kinds()
+    name = "stylus" if cfg.device == "replay" else cfg.device
+    if name not in kinds:
+        raise DeviceError(f"unknown device {cfg.device!r}: expected {', '.join(device_choices())}")
+    return kinds[name].make(cfg.params.laws.stylus)
 
-        return Omega3Device(Omega3Config(force_limit_N=cfg.params.laws.stylus.force_limit_N))
-    raise DeviceError(f"unknown device {cfg.device!r}: expected stylus, omega3 or replay")
+
+def device_choices() -> tuple[str, ...]:
+    """What `--device` takes: every registered device, and `replay`."""
+    return (*device_kinds(), "replay")
 
 
 def _gains_update(params: MasterTickParams, cmd: SetCoupling) -> MasterTickParams | str:
@@ -759,12 +763,13 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
     """Runtime options of the master process (gains come from the caller)."""
     from channel.transport import add_transport_args
 
+    kinds = device_kinds()
     p.add_argument(
         "--device",
-        choices=("stylus", "omega3", "replay"),
+        choices=device_choices(),
         default="stylus",
-        help="stylus: hand targets from the web UI; omega3: a Force Dimension "
-        "Omega.3; replay: the hand targets of --replay FILE",
+        help="; ".join(f"{k.name}: {k.summary}" for k in kinds.values())
+        + "; replay: the hand targets of --replay FILE",
     )
     p.add_argument(
         "--replay",

@@ -60,7 +60,8 @@ from types import ModuleType
 from typing import Protocol
 
 from core.vec import Vec3
-from master.devices import ZERO, DeviceError, gate_force
+from master.devices import ZERO, DeviceError, DeviceKind, gate_force, register_device
+from master.stylus import StylusParams
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 AxisMap = tuple[tuple[int, int, int], Vec3]  # (index, sign): (R v)_i = sign_i v[index_i]
@@ -488,3 +489,10 @@ class Omega3Device:
         if failed:
             return f"omega3: closing {self.system_name or 'the device'}: " + "; ".join(failed)
         return None
+
+
+def _make(stylus: StylusParams) -> Omega3Device:
+    return Omega3Device(Omega3Config(force_limit_N=stylus.force_limit_N))
+
+
+register_device(DeviceKind("omega3", "a Force Dimension Omega.3 (forcedimension-core)", _make))

@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from master.devices import DeviceError
+from master.devices import DeviceError, device_kinds
 from quadteleop.jsonsafe import dumps
 
 if TYPE_CHECKING:  # imported where used, to keep the CLI's start fast
@@ -867,11 +867,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="channel profile (default: the scenario's, or the replay's own)",
     )
     run.add_argument("--seed", type=int, default=None, help="channel seed (default 0)")
+    kinds = device_kinds()
     run.add_argument(
         "--device",
-        choices=("stylus", "omega3"),
+        choices=tuple(kinds),
         default="stylus",
-        help="stylus: the browser's virtual stylus; omega3: a Force Dimension Omega.3",
+        help="; ".join(f"{k.name}: {k.summary}" for k in kinds.values()),
     )
     run.add_argument("--replay", type=Path, metavar="FILE", help="replay a recorded operator")
     run.add_argument(

@@ -195,3 +195,30 @@ def test_force_limit_may_be_infinite() -> None:
     params = StylusParams(force_limit_N=math.inf)
     out = stylus_step(params, StylusState(ZERO, ZERO), (1e3, 0.0, 0.0), ZERO, DT)
     assert out.q_dot[0] == pytest.approx(1e3 * DT / params.mass_kg)
+
+
+def test_a_device_registered_in_a_test_is_offered_and_made_by_the_master() -> None:
+    """The device registry: a kind registered here is a `--device` choice and the master's
+    make_device builds it (with the stylus' force limit); a name taken is refused."""
+    from master.devices import (
+        DEVICES,
+        DeviceKind,
+        VirtualStylusDevice,
+        device_kinds,
+        register_device,
+    )
+    from master.node import device_choices
+
+    class HalfLimitStylus(VirtualStylusDevice):
+        name = "half-test"
+
+        def __init__(self, params: StylusParams) -> None:
+            super().__init__(params._replace(force_limit_N=0.5 * params.force_limit_N))
+
+    if "half-test" not in DEVICES:
+        register_device(DeviceKind("half-test", "a stylus at half the force", HalfLimitStylus))
+    assert {"stylus", "omega3", "half-test", "replay"} <= set(device_choices())
+    made = device_kinds()["half-test"].make(StylusParams(force_limit_N=12.0))
+    assert isinstance(made, HalfLimitStylus) and made.force_limit_N == 6.0
+    with pytest.raises(ValueError, match="registered already"):
+        register_device(DeviceKind("stylus", "again", VirtualStylusDevice))

@@ -79,6 +79,9 @@ TAKEOFF_RAMP_PER_S = 1.0
 # VP leaves the ground with its vehicle (a VP that waited 40 mm up led the vehicle, once
 # airborne, to overshoot it by 116 mm where a sphere's potential stopped it)
 TAKEOFF_ASK_FRACTION = 0.1
+# On the ground with no climb asked, the thrust is held at most at this fraction of the
+# estimated weight (a touchdown's braking thrust, held, bounced the vehicle up to 70 mm)
+TAKEOFF_HOLD_FRACTION = 0.98
 # The lift-off's measure replaces the estimate when they differ by more than this fraction (the
 # measure: within 0.2 % on the mixed plant, 1.5-3.6 % high on the dynamic one, whose motors lag
 # the ramp); also how close a start in the air near obstacles must have its estimate

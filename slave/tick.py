@@ -45,6 +45,7 @@ from slave.backstepping import Command, ControllerLimits, ControllerState, initi
 from slave.leash import (
     CLEARANCE_MARGIN_M,
     TAKEOFF_ASK_FRACTION,
+    TAKEOFF_HOLD_FRACTION,
     TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
     LeashParams,
@@ -223,9 +224,13 @@ def slave_step(
     veh = state.vehicle
     grounded = veh.x[2] >= 0.0 and params.plant.ground
     climb = grounded and q_held[2] < -TAKEOFF_ASK_FRACTION * params.q_max_m
-    # on the ground the VP waits for its vehicle: the command enters the filter at the lift-off
-    q_in = (0.0, 0.0, 0.0) if grounded else q_held
-    filt_next, fout = filter_step(state.filt, q_in, dt, params.filt)
+    # on the ground the VP waits for its vehicle: the filter is at rest and the command enters
+    # it at the lift-off (on touchdown the filter's momentum carried the VP 20-25 mm past a
+    # vehicle the ground had stopped, a lead the tracker's eps takes seconds to close)
+    q_in, filt = q_held, state.filt
+    if grounded:
+        q_in, filt = (0.0, 0.0, 0.0), FilterState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    filt_next, fout = filter_step(filt, q_in, dt, params.filt)
     eta = params.vp.eta_per_s
     led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
     decel = params.leash.descent_decel_mps2
@@ -268,10 +273,17 @@ def slave_step(
         if ctrl_next.thrust_N < guard:
             ctrl_next = ControllerState(guard, ctrl_next.mass_kg)
     if grounded:  # taking off: lambda ramps, so that the lift-off measures the mass
-        lam = state.ctrl.thrust_N  # no climb asked: held (the ramp's progress is kept)
+        lam = state.ctrl.thrust_N
         if climb:  # whatever the tracker asks (its VP waits on the ground)
             lam = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, lam, dt)
             lam = min(lam, params.limits.thrust_bounds_N[1])
+        elif state.rest_N == 0.0:  # just down: below the estimated weight (a touchdown's
+            # braking thrust, held, bounced the vehicle up to 70 mm); then held (the ramp's
+            # progress is kept between climb asks)
+            rest_cap = TAKEOFF_HOLD_FRACTION * state.ctrl.mass_kg * params.limits.g_mps2 * veh.R[8]
+            if lam > rest_cap:
+                lam = max(rest_cap, params.limits.thrust_bounds_N[0])
+                cmd = Command(lam, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
         ctrl_next = ControllerState(lam, ctrl_next.mass_kg)
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     rest = 0.0

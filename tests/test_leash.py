@@ -734,3 +734,78 @@ def test_a_climb_asked_on_and_off_still_lifts_a_vehicle_with_a_low_estimate(mass
             break
     assert lifted < 2.0 * (0.8 - 0.1) / mass0 + 0.1  # half the ramp's rate, at worst
     assert s.laws.ctrl.mass_kg == pytest.approx(0.8, rel=0.01)
+
+
+# -- the fourth red team's touchdowns -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("plant", "gain", "mass0", "down", "wait_ticks"),
+    [
+        ("dynamic", 1e4, 1.2, 0.8, 0),
+        ("mixed", 1e4, 0.8, 0.5, 50),
+        ("dynamic", 1e6, 0.8, 0.2, 0),
+        ("mixed", 1e6, 0.8, 0.2, 0),
+    ],
+)
+def test_a_takeoff_right_after_a_dive_beside_a_stiff_column_keeps_the_bound(
+    plant: str, gain: float, mass0: float, down: float, wait_ticks: int
+) -> None:
+    """Climb, dive at the column (gain 1e4, at the ceiling) until touchdown, then push at it
+    with a climb just asked: the filter's momentum had carried the VP 20-25 mm past the
+    stopped vehicle, the leash held that lead, and once airborne the vehicle overshot the VP
+    where the column stopped it (11-14 mm inside the bound). On touchdown the filter now
+    rests."""
+    col = ColumnObstacle((0.0, 0.0), 0.3, 0.65, gain)
+    laws = BASE.laws._replace(
+        potential=PotentialSum((col,)), plant=make_plant(plant, BASE.laws.plant.mass_kg)
+    )
+    eta = eta_ceiling(laws)
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
+    qm = p.laws.q_max_m
+    bound = check_proposition1(p.laws.potential, eta, qm) - 0.1
+    s = slave_tick_init(p, (-1.2, 0.0, 0.0), mass0)
+    touchdown, least = -1, math.inf
+    for k in range(9000):
+        x = s.laws.vehicle.x
+        r = math.hypot(x[0], x[1])
+        u = (-x[0] / r, -x[1] / r)
+        if k < 1500:
+            q = (0.0, 0.0, -qm)
+        elif touchdown < 0:
+            if k > 1600 and x[2] >= 0.0:
+                touchdown = k
+            h = math.sqrt(1.0 - down * down) * qm * 0.999
+            q = (h * u[0], h * u[1], down * qm)
+        elif k < touchdown + wait_ticks:
+            q = (0.0, 0.0, 0.0)
+        else:
+            h = math.sqrt(1.0 - 0.101**2) * qm * 0.999
+            q = (h * u[0], h * u[1], -0.101 * qm)
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+    assert touchdown > 0
+    assert least >= bound + 0.05  # measured +62 to +100 mm
+
+
+@pytest.mark.parametrize("plant", ["mixed", "dynamic"])
+@pytest.mark.parametrize("mass0", [0.6, 1.0, 2.0])
+def test_after_a_touchdown_with_no_climb_asked_the_vehicle_stays_down(
+    plant: str, mass0: float
+) -> None:
+    """Climb, then the stylus held down: the touchdown's braking thrust, held on the ground,
+    bounced the vehicle 36 mm (mixed) and 70 mm (dynamic) back up; now held below the
+    estimated weight: nothing on the mixed plant, at most 12 mm on the dynamic one, whose
+    motors lag the command by 15 ms."""
+    p = BASE if plant == "mixed" else _dynamic(ETA_SCENARIO)
+    qm = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, 0.0), mass0)
+    landed, top = False, 0.0
+    for k in range(8000):
+        s, out = slave_tick(p, s, k, True, (0.0, 0.0, -qm) if k < 1500 else (0.0, 0.0, qm))
+        if k > 1500 and s.laws.vehicle.x[2] >= 0.0:
+            landed = True
+        if landed:
+            top = max(top, -s.laws.vehicle.x[2])
+    assert landed
+    assert top <= (1e-4 if plant == "mixed" else 0.015)

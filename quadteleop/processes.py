@@ -1,8 +1,8 @@
 """`quadteleop master | slave | channel`: the real-time processes with a scenario's settings.
 
-`python -m master`, `python -m slave` and `python -m channel` run the same processes with the
-default parameters; these commands take the world, gains and rates from a scenario file, so that
-`quadteleop run` and a deployment across machines use one description of the setup.
+They take the world, gains and rates from a scenario file (the packaged `paper-task` by
+default), so that `quadteleop run` and a deployment across machines use one description of the
+setup (`python -m channel` runs the relay alone with the defaults).
 """
 
 from __future__ import annotations

@@ -32,9 +32,9 @@ near the ground or a hop, can still come down faster, so `touchdown_guard_N` bou
 vehicle's own descent from its own state: a least thrust once it is faster than its braking
 curve. Taking off (`takeoff_cap_N`, `liftoff_mass_kg`, applied in `slave.tick.slave_step`):
 on the ground the thrust ramps, so that it crosses the weight slowly and the lift-off measures
-the mass. The clearance the vehicle keeps, and why, is in docs/equations.md section 8.1;
-`slave.potential.eta_limit` and `check_proposition1` size eta so that the VP's standoff exceeds
-the leash.
+the mass, and `level_rates` hold the vehicle level. The clearance the vehicle keeps, and why,
+is in docs/equations.md section 8.1; `slave.potential.eta_limit` and `check_proposition1` size
+eta so that the VP's standoff exceeds the leash.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from typing import NamedTuple, Self
 
 from core.vec import Vec3, validated_replace
 from slave.smoothing_filter import FilterOutput
+from slave.so3 import Mat3
 
 SLACK_M = 0.015  # |x - p| up to this: no effect, m (the tracker's error in flight is ~1 mm)
 LENGTH_M = 0.04  # |x - p| from this on: the command points back to the vehicle, m
@@ -86,6 +87,10 @@ TAKEOFF_HOLD_FRACTION = 0.98
 # measure: within 0.2 % on the mixed plant, 1.5-3.6 % high on the dynamic one, whose motors lag
 # the ramp); also how close a start in the air near obstacles must have its estimate
 LIFTOFF_TOLERANCE = 0.01
+# On the ground the tracker's rates are replaced by these, which level the vehicle at this rate
+# (a vehicle held on the plane by a VP beyond it was tilted 31 degrees before it lifted off, was
+# thrown back 27 mm, and overshot its VP by 116 mm when the tracker caught up), 1/s
+LEVEL_GAIN_PER_S = 10.0
 # What the vehicle may trail beyond the leash's length (the tracker's overshoot when the leash
 # turns the VP back; about 110 mm was measured at eta 18.6, so the ceiling is sized for 60 mm;
 # tests/test_leash.py holds it under hostile stylus sequences), m.
@@ -257,6 +262,18 @@ def touchdown_guard_N(
     if e <= 0.0:
         return 0.0
     return mass_kg * (g_mps2 + GUARD_DECEL_MPS2 + GUARD_GAIN_PER_S * e) / r_zz
+
+
+def level_rates(R: Mat3, gain_per_s: float) -> tuple[float, float]:
+    """Body rates (w1, w2) that turn the thrust axis b3 = R e3 back to the vertical, rad/s.
+
+    With the world rate k (b3 x e3) = k (b3_y, -b3_x, 0), b3' = k (e3 - (b3 . e3) b3): the tilt
+    decays at k (small angles) and the heading is left to w3. Used on the ground (`slave_step`),
+    where the ground holds the vehicle and the tracker's tilt toward its VP would only be thrown
+    sideways at the lift-off.
+    """
+    wx, wy = gain_per_s * R[5], -gain_per_s * R[2]
+    return R[0] * wx + R[3] * wy, R[1] * wx + R[4] * wy
 
 
 def takeoff_cap_N(mass_kg: float, g_mps2: float, thrust_N: float, dt_s: float) -> float:

@@ -41,15 +41,23 @@ from typing import NamedTuple
 from core.modes import Failsafe
 from core.rates import ticks_per
 from core.vec import Vec3, clamp_norm
-from slave.backstepping import Command, ControllerLimits, ControllerState, initial_state
+from slave.backstepping import (
+    Command,
+    ControllerLimits,
+    ControllerState,
+    initial_state,
+    yaw_hold_rate,
+)
 from slave.leash import (
     CLEARANCE_MARGIN_M,
+    LEVEL_GAIN_PER_S,
     TAKEOFF_ASK_FRACTION,
     TAKEOFF_HOLD_FRACTION,
     TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
     LeashParams,
     leash,
+    level_rates,
     liftoff_mass_kg,
     takeoff_cap_N,
     touchdown_guard_N,
@@ -285,6 +293,11 @@ def slave_step(
                 lam = max(rest_cap, params.limits.thrust_bounds_N[0])
                 cmd = Command(lam, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
         ctrl_next = ControllerState(lam, ctrl_next.mass_kg)
+        # held level on the ground (slave.leash.level_rates): the tracker tilted a vehicle the
+        # ground held toward a VP beyond it, and the lift-off threw it sideways
+        w1, w2 = level_rates(veh.R, LEVEL_GAIN_PER_S)
+        w3 = yaw_hold_rate(veh.R, w1, w2) if params.tracker.yaw_hold else 0.0
+        cmd = Command(cmd.thrust_N, (w1, w2, w3), cmd.accel_estimate, cmd.mass_rate)
     veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     rest = 0.0
     if grounded:

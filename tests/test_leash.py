@@ -21,6 +21,7 @@ from slave.leash import (
     GUARD_FRACTION,
     GUARD_GAIN_PER_S,
     GUARD_LEAD_S,
+    LEVEL_GAIN_PER_S,
     LIFTOFF_TOLERANCE,
     TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
@@ -28,6 +29,7 @@ from slave.leash import (
     descent_command,
     descent_speeds,
     leash,
+    level_rates,
     liftoff_mass_kg,
     takeoff_cap_N,
     touchdown_guard_N,
@@ -41,7 +43,7 @@ from slave.potential import (
     potential_clearance,
 )
 from slave.smoothing_filter import FilterOutput
-from slave.so3 import IDENTITY
+from slave.so3 import IDENTITY, expm_so3, matmul, rotate
 from slave.tick import (
     SlaveTickParams,
     check_slave_params,
@@ -746,6 +748,7 @@ def test_a_climb_asked_on_and_off_still_lifts_a_vehicle_with_a_low_estimate(mass
         ("mixed", 1e4, 0.8, 0.5, 50),
         ("dynamic", 1e6, 0.8, 0.2, 0),
         ("mixed", 1e6, 0.8, 0.2, 0),
+        ("dynamic", 1e4, 0.5, 0.2, 5),
     ],
 )
 def test_a_takeoff_right_after_a_dive_beside_a_stiff_column_keeps_the_bound(
@@ -755,7 +758,9 @@ def test_a_takeoff_right_after_a_dive_beside_a_stiff_column_keeps_the_bound(
     with a climb just asked: the filter's momentum had carried the VP 20-25 mm past the
     stopped vehicle, the leash held that lead, and once airborne the vehicle overshot the VP
     where the column stopped it (11-14 mm inside the bound). On touchdown the filter now
-    rests."""
+    rests. The last case (a low estimate, a short wait) was still 15.9 mm inside: on the ground
+    the tracker had tilted the vehicle 31 degrees toward its VP, the lift-off threw it back and
+    it overshot the VP by 116 mm; on the ground it is now held level (+117 mm)."""
     col = ColumnObstacle((0.0, 0.0), 0.3, 0.65, gain)
     laws = BASE.laws._replace(
         potential=PotentialSum((col,)), plant=make_plant(plant, BASE.laws.plant.mass_kg)
@@ -809,3 +814,60 @@ def test_after_a_touchdown_with_no_climb_asked_the_vehicle_stays_down(
             top = max(top, -s.laws.vehicle.x[2])
     assert landed
     assert top <= (1e-4 if plant == "mixed" else 0.015)
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=st.floats(-1.2, 1.2), b=st.floats(-1.2, 1.2), c=st.floats(-3.0, 3.0))
+def test_the_level_rates_turn_the_thrust_axis_to_the_vertical_at_the_stated_rate(
+    a: float, b: float, c: float
+) -> None:
+    """b3 = R e3 under the body rates of `level_rates`: b3' = k (e3 - (b3 . e3) b3), checked by
+    a finite difference of the rotation R expm(w h), and the tilt falls at k for small angles."""
+    R = expm_so3(a, b, c)
+    w1, w2 = level_rates(R, LEVEL_GAIN_PER_S)
+    h = 1e-6
+    e3 = (0.0, 0.0, 1.0)
+    b3 = rotate(R, e3)
+    b3h = rotate(matmul(R, expm_so3(w1 * h, w2 * h, 0.0)), e3)
+    k, c3 = LEVEL_GAIN_PER_S, b3[2]
+    want = (-k * c3 * b3[0], -k * c3 * b3[1], k * (1.0 - c3 * b3[2]))
+    for i in range(3):
+        assert (b3h[i] - b3[i]) / h == pytest.approx(want[i], abs=1e-4 * (1.0 + abs(want[i])))
+
+
+def test_on_the_ground_the_vehicle_is_held_level() -> None:
+    """The fourth red team's last case (dynamic plant, a dive at a stiff column until touchdown,
+    a climb asked 5 ms later, the estimate 0.5 kg of 0.8): on the ground the tracker, its VP
+    20 mm beyond the stopped vehicle, tilted it to R_33 = 0.858 while the motors ramped (here
+    the climb is asked 150 ms after the touchdown). Now it
+    is levelled at LEVEL_GAIN_PER_S: 50 ms into the contact it is within 3 degrees of the
+    vertical until it lifts off."""
+    col = ColumnObstacle((0.0, 0.0), 0.3, 0.65, 1e4)
+    laws = BASE.laws._replace(
+        potential=PotentialSum((col,)), plant=make_plant("dynamic", BASE.laws.plant.mass_kg)
+    )
+    p = with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta_ceiling(laws))))
+    qm = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.2, 0.0, 0.0), 0.5)
+    touchdown, contact, longest, least = -1, 0, 0, 1.0
+    for k in range(4500):
+        x = s.laws.vehicle.x
+        r = math.hypot(x[0], x[1])
+        u = (-x[0] / r, -x[1] / r)
+        if touchdown < 0 and k > 1600 and x[2] >= 0.0:
+            touchdown = k
+        if k < 1500:
+            q = (0.0, 0.0, -qm)
+        elif touchdown < 0 or k < touchdown + 150:
+            h = math.sqrt(1.0 - 0.2**2) * qm * 0.999
+            q = (h * u[0], h * u[1], 0.2 * qm) if touchdown < 0 else (0.0, 0.0, 0.0)
+        else:
+            h = math.sqrt(1.0 - 0.101**2) * qm * 0.999
+            q = (h * u[0], h * u[1], -0.101 * qm)
+        s, _ = slave_tick(p, s, k, k % 2 == 0, q)
+        contact = contact + 1 if touchdown > 0 and s.laws.vehicle.x[2] >= 0.0 else 0
+        longest = max(longest, contact)
+        if contact > 50:
+            least = min(least, s.laws.vehicle.R[8])
+    assert touchdown > 0 and longest > 150  # in contact for more than 0.1 s
+    assert least >= math.cos(math.radians(3.0))

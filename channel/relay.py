@@ -15,7 +15,7 @@ direction draws with the seed rule of `ChannelProfile.build_link`, as the co-sim
 
 Outages (a profile's `[[outages]]`, `link.impairment.in_outage`): the relay's link starts,
 t = 0 of the outage times, when the relay starts forwarding with the profile: at
-`Relay.start()` (in `python -m channel`, just before it subscribes to q and y) for the profile
+`Relay.start()` (in `quadteleop channel`, just before it subscribes to q and y) for the profile
 it was started with, at the reconfiguration for a profile taken on `channel/profile` (which
 therefore restarts the schedule). A sample that ARRIVES at the relay (its send time into the
 impaired channel) while its direction is down is counted as received, then dropped (`dropped`

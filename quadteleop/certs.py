@@ -224,37 +224,3 @@ def make_certs(directory: Path, hosts: Sequence[str], days: int = 365) -> dict[s
     for stem, data, mode in files:
         _write_new(paths[stem], data, mode)
     return paths
-
-
-def _cmd_certs(args: argparse.Namespace) -> int:
-    paths = make_certs(Path(args.dir), args.host, args.days)
-    hosts = ", ".join(certificate_hosts(args.host))
-    print(f"wrote a CA and {len(Role)} role certificates ({hosts}) to {args.dir}:")
-    for path in paths.values():
-        print(f"  {path}")
-    print(f"keep {paths['ca-key']} away from the machines of the setup")
-    return 0
-
-
-def add_certs_parser(sub: argparse._SubParsersAction[P]) -> None:
-    """Add the ``certs DIR [--host HOST]... [--days N]`` subcommand to `sub`."""
-    help_text = "make a CA and one mutual-TLS certificate per role (CN = the role's name)"
-    p = sub.add_parser(
-        "certs",
-        help=help_text,
-        description=help_text
-        + "; every certificate is valid for localhost, 127.0.0.1, ::1 and each --host, "
-        "as client and as server. Existing files are never overwritten.",
-    )
-    p.add_argument("dir", metavar="DIR", help="directory to write into (created 0o700)")
-    p.add_argument(
-        "--host",
-        action="append",
-        default=[],
-        metavar="HOST",
-        help="host name or IP address the hub is reached by (repeatable)",
-    )
-    p.add_argument(
-        "--days", type=int, default=365, metavar="N", help="validity in days (default 365)"
-    )
-    p.set_defaults(handler=_cmd_certs)

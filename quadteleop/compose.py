@@ -1,7 +1,7 @@
 """The one place where a scenario becomes a master tick, a slave tick and the task.
 
 Every caller builds its ticks here: the virtual-time co-simulation (`quadteleop/cosim.py`),
-the real-time processes (`quadteleop/processes.py`) and the launcher
+the real-time processes (`quadteleop/commands/master.py`, `slave.py`) and the launcher
 (the task it judges). A scenario (`world/scenario.py`) holds the laws' own parameter
 records; this module turns them into the ticks' parameters (`master.tick.master_tick_params`,
 `slave.tick.slave_tick_params`, which check them: Proposition 1's condition (25) for the stylus

@@ -1,5 +1,5 @@
 """Real links into trace profiles (probe/prober.py, channel/echo.py, link/traces.py,
-quadteleop/linkcli.py).
+quadteleop/commands/probe.py).
 
 - the probe's wire, the echo's acknowledgements and the prober's validation, on drawn input;
 - the analysis recovers known delays and losses, per direction, by both methods;
@@ -507,8 +507,9 @@ def test_the_relay_answers_probes_and_nobody_forges_its_answers(tmp_path: Path) 
     creds = create_credentials(tmp_path)
     port = free_port()
     relay = subprocess.Popen(
-        [sys.executable, "-m", "channel", "--listen", f"tcp/127.0.0.1:{port}", "--auth",
-         str(creds), "--duration", "60"], stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
+        [sys.executable, "-m", "quadteleop", "channel", "--channel", "none", "--listen",
+         f"tcp/127.0.0.1:{port}", "--auth", str(creds), "--duration", "60"],
+        stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
     )  # fmt: skip
     try:
         _wait_for(relay, "relaying with profile")

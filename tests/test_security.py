@@ -48,7 +48,8 @@ from channel.transport import (
     zenoh_config,
 )
 from channel.wire import encode_json
-from quadteleop.certs import HUB_ROLES, add_certs_parser, make_certs
+from quadteleop.certs import HUB_ROLES, make_certs
+from quadteleop.commands.certs import add_parser as add_certs_parser
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 

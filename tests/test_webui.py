@@ -362,7 +362,13 @@ def test_a_taken_port_is_one_error_line_and_no_other_port() -> None:
         with pytest.raises(WebUIError, match=f"cannot listen on 127.0.0.1:{port}"):
             check_port_free("127.0.0.1", port)
         r = subprocess.run(
-            [PYTHON, "-m", "webui", "--port", str(port), "--connect", "tcp/127.0.0.1:9"],
+            [
+                *[PYTHON, "-m", "quadteleop", "webui"],
+                "--port",
+                str(port),
+                "--connect",
+                "tcp/127.0.0.1:9",
+            ],
             cwd=ROOT,
             capture_output=True,
             text=True,
@@ -371,7 +377,7 @@ def test_a_taken_port_is_one_error_line_and_no_other_port() -> None:
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
-    assert lines[0].startswith(f"webui: error: cannot listen on 127.0.0.1:{port}: ")
+    assert lines[0].startswith(f"quadteleop: error: cannot listen on 127.0.0.1:{port}: ")
     assert "viser" not in r.stdout  # viser never started, so it never moved to another port
 
 

@@ -4,7 +4,7 @@ values, and recordings by name only.
 The attacks use real websocket clients (`websockets.sync.client`) speaking viser's own
 protocol (zstd-compressed msgpack from the server, msgpack to it): they read the panel's
 widgets as a browser does and send GUI updates no browser would (inf, NaN, 1e9, strings,
-other properties). The web UI runs as its own process (`python -m webui`, zenoh listening
+other properties). The web UI runs as its own process (`quadteleop webui`, zenoh listening
 on a free loopback port that the test's session connects to), so that "the process must
 not exit" is observed, and what it publishes on master/control, slave/control and
 channel/profile is collected. The tokened page is opened in Debian's chromium.
@@ -456,7 +456,7 @@ class Collector:
 
 
 class UiProcess:
-    """`python -m webui` alone, zenoh listening on a free port; the test's session on it."""
+    """`quadteleop webui` alone, zenoh listening on a free port; the test's session on it."""
 
     def __init__(self, tmp: Path, *extra: str, token: str | None = None) -> None:
         self.port, self.zport = free_ports(2)
@@ -467,7 +467,7 @@ class UiProcess:
             env[TOKEN_ENV] = token
         else:
             extra = ("--no-token", *extra)  # the origin and GUI checks on their own
-        cmd = [PYTHON, "-m", "webui", "--listen", f"tcp/127.0.0.1:{self.zport}",
+        cmd = [PYTHON, "-m", "quadteleop", "webui", "--listen", f"tcp/127.0.0.1:{self.zport}",
                "--port", str(self.port), "--prefix", self.prefix, *extra]  # fmt: skip
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(

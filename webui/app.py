@@ -102,7 +102,7 @@ from webui.gui import (
 from webui.history import ChannelWindow, History, y_range
 from webui.hud import flight_started, hud_markdown, task_goals
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
-from webui.options import STOP_NOTE_ENV, STOP_NOTE_MAX
+from webui.options import DEFAULT_SCENE_HZ, STOP_NOTE_ENV, STOP_NOTE_MAX
 from webui.scene import (
     CAMERAS,
     WIDE_ASPECT,
@@ -145,7 +145,7 @@ class UiOptions:
     """Rates of the UI loop."""
 
     loop_hz: float = 60.0  # UI loop rate: intents in, hand targets out, Hz
-    scene_hz: float = 60.0  # most scene updates per second (vehicle and console)
+    scene_hz: float = DEFAULT_SCENE_HZ  # most scene updates per second (vehicle and console)
     plot_hz: float = 4.0  # plot refreshes per second
     trail_hz: float = 10.0  # trail samples (and redraws) per second
     status_hz: float = 4.0  # status panel refreshes per second

@@ -7,6 +7,7 @@ import argparse
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
+DEFAULT_SCENE_HZ = 60.0  # most scene updates per second (vehicle and console)
 # A launcher that stops the UI names here a file holding why (one line, e.g. "slave exited
 # with code 1"), written before its SIGINT: the page then says why the setup stopped.
 STOP_NOTE_ENV = "QUADTELEOP_STOP_NOTE"

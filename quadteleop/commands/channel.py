@@ -1,4 +1,10 @@
-"""`python -m channel`: the impairing relay between master and slave (see channel/relay.py)."""
+"""`quadteleop channel`: the impairing relay between master and slave (channel/relay.py), with a
+scenario's (or a given) channel profile.
+
+It relays q (master -> slave) and y (slave -> master) through the profile's delay and loss in
+real time, answers `quadteleop probe --echo relay`, takes profile switches from the UI and
+publishes its counters twice a second.
+"""
 
 from __future__ import annotations
 
@@ -9,53 +15,36 @@ import threading
 import time
 from pathlib import Path
 
-import zenoh
-
-from channel.control import to_json
-from channel.echo import ECHO_RELAY, Echo
-from channel.keys import Keys
-from channel.logs import Refusals
-from channel.relay import Relay
-from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
-from channel.security import Role
-from channel.transport import (
-    StreamPublisher,
-    TransportError,
-    add_transport_args,
-    declare_status_publisher,
-    declare_teleop_publisher,
-    open_session,
-    transport_config_from_args,
-)
-from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
-from link.profiles import load_profile
+from quadteleop.commands.common import P, add_scenario_arg, load_channel, load_scenario, seed
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m channel",
-        description="Relay q (master -> slave) and y (slave -> master) through a channel "
-        "profile's delay and loss, in real time.",
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from channel.control import to_json
+    from channel.echo import ECHO_RELAY, Echo
+    from channel.logs import Refusals
+    from channel.relay import Relay
+    from channel.scheduler import SWITCH_INTERVAL_S, stop_on_signals
+    from channel.security import Role
+    from channel.transport import (
+        StreamPublisher,
+        TransportError,
+        declare_status_publisher,
+        declare_teleop_publisher,
+        open_session,
+        transport_config_from_args,
     )
-    p.add_argument(
-        "--profile",
-        default="none",
-        help="none, paper-35ms, paper-500ms or a profile TOML (default: none)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the impairment draws")
-    p.add_argument("--duration", type=float, help="stop after S seconds")
-    add_transport_args(p)
-    return p
+    from channel.wire import MAX_MESSAGE_BYTES, VEC3_MESSAGE_SIZE, Reason
+    from quadteleop.commands.common import UsageError
+    from quadteleop.launcher import READY_ENV
 
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        profile = load_profile(args.profile)
-        cfg = transport_config_from_args(args, Role.RELAY)
-    except ValueError as exc:
-        print(f"channel: error: {exc}", file=sys.stderr)
-        return 2
+    if args.channel is not None:
+        profile = load_channel(args.channel)
+    else:
+        scn = load_scenario(args.scenario)
+        profile = load_channel(scn.channel, f"scenario {scn.name}: channel")
+    cfg = transport_config_from_args(args, Role.RELAY)
     # zenoh's callback threads and the loop share the GIL: switch often so that a callback
     # never holds the loop for the default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -63,11 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     stop_on_signals(stop)
     try:
         session = open_session(cfg)
-    except (TransportError, ValueError) as exc:
-        print(f"channel: error: {exc}", file=sys.stderr)
-        return 2
-    keys: Keys = cfg.keys
-    ready = os.environ.get("QUADTELEOP_READY_FILE")
+    except TransportError as exc:
+        raise UsageError(str(exc)) from None
+    keys = cfg.keys
+    ready = os.environ.get(READY_ENV)
     if ready:
         # zenoh has bound the listen port itself: tell the launcher the others may start.
         Path(ready).touch(mode=0o600)
@@ -131,5 +119,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def add_parser(sub: argparse._SubParsersAction[P]) -> None:
+    """`channel`."""
+    from channel.transport import add_transport_args
+    from quadteleop.commands.common import positive
+
+    c = sub.add_parser(
+        "channel",
+        help="the impairing relay between master and slave",
+        description="Relay q (master -> slave) and y (slave -> master) through a channel "
+        "profile's delay and loss, in real time.",
+    )
+    add_scenario_arg(c)
+    c.add_argument(
+        "--channel",
+        "--profile",
+        dest="channel",
+        metavar="PROFILE",
+        help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
+    )
+    c.add_argument("--seed", type=seed, default=0, help="seed of the impairment draws")
+    c.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")
+    add_transport_args(c)
+    c.set_defaults(handler=run)

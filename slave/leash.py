@@ -16,7 +16,10 @@ VP waits for its vehicle. Vertically it only scales (a VP above its vehicle slow
 a vertical leash that turned back made a climb a dive toward a vehicle below its VP. `sigma`
 and `u` are held over the period (functions of p and x at its start), and qbar_L', qbar_L'' are
 the exact derivatives of this map of the filter's outputs, so (21), (23), (24) apply to qbar_L
-unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25) holds for the VP as before.
+unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25) holds for the VP as before. The
+turned-back part, qbar_L,h - sigma qbar_h and its rates (`LeashOutput.back`), moves the VP but
+is kept from the tracker's reference (`slave.tick`): told of it, the tracker copied the VP's
+motion toward the vehicle instead of closing the lead.
 
 Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
 where the downward command d = eta qbar_L,z exceeds
@@ -163,6 +166,7 @@ class LeashOutput(NamedTuple):
     sigma: float  # horizontally, 1: slack; 0: nothing more away from the vehicle
     sigma_z: float  # vertically, 1: slack; 0: the VP waits for the vehicle below it
     descent: DescentCommand  # the descent limit at the VP's height (command 0: slack)
+    back: FilterOutput  # the turned-back part of filt and its rates (zero when slack)
 
 
 def descent_speeds(params: LeashParams) -> tuple[float, float]:
@@ -215,6 +219,8 @@ def leash(
     r = math.sqrt(d0 * d0 + d1 * d1)
     sigma = _sigma(r, params.slack_m, params.length_m)
     n2 = q[0] * q[0] + q[1] * q[1]
+    zero = (0.0, 0.0, 0.0)
+    back = FilterOutput(zero, zero, zero)
     if sigma < 1.0 and n2 > 1e-20:  # below 1e-10 m the horizontal command is nil
         # horizontally: qbar_L = sigma qbar - (1 - sigma) |qbar| u, sigma and u held
         u0, u1 = d0 / r, d1 / r
@@ -225,6 +231,11 @@ def leash(
         dd = qd[0] * qd[0] + qd[1] * qd[1]
         qa_q = q[0] * qa[0] + q[1] * qa[1]
         n_2 = (dd + qa_q) / n - qq * qq / (n * n2)  # |qbar|''
+        back = FilterOutput(
+            (-c * n * u0, -c * n * u1, 0.0),
+            (-c * n1 * u0, -c * n1 * u1, 0.0),
+            (-c * n_2 * u0, -c * n_2 * u1, 0.0),
+        )
         q = (sigma * q[0] - c * n * u0, sigma * q[1] - c * n * u1, q[2])
         qd = (sigma * qd[0] - c * n1 * u0, sigma * qd[1] - c * n1 * u1, qd[2])
         qa = (sigma * qa[0] - c * n_2 * u0, sigma * qa[1] - c * n_2 * u1, qa[2])
@@ -236,7 +247,7 @@ def leash(
         qa = (qa[0], qa[1], sigma_z * qa[2])
     v0, band = descent_speeds(params)
     descent = descent_command(eta_per_s * q[2], -p_m[2], v0, params.descent_decel_mps2, band)
-    return LeashOutput(FilterOutput(q, qd, qa), sigma, sigma_z, descent)
+    return LeashOutput(FilterOutput(q, qd, qa), sigma, sigma_z, descent, back)
 
 
 def touchdown_guard_N(

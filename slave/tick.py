@@ -220,6 +220,14 @@ def _floor(ref: VpReference) -> VpReference:
     return VpReference((p[0], p[1], 0.0), (v[0], v[1], 0.0), (a[0], a[1], 0.0), (j[0], j[1], 0.0))
 
 
+def _without(rate: Vec3, eta: float, back: Vec3) -> Vec3:
+    """rate - eta back: a rate of the VP without the leash's turned-back part, as the tracker
+    gets it (docs/equations.md section 8.1, the tracker's reference). The tracker follows its
+    reference's rates whatever its error: told of the VP's turn back toward it, it copied that
+    motion instead of closing the lead, and hops walked the vehicle 300 mm into a column."""
+    return (rate[0] - eta * back[0], rate[1] - eta * back[1], rate[2] - eta * back[2])
+
+
 def slave_step(
     params: SlaveParams,
     state: SlaveState,
@@ -269,10 +277,10 @@ def slave_step(
         veh.x,
         veh.v,
         veh.R,
-        ref.p_m,
-        ref.p_dot_m_s,
-        ref.p_ddot_m_s2,
-        ref.p_dddot_m_s3,
+        ref.p_m,  # the VP; its rates without the leash's turn back (_without)
+        _without(ref.p_dot_m_s, eta, led.back.qbar_m),
+        _without(ref.p_ddot_m_s2, eta, led.back.qbar_dot_m_s),
+        _without(ref.p_dddot_m_s3, eta, led.back.qbar_ddot_m_s2),
         # (11) is held on the ground plane (QuadState.on_ground) and while the guard may lift
         veh.x[2] >= 0.0 or guard > 0.0,
     )

@@ -38,11 +38,13 @@ import random
 import re
 from bisect import bisect_right
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
-from functools import lru_cache
+from dataclasses import dataclass, field
+from decimal import Decimal
 from pathlib import Path
 from statistics import NormalDist
-from typing import Generic, Protocol, TypeVar
+from typing import Annotated, Any, ClassVar, Generic, Protocol, TypeVar
+
+from core.records import FieldError, MaxLen, OneOf, Range, Unit, check_fields, encode
 
 T = TypeVar("T")
 
@@ -65,50 +67,11 @@ class LossModel(Protocol):
         ...
 
 
-def _check_delay(name: str, value_s: float) -> None:
-    if not (math.isfinite(value_s) and value_s >= 0.0):
-        raise ValueError(f"{name} must be finite and >= 0, got {value_s!r}")
-
-
 def _check_probability(name: str, p: float) -> None:
     if not (0.0 <= p <= 1.0):
         raise ValueError(f"{name} must be in [0, 1], got {p!r}")
 
 
-class ConstantDelay:
-    """d = delay_s, always."""
-
-    __slots__ = ("delay_s",)
-
-    def __init__(self, delay_s: float) -> None:
-        _check_delay("delay_s", delay_s)
-        self.delay_s = delay_s
-
-    def sample_s(self, rng: random.Random) -> float:
-        """Return the constant delay; draws nothing from `rng`."""
-        return self.delay_s
-
-
-class UniformDelay:
-    """d ~ U[lo_s, hi_s]."""
-
-    __slots__ = ("lo_s", "hi_s", "_width_s")
-
-    def __init__(self, lo_s: float, hi_s: float) -> None:
-        _check_delay("lo_s", lo_s)
-        _check_delay("hi_s", hi_s)
-        if hi_s < lo_s:
-            raise ValueError(f"hi_s ({hi_s}) must be >= lo_s ({lo_s})")
-        self.lo_s = lo_s
-        self.hi_s = hi_s
-        self._width_s = hi_s - lo_s
-
-    def sample_s(self, rng: random.Random) -> float:
-        """One draw: lo + (hi - lo) u, u ~ U[0, 1)."""
-        return self.lo_s + self._width_s * rng.random()
-
-
-@lru_cache(maxsize=256)
 def solve_truncated_normal(
     mean_s: float, std_s: float, lo_s: float, hi_s: float
 ) -> tuple[float, float]:
@@ -249,88 +212,227 @@ def _newton_moments(m: float, s: float, start: tuple[float, float]) -> tuple[flo
     return mu, math.exp(ls)
 
 
-class TruncatedNormalDelay:
-    """d ~ N(mu, sigma^2) restricted to [lo_s, hi_s], with the REALISED mean and std requested.
+MAX_DELAY_MS = 10_000.0
+"""Largest one-way delay a model may ask for (ms): the relay holds each copy of a sample until
+its delivery time, so this bounds how long (and so how many) samples it holds; 10 s is twenty
+times the paper's worst channel."""
+MAX_BURST_SAMPLES = 1_000_000.0  # largest Gilbert-Elliott mean_burst_length, samples
 
-    (mu, sigma) are solved at construction (`solve_truncated_normal`). Sampling is by inverse
-    CDF, one uniform draw per sample: d = mu + sigma Phi^-1(Phi(a) + u (Phi(b) - Phi(a))).
-    std_s == 0 or lo_s == hi_s degenerate to the constant mean.
+Ms = Annotated[float, Range(ge=0.0, le=MAX_DELAY_MS), Unit("ms")]  # a delay in a file
+Probability = Annotated[float, Range(ge=0.0, le=1.0)]
+
+
+# ms <-> s by shifting the shortest decimal form, not by float arithmetic: 6.1 / 1e3 is not
+# the float 0.0061, and 0.0061 * 1e3 is 6.1000000000000005. This way the TOML's "6.1" equals
+# the literal 0.0061 s, and dict -> profile -> dict is exact for values of up to 15
+# significant digits, so a profile sent over the network rebuilds bit-identically.
+def ms_to_s(value_ms: float) -> float:
+    """`value_ms` in seconds, exactly as its decimal form says."""
+    return float(Decimal(repr(float(value_ms))).scaleb(-3))
+
+
+def s_to_ms(value_s: float) -> float:
+    """`value_s` in milliseconds, exactly as its decimal form says."""
+    return float(Decimal(repr(float(value_s))).scaleb(3))
+
+
+# The models are their own specs: frozen records of what a profile file says (its keys, in
+# its units, `core.records.decode` reads them), with the seconds they draw in derived. A model
+# that carries state (a trace's position, the Gilbert-Elliott channel's state) gives each
+# `Impairment` its own by `start()`; the others are their own samplers.
+
+
+@dataclass(frozen=True, slots=True)
+class ConstantDelay:
+    """d = value_ms, always; draws nothing."""
+
+    model: ClassVar[str] = "constant"
+    value_ms: Ms = 0.0
+    delay_s: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        object.__setattr__(self, "delay_s", ms_to_s(self.value_ms))
+
+    def start(self) -> DelayModel:
+        """The sampler: the record itself."""
+        return self
+
+    def sample_s(self, rng: random.Random) -> float:
+        """The constant delay."""
+        return self.delay_s
+
+    @property
+    def mean_ms(self) -> float:
+        """The mean delay, ms."""
+        return self.value_ms
+
+
+@dataclass(frozen=True, slots=True)
+class UniformDelay:
+    """d ~ U[min_ms, max_ms]."""
+
+    model: ClassVar[str] = "uniform"
+    min_ms: Ms
+    max_ms: Ms
+    lo_s: float = field(init=False, repr=False, compare=False)
+    width_s: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.max_ms < self.min_ms:
+            raise FieldError("max_ms", f"must be >= min_ms = {self.min_ms:g} (got {self.max_ms:g})")
+        lo, hi = ms_to_s(self.min_ms), ms_to_s(self.max_ms)
+        object.__setattr__(self, "lo_s", lo)
+        object.__setattr__(self, "width_s", hi - lo)
+
+    def start(self) -> DelayModel:
+        """The sampler: the record itself."""
+        return self
+
+    def sample_s(self, rng: random.Random) -> float:
+        """One draw: lo + (hi - lo) u, u ~ U[0, 1)."""
+        return self.lo_s + self.width_s * rng.random()
+
+    @property
+    def mean_ms(self) -> float:
+        """The mean delay, ms."""
+        return 0.5 * (self.min_ms + self.max_ms)
+
+
+@dataclass(frozen=True, slots=True)
+class TruncatedNormalDelay:
+    """d ~ N(mu, sigma^2) restricted to [min_ms, max_ms], with the REALISED mean and std asked.
+
+    (mu, sigma) are solved when the record is made (`solve_truncated_normal`). Sampling is by
+    inverse CDF, one uniform draw per sample: d = mu + sigma Phi^-1(Phi(a) + u (Phi(b) - Phi(a))).
+    std_ms = 0 or min_ms = max_ms degenerate to the constant mean.
     """
 
-    __slots__ = ("mean_s", "std_s", "lo_s", "hi_s", "mu_s", "sigma_s", "_sign", "_pa", "_dp")
+    model: ClassVar[str] = "truncnormal"
+    mean_ms: Annotated[float, Unit("ms")]  # the realised mean, in [min_ms, max_ms]
+    std_ms: Ms  # the realised standard deviation
+    min_ms: Ms
+    max_ms: Ms
+    lo_s: float = field(init=False, repr=False, compare=False)
+    hi_s: float = field(init=False, repr=False, compare=False)
+    mu_s: float = field(init=False, repr=False, compare=False)
+    sigma_s: float = field(init=False, repr=False, compare=False)
+    sign: float = field(init=False, repr=False, compare=False)
+    pa: float = field(init=False, repr=False, compare=False)
+    dp: float = field(init=False, repr=False, compare=False)
 
-    def __init__(self, mean_s: float, std_s: float, lo_s: float, hi_s: float) -> None:
-        for name, value in (("mean_s", mean_s), ("lo_s", lo_s), ("hi_s", hi_s)):
-            _check_delay(name, value)
-        if not (math.isfinite(std_s) and std_s >= 0.0):
-            raise ValueError(f"std_s must be finite and >= 0, got {std_s!r}")
-        if not (lo_s <= mean_s <= hi_s):
-            raise ValueError(f"mean_s ({mean_s}) must lie in [lo_s, hi_s] = [{lo_s}, {hi_s}]")
-        self.mean_s = mean_s
-        self.std_s = std_s
-        self.lo_s = lo_s
-        self.hi_s = hi_s
-        if std_s == 0.0 or hi_s == lo_s:
-            if std_s != 0.0:
-                raise ValueError(f"std_s must be 0 when lo_s == hi_s, got {std_s}")
-            self.mu_s, self.sigma_s = mean_s, 0.0
-            self._sign, self._pa, self._dp = 1.0, 0.0, 0.0
-            return
-        if not (lo_s < mean_s < hi_s):
-            raise ValueError(f"mean_s ({mean_s}) must lie strictly inside ({lo_s}, {hi_s})")
-        self.mu_s, self.sigma_s = solve_truncated_normal(mean_s, std_s, lo_s, hi_s)
-        a = (lo_s - self.mu_s) / self.sigma_s
-        b = (hi_s - self.mu_s) / self.sigma_s
-        # Work in the tail where Phi is small (accurate): reflect when the interval lies
-        # right of mu, so that Phi(a) is never a number close to 1.
-        self._sign = 1.0
-        if a > 0.0:
-            self._sign, a, b = -1.0, -b, -a
-        self._pa = _STANDARD_NORMAL.cdf(a)
-        self._dp = _STANDARD_NORMAL.cdf(b) - self._pa
-        if not self._dp > 0.0:
-            raise ValueError(f"truncation of N({self.mu_s}, {self.sigma_s}^2) has no mass")
+    def __post_init__(self) -> None:
+        check_fields(self)
+        lo_ms, hi_ms, mean_ms, std_ms = self.min_ms, self.max_ms, self.mean_ms, self.std_ms
+        if hi_ms < lo_ms:
+            raise FieldError("max_ms", f"must be >= min_ms = {lo_ms:g} (got {hi_ms:g})")
+        if not lo_ms <= mean_ms <= hi_ms:
+            raise FieldError(
+                "mean_ms",
+                f"must lie in [min_ms, max_ms] = [{lo_ms:g}, {hi_ms:g}] (got {mean_ms:g})",
+            )
+        mean, std, lo, hi = ms_to_s(mean_ms), ms_to_s(std_ms), ms_to_s(lo_ms), ms_to_s(hi_ms)
+        derived = {"lo_s": lo, "hi_s": hi, "mu_s": mean, "sigma_s": 0.0}
+        derived |= {"sign": 1.0, "pa": 0.0, "dp": 0.0}
+        if std > 0.0:
+            if hi_ms == lo_ms:
+                raise FieldError("std_ms", "must be 0 when min_ms == max_ms")
+            if not lo_ms < mean_ms < hi_ms:
+                raise FieldError(
+                    "mean_ms", "must lie strictly between min_ms and max_ms when std_ms > 0"
+                )
+            try:
+                mu, sigma = solve_truncated_normal(mean, std, lo, hi)
+            except ValueError:
+                raise FieldError(
+                    "std_ms",
+                    f"= {std_ms:g} is not reachable by a normal truncated to [{lo_ms:g}, "
+                    f"{hi_ms:g}] with mean {mean_ms:g} (at most "
+                    f"{(hi_ms - lo_ms) / math.sqrt(12.0):.4g}, less near the bounds)",
+                ) from None
+            a, b = (lo - mu) / sigma, (hi - mu) / sigma
+            # Work in the tail where Phi is small (accurate): reflect when the interval lies
+            # right of mu, so that Phi(a) is never a number close to 1.
+            sign = 1.0
+            if a > 0.0:
+                sign, a, b = -1.0, -b, -a
+            pa = _STANDARD_NORMAL.cdf(a)
+            dp = _STANDARD_NORMAL.cdf(b) - pa
+            if not dp > 0.0:
+                raise FieldError("std_ms", f"leaves N({mu}, {sigma}^2) no mass in its bounds")
+            derived |= {"mu_s": mu, "sigma_s": sigma, "sign": sign, "pa": pa, "dp": dp}
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
+
+    def start(self) -> DelayModel:
+        """The sampler: the record itself."""
+        return self
 
     def sample_s(self, rng: random.Random) -> float:
         """One draw by inverse CDF, clamped to [lo, hi] against rounding."""
         if self.sigma_s == 0.0:
             return self.mu_s
-        u = self._pa + self._dp * rng.random()
+        u = self.pa + self.dp * rng.random()
         if u <= 0.0:
-            return self.lo_s if self._sign > 0.0 else self.hi_s
-        d = self.mu_s + self._sign * self.sigma_s * _STANDARD_NORMAL.inv_cdf(u)
+            return self.lo_s if self.sign > 0.0 else self.hi_s
+        d = self.mu_s + self.sign * self.sigma_s * _STANDARD_NORMAL.inv_cdf(u)
         return min(max(d, self.lo_s), self.hi_s)
 
 
+@dataclass(frozen=True, slots=True)
 class TraceDelay:
-    """Replay recorded delays cyclically, in order, from the first; draws nothing from `rng`."""
+    """Recorded delays, replayed cyclically, in order, from the first; draws nothing.
 
-    __slots__ = ("delays_s", "_next")
+    A profile file gives them inline (`values_ms`) or as a `file` and `column` that its reader
+    (`link.profiles`) turns into `values_ms`."""
 
-    def __init__(self, delays_s: Sequence[float], checked: bool = False) -> None:
-        """`checked`: `delays_s` is a tuple of floats already validated (a profile's spec
-        checked them when it was made; a trace may hold a million)."""
-        if len(delays_s) == 0:
-            raise ValueError("a delay trace needs at least one delay")
-        self.delays_s: tuple[float, ...]
-        if checked and isinstance(delays_s, tuple):
-            self.delays_s = delays_s
-        else:
-            for i, d in enumerate(delays_s):
-                _check_delay(f"delays_s[{i}]", d)
-            self.delays_s = tuple(float(d) for d in delays_s)
-        self._next = 0
+    model: ClassVar[str] = "trace"
+    values_ms: Annotated[tuple[float, ...], Range(ge=0.0, le=MAX_DELAY_MS), Unit("ms")]
+    delays_s: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.values_ms) <= MAX_TRACE_VALUES:
+            raise FieldError("values_ms", f"must hold 1 to {MAX_TRACE_VALUES} delays")
+        check_fields(self)
+        object.__setattr__(self, "delays_s", tuple(ms_to_s(v) for v in self.values_ms))
 
     @classmethod
     def from_file(cls, path: str | Path, column: int = 0) -> TraceDelay:
-        """Load delays in milliseconds from a text or CSV file (see `read_trace_ms`)."""
-        return cls([d * 1e-3 for d in read_trace_ms(path, column)])
+        """Delays in milliseconds from a text or CSV file (see `read_trace_ms`)."""
+        return cls(read_trace_ms(path, column, MAX_DELAY_MS))
+
+    def start(self) -> DelayModel:
+        """A sampler at the first value of the trace."""
+        return _Cycle(self.delays_s)
+
+    @property
+    def mean_ms(self) -> float:
+        """The mean delay, ms."""
+        return s_to_ms(sum(self.delays_s) / len(self.delays_s))
+
+
+class _Cycle:
+    """The values of a trace in order, wrapping around at its end."""
+
+    __slots__ = ("values", "_next")
+
+    def __init__(self, values: tuple[Any, ...]) -> None:
+        self.values = values
+        self._next = 0
+
+    def next(self) -> Any:
+        v = self.values[self._next]
+        self._next = (self._next + 1) % len(self.values)
+        return v
 
     def sample_s(self, rng: random.Random) -> float:
-        """Next delay of the trace, wrapping around at its end."""
-        d = self.delays_s[self._next]
-        self._next = (self._next + 1) % len(self.delays_s)
-        return d
+        """The next delay of the trace."""
+        return float(self.next())
+
+    def lost(self, rng: random.Random) -> bool:
+        """The next entry of a loss pattern."""
+        return bool(self.next())
 
 
 _FIELD_SPLIT = re.compile(r"[,;\s]+")
@@ -424,56 +526,94 @@ def read_loss_pattern(path: str | Path, column: int = 0) -> tuple[bool, ...]:
     return tuple(v is None for v in read_trace_records(path, column))
 
 
+@dataclass(frozen=True, slots=True)
 class NoLoss:
-    """Nothing is lost; draws nothing from `rng`."""
+    """Nothing is lost; draws nothing."""
 
-    __slots__ = ()
+    model: ClassVar[str] = "none"
+
+    def start(self) -> LossModel:
+        """The sampler: the record itself."""
+        return self
 
     def lost(self, rng: random.Random) -> bool:
         """Always False."""
         return False
 
+    @property
+    def mean_loss_rate(self) -> float:
+        """The stationary loss probability."""
+        return 0.0
 
+
+@dataclass(frozen=True, slots=True)
 class BernoulliLoss:
-    """Each sample lost independently with probability `p`."""
+    """Each sample lost independently with probability `rate`."""
 
-    __slots__ = ("p",)
+    model: ClassVar[str] = "bernoulli"
+    rate: Probability
 
-    def __init__(self, p: float) -> None:
-        _check_probability("p", p)
-        self.p = p
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    def start(self) -> LossModel:
+        """The sampler: the record itself."""
+        return self
 
     def lost(self, rng: random.Random) -> bool:
-        """One draw: lost iff u < p."""
-        return rng.random() < self.p
+        """One draw: lost iff u < rate."""
+        return rng.random() < self.rate
+
+    @property
+    def mean_loss_rate(self) -> float:
+        """The stationary loss probability."""
+        return self.rate
 
 
+@dataclass(frozen=True, slots=True)
 class TraceLoss:
-    """Replay a recorded loss pattern cyclically, in send order, from the first sample: sample
-    n is lost iff `pattern[n mod len]`; draws nothing from `rng`. With a `TraceDelay` of the
-    delivered samples' delays, the pair replays a measured link sample by sample."""
+    """A recorded loss pattern, replayed cyclically in send order from the first sample:
+    `pattern` is one character per sample sent, 1 lost and 0 delivered (whitespace ignored).
+    With a `TraceDelay` of the delivered samples' delays, the pair replays a measured link
+    sample by sample."""
 
-    __slots__ = ("pattern", "_next")
+    model: ClassVar[str] = "trace"
+    pattern: Annotated[str, MaxLen(2 * MAX_TRACE_VALUES)]
+    lost_samples: tuple[bool, ...] = field(init=False, repr=False, compare=False)
 
-    def __init__(self, pattern: Sequence[bool], checked: bool = False) -> None:
-        """`checked`: `pattern` is a tuple of bools already validated (a profile's spec
-        checked it when it was made; a trace may hold a million)."""
-        if not 1 <= len(pattern) <= MAX_TRACE_VALUES:
-            raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
-        self.pattern: tuple[bool, ...]
-        if checked and isinstance(pattern, tuple):
-            self.pattern = pattern
-        else:
-            self.pattern = tuple(bool(p) for p in pattern)
-        self._next = 0
+    def __post_init__(self) -> None:
+        check_fields(self)
+        text = "".join(self.pattern.split())
+        if not text or set(text) - {"0", "1"}:
+            raise FieldError("pattern", "must be a non-empty string of 0 (delivered) and 1 (lost)")
+        if len(text) > MAX_TRACE_VALUES:
+            raise FieldError("pattern", f"must hold at most {MAX_TRACE_VALUES} samples")
+        object.__setattr__(self, "pattern", text)
+        object.__setattr__(self, "lost_samples", tuple(c == "1" for c in text))
 
-    def lost(self, rng: random.Random) -> bool:
-        """The next entry of the pattern, wrapping around at its end."""
-        lost = self.pattern[self._next]
-        self._next = (self._next + 1) % len(self.pattern)
-        return lost
+    @classmethod
+    def of(cls, lost: Sequence[bool]) -> TraceLoss:
+        """The pattern of these fates (True: lost)."""
+        return cls("".join("1" if x else "0" for x in lost))
+
+    def start(self) -> LossModel:
+        """A sampler at the first sample of the pattern."""
+        return _Cycle(self.lost_samples)
+
+    @property
+    def mean_loss_rate(self) -> float:
+        """The fraction of the samples lost."""
+        return sum(self.lost_samples) / len(self.lost_samples)
+
+    @property
+    def mean_burst(self) -> float:
+        """The mean run of consecutive lost samples (0 when none is lost)."""
+        x = self.lost_samples
+        runs = sum(1 for i, v in enumerate(x) if v and (i == 0 or not x[i - 1]))
+        return sum(x) / runs if runs else 0.0
 
 
+@dataclass(frozen=True, slots=True)
 class GilbertElliottLoss:
     """Two-state Markov (Gilbert-Elliott) bursty loss.
 
@@ -481,29 +621,20 @@ class GilbertElliottLoss:
     according to the current state, then the state moves good -> bad with `p_good_to_bad`,
     bad -> good with `p_bad_to_good`. The first state is drawn from the stationary law
     pi_bad = p_gb / (p_gb + p_bg), so the loss process is stationary from the first sample:
-    mean loss = (1 - pi_bad) loss_in_good + pi_bad loss_in_bad.
+    mean loss = (1 - pi_bad) loss_in_good + pi_bad loss_in_bad. A file may give instead the
+    mean loss `rate` and `mean_burst_length` (`GilbertElliottBursts`).
     """
 
-    __slots__ = ("p_good_to_bad", "p_bad_to_good", "loss_in_good", "loss_in_bad", "_bad")
+    model: ClassVar[str] = "gilbert-elliott"
+    p_good_to_bad: Probability
+    p_bad_to_good: Probability
+    loss_in_good: Probability = 0.0
+    loss_in_bad: Probability = 1.0
 
-    def __init__(
-        self,
-        p_good_to_bad: float,
-        p_bad_to_good: float,
-        loss_in_good: float = 0.0,
-        loss_in_bad: float = 1.0,
-    ) -> None:
-        _check_probability("p_good_to_bad", p_good_to_bad)
-        _check_probability("p_bad_to_good", p_bad_to_good)
-        _check_probability("loss_in_good", loss_in_good)
-        _check_probability("loss_in_bad", loss_in_bad)
-        if p_good_to_bad + p_bad_to_good == 0.0:
-            raise ValueError("p_good_to_bad + p_bad_to_good must be > 0 (a state must be left)")
-        self.p_good_to_bad = p_good_to_bad
-        self.p_bad_to_good = p_bad_to_good
-        self.loss_in_good = loss_in_good
-        self.loss_in_bad = loss_in_bad
-        self._bad: bool | None = None  # None until the first sample draws the initial state
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.p_good_to_bad + self.p_bad_to_good == 0.0:
+            raise FieldError("p_bad_to_good", "and p_good_to_bad must not both be 0")
 
     @classmethod
     def from_rate_and_burst(
@@ -514,19 +645,7 @@ class GilbertElliottLoss:
         p_bg = 1 / L, p_gb = r p_bg / (1 - r). Needs 0 <= r < 1 and L >= max(1, r / (1 - r)),
         because a good spell lasts at least one sample.
         """
-        if not (0.0 <= mean_loss_rate < 1.0):
-            raise ValueError(f"mean_loss_rate must be in [0, 1), got {mean_loss_rate!r}")
-        if not (math.isfinite(mean_burst_length) and mean_burst_length >= 1.0):
-            raise ValueError(f"mean_burst_length must be >= 1 sample, got {mean_burst_length!r}")
-        p_bg = 1.0 / mean_burst_length
-        p_gb = mean_loss_rate * p_bg / (1.0 - mean_loss_rate)
-        if p_gb > 1.0:
-            minimum = mean_loss_rate / (1.0 - mean_loss_rate)
-            raise ValueError(
-                f"mean_burst_length must be >= {minimum:.6g} samples for a loss rate of "
-                f"{mean_loss_rate} (got {mean_burst_length})"
-            )
-        return cls(p_gb, p_bg, 0.0, 1.0)
+        return GilbertElliottBursts(mean_loss_rate, mean_burst_length).loss()
 
     @property
     def pi_bad(self) -> float:
@@ -539,17 +658,76 @@ class GilbertElliottLoss:
         pi_bad = self.pi_bad
         return (1.0 - pi_bad) * self.loss_in_good + pi_bad * self.loss_in_bad
 
+    @property
+    def mean_burst(self) -> float:
+        """The mean run of the bad state, samples."""
+        return 1.0 / self.p_bad_to_good if self.p_bad_to_good > 0.0 else math.inf
+
+    def start(self) -> LossModel:
+        """A sampler whose first state is drawn from the stationary law."""
+        return _GilbertElliottState(self)
+
+
+@dataclass(frozen=True, slots=True)
+class GilbertElliottBursts:
+    """The Gilbert-Elliott table by its mean loss `rate` and `mean_burst_length` (samples)."""
+
+    rate: Annotated[float, Range(ge=0.0, lt=1.0)]
+    mean_burst_length: Annotated[float, Range(ge=1.0, le=MAX_BURST_SAMPLES), Unit("samples")]
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        minimum = self.rate / (1.0 - self.rate)
+        if self.mean_burst_length < minimum:
+            raise FieldError(
+                "mean_burst_length",
+                f"must be >= {minimum:.6g} samples for rate {self.rate:g} "
+                f"(got {self.mean_burst_length:g})",
+            )
+
+    def loss(self) -> GilbertElliottLoss:
+        """The four-probability model."""
+        p_bg = 1.0 / self.mean_burst_length
+        return GilbertElliottLoss(self.rate * p_bg / (1.0 - self.rate), p_bg, 0.0, 1.0)
+
+
+class _GilbertElliottState:
+    """One link's Gilbert-Elliott channel state."""
+
+    __slots__ = ("m", "_bad")
+
+    def __init__(self, m: GilbertElliottLoss) -> None:
+        self.m = m
+        self._bad: bool | None = None  # None until the first sample draws the initial state
+
     def lost(self, rng: random.Random) -> bool:
         """Loss draw in the current state, then one state transition (two draws)."""
-        bad = self._bad
+        m, bad = self.m, self._bad
         if bad is None:
-            bad = rng.random() < self.pi_bad
-        lost = rng.random() < (self.loss_in_bad if bad else self.loss_in_good)
+            bad = rng.random() < m.pi_bad
+        lost = rng.random() < (m.loss_in_bad if bad else m.loss_in_good)
         if bad:
-            self._bad = not rng.random() < self.p_bad_to_good
+            self._bad = not rng.random() < m.p_bad_to_good
         else:
-            self._bad = rng.random() < self.p_good_to_bad
+            self._bad = rng.random() < m.p_good_to_bad
         return lost
+
+
+DelaySpec = ConstantDelay | UniformDelay | TruncatedNormalDelay | TraceDelay
+LossSpec = NoLoss | BernoulliLoss | GilbertElliottLoss | TraceLoss
+
+# The registries: a model is its class and one line here (its `model` name is its TOML's).
+DELAY_MODELS: dict[str, type[DelaySpec]] = {
+    m.model: m for m in (ConstantDelay, UniformDelay, TruncatedNormalDelay, TraceDelay)
+}
+LOSS_MODELS: dict[str, type[LossSpec]] = {
+    m.model: m for m in (NoLoss, BernoulliLoss, GilbertElliottLoss, TraceLoss)
+}
+
+
+def model_table(spec: DelaySpec | LossSpec) -> dict[str, Any]:
+    """A model's [delay] or [loss] table: its name and its fields."""
+    return {"model": spec.model, **encode(spec)}
 
 
 OUTAGE_DIRECTIONS = ("both", "master_to_slave", "slave_to_master")
@@ -568,27 +746,13 @@ class Outage:
     sample sent at `start_s` is lost, one sent at `end_s` is not.
     """
 
-    start_s: float  # when the link goes down, s after its start, in [0, MAX_OUTAGE_S]
-    duration_s: float  # how long it stays down, s, in (0, MAX_OUTAGE_S]
-    direction: str = "both"  # one of OUTAGE_DIRECTIONS
+    # when the link goes down, s after its start
+    start_s: Annotated[float, Range(ge=0.0, le=MAX_OUTAGE_S), Unit("s")]
+    duration_s: Annotated[float, Range(gt=0.0, le=MAX_OUTAGE_S), Unit("s")]  # how long
+    direction: Annotated[str, OneOf(OUTAGE_DIRECTIONS)] = "both"
 
     def __post_init__(self) -> None:
-        for name, v in (("start_s", self.start_s), ("duration_s", self.duration_s)):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"outage {name} must be a finite number, got {v!r}")
-        if not 0.0 <= self.start_s <= MAX_OUTAGE_S:
-            raise ValueError(
-                f"outage start_s must lie in [0, {MAX_OUTAGE_S:g}], got {self.start_s!r}"
-            )
-        if not 0.0 < self.duration_s <= MAX_OUTAGE_S:
-            raise ValueError(
-                f"outage duration_s must lie in (0, {MAX_OUTAGE_S:g}], got {self.duration_s!r}"
-            )
-        if self.direction not in OUTAGE_DIRECTIONS:
-            raise ValueError(
-                f"outage direction must be one of {', '.join(OUTAGE_DIRECTIONS)}, "
-                f"got {self.direction!r}"
-            )
+        check_fields(self)
 
     @property
     def end_s(self) -> float:
@@ -679,8 +843,8 @@ class Impairment:
 
     def __init__(
         self,
-        delay: DelayModel,
-        loss: LossModel,
+        delay: DelaySpec,
+        loss: LossSpec,
         seed: int,
         duplicate_probability: float = 0.0,
         in_order: bool = False,
@@ -690,8 +854,8 @@ class Impairment:
         _check_probability("duplicate_probability", duplicate_probability)
         if not math.isfinite(origin_s):
             raise ValueError(f"origin_s must be finite, got {origin_s!r}")
-        self.delay = delay
-        self.loss = loss
+        self.delay = delay.start()  # the models' samplers, with this link's own state
+        self.loss = loss.start()
         self.seed = seed
         self.duplicate_probability = duplicate_probability
         self.in_order = in_order

@@ -80,288 +80,117 @@ scenario file) does.
 
 from __future__ import annotations
 
-import math
-import reprlib
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from decimal import Decimal
 from os import PathLike
 from pathlib import Path, PurePath
 from types import MappingProxyType
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
+from core.records import FieldError, MaxLen, RecordError, check_fields, decode, encode, show
 from link.impairment import (
+    DELAY_MODELS,
     LINK_DIRECTIONS,
+    LOSS_MODELS,
+    MAX_BURST_SAMPLES,
+    MAX_DELAY_MS,
     MAX_OUTAGE_S,
     MAX_OUTAGES,
     MAX_TRACE_VALUES,
     OUTAGE_DIRECTIONS,
     BernoulliLoss,
     ConstantDelay,
-    DelayModel,
+    DelaySpec,
+    GilbertElliottBursts,
     GilbertElliottLoss,
     Impairment,
-    LossModel,
+    LossSpec,
     NoLoss,
     Outage,
     OutageSchedule,
+    Probability,
     TraceDelay,
     TraceLoss,
     TruncatedNormalDelay,
     UniformDelay,
+    model_table,
     read_loss_pattern,
     read_text_file,
     read_trace_ms,
-    solve_truncated_normal,
 )
+
+__all__ = [  # (what the other packages import from here, the models' names among them)
+    "DELAY_MODELS",
+    "LOSS_MODELS",
+    "MAX_BURST_SAMPLES",
+    "MAX_DELAY_MS",
+    "MAX_OUTAGE_S",
+    "MAX_OUTAGES",
+    "MAX_TRACE_VALUES",
+    "OUTAGE_DIRECTIONS",
+    "BernoulliLoss",
+    "ChannelProfile",
+    "ConstantDelay",
+    "DelaySpec",
+    "GilbertElliottLoss",
+    "LossSpec",
+    "NoLoss",
+    "Outage",
+    "TraceDelay",
+    "TraceLoss",
+    "TruncatedNormalDelay",
+    "UniformDelay",
+    "load_profile",
+    "load_profile_file",
+    "profile_from_dict",
+    "profile_from_toml",
+    "profile_names",
+]
 
 _T = TypeVar("_T")
 PROFILE_DIR = Path(__file__).with_name("profiles")  # the shipped <name>.toml files
 
-MAX_DELAY_MS = 10_000.0
-"""Largest one-way delay a profile may ask for (ms), in every model: the relay holds each copy
-of a sample until its delivery time, so this bounds how long (and so how many) samples it
-holds; 10 s is twenty times the paper's worst channel."""
-MAX_DELAY_S = MAX_DELAY_MS / 1000.0  # the same bound in seconds, for the specs
-MAX_BURST_SAMPLES = 1_000_000.0  # largest Gilbert-Elliott mean_burst_length, samples
 MAX_NAME_CHARS = 120  # longest profile name
 MAX_COLUMN = 1000  # highest column of a trace file a profile may read
 MAX_DESCRIPTION_CHARS = 4000  # longest description
 FILES_REFUSED = "trace files may only be given on the command line or in a scenario file"
 
-_repr = reprlib.Repr()
-_repr.maxstring = _repr.maxother = 60
-_repr.maxlist = _repr.maxdict = 6
 
-
-def _show(value: Any) -> str:
-    """A short one-line repr of a value from the input, for error messages."""
-    return _repr.repr(value)
-
-
-def _check_delays_s(name: str, *values_s: float) -> None:
-    for v in values_s:
-        if not (isinstance(v, int | float) and 0.0 <= v <= MAX_DELAY_S):
-            raise ValueError(f"{name} must lie in [0, {MAX_DELAY_S:g}] s (got {_show(v)})")
-
-
-# ms <-> s by shifting the shortest decimal form, not by float arithmetic: 6.1 / 1e3 is not
-# the float 0.0061, and 0.0061 * 1e3 is 6.1000000000000005. This way the TOML's "6.1" equals
-# the literal 0.0061 s, and dict -> profile -> dict is exact for values of up to 15
-# significant digits, so a profile sent over the network rebuilds bit-identically.
-def _ms(value_s: float) -> float:
-    return float(Decimal(repr(float(value_s))).scaleb(3))
-
-
-def _s(value_ms: float) -> float:
-    return float(Decimal(repr(float(value_ms))).scaleb(-3))
-
-
-@dataclass(frozen=True, slots=True)
-class ConstantDelaySpec:
-    """d = delay_s."""
-
-    delay_s: float = 0.0  # one-way delay (s), in [0, MAX_DELAY_S]
-
-    def __post_init__(self) -> None:
-        _check_delays_s("delay_s", self.delay_s)
-
-    def build(self) -> DelayModel:
-        """The delay model."""
-        return ConstantDelay(self.delay_s)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [delay] table."""
-        return {"model": "constant", "value_ms": _ms(self.delay_s)}
-
-
-@dataclass(frozen=True, slots=True)
-class UniformDelaySpec:
-    """d ~ U[lo_s, hi_s]."""
-
-    lo_s: float  # smallest delay (s)
-    hi_s: float  # largest delay (s), at most MAX_DELAY_S
-
-    def __post_init__(self) -> None:
-        _check_delays_s("lo_s, hi_s", self.lo_s, self.hi_s)
-
-    def build(self) -> DelayModel:
-        """The delay model."""
-        return UniformDelay(self.lo_s, self.hi_s)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [delay] table."""
-        return {"model": "uniform", "min_ms": _ms(self.lo_s), "max_ms": _ms(self.hi_s)}
-
-
-@dataclass(frozen=True, slots=True)
-class TruncatedNormalDelaySpec:
-    """d ~ normal truncated to [lo_s, hi_s] whose realised mean and std are mean_s, std_s."""
-
-    mean_s: float  # realised mean delay (s)
-    std_s: float  # realised standard deviation of the delay (s)
-    lo_s: float  # smallest delay (s)
-    hi_s: float  # largest delay (s), at most MAX_DELAY_S
-
-    def __post_init__(self) -> None:
-        _check_delays_s("mean_s, std_s, lo_s, hi_s", self.mean_s, self.std_s, self.lo_s, self.hi_s)
-
-    def build(self) -> DelayModel:
-        """The delay model (solves for the underlying normal; cached)."""
-        return TruncatedNormalDelay(self.mean_s, self.std_s, self.lo_s, self.hi_s)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [delay] table."""
-        return {
-            "model": "truncnormal",
-            "mean_ms": _ms(self.mean_s),
-            "std_ms": _ms(self.std_s),
-            "min_ms": _ms(self.lo_s),
-            "max_ms": _ms(self.hi_s),
-        }
-
-
-@dataclass(frozen=True, slots=True)
-class TraceDelaySpec:
-    """Recorded delays, replayed cyclically."""
-
-    delays_s: tuple[float, ...]  # the trace (s), in replay order, each at most MAX_DELAY_S
-
-    def __post_init__(self) -> None:
-        if not 1 <= len(self.delays_s) <= MAX_TRACE_VALUES:
-            raise ValueError(f"a delay trace holds 1 to {MAX_TRACE_VALUES} delays")
-        _check_delays_s("delays_s", *self.delays_s)
-
-    def build(self) -> DelayModel:
-        """The delay model, starting at the first value of the trace."""
-        return TraceDelay(self.delays_s, checked=True)  # (checked in __post_init__)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [delay] table, with the values inline (a file path would not travel)."""
-        return {"model": "trace", "values_ms": [_ms(d) for d in self.delays_s]}
-
-
-DelaySpec = ConstantDelaySpec | UniformDelaySpec | TruncatedNormalDelaySpec | TraceDelaySpec
-
-
-@dataclass(frozen=True, slots=True)
-class NoLossSpec:
-    """Nothing is lost."""
-
-    def build(self) -> LossModel:
-        """The loss model."""
-        return NoLoss()
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [loss] table."""
-        return {"model": "none"}
-
-
-@dataclass(frozen=True, slots=True)
-class BernoulliLossSpec:
-    """Independent losses."""
-
-    rate: float  # probability that a sample is lost, in [0, 1]
-
-    def build(self) -> LossModel:
-        """The loss model."""
-        return BernoulliLoss(self.rate)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [loss] table."""
-        return {"model": "bernoulli", "rate": self.rate}
-
-
-@dataclass(frozen=True, slots=True)
-class GilbertElliottLossSpec:
-    """Bursty losses from a two-state Markov chain (see `GilbertElliottLoss`)."""
-
-    p_good_to_bad: float  # per-sample probability of leaving the good state
-    p_bad_to_good: float  # per-sample probability of leaving the bad state
-    loss_in_good: float = 0.0  # loss probability in the good state
-    loss_in_bad: float = 1.0  # loss probability in the bad state
-
-    @classmethod
-    def from_rate_and_burst(
-        cls, mean_loss_rate: float, mean_burst_length: float
-    ) -> GilbertElliottLossSpec:
-        """Simple Gilbert model with this mean loss and mean loss-run length (samples)."""
-        m = GilbertElliottLoss.from_rate_and_burst(mean_loss_rate, mean_burst_length)
-        return cls(m.p_good_to_bad, m.p_bad_to_good, m.loss_in_good, m.loss_in_bad)
-
-    def build(self) -> LossModel:
-        """The loss model (fresh state: first state drawn from the stationary law)."""
-        return GilbertElliottLoss(
-            self.p_good_to_bad, self.p_bad_to_good, self.loss_in_good, self.loss_in_bad
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [loss] table, in the four-probability form."""
-        return {
-            "model": "gilbert-elliott",
-            "p_good_to_bad": self.p_good_to_bad,
-            "p_bad_to_good": self.p_bad_to_good,
-            "loss_in_good": self.loss_in_good,
-            "loss_in_bad": self.loss_in_bad,
-        }
-
-
-@dataclass(frozen=True, slots=True)
-class TraceLossSpec:
-    """A recorded loss pattern, replayed cyclically (see `TraceLoss`)."""
-
-    lost: tuple[bool, ...]  # per sample sent, in order: whether it was lost
-
-    def __post_init__(self) -> None:
-        if not 1 <= len(self.lost) <= MAX_TRACE_VALUES:
-            raise ValueError(f"a loss trace holds 1 to {MAX_TRACE_VALUES} samples")
-        if not all(type(x) is bool for x in self.lost):
-            raise ValueError("a loss trace holds only true (lost) and false (delivered)")
-
-    @property
-    def rate(self) -> float:
-        """The fraction of the samples lost."""
-        return sum(self.lost) / len(self.lost)
-
-    @property
-    def mean_burst(self) -> float:
-        """The mean run of consecutive lost samples (0 when none is lost)."""
-        runs = sum(1 for i, x in enumerate(self.lost) if x and (i == 0 or not self.lost[i - 1]))
-        return sum(self.lost) / runs if runs else 0.0
-
-    def build(self) -> LossModel:
-        """The loss model, starting at the first sample of the pattern."""
-        return TraceLoss(self.lost, checked=True)  # (checked in __post_init__)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The [loss] table, the pattern inline as a string of 0 (delivered) and 1 (lost)."""
-        return {"model": "trace", "pattern": "".join("1" if x else "0" for x in self.lost)}
-
-
-LossSpec = NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec | TraceLossSpec
+def is_profile_name(name: str) -> bool:
+    """Whether `name` may name a profile: 1 to MAX_NAME_CHARS printable characters."""
+    return 0 < len(name) <= MAX_NAME_CHARS and name.isprintable()
 
 
 @dataclass(frozen=True, slots=True)
 class ChannelProfile:
     """An impaired channel: delay, loss, duplication, ordering (each direction drawn alike,
-    with its own seed), and outages (per direction)."""
+    with its own seed), and outages (per direction). Its fields are the file's keys; the
+    models are `link.impairment`'s records (DELAY_MODELS, LOSS_MODELS)."""
 
-    name: str  # profile name, e.g. "paper-35ms"
-    delay: DelaySpec = ConstantDelaySpec()  # one-way delay model
-    loss: LossSpec = NoLossSpec()  # loss model
-    duplicate_probability: float = 0.0  # chance that a delivered sample arrives twice
+    name: Annotated[str, MaxLen(MAX_NAME_CHARS)]  # profile name, e.g. "paper-35ms"
+    delay: DelaySpec = ConstantDelay()  # one-way delay model
+    loss: LossSpec = NoLoss()  # loss model
+    duplicate_probability: Probability = 0.0  # chance that a delivered sample arrives twice
     in_order: bool = False  # True: FIFO pipe, no overtaking; False: UDP-like reordering
-    description: str = ""  # free text for humans
-    outages: tuple[Outage, ...] = ()  # link outages, in the file's order (at most MAX_OUTAGES)
+    description: Annotated[str, MaxLen(MAX_DESCRIPTION_CHARS)] = ""  # free text for humans
+    # link outages, in the file's order
+    outages: Annotated[tuple[Outage, ...], MaxLen(MAX_OUTAGES)] = ()
 
     def __post_init__(self) -> None:
+        check_fields(self)
+        if not self.name:
+            raise FieldError("name", "must not be empty")
+        if not self.name.isprintable():
+            raise FieldError("name", f"must be printable characters only (got {show(self.name)})")
+        if not all(c.isprintable() or c in "\n\t" for c in self.description):
+            raise FieldError("description", "must be printable text (no control codes)")
         if not isinstance(self.outages, tuple) or not all(
             isinstance(o, Outage) for o in self.outages
         ):
             raise TypeError("outages must be a tuple of Outage")
         if len(self.outages) > MAX_OUTAGES:
-            raise ValueError(f"a profile holds at most {MAX_OUTAGES} outages")
+            raise FieldError("outages", f"must hold at most {MAX_OUTAGES} outages")
 
     def build_link(self, run_seed: int, direction: str, *, origin_s: float = 0.0) -> Impairment:
         """The impairment of one direction of a run seeded `run_seed`: the one rule for both
@@ -391,8 +220,8 @@ class ChannelProfile:
             direction = LINK_DIRECTIONS[0]  # any: only "both" outages exist
         schedule = OutageSchedule(self.outages, direction)
         return Impairment(
-            self.delay.build(),
-            self.loss.build(),
+            self.delay,
+            self.loss,
             seed,
             duplicate_probability=self.duplicate_probability,
             in_order=self.in_order,
@@ -401,20 +230,20 @@ class ChannelProfile:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Nested dict in the TOML layout (ms fields); `profile_from_dict` inverts it.
+        """Nested dict in the TOML layout; `profile_from_dict` inverts it.
 
         "outages" (a list of tables) is present only when there are outages, so that a
         profile without any keeps the layout it had before they existed."""
-        data: dict[str, Any] = {
+        data = {
             "name": self.name,
             "description": self.description,
             "duplicate_probability": self.duplicate_probability,
             "in_order": self.in_order,
-            "delay": self.delay.to_dict(),
-            "loss": self.loss.to_dict(),
+            "delay": model_table(self.delay),
+            "loss": model_table(self.loss),
         }
         if self.outages:
-            data["outages"] = [o.to_dict() for o in self.outages]
+            data["outages"] = [encode(o) for o in self.outages]
         return data
 
     def to_toml(self) -> str:
@@ -444,290 +273,97 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"no TOML form for {type(v).__name__}")
 
 
-class _Table:
-    """Typed, range-checked reads from one TOML table; every error names source and key."""
-
-    def __init__(self, data: Any, source: str, prefix: str) -> None:
-        if not isinstance(data, Mapping):
-            raise ValueError(f"{source}: {prefix.rstrip('.') or 'profile'} must be a table")
-        self.data = data
-        self.source = source
-        self.prefix = prefix
-        self.used: set[str] = set()
-
-    def fail(self, key: str, what: str) -> ValueError:
-        shown = key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
-        return ValueError(f"{self.source}: {self.prefix}{shown} {what}")
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str) -> Any:
-        self.used.add(key)
-        return self.data[key]
-
-    def number(
-        self,
-        key: str,
-        default: float | None = None,
-        *,
-        ge: float | None = None,
-        gt: float | None = None,
-        le: float | None = None,
-        lt: float | None = None,
-    ) -> float:
-        if key not in self.data:
-            if default is None:
-                raise self.fail(key, "is required")
-            return default
-        raw = self.raw(key)
-        if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise self.fail(key, f"must be a number (got {_show(raw)})")
-        try:
-            v = float(raw)
-        except OverflowError:
-            v = math.inf
-        if not math.isfinite(v):
-            raise self.fail(key, f"must be finite (got {_show(raw)})")
-        if ge is not None and v < ge:
-            raise self.fail(key, f"must be >= {ge:g} (got {v!r})")
-        if gt is not None and v <= gt:
-            raise self.fail(key, f"must be > {gt:g} (got {v!r})")
-        if le is not None and v > le:
-            raise self.fail(key, f"must be <= {le:g} (got {v!r})")
-        if lt is not None and v >= lt:
-            raise self.fail(key, f"must be < {lt:g} (got {v!r})")
-        return v
-
-    def string(
-        self, key: str, default: str | None = None, max_chars: int = MAX_DESCRIPTION_CHARS
-    ) -> str:
-        if key not in self.data:
-            if default is None:
-                raise self.fail(key, "is required")
-            return default
-        v = self.raw(key)
-        if not isinstance(v, str):
-            raise self.fail(key, f"must be a string (got {_show(v)})")
-        if len(v) > max_chars:
-            raise self.fail(key, f"must be at most {max_chars} characters (got {len(v)})")
-        return v
-
-    def boolean(self, key: str, default: bool) -> bool:
-        if key not in self.data:
-            return default
-        v = self.raw(key)
-        if not isinstance(v, bool):
-            raise self.fail(key, f"must be true or false (got {_show(v)})")
-        return v
-
-    def choice(self, key: str, choices: tuple[str, ...], default: str) -> str:
-        v = self.string(key, default)
-        if v not in choices:
-            raise self.fail(key, f"must be one of {', '.join(choices)} (got {_show(v)})")
-        return v
-
-    def finish(self, allowed: tuple[str, ...]) -> None:
-        """Reject keys that were not read (unknown, or meaningless for the chosen model)."""
-        for key in self.data:
-            if key not in self.used:
-                expected = ", ".join(allowed)
-                raise self.fail(key, f"is not a known key here (expected one of: {expected})")
-
-
-_DELAY_MODELS = ("constant", "uniform", "truncnormal", "trace")
-_LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott", "trace")
-
-
-def _bounds(t: _Table) -> tuple[float, float]:
-    lo = t.number("min_ms", ge=0.0, le=MAX_DELAY_MS)
-    hi = t.number("max_ms", ge=0.0, le=MAX_DELAY_MS)
-    if hi < lo:
-        raise t.fail("max_ms", f"must be >= min_ms = {lo:g} (got {hi:g})")
-    return lo, hi
-
-
-def _parse_delay(t: _Table, base_dir: Path, files: _Files) -> DelaySpec:
-    model = t.choice("model", _DELAY_MODELS, "constant")
-    if model == "constant":
-        value = t.number("value_ms", 0.0, ge=0.0, le=MAX_DELAY_MS)
-        t.finish(("model", "value_ms"))
-        return ConstantDelaySpec(_s(value))
-    if model == "uniform":
-        lo, hi = _bounds(t)
-        t.finish(("model", "min_ms", "max_ms"))
-        return UniformDelaySpec(_s(lo), _s(hi))
-    if model == "truncnormal":
-        lo, hi = _bounds(t)
-        mean = t.number("mean_ms")
-        if not lo <= mean <= hi:
-            raise t.fail(
-                "mean_ms", f"must lie in [min_ms, max_ms] = [{lo:g}, {hi:g}] (got {mean:g})"
-            )
-        std = t.number("std_ms", ge=0.0, le=MAX_DELAY_MS)
-        t.finish(("model", "mean_ms", "std_ms", "min_ms", "max_ms"))
-        if std > 0.0:
-            if hi == lo:
-                raise t.fail("std_ms", "must be 0 when min_ms == max_ms")
-            if not lo < mean < hi:
-                raise t.fail(
-                    "mean_ms", "must lie strictly between min_ms and max_ms when std_ms > 0"
-                )
-            try:
-                solve_truncated_normal(_s(mean), _s(std), _s(lo), _s(hi))
-            except ValueError:
-                raise t.fail(
-                    "std_ms",
-                    f"= {std:g} is not reachable by a normal truncated to [{lo:g}, {hi:g}] "
-                    f"with mean {mean:g} (at most {(hi - lo) / math.sqrt(12.0):.4g}, less "
-                    "near the bounds)",
-                ) from None
-        return TruncatedNormalDelaySpec(_s(mean), _s(std), _s(lo), _s(hi))
-    # trace
-    if t.has("file") and files == "refused":
-        raise t.fail("file:", FILES_REFUSED)
-    if t.has("values_ms") == t.has("file"):
-        raise t.fail("values_ms", "or file is required for model 'trace' (exactly one of them)")
-    if t.has("values_ms"):
-        values = t.raw("values_ms")
-        if not isinstance(values, list) or not values:
-            raise t.fail("values_ms", "must be a non-empty list of numbers")
-        if len(values) > MAX_TRACE_VALUES:
-            raise t.fail("values_ms", f"must hold at most {MAX_TRACE_VALUES} delays")
-        for i, v in enumerate(values):
-            ok = not isinstance(v, bool) and isinstance(v, int | float)
-            if not (ok and 0.0 <= v <= MAX_DELAY_MS):
-                raise t.fail(
-                    f"values_ms[{i}]", f"must be a number in [0, {MAX_DELAY_MS:g}] (got {_show(v)})"
-                )
-        t.finish(("model", "values_ms"))
-        return TraceDelaySpec(tuple(_s(float(v)) for v in values))
-    values_ms = _read_trace_file(t, base_dir, files, lambda p, c: read_trace_ms(p, c, MAX_DELAY_MS))
-    return TraceDelaySpec(tuple(_s(v) for v in values_ms))
-
-
 # Where a profile's trace files may be: none (a profile from the network), in the profile's
 # folder (a file's), or anywhere (the command line's --allow-trace-path).
 _Files = Literal["refused", "beside", "anywhere"]
 TRACE_PATH_HINT = "--allow-trace-path permits it"
 
 
-def _trace_path(t: _Table, base_dir: Path, anywhere: bool) -> Path:
-    """A trace table's `file`, relative to the profile's folder `base_dir` and inside it: no
-    absolute path, no '..', no symlink leading out of it (a profile from someone else must
-    not read another file of the machine), unless `anywhere`."""
-    name = t.string("file")
-    path = base_dir / name
-    if anywhere:
-        return path
-    given = PurePath(name)
-    if given.is_absolute():
-        raise t.fail("file", f"must be relative to the profile's folder ({TRACE_PATH_HINT})")
-    if ".." in given.parts:
-        raise t.fail("file", f"must not climb out of the profile's folder ({TRACE_PATH_HINT})")
-    try:
-        inside = path.resolve().is_relative_to(base_dir.resolve())
-    except (OSError, RuntimeError):  # a symlink loop
-        inside = False
-    if not inside:
-        raise t.fail("file", f"leads out of the profile's folder by a symlink ({TRACE_PATH_HINT})")
-    return path
+class _Trace:
+    """A trace table's `file` and `column`, read at the edge (before the records are made);
+    every failure one line naming the key."""
 
+    def __init__(self, source: str, prefix: str, base_dir: Path, files: _Files) -> None:
+        self.source, self.prefix, self.base_dir, self.files = source, prefix, base_dir, files
 
-def _read_trace_file(
-    t: _Table, base_dir: Path, files: _Files, read: Callable[[Path, int], _T]
-) -> _T:
-    """A trace table's `file` (relative to `base_dir`, the profile's folder) and `column`,
-    read by `read`; every failure a one-line error naming the key, and the trace file's line
-    without what it holds."""
-    path = _trace_path(t, base_dir, files == "anywhere")
-    column = _column(t)
-    t.finish(("model", "file", "column"))
-    if not path.is_file():
-        raise t.fail("file", f"names no readable file ({path})")
-    try:
-        return read(path, column)
-    except ValueError as exc:
-        raise t.fail("file:", str(exc)) from None
+    def fail(self, key: str, what: str) -> RecordError:
+        return RecordError(f"{self.source}: {self.prefix}{key} {what}")
 
-
-def _parse_loss_trace(t: _Table, base_dir: Path, files: _Files) -> LossSpec:
-    if t.has("file") and files == "refused":
-        raise t.fail("file:", FILES_REFUSED)
-    if t.has("pattern") == t.has("file"):
-        raise t.fail("pattern", "or file is required for model 'trace' (exactly one of them)")
-    if t.has("pattern"):
-        text = "".join(t.string("pattern", None, 2 * MAX_TRACE_VALUES).split())
-        if not text or set(text) - {"0", "1"}:
-            raise t.fail("pattern", "must be a non-empty string of 0 (delivered) and 1 (lost)")
-        if len(text) > MAX_TRACE_VALUES:
-            raise t.fail("pattern", f"must hold at most {MAX_TRACE_VALUES} samples")
-        t.finish(("model", "pattern"))
-        return TraceLossSpec(tuple(c == "1" for c in text))
-    return TraceLossSpec(_read_trace_file(t, base_dir, files, read_loss_pattern))
-
-
-def is_profile_name(name: str) -> bool:
-    """Whether `name` may name a profile: 1 to MAX_NAME_CHARS printable characters."""
-    return 0 < len(name) <= MAX_NAME_CHARS and name.isprintable()
-
-
-def _column(t: _Table) -> int:
-    column = t.raw("column") if t.has("column") else 0
-    if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= MAX_COLUMN:
-        raise t.fail("column", f"must be an integer in [0, {MAX_COLUMN}] (got {_show(column)})")
-    return column
-
-
-def _parse_loss(t: _Table, base_dir: Path, files: _Files) -> LossSpec:
-    model = t.choice("model", _LOSS_MODELS, "none")
-    if model == "trace":
-        return _parse_loss_trace(t, base_dir, files)
-    if model == "none":
-        t.finish(("model",))
-        return NoLossSpec()
-    if model == "bernoulli":
-        rate = t.number("rate", ge=0.0, le=1.0)
-        t.finish(("model", "rate"))
-        return BernoulliLossSpec(rate)
-    four = ("p_good_to_bad", "p_bad_to_good", "loss_in_good", "loss_in_bad")
-    allowed = ("model", *four, "rate", "mean_burst_length")
-    if t.has("rate") or t.has("mean_burst_length"):
-        rate = t.number("rate", lt=1.0, ge=0.0)
-        burst = t.number("mean_burst_length", ge=1.0, le=MAX_BURST_SAMPLES)
-        t.finish(("model", "rate", "mean_burst_length"))
-        minimum = rate / (1.0 - rate)
-        if burst < minimum:
-            raise t.fail(
-                "mean_burst_length",
-                f"must be >= {minimum:.6g} samples for rate {rate:g} (got {burst:g})",
+    def path(self, name: object) -> Path:
+        """`file`, relative to the profile's folder and inside it: no absolute path, no '..',
+        no symlink leading out of it (a profile from someone else must not read another file
+        of the machine), unless the command line allows it anywhere."""
+        if not isinstance(name, str):
+            raise self.fail("file", f"must be a string (got {show(name)})")
+        path = self.base_dir / name
+        if self.files == "anywhere":
+            return path
+        given = PurePath(name)
+        if given.is_absolute():
+            raise self.fail("file", f"must be relative to the profile's folder ({TRACE_PATH_HINT})")
+        if ".." in given.parts:
+            raise self.fail(
+                "file", f"must not climb out of the profile's folder ({TRACE_PATH_HINT})"
             )
-        return GilbertElliottLossSpec.from_rate_and_burst(rate, burst)
-    p_gb = t.number("p_good_to_bad", ge=0.0, le=1.0)
-    p_bg = t.number("p_bad_to_good", ge=0.0, le=1.0)
-    in_good = t.number("loss_in_good", 0.0, ge=0.0, le=1.0)
-    in_bad = t.number("loss_in_bad", 1.0, ge=0.0, le=1.0)
-    t.finish(allowed)
-    if p_gb + p_bg == 0.0:
-        raise t.fail("p_bad_to_good", "and p_good_to_bad must not both be 0")
-    return GilbertElliottLossSpec(p_gb, p_bg, in_good, in_bad)
+        try:
+            inside = path.resolve().is_relative_to(self.base_dir.resolve())
+        except (OSError, RuntimeError):  # a symlink loop
+            inside = False
+        if not inside:
+            raise self.fail(
+                "file", f"leads out of the profile's folder by a symlink ({TRACE_PATH_HINT})"
+            )
+        return path
+
+    def read(self, table: Mapping[str, Any], inline: str, read: Callable[[Path, int], _T]) -> _T:
+        """The trace of a table that gives `file` (and `column`) instead of `inline`."""
+        if self.files == "refused":
+            raise self.fail("file:", FILES_REFUSED)
+        if inline in table:
+            raise self.fail(inline, "or file is required for model 'trace' (exactly one of them)")
+        for key in table:
+            if key not in ("model", "file", "column"):
+                raise self.fail(
+                    key, "is not a known key here (expected one of: model, file, column)"
+                )
+        path = self.path(table["file"])
+        column = table.get("column", 0)
+        if isinstance(column, bool) or not isinstance(column, int) or not 0 <= column <= MAX_COLUMN:
+            raise self.fail(
+                "column", f"must be an integer in [0, {MAX_COLUMN}] (got {show(column)})"
+            )
+        if not path.is_file():
+            raise self.fail("file", f"names no readable file ({path})")
+        try:
+            return read(path, column)
+        except ValueError as exc:
+            raise self.fail("file:", str(exc)) from None
 
 
-def _parse_outages(top: _Table) -> tuple[Outage, ...]:
-    raw = top.raw("outages")
-    if not isinstance(raw, list):
-        raise top.fail("outages", f"must be an array of tables, [[outages]] (got {_show(raw)})")
-    if len(raw) > MAX_OUTAGES:
-        raise top.fail("outages", f"must hold at most {MAX_OUTAGES} outages (got {len(raw)})")
-    outages = []
-    for i, item in enumerate(raw):
-        t = _Table(item, top.source, f"outages[{i}].")
-        start = t.number("start_s", ge=0.0, le=MAX_OUTAGE_S)
-        duration = t.number("duration_s", gt=0.0, le=MAX_OUTAGE_S)
-        direction = t.choice("direction", OUTAGE_DIRECTIONS, "both")
-        t.finish(("start_s", "duration_s", "direction"))
-        outages.append(Outage(start, duration, direction))
-    return tuple(outages)
+def _model_table(
+    data: Mapping[str, Any], key: str, source: str, base_dir: Path, files: _Files
+) -> Any:
+    """The [delay] or [loss] table as `decode` takes it: a trace's file read, the
+    Gilbert-Elliott table's burst form made into its four probabilities."""
+    table = data[key]
+    if not isinstance(table, Mapping):
+        return table  # (decode says it must be a table)
+    trace = _Trace(source, f"{key}.", base_dir, files)
+    model = table.get("model")
+    if model == "trace":
+        inline = "values_ms" if key == "delay" else "pattern"
+        if "file" in table:
+            if key == "delay":
+                values = trace.read(table, inline, lambda p, c: read_trace_ms(p, c, MAX_DELAY_MS))
+                return TraceDelay(values)
+            return TraceLoss.of(trace.read(table, inline, read_loss_pattern))
+        if inline not in table:
+            raise trace.fail(inline, "or file is required for model 'trace' (exactly one of them)")
+    if key == "loss" and model == "gilbert-elliott":
+        if "rate" in table or "mean_burst_length" in table:
+            rest = {k: v for k, v in table.items() if k != "model"}
+            return decode(GilbertElliottBursts, rest, source, "loss.").loss()
+    return table
 
 
 def profile_from_dict(
@@ -739,45 +375,24 @@ def profile_from_dict(
     allow_files: bool = False,
     trace_anywhere: bool = False,
 ) -> ChannelProfile:
-    """Validate a TOML-layout dict (see the module docstring) into a `ChannelProfile`.
+    """Decode a TOML-layout dict (see the module docstring) into a `ChannelProfile`.
 
     `source` prefixes every error message; `default_name` is used when the dict has no `name`
-    (a file's stem). A trace `delay.file` is refused unless `allow_files` (only for a profile
+    (a file's stem). A trace's `file` is refused unless `allow_files` (only for a profile
     read from a local file, never one received over the network); it is looked up relative to
-    `base_dir` and must lie inside it (`_trace_path`) unless `trace_anywhere` (the command
+    `base_dir` and must lie inside it (`_Trace.path`) unless `trace_anywhere` (the command
     line's --allow-trace-path).
     """
     files: _Files = ("anywhere" if trace_anywhere else "beside") if allow_files else "refused"
-    top = _Table(data, source, "")
-    name = top.string("name", default_name, MAX_NAME_CHARS)
-    if not name:
-        raise top.fail("name", "must not be empty")
-    if not name.isprintable():
-        raise top.fail("name", f"must be printable characters only (got {_show(name)})")
-    description = top.string("description", "")
-    if not all(c.isprintable() or c in "\n\t" for c in description):
-        raise top.fail("description", "must be printable text (no control codes)")
-    duplicate_probability = top.number("duplicate_probability", 0.0, ge=0.0, le=1.0)
-    in_order = top.boolean("in_order", False)
-    delay: DelaySpec = ConstantDelaySpec()
-    loss: LossSpec = NoLossSpec()
-    if top.has("delay"):
-        delay = _parse_delay(_Table(top.raw("delay"), source, "delay."), Path(base_dir), files)
-    if top.has("loss"):
-        loss = _parse_loss(_Table(top.raw("loss"), source, "loss."), Path(base_dir), files)
-    outages = _parse_outages(top) if top.has("outages") else ()
-    top.finish(
-        ("name", "description", "duplicate_probability", "in_order", "delay", "loss", "outages")
-    )
-    return ChannelProfile(
-        name,
-        delay,
-        loss,
-        duplicate_probability,
-        in_order,
-        description,
-        outages,
-    )
+    if not isinstance(data, Mapping):
+        raise RecordError(f"{source}: profile must be a table")
+    table = dict(data)
+    if "name" not in table and default_name is not None:
+        table["name"] = default_name
+    for key in ("delay", "loss"):
+        if key in table:
+            table[key] = _model_table(table, key, source, Path(base_dir), files)
+    return decode(ChannelProfile, table, source)
 
 
 def parse_toml(text: str, source: str) -> dict[str, Any]:
@@ -850,22 +465,22 @@ NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
         ),
         "paper-35ms": ChannelProfile(
             name="paper-35ms",
-            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
-            loss=BernoulliLossSpec(rate=0.5962),
+            delay=TruncatedNormalDelay(mean_ms=35.0, std_ms=6.1, min_ms=20.0, max_ms=50.0),
+            loss=BernoulliLoss(rate=0.5962),
             description="Ha et al. 2014, Sec. 5.3: delay 20-50 ms (mean 35, std 6.1), loss 59.62 %",
         ),
         "paper-500ms": ChannelProfile(
             name="paper-500ms",
-            delay=TruncatedNormalDelaySpec(mean_s=0.5001, std_s=0.0408, lo_s=0.400, hi_s=0.600),
-            loss=BernoulliLossSpec(rate=0.8124),
+            delay=TruncatedNormalDelay(mean_ms=500.1, std_ms=40.8, min_ms=400.0, max_ms=600.0),
+            loss=BernoulliLoss(rate=0.8124),
             description=(
                 "Ha et al. 2014, Sec. 5.3: delay 400-600 ms (mean 500.1, std 40.8), loss 81.24 %"
             ),
         ),
         "bursty-35ms": ChannelProfile(
             name="bursty-35ms",
-            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
-            loss=GilbertElliottLossSpec.from_rate_and_burst(0.4, 100.0),
+            delay=TruncatedNormalDelay(mean_ms=35.0, std_ms=6.1, min_ms=20.0, max_ms=50.0),
+            loss=GilbertElliottLoss.from_rate_and_burst(0.4, 100.0),
             description=(
                 "paper-35ms's delay; Gilbert-Elliott loss 40 % in bursts of 100 samples (200 ms) "
                 "on average"
@@ -873,7 +488,7 @@ NAMED_PROFILES: Mapping[str, ChannelProfile] = MappingProxyType(
         ),
         "outage-demo": ChannelProfile(
             name="outage-demo",
-            delay=TruncatedNormalDelaySpec(mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050),
+            delay=TruncatedNormalDelay(mean_ms=35.0, std_ms=6.1, min_ms=20.0, max_ms=50.0),
             description=(
                 "paper-35ms's delay, no loss; both directions down from 5 s to 13 s: the slave "
                 "hovers from 6.5 s, descends from 11 s, resumes at 13 s"

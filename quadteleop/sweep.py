@@ -33,17 +33,15 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 
 from link.profiles import (
     MAX_DELAY_MS,
-    BernoulliLossSpec,
+    BernoulliLoss,
     ChannelProfile,
-    ConstantDelaySpec,
+    ConstantDelay,
     DelaySpec,
-    GilbertElliottLossSpec,
+    GilbertElliottLoss,
     LossSpec,
-    NoLossSpec,
-    TraceDelaySpec,
-    TraceLossSpec,
-    TruncatedNormalDelaySpec,
-    UniformDelaySpec,
+    NoLoss,
+    TraceLoss,
+    TruncatedNormalDelay,
 )
 from quadteleop.textout import NOT_MEASURED
 from world.scenario import Scenario
@@ -131,18 +129,18 @@ def parametric_profile(
         raise ValueError(
             f"burst_len must be 0 (independent losses) or in [1, 1e6], got {burst_len!r}"
         )
-    d = delay_ms / 1000.0
-    std = jitter * d
+    std = jitter * delay_ms
     delay: DelaySpec
-    if d > 0.0 and std > 0.0:
-        delay = TruncatedNormalDelaySpec(d, std, max(0.0, d - 3.0 * std), d + 3.0 * std)
+    if delay_ms > 0.0 and std > 0.0:
+        lo = max(0.0, delay_ms - 3.0 * std)
+        delay = TruncatedNormalDelay(delay_ms, std, lo, delay_ms + 3.0 * std)
     else:
-        delay = ConstantDelaySpec(d)
+        delay = ConstantDelay(delay_ms)
     loss_spec: LossSpec
     if loss == 0.0:
-        loss_spec = NoLossSpec()
+        loss_spec = NoLoss()
     elif burst_len == 0.0:
-        loss_spec = BernoulliLossSpec(loss)
+        loss_spec = BernoulliLoss(loss)
     else:
         if loss >= 1.0:
             raise ValueError("loss must be < 1 for bursty losses (burst_len > 0)")
@@ -151,7 +149,7 @@ def parametric_profile(
                 f"burst_len must be >= {loss / (1.0 - loss):.4g} samples for loss {loss:g}, "
                 f"got {burst_len:g}"
             )
-        loss_spec = GilbertElliottLossSpec.from_rate_and_burst(loss, burst_len)
+        loss_spec = GilbertElliottLoss.from_rate_and_burst(loss, burst_len)
     name = f"d{delay_ms:.12g}ms-j{jitter:.12g}-l{loss:.12g}-b{burst_len:.12g}-u{duplicate:.12g}"
     return ChannelProfile(name=name, delay=delay, loss=loss_spec, duplicate_probability=duplicate)
 
@@ -162,31 +160,13 @@ def nominal(profile: ChannelProfile) -> tuple[float, float, float, float]:
     independent losses; for a trace, the mean run of its lost samples)."""
     spec = profile.delay
     jitter = math.nan
-    if isinstance(spec, ConstantDelaySpec):
-        delay_s = spec.delay_s
-    elif isinstance(spec, UniformDelaySpec):
-        delay_s = 0.5 * (spec.lo_s + spec.hi_s)
-    elif isinstance(spec, TruncatedNormalDelaySpec):
-        delay_s = spec.mean_s
-        jitter = spec.std_s / spec.mean_s if spec.mean_s > 0.0 else math.nan
-    elif isinstance(spec, TraceDelaySpec):
-        delay_s = sum(spec.delays_s) / len(spec.delays_s)
-    else:  # pragma: no cover - the DelaySpec union is closed
-        raise TypeError(f"unknown delay spec {type(spec).__name__}")
+    if isinstance(spec, TruncatedNormalDelay) and spec.mean_ms > 0.0:
+        jitter = spec.std_ms / spec.mean_ms
     loss = profile.loss
-    if isinstance(loss, NoLossSpec):
-        rate, burst = 0.0, 0.0
-    elif isinstance(loss, BernoulliLossSpec):
-        rate, burst = loss.rate, 0.0
-    elif isinstance(loss, GilbertElliottLossSpec):
-        model = loss.build()
-        rate = model.mean_loss_rate  # type: ignore[attr-defined]
-        burst = 1.0 / loss.p_bad_to_good if loss.p_bad_to_good > 0.0 else math.inf
-    elif isinstance(loss, TraceLossSpec):
-        rate, burst = loss.rate, loss.mean_burst
-    else:  # pragma: no cover - the LossSpec union is closed
-        raise TypeError(f"unknown loss spec {type(loss).__name__}")
-    return round(1000.0 * delay_s, 9), jitter, rate, burst
+    rate, burst = loss.mean_loss_rate, 0.0
+    if isinstance(loss, GilbertElliottLoss | TraceLoss):
+        burst = loss.mean_burst
+    return round(spec.mean_ms, 9), jitter, rate, burst
 
 
 @dataclass(frozen=True)

@@ -95,7 +95,7 @@ def test_naive_normal_would_miss_the_std(
     a, b = (lo_ms - mean_ms) / std_ms, (hi_ms - mean_ms) / std_ms
     naive_std = float(truncnorm.std(a, b, loc=mean_ms, scale=std_ms))
     assert std_ms - naive_std > 0.3
-    model = TruncatedNormalDelay(mean_ms / 1e3, std_ms / 1e3, lo_ms / 1e3, hi_ms / 1e3)
+    model = TruncatedNormalDelay(mean_ms, std_ms, lo_ms, hi_ms)
     solved_std = truncnorm.std(
         (model.lo_s - model.mu_s) / model.sigma_s,
         (model.hi_s - model.mu_s) / model.sigma_s,
@@ -106,17 +106,17 @@ def test_naive_normal_would_miss_the_std(
 
 
 def test_truncated_normal_rejects_unreachable_moments() -> None:
-    with pytest.raises(ValueError, match="no truncated normal"):
-        TruncatedNormalDelay(0.035, 0.0087, 0.020, 0.050)  # above the uniform's 8.66 ms
-    with pytest.raises(ValueError, match="no truncated normal"):
-        TruncatedNormalDelay(0.021, 0.002, 0.020, 0.050)  # too spread that close to a bound
-    with pytest.raises(ValueError, match="must lie"):
-        TruncatedNormalDelay(0.060, 0.001, 0.020, 0.050)
+    with pytest.raises(ValueError, match="std_ms = 8.7 is not reachable"):
+        TruncatedNormalDelay(35.0, 8.7, 20.0, 50.0)  # above the uniform's 8.66 ms
+    with pytest.raises(ValueError, match="std_ms = 2 is not reachable"):
+        TruncatedNormalDelay(21.0, 2.0, 20.0, 50.0)  # too spread that close to a bound
+    with pytest.raises(ValueError, match="mean_ms must lie"):
+        TruncatedNormalDelay(60.0, 1.0, 20.0, 50.0)
 
 
 def test_truncated_normal_far_in_a_tail_is_sampled_inside_its_bounds() -> None:
     # mean close to the lower bound: the underlying normal's mu lies below lo (reflected case).
-    model = TruncatedNormalDelay(0.0209, 0.0008, 0.020, 0.050)
+    model = TruncatedNormalDelay(20.9, 0.8, 20.0, 50.0)
     assert model.mu_s < model.lo_s
     rng = random.Random(3)
     xs = [model.sample_s(rng) for _ in range(50_000)]
@@ -126,12 +126,12 @@ def test_truncated_normal_far_in_a_tail_is_sampled_inside_its_bounds() -> None:
 
 
 def test_degenerate_truncated_normal_is_constant() -> None:
-    model = TruncatedNormalDelay(0.03, 0.0, 0.02, 0.05)
+    model = TruncatedNormalDelay(30.0, 0.0, 20.0, 50.0)
     assert model.sample_s(random.Random(0)) == 0.03
 
 
 def test_uniform_delay_statistics() -> None:
-    model, rng = UniformDelay(0.4, 0.6), random.Random(7)
+    model, rng = UniformDelay(400.0, 600.0), random.Random(7)
     xs = [model.sample_s(rng) for _ in range(N)]
     assert 0.4 <= min(xs) and max(xs) <= 0.6
     assert statistics.fmean(xs) == pytest.approx(0.5, abs=3e-4)
@@ -139,7 +139,7 @@ def test_uniform_delay_statistics() -> None:
 
 
 def test_constant_delay_and_no_loss_deliver_exactly() -> None:
-    imp = Impairment(ConstantDelay(0.025), NoLoss(), seed=0)
+    imp = Impairment(ConstantDelay(25.0), NoLoss(), seed=0)
     assert imp.deliveries(1.5) == (1.5 + 0.025,)
 
 
@@ -147,7 +147,7 @@ def test_trace_replays_cyclically(tmp_path: Path) -> None:
     f = tmp_path / "trace.csv"
     f.write_text("# recorded on loopback\ntime_s,delay_ms\n0.0,30\n0.002, 41.5\n\n0.004,22\n")
     assert read_trace_ms(f, column=1) == (30.0, 41.5, 22.0)
-    model = TraceDelay.from_file(f, column=1)
+    model = TraceDelay.from_file(f, column=1).start()
     rng = random.Random(0)
     assert [model.sample_s(rng) for _ in range(7)] == pytest.approx(
         [0.030, 0.0415, 0.022, 0.030, 0.0415, 0.022, 0.030], abs=1e-15
@@ -171,7 +171,7 @@ def test_trace_file_errors_name_file_and_line(tmp_path: Path) -> None:
     ("rate", "burst"), [(0.3, 5.0), (0.5962, 3.0), (0.8124, 10.0), (0.05, 1.0)]
 )
 def test_gilbert_elliott_realises_mean_loss_and_burst_length(rate: float, burst: float) -> None:
-    model, rng = GilbertElliottLoss.from_rate_and_burst(rate, burst), random.Random(11)
+    model, rng = GilbertElliottLoss.from_rate_and_burst(rate, burst).start(), random.Random(11)
     lost = [model.lost(rng) for _ in range(N)]
     runs, run = [], 0
     for x in lost:
@@ -188,7 +188,8 @@ def test_gilbert_elliott_general_mean_loss_matches_stationary_law() -> None:
     model, rng = GilbertElliottLoss(0.02, 0.1, loss_in_good=0.01, loss_in_bad=0.7), random.Random(5)
     expected = (0.1 / 0.12) * 0.01 + (0.02 / 0.12) * 0.7
     assert model.mean_loss_rate == pytest.approx(expected)
-    lost = sum(model.lost(rng) for _ in range(N))
+    sampler = model.start()
+    lost = sum(sampler.lost(rng) for _ in range(N))
     assert abs(lost / N - expected) < 0.01
 
 
@@ -219,7 +220,7 @@ def test_same_seed_is_bit_identical_and_different_seed_differs(name: str) -> Non
 def test_determinism_with_bursts_and_duplicates() -> None:
     def run(seed: int) -> list[tuple[float, ...]]:
         imp = Impairment(
-            UniformDelay(0.0, 0.1),
+            UniformDelay(0.0, 100.0),
             GilbertElliottLoss.from_rate_and_burst(0.3, 4.0),
             seed,
             duplicate_probability=0.2,
@@ -234,7 +235,11 @@ def test_determinism_with_bursts_and_duplicates() -> None:
 
 def reorder_setup(in_order: bool) -> tuple[LatestReceiver, ImpairedLink[Sample], list[int]]:
     imp = Impairment(
-        UniformDelay(0.0, 0.1), BernoulliLoss(0.2), 4, duplicate_probability=0.2, in_order=in_order
+        UniformDelay(0.0, 100.0),
+        BernoulliLoss(0.2),
+        4,
+        duplicate_probability=0.2,
+        in_order=in_order,
     )
     link: ImpairedLink[Sample] = ImpairedLink(imp)
     for k in range(20_000):
@@ -262,8 +267,8 @@ def test_in_order_never_reorders() -> None:
 def test_in_order_is_the_fifo_queue_of_the_free_delays() -> None:
     # in_order draws the same numbers; each delivery waits for the one before it:
     # t_fifo[k] = max(t_free[k], t_fifo[k - 1]).
-    free = Impairment(UniformDelay(0.0, 0.1), BernoulliLoss(0.3), 1)
-    fifo = Impairment(UniformDelay(0.0, 0.1), BernoulliLoss(0.3), 1, in_order=True)
+    free = Impairment(UniformDelay(0.0, 100.0), BernoulliLoss(0.3), 1)
+    fifo = Impairment(UniformDelay(0.0, 100.0), BernoulliLoss(0.3), 1, in_order=True)
     previous, queued = -math.inf, 0
     for k in range(20_000):
         t_free, t_fifo = free.deliveries(k * PERIOD_S), fifo.deliveries(k * PERIOD_S)
@@ -276,7 +281,7 @@ def test_in_order_is_the_fifo_queue_of_the_free_delays() -> None:
 
 
 def test_duplicates_have_their_own_delay_and_are_sorted() -> None:
-    imp = Impairment(UniformDelay(0.02, 0.05), NoLoss(), 8, duplicate_probability=1.0)
+    imp = Impairment(UniformDelay(20.0, 50.0), NoLoss(), 8, duplicate_probability=1.0)
     for k in range(2000):
         t1, t2 = imp.deliveries(k * PERIOD_S)
         assert k * PERIOD_S + 0.02 <= t1 <= t2 <= k * PERIOD_S + 0.05
@@ -284,7 +289,7 @@ def test_duplicates_have_their_own_delay_and_are_sorted() -> None:
 
 
 def test_link_pops_only_what_is_due_in_delivery_order_with_fifo_ties() -> None:
-    link: ImpairedLink[str] = ImpairedLink(Impairment(ConstantDelay(0.01), NoLoss(), 0))
+    link: ImpairedLink[str] = ImpairedLink(Impairment(ConstantDelay(10.0), NoLoss(), 0))
     for name in ("a", "b", "c"):
         link.send(1.0, name)  # same send time, same delay: ties
     link.send(0.5, "early")
@@ -317,7 +322,7 @@ def test_duplicates_are_delivered_twice_but_accepted_once(
     in_order: bool,
     pops: list[float],
 ) -> None:
-    imp = Impairment(UniformDelay(0.0, max_delay_s), BernoulliLoss(loss), seed, dup, in_order)
+    imp = Impairment(UniformDelay(0.0, 1e3 * max_delay_s), BernoulliLoss(loss), seed, dup, in_order)
     link: ImpairedLink[Sample] = ImpairedLink(imp)
     schedules = {}
     for k in range(n):
@@ -349,7 +354,7 @@ def outage_run(
     outages: OutageSchedule | None, in_order: bool, bursty: bool = True, n: int = 2500
 ) -> list[tuple[float, ...]]:
     imp = Impairment(
-        UniformDelay(0.02, 0.05),
+        UniformDelay(20.0, 50.0),
         GilbertElliottLoss.from_rate_and_burst(0.3, 4.0) if bursty else BernoulliLoss(0.1),
         6,
         duplicate_probability=0.2,
@@ -388,7 +393,7 @@ def test_an_outage_in_fifo_mode_queues_nobody_behind_the_lost_samples() -> None:
 
 def test_outage_bounds_are_half_open_and_timed_from_the_origin() -> None:
     sched = OutageSchedule((Outage(5.0, 3.0),), "slave_to_master")
-    imp = Impairment(ConstantDelay(0.035), NoLoss(), 0, outages=sched, origin_s=1000.0)
+    imp = Impairment(ConstantDelay(35.0), NoLoss(), 0, outages=sched, origin_s=1000.0)
     sent = (1004.999, 1005.0, 1007.999, 1008.0)
     assert [imp.deliveries(t) for t in sent] == [(1004.999 + 0.035,), (), (), (1008.0 + 0.035,)]
     assert [imp.in_outage(t) for t in sent] == [False, True, True, False]
@@ -398,7 +403,7 @@ def test_outage_bounds_are_half_open_and_timed_from_the_origin() -> None:
 def test_link_counts_what_outages_drop() -> None:
     sched = OutageSchedule((Outage(1.0, 1.0),), "master_to_slave")
     link: ImpairedLink[int] = ImpairedLink(
-        Impairment(ConstantDelay(0.01), BernoulliLoss(0.5), 2, outages=sched)
+        Impairment(ConstantDelay(10.0), BernoulliLoss(0.5), 2, outages=sched)
     )
     for k in range(1500):
         link.send(k * PERIOD_S, k)

@@ -8,19 +8,19 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from link.impairment import GilbertElliottLoss, Outage, TruncatedNormalDelay
+from link.impairment import Outage
 from link.profiles import (
     NAMED_PROFILES,
     PROFILE_DIR,
-    BernoulliLossSpec,
+    BernoulliLoss,
     ChannelProfile,
-    ConstantDelaySpec,
-    GilbertElliottLossSpec,
-    NoLossSpec,
-    TraceDelaySpec,
-    TraceLossSpec,
-    TruncatedNormalDelaySpec,
-    UniformDelaySpec,
+    ConstantDelay,
+    GilbertElliottLoss,
+    NoLoss,
+    TraceDelay,
+    TraceLoss,
+    TruncatedNormalDelay,
+    UniformDelay,
     load_profile,
     profile_from_dict,
     profile_from_toml,
@@ -31,16 +31,16 @@ from link.profiles import (
 def test_named_profiles_hold_the_spec_values() -> None:
     assert set(NAMED_PROFILES) == {"none", "paper-35ms", "paper-500ms", "outage-demo",
                                    "bursty-35ms"}  # fmt: skip
-    assert NAMED_PROFILES["paper-35ms"].delay == TruncatedNormalDelaySpec(
-        mean_s=0.035, std_s=0.0061, lo_s=0.020, hi_s=0.050
+    assert NAMED_PROFILES["paper-35ms"].delay == TruncatedNormalDelay(
+        mean_ms=35.0, std_ms=6.1, min_ms=20.0, max_ms=50.0
     )
-    assert NAMED_PROFILES["paper-35ms"].loss == BernoulliLossSpec(0.5962)
-    assert NAMED_PROFILES["paper-500ms"].delay == TruncatedNormalDelaySpec(
-        mean_s=0.5001, std_s=0.0408, lo_s=0.400, hi_s=0.600
+    assert NAMED_PROFILES["paper-35ms"].loss == BernoulliLoss(0.5962)
+    assert NAMED_PROFILES["paper-500ms"].delay == TruncatedNormalDelay(
+        mean_ms=500.1, std_ms=40.8, min_ms=400.0, max_ms=600.0
     )
-    assert NAMED_PROFILES["paper-500ms"].loss == BernoulliLossSpec(0.8124)
+    assert NAMED_PROFILES["paper-500ms"].loss == BernoulliLoss(0.8124)
     none = NAMED_PROFILES["none"]
-    assert none.delay == ConstantDelaySpec(0.0) and none.loss == NoLossSpec()
+    assert none.delay == ConstantDelay(0.0) and none.loss == NoLoss()
     for name in ("none", "paper-35ms", "paper-500ms"):
         assert NAMED_PROFILES[name].outages == ()
         assert "outages" not in NAMED_PROFILES[name].to_dict()  # the layout of before
@@ -48,7 +48,7 @@ def test_named_profiles_hold_the_spec_values() -> None:
 
 def test_outage_demo_cuts_both_directions_long_enough_to_land() -> None:
     demo = load_profile("outage-demo")
-    assert demo.delay == NAMED_PROFILES["paper-35ms"].delay and demo.loss == NoLossSpec()
+    assert demo.delay == NAMED_PROFILES["paper-35ms"].delay and demo.loss == NoLoss()
     assert demo.outages == (Outage(5.0, 8.0, "both"),)
     # The slave hovers 1.5 s and lands 6 s after its last fresh q: both inside the outage,
     # even for the last q sent before it (delivered at most 50 ms later).
@@ -101,16 +101,17 @@ def test_unknown_name_lists_the_known_ones() -> None:
 
 
 EXTRA_PROFILES = [
-    ChannelProfile("uni", UniformDelaySpec(0.0, 0.1), BernoulliLossSpec(0.1), 0.05, True, "u"),
-    ChannelProfile("const", ConstantDelaySpec(0.0125)),
+    ChannelProfile("uni", UniformDelay(0.0, 100.0), BernoulliLoss(0.1), 0.05, True, "u"),
+    ChannelProfile("const", ConstantDelay(12.5)),
     ChannelProfile(
-        "ge", loss=GilbertElliottLossSpec.from_rate_and_burst(0.3, 4.0), description='a "q"\n\\'
+        "ge", loss=GilbertElliottLoss.from_rate_and_burst(0.3, 4.0), description='a "q"\n\\'
     ),
-    ChannelProfile("ge4", loss=GilbertElliottLossSpec(0.02, 0.1, 0.01, 0.7)),
-    ChannelProfile("trace", TraceDelaySpec((0.031, 0.0425, 0.0))),
+    ChannelProfile("ge4", loss=GilbertElliottLoss(0.02, 0.1, 0.01, 0.7)),
+    ChannelProfile("trace", TraceDelay((31.0, 42.5, 0.0))),
+    ChannelProfile("trace-loss", loss=TraceLoss("0110")),
     ChannelProfile(
         "outages",
-        UniformDelaySpec(0.02, 0.05),
+        UniformDelay(20.0, 50.0),
         outages=(
             Outage(5.0, 3.0),
             Outage(0.0, 0.001, "master_to_slave"),
@@ -175,9 +176,9 @@ def test_profile_refuses_malformed_outages_in_code() -> None:
     with pytest.raises(ValueError, match="at most 1000 outages"):
         ChannelProfile("x", outages=tuple(Outage(float(i), 1.0) for i in range(1001)))
     for args, message in (
-        ((-1.0, 1.0), "start_s must lie in"),
-        ((1.0, 0.0), "duration_s must lie in"),
-        ((float("nan"), 1.0), "start_s must be a finite number"),
+        ((-1.0, 1.0), "start_s must be >= 0"),
+        ((1.0, 0.0), "duration_s must be > 0"),
+        ((float("nan"), 1.0), "start_s must be finite"),
         ((1.0, 1.0, "up"), "direction must be one of"),
     ):
         with pytest.raises(ValueError, match=message):
@@ -207,8 +208,8 @@ def test_gilbert_elliott_from_rate_and_burst_in_toml(tmp_path: Path) -> None:
     f.write_text('[loss]\nmodel = "gilbert-elliott"\nrate = 0.3\nmean_burst_length = 4\n')
     p = load_profile(f)
     assert p.name == "bursty"  # default: the file's stem
-    assert p.loss == GilbertElliottLossSpec.from_rate_and_burst(0.3, 4.0)
-    model = p.build(0).loss
+    assert p.loss == GilbertElliottLoss.from_rate_and_burst(0.3, 4.0)
+    model = p.loss
     assert isinstance(model, GilbertElliottLoss)
     assert model.mean_loss_rate == pytest.approx(0.3)
     assert model.p_bad_to_good == pytest.approx(0.25)
@@ -225,20 +226,20 @@ def test_trace_file_is_found_next_to_the_toml(tmp_path: Path) -> None:
     f = tmp_path / "lab.toml"
     f.write_text('[delay]\nmodel = "trace"\nfile = "lab.csv"\ncolumn = 1\n')
     p = load_profile(f)
-    assert p.delay == TraceDelaySpec((0.030, 0.0455))
+    assert p.delay == TraceDelay((30.0, 45.5))
     imp = p.build(0)
     assert [imp.deliveries(1.0) for _ in range(3)] == [(1.030,), (1.0455,), (1.030,)]
     assert p.to_dict()["delay"] == {"model": "trace", "values_ms": [30.0, 45.5]}
 
 
 def test_a_loss_trace_holds_only_lost_or_delivered() -> None:
-    """The spec checks its pattern once; the model it builds trusts it (a million samples)."""
-    spec = TraceLossSpec((False, True, True))
-    loss = spec.build()
+    """The record checks its pattern once; its sampler replays it cyclically."""
+    spec = TraceLoss.of((False, True, True))
+    loss = spec.start()
     rng = random.Random(0)
     assert [loss.lost(rng) for _ in range(4)] == [False, True, True, False]
-    with pytest.raises(ValueError, match="only true .lost. and false"):
-        TraceLossSpec((0, 1))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="pattern must be a non-empty string of 0"):
+        TraceLoss("0120")
 
 
 TRUNC = '[delay]\nmodel = "truncnormal"\nmin_ms = 20\nmax_ms = 50\n'
@@ -338,7 +339,10 @@ def test_dict_errors_name_their_source() -> None:
         ([{"start_s": 10**400, "duration_s": 1.0}], "outages[0].start_s must be finite"),
         ([{"start_s": 1.0, "duration_s": 2**70}], "outages[0].duration_s must be <= 3600"),
         ([{"start_s": 1.0, "duration_s": 1.0, "direction": None}], "direction must be a string"),
-        ([{"start_s": 1.0, "duration_s": 1.0, "direction": "x" * 5000}], "direction must be at"),
+        (
+            [{"start_s": 1.0, "duration_s": 1.0, "direction": "x" * 5000}],
+            "direction must be one of",
+        ),
         ([{"start_s": 1.0, "duration_s": 1.0, 7: 1}], "outages[0].7 is not a known key"),
         ([{"start_s": 1.0, "duration_s": 1.0, "k\n" * 100: 1}], "outages[0].'k\\nk"),
         ([None], "outages[0] must be a table"),

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from link.profiles import (
-    BernoulliLossSpec,
-    GilbertElliottLossSpec,
-    TruncatedNormalDelaySpec,
+    BernoulliLoss,
+    GilbertElliottLoss,
+    TruncatedNormalDelay,
     load_profile,
 )
 from quadteleop.sweep import SweepGrid, nominal, parametric_profile, run_sweep
@@ -51,15 +51,15 @@ def _draw(profile, n: int = 200_000, seed: int = 4) -> tuple[float, float, float
 
 def test_each_axis_shapes_the_channel() -> None:
     base = parametric_profile(100.0, 0.3, 0.1)
-    assert isinstance(base.loss, BernoulliLossSpec) and base.duplicate_probability == 0.0
+    assert isinstance(base.loss, BernoulliLoss) and base.duplicate_probability == 0.0
     d = base.delay
-    assert isinstance(d, TruncatedNormalDelaySpec)
-    assert (d.mean_s, d.std_s, d.lo_s, d.hi_s) == pytest.approx((0.1, 0.01, 0.07, 0.13))
+    assert isinstance(d, TruncatedNormalDelay)
+    assert (d.mean_ms, d.std_ms, d.min_ms, d.max_ms) == pytest.approx((100.0, 10.0, 70.0, 130.0))
     rate, run, dup, jit = _draw(base)
     assert abs(rate - 0.3) < 0.005 and abs(run - 1 / 0.7) < 0.02  # independent: 1 / (1 - p)
     assert dup == 0.0 and abs(jit - 0.1) < 0.003
     bursty = parametric_profile(100.0, 0.3, 0.25, burst_len=40.0, duplicate=0.05)
-    assert isinstance(bursty.loss, GilbertElliottLossSpec)
+    assert isinstance(bursty.loss, GilbertElliottLoss)
     rate, run, dup, jit = _draw(bursty, n=400_000)
     assert abs(rate - 0.3) < 0.03 and abs(run - 40.0) < 3.0  # the same rate, in bursts
     assert abs(dup - 0.05) < 0.003 and abs(jit - 0.25) < 0.005

@@ -2,7 +2,8 @@
 
 A record is a frozen dataclass or a NamedTuple. Each field's annotation is its type and, with
 `typing.Annotated`, what it accepts: `Range` (bounds), `Unit` (for the reader and the errors),
-`OneOf` (a string's choices), `MaxLen` (a string's or a list's length). `decode(cls, table,
+`OneOf` (a string's choices), `MaxLen` (a string's or a list's length), `Length` (a point's
+coordinates). `decode(cls, table,
 source, prefix)` reads the table's keys onto the fields, by name, and returns the record, or
 raises `RecordError`: one line naming the source (a file), the table and the key, e.g.
 ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``. Unknown keys are refused; a field
@@ -70,6 +71,13 @@ class OneOf:
 
 
 @dataclass(frozen=True, slots=True)
+class Length:
+    """The exact number of values of a list (a point's coordinates)."""
+
+    n: int
+
+
+@dataclass(frozen=True, slots=True)
 class MaxLen:
     """The longest string (characters) or list (items) a field accepts."""
 
@@ -105,6 +113,7 @@ class Field:
     unit: str | None
     choices: tuple[str, ...] | None
     max_len: int | None
+    length: int | None = None  # tuple[float, ...] of exactly this many values
     variants: Mapping[str, type] | None = None  # a union of records, by their `model` name
     item: type | None = None  # tuple[Record, ...]: the record of each item
 
@@ -154,6 +163,7 @@ def fields(cls: type) -> tuple[Field, ...]:
                 next((x.symbol for x in meta if isinstance(x, Unit)), None),
                 next((x.choices for x in meta if isinstance(x, OneOf)), None),
                 next((x.n for x in meta if isinstance(x, MaxLen)), None),
+                next((x.n for x in meta if isinstance(x, Length)), None),
                 variants,
                 item,
             )
@@ -254,6 +264,10 @@ def _value(where: _Where, f: Field, raw: object) -> Any:
         if f.choices is not None and raw not in f.choices:
             raise where.fail(key, f"must be one of {', '.join(f.choices)} (got {show(raw)})")
         return raw
+    if f.kind is tuple and f.length is not None:
+        if not isinstance(raw, list | tuple) or len(raw) != f.length:
+            raise where.fail(key, f"must be a list of {f.length} finite numbers (got {show(raw)})")
+        return tuple(_number(where, f, v, f"{key}[{i}]") for i, v in enumerate(raw))
     if f.kind is tuple:
         if not isinstance(raw, list | tuple) or not raw:
             raise where.fail(key, "must be a non-empty list of numbers")
@@ -295,6 +309,11 @@ def decode(
         return cls(**values)
     except FieldError as exc:
         raise where.fail(exc.key, exc.what) from None
+    except RecordError:
+        raise
+    except ValueError as exc:  # a check of the record's own that names what it checks
+        table = prefix.rstrip(".")
+        raise RecordError(f"{source}: {table + ': ' if table else ''}{exc}") from None
 
 
 def _fields_of(record: object) -> tuple[Field, ...]:
@@ -342,6 +361,7 @@ def is_record(value: object) -> bool:
 
 __all__ = [
     "Field",
+    "Length",
     "check_fields",
     "FieldError",
     "MaxLen",

@@ -248,7 +248,7 @@ def test_sweep_writes_csv_and_figure(tmp_path):
 
 def test_scenario_errors_name_the_key(tmp_path):
     for text, needle in (
-        ("[master]\nK = -1\n", "master: K"),
+        ("[master]\nK = -1\n", "master.K must be > 0"),
         ("[slave]\nplant = 'rocket'\n", "plant"),
         ("[[obstacles]]\nradius_m = 0.3\ninfluence_m = 0.2\n", "influence_m"),
         ("bogus = 1\n", "bogus"),

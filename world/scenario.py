@@ -81,18 +81,28 @@ naming it.
 
 from __future__ import annotations
 
-import functools
 import json
-import math
 import reprlib
-from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeGuard, TypeVar
+from typing import Annotated, Any, TypeVar
 
 from channel.wire import JSON
 from core.rates import ticks_per
+from core.records import (
+    FieldError,
+    Length,
+    MaxLen,
+    OneOf,
+    Range,
+    RecordError,
+    Unit,
+    check_fields,
+    decode,
+    encode,
+)
 from core.vec import Vec3
 from link.impairment import read_text_file
 from link.profiles import parse_toml
@@ -160,33 +170,51 @@ def describe_obstacle(ob: Obstacle) -> str:
     return f"a sphere of radius {ob.radius_m:g} m about ({c[0]:g}, {c[1]:g}, {c[2]:g})"
 
 
+Metres = Annotated[float, Range(ge=-WORLD_LIMIT_M, le=WORLD_LIMIT_M), Unit("m")]
+Length_m = Annotated[float, Range(gt=0.0, le=WORLD_LIMIT_M), Unit("m")]
+Positive = Annotated[float, Range(gt=0.0)]
+Rate = Annotated[float, Range(ge=MIN_RATE_HZ, le=MAX_RATE_HZ), Unit("Hz")]
+Name = Annotated[str, MaxLen(MAX_NAME_CHARS)]
+Point3 = Annotated[Vec3, Length(3), Range(-WORLD_LIMIT_M, WORLD_LIMIT_M), Unit("m")]
+Point2 = Annotated[tuple[float, float], Length(2), Range(-WORLD_LIMIT_M, WORLD_LIMIT_M), Unit("m")]
+
+
+def _key(key: Any) -> str:
+    """A key from the input, as shown in an error message (short, one line)."""
+    return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
+
+
+def _printable(name: str, value: str) -> None:
+    if not value.isprintable():
+        raise FieldError(name, f"must be printable characters, got {_show(value)}")
+
+
 @dataclass(frozen=True, slots=True)
 class PadSpec:
-    name: str = "pad"  # shown in the UI and the task log
-    centre: tuple[float, float] = (0.0, 0.0)  # (north, east) on the ground, m
-    radius_m: float = 0.25  # m
+    """A landing pad: [[pads]]."""
+
+    name: Name = "pad"  # shown in the UI and the task log
+    # (north, east) on the ground, m
+    centre: Point2 = (0.0, 0.0)
+    radius_m: Length_m = 0.25
 
     def __post_init__(self) -> None:
-        _name("name", self.name)
-        _point("centre", self.centre, 2)
-        _positive("radius_m", self.radius_m, WORLD_LIMIT_M)
+        check_fields(self)
+        _printable("name", self.name)
 
 
 @dataclass(frozen=True, slots=True)
 class RatesSpec:
-    master_hz: float = 2000.0  # master loop (device, coupling, PSPM), Hz
-    slave_hz: float = 1000.0  # slave loop (filter, VP, tracker, plant), Hz
-    q_send_hz: float = 500.0  # master -> slave sample rate, Hz
-    y_send_hz: float = 500.0  # slave -> master sample rate, Hz
-    operator_hz: float = 250.0  # operator hand-target update rate, Hz
+    """The loops' and streams' rates: [rates], Hz."""
+
+    master_hz: Rate = 2000.0  # master loop (device, coupling, PSPM)
+    slave_hz: Rate = 1000.0  # slave loop (filter, VP, tracker, plant)
+    q_send_hz: Rate = 500.0  # master -> slave sample rate
+    y_send_hz: Rate = 500.0  # slave -> master sample rate
+    operator_hz: Rate = 250.0  # operator hand-target update rate
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            rate = getattr(self, f.name)
-            if not (_is_number(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
-                raise ValueError(
-                    f"{f.name} must lie in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {_show(rate)}"
-                )
+        check_fields(self)
         for name, rate, base in (
             ("q_send_hz", self.q_send_hz, self.master_hz),
             ("y_send_hz", self.y_send_hz, self.slave_hz),
@@ -198,35 +226,160 @@ class RatesSpec:
 
 @dataclass(frozen=True, slots=True)
 class OperatorSpec:
-    kind: str = "task"  # "task", "wiggle" or "idle"
-    speed_mps: float = 0.5  # cruise speed aimed for, m/s
-    gain: float = 1.0  # position error to commanded velocity, 1/s
-    cruise_altitude_m: float = 1.0  # altitude between goals, m
-    push_deflection_m: float = 0.07  # stylus deflection pushed into an obstacle, m
-    wiggle_amplitude_m: float = 0.01  # wiggle: hand-target amplitude, m
-    wiggle_frequency_hz: float = 0.7  # wiggle: frequency, Hz
+    """The scripted operator: [operator]."""
+
+    kind: Annotated[str, OneOf(OPERATOR_KINDS)] = "task"
+    speed_mps: Annotated[float, Range(gt=0.0), Unit("m/s")] = 0.5  # cruise speed aimed for
+    gain: Annotated[float, Range(gt=0.0), Unit("1/s")] = 1.0  # position error to velocity
+    cruise_altitude_m: Annotated[float, Range(gt=0.0), Unit("m")] = 1.0  # between goals
+    push_deflection_m: Annotated[float, Range(gt=0.0), Unit("m")] = 0.07  # into an obstacle
+    wiggle_amplitude_m: Annotated[float, Range(ge=0.0), Unit("m")] = 0.01  # hand amplitude
+    wiggle_frequency_hz: Annotated[float, Range(gt=0.0), Unit("Hz")] = 0.7
 
     def __post_init__(self) -> None:
-        _choice("kind", self.kind, OPERATOR_KINDS)
-        for name in ("speed_mps", "gain", "cruise_altitude_m", "push_deflection_m"):
-            _positive(name, getattr(self, name))
-        if not self.wiggle_amplitude_m >= 0.0:
-            raise ValueError("wiggle_amplitude_m must be >= 0")
-        _positive("wiggle_frequency_hz", self.wiggle_frequency_hz)
+        check_fields(self)
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleTable:
+    """An [[obstacles]] entry, as the file writes it; `obstacle()` is the potential's record."""
+
+    kind: Annotated[str, OneOf(OBSTACLE_KINDS)] = "column"
+    # the axis (north, east) of a column, the centre of a sphere
+    centre: Point3 = (0.0, 0.0, 0.0)
+    radius_m: Length_m = ColumnObstacle((0.0, 0.0)).radius_m
+    influence_m: Length_m = ColumnObstacle((0.0, 0.0)).influence_m  # d0
+    gain: Annotated[float, Range(gt=0.0), Unit("1/(m^2 s)")] = ColumnObstacle((0.0, 0.0)).gain
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not self.influence_m > self.radius_m:
+            raise FieldError("influence_m", f"({self.influence_m:g}) must exceed radius_m")
+
+    def obstacle(self) -> Obstacle:
+        c, r, d0, g = self.centre, self.radius_m, self.influence_m, self.gain
+        if self.kind == "column":
+            return ColumnObstacle((c[0], c[1]), r, d0, g)
+        return SphereObstacle((c[0], c[1], c[2]), r, d0, g)
+
+
+_M = MasterParams()
+
+
+@dataclass(frozen=True, slots=True)
+class MasterTable:
+    """The [master] table: the master's laws written down (the coupling alike on 3 axes)."""
+
+    mass_kg: Annotated[Positive, Unit("kg")] = _M.stylus.mass_kg  # M
+    B: Annotated[Positive, Unit("N s/m")] = _M.coupling.B[0]
+    K1: Annotated[Positive, Unit("N/m")] = _M.coupling.K1[0]
+    K: Annotated[Positive, Unit("N/m")] = _M.coupling.K[0]
+    E0_J: Annotated[float, Unit("J")] = _M.E0_J
+    Ebar_J: Annotated[Positive, Unit("J")] = _M.Ebar_J
+    workspace_radius_m: Annotated[Positive, Unit("m")] = _M.stylus.radius_m
+    force_limit_N: Annotated[Positive, Unit("N")] = _M.stylus.force_limit_N
+    hand_stiffness: Annotated[float, Range(ge=0.0), Unit("N/m")] = _M.hand.K_h
+    hand_damping: Annotated[float, Range(ge=0.0), Unit("N s/m")] = _M.hand.B_h
+    method: str = _M.method  # a registered passivity method (master.methods)
+    alpha_max: Annotated[float, Unit("N s/m")] = _M.alpha_max
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not 0.0 <= self.E0_J <= self.Ebar_J:
+            raise FieldError("E0_J", f"({self.E0_J:g}) must lie in [0, Ebar_J = {self.Ebar_J:g}]")
+
+    @classmethod
+    def of(cls, m: MasterParams) -> MasterTable:
+        return cls(m.stylus.mass_kg, m.coupling.B[0], m.coupling.K1[0], m.coupling.K[0],
+                   m.E0_J, m.Ebar_J, m.stylus.radius_m, m.stylus.force_limit_N, m.hand.K_h,
+                   m.hand.B_h, m.method, m.alpha_max)  # fmt: skip
+
+    def params(self) -> MasterParams:
+        return MasterParams(
+            coupling=CouplingParams(B=(self.B,) * 3, K1=(self.K1,) * 3, K=(self.K,) * 3),
+            stylus=_M.stylus._replace(
+                mass_kg=self.mass_kg,
+                radius_m=self.workspace_radius_m,
+                force_limit_N=self.force_limit_N,
+            ),
+            hand=HandParams(K_h=self.hand_stiffness, B_h=self.hand_damping),
+            E0_J=self.E0_J,
+            Ebar_J=self.Ebar_J,
+            method=self.method,
+            alpha_max=self.alpha_max,
+        )
+
+
+_S = SlaveParams()
+
+
+@dataclass(frozen=True, slots=True)
+class SlaveTable:
+    """The [slave] table: the slave's laws written down (its obstacles are [[obstacles]])."""
+
+    eta: Annotated[Positive, Unit("1/s")] = _S.vp.eta_per_s  # VP velocity per m of stylus
+    filter_b: Annotated[Positive, Unit("1/s")] = _S.filt.b_prime_per_s  # b' of (22)
+    mass_kg: Annotated[Positive, Unit("kg")] = _S.plant.mass_kg  # the simulated vehicle's
+    mass_init_kg: Annotated[Positive, Unit("kg")] = DEFAULT_MASS_INIT_KG  # the estimate's
+    adapt: bool = _S.tracker.adapt
+    plant: Annotated[str, OneOf(PLANTS)] = "mixed"
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @classmethod
+    def of(cls, s: SlaveParams, mass_init_kg: float) -> SlaveTable:
+        plant = "mixed" if isinstance(s.plant, MixedPlant) else "dynamic"
+        return cls(s.vp.eta_per_s, s.filt.b_prime_per_s, s.plant.mass_kg, mass_init_kg,
+                   s.tracker.adapt, plant)  # fmt: skip
+
+    def params(self, obstacles: tuple[Obstacle, ...], radius_m: float) -> SlaveParams:
+        return _S._replace(
+            potential=PotentialSum(obstacles),
+            vp=VirtualPointParams(eta_per_s=self.eta),
+            filt=FilterParams(b_prime_per_s=self.filter_b),
+            tracker=_S.tracker._replace(adapt=self.adapt),
+            plant=make_plant(self.plant, self.mass_kg),
+            q_max_m=Q_MAX_RADII * radius_m,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioTable:
+    """A scenario file's document, as decoded (`scenario_from_dict` builds the Scenario)."""
+
+    name: Name = "scenario"
+    duration_max_s: Annotated[float, Range(gt=0.0, le=MAX_DURATION_S), Unit("s")] = 240.0
+    start: Point3 = (-1.5, 0.0, -1.0)
+    channel: Annotated[str, MaxLen(MAX_CHANNEL_CHARS)] = "none"
+    obstacles: Annotated[tuple[ObstacleTable, ...], MaxLen(MAX_OBSTACLES)] = ()
+    pads: Annotated[tuple[PadSpec, ...], MaxLen(MAX_PADS)] = ()
+    rates: RatesSpec = RatesSpec()
+    master: MasterTable = MasterTable()
+    slave: SlaveTable = SlaveTable()
+    operator: OperatorSpec = OperatorSpec()
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        _printable("name", self.name)
+        if not self.channel:
+            raise FieldError("channel", "must be a profile name or file, got ''")
 
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    name: str = "scenario"
-    duration_max_s: float = 240.0  # stop here if the task is not done, s
-    start: Vec3 = (-1.5, 0.0, -1.0)  # start point, NED m
-    channel: str = "none"  # channel profile name or file
-    pads: tuple[PadSpec, ...] = ()
-    rates: RatesSpec = field(default_factory=RatesSpec)
+    """A scenario: the world, the laws of master and slave, the rates, channel and operator."""
+
+    name: Name = "scenario"
+    duration_max_s: Annotated[float, Range(gt=0.0, le=MAX_DURATION_S), Unit("s")] = 240.0
+    start: Point3 = (-1.5, 0.0, -1.0)
+    channel: Annotated[str, MaxLen(MAX_CHANNEL_CHARS)] = "none"  # profile name or file
+    pads: Annotated[tuple[PadSpec, ...], MaxLen(MAX_PADS)] = ()
+    rates: RatesSpec = RatesSpec()
     master: MasterParams = MasterParams()  # the master's laws
     slave: SlaveParams = SlaveParams()  # the slave's laws; its potential holds the obstacles
-    mass_init_kg: float = DEFAULT_MASS_INIT_KG  # the tracker's initial mass estimate, kg
-    operator: OperatorSpec = field(default_factory=OperatorSpec)
+    mass_init_kg: Annotated[float, Range(gt=0.0), Unit("kg")] = DEFAULT_MASS_INIT_KG
+    operator: OperatorSpec = OperatorSpec()
 
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -238,20 +391,16 @@ class Scenario:
         )
 
     def __post_init__(self) -> None:
-        _name("name", self.name)
-        _positive("duration_max_s", self.duration_max_s, MAX_DURATION_S)
-        if not (isinstance(self.channel, str) and 0 < len(self.channel) <= MAX_CHANNEL_CHARS):
-            raise ValueError(f"channel must be a profile name or file, got {_show(self.channel)}")
-        _point("start", self.start, 3)
-        _positive("mass_init_kg", self.mass_init_kg)
+        check_fields(self)
+        _printable("name", self.name)
+        if not self.channel:
+            raise FieldError("channel", "must be a profile name or file, got ''")
         if self.start[2] > 0.0:
             raise ValueError(
                 f"start {_xyz(self.start)} is below the ground (z must be <= 0 in NED)"
             )
         if len(self.obstacles) > MAX_OBSTACLES:
             raise ValueError(f"obstacles: at most {MAX_OBSTACLES}, got {len(self.obstacles)}")
-        if len(self.pads) > MAX_PADS:
-            raise ValueError(f"pads: at most {MAX_PADS}, got {len(self.pads)}")
         if self.slave.q_max_m < self.master.stylus.radius_m:
             raise ValueError(
                 f"the slave's q_max ({self.slave.q_max_m:g} m) must be at least the stylus "
@@ -284,98 +433,18 @@ Table = dict[str, float | bool | str | tuple[float, ...]]
 
 def master_table(m: MasterParams) -> Table:
     """The [master] table that writes `m` down (the coupling's gains alike on the 3 axes)."""
-    return {
-        "mass_kg": m.stylus.mass_kg,
-        "B": m.coupling.B[0],
-        "K1": m.coupling.K1[0],
-        "K": m.coupling.K[0],
-        "E0_J": m.E0_J,
-        "Ebar_J": m.Ebar_J,
-        "workspace_radius_m": m.stylus.radius_m,
-        "force_limit_N": m.stylus.force_limit_N,
-        "hand_stiffness": m.hand.K_h,
-        "hand_damping": m.hand.B_h,
-        "method": m.method,
-        "alpha_max": m.alpha_max,
-    }
-
-
-def _master_record(t: Table) -> MasterParams:
-    for name in ("mass_kg", "B", "K1", "K", "Ebar_J", "workspace_radius_m", "force_limit_N"):
-        _positive(name, t[name])
-    if not 0.0 <= _f(t["E0_J"]) <= _f(t["Ebar_J"]):
-        raise ValueError(f"E0_J ({t['E0_J']}) must lie in [0, Ebar_J = {t['Ebar_J']}]")
-    for name in ("hand_stiffness", "hand_damping"):
-        if not _f(t[name]) >= 0.0:
-            raise ValueError(f"{name} must be >= 0")
-    default = MasterParams()
-    return MasterParams(
-        coupling=CouplingParams(B=(_f(t["B"]),) * 3, K1=(_f(t["K1"]),) * 3, K=(_f(t["K"]),) * 3),
-        stylus=default.stylus._replace(
-            mass_kg=_f(t["mass_kg"]),
-            radius_m=_f(t["workspace_radius_m"]),
-            force_limit_N=_f(t["force_limit_N"]),
-        ),
-        hand=HandParams(K_h=_f(t["hand_stiffness"]), B_h=_f(t["hand_damping"])),
-        E0_J=_f(t["E0_J"]),
-        Ebar_J=_f(t["Ebar_J"]),
-        method=str(t["method"]),
-        alpha_max=_f(t["alpha_max"]),
-    )
+    return encode(MasterTable.of(m))
 
 
 def slave_table(s: SlaveParams, mass_init_kg: float) -> Table:
     """The [slave] table that writes `s` down (its obstacles are the [[obstacles]])."""
-    return {
-        "eta": s.vp.eta_per_s,
-        "filter_b": s.filt.b_prime_per_s,
-        "mass_kg": s.plant.mass_kg,
-        "mass_init_kg": mass_init_kg,
-        "adapt": s.tracker.adapt,
-        "plant": "mixed" if isinstance(s.plant, MixedPlant) else "dynamic",
-    }
-
-
-def _slave_record(t: Table, obstacles: tuple[Obstacle, ...], radius_m: float) -> SlaveParams:
-    for name in ("eta", "filter_b", "mass_kg", "mass_init_kg"):
-        _positive(name, t[name])
-    _choice("plant", str(t["plant"]), PLANTS)
-    default = SlaveParams()
-    return default._replace(
-        potential=PotentialSum(obstacles),
-        vp=VirtualPointParams(eta_per_s=_f(t["eta"])),
-        filt=FilterParams(b_prime_per_s=_f(t["filter_b"])),
-        tracker=default.tracker._replace(adapt=bool(t["adapt"])),
-        plant=make_plant(str(t["plant"]), _f(t["mass_kg"])),
-        q_max_m=Q_MAX_RADII * radius_m,
-    )
+    return encode(SlaveTable.of(s, mass_init_kg))
 
 
 def obstacle_table(ob: Obstacle) -> Table:
     """The [[obstacles]] entry that writes `ob` down."""
-    return {
-        "kind": obstacle_kind(ob),
-        "centre": obstacle_centre(ob),
-        "radius_m": ob.radius_m,
-        "influence_m": ob.influence_m,
-        "gain": ob.gain,
-    }
-
-
-def _obstacle_record(t: Table) -> Obstacle:
-    _choice("kind", str(t["kind"]), OBSTACLE_KINDS)
-    centre = t["centre"]
-    assert isinstance(centre, tuple)
-    _point("centre", centre, 3)
-    _positive("radius_m", t["radius_m"], WORLD_LIMIT_M)
-    _positive("gain", t["gain"])
-    _positive("influence_m", t["influence_m"], WORLD_LIMIT_M)
-    r, d0, c = _f(t["radius_m"]), _f(t["influence_m"]), _f(t["gain"])
-    if not d0 > r:
-        raise ValueError(f"influence_m ({d0}) must exceed radius_m")
-    if t["kind"] == "column":
-        return ColumnObstacle((centre[0], centre[1]), r, d0, c)
-    return SphereObstacle((centre[0], centre[1], centre[2]), r, d0, c)
+    c = obstacle_centre(ob)
+    return encode(ObstacleTable(obstacle_kind(ob), c, ob.radius_m, ob.influence_m, ob.gain))
 
 
 def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
@@ -385,7 +454,7 @@ def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
     def plain(t: Mapping[str, object]) -> dict[str, JSON]:
         out: dict[str, JSON] = {}
         for k, v in t.items():
-            if isinstance(v, tuple):
+            if isinstance(v, tuple | list):
                 out[k] = [float(x) for x in v]
             elif isinstance(v, bool | int | float | str) or v is None:
                 out[k] = v
@@ -427,181 +496,57 @@ def _xyz(point: tuple[float, ...]) -> str:
     return "(" + ", ".join(f"{c:g}" for c in point) + ")"
 
 
-def _is_number(value: object) -> TypeGuard[float]:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _positive(name: str, value: object, limit: float = math.inf) -> None:
-    if not (_is_number(value) and 0 < value <= limit):
-        bound = "> 0" if limit == math.inf else f"in (0, {limit:g}]"
-        raise ValueError(f"{name} must be a finite number {bound}, got {_show(value)}")
-
-
-def _point(name: str, value: Any, n: int) -> None:
-    if not (
-        isinstance(value, tuple)
-        and len(value) == n
-        and all(_is_number(c) and abs(c) <= WORLD_LIMIT_M for c in value)
-    ):
-        raise ValueError(
-            f"{name} must be {n} finite numbers within +-{WORLD_LIMIT_M:g} m, got {_show(value)}"
-        )
-
-
-def _name(name: str, value: Any) -> None:
-    if not (isinstance(value, str) and len(value) <= MAX_NAME_CHARS and value.isprintable()):
-        raise ValueError(
-            f"{name} must be at most {MAX_NAME_CHARS} printable characters, got {_show(value)}"
-        )
-
-
-def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {_show(value)}")
-
-
-def _coerce(where: str, default: Any, value: Any) -> Any:
-    """Check `value` against the type of the field's default and convert lists to tuples."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"{where} must be true or false, got {_show(value)}")
-        return value
-    if isinstance(default, float | int):
-        number = _float(value)
-        if number is None:
-            raise ValueError(f"{where} must be a finite number, got {_show(value)}")
-        return number
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"{where} must be a string, got {_show(value)}")
-        return value
-    if isinstance(default, tuple):
-        coords = [_float(c) for c in value] if isinstance(value, list) else []
-        if len(coords) != len(default) or None in coords:
-            raise ValueError(
-                f"{where} must be a list of {len(default)} finite numbers, got {_show(value)}"
-            )
-        return tuple(coords)
-    raise ValueError(f"{where}: unsupported value {_show(value)}")
-
-
-def _float(value: Any) -> float | None:
-    """float(value) for a finite int or float (not a bool), else None."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return None
-    try:
-        number = float(value)
-    except OverflowError:  # an integer beyond the float range
-        return None
-    return number if math.isfinite(number) else None
-
-
-def _build(cls: type, table: Any, where: str) -> Any:
-    if not isinstance(table, dict):
-        raise ValueError(f"{where} must be a table")
-    defaults = cls()
-    known = {f.name for f in fields(cls)}
-    kwargs = {}
-    for key, value in table.items():
-        if key not in known:
-            raise ValueError(
-                f"{where}.{_key(key)}: unknown key (known: {', '.join(sorted(known))})"
-            )
-        kwargs[key] = _coerce(f"{where}.{key}", getattr(defaults, key), value)
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
-
-
-def _key(key: Any) -> str:
-    """A key from the input, as shown in an error message (short, one line)."""
-    return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
-
-
-def _build_table(defaults: Table, table: Any, where: str, aliases: Mapping[str, str]) -> Table:
-    """`defaults` updated by `table`'s keys, each checked against its default's type."""
-    if not isinstance(table, dict):
-        raise ValueError(f"{where} must be a table")
-    values = dict(defaults)
-    known = sorted(defaults)
-    for key, value in table.items():
-        name = aliases.get(key, key) if isinstance(key, str) else key
-        if name not in defaults:
-            raise ValueError(f"{where}.{_key(key)}: unknown key (known: {', '.join(known)})")
-        values[name] = _coerce(f"{where}.{key}", defaults[name], value)
-    return values
-
-
-def _record(build: Callable[[], R], where: str) -> R:
-    try:
-        return build()
-    except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
-
-
-_TABLES = {"rates": RatesSpec, "operator": OperatorSpec}
-_LAWS = ("master", "slave")
 _OLD_NAMES = {"strength": "gain"}  # [[obstacles]] keys of files written before the rename
+
+
+def _older_forms(data: dict[str, Any], where: str) -> dict[str, Any]:
+    """The document with the older spellings read as today's: an obstacle's `strength`
+    (now `gain`) and the master's `pspm = true/false` (now `method`)."""
+    out = dict(data)
+    obstacles = out.get("obstacles")
+    if isinstance(obstacles, list):
+        items = []
+        for i, item in enumerate(obstacles):
+            if isinstance(item, dict) and "strength" in item:
+                if "gain" in item:
+                    raise RecordError(
+                        f"{where}: obstacles[{i}]: gain and strength (its older name) are both "
+                        "given"
+                    )
+                item = {_OLD_NAMES.get(k, k) if isinstance(k, str) else k: v
+                        for k, v in item.items()}  # fmt: skip
+            items.append(item)
+        out["obstacles"] = items
+    master = out.get("master")
+    if isinstance(master, dict) and "pspm" in master:
+        if "method" in master:
+            raise RecordError(f"{where}: master: method and pspm (its older form) are both given")
+        old = master["pspm"]
+        if not isinstance(old, bool):
+            raise RecordError(f"{where}: master.pspm: expected true or false, got {_show(old)}")
+        master = {k: v for k, v in master.items() if k != "pspm"}
+        master["method"] = "pspm" if old else "none"
+        out["master"] = master
+    return out
 
 
 def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenario:
     """Map a parsed TOML document onto a Scenario (errors name `where` and the key)."""
     if not isinstance(data, dict):
         raise ValueError(f"{where} must be a table (an object), got {_show(data)}")
-    defaults = Scenario()
-    kwargs: dict[str, Any] = {}
-    tables: dict[str, Any] = {}
-    obstacles: tuple[Obstacle, ...] = ()
-    for key, value in data.items():
-        if key in _TABLES:
-            kwargs[key] = _build(_TABLES[key], value, f"{where}: {key}")
-        elif key in _LAWS:
-            tables[key] = value
-        elif key in ("obstacles", "pads"):
-            if not isinstance(value, list):
-                raise ValueError(f"{where}: {key} must be an array of tables ([[{key}]])")
-            limit = MAX_OBSTACLES if key == "obstacles" else MAX_PADS
-            if len(value) > limit:
-                raise ValueError(f"{where}: {key}: at most {limit}, got {len(value)}")
-            if key == "pads":
-                kwargs[key] = tuple(
-                    _build(PadSpec, item, f"{where}: {key}[{i}]") for i, item in enumerate(value)
-                )
-                continue
-            default_ob = obstacle_table(ColumnObstacle((0.0, 0.0)))
-            items = []
-            for i, item in enumerate(value):
-                at = f"{where}: {key}[{i}]"
-                if isinstance(item, dict) and {"gain", "strength"} <= set(item):
-                    raise ValueError(f"{at}: gain and strength (its older name) are both given")
-                t = _build_table(default_ob, item, at, _OLD_NAMES)
-                items.append(_record(functools.partial(_obstacle_record, t), at))
-            obstacles = tuple(items)
-        elif key in ("name", "duration_max_s", "start", "channel"):
-            kwargs[key] = _coerce(f"{where}: {key}", getattr(defaults, key), value)
-        else:
-            raise ValueError(f"{where}: {_key(key)}: unknown key")
-    at = f"{where}: master"
-    mtable = tables.get("master", {})
-    if isinstance(mtable, dict) and "pspm" in mtable:  # the older form of `method`
-        if "method" in mtable:
-            raise ValueError(f"{at}: method and pspm (its older form) are both given")
-        old = mtable["pspm"]
-        if not isinstance(old, bool):
-            raise ValueError(f"{at}.pspm: expected true or false, got {_show(old)}")
-        mtable = {k: v for k, v in mtable.items() if k != "pspm"}
-        mtable["method"] = "pspm" if old else "none"
-    mt = _build_table(master_table(defaults.master), mtable, at, {})
-    master = _record(lambda: _master_record(mt), at)
-    at = f"{where}: slave"
-    st = _build_table(
-        slave_table(defaults.slave, defaults.mass_init_kg), tables.get("slave", {}), at, {}
-    )
-    radius = master.stylus.radius_m
-    slave = _record(lambda: _slave_record(st, obstacles, radius), at)
+    doc = decode(ScenarioTable, _older_forms(data, where), where)
+    obstacles = tuple(ob.obstacle() for ob in doc.obstacles)
     try:
-        scn = Scenario(**kwargs, master=master, slave=slave, mass_init_kg=_f(st["mass_init_kg"]))
+        master = doc.master.params()
+    except ValueError as exc:
+        raise ValueError(f"{where}: master: {exc}") from None
+    try:
+        slave = doc.slave.params(obstacles, master.stylus.radius_m)
+    except ValueError as exc:
+        raise ValueError(f"{where}: slave: {exc}") from None
+    try:
+        scn = Scenario(doc.name, doc.duration_max_s, doc.start, doc.channel, doc.pads,
+                       doc.rates, master, slave, doc.slave.mass_init_kg, doc.operator)  # fmt: skip
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
     _check_runs(scn, where)

@@ -15,6 +15,7 @@ that rate replays exactly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -313,3 +314,53 @@ class IdleOperator:
 
     def hand_target(self, view: OperatorView) -> Vec3:
         return ZERO
+
+
+# -- the registry: an operator is its class and one line here ----------------------------------
+
+
+class OperatorInputs(NamedTuple):
+    """What a scenario gives an operator it makes (world.scenario's [operator] table and the
+    task the composer derives from the world)."""
+
+    task: TaskParams
+    goals: tuple[Goal, ...]
+    wiggle_amplitude_m: float
+    wiggle_frequency_hz: float
+
+
+class OperatorKind(NamedTuple):
+    """A kind of scripted operator: [operator] kind = its name."""
+
+    name: str
+    summary: str  # one line, for the help and the README
+    scored: bool  # whether the task's figures (time, goals) describe its runs
+    make: Callable[[OperatorInputs], Operator]
+
+
+OPERATORS: dict[str, OperatorKind] = {}
+
+
+def register_operator(kind: OperatorKind) -> OperatorKind:
+    """Add `kind` to OPERATORS (its name must be new)."""
+    if kind.name in OPERATORS:
+        raise ValueError(f"operator {kind.name!r} is registered already")
+    OPERATORS[kind.name] = kind
+    return kind
+
+
+def operator_kinds() -> tuple[str, ...]:
+    """The registered operators' names."""
+    return tuple(OPERATORS)
+
+
+register_operator(
+    OperatorKind("task", "the paper's task: its goals in order", True,
+                 lambda i: TaskOperator(i.task, i.goals))
+)  # fmt: skip
+register_operator(
+    OperatorKind("wiggle", "a small sinusoidal hand motion along north", False,
+                 lambda i: WiggleOperator(i.wiggle_amplitude_m, i.wiggle_frequency_hz))
+)  # fmt: skip
+register_operator(OperatorKind("idle", "the hand at the workspace centre", False,
+                               lambda i: IdleOperator()))  # fmt: skip

@@ -15,15 +15,15 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from master.operator import (
+    OPERATORS,
     Goal,
     Goto,
-    IdleOperator,
     Land,
     Operator,
+    OperatorInputs,
     TaskOperator,
     TaskParams,
     Touch,
-    WiggleOperator,
 )
 from master.tick import MasterParams, MasterTickParams, master_tick_params
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
@@ -118,9 +118,9 @@ def build_task_monitor(scn: Scenario) -> TaskOperator:
 
 
 def build_operator(scn: Scenario) -> Operator:
+    """The scenario's scripted operator (master.operator.OPERATORS)."""
     op = scn.operator
-    if op.kind == "task":
-        return TaskOperator(_task_params(scn), task_goals(scn))
-    if op.kind == "wiggle":
-        return WiggleOperator(op.wiggle_amplitude_m, op.wiggle_frequency_hz)
-    return IdleOperator()
+    inputs = OperatorInputs(
+        _task_params(scn), task_goals(scn), op.wiggle_amplitude_m, op.wiggle_frequency_hz
+    )
+    return OPERATORS[op.kind].make(inputs)

@@ -442,7 +442,9 @@ def run_sweep(
 def has_task(scn: Scenario) -> bool:
     """Whether the scenario's operator flies a task that can be completed (and timed): the
     paper's task does; a wiggle or an idle hand has no goal."""
-    return scn.operator.kind == "task"
+    from master.operator import OPERATORS
+
+    return OPERATORS[scn.operator.kind].scored
 
 
 SUMMARY_FIGURES = (

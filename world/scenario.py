@@ -108,6 +108,7 @@ from link.impairment import read_text_file
 from link.profiles import parse_toml
 from master.coupling import CouplingParams
 from master.hand import HandParams
+from master.operator import OPERATORS
 from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
 from slave.leash import LIFTOFF_TOLERANCE
 from slave.plant import MixedPlant, make_plant
@@ -130,7 +131,6 @@ MAX_CHANNEL_CHARS = 4096  # longest channel entry (a profile name or a file path
 MAX_SCENARIO_BYTES = 16 * 2**20  # largest scenario file, bytes
 
 OBSTACLE_KINDS = ("column", "sphere")
-OPERATOR_KINDS = ("task", "wiggle", "idle")
 PLANTS = ("mixed", "dynamic")
 
 
@@ -226,9 +226,9 @@ class RatesSpec:
 
 @dataclass(frozen=True, slots=True)
 class OperatorSpec:
-    """The scripted operator: [operator]."""
+    """The scripted operator: [operator] (its kind a name of master.operator.OPERATORS)."""
 
-    kind: Annotated[str, OneOf(OPERATOR_KINDS)] = "task"
+    kind: str = "task"  # one of master.operator.OPERATORS
     speed_mps: Annotated[float, Range(gt=0.0), Unit("m/s")] = 0.5  # cruise speed aimed for
     gain: Annotated[float, Range(gt=0.0), Unit("1/s")] = 1.0  # position error to velocity
     cruise_altitude_m: Annotated[float, Range(gt=0.0), Unit("m")] = 1.0  # between goals
@@ -238,6 +238,9 @@ class OperatorSpec:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.kind not in OPERATORS:
+            kinds = ", ".join(OPERATORS)
+            raise FieldError("kind", f"must be one of {kinds} (got {_show(self.kind)})")
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,6 +31,7 @@ from collections.abc import Iterator
 import slave.leash
 import slave.tick
 from quadteleop.compose import build_slave
+from slave.leash import TRAIL_M
 from slave.plant import make_plant
 from slave.potential import PotentialSum, SphereObstacle, check_proposition1, potential_clearance
 from slave.tick import SlaveTickParams, eta_ceiling, slave_tick, slave_tick_init, with_laws
@@ -173,6 +174,28 @@ def unguarded() -> Iterator[None]:
         setattr(slave.tick, "touchdown_guard_N", guard)  # noqa: B010
 
 
+def hops(p: SlaveTickParams, seconds: float = 15.0) -> str:
+    """A fifth red team's attack: the stylus at 0.8 q_max toward the column's axis with a 4 Hz
+    vertical square wave (a climb asked, then a dive), from the ground and from 1 m up; the
+    least vehicle clearance beyond the stated bound (promise - length - trail)."""
+    qm, pot = p.laws.q_max_m, p.laws.potential
+    eta = p.laws.vp.eta_per_s
+    bound = check_proposition1(pot, eta, qm) - p.laws.leash.length_m - TRAIL_M
+    out = []
+    for z0 in (0.0, -1.0):
+        s = slave_tick_init(p, (-0.67 * 0.7071, -0.67 * 0.7071, z0), 0.8)
+        least = math.inf
+        for k in range(round(seconds / p.dt_s)):
+            x = s.laws.vehicle.x
+            r = math.hypot(x[0], x[1])
+            vz = -0.2 if (k * p.dt_s) % 0.25 < 0.125 else 0.5
+            q = (-0.8 * qm * x[0] / r, -0.8 * qm * x[1] / r, vz * qm)
+            s, o = slave_tick(p, s, k, k % 2 == 0, q)
+            least = min(least, potential_clearance(pot, o.vehicle.x))
+        out.append(f"{'ground' if z0 == 0.0 else 'air'} {1e3 * (least - bound):+.1f} mm")
+    return "margin " + ", ".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=8.0)
@@ -198,8 +221,13 @@ def main() -> None:
             f"mass estimate after {d['mass_kg']:.3f} kg (true 0.8)"
         )
         print(f"eta {eta:6.2f}  stylus pumped: touchdown {pump_report(p, args.waves)}")
-        dyn = with_laws(p, p.laws._replace(plant=make_plant("dynamic", p.laws.plant.mass_kg)))
-        print(f"eta {eta:6.2f}  the same, dynamic plant: {pump_report(dyn, args.waves)}")
+        dyn_laws = p.laws._replace(plant=make_plant("dynamic", p.laws.plant.mass_kg))
+        e_dyn = min(eta, eta_ceiling(dyn_laws))  # its VP is held slower (slave.tick)
+        dyn = with_laws(p, dyn_laws._replace(vp=dyn_laws.vp._replace(eta_per_s=e_dyn)))
+        print(f"eta {e_dyn:6.2f}  the same, dynamic plant: {pump_report(dyn, args.waves)}")
+        for plant in ("mixed", "dynamic"):
+            h = p if plant == "mixed" else dyn
+            print(f"eta {h.laws.vp.eta_per_s:6.2f}  hops at the column, {plant}: {hops(h)}")
         with unguarded():
             print(f"eta {eta:6.2f}  the same without the guard: {pump_report(p, args.waves)}")
 

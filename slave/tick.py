@@ -142,7 +142,8 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
         raise ValueError(
             f"eta = {eta:g} 1/s drives the virtual point at {eta * p.q_max_m:.3g} m/s toward "
             f"obstacles stiff enough to stop it faster than the vehicle's trail was measured "
-            f"for (at most {VP_SPEED_MAX_MPS:g} m/s and {VP_STOP_MAX_MPS2:g} m/s^2): at most "
+            f"for (at most {VP_SPEED_MAX_MPS:g} m/s, {VP_SPEED_MAX_LAGGING_MPS:g} m/s with the "
+            f"dynamic plant, and {VP_STOP_MAX_MPS2:g} m/s^2): at most "
             f"{cap:.4g} 1/s here"
         )
     standoff = check_proposition1(p.potential, eta, p.q_max_m)
@@ -177,19 +178,26 @@ def vehicle_reserve_m(p: SlaveParams) -> float:
 # 700 m/s^2 and the vehicle flew on through it).
 VP_SPEED_MAX_MPS = 1.25
 VP_STOP_MAX_MPS2 = 20.0
+# A plant whose motors and rate loop lag (the dynamic plant) follows a slower VP only: at 1.22 m/s
+# a red team's full-reach stylus reversals at 4-6 Hz made it sink 0.4 m below its VP (the mass
+# estimate rose to 1.5 kg) and turned it over when the stylus then went down (R33 -0.95); at
+# 1.0 m/s it stayed upright (R33 >= 0.68 at 3-8 Hz)
+VP_SPEED_MAX_LAGGING_MPS = 1.0
 
 
 def vehicle_eta_cap(p: SlaveParams) -> float:
     """The largest eta at which the vehicle is known to follow its VP: eta q_max at most
     VP_SPEED_MAX_MPS (also in free space: at 5 m/s a red team's stylus reversals turned the
-    vehicle over), and for every obstacle 3 (eta q_max)^(5/3) c^(1/3), the VP's deceleration
-    where (25) stops it, at most VP_STOP_MAX_MPS2."""
+    vehicle over; VP_SPEED_MAX_LAGGING_MPS for a plant whose motors lag), and for every
+    obstacle 3 (eta q_max)^(5/3) c^(1/3), the VP's deceleration where (25) stops it, at most
+    VP_STOP_MAX_MPS2."""
+    speed = VP_SPEED_MAX_LAGGING_MPS if isinstance(p.plant, DynamicPlant) else VP_SPEED_MAX_MPS
     obstacles = p.potential.obstacles
     if not obstacles:
-        return VP_SPEED_MAX_MPS / p.q_max_m
+        return speed / p.q_max_m
     c = max(ob.gain for ob in obstacles)
     stop = (VP_STOP_MAX_MPS2 / (3.0 * math.cbrt(c))) ** 0.6
-    return min(VP_SPEED_MAX_MPS, stop) / p.q_max_m
+    return min(speed, stop) / p.q_max_m
 
 
 def eta_ceiling(p: SlaveParams) -> float:

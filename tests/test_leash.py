@@ -348,8 +348,10 @@ def test_touchdown_speed_is_bounded_by_its_parameter(eta: float, bound: float) -
 
 
 def _dynamic(eta: float) -> SlaveTickParams:
-    """The paper task's slave with the dynamic plant (motor lag, rate loop, drag)."""
+    """The paper task's slave with the dynamic plant (motor lag, rate loop, drag), at `eta` or
+    at the dynamic plant's own ceiling if that is lower (its VP is held slower)."""
     laws = BASE.laws._replace(plant=make_plant("dynamic", BASE.laws.plant.mass_kg))
+    eta = min(eta, eta_ceiling(laws))
     return with_laws(BASE, laws._replace(vp=laws.vp._replace(eta_per_s=eta)))
 
 
@@ -911,9 +913,8 @@ def test_hops_at_the_column_leave_the_vehicle_its_clearance(
     the column (the lead 0.45-0.56 m) while the VP kept 209-306 mm. The tracker is no longer
     told of the turned-back part of the VP's motion (slave.tick._without): measured +115 to
     +202 mm beyond the bound."""
-    p = at_eta(eta)
-    if plant == "dynamic":
-        p = with_laws(p, p.laws._replace(plant=make_plant("dynamic", p.laws.plant.mass_kg)))
+    p = at_eta(eta) if plant == "mixed" else _dynamic(eta)
+    eta = p.laws.vp.eta_per_s
     qm, pot = p.laws.q_max_m, p.laws.potential
     bound = check_proposition1(pot, eta, qm) - p.laws.leash.length_m - TRAIL_M
     s = slave_tick_init(p, (-0.67 * 0.7071, -0.67 * 0.7071, z0), 0.8)
@@ -926,3 +927,38 @@ def test_hops_at_the_column_leave_the_vehicle_its_clearance(
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
         least = min(least, potential_clearance(pot, out.vehicle.x))
     assert least >= bound + 0.05
+
+
+# -- the sixth red team's reversals ------------------------------------------------------------
+
+
+def test_the_dynamic_plant_is_held_to_a_slower_vp_and_its_ceiling_is_refused_above() -> None:
+    """Full-reach reversals at 4-6 Hz made the dynamic plant, whose motors lag, sink 0.4 m
+    below its VP at 1.22 m/s (the mixed plant's ceiling), and turned it over when the stylus
+    then went down (R33 -0.95). Its VP is held to VP_SPEED_MAX_LAGGING_MPS (1 m/s)."""
+    laws = BASE.laws._replace(plant=make_plant("dynamic", BASE.laws.plant.mass_kg))
+    top = eta_ceiling(laws)
+    assert top * laws.q_max_m == pytest.approx(1.0)
+    assert eta_ceiling(laws) < ETA_TOP
+    with pytest.raises(ValueError, match=r"1 m/s with the dynamic plant.*at most 10 1/s") as e:
+        check_slave_params(laws._replace(vp=laws.vp._replace(eta_per_s=ETA_TOP)), BASE.dt_s)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("freq_hz", [3.0, 4.0, 5.0, 6.0])
+def test_fast_full_reach_reversals_leave_the_dynamic_plant_upright(freq_hz: float) -> None:
+    """The red team's reversals (+-0.999 q_max along north, a square wave, 6 s) then the
+    stylus held down, at the dynamic plant's ceiling: measured R33 >= 0.68 (it was -0.95 at
+    4-5 Hz with the VP at 1.22 m/s)."""
+    p = _dynamic(ETA_TOP)
+    qm = p.laws.q_max_m
+    s = slave_tick_init(p, (-1.5, 0.0, -1.0), 0.8)
+    upright = 1.0
+    for k in range(10000):
+        t = k * p.dt_s
+        side = 1.0 if math.sin(2.0 * math.pi * freq_hz * t) >= 0.0 else -1.0
+        q = (0.999 * qm * side, 0.0, 0.0) if k < 6000 else (0.0, 0.0, 0.999 * qm)
+        s, out = slave_tick(p, s, k, k % 2 == 0, q)
+        upright = min(upright, out.vehicle.R[8])
+    assert upright > 0.6

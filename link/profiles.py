@@ -3,79 +3,19 @@
 A profile's delay, loss and duplication describe ONE direction of the channel (q(k) master ->
 slave, or y(k) back): both directions draw them alike, with different seeds; its outages say
 which direction they cut. Five are shipped, as TOML files in `link/profiles/`, and held in
-`NAMED_PROFILES` (the paper's are its Sec. 5.3 values):
+`NAMED_PROFILES` (the paper's are its Sec. 5.3 values): none, paper-35ms, paper-500ms,
+outage-demo (both directions down from 5 s to 13 s) and bursty-35ms (Gilbert-Elliott loss).
 
-    none          no delay, no loss
-    paper-35ms    delay 20-50 ms, realised mean 35 ms, std 6.1 ms; Bernoulli loss 59.62 %
-    paper-500ms   delay 400-600 ms, realised mean 500.1 ms, std 40.8 ms; Bernoulli loss 81.24 %
-    outage-demo   paper-35ms's delay, no loss; both directions down from 5 s to 13 s
-    bursty-35ms   paper-35ms's delay; Gilbert-Elliott loss 40 % in bursts of 100 samples
-
-`load_profile("paper-35ms")` reads a shipped file; `load_profile("my.toml")` any other;
-`profile.build(seed, direction)` gives the `Impairment` of one direction ("master_to_slave"
-for q, "slave_to_master" for y: their outages may differ). `profile.to_dict()` returns the
-same layout as the file (so that a profile can be sent over the network and rebuilt by
-`profile_from_dict`), `profile.to_toml()` the file's text.
-
-TOML format (milliseconds in the fields named *_ms, seconds in those named *_s; seconds
-everywhere inside)::
-
-    name = "paper-35ms"          # optional in a file (default: the file's stem)
-    description = "free text"    # optional
-    duplicate_probability = 0.0  # optional, in [0, 1]: chance of a second copy, own delay
-    in_order = false             # optional; true = FIFO pipe: no copy overtakes an earlier one
-
-    [delay]                      # optional (default: model = "constant", value_ms = 0)
-    model = "truncnormal"        # "constant" | "uniform" | "truncnormal" | "trace"
-    mean_ms = 35.0               # truncnormal: REALISED mean, min_ms < mean_ms < max_ms
-    std_ms = 6.1                 # truncnormal: REALISED std, >= 0
-    min_ms = 20.0                # uniform, truncnormal: lower bound, >= 0
-    max_ms = 50.0                # uniform, truncnormal: upper bound, >= min_ms
-    # constant: value_ms (>= 0).
-    # trace: file = "trace.csv" (relative to this file; ms, one record per line, fields split
-    #        by commas/semicolons/spaces, a header line allowed) and column = 0 (0-based),
-    #        or values_ms = [31.0, 42.5, ...]; replayed cyclically from the first value.
-    #        A record `lost` (or `-`) is a lost sample, skipped here (see [loss] "trace").
-
-    [loss]                       # optional (default: model = "none")
-    model = "bernoulli"          # "none" | "bernoulli" | "gilbert-elliott"
-    rate = 0.5962                # bernoulli: probability in [0, 1]
-    # gilbert-elliott: p_good_to_bad, p_bad_to_good, loss_in_good = 0.0, loss_in_bad = 1.0
-    #                  (probabilities per sample), or instead rate (mean loss, in [0, 1)) and
-    #                  mean_burst_length (mean run of consecutive losses, in samples, >= 1).
-    # trace: pattern = "0010011..." (per sample sent: 1 lost, 0 delivered; whitespace
-    #        ignored), or file = "trace.csv" and column = 0 as for the delay (a record `lost`
-    #        or `-` is a lost sample); replayed cyclically from the first sample. The delay
-    #        trace and the loss trace of one file replay a measured link sample by sample
-    #        (`quadteleop probe` writes such a pair).
-
-    [[outages]]                  # optional, repeatable (at most MAX_OUTAGES): the link is down
-    start_s = 5.0                # from start_s (s after the link started, in [0, 3600])
-    duration_s = 3.0             # for duration_s (s, in (0, 3600]); a sample SENT meanwhile is
-    direction = "both"           # lost; "both" (default) | "master_to_slave" (q only) |
-                                 # "slave_to_master" (y only). Overlapping outages: their union.
-
-The link starts (t = 0 of the outages) at t = 0 of a virtual-time run, and in real time when
-the relay starts forwarding with the profile (`channel.relay.Relay`). A profile describes both
-directions, so `build` takes the direction whose impairment it makes: that direction's
-outages and the "both" ones apply. Without a direction (`build(seed)`, the call that predates
-outages) only "both" outages can apply, so a profile that has direction-specific ones refuses
-it (ValueError) rather than building a link that silently ignores them.
-
-Unknown keys, wrong types and out-of-range values raise a one-line ValueError that names the
-file and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``; so does a file
-that is not UTF-8 or not TOML at all (nested too deeply, for instance).
-
-Bounds: every delay (and std_ms) is at most `MAX_DELAY_MS`, since the relay holds each copy
-in flight until it is due; a trace holds at most `MAX_TRACE_VALUES` delays; a Gilbert-Elliott
-mean_burst_length is at most `MAX_BURST_SAMPLES`; a name is at most `MAX_NAME_CHARS`
-printable characters, a description at most `MAX_DESCRIPTION_CHARS`; at most `MAX_OUTAGES`
-outages, each starting and lasting at most `MAX_OUTAGE_S`.
-
-A profile from the network (the relay's `channel/profile` key, the web UI) must never make
-the receiver open a file: `profile_from_dict` refuses `delay.file` unless it is called with
-`allow_files=True`, which only `load_profile_file` (a file named on the command line or in a
-scenario file) does.
+`load_profile("paper-35ms")` reads a shipped file, `load_profile("my.toml")` any other;
+`profile.build_link(seed, direction)` gives the `Impairment` of one direction.
+`profile.to_dict()` is the file's layout (a profile sent over the network is rebuilt by
+`profile_from_dict`), `profile.to_toml()` its text. The profile's fields are the file's keys,
+and its models are `link.impairment`'s records (their own specs), all read by the one decoder
+(`core.records.decode`): an unknown key or a value out of range is one line naming the file and
+the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``. A trace's `file` is read
+here, at the edge, before the records are made: only from a profile given on the command line
+or in a scenario (never one from the network: `allow_files`), only from its own folder unless
+`trace_anywhere`.
 """
 
 from __future__ import annotations

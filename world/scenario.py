@@ -1,82 +1,20 @@
-"""Teleoperation scenarios: a TOML file mapped onto the laws' own parameter records.
+"""Teleoperation scenarios: a TOML file decoded onto the laws' own parameter records.
 
 A scenario fixes the world (obstacles, landing pads, start point), the gains and rates of
 master and slave, the channel profile and the operator. It holds the laws' own records, built
-once here: `master` is the master's `MasterParams` (coupling, stylus, hand, reservoir),
-`slave` the slave's `SlaveParams` (its potential holds the obstacles, as `ColumnObstacle` and
-`SphereObstacle`; its q_max is Q_MAX_RADII workspace radii), so every default lives in one
-place, the record, and every quantity has the record's one name and unit. The TOML tables
-below are how those records are written down (`scenario_to_dict` writes them back, for
-recordings and the web UI). Every table and key is optional (defaults: the records'; README.md,
-"Scenario format (TOML)"); unknown keys and out-of-range values are rejected with one line
-naming the file and the key. The format (all lengths in metres, NED: z down, so an altitude
-of 1 m is z = -1):
+once here: `master` is the master's `MasterParams`, `slave` the slave's `SlaveParams` (its
+potential holds the obstacles; its q_max is Q_MAX_RADII workspace radii), so every default lives
+in one place, the record. The file's tables are records of their own (`ScenarioTable` and the
+tables it holds, their fields annotated with ranges and units), read by the one decoder
+(`core.records.decode`): an unknown key or a value out of its range is one line naming the file
+and the key. The format is README.md, "Scenario format (TOML)"; `world/scenarios/paper-task.toml`
+is its commented example. `scenario_to_dict` writes a scenario back (recordings, the web UI).
 
-    name = "paper-task"
-    duration_max_s = 240.0          # the run stops here if the task is not done
-    start = [-1.5, 0.0, -1.0]       # start point, the vehicle starts there at rest (NED)
-    channel = "paper-35ms"          # a profile name or a TOML file (see link/profiles.py)
-
-    [[obstacles]]                   # any number; their potentials add
-    kind = "column"                 # "column" (vertical, infinite) or "sphere"
-    centre = [0.0, 0.0, 0.0]        # axis (north, east) for a column, centre for a sphere
-    radius_m = 0.3
-    influence_m = 0.65              # d0: the potential acts closer than this to the centre/axis
-    gain = 100.0                    # c in phi = (c/4)(d0 - d)^4, 1/(m^2 s) ("strength" in
-                                    # files written before this name, still read)
-
-    [[pads]]
-    name = "pad 1"
-    centre = [1.2, 1.2]             # (north, east) on the ground
-    radius_m = 0.25
-
-    [rates]                         # Hz
-    master_hz = 2000.0
-    slave_hz = 1000.0
-    q_send_hz = 500.0               # master -> slave
-    y_send_hz = 500.0               # slave -> master
-    operator_hz = 250.0             # the operator updates its hand target at this rate
-
-    [master]                        # device, coupling (28), PSPM and hand
-    mass_kg = 0.25                  # M
-    B = 4.0                         # N s/m
-    K1 = 40.0                       # N/m
-    K = 150.0                       # N/m
-    E0_J = 0.05
-    Ebar_J = 0.1
-    workspace_radius_m = 0.08
-    force_limit_N = 12.0
-    hand_stiffness = 200.0          # N/m
-    hand_damping = 4.0              # N s/m
-    method = "pspm"                 # none (y used directly: unsafe), pspm (the paper) or tdpa
-    alpha_max = 30.0                # tdpa: the most damping its controller adds, N s/m
-
-    [slave]
-    eta = 10.0                      # 1/s: VP velocity per metre of stylus deflection
-    filter_b = 10.0                 # b' of the critically damped filter (22); k' = b'^2
-    mass_kg = 0.8                   # true mass of the simulated vehicle
-    mass_init_kg = 0.8              # initial estimate (in the air near obstacles: within 1 %)
-    adapt = true
-    plant = "mixed"                 # or "dynamic"
-
-    [operator]
-    kind = "task"                   # "task" (the paper's task), "wiggle", "idle"
-    speed_mps = 0.5                 # cruise speed the operator aims for
-    gain = 1.0                      # 1/s: position error to commanded velocity
-    cruise_altitude_m = 1.0
-    push_deflection_m = 0.07        # how far the stylus is pushed into an obstacle
-    wiggle_amplitude_m = 0.01       # "wiggle": a sinusoidal hand motion along north
-    wiggle_frequency_hz = 0.7
-
-Bounds beyond each field's own: every number finite; each rate in [MIN_RATE_HZ, MAX_RATE_HZ]
-and dividing the rate it is derived from; duration_max_s at most MAX_DURATION_S; coordinates,
-radii and influence within WORLD_LIMIT_M; at most MAX_OBSTACLES obstacles and MAX_PADS pads;
-names at most MAX_NAME_CHARS printable characters. The start must lie above (or on) the
-ground and outside every obstacle (not on its surface either); no pad's centre may lie
-inside an obstacle. A start in the air near obstacles needs mass_init_kg within
-LIFTOFF_TOLERANCE (1 %) of mass_kg: only a lift-off measures the mass (slave.leash). A file
-that is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is refused in one line
-naming it.
+Checks beyond each field's own: each rate divides the rate it is derived from; the start lies
+above (or on) the ground and outside every obstacle and its influence; no pad's centre lies
+inside an obstacle; a start in the air near obstacles needs mass_init_kg within
+LIFTOFF_TOLERANCE (1 %) of mass_kg (only a lift-off measures the mass: slave.leash). A file that
+is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is refused in one line.
 """
 
 from __future__ import annotations

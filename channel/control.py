@@ -3,40 +3,33 @@
 Commands (web UI -> master, web UI -> slave) and statuses (master, slave -> web UI, launcher)
 are frozen dataclasses; `to_json` writes one as a JSON object tagged with its record's name
 (sent in a JSON message of `channel/wire.py`), `from_json` (or `record_decoder`, for a
-subscription) reads it back into the record, validated as strictly as the binary samples:
-the tag must name one of the records the receiver accepts, every field must be present (or
-have a default) with its declared type, numbers finite, strings printable and short,
-collections short, no unknown fields; anything else is refused (`RecordError`, one line naming
+subscription) reads it back into the record with the one decoder (`core.records.decode`): the
+tag must name one of the records the receiver accepts, every field must be present (or have a
+default) with its declared type, numbers finite, strings printable and short, collections
+short and shallow, no unknown fields; anything else is refused (`RecordError`, one line naming
 the record and the field; a subscription counts it as `Reason.RECORD`). No dict of strings
 crosses a process boundary: what a receiver acts on is the record.
-
-Supported field types: bool, int, float (ints are taken as floats), str, IntEnum subclasses,
-`X | None`, `tuple[float, float, float]` (and other fixed tuples), `tuple[X, ...]`,
-`dict[str, X]`, and nested records.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import types
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cache
-from typing import TYPE_CHECKING, Any, ClassVar, TypeVar, Union, cast
+from typing import TYPE_CHECKING, ClassVar, TypeVar, cast
 
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
 from core.modes import Failsafe, Feedback
+from core.records import RecordError, decode, resolve
 from core.vec import Vec3
 
 if TYPE_CHECKING:
     from link.profiles import ChannelProfile
 
-MAX_TEXT_CHARS = 400  # longest string field
-MAX_ITEMS = 100  # longest tuple or dict field
-MAX_DEPTH = 6  # deepest nesting of records and collections
+__all__ = ["RecordError", "from_json", "record_decoder", "to_json"]  # (and the records)
 
 
 # -- commands ------------------------------------------------------------------------------
@@ -305,8 +298,21 @@ def nan_if_none(x: float | None) -> float:
 R = TypeVar("R")
 
 
-class RecordError(ValueError):
-    """A JSON object that is not a valid record; its text names the record and the field."""
+def from_json(body: object, accepted: tuple[type[R], ...]) -> R:
+    """The record that `body` (a parsed JSON object) encodes, if it is one of `accepted`:
+    decoded by the one decoder (`core.records.decode`, the records' own annotations), so every
+    field is checked as a file's key is. RecordError (one line naming the record and the field)
+    otherwise."""
+    if not isinstance(body, dict):
+        raise RecordError("a record must be a JSON object")
+    tag = body.get("type")
+    for cls in accepted:
+        if _tag(cls) == tag:
+            if "ChannelProfile" in str(getattr(cls, "__annotations__", {})):
+                _resolve_profile()
+            return decode(cls, body, cls.__name__, ignore=("type",))
+    names = ", ".join(_tag(c) for c in accepted)
+    raise RecordError(f"type {str(tag)[:40]!r} is not one of {names}")
 
 
 def to_json(record: object) -> JSONObject:
@@ -316,22 +322,6 @@ def to_json(record: object) -> JSONObject:
     assert isinstance(fields, dict)
     body.update(fields)
     return body
-
-
-def from_json(body: object, accepted: tuple[type[R], ...]) -> R:
-    """The record that `body` (a parsed JSON object) encodes, if it is one of `accepted`.
-
-    RecordError (one line naming the record and field) otherwise.
-    """
-    if not isinstance(body, dict):
-        raise RecordError("a record must be a JSON object")
-    tag = body.get("type")
-    for cls in accepted:
-        if _tag(cls) == tag:
-            fields = {k: v for k, v in body.items() if k != "type"}
-            return cast(R, _record(cls, fields, 0))
-    names = ", ".join(_tag(c) for c in accepted)
-    raise RecordError(f"type {str(tag)[:40]!r} is not one of {names}")
 
 
 def record_decoder(
@@ -381,102 +371,9 @@ def _plain(value: object) -> JSON:
 
 
 @cache
-def _hints(cls: type) -> dict[str, Any]:
+def _resolve_profile() -> None:
     # ChannelProfile is imported only where a record that holds one is read: the master and
     # slave processes never pay for link.profiles.
     from link.profiles import ChannelProfile
 
-    return typing.get_type_hints(cls, localns={"ChannelProfile": ChannelProfile})
-
-
-def _profile(v: Any, where: str) -> object:
-    """A channel profile from the network: its own validator, never a file."""
-    from link.profiles import profile_from_dict
-
-    if not isinstance(v, dict):
-        raise RecordError(f"{where}: expected an object")
-    try:
-        return profile_from_dict(v, where, allow_files=False)
-    except ValueError as exc:
-        raise RecordError(str(exc)) from None
-
-
-def _record(cls: type, body: dict[str, Any], depth: int) -> object:
-    name = cls.__name__
-    if depth > MAX_DEPTH:
-        raise RecordError(f"{name}: nested too deeply")
-    hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(str(k) for k in set(body) - set(fields))
-    if unknown:
-        raise RecordError(f"{name}: unknown field {unknown[0]!r:.40}")
-    kwargs = {}
-    for key, f in fields.items():
-        if key in body:
-            kwargs[key] = _value(hints[key], body[key], depth + 1, f"{name}.{key}")
-        elif f.default is dataclasses.MISSING:
-            raise RecordError(f"{name}: missing field {key!r}")
-    return cls(**kwargs)
-
-
-def _value(tp: Any, v: Any, depth: int, where: str) -> Any:  # Any: a parsed JSON value
-    if depth > MAX_DEPTH:
-        raise RecordError(f"{where}: nested too deeply")
-    origin = typing.get_origin(tp)
-    if origin in (Union, types.UnionType):
-        args = typing.get_args(tp)
-        if v is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _value(inner, v, depth, where)
-    if tp is bool:
-        if not isinstance(v, bool):
-            raise RecordError(f"{where}: expected true or false")
-        return v
-    if tp is int or (isinstance(tp, type) and issubclass(tp, IntEnum)):
-        if isinstance(v, bool) or not isinstance(v, int) or not -(2**63) <= v < 2**63:
-            raise RecordError(f"{where}: expected an integer")
-        if tp is int:
-            return v
-        try:
-            return tp(v)
-        except ValueError:
-            raise RecordError(f"{where}: {v} is not a {tp.__name__}") from None
-    if tp is float:
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise RecordError(f"{where}: expected a number")
-        try:
-            x = float(v)
-        except OverflowError:
-            raise RecordError(f"{where}: number out of range") from None
-        if not math.isfinite(x):
-            raise RecordError(f"{where}: expected a finite number")
-        return x
-    if tp is str:
-        if not (isinstance(v, str) and len(v) <= MAX_TEXT_CHARS and v.isprintable()):
-            raise RecordError(f"{where}: expected at most {MAX_TEXT_CHARS} printable characters")
-        return v
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(v, list) or len(v) > MAX_ITEMS:
-            raise RecordError(f"{where}: expected a list of at most {MAX_ITEMS}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_value(args[0], x, depth + 1, where) for x in v)
-        if len(v) != len(args):
-            raise RecordError(f"{where}: expected {len(args)} items")
-        return tuple(_value(a, x, depth + 1, where) for a, x in zip(args, v, strict=True))
-    if origin is dict:
-        key_tp, val_tp = typing.get_args(tp)
-        if not isinstance(v, dict) or len(v) > MAX_ITEMS:
-            raise RecordError(f"{where}: expected an object of at most {MAX_ITEMS} entries")
-        return {
-            _value(key_tp, k, depth + 1, where): _value(val_tp, x, depth + 1, f"{where}.{k:.20}")
-            for k, x in v.items()
-        }
-    if isinstance(tp, type) and tp.__name__ == "ChannelProfile":
-        return _profile(v, where)
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        if not isinstance(v, dict):
-            raise RecordError(f"{where}: expected an object")
-        return _record(tp, v, depth)
-    raise TypeError(f"{where}: unsupported field type {tp!r}")
+    resolve("ChannelProfile", ChannelProfile)

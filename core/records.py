@@ -2,18 +2,21 @@
 
 A record is a frozen dataclass or a NamedTuple. Each field's annotation is its type and, with
 `typing.Annotated`, what it accepts: `Range` (bounds), `Unit` (for the reader and the errors),
-`OneOf` (a string's choices), `MaxLen` (a string's or a list's length), `Length` (a point's
-coordinates). `decode(cls, table,
-source, prefix)` reads the table's keys onto the fields, by name, and returns the record, or
-raises `RecordError`: one line naming the source (a file), the table and the key, e.g.
-``paper.toml: delay.std_ms must be >= 0 (got -1.0)``. Unknown keys are refused; a field
-without a default is required. What concerns several fields at once is the record's own
-check: its `__post_init__` raises `FieldError(key, what)`, which `decode` prefixes the same way.
+`OneOf` (a string's choices), `MaxLen` (a string's, a list's or a map's length), `Length` (a
+point's coordinates). `decode(cls, table, source, prefix)` reads the table's keys onto the
+fields, by name, and returns the record, or raises `RecordError`: one line naming the source (a
+file, a stream), the table and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got
+-1.0)``. Unknown keys are refused; a field without a default is required. What concerns several
+fields at once is the record's own check: its `__post_init__` raises `FieldError(key, what)`,
+which `decode` prefixes the same way.
 
-Types: float (an int is accepted; bool never; finite), int, bool, str, tuple[float, ...] (a
-list), a nested record (a sub-table), tuple[Record, ...] (an array of tables), a union of
-records that carry a `model` class name (the table's `model` key chooses; a registry of
-models is the union), and `X | None` (absent: None).
+Types: float (an int is accepted; bool never; finite), int, bool, str (printable unless the
+field says otherwise, at most MAX_TEXT_CHARS unless `MaxLen` says), IntEnum (by value), tuples
+(`tuple[X, ...]` a list, `tuple[X, Y]` a list of exactly those), `dict[str, X]` (a table),
+nested records (a sub-table), a union of records that carry a `model` class name (the table's
+`model` key chooses: the union is the registry of models), and `X | None` (absent or null:
+None). Input is bounded: at most MAX_ITEMS items in a list or a map unless `MaxLen` says, and
+MAX_DEPTH levels of nesting.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from enum import IntEnum
 from functools import cache
 from typing import Any, TypeVar, get_args, get_origin
 
@@ -32,6 +36,10 @@ R = TypeVar("R")
 _REPR = reprlib.Repr()
 _REPR.maxstring = _REPR.maxother = 40
 _REPR.maxlist = _REPR.maxdict = 4
+
+MAX_TEXT_CHARS = 400  # longest string, unless its field's MaxLen says otherwise
+MAX_ITEMS = 100  # longest list or map, unless its field's MaxLen says otherwise
+MAX_DEPTH = 8  # deepest nesting of records, lists and maps
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,9 +87,15 @@ class Length:
 
 @dataclass(frozen=True, slots=True)
 class MaxLen:
-    """The longest string (characters) or list (items) a field accepts."""
+    """The longest string (characters), list (items) or map (entries) a field accepts."""
 
     n: int
+
+
+@dataclass(frozen=True, slots=True)
+class AnyText:
+    """A string field that may hold any characters (a description's newlines and tabs; its
+    record checks them)."""
 
 
 class RecordError(ValueError):
@@ -102,20 +116,50 @@ def show(value: object) -> str:
 
 
 @dataclass(frozen=True, slots=True)
+class _Meta:
+    """What a field's Annotated metadata says of its values."""
+
+    range: Range | None = None
+    unit: str | None = None
+    choices: tuple[str, ...] | None = None
+    max_len: int | None = None
+    length: int | None = None
+    any_text: bool = False
+
+    def With(self, extra: tuple[object, ...]) -> _Meta:  # noqa: N802 (reads as a builder)
+        m = self
+        for x in extra:
+            if isinstance(x, Range):
+                m = dataclasses.replace(m, range=x)
+            elif isinstance(x, Unit):
+                m = dataclasses.replace(m, unit=x.symbol)
+            elif isinstance(x, OneOf):
+                m = dataclasses.replace(m, choices=x.choices)
+            elif isinstance(x, MaxLen):
+                m = dataclasses.replace(m, max_len=x.n)
+            elif isinstance(x, Length):
+                m = dataclasses.replace(m, length=x.n)
+            elif isinstance(x, AnyText):
+                m = dataclasses.replace(m, any_text=True)
+        return m
+
+
+NO_META = _Meta()
+
+
+@dataclass(frozen=True, slots=True)
 class Field:
     """One field of a record, as `decode` reads it."""
 
     name: str
-    kind: Any  # float, int, bool, str, tuple (of floats), or a record class
-    optional: bool  # `X | None`
+    hint: Any  # its type, Annotated stripped
+    meta: _Meta
     default: Any  # dataclasses.MISSING: required
-    range: Range | None
-    unit: str | None
-    choices: tuple[str, ...] | None
-    max_len: int | None
-    length: int | None = None  # tuple[float, ...] of exactly this many values
-    variants: Mapping[str, type] | None = None  # a union of records, by their `model` name
-    item: type | None = None  # tuple[Record, ...]: the record of each item
+    optional: bool  # `X | None`
+
+    @property
+    def unit(self) -> str | None:
+        return self.meta.unit
 
 
 def _is_record(kind: Any) -> bool:
@@ -124,11 +168,28 @@ def _is_record(kind: Any) -> bool:
     )
 
 
+def _strip(hint: Any, meta: _Meta) -> tuple[Any, _Meta]:
+    while get_origin(hint) is typing.Annotated:
+        hint, *extra = get_args(hint)
+        meta = meta.With(tuple(extra))
+    return hint, meta
+
+
+_LOCALNS: dict[str, Any] = {}  # names the records' string annotations may use (`resolve`)
+
+
+def resolve(name: str, value: Any) -> None:
+    """Let records' annotations name `value` as `name` (a type their module imports only
+    under TYPE_CHECKING, to stay light)."""
+    _LOCALNS[name] = value
+    fields.cache_clear()
+
+
 @cache
 def fields(cls: type) -> tuple[Field, ...]:
     """The fields of a record class that a table sets (a dataclass's init fields, or a
     NamedTuple's), in declared order."""
-    hints = typing.get_type_hints(cls, include_extras=True)
+    hints = typing.get_type_hints(cls, localns=dict(_LOCALNS), include_extras=True)
     if dataclasses.is_dataclass(cls):
         names = [(f.name, f.default) for f in dataclasses.fields(cls) if f.init]
     else:
@@ -136,38 +197,11 @@ def fields(cls: type) -> tuple[Field, ...]:
         names = [(n, defaults.get(n, dataclasses.MISSING)) for n in cls._fields]  # type: ignore[attr-defined]
     out = []
     for name, default in names:
-        hint: Any = hints[name]
-        meta: tuple[object, ...] = ()
-        if get_origin(hint) is typing.Annotated:
-            hint, *extra = get_args(hint)
-            meta = tuple(extra)
-        optional, variants, item = False, None, None
+        hint, meta = _strip(hints[name], NO_META)
+        optional = False
         if get_origin(hint) in (types.UnionType, typing.Union):
-            args = [a for a in get_args(hint) if a is not type(None)]
-            optional, hint = len(args) < len(get_args(hint)), args[0]
-            if len(args) > 1:  # records told apart by their `model`
-                variants = {a.model: a for a in args}
-                hint = object
-        if get_origin(hint) is tuple:
-            first = get_args(hint)[0] if get_args(hint) else float
-            item = first if _is_record(first) else None
-            hint = tuple
-        kind = hint
-        out.append(
-            Field(
-                name,
-                kind,
-                optional,
-                default,
-                next((x for x in meta if isinstance(x, Range)), None),
-                next((x.symbol for x in meta if isinstance(x, Unit)), None),
-                next((x.choices for x in meta if isinstance(x, OneOf)), None),
-                next((x.n for x in meta if isinstance(x, MaxLen)), None),
-                next((x.n for x in meta if isinstance(x, Length)), None),
-                variants,
-                item,
-            )
-        )
+            optional = type(None) in get_args(hint)
+        out.append(Field(name, hint, meta, default, optional))
     return tuple(out)
 
 
@@ -190,7 +224,7 @@ class _Bare(_Where):
         return FieldError(str(key), what)
 
 
-def _number(where: _Where, f: Field, raw: object, key: str) -> float:
+def _number(where: _Where, meta: _Meta, raw: object, key: str) -> float:
     if isinstance(raw, bool) or not isinstance(raw, int | float):
         raise where.fail(key, f"must be a number (got {show(raw)})")
     try:
@@ -199,86 +233,158 @@ def _number(where: _Where, f: Field, raw: object, key: str) -> float:
         v = math.inf
     if not math.isfinite(v):
         raise where.fail(key, f"must be finite (got {show(raw)})")
-    problem = None if f.range is None else f.range.problem(v)
+    problem = None if meta.range is None else meta.range.problem(v)
     if problem is not None:
         raise where.fail(key, problem)
     return v
 
 
-def _variant(where: _Where, f: Field, raw: object) -> Any:
-    assert f.variants is not None
-    if isinstance(raw, tuple(f.variants.values())):
+def _variant(where: _Where, variants: dict[str, type], default: Any, raw: object, key: str,
+             depth: int) -> Any:  # fmt: skip
+    if isinstance(raw, tuple(variants.values())):
         return raw  # (made already, by the caller's reader)
     if not isinstance(raw, Mapping):
-        raise where.fail(f.name, "must be a table")
-    default = None if f.default is dataclasses.MISSING else getattr(f.default, "model", None)
-    sub = _Where(where.source, f"{where.prefix}{f.name}.")
-    model = raw.get("model", default)
+        raise where.fail(key, "must be a table")
+    sub = _Where(where.source, f"{where.prefix}{key}.")
+    model = raw.get("model", getattr(default, "model", None))
     if model is None:
-        raise sub.fail("model", f"is required (one of {', '.join(f.variants)})")
-    if not isinstance(model, str) or model not in f.variants:
-        raise sub.fail("model", f"must be one of {', '.join(f.variants)} (got {show(model)})")
-    return decode(f.variants[model], raw, where.source, sub.prefix, ignore=("model",))
+        raise sub.fail("model", f"is required (one of {', '.join(variants)})")
+    if not isinstance(model, str) or model not in variants:
+        raise sub.fail("model", f"must be one of {', '.join(variants)} (got {show(model)})")
+    return _decode(variants[model], raw, where.source, sub.prefix, ("model",), depth + 1)
 
 
-def _item(where: _Where, item: type, key: str, i: int, raw: object) -> Any:
-    return decode(item, raw, where.source, f"{where.prefix}{key}[{i}].")
-
-
-def _value(where: _Where, f: Field, raw: object) -> Any:
-    key = f.name
-    if f.optional and raw is None:
-        return None
-    if f.variants is not None:
-        return _variant(where, f, raw)
-    if f.item is not None:
-        if not isinstance(raw, list | tuple):
-            raise where.fail(key, f"must be an array of tables, [[{key}]] (got {show(raw)})")
-        if f.max_len is not None and len(raw) > f.max_len:
-            raise where.fail(key, f"must hold at most {f.max_len} {key} (got {len(raw)})")
-        item = f.item
-        return tuple(
-            v
-            if isinstance(v, item)
-            else decode(item, v, where.source, f"{where.prefix}{key}[{i}].")
-            for i, v in enumerate(raw)
-        )
-    if f.kind is float:
-        return _number(where, f, raw, key)
-    if f.kind is int:
-        if isinstance(raw, bool) or not isinstance(raw, int):
-            raise where.fail(key, f"must be an integer (got {show(raw)})")
-        problem = None if f.range is None else f.range.problem(raw)
-        if problem is not None:
-            raise where.fail(key, problem)
-        return raw
-    if f.kind is bool:
+def _read(where: _Where, hint: Any, meta: _Meta, raw: object, key: str, depth: int,
+          default: Any = dataclasses.MISSING) -> Any:  # fmt: skip
+    """`raw` as a value of type `hint` (module docstring), or a one-line error naming `key`."""
+    if depth > MAX_DEPTH:
+        raise where.fail(key, "is nested too deeply")
+    hint, meta = _strip(hint, meta)
+    origin = get_origin(hint)
+    if origin in (types.UnionType, typing.Union):
+        args = [a for a in get_args(hint) if a is not type(None)]
+        if raw is None and len(args) < len(get_args(hint)):
+            return None
+        if len(args) > 1:  # records told apart by their `model`
+            return _variant(where, {a.model: a for a in args}, default, raw, key, depth)
+        return _read(where, args[0], meta, raw, key, depth, default)
+    if hint is float:
+        return _number(where, meta, raw, key)
+    if hint is bool:
         if not isinstance(raw, bool):
             raise where.fail(key, f"must be true or false (got {show(raw)})")
         return raw
-    if f.kind is str:
+    if hint is int or (isinstance(hint, type) and issubclass(hint, IntEnum)):
+        if isinstance(raw, bool) or not isinstance(raw, int) or not -(2**63) <= raw < 2**63:
+            raise where.fail(key, f"must be an integer (got {show(raw)})")
+        if hint is not int:
+            try:
+                return hint(raw)
+            except ValueError:
+                members: Any = hint
+                names = ", ".join(f"{int(m)} ({m.name})" for m in members)
+                raise where.fail(key, f"must be one of {names} (got {raw})") from None
+        problem = None if meta.range is None else meta.range.problem(raw)
+        if problem is not None:
+            raise where.fail(key, problem)
+        return raw
+    if hint is str:
         if not isinstance(raw, str):
             raise where.fail(key, f"must be a string (got {show(raw)})")
-        if f.max_len is not None and len(raw) > f.max_len:
-            raise where.fail(key, f"must be at most {f.max_len} characters (got {len(raw)})")
-        if f.choices is not None and raw not in f.choices:
-            raise where.fail(key, f"must be one of {', '.join(f.choices)} (got {show(raw)})")
+        limit = MAX_TEXT_CHARS if meta.max_len is None else meta.max_len
+        if len(raw) > limit:
+            raise where.fail(key, f"must be at most {limit} characters (got {len(raw)})")
+        if meta.choices is not None and raw not in meta.choices:
+            raise where.fail(key, f"must be one of {', '.join(meta.choices)} (got {show(raw)})")
+        if not (meta.any_text or raw.isprintable()):
+            raise where.fail(key, f"must be printable characters (got {show(raw)})")
         return raw
-    if f.kind is tuple and f.length is not None:
-        if not isinstance(raw, list | tuple) or len(raw) != f.length:
-            raise where.fail(key, f"must be a list of {f.length} finite numbers (got {show(raw)})")
-        return tuple(_number(where, f, v, f"{key}[{i}]") for i, v in enumerate(raw))
-    if f.kind is tuple:
-        if not isinstance(raw, list | tuple) or not raw:
-            raise where.fail(key, "must be a non-empty list of numbers")
-        if f.max_len is not None and len(raw) > f.max_len:
-            raise where.fail(key, f"must hold at most {f.max_len} values")
-        return tuple(_number(where, f, v, f"{key}[{i}]") for i, v in enumerate(raw))
-    if _is_record(f.kind):
-        if isinstance(raw, f.kind):
+    if origin is tuple:
+        return _tuple(where, hint, meta, raw, key, depth)
+    if origin is dict:
+        if not isinstance(raw, Mapping):
+            raise where.fail(key, f"must be a table (got {show(raw)})")
+        limit = MAX_ITEMS if meta.max_len is None else meta.max_len
+        if len(raw) > limit:
+            raise where.fail(key, f"must hold at most {limit} entries (got {len(raw)})")
+        key_hint, value_hint = get_args(hint)
+        out = {}
+        for k, v in raw.items():
+            name = _read(where, key_hint, NO_META, k, f"{key} key", depth + 1)
+            out[name] = _read(where, value_hint, meta, v, f"{key}.{show(k)[:20]}", depth + 1)
+        return out
+    if _is_record(hint):
+        if isinstance(raw, hint):
             return raw
-        return decode(f.kind, raw, where.source, f"{where.prefix}{key}.")
-    raise TypeError(f"decode: no reader for {f.kind!r} ({key})")
+        return _decode(hint, raw, where.source, f"{where.prefix}{key}.", (), depth + 1)
+    raise TypeError(f"decode: no reader for {hint!r} ({key})")
+
+
+def _tuple(where: _Where, hint: Any, meta: _Meta, raw: object, key: str, depth: int) -> Any:
+    args = get_args(hint)
+    variadic = len(args) == 2 and args[1] is Ellipsis
+    item: Any = args[0] if variadic else None
+    if _is_record(item):  # an array of tables
+        if not isinstance(raw, list | tuple):
+            raise where.fail(key, f"must be an array of tables, [[{key}]] (got {show(raw)})")
+        limit = MAX_ITEMS if meta.max_len is None else meta.max_len
+        if len(raw) > limit:
+            raise where.fail(key, f"must hold at most {limit} {key} (got {len(raw)})")
+        return tuple(
+            v if isinstance(v, item) else _decode(
+                item, v, where.source, f"{where.prefix}{key}[{i}].", (), depth + 1)
+            for i, v in enumerate(raw)
+        )  # fmt: skip
+    length = meta.length if variadic else len(args)
+    if length is not None:
+        if not isinstance(raw, list | tuple) or len(raw) != length:
+            what = "finite numbers" if item is float or all(a is float for a in args) else "items"
+            raise where.fail(key, f"must be a list of {length} {what} (got {show(raw)})")
+    elif not isinstance(raw, list | tuple):
+        raise where.fail(key, f"must be a list (got {show(raw)})")
+    limit = MAX_ITEMS if meta.max_len is None else meta.max_len
+    if item is float and not raw:
+        raise where.fail(key, "must be a non-empty list of numbers")
+    if len(raw) > limit:
+        raise where.fail(key, f"must hold at most {limit} values")
+    if item is float:  # the common case, fast (a trace holds a million)
+        return tuple(_number(where, meta, v, f"{key}[{i}]") for i, v in enumerate(raw))
+    hints = [item] * len(raw) if variadic else list(args)
+    return tuple(
+        _read(where, h, meta, v, f"{key}[{i}]", depth + 1)
+        for i, (h, v) in enumerate(zip(hints, raw, strict=True))
+    )
+
+
+def _decode(
+    cls: Any, table: object, source: str, prefix: str, ignore: tuple[str, ...], depth: int
+) -> Any:
+    where = _Where(source, prefix)
+    if depth > MAX_DEPTH:
+        raise RecordError(f"{source}: {prefix.rstrip('.') or 'the file'} is nested too deeply")
+    if not isinstance(table, Mapping):
+        raise RecordError(f"{source}: {prefix.rstrip('.') or 'the file'} must be a table")
+    known = fields(cls)
+    names = {f.name for f in known}
+    for key in table:
+        if key not in names and key not in ignore:
+            expected = ", ".join([*ignore, *(f.name for f in known)])
+            raise where.fail(key, f"is not a known key here (expected one of: {expected})")
+    values: dict[str, Any] = {}
+    for f in known:
+        if f.name in table:
+            values[f.name] = _read(where, f.hint, f.meta, table[f.name], f.name, depth, f.default)
+        elif f.default is dataclasses.MISSING and not f.optional:
+            raise where.fail(f.name, "is required")
+    try:
+        return cls(**values)
+    except FieldError as exc:
+        raise where.fail(exc.key, exc.what) from None
+    except RecordError:
+        raise
+    except ValueError as exc:  # a check of the record's own that names what it checks
+        table_name = prefix.rstrip(".")
+        raise RecordError(f"{source}: {table_name + ': ' if table_name else ''}{exc}") from None
 
 
 def decode(
@@ -290,30 +396,7 @@ def decode(
     ignore: tuple[str, ...] = (),
 ) -> R:
     """The record `cls` from `table` (module docstring); keys in `ignore` are the caller's."""
-    where = _Where(source, prefix)
-    if not isinstance(table, Mapping):
-        raise RecordError(f"{source}: {prefix.rstrip('.') or 'the file'} must be a table")
-    known = fields(cls)  # type: ignore[arg-type]
-    names = {f.name for f in known}
-    for key in table:
-        if key not in names and key not in ignore:
-            expected = ", ".join([*ignore, *(f.name for f in known)])
-            raise where.fail(key, f"is not a known key here (expected one of: {expected})")
-    values: dict[str, Any] = {}
-    for f in known:
-        if f.name in table:
-            values[f.name] = _value(where, f, table[f.name])
-        elif f.default is dataclasses.MISSING and not f.optional:
-            raise where.fail(f.name, "is required")
-    try:
-        return cls(**values)
-    except FieldError as exc:
-        raise where.fail(exc.key, exc.what) from None
-    except RecordError:
-        raise
-    except ValueError as exc:  # a check of the record's own that names what it checks
-        table = prefix.rstrip(".")
-        raise RecordError(f"{source}: {table + ': ' if table else ''}{exc}") from None
+    return typing.cast(R, _decode(cls, table, source, prefix, ignore, 0))
 
 
 def _fields_of(record: object) -> tuple[Field, ...]:
@@ -321,37 +404,59 @@ def _fields_of(record: object) -> tuple[Field, ...]:
     return fields(kind)
 
 
+def _checkable(hint: Any) -> bool:
+    """Whether check_fields reads a value of this type again (records, variants, arrays of
+    records and maps were checked when they were made or are the caller's)."""
+    hint, _ = _strip(hint, NO_META)
+    if get_origin(hint) in (types.UnionType, typing.Union):
+        members = [a for a in get_args(hint) if a is not type(None)]
+        return len(members) == 1 and _checkable(members[0])
+    if get_origin(hint) is tuple:
+        args = get_args(hint)
+        return not (args and _is_record(args[0]))
+    return hint in (float, int, bool, str)
+
+
 def check_fields(record: object) -> None:
     """Check a record's fields against their annotations, as `decode` does a table's (for a
     record made in code: its `__post_init__` calls this); FieldError names the field."""
     where = _Bare()
     for f in _fields_of(record):
+        if not _checkable(f.hint):
+            continue
         v = getattr(record, f.name)
-        if f.kind is float and isinstance(v, int) and not isinstance(v, bool):
+        if isinstance(v, int) and not isinstance(v, bool) and _strip(f.hint, NO_META)[0] is float:
             v = float(v)
-        if f.variants is not None or f.item is not None or _is_record(f.kind):
-            continue  # records: checked when they were made
-        _value(where, f, list(v) if isinstance(v, tuple) and f.kind is tuple else v)
+        _read(where, f.hint, f.meta, v, f.name, 0)
 
 
 def encode(record: object) -> dict[str, Any]:
     """The table of a record (what `decode` reads back): tuples as lists, nested records as
-    sub-tables, None fields left out."""
+    sub-tables (a model's with its `model` name), None fields left out."""
     out: dict[str, Any] = {}
     for f in _fields_of(record):
         v = getattr(record, f.name)
-        if v is None:
-            continue
-        if f.variants is not None:
-            v = {"model": v.model, **encode(v)}
-        elif _is_record(type(v)):
-            v = encode(v)
-        elif f.item is not None:
-            v = [encode(x) for x in v]
-        elif isinstance(v, tuple):
-            v = list(v)
-        out[f.name] = v
+        if v is not None:
+            out[f.name] = _plain(v, f.hint)
     return out
+
+
+def _plain(v: Any, hint: Any) -> Any:
+    hint, _ = _strip(hint, NO_META)
+    if get_origin(hint) in (types.UnionType, typing.Union):
+        args = [a for a in get_args(hint) if a is not type(None)]
+        if len(args) > 1 and _is_record(type(v)):
+            return {"model": v.model, **encode(v)}
+        hint = args[0]
+    if _is_record(type(v)):
+        return encode(v)
+    if isinstance(v, IntEnum):
+        return int(v)
+    if isinstance(v, tuple):
+        return [_plain(x, Any) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x, Any) for k, x in v.items()}
+    return v
 
 
 def is_record(value: object) -> bool:
@@ -360,18 +465,23 @@ def is_record(value: object) -> bool:
 
 
 __all__ = [
+    "MAX_DEPTH",
+    "MAX_ITEMS",
+    "MAX_TEXT_CHARS",
+    "AnyText",
     "Field",
-    "Length",
-    "check_fields",
     "FieldError",
+    "Length",
     "MaxLen",
     "OneOf",
     "Range",
     "RecordError",
     "Unit",
+    "check_fields",
     "decode",
     "encode",
     "fields",
     "is_record",
+    "resolve",
     "show",
 ]

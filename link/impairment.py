@@ -44,7 +44,7 @@ from pathlib import Path
 from statistics import NormalDist
 from typing import Annotated, Any, ClassVar, Generic, Protocol, TypeVar
 
-from core.records import FieldError, MaxLen, OneOf, Range, Unit, check_fields, encode
+from core.records import AnyText, FieldError, MaxLen, OneOf, Range, Unit, check_fields, encode
 
 T = TypeVar("T")
 
@@ -578,7 +578,7 @@ class TraceLoss:
     sample by sample."""
 
     model: ClassVar[str] = "trace"
-    pattern: Annotated[str, MaxLen(2 * MAX_TRACE_VALUES)]
+    pattern: Annotated[str, MaxLen(2 * MAX_TRACE_VALUES), AnyText()]  # whitespace ignored
     lost_samples: tuple[bool, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -28,7 +28,16 @@ from pathlib import Path, PurePath
 from types import MappingProxyType
 from typing import Annotated, Any, Literal, TypeVar
 
-from core.records import FieldError, MaxLen, RecordError, check_fields, decode, encode, show
+from core.records import (
+    AnyText,
+    FieldError,
+    MaxLen,
+    RecordError,
+    check_fields,
+    decode,
+    encode,
+    show,
+)
 from link.impairment import (
     DELAY_MODELS,
     LINK_DIRECTIONS,
@@ -113,7 +122,7 @@ class ChannelProfile:
     loss: LossSpec = NoLoss()  # loss model
     duplicate_probability: Probability = 0.0  # chance that a delivered sample arrives twice
     in_order: bool = False  # True: FIFO pipe, no overtaking; False: UDP-like reordering
-    description: Annotated[str, MaxLen(MAX_DESCRIPTION_CHARS)] = ""  # free text for humans
+    description: Annotated[str, MaxLen(MAX_DESCRIPTION_CHARS), AnyText()] = ""  # free text
     # link outages, in the file's order
     outages: Annotated[tuple[Outage, ...], MaxLen(MAX_OUTAGES)] = ()
 

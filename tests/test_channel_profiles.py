@@ -339,10 +339,7 @@ def test_dict_errors_name_their_source() -> None:
         ([{"start_s": 10**400, "duration_s": 1.0}], "outages[0].start_s must be finite"),
         ([{"start_s": 1.0, "duration_s": 2**70}], "outages[0].duration_s must be <= 3600"),
         ([{"start_s": 1.0, "duration_s": 1.0, "direction": None}], "direction must be a string"),
-        (
-            [{"start_s": 1.0, "duration_s": 1.0, "direction": "x" * 5000}],
-            "direction must be one of",
-        ),
+        ([{"start_s": 1.0, "duration_s": 1.0, "direction": "x" * 5000}], "direction must be at"),
         ([{"start_s": 1.0, "duration_s": 1.0, 7: 1}], "outages[0].7 is not a known key"),
         ([{"start_s": 1.0, "duration_s": 1.0, "k\n" * 100: 1}], "outages[0].'k\\nk"),
         ([None], "outages[0] must be a table"),

@@ -75,7 +75,7 @@ def test_statuses_round_trip_with_their_enums(x: tuple[float, float, float], fs:
 def test_non_finite_values_travel_as_null_and_are_refused_where_a_number_is_due() -> None:
     body = to_json(SetEta(math.inf))
     assert body["eta_per_s"] is None
-    with pytest.raises(RecordError, match="SetEta.eta_per_s: expected a number"):
+    with pytest.raises(RecordError, match="SetEta: eta_per_s must be a number"):
         from_json(body, SLAVE_COMMANDS)
 
 
@@ -85,15 +85,15 @@ def test_non_finite_values_travel_as_null_and_are_refused_where_a_number_is_due(
         ({"type": "set_eta", "eta_per_s": 10.0}, MASTER_COMMANDS, "is not one of"),
         ({"type": "launch_missiles"}, SLAVE_COMMANDS, "is not one of"),
         ({"eta_per_s": 10.0}, SLAVE_COMMANDS, "is not one of"),
-        ({"type": "set_eta"}, SLAVE_COMMANDS, "missing field 'eta_per_s'"),
-        ({"type": "set_eta", "eta_per_s": 1.0, "x": 1}, SLAVE_COMMANDS, "unknown field 'x'"),
-        ({"type": "set_eta", "eta_per_s": "10"}, SLAVE_COMMANDS, "expected a number"),
-        ({"type": "set_eta", "eta_per_s": True}, SLAVE_COMMANDS, "expected a number"),
-        ({"type": "set_eta", "eta_per_s": 10**400}, SLAVE_COMMANDS, "out of range"),
-        ({"type": "set_adaptation", "on": 1}, SLAVE_COMMANDS, "expected true or false"),
-        ({"type": "replay", "name": "a" * 401}, MASTER_COMMANDS, "printable characters"),
-        ({"type": "replay", "name": "a\nb"}, MASTER_COMMANDS, "printable characters"),
-        ({"type": "replay", "name": ["a"]}, MASTER_COMMANDS, "printable characters"),
+        ({"type": "set_eta"}, SLAVE_COMMANDS, "eta_per_s is required"),
+        ({"type": "set_eta", "eta_per_s": 1.0, "x": 1}, SLAVE_COMMANDS, "x is not a known key"),
+        ({"type": "set_eta", "eta_per_s": "10"}, SLAVE_COMMANDS, "eta_per_s must be a number"),
+        ({"type": "set_eta", "eta_per_s": True}, SLAVE_COMMANDS, "eta_per_s must be a number"),
+        ({"type": "set_eta", "eta_per_s": 10**400}, SLAVE_COMMANDS, "eta_per_s must be finite"),
+        ({"type": "set_adaptation", "on": 1}, SLAVE_COMMANDS, "on must be true or false"),
+        ({"type": "replay", "name": "a" * 401}, MASTER_COMMANDS, "at most 400 characters"),
+        ({"type": "replay", "name": "a\nb"}, MASTER_COMMANDS, "name must be printable"),
+        ({"type": "replay", "name": ["a"]}, MASTER_COMMANDS, "name must be a string"),
         ([1, 2], MASTER_COMMANDS, "must be a JSON object"),
     ],
 )
@@ -107,13 +107,13 @@ def test_what_is_not_a_valid_record_is_refused_naming_the_field(
 def test_status_fields_are_checked_deeply() -> None:
     good = to_json(slave_status())
     for path, value, reason in (
-        (("failsafe",), 7, "7 is not a Failsafe"),
-        (("x_m",), [1.0, 2.0], "expected 3 items"),
-        (("timing", "ticks"), 1.5, "expected an integer"),
-        (("rejects",), {"q": {"rate": "many"}}, "expected an integer"),
+        (("failsafe",), 7, "failsafe must be one of 0"),
+        (("x_m",), [1.0, 2.0], "x_m must be a list of 3"),
+        (("timing", "ticks"), 1.5, "timing.ticks must be an integer"),
+        (("rejects",), {"q": {"rate": "many"}}, "must be an integer"),
         (("rejects",), {str(i): {} for i in range(101)}, "at most 100"),
-        (("refused",), {"cmd": "x"}, "missing field 'reason'"),
-        (("eta_limits",), [0.5, 1e999], "expected a finite number"),
+        (("refused",), {"cmd": "x"}, "refused.reason is required"),
+        (("eta_limits",), [0.5, 1e999], r"eta_limits\[1\] must be finite"),
     ):
         bad = json.loads(json.dumps(good))
         target = bad
@@ -154,7 +154,7 @@ def test_a_profile_travels_as_a_record_validated_by_its_own_reader() -> None:
         ({"name": "t", "delay": {"model": "trace", "file": "/etc/passwd"}}, "file"),
         ({"name": "x", "loss": {"model": "bernoulli", "rate": 7}}, "loss.rate"),
         ({"name": "x", "outages": [{"start_s": -1.0, "duration_s": 1.0}]}, "outages[0].start_s"),
-        ("paper-35ms", "expected an object"),
+        ("paper-35ms", "profile must be a table"),
     ):
         with pytest.raises(RecordError, match=re.escape(reason)):
             from_json({"type": "set_profile", "profile": profile}, (SetProfile,))

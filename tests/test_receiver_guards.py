@@ -160,13 +160,13 @@ def _gain_change(body: dict[str, object]) -> MasterTickParams | str:
     ("body", "reason"),
     [
         ({"K_N_per_m": math.inf}, "finite"),
-        ({"K1_N_per_m": "40"}, "expected a number"),
-        ({"B_Ns_per_m": True}, "expected a number"),
+        ({"K1_N_per_m": "40"}, "K1_N_per_m must be a number"),
+        ({"B_Ns_per_m": True}, "B_Ns_per_m must be a number"),
         ({"K_N_per_m": 1e6}, "outside"),
         ({"B_Ns_per_m": 0.0}, "outside"),
         ({"B_Ns_per_m": 0.1, "K_N_per_m": 2000.0}, "too small"),
-        ({"K_N_per_m": 100.0, "evil": 1}, "unknown field 'evil'"),
-        ({"K_N_per_m": 100.0, "path": "/etc/passwd"}, "unknown field 'path'"),
+        ({"K_N_per_m": 100.0, "evil": 1}, "evil is not a known key"),
+        ({"K_N_per_m": 100.0, "path": "/etc/passwd"}, "path is not a known key"),
     ],
 )
 def test_gain_changes_outside_the_bounds_are_refused_with_a_reason(

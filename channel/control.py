@@ -308,9 +308,11 @@ def from_json(body: object, accepted: tuple[type[R], ...]) -> R:
     tag = body.get("type")
     for cls in accepted:
         if _tag(cls) == tag:
-            if "ChannelProfile" in str(getattr(cls, "__annotations__", {})):
+            try:
+                return decode(cls, body, cls.__name__, ignore=("type",))
+            except NameError:  # a record that holds a profile, read for the first time
                 _resolve_profile()
-            return decode(cls, body, cls.__name__, ignore=("type",))
+                return decode(cls, body, cls.__name__, ignore=("type",))
     names = ", ".join(_tag(c) for c in accepted)
     raise RecordError(f"type {str(tag)[:40]!r} is not one of {names}")
 

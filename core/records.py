@@ -374,8 +374,10 @@ def _decode(
     for f in known:
         if f.name in table:
             values[f.name] = _read(where, f.hint, f.meta, table[f.name], f.name, depth, f.default)
-        elif f.default is dataclasses.MISSING and not f.optional:
-            raise where.fail(f.name, "is required")
+        elif f.default is dataclasses.MISSING:
+            if not f.optional:
+                raise where.fail(f.name, "is required")
+            values[f.name] = None  # `X | None` without a default: absent is None
     try:
         return cls(**values)
     except FieldError as exc:

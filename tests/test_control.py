@@ -7,6 +7,7 @@ numbers, over-long strings and collections, deep nesting. Each refusal names the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -18,6 +19,7 @@ from hypothesis import strategies as st
 from channel.control import (
     MASTER_COMMANDS,
     SLAVE_COMMANDS,
+    ChannelStats,
     MasterState,
     MasterStatus,
     RecordError,
@@ -158,3 +160,32 @@ def test_a_profile_travels_as_a_record_validated_by_its_own_reader() -> None:
     ):
         with pytest.raises(RecordError, match=re.escape(reason)):
             from_json({"type": "set_profile", "profile": profile}, (SetProfile,))
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=8),
+    lambda children: (
+        st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4)
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_any_json_is_a_record_or_one_refusal_never_a_crash(data: st.DataObject) -> None:
+    """Hostile JSON in every field of every record a receiver accepts (and keys it does not
+    know): the decoder returns the record or raises RecordError, one line, nothing else."""
+    records = (*MASTER_COMMANDS, *SLAVE_COMMANDS, MasterStatus, SlaveStatus, MasterState,
+               ChannelStats, SetProfile)  # fmt: skip
+    cls = data.draw(st.sampled_from(records))
+    good = to_json(slave_status()) if cls is SlaveStatus else {"type": cls.tag}
+    keys = [*good, *(f.name for f in dataclasses.fields(cls)), "evil"]
+    body = dict(good)
+    for key in data.draw(st.lists(st.sampled_from(keys), max_size=3)):
+        body[key] = data.draw(json_values)
+    body["type"] = cls.tag
+    try:
+        from_json(json.loads(json.dumps(body)), records)
+    except RecordError as exc:
+        assert "\n" not in str(exc)

@@ -388,7 +388,9 @@ class TraceDelay:
     (`link.profiles`) turns into `values_ms`."""
 
     model: ClassVar[str] = "trace"
-    values_ms: Annotated[tuple[float, ...], Range(ge=0.0, le=MAX_DELAY_MS), Unit("ms")]
+    values_ms: Annotated[
+        tuple[float, ...], Range(ge=0.0, le=MAX_DELAY_MS), Unit("ms"), MaxLen(MAX_TRACE_VALUES)
+    ]
     delays_s: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

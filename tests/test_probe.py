@@ -358,7 +358,7 @@ def test_mahimahi_traces_queue_the_stream_as_mm_link_does(tmp_path: Path) -> Non
                           "500", "--duration", "2", "--out", str(tmp_path / "m.toml")],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert len(load_profile(tmp_path / "m.toml").loss.to_dict()["pattern"]) == 1000
+    assert len(load_profile(tmp_path / "m.toml").to_dict()["loss"]["pattern"]) == 1000
 
 
 @pytest.mark.parametrize(
@@ -457,7 +457,7 @@ def test_a_probe_measures_an_emulated_link_sample_by_sample(tmp_path: Path, emul
     assert abs(fwd["loss_rate"] - true_rate) < 0.01, (fwd["loss_rate"], true_rate)
     assert fwd["fate_unknown"] == 0 and s["warnings"] == []
     # sample by sample: the echo's seeded forward draws, in the order the pings arrived
-    pattern = load_profile(tmp_path / "link.toml").loss.to_dict()["pattern"]
+    pattern = load_profile(tmp_path / "link.toml").to_dict()["loss"]["pattern"]
     same_fate = sum((c == "1") == w for c, w in zip(pattern, want, strict=True))
     assert same_fate >= 0.99 * 3000, same_fate
     assert abs(fwd["delay_ms"]["mean"] - 35.0) < 1.5 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0

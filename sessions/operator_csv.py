@@ -36,9 +36,12 @@ import re
 import stat
 import time
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 from channel.wire import JSON, JSONObject
+from core.records import Range, Unit, decode
 from core.vec import Vec3
 from link.impairment import read_text_file
 from master.operator import OperatorView
@@ -200,27 +203,20 @@ def resolve_recording(directory: Path, name: str) -> Path:
     return path
 
 
+@dataclass(frozen=True, slots=True)
+class MetaFields:
+    """The meta line's keys this module reads (the composer checks the scenario and channel
+    it also holds)."""
+
+    operator_hz: Annotated[float, Range(ge=MIN_OPERATOR_HZ, le=MAX_OPERATOR_HZ), Unit("Hz")]
+    format: Annotated[int, Range(ge=FORMAT, le=FORMAT)] = FORMAT
+    seed: Annotated[int, Range(ge=-MAX_SEED, le=MAX_SEED)] = 0
+
+
 def _check_meta(name: str, meta: JSONObject) -> None:
-    """Types and ranges of the meta keys this module knows (the composer checks its own)."""
-    fmt = meta.get("format", FORMAT)
-    if isinstance(fmt, bool) or not isinstance(fmt, int):
-        raise ValueError(f"{name}: meta.format must be the integer {FORMAT}")
-    if fmt != FORMAT:
-        raise ValueError(f"{name}: unsupported recording format {fmt!r}")
-    rate = meta.get("operator_hz")
-    if (
-        isinstance(rate, bool)
-        or not isinstance(rate, int | float)
-        or not math.isfinite(rate)
-        or not MIN_OPERATOR_HZ <= rate <= MAX_OPERATOR_HZ
-    ):
-        raise ValueError(
-            f"{name}: meta.operator_hz must be a number in "
-            f"[{MIN_OPERATOR_HZ:g}, {MAX_OPERATOR_HZ:g}] Hz, got {str(rate)[:40]}"
-        )
-    seed = meta.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or abs(seed) > MAX_SEED:
-        raise ValueError(f"{name}: meta.seed must be an integer of at most 63 bits")
+    """Types and ranges of the meta keys this module knows, by the one decoder."""
+    known = {k: v for k, v in meta.items() if k in ("format", "operator_hz", "seed")}
+    decode(MetaFields, known, name, "meta.")
 
 
 def read_recording_file(path: Path) -> tuple[JSONObject, tuple[tuple[float, Vec3], ...]]:

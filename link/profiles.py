@@ -130,8 +130,6 @@ class ChannelProfile:
         check_fields(self)
         if not self.name:
             raise FieldError("name", "must not be empty")
-        if not self.name.isprintable():
-            raise FieldError("name", f"must be printable characters only (got {show(self.name)})")
         if not all(c.isprintable() or c in "\n\t" for c in self.description):
             raise FieldError("description", "must be printable text (no control codes)")
         if not isinstance(self.outages, tuple) or not all(

@@ -20,7 +20,6 @@ is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is refused in
 from __future__ import annotations
 
 import json
-import reprlib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
@@ -40,6 +39,7 @@ from core.records import (
     check_fields,
     decode,
     encode,
+    show,
 )
 from core.vec import Vec3
 from link.impairment import read_text_file
@@ -119,12 +119,7 @@ Point2 = Annotated[tuple[float, float], Length(2), Range(-WORLD_LIMIT_M, WORLD_L
 
 def _key(key: Any) -> str:
     """A key from the input, as shown in an error message (short, one line)."""
-    return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else _show(key)
-
-
-def _printable(name: str, value: str) -> None:
-    if not value.isprintable():
-        raise FieldError(name, f"must be printable characters, got {_show(value)}")
+    return key if isinstance(key, str) and key.isprintable() and len(key) <= 60 else show(key)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,8 +132,7 @@ class PadSpec:
     radius_m: Length_m = 0.25
 
     def __post_init__(self) -> None:
-        check_fields(self)
-        _printable("name", self.name)
+        check_fields(self)  # (a name's characters printable: the decoder's rule for text)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,7 +172,7 @@ class OperatorSpec:
         check_fields(self)
         if self.kind not in OPERATORS:
             kinds = ", ".join(OPERATORS)
-            raise FieldError("kind", f"must be one of {kinds} (got {_show(self.kind)})")
+            raise FieldError("kind", f"must be one of {kinds} (got {show(self.kind)})")
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,8 +295,7 @@ class ScenarioTable:
     operator: OperatorSpec = OperatorSpec()
 
     def __post_init__(self) -> None:
-        check_fields(self)
-        _printable("name", self.name)
+        check_fields(self)  # (a name's characters printable: the decoder's rule for text)
         if not self.channel:
             raise FieldError("channel", "must be a profile name or file, got ''")
 
@@ -332,8 +325,7 @@ class Scenario:
         )
 
     def __post_init__(self) -> None:
-        check_fields(self)
-        _printable("name", self.name)
+        check_fields(self)  # (a name's characters printable: the decoder's rule for text)
         if not self.channel:
             raise FieldError("channel", "must be a profile name or file, got ''")
         if self.start[2] > 0.0:
@@ -423,16 +415,6 @@ def _f(value: object) -> float:
     return float(value)
 
 
-_repr = reprlib.Repr()
-_repr.maxstring = _repr.maxother = 60
-_repr.maxlist = _repr.maxdict = 6
-
-
-def _show(value: Any) -> str:
-    """A short one-line repr of a value from the input, for error messages."""
-    return _repr.repr(value)
-
-
 def _xyz(point: tuple[float, ...]) -> str:
     return "(" + ", ".join(f"{c:g}" for c in point) + ")"
 
@@ -464,7 +446,7 @@ def _older_forms(data: dict[str, Any], where: str) -> dict[str, Any]:
             raise RecordError(f"{where}: master: method and pspm (its older form) are both given")
         old = master["pspm"]
         if not isinstance(old, bool):
-            raise RecordError(f"{where}: master.pspm: expected true or false, got {_show(old)}")
+            raise RecordError(f"{where}: master.pspm: expected true or false, got {show(old)}")
         master = {k: v for k, v in master.items() if k != "pspm"}
         master["method"] = "pspm" if old else "none"
         out["master"] = master
@@ -474,7 +456,7 @@ def _older_forms(data: dict[str, Any], where: str) -> dict[str, Any]:
 def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenario:
     """Map a parsed TOML document onto a Scenario (errors name `where` and the key)."""
     if not isinstance(data, dict):
-        raise ValueError(f"{where} must be a table (an object), got {_show(data)}")
+        raise ValueError(f"{where} must be a table (an object), got {show(data)}")
     doc = decode(ScenarioTable, _older_forms(data, where), where)
     obstacles = tuple(ob.obstacle() for ob in doc.obstacles)
     try:

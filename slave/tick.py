@@ -277,6 +277,11 @@ def slave_step(
     guard = touchdown_guard_N(
         params.leash, state.ctrl.mass_kg, params.limits.g_mps2, veh.x[2], veh.v[2], veh.R[8]
     )
+    xd1, xd2, xd3 = ref.p_dot_m_s, ref.p_ddot_m_s2, ref.p_dddot_m_s3
+    if led.sigma < 1.0:  # the leash turns the VP back (slack in flight: nothing to take off)
+        xd1 = _without(xd1, eta, led.back.qbar_m)
+        xd2 = _without(xd2, eta, led.back.qbar_dot_m_s)
+        xd3 = _without(xd3, eta, led.back.qbar_ddot_m_s2)
     ctrl_next, cmd = tracker_step(
         params.tracker,
         params.limits,
@@ -286,9 +291,9 @@ def slave_step(
         veh.v,
         veh.R,
         ref.p_m,  # the VP; its rates without the leash's turn back (_without)
-        _without(ref.p_dot_m_s, eta, led.back.qbar_m),
-        _without(ref.p_ddot_m_s2, eta, led.back.qbar_dot_m_s),
-        _without(ref.p_dddot_m_s3, eta, led.back.qbar_ddot_m_s2),
+        xd1,
+        xd2,
+        xd3,
         # (11) is held on the ground plane (QuadState.on_ground) and while the guard may lift
         veh.x[2] >= 0.0 or guard > 0.0,
     )

@@ -8,6 +8,9 @@ records; this module turns them into the ticks' parameters (`master.tick.master_
 workspace, the tracker's conditions, the rates), the task and its operator. The channel's two
 directions come from the profile, by one seed rule for both clocks
 (`link.profiles.ChannelProfile.build_link`); the web UI draws `scenario_to_dict`'s world.
+It is also the one place that checks what the ticks would refuse: every command composes its
+scenario when it loads it (`quadteleop/commands/common.py`), so a bad file is one line naming
+the file, the table and the key before anything starts.
 """
 
 from __future__ import annotations
@@ -26,15 +29,21 @@ from master.operator import (
     Touch,
 )
 from master.tick import MasterParams, MasterTickParams, master_tick_params
+from slave.leash import LIFTOFF_TOLERANCE
 from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
 from world.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 
 
 def build_master(
-    scn: Scenario, *, laws: MasterParams | None = None, simulated_hand: bool = True
+    scn: Scenario,
+    *,
+    laws: MasterParams | None = None,
+    simulated_hand: bool = True,
+    where: str | None = None,
 ) -> MasterTickParams:
-    """The master tick's parameters for this scenario (ValueError naming it); the real-time
-    node sets its device's force limit, its hand's timeout and its watchdog on them."""
+    """The master tick's parameters for this scenario (ValueError naming `where`, by default
+    the scenario); the real-time node sets its device's force limit, its hand's timeout and its
+    watchdog on them."""
     r = scn.rates
     try:
         return master_tick_params(
@@ -46,16 +55,22 @@ def build_master(
             simulated_hand=simulated_hand,
         )
     except ValueError as exc:
-        raise ValueError(f"scenario {scn.name}: master: {exc}") from None
+        raise ValueError(f"{where or _named(scn)}: master: {exc}") from None
 
 
 def build_slave(
-    scn: Scenario, *, laws: SlaveParams | None = None, state_hz: float = 0.0
+    scn: Scenario,
+    *,
+    laws: SlaveParams | None = None,
+    state_hz: float = 0.0,
+    where: str | None = None,
 ) -> SlaveTickParams:
-    """The slave tick's parameters (ValueError naming the scenario): Proposition 1 for the
-    stylus workspace, the tracker's conditions, the rates; the failsafe's defaults."""
+    """The slave tick's parameters (ValueError naming `where`, by default the scenario):
+    Proposition 1 for the stylus workspace, the tracker's conditions, the rates, the initial
+    mass estimate (`_check_mass_init`); the failsafe's defaults."""
     r = scn.rates
     try:
+        _check_mass_init(scn, scn.slave if laws is None else laws)
         return slave_tick_params(
             scn.slave if laws is None else laws,
             rate_hz=r.slave_hz,
@@ -63,7 +78,36 @@ def build_slave(
             state_hz=state_hz,
         )
     except ValueError as exc:
-        raise ValueError(f"scenario {scn.name}: slave: {exc}") from None
+        raise ValueError(f"{where or _named(scn)}: slave: {exc}") from None
+
+
+def _named(scn: Scenario) -> str:
+    return f"scenario {scn.name}"
+
+
+def _check_mass_init(scn: Scenario, laws: SlaveParams) -> None:
+    """The initial mass estimate lies within the tracker's projection bounds; a start in the
+    air near obstacles needs it within LIFTOFF_TOLERANCE of the vehicle's mass, as only a
+    lift-off measures the mass (`slave.leash`) and the tracker's transient from a wrong one is
+    not bounded by the leash."""
+    m0 = scn.mass_init_kg
+    lo, hi = laws.limits.mass_bounds_kg
+    if not lo <= m0 <= hi:
+        raise ValueError(
+            f"mass_init_kg = {m0:g} is outside the tracker's mass bounds [{lo:g}, {hi:g}] kg"
+        )
+    m = laws.plant.mass_kg
+    if (
+        laws.potential.obstacles
+        and scn.start[2] < 0.0
+        and abs(m0 - m) > LIFTOFF_TOLERANCE * m * (1.0 + 1e-9)
+    ):
+        raise ValueError(
+            f"mass_init_kg = {m0:g} kg is more than {100 * LIFTOFF_TOLERANCE:g} % off the "
+            f"vehicle's {m:g} kg for a start in the air near obstacles (the tracker's transient "
+            "from it is not bounded by the leash): start on the ground (start z = 0), where "
+            "the lift-off measures the mass"
+        )
 
 
 class Composition(NamedTuple):
@@ -74,10 +118,16 @@ class Composition(NamedTuple):
     slave_every: int  # master ticks per slave tick
 
 
-def compose(scn: Scenario) -> Composition:
-    """Master and slave tick parameters for a co-simulation of the scenario."""
+def compose(scn: Scenario, where: str | None = None) -> Composition:
+    """Master and slave tick parameters for a co-simulation of the scenario; a scenario the
+    ticks would refuse is a ValueError naming `where` (by default the scenario), the table and
+    the key."""
     r = scn.rates
-    return Composition(build_master(scn), build_slave(scn), round(r.master_hz / r.slave_hz))
+    return Composition(
+        build_master(scn, where=where),
+        build_slave(scn, where=where),
+        round(r.master_hz / r.slave_hz),
+    )
 
 
 def task_goals(scn: Scenario) -> tuple[Goal, ...]:

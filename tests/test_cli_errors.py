@@ -20,9 +20,10 @@ from link.profiles import (
     profile_from_toml,
 )
 from quadteleop.cli import main
+from quadteleop.compose import compose
 from quadteleop.jsonsafe import dumps, json_safe
 from sessions.recording import read_recording
-from world.scenario import load_scenario
+from world.scenario import load_scenario, scenario_from_dict
 
 QT = [sys.executable, "-m", "quadteleop"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
@@ -489,7 +490,7 @@ def test_a_recordings_channel_may_not_name_a_trace_file(tmp_path, capsys):
             'name = "paper-task"\n[[obstacles]]\ngain = 1.0\n',
             ("odd.toml", "slave:", "Proposition 1", "lower eta"),
         ),
-        ("[slave]\nmass_init_kg = 1000.0\n", ("slave.mass_init_kg", "mass bounds")),
+        ("[slave]\nmass_init_kg = 1000.0\n", ("slave: mass_init_kg", "mass bounds")),
         ("[slave]\nmass_kg = 2.5\n", ("slave:", "mass bounds")),
         ("[slave]\nfilter_b = 1000.0\n", ("slave:", "filter", "at most 50")),
         ("[slave]\neta = 1e6\n", ("slave:", "eta = 1e+06", "[0.5, 50]")),
@@ -501,7 +502,7 @@ def test_a_recordings_channel_may_not_name_a_trace_file(tmp_path, capsys):
         (
             "start = [-1.5, 0.0, -1.0]\n[[obstacles]]\nkind = 'column'\n"
             "[slave]\nmass_init_kg = 0.82\n",
-            ("slave.mass_init_kg = 0.82", "1 %", "in the air", "start z = 0"),
+            ("slave: mass_init_kg = 0.82", "1 %", "in the air", "start z = 0"),
         ),
     ],
 )
@@ -529,4 +530,17 @@ def test_an_estimate_off_by_more_than_1_percent_flies_from_the_ground_or_without
     ):
         f = tmp_path / "ok.toml"
         f.write_text(text)
-        load_scenario(f)
+        compose(load_scenario(f))
+
+
+def test_the_composer_refuses_what_the_ticks_would_for_a_scenario_built_in_code():
+    """A scenario decoded from a table (not through a command) is data: composing it is the one
+    check, naming the scenario, the table and the key."""
+    scn = scenario_from_dict(
+        {"name": "coded", "start": [-1.5, 0.0, -1.0], "obstacles": [{"kind": "column"}],
+         "slave": {"mass_init_kg": 0.82}}
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"^scenario coded: slave: mass_init_kg = 0.82 kg .*1 %"):
+        compose(scn)
+    with pytest.raises(ValueError, match=r"^here: slave: eta = 40 1/s .*at most 12.5 1/s"):
+        compose(scenario_from_dict({"name": "fast", "slave": {"eta": 40.0}}), where="here")

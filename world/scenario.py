@@ -12,9 +12,10 @@ is its commented example. `scenario_to_dict` writes a scenario back (recordings,
 
 Checks beyond each field's own: each rate divides the rate it is derived from; the start lies
 above (or on) the ground and outside every obstacle and its influence; no pad's centre lies
-inside an obstacle; a start in the air near obstacles needs mass_init_kg within
-LIFTOFF_TOLERANCE (1 %) of mass_kg (only a lift-off measures the mass: slave.leash). A file that
-is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is refused in one line.
+inside an obstacle. What the ticks would refuse (Proposition 1, the tracker's conditions, the
+initial mass estimate) is checked by the composer (`quadteleop/compose.py`), the one place that
+builds them. A file that is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is
+refused in one line.
 """
 
 from __future__ import annotations
@@ -47,12 +48,11 @@ from link.profiles import parse_toml
 from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.operator import OPERATORS
-from master.tick import HAND_REACH_RADII, MasterParams, master_tick_params
-from slave.leash import LIFTOFF_TOLERANCE
+from master.tick import HAND_REACH_RADII, MasterParams
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
-from slave.tick import SlaveParams, slave_tick_params
+from slave.tick import SlaveParams
 from slave.virtual_point import VirtualPointParams
 
 R = TypeVar("R")
@@ -472,43 +472,7 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
                        doc.rates, master, slave, doc.slave.mass_init_kg, doc.operator)  # fmt: skip
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
-    _check_runs(scn, where)
     return scn
-
-
-def _check_runs(scn: Scenario, where: str) -> None:
-    """What the ticks will check, checked now, naming the file and the table: the coupling's
-    sampled damping at master_hz, the slave's laws (eta, Proposition 1 for the workspace, the
-    tracker, the filter at slave_hz) and the initial mass estimate."""
-    r = scn.rates
-    try:
-        master_tick_params(
-            scn.master, rate_hz=r.master_hz, q_send_hz=r.q_send_hz, hand_hz=r.operator_hz
-        )
-    except ValueError as exc:
-        raise ValueError(f"{where}: master: {exc}") from None
-    lo, hi = scn.slave.limits.mass_bounds_kg
-    if not lo <= scn.mass_init_kg <= hi:
-        raise ValueError(
-            f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} is outside the tracker's "
-            f"mass bounds [{lo:g}, {hi:g}] kg"
-        )
-    m = scn.slave.plant.mass_kg
-    if (
-        scn.slave.potential.obstacles
-        and scn.start[2] < 0.0
-        and abs(scn.mass_init_kg - m) > LIFTOFF_TOLERANCE * m * (1.0 + 1e-9)
-    ):
-        raise ValueError(
-            f"{where}: slave.mass_init_kg = {scn.mass_init_kg:g} kg is more than "
-            f"{100 * LIFTOFF_TOLERANCE:g} % off the vehicle's {m:g} kg for a start in the air "
-            "near obstacles (the tracker's transient from it is not bounded by the leash): "
-            "start on the ground (start z = 0), where the lift-off measures the mass"
-        )
-    try:
-        slave_tick_params(scn.slave, rate_hz=r.slave_hz, y_send_hz=r.y_send_hz)
-    except ValueError as exc:
-        raise ValueError(f"{where}: slave: {exc}") from None
 
 
 def packaged_scenarios() -> list[str]:
@@ -523,7 +487,7 @@ def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -
     text_name = str(name_or_path)
     packaged = resources.files("world") / "scenarios" / f"{text_name}.toml"
     if is_packaged_name(text_name):
-        source, text = f"{text_name}.toml", packaged.read_text(encoding="utf-8")
+        source, text = source_name(text_name), packaged.read_text(encoding="utf-8")
     else:
         path = Path(name_or_path)
         if not path.is_file():
@@ -531,7 +495,7 @@ def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -
                 f"{_key(text_name)}: no such scenario file or packaged scenario "
                 f"(packaged: {', '.join(packaged_scenarios())})"
             )
-        source = path.name
+        source = source_name(path)
         text = read_text_file(path, "scenario file", MAX_SCENARIO_BYTES)
     if source.endswith(".json"):
         # The same document as JSON: how a recording's embedded scenario travels.
@@ -546,6 +510,12 @@ def load_scenario(name_or_path: str | Path, *, channel_anywhere: bool = False) -
         return _channel_beside(scenario_from_dict(data, source), name_or_path, channel_anywhere)
     data = parse_toml(text, f"{source}: invalid TOML")
     return _channel_beside(scenario_from_dict(data, source), name_or_path, channel_anywhere)
+
+
+def source_name(name_or_path: str | Path) -> str:
+    """How errors name a scenario: its file's name (`paper-task.toml` for a packaged one)."""
+    text = str(name_or_path)
+    return f"{text}.toml" if is_packaged_name(text) else Path(text).name
 
 
 CHANNEL_PATH_HINT = "--allow-trace-path permits it"

@@ -144,10 +144,14 @@ def load_channel(
 
 
 def load_scenario(name_or_path: str, anywhere: bool = False) -> Scenario:
-    from world.scenario import load_scenario
+    """The scenario, decoded and composed: whatever the ticks would refuse is refused now."""
+    from quadteleop.compose import compose
+    from world.scenario import load_scenario, source_name
 
     try:
-        return load_scenario(name_or_path, channel_anywhere=anywhere)
+        scn = load_scenario(name_or_path, channel_anywhere=anywhere)
+        compose(scn, where=source_name(name_or_path))
+        return scn
     except ValueError as exc:
         raise UsageError(f"--scenario: {exc}") from None
 

@@ -138,6 +138,29 @@ def literal_unroll(values: T) -> T:
     return values
 
 
+def replaced(values: tuple[T, ...], i: int, value: T) -> tuple[T, ...]:
+    """`values` with item i (0 <= i < len) set to `value`: how a tuple of like records (a group's
+    vehicles) is updated in a loop; numba's `tuple_setitem` in a twin (no bounds check)."""
+    return values[:i] + (value,) + values[i + 1 :]
+
+
+def repeated(value: T, like: tuple[Any, ...]) -> tuple[T, ...]:
+    """A tuple of len(like) copies of `value`: the first of a group's per-vehicle tuples, which
+    `replaced` then fills (a twin builds it for like's length, known when it compiles)."""
+    return (value,) * len(like)
+
+
+def _make_impl(like: Any) -> Any:
+    scope: dict[str, Any] = {}
+    exec(f"def impl(value, like):\n    return ({'value, ' * len(like)})\n", scope)
+    return scope["impl"]
+
+
+# numba's overload of `repeated` (its signature, unannotated, as numba compares them)
+_REPEATED_OVERLOAD: dict[str, Any] = {"make": _make_impl}
+exec("def overload(value, like):\n    return make(like)\n", _REPEATED_OVERLOAD)
+
+
 class ByType:
     """An implementation that depends on more of the record's numba type than its class
     (`pick(numba_type)` returns the function), for `polymorphic`."""
@@ -191,6 +214,10 @@ def compiled(fn: Callable[..., Any]) -> Any:
         obj = scope.get(name)
         if obj is literal_unroll:
             scope[name] = numba.literal_unroll
+        elif obj is replaced:
+            from numba.cpython.unsafe.tuple import tuple_setitem
+
+            scope[name] = tuple_setitem
         elif isinstance(obj, types.FunctionType) and obj not in _POLYMORPHIC and _ours(obj):
             scope[name] = compiled(obj)
     copy = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
@@ -205,6 +232,9 @@ def compiled(fn: Callable[..., Any]) -> Any:
 def _register_overloads() -> None:
     from numba.extending import overload
 
+    if repeated not in _OVERLOADED:
+        _OVERLOADED.add(repeated)
+        overload(repeated)(_REPEATED_OVERLOAD["overload"])
     for dispatcher, impls in _POLYMORPHIC.items():
         if dispatcher in _OVERLOADED:
             continue

@@ -121,7 +121,7 @@ def _finite_tuple(name: str, values: Sequence[float], n: int) -> tuple[float, ..
 # gradient's direction is undefined; zero is returned there.
 
 
-def _gradient(rx: float, ry: float, rz: float, d2: float, d0: float, c: float) -> Vec3:
+def radial_gradient(rx: float, ry: float, rz: float, d2: float, d0: float, c: float) -> Vec3:
     if d2 >= d0 * d0 or d2 == 0.0:
         return ZERO3
     d = math.sqrt(d2)
@@ -130,7 +130,9 @@ def _gradient(rx: float, ry: float, rz: float, d2: float, d0: float, c: float) -
     return (k * rx, k * ry, k * rz)
 
 
-def _hessian(rx: float, ry: float, rz: float, d2: float, d0: float, c: float, iz: float) -> Mat3:
+def radial_hessian(
+    rx: float, ry: float, rz: float, d2: float, d0: float, c: float, iz: float
+) -> Mat3:
     if d2 >= d0 * d0 or d2 == 0.0:
         return ZERO33
     d = math.sqrt(d2)
@@ -145,7 +147,7 @@ def _hessian(rx: float, ry: float, rz: float, d2: float, d0: float, c: float, iz
     )  # fmt: skip
 
 
-def _hessian_rate(
+def radial_hessian_rate(
     rx: float,
     ry: float,
     rz: float,
@@ -226,14 +228,14 @@ class SphereObstacle(_SphereFields):
         """grad phi(p), the repulsion subtracted from the VP velocity in (21) (m/s)."""
         cx, cy, cz = self.centre_m
         rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
-        return _gradient(rx, ry, rz, rx * rx + ry * ry + rz * rz, self.influence_m, self.gain)
+        return radial_gradient(rx, ry, rz, rx * rx + ry * ry + rz * rz, self.influence_m, self.gain)
 
     def hessian(self, p_m: Sequence[float]) -> Mat3:
         """H(p) of (23), row-major (1/s)."""
         cx, cy, cz = self.centre_m
         rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
         d2 = rx * rx + ry * ry + rz * rz
-        return _hessian(rx, ry, rz, d2, self.influence_m, self.gain, 1.0)
+        return radial_hessian(rx, ry, rz, d2, self.influence_m, self.gain, 1.0)
 
     def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
         """dH/dt of (24) along p', row-major (1/s^2)."""
@@ -241,7 +243,7 @@ class SphereObstacle(_SphereFields):
         rx, ry, rz = float(p_m[0]) - cx, float(p_m[1]) - cy, float(p_m[2]) - cz
         vx, vy, vz = float(p_dot_m_s[0]), float(p_dot_m_s[1]), float(p_dot_m_s[2])
         d2 = rx * rx + ry * ry + rz * rz
-        return _hessian_rate(rx, ry, rz, vx, vy, vz, d2, self.influence_m, self.gain, 1.0)
+        return radial_hessian_rate(rx, ry, rz, vx, vy, vz, d2, self.influence_m, self.gain, 1.0)
 
     def clearance(self, p_m: Sequence[float]) -> float:
         """||p - centre|| - radius (m), negative inside."""
@@ -301,13 +303,13 @@ class ColumnObstacle(_ColumnFields):
         """grad phi(p), horizontal, the repulsion subtracted in (21) (m/s)."""
         ax, ay = self.axis_xy_m
         rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
-        return _gradient(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain)
+        return radial_gradient(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain)
 
     def hessian(self, p_m: Sequence[float]) -> Mat3:
         """H(p) of (23), row-major, zero third row and column (1/s)."""
         ax, ay = self.axis_xy_m
         rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
-        return _hessian(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain, 0.0)
+        return radial_hessian(rx, ry, 0.0, rx * rx + ry * ry, self.influence_m, self.gain, 0.0)
 
     def hessian_rate(self, p_m: Sequence[float], p_dot_m_s: Sequence[float]) -> Mat3:
         """dH/dt of (24) along p', row-major (1/s^2); the vertical speed does not enter."""
@@ -315,7 +317,7 @@ class ColumnObstacle(_ColumnFields):
         rx, ry = float(p_m[0]) - ax, float(p_m[1]) - ay
         vx, vy = float(p_dot_m_s[0]), float(p_dot_m_s[1])
         d2 = rx * rx + ry * ry
-        return _hessian_rate(rx, ry, 0.0, vx, vy, 0.0, d2, self.influence_m, self.gain, 0.0)
+        return radial_hessian_rate(rx, ry, 0.0, vx, vy, 0.0, d2, self.influence_m, self.gain, 0.0)
 
     def clearance(self, p_m: Sequence[float]) -> float:
         """Horizontal distance to the axis minus the radius (m), negative inside."""

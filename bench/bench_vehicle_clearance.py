@@ -53,7 +53,7 @@ def attack(
     across = math.sqrt(1.0 - up * up)
     for k in range(n):
         t = k * p.dt_s
-        x = s.laws.vehicle.x
+        x = s.laws[0].vehicle.x
         r = math.hypot(x[0], x[1]) or 1.0
         inward = (-x[0] / r, -x[1] / r)
         side = (-inward[1], inward[0])
@@ -66,8 +66,8 @@ def attack(
             q = (a * inward[0] + sign * a * side[0], a * inward[1] + sign * a * side[1],
                  -up * q_max)  # fmt: skip
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        least_x = min(least_x, potential_clearance(p.laws.potential, out.vehicle.x))
-        least_p = min(least_p, potential_clearance(p.laws.potential, out.ref.p_m))
+        least_x = min(least_x, potential_clearance(p.laws.potential, out.vehicles[0].x))
+        least_p = min(least_p, potential_clearance(p.laws.potential, out.refs[0].p_m))
         leash = max(leash, out.tracking_error_m)
     return {"vehicle_mm": 1e3 * least_x, "vp_mm": 1e3 * least_p, "leash_mm": 1e3 * leash}
 
@@ -79,10 +79,10 @@ def touchdown(p: SlaveTickParams, seconds: float = 4.0) -> dict[str, float]:
     speed = 0.0
     for k in range(round(seconds / p.dt_s)):
         s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, q_max))
-        v = out.vehicle
+        v = out.vehicles[0]
         if v.x[2] > -0.005:  # within 5 mm of the ground: the impact speed
             speed = max(speed, v.v[2])
-    return {"touchdown_mps": speed, "mass_kg": s.laws.ctrl.mass_kg}
+    return {"touchdown_mps": speed, "mass_kg": s.laws[0].ctrl.mass_kg}
 
 
 def pumped(p: SlaveTickParams, seed: int, seconds: float = 8.0) -> float:
@@ -100,8 +100,8 @@ def pumped(p: SlaveTickParams, seed: int, seconds: float = 8.0) -> float:
     for k in range(round(seconds / p.dt_s)):
         down = 1.0 if (f * k * p.dt_s + phase) % 1.0 < duty else -1.0
         s, out = slave_tick(p, s, k, k % 2 == 0, (side * q_max, 0.0, down * reach * q_max))
-        if out.vehicle.x[2] > -0.005:
-            speed = max(speed, out.vehicle.v[2])
+        if out.vehicles[0].x[2] > -0.005:
+            speed = max(speed, out.vehicles[0].v[2])
     return speed
 
 
@@ -142,11 +142,11 @@ def takeoff(seed: int, seconds: float = 4.0) -> dict[str, float]:
     least, mass = math.inf, math.nan
     for k in range(round(seconds / p.dt_s)):
         sg = 1.0 if math.sin(2.0 * math.pi * f * k * p.dt_s) >= 0.0 else -1.0
-        grounded = s.laws.vehicle.x[2] >= 0.0
+        grounded = s.laws[0].vehicle.x[2] >= 0.0
         s, out = slave_tick(p, s, k, k % 2 == 0, (side * sg * q_max, 0.0, -q_max))
-        if grounded and s.laws.vehicle.x[2] < 0.0 and math.isnan(mass):
-            mass = s.laws.ctrl.mass_kg
-        least = min(least, potential_clearance(pot, out.vehicle.x))
+        if grounded and s.laws[0].vehicle.x[2] < 0.0 and math.isnan(mass):
+            mass = s.laws[0].ctrl.mass_kg
+        least = min(least, potential_clearance(pot, out.vehicles[0].x))
     return {"margin_mm": 1e3 * (least - bound), "mass_kg": mass}
 
 
@@ -186,12 +186,12 @@ def hops(p: SlaveTickParams, seconds: float = 15.0) -> str:
         s = slave_tick_init(p, (-0.67 * 0.7071, -0.67 * 0.7071, z0), 0.8)
         least = math.inf
         for k in range(round(seconds / p.dt_s)):
-            x = s.laws.vehicle.x
+            x = s.laws[0].vehicle.x
             r = math.hypot(x[0], x[1])
             vz = -0.2 if (k * p.dt_s) % 0.25 < 0.125 else 0.5
             q = (-0.8 * qm * x[0] / r, -0.8 * qm * x[1] / r, vz * qm)
             s, o = slave_tick(p, s, k, k % 2 == 0, q)
-            least = min(least, potential_clearance(pot, o.vehicle.x))
+            least = min(least, potential_clearance(pot, o.vehicles[0].x))
         out.append(f"{'ground' if z0 == 0.0 else 'air'} {1e3 * (least - bound):+.1f} mm")
     return "margin " + ", ".join(out)
 

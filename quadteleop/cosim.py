@@ -321,7 +321,7 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
         q, qd = dev.q, dev.q_dot
         hand_fresh = hand_due(mp, i)
         if hand_fresh:
-            veh = ss.laws.vehicle
+            veh = ss.laws[0].vehicle
             view = OperatorView(t, veh.x, veh.v, q, f_last)
             index = ts.goal
             ts, reached = task_step(lp.tp, goals, ts, view)
@@ -380,7 +380,7 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
                 y_vals[k, 1] = so.y[1]
                 y_vals[k, 2] = so.y[2]
             if i % log_every == 0:
-                x, v, p = so.vehicle.x, so.vehicle.v, so.ref.p_m
+                x, v, p = so.vehicles[0].x, so.vehicles[0].v, so.refs[0].p_m
                 hm = ms.hand_m
                 row = log[n_log]
                 row[LOG_T] = t
@@ -390,7 +390,7 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
                 row[LOG_F], row[LOG_F + 1], row[LOG_F + 2] = f[0], f[1], f[2]
                 row[LOG_E] = method_ledger(mp.passivity, ms.passivity)
                 row[LOG_H], row[LOG_H + 1], row[LOG_H + 2] = hm[0], hm[1], hm[2]
-                row[LOG_M] = ss.laws.ctrl.mass_kg
+                row[LOG_M] = ss.laws[0].ctrl.mass_kg
                 row[LOG_CLEAR] = (
                     potential_clearance(sp.laws.potential, x) if has_obstacles else math.inf
                 )
@@ -642,7 +642,7 @@ def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
         reservoir_final_J=method_ledger(mp.passivity, ms.passivity),
         receptions=ms.mon.y_taken,
         modulated=method_activity(mp.passivity, ms.passivity),
-        mass_estimate_kg=ss.laws.ctrl.mass_kg,
+        mass_estimate_kg=ss.laws[0].ctrl.mass_kg,
         method=scn.master.method,
     )
     rows = ran.log[: c.n_log]

@@ -31,6 +31,7 @@ class _GroupFields(NamedTuple):
     avoid_distance_m: float  # d_a: psi = 0 beyond it, m
     formation_gain: float  # k_f, 1/s (0: no formation)
     offsets_m: Vecs  # r_i: each VP's place about the group's mean, sum zero, m
+    separation_m: float  # the least distance two vehicles must keep (checked, not a law), m
 
 
 class GroupParams(_GroupFields):
@@ -44,11 +45,13 @@ class GroupParams(_GroupFields):
         avoid_distance_m: float = 0.0,
         formation_gain: float = 0.0,
         offsets_m: Sequence[Sequence[float]] = ((0.0, 0.0, 0.0),),
+        separation_m: float = 0.0,
     ) -> Self:
         for name, value in (
             ("avoid_gain", avoid_gain),
             ("avoid_distance_m", avoid_distance_m),
             ("formation_gain", formation_gain),
+            ("separation_m", separation_m),
         ):
             if isinstance(value, bool) or not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -62,7 +65,12 @@ class GroupParams(_GroupFields):
         if any(abs(sum(r[k] for r in offsets)) > OFFSET_SUM_TOLERANCE_M for k in range(3)):
             raise ValueError("the formation's offsets must sum to zero (their mean is the centre)")
         return super().__new__(
-            cls, float(avoid_gain), float(avoid_distance_m), float(formation_gain), offsets
+            cls,
+            float(avoid_gain),
+            float(avoid_distance_m),
+            float(formation_gain),
+            offsets,
+            float(separation_m),
         )
 
     _replace = validated_replace  # a copy, validated like the constructor

@@ -251,14 +251,14 @@ def run_slave(
 
 def _vehicle_state(ss: SlaveTickState, out: SlaveTickOutput) -> VehicleState:
     """The vehicle at the tick's time, for the UI."""
-    veh = out.vehicle
+    veh = out.vehicles[0]
     return VehicleState(
         p_world_m=veh.x,
         v_world_mps=veh.v,
         q_world_body_wxyz=quat_wxyz(veh.R),
-        vp_world_m=out.ref.p_m,
-        mass_estimate_kg=ss.laws.ctrl.mass_kg,
-        thrust_N=out.command.thrust_N,
+        vp_world_m=out.refs[0].p_m,
+        mass_estimate_kg=ss.laws[0].ctrl.mass_kg,
+        thrust_N=out.commands[0].thrust_N,
         failsafe=ss.failsafe,
         tracking_error_m=out.tracking_error_m,
     )
@@ -281,7 +281,7 @@ def _control(
         return params, ss._replace(operator=int(cmd.mode))
     if isinstance(cmd, ResetVehicle):
         log("slave: reset to the start point")
-        fresh = slave_tick_init(params, cfg.start, ss.laws.ctrl.mass_kg, ss.q_t_s)
+        fresh = slave_tick_init(params, cfg.start, ss.laws[0].ctrl.mass_kg, ss.q_t_s)
         return params, fresh._replace(mon=ss.mon, failsafe=ss.failsafe, operator=ss.operator)
     if isinstance(cmd, SetAdaptation):
         log(f"slave: adaptation {'on' if cmd.on else 'off'}")
@@ -317,7 +317,7 @@ def _status(
     q_slot, ctl_slot = io.q_slot, io.ctl_slot
     rx = q_slot.stats()
     mon = ss.mon
-    veh = ss.laws.vehicle
+    veh = ss.laws[0].vehicle
 
     return SlaveStatus(
         t_s=t,
@@ -326,7 +326,7 @@ def _status(
         timing=sched.timing(),
         x_m=veh.x,
         v_mps=veh.v,
-        mass_estimate_kg=ss.laws.ctrl.mass_kg,
+        mass_estimate_kg=ss.laws[0].ctrl.mass_kg,
         min_clearance_m=mon.clearance_min_m if math.isfinite(mon.clearance_min_m) else None,
         rms_tracking_error_m=rms_tracking_error_m(mon) if mon.ticks else None,
         failsafe_hover_s=optional(mon.hover_at_s),

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from core.jit import repeated, replaced
 from core.modes import Failsafe
 from core.rates import ticks_per
 from core.vec import Vec3, clamp_norm
@@ -48,6 +49,7 @@ from slave.backstepping import (
     initial_state,
     yaw_hold_rate,
 )
+from slave.group import GroupParams, check_avoidance, formation_error_m, least_pair_distance_m
 from slave.leash import (
     CLEARANCE_MARGIN_M,
     LEVEL_GAIN_PER_S,
@@ -55,6 +57,7 @@ from slave.leash import (
     TAKEOFF_HOLD_FRACTION,
     TAKEOFF_IDLE_FRACTION,
     TRAIL_M,
+    LeashOutput,
     LeashParams,
     leash,
     level_rates,
@@ -68,8 +71,13 @@ from slave.smoothing_filter import FilterParams, FilterState
 from slave.smoothing_filter import step as filter_step
 from slave.so3 import IDENTITY
 from slave.tracker import TrackerGains, tracker_step
-from slave.virtual_point import VirtualPointParams, VirtualPointState, VpReference
-from slave.virtual_point import step as vp_step
+from slave.virtual_point import (
+    VirtualPointParams,
+    VirtualPointState,
+    VpReference,
+    group_derivatives,
+    taylor_step,
+)
 
 HOVER_AFTER_S = 1.5  # no fresh q(k) for this long: hover, s (default)
 LAND_AFTER_S = 6.0  # no fresh q(k) for this long: land, s (default)
@@ -82,6 +90,9 @@ MAX_FILTER_B_DT = 0.05  # the filter's b' dt at most: its double pole well insid
 MIN_RATE_HZ = 1.0  # slowest slave loop, Hz
 # The failsafe's states as plain ints (the tick is compiled: core/jit.py).
 _NOMINAL, _HOVER, _LAND = int(Failsafe.NOMINAL), int(Failsafe.HOVER), int(Failsafe.LAND)
+LONE = GroupParams()  # a group of one vehicle: no avoidance, no formation
+
+Plant = MixedPlant | DynamicPlant
 
 
 class SlaveParams(NamedTuple):
@@ -116,11 +127,19 @@ class SlaveOutput(NamedTuple):
     q_clamped: bool  # q(k) lay outside the ball of radius q_max_m and was clamped
 
 
-def check_slave_params(p: SlaveParams, dt_s: float) -> None:
-    """ValueError (one line) unless the laws' conditions hold: eta in [ETA_MIN, ETA_MAX],
-    Proposition 1's (25) for q_max, the tracker's 0 < eps < b / m_max (Sec. 3), the vehicle's
-    mass within the tracker's projection bounds, and the filter's pole well inside the
-    period (b' dt <= MAX_FILTER_B_DT)."""
+def check_slave_params(p: SlaveParams, dt_s: float, vehicles: int = 1, who: str = "") -> None:
+    """ValueError (one line, after `who`) unless the laws' conditions hold: eta in [ETA_MIN,
+    ETA_MAX], Proposition 1's (25) for q_max (for a group, with its whole command, N eta q_max:
+    docs/equations.md 14), the tracker's 0 < eps < b / m_max (Sec. 3), the vehicle's mass
+    within the tracker's projection bounds, and the filter's pole well inside the period
+    (b' dt <= MAX_FILTER_B_DT)."""
+    try:
+        _check_laws(p, dt_s, vehicles)
+    except ValueError as exc:
+        raise ValueError(f"{who}{exc}") from None
+
+
+def _check_laws(p: SlaveParams, dt_s: float, vehicles: int) -> None:
     eta = p.vp.eta_per_s
     if not ETA_MIN_PER_S <= eta <= ETA_MAX_PER_S:
         raise ValueError(f"eta = {eta:g} 1/s is outside [{ETA_MIN_PER_S:g}, {ETA_MAX_PER_S:g}]")
@@ -146,10 +165,11 @@ def check_slave_params(p: SlaveParams, dt_s: float) -> None:
             f"dynamic plant, and {VP_STOP_MAX_MPS2:g} m/s^2): at most "
             f"{cap:.4g} 1/s here"
         )
-    standoff = check_proposition1(p.potential, eta, p.q_max_m)
+    push_q = vehicles * p.q_max_m  # the command that may press one VP into an obstacle
+    standoff = check_proposition1(p.potential, eta, push_q)
     reserve = vehicle_reserve_m(p)
     if standoff < reserve - 1e-9:
-        top = eta_limit(p.potential, p.q_max_m, reserve)
+        top = eta_limit(p.potential, push_q, reserve)
         fix = (
             f"at most {top:.4g} 1/s here"
             if top > 0.0
@@ -200,11 +220,11 @@ def vehicle_eta_cap(p: SlaveParams) -> float:
     return min(speed, stop) / p.q_max_m
 
 
-def eta_ceiling(p: SlaveParams) -> float:
-    """The largest eta these laws accept (a live change): (25) with its margin, the VP's
-    standoff outside the vehicle's reserve, the speed and stop the vehicle's trail was measured
-    at (`vehicle_eta_cap`), and ETA_MAX_PER_S."""
-    reserve = eta_limit(p.potential, p.q_max_m, vehicle_reserve_m(p))
+def eta_ceiling(p: SlaveParams, vehicles: int = 1) -> float:
+    """The largest eta these laws accept (a live change): (25) with its margin (for a group,
+    its whole command), the VP's standoff outside the vehicle's reserve, the speed and stop the
+    vehicle's trail was measured at (`vehicle_eta_cap`), and ETA_MAX_PER_S."""
+    reserve = eta_limit(p.potential, vehicles * p.q_max_m, vehicle_reserve_m(p))
     return min(ETA_MAX_PER_S, reserve, vehicle_eta_cap(p))
 
 
@@ -236,17 +256,21 @@ def _without(rate: Vec3, eta: float, back: Vec3) -> Vec3:
     return (rate[0] - eta * back[0], rate[1] - eta * back[1], rate[2] - eta * back[2])
 
 
-def slave_step(
-    params: SlaveParams,
-    state: SlaveState,
-    q_held: Vec3,
-    dt: float,
-    disturbance_N: Vec3 = (0.0, 0.0, 0.0),
-) -> tuple[SlaveState, SlaveOutput]:
-    """The laws' period: reference, command and feedback at t; the state at t + dt."""
+class _Led(NamedTuple):
+    """One vehicle's period up to its VP: the filter, the leash and what they decided."""
+
+    filt_next: FilterState  # the filter at t + dt
+    led: LeashOutput  # the command after the leash, at t
+    grounded: bool  # the vehicle rests on the ground
+    climb: bool  # the operator asks it to climb
+    clamped: bool  # q(k) lay outside the ball of radius q_max_m
+
+
+def _lead(params: SlaveParams, plant: Plant, state: SlaveState, q_held: Vec3, dt: float) -> _Led:
+    """The filter and the leash of one vehicle, as far as its VP."""
     q_held, clamped = clamp_norm(q_held, params.q_max_m)
     veh = state.vehicle
-    grounded = veh.x[2] >= 0.0 and params.plant.ground
+    grounded = veh.x[2] >= 0.0 and plant.ground
     climb = grounded and q_held[2] < -TAKEOFF_ASK_FRACTION * params.q_max_m
     # on the ground the VP waits for its vehicle: the filter is at rest and the command enters
     # it at the lift-off (on touchdown the filter's momentum carried the VP 20-25 mm past a
@@ -255,11 +279,24 @@ def slave_step(
     if grounded:
         q_in, filt = (0.0, 0.0, 0.0), FilterState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     filt_next, fout = filter_step(filt, q_in, dt, params.filt)
+    led = leash(params.leash, fout, state.vp.p_m, veh.x, params.vp.eta_per_s)
+    return _Led(filt_next, led, grounded, climb, clamped)
+
+
+def _follow(
+    params: SlaveParams,
+    plant: Plant,
+    state: SlaveState,
+    lead: _Led,
+    ref: VpReference,
+    dt: float,
+    disturbance_N: Vec3,
+) -> tuple[SlaveState, SlaveOutput]:
+    """One vehicle's period from its VP's reference at t: feedback, tracker, vehicle."""
+    led, grounded, climb = lead.led, lead.grounded, lead.climb
+    veh = state.vehicle
     eta = params.vp.eta_per_s
-    led = leash(params.leash, fout, state.vp.p_m, veh.x, eta)
-    decel = params.leash.descent_decel_mps2
-    vp_next, ref = vp_step(state.vp, led.filt, params.potential, dt, params.vp, led.descent, decel)
-    # (27) with grad phi(p) = eta qbar - p' from (21), p' before the ground bound: the same y
+    # (27) with grad Phi = eta qbar - p' from (21), p' before the ground bound: the same y
     # as `virtual_point.haptic_feedback` without evaluating phi again.
     inv_eta = 1.0 / eta
     qb, pd, v = led.filt.qbar_m, ref.p_dot_m_s, veh.v
@@ -270,6 +307,7 @@ def slave_step(
         (v[1] - pd[1]) * inv_eta + qb[1],
         (v[2] - pd[2]) * inv_eta + qb[2],
     )
+    vp_next = taylor_step(ref, dt)
     ref = _floor(ref)
     p = vp_next.p_m
     if p[2] > 0.0:
@@ -319,7 +357,7 @@ def slave_step(
         w1, w2 = level_rates(veh.R, LEVEL_GAIN_PER_S)
         w3 = yaw_hold_rate(veh.R, w1, w2) if params.tracker.yaw_hold else 0.0
         cmd = Command(cmd.thrust_N, (w1, w2, w3), cmd.accel_estimate, cmd.mass_rate)
-    veh_next = plant_step(params.plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
+    veh_next = plant_step(plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     rest = 0.0
     if grounded:
         if veh_next.x[2] >= 0.0:
@@ -334,8 +372,53 @@ def slave_step(
                 params.limits.mass_bounds_kg,
             )
             ctrl_next = ControllerState(ctrl_next.thrust_N, mass)
-    laws = SlaveState(filt_next, vp_next, ctrl_next, veh_next, rest)
-    return laws, SlaveOutput(ref, cmd, y, clamped)
+    laws = SlaveState(lead.filt_next, vp_next, ctrl_next, veh_next, rest)
+    return laws, SlaveOutput(ref, cmd, y, lead.clamped)
+
+
+def group_step(
+    params: SlaveParams,
+    group: GroupParams,
+    plants: tuple[Plant, ...],
+    states: tuple[SlaveState, ...],
+    q_held: Vec3,
+    dt: float,
+    disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+) -> tuple[tuple[SlaveState, ...], tuple[SlaveOutput, ...]]:
+    """The laws' period for every vehicle of a group (docs/equations.md 14): each vehicle's
+    filter and leash, the VPs' (21), (23), (24) together (the group's potential couples them),
+    then each vehicle's feedback, tracker and plant. A group of one is `slave_step`."""
+    leads = repeated(_lead(params, plants[0], states[0], q_held, dt), states)
+    for i in range(1, len(states)):
+        leads = replaced(leads, i, _lead(params, plants[i], states[i], q_held, dt))
+    ps = repeated(states[0].vp.p_m, states)
+    filts = repeated(leads[0].led.filt, states)
+    descents = repeated(leads[0].led.descent, states)
+    for i in range(1, len(states)):
+        ps = replaced(ps, i, states[i].vp.p_m)
+        filts = replaced(filts, i, leads[i].led.filt)
+        descents = replaced(descents, i, leads[i].led.descent)
+    decel = params.leash.descent_decel_mps2
+    refs = group_derivatives(ps, filts, params.potential, group, params.vp, descents, decel)
+    first, out = _follow(params, plants[0], states[0], leads[0], refs[0], dt, disturbance_N)
+    nexts, outs = repeated(first, states), repeated(out, states)
+    for i in range(1, len(states)):
+        s, o = _follow(params, plants[i], states[i], leads[i], refs[i], dt, disturbance_N)
+        nexts, outs = replaced(nexts, i, s), replaced(outs, i, o)
+    return nexts, outs
+
+
+def slave_step(
+    params: SlaveParams,
+    state: SlaveState,
+    q_held: Vec3,
+    dt: float,
+    disturbance_N: Vec3 = (0.0, 0.0, 0.0),
+) -> tuple[SlaveState, SlaveOutput]:
+    """The laws' period of one vehicle: reference, command and feedback at t; the state at
+    t + dt (`group_step` for a group of one)."""
+    states, outs = group_step(params, LONE, (params.plant,), (state,), q_held, dt, disturbance_N)
+    return states[0], outs[0]
 
 
 class SlaveTickParams(NamedTuple):
@@ -350,6 +433,8 @@ class SlaveTickParams(NamedTuple):
     land_speed_mps: float  # failsafe descent speed, m/s (slower if eta q_max is less)
     land_q_m: float  # derived: the q of the descent, land_speed / eta capped below q_max, m
     has_obstacles: bool  # whether to evaluate the clearance monitor
+    group: GroupParams = LONE  # the group's avoidance and formation (one vehicle: none)
+    plants: tuple[Plant, ...] = ()  # each vehicle's plant (set by slave_tick_params)
 
 
 def slave_tick_params(
@@ -361,13 +446,16 @@ def slave_tick_params(
     hover_after_s: float = HOVER_AFTER_S,
     land_after_s: float = LAND_AFTER_S,
     land_speed_mps: float = LAND_SPEED_MPS,
+    group: GroupParams = LONE,
+    masses_kg: tuple[float, ...] = (),
 ) -> SlaveTickParams:
-    """The tick's parameters; ValueError (one line) if the laws, the rates or the failsafe are
-    bad. `state_hz` = 0: no vehicle state for a UI (virtual time)."""
+    """The tick's parameters; ValueError (one line) if the laws, the rates, the failsafe or the
+    group are bad. `state_hz` = 0: no vehicle state for a UI (virtual time). A group's vehicles
+    are `laws.plant` with each its mass from `masses_kg` (default: the plant's)."""
     if not (math.isfinite(rate_hz) and MIN_RATE_HZ <= rate_hz):
         raise ValueError(f"slave rate must be a finite number >= {MIN_RATE_HZ:g} Hz")
     dt = 1.0 / rate_hz
-    check_slave_params(laws, dt)
+    plants = _checked_group(laws, dt, group, masses_kg)
     if not (math.isfinite(land_speed_mps) and land_speed_mps > 0.0):
         raise ValueError(f"land_speed_mps must be finite and > 0, got {land_speed_mps!r}")
     p = SlaveTickParams(
@@ -381,8 +469,31 @@ def slave_tick_params(
         land_speed_mps=float(land_speed_mps),
         land_q_m=_land_q(laws, land_speed_mps),
         has_obstacles=bool(laws.potential.obstacles),
+        group=group,
+        plants=plants,
     )
     return with_failsafe(p, hover_after_s, land_after_s)
+
+
+def _checked_group(
+    laws: SlaveParams, dt: float, group: GroupParams, masses_kg: tuple[float, ...]
+) -> tuple[Plant, ...]:
+    """Each vehicle's plant (`laws.plant` with its mass), its laws checked, and the avoidance
+    condition (docs/equations.md 14) for the group; ValueError naming the vehicle or pair."""
+    n = group.size
+    masses = masses_kg or (laws.plant.mass_kg,) * n
+    if len(masses) != n:
+        raise ValueError(f"{len(masses)} vehicle masses for a group of {n}")
+    plants = tuple(
+        laws.plant if m == laws.plant.mass_kg else laws.plant._replace(mass_kg=m) for m in masses
+    )
+    for k, plant in enumerate(plants):
+        who = f"vehicle {k + 1}: " if n > 1 else ""
+        check_slave_params(laws if plant is laws.plant else laws._replace(plant=plant), dt, n, who)
+    if n > 1:
+        lag = vehicle_reserve_m(laws) - CLEARANCE_MARGIN_M  # how far a vehicle may be off its VP
+        check_avoidance(group, laws.vp.eta_per_s, laws.q_max_m, lag, group.separation_m)
+    return plants
 
 
 def _land_q(laws: SlaveParams, land_speed_mps: float) -> float:
@@ -403,9 +514,10 @@ def with_failsafe(p: SlaveTickParams, hover_after_s: float, land_after_s: float)
 
 def with_laws(p: SlaveTickParams, laws: SlaveParams) -> SlaveTickParams:
     """The same tick with other laws (a live gain change); ValueError if they are bad."""
-    check_slave_params(laws, p.dt_s)
+    plants = _checked_group(laws, p.dt_s, p.group, tuple(v.mass_kg for v in p.plants))
     return p._replace(
         laws=laws,
+        plants=plants,
         land_q_m=_land_q(laws, p.land_speed_mps),
         has_obstacles=bool(laws.potential.obstacles),
     )
@@ -414,18 +526,20 @@ def with_laws(p: SlaveTickParams, laws: SlaveParams) -> SlaveTickParams:
 class SlaveMonitors(NamedTuple):
     """Tracking, clearance, clamps and the failsafe timeline, on the code that flies."""
 
-    track_sq_sum_m2: float  # sum of |x - p|^2 over ticks, m^2
+    track_sq_sum_m2: float  # sum over ticks of |x - p|^2 (a group: its vehicles' mean), m^2
     ticks: int  # ticks so far
-    clearance_min_m: float  # least distance to an obstacle surface, m (inf: no obstacles)
+    clearance_min_m: float  # least distance of a vehicle to an obstacle surface, m (inf: none)
     q_clamped: int  # q(k) beyond q_max_m, clamped
     y_sent: int  # y(k) due so far
     hover_at_s: float  # when the failsafe last entered hover, s (nan: never)
     land_at_s: float  # when it last entered land, s (nan: never)
     resume_at_s: float  # when it last came back to nominal from hover or land, s (nan: never)
+    pair_min_m: float = math.inf  # least distance between two vehicles, m (inf: one vehicle)
+    formation_sq_sum_m2: float = 0.0  # sum over ticks of the VPs' formation error^2, m^2
 
 
 class SlaveTickState(NamedTuple):
-    laws: SlaveState  # filter, VP, controller, vehicle
+    laws: tuple[SlaveState, ...]  # each vehicle's filter, VP, controller and vehicle
     q_m: Vec3  # the held q(k), m
     q_t_s: float  # when the newest fresh q(k) was taken, s (the start counts as fresh)
     failsafe: int  # Failsafe
@@ -437,23 +551,35 @@ class SlaveTickOutput(NamedTuple):
     """What one tick produced, at its start time t = k dt."""
 
     t_s: float  # tick time, s
-    vehicle: QuadState  # the vehicle at t (before the step)
-    ref: VpReference  # x_d at t
-    command: Command  # thrust and rates applied over the step
-    y: Vec3  # haptic feedback (27) at t, m
+    vehicles: tuple[QuadState, ...]  # each vehicle at t (before the step)
+    refs: tuple[VpReference, ...]  # each x_d at t
+    commands: tuple[Command, ...]  # each thrust and rates applied over the step
+    y: Vec3  # haptic feedback (27) at t (a group: its mean), m
     y_due: bool  # publish y now
     state_due: bool  # publish the vehicle state now
-    tracking_error_m: float  # |x - p| at t, m
+    tracking_error_m: float  # |x - p| at t (a group: the largest), m
     failsafe_changed: bool  # state.failsafe differs from the previous tick's
 
 
 def slave_tick_init(
-    p: SlaveTickParams, start: Vec3, mass_init_kg: float, t0_s: float = 0.0
+    p: SlaveTickParams,
+    start: Vec3 | tuple[Vec3, ...],
+    mass_init_kg: float | tuple[float, ...],
+    t0_s: float = 0.0,
 ) -> SlaveTickState:
-    """At rest at `start`; the start counts as a fresh q = 0 (the failsafe clock starts)."""
-    mon = SlaveMonitors(0.0, 0, math.inf, 0, 0, math.nan, math.nan, math.nan)
+    """At rest at `start` (a group: a start and an initial mass estimate per vehicle); the
+    start counts as a fresh q = 0 (the failsafe clock starts)."""
+    n = len(p.plants)
+    starts = (start,) if isinstance(start[0], float | int) else start
+    masses = mass_init_kg if isinstance(mass_init_kg, tuple) else (mass_init_kg,) * n
+    if not len(starts) == len(masses) == n:
+        raise ValueError(f"{len(starts)} starts and {len(masses)} mass estimates for {n} vehicles")
+    laws = tuple(
+        slave_init(p.laws._replace(plant=plant), s, m)
+        for plant, s, m in zip(p.plants, starts, masses, strict=True)
+    )
+    mon = SlaveMonitors(0.0, 0, math.inf, 0, 0, math.nan, math.nan, math.nan, math.inf, 0.0)
     zero, nominal = (0.0, 0.0, 0.0), int(Failsafe.NOMINAL)
-    laws = slave_init(p.laws, start, mass_init_kg)
     return SlaveTickState(laws, zero, t0_s, nominal, mon, operator=nominal)
 
 
@@ -490,17 +616,43 @@ def slave_tick(
         q_cmd = (0.0, 0.0, 0.0)
     else:
         q_cmd = (0.0, 0.0, p.land_q_m)  # the VP descends at eta land_q_m (<= land speed)
-    veh = s.laws.vehicle
-    laws, out = slave_step(p.laws, s.laws, q_cmd, p.dt_s, disturbance_N)
-    x, pp = veh.x, out.ref.p_m
-    ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
-    e2 = ex * ex + ey * ey + ez * ez
+    laws, outs = group_step(p.laws, p.group, p.plants, s.laws, q_cmd, p.dt_s, disturbance_N)
+    n = len(laws)
     m = s.mon
-    clearance_min = m.clearance_min_m
+    veh, ref = s.laws[0].vehicle, outs[0].ref
+    x, pp = veh.x, ref.p_m
+    ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
+    e2 = e2_max = ex * ex + ey * ey + ez * ez
+    y = outs[0].y
+    clearance_min, pair_min, formation2 = m.clearance_min_m, m.pair_min_m, m.formation_sq_sum_m2
     if p.has_obstacles:
         c = potential_clearance(p.laws.potential, x)
         if c < clearance_min:
             clearance_min = c
+    if n > 1:
+        xs, ps = repeated(x, laws), repeated(pp, laws)
+        for i in range(1, n):
+            x, pp = s.laws[i].vehicle.x, outs[i].ref.p_m
+            xs, ps = replaced(xs, i, x), replaced(ps, i, pp)
+            ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
+            ei = ex * ex + ey * ey + ez * ez
+            e2 += ei
+            if ei > e2_max:
+                e2_max = ei
+            yi = outs[i].y
+            y = (y[0] + yi[0], y[1] + yi[1], y[2] + yi[2])
+            if p.has_obstacles:
+                c = potential_clearance(p.laws.potential, x)
+                if c < clearance_min:
+                    clearance_min = c
+        inv_n = 1.0 / n
+        e2 *= inv_n
+        y = (y[0] * inv_n, y[1] * inv_n, y[2] * inv_n)
+        d = least_pair_distance_m(xs)
+        if d < pair_min:
+            pair_min = d
+        fe = formation_error_m(p.group, ps)
+        formation2 += fe * fe
     hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
     changed = mode != s.failsafe
     if changed:
@@ -511,27 +663,37 @@ def slave_tick(
         else:
             resume_at = t
     y_due = k % p.y_every == 0
+    clamped = outs[0].q_clamped
     mon = SlaveMonitors(
         m.track_sq_sum_m2 + e2,
         m.ticks + 1,
         clearance_min,
-        m.q_clamped + 1 if out.q_clamped else m.q_clamped,
+        m.q_clamped + 1 if clamped else m.q_clamped,
         m.y_sent + 1 if y_due else m.y_sent,
         hover_at,
         land_at,
         resume_at,
+        pair_min,
+        formation2,
     )
     se = p.state_every
     state = SlaveTickState(laws, q_held, q_t, mode, mon, s.operator)
+    vehicles = repeated(veh, laws)
+    refs = repeated(ref, laws)
+    commands = repeated(outs[0].command, laws)
+    for i in range(1, n):
+        vehicles = replaced(vehicles, i, s.laws[i].vehicle)
+        refs = replaced(refs, i, outs[i].ref)
+        commands = replaced(commands, i, outs[i].command)
     return state, SlaveTickOutput(
         t,
-        veh,
-        out.ref,
-        out.command,
-        out.y,
+        vehicles,
+        refs,
+        commands,
+        y,
         y_due,
         se > 0 and k % se == 0,
-        math.sqrt(e2),
+        math.sqrt(e2_max),
         changed,
     )
 

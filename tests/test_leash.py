@@ -264,13 +264,13 @@ def fly(p: SlaveTickParams, start: Vec3, plan: list[tuple[float, float, float, f
     for duration, fin, fside, fz in plan:
         scale = q_max / max(1.0, math.sqrt(fin * fin + fside * fside + fz * fz))
         for _ in range(round(duration / p.dt_s)):
-            x = s.laws.vehicle.x
+            x = s.laws[0].vehicle.x
             r = math.hypot(x[0], x[1]) or 1.0
             i0, i1 = -x[0] / r, -x[1] / r
             q = (scale * (fin * i0 - fside * i1), scale * (fin * i1 + fside * i0), scale * fz)
             s, out = slave_tick(p, s, k, k % 2 == 0, q)
-            least_x = min(least_x, potential_clearance(pot, out.vehicle.x))
-            least_p = min(least_p, potential_clearance(pot, out.ref.p_m))
+            least_x = min(least_x, potential_clearance(pot, out.vehicles[0].x))
+            least_p = min(least_p, potential_clearance(pot, out.refs[0].p_m))
             lead = max(lead, out.tracking_error_m)
             k += 1
     return least_x, least_p, lead
@@ -327,14 +327,14 @@ def touchdown(
     s = slave_tick_init(p, (-1.5, 0.0, -height_m), 0.8)
     speed, in_contact = 0.0, []
     for k in range(round((height_m / 0.3 + 3.0) / p.dt_s)):
-        before = s.laws.ctrl.mass_kg
+        before = s.laws[0].ctrl.mass_kg
         s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, p.laws.q_max_m))
-        v = out.vehicle
+        v = out.vehicles[0]
         if v.x[2] >= -0.005:
             speed = max(speed, v.v[2])
         if v.x[2] >= 0.0:
-            in_contact.append((before, s.laws.ctrl.mass_kg))
-    return speed, in_contact, s.laws.ctrl.mass_kg
+            in_contact.append((before, s.laws[0].ctrl.mass_kg))
+    return speed, in_contact, s.laws[0].ctrl.mass_kg
 
 
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
@@ -394,8 +394,8 @@ def test_the_vehicle_touches_down_below_its_bound_however_the_stylus_pumps(
     for k in range(round(8.0 / p.dt_s)):
         down = 1.0 if (f * k * p.dt_s + phase) % 1.0 < duty else -1.0
         s, out = slave_tick(p, s, k, k % 2 == 0, (side * q_max, 0.0, down * reach * q_max))
-        if out.vehicle.x[2] > -0.005:
-            speed = max(speed, out.vehicle.v[2])
+        if out.vehicles[0].x[2] > -0.005:
+            speed = max(speed, out.vehicles[0].v[2])
     assert speed <= p.laws.leash.touchdown_mps
 
 
@@ -480,13 +480,13 @@ def climb_from_the_ground(
     s = slave_tick_init(p, (-1.5, 0.0, 0.0), mass0)
     lift_t, lift_m, top, least = math.nan, math.nan, 0.0, math.inf
     for k in range(round(seconds / p.dt_s)):
-        grounded = s.laws.vehicle.x[2] >= 0.0
+        grounded = s.laws[0].vehicle.x[2] >= 0.0
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
         if grounded:
-            least = min(least, out.command.thrust_N)
-        if math.isnan(lift_t) and s.laws.vehicle.x[2] < 0.0:
-            lift_t, lift_m = out.t_s, s.laws.ctrl.mass_kg
-        top = max(top, -s.laws.vehicle.x[2])
+            least = min(least, out.commands[0].thrust_N)
+        if math.isnan(lift_t) and s.laws[0].vehicle.x[2] < 0.0:
+            lift_t, lift_m = out.t_s, s.laws[0].ctrl.mass_kg
+        top = max(top, -s.laws[0].vehicle.x[2])
     return lift_t, lift_m, top, least
 
 
@@ -534,15 +534,15 @@ def test_until_the_lift_off_the_vp_waits_on_the_ground_and_then_leaves_with_the_
     s = slave_tick_init(p, (-1.5, 0.0, 0.0), 0.8)
     up = (0.0, 0.0, -p.laws.q_max_m)
     k = 0
-    while s.laws.vehicle.x[2] >= 0.0:
+    while s.laws[0].vehicle.x[2] >= 0.0:
         s, out = slave_tick(p, s, k, k % 2 == 0, up)
-        assert out.ref.p_m[2] == 0.0 and s.laws.filt.qbar_m[2] == 0.0
+        assert out.refs[0].p_m[2] == 0.0 and s.laws[0].filt.qbar_m[2] == 0.0
         k += 1
     assert 0.8 < k * p.dt_s < 0.95  # (0.8 - 0.1) / 0.8 s of ramp
     for _ in range(200):
         s, out = slave_tick(p, s, k, k % 2 == 0, up)
         k += 1
-    assert s.laws.filt.qbar_m[2] < 0.0 and out.tracking_error_m < 0.005
+    assert s.laws[0].filt.qbar_m[2] < 0.0 and out.tracking_error_m < 0.005
 
 
 def test_the_red_teams_takeoff_under_a_sphere_keeps_the_stated_clearance() -> None:
@@ -566,7 +566,7 @@ def test_the_red_teams_takeoff_under_a_sphere_keeps_the_stated_clearance() -> No
             least, lag = math.inf, 0.0
             for k in range(4000):
                 s, out = slave_tick(p, s, k, k % 2 == 0, (0.0, 0.0, -p.laws.q_max_m))
-                least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+                least = min(least, potential_clearance(p.laws.potential, out.vehicles[0].x))
                 lag = max(lag, out.tracking_error_m)
             assert least >= bound + 0.08, (plant, mass0)
             assert lag < 0.025  # the VP left the ground with its vehicle (measured 17 mm)
@@ -604,7 +604,7 @@ def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measur
     least = math.inf
     for k in range(3000):
         s, out = slave_tick(p, s, k, k % 2 == 0, (p.laws.q_max_m, 0.0, 0.0))
-        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+        least = min(least, potential_clearance(p.laws.potential, out.vehicles[0].x))
     assert least >= promised - p.laws.leash.length_m - TRAIL_M
 
 
@@ -647,7 +647,7 @@ def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
     s = slave_tick_init(p, x0, mass0)
     least = math.inf
     for k in range(round(8.0 / p.dt_s)):
-        x = s.laws.vehicle.x
+        x = s.laws[0].vehicle.x
         d = (centre[0] - x[0], centre[1] - x[1], centre[2] - x[2])
         n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) or 1.0
         i = (d[0] / n, d[1] / n, d[2] / n)
@@ -658,7 +658,7 @@ def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
             q_max * (mix * i[2] + vert * sg),
         )
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        least = min(least, potential_clearance(pot, out.vehicle.x))
+        least = min(least, potential_clearance(pot, out.vehicles[0].x))
     assert least >= promised - p.laws.leash.length_m - TRAIL_M
 
 
@@ -682,9 +682,9 @@ def test_the_red_teams_flips_are_gone_the_rates_are_bounded_and_free_space_is_ca
         for k in range(5000):
             q = (0.0, 0.0, -q_max) if k < up_ticks else (0.0, 0.0, q_max)
             s, out = slave_tick(p, s, k, k % 2 == 0, q)
-            upright = min(upright, out.vehicle.R[8])
-            if out.vehicle.x[2] > -0.005:
-                speed = max(speed, out.vehicle.v[2])
+            upright = min(upright, out.vehicles[0].R[8])
+            if out.vehicles[0].x[2] > -0.005:
+                speed = max(speed, out.vehicles[0].v[2])
         assert upright > 0.3 and speed <= p.laws.leash.touchdown_mps
     free = BASE.laws._replace(potential=PotentialSum(()))
     top = eta_ceiling(free)
@@ -697,9 +697,9 @@ def test_the_red_teams_flips_are_gone_the_rates_are_bounded_and_free_space_is_ca
         speed, upright = 0.0, 1.0
         for k in range(6000):
             s, out = slave_tick(p, s, k, k % 2 == 0, cycle[(k // 150) % 4])
-            upright = min(upright, out.vehicle.R[8])
-            if out.vehicle.x[2] > -0.005:
-                speed = max(speed, out.vehicle.v[2])
+            upright = min(upright, out.vehicles[0].R[8])
+            if out.vehicles[0].x[2] > -0.005:
+                speed = max(speed, out.vehicles[0].v[2])
         assert upright > 0.5 and speed <= p.laws.leash.touchdown_mps
 
 
@@ -735,7 +735,7 @@ def test_a_takeoff_beside_a_stiff_column_keeps_the_stated_clearance(
     least = math.inf
     for k in range(3500):
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+        least = min(least, potential_clearance(p.laws.potential, out.vehicles[0].x))
     assert least >= bound + 0.05  # measured +69 to +100 mm
 
 
@@ -753,11 +753,11 @@ def test_a_climb_asked_on_and_off_still_lifts_a_vehicle_with_a_low_estimate(mass
         # a full climb asked for two ticks, centred for two
         q = (0.0, 0.0, -q_max) if (k // 2) % 2 == 0 else (0.0, 0.0, 0.0)
         s, _ = slave_tick(p, s, k, True, q)
-        if s.laws.vehicle.x[2] < 0.0:
+        if s.laws[0].vehicle.x[2] < 0.0:
             lifted = t
             break
     assert lifted < 2.0 * (0.8 - 0.1) / mass0 + 0.1  # half the ramp's rate, at worst
-    assert s.laws.ctrl.mass_kg == pytest.approx(0.8, rel=0.01)
+    assert s.laws[0].ctrl.mass_kg == pytest.approx(0.8, rel=0.01)
 
 
 # -- the fourth red team's touchdowns -----------------------------------------------------------
@@ -794,7 +794,7 @@ def test_a_takeoff_right_after_a_dive_beside_a_stiff_column_keeps_the_bound(
     s = slave_tick_init(p, (-1.2, 0.0, 0.0), mass0)
     touchdown, least = -1, math.inf
     for k in range(9000):
-        x = s.laws.vehicle.x
+        x = s.laws[0].vehicle.x
         r = math.hypot(x[0], x[1])
         u = (-x[0] / r, -x[1] / r)
         if k < 1500:
@@ -810,7 +810,7 @@ def test_a_takeoff_right_after_a_dive_beside_a_stiff_column_keeps_the_bound(
             h = math.sqrt(1.0 - 0.101**2) * qm * 0.999
             q = (h * u[0], h * u[1], -0.101 * qm)
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        least = min(least, potential_clearance(p.laws.potential, out.vehicle.x))
+        least = min(least, potential_clearance(p.laws.potential, out.vehicles[0].x))
     assert touchdown > 0
     assert least >= bound + 0.05  # measured +62 to +100 mm
 
@@ -830,10 +830,10 @@ def test_after_a_touchdown_with_no_climb_asked_the_vehicle_stays_down(
     landed, top = False, 0.0
     for k in range(8000):
         s, out = slave_tick(p, s, k, True, (0.0, 0.0, -qm) if k < 1500 else (0.0, 0.0, qm))
-        if k > 1500 and s.laws.vehicle.x[2] >= 0.0:
+        if k > 1500 and s.laws[0].vehicle.x[2] >= 0.0:
             landed = True
         if landed:
-            top = max(top, -s.laws.vehicle.x[2])
+            top = max(top, -s.laws[0].vehicle.x[2])
     assert landed
     assert top <= (1e-4 if plant == "mixed" else 0.015)
 
@@ -873,7 +873,7 @@ def test_on_the_ground_the_vehicle_is_held_level() -> None:
     s = slave_tick_init(p, (-1.2, 0.0, 0.0), 0.5)
     touchdown, contact, longest, least = -1, 0, 0, 1.0
     for k in range(4500):
-        x = s.laws.vehicle.x
+        x = s.laws[0].vehicle.x
         r = math.hypot(x[0], x[1])
         u = (-x[0] / r, -x[1] / r)
         if touchdown < 0 and k > 1600 and x[2] >= 0.0:
@@ -887,10 +887,10 @@ def test_on_the_ground_the_vehicle_is_held_level() -> None:
             h = math.sqrt(1.0 - 0.101**2) * qm * 0.999
             q = (h * u[0], h * u[1], -0.101 * qm)
         s, _ = slave_tick(p, s, k, k % 2 == 0, q)
-        contact = contact + 1 if touchdown > 0 and s.laws.vehicle.x[2] >= 0.0 else 0
+        contact = contact + 1 if touchdown > 0 and s.laws[0].vehicle.x[2] >= 0.0 else 0
         longest = max(longest, contact)
         if contact > 100:
-            least = min(least, s.laws.vehicle.R[8])
+            least = min(least, s.laws[0].vehicle.R[8])
     assert touchdown > 0 and longest > 150  # in contact for more than 0.1 s
     assert least >= math.cos(math.radians(3.0))
 
@@ -920,12 +920,12 @@ def test_hops_at_the_column_leave_the_vehicle_its_clearance(
     s = slave_tick_init(p, (-0.67 * 0.7071, -0.67 * 0.7071, z0), 0.8)
     least = math.inf
     for k in range(15000):
-        x = s.laws.vehicle.x
+        x = s.laws[0].vehicle.x
         r = math.hypot(x[0], x[1])
         vz = -0.2 if (k * p.dt_s) % 0.25 < 0.125 else 0.5
         q = (-0.8 * qm * x[0] / r, -0.8 * qm * x[1] / r, vz * qm)
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        least = min(least, potential_clearance(pot, out.vehicle.x))
+        least = min(least, potential_clearance(pot, out.vehicles[0].x))
     assert least >= bound + 0.05
 
 
@@ -960,5 +960,5 @@ def test_fast_full_reach_reversals_leave_the_dynamic_plant_upright(freq_hz: floa
         side = 1.0 if math.sin(2.0 * math.pi * freq_hz * t) >= 0.0 else -1.0
         q = (0.999 * qm * side, 0.0, 0.0) if k < 6000 else (0.0, 0.0, 0.999 * qm)
         s, out = slave_tick(p, s, k, k % 2 == 0, q)
-        upright = min(upright, out.vehicle.R[8])
+        upright = min(upright, out.vehicles[0].R[8])
     assert upright > 0.6

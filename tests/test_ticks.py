@@ -129,7 +129,7 @@ def test_slave_tick_y_is_equation_27(qs: list[Vec3], hold: int) -> None:
     for k in range(len(qs) * hold):
         q = qs[k // hold]
         s, out = slave_tick(p, s, k, k % hold == 0, q)
-        y27 = haptic_feedback(out.vehicle.v, out.ref.p_m, p.laws.potential, p.laws.vp)
+        y27 = haptic_feedback(out.vehicles[0].v, out.refs[0].p_m, p.laws.potential, p.laws.vp)
         worst = max(worst, max(abs(a - b) for a, b in zip(out.y, y27, strict=True)))
     assert worst < 1e-9, worst
 
@@ -141,8 +141,8 @@ def test_y_of_27_feels_the_obstacle() -> None:
     p = build_slave(scn)
     s = slave_tick_init(p, (-0.5, 0.0, -1.0), scn.mass_init_kg)
     s, out = slave_tick(p, s, 0, True, ZERO)
-    assert p.laws.potential.value(out.ref.p_m) > 0.0
-    g = p.laws.potential.gradient(out.ref.p_m)
+    assert p.laws.potential.value(out.refs[0].p_m) > 0.0
+    g = p.laws.potential.gradient(out.refs[0].p_m)
     assert out.y[0] > 1e-3 and abs(out.y[1]) < 1e-12  # south of the column: y points north
     assert out.y == pytest.approx(tuple(gi / p.laws.vp.eta_per_s for gi in g), abs=1e-15)
 
@@ -197,7 +197,7 @@ def test_the_operators_land_and_hold_override_a_fresh_stream() -> None:
         if k == 2800:
             s = s._replace(operator=int(Failsafe.NOMINAL))
         s, out = slave_tick(p, s, k, True, push)
-        vp.append(out.ref.p_m)
+        vp.append(out.refs[0].p_m)
         assert s.failsafe == (Failsafe.NOMINAL if k < 1000 or k >= 2800 else
                               Failsafe.HOVER if k < 2000 else Failsafe.LAND)  # fmt: skip
     east = [v[1] for v in vp]
@@ -260,7 +260,7 @@ def test_with_a_small_eta_the_failsafe_lands_slower_not_clamped_silently() -> No
     zs = []
     for k in range(int(9.0 / slow.dt_s)):  # no q at all: hover at 1.5 s, land from 6 s
         s, out = slave_tick(slow, s, k, False, ZERO)
-        zs.append(out.vehicle.x[2])
+        zs.append(out.vehicles[0].x[2])
     rate = (zs[int(8.5 / slow.dt_s)] - zs[int(7.5 / slow.dt_s)]) / 1.0
     assert rate == pytest.approx(0.09, abs=0.01)
 

@@ -1,1 +1,1 @@
-"""Channel: messages, impairment models and the zenoh transport; knows no master, slave or UI."""
+"""Channel: wire, messages, transport, security, relay and echo; knows no master, slave or UI."""

@@ -1,14 +1,7 @@
 """Typed commands and statuses between the processes: frozen records and their one codec.
 
-Commands (web UI -> master, web UI -> slave) and statuses (master, slave -> web UI, launcher)
-are frozen dataclasses; `to_json` writes one as a JSON object tagged with its record's name
-(sent in a JSON message of `channel/wire.py`), `from_json` (or `record_decoder`, for a
-subscription) reads it back into the record with the one decoder (`core.records.decode`): the
-tag must name one of the records the receiver accepts, every field must be present (or have a
-default) with its declared type, numbers finite, strings printable and short, collections
-short and shallow, no unknown fields; anything else is refused (`RecordError`, one line naming
-the record and the field; a subscription counts it as `Reason.RECORD`). No dict of strings
-crosses a process boundary: what a receiver acts on is the record.
+`to_json` tags a record with its name; `from_json` and `record_decoder` read it back with the
+one decoder, refusing anything else. Design: docs/design.md, "Records from tables".
 """
 
 from __future__ import annotations

@@ -1,45 +1,9 @@
 """A link probe's wire and its echo: pings, pongs, their validating decoders, and the echo that
-answers them (`quadteleop probe --serve`, and the relay). The prober and the analysis that
-turns the answers into one-way delays, losses, bursts and reordering are the `probe` package's
-(README.md, "Measuring a real link").
+answers them (`quadteleop probe --serve`, and the relay).
 
-    prober --<prefix>/probe/ping--> echo (`quadteleop probe --serve`, or the relay)
-    prober <--<prefix>/probe/pong--- echo            (the relay answers on <prefix>/relay/pong)
-
-The prober sends pings at a fixed rate (by default the 500 Hz of the q and y streams, and of
-their size); the echo answers each one at once with a pong that carries the ping's sequence
-number and send time, the echo's receive and send times (its monotonic clock, for the time it
-held the ping, and its wall clock, for synchronised clocks), the pong's own sequence number
-(its losses are the return direction's), and an acknowledgement of the last 1024 pings it
-received (so that a forward delivery is known even when its own pong is lost, through
-blackouts of the return path up to 1024 ping periods, 2 s at 500 Hz). The one-way
-delay is half the round trip less the echo's hold time, or, when the user says the two clocks
-are synchronised (PTP, or NTP to well under the delay), the difference of the wall clocks in
-each direction.
-
-Wire (the header of `channel.wire`: magic, version, kind, epoch, seq, send_time_ns; all
-little-endian)::
-
-    kind 7 PROBE_PING  header (epoch: the probe's; seq; send_time_ns: its monotonic clock)
-                       wall clock at send, int64 ns; 16 bytes of padding          48 bytes
-    kind 8 PROBE_PONG  header (epoch: the echo's; seq: pong number for this probe; send
-                       time: the echo's monotonic clock), probe epoch uint32, echo kind
-                       uint8 (1 peer, 2 relay), 3 bytes padding, echoed seq uint64, echoed
-                       send time int64, echo receive time (monotonic) int64, echo receive
-                       and send times (wall clock) int64 x 2, the highest ping seq received
-                       uint64, pings received out of order, twice, and refused (over the
-                       echo's rate) so far uint32 x 3, 4 bytes padding, and the
-                       acknowledgement: 1024 bits, bit k set if ping top - 1023 + k was
-                       received                                                 232 bytes
-
-Everything received is validated before use: a pong must be of this probe (its epoch), answer
-a ping it sent (sequence number and send time equal to its own record), carry times in
-order and numbers in range, and only then may it choose the echo the prober follows (the
-first valid answer's); anything else is counted, ignored, and reported. The echo answers at
-most `MAX_PROBE_RATE_HZ` pings a second (those it refuses are counted in its answers, so the
-prober can say its loss is overstated), keeps a separate state for each of the last
-`MAX_PROBES` probes, and refuses a ping whose number jumps more than `MAX_SEQ_JUMP` ahead of
-its probe's highest (so that a forged ping cannot move a probe's acknowledgements past it).
+The prober and the analysis are the `probe` package's. Usage: README.md, "Measuring a real
+link"; layouts and validation: docs/design.md, "Keys and wire format" and "The link probe's
+echo"; the delay arithmetic: docs/equations.md, section 11.
 """
 
 from __future__ import annotations

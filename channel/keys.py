@@ -1,29 +1,6 @@
-"""Every zenoh key expression of the application, in one place (README.md, "Real time over zenoh").
+"""Every zenoh key expression of the application, in one place: `Keys`, under one prefix.
 
-All keys live under one prefix, ``quadteleop/<session>`` by default ``quadteleop/default``,
-so that several setups can share a router or a network without hearing each other::
-
-    <prefix>/master/q         MASTER_Q        master -> relay (or slave), 1-2 kHz
-    <prefix>/slave/y          SLAVE_Y         slave -> relay (or master)
-    <prefix>/relay/q          MASTER_Q        relay -> slave, after impairment
-    <prefix>/relay/y          SLAVE_Y         relay -> master, after impairment
-    <prefix>/slave/state      VEHICLE_STATE   slave -> web UI, ~60 Hz
-    <prefix>/master/hand      HAND_TARGET     web UI -> master
-    <prefix>/master/status    JSON            master's low-rate status
-    <prefix>/slave/status     JSON            slave's low-rate status
-    <prefix>/channel/profile  JSON            reconfigure the relay (a ChannelProfile dict)
-    <prefix>/channel/stats    JSON            the relay's statistics
-    <prefix>/master/state     JSON            stylus q, felt force, ybar, E for the UI, ~60 Hz
-    <prefix>/master/control   JSON            commands to the master (gains, record, replay)
-    <prefix>/slave/control    JSON            commands to the slave (reset, gains, adaptation)
-    <prefix>/slave/echo       ECHO            slave -> master: each q(k) taken, for the round trip
-    <prefix>/probe/ping       PROBE_PING      quadteleop probe -> an echo (channel.echo)
-    <prefix>/probe/pong       PROBE_PONG      quadteleop probe --serve -> the probe
-    <prefix>/relay/pong       PROBE_PONG      the relay's echo -> the probe
-
-The endpoints always publish on their own keys (master/q, slave/y); whether they read the
-other side directly or through the relay is the composer's choice, `Keys.slave_q_in` and
-`Keys.master_y_in`.
+The keys, their message kinds and their senders: docs/design.md, "Keys and wire format".
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
-"""Wire messages and the latest-sample-wins receiver (README.md, "Real time over zenoh").
+"""Samples, the latest-sample-wins receiver, and delay and loss statistics.
 
-Every sample carries a sequence number and its sender's send time, so that the receiver can
-drop stale and duplicated samples and measure the channel's delay and loss by itself, without
-any help from the channel. The teleoperation streams q(k) and y(k) need only the newest
-sample (the slave holds q(k) between receptions, the master holds ybar(k)), hence
-`LatestReceiver` keeps one sample and never queues.
-
-No clock is read here: receive times are arguments, so the same code serves the virtual-time
-co-simulation and the real-time nodes (which pass `time.monotonic_ns() * 1e-9`).
+`LatestReceiver` keeps the newest sample of the one stream it follows, dropping stale and
+duplicate copies; no clock is read here, so virtual and real time share the code.
 """
 
 from __future__ import annotations

@@ -1,38 +1,9 @@
 """The channel relay: forwards q and y through the impairment models, in real time.
 
-    master --<prefix>/master/q--> relay --(delay, loss)--> <prefix>/relay/q --> slave
-    master <--<prefix>/relay/y--- relay <-(delay, loss)--- <prefix>/slave/y --- slave
-
-Each arriving sample is validated (the wire decoder), then the direction's `Impairment` draws
-its fate: lost, or one or more delivery times. Deliveries go into a heap; one timer thread
-sleeps until the earliest is due (then spins the last 0.3 ms) and publishes it, so the delay is
-realised by a timer, never by sleeping in the receive callback. The relay publishes its
-realised statistics (a `channel.control.ChannelStats`) on `<prefix>/channel/stats` every
-0.5 s and takes a new profile (a `channel.control.SetProfile` record: the profile, read by
-`link.profiles`' own validator, never naming a file, and optionally a seed) on
-`<prefix>/channel/profile` while running; samples already in flight keep their times. Each
-direction draws with the seed rule of `ChannelProfile.build_link`, as the co-simulation does.
-
-Outages (a profile's `[[outages]]`, `link.impairment.in_outage`): the relay's link starts,
-t = 0 of the outage times, when the relay starts forwarding with the profile: at
-`Relay.start()` (in `quadteleop channel`, just before it subscribes to q and y) for the profile
-it was started with, at the reconfiguration for a profile taken on `channel/profile` (which
-therefore restarts the schedule). A sample that ARRIVES at the relay (its send time into the
-impaired channel) while its direction is down is counted as received, then dropped (`dropped`
-and `outage_dropped`); copies already in flight are still delivered. The summary tells, per
-direction, whether it is down now (`outage`), and the link time (`link_time_s`, s since
-t = 0) and the profile's `outages`.
-
-Bounded against floods and hostile profiles: each direction takes at most `MAX_INPUT_HZ`
-samples per second (the rest are counted as `rate` and never decoded), at most
-`MAX_IN_FLIGHT` copies wait in the heap and none longer than `MAX_HOLD_S` (more are dropped
-and counted as `overflow`), reconfigurations are taken at most `MAX_PROFILES_PER_S` a second,
-and a profile received over the network may not name a file (trace profiles are loaded from
-the command line or a scenario file only).
-
-The relay also answers link probes (`quadteleop probe --echo relay`, channel/echo.py): each
-ping on `<prefix>/probe/ping` gets a pong on `<prefix>/relay/pong` at once, outside the
-impairment, so that a probe measures the real link between it and the relay.
+Each sample is validated, its fate drawn by its direction's `Impairment`, each copy published by
+a timer thread when due. The relay publishes its statistics, takes a new profile while running
+(never one naming a file), bounds what it holds, and answers link probes outside the impairment.
+Design: docs/design.md, "The relay"; the models: docs/equations.md, section 11.
 """
 
 from __future__ import annotations

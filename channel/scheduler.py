@@ -1,18 +1,7 @@
 """A periodic scheduler that holds 2 kHz in CPython, with O(1)-memory tick statistics.
 
-Deadlines are absolute, d_k = start + k P, so errors never accumulate into drift. The wait
-sleeps until `spin_s` (about 0.3 ms) before d_k, because sleep wakes late by tens of us, and
-spins on the clock for the rest. A tick that starts more than one period late skips the missed
-deadlines, counts them and serves the latest one that has passed: never a burst of catch-up
-ticks, which would hit the device with back-to-back force updates.
-
-The period error of a tick is how late it starts, t_start - d_k, with d_k the deadline that
-was due (the first missed one when deadlines were skipped, so that a stall shows in full).
-
-Real-time settings (`apply_realtime`: CPU affinity and SCHED_FIFO) act on the calling thread
-and are inherited by threads it starts later: apply them from the loop's thread after the
-transport (zenoh) has started its own threads. Under SCHED_FIFO the loop must never spin a
-whole period, or the kernel's real-time throttling stops it; it spins `spin_s` of each period.
+Absolute deadlines, sleep then spin, missed deadlines skipped and counted; `apply_realtime`
+sets CPU affinity and SCHED_FIFO. Design: docs/design.md, "The scheduler".
 """
 
 from __future__ import annotations

@@ -1,33 +1,9 @@
 """Authentication, access control and message limits of a setup, as zenoh configuration.
 
-Threat model. The hub (the one process that listens; every other one connects to it as a
-zenoh client) enforces, on what arrives from each client: (1) authentication, by zenoh's
-user/password (a random user name and password per role, ``create_credentials``) and/or
-mutual TLS (a certificate signed by the setup's CA, common name = the role's name,
-``quadteleop.certs``): a client without them cannot open a session at all; (2) access
-control: each role may publish only its own keys (`PUBLISHES`), nobody anything outside the
-prefix, and the monitor nothing; every role may subscribe to and receive the whole prefix;
-(3) per-message size limits and per-key rate limits, so a faulty or hostile client cannot
-flood the real-time streams. Every process also bounds the size of what it sends and
-receives. It does not protect against: a process of the same OS user (it can read the
-credentials file and the keys, and then act as any role); a compromised hub (its own
-publications are not filtered, and it sees and may forge all traffic); a rogue hub, for
-user/password authenticates the client to the hub, never the hub to the client (only TLS,
-with the CA as root, does); eavesdropping or tampering on plain tcp/ links (user/password
-is a challenge-response at session opening, nothing more; use tls/ across machines); nor
-replay or forgery by an authenticated role within its own keys. TLS without client
-certificates (and without user/password) encrypts and authenticates the hub, but is no
-access control. Rate limits are per client: two clients of one role get two budgets.
-
-Mechanisms, all in the eclipse-zenoh 1.10.2 wheel and checked on loopback
-(tests/test_security.py): ``transport/auth/usrpwd/{user,password,dictionary_file}``,
-``access_control`` (subjects by ``usernames`` and ``cert_common_names``),
-``low_pass_filter``, ``transport/link/rx/max_message_size``, ``downsampling`` and
-``transport/shared_memory/enabled``. A refused client's ``zenoh.open`` fails at once with
-"Unable to connect to any of [...]", as when the hub is down, so
-`channel.transport.open_session` retries for `connect_wait_s` before its TransportError. A
-client matching no subject opens, but hears nothing and is heard by nobody; a subscription
-wider than the prefix (``**``, ``quadteleop/**``) is refused: subscribe ``<prefix>/**``.
+The hub authenticates every client (user/password per role, or mutual TLS with the role as the
+certificate's common name), lets each role publish only its own keys (`PUBLISHES`), and limits
+message sizes and per-key rates. Threat model: README.md, "Security"; mechanisms:
+docs/design.md, "Security mechanisms".
 """
 
 from __future__ import annotations

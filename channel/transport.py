@@ -1,61 +1,9 @@
-"""Zenoh session set-up, QoS and latest-wins subscriptions shared by every process.
+"""Zenoh sessions, QoS and latest-wins subscriptions shared by every process.
 
-Processes, keys and QoS: README.md, "Real time over zenoh" and "Security".
-
-Topology: explicit endpoints and no discovery. One process of a setup listens
-(``--listen tcp/127.0.0.1:7448``) as a zenoh peer and is the hub; the others connect to it
-(``--connect ...``) as zenoh clients, so the hub routes between all of them (or they connect to
-a zenoh router, ``zenohd``, instead). Multicast and gossip scouting are off, so nothing joins a
-setup by accident and nothing depends on the network's multicast. A client whose hub is not
-up yet retries for `connect_wait_s` (zenoh refuses to open a client without its hub); a
-sender that must not talk to nobody waits with `wait_for_subscribers`.
-
-QoS of the teleoperation streams, chosen by measurement (`bench/bench_zenoh_qos.py`: two
-processes on loopback, 3 runs of 5000 MASTER_Q samples per congestion control, alternating,
-express=True, Priority.REAL_TIME; latency = receiver's monotonic_ns - sender's; each column
-the worst of the 3 runs; a shared 2-core machine at load 1.5, hence the long tails)::
-
-    rate     congestion  lost/sent  bursts  p50 ms  p99 ms  p99.9 ms  put() p99 us
-    2 kHz    DROP        34/15000   5       0.12    2.4     6.0       541
-    2 kHz    BLOCK       0/15000    0       0.41    2.4     7.4       893
-    1 kHz    DROP        4/15000    2       0.19    1.1     4.9       179
-    1 kHz    BLOCK       0/15000    0       0.22    1.2     4.1       179
-
-DROP loses samples spontaneously, in bursts, even on loopback with a nearly idle link
-(presumably when the small REAL_TIME transmission queue is still busy); BLOCK never lost
-one, at no measurable cost in latency. (An earlier 2 kHz run: DROP lost 31/15000 in 4
-bursts, BLOCK 0.)
-
-`declare_teleop_publisher` used express=True (a sample takes a batch of its own) and
-CongestionControl.BLOCK, and BLOCK let one subscriber stall a setup (issue 19): a client that
-never reads (a monitor credential is enough) fills its link, and a hub routing a BLOCK
-sample to it waits on that link, up to zenoh's 5 s `wait_before_close`, for every sender at
-once (`bench/bench_slow_subscriber.py attack`: relay/q silent 7.5 s, the slave in failsafe;
-12.6 s and its 1 kHz loop frozen 10 s with the slave as the hub). The streams are
-newest-wins, so a full link should drop for that link only: the teleoperation streams and
-the statuses are now DROP, and the hub rewrites every put it sends on to DROP
-(`channel.security.hub_egress_qos`), whoever published it. zenoh drops a DROP sample after
-`wait_before_drop` (1 ms) without a free batch and then flags that link's queue as
-congested, dropping at once until it drains: a stuck link costs its hub one 1 ms wait, not
-one per sample. So that a healthy link loses nothing under DROP, the streams are not express
-(Priority.REAL_TIME still): zenoh's adaptive batching sends a sample at once on an idle link
-and packs samples into one batch only while the link is busy, where express samples take a
-batch each and overflow the queue (measured, loopback, project hub: a burst of 2000 puts
-lost 875 and 1966 express, 0 and 0 batched; at 500 Hz paced p50 0.22-0.43 ms express,
-0.25-0.29 ms batched, p99 2.4-4.6 and 4.0-5.3 ms, 0 lost of 5000 each); and each link's
-queues are `TX_QUEUE_BATCHES` deep. Measured against the old setting: README.md, "Security".
-
-Commands (the web UI's `declare_control_publisher`) stay BLOCK on their sender's own link:
-the web UI is no real-time loop, and its link to the hub is its own.
-
-Subscriptions keep only the newest message (`Latest`, one slot behind a lock, fed by a
-callback that decodes); nothing is ever queued. Optionally a `LatestReceiver` sits in the
-slot, so that a message older than the one held (reordered by the relay) never replaces it.
-
-Sessions must be closed: zenoh-python runs subscriber callbacks on non-daemon Python threads,
-and a process that ends without ``session.close()`` hangs forever. Use the session as a
-context manager (``with open_session(cfg) as session:``); as a safety net, `open_session`
-also closes every session still open when the interpreter shuts down.
+One process of a setup listens as the hub, the others connect to it, with no discovery; the
+streams and statuses are published DROP and not express, commands BLOCK; a subscription keeps
+only the newest message. Sessions must be closed (`open_session` is a context manager).
+Design: docs/design.md, "Transport" (the topology, and the measurements behind the QoS).
 """
 
 from __future__ import annotations

@@ -1,43 +1,9 @@
-"""Compact, versioned binary wire format of the zenoh streams (README.md, "Real time over zenoh").
+"""Compact, versioned binary messages of the zenoh streams, and their validating decoders.
 
-Every message is one zenoh payload: a 24-byte header and a payload whose layout the kind fixes.
-All fields little-endian, no padding::
-
-    offset size  field
-    0      2     magic b"QT"
-    2      1     format version (VERSION = 2)
-    3      1     kind (`Kind`)
-    4      4     epoch, uint32: the sender's stream identity, drawn at random when it starts
-    8      8     seq, uint64; receivers reject seq >= 2**63 so that it fits any int64
-    16     8     send_time_ns, int64, the sender's time.monotonic_ns(); receivers reject < 0
-    24     ...   payload:
-
-    kind               payload                                              total bytes
-    1 MASTER_Q         q: 3 float64, stylus position (m), |q| <= 10 m       48
-    2 SLAVE_Y          y: 3 float64, haptic feedback (m), |y| <= 10 m       48
-    3 VEHICLE_STATE    p 3, v 3, quaternion wxyz 4, VP 3, mass, thrust      153
-                       (float64), failsafe uint8, tracking error float64
-    4 HAND_TARGET      3 float64, hand target from the web UI (m), <= 10 m  48
-    5 JSON             UTF-8 JSON object, at most 64 KiB (low-rate control)  24 + n
-    6 ECHO             echoed seq uint64, echoed send time int64            40
-    7 PROBE_PING       a link probe's ping (channel.echo)                   48
-    8 PROBE_PONG       an echo's answer to a ping (channel.echo)            96
-
-The epoch tells a restarted sender (new epoch, numbering from 0) from a forged or replayed
-sequence number within the running stream: `channel.messages.LatestReceiver` follows one
-stream at a time and adopts another only once the one it follows has fallen silent.
-The wire bounds (10 m) only say what can be represented: what is safe to act on is the
-receiver's to judge (the slave clamps q to its stylus workspace, the master its hand target).
-
-Receivers validate before use: a decoder never raises; on bad input it returns None and
-counts the reason in a `Rejects`, so a fuzzed, truncated or hostile packet costs one counter
-increment in the receiving loop and nothing else. Decoded teleoperation streams become
-`channel.messages.Sample(seq, send_time_ns * 1e-9, values, epoch)`, ready for
-`LatestReceiver`.
-Encoders check only what the receiver could not represent (the integer fields' ranges): the
-values themselves are the receiver's to judge.
-
-A change of any layout bumps VERSION; receivers reject other versions rather than guess.
+A 24-byte header (magic, version, kind, the sender's random epoch, sequence number, send time)
+and a payload whose layout the kind fixes. A decoder never raises: on bad input it returns None
+and counts the reason. A change of any layout bumps VERSION. Layouts: docs/design.md, "Keys and
+wire format".
 """
 
 from __future__ import annotations

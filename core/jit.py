@@ -1,22 +1,9 @@
 """One source, two runtimes: the laws' functions run in CPython, or compiled by numba.
 
-The ticks (`master.tick.master_tick`, `slave.tick.slave_tick`), the laws they call and the
-virtual-time loop (`quadteleop.cosim`) are plain Python functions of NamedTuples, floats, ints,
-bools and 3-tuples. `compiled(fn)` returns a numba twin of `fn`: the same code object with its
-globals rebound, so that every function of this project it calls is the twin of that function
-(compiled the same way, recursively) and `literal_unroll` is numba's. The Python function
-itself is never changed: the real-time processes keep calling it, the tests call both.
-
-Where the source calls a method of a record whose class varies (a plant's `step`, an
-obstacle's `gradient`), it calls a dispatcher declared with `polymorphic`: in CPython the
-dispatcher's own body runs (the method call); compiled, an overload picks the twin of the
-class's method from the record's type, at compile time.
-
-`QUADTELEOP_JIT=0` (or numba missing) keeps everything in CPython: numba is not imported.
-Twins are compiled with `cache=True` into a cache directory named by a hash of this project's
-sources (`cache_dir`): numba checks only the compiled function's own file, so a change to a
-law in another file would otherwise leave a stale kernel. The first compilation prints one
-line to stderr with the time it took (`CompileClock`).
+`compiled(fn)` returns numba's twin of `fn`, its globals rebound to the twins of the project's
+functions it calls; `polymorphic` dispatchers pick a record's method in both. The twins are
+cached under a hash of the sources; `QUADTELEOP_JIT=0` keeps everything in CPython.
+As implemented: docs/equations.md, section 12.
 """
 
 from __future__ import annotations

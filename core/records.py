@@ -1,22 +1,8 @@
 """Records from tables: one decoder for every input that arrives as a table (TOML, JSON).
 
-A record is a frozen dataclass or a NamedTuple. Each field's annotation is its type and, with
-`typing.Annotated`, what it accepts: `Range` (bounds), `Unit` (for the reader and the errors),
-`OneOf` (a string's choices), `MaxLen` (a string's, a list's or a map's length), `Length` (a
-point's coordinates). `decode(cls, table, source, prefix)` reads the table's keys onto the
-fields, by name, and returns the record, or raises `RecordError`: one line naming the source (a
-file, a stream), the table and the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got
--1.0)``. Unknown keys are refused; a field without a default is required. What concerns several
-fields at once is the record's own check: its `__post_init__` raises `FieldError(key, what)`,
-which `decode` prefixes the same way.
-
-Types: float (an int is accepted; bool never; finite), int, bool, str (printable unless the
-field says otherwise, at most MAX_TEXT_CHARS unless `MaxLen` says), IntEnum (by value), tuples
-(`tuple[X, ...]` a list, `tuple[X, Y]` a list of exactly those), `dict[str, X]` (a table),
-nested records (a sub-table), a union of records that carry a `model` class name (the table's
-`model` key chooses: the union is the registry of models), and `X | None` (absent or null:
-None). Input is bounded: at most MAX_ITEMS items in a list or a map unless `MaxLen` says, and
-MAX_DEPTH levels of nesting.
+`decode` reads a table onto a record whose annotations carry each field's type, range and unit,
+or raises `RecordError`, one line naming the source, the table and the key.
+Design: docs/design.md, "Records from tables".
 """
 
 from __future__ import annotations

@@ -1,33 +1,9 @@
-"""Seeded, composable network impairment: delay, loss, duplication, reordering.
+"""Seeded, composable network impairment: delay, loss, duplication, reordering, outages.
 
-The models as implemented: docs/equations.md, section 11.
-
-An `Impairment` composes one `DelayModel` and one `LossModel` with a single seeded
-`random.Random`, and turns a send time into the times at which copies of the sample arrive:
-
-    deliveries(t) = ()                       lost
-                  = (t + d1,)                delivered once, d1 ~ delay model
-                  = (t + d1, t + d2) sorted  duplicated (probability p_dup), own delay d2
-
-Independent delays reorder samples naturally, as UDP does; `in_order=True` turns the path into
-a FIFO pipe instead (no copy is delivered before one sent earlier, at the cost of delays
-inflated by queueing behind slow predecessors). `ImpairedLink` is the virtual-time queue built
-on it, for the co-simulation; the real-time relay calls `deliveries` with its clock.
-
-Link outages (`Outage`, `in_outage`, `OutageSchedule`): a sample SENT while its direction of
-the link is down is lost, whatever the loss model says; samples sent before an outage still
-arrive with their delay. An `Impairment` given an `OutageSchedule` masks its own result with
-it, so the co-simulation (`ImpairedLink`) and the relay share this one definition. The
-outage times count from the link's start, `origin_s` on the clock of `deliveries`: 0 in
-virtual time (t = 0 of the run), the moment the relay took the profile in real time. The
-draws are made for a masked sample as for any other, so a seed gives the same fate to every
-sample sent outside the outages with or without them (in FIFO mode, a sample lost to an
-outage queues nobody behind it, so later deliveries can only be earlier).
-
-Everything is pure: no clock is read, times are arguments. The random draws are per sample
-with `random.Random` (a few hundred ns each, much cheaper than a numpy call per sample), and
-the same seed gives identical results to the last bit. Models that carry state (the trace
-position, the Gilbert-Elliott channel state) belong to the one `Impairment` they were given to.
+An `Impairment` (a delay model, a loss model, one seeded `random.Random`, an `OutageSchedule`)
+turns a send time into the arrival times of the sample's copies (`deliveries`); `ImpairedLink`
+is the virtual-time queue built on it, and the real-time relay calls `deliveries` with its own
+clock. Pure: no clock is read. As implemented: docs/equations.md, section 11.
 """
 
 from __future__ import annotations

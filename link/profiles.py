@@ -1,21 +1,9 @@
-"""Named channel profiles and their TOML files (README.md, "Channel profile format (TOML)").
+"""Named channel profiles and their TOML files (`link/profiles/`).
 
-A profile's delay, loss and duplication describe ONE direction of the channel (q(k) master ->
-slave, or y(k) back): both directions draw them alike, with different seeds; its outages say
-which direction they cut. Five are shipped, as TOML files in `link/profiles/`, and held in
-`NAMED_PROFILES` (the paper's are its Sec. 5.3 values): none, paper-35ms, paper-500ms,
-outage-demo (both directions down from 5 s to 13 s) and bursty-35ms (Gilbert-Elliott loss).
-
-`load_profile("paper-35ms")` reads a shipped file, `load_profile("my.toml")` any other;
-`profile.build_link(seed, direction)` gives the `Impairment` of one direction.
-`profile.to_dict()` is the file's layout (a profile sent over the network is rebuilt by
-`profile_from_dict`), `profile.to_toml()` its text. The profile's fields are the file's keys,
-and its models are `link.impairment`'s records (their own specs), all read by the one decoder
-(`core.records.decode`): an unknown key or a value out of range is one line naming the file and
-the key, e.g. ``paper.toml: delay.std_ms must be >= 0 (got -1.0)``. A trace's `file` is read
-here, at the edge, before the records are made: only from a profile given on the command line
-or in a scenario (never one from the network: `allow_files`), only from its own folder unless
-`trace_anywhere`.
+A profile describes one direction of the channel (both draw it, with different seeds); its
+models are `link.impairment`'s records, read by the one decoder. A trace's `file` is read only
+from a profile given on the command line or in a scenario, from that file's own folder.
+Format: README.md, "Channel profile format (TOML)".
 """
 
 from __future__ import annotations

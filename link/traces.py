@@ -1,28 +1,9 @@
-"""Trace channel profiles: measured or imported links that virtual time replays sample by
-sample (README.md, "Measuring a real link").
+"""Trace channel profiles: measured or imported links, replayed sample by sample.
 
-A trace profile is a TOML file and a CSV file beside it, one record per sample sent::
-
-    sample,delay_ms
-    0,31.204
-    1,lost
-    2,30.977
-
-The profile's `[delay]` and `[loss]` are both `model = "trace"` on that file's column 1
-(`link.profiles`): the loss trace says which samples were lost, the delay trace gives the
-delivered ones' delays in order, so that sample n of a replay has the fate of sample n of the
-record (the trace wraps around when the run is longer). Written by `quadteleop probe`
-(`probe.prober`) and by `quadteleop import-trace` from:
-
-- a plain delay trace: one delay per line in ms (`lost` or `-` for a lost sample; commas,
-  semicolons or spaces between fields, `column` chosen, `#` comments and a header line
-  allowed: `link.impairment.read_trace_records`);
-- a Mahimahi packet-delivery trace (mm-link): one line per delivery opportunity, the integer
-  millisecond at which 1504 bytes may cross the link, repeated for several in one ms, the
-  whole trace repeating with the period of its last line. A stream of `packet_bytes` samples
-  at `rate_hz` is queued behind it as mm-link queues it (`mahimahi_records`), optionally in
-  a drop-tail queue of `queue_packets`, and each sample's delay is its wait plus
-  `base_delay_ms` (mm-delay).
+Writes a trace profile (a TOML file and the CSV of its records) for `quadteleop probe` and
+`quadteleop import-trace`, from a plain delay trace or a Mahimahi trace, queued as mm-link
+queues it (`mahimahi_records`). Format: README.md, "Measuring a real link"; the Mahimahi queue:
+docs/equations.md, section 11.
 """
 
 from __future__ import annotations

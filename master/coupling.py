@@ -2,9 +2,8 @@
 
     tau = -B q' - K1 q - K (q - ybar(k)),   B, K1, K diagonal and positive (semi)definite
 
-K1 renders y to the operator even when K drives q to ybar; B damps, and its dissipation is what
-PSPM reharvests (so PSPMParams.B must not exceed this B). Its storage is
-1/2 q^T K1 q + 1/2 ||q - ybar||_K^2 (`coupling_potential`).
+B's dissipation is what PSPM reharvests, so PSPM's B must not exceed this B.
+As implemented: docs/equations.md, section 9.
 """
 
 from __future__ import annotations

@@ -1,29 +1,7 @@
-"""Haptic devices behind one interface: the virtual stylus and the Omega.3.
+"""Haptic devices behind one interface (`HapticDevice`): the virtual stylus and the Omega.3.
 
-Device dynamics: docs/equations.md, section 9; processes: README.md, "Real time over zenoh".
-
-The real-time master treats every device alike:
-
-    device.open()                     # connect and configure; forces stay OFF (brakes on)
-    ...                               # the network session, subscriptions, scheduler
-    device.arm()                      # forces on, immediately before the first tick
-    every tick:
-        q, q_dot = device.read()      # master frame (NED-aligned), m and m/s
-        device.apply_force(tau_N)     # held until the next tick; the last gate (below)
-        device.advance(dt_s, hand_N)  # the virtual stylus integrates M q'' = sat(tau) + f + f_wall
-        every CHECK_EVERY_TICKS ticks: device.check()   # watchdog trip, force-off, device gone
-    finally:
-        err = device.close()          # forces off, brakes on, closed; never raises
-
-A physical device's own mechanics do what `advance` does for the virtual one, so there it is a
-no-op and the hand force f is the operator's real hand; the virtual stylus takes the hand force
-the master tick computed (`master.tick`, from the browser's drag or an operator script) as the
-input of `advance`. `simulates_hand` tells the tick which of the two it drives.
-
-`apply_force` is the last gate before the motors (`gate_force`): a non-finite component, or
-one larger than the device's force limit, sends zero force and raises DeviceError, which
-stops the loop; a force whose norm alone exceeds the limit is scaled down, keeping its
-direction. Every DeviceError's text is one line for the operator.
+`gate_force` is the last gate before the motors; a device registers with `register_device` and
+`DEVICE_MODULES`. The life cycle: docs/design.md, "Devices".
 """
 
 from __future__ import annotations

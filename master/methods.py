@@ -1,28 +1,9 @@
 """Passivity methods at the master, behind one interface: none, PSPM, TDPA.
 
-As implemented: docs/equations.md, sections 10 (PSPM) and 13 (TDPA, and the comparison).
-
-Each method is a parameter record (`NoPassivity`, `master.pspm.PSPMParams`,
-`master.tdpa.TDPAParams`) with a state of its own, and the master tick asks it, through the
-dispatchers below, for what `PassivityMethod` lists:
-
-    receive(state, t, q, y)      a fresh y(k): the new set position (and the ledger's debit)
-    observe(state, t, q)         every tick, before the coupling force: PSPM's range of q
-    damp(state, q', dt)          every tick, after it: TDPA's variable damper (its force)
-    limit(state, q, a, F_max)    the force limit, by moving the set position (PSPM) or not
-    charge(state, J)             what an actuator limit kept the force from absorbing
-    set_position(state)          ybar
-    start(E0, t0)                the state at rest (CPython only, as figures)
-    figures(state)               what only this method has, for a run's metrics
-    ledger(state)                E (PSPM), W (TDPA), nan (none)
-    activity(state)              receptions modulated (PSPM), ticks damped (TDPA), 0 (none)
-
-so that the tick, and its compiled twin (core/jit.py), run the same code for all three:
-the dispatchers are `polymorphic` on the parameter record's class.
-
-- `none`: ybar(k) = y(k), held between receptions: active under delay (the baseline);
-- `pspm`: the paper's passive set-position modulation;
-- `tdpa`: ybar(k) = y(k), a passivity observer and a variable damper on the same ledger.
+Each method is a parameter record with a state of its own, which the master tick calls through
+dispatchers `polymorphic` on the record's class, so that the tick and its compiled twin run the
+same code for all three; a new method is its module and one `register` line.
+As implemented, with the interface: docs/equations.md, sections 10 and 13.
 """
 
 from __future__ import annotations

@@ -1,38 +1,10 @@
 """The real-time master process: device, coupling (28) and PSPM at 2 kHz over zenoh.
 
-Every tick (`PeriodicScheduler`, absolute deadlines, sleep then spin) is read, tick, publish:
-
-    read:     the newest y(k) (fresh or not), on a hand tick the newest hand target (browser
-              or replay), q and q' from the device
-    tick:     master_tick (master/tick.py): PSPM, coupling (28), hand, watchdog, monitors:
-              the same function the co-simulation and the tests run
-    publish:  device.apply_force(tau), device.advance(dt, hand force), q(k) when it is due
-
-The feedback arrives in a latest-wins slot filled by zenoh's callback thread; the loop only
-reads it. Status (timing, metrics) goes out at 2 Hz, the fast state for the UI at `state_hz`.
-Commands on `<prefix>/master/control` are records of `channel.control` (`MASTER_COMMANDS`),
-decoded and validated by its codec in the callback and acted on by the loop: `SetCoupling`
-(K, K1, B), `StartRecording` (a new file under a generated name in the recordings directory),
-`StopRecording`, `Replay(name)` (hand targets from a recording of that directory, by the name
-the status lists, from now on), `StopReplay`. Nothing from the network names a path: a message
-with any field the record does not have is refused by the codec. The status is a
-`MasterStatus`, the fast state a `MasterState`. A recording's meta names the channel profile
-and seed that the relay reports (its stats) when the recording starts, the ones of the
-command line only when no relay reports: the web UI changes the relay's profile live, and
-`quadteleop replay` must rebuild the channel that ran.
-
-What the master accepts from the network is its own to judge (README.md, "Real time over
-zenoh" and "Security"): hand targets are clamped to the stylus workspace; gains are taken only
-within `GAIN_BOUNDS` and while the sampled coupling stays passive with a margin
-(`master.tick.MAX_DERATING`); every stream is rate-limited before decoding and follows one sender's
-stream (`LatestReceiver`), so no forged sequence number locks the real slave out; every
-rejection is counted by reason in the status, and refusals are logged at a bounded rate.
-Feedback watchdog: with no fresh y(k) for `feedback_stale_after_s`, ybar is held (as PSPM
-holds it between receptions) and the status says "stale" so that the UI tells the
-operator; the first fresh sample, also from a restarted slave, ends it.
-Reach watchdog: with y(k) arriving but no echo of this master's own q(k) for as long, one line
-says that its q(k) reach no slave (a master given another role's credential or certificate,
-whose publications the hub drops, would otherwise run on silently); one more when they do.
+Each period reads the newest y(k), hand target and device state, runs `master_tick` (the
+function virtual time runs too), applies the force and publishes q(k) when due. Commands
+(`MASTER_COMMANDS`) are validated in the callback and acted on by the loop; hand targets are
+clamped, gains taken only within bounds. Usage: README.md, "Real time over zenoh";
+docs/design.md, "Processes and ticks".
 """
 
 from __future__ import annotations

@@ -1,50 +1,9 @@
-"""Force Dimension Omega.3 as a HapticDevice, through forcedimension-core.
+"""Force Dimension Omega.3 as a HapticDevice, through forcedimension-core (imported by `open`).
 
-Coupling: docs/equations.md, section 9; usage: README.md, "Using a Force Dimension Omega.3".
-
-Axes. The Force Dimension device frame has x toward the user, y to the user's right and z up.
-The master frame is NED-aligned for an operator who faces the device and looks north: pushing
-the handle away is north, to the right is east, down is down. So, by default,
-
-    q_master = R q_device,   R = R_master_device = [[-1, 0, 0], [0, 1, 0], [0, 0, -1]]
-
-(a half turn about y, det R = +1), and a master-frame force goes back as f_device = R^T f_master.
-Any signed permutation with det +1 is accepted (an operator seated elsewhere: 24 of them); a
-reflection (det -1) is refused, since no seating produces one and it would mirror the felt
-forces. R is orthogonal, so f^T q' is the same in both frames and the PSPM's passivity
-carries over to the device.
-
-Life cycle (master.devices):
-
-    open()   SDK loaded, device opened (drdOpen), its type checked (the omega.x family, whose
-             delta base is the Omega.3's: omega.3, omega.6, omega.7; others only with
-             allow_other_devices), calibration checked, DRD regulation stopped into BRAKE
-             mode, forces OFF and brakes ON, gravity compensation, the SDK's force limit
-             (dhdSetMaxForce), the velocity estimator and the firmware watchdog set (read
-             back). Anything failing closes the device again before the error propagates.
-    arm()    zero force, forces on (dhdEnableForce), zero force again: the watchdog starts.
-    check()  dhdGetStatus: the device gone, disconnected or unpowered, or forces found off
-             while armed (the force-off cause named: watchdog, force button, velocity limit,
-             USB, dead-man switch, software) raise DeviceError; the device is then faulted
-             and sends only zero force until it is closed: forces are never re-enabled
-             without a new open() and arm().
-    close()  zero force, forces off, brakes on, drdClose, each attempted whatever the others
-             did; never raises.
-
-Safety. The force limit is min(force_limit_N, the device's rating: 12 N for the omega.x), and
-`force_limit_N` of the device says which, so that the loop limits its forces to it. The
-adapter is the last gate (master.devices.gate_force): a non-finite component, or one above
-the limit, sends zero force and raises DeviceError; a norm above it is scaled down. The SDK
-limits the norm again (dhdSetMaxForce). The watchdog makes the firmware drop forces when no
-force command arrives within `watchdog_s` (default 31.875 ms, its longest, as CHAI3D sets
-it), e.g. when the loop stalls; it is always on (0 would switch it off and is refused).
-Velocity: the SDK's windowed estimate; when a read of it fails, a finite difference of the
-positions over the same window (zero until there are two), and `velocity_failures_max`
-failures in a row raise DeviceError.
-
-forcedimension_core is imported when `open` is called, never before: without the package, or
-without a loadable Force Dimension SDK of the version it needs, open raises DeviceError with
-one line for the operator.
+Maps the device's axes onto the NED master frame (a rotation, never a mirror) and runs the life
+cycle of `master.devices` on the SDK: forces off until `arm`, the firmware watchdog always on,
+every force gated last, zero force on every way out. Usage and guarantees: README.md, "Using a
+Force Dimension Omega.3"; the life cycle: docs/design.md, "Devices".
 """
 
 from __future__ import annotations

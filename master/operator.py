@@ -1,15 +1,7 @@
 """Operator models: what a human does with the stylus, as scripts that react to what they see.
 
-An operator sees the vehicle (its position and velocity, as on the screen or in the room) and
-feels the stylus; it moves its hand, and the hand (a spring-damper, `master.hand`) moves the
-stylus. Commanding the vehicle is rate control: a stylus deflection q asks for a VP velocity
-`eta q` (eq. 21), so to fly toward a goal at speed v the operator holds q = v / eta, with the
-hand ahead of the handle by what the coupling spring K1 pushes back (`compliance`).
-
-`TaskOperator` performs the paper's task (Sec. 5.3) from a list of goals: it is a feedback
-script, not a path, so delay, loss and the obstacle change what it does and how long it takes.
-Operators update their hand target at `operator_hz` and hold it in between, so a recording at
-that rate replays exactly.
+`TaskOperator` flies the paper's task (Sec. 5.3) as a feedback script, not a path; an operator
+holds its hand target between updates at `operator_hz`, so a recording replays exactly.
 """
 
 from __future__ import annotations

@@ -1,32 +1,9 @@
 """Passive set-position modulation (PSPM) of the master's set position (Sec. 4, after eq. 28).
 
+At each reception the set position moves toward y(k) only as far as an energy reservoir, filled
+by what the damping dissipated, can pay, so the master is passive for any delay, loss or value
+of y (Theorem 2). Pure functions of an immutable state; `PSPM` is a stateful wrapper.
 As implemented: docs/equations.md, section 10.
-
-At each reception time t_k of a feedback sample y(k) the set position ybar(k) of the coupling
-(28) is chosen as
-
-    ybar(k) = argmin ||y(k) - ybar||  s.t.  1/2 ||q(t_k) - ybar||_K^2 <= P_old + E(k-1) + D
-    E(k)    = min(E(k-1) + D - (1/2 ||q(t_k) - ybar(k)||_K^2 - P_old), Ebar)
-
-with P_old = 1/2 ||q(t_k) - ybar(k-1)||_K^2 and the reharvested damping dissipation
-D = (1 / (t_k - t_{k-1})) sum_i B_i (max q_i - min q_i)^2 over [t_{k-1}, t_k). By Cauchy-Schwarz
-D never exceeds what B dissipated over that interval, so E(k) >= 0 makes the master passive for
-any delay, loss, reordering or value of y (Theorem 2: int f^T q' dt >= -c^2).
-
-Sampled data: with (28) held over master ticks the loop dissipates a little less than
-q'^T B q'. Harvesting with B, as written, lets a persistent adversary extract up to
-(dt/2) max((K1 + K)/B + B/M) of B's dissipation (1.6 % at the default gains and 2 kHz) beyond
-E(0) plus the stored energy; passing B = `sampled_harvest_damping(...)` keeps the sampled loop
-exactly passive. Saturation: the guarantee assumes the device applies tau as commanded; an
-actuator limit that scaled tau down would make the loop active (B dissipates less than D
-assumes, the springs hold less than P counts), so `pspm_limit` meets the limit by moving ybar
-instead, putting the released spring energy into the reservoir.
-
-The laws are pure functions of an explicit immutable state (`pspm_observe`, `pspm_receive`);
-`PSPM` is a thin stateful wrapper for the 2 kHz loop. Everything is computed with plain floats
-on 3-tuples because that is several times faster than numpy for 3-vectors in CPython. The
-records are `typing.NamedTuple`s of floats, ints and 3-tuples of floats, so that a JIT can type
-them: `PSPMState` marks "not yet" with NaN, never with None (see its docstring).
 """
 
 from __future__ import annotations

@@ -1,23 +1,9 @@
-"""Virtual stylus: a point mass in an Omega.3-like spherical workspace (docs/equations.md sec. 9).
+"""Virtual stylus: a point mass in an Omega.3-like spherical workspace.
 
     M q'' = sat(tau) + f + f_wall
 
-q is the handle position about the workspace centre (device frame aligned with NED), m.
-sat(tau) = tau min(1, F_max / ||tau||) is the actuator's force limit. f_wall is a unilateral
-radial spring-damper on penetration d = ||q|| - R > 0 of the workspace sphere,
-
-    f_wall = -max(0, k_w d + b_w r.q') r,   r = q / ||q||,
-
-which pushes the handle inwards but never pulls it outwards (no sticky wall), so it stores
-energy only while penetrated and otherwise only dissipates.
-
-The step holds sat(tau) and f over dt, as a sampled device controller holds them, and is
-semi-implicit Euler, q(n+1) = q(n) + dt q'(n+1), with the wall taken fully implicitly: its force
-is evaluated at q(n+1), q'(n+1) (backward Euler). A central force at the end point keeps q(n+1)
-on the ray through the free end point q* = q(n) + dt (q'(n) + dt (sat(tau) + f) / M), so the
-implicit step has a closed form along r* = q* / ||q*||. Because the wall energy
-1/2 k_w max(0, ||q|| - R)^2 is convex, the wall then absorbs at least its energy change every
-step, for any k_w and dt (an explicit wall leaks up to 1/2 k_w ||dq||^2 per step).
+The actuator's force limit, and a wall that only pushes inwards, taken implicitly so that it
+never injects energy. As implemented: docs/equations.md, section 9.
 """
 
 from __future__ import annotations

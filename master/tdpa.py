@@ -1,24 +1,9 @@
 """Time-domain passivity (TDPA) at the master's port, on the same energy ledger as PSPM.
 
-As implemented: docs/equations.md, section 13 (after Ryu, Kwon and Hannaford, IEEE T-RA
-20(2), 2004). The set position takes every feedback sample as it is, ybar(k) = y(k), and a
-passivity observer W keeps the account:
-
-    at a reception:  W <- W - dP,  dP = 1/2 ||q - y(k)||_K^2 - 1/2 ||q - ybar(k-1)||_K^2
-    every tick n:    W <- min(W + dt q'^T B_h q', Wbar)     (B_h: sampled harvest damping)
-                     if W < 0 and ||q'|| > v_min:
-                         alpha = min(alpha_max, -W / (dt ||q'||^2))
-                         tau <- tau - alpha q',  W <- W + dt alpha ||q'||^2
-                     else alpha = 0;    W(0) = E(0)
-
-The energy a jump of the set position puts into the coupling spring is debited, what the
-damper B dissipates is credited, and a variable damper alpha pays a deficit back as soon as
-the handle moves. TDPA pays after the fact: while alpha is saturated, or the handle is at
-rest, the deficit waits, so the operator's energy can dip below -E(0) by up to the largest
-pending deficit (-min W). Like PSPM, the ledger is charged what an actuator limit kept the
-force from absorbing (`tdpa_charge`).
-
-Pure functions of an explicit immutable state, on 3-tuples of floats (a JIT can type them).
+The set position takes every y(k) as it comes; a passivity observer W debits the energy its
+jumps put into the coupling spring and credits what the damper dissipates, and a variable damper
+pays a deficit back once the handle moves. As implemented: docs/equations.md, section 13 (after
+Ryu, Kwon and Hannaford, IEEE T-RA 20(2), 2004).
 """
 
 from __future__ import annotations

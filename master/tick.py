@@ -1,23 +1,9 @@
 """One master tick: feedback reception with PSPM, the coupling (28), the hand, the monitors.
 
-As implemented: docs/equations.md, sections 9 and 10.
-
-    y(k) taken this tick?    ybar(k) = PSPM(q(t_k), y(k))    (or ybar = y without PSPM)
-    every tick:              tau = sat(-B q' - K1 q - K (q - ybar))
-    the hand:                f = K_h (h - q) + B_h (h' - q')  (a simulated hand), or -tau
-
-`master_tick` is the only master period there is: the 2 kHz real-time process
-(`master/node.py`: read the device, tick, apply and publish), the virtual-time co-simulation
-(`quadteleop/cosim.py`: link, tick) and the tests call it, with the device's reading and the
-newest samples as inputs. It holds what one level up used to repeat: the rate division (which
-ticks take a hand target and send q(k)), the hand target's reach and timeout, the feedback
-watchdog (no fresh y(k) for `feedback_stale_after_s`: "stale", ybar held) and the passivity
-monitors of Theorem 2 (reservoir minimum, the hand's work int f^T q' dt and its minimum,
-peak hand force). The device itself (its dynamics, its gate) stays behind
-`master.devices.HapticDevice`, which takes the tick's hand force as an input.
-
-Every record here is a `typing.NamedTuple` of floats, ints, bools and 3-tuples, built once
-(parameters) or positionally per tick (states), so that a JIT can type the tick.
+`master_tick` is the only master period (real time, virtual time and the tests call it): the
+rate division, the hand target's reach and timeout, the feedback watchdog and Theorem 2's
+monitors; the device stays behind `master.devices.HapticDevice`.
+As implemented: docs/equations.md, sections 9, 10 and 12.
 """
 
 from __future__ import annotations

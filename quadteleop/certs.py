@@ -1,16 +1,7 @@
 """Certificates for mutual TLS between the processes of a setup (``quadteleop certs DIR``).
 
-One private CA (``ca.pem``, its key ``ca-key.pem``) signs one certificate per role
-(``<role>.pem``, ``<role>-key.pem``) whose subject common name is the role's name: with
-mutual TLS the hub's access control (`channel.security`) recognises a client by that name.
-Any role may be the hub, so every certificate also serves as a server certificate: each
-carries both the serverAuth and clientAuth extended key usages and subjectAltNames for the
-given hosts plus localhost, 127.0.0.1 and ::1 (zenoh verifies the name it connects to
-against them, ``transport/link/tls/verify_name_on_connect``).
-
-Keys are ECDSA P-256 in PKCS#8 PEM, written 0o600; certificates are public (0o644).
-Nothing is ever overwritten: an existing file is refused, in one line, before anything is
-written. Keep ``ca-key.pem`` off the machines that run the setup: it mints identities.
+One private CA signs one certificate per role, the role's name as its common name; nothing is
+ever overwritten. Design: docs/design.md, "Security mechanisms".
 """
 
 from __future__ import annotations

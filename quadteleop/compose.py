@@ -1,16 +1,7 @@
 """The one place where a scenario becomes a master tick, a slave tick and the task.
 
-Every caller builds its ticks here: the virtual-time co-simulation (`quadteleop/cosim.py`),
-the real-time processes (`quadteleop/commands/master.py`, `slave.py`) and the launcher
-(the task it judges). A scenario (`world/scenario.py`) holds the laws' own parameter
-records; this module turns them into the ticks' parameters (`master.tick.master_tick_params`,
-`slave.tick.slave_tick_params`, which check them: Proposition 1's condition (25) for the stylus
-workspace, the tracker's conditions, the rates), the task and its operator. The channel's two
-directions come from the profile, by one seed rule for both clocks
-(`link.profiles.ChannelProfile.build_link`); the web UI draws `scenario_to_dict`'s world.
-It is also the one place that checks what the ticks would refuse: every command composes its
-scenario when it loads it (`quadteleop/commands/common.py`), so a bad file is one line naming
-the file, the table and the key before anything starts.
+Every caller builds its ticks, task and channel here, and every command composes its scenario
+when it loads it: a scenario the ticks would refuse is one line naming the file, table and key.
 """
 
 from __future__ import annotations

@@ -1,29 +1,9 @@
 """Deterministic virtual-time co-simulation of master, channel and slave.
 
-The processes it stands in for: README.md, "Real time over zenoh".
-
-One clock drives everything: link, tick. The master's tick (`master.tick.master_tick`, the
-function the real-time master runs) runs at `master_hz` (2 kHz) on the same virtual stylus
-device as real time, the slave's (`slave.tick.slave_tick`) every `master_hz / slave_hz` ticks
-(1 kHz); q(k) and y(k) go, when the ticks say they are due, through two seeded
-`ImpairedLink`s (one per direction, with the profile's outages), and each receiver hands its
-tick the newest sample that arrived (`LatestReceiver`), as the real-time latest-wins slots do.
-The operator updates its hand target at `operator_hz` from what it sees. The figures of merit
-come from the ticks' own monitors (`quadteleop.metrics`).
-
-Two runtimes, one source (core/jit.py): `_loop` runs a stretch of ticks, with the two
-ticks, the stylus, the task script and the channel's deliveries, compiled by numba (the
-default) or in CPython (`QUADTELEOP_JIT=0`); both give the same numbers. What does not depend
-on the state is drawn ahead, in CPython, by the channel's own code (`_DrawnLink`: each
-sample's delivery times and the receiver's verdict, one stretch at a time), and an open-loop
-operator (a replay, a wiggle) is tabulated at its hand ticks; the task script runs inside the
-loop, as the operator or as the monitor that scores a replay.
-
-Send rates: both streams default to 500 Hz (README.md, "Scenario format (TOML)"). That is
-four master ticks and two slave ticks per sample: fast enough that the held q(k) and the PSPM
-receptions add well under a period of the filter's (22) 10 rad/s double pole to the loop, slow
-enough to be a realistic network load (two 40-byte streams), and the rate at which the paper's
-losses were measured.
+One clock drives the master tick (2 kHz), the slave tick (1 kHz), two seeded links and the
+operator; the loop runs compiled by numba or in CPython with the same results, the channel's
+draws made ahead. As implemented: docs/equations.md, section 12; the processes it stands in
+for: README.md, "Real time over zenoh".
 """
 
 from __future__ import annotations

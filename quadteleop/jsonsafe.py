@@ -1,10 +1,6 @@
-"""Strict JSON for everything quadteleop prints: no NaN or Infinity, ever.
+"""Strict JSON for everything quadteleop prints: no NaN or Infinity, which strict parsers refuse.
 
-`json.dumps` writes a non-finite float as the bare words `NaN`, `Infinity`, `-Infinity`, which
-are not JSON: strict parsers (browsers' `JSON.parse`, `jq`, Python's own `json.loads` with
-`parse_constant` refusing them) reject the whole document. A metric that does not exist (the
-task time of a run that did not complete, the delay statistics of a channel that delivered
-nothing) is NaN inside quadteleop and `null` on the wire:
+A metric that does not exist is NaN inside quadteleop and `null` in what it prints:
 
     >>> dumps({"task_time_s": float("nan"), "goals": (1, 2)})
     '{"task_time_s": null, "goals": [1, 2]}'

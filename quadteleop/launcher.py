@@ -1,22 +1,9 @@
 """`quadteleop run`: start channel relay, slave, master and web UI, supervise, stop cleanly.
 
-The relay listens on `tcp/127.0.0.1:<zenoh port>` and is the hub of the setup; the other
-processes connect to it as zenoh clients. A child that exits is reported with its exit code
-and the others are stopped; Ctrl-C (SIGINT) stops every child with SIGINT, and any still
-alive after `GRACE_S` with SIGKILL, so the whole setup is down within 2 s.
-
-`--headless --replay FILE` runs a recorded operator in real time without a browser, judges
-the task from the vehicle's published state with the same conditions as the virtual-time run,
-and prints the same JSON metrics, then one line saying whether the replay stands (its exit
-status: `quadteleop.replay_verdict`).
-
-Security (README, "Security"): before any child starts, every option is checked and both
-ports are bound once to prove them free, so a taken zenoh port is one error line and never a
-silent join of whatever listens there. The launcher then writes a per-setup credentials file
-(`channel.security.create_credentials`: a random user and password per role, in a private
-directory only this user can read) that every child presents to the hub: another local user
-cannot join, publish or listen. Children die with the launcher, also on `kill -9`: each asks
-the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG) before it runs anything.
+Checks every option and port before any child starts, gives the children per-setup credentials,
+stops them all when one exits or on Ctrl-C, and runs `--headless --replay` with the
+virtual-time metrics. Usage: README.md, "Real time over zenoh"; design: docs/design.md,
+"The launcher".
 """
 
 from __future__ import annotations

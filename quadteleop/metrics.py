@@ -1,15 +1,8 @@
 """The figures of merit of a teleoperation run, defined once for virtual and real time.
 
-The co-simulation (`quadteleop/cosim.py`) reads them from the ticks' monitors directly; the
-launcher's headless run (`quadteleop/launcher.py`) from the same monitors, carried in the
-processes' typed statuses (`channel/control.py`). Both call `teleop_metrics`.
-
-    loss_rate = 1 - (distinct samples the receivers took up) / (samples sent), both streams
-    rms_tracking_error_m = sqrt(mean over slave ticks of |x - p|^2)
-    operator_energy_*_J  = int f^T q' dt of the hand on the device (Theorem 2: >= -E(0) - ...)
-    failsafe_*_s         = when the slave's failsafe last entered hover / land / resumed, s
-                           after the link started (the start of the outages' clock)
-    feedback_*_s         = when the master's feedback watchdog last went stale / came back
+The co-simulation and the launcher's headless run both call `teleop_metrics` on the ticks'
+monitors (real time carries them in the statuses). Definitions: docs/equations.md, sections 12
+and 13.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """Network-impairment sweeps: the paper task over a grid of channels, methods and seeds.
 
-A sweep is a `SweepGrid`: the master's passivity methods, the seeds, and the channels, either
-parametric (every combination of a mean delay, a jitter, a loss rate, a loss burst length and
-a duplicate probability: `parametric_profile`) or a list of packaged or file profiles
-(`link.profiles.load_profile`). Every method runs on the same channel draws (a run's
-channel seed is the grid point's seed). The runs are independent virtual-time
-co-simulations, spread over a dask.distributed cluster. A grid point outside the profiles'
-bounds (a delay beyond `link.profiles.MAX_DELAY_MS`, a loss outside [0, 1], a jitter no
-truncated normal can realise, a burst shorter than its loss rate allows) is a one-line
-ValueError before anything runs.
-
-Every finished run is kept in `OUT/runs/HASH.json`, HASH a hash of the run's full configuration
-(the scenario with its method, the grid point's channel profile, the seed) and of the sources
-(`run_key`): an interrupted sweep started again runs only what is missing and gives the same
-table; a changed scenario, profile or code runs again.
+A `SweepGrid`'s runs are independent co-simulations on a dask.distributed cluster; a grid point
+outside the profiles' bounds is refused before anything runs. Each finished run is kept under a
+hash of its configuration and of the sources (`run_key`), so that an interrupted sweep resumes.
+Usage and outputs: README.md, "Teleoperation in virtual time (Sec. 5.3)".
 """
 
 from __future__ import annotations

@@ -1,41 +1,9 @@
-"""Sessions in MCAP: every stream of a setup with its send and receive times.
+"""Session recordings in MCAP: the recorder, the reader, and what is read back from them.
 
-`SessionRecorder` joins a running setup (any role may listen to the whole prefix; `run
---record-mcap` uses the read-only monitor, the web UI's button its own session) and writes
-each message it hears to one MCAP file, one channel per key, JSON-encoded with a JSON schema
-so that Foxglove plots every field:
-
-    topic             message (every one also has seq, epoch, send_s, recv_s)
-    /master/q         x, y, z       q(k) as the master sent it
-    /relay/q          x, y, z       q(k) as the relay delivered it to the slave
-    /slave/y          x, y, z       y(k) as the slave sent it
-    /relay/y          x, y, z       y(k) as the relay delivered it to the master
-    /master/hand      x, y, z       the web UI's hand target
-    /slave/state      p, v, q_wxyz, vp, mass_kg, thrust_N, failsafe, tracking_error_m
-    /slave/echo       echo_seq, echo_send_s (the round trip's q(k))
-    /master/state,    body: the JSON record as sent (q, hand, felt force, ybar, E, ...;
-    /master/status,   statuses, channel statistics, commands, channel profiles)
-    /slave/status, /channel/stats, /master/control, /slave/control, /channel/profile
-
-`send_s` is the sender's stamp (its `time.monotonic_ns()`), `recv_s` the recorder's, both in
-seconds from the recording's start; the MCAP log time is `recv_s` on the wall clock, the
-publish time `send_s`. A relayed sample keeps its sender's stamp, so `recv_s - send_s` on
-/relay/q is the whole master-to-slave latency, injected delay included. Stamps compare only
-on one host (one monotonic clock): across machines the per-stage latencies are meaningless,
-the per-stream spacing still holds. The metadata record "quadteleop" holds the format, the
-scenario (JSON), the prefix and the clocks' origins; the channel profile and its seed are in
-each /channel/stats message.
-
-Everything heard is hostile until decoded: a payload `channel.wire.decode` refuses, a key the
-setup does not use, the link probe's traffic, or more than MAX_PENDING messages (or
-MAX_PENDING_BYTES) waiting for the writer are counted (`SessionRecorder.counts`), never
-written. Reading (`read_session`)
-treats the file as hostile too: any defect is one line naming the file.
-
-From a recording: `session_operator` gives the hand targets back as an operator recording
-(`quadteleop replay FILE.mcap` replays it exactly like a CSV one), `session_result` the time
-series of `quadteleop.figures.teleop_figures`, and `latency_breakdown` the per-stage
-latencies of each motion the operator started (`quadteleop report FILE.mcap`).
+`SessionRecorder` writes every stream of a running setup that it hears and decodes to one MCAP
+file, with each message's send and receipt stamps; `read_session` reads one as hostile input;
+`session_operator`, `session_result` and `latency_breakdown` give back the operator, the teleop
+figures' series and the per-stage latencies. Format: README.md, "Session recordings (MCAP)".
 """
 
 from __future__ import annotations

@@ -1,30 +1,9 @@
 """Operator recordings: the hand targets of a run, replayable bit for bit.
 
-The format is a text file (CSV with a JSON header), one row per operator update:
-
-    # quadteleop operator recording
-    # meta: {"format": 1, "operator_hz": 250.0, "seed": 0, "scenario": {...}, "channel": {...}}
-    t_s,hand_north_m,hand_east_m,hand_down_m
-    0.0,0.0,0.0,0.0
-    0.004,0.0001,-2.5e-05,0.0
-
-`t_s` is the time of the update, from the start of the run (the target is held until the next
-row); the hand target is where the operator's hand aims the stylus, in the master frame
-(NED-aligned, metres about the workspace centre). Floats are written with `repr`, so they
-round-trip exactly. The meta line is a JSON object: `operator_hz` (required) and whatever the
-composer adds (`quadteleop` stores the scenario, the channel profile and the seed so that a
-replay rebuilds the same run).
-
-Reading checks everything and reports any defect as one line naming the file (and the line
-or the meta key): at most MAX_RECORDING_BYTES of UTF-8 text and MAX_RECORDING_ROWS rows;
-`format`, if given, the integer 1; `operator_hz` a finite number in [MIN_OPERATOR_HZ,
-MAX_OPERATOR_HZ]; `seed`, if given, an integer of at most 63 bits; every row four finite
-numbers, times >= 0 and strictly increasing, hand targets within MAX_HAND_M.
-
-The recordings directory (the only place the real-time master writes recordings and replays
-them from, by name): `write_new_recording` writes under a fresh generated name and never
-overwrites, `list_recordings` lists the names, `resolve_recording` turns a name received
-from the network into a path inside the directory, or refuses it.
+Reads the CSV file (any defect is one line naming the file and the line or meta key), writes
+it, replays it (`ReplayOperator`), and keeps the recordings directory: the only place the
+real-time master writes recordings, under new names, and replays them from, by name
+(`resolve_recording`). Format: README.md, "Operator recording format".
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
-"""Operator recordings with the run they came from (format: `sessions/operator_csv.py`).
+"""Operator recordings with the run they came from: a CSV file or a session's MCAP.
 
-`quadteleop` stores the scenario (the dict its TOML maps onto), the channel profile
-(`ChannelProfile.to_dict()`) and the seed in the meta line, so that `quadteleop replay FILE`
-rebuilds the same run. A file written by hand needs only `operator_hz` in the meta line and the
-rows; a missing scenario means `paper-task`, a missing channel `none`, a missing seed 0.
-`scenario` may also be the name of a packaged scenario (`"paper-task"`) and `channel` the name
-of a shipped profile (`"paper-35ms"`), but never a file: a recording can come from anywhere,
-so it names no file to open (and its channel may not hold a trace `delay.file` either).
-Any other type, or a bad value, is one line naming the file and the meta key.
+`read_recording` gives the scenario, channel, seed and hand targets of either, so that
+`quadteleop replay` rebuilds the run. Format: README.md, "Operator recording format".
 """
 
 from __future__ import annotations

@@ -1,11 +1,7 @@
 """The parts of the passivity-based adaptive backstepping design shared by every controller.
 
-Given the decoding target `nubar` of eq. (12), eq. (13) turns it into the real inputs:
-
-    R^T nubar = (lambda w2, -lambda w1, lambda' + alpha lambda)
-
-so `w1 = -(R^T nubar)_2 / lambda`, `w2 = (R^T nubar)_1 / lambda` and `lambda` is integrated from
-the third row. The mass estimate follows (11) projected onto `[m_min, m_max]`.
+The decoding (13) of nubar into thrust and body rates, the projection of the mass adaptation
+(11), the yaw hold and the initial state. As implemented: docs/equations.md, section 3.
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
-"""Velocity fields V(x) for velocity-field following (paper Sec. 3.1, docs/equations.md sec. 4).
+"""Velocity fields V(x) for velocity-field following (paper Sec. 3.1).
 
-The paper's experiment uses a field whose limit cycle is a horizontal circle (radius 0.9 m at
-1 m height, NED so z = -1). With `s = 1 - (x^2 + y^2) / r^2`:
-
-    V(x) = (-w y + kap x s,  w x + kap y s,  -(z + h))
-
-Inside the circle `s > 0` pushes outward, outside inward, and the rotation `w` circulates; the
-height converges as z' = -(z + h). The Jacobian `J = dV/dx` and its time derivative
-`J' = sum_l dJ/dx_l x'_l` are analytic (the follower's decoding term needs `J' x'`).
+`LimitCycleField`: the paper's horizontal circular limit cycle, with its analytic Jacobian J
+and J'. As implemented: docs/equations.md, section 4.
 """
 
 from __future__ import annotations

@@ -1,14 +1,7 @@
-"""Adaptive backstepping velocity-field following (paper Sec. 3.1, docs/equations.md sec. 4).
+"""Adaptive backstepping velocity-field following (paper Sec. 3.1, eq. (17)).
 
-With `e_v = x' - V(x)` and `V' = J x'`:
-
-    -lambda R e3 = -mhat g e3 + mhat V' - b e_v + nu_e                            (17)
-    nu_e'  = -gamma1 e_v - alpha nu_e;   mhat' = gamma2 e_v^T (g e3 - V')
-    nubar  = -mhat (J' x' + J xhat'') + b (xhat'' - V') + mhat' (g e3 - V')
-             - alpha (mhat V' - b e_v - mhat g e3) + gamma1 e_v
-
-decoded by (13). The paper prints the `b` and `mhat'` terms of `nubar` with a minus sign; these
-signs follow from (12), as in (19).
+Uses the trajectory tracker's decoding (13), bounds and yaw hold. As implemented, with the
+printed paper's signs corrected: docs/equations.md, section 4.
 """
 
 from __future__ import annotations

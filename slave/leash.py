@@ -1,43 +1,9 @@
 """The leash: the command that drives the virtual point, limited by where the vehicle is.
 
-As implemented: docs/equations.md, section 8.1.
-
-Proposition 1 keeps the VP out of an obstacle's standoff; the vehicle is as safe only while it
-tracks the VP. On the ground it does not (the plant holds it on z = 0), and a VP that runs ahead
-leads it, once airborne, along a straight line that may cut through an obstacle. The leash
-bounds the lead: with `r` the horizontal distance from the vehicle to its VP and `u` the
-horizontal unit vector from the vehicle to the VP,
-
-    qbar_L,h = sigma(r) qbar_h - (1 - sigma(r)) |qbar_h| u,     qbar_L,z = sigma(x_z - p_z) qbar_z
-
-`sigma` is 1 up to `slack_m` and falls smoothly to 0 at `length_m`: the operator's horizontal
-command turns, as the lead grows, into one of the same size straight back to the vehicle, so the
-VP waits for its vehicle. Vertically it only scales (a VP above its vehicle slows and stops):
-a vertical leash that turned back made a climb a dive toward a vehicle below its VP. `sigma`
-and `u` are held over the period (functions of p and x at its start), and qbar_L', qbar_L'' are
-the exact derivatives of this map of the filter's outputs, so (21), (23), (24) apply to qbar_L
-unchanged. ||qbar_L|| <= ||qbar|| <= q_max: condition (25) holds for the VP as before. The
-turned-back part, qbar_L,h - sigma qbar_h and its rates (`LeashOutput.back`), moves the VP but
-is kept from the tracker's reference (`slave.tick`): told of it, the tracker copied the VP's
-motion toward the vehicle instead of closing the lead.
-
-Near the ground the descent is limited, so that the vehicle touches down at a bounded speed:
-where the downward command d = eta qbar_L,z exceeds
-
-    v_lim(h) = sqrt((0.7 touchdown)^2 + 2 decel h),   h = -p_z (the VP's height),
-
-the vertical command is v_lim instead, eased onto it over a narrow band (`descent_command`;
-never faster than min(d, v_lim), so (25) still holds): the VP decelerates at `decel` to
-0.7 `touchdown_mps` at the ground. Unlike `A`, the limit acts for as long as the operator pushes
-down, so its rates enter p'' and p''' (`slave.virtual_point.derivatives`), and the tracker is
-told of the deceleration. That bounds the VP; the vehicle, trailing its VP through a reversal
-near the ground or a hop, can still come down faster, so `touchdown_guard_N` bounds the
-vehicle's own descent from its own state: a least thrust once it is faster than its braking
-curve. Taking off (`takeoff_cap_N`, `liftoff_mass_kg`, applied in `slave.tick.slave_step`):
-on the ground the thrust ramps, so that it crosses the weight slowly and the lift-off measures
-the mass, and `level_rates` hold the vehicle level. The clearance the vehicle keeps, and why,
-is in docs/equations.md section 8.1; `slave.potential.eta_limit` and `check_proposition1` size
-eta so that the VP's standoff exceeds the leash.
+Turns the horizontal command back toward the vehicle as the VP's lead grows, slows a VP above
+its vehicle, limits the descent near the ground, and bounds the vehicle's own touchdown and
+takeoff, so that the vehicle, not only its VP, keeps Proposition 1's clearance (25).
+As implemented, with the measurements: docs/equations.md, section 8.1.
 """
 
 from __future__ import annotations

@@ -1,27 +1,9 @@
 """The real-time slave process: filter, VP, potential, tracker and simulated vehicle at 1 kHz.
 
-Every tick is take, tick, publish: the newest q(k) (a latest-wins slot filled by zenoh's
-callback thread), `slave_tick` (slave/tick.py: the failsafe, the laws, the monitors: the same
-function the co-simulation and the tests run), then y(k) and the vehicle state when the tick
-says they are due, and the status at 2 Hz.
-
-Failsafe (in `slave_tick`), when master samples stop arriving (no new q(k) accepted): hover
-after `hover_after_s` (1.5 s), land after `land_after_s` (6 s), resume on the next fresh q(k)
-(also from a restarted master's new stream, which the receiver takes up once the old one has
-been silent for 0.5 s).
-Commands on `<prefix>/slave/control` are records of `channel.control` (`SLAVE_COMMANDS`),
-validated by its codec in the callback and acted on by the loop: `ResetVehicle` (back to the
-start, at rest), `SetAdaptation(on)`, `SetEta(eta_per_s)`, `OperatorFailsafe(mode)` (the
-operator's LAND or HOLD, kept until released: `slave.tick.slave_tick`). The status is a
-`SlaveStatus`.
-
-What the slave accepts from the network is its own to judge: q(k) is clamped to Proposition
-1's q_max inside the tick, so that no q from any peer brings the VP closer to an obstacle
-than the potential allows; eta is taken only within [`ETA_MIN_PER_S`, `eta_ceiling`]
-(condition (25) with a margin and room for the vehicle's leash, `slave.tick.eta_ceiling`)
-and refused otherwise, with the reason in the status; q(k) is rate-limited before decoding and
-follows one sender's stream (`LatestReceiver`), so that no forged or replayed sequence number
-locks the real master out.
+Each period takes the newest q(k), runs `slave_tick` (the function virtual time runs too) and
+publishes y(k), the vehicle state and the status when due. Commands (`SLAVE_COMMANDS`) are
+validated in the callback and acted on by the loop; eta is taken only within [`ETA_MIN_PER_S`,
+`eta_ceiling`]. Usage: README.md, "Real time over zenoh"; docs/design.md, "Processes and ticks".
 """
 
 from __future__ import annotations

@@ -1,24 +1,7 @@
-"""Simulated quadrotors: the paper's "mixed" model and a dynamic variant.
+"""Simulated quadrotors: the paper's "mixed" model (eqs. 1-2) and a dynamic variant.
 
-As implemented: docs/equations.md, section 2.
-
-Mixed quadrotor (eqs. 1-2), NED, `e3 = (0, 0, 1)` down:
-
-    m x'' = -lambda R e3 + m g e3 + delta,     R' = R S(w)
-
-with the thrust `lambda` (N) and the body rates `w` (rad/s) as inputs. `MixedPlant.step` is the
-exact zero-order-hold solution over one step: `R` advances by the exponential map and the
-translation integrates the rotating thrust direction in closed form, so the plant adds no
-integration error of its own and `R` stays on SO(3) to rounding.
-
-The dynamic plant replaces the ideal inputs by what a real airframe does with them: a
-body-rate inner loop acting through rigid-body rotational dynamics, first-order motor lag on
-thrust and torque, and optional linear drag. It shows that the tracker still holds when its
-inputs are not tracked instantly (the paper's Sec. 2 claim).
-
-Both plants rest on the ground plane z = 0 (below ground is z > 0): a vehicle that reaches it
-stops there, loses its downward and horizontal velocity (it does not slide) and takes off again
-as soon as the thrust lifts it.
+The mixed step is exact; the dynamic plant adds a rate loop, motor lag, a thrust limit and drag,
+to show that the tracker holds when its inputs lag. As implemented: docs/equations.md, section 2.
 """
 
 from __future__ import annotations

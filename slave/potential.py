@@ -1,20 +1,7 @@
-"""Obstacle avoidance potentials phi(p) for the kinematic virtual point (paper Sec. 4, (21)-(26)).
+"""Obstacle potentials phi(p) for the kinematic virtual point (paper Sec. 4, (21)-(26)).
 
-Each obstacle's potential is a function of one distance `d`: from a sphere's centre, or
-horizontally from a vertical column's axis,
-
-    phi(d) = (c/4) (d0 - d)^4   for d < d0,   0 otherwise,
-
-with `d0` the influence distance measured from the centre or axis. It is C^3 at `d0`, as (24)
-needs: p''' contains the third derivative of phi. Obstacles in a `PotentialSum` add.
-
-The profile is bounded, so Proposition 1's condition (25), `||grad phi|| > eta q_max`, holds
-only closer than a standoff distance that depends on `eta q_max`: `check_proposition1` verifies
-that this standoff lies outside every obstacle, so the VP cannot reach a surface.
-
-Vectors are 3-tuples of floats in the NED world frame (any 3-sequence, numpy arrays included,
-is accepted as input); matrices are row-major 9-tuples `(h11, h12, h13, h21, ..., h33)`.
-Plain floats, not numpy: these run in a 1 kHz loop, where numpy is slower on 3-vectors.
+Spheres and columns, phi(d) = (c/4)(d0 - d)^4 inside d0; `check_proposition1` and `eta_limit`
+check condition (25) and size eta. As implemented: docs/equations.md, sections 6 and 8.
 """
 
 from __future__ import annotations

@@ -1,14 +1,9 @@
 """Critically damped smoothing filter of the received master position (paper Sec. 4, (22)).
 
-    qbar'' + 2 b' qbar' + k' qbar = k' q(k),    k' = b'^2 (critical damping)
+    qbar'' + 2 b' qbar' + k' qbar = k' q(k),    k' = b'^2
 
-`q(k)` is the latest master position received, held between receptions. The filter turns that
-staircase into a C^1 signal whose qbar, qbar', qbar'' feed the VP (21), (23), (24). Critical
-damping makes its impulse response non-negative with unit integral, so `||qbar|| <= q_max`
-whenever `||q(k)|| <= q_max` (the step used in the proof of Proposition 1).
-
-The step is the exact solution for an input held over dt, so it is exact at any dt for the
-zero-order-hold input that the receiver produces. Plain floats, 3-tuples, NED world frame.
+A C^1 signal for the VP with ||qbar|| <= q_max (Proposition 1); the step is exact for an input
+held over dt. As implemented: docs/equations.md, section 5.
 """
 
 from __future__ import annotations

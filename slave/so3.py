@@ -1,10 +1,7 @@
 """Rotations on SO(3) with plain floats: the exponential map and the few products the laws need.
 
-A rotation matrix `R_world_body` is carried as a row-major 9-tuple
-`(r11, r12, r13, r21, r22, r23, r31, r32, r33)`; a 3-vector as a 3-tuple. Plain floats are
-several times faster than numpy for 3-vectors in CPython, and these run at 1-2 kHz.
-Quaternions appear only at the edges (`quat_wxyz`, for viser). The world frame is NED (z
-down), so gravity is +G_MPS2 along z: one value for the simulated vehicle and the controller.
+A rotation `R_world_body` is a row-major 9-tuple and a vector a 3-tuple; quaternions appear only
+at the edges (`quat_wxyz`). G_MPS2 is the one gravity of the vehicle and the controller.
 """
 
 from __future__ import annotations

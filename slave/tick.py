@@ -1,36 +1,10 @@
 """One slave tick: failsafe, filter, virtual point, tracker, simulated vehicle, monitors.
 
-As implemented: docs/equations.md, sections 2-8.
-
     q(k) --(22)--> qbar --(21), (23), (24)--> p, p', p'', p''' = x_d --(18)-(20), (13)--> lambda, w
     --(1), (2)--> x, and back  y = (x' + grad phi(p)) / eta   (27)
 
-`slave_tick` is the only slave period there is: the 1 kHz real-time process
-(`slave/node.py`: take q, tick, publish), the virtual-time co-simulation
-(`quadteleop/cosim.py`: link, tick) and the tests call it. Around the laws' period
-(`slave_step`) it holds the rate division (which ticks send y(k) and the vehicle state), the
-tracking and clearance monitors, and the failsafe, when no fresh q(k) has been taken:
-
-  - after `hover_after_s` (default 1.5 s, well above the worst expected delay, 600 ms, and the
-    longest loss bursts of the paper's 81 % channel) the VP is brought to rest: q := 0, so
-    p' = -grad phi and the vehicle hovers where it is;
-  - after `land_after_s` (default 6 s) the VP descends at `land_speed_mps` until the vehicle
-    rests on the ground;
-  - the next fresh q(k) (a newer sample, or a restarted master's new stream, which the receiver
-    takes up once the old one has been silent for 0.5 s) resumes normal operation at once.
-The times the failsafe last entered hover and land, and last resumed, are monitors too, so
-that virtual time tests the failsafe on the code that flies (the latest ones: a real-time slave
-that starts before its master hovers once at start-up, and an outage's transitions follow).
-
-`slave_step` enforces Proposition 1's premise itself: q(k) is clamped to the ball of radius
-`SlaveParams.q_max_m` (the stylus workspace for which condition (25) was checked) before it
-enters the filter, so no q(k) from any peer can push the VP, and with it the vehicle, into an
-obstacle. The ground bounds the virtual point from below (z <= 0 in NED): an operator who keeps
-pushing down after touchdown does not bury the reference in the floor, so the vehicle can take
-off as soon as the operator asks.
-
-Every record is a `typing.NamedTuple` (floats, ints, bools, 3-tuples and nested records), built
-once (parameters, by `slave_tick_params`, which checks them) or positionally per tick (states).
+`slave_tick` is the only slave period, for every caller; `slave_step` clamps q(k) to q_max
+(Proposition 1's premise). As implemented: docs/equations.md, sections 2-8 and 12.
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
-"""Adaptive backstepping trajectory tracking (paper Sec. 3.2, docs/equations.md section 3).
+"""Adaptive backstepping trajectory tracking (paper Sec. 3.2, eqs. (18)-(20), (10), (11), (15)).
 
-With `e = x - x_d`, `y1 = e' + eps e`:
-
-    nu     = mhat x_d'' - b e' - k e                                            (18)
-    -lambda R e3 = -mhat g e3 + nu + nu_e                                       (18, (6))
-    mhat'  = gamma2 y1^T (g e3 - x_d'')   projected onto [m_min, m_max]         (11)
-    xhat'' = -(lambda / mhat) R e3 + g e3                                       (15)
-    nubar  = -mhat x_d''' + b (xhat'' - x_d'') + k e' + mhat' (g e3 - x_d'')
-             - alpha (mhat x_d'' - b e' - k e - mhat g e3) + gamma1 y1          (19-20)
-
-decoded into `(lambda, w)` by (13) (`slave.backstepping.decode`). `nu_e` is never integrated: it
-is `-lambda R e3 + mhat g e3 - nu` at every instant, and (10) holds through (13).
+`tracker_step` (numpy front: `BacksteppingTracker`) computes nubar of (19)-(20), decoded by
+(13) in `slave.backstepping`. As implemented, with the printed paper's typos corrected:
+docs/equations.md, section 3.
 """
 
 from __future__ import annotations

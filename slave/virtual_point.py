@@ -1,13 +1,8 @@
 """Kinematic virtual point (VP) and haptic feedback (paper Sec. 4, (21), (23), (24), (27)).
 
-    p'   = eta qbar - grad phi(p)                                  (21)
-    p''  = eta qbar' - H(p) p'                                     (23)
-    p''' = eta qbar'' - H(p) p'' - (dH/dt) p'                      (24)
-    y    = (x' + grad phi(p)) / eta                                (27)
-
-The operator's (filtered) deflection qbar commands the VP's velocity; the potential phi pushes
-it away from obstacles, and the tracker follows x_d = p with x_d', x_d'', x_d''' = p', p'', p'''.
-Plain floats, 3-tuples, NED world frame; time enters only as dt.
+The VP's velocity is p' = eta qbar - grad phi(p) (21), with p'' and p''' by (23) and (24) for
+the tracker; the feedback is y = (x' + grad phi(p)) / eta (27). As implemented:
+docs/equations.md, sections 6 and 7.
 """
 
 from __future__ import annotations

@@ -1,12 +1,7 @@
 """A gain the panel sent, and the node's answer to it, read from the node's status.
 
-The master and the slave take gains only within their own bounds (the slave's eta within
-Proposition 1's condition (25)), which the UI does not know: eta = 60 passes the field's
-bounds and the slave refuses it. Its status then counts one more refusal, of that command,
-with the reason; a taken value shows as the value in force. `answer` reads which it was, so
-that the panel says it next to the field and puts the field back to the value in force (the
-field kept showing 60, with the refusal only in the status). Pure: the UI loop passes the
-status as JSON.
+`answer` says whether the node took the value or refused it, and why, so the panel can put the
+field back. Design: docs/design.md, "Web UI", "Status".
 """
 
 from __future__ import annotations

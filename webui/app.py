@@ -1,25 +1,7 @@
 """The web UI process: a viser 3D scene, the browser virtual stylus, controls and live plots.
 
-    slave/state (VEHICLE_STATE ~60 Hz) --> scene: vehicle, VP, trail, failsafe; plots
-    master/state (JSON ~60 Hz)         --> console: stylus q, felt force; plots
-    */status, channel/stats (2 Hz)     --> status panel, channel plots, channel fields
-    browser: drag handle, keys, panel  --> master/hand (HAND_TARGET, 60 Hz while a browser
-                                           is connected), master/control, slave/control,
-                                           channel/profile
-
-Only this origin (and `--allow-origin` ones) may load the page and open the websocket, with
-the token where one is required (`webui.guard`); every GUI value is checked before use and
-no GUI input can end the process (`webui.inputs`, `WebUI._guarded`).
-
-The scene is drawn in NED (`set_up_direction("-z")`, see `webui.scene`): poses from the wire
-go to viser unchanged. One thread, the UI loop at `UiOptions.loop_hz`, owns the scene and all
-publishing; viser's callbacks only record intent (`webui.gui`). The UI holds no control law:
-the stylus dynamics, coupling and PSPM run in the master, which this process only feeds with
-hand targets.
-
-Commands to the master and the slave are spaced by `CONTROL_GAP_S`: each node polls its
-control key at 10 Hz into a latest-wins slot, so two commands closer than 0.1 s would lose
-the first.
+One UI loop thread owns the scene and all publishing; the UI holds no control law. Usage:
+README.md, "The web UI"; design: docs/design.md, "Web UI".
 """
 
 from __future__ import annotations

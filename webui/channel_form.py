@@ -1,18 +1,8 @@
 """The channel controls of the panel, as a channel profile and back.
 
-The operator sets four numbers: the mean one-way delay and its jitter (standard deviation),
-the loss rate and the mean burst length of losses. They become a `ChannelProfile` dict (the
-layout of the profile TOML files, which the relay takes on `<prefix>/channel/profile`):
-
-    jitter 0            delay constant = mean
-    jitter s > 0        delay a normal truncated to [max(0, mean - 3 s), mean + 3 s] whose
-                        realised mean and std are (mean, s)
-    burst 1             independent (Bernoulli) losses at the rate
-    burst L > 1         Gilbert-Elliott losses: mean loss rate, mean run of L lost samples
-
-Both directions (q and y) get the same profile, as the relay applies one profile to both.
-The running relay's profile (its stats carry it) maps back onto the four numbers, so that
-the panel shows what the channel does, whoever configured it.
+Mean delay, jitter, loss rate and burst length become a profile for both directions, and the
+relay's profile maps back onto them. The mapping: docs/design.md, "Web UI", "The browser
+stylus and the channel fields".
 """
 
 from __future__ import annotations

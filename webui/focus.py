@@ -1,27 +1,7 @@
 """The flight keys fly the vehicle whatever panel control was used last.
 
-The page's hotkeys are viser commands (`add_command(hotkey=...)`); viser's client binds
-them with Mantine's `useHotkeys`, which ignores every key whose target is an INPUT, a
-TEXTAREA, a SELECT or a contentEditable element. A panel control keeps the keyboard focus
-once used: a dropdown (Mantine's searchable Select is a text input), a number field, a
-checkbox. So after choosing a channel profile with the mouse, I/J/K/L went into the
-dropdown's search ("paper-500msiii") and the vehicle did not move; after a click on a
-button, Space (LAND) also clicked that button again.
-
-viser offers no hook on its key handling, so the page gets a small key handler of its own
-(sent once through viser's `RunJavascriptMessage`, as viser itself sends plotly.js; it stays
-in the messages every new or reconnecting client receives, and installs itself once per
-page). In the capture phase, before any control sees it, a flight key (no Ctrl, Alt or Meta)
-whose target is a focused control is taken from that control: the event is cancelled, the
-control blurred, and the same key dispatched again from the page's body, where viser's
-hotkeys take it. Only a text being edited keeps its keys: a textarea, a contentEditable
-element, a text input that is neither a number field nor a closed dropdown (an open
-dropdown's search, the command palette's).
-
-Nothing is timed. Disabling the dropdown for a moment after a choice (so that the browser
-drops its focus) depends on the page rendering the disabled state: viser's client applies
-the server's messages in its render loop, and a page slow to render (swiftshader, a busy
-machine) takes "disabled" and "enabled" in one batch, never disabled in between.
+A key handler sent to the page takes a flight key from a focused control and dispatches it
+again from the page's body. Design: docs/design.md, "Web UI", "Keys".
 """
 
 from __future__ import annotations

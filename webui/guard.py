@@ -1,44 +1,9 @@
 """Who may load the page and open the websocket: Host, Origin and token checks.
 
-A browser lets any page open a websocket to any address, sending the page's own Origin, and
-viser's server accepts every one: a page on another site could fly the vehicle. DNS
-rebinding gets past a check of the Origin alone (evil.example resolves to 127.0.0.1, so the
-page's origin is http://evil.example:PORT and its requests name Host evil.example:PORT).
-Each HTTP request and websocket upgrade is therefore admitted only when
-
-- its Host header is one of the names the server is reached by: 127.0.0.1:PORT,
-  localhost:PORT and [::1]:PORT on loopback, the listen host:PORT otherwise, plus the hosts
-  of the `--allow-origin` URLs;
-- its Origin, when present, is http://<Host> or an allowed origin; a websocket without an
-  Origin (not a browser) must present the token;
-- the token, when one is required (listening beyond loopback, or `--require-token`), is
-  in the query (`?token=...`) or is the path's first segment (`/TOKEN/...`), compared with
-  hmac.compare_digest.
-
-The browser carries the token in the URL's path, never in a cookie. Cookies are scoped by
-host, not port: a token cookie for 127.0.0.1 reaches every other server on 127.0.0.1 (another
-local user's), and that server's own images and fetches are same-site, so SameSite=Strict
-does not hold it back. A URL's path goes only to the server the URL names. So the printed
-URL's page load (`/?token=...`) is redirected to `/TOKEN/`, and the UI is served under that
-path (the guard cuts the prefix off before viser's handler sees it): viser's client opens
-its websocket at the page's URL with the query cut off (`ws://HOST/TOKEN`) and loads
-anything else relative to the page, so the token travels with every request to the UI and
-with none to anyone else. A token cookie left by an earlier version is expired when seen.
-
-Refusals get HTTP 403, are counted by reason and logged, at most a few lines per 10 s. The
-pages served carry headers that forbid framing them on another site (a framed UI would be
-same-origin inside the frame and could be clicked through by a page on top) and keep the
-token out of Referer headers.
-
-The hook: viser (1.1.1) builds its server with `websockets.asyncio.server.serve(...,
-process_request=viser_http_server)` inside a closure and offers no hook of its own. websockets'
-`Server` reads its `process_request` attribute at every connection (`Server.conn_handler`),
-so `install_guard` finds viser's `Server` object once it listens and wraps that attribute:
-the check runs before viser's HTTP handler (the page) and before every websocket upgrade.
-Connections accepted in the moment between viser's bind and the wrap are closed (clients
-reconnect through the guard). It fails closed (WebUIError, and viser stopped) when it cannot
-find exactly one such server, and tests/test_webui_security.py fails if a viser upgrade
-serves a foreign origin anyway.
+`install_guard` puts the check in front of viser's page and every websocket upgrade: the Host
+one of the server's own names (against DNS rebinding), the Origin its own or an allowed one, the
+token in the URL's path or query, never in a cookie. Refusals are HTTP 403, counted and logged.
+Design: docs/design.md, "Web UI", "Admission" (the reasons, and the hook into viser).
 """
 
 from __future__ import annotations

@@ -1,18 +1,7 @@
 """The control panel: stylus, channel, gains, recording, live plots and status.
 
-viser runs GUI callbacks on its event loop or in a thread pool, so callbacks here only record
-intent: a drag pose in `HandleIntent`, a key press or a button click appended to a bounded
-queue. Value inputs (numbers, checkboxes, dropdowns) need no callback at all: the UI loop
-reads their values and acts once a value has settled (`Settled`), so that typing "50" sends
-one profile, not "5" and then "50".
-
-Nothing a browser sends is trusted (`webui.inputs`): value inputs are read through
-`Checked` (their bounds kept here), a button group's value must be one of its options, and
-the drag handle's pose must be three finite numbers; anything else is refused and counted.
-
-Recordings are the master's: the panel never names a path. Record asks the master to record
-under a name of its own choosing; the master's status lists its recordings, which fill the
-dropdown, and Replay asks it to replay the chosen one by name.
+Callbacks only record intent; value inputs are read, through their checks, once settled; the
+panel never names a path. Design: docs/design.md, "Web UI", "Threads" and "Inputs".
 """
 
 from __future__ import annotations

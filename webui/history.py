@@ -1,13 +1,8 @@
 """Time histories for the live plots, and the channel's realised delay and loss per window.
 
-`History` is a fixed-size ring of (time, values) rows: memory and the cost of one plot update
-are bounded whatever the run length. `ChannelWindow` turns the relay's cumulative statistics
-(since its last reconfiguration, published every 0.5 s) into per-interval values:
-
-    loss  = (dropped_1 - dropped_0) / (received_1 - received_0)
-    delay = (mean_1 n_1 - mean_0 n_0) / (n_1 - n_0),   n = received - dropped (delivered)
-
-so that a change of profile shows within one interval rather than being averaged away.
+`History` is a fixed-size ring; `ChannelWindow` turns the relay's cumulative statistics into
+per-interval values. Design: docs/design.md, "Web UI", "The browser stylus and the channel
+fields".
 """
 
 from __future__ import annotations

@@ -1,14 +1,7 @@
 """The operator's heads-up readout: the numbers a pilot flies by, in the panel's first folder.
 
-The position (north, east), altitude, speed, the distance from the vehicle to the nearest
-obstacle surface, the felt force, the reservoir, the channel's measured delay and loss, a
-timer from the flight's start (the vehicle's first motion, `FLIGHT_START_MPS`), and the task's
-goals ticked off with the time each was reached, the next one with how far it is, in which
-direction, what counts as reached, and why a landing did not count. The goals are scored
-from the vehicle's published state by the task monitor the composer hands over
-(`quadteleop` builds it from the scenario: the UI never imports the scenario module); without
-one, the readout says the task is not tracked. Pure text from plain values: the UI loop
-calls `hud_markdown` at the status rate.
+Pure text from plain values; the goals are scored by the task monitor the composer hands over.
+What it shows: README.md, "The web UI".
 """
 
 from __future__ import annotations

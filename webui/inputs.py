@@ -1,18 +1,7 @@
 """Every GUI value is checked on the server before the UI loop uses it.
 
-A browser (or a crafted websocket client) can send any value for any GUI element: viser
-casts it to the widget's type (`float("inf")`, `str(...)`, `bool(...)`) and stores it, and
-its own props (min, max, options) can be overwritten by the same message. So the bounds
-are kept here, not read back from the widget, and each read is checked: a number finite and
-within [min, max], a dropdown's value one of its options, a checkbox a bool, a text of
-bounded length. A refused value is not clamped: the widget is reset to the last good
-value, a note says why, the refusal is counted and logged (rate-limited), and the UI loop
-goes on with the good value.
-
-`filter_gui_updates` puts a filter in front of viser's handler of GUI updates: the browser
-only ever sends `{"value": ...}`, so an update of any other property (min, max, options,
-and viser's internal callback lists) is refused and counted there, and an update that
-viser cannot cast (a string for a number) is counted instead of raising in viser's task.
+The bounds are kept here; a refused value resets its widget and is counted, and
+`filter_gui_updates` refuses any update but a value's. Design: docs/design.md, "Web UI", "Inputs".
 """
 
 from __future__ import annotations

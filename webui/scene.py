@@ -1,18 +1,7 @@
 """The 3D scene: world, vehicle, virtual point, trail, and the master's console.
 
-The scene is drawn in NED directly: `set_up_direction("-z")` makes viser show -z as up, so
-every position and quaternion from the wire (NED world, FRD body) goes to viser unchanged,
-and the ground is the plane z = 0. The vehicle node's pose is (x, R_world_body); its model,
-built from primitives in the body frame, is an X quadrotor: two crossed arms, four rotor
-discs (front pair red), a body and a heading arrow along body x (forward).
-
-The master's side is drawn as a console beside the arena: the stylus workspace sphere,
-`ConsoleLayout.scale` times larger than the real one (0.08 m would be invisible next to a
-3 m arena), with axes aligned with the world's (north, east, down), so that pushing the
-handle north flies the vehicle north. In it: the stylus q (a ball), the hand target h (the
-drag handle, a viser transform gizmo), the hand's spring between them, and the felt force
-(the device force of the master, what the operator's hand holds against) as an arrow whose
-length and colour grow with its magnitude (`force_arrow`).
+Drawn in NED directly (viser's up is -z), with the stylus workspace enlarged beside the arena.
+Design: docs/design.md, "Web UI", "The scene".
 """
 
 from __future__ import annotations

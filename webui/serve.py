@@ -1,13 +1,7 @@
 """Start viser on exactly the host and port asked for, or fail with one line.
 
-viser listens on 0.0.0.0 by default and, when its port is taken, silently tries the next
-ones: an operator could then drive a vehicle from a page nobody meant to open, or open the
-wrong one. Here the host is always explicit (127.0.0.1 unless the operator says otherwise),
-the port is checked before viser starts and again after (`get_port`), and a taken port is a
-`WebUIError`. viser's "share" button, which would open a public tunnel to the UI, is hidden
-and its requests refused. Before `start_viser` returns, the admission guard (`webui.guard`:
-Host, Origin, token) stands in front of viser's page and websocket. viser's own banner (its
-URLs, without the token) is not printed: the UI prints its URL once, with the token.
+No 0.0.0.0 by default, no next free port, no "share" tunnel; the admission guard stands in
+front before `start_viser` returns. Design: docs/design.md, "Web UI", "Serving".
 """
 
 from __future__ import annotations

@@ -1,16 +1,7 @@
-"""The status panel: links to master, slave and channel, the failsafe, the loops' timing,
-and what each node rejected or refused.
+"""The status panel: the links, the failsafe, the loops' timing, what each node refused.
 
-Each process publishes a JSON status at 2 Hz; a link is "up" while its newest status is less
-than `LATE_S` old, "late" (said as information) up to `LOST_S`, "lost" after that, "stopped"
-after a status marked final, "not seen" before the first. A link judged lost stays lost until
-`RECOVER_STATUSES` statuses have arrived again (`Liveness`): one status held up in a stalled
-hub or host does not make a dead process look alive. Pure formatting: the UI loop passes what
-it holds and shows the text.
-
-Every field comes from the network and is untrusted: a field of the wrong type is ignored,
-nothing here raises, and text from a message goes through `plain` (viser renders raw HTML
-in markdown, so a status could otherwise put a script in the operator's page).
+Pure formatting of untrusted statuses: a link's liveness (`Liveness`), every text through
+`plain` (viser renders raw HTML). Design: docs/design.md, "Web UI", "Status".
 """
 
 from __future__ import annotations

@@ -1,18 +1,8 @@
 """The browser virtual stylus: where the operator's hand aims the master's handle.
 
-The hand target h (master frame, NED-aligned, metres about the workspace centre) is what the
-master's `stylus` device pulls its handle towards through the hand model
-f = K_h (h - q) + B_h (h' - q'); the handle q lags h as the coupling force pushes back, and
-the UI draws both. Three inputs set h:
-
-- the drag handle (viser transform controls) in the scene's console, drawn `scale` times
-  larger than the real workspace: h = p_console / scale while dragging;
-- keys and the panel's buttons, each a step of `step_m` along north, east or down;
-- "centre" (and, by default, letting go of the handle): h = 0, the hand releases the stylus
-  to its centring spring K1, and the vehicle comes to rest.
-
-h is kept inside the workspace sphere |h| <= radius_m, as a real hand cannot push the handle
-farther than the device's wall. No dynamics here: the master integrates the handle.
+The drag handle, keys and buttons set the hand target h, kept inside the workspace sphere; the
+master integrates the handle. Design: docs/design.md, "Web UI", "The browser stylus
+and the channel fields".
 """
 
 from __future__ import annotations

@@ -1,12 +1,7 @@
 """What the web UI draws of the world, read from a plain dict (`scenario_to_dict`'s).
 
-The UI never imports the scenario module (`quadteleop` composes, nothing imports it): the
-composer hands over `world.scenario.scenario_to_dict(Scenario)`, and `world_from_dict`
-reads the few keys drawn here. Keys it does not draw (rates, operator, ...) are ignored; a key
-it draws that has the wrong type or an out-of-range value raises a one-line ValueError naming
-the key, e.g. ``world: obstacles[0].radius_m must be a number > 0 (got -1)``.
-
-All positions NED (north, east, down) in metres; an altitude of 1 m is z = -1.
+The UI never imports the scenario module: the composer hands over the dict, and
+`world_from_dict` reads the few keys drawn here, refusing a bad one in one line.
 """
 
 from __future__ import annotations

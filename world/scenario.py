@@ -1,21 +1,9 @@
 """Teleoperation scenarios: a TOML file decoded onto the laws' own parameter records.
 
-A scenario fixes the world (obstacles, landing pads, start point), the gains and rates of
-master and slave, the channel profile and the operator. It holds the laws' own records, built
-once here: `master` is the master's `MasterParams`, `slave` the slave's `SlaveParams` (its
-potential holds the obstacles; its q_max is Q_MAX_RADII workspace radii), so every default lives
-in one place, the record. The file's tables are records of their own (`ScenarioTable` and the
-tables it holds, their fields annotated with ranges and units), read by the one decoder
-(`core.records.decode`): an unknown key or a value out of its range is one line naming the file
-and the key. The format is README.md, "Scenario format (TOML)"; `world/scenarios/paper-task.toml`
-is its commented example. `scenario_to_dict` writes a scenario back (recordings, the web UI).
-
-Checks beyond each field's own: each rate divides the rate it is derived from; the start lies
-above (or on) the ground and outside every obstacle and its influence; no pad's centre lies
-inside an obstacle. What the ticks would refuse (Proposition 1, the tracker's conditions, the
-initial mass estimate) is checked by the composer (`quadteleop/compose.py`), the one place that
-builds them. A file that is not UTF-8, not TOML (or JSON) or larger than MAX_SCENARIO_BYTES is
-refused in one line.
+A scenario fixes the world, the gains and rates, the channel profile and the operator. This
+module checks what concerns the world (rates that divide, a start and pads outside the
+obstacles); the composer, what the ticks would refuse. Format: README.md, "Scenario format
+(TOML)"; `world/scenarios/paper-task.toml` is its commented example.
 """
 
 from __future__ import annotations

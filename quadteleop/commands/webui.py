@@ -1,11 +1,7 @@
 """`quadteleop webui`: the web UI process (webui/app.py) of a running setup.
 
-It draws the scenario's world (a packaged name, a TOML file, or the JSON `run` writes), listens
-on 127.0.0.1 unless `--host` says otherwise (with a warning), on exactly `--port` (a taken port
-is an error, never another port). Only the UI's own origin may use it, plus each
-`--allow-origin URL`; the URL needs the token (`?token=...`, printed): $QUADTELEOP_WEBUI_TOKEN
-if set (so a launcher can pass it without showing it in `ps`), else a random one; `--no-token`
-drops it, on loopback only.
+The token is $QUADTELEOP_WEBUI_TOKEN if set (so that a launcher can pass it without showing it
+in `ps`), else a random one. Usage: README.md, "The web UI".
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
     q(k) --(22)--> qbar --(21), (23), (24)--> p, p', p'', p''' = x_d --(18)-(20), (13)--> lambda, w
     --(1), (2)--> x, and back  y = (x' + grad phi(p)) / eta   (27)
 
-`slave_tick` is the only slave period, for every caller; `slave_step` clamps q(k) to q_max
-(Proposition 1's premise). As implemented: docs/equations.md, sections 2-8 and 12.
+`slave_tick` is the only slave period, for every caller and any number of vehicles (one is a
+group of one, `group_step`); q(k) is clamped to q_max (Proposition 1's premise). As
+implemented: docs/equations.md, sections 2-8, 12 and 14.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Kinematic virtual point (VP) and haptic feedback (paper Sec. 4, (21), (23), (24), (27)).
 
 The VP's velocity is p' = eta qbar - grad phi(p) (21), with p'' and p''' by (23) and (24) for
-the tracker; the feedback is y = (x' + grad phi(p)) / eta (27). As implemented:
-docs/equations.md, sections 6 and 7.
+the tracker; the feedback is y = (x' + grad phi(p)) / eta (27). A group's VPs run the same
+stages coupled (`group_derivatives`). As implemented: docs/equations.md, sections 6, 7, 14.
 """
 
 from __future__ import annotations

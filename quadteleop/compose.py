@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from core.vec import Vec3
 from master.operator import (
     OPERATORS,
     Goal,
@@ -20,8 +21,9 @@ from master.operator import (
     Touch,
 )
 from master.tick import MasterParams, MasterTickParams, master_tick_params
+from slave.group import GroupParams, centred
 from slave.leash import LIFTOFF_TOLERANCE
-from slave.tick import SlaveParams, SlaveTickParams, slave_tick_params
+from slave.tick import LONE, SlaveParams, SlaveTickParams, slave_tick_params
 from world.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
 
 
@@ -60,13 +62,20 @@ def build_slave(
     Proposition 1 for the stylus workspace, the tracker's conditions, the rates, the initial
     mass estimate (`_check_mass_init`); the failsafe's defaults."""
     r = scn.rates
+    laws = scn.slave if laws is None else laws
+    fleet = scn.fleet
     try:
-        _check_mass_init(scn, scn.slave if laws is None else laws)
+        for k, v in enumerate(fleet):
+            who = f"vehicles[{k}].mass_init_kg" if scn.vehicles else "mass_init_kg"
+            mass = v.mass_kg or laws.plant.mass_kg
+            _check_mass_init(laws, v.start, v.mass_init_kg or scn.mass_init_kg, mass, who)
         return slave_tick_params(
-            scn.slave if laws is None else laws,
+            laws,
             rate_hz=r.slave_hz,
             y_send_hz=r.y_send_hz,
             state_hz=state_hz,
+            group=group_params(scn),
+            masses_kg=tuple(v.mass_kg or laws.plant.mass_kg for v in fleet),
         )
     except ValueError as exc:
         raise ValueError(f"{where or _named(scn)}: slave: {exc}") from None
@@ -76,25 +85,39 @@ def _named(scn: Scenario) -> str:
     return f"scenario {scn.name}"
 
 
-def _check_mass_init(scn: Scenario, laws: SlaveParams) -> None:
+def group_params(scn: Scenario) -> GroupParams:
+    """The group's terms of the potential (one vehicle: none), its offsets centred."""
+    if not scn.vehicles:
+        return LONE
+    g = scn.group
+    offsets = centred([v.offset for v in scn.vehicles])
+    return GroupParams(g.avoid_gain, g.avoid_distance_m, g.formation_gain, offsets, g.separation_m)
+
+
+def fleet_start(scn: Scenario) -> tuple[tuple[Vec3, ...], tuple[float, ...]]:
+    """Each vehicle's start and initial mass estimate, for `slave_tick_init`."""
+    fleet = scn.fleet
+    return (
+        tuple(v.start for v in fleet),
+        tuple(float(v.mass_init_kg or scn.mass_init_kg) for v in fleet),
+    )
+
+
+def _check_mass_init(laws: SlaveParams, start: Vec3, m0: float, m: float, key: str) -> None:
     """The initial mass estimate lies within the tracker's projection bounds; a start in the
     air near obstacles needs it within LIFTOFF_TOLERANCE of the vehicle's mass, as only a
     lift-off measures the mass (`slave.leash`) and the tracker's transient from a wrong one is
     not bounded by the leash."""
-    m0 = scn.mass_init_kg
     lo, hi = laws.limits.mass_bounds_kg
     if not lo <= m0 <= hi:
-        raise ValueError(
-            f"mass_init_kg = {m0:g} is outside the tracker's mass bounds [{lo:g}, {hi:g}] kg"
-        )
-    m = laws.plant.mass_kg
+        raise ValueError(f"{key} = {m0:g} is outside the tracker's mass bounds [{lo:g}, {hi:g}] kg")
     if (
         laws.potential.obstacles
-        and scn.start[2] < 0.0
+        and start[2] < 0.0
         and abs(m0 - m) > LIFTOFF_TOLERANCE * m * (1.0 + 1e-9)
     ):
         raise ValueError(
-            f"mass_init_kg = {m0:g} kg is more than {100 * LIFTOFF_TOLERANCE:g} % off the "
+            f"{key} = {m0:g} kg is more than {100 * LIFTOFF_TOLERANCE:g} % off the "
             f"vehicle's {m:g} kg for a start in the air near obstacles (the tracker's transient "
             "from it is not bounded by the leash): start on the ground (start z = 0), where "
             "the lift-off measures the mass"
@@ -121,8 +144,15 @@ def compose(scn: Scenario, where: str | None = None) -> Composition:
     )
 
 
+GROUP_WAYPOINT_TOLERANCE_M = 0.25  # a group's centre at a waypoint, within this, m
+
+
 def task_goals(scn: Scenario) -> tuple[Goal, ...]:
-    """The paper's task: touch the obstacle, land on pad 1, touch again, land on pad 2, return."""
+    """The paper's task: touch the obstacle, land on pad 1, touch again, land on pad 2, return.
+    A group's: its centre through the operator's waypoints, then down onto the vehicles' pads
+    (the formation's centre over their centre)."""
+    if scn.vehicles:
+        return _group_goals(scn)
     goals: list[Goal] = []
     touch = None
     if scn.obstacles:
@@ -137,6 +167,21 @@ def task_goals(scn: Scenario) -> tuple[Goal, ...]:
     if not pads and touch is not None:
         goals.append(touch)
     goals.append(Goto(scn.start, 0.1, "return to start"))
+    return tuple(goals)
+
+
+def _group_goals(scn: Scenario) -> tuple[Goal, ...]:
+    goals: list[Goal] = [
+        Goto(w, GROUP_WAYPOINT_TOLERANCE_M, f"waypoint {k + 1}")
+        for k, w in enumerate(scn.operator.waypoints)
+    ]
+    pads = {p.name: p for p in scn.pads}
+    mine = [pads[v.pad] for v in scn.vehicles if v.pad]
+    if mine:
+        n = len(mine)
+        centre = (sum(p.centre[0] for p in mine) / n, sum(p.centre[1] for p in mine) / n)
+        radius = min(p.radius_m for p in mine)
+        goals.append(Land(centre, radius, "land the group on its pads"))
     return tuple(goals)
 
 

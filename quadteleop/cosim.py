@@ -25,6 +25,7 @@ from master.coupling import coupling_force
 from master.devices import DeviceError, gate_force
 from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import (
+    LANDED_ALTITUDE_M,
     GoalSpec,
     Operator,
     OperatorView,
@@ -41,10 +42,10 @@ from master.tick import (
     master_tick,
     master_tick_init,
 )
-from quadteleop.compose import build_operator, build_task_monitor, compose
+from quadteleop.compose import build_operator, build_task_monitor, compose, fleet_start
 from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
 from slave.potential import potential_clearance
-from slave.tick import SlaveTickParams, SlaveTickState, slave_tick, slave_tick_init
+from slave.tick import SlaveTickParams, SlaveTickState, group_centre, slave_tick, slave_tick_init
 from world.scenario import Scenario
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -56,6 +57,9 @@ LOG_T, LOG_X, LOG_P, LOG_Q, LOG_F, LOG_E, LOG_H, LOG_M, LOG_CLEAR, LOG_V, LOG_QD
     0, 1, 4, 7, 10, 13, 14, 17, 18, 19, 22,
 )  # fmt: skip
 LOG_WIDTH = 25
+# each vehicle's position, VP and clearance, per log row (a group's; one vehicle: the log's own)
+FLEET_X, FLEET_P, FLEET_CLEAR = 0, 3, 6
+FLEET_WIDTH = 7
 SERIES = ("t", "x", "p", "q", "f", "E", "h", "m", "clear")
 
 
@@ -266,6 +270,7 @@ class Loop(NamedTuple):
     q_fresh: np.ndarray  # per slave tick: the q(k) taken then, or -1
     q_vals: np.ndarray  # q(k) as sent
     log: np.ndarray  # LOG_WIDTH columns (LOG_T ...)
+    fleet: np.ndarray  # per log row and vehicle, FLEET_WIDTH columns (FLEET_X ...)
     hands: np.ndarray  # t and the hand's position
     event_t: np.ndarray  # when each goal was reached (nan: not yet)
     linger_s: float  # run on this long after the task is done, s
@@ -279,7 +284,8 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
     mp, sp, goals = lp.mp, lp.sp, lp.goals
     slave_every, log_every = lp.slave_every, lp.log_every
     y_fresh, y_vals, q_fresh, q_vals = lp.y_fresh, lp.y_vals, lp.q_fresh, lp.q_vals
-    log, hands, event_t = lp.log, lp.hands, lp.event_t
+    log, hands, event_t, fleet = lp.log, lp.hands, lp.event_t, lp.fleet
+    n_vehicles = len(sp.plants)
     ms, ss, ts, dev = c.master, c.slave, c.task, c.device
     n_log, n_hand, done_at = c.n_log, c.n_hand, c.done_at
     f_last, target, q_in, y_in, y_now, sums = c.f_last, c.target, c.q_in, c.y_in, c.y_now, c.sums
@@ -301,8 +307,8 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
         q, qd = dev.q, dev.q_dot
         hand_fresh = hand_due(mp, i)
         if hand_fresh:
-            veh = ss.laws[0].vehicle
-            view = OperatorView(t, veh.x, veh.v, q, f_last)
+            cx, cv = group_centre(ss)
+            view = OperatorView(t, cx, cv, q, f_last)
             index = ts.goal
             ts, reached = task_step(lp.tp, goals, ts, view)
             if reached:
@@ -376,6 +382,17 @@ def _loop(lp: Loop, c: Carry, i0: int, i1: int) -> Carry:
                 )
                 row[LOG_V], row[LOG_V + 1], row[LOG_V + 2] = v[0], v[1], v[2]
                 row[LOG_QD], row[LOG_QD + 1], row[LOG_QD + 2] = qd[0], qd[1], qd[2]
+                if n_vehicles > 1:
+                    for k in range(n_vehicles):
+                        xk, pk = so.vehicles[k].x, so.refs[k].p_m
+                        vrow = fleet[n_log, k]
+                        vrow[FLEET_X], vrow[FLEET_X + 1], vrow[FLEET_X + 2] = xk[0], xk[1], xk[2]
+                        vrow[FLEET_P], vrow[FLEET_P + 1], vrow[FLEET_P + 2] = pk[0], pk[1], pk[2]
+                        vrow[FLEET_CLEAR] = (
+                            potential_clearance(sp.laws.potential, xk)
+                            if has_obstacles
+                            else math.inf
+                        )
                 n_log += 1
         if not math.isnan(done_at) and t >= done_at + lp.linger_s:
             stop = True
@@ -390,7 +407,7 @@ def _room(rows: np.ndarray, need: int) -> np.ndarray:
     """`rows` with at least `need` rows (the old ones kept; grown by doubling)."""
     if need <= rows.shape[0]:
         return rows
-    grown = np.zeros((max(need, 2 * rows.shape[0]), rows.shape[1]))
+    grown = np.zeros((max(need, 2 * rows.shape[0]), *rows.shape[1:]))
     grown[: rows.shape[0]] = rows
     return grown
 
@@ -471,6 +488,7 @@ class _Ran:
 
     carry: Carry
     log: np.ndarray
+    fleet: np.ndarray
     hands: np.ndarray
     event_t: np.ndarray
     wall_loop_s: float
@@ -551,10 +569,12 @@ def _run(r: _Prepared) -> _Ran:
     """The stretches: the channel drawn ahead of each, then the loop over it."""
     mp = r.mp
     log = np.zeros((0, LOG_WIDTH))
+    n_vehicles = len(r.sp.plants)
+    fleet = np.zeros((0, n_vehicles if n_vehicles > 1 else 0, FLEET_WIDTH))
     hands = np.zeros((0, 4))
     event_t = np.full(len(r.monitor.specs), math.nan)
     carry = Carry(
-        master_tick_init(mp), slave_tick_init(r.sp, r.scn.start, r.scn.mass_init_kg),
+        master_tick_init(mp), slave_tick_init(r.sp, *fleet_start(r.scn)),
         r.monitor.state, StylusState(ZERO, ZERO), 0, False, -1, 0, 0, math.nan,
         ZERO, ZERO, ZERO, ZERO, ZERO, ZERO, NO_SUMS,
     )  # fmt: skip
@@ -565,6 +585,7 @@ def _run(r: _Prepared) -> _Ran:
     while i0 < r.n_ticks:
         i1 = min(r.n_ticks, i0 + stretch)
         log = _room(log, i1 // r.log_every + 2)
+        fleet = _room(fleet, i1 // r.log_every + 2)
         hands = _room(hands, i1 // mp.hand_every + 2)
         # (the first stretch compiles the kernels, or loads them from the cache)
         with r.clock if first else contextlib.nullcontext():
@@ -575,7 +596,7 @@ def _run(r: _Prepared) -> _Ran:
             lp = Loop(
                 mp, r.sp, r.monitor.params, r.monitor.specs, r.slave_every, r.log_every,
                 r.scripted, r.table, r.link_y.fresh, r.link_y.values, r.link_q.fresh,
-                r.link_q.values, log, hands, event_t, r.linger_s,
+                r.link_q.values, log, fleet, hands, event_t, r.linger_s,
             )  # fmt: skip
             carry = first_call(r.loop, lp, carry, i0, i1)
             t2 = time.perf_counter()
@@ -588,7 +609,28 @@ def _run(r: _Prepared) -> _Ran:
         if carry.stop:
             break
         i0 = i1
-    return _Ran(carry, log, hands, event_t, wall_loop, wall_draws)
+    return _Ran(carry, log, fleet, hands, event_t, wall_loop, wall_draws)
+
+
+def _group_metrics(scn: Scenario, ss: SlaveTickState) -> Metrics:
+    """A group's own figures (docs/equations.md 14): how many vehicles, the least distance
+    between two of them, the VPs' formation error RMS, and how many rest on their own pads."""
+    mon = ss.mon
+    pads = {p.name: p for p in scn.pads}
+    on_pads = 0
+    for v, s in zip(scn.vehicles, ss.laws, strict=True):
+        pad = pads.get(v.pad)
+        x = s.vehicle.x
+        if pad is not None and x[2] > -LANDED_ALTITUDE_M:
+            on_pads += math.hypot(x[0] - pad.centre[0], x[1] - pad.centre[1]) < pad.radius_m
+    return {
+        "vehicles_on_their_pads": on_pads,
+        "vehicles": len(ss.laws),
+        "vehicle_distance_min_m": mon.pair_min_m,
+        "formation_error_rms_m": (
+            math.sqrt(mon.formation_sq_sum_m2 / mon.ticks) if mon.ticks else math.nan
+        ),
+    }
 
 
 def _method_figures(mp: MasterTickParams, ms: MasterTickState) -> dict[str, float]:
@@ -655,6 +697,15 @@ def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
         "wall_draws_s": ran.wall_draws_s,  # and drawing the channel ahead (its seeded draws)
         "jit": r.use_jit,
     }
+    series = _series(rows)
+    if scn.vehicles:
+        metrics |= _group_metrics(scn, ss)
+        fleet = ran.fleet[: c.n_log]
+        series |= {
+            "fleet_x": fleet[:, :, FLEET_X : FLEET_X + 3].copy(),
+            "fleet_p": fleet[:, :, FLEET_P : FLEET_P + 3].copy(),
+            "fleet_clear": fleet[:, :, FLEET_CLEAR].copy(),
+        }
     return TeleopResult(
         metrics=metrics,
         events=[(e.t_s, e.label) for e in events],
@@ -662,6 +713,6 @@ def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
             (float(h[0]), (float(h[1]), float(h[2]), float(h[3])))
             for h in ran.hands[: c.n_hand].tolist()
         ],
-        series=_series(rows),
+        series=series,
         delays={"q": delays_q, "y": delays_y},
     )

@@ -673,6 +673,22 @@ def slave_tick(
     )
 
 
+def group_centre(s: SlaveTickState) -> tuple[Vec3, Vec3]:
+    """The vehicles' mean position and velocity, what the operator steers (one vehicle: its
+    own, as it is)."""
+    first = s.laws[0].vehicle
+    n = len(s.laws)
+    if n == 1:
+        return first.x, first.v
+    x, v = first.x, first.v
+    for i in range(1, n):
+        xi, vi = s.laws[i].vehicle.x, s.laws[i].vehicle.v
+        x = (x[0] + xi[0], x[1] + xi[1], x[2] + xi[2])
+        v = (v[0] + vi[0], v[1] + vi[1], v[2] + vi[2])
+    k = 1.0 / n
+    return (x[0] * k, x[1] * k, x[2] * k), (v[0] * k, v[1] * k, v[2] * k)
+
+
 def rms_tracking_error_m(mon: SlaveMonitors) -> float:
     """RMS of |x - p| over the ticks so far, m (nan before the first tick)."""
     return math.sqrt(mon.track_sq_sum_m2 / mon.ticks) if mon.ticks else math.nan

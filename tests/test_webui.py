@@ -1304,9 +1304,10 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
             assert 0.0 <= r[stage] < 1.0, (stage, r)
         assert r["q to slave"] < 0.1  # (one press may meet one of this machine's stalls)
         assert r["hand to vehicle"] < 1.0
-    # channel "none": the hub's hop only (CI once measured 39 ms for one of the four presses,
-    # on two cores shared with a software-rendering browser; the median stays the hop's)
-    assert float(np.median([r["q to slave"] for r in rows])) < 0.02
+    # channel "none": the hub's hop only, below the least delay a packaged profile adds (35 ms).
+    # CI once measured 39 ms for one of the four presses, on two cores shared with a
+    # software-rendering browser; with a second copy of the suite beside it the median was 22 ms
+    assert float(np.median([r["q to slave"] for r in rows])) < 0.03
 
 
 GOAL_TICKED = re.compile(r"✔ (.+?) at [0-9.]+ s")

@@ -37,6 +37,7 @@ from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.operator import OPERATORS
 from master.tick import HAND_REACH_RADII, MasterParams
+from slave.group import MAX_VEHICLES
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams
@@ -52,6 +53,7 @@ MAX_DURATION_S = 3600.0  # longest run a scenario may ask for, s (virtual time)
 WORLD_LIMIT_M = 1000.0  # largest |coordinate|, radius or influence distance, m
 MAX_OBSTACLES = 100
 MAX_PADS = 100
+MAX_WAYPOINTS = 100
 MAX_NAME_CHARS = 120  # longest scenario or pad name
 MAX_CHANNEL_CHARS = 4096  # longest channel entry (a profile name or a file path)
 MAX_SCENARIO_BYTES = 16 * 2**20  # largest scenario file, bytes
@@ -155,6 +157,8 @@ class OperatorSpec:
     push_deflection_m: Annotated[float, Range(gt=0.0), Unit("m")] = 0.07  # into an obstacle
     wiggle_amplitude_m: Annotated[float, Range(ge=0.0), Unit("m")] = 0.01  # hand amplitude
     wiggle_frequency_hz: Annotated[float, Range(gt=0.0), Unit("Hz")] = 0.7
+    # a group's task: the formation's centre through these points in order, then onto the pads
+    waypoints: Annotated[tuple[Point3, ...], MaxLen(MAX_WAYPOINTS)] = ()
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -184,6 +188,36 @@ class ObstacleTable:
         if self.kind == "column":
             return ColumnObstacle((c[0], c[1]), r, d0, g)
         return SphereObstacle((c[0], c[1], c[2]), r, d0, g)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSpec:
+    """A vehicle of a group: [[vehicles]] (docs/equations.md 14). Its mass and initial
+    estimate default to [slave]'s."""
+
+    start: Point3 = (-1.5, 0.0, 0.0)
+    offset: Point3 = (0.0, 0.0, 0.0)  # its place in the formation (about the offsets' mean), m
+    pad: Name = ""  # the pad it lands on ('': none)
+    mass_kg: Annotated[float | None, Range(gt=0.0), Unit("kg")] = None
+    mass_init_kg: Annotated[float | None, Range(gt=0.0), Unit("kg")] = None
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True, slots=True)
+class GroupSpec:
+    """The [group] table: the avoidance and the formation of a group's potential."""
+
+    avoid_gain: Annotated[float, Range(ge=0.0, le=1e6), Unit("1/(m^2 s)")] = 0.0  # c_a
+    avoid_distance_m: Annotated[float, Range(ge=0.0, le=10.0), Unit("m")] = 0.0  # d_a
+    formation_gain: Annotated[float, Range(ge=0.0, le=100.0), Unit("1/s")] = 0.0  # k_f
+    separation_m: Annotated[float, Range(ge=0.0, le=10.0), Unit("m")] = 0.0  # vehicles keep
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.avoid_gain > 0.0 and self.avoid_distance_m == 0.0:
+            raise FieldError("avoid_distance_m", "must be > 0 where avoid_gain is")
 
 
 _M = MasterParams()
@@ -281,6 +315,8 @@ class ScenarioTable:
     master: MasterTable = MasterTable()
     slave: SlaveTable = SlaveTable()
     operator: OperatorSpec = OperatorSpec()
+    vehicles: Annotated[tuple[VehicleSpec, ...], MaxLen(MAX_VEHICLES)] = ()
+    group: GroupSpec = GroupSpec()
 
     def __post_init__(self) -> None:
         check_fields(self)  # (a name's characters printable: the decoder's rule for text)
@@ -302,6 +338,21 @@ class Scenario:
     slave: SlaveParams = SlaveParams()  # the slave's laws; its potential holds the obstacles
     mass_init_kg: Annotated[float, Range(gt=0.0), Unit("kg")] = DEFAULT_MASS_INIT_KG
     operator: OperatorSpec = OperatorSpec()
+    # a group ([[vehicles]], [group]); none: one vehicle at `start` (then `start` is the mean of
+    # the vehicles' starts, and `mass_init_kg` unused)
+    vehicles: Annotated[tuple[VehicleSpec, ...], MaxLen(MAX_VEHICLES)] = ()
+    group: GroupSpec = GroupSpec()
+
+    @property
+    def fleet(self) -> tuple[VehicleSpec, ...]:
+        """Every vehicle, masses filled in: the [[vehicles]], or the one at `start`."""
+        mass, init = self.slave.plant.mass_kg, self.mass_init_kg
+        if not self.vehicles:
+            return (VehicleSpec(self.start, (0.0, 0.0, 0.0), "", mass, init),)
+        return tuple(
+            replace(v, mass_kg=v.mass_kg or mass, mass_init_kg=v.mass_init_kg or init)
+            for v in self.vehicles
+        )
 
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -327,18 +378,30 @@ class Scenario:
                 f"the slave's q_max ({self.slave.q_max_m:g} m) must be at least the stylus "
                 f"workspace radius ({self.master.stylus.radius_m:g} m)"
             )
+        pads = [p.name for p in self.pads]
+        for k, v in enumerate(self.vehicles):
+            if v.start[2] > 0.0:
+                raise ValueError(f"vehicles[{k}].start {_xyz(v.start)} is below the ground")
+            if v.pad and v.pad not in pads:
+                raise ValueError(
+                    f"vehicles[{k}].pad: no pad named {show(v.pad)} (pads: {', '.join(pads)})"
+                )
+        starts = [("start", self.start)] if not self.vehicles else [
+            (f"vehicles[{k}].start", v.start) for k, v in enumerate(self.vehicles)
+        ]  # fmt: skip
         for i, ob in enumerate(self.obstacles):
-            if obstacle_contains(ob, self.start):
-                raise ValueError(
-                    f"start {_xyz(self.start)} lies inside (or on) obstacles[{i}], "
-                    f"{describe_obstacle(ob)}"
-                )
-            if ob.active(self.start):
-                raise ValueError(
-                    f"start {_xyz(self.start)} lies within obstacles[{i}]'s influence "
-                    f"(influence_m = {ob.influence_m:g}), {describe_obstacle(ob)}: its potential "
-                    "would throw the vehicle away at the first tick"
-                )
+            for key, start in starts:
+                if obstacle_contains(ob, start):
+                    raise ValueError(
+                        f"{key} {_xyz(start)} lies inside (or on) obstacles[{i}], "
+                        f"{describe_obstacle(ob)}"
+                    )
+                if ob.active(start):
+                    raise ValueError(
+                        f"{key} {_xyz(start)} lies within obstacles[{i}]'s influence "
+                        f"(influence_m = {ob.influence_m:g}), {describe_obstacle(ob)}: its "
+                        "potential would throw the vehicle away at the first tick"
+                    )
             for j, pad in enumerate(self.pads):
                 if obstacle_contains(ob, pad.centre):
                     raise ValueError(
@@ -383,10 +446,11 @@ def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
                 raise TypeError(f"{k}: cannot write {type(v).__name__} into a scenario")
         return out
 
+    start: dict[str, JSON] = {} if scn.vehicles else {"start": list(scn.start)}
     return {
         "name": scn.name,
         "duration_max_s": scn.duration_max_s,
-        "start": list(scn.start),
+        **start,
         "channel": scn.channel,
         "obstacles": [plain(obstacle_table(ob)) for ob in scn.obstacles],
         "pads": [plain(asdict(p)) for p in scn.pads],
@@ -394,7 +458,22 @@ def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
         "master": plain(master_table(scn.master)),
         "slave": plain(slave_table(scn.slave, scn.mass_init_kg)),
         "operator": plain(asdict(scn.operator)),
-    }
+    } | _group_tables(scn)
+
+
+def _group_tables(scn: Scenario) -> dict[str, JSON]:
+    """[[vehicles]] and [group], for a group (the vehicles' start replaces `start`)."""
+    if not scn.vehicles:
+        return {}
+    vehicles: list[JSON] = []
+    for v in scn.vehicles:
+        table: dict[str, JSON] = {"start": list(v.start), "offset": list(v.offset), "pad": v.pad}
+        if v.mass_kg is not None:
+            table["mass_kg"] = v.mass_kg
+        if v.mass_init_kg is not None:
+            table["mass_init_kg"] = v.mass_init_kg
+        vehicles.append(table)
+    return {"vehicles": vehicles, "group": dict(asdict(scn.group))}
 
 
 def _f(value: object) -> float:
@@ -455,9 +534,18 @@ def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenari
         slave = doc.slave.params(obstacles, master.stylus.radius_m)
     except ValueError as exc:
         raise ValueError(f"{where}: slave: {exc}") from None
+    start = doc.start
+    if doc.vehicles:
+        if "start" in data:
+            raise ValueError(f"{where}: start: a group gives each vehicle's, in [[vehicles]]")
+        n = len(doc.vehicles)
+        start = tuple(sum(v.start[k] for v in doc.vehicles) / n for k in range(3))  # type: ignore[assignment]
+    elif "group" in data:
+        raise ValueError(f"{where}: group: a group needs its [[vehicles]]")
     try:
-        scn = Scenario(doc.name, doc.duration_max_s, doc.start, doc.channel, doc.pads,
-                       doc.rates, master, slave, doc.slave.mass_init_kg, doc.operator)  # fmt: skip
+        scn = Scenario(doc.name, doc.duration_max_s, start, doc.channel, doc.pads, doc.rates,
+                       master, slave, doc.slave.mass_init_kg, doc.operator, doc.vehicles,
+                       doc.group)  # fmt: skip
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
     return scn

@@ -149,9 +149,10 @@ GROUP_WAYPOINT_TOLERANCE_M = 0.25  # a group's centre at a waypoint, within this
 
 def task_goals(scn: Scenario) -> tuple[Goal, ...]:
     """The paper's task: touch the obstacle, land on pad 1, touch again, land on pad 2, return.
-    A group's: its centre through the operator's waypoints, then down onto the vehicles' pads
-    (the formation's centre over their centre)."""
-    if scn.vehicles:
+    A group's (waypoints given, or pads named by its vehicles): its centre through the
+    operator's waypoints, then down onto the vehicles' pads (the formation's centre over their
+    centre)."""
+    if scn.operator.waypoints or any(v.pad for v in scn.vehicles):
         return _group_goals(scn)
     goals: list[Goal] = []
     touch = None

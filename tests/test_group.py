@@ -281,3 +281,110 @@ def test_a_group_pressed_into_the_column_keeps_its_distances_and_clearance():
     least, clear = _fly_vps(GROUP, FIELD, starts, [(-0.1, 0.0, 0.0)] * 4, hold=1000)
     assert d_star - 1e-3 <= least < 0.75, (least, d_star)
     assert clear > 0.0
+
+
+# -- the group in the slave tick and in virtual time ------------------------------------------
+
+from quadteleop.compose import build_slave  # noqa: E402
+from slave.tick import slave_tick, slave_tick_init  # noqa: E402
+from world.scenario import load_scenario, scenario_from_dict  # noqa: E402
+
+
+def _group_task_tick():
+    scn = load_scenario("group-task")
+    return scn, build_slave(scn)
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    st.lists(st.tuples(*(st.floats(-0.1, 0.1),) * 3), min_size=3, max_size=8),
+    st.integers(0, 10_000),
+)
+def test_a_group_under_any_q_keeps_its_distances_and_every_vehicle_its_clearance(qs, seed):
+    """The packaged group's slave tick from random starts in the air (its pairs no closer than
+    the stated distance, outside the obstacles' reach), any in-bounds q sequence: the VPs keep
+    (25g)'s distance, the vehicles `separation_m`, and every vehicle its clearance."""
+    scn, p = _group_task_tick()
+    rng = np.random.default_rng(seed)
+    g = p.group
+    d_star = min(
+        pair_distance_m(g, i, j, 5.0, p.laws.q_max_m) for i in range(4) for j in range(i + 1, 4)
+    )
+    pot = p.laws.potential
+    while True:
+        centre = rng.uniform([-1.0, -1.0, -1.5], [1.0, 2.0, -0.8])
+        starts = _vecs(np.array(g.offsets_m) * rng.uniform(0.6, 1.2) + centre)
+        if least_pair_distance_m(starts) >= d_star and all(not pot.active(x) for x in starts):
+            break
+    s = slave_tick_init(p, starts, (0.8, 0.8, 0.8, 0.9))
+    least_vp = least_x = clear = math.inf
+    k = 0
+    for q in qs:
+        for _ in range(250):
+            s, out = slave_tick(p, s, k, k % 2 == 0, q)
+            k += 1
+            least_vp = min(least_vp, least_pair_distance_m([r.p_m for r in out.refs]))
+            least_x = min(least_x, least_pair_distance_m([v.x for v in out.vehicles]))
+            clear = min(clear, min(pot.clearance(v.x) for v in out.vehicles))
+    assert least_vp >= d_star - 1e-3, (least_vp, d_star)
+    assert least_x >= g.separation_m, least_x
+    assert clear > 0.1, clear  # the reserve is 0.12 m outside the VP's standoff
+
+
+def test_a_group_of_one_flies_the_lone_vehicle_to_the_last_digit():
+    """The paper task with its vehicle given as a group of one ([[vehicles]]): every metric
+    the lone vehicle reports is the same, to the last digit."""
+    from link.profiles import load_profile
+    from quadteleop.cosim import run_teleop
+    from world.scenario import scenario_to_dict
+
+    scn = load_scenario("paper-task")
+    doc = scenario_to_dict(scn)
+    start = doc.pop("start")
+    doc["vehicles"] = [{"start": start}]
+    one = scenario_from_dict(doc)
+    profile = load_profile("none")
+    a = run_teleop(scn, profile, duration_s=6.0, jit=False).metrics
+    b = run_teleop(one, profile, duration_s=6.0, jit=False).metrics
+    clock = {"wall_time_s", "wall_loop_s", "wall_draws_s", "real_time_factor"}
+    for key, value in a.items():
+        if key not in clock:
+            assert b[key] == value or (value != value and b[key] != b[key]), key
+    assert b["vehicles"] == 1 and b["vehicle_distance_min_m"] == math.inf
+
+
+@pytest.mark.slow
+def test_the_group_task_flies_in_formation_through_the_gap_and_lands_each_on_its_pad():
+    """group-task, compiled, on paper-35ms: every goal, each vehicle on its own pad, the
+    vehicles apart and clear, the formation squeezed in the gap and whole again."""
+    from link.profiles import load_profile
+    from quadteleop.cosim import run_teleop
+
+    scn = load_scenario("group-task")
+    r = run_teleop(scn, load_profile(scn.channel))
+    m = r.metrics
+    assert m["task_completed"] and m["goals_reached"] == 6, m
+    assert m["vehicles_on_their_pads"] == 4
+    assert m["task_time_s"] < 60.0
+    assert 0.15 <= m["vehicle_distance_min_m"] < 0.7  # squeezed (0.8 m in formation)
+    assert m["min_clearance_m"] > 0.15
+    assert m["formation_error_rms_m"] < 0.05
+    x = r.series["fleet_x"]
+    assert x.shape[1:] == (4, 3)
+
+
+@pytest.mark.skipif(not jit_enabled(), reason="numba is not installed")
+def test_the_group_in_virtual_time_is_the_same_in_both_runtimes():
+    """Three seconds of group-task on paper-35ms: compiled and CPython agree to the last
+    digit."""
+    from link.profiles import load_profile
+    from quadteleop.cosim import run_teleop
+
+    scn = load_scenario("group-task")
+    profile = load_profile(scn.channel)
+    a = run_teleop(scn, profile, duration_s=3.0, jit=False).metrics
+    b = run_teleop(scn, profile, duration_s=3.0, jit=True).metrics
+    clock = {"wall_time_s", "wall_loop_s", "wall_draws_s", "real_time_factor", "jit"}
+    assert {k: v for k, v in a.items() if k not in clock} == {
+        k: v for k, v in b.items() if k not in clock
+    }

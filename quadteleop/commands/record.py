@@ -11,6 +11,7 @@ from quadteleop.commands.common import (
     P,
     UsageError,
     load_scenario,
+    one_vehicle,
     positive,
 )
 
@@ -26,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from channel.transport import transport_config_from_args
     from quadteleop.launcher import LaunchError, check_new_file, close_recorder, start_recorder
 
-    scn = load_scenario(args.scenario)
+    scn = one_vehicle(load_scenario(args.scenario), "the recorder")
     try:
         check_new_file(args.file, "FILE")
         transport = transport_config_from_args(args, Role.MONITOR)

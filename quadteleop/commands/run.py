@@ -14,6 +14,7 @@ from quadteleop.commands.common import (
     UsageError,
     add_method,
     load_scenario,
+    one_vehicle,
     say_what_a_recording_lacks,
     with_method,
 )
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from world.scenario import scenario_to_dict
 
     scenario_arg, channel = args.scenario or "paper-task", args.channel
-    scn = load_scenario(scenario_arg)
+    scn = one_vehicle(load_scenario(scenario_arg), "the launcher")
     seed = args.seed if args.seed is not None else 0
     replay: Path | None = None  # what the master replays
     replay_length_s = math.nan

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from quadteleop.commands.common import P, add_scenario_arg, load_scenario
+from quadteleop.commands.common import P, add_scenario_arg, load_scenario, one_vehicle
 
 
 def run(args: argparse.Namespace) -> int:
@@ -14,7 +14,8 @@ def run(args: argparse.Namespace) -> int:
     from quadteleop.compose import build_slave
     from slave.node import STATE_HZ, main_entry, node_config_from_args
 
-    scn = load_scenario(args.scenario, anywhere=True)  # (the slave never opens its channel)
+    # (the slave never opens its channel)
+    scn = one_vehicle(load_scenario(args.scenario, anywhere=True), "the real-time slave")
     cfg = node_config_from_args(
         args,
         build_slave(scn, state_hz=STATE_HZ),

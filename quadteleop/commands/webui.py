@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteleop.commands.common import P, UsageError, load_scenario, positive
+from quadteleop.commands.common import P, UsageError, load_scenario, one_vehicle, positive
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
     from webui.serve import WebUIError
     from world.scenario import scenario_to_dict
 
-    scn = load_scenario(args.scenario, anywhere=True)  # (the UI never opens its channel)
+    # (the UI never opens its channel)
+    scn = one_vehicle(load_scenario(args.scenario, anywhere=True), "the web UI")
     world = scenario_to_dict(scn)
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()

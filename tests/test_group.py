@@ -388,3 +388,15 @@ def test_the_group_in_virtual_time_is_the_same_in_both_runtimes():
     assert {k: v for k, v in a.items() if k not in clock} == {
         k: v for k, v in b.items() if k not in clock
     }
+
+
+def test_a_group_scenario_reads_back_from_what_it_writes():
+    """scenario_to_dict then scenario_from_dict: group-task, its waypoints and vehicles."""
+    import json
+
+    from world.scenario import scenario_to_dict
+
+    scn = load_scenario("group-task")
+    doc = json.loads(json.dumps(scenario_to_dict(scn)))
+    assert scenario_from_dict(doc) == scn
+    assert "start" not in doc and len(doc["vehicles"]) == 4

@@ -439,7 +439,9 @@ def scenario_to_dict(scn: Scenario) -> dict[str, JSON]:
         out: dict[str, JSON] = {}
         for k, v in t.items():
             if isinstance(v, tuple | list):
-                out[k] = [float(x) for x in v]
+                out[k] = [
+                    [float(c) for c in x] if isinstance(x, tuple | list) else float(x) for x in v
+                ]
             elif isinstance(v, bool | int | float | str) or v is None:
                 out[k] = v
             else:

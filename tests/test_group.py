@@ -295,6 +295,7 @@ def _group_task_tick():
     return scn, build_slave(scn)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(
     st.lists(st.tuples(*(st.floats(-0.1, 0.1),) * 3), min_size=3, max_size=8),
@@ -373,6 +374,7 @@ def test_the_group_task_flies_in_formation_through_the_gap_and_lands_each_on_its
     assert x.shape[1:] == (4, 3)
 
 
+@pytest.mark.slow  # (it compiles the group's kernels)
 @pytest.mark.skipif(not jit_enabled(), reason="numba is not installed")
 def test_the_group_in_virtual_time_is_the_same_in_both_runtimes():
     """Three seconds of group-task on paper-35ms: compiled and CPython agree to the last
@@ -400,3 +402,29 @@ def test_a_group_scenario_reads_back_from_what_it_writes():
     doc = json.loads(json.dumps(scenario_to_dict(scn)))
     assert scenario_from_dict(doc) == scn
     assert "start" not in doc and len(doc["vehicles"]) == 4
+
+
+@pytest.mark.slow
+def test_the_failsafe_hovers_then_lands_every_vehicle_without_collisions():
+    """The link goes silent with the group in flight, moving toward the column: at 1.5 s
+    every VP stops (hover), at 6 s the group descends; every vehicle ends on the ground, no
+    two closer than separation_m, none near an obstacle."""
+    from core.modes import Failsafe
+
+    scn, p = _group_task_tick()
+    starts = tuple((r[0] - 0.3, r[1] - 0.9, -1.0) for r in p.group.offsets_m)
+    s = slave_tick_init(p, starts, (0.8, 0.8, 0.8, 0.9))
+    least_x = clear = math.inf
+    modes = []
+    for k in range(16_000):
+        fresh = k < 2000  # 2 s of the stylus pushed north-east, then nothing
+        s, out = slave_tick(p, s, k, fresh, (0.07, 0.05, 0.0))
+        least_x = min(least_x, least_pair_distance_m([v.x for v in out.vehicles]))
+        clear = min(clear, min(p.laws.potential.clearance(v.x) for v in out.vehicles))
+        modes.append(s.failsafe)
+    assert s.mon.hover_at_s == pytest.approx(2.0 - 1e-3 + 1.5, abs=2e-3)
+    assert s.mon.land_at_s == pytest.approx(2.0 - 1e-3 + 6.0, abs=2e-3)
+    assert modes[-1] == int(Failsafe.LAND)
+    for v in s.laws:
+        assert v.vehicle.x[2] >= 0.0 and abs(v.vehicle.v[2]) < 0.01  # down, at rest
+    assert least_x >= p.group.separation_m and clear > 0.1, (least_x, clear)

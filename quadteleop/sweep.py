@@ -66,6 +66,9 @@ COLUMNS = (
     "passivity_activity",
     "sim_time_s",
     "wall_time_s",
+    "vehicle_distance_min_m",  # a group's (nan for one vehicle)
+    "formation_error_rms_m",
+    "vehicles_on_their_pads",
 )
 
 # The parametric axes, in the order the figure picks its x axis and its lines from.
@@ -447,6 +450,17 @@ SUMMARY_FIGURES = (
     ("task_time_s", "task time [s]", ".1f"),
     ("min_clearance_m", "min clearance [m]", ".3f"),
 )
+GROUP_FIGURES = (  # shown where the runs flew a group
+    ("vehicle_distance_min_m", "least vehicle distance [m]", ".3f"),
+    ("formation_error_rms_m", "formation error RMS [mm]", ".1f"),
+    ("vehicles_on_their_pads", "on their pads", ".1f"),
+)
+MM = {"setpoint_drift_rms_m", "formation_error_rms_m"}  # shown in mm
+
+
+def _figures(rows: list[SweepRow]) -> tuple[tuple[str, str, str], ...]:
+    group = any(not math.isnan(float(r.get("vehicle_distance_min_m", math.nan))) for r in rows)
+    return SUMMARY_FIGURES + GROUP_FIGURES if group else SUMMARY_FIGURES
 
 
 def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
@@ -461,9 +475,9 @@ def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
         done = sum(bool(r["task_completed"]) for r in rs)
         entry: dict[str, Any] = {"method": method, "profile": profile, "runs": len(rs),
                                  "completed": done}  # fmt: skip
-        for key, _, _ in SUMMARY_FIGURES:
+        for key, _, _ in _figures(rows):
             vals = [float(r[key]) for r in rs if not math.isnan(float(r[key]))]
-            scale = 1000.0 if key == "setpoint_drift_rms_m" else 1.0
+            scale = 1000.0 if key in MM else 1.0
             mean = scale * sum(vals) / len(vals) if vals else math.nan
             var = sum((scale * v - mean) ** 2 for v in vals) / len(vals) if vals else math.nan
             entry[key] = (mean, math.sqrt(var))
@@ -475,12 +489,13 @@ def summary_table(rows: list[SweepRow], task: bool = True) -> str:
     """`summarise` as a Markdown table: mean +- std over the seeds. "done" is how many runs
     completed the task, of how many ran; without a task (`task` False: a wiggle, an idle
     hand) it says how many runs there were and that no task was flown, not "0/N"."""
-    head = ["method", "channel", "done", *[label for _, label, _ in SUMMARY_FIGURES]]
+    figures = _figures(rows)
+    head = ["method", "channel", "done", *[label for _, label, _ in figures]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for e in summarise(rows):
         done = f"{e['completed']}/{e['runs']}" if task else f"{e['runs']} runs, no task"
         cells = [e["method"], e["profile"], done]
-        for key, _, fmt in SUMMARY_FIGURES:
+        for key, _, fmt in figures:
             mean, std = e[key]
             cells.append(NOT_MEASURED if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
         lines.append("| " + " | ".join(cells) + " |")

@@ -175,8 +175,19 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.plot(S["x"][:, 0], S["x"][:, 1], -S["x"][:, 2], lw=1.0, label="quadrotor")
-    ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
+    path = S["x"]
+    if "fleet_x" in S:  # a group: every vehicle, its VP, and the formation's centre
+        fx, fp = S["fleet_x"], S["fleet_p"]
+        for k in range(fx.shape[1]):
+            ax.plot(fx[:, k, 0], fx[:, k, 1], -fx[:, k, 2], lw=1.0, label=f"vehicle {k + 1}")
+            ax.plot(fp[:, k, 0], fp[:, k, 1], -fp[:, k, 2], "k:", lw=0.5)
+        c = fx.mean(axis=1)
+        ax.plot(c[:, 0], c[:, 1], -c[:, 2], "k--", lw=0.8, label="formation centre")
+        ax.plot([], [], "k:", lw=0.5, label="virtual points")
+        path = fx.reshape(-1, 3)
+    else:
+        ax.plot(path[:, 0], path[:, 1], -path[:, 2], lw=1.0, label="quadrotor")
+        ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
     th = np.linspace(0, 2 * np.pi, 40)
     for ob in scn.obstacles:
         centre = obstacle_centre(ob)
@@ -214,7 +225,7 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
         ax.plot([], [], color="tab:red", lw=0.8, label="obstacle")
     if scn.pads:
         ax.plot([], [], color="tab:green", lw=1.5, label="landing pads")
-    _equal_axes(ax, S["x"], scn)
+    _equal_axes(ax, path, scn)
     ax.set_xlabel("north [m]")
     ax.set_ylabel("east [m]")
     ax.set_zlabel("altitude [m]")

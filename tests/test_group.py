@@ -428,3 +428,19 @@ def test_the_failsafe_hovers_then_lands_every_vehicle_without_collisions():
     for v in s.laws:
         assert v.vehicle.x[2] >= 0.0 and abs(v.vehicle.v[2]) < 0.01  # down, at rest
     assert least_x >= p.group.separation_m and clear > 0.1, (least_x, clear)
+
+
+@pytest.mark.slow
+def test_the_path_figure_draws_every_vehicle_and_the_formations_centre(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from link.profiles import load_profile
+    from quadteleop.cosim import run_teleop
+    from quadteleop.figures import teleop_figures
+
+    scn = load_scenario("group-task")
+    res = run_teleop(scn, load_profile("none"), duration_s=2.0, jit=False)
+    assert res.series["fleet_x"].shape[1:] == (4, 3)
+    written = teleop_figures(res, scn, tmp_path)
+    assert [p.name for p in written][0].endswith("_path3d.png") and written[0].stat().st_size > 0

@@ -612,6 +612,20 @@ def _run(r: _Prepared) -> _Ran:
     return _Ran(carry, log, fleet, hands, event_t, wall_loop, wall_draws)
 
 
+def _delay_figures(delays: np.ndarray) -> Metrics:
+    """The realised one-way delays' mean, spread and extremes, ms (nan without samples)."""
+    if not delays.size:
+        return {
+            k: math.nan for k in ("delay_mean_ms", "delay_std_ms", "delay_min_ms", "delay_max_ms")
+        }
+    return {
+        "delay_mean_ms": 1e3 * float(delays.mean()),
+        "delay_std_ms": 1e3 * float(delays.std()),
+        "delay_min_ms": 1e3 * float(delays.min()),
+        "delay_max_ms": 1e3 * float(delays.max()),
+    }
+
+
 def _group_metrics(scn: Scenario, ss: SlaveTickState) -> Metrics:
     """A group's own figures (docs/equations.md 14): how many vehicles, the least distance
     between two of them, the VPs' formation error RMS, and how many rest on their own pads."""
@@ -684,10 +698,7 @@ def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
         "goals_reached": len(events),
         **shared,
         "cruise_force_error_rel": _cruise_force_error_rel(scn, rows),
-        "delay_mean_ms": 1e3 * float(all_delays.mean()) if all_delays.size else math.nan,
-        "delay_std_ms": 1e3 * float(all_delays.std()) if all_delays.size else math.nan,
-        "delay_min_ms": 1e3 * float(all_delays.min()) if all_delays.size else math.nan,
-        "delay_max_ms": 1e3 * float(all_delays.max()) if all_delays.size else math.nan,
+        **_delay_figures(all_delays),
         "stale_dropped": stale_q + stale_y,
         "duplicates_dropped": dup_q + dup_y,
         "sim_time_s": sim_time,

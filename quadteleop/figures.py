@@ -165,29 +165,8 @@ def _equal_axes(ax: Any, x: np.ndarray, scn: Scenario) -> None:
     ax.set_box_aspect((1.0, 1.0, 1.0))
 
 
-def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path]:
-    """Like the paper's Figs. 10-12: 3D path with obstacle and pads, felt force with the
-    obstacle touches, reservoir E(k), and the measured delay and loss."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    S = res.series
-    tag = f"teleop_{res.metrics['channel']}".replace("/", "_")
-    written: list[Path] = []
-
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    path = S["x"]
-    if "fleet_x" in S:  # a group: every vehicle, its VP, and the formation's centre
-        fx, fp = S["fleet_x"], S["fleet_p"]
-        for k in range(fx.shape[1]):
-            ax.plot(fx[:, k, 0], fx[:, k, 1], -fx[:, k, 2], lw=1.0, label=f"vehicle {k + 1}")
-            ax.plot(fp[:, k, 0], fp[:, k, 1], -fp[:, k, 2], "k:", lw=0.5)
-        c = fx.mean(axis=1)
-        ax.plot(c[:, 0], c[:, 1], -c[:, 2], "k--", lw=0.8, label="formation centre")
-        ax.plot([], [], "k:", lw=0.5, label="virtual points")
-        path = fx.reshape(-1, 3)
-    else:
-        ax.plot(path[:, 0], path[:, 1], -path[:, 2], lw=1.0, label="quadrotor")
-        ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
+def _draw_world(ax: Any, scn: Scenario) -> None:
+    """The obstacles (red outlines) and the pads (green, named) on a 3D axes."""
     th = np.linspace(0, 2 * np.pi, 40)
     for ob in scn.obstacles:
         centre = obstacle_centre(ob)
@@ -217,6 +196,28 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
             lw=1.5,
         )
         ax.text(pad.centre[0], pad.centre[1], 0.05, pad.name, color="tab:green")
+
+
+def path_figure(res: TeleopResult, scn: Scenario) -> Figure:
+    """The 3D path with the obstacles and pads (a group: every vehicle and the formation's
+    centre), as the paper's Fig. 10."""
+    S = res.series
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    path = S["x"]
+    if "fleet_x" in S:  # a group: every vehicle, its VP, and the formation's centre
+        fx, fp = S["fleet_x"], S["fleet_p"]
+        for k in range(fx.shape[1]):
+            ax.plot(fx[:, k, 0], fx[:, k, 1], -fx[:, k, 2], lw=1.0, label=f"vehicle {k + 1}")
+            ax.plot(fp[:, k, 0], fp[:, k, 1], -fp[:, k, 2], "k:", lw=0.5)
+        c = fx.mean(axis=1)
+        ax.plot(c[:, 0], c[:, 1], -c[:, 2], "k--", lw=0.8, label="formation centre")
+        ax.plot([], [], "k:", lw=0.5, label="virtual points")
+        path = fx.reshape(-1, 3)
+    else:
+        ax.plot(path[:, 0], path[:, 1], -path[:, 2], lw=1.0, label="quadrotor")
+        ax.plot(S["p"][:, 0], S["p"][:, 1], -S["p"][:, 2], "k:", lw=0.7, label="virtual point")
+    _draw_world(ax, scn)
     ax.scatter(
         [scn.start[0]], [scn.start[1]], [-scn.start[2]], color="k", marker="^", label="start"
     )
@@ -232,6 +233,18 @@ def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path
     ax.locator_params(nbins=5)  # fewer ticks: labels that do not collide
     ax.set_title(f"{scn.name}, channel {res.metrics['channel']}: 3D path")
     ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+def teleop_figures(res: TeleopResult, scn: Scenario, out_dir: Path) -> list[Path]:
+    """Like the paper's Figs. 10-12: 3D path with obstacle and pads, felt force with the
+    obstacle touches, reservoir E(k), and the measured delay and loss."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    S = res.series
+    tag = f"teleop_{res.metrics['channel']}".replace("/", "_")
+    written: list[Path] = []
+
+    fig = path_figure(res, scn)
     written.append(out_dir / f"{tag}_path3d.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)

@@ -315,23 +315,7 @@ def _follow(
         if ctrl_next.thrust_N < guard:
             ctrl_next = ControllerState(guard, ctrl_next.mass_kg)
     if grounded:  # taking off: lambda ramps, so that the lift-off measures the mass
-        lam = state.ctrl.thrust_N
-        if climb:  # whatever the tracker asks (its VP waits on the ground)
-            lam = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, lam, dt)
-            lam = min(lam, params.limits.thrust_bounds_N[1])
-        elif state.rest_N == 0.0:  # just down: below the estimated weight (a touchdown's
-            # braking thrust, held, bounced the vehicle up to 70 mm); then held (the ramp's
-            # progress is kept between climb asks)
-            rest_cap = TAKEOFF_HOLD_FRACTION * state.ctrl.mass_kg * params.limits.g_mps2 * veh.R[8]
-            if lam > rest_cap:
-                lam = max(rest_cap, params.limits.thrust_bounds_N[0])
-                cmd = Command(lam, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
-        ctrl_next = ControllerState(lam, ctrl_next.mass_kg)
-        # held level on the ground (slave.leash.level_rates): the tracker tilted a vehicle the
-        # ground held toward a VP beyond it, and the lift-off threw it sideways
-        w1, w2 = level_rates(veh.R, LEVEL_GAIN_PER_S)
-        w3 = yaw_hold_rate(veh.R, w1, w2) if params.tracker.yaw_hold else 0.0
-        cmd = Command(cmd.thrust_N, (w1, w2, w3), cmd.accel_estimate, cmd.mass_rate)
+        ctrl_next, cmd = _grounded(params, state, ctrl_next, cmd, climb, dt)
     veh_next = plant_step(plant, veh, cmd.thrust_N, cmd.rates, dt, disturbance_N)
     rest = 0.0
     if grounded:
@@ -349,6 +333,36 @@ def _follow(
             ctrl_next = ControllerState(ctrl_next.thrust_N, mass)
     laws = SlaveState(lead.filt_next, vp_next, ctrl_next, veh_next, rest)
     return laws, SlaveOutput(ref, cmd, y, lead.clamped)
+
+
+def _grounded(
+    params: SlaveParams,
+    state: SlaveState,
+    ctrl_next: ControllerState,
+    cmd: Command,
+    climb: bool,
+    dt: float,
+) -> tuple[ControllerState, Command]:
+    """A vehicle on the ground: lambda ramps while the operator asks it to climb (so that the
+    lift-off measures the mass), else is held below the estimated weight; held level."""
+    veh = state.vehicle
+    lam = state.ctrl.thrust_N
+    if climb:  # whatever the tracker asks (its VP waits on the ground)
+        lam = takeoff_cap_N(state.ctrl.mass_kg, params.limits.g_mps2, lam, dt)
+        lam = min(lam, params.limits.thrust_bounds_N[1])
+    elif state.rest_N == 0.0:  # just down: below the estimated weight (a touchdown's
+        # braking thrust, held, bounced the vehicle up to 70 mm); then held (the ramp's
+        # progress is kept between climb asks)
+        rest_cap = TAKEOFF_HOLD_FRACTION * state.ctrl.mass_kg * params.limits.g_mps2 * veh.R[8]
+        if lam > rest_cap:
+            lam = max(rest_cap, params.limits.thrust_bounds_N[0])
+            cmd = Command(lam, cmd.rates, cmd.accel_estimate, cmd.mass_rate)
+    ctrl_next = ControllerState(lam, ctrl_next.mass_kg)
+    # held level on the ground (slave.leash.level_rates): the tracker tilted a vehicle the
+    # ground held toward a VP beyond it, and the lift-off threw it sideways
+    w1, w2 = level_rates(veh.R, LEVEL_GAIN_PER_S)
+    w3 = yaw_hold_rate(veh.R, w1, w2) if params.tracker.yaw_hold else 0.0
+    return ctrl_next, Command(cmd.thrust_N, (w1, w2, w3), cmd.accel_estimate, cmd.mass_rate)
 
 
 def group_step(
@@ -592,10 +606,78 @@ def slave_tick(
     else:
         q_cmd = (0.0, 0.0, p.land_q_m)  # the VP descends at eta land_q_m (<= land speed)
     laws, outs = group_step(p.laws, p.group, p.plants, s.laws, q_cmd, p.dt_s, disturbance_N)
-    n = len(laws)
     m = s.mon
-    veh, ref = s.laws[0].vehicle, outs[0].ref
-    x, pp = veh.x, ref.p_m
+    w = _watch(p, s.laws, outs, m)
+    hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
+    changed = mode != s.failsafe
+    if changed:
+        if mode == _HOVER:
+            hover_at = t
+        elif mode == _LAND:
+            land_at = t
+        else:
+            resume_at = t
+    y_due = k % p.y_every == 0
+    clamped = outs[0].q_clamped
+    mon = SlaveMonitors(
+        m.track_sq_sum_m2 + w.e2,
+        m.ticks + 1,
+        w.clearance_min,
+        m.q_clamped + 1 if clamped else m.q_clamped,
+        m.y_sent + 1 if y_due else m.y_sent,
+        hover_at,
+        land_at,
+        resume_at,
+        w.pair_min,
+        w.formation2,
+    )
+    se = p.state_every
+    state = SlaveTickState(laws, q_held, q_t, mode, mon, s.operator)
+    return state, _output(t, s.laws, outs, w, y_due, se > 0 and k % se == 0, changed)
+
+
+def _output(
+    t: float,
+    before: tuple[SlaveState, ...],
+    outs: tuple[SlaveOutput, ...],
+    w: _Watched,
+    y_due: bool,
+    state_due: bool,
+    changed: bool,
+) -> SlaveTickOutput:
+    vehicles = repeated(before[0].vehicle, before)
+    refs = repeated(outs[0].ref, before)
+    commands = repeated(outs[0].command, before)
+    for i in range(1, len(before)):
+        vehicles = replaced(vehicles, i, before[i].vehicle)
+        refs = replaced(refs, i, outs[i].ref)
+        commands = replaced(commands, i, outs[i].command)
+    return SlaveTickOutput(
+        t, vehicles, refs, commands, w.y, y_due, state_due, math.sqrt(w.e2_max), changed
+    )
+
+
+class _Watched(NamedTuple):
+    """What the monitors saw in one tick, over the vehicles."""
+
+    e2: float  # |x - p|^2 (a group: the mean over its vehicles), m^2
+    e2_max: float  # the largest |x - p|^2, m^2
+    y: Vec3  # the feedback (27) (a group: the mean), m
+    clearance_min: float  # the least clearance so far, m
+    pair_min: float  # the least vehicle-vehicle distance so far, m
+    formation2: float  # the formation error^2 summed so far, m^2
+
+
+def _watch(
+    p: SlaveTickParams,
+    before: tuple[SlaveState, ...],
+    outs: tuple[SlaveOutput, ...],
+    m: SlaveMonitors,
+) -> _Watched:
+    """Tracking, feedback, clearance and the group's distances at the tick's time (one
+    vehicle: its own figures, as they are)."""
+    n = len(before)
+    x, pp = before[0].vehicle.x, outs[0].ref.p_m
     ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
     e2 = e2_max = ex * ex + ey * ey + ez * ez
     y = outs[0].y
@@ -605,9 +687,9 @@ def slave_tick(
         if c < clearance_min:
             clearance_min = c
     if n > 1:
-        xs, ps = repeated(x, laws), repeated(pp, laws)
+        xs, ps = repeated(x, before), repeated(pp, before)
         for i in range(1, n):
-            x, pp = s.laws[i].vehicle.x, outs[i].ref.p_m
+            x, pp = before[i].vehicle.x, outs[i].ref.p_m
             xs, ps = replaced(xs, i, x), replaced(ps, i, pp)
             ex, ey, ez = x[0] - pp[0], x[1] - pp[1], x[2] - pp[2]
             ei = ex * ex + ey * ey + ez * ez
@@ -628,49 +710,7 @@ def slave_tick(
             pair_min = d
         fe = formation_error_m(p.group, ps)
         formation2 += fe * fe
-    hover_at, land_at, resume_at = m.hover_at_s, m.land_at_s, m.resume_at_s
-    changed = mode != s.failsafe
-    if changed:
-        if mode == _HOVER:
-            hover_at = t
-        elif mode == _LAND:
-            land_at = t
-        else:
-            resume_at = t
-    y_due = k % p.y_every == 0
-    clamped = outs[0].q_clamped
-    mon = SlaveMonitors(
-        m.track_sq_sum_m2 + e2,
-        m.ticks + 1,
-        clearance_min,
-        m.q_clamped + 1 if clamped else m.q_clamped,
-        m.y_sent + 1 if y_due else m.y_sent,
-        hover_at,
-        land_at,
-        resume_at,
-        pair_min,
-        formation2,
-    )
-    se = p.state_every
-    state = SlaveTickState(laws, q_held, q_t, mode, mon, s.operator)
-    vehicles = repeated(veh, laws)
-    refs = repeated(ref, laws)
-    commands = repeated(outs[0].command, laws)
-    for i in range(1, n):
-        vehicles = replaced(vehicles, i, s.laws[i].vehicle)
-        refs = replaced(refs, i, outs[i].ref)
-        commands = replaced(commands, i, outs[i].command)
-    return state, SlaveTickOutput(
-        t,
-        vehicles,
-        refs,
-        commands,
-        y,
-        y_due,
-        se > 0 and k % se == 0,
-        math.sqrt(e2_max),
-        changed,
-    )
+    return _Watched(e2, e2_max, y, clearance_min, pair_min, formation2)
 
 
 def group_centre(s: SlaveTickState) -> tuple[Vec3, Vec3]:

@@ -44,7 +44,7 @@ if TYPE_CHECKING:  # matplotlib is imported by the figure's code only
 SweepRow: TypeAlias = dict[str, float | bool | str]
 
 GRID_COLUMNS = ("method", "profile", "delay_ms", "jitter", "loss", "burst_len", "duplicate",
-                "seed")  # fmt: skip
+                "vehicles", "seed")  # fmt: skip
 COLUMNS = (
     *GRID_COLUMNS,
     "task_completed",
@@ -72,8 +72,9 @@ COLUMNS = (
 )
 
 # The parametric axes, in the order the figure picks its x axis and its lines from.
-AXES = ("delay_ms", "loss", "jitter", "burst_len", "duplicate")
+AXES = ("delay_ms", "loss", "jitter", "burst_len", "duplicate", "vehicles")
 AXIS_LABELS = {
+    "vehicles": "vehicles (the scenario's first N)",
     "delay_ms": "mean delay [ms]",
     "loss": "loss rate",
     "jitter": "jitter [std / mean]",
@@ -95,11 +96,13 @@ class SweepPoint:
     loss: float  # mean loss rate
     burst_len: float  # mean run of consecutive losses (samples); 0: independent losses
     duplicate: float  # duplicate probability
+    vehicles: int = 0  # the scenario's first N vehicles (0: all of them)
 
     def coordinates(self) -> SweepRow:
         return {"method": self.method, "profile": self.channel.name, "delay_ms": self.delay_ms,
                 "jitter": self.jitter, "loss": self.loss, "burst_len": self.burst_len,
-                "duplicate": self.duplicate, "seed": self.seed}  # fmt: skip
+                "duplicate": self.duplicate, "vehicles": self.vehicles,
+                "seed": self.seed}  # fmt: skip
 
 
 def parametric_profile(
@@ -176,6 +179,7 @@ class SweepGrid:
     duplicates: tuple[float, ...] = (0.0,)
     seeds: tuple[int, ...] = (0,)
     profiles: tuple[ChannelProfile, ...] = field(default=())
+    vehicles: tuple[int, ...] = (0,)  # group sizes: the scenario's first N (0: all)
 
     def channels(self) -> list[tuple[ChannelProfile, tuple[float, float, float, float, float]]]:
         """Each channel with its coordinates (delay_ms, jitter, loss, burst_len, duplicate);
@@ -203,8 +207,9 @@ class SweepGrid:
     def points(self) -> list[SweepPoint]:
         channels = self.channels()
         points = [
-            SweepPoint(m, p, s, d, j, l, b, u)
+            SweepPoint(m, p, s, d, j, l, b, u, n)
             for m in self.methods
+            for n in self.vehicles
             for p, (d, j, l, b, u) in channels
             for s in self.seeds
         ]
@@ -221,6 +226,14 @@ def channel_digest(channel: ChannelProfile) -> str:
     return hashlib.sha256(repr(channel).encode()).hexdigest()
 
 
+def scenario_of(scn: Scenario, method: str, vehicles: int) -> Scenario:
+    """The scenario a grid point runs: its method, its first `vehicles` (0: all)."""
+    from world.scenario import first_vehicles
+
+    run = replace(scn, master=scn.master._replace(method=method))
+    return first_vehicles(run, vehicles) if vehicles else run
+
+
 def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str) -> str:
     """The hash of a run's full configuration: the scenario as it runs (method included), the
     grid point's channel profile (`channel`: its `channel_digest`, taken once per channel of
@@ -231,7 +244,7 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str) -> str:
 
     from world.scenario import scenario_to_dict
 
-    run = replace(scn, master=scn.master._replace(method=pt.method))
+    run = scenario_of(scn, pt.method, pt.vehicles)
     config = {
         "scenario": scenario_to_dict(run),
         "channel": channel,
@@ -334,7 +347,8 @@ def _run_point(scn: Scenario, coordinates: SweepRow, channel: ChannelProfile) ->
     from quadteleop.cosim import run_teleop
 
     method, seed = str(coordinates["method"]), int(coordinates["seed"])
-    res = run_teleop(replace(scn, master=scn.master._replace(method=method)), channel, seed=seed)
+    run = scenario_of(scn, method, int(coordinates["vehicles"]))
+    res = run_teleop(run, channel, seed=seed)
     m = res.metrics
     row = dict(coordinates)
     for k in COLUMNS:
@@ -353,7 +367,7 @@ def _run_point(scn: Scenario, coordinates: SweepRow, channel: ChannelProfile) ->
 def _sort_key(methods: Sequence[str], channels: Sequence[str]) -> Any:
     order = {m: i for i, m in enumerate(methods)}
     where = {c: i for i, c in enumerate(channels)}
-    return lambda r: (order[str(r["method"])], where[str(r["profile"])], r["seed"])
+    return lambda r: (order[str(r["method"])], r["vehicles"], where[str(r["profile"])], r["seed"])
 
 
 def run_sweep(
@@ -467,16 +481,17 @@ def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
     """Per method and channel (in the table's order): the number of runs, how many finished
     the task, and the mean and standard deviation over the seeds of each of SUMMARY_FIGURES
     (runs where a figure is undefined left out of it)."""
-    groups: dict[tuple[str, str], list[SweepRow]] = {}
+    groups: dict[tuple[str, str, int], list[SweepRow]] = {}
     for r in rows:
-        groups.setdefault((str(r["method"]), str(r["profile"])), []).append(r)
+        where = (str(r["method"]), str(r["profile"]), int(r.get("vehicles", 0)))
+        groups.setdefault(where, []).append(r)
     out = []
-    for (method, profile), rs in groups.items():
+    for (method, profile, vehicles), rs in groups.items():
         done = sum(bool(r["task_completed"]) for r in rs)
-        entry: dict[str, Any] = {"method": method, "profile": profile, "runs": len(rs),
-                                 "completed": done}  # fmt: skip
+        entry: dict[str, Any] = {"method": method, "profile": profile, "vehicles": vehicles,
+                                 "runs": len(rs), "completed": done}  # fmt: skip
         for key, _, _ in _figures(rows):
-            vals = [float(r[key]) for r in rs if not math.isnan(float(r[key]))]
+            vals = [float(r[key]) for r in rs if math.isfinite(float(r[key]))]
             scale = 1000.0 if key in MM else 1.0
             mean = scale * sum(vals) / len(vals) if vals else math.nan
             var = sum((scale * v - mean) ** 2 for v in vals) / len(vals) if vals else math.nan
@@ -490,11 +505,13 @@ def summary_table(rows: list[SweepRow], task: bool = True) -> str:
     completed the task, of how many ran; without a task (`task` False: a wiggle, an idle
     hand) it says how many runs there were and that no task was flown, not "0/N"."""
     figures = _figures(rows)
-    head = ["method", "channel", "done", *[label for _, label, _ in figures]]
+    sizes = len({r.get("vehicles", 0) for r in rows}) > 1
+    head = ["method", "channel", *(["vehicles"] if sizes else []), "done",
+            *[label for _, label, _ in figures]]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for e in summarise(rows):
         done = f"{e['completed']}/{e['runs']}" if task else f"{e['runs']} runs, no task"
-        cells = [e["method"], e["profile"], done]
+        cells = [e["method"], e["profile"], *([str(e["vehicles"])] if sizes else []), done]
         for key, _, fmt in figures:
             mean, std = e[key]
             cells.append(NOT_MEASURED if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")

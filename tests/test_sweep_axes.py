@@ -151,3 +151,22 @@ def test_profiles_run_as_they_are_beside_a_file_profile(tmp_path: Path) -> None:
     mean = sum(vals) / len(vals)
     assert f"| {mean:.3f} +- " in none_500
     assert load_profile(own).name == "my-link"
+
+
+def test_group_sizes_are_an_axis_of_the_grid_and_bad_ones_one_line(capsys):
+    """--vehicles 1,4 on group-task: the scenario's first N as an axis (the runs keyed by it,
+    the summary split by it); sizes beyond the scenario's vehicles refused naming the flag."""
+    from quadteleop.cli import main
+    from quadteleop.sweep import SweepGrid, scenario_of
+    from world.scenario import load_scenario
+
+    scn = load_scenario("group-task")
+    assert len(scenario_of(scn, "pspm", 2).vehicles) == 2
+    assert scenario_of(scn, "pspm", 0) == scn
+    pts = SweepGrid(vehicles=(1, 4), seeds=(0, 1)).points()
+    assert sorted({p.vehicles for p in pts}) == [1, 4] and len(pts) == 4
+    for bad in ("5", "0", "2,2", "two"):
+        argv = ["sweep", "--scenario", "group-task", "--profiles", "none", "--vehicles", bad]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--vehicles" in err[0], err

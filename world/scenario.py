@@ -522,6 +522,19 @@ def _older_forms(data: dict[str, Any], where: str) -> dict[str, Any]:
     return out
 
 
+def first_vehicles(scn: Scenario, n: int) -> Scenario:
+    """The scenario with its first `n` vehicles (a sweep's axis); ValueError unless
+    1 <= n <= its vehicles. A group's start is their mean."""
+    fleet = scn.vehicles
+    if not 1 <= n <= max(1, len(fleet)):
+        raise ValueError(f"{scn.name} has {max(1, len(fleet))} vehicles: cannot fly {n}")
+    if not fleet or n == len(fleet):
+        return scn
+    kept = fleet[:n]
+    start = tuple(sum(v.start[k] for v in kept) / n for k in range(3))
+    return replace(scn, vehicles=kept, start=start)  # type: ignore[arg-type]
+
+
 def scenario_from_dict(data: dict[str, Any], where: str = "scenario") -> Scenario:
     """Map a parsed TOML document onto a Scenario (errors name `where` and the key)."""
     if not isinstance(data, dict):

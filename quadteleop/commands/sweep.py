@@ -23,6 +23,7 @@ from quadteleop.jsonsafe import dumps
 
 if TYPE_CHECKING:
     from quadteleop.sweep import SweepGrid
+    from world.scenario import Scenario
 
 
 MAX_SWEEP_RUNS = 10_000  # largest sweep grid (methods x channels x seeds)
@@ -148,15 +149,32 @@ def _sweep_grid(args: argparse.Namespace) -> SweepGrid:
     return grid
 
 
+def _group_sizes(text: str, scn: Scenario) -> tuple[int, ...]:
+    """--vehicles N,N,...: distinct sizes, each at most the scenario's vehicles."""
+    have = max(1, len(scn.vehicles))
+    try:
+        sizes = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--vehicles must be whole numbers, got {text!r}") from None
+    if not sizes or len(set(sizes)) != len(sizes) or not all(1 <= n <= have for n in sizes):
+        raise UsageError(
+            f"--vehicles must be distinct numbers in [1, {have}] ({scn.name}'s vehicles), "
+            f"got {text!r}"
+        )
+    return sizes
+
+
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from quadteleop.sweep import default_jobs, run_sweep
 
     grid = _sweep_grid(args)
     scn = teleop_scenario(args)
     if args.methods is None:
-        from dataclasses import replace
-
         grid = replace(grid, methods=(scn.master.method,))
+    if args.vehicles is not None:
+        grid = replace(grid, vehicles=_group_sizes(args.vehicles, scn))
     rows = run_sweep(grid=grid, scn=scn, jobs=args.jobs or default_jobs(), out_dir=args.out,
                      scheduler=args.scheduler)  # fmt: skip
     if args.json:
@@ -221,6 +239,11 @@ def add_parser(sub: argparse._SubParsersAction[P]) -> None:
         metavar="LIST",
         help="packaged profiles or .toml files, run as they are, instead of the "
         "parametric axes above, e.g. paper-35ms,paper-500ms,bursty-35ms",
+    )
+    sw.add_argument(
+        "--vehicles",
+        metavar="N,N,...",
+        help="group sizes: the scenario's first N vehicles (default: all of them)",
     )
     sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
     sw.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")

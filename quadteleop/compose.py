@@ -21,7 +21,7 @@ from master.operator import (
     Touch,
 )
 from master.tick import MasterParams, MasterTickParams, master_tick_params
-from slave.group import GroupParams, centred
+from slave.group import GroupError, GroupParams, centred, check_places
 from slave.leash import LIFTOFF_TOLERANCE
 from slave.tick import LONE, SlaveParams, SlaveTickParams, slave_tick_params
 from world.scenario import Q_MAX_RADII, Scenario, obstacle_centre, obstacle_kind
@@ -69,14 +69,20 @@ def build_slave(
             who = f"vehicles[{k}].mass_init_kg" if scn.vehicles else "mass_init_kg"
             mass = v.mass_kg or laws.plant.mass_kg
             _check_mass_init(laws, v.start, v.mass_init_kg or scn.mass_init_kg, mass, who)
-        return slave_tick_params(
+        group = group_params(scn)
+        params = slave_tick_params(
             laws,
             rate_hz=r.slave_hz,
             y_send_hz=r.y_send_hz,
             state_hz=state_hz,
-            group=group_params(scn),
+            group=group,
             masses_kg=tuple(v.mass_kg or laws.plant.mass_kg for v in fleet),
         )
+        if group.size > 1:
+            check_places(group, [v.start for v in fleet], laws.vp.eta_per_s, laws.q_max_m)
+        return params
+    except GroupError as exc:
+        raise ValueError(f"{where or _named(scn)}: group: {exc}") from None
     except ValueError as exc:
         raise ValueError(f"{where or _named(scn)}: slave: {exc}") from None
 

@@ -711,6 +711,10 @@ def _measure(r: _Prepared, ran: _Ran) -> TeleopResult:
     series = _series(rows)
     if scn.vehicles:
         metrics |= _group_metrics(scn, ss)
+        # a group's task lands each vehicle on its own pad, not only the formation's centre
+        padded = sum(1 for v in scn.vehicles if v.pad)
+        if finished and int(metrics["vehicles_on_their_pads"] or 0) < padded:
+            metrics["task_completed"], metrics["task_time_s"] = False, math.nan
         fleet = ran.fleet[: c.n_log]
         series |= {
             "fleet_x": fleet[:, :, FLEET_X : FLEET_X + 3].copy(),

@@ -24,6 +24,10 @@ MAX_VEHICLES = 16  # the most vehicles a group holds
 OFFSET_SUM_TOLERANCE_M = 1e-9  # sum_i r_i must vanish to this, m
 
 
+class GroupError(ValueError):
+    """A group's terms, starts or places refused (the message names the vehicles)."""
+
+
 class _GroupFields(NamedTuple):
     """Fields of `GroupParams`."""
 
@@ -284,20 +288,40 @@ def check_avoidance(
             d = pair_distance_m(g, i, j, eta_per_s, q_max_m)
             need = squeeze_mps(g, i, j, eta_per_s, q_max_m, max(d, 0.0))
             if d < 0.0:
-                raise ValueError(
-                    f"vehicles {i + 1} and {j + 1}: the avoidance's push c_a d_a^3 = "
+                raise GroupError(
+                    f"vehicles[{i}] and vehicles[{j}]: the avoidance's push c_a d_a^3 = "
                     f"{g.avoid_gain * g.avoid_distance_m**3:.3g} m/s does not exceed what may "
                     f"press them together ({need:.3g} m/s: N eta q_max and the formation): "
                     "raise avoid_gain or avoid_distance_m"
                 )
             kept = d - 2.0 * reserve_m
             if kept < separation_m:
-                raise ValueError(
-                    f"vehicles {i + 1} and {j + 1}: their VPs keep {1e3 * d:.0f} mm apart (where "
-                    f"c_a (d_a - d)^3 = {need:.3g} m/s, N eta q_max and the formation), the "
+                raise GroupError(
+                    f"vehicles[{i}] and vehicles[{j}]: their VPs keep {1e3 * d:.0f} mm apart "
+                    f"(where c_a (d_a - d)^3 = {need:.3g} m/s, N eta q_max and the formation), the "
                     f"vehicles {1e3 * kept:.0f} mm with {1e3 * reserve_m:.0f} mm of leash each, "
                     f"less than separation_m = {1e3 * separation_m:.0f} mm: raise avoid_gain or "
                     "avoid_distance_m"
                 )
             least = min(least, kept)
     return least
+
+
+def check_places(g: GroupParams, starts: Sequence[Vec3], eta_per_s: float, q_max_m: float) -> None:
+    """GroupError unless every two vehicles start, and have their places in the formation, no
+    closer than the distance their avoidance keeps (`pair_distance_m`: the guarantee holds
+    from such starts; places closer than it would have the formation press the pair)."""
+    n = g.size
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = pair_distance_m(g, i, j, eta_per_s, q_max_m)
+            for what, a, b in (
+                ("start", starts[i], starts[j]),
+                ("offset", g.offsets_m[i], g.offsets_m[j]),
+            ):
+                gap = math.dist(a, b)
+                if gap < d:
+                    raise GroupError(
+                        f"vehicles[{i}] and vehicles[{j}]: their {what}s are {1e3 * gap:.0f} mm "
+                        f"apart, closer than the {1e3 * d:.0f} mm their avoidance keeps"
+                    )

@@ -553,3 +553,46 @@ def test_the_real_time_processes_refuse_a_group_in_one_line(capsys, command):
     """A group flies in virtual time only, so far: the real-time commands say so, naming it."""
     line = _fails(capsys, *command, "--scenario", "group-task")
     assert "group-task has 4 vehicles" in line and "virtual time" in line
+
+
+GROUP = """
+[[pads]]
+name = "a"
+centre = [1.0, 0.5]
+[[pads]]
+name = "b"
+centre = [1.0, -0.5]
+[group]
+avoid_gain = 400.0
+avoid_distance_m = 0.6
+formation_gain = 1.0
+[[vehicles]]
+start = [-1.5, 0.5, 0.0]
+offset = [0.0, 0.5, 0.0]
+pad = "a"
+[[vehicles]]
+start = [-1.5, -0.5, 0.0]
+offset = [0.0, -0.5, 0.0]
+pad = "b"
+"""
+
+
+@pytest.mark.parametrize(
+    ("change", "needles"),
+    [
+        (("start = [-1.5, -0.5, 0.0]", "start = [-1.5, 0.5, 0.0]"),
+         ("group: vehicles[0] and vehicles[1]", "starts are 0 mm apart")),
+        (("offset = [0.0, -0.5, 0.0]", "offset = [0.0, 0.5, 0.0]"),
+         ("group: vehicles[0] and vehicles[1]", "offsets are 0 mm apart")),
+        (('pad = "b"', 'pad = "a"'), ("vehicles[1].pad", "vehicles[0]'s")),
+        (("avoid_gain = 400.0", "avoid_gain = 1.0"),
+         ("group: vehicles[0] and vehicles[1]", "raise avoid_gain")),
+    ],
+)  # fmt: skip
+def test_a_group_that_would_collide_or_share_a_pad_is_refused_naming_the_vehicles(
+    tmp_path, capsys, change, needles
+):
+    f = tmp_path / "g.toml"
+    f.write_text(GROUP.replace(*change))
+    line = _fails(capsys, "sim", "teleop", "--scenario", f, "--duration", "0.1")
+    assert "g.toml" in line and all(n in line for n in needles), line

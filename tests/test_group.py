@@ -206,10 +206,14 @@ def test_the_group_record_refuses_bad_terms():
 
 def test_the_avoidance_condition_names_the_pair_and_the_numbers():
     weak = GroupParams(5.0, 0.5, 0.0, centred([(0.0, 0.0, 0.0), (0.6, 0.0, 0.0)]))
-    with pytest.raises(ValueError, match=r"^vehicles 1 and 2: the avoidance's push .* 0.625 m/s"):
+    with pytest.raises(
+        ValueError, match=r"^vehicles\[0\] and vehicles\[1\]: the avoidance's push .* 0.625 m/s"
+    ):
         check_avoidance(weak, 10.0, 0.1, 0.1, 0.3)
     # strong enough, but the VPs' distance less two leashes is short of the separation asked
-    with pytest.raises(ValueError, match=r"^vehicles 1 and 2: their VPs keep \d+ mm apart"):
+    with pytest.raises(
+        ValueError, match=r"^vehicles\[0\] and vehicles\[1\]: their VPs keep \d+ mm apart"
+    ):
         check_avoidance(GROUP._replace(offsets_m=SQUARE[:2] and centred(SQUARE[:2])), 10.0, 0.1,
                         0.1, 0.5)  # fmt: skip
     kept = check_avoidance(GROUP, 10.0, 0.1, 0.1, 0.0)

@@ -386,6 +386,9 @@ class Scenario:
                 raise ValueError(
                     f"vehicles[{k}].pad: no pad named {show(v.pad)} (pads: {', '.join(pads)})"
                 )
+            first = next(i for i, w in enumerate(self.vehicles) if w.pad == v.pad)
+            if v.pad and first < k:
+                raise ValueError(f"vehicles[{k}].pad: {show(v.pad)} is vehicles[{first}]'s")
         starts = [("start", self.start)] if not self.vehicles else [
             (f"vehicles[{k}].start", v.start) for k, v in enumerate(self.vehicles)
         ]  # fmt: skip

@@ -136,7 +136,8 @@ def add_parser(sub: argparse._SubParsersAction[P]) -> None:
         "--profile",
         dest="channel",
         metavar="PROFILE",
-        help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
+        help="a packaged profile (none, paper-35ms, paper-500ms, bursty-35ms, outage-demo) or a "
+        "TOML file (default: the scenario's)",
     )
     c.add_argument("--seed", type=seed, default=0, help="seed of the impairment draws")
     c.add_argument("--duration", type=positive(), metavar="S", help="stop after S seconds")

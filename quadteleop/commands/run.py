@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             say_what_a_recording_lacks(args.replay, rec, channel is not None)
             # The recording carries its run: the children get it through files.
             if args.scenario is None:
-                scn = rec.scenario
+                scn = one_vehicle(rec.scenario, "the launcher")
                 scenario_arg = str(Path(tmp) / "scenario.json")
                 Path(scenario_arg).write_text(json.dumps(scenario_to_dict(scn)))
             if channel is None:

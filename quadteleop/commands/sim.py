@@ -179,7 +179,8 @@ def add_parser(sub: argparse._SubParsersAction[P]) -> None:
     tp.add_argument(
         "--channel",
         metavar="PROFILE",
-        help="none, paper-35ms, paper-500ms or a TOML file (default: the scenario's)",
+        help="a packaged profile (none, paper-35ms, paper-500ms, bursty-35ms, outage-demo) or a "
+        "TOML file (default: the scenario's)",
     )
     tp.add_argument("--seed", type=seed, default=0, help="channel seed")
     tp.add_argument(

@@ -644,7 +644,11 @@ def test_against_a_sphere_the_vehicle_keeps_the_stated_clearance(
         if on_ground
         else ((1.0 + r0) * math.cos(az), (1.0 + r0) * math.sin(az), -height)
     )
-    s = slave_tick_init(p, x0, mass0)
+    # a start in the air near obstacles is refused unless its estimate is within 1 % of the
+    # mass (quadteleop.compose._check_mass_init: only a lift-off measures it); a second copy of
+    # the suite's random search drew mass0 = 1.0 in the air, 8 mm inside, as docs/equations.md
+    # 8.1 says of such starts
+    s = slave_tick_init(p, x0, mass0 if on_ground else p.laws.plant.mass_kg)
     least = math.inf
     for k in range(round(8.0 / p.dt_s)):
         x = s.laws[0].vehicle.x

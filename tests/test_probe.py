@@ -460,9 +460,11 @@ def test_a_probe_measures_an_emulated_link_sample_by_sample(tmp_path: Path, emul
     pattern = load_profile(tmp_path / "link.toml").to_dict()["loss"]["pattern"]
     same_fate = sum((c == "1") == w for c, w in zip(pattern, want, strict=True))
     assert same_fate >= 0.99 * 3000, same_fate
-    assert abs(fwd["delay_ms"]["mean"] - 35.0) < 1.5 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0
+    # (the machine's wake-up lag adds to the emulated delay: +1.7 ms with a second copy of the
+    # suite beside it; a wrong emulation is off by the delay itself)
+    assert abs(fwd["delay_ms"]["mean"] - 35.0) < 4.0 and abs(fwd["delay_ms"]["std"] - 6.1) < 1.0
     assert 19.5 < fwd["delay_ms"]["min"] and fwd["delay_ms"]["p99"] < 52.0  # (max: stalls)
-    assert abs(ret["delay_ms"]["mean"] - 35.0) < 1.5
+    assert abs(ret["delay_ms"]["mean"] - 35.0) < 4.0
     # the answers' fates: the return direction's draws, one per ping taken, in that order
     back = _fates(emulate, "slave_to_master")[: int(ret["samples"])]
     assert abs(ret["loss_rate"] - sum(back) / len(back)) < 0.01

@@ -199,7 +199,7 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
         [*QT, "sim", "teleop", "--scenario", str(scn), "--record", str(rec), "--json"],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,
         env=ENV,
     )
     assert vt.returncode == 0, vt.stderr
@@ -220,7 +220,7 @@ def test_a_recorded_operator_completes_the_task_in_real_time(tmp_path):
         ],  # fmt: skip
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,
         env=ENV,
     )
     assert_ran(rt)
@@ -267,7 +267,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
         assert counts.get(f"/{topic}", 0) > 0, (topic, counts)
     assert counts["/master/q"] > 400 * 12  # q at 500 Hz for the 13 s hop
     replay = subprocess.run(
-        [*QT, "replay", str(session), "--json"], capture_output=True, text=True, timeout=120
+        [*QT, "replay", str(session), "--json"], capture_output=True, text=True, timeout=600
     )
     assert replay.returncode == 0, replay.stderr
     again = json.loads(replay.stdout)
@@ -275,7 +275,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     assert again["channel"] == "paper-35ms"
     report = subprocess.run(
         [*QT, "report", str(session), "--out", str(tmp / "report"), "--json"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert report.returncode == 0, report.stderr
     got = json.loads(report.stdout)
@@ -291,7 +291,7 @@ def _check_the_session_recording(session: Path, virtual: dict, tmp: Path) -> Non
     bare.write_bytes(session.read_bytes())
     rt = subprocess.run(
         [*QT, "run", "--headless", "--replay", str(bare), "--zenoh-port", str(free_port())],
-        capture_output=True, text=True, timeout=120, env=ENV,
+        capture_output=True, text=True, timeout=600, env=ENV,
     )  # fmt: skip
     assert_ran(rt)
     progress = [line for line in rt.stderr.splitlines() if PROGRESS.search(line)]

@@ -477,13 +477,19 @@ def _figures(rows: list[SweepRow]) -> tuple[tuple[str, str, str], ...]:
     return SUMMARY_FIGURES + GROUP_FIGURES if group else SUMMARY_FIGURES
 
 
+def _size(r: SweepRow) -> int:
+    """A row's group size (0: the scenario's own, also for rows written without one)."""
+    v = float(r.get("vehicles", 0))
+    return int(v) if math.isfinite(v) else 0
+
+
 def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
     """Per method and channel (in the table's order): the number of runs, how many finished
     the task, and the mean and standard deviation over the seeds of each of SUMMARY_FIGURES
     (runs where a figure is undefined left out of it)."""
     groups: dict[tuple[str, str, int], list[SweepRow]] = {}
     for r in rows:
-        where = (str(r["method"]), str(r["profile"]), int(r.get("vehicles", 0)))
+        where = (str(r["method"]), str(r["profile"]), _size(r))
         groups.setdefault(where, []).append(r)
     out = []
     for (method, profile, vehicles), rs in groups.items():
@@ -505,7 +511,7 @@ def summary_table(rows: list[SweepRow], task: bool = True) -> str:
     completed the task, of how many ran; without a task (`task` False: a wiggle, an idle
     hand) it says how many runs there were and that no task was flown, not "0/N"."""
     figures = _figures(rows)
-    sizes = len({r.get("vehicles", 0) for r in rows}) > 1
+    sizes = len({_size(r) for r in rows}) > 1
     head = ["method", "channel", *(["vehicles"] if sizes else []), "done",
             *[label for _, label, _ in figures]]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

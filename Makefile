@@ -37,7 +37,7 @@ test: $(STAMP) chromium cc lint
 # The fast tier, to run after each change: the laws, models, decoders, files and virtual time,
 # without the browser, the real-time processes and the slow experiments (pytest markers).
 test-fast: $(STAMP) cc
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q -m "not browser and not realtime and not slow"
+	QUADTELEOP_TEST_TIER=fast MPLBACKEND=Agg $(BIN)/python -m pytest -q -m "not browser and not realtime and not slow"
 
 # The properties (hypothesis) with fresh random examples rather than the suite's fixed seed:
 # a search for new counterexamples, to pin with @example when one turns up.

@@ -28,6 +28,7 @@ from link.impairment import (
     read_trace_ms,
 )
 from link.profiles import load_profile
+from tests.tiers import examples
 
 N = 200_000
 PERIOD_S = 0.002  # q(k) and y(k) are sent at 500 Hz (README scenario defaults)
@@ -303,7 +304,7 @@ def test_link_pops_only_what_is_due_in_delivery_order_with_fifo_ties() -> None:
     assert (link.sent, link.dropped, link.duplicated, link.delivered) == (4, 0, 0, 4)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(1, 400),
@@ -413,7 +414,7 @@ def test_link_counts_what_outages_drop() -> None:
     assert link.dropped == link.sent - len(got) and 250 < link.dropped - 500 < 750
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(mu=st.floats(-1.0, 2.0), log_sigma=st.floats(-4.0, 2.0))
 def test_the_standard_library_moments_are_scipys(mu: float, log_sigma: float) -> None:
     """The run path solves the truncated normal without scipy; scipy checks it here."""
@@ -442,7 +443,7 @@ def test_the_paper_profiles_solve_as_they_did_with_scipy() -> None:
     )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(mu=st.floats(-3.0, 4.0), log_sigma=st.floats(-2.5, 1.5))
 def test_every_reachable_truncated_normal_is_solved_back(mu: float, log_sigma: float) -> None:
     """Moments of a drawn (mu, sigma) on [20, 50] ms solve back to them (a review found

@@ -37,6 +37,7 @@ from channel.control import (
 from channel.wire import Kind, Reason, Rejects, decode_json, encode_json
 from core.modes import Failsafe, Feedback
 from tests.records import master_status, slave_status
+from tests.tiers import examples
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 vec3 = st.tuples(finite, finite, finite)
@@ -48,7 +49,7 @@ def wire(record: object) -> object:
     return json.loads(json.dumps(to_json(record)))
 
 
-@settings(max_examples=50)
+@settings(max_examples=examples(50))
 @given(
     st.one_of(
         st.builds(SetCoupling, st.none() | finite, st.none() | finite, st.none() | finite),
@@ -63,7 +64,7 @@ def test_commands_round_trip(cmd: object) -> None:
     assert from_json(wire(cmd), accepted) == cmd
 
 
-@settings(max_examples=30)
+@settings(max_examples=examples(30))
 @given(x=vec3, fs=st.sampled_from(list(Failsafe)), final=st.booleans())
 def test_statuses_round_trip_with_their_enums(x: tuple[float, float, float], fs: Failsafe,
                                               final: bool) -> None:  # fmt: skip
@@ -171,7 +172,7 @@ json_values = st.recursive(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(data=st.data())
 def test_any_json_is_a_record_or_one_refusal_never_a_crash(data: st.DataObject) -> None:
     """Hostile JSON in every field of every record a receiver accepts (and keys it does not

@@ -7,12 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from slave.field import LimitCycleField
+from tests.tiers import examples
 
 coord = st.floats(-1.5, 1.5, allow_nan=False)
 
 
 @given(coord, coord, coord)
-@settings(max_examples=50)
+@settings(max_examples=examples(50))
 def test_jacobian_matches_central_differences(x, y, z):
     f = LimitCycleField()
     p = np.array([x, y, z])
@@ -28,7 +29,7 @@ def test_jacobian_matches_central_differences(x, y, z):
 
 
 @given(coord, coord, coord, coord, coord, coord)
-@settings(max_examples=50)
+@settings(max_examples=examples(50))
 def test_jacobian_rate_matches_central_differences(x, y, z, u, v, w):
     f = LimitCycleField(radius_m=0.7, omega=1.3, kappa=0.8)
     p, pd = np.array([x, y, z]), np.array([u, v, w])

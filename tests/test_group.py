@@ -35,6 +35,7 @@ from slave.virtual_point import (
     group_derivatives,
     taylor_step,
 )
+from tests.tiers import examples
 
 H = 1e-6
 SQUARE = centred(((0.4, 0.4, 0.0), (0.4, -0.4, 0.0), (-0.4, -0.4, 0.0), (-0.4, 0.4, 0.0)))
@@ -105,7 +106,7 @@ def test_the_hessian_rate_is_the_hessians_derivative_along_the_motion(seed):
     assert np.allclose(got, fd, rtol=1e-5, atol=1e-5)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.lists(vec, min_size=2, max_size=6))
 def test_the_group_terms_are_internal_forces_and_never_negative(points):
     """sum_i dPhi/dp_i of pairs and formation is zero (each push has its reaction), and
@@ -248,7 +249,7 @@ def _fly_vps(group, potential, starts, qs, eta=10.0, q_max=0.1, dt=1e-3, hold=40
     return least, clear
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(
     st.lists(st.tuples(*(st.floats(-0.1, 0.1),) * 3), min_size=4, max_size=12),
     st.integers(0, 10_000),
@@ -300,7 +301,7 @@ def _group_task_tick():
 
 
 @pytest.mark.slow
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=examples(12), deadline=None)
 @given(
     st.lists(st.tuples(*(st.floats(-0.1, 0.1),) * 3), min_size=3, max_size=8),
     st.integers(0, 10_000),

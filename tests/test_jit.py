@@ -31,6 +31,7 @@ from quadteleop.cosim import TeleopResult, run_teleop
 from quadteleop.flight import FlightConfig, run_flight
 from sessions.operator_csv import ReplayOperator
 from slave.tick import slave_tick, slave_tick_init
+from tests.tiers import examples
 from world.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
@@ -98,7 +99,7 @@ vec = st.tuples(*[st.floats(-0.2, 0.2, allow_nan=False)] * 3)
 big = st.tuples(*[st.floats(-3.0, 3.0, allow_nan=False)] * 3)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(q=vec, qd=big, hand=vec, y=big, y_fresh=st.booleans(), k=st.integers(0, 40),
        steps=st.integers(1, 30), K1=st.sampled_from([40.0, 2000.0]))  # fmt: skip
 def test_the_compiled_master_tick_equals_the_plain_one(
@@ -119,7 +120,7 @@ def test_the_compiled_master_tick_equals_the_plain_one(
         assert repr(oa) == repr(ob) and repr(a) == repr(b)  # repr: NaNs compare equal
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(q=st.tuples(*[st.floats(-0.3, 0.3, allow_nan=False)] * 3), gap=st.integers(0, 16000),
        steps=st.integers(1, 20))  # fmt: skip
 def test_the_compiled_slave_tick_equals_the_plain_one(q: Vec3, gap: int, steps: int) -> None:

@@ -56,6 +56,7 @@ from slave.tick import (
 )
 from slave.tracker import tracker_step
 from slave.virtual_point import VirtualPointParams, derivatives
+from tests.tiers import examples
 from world.scenario import load_scenario
 
 BASE = build_slave(load_scenario("paper-task"))
@@ -279,7 +280,7 @@ def fly(p: SlaveTickParams, start: Vec3, plan: list[tuple[float, float, float, f
 @pytest.mark.slow
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
 @pytest.mark.parametrize("start", [(-1.5, 0.0, 0.0), (-1.2, 0.4, -1.0)], ids=["ground", "air"])
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=examples(12), deadline=None)
 @given(
     plan=st.lists(segment, min_size=1, max_size=4).map(
         lambda rest: [(1.5, 1.0, 0.0, 0.0), *rest]  # full reach at the column first
@@ -372,7 +373,7 @@ pump = st.tuples(
 @pytest.mark.parametrize("plant", ["mixed", "dynamic"])
 @pytest.mark.parametrize("eta", [ETA_SCENARIO, ETA_TOP], ids=["eta-scenario", "eta-ceiling"])
 @pytest.mark.parametrize("height", [0.0, 0.1, 0.3, 1.0])
-@settings(max_examples=4, deadline=None)
+@settings(max_examples=examples(4), deadline=None)
 @given(wave=pump, mass0=st.sampled_from([0.6, 0.8, 1.0]))
 def test_the_vehicle_touches_down_below_its_bound_however_the_stylus_pumps(
     plant: str,
@@ -610,7 +611,7 @@ def test_a_stiff_column_lowers_the_ceiling_to_where_the_vehicle_trail_was_measur
 
 @pytest.mark.slow
 @pytest.mark.parametrize("height", [0.7, 2.0], ids=["low-sphere", "high-sphere"])
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=examples(6), deadline=None)
 @given(
     aim=st.tuples(
         st.floats(0.3, 1.0), st.sampled_from([0.0, 0.3, 0.6]), st.sampled_from([0.0, 0.5, 1.0])
@@ -842,7 +843,7 @@ def test_after_a_touchdown_with_no_climb_asked_the_vehicle_stays_down(
     assert top <= (1e-4 if plant == "mixed" else 0.015)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(a=st.floats(-1.2, 1.2), b=st.floats(-1.2, 1.2), c=st.floats(-3.0, 3.0))
 def test_the_level_rates_turn_the_thrust_axis_to_the_vertical_at_the_stated_rate(
     a: float, b: float, c: float

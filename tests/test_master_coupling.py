@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from master.coupling import CouplingParams, coupling_force, coupling_potential
 from master.hand import HandParams, hand_force
 from master.stylus import StylusParams, StylusState, kinetic_energy, stylus_step, wall_potential
+from tests.tiers import examples
 
 DT = 0.0005
 ZERO = (0.0, 0.0, 0.0)
@@ -58,7 +59,7 @@ def test_steady_state_is_K_y_over_K1_plus_K() -> None:
     assert expected[0] == pytest.approx(0.05 * 150 / 190)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(
     st.lists(
         st.tuples(

@@ -31,6 +31,7 @@ from master.pspm import PSPMParams
 from master.tdpa import TDPAParams, tdpa_damp, tdpa_init, tdpa_receive
 from quadteleop.cosim import run_teleop
 from tests.master_runs import fly_master
+from tests.tiers import examples
 from world.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 
 pytestmark = pytest.mark.slow  # a tier: `make test-fast` leaves it out
@@ -72,7 +73,7 @@ def test_tdpa_debits_a_jump_and_pays_it_back_as_soon_as_the_handle_moves() -> No
 vec = st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(30), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     ys=st.lists(vec, min_size=1, max_size=30),
     amp=st.floats(0.0, 0.1),

@@ -8,6 +8,7 @@ from scipy.integrate import solve_ivp
 
 from slave import so3
 from slave.plant import G_MPS2, DynamicPlant, MixedPlant, QuadState, hover_state, make_plant
+from tests.tiers import examples
 
 rate = st.floats(-3.0, 3.0, allow_nan=False)
 
@@ -30,7 +31,7 @@ def _ode(t, y, m, lam, w, delta):
 
 
 @given(rate, rate, rate, st.floats(2.0, 20.0), st.floats(-2.0, 2.0))
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 def test_mixed_step_is_the_exact_zero_order_hold_solution(w1, w2, w3, lam, push):
     plant = MixedPlant(mass_kg=0.8, ground=False)
     R0 = so3.from_euler_zyx(0.2, -0.1, 0.4)
@@ -54,7 +55,7 @@ def test_mixed_step_is_the_exact_zero_order_hold_solution(w1, w2, w3, lam, push)
 
 
 @given(st.lists(st.tuples(rate, rate, rate), min_size=1, max_size=50))
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 def test_R_stays_on_SO3(rate_sequence):
     for plant in (MixedPlant(ground=False), DynamicPlant(ground=False)):
         s = hover_state(mass_kg=plant.mass_kg)

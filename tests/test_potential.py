@@ -17,6 +17,7 @@ from slave.potential import (
     check_proposition1,
     standoff_distance_m,
 )
+from tests.tiers import examples
 
 C, D0, R = 100.0, 0.65, 0.3
 
@@ -107,7 +108,7 @@ CASES = [(SPHERE, sphere_points()), (COLUMN, column_points()), (FIELD, field_poi
 
 @pytest.mark.parametrize(("pot", "points"), CASES, ids=["sphere", "column", "sum"])
 def test_gradient_matches_finite_differences(pot, points):
-    @settings(max_examples=150, deadline=None)
+    @settings(max_examples=examples(150), deadline=None)
     @given(points)
     def check(p):
         assert_close(pot.gradient(p), fd_gradient(pot, p))
@@ -117,7 +118,7 @@ def test_gradient_matches_finite_differences(pot, points):
 
 @pytest.mark.parametrize(("pot", "points"), CASES, ids=["sphere", "column", "sum"])
 def test_hessian_matches_finite_differences_and_is_symmetric(pot, points):
-    @settings(max_examples=150, deadline=None)
+    @settings(max_examples=examples(150), deadline=None)
     @given(points)
     def check(p):
         h = np.array(pot.hessian(p)).reshape(3, 3)
@@ -129,7 +130,7 @@ def test_hessian_matches_finite_differences_and_is_symmetric(pot, points):
 
 @pytest.mark.parametrize(("pot", "points"), CASES, ids=["sphere", "column", "sum"])
 def test_hessian_rate_matches_finite_differences(pot, points):
-    @settings(max_examples=150, deadline=None)
+    @settings(max_examples=examples(150), deadline=None)
     @given(points, velocities)
     def check(p, v):
         dh = np.array(pot.hessian_rate(p, v)).reshape(3, 3)

@@ -43,6 +43,7 @@ from channel.wire import Reason, Rejects
 from link.profiles import load_profile, load_profile_file, profile_from_dict
 from link.traces import mahimahi_records, read_mahimahi, write_trace_profile
 from probe.prober import AckWindows, ProbeLog, analyse
+from tests.tiers import examples
 
 pytestmark = pytest.mark.realtime  # a tier: `make test-fast` leaves it out
 
@@ -60,7 +61,7 @@ def free_port() -> int:
 # 1. Wire and rules
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     st.integers(1, 3 * AckWindows.SPAN).flatmap(
         lambda n: st.tuples(
@@ -113,7 +114,7 @@ def test_ping_and_pong_round_trip_and_refuse_garbage() -> None:
     assert decode_pong(bad_kind, r) is None and r[Reason.RANGE] == 1
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.binary(max_size=200))
 def test_decoders_never_raise(data: bytes) -> None:
     r = Rejects()
@@ -121,7 +122,7 @@ def test_decoders_never_raise(data: bytes) -> None:
     assert decode_pong(data, r) is None or len(data) == PONG_SIZE
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.lists(st.integers(0, 3000), min_size=1, max_size=300))
 def test_the_echo_acknowledges_exactly_what_it_received(arrivals: list[int]) -> None:
     echo = EchoState()

@@ -20,6 +20,7 @@ from master.pspm import (
     pspm_observe,
     pspm_receive,
 )
+from tests.tiers import examples
 
 coord = st.floats(-0.2, 0.2, allow_nan=False)
 far = st.floats(-2.0, 2.0, allow_nan=False)
@@ -92,7 +93,7 @@ grid = st.floats(-0.2, 0.2).map(lambda x: round(x, 6))
 grid_far = st.floats(-2.0, 2.0).map(lambda x: round(x, 6))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(
     st.tuples(log_gain, log_gain, log_gain),
     st.tuples(grid, grid, grid),
@@ -136,7 +137,7 @@ def test_projection_beats_dense_boundary_sampling() -> None:
             assert d_ours == 0.0
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(
     st.tuples(*(st.floats(-3.0, 6.0),) * 3),
     vec,

@@ -35,6 +35,7 @@ from master.coupling import CouplingParams, coupling_force, coupling_potential
 from master.hand import HandParams, hand_force
 from master.pspm import PSPM, sampled_harvest_damping
 from master.stylus import StylusParams, StylusState, kinetic_energy, stylus_step, wall_potential
+from tests.tiers import examples
 
 DT = 0.0005  # master period, s (2 kHz)
 ZERO = (0.0, 0.0, 0.0)
@@ -271,7 +272,7 @@ closed_loops = dict(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(**closed_loops)
 def test_master_is_passive_for_any_feedback(
     seed, hand_target, feedback, channel, coupling, E0, q0, v0
@@ -297,7 +298,7 @@ def test_master_is_passive_for_any_feedback(
     assert run.allowance[-1] <= eps * run.dissipated[-1] * (1.0 + 1e-9) + 1e-15
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(**closed_loops)
 def test_master_is_exactly_passive_with_sampled_harvest(
     seed, hand_target, feedback, channel, coupling, E0, q0, v0

@@ -20,6 +20,7 @@ from master.node import GAIN_BOUNDS, _gains_update
 from master.tick import MasterParams, MasterTickParams, master_tick_params
 from slave.potential import check_proposition1, eta_limit
 from slave.tick import slave_init, slave_step
+from tests.tiers import examples
 from world.scenario import load_scenario
 
 RATE_HZ = 500.0
@@ -56,7 +57,7 @@ def test_another_epoch_is_refused_while_the_stream_is_live_and_taken_up_after_si
     assert rx.switches == 1 and rx.latest is not None and rx.latest.epoch == 2
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     jump=st.integers(1, 2**62),
     forged_epoch_same=st.booleans(),

@@ -17,6 +17,7 @@ from slave.smoothing_filter import (
     output,
     step,
 )
+from tests.tiers import examples
 
 A = 10.0  # default b' (1/s)
 
@@ -64,7 +65,7 @@ def test_step_response_with_other_gain():
     np.testing.assert_allclose(qbar[:, 0], 0.08 * step_response(t, 40.0), rtol=0, atol=1e-14)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     q=st.tuples(*(st.floats(-0.1, 0.1),) * 3),
     start=st.tuples(*(st.floats(-0.1, 0.1),) * 3),
@@ -121,7 +122,7 @@ def test_outputs_are_the_derivatives_of_qbar_along_a_trajectory():
     assert np.max(np.abs(qddot)) > 1.0  # the trajectory is not trivially flat
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), hold=st.integers(1, 60), q_max=st.floats(0.01, 0.1))
 def test_filtered_input_is_bounded_by_the_input_bound(seed, hold, q_max):
     """Critical damping: impulse response >= 0 with unit integral, so ||qbar|| <= q_max."""

@@ -18,6 +18,7 @@ from master.stylus import (
     stylus_step,
     wall_potential,
 )
+from tests.tiers import examples
 
 DT = 0.0005  # master period, s (2 kHz)
 ZERO = (0.0, 0.0, 0.0)
@@ -96,7 +97,7 @@ def test_wall_holds_a_12_N_push() -> None:
         assert r_max < 0.1  # about 1 cm of overshoot from a 1 cm run-up at full force
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     st.integers(0, 2**32 - 1),
     st.floats(0.05, 3.0),
@@ -127,7 +128,7 @@ def test_free_bounce_never_gains_energy(seed, speed, tangential, wall) -> None:
         assert E_prev < E_start
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     st.integers(0, 2**32 - 1),
     st.sampled_from([(2000.0, 20.0), (2000.0, 0.0), (1e5, 5.0)]),

@@ -27,6 +27,7 @@ from quadteleop.cosim import run_teleop
 from slave.tick import slave_tick, slave_tick_init, with_failsafe, with_laws
 from slave.virtual_point import VirtualPointParams, haptic_feedback
 from tests.master_runs import fly_master
+from tests.tiers import examples
 from world.scenario import load_scenario
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -35,7 +36,7 @@ ZERO: Vec3 = (0.0, 0.0, 0.0)
 vec = st.tuples(*[st.floats(-2.0, 2.0, allow_nan=False)] * 3)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     y_values=st.lists(vec, min_size=1, max_size=40),
     hand_amp=st.floats(0.0, 0.12),  # up to past the 0.08 m workspace: against its wall
@@ -73,7 +74,7 @@ def test_the_force_limit_does_not_make_the_master_active() -> None:
 limits = st.floats(0.5, 50.0)
 
 
-@settings(max_examples=200)
+@settings(max_examples=examples(200))
 @given(q=vec, ybar=vec, a=vec.map(lambda v: tuple(10 * x for x in v)), limit=limits,
        energy=st.floats(0.0, 0.1))  # fmt: skip
 def test_pspm_limit_swaps_spring_energy_into_the_reservoir(
@@ -115,7 +116,7 @@ def test_without_pspm_the_same_check_catches_an_active_master() -> None:
     assert work_min_pspm >= bound - 1e-9
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(
     qs=st.lists(st.tuples(*[st.floats(-0.12, 0.12, allow_nan=False)] * 3), min_size=1),
     hold=st.integers(1, 200),

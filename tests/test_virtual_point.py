@@ -22,6 +22,7 @@ from slave.potential import (
     guaranteed_clearance_m,
 )
 from slave.tick import check_slave_params
+from tests.tiers import examples
 from world.scenario import load_scenario
 
 ETA, A, Q_MAX = 10.0, 10.0, 0.08
@@ -134,7 +135,7 @@ def test_random_full_pushes_never_get_past_the_standoff(obstacle):
     standoff = check_proposition1(obstacle, ETA, Q_MAX)
     centre = np.array([0.0, 0.0, -1.0])
 
-    @settings(max_examples=12, deadline=None)
+    @settings(max_examples=examples(12), deadline=None)
     @given(seed=st.integers(0, 2**32 - 1), hold=st.integers(20, 300))
     def check(seed, hold):
         rng = np.random.default_rng(seed)
@@ -233,7 +234,7 @@ def test_a_sphere_whose_influence_reaches_the_ground_is_refused():
     check_proposition1(low._replace(centre_m=(0.0, 0.0, -0.7)), ETA, Q_MAX)  # 5 cm above it
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(
     gap=st.floats(0.05, 0.8),
     bearing=st.floats(0.0, 2.0 * math.pi),

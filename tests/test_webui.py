@@ -43,6 +43,7 @@ from channel.transport import TransportConfig, open_session, subscribe_latest
 from channel.wire import decode_vehicle_state
 from core.modes import Failsafe
 from tests.browser import VIEWPORT, launch_browser, wait_rendered
+from tests.tiers import examples
 from webui.app import run_webui
 from webui.channel_form import ChannelForm, form_profile, preset_profile, profile_form
 from webui.gui import SETTLE_S, Settled
@@ -199,7 +200,7 @@ def test_a_plot_shows_only_its_window() -> None:
     assert list(t) == [0.0] and list(v) == [0.0]  # the placeholder row
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(
     st.lists(st.floats(-1e4, 1e4), min_size=1, max_size=40),
     st.sampled_from([(1.0, None), (0.2, 0.0), (20.0, 0.0), (100.0, 0.0)]),

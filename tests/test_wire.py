@@ -30,6 +30,7 @@ from channel.wire import (
     encode_vehicle_state,
 )
 from link.profiles import NAMED_PROFILES
+from tests.tiers import examples
 
 SEQ = st.integers(0, 2**63 - 1)
 T_NS = st.integers(0, 2**63 - 1)
@@ -145,7 +146,7 @@ def test_vehicle_state_round_trip(seq: int, t_ns: int, state: VehicleState) -> N
     assert rejects.total == 0
 
 
-@settings(max_examples=50)
+@settings(max_examples=examples(50))
 @given(seq=SEQ, t_ns=T_NS, obj=JSON_OBJECTS)
 def test_json_round_trip(seq: int, t_ns: int, obj: dict) -> None:
     data = encode_json(seq, t_ns, obj)

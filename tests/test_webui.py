@@ -1306,13 +1306,15 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
             # nan: not within the analysis window (a stall: with a second copy of the suite
             # beside it, one press's y came later than that); at most one press may miss it
             assert math.isnan(r[stage]) or 0.0 <= r[stage] < 1.0, (stage, r)
-        assert r["q to slave"] < 0.1  # (one press may meet one of this machine's stalls)
-        assert r["hand to vehicle"] < 1.0
+        # (one press may meet one of this machine's stalls)
+        assert math.isnan(r["q to slave"]) or r["q to slave"] < 0.1
+        assert math.isnan(r["hand to vehicle"]) or r["hand to vehicle"] < 1.0
     # channel "none": the hub's hop only, below the least delay a packaged profile adds (35 ms).
     # CI once measured 39 ms for one of the four presses, on two cores shared with a
     # software-rendering browser; with a second copy of the suite beside it the median was 22 ms
-    assert float(np.median([r["q to slave"] for r in rows])) < 0.03
-    stages = ("hand to q", "q to slave", "slave to y", "y to master", "y to force")
+    assert float(np.nanmedian([r["q to slave"] for r in rows])) < 0.03
+    stages = ("hand to q", "q to slave", "slave to y", "y to master", "y to force",
+              "hand to vehicle")  # fmt: skip
     assert sum(any(math.isnan(r[s]) for s in stages) for r in rows) <= 1, rows
 
 

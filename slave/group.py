@@ -16,7 +16,13 @@ from typing import NamedTuple, Self
 
 from core.jit import replaced
 from core.vec import Vec3, validated_replace
-from slave.potential import ZERO3, radial_gradient, radial_hessian, radial_hessian_rate
+from slave.potential import (
+    ZERO3,
+    last_positive,
+    radial_gradient,
+    radial_hessian,
+    radial_hessian_rate,
+)
 
 Vecs = tuple[Vec3, ...]  # one 3-vector per VP, in the group's order
 
@@ -265,14 +271,7 @@ def pair_distance_m(g: GroupParams, i: int, j: int, eta_per_s: float, q_max_m: f
 
     if c == 0.0 or not margin(0.0) > 0.0:
         return -1.0
-    lo, hi = 0.0, da
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if margin(mid) > 0.0:
-            lo = mid
-        else:
-            hi = mid
-    return hi
+    return last_positive(margin, 0.0, da)
 
 
 def check_avoidance(

@@ -7,7 +7,7 @@ check condition (25) and size eta. As implemented: docs/equations.md, sections 6
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import NamedTuple, Protocol, Self, runtime_checkable
 
 from core.jit import ByType, literal_unroll, polymorphic
@@ -572,7 +572,12 @@ def guaranteed_clearance_m(
 
     if not margin(0.0) > 0.0:
         return -1.0
-    lo, hi = 0.0, ob.influence_m - ob.radius_m
+    return last_positive(margin, 0.0, ob.influence_m - ob.radius_m)
+
+
+def last_positive(margin: Callable[[float], float], lo: float, hi: float) -> float:
+    """The boundary in [lo, hi] below which a decreasing `margin` is positive (bisection to
+    the float's precision); `margin(lo)` must be > 0."""
     for _ in range(60):
         mid = 0.5 * (lo + hi)
         if margin(mid) > 0.0:

@@ -87,6 +87,28 @@ def plan_tick(start_ns: int, period_ns: int, k_due: int, now_ns: int) -> Tick:
     return Tick(j, now_ns, start_ns + j * period_ns, late_ns, j - k_due)
 
 
+class Every:
+    """A chore due once every `n` ticks, at phase `phase` (k = phase, phase + n, ...), told by
+    count, not by `k % n == phase`: a stall skips ticks, and a chore whose tick was skipped
+    runs on the first tick after it instead of waiting for the next multiple (a command
+    polled at 10 Hz would otherwise be missed as long as the stalls last)."""
+
+    __slots__ = ("n", "_next")
+
+    def __init__(self, n: int, phase: int = 0) -> None:
+        if n < 1 or not 0 <= phase < n:
+            raise ValueError(f"Every: n = {n} must be >= 1 and phase = {phase} in [0, n)")
+        self.n = n
+        self._next = phase
+
+    def due(self, k: int) -> bool:
+        """True once per period: at the first tick k at or past the chore's next tick."""
+        if k < self._next:
+            return False
+        self._next += self.n * ((k - self._next) // self.n + 1)
+        return True
+
+
 _SUB_BITS = 6  # 64 sub-buckets per power of two: values kept to within 1/64 (1.6 %)
 _EXACT = 2 << _SUB_BITS  # below 128 ns each value has its own bucket
 _MAX_BITS = 40  # values up to 2^40 ns (18 min); larger ones share the last bucket

@@ -41,6 +41,7 @@ from channel.keys import Keys
 from channel.logs import RateLimitedLog, Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
+    Every,
     PeriodicScheduler,
     SchedulerParams,
     TickStats,
@@ -390,17 +391,20 @@ class _MasterLoop:
         self.first_q_ns = 0  # when this master sent its first q(k), monotonic ns
         self.first_y_ns = 0  # when it took its first fresh y(k) (the slave is up), ns
         self.unheard = False  # none of its q(k) has reached the slave for the watchdog's time
-        self.next_reach_k = 0  # the tick of the next check of it (10 Hz)
         self.y_in: Vec3 = ZERO
         self.target: Vec3 = ZERO
-        self.state_every = max(1, round(rate_hz / cfg.state_hz))
-        self.status_every = round(rate_hz / 2.0)
-        self.control_every = round(rate_hz / 10.0)
+        # Chores by count, not k % n: a stall skips ticks (channel.scheduler.Every)
+        self.check_due = Every(CHECK_EVERY_TICKS)
+        state_every = max(1, round(rate_hz / cfg.state_hz))
+        self.state_due = Every(state_every, 1 % state_every)
+        self.status_due = Every(round(rate_hz / 2.0), 3)
+        self.control_due = Every(round(rate_hz / 10.0), 2)
+        self.reach_due = Every(round(rate_hz / 10.0))
 
     def tick(self, k: int, skipped: int, sched: PeriodicScheduler) -> None:
         p, io, device = self.params, self.io, self.device
         t = k * p.dt_s
-        if k % CHECK_EVERY_TICKS == 0:
+        if self.check_due.due(k):
             device.check()  # a watchdog trip or any force-off cause stops the loop
         y = io.newest_y()
         if y is not None:
@@ -427,7 +431,7 @@ class _MasterLoop:
             now_ns = time.monotonic_ns()
             io.rtt.sent(io.q.put_vec3(Kind.MASTER_Q, q, now_ns), now_ns)
             self.first_q_ns = self.first_q_ns or now_ns
-        if k % self.state_every == 1:
+        if self.state_due.due(k):
             ybar = method_set_position(self.params.passivity, ms.passivity)
             ledger = _finite_or_zero(method_ledger(self.params.passivity, ms.passivity))
             fast = MasterState(
@@ -435,17 +439,16 @@ class _MasterLoop:
                 Feedback(ms.feedback),
             )  # fmt: skip
             io.state.put_json(to_json(fast))
-        if k % self.control_every == 2:
+        if self.control_due.due(k):
             cmd = io.newest_command()
             if cmd is not None:
                 start = isinstance(cmd, StartRecording)
                 self.cmds.act(cmd, io.channel_in_force() if start else None)
                 self.params = self.cmds.params
             self.cmds.take_file_results(t)
-        if k >= self.next_reach_k:  # by count, not k % n: a stall skips ticks
-            self.next_reach_k = k + self.control_every
+        if self.reach_due.due(k):
             self._check_reach(t)
-        if k % self.status_every == 3:
+        if self.status_due.due(k):
             self.cmds.refresh_list(t)
             io.status.put_json(to_json(self.status(t, sched)))
 

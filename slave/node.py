@@ -33,6 +33,7 @@ from channel.keys import Keys
 from channel.logs import Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
+    Every,
     PeriodicScheduler,
     SchedulerParams,
     add_loop_args,
@@ -175,8 +176,9 @@ def run_slave(
     """
     params = cfg.params
     rate_hz = 1.0 / params.dt_s
-    status_every = round(rate_hz / 2.0)
-    control_every = round(rate_hz / 10.0)
+    # Chores by count, not k % n: a stall skips ticks (channel.scheduler.Every)
+    status_due = Every(round(rate_hz / 2.0), 2)
+    control_due = Every(round(rate_hz / 10.0), 1)
     session = open_session(transport)
     try:
         io = _SlaveIO(session, transport.keys, cfg)
@@ -218,11 +220,11 @@ def run_slave(
                 io.y.put_vec3(Kind.SLAVE_Y, out.y)
             if out.state_due:
                 io.state.put_vehicle_state(_vehicle_state(ss, out))
-            if k % control_every == 1:
+            if control_due.due(k):
                 cmd = io.newest_command()
                 if cmd is not None:
                     params, ss = _control(cmd, params, ss, cfg, log, eta_max, refusals)
-            if k % status_every == 2:
+            if status_due.due(k):
                 io.status.put_json(to_json(status_now(t)))
         status = status_now(k * params.dt_s, final=True)
         io.status.put_json(to_json(status))

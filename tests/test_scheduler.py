@@ -15,6 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from channel.scheduler import (
+    Every,
     PeriodicScheduler,
     SchedulerParams,
     TickStats,
@@ -25,6 +26,34 @@ from channel.scheduler import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@given(
+    st.integers(1, 50),
+    st.data(),
+    st.lists(st.integers(1, 400), min_size=1, max_size=200),
+)
+def test_a_chore_runs_once_per_period_even_when_stalls_skip_its_tick(n, data, steps) -> None:
+    """Every(n, phase) fires at tick k exactly when a chore tick phase + m n lies in
+    (the previous tick served, k]: never twice for one, never lost to a skipped tick."""
+    phase = data.draw(st.integers(0, n - 1))
+    every = Every(n, phase)
+    prev, k = -1, -1
+    for step in steps:
+        k = prev + step
+        chore_between = any(prev < phase + m * n <= k for m in range(k // n + 2))
+        assert every.due(k) == chore_between, (n, phase, prev, k)
+        prev = k
+    fired = Every(n, phase)
+    assert sum(fired.due(j) for j in range(10 * n)) == 10  # no stall: once every n ticks
+
+
+def test_a_chore_is_refused_a_period_it_cannot_keep() -> None:
+    for n, phase in ((0, 0), (5, 5), (5, -1)):
+        with pytest.raises(ValueError, match="Every: n"):
+            Every(n, phase)
+
+
 P = 500_000  # 2 kHz period, ns
 T0 = 1_000_000_000_000
 

@@ -912,7 +912,9 @@ def test_land_and_hold_reach_the_slave_and_show_in_the_status(page, watcher) -> 
         return watcher.vehicle.wait_for(lambda m: m.body.failsafe == mode, timeout_s=20.0)
 
     def status_says(text: str) -> bool:
-        deadline = time.monotonic() + 5.0
+        # (generous: the status comes at 2 Hz; with a second copy of the suite beside it the
+        # page once took over 5 s to show it)
+        deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline:
             if page.get_by_text(text).count() > 0:
                 return True
@@ -924,7 +926,9 @@ def test_land_and_hold_reach_the_slave_and_show_in_the_status(page, watcher) -> 
     t0 = time.monotonic()
     page.keyboard.press("Space")
     assert failsafe(Failsafe.LAND)
-    assert time.monotonic() - t0 < 2.0  # at once: first in the queue, polled at 10 Hz
+    # at once: first in the queue, polled at 10 Hz (0.2-0.5 s here; the bound is generous
+    # for a loaded machine, and well under the 20 s a mode is given to show)
+    assert time.monotonic() - t0 < 5.0
     assert status_says("operator: LAND")
     time.sleep(1.0)
     assert watcher.position()[2] > z0 + 0.15  # descending (NED: z grows downwards)
@@ -1052,6 +1056,9 @@ def test_a_nodes_answer_to_a_gain_is_read_from_its_status() -> None:
     refused = {**before, "refusals": 3, "refused": {"cmd": "set_eta", "reason": why}}
     assert answer(asked, refused, in_force_eta(refused), 100.6) == ("refused", why)
     assert answer(asked, before, in_force_eta(before), 103.1) == ("no answer", "")
+    late = dataclasses.replace(asked, late=True)  # said once, then still awaited
+    assert answer(late, before, in_force_eta(before), 110.0) is None
+    assert answer(late, refused, in_force_eta(refused), 130.0) == ("refused", why)
     taken = {**before, "eta_per_s": 60.0}
     assert answer(asked, taken, in_force_eta(taken), 100.6) == ("taken", "")
     master = {"refusals": 0, "gains": {"K": 150.0, "K1": 40.0, "B": 4.0}}
@@ -1326,6 +1333,14 @@ def goals_ticked(page) -> list[str]:
     return GOAL_TICKED.findall(page.evaluate("() => document.body.innerText"))
 
 
+def flight_said(page, watcher: Watcher) -> tuple[object, ...]:
+    """What a failed wait for a goal shows: the goals ticked, the vehicle's newest state
+    (its failsafe, where it is) and the page's Flight folder."""
+    text = page.evaluate("() => document.body.innerText")
+    start = text.find("Flight")
+    return goals_ticked(page), watcher.vehicle.get(), text[start : start + 600]
+
+
 def wait_page_text(page, text: str, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -1378,7 +1393,7 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
         page.keyboard.press("i")  # 50 mm north: the vehicle flies at the column
     assert wait_hand(watcher, lambda h: h == pytest.approx((0.05, 0.0, 0.0)))
     # (generous: with a second copy of the suite beside it the touch took over 40 s)
-    assert wait_page_text(page, "✔ touch column at", 120.0), goals_ticked(page)
+    assert wait_page_text(page, "✔ touch column at", 120.0), flight_said(page, watcher)
     time.sleep(2.0)  # pushing on: the replay's touch, held as long, has the same margin
     page.keyboard.press("h")
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0))
@@ -1422,7 +1437,7 @@ def test_a_recording_made_in_the_ui_replays_to_the_same_goals(page, stack, watch
             click_button(page, "replay")
         time.sleep(0.1)
     # (generous: with a second copy of the suite beside it the touch took over 40 s)
-    assert wait_page_text(page, "✔ touch column at", 120.0), goals_ticked(page)
+    assert wait_page_text(page, "✔ touch column at", 120.0), flight_said(page, watcher)
     assert wait_hand(watcher, lambda h: h == (0.0, 0.0, 0.0), 20.0)  # the recording's end
     # The panel says the replay ended, and what it did (it kept "asked the master to
     # replay ..." after the end).

@@ -24,6 +24,7 @@ class Asked:
     value: tuple[float, ...]  # what was asked, in the order of the in-force values
     refusals: int  # the node's refusal count when it was sent (its newest status)
     sent_s: float  # when it was sent, time.monotonic() s
+    late: bool = False  # "no answer yet" already said: a later answer is still shown
 
 
 def refusal_count(status: Mapping[str, object] | None) -> int:
@@ -40,7 +41,8 @@ def answer(
 ) -> tuple[Verdict, str] | None:
     """(verdict, the node's reason for a refusal) once the status tells, else None (wait):
     "refused" when the node counts a new refusal of this command, "taken" when the values
-    in force are the ones asked, "no answer" after ANSWER_WAIT_S."""
+    in force are the ones asked, "no answer" once after ANSWER_WAIT_S (the panel says so and
+    goes on waiting: an answer that comes late, on a loaded machine, is still shown)."""
     refused = (status or {}).get("refused")
     if (
         refusal_count(status) > asked.refusals
@@ -54,7 +56,7 @@ def answer(
             math.isclose(a, b, rel_tol=1e-9) for a, b in zip(asked.value, in_force, strict=True)
         ):
             return "taken", ""
-    if now_s - asked.sent_s > ANSWER_WAIT_S:
+    if not asked.late and now_s - asked.sent_s > ANSWER_WAIT_S:
         return "no answer", ""
     return None
 

@@ -12,7 +12,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ParamSpec, Protocol
 
@@ -553,12 +553,14 @@ class WebUI:
             verdict = answer(asked, status, in_force, now)
             if verdict is None:
                 continue
-            del self.asked[key]
             what = ", ".join(f"{f} = {v:g}" for f, v in zip(fields, asked.value, strict=True))
+            if verdict[0] == "no answer":  # said once; the answer is still awaited
+                self.asked[key] = replace(asked, late=True)
+                p.gains_note.content = f"**no answer** from the {node} to {plain(what, 80)} yet"
+                continue
+            del self.asked[key]
             if verdict[0] == "taken":
                 p.gains_note.content = f"{node} runs {plain(what, 80)}"
-            elif verdict[0] == "no answer":
-                p.gains_note.content = f"**no answer** from the {node} to {plain(what, 80)} yet"
             else:
                 kept = "unknown"
                 if in_force is not None:

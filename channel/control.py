@@ -12,11 +12,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cache
-from typing import TYPE_CHECKING, ClassVar, TypeVar, cast
+from typing import TYPE_CHECKING, Annotated, ClassVar, TypeVar, cast
 
 from channel.wire import JSON, Buffer, JSONObject, Message, Reason, Rejects, decode_json
-from core.modes import Failsafe, Feedback
-from core.records import RecordError, decode, resolve
+from core.modes import MAX_VEHICLES, Failsafe, Feedback
+from core.records import Range, RecordError, decode, resolve
 from core.vec import Vec3
 
 if TYPE_CHECKING:
@@ -220,6 +220,11 @@ class SlaveStatus:
     eta_limits: tuple[float, float]
     operator_failsafe: Failsafe = Failsafe.NOMINAL  # the operator's LAND or HOLD, if any
     final: bool = False
+    # A group (x_m, v_mps, mass_estimate_kg above are vehicles[0]'s; every vehicle's state
+    # is on its own key, channel.keys.Keys.vehicle_state)
+    vehicles: Annotated[int, Range(1, MAX_VEHICLES)] = 1
+    vehicle_distance_min_m: float | None = None  # least distance between two vehicles, m
+    formation_error_rms_m: float | None = None  # the VPs' formation error, RMS, m
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from core.modes import MAX_VEHICLES
+
 DEFAULT_PREFIX = "quadteleop/default"
 
 # One chunk of a key expression without wildcards or zenoh's reserved characters.
@@ -35,6 +37,15 @@ def check_prefix(prefix: str) -> str:
 def session_prefix(session: str) -> str:
     """The prefix of a named session: ``quadteleop/<session>``."""
     return check_prefix(f"quadteleop/{session}")
+
+
+def vehicle_state_key(k: int) -> str:
+    """The key (relative to the prefix) of a group's vehicles[k] state, k >= 1."""
+    return f"slave/vehicles/{k}/state"
+
+
+# A group's other vehicles' states (vehicles[0]'s is slave/state), relative to the prefix.
+VEHICLE_STATE_KEYS = tuple(vehicle_state_key(k) for k in range(1, MAX_VEHICLES))
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +84,12 @@ class Keys:
     def slave_state(self) -> str:
         """Vehicle state for the web UI."""
         return self._key("slave/state")
+
+    def vehicle_state(self, k: int) -> str:
+        """A group's vehicles[k] state for the web UI (k >= 1; vehicles[0]'s is slave_state)."""
+        if not 1 <= k < MAX_VEHICLES:
+            raise ValueError(f"vehicle index {k} is outside [1, {MAX_VEHICLES})")
+        return self._key(vehicle_state_key(k))
 
     @property
     def master_hand(self) -> str:

@@ -109,6 +109,56 @@ class Every:
         return True
 
 
+class CatchUp:
+    """Which simulated ticks a loop runs at each served deadline, when its simulation (a
+    vehicle, a group of them) must keep up with the clock.
+
+    After a stall the simulation is behind by the deadlines skipped. It catches up over the
+    next deadlines within `share` of each period (the ticks' cost measured as it runs), not
+    all at once: a group of eight costs about 0.4 ms a tick in CPython, and 500 owed ticks run
+    at once would stall the loop for 0.2 s, and the next catch-up again (a spiral that left a
+    loaded slave at 7 of its 60 states a second). It never falls more than `max_owed`
+    ticks behind: older ones are dropped (a long stall is not replayed). The ticks' indices
+    run on without a gap except where ticks are dropped.
+    """
+
+    __slots__ = ("period_s", "max_owed", "share", "next", "cost_s", "dropped")
+
+    def __init__(self, period_s: float, max_owed: int, share: float = 0.5) -> None:
+        if not (period_s > 0.0 and max_owed >= 0 and 0.0 < share <= 1.0):
+            raise ValueError(
+                f"CatchUp: period_s = {period_s!r} must be > 0, max_owed = {max_owed} >= 0 "
+                f"and share = {share!r} in (0, 1]"
+            )
+        self.period_s, self.max_owed, self.share = period_s, max_owed, share
+        self.next = 0  # the next simulated tick's index
+        self.cost_s = 0.0  # one simulated tick's cost, s (a moving average; 0: not known yet)
+        self.dropped = 0  # ticks never simulated (more than max_owed behind)
+
+    def plan(self, k: int) -> tuple[int, int]:
+        """(first index, count) of the ticks to run at served deadline k, the last of them
+        the newest; count >= 1 unless the simulation is already at k."""
+        if k - self.next > self.max_owed:
+            self.dropped += k - self.max_owed - self.next
+            self.next = k - self.max_owed
+        lag = k + 1 - self.next  # ticks owed, this one included
+        if lag <= 0:
+            return self.next, 0
+        budget = (
+            lag if self.cost_s <= 0.0 else max(1, int(self.share * self.period_s / self.cost_s))
+        )
+        n = min(lag, budget)
+        first = self.next
+        self.next += n
+        return first, n
+
+    def took(self, ticks: int, seconds: float) -> None:
+        """`ticks` simulated ticks took `seconds`: the cost's moving average (1/8 a sample)."""
+        if ticks > 0 and seconds >= 0.0:
+            each = seconds / ticks
+            self.cost_s = each if self.cost_s <= 0.0 else self.cost_s + (each - self.cost_s) / 8
+
+
 _SUB_BITS = 6  # 64 sub-buckets per power of two: values kept to within 1/64 (1.6 %)
 _EXACT = 2 << _SUB_BITS  # below 128 ns each value has its own bucket
 _MAX_BITS = 40  # values up to 2^40 ns (18 min); larger ones share the last bucket

@@ -22,7 +22,7 @@ from types import MappingProxyType
 
 import zenoh
 
-from channel.keys import check_prefix
+from channel.keys import VEHICLE_STATE_KEYS, check_prefix
 from channel.wire import JSON, MAX_MESSAGE_BYTES, VEC3_MESSAGE, VEHICLE_STATE_MESSAGE
 
 
@@ -42,7 +42,7 @@ class Role(StrEnum):
 PUBLISHES: Mapping[Role, tuple[str, ...]] = MappingProxyType(
     {
         Role.MASTER: ("master/q", "master/state", "master/status"),
-        Role.SLAVE: ("slave/y", "slave/state", "slave/status", "slave/echo"),
+        Role.SLAVE: ("slave/y", "slave/state", "slave/status", "slave/echo", *VEHICLE_STATE_KEYS),
         Role.RELAY: ("relay/q", "relay/y", "channel/stats", "relay/pong"),
         Role.WEBUI: ("master/hand", "master/control", "slave/control", "channel/profile"),
         Role.MONITOR: (),
@@ -62,6 +62,7 @@ TELEOP_KEYS = (
     "master/hand",
     "slave/echo",
     "slave/state",
+    *VEHICLE_STATE_KEYS,
     "probe/ping",
     "probe/pong",
     "relay/pong",
@@ -89,6 +90,7 @@ RATE_LIMITS_HZ: Mapping[str, float] = MappingProxyType(
     {
         "master/hand": 2000.0,  # 60 Hz from the web UI; latest wins, a lost one is harmless
         "slave/state": 240.0,  # 60 Hz
+        **dict.fromkeys(VEHICLE_STATE_KEYS, 240.0),  # a group's other vehicles, 60 Hz each
         "master/state": 240.0,  # 60 Hz
         "master/status": 20.0,  # 2 Hz
         "slave/status": 20.0,

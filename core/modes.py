@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+MAX_VEHICLES = 16  # the most vehicles a group holds (the laws' and the keys' limit)
+
 
 class Failsafe(IntEnum):
     """The slave's failsafe state (also the VehicleState wire code)."""

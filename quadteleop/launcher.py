@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import dataclasses
+import functools
 import math
 import os
 import shutil
@@ -44,8 +45,9 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Rejects, decode_vehicle_state
+from channel.wire import Rejects, VehicleState, decode_vehicle_state
 from link.profiles import load_profile
+from master.operator import LANDED_ALTITUDE_M
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
@@ -354,21 +356,51 @@ class Observer:
         self.master_state = subscribe_latest(
             self.session, k.master_state, record_decoder((MasterState,))
         )
-        self.state_sub = self.session.declare_subscriber(k.slave_state, self._on_state)
+        # A group is scored by its centre, as in virtual time: each vehicles[0] state with
+        # the newest of every other vehicle's (published on the same tick)
+        self.fleet = scn.fleet
+        self.vehicles: list[VehicleState | None] = [None] * len(self.fleet)
+        self.state_subs = [
+            self.session.declare_subscriber(
+                k.slave_state if i == 0 else k.vehicle_state(i),
+                functools.partial(self._on_state, i),
+            )
+            for i in range(len(self.fleet))
+        ]
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
+    def _on_state(self, i: int, sample: zenoh.Sample) -> None:
         msg = decode_vehicle_state(sample.payload.to_bytes(), self.rejects)
         ms = self.master_state.get()
         if msg is None or ms is None:
             return
         with self.lock:
+            self.vehicles[i] = msg.body
+            if i != 0 or any(v is None for v in self.vehicles):
+                return
             if self.master_start_ns is None:
                 self.master_start_ns = ms.send_time_ns - int(ms.body.t_s * 1e9)
             t = (msg.send_time_ns - self.master_start_ns) * 1e-9
-            st = msg.body
-            self.monitor.score(t, st.p_world_m, st.v_world_mps)
+            states = [v for v in self.vehicles if v is not None]
+            n = len(states)
+            p = tuple(sum(s.p_world_m[c] for s in states) / n for c in range(3))
+            v = tuple(sum(s.v_world_mps[c] for s in states) / n for c in range(3))
+            self.monitor.score(t, p, v)  # type: ignore[arg-type]
             if self.done_at_s is None and self.monitor.done:
                 self.done_at_s = t
+
+    def on_their_pads(self, scn: Scenario) -> int:
+        """How many of a group's vehicles rest on their own pads (their newest states)."""
+        pads = {p.name: p for p in scn.pads}
+        with self.lock:
+            states = list(self.vehicles)
+        on = 0
+        for spec, st in zip(self.fleet, states, strict=True):
+            pad = pads.get(spec.pad)
+            if pad is None or st is None or st.p_world_m[2] <= -LANDED_ALTITUDE_M:
+                continue
+            x = st.p_world_m
+            on += math.hypot(x[0] - pad.centre[0], x[1] - pad.centre[1]) < pad.radius_m
+        return on
 
     def close(self) -> None:
         self.session.close()
@@ -417,8 +449,21 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
                 t = shared.get(key)
                 if isinstance(t, float):
                     shared[key] = t + offset
+    scn = opt.scenario
+    group: dict[str, object] = {}
+    if scn.vehicles:
+        on_pads = obs.on_their_pads(scn)
+        group = {
+            "vehicles_on_their_pads": on_pads,
+            "vehicles": len(scn.vehicles),
+            "vehicle_distance_min_m": None if s is None else s.body.vehicle_distance_min_m,
+            "formation_error_rms_m": None if s is None else s.body.formation_error_rms_m,
+        }
+        # a group's task lands each vehicle on its own pad, not only the formation's centre
+        if on_pads < sum(1 for v in scn.vehicles if v.pad):
+            done = None
     return {
-        "scenario": opt.scenario.name,
+        "scenario": scn.name,
         "channel": opt.channel if c is None else c.body.profile_name,
         "seed": opt.seed,
         "mode": "real-time",
@@ -426,6 +471,7 @@ def headless_metrics(obs: Observer, opt: RunOptions, wall_s: float) -> dict[str,
         "task_time_s": done,
         "goals_reached": len(events),
         **shared,
+        **group,
         "delay_mean_ms": both("delay_mean_ms", lambda v: sum(v) / len(v)),
         "delay_std_ms": both("delay_std_ms", max),
         "delay_min_ms": both("delay_min_ms", min),

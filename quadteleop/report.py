@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from channel.keys import VEHICLE_STATE_KEYS
 from sessions.mcap import SessionLog, latency_breakdown, session_channel, transport_latencies
 
 
@@ -20,7 +21,9 @@ def _zoh(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
 def session_result(log: SessionLog) -> Any:
     """A `TeleopResult` of the session for `teleop_figures`: the vehicle's states' times as
     the time axis (from the first state, s), the master's states held between theirs, the
-    goals scored from the vehicle's motion, the relayed samples' latencies as the delays."""
+    goals scored from the vehicle's motion, the relayed samples' latencies as the delays. A
+    group: every vehicle's states held at vehicles[0]'s times, the goals scored from the
+    formation's centre (as in virtual time), the clearance the least of any vehicle's."""
     from quadteleop.compose import build_task_monitor
     from quadteleop.cosim import TeleopResult
 
@@ -41,11 +44,34 @@ def session_result(log: SessionLog) -> Any:
     else:
         q = f = h = np.full((len(t_abs), 3), math.nan)
         e = np.full(len(t_abs), math.nan)
-    clear = np.array(
-        [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
-    )
+    v = vs.vectors("v")
+    group: dict[str, np.ndarray] = {}
+    if scn.vehicles:
+        streams = [vs] + [log.stream(k) for k in VEHICLE_STATE_KEYS[: len(scn.vehicles) - 1]]
+        missing = [i for i, s in enumerate(streams) if not len(s)]
+        if missing:
+            k = missing[0]
+            topic = "slave/state" if k == 0 else VEHICLE_STATE_KEYS[k - 1]
+            raise ValueError(
+                f"{log.path.name}: no states recorded of vehicles[{k}] of the group's "
+                f"{len(streams)} (/{topic})"
+            )
+        fx = np.stack([_zoh(s.send_s, s.vectors("p"), t_abs) for s in streams], axis=1)
+        fp = np.stack([_zoh(s.send_s, s.vectors("vp"), t_abs) for s in streams], axis=1)
+        fv = np.stack([_zoh(s.send_s, s.vectors("v"), t_abs) for s in streams], axis=1)
+        x, p, v = fx.mean(axis=1), fp.mean(axis=1), fv.mean(axis=1)
+        fclear = np.array(
+            [[min((ob.clearance(tuple(xk)) for ob in scn.obstacles), default=math.inf)
+              for xk in xi] for xi in fx]
+        )  # fmt: skip
+        group = {"fleet_x": fx, "fleet_p": fp, "fleet_clear": fclear}
+        clear = fclear.min(axis=1)
+    else:
+        clear = np.array(
+            [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
+        )
     monitor = build_task_monitor(scn)
-    for ti, xi, vi in zip(t_abs - t0, x, vs.vectors("v"), strict=True):
+    for ti, xi, vi in zip(t_abs - t0, x, v, strict=True):
         monitor.score(float(ti), tuple(xi), tuple(vi))
     delays = {}
     for key, topic in (("q", "relay/q"), ("y", "relay/y")):
@@ -54,7 +80,7 @@ def session_result(log: SessionLog) -> Any:
     profile, seed, _ = session_channel(log)
     channel = profile.name if profile is not None else "unknown"
     series = {"t": t_abs - t0, "x": x, "p": p, "q": q, "f": f, "E": e, "h": h, "m": mass,
-              "clear": clear}  # fmt: skip
+              "clear": clear, **group}  # fmt: skip
     metrics: dict[str, str | float | int | bool | None] = {
         "channel": channel,
         "seed": seed,

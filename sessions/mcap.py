@@ -25,7 +25,7 @@ from typing import IO, Any, NamedTuple, TypeGuard
 import numpy as np
 import zenoh
 
-from channel.keys import Keys
+from channel.keys import VEHICLE_STATE_KEYS, Keys
 from channel.security import RATE_LIMITS_HZ
 from channel.transport import RateLimit
 from channel.wire import JSON, JSON_MAX_BYTES, Kind, Message, Rejects, VehicleState, decode
@@ -67,6 +67,7 @@ TOPICS: Mapping[str, Kind] = {
     **{k: (Kind.SLAVE_Y if "/y" in k else Kind.HAND_TARGET if "hand" in k else Kind.MASTER_Q)
        for k in VEC3_TOPICS},
     "slave/state": Kind.VEHICLE_STATE,
+    **dict.fromkeys(VEHICLE_STATE_KEYS, Kind.VEHICLE_STATE),  # a group's other vehicles
     "slave/echo": Kind.ECHO,
     **{k: Kind.JSON for k in JSON_TOPICS},
 }  # fmt: skip
@@ -373,8 +374,8 @@ def start_session_recorder(
 # (8 bytes a value kept), whatever they hold. "replaying" is a flag: replay_done is false.
 KEEP: Mapping[str, tuple[tuple[str, tuple[str, ...], int], ...]] = {
     **{topic: (("xyz", ("x", "y", "z"), 3),) for topic in VEC3_TOPICS},
-    "slave/state": (("p", ("p",), 3), ("v", ("v",), 3), ("vp", ("vp",), 3),
-                    ("mass_kg", ("mass_kg",), 1)),
+    **{topic: (("p", ("p",), 3), ("v", ("v",), 3), ("vp", ("vp",), 3),
+               ("mass_kg", ("mass_kg",), 1)) for topic in ("slave/state", *VEHICLE_STATE_KEYS)},
     "slave/echo": (),
     "master/state": (("t_s", ("t_s",), 1), ("q_m", ("q_m",), 3), ("hand_m", ("hand_m",), 3),
                      ("force_N", ("force_N",), 3), ("ybar_m", ("ybar_m",), 3),
@@ -394,7 +395,7 @@ MAX_ROW_BYTES: Mapping[Kind, int] = {
 # setup's 60 Hz. With MAX_MESSAGES, reading keeps at most 1 M master states (17 values) and
 # 1 M vehicle states (13) and 6 M samples (6): 136 + 104 + 288 = 528 MB.
 MAX_STATE_MESSAGES = 1_000_000
-STATE_TOPICS = ("slave/state", "master/state")
+STATE_TOPICS = ("slave/state", "master/state", *VEHICLE_STATE_KEYS)
 MAX_SCENARIO_BYTES = 2**20  # the metadata's scenario (100 obstacles and 100 pads: ~30 KB)
 
 

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from typing import NamedTuple, Self
 
 from core.jit import replaced
+from core.modes import MAX_VEHICLES
 from core.vec import Vec3, validated_replace
 from slave.potential import (
     ZERO3,
@@ -26,7 +27,6 @@ from slave.potential import (
 
 Vecs = tuple[Vec3, ...]  # one 3-vector per VP, in the group's order
 
-MAX_VEHICLES = 16  # the most vehicles a group holds
 OFFSET_SUM_TOLERANCE_M = 1e-9  # sum_i r_i must vanish to this, m
 
 

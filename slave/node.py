@@ -33,6 +33,7 @@ from channel.keys import Keys
 from channel.logs import Refusals
 from channel.messages import LatestReceiver, Sample
 from channel.scheduler import (
+    CatchUp,
     Every,
     PeriodicScheduler,
     SchedulerParams,
@@ -82,8 +83,10 @@ CONTROL_MAX_HZ = 20.0  # commands taken per second
 STATE_HZ = 60.0  # vehicle state for the UI, Hz
 # Periods the simulated vehicle catches up after a stall: a real vehicle flies on while the
 # process stalls, and a velocity-commanded one that lost time would stay behind the operator
-# for good. 500 steps (0.5 s) cost about 10 ms to compute; longer stalls are not replayed.
+# for good. Longer stalls are not replayed; the catch-up takes at most CATCH_UP_SHARE of
+# each period (channel.scheduler.CatchUp: a group's ticks cost up to 0.4 ms each).
 MAX_CATCH_UP = 500
+CATCH_UP_SHARE = 0.5
 SPIN_S = 1e-4  # the loop sleeps until this long before each deadline, then spins, s
 
 
@@ -94,8 +97,9 @@ class SlaveNodeConfig:
     # The tick: laws, rates (loop, y(k), vehicle state), failsafe; from
     # quadteleop.compose.build_slave for a scenario.
     params: SlaveTickParams
-    start: Vec3 = (-1.5, 0.0, -1.0)  # initial (and reset) position, NED m
-    mass_init_kg: float = 0.8  # initial mass estimate, kg
+    # initial (and reset) position, NED m, and mass estimate, kg: one, or a group's each
+    start: Vec3 | tuple[Vec3, ...] = (-1.5, 0.0, -1.0)
+    mass_init_kg: float | tuple[float, ...] = 0.8
     q_send_hz: float = 500.0  # the master's q(k) rate, Hz (bounds how fast its seq can grow)
     via_relay: bool = True  # read q from the channel relay (False: from the master directly)
     realtime: bool = False  # pin to a CPU and use SCHED_FIFO where permitted
@@ -126,6 +130,11 @@ class _SlaveIO:
     def __init__(self, session: zenoh.Session, keys: Keys, cfg: SlaveNodeConfig) -> None:
         self.y = StreamPublisher(declare_teleop_publisher(session, keys.slave_y))
         self.state = StreamPublisher(declare_teleop_publisher(session, keys.slave_state))
+        # A group's other vehicles, each on its own key (vehicles[0] on slave_state)
+        self.others = tuple(
+            StreamPublisher(declare_teleop_publisher(session, keys.vehicle_state(k)))
+            for k in range(1, len(cfg.params.plants))
+        )
         self.status = StreamPublisher(declare_status_publisher(session, keys.slave_status))
         # The master numbers q(k) at q_send_hz; arrivals (with the relay's duplicates and
         # bunching) are capped at twice that again before decoding.
@@ -193,6 +202,7 @@ def run_slave(
         ss = slave_tick_init(params, cfg.start, cfg.mass_init_kg)
         q_in: Vec3 = (0.0, 0.0, 0.0)
         k = 0
+        catch = CatchUp(params.dt_s, MAX_CATCH_UP, CATCH_UP_SHARE)
 
         def status_now(t_s: float, final: bool = False) -> SlaveStatus:
             return _status(sched, ss, params, io, refusals, eta_max, t_s, final)
@@ -208,18 +218,26 @@ def run_slave(
             if q is not None:
                 q_in = q
             # After a stall the simulated vehicle catches up with the clock (a real one would
-            # have flown on); capped so that a long stall is not replayed in a burst.
-            for j in range(k - min(tick.skipped, MAX_CATCH_UP), k):
-                ss, _ = slave_tick(params, ss, j, False, q_in)
-            before = ss.failsafe
-            ss, out = slave_tick(params, ss, k, q is not None, q_in)
-            if out.failsafe_changed:
-                was, now = Failsafe(before).name.lower(), Failsafe(ss.failsafe).name.lower()
-                log(f"slave: failsafe {was} -> {now} at t = {t:.2f} s")
-            if out.y_due:
-                io.y.put_vec3(Kind.SLAVE_Y, out.y)
-            if out.state_due:
-                io.state.put_vehicle_state(_vehicle_state(ss, out))
+            # have flown on), a share of each period at a time (CatchUp); the newest q is
+            # taken by the newest tick run; what any of them made due is published.
+            first, n = catch.plan(k)
+            y_out = state_out = None
+            t_run = time.perf_counter()
+            for j in range(first, first + n):
+                before = ss.failsafe
+                ss, out = slave_tick(params, ss, j, q is not None and j == first + n - 1, q_in)
+                if out.failsafe_changed:
+                    was, now = Failsafe(before).name.lower(), Failsafe(ss.failsafe).name.lower()
+                    log(f"slave: failsafe {was} -> {now} at t = {j * params.dt_s:.2f} s")
+                y_out = out if out.y_due else y_out
+                state_out = (ss, out) if out.state_due else state_out
+            catch.took(n, time.perf_counter() - t_run)
+            if y_out is not None:
+                io.y.put_vec3(Kind.SLAVE_Y, y_out.y)
+            if state_out is not None:
+                io.state.put_vehicle_state(_vehicle_state(*state_out, 0))
+                for i, other in enumerate(io.others, 1):
+                    other.put_vehicle_state(_vehicle_state(*state_out, i))
             if control_due.due(k):
                 cmd = io.newest_command()
                 if cmd is not None:
@@ -233,16 +251,16 @@ def run_slave(
         session.close()
 
 
-def _vehicle_state(ss: SlaveTickState, out: SlaveTickOutput) -> VehicleState:
-    """The vehicle at the tick's time, for the UI."""
-    veh = out.vehicles[0]
+def _vehicle_state(ss: SlaveTickState, out: SlaveTickOutput, i: int) -> VehicleState:
+    """Vehicle i at the tick's time, for the UI (the tracking error: the group's largest)."""
+    veh = out.vehicles[i]
     return VehicleState(
         p_world_m=veh.x,
         v_world_mps=veh.v,
         q_world_body_wxyz=quat_wxyz(veh.R),
-        vp_world_m=out.refs[0].p_m,
-        mass_estimate_kg=ss.laws[0].ctrl.mass_kg,
-        thrust_N=out.commands[0].thrust_N,
+        vp_world_m=out.refs[i].p_m,
+        mass_estimate_kg=ss.laws[i].ctrl.mass_kg,
+        thrust_N=out.commands[i].thrust_N,
         failsafe=ss.failsafe,
         tracking_error_m=out.tracking_error_m,
     )
@@ -265,7 +283,8 @@ def _control(
         return params, ss._replace(operator=int(cmd.mode))
     if isinstance(cmd, ResetVehicle):
         log("slave: reset to the start point")
-        fresh = slave_tick_init(params, cfg.start, ss.laws[0].ctrl.mass_kg, ss.q_t_s)
+        masses = tuple(law.ctrl.mass_kg for law in ss.laws)
+        fresh = slave_tick_init(params, cfg.start, masses, ss.q_t_s)
         return params, fresh._replace(mon=ss.mon, failsafe=ss.failsafe, operator=ss.operator)
     if isinstance(cmd, SetAdaptation):
         log(f"slave: adaptation {'on' if cmd.on else 'off'}")
@@ -329,6 +348,13 @@ def _status(
         eta_limits=(ETA_MIN_PER_S, eta_max),
         operator_failsafe=Failsafe(ss.operator),
         final=final,
+        vehicles=len(ss.laws),
+        vehicle_distance_min_m=mon.pair_min_m if math.isfinite(mon.pair_min_m) else None,
+        formation_error_rms_m=(
+            math.sqrt(mon.formation_sq_sum_m2 / mon.ticks)
+            if mon.ticks and len(ss.laws) > 1
+            else None
+        ),
     )
 
 

@@ -546,15 +546,6 @@ def test_the_composer_refuses_what_the_ticks_would_for_a_scenario_built_in_code(
         compose(scenario_from_dict({"name": "fast", "slave": {"eta": 40.0}}), where="here")
 
 
-@pytest.mark.parametrize(
-    "command", [("slave", "--duration", "0.1"), ("run", "--headless"), ("webui",)]
-)
-def test_the_real_time_processes_refuse_a_group_in_one_line(capsys, command):
-    """A group flies in virtual time only, so far: the real-time commands say so, naming it."""
-    line = _fails(capsys, *command, "--scenario", "group-task")
-    assert "group-task has 4 vehicles" in line and "virtual time" in line
-
-
 GROUP = """
 [[pads]]
 name = "a"

@@ -15,6 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from channel.scheduler import (
+    CatchUp,
     Every,
     PeriodicScheduler,
     SchedulerParams,
@@ -48,10 +49,46 @@ def test_a_chore_runs_once_per_period_even_when_stalls_skip_its_tick(n, data, st
     assert sum(fired.due(j) for j in range(10 * n)) == 10  # no stall: once every n ticks
 
 
+@given(
+    st.lists(st.tuples(st.integers(1, 2000), st.floats(1e-6, 3e-3)), min_size=1, max_size=300),
+    st.integers(0, 600),
+)
+def test_a_simulation_behind_the_clock_catches_up_within_its_share_of_each_period(
+    steps, max_owed
+) -> None:
+    """At each served deadline k (skips between them), CatchUp runs the ticks from where
+    the simulation is, without a gap, at most share x period of measured cost (and one), the
+    last at most k; never more than max_owed behind after it; every index once, run or
+    dropped; and, once stalls stop, caught up with the clock."""
+    period = 1e-3
+    c = CatchUp(period, max_owed, 0.5)
+    k, expect_next, runs = -1, 0, 0
+    for step, cost in steps:
+        k += step
+        cost_before = c.cost_s
+        first, n = c.plan(k)
+        assert first >= expect_next and n >= 1  # a gap only where ticks were dropped
+        assert first + n - 1 <= k and k - (first + n - 1) <= max_owed
+        if cost_before > 0.0:
+            assert n <= max(1, int(0.5 * period / cost_before))
+        runs += n
+        expect_next = first + n
+        c.took(n, n * cost)
+    assert runs + c.dropped == c.next == expect_next
+    while c.next <= k:  # no more stalls: served deadlines one after the other
+        k += 1
+        first, n = c.plan(k)
+        c.took(n, n * 1e-4)  # a cheap tick: 5 owed a period caught up, and this one
+    assert c.next == k + 1
+
+
 def test_a_chore_is_refused_a_period_it_cannot_keep() -> None:
     for n, phase in ((0, 0), (5, 5), (5, -1)):
         with pytest.raises(ValueError, match="Every: n"):
             Every(n, phase)
+    for period, owed, share in ((0.0, 5, 0.5), (1e-3, -1, 0.5), (1e-3, 5, 0.0)):
+        with pytest.raises(ValueError, match="CatchUp: period_s"):
+            CatchUp(period, owed, share)
 
 
 P = 500_000  # 2 kHz period, ns

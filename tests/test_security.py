@@ -48,6 +48,7 @@ from channel.transport import (
     zenoh_config,
 )
 from channel.wire import encode_json
+from core.modes import MAX_VEHICLES
 from quadteleop.certs import HUB_ROLES, make_certs
 from quadteleop.commands.certs import add_parser as add_certs_parser
 
@@ -229,7 +230,9 @@ def test_security_and_config_sections() -> None:
     assert not Security(Role.MASTER).authenticated
     assert Security(Role.MASTER, mutual_tls=True).authenticated
     published = [k for keys in PUBLISHES.values() for k in keys]
-    assert len(published) == len(set(published)) == 17 and PUBLISHES[Role.MONITOR] == ()
+    # 17 keys, and a group's other vehicles' states (the slave's: channel.keys)
+    assert len(published) == len(set(published)) == 17 + MAX_VEHICLES - 1
+    assert PUBLISHES[Role.MONITOR] == ()
     assert not {"relay/q", "relay/y", "master/q", "slave/y"} & set(RATE_LIMITS_HZ)
     unlimited = {"relay/q", "relay/y", "master/q", "slave/y", "slave/echo", "probe/ping",
                  "probe/pong", "relay/pong"}  # fmt: skip

@@ -70,6 +70,7 @@ from webui.channel_form import (
     preset_profile,
     profile_form,
 )
+from webui.fleet import Fleet
 from webui.guard import Admission, GuardError, resolve_token
 from webui.gui import (
     PLOT_STALE_S,
@@ -82,7 +83,7 @@ from webui.gui import (
     recordings_list,
 )
 from webui.history import ChannelWindow, History, y_range
-from webui.hud import flight_started, hud_markdown, task_goals
+from webui.hud import GroupReadout, flight_started, hud_markdown, task_goals
 from webui.inputs import Refusals, filter_gui_updates, set_widget_value
 from webui.options import DEFAULT_SCENE_HZ, STOP_NOTE_ENV, STOP_NOTE_MAX
 from webui.scene import (
@@ -234,6 +235,13 @@ class WebUI:
         self.stylus = BrowserStylus(world.workspace_radius_m, self.layout.scale)
 
         self.vehicle = subscribe_latest(session, keys.slave_state, decode_vehicle_state)
+        # A group's other vehicles, each on its own key; the fleet holds every newest state
+        self.others = [
+            subscribe_latest(session, keys.vehicle_state(k), decode_vehicle_state)
+            for k in range(1, world.vehicles)
+        ]
+        self.other_versions = [0] * len(self.others)
+        self.fleet = Fleet(world.vehicles)
         self.master_state = subscribe_latest(
             session, keys.master_state, record_decoder((MasterState,))
         )
@@ -472,11 +480,18 @@ class WebUI:
         if not force and (self.camera_mode != "follow" or now - self.camera_t < 1.0 / FOLLOW_HZ):
             return
         self.camera_t = now
-        x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
+        x = self._followed()
         for client in self.server.get_clients().values():
             view = camera_view(self.world, self.camera_mode, x, _aspect(client))
             client.camera.position = view.position_m
             client.camera.look_at = view.look_at_m
+
+    def _followed(self) -> Vec3 | None:
+        """What the follow camera and the trail follow: the vehicle, or a group's centre."""
+        if self.world.vehicles > 1:
+            centre = self.fleet.centre()
+            return None if centre is None else centre[0]
+        return self.last_vehicle.p_world_m if self.last_vehicle is not None else None
 
     def _frame_new_clients(self) -> None:
         """A browser on a narrow screen gets its first view fitted to it (`backed_off`:
@@ -501,7 +516,7 @@ class WebUI:
             del self.first_report[cid]
             if aspect < WIDE_ASPECT:
                 mode = self.camera_mode if self.camera_mode in CAMERAS else None
-                x = self.last_vehicle.p_world_m if self.last_vehicle is not None else None
+                x = self._followed()
                 view = (
                     camera_view(self.world, mode, x, aspect)
                     if mode is not None
@@ -621,6 +636,12 @@ class WebUI:
             sample = now >= due["hist"]
             if sample:
                 due["hist"] = max(due["hist"] + 1.0 / HISTORY_HZ, now - 0.5 / HISTORY_HZ)
+            for k, slot in enumerate(self.others):  # (before vehicles[0]: its centre is whole)
+                omsg, _, ov = slot.get_stamped()
+                if omsg is not None and ov != self.other_versions[k]:
+                    self.other_versions[k] = ov
+                    self.fleet.put(k + 1, omsg.body)
+                    self.scene.show_vehicle(omsg.body, k + 1)
             if new_vehicle is not None:
                 self.versions["vehicle"] = vv
                 self._show_vehicle(new_vehicle, v_recv_ns, now, sample)
@@ -643,8 +664,9 @@ class WebUI:
             self._guarded("the replay's progress", self._replay_progress, msmsg.body)
         if now >= due["trail"]:
             due["trail"] = now + 1.0 / o.trail_hz
-            if self.last_vehicle is not None:
-                p = self.last_vehicle.p_world_m
+            p_now = self._followed()
+            if p_now is not None:
+                p = p_now
                 last = self.trail[-1] if self.trail else None
                 if last is None or max(abs(p[i] - last[i]) for i in range(3)) > 0.005:
                     self.trail.append(p)
@@ -698,11 +720,18 @@ class WebUI:
         s = msg.body
         self.last_vehicle = s
         self.vehicle_recv_s = recv_ns * 1e-9
+        self.fleet.put(0, s)
         self._aim_cameras()
-        if self.flight_t0 is None and flight_started(s.v_world_mps):
-            self.flight_t0 = now
-        if self.task is not None and self.flight_t0 is not None:
-            self.task.score(now - self.flight_t0, s.p_world_m, s.v_world_mps)
+        # a group flies and is scored by its formation's centre, as in virtual time
+        centre = self.fleet.centre() if self.world.vehicles > 1 else (s.p_world_m, s.v_world_mps)
+        if centre is not None:
+            p, v = centre
+            if self.flight_t0 is None and flight_started(v):
+                self.flight_t0 = now
+            if self.task is not None and self.flight_t0 is not None:
+                self.task.score(now - self.flight_t0, p, v)
+            if self.world.vehicles > 1:
+                self.scene.show_centre(p)
         self.scene.show_vehicle(s)
         self.scene_updates += 1
         if s.failsafe != self.failsafe:
@@ -780,6 +809,20 @@ class WebUI:
             return self.liveness[name].link(to_json(msg.body), (now_ns - recv_ns) * 1e-9, version)
 
         v, m = self.last_vehicle, self.last_master
+        x, vel = (v.p_world_m, v.v_world_mps) if v is not None else (None, None)
+        group = None
+        if self.world.vehicles > 1:
+            centre = self.fleet.centre()
+            x, vel = centre if centre is not None else (None, None)
+            smsg = self.slave_status.get()
+            sb = smsg.body if smsg is not None else None
+            group = GroupReadout(
+                vehicles=self.world.vehicles,
+                distance_now_m=self.fleet.least_distance_m(),
+                distance_least_m=None if sb is None else sb.vehicle_distance_min_m,
+                formation_rms_m=None if sb is None else sb.formation_error_rms_m,
+                clearance_m=self.fleet.least_clearance_m(self.world.obstacles),
+            )
         task = self.task
         goals = None
         if task is not None:
@@ -787,8 +830,8 @@ class WebUI:
                 [g.label for g in task.goals], [e.t_s for e in task.events], task.specs
             )
         self.panel.hud.content = hud_markdown(
-            x=v.p_world_m if v is not None else None,
-            v=v.v_world_mps if v is not None else None,
+            x=x,
+            v=vel,
             obstacles=self.world.obstacles,
             force_N=m.force_N if m is not None else None,
             energy_J=m.energy_J if m is not None else None,
@@ -796,6 +839,7 @@ class WebUI:
             loss=self.last_link[1],
             timer_s=None if self.flight_t0 is None else now - self.flight_t0,
             goals=goals,
+            group=group,
         )
         v_age = now - self.vehicle_recv_s if self.last_vehicle is not None else math.inf
         links = (

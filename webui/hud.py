@@ -45,6 +45,17 @@ def clearance_m(obstacles: Sequence[Obstacle], x: Vec3) -> float:
 
 
 @dataclass(frozen=True, slots=True)
+class GroupReadout:
+    """A group's numbers for the readout (None: not known yet)."""
+
+    vehicles: int
+    distance_now_m: float | None  # the least distance between two vehicles now, m
+    distance_least_m: float | None  # the run's least (the slave's own figure), m
+    formation_rms_m: float | None  # the VPs' formation error, RMS over the run, m
+    clearance_m: float | None  # the least clearance of any vehicle now, m
+
+
+@dataclass(frozen=True, slots=True)
 class Goal:
     """One goal of the task, as the readout shows it."""
 
@@ -129,20 +140,26 @@ def hud_markdown(
     loss: float | None,
     timer_s: float | None,
     goals: Sequence[Goal] | None,
+    group: GroupReadout | None = None,
 ) -> str:
     """The readout (markdown): the position, one line of flight numbers, one of the master
     and the link, the timer (None: the flight has not started), then the goals ticked off and
-    the next one's distance (or "not tracked")."""
+    the next one's distance (or "not tracked"). A group: `x` and `v` are the formation's
+    centre's, "to obstacle" is the least of any vehicle's, and one more line gives the least
+    distance between two vehicles (now and the run's least) and the formation error."""
     alt = None if x is None else -x[2]
     speed = None if v is None else math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     clear = None if x is None or not obstacles else clearance_m(obstacles, x)
+    if group is not None:
+        clear = group.clearance_m
     force = None if force_N is None else math.sqrt(sum(c * c for c in force_N))
     minutes, seconds = divmod(max(0.0, timer_s or 0.0), 60.0)
     timer = f"{int(minutes)}:{seconds:04.1f}"
     if timer_s is None:
         timer += " (starts when the vehicle moves)"
+    where = "formation centre" if group is not None else "position"
     lines = [
-        f"**position** N {_num(None if x is None else x[0], '+.2f', 'm')} · "
+        f"**{where}** N {_num(None if x is None else x[0], '+.2f', 'm')} · "
         f"E {_num(None if x is None else x[1], '+.2f', 'm')}",
         "",
         f"**altitude** {_num(alt, '.2f', 'm')} · **speed** {_num(speed, '.2f', 'm/s')} · "
@@ -154,6 +171,15 @@ def hud_markdown(
         "",
         f"**timer** {timer}",
     ]
+    if group is not None:
+        rms = None if group.formation_rms_m is None else 1e3 * group.formation_rms_m
+        lines[4:4] = [
+            f"**group** {group.vehicles} vehicles · **closest pair** "
+            f"{_num(group.distance_now_m, '.2f', 'm')} now, "
+            f"{_num(group.distance_least_m, '.2f', 'm')} least · **formation error** "
+            f"{_num(rms, '.0f', 'mm')} RMS",
+            "",
+        ]
     if goals is None:
         lines += ["", "task: not tracked (no task monitor)"]
         return "\n".join(lines)

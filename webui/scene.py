@@ -66,6 +66,7 @@ STYLUS = (30, 60, 160)
 SPRING = (120, 120, 120)
 FORCE = (230, 30, 30)
 TOLERANCE = (20, 80, 35)  # a goal's tolerance ring
+CENTRE = (120, 40, 200)  # a group's formation centre
 RING_SEGMENTS = 64
 
 
@@ -92,6 +93,8 @@ class ConsoleLayout:
 def arena_bounds(world: World) -> tuple[float, float, float, float]:
     """(north min, north max, east min, east max) of everything drawn on the ground."""
     ns, es = [world.start_m[0]], [world.start_m[1]]
+    ns += [s[0] for s in world.starts_m]  # a group's every start
+    es += [s[1] for s in world.starts_m]
     for o in world.obstacles:
         ns += [o.centre_m[0] - o.influence_m, o.centre_m[0] + o.influence_m]
         es += [o.centre_m[1] - o.influence_m, o.centre_m[1] + o.influence_m]
@@ -181,6 +184,64 @@ def backed_off(view: CameraView, aspect: float) -> CameraView:
     )
 
 
+class _Body:
+    """One vehicle's nodes under `path`: the airframe, and beside it its VP, the tracking
+    error line and the drop line (altitude cue: the vehicle above its ground point)."""
+
+    def __init__(self, sc: viser.SceneApi, path: str, start: Vec3, k: int, n: int) -> None:
+        self.frame = sc.add_frame(path, show_axes=False, position=start)
+        for i, yaw in enumerate((math.pi / 4.0, -math.pi / 4.0)):
+            sc.add_box(
+                f"{path}/arm{i}",
+                color=ARM,
+                dimensions=(2.0 * ARM_M, 0.022, 0.016),
+                wxyz=_yaw_wxyz(yaw),
+            )
+        sc.add_box(f"{path}/body", color=BODY, dimensions=(0.09, 0.07, 0.04))
+        c = ARM_M / math.sqrt(2.0)
+        for i, (north, east) in enumerate(((c, c), (c, -c), (-c, c), (-c, -c))):
+            sc.add_cylinder(
+                f"{path}/rotor{i}",
+                radius=ROTOR_RADIUS_M,
+                height=0.008,
+                color=FRONT if north > 0 else REAR,
+                opacity=0.75,
+                position=(north, east, -0.02),
+            )
+        sc.add_arrows(
+            f"{path}/heading",
+            np.array([[[0.0, 0.0, -0.03], [0.2, 0.0, -0.03]]], dtype=np.float32),
+            FRONT,
+            shaft_radius=0.008,
+            head_radius=0.02,
+            head_length=0.04,
+        )
+        if n > 1:
+            sc.add_label(f"{path}/label", f"vehicle {k + 1}", position=(0.0, 0.0, -0.12))
+        tail = "" if k == 0 else f"/{k}"  # (one vehicle: the nodes as they always were)
+        self.vp = sc.add_icosphere(
+            f"/vp{tail}", radius=0.035, color=VP, opacity=0.85, position=start, cast_shadow=False
+        )
+        s = start
+        self.error_line = sc.add_line_segments(
+            f"/tracking_error{tail}", segments(np.array([s, s])), VP, thickness=0.008
+        )
+        self.drop = sc.add_line_segments(
+            f"/vehicle_drop{tail}",
+            segments(np.array([s, (s[0], s[1], 0.0)])),
+            BODY,
+            thickness=0.004,
+        )
+
+    def show(self, s: VehicleState) -> None:
+        self.frame.position = s.p_world_m
+        self.frame.wxyz = s.q_world_body_wxyz
+        self.vp.position = s.vp_world_m
+        self.error_line.points = segments(np.array([s.p_world_m, s.vp_world_m]))
+        x, y, _ = s.p_world_m
+        self.drop.points = segments(np.array([s.p_world_m, (x, y, 0.0)]))
+
+
 def _yaw_wxyz(yaw_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw_rad / 2.0), 0.0, 0.0, math.sin(yaw_rad / 2.0))
 
@@ -238,16 +299,23 @@ class Scene:
         half = 0.5 * size
         sc.add_label("/compass/N", "N", position=(0.5 * (n0 + n1) + half, 0.5 * (e0 + e1), 0.0))
         sc.add_label("/compass/E", "E", position=(0.5 * (n0 + n1), 0.5 * (e0 + e1) + half, 0.0))
-        self.vehicle = self._vehicle(sc, s)
-        self.vp = sc.add_icosphere(
-            "/vp", radius=0.035, color=VP, opacity=0.85, position=s, cast_shadow=False
+        # The vehicle (a group: vehicles[0]) at /vehicle, a group's others at /vehicles/<k>;
+        # each with its VP, tracking error line and drop line; a group's labelled 1 to N
+        starts = world.starts_m or (s,)
+        self.bodies = [
+            _Body(sc, "/vehicle" if k == 0 else f"/vehicles/{k}", start, k, len(starts))
+            for k, start in enumerate(starts)
+        ]
+        self.vehicle = self.bodies[0].frame
+        self.centre = (
+            sc.add_icosphere(
+                "/formation_centre", radius=0.03, color=CENTRE, position=s, cast_shadow=False
+            )
+            if len(starts) > 1
+            else None
         )
-        self.error_line = sc.add_line_segments(
-            "/tracking_error", segments(np.array([s, s])), VP, thickness=0.008
-        )
-        self.drop = sc.add_line_segments(  # altitude cue: the vehicle above its ground point
-            "/vehicle_drop", segments(np.array([s, (s[0], s[1], 0.0)])), BODY, thickness=0.004
-        )
+        if self.centre is not None:
+            sc.add_label("/formation_centre/label", "centre", position=(0.0, 0.0, -0.07))
         self.trail = sc.add_line_segments("/trail", segments(np.array([s])), TRAIL, thickness=0.012)
         self.failsafe_label = sc.add_label(
             "/vehicle/failsafe", "", position=(0.0, 0.0, -0.25), visible=False
@@ -286,37 +354,6 @@ class Scene:
                 cast_shadow=False,
                 receive_shadow=False,
             )
-
-    @staticmethod
-    def _vehicle(sc: viser.SceneApi, start: Vec3) -> viser.FrameHandle:
-        v = sc.add_frame("/vehicle", show_axes=False, position=start)
-        for k, yaw in enumerate((math.pi / 4.0, -math.pi / 4.0)):
-            sc.add_box(
-                f"/vehicle/arm{k}",
-                color=ARM,
-                dimensions=(2.0 * ARM_M, 0.022, 0.016),
-                wxyz=_yaw_wxyz(yaw),
-            )
-        sc.add_box("/vehicle/body", color=BODY, dimensions=(0.09, 0.07, 0.04))
-        c = ARM_M / math.sqrt(2.0)
-        for k, (n, e) in enumerate(((c, c), (c, -c), (-c, c), (-c, -c))):
-            sc.add_cylinder(
-                f"/vehicle/rotor{k}",
-                radius=ROTOR_RADIUS_M,
-                height=0.008,
-                color=FRONT if n > 0 else REAR,
-                opacity=0.75,
-                position=(n, e, -0.02),
-            )
-        sc.add_arrows(
-            "/vehicle/heading",
-            np.array([[[0.0, 0.0, -0.03], [0.2, 0.0, -0.03]]], dtype=np.float32),
-            FRONT,
-            shaft_radius=0.008,
-            head_radius=0.02,
-            head_length=0.04,
-        )
-        return v
 
     def _console(self, sc: viser.SceneApi, world: World, layout: ConsoleLayout) -> None:
         r = world.workspace_radius_m * layout.scale
@@ -383,14 +420,15 @@ class Scene:
                 f"/goals/{i}/label", text, position=(centre[0] - radius, centre[1], centre[2])
             )
 
-    def show_vehicle(self, s: VehicleState) -> None:
-        """Pose of the vehicle, the VP, the tracking error between them, the drop line."""
-        self.vehicle.position = s.p_world_m
-        self.vehicle.wxyz = s.q_world_body_wxyz
-        self.vp.position = s.vp_world_m
-        self.error_line.points = segments(np.array([s.p_world_m, s.vp_world_m]))
-        x, y, _ = s.p_world_m
-        self.drop.points = segments(np.array([s.p_world_m, (x, y, 0.0)]))
+    def show_vehicle(self, s: VehicleState, k: int = 0) -> None:
+        """Pose of vehicle k (one vehicle: 0), its VP, the tracking error between them, the
+        drop line."""
+        self.bodies[k].show(s)
+
+    def show_centre(self, p: Vec3) -> None:
+        """A group's formation centre (the vehicles' mean position)."""
+        if self.centre is not None:
+            self.centre.position = p
 
     def show_failsafe(self, code: int, name: str) -> None:
         """A label over the vehicle while the slave is in a failsafe state."""

@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from channel.wire import JSON
+from core.modes import MAX_VEHICLES
 from core.vec import Vec3
 
 OBSTACLE_KINDS = ("column", "sphere")
@@ -49,6 +50,12 @@ class World:
     eta: float  # slave VP velocity scale eta, 1/s
     adapt: bool  # slave mass adaptation on at start
     name: str = "world"  # scenario name, shown in the panel
+    starts_m: tuple[Vec3, ...] = ()  # a group's vehicles' starts (start_m: their centroid)
+
+    @property
+    def vehicles(self) -> int:
+        """How many vehicles fly (a group's, or the one)."""
+        return max(1, len(self.starts_m))
 
 
 DEFAULT_WORLD: dict[str, JSON] = {
@@ -161,8 +168,25 @@ def world_from_dict(data: Mapping[str, object]) -> World:
     name = data.get("name", "world")
     if not isinstance(name, str):
         raise _fail("name", f"must be a string (got {name!r})")
+    fleet = _list(data, "vehicles")
+    if len(fleet) > MAX_VEHICLES:
+        raise _fail("vehicles", f"must hold at most {MAX_VEHICLES} (got {len(fleet)})")
+    starts = tuple(
+        _vec3(_table(v, f"vehicles[{i}]").get("start"), f"vehicles[{i}].start")
+        for i, v in enumerate(fleet)
+    )
+    start = (
+        _vec3(data.get("start", (-1.5, 0.0, -1.0)), "start")
+        if not starts
+        else (
+            sum(s[0] for s in starts) / len(starts),
+            sum(s[1] for s in starts) / len(starts),
+            sum(s[2] for s in starts) / len(starts),
+        )
+    )
     return World(
-        start_m=_vec3(data.get("start", (-1.5, 0.0, -1.0)), "start"),
+        starts_m=starts if len(starts) > 1 else (),
+        start_m=start,
         obstacles=tuple(
             _obstacle(o, f"obstacles[{i}]") for i, o in enumerate(_list(data, "obstacles"))
         ),

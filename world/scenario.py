@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 from channel.wire import JSON
+from core.modes import MAX_VEHICLES
 from core.rates import ticks_per
 from core.records import (
     FieldError,
@@ -37,7 +38,6 @@ from master.coupling import CouplingParams
 from master.hand import HandParams
 from master.operator import OPERATORS
 from master.tick import HAND_REACH_RADII, MasterParams
-from slave.group import MAX_VEHICLES
 from slave.plant import MixedPlant, make_plant
 from slave.potential import ColumnObstacle, PotentialSum, SphereObstacle
 from slave.smoothing_filter import FilterParams

@@ -156,17 +156,6 @@ def load_scenario(name_or_path: str, anywhere: bool = False) -> Scenario:
         raise UsageError(f"--scenario: {exc}") from None
 
 
-def one_vehicle(scn: Scenario, what: str) -> Scenario:
-    """`scn`, unless it is a group: the real-time processes fly one vehicle so far."""
-    n = len(scn.fleet)
-    if n > 1:
-        raise UsageError(
-            f"--scenario: {scn.name} has {n} vehicles, and {what} flies one so far: run a group "
-            "in virtual time (quadteleop sim teleop --scenario ...)"
-        )
-    return scn
-
-
 def teleop_scenario(args: argparse.Namespace) -> Scenario:
     anywhere = getattr(args, "allow_trace_path", False)
     return with_method(load_scenario(args.scenario, anywhere), args)

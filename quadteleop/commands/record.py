@@ -11,7 +11,6 @@ from quadteleop.commands.common import (
     P,
     UsageError,
     load_scenario,
-    one_vehicle,
     positive,
 )
 
@@ -27,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from channel.transport import transport_config_from_args
     from quadteleop.launcher import LaunchError, check_new_file, close_recorder, start_recorder
 
-    scn = one_vehicle(load_scenario(args.scenario), "the recorder")
+    scn = load_scenario(args.scenario)
     try:
         check_new_file(args.file, "FILE")
         transport = transport_config_from_args(args, Role.MONITOR)

@@ -14,7 +14,6 @@ from quadteleop.commands.common import (
     UsageError,
     add_method,
     load_scenario,
-    one_vehicle,
     say_what_a_recording_lacks,
     with_method,
 )
@@ -31,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from world.scenario import scenario_to_dict
 
     scenario_arg, channel = args.scenario or "paper-task", args.channel
-    scn = one_vehicle(load_scenario(scenario_arg), "the launcher")
+    scn = load_scenario(scenario_arg)
     seed = args.seed if args.seed is not None else 0
     replay: Path | None = None  # what the master replays
     replay_length_s = math.nan
@@ -46,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
             say_what_a_recording_lacks(args.replay, rec, channel is not None)
             # The recording carries its run: the children get it through files.
             if args.scenario is None:
-                scn = one_vehicle(rec.scenario, "the launcher")
+                scn = rec.scenario
                 scenario_arg = str(Path(tmp) / "scenario.json")
                 Path(scenario_arg).write_text(json.dumps(scenario_to_dict(scn)))
             if channel is None:

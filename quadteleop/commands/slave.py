@@ -5,22 +5,23 @@ from __future__ import annotations
 
 import argparse
 
-from quadteleop.commands.common import P, add_scenario_arg, load_scenario, one_vehicle
+from quadteleop.commands.common import P, add_scenario_arg, load_scenario
 
 
 def run(args: argparse.Namespace) -> int:
     from channel.security import Role
     from channel.transport import transport_config_from_args
-    from quadteleop.compose import build_slave
+    from quadteleop.compose import build_slave, fleet_start
     from slave.node import STATE_HZ, main_entry, node_config_from_args
 
-    # (the slave never opens its channel)
-    scn = one_vehicle(load_scenario(args.scenario, anywhere=True), "the real-time slave")
+    # (the slave never opens its channel); a group's vehicles all fly in this one process
+    scn = load_scenario(args.scenario, anywhere=True)
+    starts, masses = fleet_start(scn)
     cfg = node_config_from_args(
         args,
         build_slave(scn, state_hz=STATE_HZ),
-        start=scn.start,
-        mass_init_kg=scn.mass_init_kg,
+        start=starts[0] if len(starts) == 1 else starts,
+        mass_init_kg=masses[0] if len(masses) == 1 else masses,
         q_send_hz=scn.rates.q_send_hz,
     )
     return main_entry(cfg, transport_config_from_args(args, Role.SLAVE))

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteleop.commands.common import P, UsageError, load_scenario, one_vehicle, positive
+from quadteleop.commands.common import P, UsageError, load_scenario, positive
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from world.scenario import scenario_to_dict
 
     # (the UI never opens its channel)
-    scn = one_vehicle(load_scenario(args.scenario, anywhere=True), "the web UI")
+    scn = load_scenario(args.scenario, anywhere=True)
     world = scenario_to_dict(scn)
     transport = transport_config_from_args(args, Role.WEBUI)
     stop = threading.Event()

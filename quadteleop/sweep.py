@@ -44,7 +44,8 @@ if TYPE_CHECKING:  # matplotlib is imported by the figure's code only
 SweepRow: TypeAlias = dict[str, float | bool | str]
 
 GRID_COLUMNS = ("method", "profile", "delay_ms", "jitter", "loss", "burst_len", "duplicate",
-                "vehicles", "seed")  # fmt: skip
+                "vehicles", *(GROUP_AXES := ("avoid_gain", "avoid_distance_m", "formation_gain")),
+                "seed")  # fmt: skip
 COLUMNS = (
     *GRID_COLUMNS,
     "task_completed",
@@ -72,9 +73,12 @@ COLUMNS = (
 )
 
 # The parametric axes, in the order the figure picks its x axis and its lines from.
-AXES = ("delay_ms", "loss", "jitter", "burst_len", "duplicate", "vehicles")
+AXES = ("delay_ms", "loss", "jitter", "burst_len", "duplicate", "vehicles", *GROUP_AXES)
 AXIS_LABELS = {
     "vehicles": "vehicles (the scenario's first N)",
+    "avoid_gain": "avoidance gain c_a [1/(m^2 s)]",
+    "avoid_distance_m": "avoidance distance d_a [m]",
+    "formation_gain": "formation gain k_f [1/s]",
     "delay_ms": "mean delay [ms]",
     "loss": "loss rate",
     "jitter": "jitter [std / mean]",
@@ -97,12 +101,21 @@ class SweepPoint:
     burst_len: float  # mean run of consecutive losses (samples); 0: independent losses
     duplicate: float  # duplicate probability
     vehicles: int = 0  # the scenario's first N vehicles (0: all of them)
+    # A group's terms ([group]'s keys; nan: the scenario's own, and for one vehicle)
+    avoid_gain: float = math.nan
+    avoid_distance_m: float = math.nan
+    formation_gain: float = math.nan
+
+    @property
+    def group(self) -> tuple[float, float, float]:
+        return self.avoid_gain, self.avoid_distance_m, self.formation_gain
 
     def coordinates(self) -> SweepRow:
         return {"method": self.method, "profile": self.channel.name, "delay_ms": self.delay_ms,
                 "jitter": self.jitter, "loss": self.loss, "burst_len": self.burst_len,
                 "duplicate": self.duplicate, "vehicles": self.vehicles,
-                "seed": self.seed}  # fmt: skip
+                "avoid_gain": self.avoid_gain, "avoid_distance_m": self.avoid_distance_m,
+                "formation_gain": self.formation_gain, "seed": self.seed}  # fmt: skip
 
 
 def parametric_profile(
@@ -180,6 +193,20 @@ class SweepGrid:
     seeds: tuple[int, ...] = (0,)
     profiles: tuple[ChannelProfile, ...] = field(default=())
     vehicles: tuple[int, ...] = (0,)  # group sizes: the scenario's first N (0: all)
+    # a group's terms (nan: the scenario's own)
+    avoid_gains: tuple[float, ...] = (math.nan,)
+    avoid_distances_m: tuple[float, ...] = (math.nan,)
+    formation_gains: tuple[float, ...] = (math.nan,)
+
+    def groups(self) -> list[tuple[int, tuple[float, float, float]]]:
+        """Each (group size, (avoid_gain, avoid_distance_m, formation_gain)) of the grid."""
+        return [
+            (n, (a, d, f))
+            for n in self.vehicles
+            for a in self.avoid_gains
+            for d in self.avoid_distances_m
+            for f in self.formation_gains
+        ]
 
     def channels(self) -> list[tuple[ChannelProfile, tuple[float, float, float, float, float]]]:
         """Each channel with its coordinates (delay_ms, jitter, loss, burst_len, duplicate);
@@ -207,9 +234,9 @@ class SweepGrid:
     def points(self) -> list[SweepPoint]:
         channels = self.channels()
         points = [
-            SweepPoint(m, p, s, d, j, l, b, u, n)
+            SweepPoint(m, p, s, d, j, l, b, u, n, *g)
             for m in self.methods
-            for n in self.vehicles
+            for n, g in self.groups()
             for p, (d, j, l, b, u) in channels
             for s in self.seeds
         ]
@@ -226,11 +253,20 @@ def channel_digest(channel: ChannelProfile) -> str:
     return hashlib.sha256(repr(channel).encode()).hexdigest()
 
 
-def scenario_of(scn: Scenario, method: str, vehicles: int) -> Scenario:
-    """The scenario a grid point runs: its method, its first `vehicles` (0: all)."""
+def scenario_of(
+    scn: Scenario,
+    method: str,
+    vehicles: int,
+    group: tuple[float, float, float] = (math.nan, math.nan, math.nan),
+) -> Scenario:
+    """The scenario a grid point runs: its method, its first `vehicles` (0: all), its group's
+    (avoid_gain, avoid_distance_m, formation_gain) where given (nan: the scenario's own)."""
     from world.scenario import first_vehicles
 
     run = replace(scn, master=scn.master._replace(method=method))
+    terms = {k: v for k, v in zip(GROUP_AXES, group, strict=True) if math.isfinite(v)}
+    if terms:
+        run = replace(run, group=replace(run.group, **terms))
     return first_vehicles(run, vehicles) if vehicles else run
 
 
@@ -244,7 +280,7 @@ def run_key(scn: Scenario, pt: SweepPoint, code: str, channel: str) -> str:
 
     from world.scenario import scenario_to_dict
 
-    run = scenario_of(scn, pt.method, pt.vehicles)
+    run = scenario_of(scn, pt.method, pt.vehicles, pt.group)
     config = {
         "scenario": scenario_to_dict(run),
         "channel": channel,
@@ -347,7 +383,8 @@ def _run_point(scn: Scenario, coordinates: SweepRow, channel: ChannelProfile) ->
     from quadteleop.cosim import run_teleop
 
     method, seed = str(coordinates["method"]), int(coordinates["seed"])
-    run = scenario_of(scn, method, int(coordinates["vehicles"]))
+    group = tuple(float(coordinates.get(k, math.nan)) for k in GROUP_AXES)
+    run = scenario_of(scn, method, int(coordinates["vehicles"]), group)  # type: ignore[arg-type]
     res = run_teleop(run, channel, seed=seed)
     m = res.metrics
     row = dict(coordinates)
@@ -367,7 +404,8 @@ def _run_point(scn: Scenario, coordinates: SweepRow, channel: ChannelProfile) ->
 def _sort_key(methods: Sequence[str], channels: Sequence[str]) -> Any:
     order = {m: i for i, m in enumerate(methods)}
     where = {c: i for i, c in enumerate(channels)}
-    return lambda r: (order[str(r["method"])], r["vehicles"], where[str(r["profile"])], r["seed"])
+    return lambda r: (order[str(r["method"])], r["vehicles"], *_terms(r),
+                      where[str(r["profile"])], r["seed"])  # fmt: skip
 
 
 def run_sweep(
@@ -477,25 +515,41 @@ def _figures(rows: list[SweepRow]) -> tuple[tuple[str, str, str], ...]:
     return SUMMARY_FIGURES + GROUP_FIGURES if group else SUMMARY_FIGURES
 
 
+def _key(v: object) -> float:
+    """An axis value as a comparable number (nan, a term left the scenario's own: -1)."""
+    x = float(v)  # type: ignore[arg-type]
+    return x if math.isfinite(x) else -1.0
+
+
 def _size(r: SweepRow) -> int:
     """A row's group size (0: the scenario's own, also for rows written without one)."""
     v = float(r.get("vehicles", 0))
     return int(v) if math.isfinite(v) else 0
 
 
+def _terms(r: SweepRow) -> tuple[float, float, float]:
+    """A row's group terms (nan: the scenario's own, also for rows written without them),
+    as a sortable and hashable key (nan as -1: every term is >= 0)."""
+    out = []
+    for k in GROUP_AXES:
+        v = float(r.get(k, math.nan))
+        out.append(v if math.isfinite(v) else -1.0)
+    return out[0], out[1], out[2]
+
+
 def summarise(rows: list[SweepRow]) -> list[dict[str, Any]]:
-    """Per method and channel (in the table's order): the number of runs, how many finished
-    the task, and the mean and standard deviation over the seeds of each of SUMMARY_FIGURES
-    (runs where a figure is undefined left out of it)."""
-    groups: dict[tuple[str, str, int], list[SweepRow]] = {}
+    """Per method, channel, group size and group terms (in the table's order): the number of
+    runs, how many finished the task, and the mean and standard deviation over the seeds of
+    each of SUMMARY_FIGURES (runs where a figure is undefined left out of it)."""
+    groups: dict[tuple[str, str, int, tuple[float, float, float]], list[SweepRow]] = {}
     for r in rows:
-        where = (str(r["method"]), str(r["profile"]), _size(r))
+        where = (str(r["method"]), str(r["profile"]), _size(r), _terms(r))
         groups.setdefault(where, []).append(r)
     out = []
-    for (method, profile, vehicles), rs in groups.items():
+    for (method, profile, vehicles, terms), rs in groups.items():
         done = sum(bool(r["task_completed"]) for r in rs)
         entry: dict[str, Any] = {"method": method, "profile": profile, "vehicles": vehicles,
-                                 "runs": len(rs), "completed": done}  # fmt: skip
+                                 "terms": terms, "runs": len(rs), "completed": done}  # fmt: skip
         for key, _, _ in _figures(rows):
             vals = [float(r[key]) for r in rs if math.isfinite(float(r[key]))]
             scale = 1000.0 if key in MM else 1.0
@@ -512,12 +566,15 @@ def summary_table(rows: list[SweepRow], task: bool = True) -> str:
     hand) it says how many runs there were and that no task was flown, not "0/N"."""
     figures = _figures(rows)
     sizes = len({_size(r) for r in rows}) > 1
-    head = ["method", "channel", *(["vehicles"] if sizes else []), "done",
+    varied = [i for i in range(len(GROUP_AXES)) if len({_terms(r)[i] for r in rows}) > 1]
+    head = ["method", "channel", *(["vehicles"] if sizes else []),
+            *[GROUP_AXES[i] for i in varied], "done",
             *[label for _, label, _ in figures]]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for e in summarise(rows):
         done = f"{e['completed']}/{e['runs']}" if task else f"{e['runs']} runs, no task"
-        cells = [e["method"], e["profile"], *([str(e["vehicles"])] if sizes else []), done]
+        cells = [e["method"], e["profile"], *([str(e["vehicles"])] if sizes else []),
+                 *[f"{e['terms'][i]:g}" for i in varied], done]  # fmt: skip
         for key, _, fmt in figures:
             mean, std = e[key]
             cells.append(NOT_MEASURED if math.isnan(mean) else f"{mean:{fmt}} +- {std:{fmt}}")
@@ -647,11 +704,13 @@ def sweep_plot(
         fig.suptitle(f"{task} per channel profile and passivity method ({seeds} seeds: dots; "
                      "their median: bars, min to max: whiskers)")  # fmt: skip
     else:
-        varying = [a for a in AXES if len({float(r[a]) for r in rows}) > 1]
+        varying = [a for a in AXES if len({_key(r.get(a, math.nan)) for r in rows}) > 1]
         x_axis = varying[0] if varying else "delay_ms"
         line_axis = varying[1] if len(varying) > 1 else None
-        xs = sorted({float(r[x_axis]) for r in rows})
-        lines = sorted({float(r[line_axis]) for r in rows}) if line_axis else [math.nan]
+        xs = sorted({_key(r.get(x_axis, math.nan)) for r in rows})
+        lines = (
+            sorted({_key(r.get(line_axis, math.nan)) for r in rows}) if line_axis else [math.nan]
+        )
         fig, axes = plt.subplots(
             len(methods), len(PANELS), figsize=(15, 3.4 * len(methods)), squeeze=False,
             sharex=True, sharey="col",
@@ -665,8 +724,9 @@ def sweep_plot(
                 for value in lines:
                     stats = [
                         spread([scale * float(r[key]) for r in rows if r["method"] == method
-                                and float(r[x_axis]) == x
-                                and (line_axis is None or float(r[line_axis]) == value)])
+                                and _key(r.get(x_axis, math.nan)) == x
+                                and (line_axis is None
+                                     or _key(r.get(line_axis, math.nan)) == value)])
                         for x in xs
                     ]  # fmt: skip
                     medians = [m for m, _, _ in stats]

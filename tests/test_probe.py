@@ -498,7 +498,9 @@ def test_an_emulated_outage_cuts_its_own_direction(tmp_path: Path) -> None:
     s = _probe_emulated(tmp_path, str(cut))
     fwd, ret = s["forward"], s["return"]
     assert fwd["bursts"] == 1 and 480 <= fwd["lost"] <= 520, fwd
-    assert ret["lost"] == 0 and abs(fwd["delay_ms"]["mean"] - 5.0) < 1.0
+    # the constant 5 ms and this machine's timer lateness: a correctness bound (with a second
+    # copy of the suite beside it the mean was 6.5 ms; a delay not applied would read ~0.1 ms)
+    assert ret["lost"] == 0 and 4.0 < fwd["delay_ms"]["mean"] < 9.0, fwd
 
 
 def test_the_relay_answers_probes_and_nobody_forges_its_answers(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ rows carry their coordinates, and profiles run as they are."""
 from __future__ import annotations
 
 import csv
+import json
 import math
 import subprocess
 import sys
@@ -170,3 +171,59 @@ def test_group_sizes_are_an_axis_of_the_grid_and_bad_ones_one_line(capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--vehicles" in err[0], err
+
+
+def test_the_groups_terms_are_axes_and_a_group_the_slave_would_refuse_is_one_line(capsys):
+    """--avoid-gains, --avoid-distances, --formation-gains: each a grid axis (the runs keyed
+    by it, the scenario run with it); a value for which the avoidance condition fails is
+    refused before any run, naming the option and its value; one vehicle has no terms."""
+    from quadteleop.cli import main
+    from quadteleop.sweep import SweepGrid, channel_digest, run_key, scenario_of
+    from world.scenario import load_scenario
+
+    scn = load_scenario("group-task")
+    pts = SweepGrid(avoid_gains=(300.0, 400.0), formation_gains=(0.5, 2.0)).points()
+    assert sorted({(p.avoid_gain, p.formation_gain) for p in pts}) == [
+        (300.0, 0.5), (300.0, 2.0), (400.0, 0.5), (400.0, 2.0)
+    ]  # fmt: skip
+    assert all(math.isnan(p.avoid_distance_m) for p in pts)  # the scenario's own
+    run = scenario_of(scn, "pspm", 2, (300.0, math.nan, 0.5))
+    assert (run.group.avoid_gain, run.group.formation_gain) == (300.0, 0.5)
+    assert run.group.avoid_distance_m == scn.group.avoid_distance_m and len(run.vehicles) == 2
+    digest = channel_digest(pts[0].channel)
+    assert len({run_key(scn, p, "code", digest) for p in pts}) == 4
+    cases = [
+        (["--scenario", "group-task", "--avoid-gains", "400,10"], "--avoid-gains 10", "avoid_gain"),
+        (["--scenario", "group-task", "--formation-gains", "1,1"], "repeats", "--formation-gains"),
+        (["--scenario", "paper-task", "--formation-gains", "1"], "one vehicle", "-gains"),
+    ]  # fmt: skip
+    for argv, *said in cases:
+        assert main(["sweep", "--profiles", "none", *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and all(s in err[0] for s in said), (argv, err)
+    with pytest.raises(SystemExit):  # (argparse's own line)
+        main(["sweep", "--scenario", "group-task", "--avoid-distances", "x"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--avoid-distances" in err[0] and "numbers" in err[0], err
+
+
+@pytest.mark.slow
+def test_a_sweep_over_a_groups_avoidance_gain_runs_each_and_splits_the_summary(tmp_path):
+    """Two vehicles of group-task under two avoidance gains on the local cluster: a row per
+    gain carrying it, the least vehicle distance larger for the stiffer avoidance or equal,
+    and the summary's lines told apart by the gain."""
+    out = subprocess.run(
+        [sys.executable, "-m", "quadteleop", "sweep", "--scenario", "group-task", "--profiles",
+         "none", "--vehicles", "2", "--avoid-gains", "300,600", "--out", str(tmp_path / "sw"),
+         "--jobs", "2", "--json"],
+        capture_output=True, text=True, timeout=1200,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert sorted(float(r["avoid_gain"]) for r in rows) == [300.0, 600.0]
+    by_gain = {float(r["avoid_gain"]): r for r in rows}
+    assert all(r["task_completed"] for r in rows), rows
+    soft, stiff = by_gain[300.0], by_gain[600.0]
+    assert float(stiff["vehicle_distance_min_m"]) >= float(soft["vehicle_distance_min_m"]) - 1e-3
+    table = (tmp_path / "sw" / "summary.md").read_text().splitlines()
+    assert "avoid_gain" in table[0] and any("| 300 |" in line for line in table[2:])

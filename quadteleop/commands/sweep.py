@@ -164,6 +164,48 @@ def _group_sizes(text: str, scn: Scenario) -> tuple[int, ...]:
     return sizes
 
 
+# The group's terms a sweep may vary: option, SweepGrid field, [group] key
+GROUP_OPTIONS = (
+    ("--avoid-gains", "avoid_gains", "avoid_gain"),
+    ("--avoid-distances", "avoid_distances_m", "avoid_distance_m"),
+    ("--formation-gains", "formation_gains", "formation_gain"),
+)
+
+
+def _group_grid(args: argparse.Namespace, grid: SweepGrid, scn: Scenario) -> SweepGrid:
+    """--vehicles and the group's terms on the grid; every group the grid would fly
+    composed before any run (the avoidance condition (25g) among its checks), so that a
+    point the slave would refuse is one line naming its options' values."""
+    from dataclasses import replace
+
+    from quadteleop.compose import compose
+    from quadteleop.sweep import scenario_of
+
+    if args.vehicles is not None:
+        grid = replace(grid, vehicles=_group_sizes(args.vehicles, scn))
+    for option, field, _ in GROUP_OPTIONS:
+        values = getattr(args, field)
+        if values is None:
+            continue
+        if not scn.vehicles:
+            raise UsageError(f"{option}: {scn.name} flies one vehicle (no group terms to vary)")
+        if len(set(values)) != len(values):
+            raise UsageError(f"{option} repeats a value: {','.join(f'{v:g}' for v in values)}")
+        grid = replace(grid, **{field: tuple(values)})
+    for n, terms in grid.groups():
+        try:
+            compose(scenario_of(scn, scn.master.method, n, terms))
+        except ValueError as exc:
+            given = [f"--vehicles {n}"] if args.vehicles is not None else []
+            given += [
+                f"{option} {v:g}"
+                for (option, _, _), v in zip(GROUP_OPTIONS, terms, strict=True)
+                if math.isfinite(v)
+            ]
+            raise UsageError(f"the sweep's group ({', '.join(given)}): {exc}") from None
+    return grid
+
+
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -173,8 +215,10 @@ def run(args: argparse.Namespace) -> int:
     scn = teleop_scenario(args)
     if args.methods is None:
         grid = replace(grid, methods=(scn.master.method,))
-    if args.vehicles is not None:
-        grid = replace(grid, vehicles=_group_sizes(args.vehicles, scn))
+    grid = _group_grid(args, grid, scn)
+    runs = len(grid.groups()) * len(grid.seeds) * len(grid.methods) * len(grid.channels())
+    if runs > MAX_SWEEP_RUNS:
+        raise UsageError(f"the sweep grid is {runs} runs, more than {MAX_SWEEP_RUNS}")
     rows = run_sweep(grid=grid, scn=scn, jobs=args.jobs or default_jobs(), out_dir=args.out,
                      scheduler=args.scheduler)  # fmt: skip
     if args.json:
@@ -245,6 +289,14 @@ def add_parser(sub: argparse._SubParsersAction[P]) -> None:
         metavar="N,N,...",
         help="group sizes: the scenario's first N vehicles (default: all of them)",
     )
+    for option, field, key in GROUP_OPTIONS:
+        sw.add_argument(
+            option,
+            type=number_list,
+            dest=field,
+            metavar="LIST",
+            help=f"a group's [group] {key} values (default: the scenario's own)",
+        )
     sw.add_argument("--seeds", type=int, default=1, help="seeds per grid point")
     sw.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     sw.add_argument("--jobs", type=int, default=0, help="worker processes (default 0: all cores)")

@@ -7,17 +7,32 @@ operator wiggling the formation. Figures, medians over --repeats:
     p99 of single ticks; compiled: us per tick of a compiled loop of ticks;
   - virtual time: simulated s per wall s of run_teleop (--seconds of simulated time; compiled
     warm, its kernels loaded; CPython over a fifth of it), and group-task's own, compiled.
-Real-time aim (issue 21): the slave holds 1 kHz with 8 vehicles: its p99 tick under 1000 us.
+  - real time (--realtime S): the slave process flying the ring at 1 kHz for S seconds
+    beside the relay (the hub) and the master (virtual stylus, a slow circle of the hand), as
+    `quadteleop run` starts them: the slave loop's period error p50 / p99 / p99.9 / max, the
+    ticks late by more than 1 ms and skipped, its CPU, and the states of every vehicle heard.
+Real-time aim (issue 21): the slave holds 1 kHz with 8 vehicles.
 
-    .venv/bin/python bench/bench_group.py [--sizes 1 2 4 8 16] [--repeats 3] [--seconds 20]
+    .venv/bin/python bench/bench_group.py [--sizes 1 2 4 8 16] [--repeats 3] [--json F]
+    .venv/bin/python bench/bench_group.py --realtime 30 [--sizes 1 4 8 16]
+    .venv/bin/python bench/bench_group.py --json F --figure bench/group.png
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import signal
+import socket
 import statistics
+import subprocess
+import sys
+import tempfile
+import threading
 import time
+from pathlib import Path
 
 from core.jit import compiled, jit_enabled
 from link.profiles import load_profile
@@ -89,13 +104,159 @@ def virtual_speed(scn, seconds: float, repeats: int, jit: bool) -> float:  # typ
     return statistics.median(rates)
 
 
+QT = [sys.executable, "-m", "quadteleop"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def realtime_slave(n: int, seconds: float, compiled_tick: bool = False) -> dict[str, float]:
+    """The slave process with the ring of n at 1 kHz beside the relay and the master for
+    `seconds`: its loop's timing from its status, and the vehicle states heard a second."""
+    from channel.control import SlaveStatus, record_decoder, to_json
+    from channel.transport import (
+        StreamPublisher,
+        TransportConfig,
+        declare_teleop_publisher,
+        open_session,
+        subscribe_latest,
+    )
+    from channel.wire import Kind
+    from world.scenario import scenario_to_dict
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-group-"))
+    doc = tmp / f"ring-{n}.json"
+    doc.write_text(json.dumps(scenario_to_dict(scenario_from_dict(ring(n)))))
+    e = f"tcp/127.0.0.1:{_free_port()}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmds = [
+        [*QT, "channel", "--channel", "none", "--listen", e],
+        [*QT, "slave", "--connect", e, "--scenario", str(doc)]
+        + (["--compiled"] if compiled_tick else []),
+        [*QT, "master", "--connect", e, "--device", "stylus", "--scenario", str(doc)],
+    ]
+    procs = [subprocess.Popen(c, env=env, stderr=subprocess.DEVNULL) for c in cmds]
+    heard = [0] * n
+
+    def count(i: int) -> object:
+        return lambda _sample: heard.__setitem__(i, heard[i] + 1)
+
+    try:
+        cfg = TransportConfig(connect=(e,))
+        with open_session(cfg) as session:
+            k = cfg.keys
+            status = subscribe_latest(session, k.slave_status, record_decoder((SlaveStatus,)))
+            subs = [
+                session.declare_subscriber(
+                    k.slave_state if i == 0 else k.vehicle_state(i), count(i)
+                )
+                for i in range(n)
+            ]
+            hand = StreamPublisher(declare_teleop_publisher(session, k.master_hand))
+            if not status.wait(timeout_s=900.0):  # (a compiled tick's first start compiles)
+                raise SystemExit(f"N = {n}: the slave did not come up")
+            stop = threading.Event()
+
+            def operator() -> None:
+                t0 = time.monotonic()
+                while not stop.wait(1 / 60):
+                    t = time.monotonic() - t0
+                    c, s = math.cos(0.5 * t), math.sin(0.5 * t)
+                    hand.put_vec3(Kind.HAND_TARGET, (0.03 * c, 0.03 * s, 0.0))
+
+            th = threading.Thread(target=operator, daemon=True)
+            th.start()
+            time.sleep(2.0)  # (the start-up left out: the counts from here)
+            before, t_before = list(heard), time.monotonic()
+            first = to_json(status.get().body)["timing"]  # type: ignore[union-attr]
+            time.sleep(seconds)
+            stop.set()
+            th.join()
+            span = time.monotonic() - t_before
+            rate = min(h - b for h, b in zip(heard, before, strict=True)) / span
+            t = to_json(status.get().body)["timing"]  # type: ignore[union-attr]
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    ticks = max(1, t["ticks"] - first["ticks"])
+    return {
+        "p50_us": t["p50_us"], "p99_us": t["p99_us"], "p999_us": t["p999_us"],
+        "max_us": t["max_us"], "late_per_10k": 1e4 * (t["late"] - first["late"]) / ticks,
+        "skipped": t["skipped"] - first["skipped"],
+        "cpu_percent": t.get("cpu_percent") or math.nan, "states_hz_least": rate,
+    }  # fmt: skip
+
+
+def figure(results: dict[str, object], path: Path) -> None:
+    """Per-tick cost and virtual-time speed against N, both runtimes (log-log)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows: list[dict[str, float]] = results["sizes"]  # type: ignore[assignment]
+    ns = [r["n"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    a.loglog(ns, [r["cpython_p50_us"] for r in rows], "o-", label="CPython tick, p50")
+    a.loglog(ns, [r["cpython_p99_us"] for r in rows], "o:", label="CPython tick, p99")
+    a.loglog(ns, [r["compiled_us"] for r in rows], "s-", label="compiled tick")
+    a.axhline(1000.0, color="k", lw=0.8, ls="--", label="1 kHz period")
+    a.set_xlabel("vehicles N")
+    a.set_ylabel("slave tick [us]")
+    a.legend(fontsize=8)
+    b.loglog(ns, [r["virtual_compiled_x"] for r in rows], "s-", label="compiled")
+    b.loglog(ns, [r["virtual_cpython_x"] for r in rows], "o-", label="CPython")
+    b.axhline(1.0, color="k", lw=0.8, ls="--", label="real time")
+    b.set_xlabel("vehicles N")
+    b.set_ylabel("virtual time [x real time]")
+    b.legend(fontsize=8)
+    fig.suptitle("A group's cost: the slave tick and virtual time against N")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--realtime", type=float, metavar="S", help="the real-time slave for S s")
+    ap.add_argument("--compiled", action="store_true", help="--realtime: the slave's --compiled")
+    ap.add_argument("--json", type=Path, help="write (or, with --figure, read) the figures")
+    ap.add_argument("--figure", type=Path, help="draw the figure from --json's file")
     args = ap.parse_args()
+    if args.figure is not None:
+        if args.json is None:
+            raise SystemExit("--figure needs --json FILE (a run's figures)")
+        figure(json.loads(args.json.read_text()), args.figure)
+        print(f"wrote {args.figure}")
+        return
+    if args.realtime is not None:
+        print(f"{'N':>3} {'period error p50':>17} {'p99':>9} {'p99.9':>9} {'max':>9} "
+              f"{'late/10k':>9} {'skipped':>8} {'CPU':>6} {'states/s':>9}")  # fmt: skip
+        for n in args.sizes:
+            r = realtime_slave(n, args.realtime, args.compiled)
+            print(
+                f"{n:>3} {r['p50_us']:>14.1f} us {r['p99_us']:>6.0f} us {r['p999_us']:>6.0f} us "
+                f"{r['max_us'] / 1e3:>6.1f} ms {r['late_per_10k']:>9.1f} {r['skipped']:>8.0f} "
+                f"{r['cpu_percent']:>5.0f}% {r['states_hz_least']:>9.1f}",
+                flush=True,
+            )
+        return
+    sizes: list[dict[str, float]] = []
+    results: dict[str, object] = {"sizes": sizes}
+
     print(
         f"{'N':>3} {'tick CPython p50':>17} {'p99':>8} {'compiled':>9} "
         f"{'virtual compiled':>17} {'CPython':>8}"
@@ -110,9 +271,15 @@ def main() -> None:
             f"{cost['compiled_us']:>6.2f} us {fast:>15.0f}x {slow:>7.1f}x",
             flush=True,
         )
+        sizes.append({"n": n, **cost, "virtual_compiled_x": fast, "virtual_cpython_x": slow})
     if jit_enabled():
         gt = load_scenario("group-task")
-        print(f"group-task, compiled: {virtual_speed(gt, 37.0, args.repeats, True):.0f}x real time")
+        speed = virtual_speed(gt, 37.0, args.repeats, True)
+        results["group_task_compiled_x"] = speed
+        print(f"group-task, compiled: {speed:.0f}x real time")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1))
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":

@@ -107,10 +107,21 @@ def _zeros(like: Vecs) -> Vecs:
     return out
 
 
-def _add(out: Vecs, i: int, k: float, v: Vec3) -> Vecs:
-    """out with k v added to item i."""
-    o = out[i]
-    return replaced(out, i, (o[0] + k * v[0], o[1] + k * v[1], o[2] + k * v[2]))
+def _acc(acc: list[float], i: int, k: float, v: Vec3) -> None:
+    """k v added to item i of a flat accumulator (3 floats an item): the same sums, in the
+    same order, as `_add`, without copying the whole tuple for each pair (O(N^2) a stage,
+    not O(N^3))."""
+    acc[3 * i] = acc[3 * i] + k * v[0]
+    acc[3 * i + 1] = acc[3 * i + 1] + k * v[1]
+    acc[3 * i + 2] = acc[3 * i + 2] + k * v[2]
+
+
+def _packed(acc: list[float], like: Vecs) -> Vecs:
+    """The accumulator as a tuple of 3-vectors (shaped as `like`)."""
+    out = like
+    for i in range(len(like)):
+        out = replaced(out, i, (acc[3 * i], acc[3 * i + 1], acc[3 * i + 2]))
+    return out
 
 
 def _mul(m: tuple[float, ...], v: Vec3) -> Vec3:
@@ -160,19 +171,20 @@ def group_gradient(g: GroupParams, ps: Vecs) -> Vecs:
     n = len(ps)
     if n < 2:
         return out
+    acc = [0.0] * (3 * n)
     if g.avoid_gain > 0.0:
         for i in range(n):
             for j in range(i + 1, n):
                 u = _diff(ps[i], ps[j])
                 d2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
                 k = radial_gradient(u[0], u[1], u[2], d2, g.avoid_distance_m, g.avoid_gain)
-                out = _add(out, i, 1.0, k)
-                out = _add(out, j, -1.0, k)
+                _acc(acc, i, 1.0, k)
+                _acc(acc, j, -1.0, k)
     if g.formation_gain > 0.0:
         c = _mean(ps)
         for i in range(n):
-            out = _add(out, i, g.formation_gain, _diff(_diff(ps[i], c), g.offsets_m[i]))
-    return out
+            _acc(acc, i, g.formation_gain, _diff(_diff(ps[i], c), g.offsets_m[i]))
+    return _packed(acc, ps)
 
 
 def group_hessian_times(g: GroupParams, ps: Vecs, ws: Vecs) -> Vecs:
@@ -182,6 +194,7 @@ def group_hessian_times(g: GroupParams, ps: Vecs, ws: Vecs) -> Vecs:
     n = len(ps)
     if n < 2:
         return out
+    acc = [0.0] * (3 * n)
     if g.avoid_gain > 0.0:
         for i in range(n):
             for j in range(i + 1, n):
@@ -191,13 +204,13 @@ def group_hessian_times(g: GroupParams, ps: Vecs, ws: Vecs) -> Vecs:
                     continue
                 a = radial_hessian(u[0], u[1], u[2], d2, g.avoid_distance_m, g.avoid_gain, 1.0)
                 k = _mul(a, _diff(ws[i], ws[j]))
-                out = _add(out, i, 1.0, k)
-                out = _add(out, j, -1.0, k)
+                _acc(acc, i, 1.0, k)
+                _acc(acc, j, -1.0, k)
     if g.formation_gain > 0.0:
         c = _mean(ws)
         for i in range(n):
-            out = _add(out, i, g.formation_gain, _diff(ws[i], c))
-    return out
+            _acc(acc, i, g.formation_gain, _diff(ws[i], c))
+    return _packed(acc, ps)
 
 
 def group_hessian_rate_times(g: GroupParams, ps: Vecs, vs: Vecs, ws: Vecs) -> Vecs:
@@ -207,6 +220,7 @@ def group_hessian_rate_times(g: GroupParams, ps: Vecs, vs: Vecs, ws: Vecs) -> Ve
     n = len(ps)
     if n < 2 or g.avoid_gain == 0.0:
         return out
+    acc = [0.0] * (3 * n)
     da = g.avoid_distance_m
     for i in range(n):
         for j in range(i + 1, n):
@@ -219,9 +233,9 @@ def group_hessian_rate_times(g: GroupParams, ps: Vecs, vs: Vecs, ws: Vecs) -> Ve
                 u[0], u[1], u[2], du[0], du[1], du[2], d2, da, g.avoid_gain, 1.0
             )
             k = _mul(r, _diff(ws[i], ws[j]))
-            out = _add(out, i, 1.0, k)
-            out = _add(out, j, -1.0, k)
-    return out
+            _acc(acc, i, 1.0, k)
+            _acc(acc, j, -1.0, k)
+    return _packed(acc, ps)
 
 
 def least_pair_distance_m(ps: Sequence[Sequence[float]]) -> float:

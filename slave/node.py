@@ -105,6 +105,9 @@ class SlaveNodeConfig:
     realtime: bool = False  # pin to a CPU and use SCHED_FIFO where permitted
     spin_s: float = SPIN_S  # the loop spins this long before each deadline, s
     duration_s: float | None = None  # stop after this long
+    # run the tick compiled (the same function, bit for bit: core.jit): 2-3x cheaper for a
+    # group of vehicles; its kernels are compiled at the first start (minutes) and cached
+    compiled: bool = False
 
 
 class Echo:
@@ -200,6 +203,18 @@ def run_slave(
         if cfg.realtime:
             log(f"slave: real-time: {apply_realtime_on(0, 70).line()}")
         ss = slave_tick_init(params, cfg.start, cfg.mass_init_kg)
+        tick_of = slave_tick
+        from core.jit import jit_enabled
+
+        if cfg.compiled and not jit_enabled():
+            log("slave: QUADTELEOP_JIT=0: the tick runs in CPython, not compiled")
+        elif cfg.compiled:
+            from core.jit import compiled, first_call
+
+            tick_of = compiled(slave_tick)
+            t0 = time.monotonic()
+            first_call(tick_of, params, ss, 0, False, (0.0, 0.0, 0.0))  # (compiled or loaded)
+            log(f"slave: the compiled tick is ready ({time.monotonic() - t0:.1f} s)")
         q_in: Vec3 = (0.0, 0.0, 0.0)
         k = 0
         catch = CatchUp(params.dt_s, MAX_CATCH_UP, CATCH_UP_SHARE)
@@ -225,7 +240,7 @@ def run_slave(
             t_run = time.perf_counter()
             for j in range(first, first + n):
                 before = ss.failsafe
-                ss, out = slave_tick(params, ss, j, q is not None and j == first + n - 1, q_in)
+                ss, out = tick_of(params, ss, j, q is not None and j == first + n - 1, q_in)
                 if out.failsafe_changed:
                     was, now = Failsafe(before).name.lower(), Failsafe(ss.failsafe).name.lower()
                     log(f"slave: failsafe {was} -> {now} at t = {j * params.dt_s:.2f} s")
@@ -390,6 +405,12 @@ def add_node_args(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"no fresh q for S seconds: land (default {LAND_AFTER_S:g})",
     )
+    p.add_argument(
+        "--compiled",
+        action="store_true",
+        help="run the tick compiled (numba; the same numbers): 2-3x cheaper for a group of "
+        "vehicles; the first start compiles it (minutes), later ones load it",
+    )
     add_loop_args(p)
     add_transport_args(p)
 
@@ -409,5 +430,6 @@ def node_config_from_args(
         spin_s=spin_s,
         realtime=args.rt,
         duration_s=args.duration,
+        compiled=args.compiled,
         **extra,
     )

@@ -283,3 +283,75 @@ def test_a_group_session_missing_a_vehicles_states_is_one_line_naming_it(tmp_pat
     log.streams |= {VEHICLE_STATE_KEYS[1]: stream(), VEHICLE_STATE_KEYS[2]: stream()}
     res = session_result(log)
     assert res.series["fleet_x"].shape == (5, 4, 3)
+
+
+@pytest.mark.browser
+@pytest.mark.realtime
+def test_the_web_ui_flies_a_group_and_reads_out_its_closest_pair(tmp_path):
+    """group-task through the whole stack and Debian's chromium: the readout names the group,
+    the formation's centre and the closest pair; keys fly the group, every vehicle lifts off
+    (its own key's state), and the closest pair read out is the vehicles' own."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser import launch_browser, wait_rendered
+    from tests.test_webui import Stack as UiStack
+    from tests.test_webui import patience_ms, release_focus, wait_page_text
+
+    stack = UiStack(tmp_path)
+    for name in ("slave", "master", "webui"):
+        args = stack.commands[name]
+        if "--scenario" in args:
+            args[args.index("--scenario") + 1] = GROUP
+        else:
+            args += ["--scenario", GROUP]
+    cfg_keys = None
+    try:
+        stack.start()
+        from channel.transport import TransportConfig
+
+        cfg = TransportConfig(connect=(f"tcp/127.0.0.1:{stack.zport}",), prefix=stack.prefix)
+        cfg_keys = cfg.keys
+        with open_session(cfg) as session, sync_playwright() as pw:
+            slots = [subscribe_latest(session, cfg_keys.slave_state, decode_vehicle_state)] + [
+                subscribe_latest(session, cfg_keys.vehicle_state(i), decode_vehicle_state)
+                for i in range(1, 4)
+            ]
+            for slot in slots:
+                assert slot.wait(30.0), stack.logs()
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as profile:
+                ctx = launch_browser(pw, profile)
+                try:
+                    page = ctx.new_page()
+                    page.goto(stack.url)
+                    page.wait_for_selector("canvas[data-engine]", timeout=patience_ms())
+                    wait_rendered(page)
+                    assert wait_page_text(page, "group 4 vehicles", 30.0), stack.logs()
+                    assert wait_page_text(page, "closest pair 0.80 m now", 30.0)
+                    text = page.evaluate("() => document.body.innerText")
+                    assert "formation centre N -1.50 m · E -1.50 m" in text, text
+                    release_focus(page)
+                    for _ in range(4):
+                        page.keyboard.press("u")  # up: the group lifts off
+                    ok = slots[0].wait_for(
+                        lambda m: (
+                            all((s.get() or m).body.p_world_m[2] < -0.3 for s in slots[1:])
+                            and m.body.p_world_m[2] < -0.3
+                        ),
+                        timeout_s=60.0,
+                    )
+                    assert ok, [s.get() for s in slots]
+                    page.keyboard.press("h")
+                    # the readout's closest pair is the vehicles' own, within what 60 Hz moves
+                    states = [s.get().body.p_world_m for s in slots]  # type: ignore[union-attr]
+                    least = min(
+                        math.dist(a, b) for i, a in enumerate(states) for b in states[i + 1 :]
+                    )
+                    assert least > 0.15
+                    assert wait_page_text(page, "closest pair", 5.0)
+                finally:
+                    ctx.close()
+    finally:
+        codes = stack.stop()
+    assert codes["webui"] == 0, stack.logs()

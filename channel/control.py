@@ -225,6 +225,10 @@ class SlaveStatus:
     vehicles: Annotated[int, Range(1, MAX_VEHICLES)] = 1
     vehicle_distance_min_m: float | None = None  # least distance between two vehicles, m
     formation_error_rms_m: float | None = None  # the VPs' formation error, RMS, m
+    # how far the simulated vehicles are behind the clock after a stall (catching up), s,
+    # and the ticks never simulated (a stall longer than the catch-up replays)
+    behind_s: Annotated[float, Range(ge=0.0)] = 0.0
+    ticks_dropped: Annotated[int, Range(ge=0)] = 0
 
 
 @dataclass(frozen=True, slots=True)

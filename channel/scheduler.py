@@ -137,20 +137,24 @@ class CatchUp:
 
     def plan(self, k: int) -> tuple[int, int]:
         """(first index, count) of the ticks to run at served deadline k, the last of them
-        the newest; count >= 1 unless the simulation is already at k."""
+        the newest: the tick due, and as many owed ones as `share` of a period holds at the
+        measured cost (so a lag shrinks whenever a tick costs less than share x period);
+        count >= 1 unless the simulation is already at k."""
         if k - self.next > self.max_owed:
             self.dropped += k - self.max_owed - self.next
             self.next = k - self.max_owed
         lag = k + 1 - self.next  # ticks owed, this one included
         if lag <= 0:
             return self.next, 0
-        budget = (
-            lag if self.cost_s <= 0.0 else max(1, int(self.share * self.period_s / self.cost_s))
-        )
+        budget = lag if self.cost_s <= 0.0 else 1 + int(self.share * self.period_s / self.cost_s)
         n = min(lag, budget)
         first = self.next
         self.next += n
         return first, n
+
+    def behind(self, k: int) -> int:
+        """Ticks the simulation is behind served deadline k, once k's ticks have run."""
+        return max(0, k + 1 - self.next)
 
     def took(self, ticks: int, seconds: float) -> None:
         """`ticks` simulated ticks took `seconds`: the cost's moving average (1/8 a sample)."""

@@ -4,6 +4,7 @@ co-simulation's result, for the teleop figures, and its per-stage latency breakd
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,28 @@ from sessions.mcap import SessionLog, latency_breakdown, session_channel, transp
 def _zoh(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
     return values[idx]
+
+
+def clearances(obstacles: Sequence[Any], points: np.ndarray) -> np.ndarray:
+    """Each point's least clearance to the obstacles' surfaces, m (inf without obstacles), for
+    (..., 3) points at once: the obstacles' own `clearance`, the same arithmetic vectorised
+    (a session of a million states of a group of 16 costs seconds, not an hour)."""
+    from slave.potential import ColumnObstacle, SphereObstacle
+
+    out = np.full(points.shape[:-1], math.inf)
+    for ob in obstacles:
+        if isinstance(ob, ColumnObstacle):
+            ax, ay = ob.axis_xy_m
+            rx, ry = points[..., 0] - ax, points[..., 1] - ay
+            c = np.sqrt(rx * rx + ry * ry) - ob.radius_m
+        elif isinstance(ob, SphereObstacle):
+            cx, cy, cz = ob.centre_m
+            rx, ry, rz = points[..., 0] - cx, points[..., 1] - cy, points[..., 2] - cz
+            c = np.sqrt(rx * rx + ry * ry + rz * rz) - ob.radius_m
+        else:
+            c = np.apply_along_axis(lambda p, ob=ob: ob.clearance(tuple(p)), -1, points)
+        out = np.minimum(out, c)
+    return out
 
 
 def session_result(log: SessionLog) -> Any:
@@ -60,16 +83,11 @@ def session_result(log: SessionLog) -> Any:
         fp = np.stack([_zoh(s.send_s, s.vectors("vp"), t_abs) for s in streams], axis=1)
         fv = np.stack([_zoh(s.send_s, s.vectors("v"), t_abs) for s in streams], axis=1)
         x, p, v = fx.mean(axis=1), fp.mean(axis=1), fv.mean(axis=1)
-        fclear = np.array(
-            [[min((ob.clearance(tuple(xk)) for ob in scn.obstacles), default=math.inf)
-              for xk in xi] for xi in fx]
-        )  # fmt: skip
+        fclear = clearances(scn.obstacles, fx)
         group = {"fleet_x": fx, "fleet_p": fp, "fleet_clear": fclear}
         clear = fclear.min(axis=1)
     else:
-        clear = np.array(
-            [min((ob.clearance(tuple(xi)) for ob in scn.obstacles), default=math.inf) for xi in x]
-        )
+        clear = clearances(scn.obstacles, x)
     monitor = build_task_monitor(scn)
     for ti, xi, vi in zip(t_abs - t0, x, v, strict=True):
         monitor.score(float(ti), tuple(xi), tuple(vi))

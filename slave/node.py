@@ -189,12 +189,13 @@ def run_slave(
     params = cfg.params
     rate_hz = 1.0 / params.dt_s
     # Chores by count, not k % n: a stall skips ticks (channel.scheduler.Every)
-    status_due = Every(round(rate_hz / 2.0), 2)
-    control_due = Every(round(rate_hz / 10.0), 1)
+    n_status, n_control = max(1, round(rate_hz / 2.0)), max(1, round(rate_hz / 10.0))
+    status_due = Every(n_status, 2 % n_status)
+    control_due = Every(n_control, 1 % n_control)
     session = open_session(transport)
     try:
         io = _SlaveIO(session, transport.keys, cfg)
-        eta_max = eta_ceiling(params.laws)
+        eta_max = eta_ceiling(params.laws, len(params.plants))  # (a group: its whole command)
         refusals = Refusals("slave", log)
         # 1 kHz needs no sub-100 us precision: a short spin leaves the CPU to master and relay.
         sched = PeriodicScheduler(
@@ -220,7 +221,8 @@ def run_slave(
         catch = CatchUp(params.dt_s, MAX_CATCH_UP, CATCH_UP_SHARE)
 
         def status_now(t_s: float, final: bool = False) -> SlaveStatus:
-            return _status(sched, ss, params, io, refusals, eta_max, t_s, final)
+            behind = (catch.behind(k), catch.dropped)
+            return _status(sched, ss, params, io, refusals, eta_max, t_s, final, behind)
 
         sched.start()
         while not stop.is_set():
@@ -249,10 +251,11 @@ def run_slave(
             catch.took(n, time.perf_counter() - t_run)
             if y_out is not None:
                 io.y.put_vec3(Kind.SLAVE_Y, y_out.y)
-            if state_out is not None:
-                io.state.put_vehicle_state(_vehicle_state(*state_out, 0))
+            if state_out is not None:  # one stamp for the group's states; vehicles[0]'s last,
+                now_ns = time.monotonic_ns()  # so that a reader scoring on it has them all
                 for i, other in enumerate(io.others, 1):
-                    other.put_vehicle_state(_vehicle_state(*state_out, i))
+                    other.put_vehicle_state(_vehicle_state(*state_out, i), now_ns)
+                io.state.put_vehicle_state(_vehicle_state(*state_out, 0), now_ns)
             if control_due.due(k):
                 cmd = io.newest_command()
                 if cmd is not None:
@@ -331,6 +334,7 @@ def _status(
     eta_max: float,
     t: float,
     final: bool,
+    behind: tuple[int, int] = (0, 0),
 ) -> SlaveStatus:
     q_slot, ctl_slot = io.q_slot, io.ctl_slot
     rx = q_slot.stats()
@@ -364,6 +368,8 @@ def _status(
         operator_failsafe=Failsafe(ss.operator),
         final=final,
         vehicles=len(ss.laws),
+        behind_s=behind[0] * params.dt_s,
+        ticks_dropped=behind[1],
         vehicle_distance_min_m=mon.pair_min_m if math.isfinite(mon.pair_min_m) else None,
         formation_error_rms_m=(
             math.sqrt(mon.formation_sq_sum_m2 / mon.ticks)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +120,9 @@ def test_the_web_ui_world_and_scene_hold_every_vehicle_of_a_group():
             assert tuple(body.frame.position) == pytest.approx(starts[k])
         scene.show_vehicle(state((0.5, 0.5, -1.2)), 3)
         assert tuple(scene.bodies[3].frame.position) == pytest.approx((0.5, 0.5, -1.2))
+        # its VP where the state puts it (a sibling node, not a child of vehicles[0]'s VP)
+        assert tuple(scene.bodies[3].vp.position) == pytest.approx((0.5, 0.5, -1.2))
+        assert scene.bodies[3].vp.name == "/vps/3" and scene.bodies[0].vp.name == "/vp"
         assert tuple(scene.bodies[0].frame.position) == pytest.approx(starts[0])
         scene.show_centre((0.1, 0.2, -1.0))
         assert tuple(scene.centre.position) == pytest.approx((0.1, 0.2, -1.0))
@@ -349,7 +354,25 @@ def test_the_web_ui_flies_a_group_and_reads_out_its_closest_pair(tmp_path):
                         math.dist(a, b) for i, a in enumerate(states) for b in states[i + 1 :]
                     )
                     assert least > 0.15
-                    assert wait_page_text(page, "closest pair", 5.0)
+
+                    def read_out() -> float | None:
+                        text = page.evaluate("() => document.body.innerText")
+                        m = re.search(r"closest pair ([0-9.]+) m now", text)
+                        return float(m.group(1)) if m else None
+
+                    # the readout's is the vehicles' own (2 Hz against their 60 Hz states)
+                    deadline = time.monotonic() + 10.0
+                    shown = read_out()
+                    while (shown is None or abs(shown - least) > 0.1) and (
+                        time.monotonic() < deadline
+                    ):
+                        time.sleep(0.5)
+                        states = [s.get().body.p_world_m for s in slots]  # type: ignore[union-attr]
+                        least = min(
+                            math.dist(a, b) for i, a in enumerate(states) for b in states[i + 1 :]
+                        )
+                        shown = read_out()
+                    assert shown is not None and abs(shown - least) <= 0.1, (shown, least)
                 finally:
                     ctx.close()
     finally:

@@ -69,8 +69,8 @@ def test_a_simulation_behind_the_clock_catches_up_within_its_share_of_each_perio
         first, n = c.plan(k)
         assert first >= expect_next and n >= 1  # a gap only where ticks were dropped
         assert first + n - 1 <= k and k - (first + n - 1) <= max_owed
-        if cost_before > 0.0:
-            assert n <= max(1, int(0.5 * period / cost_before))
+        if cost_before > 0.0:  # the tick due and a share's worth of owed ones
+            assert n <= 1 + int(0.5 * period / cost_before)
         runs += n
         expect_next = first + n
         c.took(n, n * cost)
@@ -80,6 +80,25 @@ def test_a_simulation_behind_the_clock_catches_up_within_its_share_of_each_perio
         first, n = c.plan(k)
         c.took(n, n * 1e-4)  # a cheap tick: 5 owed a period caught up, and this one
     assert c.next == k + 1
+
+
+def test_a_costly_simulation_still_catches_up_after_a_stall() -> None:
+    """A group's tick at 0.4 ms (under half the 1 ms period): after a 300-tick stall the lag
+    shrinks by one a deadline (the tick due and one owed), caught up within 300 deadlines;
+    a tick over the share runs only the one due (it cannot catch up, and says so)."""
+    c = CatchUp(1e-3, 500, 0.5)
+    c.took(1, 4e-4)
+    first, n = c.plan(300)  # the stall: 300 behind
+    assert (first, n) == (0, 2) and c.behind(300) == 299
+    for k in range(301, 700):
+        first, n = c.plan(k)
+        c.took(n, n * 4e-4)
+        if c.behind(k) == 0:
+            break
+    assert c.behind(k) == 0 and k < 601, k
+    slow = CatchUp(1e-3, 500, 0.5)
+    slow.took(1, 8e-4)
+    assert slow.plan(100)[1] == 1 and slow.behind(100) == 100
 
 
 def test_a_chore_is_refused_a_period_it_cannot_keep() -> None:

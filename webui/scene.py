@@ -218,16 +218,22 @@ class _Body:
         )
         if n > 1:
             sc.add_label(f"{path}/label", f"vehicle {k + 1}", position=(0.0, 0.0, -0.12))
-        tail = "" if k == 0 else f"/{k}"  # (one vehicle: the nodes as they always were)
+        # vehicles[0]'s nodes named as one vehicle's always were; the others' are siblings,
+        # not children (a child's position is relative to its parent's in viser)
+        vp, error, drop = (
+            ("/vp", "/tracking_error", "/vehicle_drop")
+            if k == 0
+            else (f"/vps/{k}", f"/tracking_errors/{k}", f"/vehicle_drops/{k}")
+        )
         self.vp = sc.add_icosphere(
-            f"/vp{tail}", radius=0.035, color=VP, opacity=0.85, position=start, cast_shadow=False
+            vp, radius=0.035, color=VP, opacity=0.85, position=start, cast_shadow=False
         )
         s = start
         self.error_line = sc.add_line_segments(
-            f"/tracking_error{tail}", segments(np.array([s, s])), VP, thickness=0.008
+            error, segments(np.array([s, s])), VP, thickness=0.008
         )
         self.drop = sc.add_line_segments(
-            f"/vehicle_drop{tail}",
+            drop,
             segments(np.array([s, (s[0], s[1], 0.0)])),
             BODY,
             thickness=0.004,

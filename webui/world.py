@@ -80,6 +80,9 @@ DEFAULT_WORLD: dict[str, JSON] = {
 """The paper's column at the origin, start (-1.5, 0, -1), pads at (1.3, +-1.1)."""
 
 
+START_LIMIT_M = 1.0e4  # a group's starts lie within this of the origin, m
+
+
 def _fail(where: str, what: str) -> ValueError:
     return ValueError(f"world: {where} {what}")
 
@@ -175,6 +178,9 @@ def world_from_dict(data: Mapping[str, object]) -> World:
         _vec3(_table(v, f"vehicles[{i}]").get("start"), f"vehicles[{i}].start")
         for i, v in enumerate(fleet)
     )
+    for i, s in enumerate(starts):  # (the scenario's own bound: a centroid stays finite)
+        if max(abs(c) for c in s) > START_LIMIT_M:
+            raise _fail(f"vehicles[{i}].start", f"must lie within {START_LIMIT_M:g} m (got {s!r})")
     start = (
         _vec3(data.get("start", (-1.5, 0.0, -1.0)), "start")
         if not starts

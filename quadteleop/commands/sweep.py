@@ -185,6 +185,9 @@ def _group_grid(args: argparse.Namespace, grid: SweepGrid, scn: Scenario) -> Swe
         grid = replace(grid, vehicles=_group_sizes(args.vehicles, scn))
     for option, field, _ in GROUP_OPTIONS:
         values = getattr(args, field)
+        if values is not None and len(values) > MAX_SWEEP_RUNS:
+            raise UsageError(f"{option} has {len(values)} values, more than {MAX_SWEEP_RUNS}")
+        values = getattr(args, field)
         if values is None:
             continue
         if not scn.vehicles:
@@ -192,6 +195,10 @@ def _group_grid(args: argparse.Namespace, grid: SweepGrid, scn: Scenario) -> Swe
         if len(set(values)) != len(values):
             raise UsageError(f"{option} repeats a value: {','.join(f'{v:g}' for v in values)}")
         grid = replace(grid, **{field: tuple(values)})
+    # (the grid's size refused before any group is composed)
+    runs = len(grid.groups()) * len(grid.seeds) * len(grid.methods) * len(grid.channels())
+    if runs > MAX_SWEEP_RUNS:
+        raise UsageError(f"the sweep grid is {runs} runs, more than {MAX_SWEEP_RUNS}")
     for n, terms in grid.groups():
         try:
             compose(scenario_of(scn, scn.master.method, n, terms))
@@ -216,9 +223,6 @@ def run(args: argparse.Namespace) -> int:
     if args.methods is None:
         grid = replace(grid, methods=(scn.master.method,))
     grid = _group_grid(args, grid, scn)
-    runs = len(grid.groups()) * len(grid.seeds) * len(grid.methods) * len(grid.channels())
-    if runs > MAX_SWEEP_RUNS:
-        raise UsageError(f"the sweep grid is {runs} runs, more than {MAX_SWEEP_RUNS}")
     rows = run_sweep(grid=grid, scn=scn, jobs=args.jobs or default_jobs(), out_dir=args.out,
                      scheduler=args.scheduler)  # fmt: skip
     if args.json:

@@ -350,16 +350,22 @@ def test_acl_each_role_publishes_only_its_keys(net: Net, creds: Path) -> None:
     webui = net.client(Role.WEBUI, credentials=creds)
     # One priority (the teleop publishers'), so the hub handles them in this order.
     forged, hand = publisher(webui, "master/q"), publisher(webui, "master/hand")
+    vehicle = publisher(webui, "slave/vehicles/1/state")  # a group's vehicle: the slave's
     declare_teleop_publisher(webui, "quadteleop/elsewhere/master/q").put(b"outside")
     declare_teleop_publisher(webui, key("master/q/deeper")).put(b"deeper")
     forged.put(b"forged-q")
+    vehicle.put(b"forged-vehicle")
     hand.put(b"hand")
     assert inbox.wait_for(b"hand")
     assert inbox.payloads("master/hand") == [b"hand"]
     assert inbox.payloads("master/q") == inbox.payloads("master/q/deeper") == []
+    assert inbox.payloads("slave/vehicles/1/state") == []
     master = net.client(Role.MASTER, credentials=creds)
     publisher(master, "master/q").put(b"q-from-master")
     assert inbox.wait_for(b"q-from-master")
+    slave = net.client(Role.SLAVE, credentials=creds)
+    publisher(slave, "slave/vehicles/15/state").put(b"vehicle-from-slave")
+    assert inbox.wait_for(b"vehicle-from-slave")
     # The monitor may publish nothing; no sentinel of its own can pass, so a timed wait.
     monitor = net.client(Role.MONITOR, credentials=creds)
     for suffix in ("master/q", "master/hand", "monitor/anything"):

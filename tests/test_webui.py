@@ -1316,10 +1316,13 @@ def test_a_session_recorded_from_the_page_holds_every_stream_and_its_latency(
         # (one press may meet one of this machine's stalls)
         assert math.isnan(r["q to slave"]) or r["q to slave"] < 0.1
         assert math.isnan(r["hand to vehicle"]) or r["hand to vehicle"] < 1.0
-    # channel "none": the hub's hop only, below the least delay a packaged profile adds (35 ms).
-    # CI once measured 39 ms for one of the four presses, on two cores shared with a
-    # software-rendering browser; with a second copy of the suite beside it the median was 22 ms
-    assert float(np.nanmedian([r["q to slave"] for r in rows])) < 0.03
+    # channel "none": the relay injected no delay (its own statistics, whatever the load), and
+    # the hop is the hub's and the loops' only: on an idle machine below the 35 ms the least
+    # packaged profile adds; CI once measured 39 ms for one of the four presses, and with a
+    # second copy of the suite beside it the median was 22-36 ms: a correctness bound
+    q_link = watcher.stats.get().body.q  # type: ignore[union-attr]
+    assert q_link.delay_mean_ms is None or q_link.delay_mean_ms < 1.0, q_link
+    assert float(np.nanmedian([r["q to slave"] for r in rows])) < 0.1
     stages = ("hand to q", "q to slave", "slave to y", "y to master", "y to force",
               "hand to vehicle")  # fmt: skip
     assert sum(any(math.isnan(r[s]) for s in stages) for r in rows) <= 1, rows

@@ -24,8 +24,6 @@ import argparse
 import json
 import math
 import os
-import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -33,6 +31,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from bench_realtime import circle_the_hand, free_port, stop_children
 
 from core.jit import compiled, jit_enabled
 from link.profiles import load_profile
@@ -107,12 +107,6 @@ def virtual_speed(scn, seconds: float, repeats: int, jit: bool) -> float:  # typ
 QT = [sys.executable, "-m", "quadteleop"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def realtime_slave(n: int, seconds: float, compiled_tick: bool = False) -> dict[str, float]:
     """The slave process with the ring of n at 1 kHz beside the relay and the master for
     `seconds`: its loop's timing from its status, and the vehicle states heard a second."""
@@ -124,13 +118,12 @@ def realtime_slave(n: int, seconds: float, compiled_tick: bool = False) -> dict[
         open_session,
         subscribe_latest,
     )
-    from channel.wire import Kind
     from world.scenario import scenario_to_dict
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-group-"))
     doc = tmp / f"ring-{n}.json"
     doc.write_text(json.dumps(scenario_to_dict(scenario_from_dict(ring(n)))))
-    e = f"tcp/127.0.0.1:{_free_port()}"
+    e = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cmds = [
         [*QT, "channel", "--channel", "none", "--listen", e],
@@ -159,16 +152,7 @@ def realtime_slave(n: int, seconds: float, compiled_tick: bool = False) -> dict[
             if not status.wait(timeout_s=900.0):  # (a compiled tick's first start compiles)
                 raise SystemExit(f"N = {n}: the slave did not come up")
             stop = threading.Event()
-
-            def operator() -> None:
-                t0 = time.monotonic()
-                while not stop.wait(1 / 60):
-                    t = time.monotonic() - t0
-                    c, s = math.cos(0.5 * t), math.sin(0.5 * t)
-                    hand.put_vec3(Kind.HAND_TARGET, (0.03 * c, 0.03 * s, 0.0))
-
-            th = threading.Thread(target=operator, daemon=True)
-            th.start()
+            th = circle_the_hand(hand, stop)
             time.sleep(2.0)  # (the start-up left out: the counts from here)
             before, t_before = list(heard), time.monotonic()
             first = to_json(status.get().body)["timing"]  # type: ignore[union-attr]
@@ -181,13 +165,7 @@ def realtime_slave(n: int, seconds: float, compiled_tick: bool = False) -> dict[
             for sub in subs:
                 sub.undeclare()
     finally:
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_children(procs)
     ticks = max(1, t["ticks"] - first["ticks"])
     return {
         "p50_us": t["p50_us"], "p99_us": t["p99_us"], "p999_us": t["p999_us"],
@@ -206,20 +184,21 @@ def figure(results: dict[str, object], path: Path) -> None:
 
     rows: list[dict[str, float]] = results["sizes"]  # type: ignore[assignment]
     ns = [r["n"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    a.loglog(ns, [r["cpython_p50_us"] for r in rows], "o-", label="CPython tick, p50")
-    a.loglog(ns, [r["cpython_p99_us"] for r in rows], "o:", label="CPython tick, p99")
-    a.loglog(ns, [r["compiled_us"] for r in rows], "s-", label="compiled tick")
-    a.axhline(1000.0, color="k", lw=0.8, ls="--", label="1 kHz period")
-    a.set_xlabel("vehicles N")
-    a.set_ylabel("slave tick [us]")
-    a.legend(fontsize=8)
-    b.loglog(ns, [r["virtual_compiled_x"] for r in rows], "s-", label="compiled")
-    b.loglog(ns, [r["virtual_cpython_x"] for r in rows], "o-", label="CPython")
-    b.axhline(1.0, color="k", lw=0.8, ls="--", label="real time")
-    b.set_xlabel("vehicles N")
-    b.set_ylabel("virtual time [x real time]")
-    b.legend(fontsize=8)
+    fig, panels = plt.subplots(1, 2, figsize=(10, 3.8))
+    curves = (
+        ((("cpython_p50_us", "o-", "CPython tick, p50"),
+          ("cpython_p99_us", "o:", "CPython tick, p99"),
+          ("compiled_us", "s-", "compiled tick")), 1000.0, "1 kHz period", "slave tick [us]"),
+        ((("virtual_compiled_x", "s-", "compiled"), ("virtual_cpython_x", "o-", "CPython")),
+         1.0, "real time", "virtual time [x real time]"),
+    )  # fmt: skip
+    for ax, (lines, level, level_label, ylabel) in zip(panels, curves, strict=True):
+        for key, style, label in lines:
+            ax.loglog(ns, [r[key] for r in rows], style, label=label)
+        ax.axhline(level, color="k", lw=0.8, ls="--", label=level_label)
+        ax.set_xlabel("vehicles N")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=8)
     fig.suptitle("A group's cost: the slave tick and virtual time against N")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

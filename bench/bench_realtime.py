@@ -46,6 +46,34 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def stop_children(procs: list[subprocess.Popen], timeout_s: float = 10.0) -> None:
+    """SIGINT to every child, then wait for each; kill one that hangs."""
+    for p in procs:
+        p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def circle_the_hand(hand: StreamPublisher, stop: threading.Event) -> threading.Thread:
+    """A thread sending a slow circle of hand targets (3 cm, 0.5 rad/s) at 60 Hz until
+    `stop` is set (the operator of the real-time benchmarks)."""
+
+    def operator() -> None:
+        t0 = time.monotonic()
+        while not stop.wait(1 / 60):
+            t = time.monotonic() - t0
+            hand.put_vec3(
+                Kind.HAND_TARGET, (0.03 * math.cos(0.5 * t), 0.03 * math.sin(0.5 * t), 0.0)
+            )
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    return th
+
+
 def run_once(profile: str, seconds: float, rt: bool, ui: bool, spin: list[str]) -> dict:
     port = free_port()
     e = f"tcp/127.0.0.1:{port}"
@@ -69,17 +97,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool, spin: list[str]) 
             if not mstat.wait(timeout_s=30.0):
                 raise SystemExit("the master did not come up")
             stop = threading.Event()
-
-            def operator() -> None:
-                t0 = time.monotonic()
-                while not stop.wait(1 / 60):
-                    t = time.monotonic() - t0
-                    hand.put_vec3(
-                        Kind.HAND_TARGET, (0.03 * math.cos(0.5 * t), 0.03 * math.sin(0.5 * t), 0.0)
-                    )
-
-            th = threading.Thread(target=operator, daemon=True)
-            th.start()
+            th = circle_the_hand(hand, stop)
             # Statistics are cumulative since each process started: discard the start-up.
             time.sleep(seconds)
             stop.set()
@@ -88,13 +106,7 @@ def run_once(profile: str, seconds: float, rt: bool, ui: bool, spin: list[str]) 
             c_msg = cstat.get()
             c = to_json(c_msg.body) if c_msg is not None else {}
     finally:
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_children(procs, 5.0)
     return {"master": m, "channel": c}
 
 

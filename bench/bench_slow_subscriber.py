@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import socket
 import statistics
 import subprocess
@@ -47,6 +46,8 @@ import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from bench_realtime import stop_children
 
 from channel.control import MasterStatus, SlaveStatus, record_decoder
 from channel.security import Role, Security, create_credentials
@@ -194,13 +195,7 @@ def attack_once(seconds: float, settle: float, attack: bool, tls: bool, tmp: Pat
         if attacker is not None:
             attacker.kill()
             attacker.wait()
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_children(procs)
     return out
 
 

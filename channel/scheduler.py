@@ -101,6 +101,13 @@ class Every:
         self.n = n
         self._next = phase
 
+    @classmethod
+    def at(cls, loop_hz: float, chore_hz: float, phase: int = 0) -> Every:
+        """A chore at about `chore_hz` in a `loop_hz` loop (at least once a tick), its phase
+        taken within the period (chores of one rate spread over the ticks by phase)."""
+        n = max(1, round(loop_hz / chore_hz))
+        return cls(n, phase % n)
+
     def due(self, k: int) -> bool:
         """True once per period: at the first tick k at or past the chore's next tick."""
         if k < self._next:

@@ -395,12 +395,10 @@ class _MasterLoop:
         self.target: Vec3 = ZERO
         # Chores by count, not k % n: a stall skips ticks (channel.scheduler.Every)
         self.check_due = Every(CHECK_EVERY_TICKS)
-        state_every = max(1, round(rate_hz / cfg.state_hz))
-        self.state_due = Every(state_every, 1 % state_every)
-        n_status, n_control = max(1, round(rate_hz / 2.0)), max(1, round(rate_hz / 10.0))
-        self.status_due = Every(n_status, 3 % n_status)
-        self.control_due = Every(n_control, 2 % n_control)
-        self.reach_due = Every(n_control)
+        self.state_due = Every.at(rate_hz, cfg.state_hz, 1)
+        self.status_due = Every.at(rate_hz, 2.0, 3)
+        self.control_due = Every.at(rate_hz, 10.0, 2)
+        self.reach_due = Every.at(rate_hz, 10.0)
 
     def tick(self, k: int, skipped: int, sched: PeriodicScheduler) -> None:
         p, io, device = self.params, self.io, self.device

@@ -25,7 +25,6 @@ from master.coupling import coupling_force
 from master.devices import DeviceError, gate_force
 from master.methods import method_activity, method_ledger, method_set_position
 from master.operator import (
-    LANDED_ALTITUDE_M,
     GoalSpec,
     Operator,
     OperatorView,
@@ -43,7 +42,7 @@ from master.tick import (
     master_tick_init,
 )
 from quadteleop.compose import build_operator, build_task_monitor, compose, fleet_start
-from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics
+from quadteleop.metrics import LinkCounts, Metrics, teleop_metrics, vehicles_on_their_pads
 from slave.potential import potential_clearance
 from slave.tick import SlaveTickParams, SlaveTickState, group_centre, slave_tick, slave_tick_init
 from world.scenario import Scenario
@@ -630,15 +629,8 @@ def _group_metrics(scn: Scenario, ss: SlaveTickState) -> Metrics:
     """A group's own figures (docs/equations.md 14): how many vehicles, the least distance
     between two of them, the VPs' formation error RMS, and how many rest on their own pads."""
     mon = ss.mon
-    pads = {p.name: p for p in scn.pads}
-    on_pads = 0
-    for v, s in zip(scn.vehicles, ss.laws, strict=True):
-        pad = pads.get(v.pad)
-        x = s.vehicle.x
-        if pad is not None and x[2] > -LANDED_ALTITUDE_M:
-            on_pads += math.hypot(x[0] - pad.centre[0], x[1] - pad.centre[1]) < pad.radius_m
     return {
-        "vehicles_on_their_pads": on_pads,
+        "vehicles_on_their_pads": vehicles_on_their_pads(scn, [s.vehicle.x for s in ss.laws]),
         "vehicles": len(ss.laws),
         "vehicle_distance_min_m": mon.pair_min_m,
         "formation_error_rms_m": (

@@ -45,16 +45,16 @@ from channel.transport import (
     open_session,
     subscribe_latest,
 )
-from channel.wire import Rejects, VehicleState, decode_vehicle_state
+from channel.wire import Rejects, decode_vehicle_state
 from link.profiles import load_profile
-from master.operator import LANDED_ALTITUDE_M
 from master.tick import MasterMonitors
 from quadteleop.compose import build_task_monitor
 from quadteleop.jsonsafe import dumps as json_dumps
-from quadteleop.metrics import LinkCounts, teleop_metrics
+from quadteleop.metrics import LinkCounts, teleop_metrics, vehicles_on_their_pads
 from quadteleop.replay_verdict import replay_verdict
 from sessions.mcap import SessionRecorder
 from slave.tick import SlaveMonitors
+from webui.fleet import Fleet
 from world.scenario import Scenario
 
 GRACE_S = 1.5  # SIGINT, then SIGKILL after this long
@@ -358,14 +358,13 @@ class Observer:
         )
         # A group is scored by its centre, as in virtual time: each vehicles[0] state with
         # the newest of every other vehicle's (published on the same tick)
-        self.fleet = scn.fleet
-        self.vehicles: list[VehicleState | None] = [None] * len(self.fleet)
+        self.fleet = Fleet(len(scn.fleet))
         self.state_subs = [
             self.session.declare_subscriber(
                 k.slave_state if i == 0 else k.vehicle_state(i),
                 functools.partial(self._on_state, i),
             )
-            for i in range(len(self.fleet))
+            for i in range(len(scn.fleet))
         ]
 
     def _on_state(self, i: int, sample: zenoh.Sample) -> None:
@@ -374,33 +373,22 @@ class Observer:
         if msg is None or ms is None:
             return
         with self.lock:
-            self.vehicles[i] = msg.body
-            if i != 0 or any(v is None for v in self.vehicles):
+            self.fleet.put(i, msg.body)
+            centre = self.fleet.centre()
+            if i != 0 or centre is None:
                 return
             if self.master_start_ns is None:
                 self.master_start_ns = ms.send_time_ns - int(ms.body.t_s * 1e9)
             t = (msg.send_time_ns - self.master_start_ns) * 1e-9
-            states = [v for v in self.vehicles if v is not None]
-            n = len(states)
-            p = tuple(sum(s.p_world_m[c] for s in states) / n for c in range(3))
-            v = tuple(sum(s.v_world_mps[c] for s in states) / n for c in range(3))
-            self.monitor.score(t, p, v)  # type: ignore[arg-type]
+            self.monitor.score(t, *centre)
             if self.done_at_s is None and self.monitor.done:
                 self.done_at_s = t
 
     def on_their_pads(self, scn: Scenario) -> int:
         """How many of a group's vehicles rest on their own pads (their newest states)."""
-        pads = {p.name: p for p in scn.pads}
         with self.lock:
-            states = list(self.vehicles)
-        on = 0
-        for spec, st in zip(self.fleet, states, strict=True):
-            pad = pads.get(spec.pad)
-            if pad is None or st is None or st.p_world_m[2] <= -LANDED_ALTITUDE_M:
-                continue
-            x = st.p_world_m
-            on += math.hypot(x[0] - pad.centre[0], x[1] - pad.centre[1]) < pad.radius_m
-        return on
+            positions = [None if s is None else s.p_world_m for s in self.fleet.states]
+        return vehicles_on_their_pads(scn, positions)
 
     def close(self) -> None:
         self.session.close()

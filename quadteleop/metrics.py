@@ -8,12 +8,16 @@ and 13.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from channel.control import optional
+from core.vec import Vec3
 from master.methods import REGISTRY
+from master.operator import LANDED_ALTITUDE_M
 from master.tick import MasterMonitors
 from slave.tick import SlaveMonitors, rms_tracking_error_m
+from world.scenario import Scenario
 
 # A run's figures by name: numbers, counts, names and flags (None: not measured).
 Metrics = dict[str, str | float | int | bool | None]
@@ -76,3 +80,15 @@ def teleop_metrics(
         "feedback_stale_s": optional(master.stale_at_s),
         "feedback_resume_s": optional(master.fresh_at_s),
     }
+
+
+def vehicles_on_their_pads(scn: Scenario, positions: Sequence[Vec3 | None]) -> int:
+    """How many of a group's vehicles (at `positions`, vehicles[0] first; None: not known)
+    rest on their own pads: on the ground, the centre within the pad's radius."""
+    pads = {p.name: p for p in scn.pads}
+    on = 0
+    for spec, x in zip(scn.vehicles, positions, strict=True):
+        pad = pads.get(spec.pad)
+        if pad is not None and x is not None and x[2] > -LANDED_ALTITUDE_M:
+            on += math.hypot(x[0] - pad.centre[0], x[1] - pad.centre[1]) < pad.radius_m
+    return on

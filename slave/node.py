@@ -60,6 +60,7 @@ from channel.wire import (
     decode_sample,
     encode_echo,
 )
+from core.jit import compiled, first_call, jit_enabled
 from core.modes import Failsafe
 from core.vec import Vec3, vec3_of
 from slave.so3 import quat_wxyz
@@ -189,9 +190,7 @@ def run_slave(
     params = cfg.params
     rate_hz = 1.0 / params.dt_s
     # Chores by count, not k % n: a stall skips ticks (channel.scheduler.Every)
-    n_status, n_control = max(1, round(rate_hz / 2.0)), max(1, round(rate_hz / 10.0))
-    status_due = Every(n_status, 2 % n_status)
-    control_due = Every(n_control, 1 % n_control)
+    status_due, control_due = Every.at(rate_hz, 2.0, 2), Every.at(rate_hz, 10.0, 1)
     session = open_session(transport)
     try:
         io = _SlaveIO(session, transport.keys, cfg)
@@ -204,18 +203,7 @@ def run_slave(
         if cfg.realtime:
             log(f"slave: real-time: {apply_realtime_on(0, 70).line()}")
         ss = slave_tick_init(params, cfg.start, cfg.mass_init_kg)
-        tick_of = slave_tick
-        from core.jit import jit_enabled
-
-        if cfg.compiled and not jit_enabled():
-            log("slave: QUADTELEOP_JIT=0: the tick runs in CPython, not compiled")
-        elif cfg.compiled:
-            from core.jit import compiled, first_call
-
-            tick_of = compiled(slave_tick)
-            t0 = time.monotonic()
-            first_call(tick_of, params, ss, 0, False, (0.0, 0.0, 0.0))  # (compiled or loaded)
-            log(f"slave: the compiled tick is ready ({time.monotonic() - t0:.1f} s)")
+        tick_of = _tick_function(cfg.compiled, params, ss, log)
         q_in: Vec3 = (0.0, 0.0, 0.0)
         k = 0
         catch = CatchUp(params.dt_s, MAX_CATCH_UP, CATCH_UP_SHARE)
@@ -267,6 +255,22 @@ def run_slave(
         return status
     finally:
         session.close()
+
+
+def _tick_function(
+    want_compiled: bool, params: SlaveTickParams, ss: SlaveTickState, log: Callable[[str], None]
+) -> Callable[..., tuple[SlaveTickState, SlaveTickOutput]]:
+    """`slave_tick`, or its compiled twin (compiled or loaded now, before the loop starts)."""
+    if not want_compiled:
+        return slave_tick
+    if not jit_enabled():
+        log("slave: QUADTELEOP_JIT=0: the tick runs in CPython, not compiled")
+        return slave_tick
+    fast: Callable[..., tuple[SlaveTickState, SlaveTickOutput]] = compiled(slave_tick)
+    t0 = time.monotonic()
+    first_call(fast, params, ss, 0, False, (0.0, 0.0, 0.0))
+    log(f"slave: the compiled tick is ready ({time.monotonic() - t0:.1f} s)")
+    return fast
 
 
 def _vehicle_state(ss: SlaveTickState, out: SlaveTickOutput, i: int) -> VehicleState:

@@ -224,7 +224,7 @@ def test_a_recorded_group_operator_lands_every_vehicle_in_real_time(tmp_path):
     virtual = json.loads(vt.stdout)
     assert virtual["task_completed"] and virtual["vehicles_on_their_pads"] == 4
     session = tmp_path / "group.mcap"
-    for _attempt in range(2):  # a run whose master fell behind (a loaded machine) is run again
+    for _attempt in range(3):  # a run whose master fell behind (a loaded machine) is run again
         session.unlink(missing_ok=True)
         rt = subprocess.run(
             [*QT, "run", "--headless", "--replay", str(rec), "--zenoh-port", str(free_port()),
@@ -238,8 +238,7 @@ def test_a_recorded_group_operator_lands_every_vehicle_in_real_time(tmp_path):
         assert real["vehicle_distance_min_m"] > 0.15 and real["min_clearance_m"] > 0.0, real
         if rt.returncode == 0:
             break
-    else:
-        pytest.skip(f"the master fell behind twice (a loaded machine): {rt.stderr[-300:]}")
+    assert rt.returncode == 0, f"the master fell behind in all three runs: {rt.stderr[-300:]}"
     assert real["task_completed"], (real, rt.stderr[-2000:])
     assert real["goals_reached"] == virtual["goals_reached"]
     assert real["vehicles"] == 4 and real["vehicles_on_their_pads"] == 4

@@ -487,11 +487,10 @@ class WebUI:
             client.camera.look_at = view.look_at_m
 
     def _followed(self) -> Vec3 | None:
-        """What the follow camera and the trail follow: the vehicle, or a group's centre."""
-        if self.world.vehicles > 1:
-            centre = self.fleet.centre()
-            return None if centre is None else centre[0]
-        return self.last_vehicle.p_world_m if self.last_vehicle is not None else None
+        """What the follow camera and the trail follow: the vehicles' centre (one vehicle:
+        the vehicle itself)."""
+        centre = self.fleet.centre()
+        return None if centre is None else centre[0]
 
     def _frame_new_clients(self) -> None:
         """A browser on a narrow screen gets its first view fitted to it (`backed_off`:
@@ -722,16 +721,15 @@ class WebUI:
         self.vehicle_recv_s = recv_ns * 1e-9
         self.fleet.put(0, s)
         self._aim_cameras()
-        # a group flies and is scored by its formation's centre, as in virtual time
-        centre = self.fleet.centre() if self.world.vehicles > 1 else (s.p_world_m, s.v_world_mps)
+        # scored by the vehicles' centre, as in virtual time (one vehicle: the vehicle)
+        centre = self.fleet.centre()
         if centre is not None:
             p, v = centre
             if self.flight_t0 is None and flight_started(v):
                 self.flight_t0 = now
             if self.task is not None and self.flight_t0 is not None:
                 self.task.score(now - self.flight_t0, p, v)
-            if self.world.vehicles > 1:
-                self.scene.show_centre(p)
+            self.scene.show_centre(p)
         self.scene.show_vehicle(s)
         self.scene_updates += 1
         if s.failsafe != self.failsafe:
@@ -808,12 +806,11 @@ class WebUI:
                 return Link(None, math.inf)
             return self.liveness[name].link(to_json(msg.body), (now_ns - recv_ns) * 1e-9, version)
 
-        v, m = self.last_vehicle, self.last_master
-        x, vel = (v.p_world_m, v.v_world_mps) if v is not None else (None, None)
+        m = self.last_master
+        centre = self.fleet.centre()
+        x, vel = centre if centre is not None else (None, None)
         group = None
         if self.world.vehicles > 1:
-            centre = self.fleet.centre()
-            x, vel = centre if centre is not None else (None, None)
             smsg = self.slave_status.get()
             sb = smsg.body if smsg is not None else None
             group = GroupReadout(

@@ -432,7 +432,7 @@ class Scene:
         self.bodies[k].show(s)
 
     def show_centre(self, p: Vec3) -> None:
-        """A group's formation centre (the vehicles' mean position)."""
+        """A group's formation centre (the vehicles' mean position; one vehicle: none)."""
         if self.centre is not None:
             self.centre.position = p
 
